@@ -1,0 +1,250 @@
+//! Fixed-point helpers shared by every int8 kernel.
+//!
+//! These follow the gemmlowp / TFLite definitions bit for bit so that a model
+//! quantized here gives the same integers on x86, Arm and anything else:
+//! `SaturatingRoundingDoublingHighMul` (SRDHM) and `RoundingDivideByPOT`
+//! (RDBPOT, half away from zero).
+
+use serde::{Deserialize, Serialize};
+
+/// A real multiplier `M = m0 * 2^(shift - 31)` with `|m0|` in `[2^30, 2^31)`.
+///
+/// This is TFLite's `(quantized_multiplier, shift)` pair: `m0 = round(M0 * 2^31)`
+/// for `M = M0 * 2^shift`, `M0` in `[0.5, 1)`. A zero multiplier is `m0 = 0`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct Multiplier {
+    /// Mantissa in Q31.
+    pub m0: i32,
+    /// Power-of-two exponent; valid range is [`Multiplier::MIN_SHIFT`, `Multiplier::MAX_SHIFT`].
+    pub shift: i32,
+}
+
+impl Multiplier {
+    /// Smallest exponent a kernel accepts (right shift of 31 leaves only the sign).
+    pub const MIN_SHIFT: i32 = -31;
+    /// Largest exponent a kernel accepts.
+    pub const MAX_SHIFT: i32 = 30;
+
+    /// Whether `shift` is in the range the kernels handle without overflow in the shifts.
+    pub const fn is_valid(&self) -> bool {
+        self.shift >= Self::MIN_SHIFT && self.shift <= Self::MAX_SHIFT
+    }
+
+    /// Decompose a real multiplier; `None` for non-finite values or an exponent out of range.
+    ///
+    /// Values too small to represent become the zero multiplier.
+    pub fn from_f64(m: f64) -> Option<Self> {
+        if !m.is_finite() {
+            return None;
+        }
+        if m == 0.0 {
+            return Some(Self { m0: 0, shift: 0 });
+        }
+        let (frac, mut exp) = frexp(m);
+        // frac in [0.5, 1) in magnitude; round to Q31 and renormalise on carry.
+        let mut q = round_half_away_f64(frac * 2_147_483_648.0) as i64;
+        if q.abs() == 1i64 << 31 {
+            q /= 2;
+            exp += 1;
+        }
+        if exp < Self::MIN_SHIFT {
+            return Some(Self { m0: 0, shift: 0 });
+        }
+        if exp > Self::MAX_SHIFT {
+            return None;
+        }
+        Some(Self {
+            m0: q as i32,
+            shift: exp,
+        })
+    }
+
+    /// The real value this multiplier stands for.
+    pub fn to_f64(self) -> f64 {
+        self.m0 as f64 / 2_147_483_648.0 * pow2(self.shift)
+    }
+}
+
+/// `2^e` as f64, for |e| small (exact).
+fn pow2(e: i32) -> f64 {
+    f64::from_bits(((1023 + e as i64) as u64) << 52)
+}
+
+/// `x = frac * 2^exp` with `|frac|` in `[0.5, 1)`; x finite and non-zero.
+fn frexp(x: f64) -> (f64, i32) {
+    let bits = x.to_bits();
+    let raw_exp = ((bits >> 52) & 0x7ff) as i32;
+    if raw_exp == 0 {
+        // Subnormal: scale up first.
+        let (f, e) = frexp(x * pow2(64));
+        return (f, e - 64);
+    }
+    let exp = raw_exp - 1022;
+    let frac_bits = (bits & !(0x7ffu64 << 52)) | (1022u64 << 52);
+    (f64::from_bits(frac_bits), exp)
+}
+
+/// Round half away from zero without libm.
+pub fn round_half_away_f64(x: f64) -> f64 {
+    // Values this large are already integers.
+    if !(x.abs() < 4_503_599_627_370_496.0) {
+        return x;
+    }
+    let t = x.abs() + 0.5;
+    let i = t as i64 as f64;
+    if x < 0.0 { -i } else { i }
+}
+
+/// SaturatingRoundingDoublingHighMul: `round(a * b / 2^31)`, ties away from zero,
+/// saturating the single overflowing case `a = b = i32::MIN`.
+#[inline(always)]
+pub fn srdhm(a: i32, b: i32) -> i32 {
+    if a == i32::MIN && b == i32::MIN {
+        return i32::MAX;
+    }
+    let ab = a as i64 * b as i64;
+    let nudge: i64 = if ab >= 0 { 1 << 30 } else { 1 - (1 << 30) };
+    // Division truncates toward zero, as in C.
+    ((ab + nudge) / (1i64 << 31)) as i32
+}
+
+/// RoundingDivideByPOT: `x / 2^exponent` rounded half away from zero; `exponent` in 0..=31.
+#[inline(always)]
+pub fn rdbpot(x: i32, exponent: u32) -> i32 {
+    let exponent = exponent & 31;
+    let mask: i64 = (1i64 << exponent) - 1;
+    let x64 = x as i64;
+    let remainder = x64 & mask;
+    let threshold = (mask >> 1) + i64::from(x < 0);
+    ((x64 >> exponent) + i64::from(remainder > threshold)) as i32
+}
+
+/// MultiplyByQuantizedMultiplier: `acc * M` in integer arithmetic (TFLite's rule).
+///
+/// The left shift saturates instead of wrapping so an extreme accumulator cannot
+/// flip sign.
+#[inline(always)]
+pub fn requantize(acc: i32, m: Multiplier) -> i32 {
+    let left = if m.shift > 0 { m.shift as u32 } else { 0 };
+    let right = if m.shift < 0 { (-m.shift) as u32 } else { 0 };
+    let shifted = if left == 0 {
+        acc
+    } else {
+        let wide = (acc as i64) << left;
+        wide.clamp(i32::MIN as i64, i32::MAX as i64) as i32
+    };
+    rdbpot(srdhm(shifted, m.m0), right)
+}
+
+/// Requantize, add the output zero point and clamp to `[lo, hi]`.
+#[inline(always)]
+pub fn requantize_to_i8(acc: i32, m: Multiplier, zero_point: i32, lo: i8, hi: i8) -> i8 {
+    let v = requantize(acc, m).saturating_add(zero_point);
+    v.clamp(lo as i32, hi as i32) as i8
+}
+
+/// Integer square root: the largest `r` with `r * r <= n`.
+pub fn isqrt_u64(n: u64) -> u64 {
+    if n < 2 {
+        return n;
+    }
+    // Bit-by-bit method: bounded, 32 iterations at most.
+    let mut rem = n;
+    let mut root = 0u64;
+    let mut bit = 1u64 << 62;
+    while bit > rem {
+        bit >>= 2;
+    }
+    while bit != 0 {
+        if rem >= root + bit {
+            rem -= root + bit;
+            root = (root >> 1) + bit;
+        } else {
+            root >>= 1;
+        }
+        bit >>= 2;
+    }
+    root
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn exact_srdhm(a: i32, b: i32) -> i32 {
+        let ab = a as i128 * b as i128;
+        // round(ab / 2^31) half away from zero, saturated.
+        let d = 1i128 << 31;
+        let q = if ab >= 0 { (ab + d / 2) / d } else { -((-ab + d / 2) / d) };
+        q.clamp(i32::MIN as i128, i32::MAX as i128) as i32
+    }
+
+    fn exact_rdbpot(x: i32, e: u32) -> i32 {
+        let d = 1i128 << e;
+        let x = x as i128;
+        let q = if x >= 0 { (x + d / 2) / d } else { -((-x + d / 2) / d) };
+        q as i32
+    }
+
+    proptest! {
+        #[test]
+        fn srdhm_matches_exact(a in any::<i32>(), b in any::<i32>()) {
+            prop_assert_eq!(srdhm(a, b), exact_srdhm(a, b));
+        }
+
+        #[test]
+        fn rdbpot_matches_exact(x in any::<i32>(), e in 0u32..=31) {
+            prop_assert_eq!(rdbpot(x, e), exact_rdbpot(x, e));
+        }
+
+        #[test]
+        fn requantize_close_to_real(acc in -(1i32 << 24)..(1i32 << 24), m in 1e-6f64..4.0) {
+            let mq = Multiplier::from_f64(m).unwrap();
+            let got = requantize(acc, mq) as f64;
+            let want = acc as f64 * m;
+            // Mantissa rounding (2^-31 relative) plus one rounding of the result.
+            prop_assert!((got - want).abs() <= 1.0 + want.abs() * 1e-8, "{got} vs {want}");
+        }
+
+        #[test]
+        fn multiplier_round_trip(m in -8.0f64..8.0) {
+            let mq = Multiplier::from_f64(m).unwrap();
+            prop_assert!(mq.is_valid());
+            prop_assert!((mq.to_f64() - m).abs() <= m.abs() * 1e-9 + 1e-300);
+            if mq.m0 != 0 {
+                prop_assert!(mq.m0.unsigned_abs() >= 1 << 30);
+            }
+        }
+
+        #[test]
+        fn isqrt_is_floor_sqrt(n in any::<u64>()) {
+            let r = isqrt_u64(n) as u128;
+            prop_assert!(r * r <= n as u128);
+            prop_assert!((r + 1) * (r + 1) > n as u128);
+        }
+    }
+
+    #[test]
+    fn srdhm_saturates_min_min() {
+        assert_eq!(srdhm(i32::MIN, i32::MIN), i32::MAX);
+    }
+
+    #[test]
+    fn rdbpot_ties_away_from_zero() {
+        assert_eq!(rdbpot(5, 1), 3);
+        assert_eq!(rdbpot(-5, 1), -3);
+        assert_eq!(rdbpot(4, 1), 2);
+        assert_eq!(rdbpot(-4, 1), -2);
+    }
+
+    #[test]
+    fn multiplier_edge_cases() {
+        assert_eq!(Multiplier::from_f64(0.0), Some(Multiplier { m0: 0, shift: 0 }));
+        assert_eq!(Multiplier::from_f64(f64::NAN), None);
+        assert_eq!(Multiplier::from_f64(1e30), None);
+        assert_eq!(Multiplier::from_f64(1e-30).unwrap().m0, 0);
+        // 1.0 = 0.5 * 2^1
+        assert_eq!(Multiplier::from_f64(1.0), Some(Multiplier { m0: 1 << 30, shift: 1 }));
+    }
+}

@@ -1,0 +1,22 @@
+//! vrb-core: everything a robot controller runs of VRB, `#![no_std]`, no heap.
+//!
+//! - [`fixed`]: fixed-point arithmetic (TFLite's requantization rules).
+//! - [`quant`]: how real ranges map to int8 (used by the host builder and tests).
+//! - [`nn`]: int8 kernels with a scalar reference and AVX2 / Arm DSP fast paths.
+//! - [`model`]: the `.vrbq` blob (borrowed zero-copy), its validation and executor.
+//! - [`affordance`]: network outputs as contact points and waypoints in crop pixels.
+//!
+//! Nothing here allocates; the optional `alloc` feature adds the blob writer
+//! for host tools, and `std` adds run-time CPU feature detection.
+#![no_std]
+
+#[cfg(feature = "alloc")]
+extern crate alloc;
+#[cfg(any(test, feature = "std"))]
+extern crate std;
+#[cfg(all(test, not(feature = "alloc")))]
+extern crate alloc;
+
+pub mod fixed;
+pub mod nn;
+pub mod quant;

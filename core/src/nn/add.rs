@@ -1,0 +1,95 @@
+//! Element-wise addition of two int8 tensors with different scales (residual
+//! connections), with a fused activation. TFLite's rule: both inputs are
+//! shifted left by `left_shift` bits, rescaled to a common scale, added, and
+//! the sum rescaled to the output.
+
+use super::{check_len, Act, NnError};
+use crate::fixed::{requantize, Multiplier};
+
+/// Parameters of an addition.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AddArgs {
+    /// Zero point of `a`.
+    pub a_zp: i32,
+    /// Zero point of `b`.
+    pub b_zp: i32,
+    /// Zero point of the output.
+    pub out_zp: i32,
+    /// `s_a / (2 max(s_a, s_b))`.
+    pub a_mult: Multiplier,
+    /// `s_b / (2 max(s_a, s_b))`.
+    pub b_mult: Multiplier,
+    /// `2 max(s_a, s_b) / (2^left_shift s_out)`.
+    pub out_mult: Multiplier,
+    /// Headroom bits (TFLite uses 20 for int8).
+    pub left_shift: u8,
+    /// Fused activation.
+    pub act: Act,
+}
+
+impl AddArgs {
+    /// Multipliers for input scales `s_a`, `s_b` and output scale `s_out`.
+    pub fn from_scales(s_a: f32, a_zp: i32, s_b: f32, b_zp: i32, s_out: f32, out_zp: i32, act: Act) -> Option<Self> {
+        let left_shift = 20u8;
+        let twice_max = 2.0 * (s_a.max(s_b) as f64);
+        Some(Self {
+            a_zp,
+            b_zp,
+            out_zp,
+            a_mult: Multiplier::from_f64(s_a as f64 / twice_max)?,
+            b_mult: Multiplier::from_f64(s_b as f64 / twice_max)?,
+            out_mult: Multiplier::from_f64(twice_max / ((1u64 << left_shift) as f64 * s_out as f64))?,
+            left_shift,
+            act,
+        })
+    }
+
+    /// Whether every field is in the range the kernel handles.
+    pub fn is_valid(&self) -> bool {
+        self.a_mult.is_valid()
+            && self.b_mult.is_valid()
+            && self.out_mult.is_valid()
+            && self.left_shift <= 22
+            && self.act.is_valid()
+            && [self.a_zp, self.b_zp, self.out_zp].iter().all(|z| (-128..=127).contains(z))
+    }
+}
+
+/// `out = a + b` element-wise.
+pub fn add_s8(p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), NnError> {
+    if !p.is_valid() {
+        return Err(NnError::Param);
+    }
+    check_len(b.len(), a.len())?;
+    check_len(out.len(), a.len())?;
+    for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
+        let xs = requantize((x as i32 - p.a_zp) << p.left_shift, p.a_mult);
+        let ys = requantize((y as i32 - p.b_zp) << p.left_shift, p.b_mult);
+        let v = requantize(xs + ys, p.out_mult) + p.out_zp;
+        *o = v.clamp(p.act.min as i32, p.act.max as i32) as i8;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::testutil::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn matches_float_reference(n in 1usize..200, relu in any::<bool>(), seed in any::<u64>()) {
+            let mut rng = Lcg(seed);
+            let a = QTensor::random(&mut rng, n);
+            let b = QTensor::random(&mut rng, n);
+            let real: std::vec::Vec<f64> = a.dequant().iter().zip(b.dequant()).map(|(x, y)| x + y).collect();
+            let oq = OutQuant::covering(&real, &mut rng);
+            let act = if relu { Act::relu(oq.zp) } else { Act::NONE };
+            let p = AddArgs::from_scales(a.scale, a.zp, b.scale, b.zp, oq.scale, oq.zp, act).unwrap();
+            let mut got = std::vec![0; n];
+            add_s8(&p, &a.q, &b.q, &mut got).unwrap();
+            assert_within_one(&got, &oq.quantize(&real, act))?;
+        }
+    }
+}

@@ -1,0 +1,204 @@
+//! 2-D convolution, groups = 1, int8 in / int8 out, per-channel weights.
+//!
+//! Weights are OHWI (`[cout][k_h][k_w][cin]`). For each output pixel the
+//! receptive field is gathered into an i16 patch (input minus its zero point,
+//! padding as 0), then [`mac_rows`](super::dot::mac_rows) runs the patch of two
+//! neighbouring pixels against every weight row.
+
+use super::dot::{mac_rows, Isa};
+use super::window::{Dims, Window};
+use super::{check_len, Act, ChannelParams, NnError, MAX_DOT_LEN};
+use crate::fixed::requantize_to_i8;
+
+/// Everything but the tensors.
+#[derive(Clone, Copy, Debug)]
+pub struct Conv2dArgs<'a> {
+    /// Input dimensions.
+    pub input: Dims,
+    /// Output dimensions.
+    pub output: Dims,
+    /// Kernel, stride, padding.
+    pub window: Window,
+    /// Input zero point.
+    pub in_zp: i32,
+    /// Output zero point.
+    pub out_zp: i32,
+    /// Bias and multiplier per output channel.
+    pub params: ChannelParams<'a>,
+    /// Fused activation.
+    pub act: Act,
+}
+
+/// Length of one receptive-field patch.
+fn patch_len(input: Dims, window: &Window) -> usize {
+    window.k_h as usize * window.k_w as usize * input.c as usize
+}
+
+/// Scratch (in i32 words) that [`conv2d_s8`] needs: two i16 patches and two
+/// rows of accumulators.
+pub fn conv2d_scratch_len(input: Dims, window: &Window, output: Dims) -> usize {
+    patch_len(input, window) + 2 * output.c as usize
+}
+
+/// Validate shapes, parameters and buffer lengths.
+pub fn conv2d_check(a: &Conv2dArgs, input: usize, weights: usize, output: usize, scratch: usize) -> Result<(), NnError> {
+    a.window.check_forward(a.input, a.output)?;
+    let len = patch_len(a.input, &a.window);
+    if len > MAX_DOT_LEN || !a.act.is_valid() || a.params.len() != a.output.c as usize {
+        return Err(NnError::Param);
+    }
+    check_len(input, a.input.elems()?)?;
+    check_len(output, a.output.elems()?)?;
+    check_len(weights, len * a.output.c as usize)?;
+    if scratch < conv2d_scratch_len(a.input, &a.window, a.output) {
+        return Err(NnError::ScratchTooSmall);
+    }
+    Ok(())
+}
+
+/// Gather the receptive field of output pixel `(oy, ox)` into `patch`.
+pub(crate) fn fill_patch(input: &[i8], dims: Dims, w: &Window, zp: i32, oy: usize, ox: usize, patch: &mut [i16]) {
+    let (ih, iw, c) = (dims.h as isize, dims.w as isize, dims.c as usize);
+    let mut o = 0;
+    for ky in 0..w.k_h as isize {
+        let iy = (oy * w.stride_h as usize) as isize - w.pad_top as isize + ky * w.dilation as isize;
+        for kx in 0..w.k_w as isize {
+            let ix = (ox * w.stride_w as usize) as isize - w.pad_left as isize + kx * w.dilation as isize;
+            let dst = &mut patch[o..o + c];
+            if iy >= 0 && iy < ih && ix >= 0 && ix < iw {
+                let s = ((iy * iw + ix) as usize) * c;
+                for (d, &x) in dst.iter_mut().zip(&input[s..s + c]) {
+                    *d = (x as i32 - zp) as i16;
+                }
+            } else {
+                dst.fill(0);
+            }
+            o += c;
+        }
+    }
+}
+
+/// Requantize `acc` (one pixel's accumulators) into `out`.
+#[inline]
+pub(crate) fn requant_row(acc: &[i32], params: &ChannelParams, out_zp: i32, act: Act, out: &mut [i8]) {
+    for (c, (o, &a)) in out.iter_mut().zip(acc).enumerate() {
+        let (bias, m) = params.get(c);
+        *o = requantize_to_i8(a.saturating_add(bias), m, out_zp, act.min, act.max);
+    }
+}
+
+/// Run the convolution.
+pub fn conv2d_s8(
+    isa: Isa,
+    a: &Conv2dArgs,
+    input: &[i8],
+    weights: &[i8],
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
+    conv2d_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
+    let len = patch_len(a.input, &a.window);
+    let cout = a.output.c as usize;
+    let (patch_words, acc) = scratch.split_at_mut(len);
+    let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
+    let (ow, pixels) = (a.output.w as usize, a.output.pixels());
+    let mut n = 0;
+    while n < pixels {
+        let np = if n + 1 < pixels { 2 } else { 1 };
+        for p in 0..np {
+            let (oy, ox) = ((n + p) / ow, (n + p) % ow);
+            fill_patch(input, a.input, &a.window, a.in_zp, oy, ox, &mut patches[p * len..(p + 1) * len]);
+        }
+        mac_rows(isa, patches, np, len, weights, cout, acc)?;
+        for p in 0..np {
+            let out = &mut output[(n + p) * cout..(n + p + 1) * cout];
+            requant_row(&acc[p * cout..(p + 1) * cout], &a.params, a.out_zp, a.act, out);
+        }
+        n += np;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::testutil::*;
+    use proptest::prelude::*;
+    use std::vec::Vec;
+
+    /// Float twin: dequantize, convolve in f64, quantize.
+    fn conv2d_f64(input: &[f64], d: Dims, w: &[f64], bias: &[f64], win: &Window, o: Dims) -> Vec<f64> {
+        let mut out = std::vec![0.0; o.elems().unwrap()];
+        for oy in 0..o.h as isize {
+            for ox in 0..o.w as isize {
+                for co in 0..o.c as usize {
+                    let mut s = bias[co];
+                    for ky in 0..win.k_h as isize {
+                        for kx in 0..win.k_w as isize {
+                            let iy = oy * win.stride_h as isize - win.pad_top as isize + ky * win.dilation as isize;
+                            let ix = ox * win.stride_w as isize - win.pad_left as isize + kx * win.dilation as isize;
+                            if iy < 0 || ix < 0 || iy >= d.h as isize || ix >= d.w as isize {
+                                continue;
+                            }
+                            for ci in 0..d.c as usize {
+                                let xi = ((iy * d.w as isize + ix) as usize) * d.c as usize + ci;
+                                let wi = ((co * win.k_h as usize + ky as usize) * win.k_w as usize + kx as usize) * d.c as usize + ci;
+                                s += input[xi] * w[wi];
+                            }
+                        }
+                    }
+                    out[(oy as usize * o.w as usize + ox as usize) * o.c as usize + co] = s;
+                }
+            }
+        }
+        out
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        #[test]
+        fn matches_float_reference(
+            h in 1u16..9, w in 1u16..9, cin in 1u16..9, cout in 1u16..9,
+            k in 1u8..4, s in 1u8..3, p in 0u8..2, dil in 1u8..3, relu in any::<bool>(), seed in any::<u64>()
+        ) {
+            let win = Window { dilation: dil, ..Window::square(k, s, p) };
+            let d = Dims::new(h, w, cin);
+            let Ok((oh, ow)) = win.forward_out(h, w) else { return Ok(()); };
+            let o = Dims::new(oh as u16, ow as u16, cout);
+            let mut rng = Lcg(seed);
+            let qin = QTensor::random(&mut rng, d.elems().unwrap());
+            let wq = PerChannelWeights::random(&mut rng, cout as usize, (k as usize).pow(2) * cin as usize);
+            let bias_f: Vec<f64> = (0..cout).map(|_| rng.unit() * 0.5).collect();
+            let real = conv2d_f64(&qin.dequant(), d, &wq.dequant(), &bias_f, &win, o);
+            let out_q = OutQuant::covering(&real, &mut rng);
+            let params = wq.channel_params(&bias_f, qin.scale, out_q.scale);
+            let act = if relu { Act::relu(out_q.zp) } else { Act::NONE };
+            let args = Conv2dArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: out_q.zp,
+                params: ChannelParams::new(&params).unwrap(), act };
+            let mut scratch = std::vec![0i32; conv2d_scratch_len(d, &win, o)];
+            let mut got = std::vec![0i8; o.elems().unwrap()];
+            conv2d_s8(Isa::Scalar, &args, &qin.q, &wq.q, &mut got, &mut scratch).unwrap();
+            let want = out_q.quantize(&real, act);
+            assert_within_one(&got, &want)?;
+            let mut fast = std::vec![0i8; got.len()];
+            conv2d_s8(Isa::detect(), &args, &qin.q, &wq.q, &mut fast, &mut scratch).unwrap();
+            prop_assert_eq!(fast, got);
+        }
+    }
+
+    #[test]
+    fn rejects_wrong_buffers() {
+        let d = Dims::new(4, 4, 2);
+        let win = Window::square(3, 1, 1);
+        let o = Dims::new(4, 4, 3);
+        let params = encode_channel_params(&[(0, crate::fixed::Multiplier { m0: 1 << 30, shift: 0 }); 3]);
+        let args = Conv2dArgs { input: d, output: o, window: win, in_zp: 0, out_zp: 0,
+            params: ChannelParams::new(&params).unwrap(), act: Act::NONE };
+        let mut scratch = std::vec![0i32; conv2d_scratch_len(d, &win, o)];
+        let mut out = std::vec![0i8; 48];
+        assert_eq!(conv2d_s8(Isa::Scalar, &args, &[0; 31], &[0; 54], &mut out, &mut scratch), Err(NnError::BufferSize));
+        assert_eq!(conv2d_s8(Isa::Scalar, &args, &[0; 32], &[0; 54], &mut out, &mut scratch[..10]), Err(NnError::ScratchTooSmall));
+        let bad = Conv2dArgs { output: Dims::new(3, 4, 3), ..args };
+        assert_eq!(conv2d_s8(Isa::Scalar, &bad, &[0; 32], &[0; 54], &mut out[..36], &mut scratch), Err(NnError::Shape));
+    }
+}

@@ -1,0 +1,155 @@
+//! Transposed 2-D convolution (the decoder's upsampling), int8 in / int8 out.
+//!
+//! Output pixel `(oy, ox)` gathers from every tap `(ky, kx)` with
+//! `oy + pad_top - ky * dilation = iy * stride` for an input row `iy` in range
+//! (and the same for columns). Weights are tap-major, `[k_h][k_w][cout][cin]`,
+//! so each tap's block is a contiguous `cout x cin` matrix for
+//! [`mac_rows`](super::dot::mac_rows).
+
+use super::conv2d::requant_row;
+use super::dot::{mac_rows, Isa};
+use super::window::{Dims, Window};
+use super::{check_len, Act, ChannelParams, NnError, MAX_DOT_LEN};
+
+/// Everything but the tensors.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvTransposeArgs<'a> {
+    /// Input dimensions.
+    pub input: Dims,
+    /// Output dimensions.
+    pub output: Dims,
+    /// Kernel, stride, padding (padding trims the full output, as in PyTorch).
+    pub window: Window,
+    /// Input zero point.
+    pub in_zp: i32,
+    /// Output zero point.
+    pub out_zp: i32,
+    /// Bias and multiplier per output channel.
+    pub params: ChannelParams<'a>,
+    /// Fused activation.
+    pub act: Act,
+}
+
+/// Scratch (i32 words): a widened input pixel, and two rows of accumulators.
+pub fn conv_transpose_scratch_len(input: Dims, output: Dims) -> usize {
+    (input.c as usize).div_ceil(2) + 2 * output.c as usize
+}
+
+/// Validate shapes, parameters and buffer lengths.
+pub fn conv_transpose_check(a: &ConvTransposeArgs, input: usize, weights: usize, output: usize, scratch: usize) -> Result<(), NnError> {
+    a.window.check_transpose(a.input, a.output)?;
+    let taps = a.window.k_h as usize * a.window.k_w as usize;
+    // Every output can collect from all taps: bound the accumulated length.
+    if taps * a.input.c as usize > MAX_DOT_LEN || !a.act.is_valid() || a.params.len() != a.output.c as usize {
+        return Err(NnError::Param);
+    }
+    check_len(input, a.input.elems()?)?;
+    check_len(output, a.output.elems()?)?;
+    check_len(weights, taps * a.output.c as usize * a.input.c as usize)?;
+    if scratch < conv_transpose_scratch_len(a.input, a.output) {
+        return Err(NnError::ScratchTooSmall);
+    }
+    Ok(())
+}
+
+/// Input index along one axis that tap `k` of output `o` reads, if any.
+#[inline]
+fn source(o: usize, k: usize, stride: usize, dil: usize, pad: usize, n: usize) -> Option<usize> {
+    let t = (o + pad).checked_sub(k * dil)?;
+    if t % stride != 0 || t / stride >= n {
+        return None;
+    }
+    Some(t / stride)
+}
+
+/// Run the transposed convolution.
+pub fn conv_transpose2d_s8(
+    isa: Isa,
+    a: &ConvTransposeArgs,
+    input: &[i8],
+    weights: &[i8],
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
+    conv_transpose_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
+    let (cin, cout) = (a.input.c as usize, a.output.c as usize);
+    let (patch_words, rest) = scratch.split_at_mut(cin.div_ceil(2));
+    let patch: &mut [i16] = &mut bytemuck::cast_slice_mut(patch_words)[..cin];
+    let (acc, tap_acc) = rest.split_at_mut(cout);
+    let tap_acc = &mut tap_acc[..cout];
+    let w = &a.window;
+    let block = cout * cin;
+    for oy in 0..a.output.h as usize {
+        for ox in 0..a.output.w as usize {
+            acc.fill(0);
+            for ky in 0..w.k_h as usize {
+                let Some(iy) = source(oy, ky, w.stride_h as usize, w.dilation as usize, w.pad_top as usize, a.input.h as usize) else { continue };
+                for kx in 0..w.k_w as usize {
+                    let Some(ix) = source(ox, kx, w.stride_w as usize, w.dilation as usize, w.pad_left as usize, a.input.w as usize) else { continue };
+                    let px = &input[(iy * a.input.w as usize + ix) * cin..][..cin];
+                    for (d, &x) in patch.iter_mut().zip(px) {
+                        *d = (x as i32 - a.in_zp) as i16;
+                    }
+                    let wt = &weights[(ky * w.k_w as usize + kx) * block..][..block];
+                    mac_rows(isa, patch, 1, cin, wt, cout, tap_acc)?;
+                    for (s, &t) in acc.iter_mut().zip(tap_acc.iter()) {
+                        *s = s.wrapping_add(t);
+                    }
+                }
+            }
+            let out = &mut output[(oy * a.output.w as usize + ox) * cout..][..cout];
+            requant_row(acc, &a.params, a.out_zp, a.act, out);
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::testutil::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        #[test]
+        fn matches_float_reference(h in 1u16..6, w in 1u16..6, cin in 1u16..7, cout in 1u16..7,
+            k in 1u8..5, s in 1u8..3, p in 0u8..2, seed in any::<u64>()) {
+            let win = Window::square(k, s, p);
+            let d = Dims::new(h, w, cin);
+            let Ok((oh, ow)) = win.transpose_out(h, w) else { return Ok(()); };
+            let o = Dims::new(oh as u16, ow as u16, cout);
+            let mut rng = Lcg(seed);
+            let qin = QTensor::random(&mut rng, d.elems().unwrap());
+            let (kk, ci, co_n) = (k as usize, cin as usize, cout as usize);
+            // Channel c, element i = tap * cin + ci sits at (tap * cout + c) * cin + ci.
+            let wq = PerChannelWeights::from_layout(&mut rng, co_n, kk * kk * ci, |c, i| ((i / ci) * co_n + c) * ci + i % ci);
+            let wf = wq.dequant_with(|j| (j / ci) % co_n);
+            let bias: std::vec::Vec<f64> = (0..cout).map(|_| rng.unit() * 0.3).collect();
+            let xf = qin.dequant();
+            // Scatter form of the float twin: each input adds into its outputs.
+            let mut real = std::vec![0.0; o.elems().unwrap()];
+            for (j, r) in real.iter_mut().enumerate() { *r = bias[j % co_n]; }
+            for iy in 0..h as usize { for ix in 0..w as usize { for ky in 0..kk { for kx in 0..kk {
+                let oy = (iy * s as usize + ky) as isize - p as isize;
+                let ox = (ix * s as usize + kx) as isize - p as isize;
+                if oy < 0 || ox < 0 || oy >= oh as isize || ox >= ow as isize { continue; }
+                for c in 0..co_n { for i in 0..ci {
+                    real[(oy as usize * ow + ox as usize) * co_n + c] +=
+                        xf[(iy * w as usize + ix) * ci + i] * wf[((ky * kk + kx) * co_n + c) * ci + i];
+                }}
+            }}}}
+            let oq = OutQuant::covering(&real, &mut rng);
+            let params = wq.channel_params(&bias, qin.scale, oq.scale);
+            let args = ConvTransposeArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: oq.zp,
+                params: ChannelParams::new(&params).unwrap(), act: Act::NONE };
+            let mut scratch = std::vec![0; conv_transpose_scratch_len(d, o)];
+            let mut got = std::vec![0; o.elems().unwrap()];
+            conv_transpose2d_s8(Isa::Scalar, &args, &qin.q, &wq.q, &mut got, &mut scratch).unwrap();
+            assert_within_one(&got, &oq.quantize(&real, Act::NONE))?;
+            let mut fast = std::vec![0; got.len()];
+            conv_transpose2d_s8(Isa::detect(), &args, &qin.q, &wq.q, &mut fast, &mut scratch).unwrap();
+            prop_assert_eq!(fast, got);
+        }
+    }
+}

@@ -1,0 +1,152 @@
+//! Fully connected layer over rows (tokens or pixels): `[rows, cin] x W^T`.
+//!
+//! Weights are `[cout][cin]`. The output is int8 (the usual case) or int32
+//! with its own fine scale, for heads whose outputs are coordinates and need
+//! more than 256 levels.
+
+use super::conv2d::requant_row;
+use super::dot::{mac_rows, Isa};
+use super::{check_len, Act, ChannelParams, NnError, MAX_DOT_LEN};
+use crate::fixed::requantize;
+
+/// Everything but the tensors.
+#[derive(Clone, Copy, Debug)]
+pub struct LinearArgs<'a> {
+    /// Number of rows.
+    pub rows: usize,
+    /// Input features.
+    pub cin: usize,
+    /// Output features.
+    pub cout: usize,
+    /// Input zero point.
+    pub in_zp: i32,
+    /// Output zero point.
+    pub out_zp: i32,
+    /// Bias and multiplier per output feature.
+    pub params: ChannelParams<'a>,
+    /// Fused activation (int8 output only).
+    pub act: Act,
+}
+
+/// Scratch (i32 words): two widened rows and two rows of accumulators.
+pub fn linear_scratch_len(cin: usize, cout: usize) -> usize {
+    cin + 2 * cout
+}
+
+/// Validate shapes, parameters and buffer lengths.
+pub fn linear_check(a: &LinearArgs, input: usize, weights: usize, output: usize, scratch: usize) -> Result<(), NnError> {
+    if a.rows == 0 || a.cin == 0 || a.cout == 0 {
+        return Err(NnError::Shape);
+    }
+    if a.cin > MAX_DOT_LEN || !a.act.is_valid() || a.params.len() != a.cout {
+        return Err(NnError::Param);
+    }
+    check_len(input, a.rows.checked_mul(a.cin).ok_or(NnError::Shape)?)?;
+    check_len(output, a.rows.checked_mul(a.cout).ok_or(NnError::Shape)?)?;
+    check_len(weights, a.cin.checked_mul(a.cout).ok_or(NnError::Shape)?)?;
+    if scratch < linear_scratch_len(a.cin, a.cout) {
+        return Err(NnError::ScratchTooSmall);
+    }
+    Ok(())
+}
+
+/// Shared loop: accumulate two rows at a time and hand each row's
+/// accumulators to `emit(row, acc)`.
+fn run(isa: Isa, a: &LinearArgs, input: &[i8], weights: &[i8], scratch: &mut [i32], mut emit: impl FnMut(usize, &[i32])) -> Result<(), NnError> {
+    let (patch_words, acc) = scratch.split_at_mut(a.cin);
+    let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
+    let mut r = 0;
+    while r < a.rows {
+        let np = if r + 1 < a.rows { 2 } else { 1 };
+        for p in 0..np {
+            let row = &input[(r + p) * a.cin..][..a.cin];
+            for (d, &x) in patches[p * a.cin..(p + 1) * a.cin].iter_mut().zip(row) {
+                *d = (x as i32 - a.in_zp) as i16;
+            }
+        }
+        mac_rows(isa, patches, np, a.cin, weights, a.cout, acc)?;
+        for p in 0..np {
+            emit(r + p, &acc[p * a.cout..(p + 1) * a.cout]);
+        }
+        r += np;
+    }
+    Ok(())
+}
+
+/// Linear layer with int8 output.
+pub fn linear_s8(isa: Isa, a: &LinearArgs, input: &[i8], weights: &[i8], output: &mut [i8], scratch: &mut [i32]) -> Result<(), NnError> {
+    linear_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
+    run(isa, a, input, weights, scratch, |r, acc| {
+        requant_row(acc, &a.params, a.out_zp, a.act, &mut output[r * a.cout..(r + 1) * a.cout]);
+    })
+}
+
+/// Linear layer with int32 output (`q = out_zp + requantize(acc + bias)`, saturating).
+pub fn linear_s8_s32(isa: Isa, a: &LinearArgs, input: &[i8], weights: &[i8], output: &mut [i32], scratch: &mut [i32]) -> Result<(), NnError> {
+    linear_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
+    run(isa, a, input, weights, scratch, |r, acc| {
+        for (c, (o, &v)) in output[r * a.cout..(r + 1) * a.cout].iter_mut().zip(acc).enumerate() {
+            let (bias, m) = a.params.get(c);
+            *o = requantize(v.saturating_add(bias), m).saturating_add(a.out_zp);
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::testutil::*;
+    use proptest::prelude::*;
+
+    fn reference(x: &[f64], w: &[f64], b: &[f64], rows: usize, cin: usize, cout: usize) -> std::vec::Vec<f64> {
+        (0..rows * cout)
+            .map(|j| {
+                let (r, c) = (j / cout, j % cout);
+                b[c] + (0..cin).map(|i| x[r * cin + i] * w[c * cin + i]).sum::<f64>()
+            })
+            .collect()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn matches_float_reference(rows in 1usize..7, cin in 1usize..70, cout in 1usize..20, relu in any::<bool>(), seed in any::<u64>()) {
+            let mut rng = Lcg(seed);
+            let x = QTensor::random(&mut rng, rows * cin);
+            let w = PerChannelWeights::random(&mut rng, cout, cin);
+            let b: std::vec::Vec<f64> = (0..cout).map(|_| rng.unit()).collect();
+            let real = reference(&x.dequant(), &w.dequant(), &b, rows, cin, cout);
+            let oq = OutQuant::covering(&real, &mut rng);
+            let params = w.channel_params(&b, x.scale, oq.scale);
+            let act = if relu { Act::relu(oq.zp) } else { Act::NONE };
+            let args = LinearArgs { rows, cin, cout, in_zp: x.zp, out_zp: oq.zp, params: ChannelParams::new(&params).unwrap(), act };
+            let mut scratch = std::vec![0; linear_scratch_len(cin, cout)];
+            let mut got = std::vec![0; rows * cout];
+            linear_s8(Isa::Scalar, &args, &x.q, &w.q, &mut got, &mut scratch).unwrap();
+            assert_within_one(&got, &oq.quantize(&real, act))?;
+            let mut fast = std::vec![0; rows * cout];
+            linear_s8(Isa::detect(), &args, &x.q, &w.q, &mut fast, &mut scratch).unwrap();
+            prop_assert_eq!(&fast, &got);
+        }
+
+        #[test]
+        fn int32_output_is_fine_grained(rows in 1usize..4, cin in 1usize..40, cout in 1usize..12, seed in any::<u64>()) {
+            let mut rng = Lcg(seed);
+            let x = QTensor::random(&mut rng, rows * cin);
+            let w = PerChannelWeights::random(&mut rng, cout, cin);
+            let b: std::vec::Vec<f64> = (0..cout).map(|_| rng.unit()).collect();
+            let real = reference(&x.dequant(), &w.dequant(), &b, rows, cin, cout);
+            let s_out = 1.0f32 / 4096.0;
+            let params = w.channel_params(&b, x.scale, s_out);
+            let args = LinearArgs { rows, cin, cout, in_zp: x.zp, out_zp: 0, params: ChannelParams::new(&params).unwrap(), act: Act::NONE };
+            let mut scratch = std::vec![0; linear_scratch_len(cin, cout)];
+            let mut got = std::vec![0i32; rows * cout];
+            linear_s8_s32(Isa::detect(), &args, &x.q, &w.q, &mut got, &mut scratch).unwrap();
+            for (g, r) in got.iter().zip(&real) {
+                // Bias rounding is below one accumulator step; allow that plus one output step.
+                let tol = 1.5 + (x.scale as f64 * 0.3 / 127.0) / s_out as f64;
+                prop_assert!((*g as f64 * s_out as f64 - r).abs() / (s_out as f64) <= tol, "{} vs {}", *g as f64 * s_out as f64, r);
+            }
+        }
+    }
+}
