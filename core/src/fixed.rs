@@ -176,14 +176,22 @@ mod tests {
         let ab = a as i128 * b as i128;
         // round(ab / 2^31) half away from zero, saturated.
         let d = 1i128 << 31;
-        let q = if ab >= 0 { (ab + d / 2) / d } else { -((-ab + d / 2) / d) };
+        let q = if ab >= 0 {
+            (ab + d / 2) / d
+        } else {
+            -((-ab + d / 2) / d)
+        };
         q.clamp(i32::MIN as i128, i32::MAX as i128) as i32
     }
 
     fn exact_rdbpot(x: i32, e: u32) -> i32 {
         let d = 1i128 << e;
         let x = x as i128;
-        let q = if x >= 0 { (x + d / 2) / d } else { -((-x + d / 2) / d) };
+        let q = if x >= 0 {
+            (x + d / 2) / d
+        } else {
+            -((-x + d / 2) / d)
+        };
         q as i32
     }
 
@@ -240,11 +248,20 @@ mod tests {
 
     #[test]
     fn multiplier_edge_cases() {
-        assert_eq!(Multiplier::from_f64(0.0), Some(Multiplier { m0: 0, shift: 0 }));
+        assert_eq!(
+            Multiplier::from_f64(0.0),
+            Some(Multiplier { m0: 0, shift: 0 })
+        );
         assert_eq!(Multiplier::from_f64(f64::NAN), None);
         assert_eq!(Multiplier::from_f64(1e30), None);
         assert_eq!(Multiplier::from_f64(1e-30).unwrap().m0, 0);
         // 1.0 = 0.5 * 2^1
-        assert_eq!(Multiplier::from_f64(1.0), Some(Multiplier { m0: 1 << 30, shift: 1 }));
+        assert_eq!(
+            Multiplier::from_f64(1.0),
+            Some(Multiplier {
+                m0: 1 << 30,
+                shift: 1
+            })
+        );
     }
 }

@@ -12,11 +12,13 @@
 
 #[cfg(feature = "alloc")]
 extern crate alloc;
-#[cfg(any(test, feature = "std"))]
-extern crate std;
 #[cfg(all(test, not(feature = "alloc")))]
 extern crate alloc;
+#[cfg(any(test, feature = "std"))]
+extern crate std;
 
+pub mod affordance;
 pub mod fixed;
+pub mod model;
 pub mod nn;
 pub mod quant;

@@ -18,7 +18,11 @@ impl QParams {
     pub fn from_range(min: f32, max: f32) -> QParams {
         let (min, max) = (min.min(0.0) as f64, max.max(0.0) as f64);
         let span = max - min;
-        let scale = if span > 0.0 && span.is_finite() { span / 255.0 } else { 1.0 / 255.0 };
+        let scale = if span > 0.0 && span.is_finite() {
+            span / 255.0
+        } else {
+            1.0 / 255.0
+        };
         let zp = round_half_away_f64(-128.0 - min / scale).clamp(-128.0, 127.0) as i32;
         QParams {
             scale: scale as f32,
@@ -40,7 +44,11 @@ impl QParams {
 
 /// Scale of symmetric weights `[-127, 127]` covering `max_abs`.
 pub fn symmetric_scale(max_abs: f32) -> f32 {
-    if max_abs > 0.0 && max_abs.is_finite() { max_abs / 127.0 } else { 1.0 }
+    if max_abs > 0.0 && max_abs.is_finite() {
+        max_abs / 127.0
+    } else {
+        1.0
+    }
 }
 
 /// Quantize a weight symmetrically, clamped to `[-127, 127]`.

@@ -3,8 +3,8 @@
 //! shifted left by `left_shift` bits, rescaled to a common scale, added, and
 //! the sum rescaled to the output.
 
-use super::{check_len, Act, NnError};
-use crate::fixed::{requantize, Multiplier};
+use super::{Act, NnError, check_len};
+use crate::fixed::{Multiplier, requantize};
 
 /// Parameters of an addition.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -29,7 +29,15 @@ pub struct AddArgs {
 
 impl AddArgs {
     /// Multipliers for input scales `s_a`, `s_b` and output scale `s_out`.
-    pub fn from_scales(s_a: f32, a_zp: i32, s_b: f32, b_zp: i32, s_out: f32, out_zp: i32, act: Act) -> Option<Self> {
+    pub fn from_scales(
+        s_a: f32,
+        a_zp: i32,
+        s_b: f32,
+        b_zp: i32,
+        s_out: f32,
+        out_zp: i32,
+        act: Act,
+    ) -> Option<Self> {
         let left_shift = 20u8;
         let twice_max = 2.0 * (s_a.max(s_b) as f64);
         Some(Self {
@@ -38,7 +46,9 @@ impl AddArgs {
             out_zp,
             a_mult: Multiplier::from_f64(s_a as f64 / twice_max)?,
             b_mult: Multiplier::from_f64(s_b as f64 / twice_max)?,
-            out_mult: Multiplier::from_f64(twice_max / ((1u64 << left_shift) as f64 * s_out as f64))?,
+            out_mult: Multiplier::from_f64(
+                twice_max / ((1u64 << left_shift) as f64 * s_out as f64),
+            )?,
             left_shift,
             act,
         })
@@ -51,7 +61,9 @@ impl AddArgs {
             && self.out_mult.is_valid()
             && self.left_shift <= 22
             && self.act.is_valid()
-            && [self.a_zp, self.b_zp, self.out_zp].iter().all(|z| (-128..=127).contains(z))
+            && [self.a_zp, self.b_zp, self.out_zp]
+                .iter()
+                .all(|z| (-128..=127).contains(z))
     }
 }
 

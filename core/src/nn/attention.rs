@@ -8,9 +8,9 @@
 //! values is accumulated in i32 and requantized to the int8 output `[tokens, C]`.
 //! The output projection is a separate linear layer.
 
-use super::softmax::{softmax_row_q15, ExpTable, MAX_SOFTMAX_LEN};
-use super::{check_len, NnError};
-use crate::fixed::{requantize, Multiplier};
+use super::softmax::{ExpTable, MAX_SOFTMAX_LEN, softmax_row_q15};
+use super::{NnError, check_len};
+use crate::fixed::{Multiplier, requantize};
 
 /// Largest head width accepted (keeps scores and their gaps in i32).
 pub const MAX_HEAD_DIM: usize = 4096;
@@ -42,7 +42,12 @@ pub fn attention_scratch_len(tokens: usize, width: usize, heads: usize) -> usize
 }
 
 /// Validate parameters and buffer lengths.
-pub fn attention_check(a: &AttentionArgs, input: usize, output: usize, scratch: usize) -> Result<(), NnError> {
+pub fn attention_check(
+    a: &AttentionArgs,
+    input: usize,
+    output: usize,
+    scratch: usize,
+) -> Result<(), NnError> {
     if a.tokens == 0 || a.width == 0 || a.heads == 0 {
         return Err(NnError::Shape);
     }
@@ -64,7 +69,12 @@ pub fn attention_check(a: &AttentionArgs, input: usize, output: usize, scratch: 
 }
 
 /// Run attention.
-pub fn attention_s8(a: &AttentionArgs, qkv: &[i8], output: &mut [i8], scratch: &mut [i32]) -> Result<(), NnError> {
+pub fn attention_s8(
+    a: &AttentionArgs,
+    qkv: &[i8],
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
     attention_check(a, qkv.len(), output.len(), scratch.len())?;
     let (t, c) = (a.tokens, a.width);
     let d = c / a.heads;
@@ -79,7 +89,11 @@ pub fn attention_s8(a: &AttentionArgs, qkv: &[i8], output: &mut [i8], scratch: &
             let q = &qkv[i * stride + h * d..][..d];
             for (j, s) in scores.iter_mut().enumerate() {
                 let k = &qkv[j * stride + c + h * d..][..d];
-                *s = q.iter().zip(k).map(|(&x, &y)| (x as i32 - z) * (y as i32 - z)).sum();
+                *s = q
+                    .iter()
+                    .zip(k)
+                    .map(|(&x, &y)| (x as i32 - z) * (y as i32 - z))
+                    .sum();
             }
             softmax_row_q15(scores, a.score_mult, &a.table, probs)?;
             acc.fill(0);
@@ -101,7 +115,7 @@ pub fn attention_s8(a: &AttentionArgs, qkv: &[i8], output: &mut [i8], scratch: &
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::softmax::{exp_table_bytes, DEFAULT_EXP_RANGE};
+    use crate::nn::softmax::{DEFAULT_EXP_RANGE, exp_table_bytes};
     use crate::nn::testutil::*;
     use proptest::prelude::*;
 

@@ -5,9 +5,9 @@
 //! padding as 0), then [`mac_rows`](super::dot::mac_rows) runs the patch of two
 //! neighbouring pixels against every weight row.
 
-use super::dot::{mac_rows, Isa};
+use super::dot::{Isa, mac_rows};
 use super::window::{Dims, Window};
-use super::{check_len, Act, ChannelParams, NnError, MAX_DOT_LEN};
+use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
 use crate::fixed::requantize_to_i8;
 
 /// Everything but the tensors.
@@ -41,7 +41,13 @@ pub fn conv2d_scratch_len(input: Dims, window: &Window, output: Dims) -> usize {
 }
 
 /// Validate shapes, parameters and buffer lengths.
-pub fn conv2d_check(a: &Conv2dArgs, input: usize, weights: usize, output: usize, scratch: usize) -> Result<(), NnError> {
+pub fn conv2d_check(
+    a: &Conv2dArgs,
+    input: usize,
+    weights: usize,
+    output: usize,
+    scratch: usize,
+) -> Result<(), NnError> {
     a.window.check_forward(a.input, a.output)?;
     let len = patch_len(a.input, &a.window);
     if len > MAX_DOT_LEN || !a.act.is_valid() || a.params.len() != a.output.c as usize {
@@ -57,13 +63,23 @@ pub fn conv2d_check(a: &Conv2dArgs, input: usize, weights: usize, output: usize,
 }
 
 /// Gather the receptive field of output pixel `(oy, ox)` into `patch`.
-pub(crate) fn fill_patch(input: &[i8], dims: Dims, w: &Window, zp: i32, oy: usize, ox: usize, patch: &mut [i16]) {
+pub(crate) fn fill_patch(
+    input: &[i8],
+    dims: Dims,
+    w: &Window,
+    zp: i32,
+    oy: usize,
+    ox: usize,
+    patch: &mut [i16],
+) {
     let (ih, iw, c) = (dims.h as isize, dims.w as isize, dims.c as usize);
     let mut o = 0;
     for ky in 0..w.k_h as isize {
-        let iy = (oy * w.stride_h as usize) as isize - w.pad_top as isize + ky * w.dilation as isize;
+        let iy =
+            (oy * w.stride_h as usize) as isize - w.pad_top as isize + ky * w.dilation as isize;
         for kx in 0..w.k_w as isize {
-            let ix = (ox * w.stride_w as usize) as isize - w.pad_left as isize + kx * w.dilation as isize;
+            let ix = (ox * w.stride_w as usize) as isize - w.pad_left as isize
+                + kx * w.dilation as isize;
             let dst = &mut patch[o..o + c];
             if iy >= 0 && iy < ih && ix >= 0 && ix < iw {
                 let s = ((iy * iw + ix) as usize) * c;
@@ -80,7 +96,13 @@ pub(crate) fn fill_patch(input: &[i8], dims: Dims, w: &Window, zp: i32, oy: usiz
 
 /// Requantize `acc` (one pixel's accumulators) into `out`.
 #[inline]
-pub(crate) fn requant_row(acc: &[i32], params: &ChannelParams, out_zp: i32, act: Act, out: &mut [i8]) {
+pub(crate) fn requant_row(
+    acc: &[i32],
+    params: &ChannelParams,
+    out_zp: i32,
+    act: Act,
+    out: &mut [i8],
+) {
     for (c, (o, &a)) in out.iter_mut().zip(acc).enumerate() {
         let (bias, m) = params.get(c);
         *o = requantize_to_i8(a.saturating_add(bias), m, out_zp, act.min, act.max);
@@ -107,12 +129,26 @@ pub fn conv2d_s8(
         let np = if n + 1 < pixels { 2 } else { 1 };
         for p in 0..np {
             let (oy, ox) = ((n + p) / ow, (n + p) % ow);
-            fill_patch(input, a.input, &a.window, a.in_zp, oy, ox, &mut patches[p * len..(p + 1) * len]);
+            fill_patch(
+                input,
+                a.input,
+                &a.window,
+                a.in_zp,
+                oy,
+                ox,
+                &mut patches[p * len..(p + 1) * len],
+            );
         }
         mac_rows(isa, patches, np, len, weights, cout, acc)?;
         for p in 0..np {
             let out = &mut output[(n + p) * cout..(n + p + 1) * cout];
-            requant_row(&acc[p * cout..(p + 1) * cout], &a.params, a.out_zp, a.act, out);
+            requant_row(
+                &acc[p * cout..(p + 1) * cout],
+                &a.params,
+                a.out_zp,
+                a.act,
+                out,
+            );
         }
         n += np;
     }
@@ -127,7 +163,14 @@ mod tests {
     use std::vec::Vec;
 
     /// Float twin: dequantize, convolve in f64, quantize.
-    fn conv2d_f64(input: &[f64], d: Dims, w: &[f64], bias: &[f64], win: &Window, o: Dims) -> Vec<f64> {
+    fn conv2d_f64(
+        input: &[f64],
+        d: Dims,
+        w: &[f64],
+        bias: &[f64],
+        win: &Window,
+        o: Dims,
+    ) -> Vec<f64> {
         let mut out = std::vec![0.0; o.elems().unwrap()];
         for oy in 0..o.h as isize {
             for ox in 0..o.w as isize {
@@ -135,14 +178,19 @@ mod tests {
                     let mut s = bias[co];
                     for ky in 0..win.k_h as isize {
                         for kx in 0..win.k_w as isize {
-                            let iy = oy * win.stride_h as isize - win.pad_top as isize + ky * win.dilation as isize;
-                            let ix = ox * win.stride_w as isize - win.pad_left as isize + kx * win.dilation as isize;
+                            let iy = oy * win.stride_h as isize - win.pad_top as isize
+                                + ky * win.dilation as isize;
+                            let ix = ox * win.stride_w as isize - win.pad_left as isize
+                                + kx * win.dilation as isize;
                             if iy < 0 || ix < 0 || iy >= d.h as isize || ix >= d.w as isize {
                                 continue;
                             }
                             for ci in 0..d.c as usize {
                                 let xi = ((iy * d.w as isize + ix) as usize) * d.c as usize + ci;
-                                let wi = ((co * win.k_h as usize + ky as usize) * win.k_w as usize + kx as usize) * d.c as usize + ci;
+                                let wi = ((co * win.k_h as usize + ky as usize) * win.k_w as usize
+                                    + kx as usize)
+                                    * d.c as usize
+                                    + ci;
                                 s += input[xi] * w[wi];
                             }
                         }
@@ -191,14 +239,62 @@ mod tests {
         let d = Dims::new(4, 4, 2);
         let win = Window::square(3, 1, 1);
         let o = Dims::new(4, 4, 3);
-        let params = encode_channel_params(&[(0, crate::fixed::Multiplier { m0: 1 << 30, shift: 0 }); 3]);
-        let args = Conv2dArgs { input: d, output: o, window: win, in_zp: 0, out_zp: 0,
-            params: ChannelParams::new(&params).unwrap(), act: Act::NONE };
+        let params = encode_channel_params(
+            &[(
+                0,
+                crate::fixed::Multiplier {
+                    m0: 1 << 30,
+                    shift: 0,
+                },
+            ); 3],
+        );
+        let args = Conv2dArgs {
+            input: d,
+            output: o,
+            window: win,
+            in_zp: 0,
+            out_zp: 0,
+            params: ChannelParams::new(&params).unwrap(),
+            act: Act::NONE,
+        };
         let mut scratch = std::vec![0i32; conv2d_scratch_len(d, &win, o)];
         let mut out = std::vec![0i8; 48];
-        assert_eq!(conv2d_s8(Isa::Scalar, &args, &[0; 31], &[0; 54], &mut out, &mut scratch), Err(NnError::BufferSize));
-        assert_eq!(conv2d_s8(Isa::Scalar, &args, &[0; 32], &[0; 54], &mut out, &mut scratch[..10]), Err(NnError::ScratchTooSmall));
-        let bad = Conv2dArgs { output: Dims::new(3, 4, 3), ..args };
-        assert_eq!(conv2d_s8(Isa::Scalar, &bad, &[0; 32], &[0; 54], &mut out[..36], &mut scratch), Err(NnError::Shape));
+        assert_eq!(
+            conv2d_s8(
+                Isa::Scalar,
+                &args,
+                &[0; 31],
+                &[0; 54],
+                &mut out,
+                &mut scratch
+            ),
+            Err(NnError::BufferSize)
+        );
+        assert_eq!(
+            conv2d_s8(
+                Isa::Scalar,
+                &args,
+                &[0; 32],
+                &[0; 54],
+                &mut out,
+                &mut scratch[..10]
+            ),
+            Err(NnError::ScratchTooSmall)
+        );
+        let bad = Conv2dArgs {
+            output: Dims::new(3, 4, 3),
+            ..args
+        };
+        assert_eq!(
+            conv2d_s8(
+                Isa::Scalar,
+                &bad,
+                &[0; 32],
+                &[0; 54],
+                &mut out[..36],
+                &mut scratch
+            ),
+            Err(NnError::Shape)
+        );
     }
 }

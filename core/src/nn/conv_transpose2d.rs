@@ -7,9 +7,9 @@
 //! [`mac_rows`](super::dot::mac_rows).
 
 use super::conv2d::requant_row;
-use super::dot::{mac_rows, Isa};
+use super::dot::{Isa, mac_rows};
 use super::window::{Dims, Window};
-use super::{check_len, Act, ChannelParams, NnError, MAX_DOT_LEN};
+use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
 
 /// Everything but the tensors.
 #[derive(Clone, Copy, Debug)]
@@ -36,11 +36,20 @@ pub fn conv_transpose_scratch_len(input: Dims, output: Dims) -> usize {
 }
 
 /// Validate shapes, parameters and buffer lengths.
-pub fn conv_transpose_check(a: &ConvTransposeArgs, input: usize, weights: usize, output: usize, scratch: usize) -> Result<(), NnError> {
+pub fn conv_transpose_check(
+    a: &ConvTransposeArgs,
+    input: usize,
+    weights: usize,
+    output: usize,
+    scratch: usize,
+) -> Result<(), NnError> {
     a.window.check_transpose(a.input, a.output)?;
     let taps = a.window.k_h as usize * a.window.k_w as usize;
     // Every output can collect from all taps: bound the accumulated length.
-    if taps * a.input.c as usize > MAX_DOT_LEN || !a.act.is_valid() || a.params.len() != a.output.c as usize {
+    if taps * a.input.c as usize > MAX_DOT_LEN
+        || !a.act.is_valid()
+        || a.params.len() != a.output.c as usize
+    {
         return Err(NnError::Param);
     }
     check_len(input, a.input.elems()?)?;
@@ -83,9 +92,27 @@ pub fn conv_transpose2d_s8(
         for ox in 0..a.output.w as usize {
             acc.fill(0);
             for ky in 0..w.k_h as usize {
-                let Some(iy) = source(oy, ky, w.stride_h as usize, w.dilation as usize, w.pad_top as usize, a.input.h as usize) else { continue };
+                let Some(iy) = source(
+                    oy,
+                    ky,
+                    w.stride_h as usize,
+                    w.dilation as usize,
+                    w.pad_top as usize,
+                    a.input.h as usize,
+                ) else {
+                    continue;
+                };
                 for kx in 0..w.k_w as usize {
-                    let Some(ix) = source(ox, kx, w.stride_w as usize, w.dilation as usize, w.pad_left as usize, a.input.w as usize) else { continue };
+                    let Some(ix) = source(
+                        ox,
+                        kx,
+                        w.stride_w as usize,
+                        w.dilation as usize,
+                        w.pad_left as usize,
+                        a.input.w as usize,
+                    ) else {
+                        continue;
+                    };
                     let px = &input[(iy * a.input.w as usize + ix) * cin..][..cin];
                     for (d, &x) in patch.iter_mut().zip(px) {
                         *d = (x as i32 - a.in_zp) as i16;

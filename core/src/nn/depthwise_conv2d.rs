@@ -7,7 +7,7 @@
 
 use super::conv2d::requant_row;
 use super::window::{Dims, Window};
-use super::{check_len, Act, ChannelParams, NnError};
+use super::{Act, ChannelParams, NnError, check_len};
 
 /// Everything but the tensors.
 #[derive(Clone, Copy, Debug)]
@@ -34,14 +34,23 @@ pub fn depthwise_scratch_len(output: Dims) -> usize {
 }
 
 /// Validate shapes, parameters and buffer lengths.
-pub fn depthwise_check(a: &DepthwiseArgs, input: usize, weights: usize, output: usize, scratch: usize) -> Result<(), NnError> {
+pub fn depthwise_check(
+    a: &DepthwiseArgs,
+    input: usize,
+    weights: usize,
+    output: usize,
+    scratch: usize,
+) -> Result<(), NnError> {
     a.window.check_forward(a.input, a.output)?;
     if a.output.c % a.input.c != 0 || !a.act.is_valid() || a.params.len() != a.output.c as usize {
         return Err(NnError::Param);
     }
     check_len(input, a.input.elems()?)?;
     check_len(output, a.output.elems()?)?;
-    check_len(weights, a.window.k_h as usize * a.window.k_w as usize * a.output.c as usize)?;
+    check_len(
+        weights,
+        a.window.k_h as usize * a.window.k_w as usize * a.output.c as usize,
+    )?;
     if scratch < depthwise_scratch_len(a.output) {
         return Err(NnError::ScratchTooSmall);
     }
@@ -49,7 +58,13 @@ pub fn depthwise_check(a: &DepthwiseArgs, input: usize, weights: usize, output: 
 }
 
 /// Run the depthwise convolution.
-pub fn depthwise_conv2d_s8(a: &DepthwiseArgs, input: &[i8], weights: &[i8], output: &mut [i8], scratch: &mut [i32]) -> Result<(), NnError> {
+pub fn depthwise_conv2d_s8(
+    a: &DepthwiseArgs,
+    input: &[i8],
+    weights: &[i8],
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
     depthwise_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
     let (cin, cout) = (a.input.c as usize, a.output.c as usize);
     let mult = cout / cin;
@@ -59,16 +74,19 @@ pub fn depthwise_conv2d_s8(a: &DepthwiseArgs, input: &[i8], weights: &[i8], outp
         for ox in 0..a.output.w as usize {
             acc.fill(0);
             for ky in 0..w.k_h as usize {
-                let iy = (oy * w.stride_h as usize + ky * w.dilation as usize) as isize - w.pad_top as isize;
+                let iy = (oy * w.stride_h as usize + ky * w.dilation as usize) as isize
+                    - w.pad_top as isize;
                 if iy < 0 || iy >= a.input.h as isize {
                     continue;
                 }
                 for kx in 0..w.k_w as usize {
-                    let ix = (ox * w.stride_w as usize + kx * w.dilation as usize) as isize - w.pad_left as isize;
+                    let ix = (ox * w.stride_w as usize + kx * w.dilation as usize) as isize
+                        - w.pad_left as isize;
                     if ix < 0 || ix >= a.input.w as isize {
                         continue;
                     }
-                    let px = &input[(iy as usize * a.input.w as usize + ix as usize) * cin..][..cin];
+                    let px =
+                        &input[(iy as usize * a.input.w as usize + ix as usize) * cin..][..cin];
                     let wt = &weights[(ky * w.k_w as usize + kx) * cout..][..cout];
                     for (o, (s, &wv)) in acc.iter_mut().zip(wt).enumerate() {
                         *s += (px[o / mult] as i32 - a.in_zp) * wv as i32;

@@ -255,7 +255,8 @@ mod dsp {
         let mut acc = 0i32;
         let mut l = 0;
         while l < body {
-            let word = u32::from_le_bytes([w[l] as u8, w[l + 1] as u8, w[l + 2] as u8, w[l + 3] as u8]);
+            let word =
+                u32::from_le_bytes([w[l] as u8, w[l + 1] as u8, w[l + 2] as u8, w[l + 3] as u8]);
             let w02 = sxtb16(word);
             let w13 = sxtb16(word.rotate_right(8));
             let (x02, x13) = patch_quad(p, l);
@@ -319,7 +320,13 @@ mod tests {
     #[test]
     fn rejects_bad_lengths() {
         let mut acc = [0; 2];
-        assert_eq!(mac_rows(Isa::Scalar, &[1; 3], 1, 4, &[1; 8], 2, &mut acc), Err(NnError::BufferSize));
-        assert_eq!(mac_rows(Isa::Scalar, &[1; 4], 3, 4, &[1; 8], 2, &mut acc), Err(NnError::Param));
+        assert_eq!(
+            mac_rows(Isa::Scalar, &[1; 3], 1, 4, &[1; 8], 2, &mut acc),
+            Err(NnError::BufferSize)
+        );
+        assert_eq!(
+            mac_rows(Isa::Scalar, &[1; 4], 3, 4, &[1; 8], 2, &mut acc),
+            Err(NnError::Param)
+        );
     }
 }

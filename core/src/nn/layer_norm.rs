@@ -9,7 +9,7 @@
 //! parameters hold `beta_c = round(beta / s_out)` and
 //! `gamma_c = gamma / (s_out 2^12)`.
 
-use super::{check_len, ChannelParams, NnError};
+use super::{ChannelParams, NnError, check_len};
 use crate::fixed::{isqrt_u64, requantize};
 
 /// Largest channel count accepted (keeps every intermediate in 64 bits).
@@ -35,7 +35,11 @@ pub struct LayerNormArgs<'a> {
 /// `eps_c2` for a float epsilon and input scale.
 pub fn layer_norm_eps(eps: f64, s_in: f32, channels: usize) -> u64 {
     let v = eps / (s_in as f64 * s_in as f64) * (channels as f64) * (channels as f64);
-    if v >= 1.8e19 { u64::MAX } else { crate::fixed::round_half_away_f64(v.max(0.0)) as u64 }
+    if v >= 1.8e19 {
+        u64::MAX
+    } else {
+        crate::fixed::round_half_away_f64(v.max(0.0)) as u64
+    }
 }
 
 /// Fraction bits of the normalised value.
@@ -56,7 +60,10 @@ pub fn layer_norm_s8(a: &LayerNormArgs, input: &[i8], output: &mut [i8]) -> Resu
     let cc = c as i64;
     for (row, out) in input.chunks_exact(c).zip(output.chunks_exact_mut(c)) {
         let sum: i64 = row.iter().map(|&x| x as i64).sum();
-        let ss: u64 = row.iter().map(|&x| (x as i64 * cc - sum).unsigned_abs().pow(2)).sum();
+        let ss: u64 = row
+            .iter()
+            .map(|&x| (x as i64 * cc - sum).unsigned_abs().pow(2))
+            .sum();
         let t = (ss / c as u64).saturating_add(a.eps_c2);
         // 256 sqrt(t), at least 1 so the division below is defined.
         let root = isqrt_u64(t.saturating_mul(1 << 16)).max(1) as i64;
@@ -64,10 +71,16 @@ pub fn layer_norm_s8(a: &LayerNormArgs, input: &[i8], output: &mut [i8]) -> Resu
             let d = x as i64 * cc - sum;
             // n in Q12: d * 2^12 * 256 / root, rounded half away from zero.
             let num = d << (NORM_FRAC_BITS + 8);
-            let nq = if num >= 0 { (num + root / 2) / root } else { -((-num + root / 2) / root) };
+            let nq = if num >= 0 {
+                (num + root / 2) / root
+            } else {
+                -((-num + root / 2) / root)
+            };
             let nq = nq.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
             let (beta, gamma) = a.params.get(ch);
-            let v = requantize(nq, gamma).saturating_add(beta).saturating_add(a.out_zp);
+            let v = requantize(nq, gamma)
+                .saturating_add(beta)
+                .saturating_add(a.out_zp);
             *o = v.clamp(-128, 127) as i8;
         }
     }
@@ -119,8 +132,23 @@ mod tests {
 
     #[test]
     fn constant_row_gives_beta() {
-        let bytes = encode_channel_params(&[(5, Multiplier { m0: 1 << 30, shift: 0 }); 4]);
-        let args = LayerNormArgs { rows: 1, channels: 4, in_zp: 0, out_zp: -3, eps_c2: 0, params: ChannelParams::new(&bytes).unwrap() };
+        let bytes = encode_channel_params(
+            &[(
+                5,
+                Multiplier {
+                    m0: 1 << 30,
+                    shift: 0,
+                },
+            ); 4],
+        );
+        let args = LayerNormArgs {
+            rows: 1,
+            channels: 4,
+            in_zp: 0,
+            out_zp: -3,
+            eps_c2: 0,
+            params: ChannelParams::new(&bytes).unwrap(),
+        };
         let mut out = [0i8; 4];
         layer_norm_s8(&args, &[7, 7, 7, 7], &mut out).unwrap();
         assert_eq!(out, [2; 4]);

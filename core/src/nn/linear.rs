@@ -5,8 +5,8 @@
 //! more than 256 levels.
 
 use super::conv2d::requant_row;
-use super::dot::{mac_rows, Isa};
-use super::{check_len, Act, ChannelParams, NnError, MAX_DOT_LEN};
+use super::dot::{Isa, mac_rows};
+use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
 use crate::fixed::requantize;
 
 /// Everything but the tensors.
@@ -34,7 +34,13 @@ pub fn linear_scratch_len(cin: usize, cout: usize) -> usize {
 }
 
 /// Validate shapes, parameters and buffer lengths.
-pub fn linear_check(a: &LinearArgs, input: usize, weights: usize, output: usize, scratch: usize) -> Result<(), NnError> {
+pub fn linear_check(
+    a: &LinearArgs,
+    input: usize,
+    weights: usize,
+    output: usize,
+    scratch: usize,
+) -> Result<(), NnError> {
     if a.rows == 0 || a.cin == 0 || a.cout == 0 {
         return Err(NnError::Shape);
     }
@@ -52,7 +58,14 @@ pub fn linear_check(a: &LinearArgs, input: usize, weights: usize, output: usize,
 
 /// Shared loop: accumulate two rows at a time and hand each row's
 /// accumulators to `emit(row, acc)`.
-fn run(isa: Isa, a: &LinearArgs, input: &[i8], weights: &[i8], scratch: &mut [i32], mut emit: impl FnMut(usize, &[i32])) -> Result<(), NnError> {
+fn run(
+    isa: Isa,
+    a: &LinearArgs,
+    input: &[i8],
+    weights: &[i8],
+    scratch: &mut [i32],
+    mut emit: impl FnMut(usize, &[i32]),
+) -> Result<(), NnError> {
     let (patch_words, acc) = scratch.split_at_mut(a.cin);
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
     let mut r = 0;
@@ -74,18 +87,42 @@ fn run(isa: Isa, a: &LinearArgs, input: &[i8], weights: &[i8], scratch: &mut [i3
 }
 
 /// Linear layer with int8 output.
-pub fn linear_s8(isa: Isa, a: &LinearArgs, input: &[i8], weights: &[i8], output: &mut [i8], scratch: &mut [i32]) -> Result<(), NnError> {
+pub fn linear_s8(
+    isa: Isa,
+    a: &LinearArgs,
+    input: &[i8],
+    weights: &[i8],
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
     linear_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
     run(isa, a, input, weights, scratch, |r, acc| {
-        requant_row(acc, &a.params, a.out_zp, a.act, &mut output[r * a.cout..(r + 1) * a.cout]);
+        requant_row(
+            acc,
+            &a.params,
+            a.out_zp,
+            a.act,
+            &mut output[r * a.cout..(r + 1) * a.cout],
+        );
     })
 }
 
 /// Linear layer with int32 output (`q = out_zp + requantize(acc + bias)`, saturating).
-pub fn linear_s8_s32(isa: Isa, a: &LinearArgs, input: &[i8], weights: &[i8], output: &mut [i32], scratch: &mut [i32]) -> Result<(), NnError> {
+pub fn linear_s8_s32(
+    isa: Isa,
+    a: &LinearArgs,
+    input: &[i8],
+    weights: &[i8],
+    output: &mut [i32],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
     linear_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
     run(isa, a, input, weights, scratch, |r, acc| {
-        for (c, (o, &v)) in output[r * a.cout..(r + 1) * a.cout].iter_mut().zip(acc).enumerate() {
+        for (c, (o, &v)) in output[r * a.cout..(r + 1) * a.cout]
+            .iter_mut()
+            .zip(acc)
+            .enumerate()
+        {
             let (bias, m) = a.params.get(c);
             *o = requantize(v.saturating_add(bias), m).saturating_add(a.out_zp);
         }
@@ -98,11 +135,20 @@ mod tests {
     use crate::nn::testutil::*;
     use proptest::prelude::*;
 
-    fn reference(x: &[f64], w: &[f64], b: &[f64], rows: usize, cin: usize, cout: usize) -> std::vec::Vec<f64> {
+    fn reference(
+        x: &[f64],
+        w: &[f64],
+        b: &[f64],
+        rows: usize,
+        cin: usize,
+        cout: usize,
+    ) -> std::vec::Vec<f64> {
         (0..rows * cout)
             .map(|j| {
                 let (r, c) = (j / cout, j % cout);
-                b[c] + (0..cin).map(|i| x[r * cin + i] * w[c * cin + i]).sum::<f64>()
+                b[c] + (0..cin)
+                    .map(|i| x[r * cin + i] * w[c * cin + i])
+                    .sum::<f64>()
             })
             .collect()
     }

@@ -2,7 +2,7 @@
 //! function of one int8 value). The table is computed on the host for the
 //! input and output quantization; here it is only indexed.
 
-use super::{check_len, NnError};
+use super::{NnError, check_len};
 
 /// Entries of a table: one per int8 value, index `q + 128`.
 pub const LUT_LEN: usize = 256;
@@ -18,7 +18,11 @@ pub fn lut_s8(table: &[i8], input: &[i8], output: &mut [i8]) -> Result<(), NnErr
 }
 
 /// Tabulate `f` for the given input and output quantization.
-pub fn build_lut(input: crate::quant::QParams, output: crate::quant::QParams, f: impl Fn(f64) -> f64) -> [i8; LUT_LEN] {
+pub fn build_lut(
+    input: crate::quant::QParams,
+    output: crate::quant::QParams,
+    f: impl Fn(f64) -> f64,
+) -> [i8; LUT_LEN] {
     let mut t = [0i8; LUT_LEN];
     for (i, e) in t.iter_mut().enumerate() {
         let x = input.dequantize((i as i32 - 128) as i8) as f64;
@@ -34,7 +38,10 @@ mod tests {
 
     #[test]
     fn relu_table() {
-        let q = QParams { scale: 0.1, zero_point: -10 };
+        let q = QParams {
+            scale: 0.1,
+            zero_point: -10,
+        };
         let t = build_lut(q, q, |x| x.max(0.0));
         let input: std::vec::Vec<i8> = (-128..=127).collect();
         let mut out = std::vec![0; 256];
@@ -42,6 +49,9 @@ mod tests {
         for (&x, &y) in input.iter().zip(&out) {
             assert_eq!(y, x.max(-10));
         }
-        assert_eq!(lut_s8(&t[..255], &input, &mut out), Err(crate::nn::NnError::BufferSize));
+        assert_eq!(
+            lut_s8(&t[..255], &input, &mut out),
+            Err(crate::nn::NnError::BufferSize)
+        );
     }
 }

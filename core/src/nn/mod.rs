@@ -15,13 +15,13 @@ pub mod conv2d;
 pub mod conv_transpose2d;
 pub mod depthwise_conv2d;
 pub mod dot;
-pub mod window;
 pub mod layer_norm;
 pub mod linear;
 pub mod lut;
 pub mod pool;
 pub mod soft_argmax;
 pub mod softmax;
+pub mod window;
 
 #[cfg(test)]
 pub(crate) mod testutil;
@@ -56,7 +56,10 @@ pub struct Act {
 
 impl Act {
     /// No activation: the full int8 range.
-    pub const NONE: Act = Act { min: -128, max: 127 };
+    pub const NONE: Act = Act {
+        min: -128,
+        max: 127,
+    };
 
     /// ReLU for an output with this zero point: clamp below at the quantized 0.
     pub fn relu(zero_point: i32) -> Act {

@@ -1,12 +1,19 @@
 //! Max pooling and global average pooling, int8.
 
 use super::window::{Dims, Window};
-use super::{check_len, Act, NnError};
-use crate::fixed::{requantize, Multiplier};
+use super::{Act, NnError, check_len};
+use crate::fixed::{Multiplier, requantize};
 
 /// Max pooling; the output has the input's scale and zero point. Padded
 /// positions are ignored (never win the max).
-pub fn max_pool_s8(input_dims: Dims, output_dims: Dims, w: &Window, act: Act, input: &[i8], output: &mut [i8]) -> Result<(), NnError> {
+pub fn max_pool_s8(
+    input_dims: Dims,
+    output_dims: Dims,
+    w: &Window,
+    act: Act,
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), NnError> {
     w.check_forward(input_dims, output_dims)?;
     if input_dims.c != output_dims.c || !act.is_valid() {
         return Err(NnError::Shape);
@@ -19,12 +26,14 @@ pub fn max_pool_s8(input_dims: Dims, output_dims: Dims, w: &Window, act: Act, in
             let out = &mut output[(oy * output_dims.w as usize + ox) * c..][..c];
             out.fill(i8::MIN);
             for ky in 0..w.k_h as usize {
-                let iy = (oy * w.stride_h as usize + ky * w.dilation as usize) as isize - w.pad_top as isize;
+                let iy = (oy * w.stride_h as usize + ky * w.dilation as usize) as isize
+                    - w.pad_top as isize;
                 if iy < 0 || iy >= input_dims.h as isize {
                     continue;
                 }
                 for kx in 0..w.k_w as usize {
-                    let ix = (ox * w.stride_w as usize + kx * w.dilation as usize) as isize - w.pad_left as isize;
+                    let ix = (ox * w.stride_w as usize + kx * w.dilation as usize) as isize
+                        - w.pad_left as isize;
                     if ix < 0 || ix >= input_dims.w as isize {
                         continue;
                     }
@@ -47,7 +56,15 @@ pub const MAX_POOL_PIXELS: usize = 1 << 23;
 
 /// Mean over all pixels of each channel: `out = zp_out + requantize(sum(x - zp_in), mult)`
 /// with `mult = s_in / (s_out * pixels)`. `acc` needs `c` words.
-pub fn global_avg_pool_s8(input_dims: Dims, in_zp: i32, out_zp: i32, mult: Multiplier, input: &[i8], output: &mut [i8], acc: &mut [i32]) -> Result<(), NnError> {
+pub fn global_avg_pool_s8(
+    input_dims: Dims,
+    in_zp: i32,
+    out_zp: i32,
+    mult: Multiplier,
+    input: &[i8],
+    output: &mut [i8],
+    acc: &mut [i32],
+) -> Result<(), NnError> {
     let c = input_dims.c as usize;
     if !mult.is_valid() || input_dims.pixels() > MAX_POOL_PIXELS {
         return Err(NnError::Param);

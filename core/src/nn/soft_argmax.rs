@@ -5,9 +5,9 @@
 //! `E[(x + 0.5) / w]`, `E[(y + 0.5) / h]` in Q16 (65536 = 1): normalised image
 //! coordinates of pixel centres, computed with exact 64-bit sums.
 
-use super::softmax::{exp_index, ExpTable};
+use super::softmax::{ExpTable, exp_index};
 use super::window::Dims;
-use super::{check_len, NnError};
+use super::{NnError, check_len};
 use crate::fixed::Multiplier;
 
 /// Fraction bits of the output coordinates.
@@ -17,7 +17,13 @@ pub const COORD_FRAC_BITS: u32 = 16;
 pub const MAX_HEATMAP_PIXELS: usize = 1 << 24;
 
 /// `out[2k] = x_k`, `out[2k + 1] = y_k` in Q16. `mult` = `s_in beta / step`.
-pub fn soft_argmax_s8(dims: Dims, mult: Multiplier, table: &ExpTable, input: &[i8], out: &mut [i32]) -> Result<(), NnError> {
+pub fn soft_argmax_s8(
+    dims: Dims,
+    mult: Multiplier,
+    table: &ExpTable,
+    input: &[i8],
+    out: &mut [i32],
+) -> Result<(), NnError> {
     let k = dims.c as usize;
     if !mult.is_valid() || dims.pixels() > MAX_HEATMAP_PIXELS {
         return Err(NnError::Param);
@@ -46,7 +52,7 @@ pub fn soft_argmax_s8(dims: Dims, mult: Multiplier, table: &ExpTable, input: &[i
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::softmax::{exp_table_bytes, DEFAULT_EXP_RANGE};
+    use crate::nn::softmax::{DEFAULT_EXP_RANGE, exp_table_bytes};
     use crate::nn::testutil::*;
     use proptest::prelude::*;
 
@@ -86,7 +92,17 @@ mod tests {
         x[2 * 8 + 5] = 127;
         let tb = exp_table_bytes(DEFAULT_EXP_RANGE / 255.0);
         let mut out = [0; 2];
-        soft_argmax_s8(d, Multiplier::from_f64(1.0).unwrap(), &ExpTable::new(&tb).unwrap(), &x, &mut out).unwrap();
-        assert_eq!(out, [(5.5 / 8.0 * 65536.0) as i32, (2.5 / 4.0 * 65536.0) as i32]);
+        soft_argmax_s8(
+            d,
+            Multiplier::from_f64(1.0).unwrap(),
+            &ExpTable::new(&tb).unwrap(),
+            &x,
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(
+            out,
+            [(5.5 / 8.0 * 65536.0) as i32, (2.5 / 4.0 * 65536.0) as i32]
+        );
     }
 }

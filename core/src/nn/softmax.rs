@@ -6,8 +6,8 @@
 //! (`32768` = 1) for internal use (attention), or as int8 with scale 1/256 and
 //! zero point -128 (TFLite's softmax output) from [`softmax_s8`].
 
-use super::{check_len, NnError};
-use crate::fixed::{requantize, Multiplier};
+use super::{NnError, check_len};
+use crate::fixed::{Multiplier, requantize};
 
 /// Entries of an exponential table.
 pub const EXP_TABLE_LEN: usize = 256;
@@ -67,7 +67,12 @@ pub(crate) fn exp_index(gap: i32, mult: Multiplier) -> usize {
 /// Softmax of `logits` into Q15 probabilities `probs` (same length).
 ///
 /// `mult` turns a logit gap into a table index: `s_logit / step`.
-pub fn softmax_row_q15(logits: &[i32], mult: Multiplier, table: &ExpTable, probs: &mut [u16]) -> Result<(), NnError> {
+pub fn softmax_row_q15(
+    logits: &[i32],
+    mult: Multiplier,
+    table: &ExpTable,
+    probs: &mut [u16],
+) -> Result<(), NnError> {
     if logits.is_empty() || logits.len() > MAX_SOFTMAX_LEN || !mult.is_valid() {
         return Err(NnError::Param);
     }
@@ -90,7 +95,15 @@ pub fn softmax_row_q15(logits: &[i32], mult: Multiplier, table: &ExpTable, probs
 /// Softmax over the last axis of int8 logits (`rows x cols`); output int8 with
 /// scale 1/256 and zero point -128. `mult` = `s_in / step`; `probs` needs `cols`
 /// entries of scratch.
-pub fn softmax_s8(rows: usize, cols: usize, mult: Multiplier, table: &ExpTable, input: &[i8], output: &mut [i8], scratch: &mut [i32]) -> Result<(), NnError> {
+pub fn softmax_s8(
+    rows: usize,
+    cols: usize,
+    mult: Multiplier,
+    table: &ExpTable,
+    input: &[i8],
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
     let n = rows.checked_mul(cols).ok_or(NnError::Shape)?;
     if n == 0 {
         return Err(NnError::Shape);

@@ -3,7 +3,7 @@
 
 use crate::fixed::Multiplier;
 use crate::nn::Act;
-use crate::quant::{quantize_bias, quantize_symmetric, symmetric_scale, QParams};
+use crate::quant::{QParams, quantize_bias, quantize_symmetric, symmetric_scale};
 use proptest::test_runner::TestCaseError;
 use std::vec::Vec;
 
@@ -14,7 +14,10 @@ pub struct Lcg(pub u64);
 
 impl Lcg {
     pub fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         self.0 >> 11
     }
     /// Uniform integer in `[lo, hi]`.
@@ -38,10 +41,17 @@ impl QTensor {
     pub fn random(rng: &mut Lcg, n: usize) -> Self {
         let scale = (0.005 + rng.unit().abs() * 0.05) as f32;
         let zp = rng.range(-60, 60) as i32;
-        Self { q: (0..n).map(|_| rng.range(-128, 127) as i8).collect(), scale, zp }
+        Self {
+            q: (0..n).map(|_| rng.range(-128, 127) as i8).collect(),
+            scale,
+            zp,
+        }
     }
     pub fn dequant(&self) -> Vec<f64> {
-        self.q.iter().map(|&q| self.scale as f64 * (q as i32 - self.zp) as f64).collect()
+        self.q
+            .iter()
+            .map(|&q| self.scale as f64 * (q as i32 - self.zp) as f64)
+            .collect()
     }
 }
 
@@ -57,7 +67,12 @@ impl PerChannelWeights {
         Self::from_layout(rng, cout, per, |c, i| c * per + i)
     }
     /// Random weights where element `i` of channel `c` sits at `index(c, i)`.
-    pub fn from_layout(rng: &mut Lcg, cout: usize, per: usize, index: impl Fn(usize, usize) -> usize) -> Self {
+    pub fn from_layout(
+        rng: &mut Lcg,
+        cout: usize,
+        per: usize,
+        index: impl Fn(usize, usize) -> usize,
+    ) -> Self {
         let mut q = std::vec![0i8; cout * per];
         let mut scales = Vec::new();
         for c in 0..cout {
@@ -72,7 +87,11 @@ impl PerChannelWeights {
     }
     /// Dequantize, where channel of element `j` is `chan(j)`.
     pub fn dequant_with(&self, chan: impl Fn(usize) -> usize) -> Vec<f64> {
-        self.q.iter().enumerate().map(|(j, &q)| q as f64 * self.scales[chan(j)] as f64).collect()
+        self.q
+            .iter()
+            .enumerate()
+            .map(|(j, &q)| q as f64 * self.scales[chan(j)] as f64)
+            .collect()
     }
     pub fn dequant(&self) -> Vec<f64> {
         self.dequant_with(|j| j / self.per)
@@ -86,7 +105,10 @@ impl PerChannelWeights {
             .zip(bias)
             .map(|(&sw, &b)| {
                 let acc_scale = s_in as f64 * sw as f64;
-                (quantize_bias(b as f32, acc_scale), Multiplier::from_f64(acc_scale / s_out as f64).unwrap())
+                (
+                    quantize_bias(b as f32, acc_scale),
+                    Multiplier::from_f64(acc_scale / s_out as f64).unwrap(),
+                )
             })
             .collect();
         encode_channel_params(&p)
@@ -101,14 +123,22 @@ pub struct OutQuant {
 
 impl OutQuant {
     pub fn covering(real: &[f64], rng: &mut Lcg) -> Self {
-        let (lo, hi) = real.iter().fold((0.0f64, 0.0f64), |(a, b), &v| (a.min(v), b.max(v)));
+        let (lo, hi) = real
+            .iter()
+            .fold((0.0f64, 0.0f64), |(a, b), &v| (a.min(v), b.max(v)));
         // Sometimes clip a little to exercise saturation.
         let f = if rng.range(0, 3) == 0 { 0.8 } else { 1.0 };
         let p = QParams::from_range((lo * f) as f32, (hi * f) as f32 + 1e-3);
-        Self { scale: p.scale, zp: p.zero_point }
+        Self {
+            scale: p.scale,
+            zp: p.zero_point,
+        }
     }
     pub fn params(&self) -> QParams {
-        QParams { scale: self.scale, zero_point: self.zp }
+        QParams {
+            scale: self.scale,
+            zero_point: self.zp,
+        }
     }
     pub fn quantize(&self, real: &[f64], act: Act) -> Vec<i8> {
         real.iter()
@@ -124,7 +154,9 @@ impl OutQuant {
 pub fn assert_within(got: &[i8], want: &[i8], tol: i32) -> Result<(), TestCaseError> {
     for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
         if (g as i32 - w as i32).abs() > tol {
-            return Err(TestCaseError::fail(std::format!("element {i}: got {g}, want {w} (tolerance {tol})")));
+            return Err(TestCaseError::fail(std::format!(
+                "element {i}: got {g}, want {w} (tolerance {tol})"
+            )));
         }
     }
     if got.len() != want.len() {

@@ -72,7 +72,12 @@ impl Window {
     }
 
     fn check(&self) -> Result<(), NnError> {
-        if self.k_h == 0 || self.k_w == 0 || self.stride_h == 0 || self.stride_w == 0 || self.dilation == 0 {
+        if self.k_h == 0
+            || self.k_w == 0
+            || self.stride_h == 0
+            || self.stride_w == 0
+            || self.dilation == 0
+        {
             return Err(NnError::Param);
         }
         Ok(())
@@ -92,8 +97,22 @@ impl Window {
     pub fn forward_out(&self, h: u16, w: u16) -> Result<(usize, usize), NnError> {
         self.check()?;
         Ok((
-            Self::fwd(h as usize, self.k_h, self.stride_h, self.dilation, self.pad_top, self.pad_bottom)?,
-            Self::fwd(w as usize, self.k_w, self.stride_w, self.dilation, self.pad_left, self.pad_right)?,
+            Self::fwd(
+                h as usize,
+                self.k_h,
+                self.stride_h,
+                self.dilation,
+                self.pad_top,
+                self.pad_bottom,
+            )?,
+            Self::fwd(
+                w as usize,
+                self.k_w,
+                self.stride_w,
+                self.dilation,
+                self.pad_left,
+                self.pad_right,
+            )?,
         ))
     }
 
@@ -101,7 +120,8 @@ impl Window {
     pub fn transpose_out(&self, h: u16, w: u16) -> Result<(usize, usize), NnError> {
         self.check()?;
         let t = |n: u16, k: u8, s: u8, p0: u8, p1: u8| -> Result<usize, NnError> {
-            let full = (n as usize - 1) * s as usize + (k as usize - 1) * self.dilation as usize + 1;
+            let full =
+                (n as usize - 1) * s as usize + (k as usize - 1) * self.dilation as usize + 1;
             full.checked_sub(p0 as usize + p1 as usize)
                 .filter(|&v| v > 0)
                 .ok_or(NnError::Shape)

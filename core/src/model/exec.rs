@@ -1,0 +1,222 @@
+//! Running a loaded model in a caller-provided arena.
+
+use super::bind::{Binder, Kernel, Loc};
+use super::format::ARENA_BASE_ALIGN;
+use super::load::Model;
+use crate::nn::{self, Isa, NnError};
+use core::ops::Range;
+
+/// Why a run failed. After a successful load only the first three can happen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunError {
+    /// The arena is smaller than [`Model::arena_bytes`].
+    ArenaTooSmall {
+        /// Bytes needed.
+        needed: usize,
+    },
+    /// The arena does not start at a multiple of 4 bytes.
+    ArenaMisaligned,
+    /// The image is not `width * height * 3` bytes.
+    InputSize {
+        /// Bytes expected.
+        expected: usize,
+    },
+    /// A kernel refused its arguments (a bug if it happens after load).
+    Kernel {
+        /// Operator index.
+        op: u16,
+        /// The kernel's error.
+        error: NnError,
+    },
+}
+
+/// The raw outputs of one run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RawOutputs {
+    /// Contact points as normalised Q16 `(x, y)`.
+    pub contacts: heapless::Vec<[i32; 2], { crate::affordance::MAX_CONTACTS }>,
+    /// Waypoint components `dx0, dy0, dx1, ...` as quantized integers.
+    pub waypoints: heapless::Vec<i32, { 2 * crate::affordance::MAX_WAYPOINTS }>,
+    /// Scale of the waypoint integers (crop pixels per step).
+    pub waypoint_scale: f32,
+    /// Zero point of the waypoint integers.
+    pub waypoint_zero_point: i32,
+}
+
+/// The arena split around an operator's writable ranges: the output, the
+/// working memory, and the read-only rest (up to three gaps).
+struct Views<'b> {
+    output: &'b mut [u8],
+    scratch: &'b mut [u8],
+    gaps: [(usize, &'b [u8]); 3],
+}
+
+impl<'b> Views<'b> {
+    fn split(arena: &'b mut [u8], output: Range<usize>, scratch: Range<usize>) -> Views<'b> {
+        // Order the two writable ranges; an empty scratch sits at the end.
+        let scratch = if scratch.is_empty() {
+            arena.len()..arena.len()
+        } else {
+            scratch
+        };
+        let out_first = output.start <= scratch.start;
+        let (first, second) = if out_first {
+            (output, scratch)
+        } else {
+            (scratch, output)
+        };
+        let (g0, rest) = arena.split_at_mut(first.start);
+        let (w0, rest) = rest.split_at_mut(first.end - first.start);
+        let (g1, rest) = rest.split_at_mut(second.start - first.end);
+        let (w1, g2) = rest.split_at_mut(second.end - second.start);
+        let (output, scratch) = if out_first { (w0, w1) } else { (w1, w0) };
+        Views {
+            output,
+            scratch,
+            gaps: [(0, g0), (first.end, g1), (second.end, g2)],
+        }
+    }
+}
+
+/// An input's bytes: a constant, or the gap of the arena that holds it.
+fn read<'s>(gaps: &'s [(usize, &'s [u8]); 3], loc: &'s Option<Loc<'_>>) -> &'s [i8] {
+    let bytes: &[u8] = match loc {
+        Some(Loc::Const(b)) => b,
+        Some(Loc::Arena(r)) => gaps
+            .iter()
+            .find_map(|(base, g)| {
+                r.start
+                    .checked_sub(*base)
+                    .and_then(|s| g.get(s..s + r.len()))
+            })
+            .unwrap_or(&[]),
+        None => &[],
+    };
+    bytemuck::cast_slice(bytes)
+}
+
+fn words(b: &mut [u8]) -> &mut [i32] {
+    // Offsets are multiples of 16 and the base is checked to be 4-aligned.
+    bytemuck::try_cast_slice_mut(b).unwrap_or(&mut [])
+}
+
+impl<'a> Model<'a> {
+    /// Run on an RGB image (`width * height * 3` bytes, row-major) using `arena`.
+    pub fn run(&self, isa: Isa, image: &[u8], arena: &mut [u8]) -> Result<RawOutputs, RunError> {
+        let needed = self.arena_bytes();
+        if arena.len() < needed {
+            return Err(RunError::ArenaTooSmall { needed });
+        }
+        if arena.as_ptr() as usize % ARENA_BASE_ALIGN != 0 {
+            return Err(RunError::ArenaMisaligned);
+        }
+        let arena = &mut arena[..needed];
+        let b = Binder {
+            tensors: &self.graph.tensors,
+            data: self.data,
+            arena: needed,
+        };
+        self.write_input(&b, image, arena)?;
+        for (i, op) in self.graph.ops.iter().enumerate() {
+            let kerr = |error| RunError::Kernel {
+                op: i as u16,
+                error,
+            };
+            let bound = b.bind(op).map_err(|_| kerr(NnError::Param))?;
+            let Views {
+                output,
+                scratch,
+                gaps,
+            } = Views::split(arena, bound.output.clone(), bound.scratch.clone());
+            let x = read(&gaps, &bound.inputs[0]);
+            let out: &mut [i8] = bytemuck::cast_slice_mut(output);
+            let scratch = words(scratch);
+            let r = match &bound.kernel {
+                Kernel::Conv2d(a, w) => nn::conv2d::conv2d_s8(isa, a, x, w, out, scratch),
+                Kernel::Depthwise(a, w) => {
+                    nn::depthwise_conv2d::depthwise_conv2d_s8(a, x, w, out, scratch)
+                }
+                Kernel::ConvTranspose(a, w) => {
+                    nn::conv_transpose2d::conv_transpose2d_s8(isa, a, x, w, out, scratch)
+                }
+                Kernel::Linear(a, w) => nn::linear::linear_s8(isa, a, x, w, out, scratch),
+                Kernel::LinearI32(a, w) => nn::linear::linear_s8_s32(
+                    isa,
+                    a,
+                    x,
+                    w,
+                    words(bytemuck::cast_slice_mut(out)),
+                    scratch,
+                ),
+                Kernel::Add(a) => nn::add::add_s8(a, x, read(&gaps, &bound.inputs[1]), out),
+                Kernel::MaxPool(di, dout, w, act) => {
+                    nn::pool::max_pool_s8(*di, *dout, w, *act, x, out)
+                }
+                Kernel::GlobalAvgPool(d, zi, zo, m) => {
+                    nn::pool::global_avg_pool_s8(*d, *zi, *zo, *m, x, out, scratch)
+                }
+                Kernel::LayerNorm(a) => nn::layer_norm::layer_norm_s8(a, x, out),
+                Kernel::Lut(t) => nn::lut::lut_s8(t, x, out),
+                Kernel::Softmax(rows, cols, m, t) => {
+                    nn::softmax::softmax_s8(*rows, *cols, *m, t, x, out, scratch)
+                }
+                Kernel::Attention(a) => nn::attention::attention_s8(a, x, out, scratch),
+                Kernel::SoftArgmax(d, m, t) => nn::soft_argmax::soft_argmax_s8(
+                    *d,
+                    *m,
+                    t,
+                    x,
+                    words(bytemuck::cast_slice_mut(out)),
+                ),
+            };
+            r.map_err(kerr)?;
+        }
+        Ok(self.read_outputs(&b, arena))
+    }
+
+    fn write_input(&self, b: &Binder, image: &[u8], arena: &mut [u8]) -> Result<(), RunError> {
+        let spec = self.graph.input;
+        let d = self.input_dims();
+        let expected = d.pixels() * 3;
+        if image.len() != expected {
+            return Err(RunError::InputSize { expected });
+        }
+        let lut = b.section(spec.lut).unwrap_or(&[]);
+        let Ok(Loc::Arena(r)) = b.loc(spec.tensor) else {
+            return Err(RunError::InputSize { expected });
+        };
+        if lut.len() != 768 || r.len() != expected {
+            return Err(RunError::InputSize { expected });
+        }
+        for (dst, px) in arena[r].chunks_exact_mut(3).zip(image.chunks_exact(3)) {
+            for ch in 0..3 {
+                dst[ch] = lut[ch * 256 + px[ch] as usize];
+            }
+        }
+        Ok(())
+    }
+
+    fn read_outputs(&self, b: &Binder, arena: &[u8]) -> RawOutputs {
+        let ints = |id| -> &[i32] {
+            match b.loc(id) {
+                Ok(Loc::Arena(r)) => bytemuck::try_cast_slice(&arena[r]).unwrap_or(&[]),
+                _ => &[],
+            }
+        };
+        let mut contacts = heapless::Vec::new();
+        for p in ints(self.graph.contacts).chunks_exact(2) {
+            let _ = contacts.push([p[0], p[1]]);
+        }
+        let mut waypoints = heapless::Vec::new();
+        for &v in ints(self.graph.waypoints) {
+            let _ = waypoints.push(v);
+        }
+        let wt = &self.graph.tensors[self.graph.waypoints as usize];
+        RawOutputs {
+            contacts,
+            waypoints,
+            waypoint_scale: wt.scale,
+            waypoint_zero_point: wt.zero_point,
+        }
+    }
+}

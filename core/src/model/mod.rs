@@ -1,0 +1,12 @@
+//! The `.vrbq` model blob: format, validation, execution (and, with `alloc`,
+//! the writer and arena planner used by host tools).
+
+pub mod bind;
+pub mod exec;
+pub mod format;
+pub mod load;
+#[cfg(feature = "alloc")]
+pub mod write;
+
+pub use exec::{RawOutputs, RunError};
+pub use load::{LoadError, Model};
