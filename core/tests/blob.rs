@@ -3,12 +3,12 @@
 use vrb_core::fixed::Multiplier;
 use vrb_core::model::bind::Fault;
 use vrb_core::model::format::*;
-use vrb_core::model::write::{decode_parts, encode_blob, GraphBuilder};
+use vrb_core::model::write::{GraphBuilder, decode_parts, encode_blob};
 use vrb_core::model::{LoadError, Model, RunError};
 use vrb_core::nn::add::AddArgs;
-use vrb_core::nn::softmax::{exp_table_bytes, DEFAULT_EXP_RANGE};
+use vrb_core::nn::softmax::{DEFAULT_EXP_RANGE, exp_table_bytes};
 use vrb_core::nn::window::{Dims, Window};
-use vrb_core::nn::{encode_channel_params, Act, Isa};
+use vrb_core::nn::{Act, Isa, encode_channel_params};
 use vrb_core::quant::QParams;
 
 fn q(scale: f32, zero_point: i32) -> QParams {
@@ -16,12 +16,22 @@ fn q(scale: f32, zero_point: i32) -> QParams {
 }
 
 fn params(n: usize, seed: i32) -> Vec<u8> {
-    let p: Vec<_> = (0..n).map(|i| ((i as i32 * 37 + seed) % 200 - 100, Multiplier::from_f64(0.004 + i as f64 * 1e-4).unwrap())).collect();
+    let p: Vec<_> = (0..n)
+        .map(|i| {
+            (
+                (i as i32 * 37 + seed) % 200 - 100,
+                Multiplier::from_f64(0.004 + i as f64 * 1e-4).unwrap(),
+            )
+        })
+        .collect();
     encode_channel_params(&p)
 }
 
 fn weights(n: usize, seed: u32) -> Vec<i8> {
-    (0..n as u32).map(|i| ((i.wrapping_mul(2654435761).wrapping_add(seed) >> 13) % 255) as i32 as i8).map(|v| v.max(-127)).collect()
+    (0..n as u32)
+        .map(|i| ((i.wrapping_mul(2654435761).wrapping_add(seed) >> 13) % 255) as i32 as i8)
+        .map(|v| v.max(-127))
+        .collect()
 }
 
 /// A small graph using most operators: conv, max pool, residual add, a 1x1
@@ -30,28 +40,74 @@ fn tiny_blob() -> Vec<u8> {
     let mut g = GraphBuilder::new("test");
     let a = q(0.05, -3);
     let input = g.tensor(Dims::new(8, 8, 3), DType::I8, q(0.02, 0));
-    let lut: Vec<u8> = (0..768).map(|i| ((i % 256) as i32 - 128) as i8 as u8).collect();
+    let lut: Vec<u8> = (0..768)
+        .map(|i| ((i % 256) as i32 - 128) as i8 as u8)
+        .collect();
     let lut = g.section(&lut);
     let c1 = g.tensor(Dims::new(8, 8, 6), DType::I8, a);
     let (w, p) = (g.section_i8(&weights(6 * 27, 1)), g.section(&params(6, 3)));
-    g.push(Op::Conv2d(ConvOp { input, output: c1, weights: w, params: p, window: Window::square(3, 1, 1), act: Act::relu(-3), scratch: 0 }));
+    g.push(Op::Conv2d(ConvOp {
+        input,
+        output: c1,
+        weights: w,
+        params: p,
+        window: Window::square(3, 1, 1),
+        act: Act::relu(-3),
+        scratch: 0,
+    }));
     let mp = g.tensor(Dims::new(4, 4, 6), DType::I8, a);
-    g.push(Op::MaxPool { input: c1, output: mp, window: Window::square(2, 2, 0), act: Act::NONE });
+    g.push(Op::MaxPool {
+        input: c1,
+        output: mp,
+        window: Window::square(2, 2, 0),
+        act: Act::NONE,
+    });
     let bias = g.constant(Dims::new(4, 4, 6), q(0.03, 1), &weights(96, 7));
     let sum = g.tensor(Dims::new(4, 4, 6), DType::I8, q(0.07, -10));
-    g.push(Op::Add { a: mp, b: bias, output: sum, args: AddArgs::from_scales(0.05, -3, 0.03, 1, 0.07, -10, Act::NONE).unwrap() });
+    g.push(Op::Add {
+        a: mp,
+        b: bias,
+        output: sum,
+        args: AddArgs::from_scales(0.05, -3, 0.03, 1, 0.07, -10, Act::NONE).unwrap(),
+    });
     let heat = g.tensor(Dims::new(4, 4, 2), DType::I8, q(0.1, 0));
     let (w, p) = (g.section_i8(&weights(12, 2)), g.section(&params(2, 5)));
-    g.push(Op::Conv2d(ConvOp { input: sum, output: heat, weights: w, params: p, window: Window::square(1, 1, 0), act: Act::NONE, scratch: 0 }));
+    g.push(Op::Conv2d(ConvOp {
+        input: sum,
+        output: heat,
+        weights: w,
+        params: p,
+        window: Window::square(1, 1, 0),
+        act: Act::NONE,
+        scratch: 0,
+    }));
     let contacts = g.tensor(Dims::new(1, 2, 2), DType::I32, q(1.0 / 65536.0, 0));
     let table = g.section(&exp_table_bytes(DEFAULT_EXP_RANGE / 255.0));
-    g.push(Op::SoftArgmax { input: heat, output: contacts, mult: Multiplier::from_f64(2.0).unwrap(), table });
+    g.push(Op::SoftArgmax {
+        input: heat,
+        output: contacts,
+        mult: Multiplier::from_f64(2.0).unwrap(),
+        table,
+    });
     let pooled = g.tensor(Dims::new(1, 1, 6), DType::I8, q(0.07, -10));
-    g.push(Op::GlobalAvgPool { input: sum, output: pooled, mult: Multiplier::from_f64(1.0 / 16.0).unwrap(), scratch: 0 });
+    g.push(Op::GlobalAvgPool {
+        input: sum,
+        output: pooled,
+        mult: Multiplier::from_f64(1.0 / 16.0).unwrap(),
+        scratch: 0,
+    });
     let wp = g.tensor(Dims::new(1, 1, 4), DType::I32, q(0.01, 0));
     let (w, p) = (g.section_i8(&weights(24, 3)), g.section(&params(4, 9)));
-    g.push(Op::Linear { input: pooled, output: wp, weights: w, params: p, act: Act::NONE, scratch: 0 });
-    g.finish(InputSpec { tensor: input, lut }, contacts, wp).unwrap()
+    g.push(Op::Linear {
+        input: pooled,
+        output: wp,
+        weights: w,
+        params: p,
+        act: Act::NONE,
+        scratch: 0,
+    });
+    g.finish(InputSpec { tensor: input, lut }, contacts, wp)
+        .unwrap()
 }
 
 fn image() -> Vec<u8> {
@@ -61,7 +117,8 @@ fn image() -> Vec<u8> {
 fn run(blob: &[u8], isa: Isa) -> vrb_core::model::RawOutputs {
     let m = Model::load(blob).unwrap();
     let mut arena = vec![0u32; m.arena_bytes().div_ceil(4)];
-    m.run(isa, &image(), bytemuck::cast_slice_mut(&mut arena)).unwrap()
+    m.run(isa, &image(), bytemuck::cast_slice_mut(&mut arena))
+        .unwrap()
 }
 
 #[test]
@@ -83,7 +140,10 @@ fn round_trip_and_paths_agree() {
 fn truncation_is_an_error_at_every_length() {
     let blob = tiny_blob();
     for n in 0..blob.len() {
-        assert!(Model::load(&blob[..n]).is_err(), "prefix of {n} bytes loaded");
+        assert!(
+            Model::load(&blob[..n]).is_err(),
+            "prefix of {n} bytes loaded"
+        );
     }
 }
 
@@ -107,11 +167,17 @@ fn version_and_magic() {
     assert_eq!(Model::load(&blob).unwrap_err(), LoadError::BadMagic);
     let mut blob = tiny_blob();
     blob[4] = 2; // postcard varint of the version
-    assert_eq!(Model::load(&blob).unwrap_err(), LoadError::UnsupportedVersion(2));
+    assert_eq!(
+        Model::load(&blob).unwrap_err(),
+        LoadError::UnsupportedVersion(2)
+    );
     let mut blob = tiny_blob();
     let n = blob.len();
     blob[n - 1] ^= 0xff;
-    assert!(matches!(Model::load(&blob).unwrap_err(), LoadError::CrcMismatch { .. }));
+    assert!(matches!(
+        Model::load(&blob).unwrap_err(),
+        LoadError::CrcMismatch { .. }
+    ));
 }
 
 /// Rewrite the graph with a valid CRC so the semantic checks are what reject it.
@@ -128,25 +194,60 @@ fn rewrite(edit: impl FnOnce(&mut Graph)) -> Result<(), LoadError> {
 fn bad_offsets_and_shapes_are_named() {
     assert_eq!(
         rewrite(|g| g.tensors[1].place = Place::Arena(g.arena_bytes)),
-        Err(LoadError::Tensor { index: 1, fault: Fault::ArenaOutOfRange })
-    );
-    assert_eq!(rewrite(|g| g.tensors[1].place = Place::Arena(8)), Err(LoadError::Tensor { index: 1, fault: Fault::Misaligned }));
-    assert_eq!(
-        rewrite(|g| if let Op::Conv2d(c) = &mut g.ops[0] { c.weights.offset = 1 << 30 }),
-        Err(LoadError::Op { index: 0, fault: Fault::SectionOutOfRange })
+        Err(LoadError::Tensor {
+            index: 1,
+            fault: Fault::ArenaOutOfRange
+        })
     );
     assert_eq!(
-        rewrite(|g| if let Op::Conv2d(c) = &mut g.ops[0] { c.weights.len -= 1 }),
-        Err(LoadError::Op { index: 0, fault: Fault::Kernel(vrb_core::nn::NnError::BufferSize) })
+        rewrite(|g| g.tensors[1].place = Place::Arena(8)),
+        Err(LoadError::Tensor {
+            index: 1,
+            fault: Fault::Misaligned
+        })
     );
     assert_eq!(
-        rewrite(|g| if let Op::MaxPool { window, .. } = &mut g.ops[1] { window.stride_h = 0 }),
-        Err(LoadError::Op { index: 1, fault: Fault::Kernel(vrb_core::nn::NnError::Param) })
+        rewrite(|g| if let Op::Conv2d(c) = &mut g.ops[0] {
+            c.weights.offset = 1 << 30
+        }),
+        Err(LoadError::Op {
+            index: 0,
+            fault: Fault::SectionOutOfRange
+        })
     );
-    assert_eq!(rewrite(|g| g.tensors[1].dims.h = 5), Err(LoadError::Op { index: 0, fault: Fault::Kernel(vrb_core::nn::NnError::Shape) }));
     assert_eq!(
-        rewrite(|g| if let Op::MaxPool { output, .. } = &mut g.ops[1] { *output = 999 }),
-        Err(LoadError::Op { index: 1, fault: Fault::UnknownTensor(999) })
+        rewrite(|g| if let Op::Conv2d(c) = &mut g.ops[0] {
+            c.weights.len -= 1
+        }),
+        Err(LoadError::Op {
+            index: 0,
+            fault: Fault::Kernel(vrb_core::nn::NnError::BufferSize)
+        })
+    );
+    assert_eq!(
+        rewrite(|g| if let Op::MaxPool { window, .. } = &mut g.ops[1] {
+            window.stride_h = 0
+        }),
+        Err(LoadError::Op {
+            index: 1,
+            fault: Fault::Kernel(vrb_core::nn::NnError::Param)
+        })
+    );
+    assert_eq!(
+        rewrite(|g| g.tensors[1].dims.h = 5),
+        Err(LoadError::Op {
+            index: 0,
+            fault: Fault::Kernel(vrb_core::nn::NnError::Shape)
+        })
+    );
+    assert_eq!(
+        rewrite(|g| if let Op::MaxPool { output, .. } = &mut g.ops[1] {
+            *output = 999
+        }),
+        Err(LoadError::Op {
+            index: 1,
+            fault: Fault::UnknownTensor(999)
+        })
     );
     // Aliasing the output onto the input.
     assert_eq!(
@@ -154,10 +255,22 @@ fn bad_offsets_and_shapes_are_named() {
             let p = g.tensors[1].place;
             g.tensors[2].place = p;
         }),
-        Err(LoadError::Op { index: 1, fault: Fault::Overlap })
+        Err(LoadError::Op {
+            index: 1,
+            fault: Fault::Overlap
+        })
     );
-    assert_eq!(rewrite(|g| g.tensors[0].scale = f32::NAN), Err(LoadError::Tensor { index: 0, fault: Fault::Quant }));
-    assert_eq!(rewrite(|g| g.contacts = 1), Err(LoadError::Output(Fault::DType)));
+    assert_eq!(
+        rewrite(|g| g.tensors[0].scale = f32::NAN),
+        Err(LoadError::Tensor {
+            index: 0,
+            fault: Fault::Quant
+        })
+    );
+    assert_eq!(
+        rewrite(|g| g.contacts = 1),
+        Err(LoadError::Output(Fault::DType))
+    );
 }
 
 #[test]
@@ -166,8 +279,19 @@ fn run_checks_arena_and_input() {
     let m = Model::load(&blob).unwrap();
     let mut arena = vec![0u32; m.arena_bytes() / 4 + 1];
     let a: &mut [u8] = bytemuck::cast_slice_mut(&mut arena);
-    assert_eq!(m.run(Isa::Scalar, &image()[1..], a), Err(RunError::InputSize { expected: 192 }));
+    assert_eq!(
+        m.run(Isa::Scalar, &image()[1..], a),
+        Err(RunError::InputSize { expected: 192 })
+    );
     let n = m.arena_bytes();
-    assert_eq!(m.run(Isa::Scalar, &image(), &mut a[..n - 1]), Err(RunError::ArenaTooSmall { needed: m.arena_bytes() }));
-    assert_eq!(m.run(Isa::Scalar, &image(), &mut a[1..]), Err(RunError::ArenaMisaligned));
+    assert_eq!(
+        m.run(Isa::Scalar, &image(), &mut a[..n - 1]),
+        Err(RunError::ArenaTooSmall {
+            needed: m.arena_bytes()
+        })
+    );
+    assert_eq!(
+        m.run(Isa::Scalar, &image(), &mut a[1..]),
+        Err(RunError::ArenaMisaligned)
+    );
 }

@@ -194,7 +194,10 @@ impl GraphBuilder {
 pub fn encode_blob(graph: &Graph, data: &[u8]) -> Result<Vec<u8>, WriteError> {
     let graph_bytes = postcard::to_allocvec(graph).map_err(|_| WriteError::Encode)?;
     let mut body = graph_bytes.clone();
-    body.resize(align_up(BODY_OFFSET + body.len(), SECTION_ALIGN) - BODY_OFFSET, 0);
+    body.resize(
+        align_up(BODY_OFFSET + body.len(), SECTION_ALIGN) - BODY_OFFSET,
+        0,
+    );
     body.extend_from_slice(data);
     let header = Header {
         version: FORMAT_VERSION,

@@ -1,0 +1,94 @@
+//! The two network configurations: `paper` (the VRB architecture) and `tiny`
+//! (the same structure scaled to fit a microcontroller).
+
+/// Sizes of every part of the affordance network.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct NetConfig {
+    /// Name stored in the blob.
+    pub name: String,
+    /// Square input crop, pixels.
+    pub crop: usize,
+    /// ResNet18 stage widths.
+    pub widths: [usize; 4],
+    /// Decoder transposed-conv widths.
+    pub decoder: [usize; 3],
+    /// Width of the conv block before the heatmaps.
+    pub head_mid: usize,
+    /// Contact points (heatmaps).
+    pub contacts: usize,
+    /// Transformer width.
+    pub d_model: usize,
+    /// Transformer layers.
+    pub layers: usize,
+    /// Attention heads.
+    pub heads: usize,
+    /// Transformer MLP width.
+    pub mlp: usize,
+    /// Hidden width of the waypoint MLP.
+    pub traj_hidden: usize,
+    /// Waypoints.
+    pub waypoints: usize,
+    /// Inverse temperature of the spatial soft-argmax.
+    pub heat_beta: f32,
+}
+
+impl NetConfig {
+    /// The paper's network: ResNet18 on 150 px, decoder 256/128/64 -> 10 -> 5,
+    /// 6 pre-LN layers of width 256 with 8 heads and MLP 1024, MLP 192 -> 5 waypoints.
+    pub fn paper() -> Self {
+        Self {
+            name: "paper".into(),
+            crop: 150,
+            widths: [64, 128, 256, 512],
+            decoder: [256, 128, 64],
+            head_mid: 10,
+            contacts: 5,
+            d_model: 256,
+            layers: 6,
+            heads: 8,
+            mlp: 1024,
+            traj_hidden: 192,
+            waypoints: 5,
+            heat_beta: 1.0,
+        }
+    }
+
+    /// A quarter of the widths, 96 px, 2 layers of width 64: weights under 1 MB,
+    /// arena under 256 KB.
+    pub fn tiny() -> Self {
+        Self {
+            name: "tiny".into(),
+            crop: 96,
+            widths: [16, 32, 64, 128],
+            decoder: [64, 32, 16],
+            head_mid: 10,
+            contacts: 5,
+            d_model: 64,
+            layers: 2,
+            heads: 4,
+            mlp: 256,
+            traj_hidden: 48,
+            waypoints: 5,
+            heat_beta: 1.0,
+        }
+    }
+
+    /// By name (`paper` or `tiny`).
+    pub fn by_name(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "tiny" => Some(Self::tiny()),
+            _ => None,
+        }
+    }
+
+    /// Side of the encoder's output grid (stride 32, rounding up at each stride-2 step).
+    pub fn grid(&self) -> usize {
+        (0..5).fold(self.crop, |n, _| n.div_ceil(2))
+    }
+
+    /// Side of the heatmaps (grid doubled three times).
+    pub fn heatmap(&self) -> usize {
+        self.grid() * 8
+    }
+}
