@@ -125,8 +125,9 @@ fn run(blob: &[u8], isa: Isa) -> vrb_core::model::RawOutputs {
 fn round_trip_and_paths_agree() {
     let blob = tiny_blob();
     let a = run(&blob, Isa::Scalar);
-    let b = run(&blob, Isa::detect());
-    assert_eq!(a, b);
+    for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+        assert_eq!(run(&blob, isa), a, "{isa:?}");
+    }
     assert_eq!(a.contacts.len(), 2);
     assert_eq!(a.waypoints.len(), 4);
     for c in &a.contacts {

@@ -251,7 +251,7 @@ impl<'g, 'd> Binder<'g, 'd> {
                     params: a.4,
                     act: c.act,
                 };
-                let words = conv_transpose_scratch_len(args.input, args.output);
+                let words = conv_transpose_scratch_len(args.input, &c.window, args.output);
                 conv_transpose_check(
                     &args,
                     args.input.elems()?,
@@ -519,7 +519,7 @@ pub fn scratch_words(op: &Op, tensors: &[TensorDesc]) -> usize {
     match *op {
         Op::Conv2d(c) => conv2d_scratch_len(d(c.input), &c.window, d(c.output)),
         Op::DepthwiseConv2d(c) => depthwise_scratch_len(d(c.output)),
-        Op::ConvTranspose2d(c) => conv_transpose_scratch_len(d(c.input), d(c.output)),
+        Op::ConvTranspose2d(c) => conv_transpose_scratch_len(d(c.input), &c.window, d(c.output)),
         Op::Linear { input, output, .. } => {
             linear_scratch_len(d(input).c as usize, d(output).c as usize)
         }

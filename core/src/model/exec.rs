@@ -103,6 +103,12 @@ fn words(b: &mut [u8]) -> &mut [i32] {
 impl<'a> Model<'a> {
     /// Run on an RGB image (`width * height * 3` bytes, row-major) using `arena`.
     pub fn run(&self, isa: Isa, image: &[u8], arena: &mut [u8]) -> Result<RawOutputs, RunError> {
+        self.run_observed(isa, image, arena, &mut |_| {})
+    }
+
+    /// [`Model::run`], calling `after_op(i)` when operator `i` has finished
+    /// (for profiling from the host; the core itself has no clock).
+    pub fn run_observed(&self, isa: Isa, image: &[u8], arena: &mut [u8], after_op: &mut dyn FnMut(usize)) -> Result<RawOutputs, RunError> {
         let needed = self.arena_bytes();
         if arena.len() < needed {
             return Err(RunError::ArenaTooSmall { needed });
@@ -170,6 +176,7 @@ impl<'a> Model<'a> {
                 ),
             };
             r.map_err(kerr)?;
+            after_op(i);
         }
         Ok(self.read_outputs(&b, arena))
     }

@@ -74,10 +74,19 @@ pub fn add_s8(p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), NnE
     }
     check_len(b.len(), a.len())?;
     check_len(out.len(), a.len())?;
+    // Each input's rescaled term depends on its int8 value alone: tabulate
+    // both (exactly the values the formula gives) and pay one requantization
+    // per element instead of three.
+    let mut ta = [0i32; 256];
+    let mut tb = [0i32; 256];
+    for (i, (x, y)) in ta.iter_mut().zip(tb.iter_mut()).enumerate() {
+        let q = i as i32 - 128;
+        *x = requantize((q - p.a_zp) << p.left_shift, p.a_mult);
+        *y = requantize((q - p.b_zp) << p.left_shift, p.b_mult);
+    }
     for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
-        let xs = requantize((x as i32 - p.a_zp) << p.left_shift, p.a_mult);
-        let ys = requantize((y as i32 - p.b_zp) << p.left_shift, p.b_mult);
-        let v = requantize(xs + ys, p.out_mult) + p.out_zp;
+        let sum = ta[(x as i32 + 128) as usize] + tb[(y as i32 + 128) as usize];
+        let v = requantize(sum, p.out_mult) + p.out_zp;
         *o = v.clamp(p.act.min as i32, p.act.max as i32) as i8;
     }
     Ok(())

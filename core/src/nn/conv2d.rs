@@ -5,7 +5,7 @@
 //! padding as 0), then [`mac_rows`](super::dot::mac_rows) runs the patch of two
 //! neighbouring pixels against every weight row.
 
-use super::dot::{Isa, mac_rows};
+use super::dot::{Isa, block_rows, mac_rows, weight_sums};
 use super::window::{Dims, Window};
 use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
 use crate::fixed::requantize_to_i8;
@@ -34,10 +34,12 @@ fn patch_len(input: Dims, window: &Window) -> usize {
     window.k_h as usize * window.k_w as usize * input.c as usize
 }
 
-/// Scratch (in i32 words) that [`conv2d_s8`] needs: two i16 patches and two
-/// rows of accumulators.
+/// Scratch (in i32 words) that [`conv2d_s8`] needs: a block of
+/// [`block_rows`] i16 patches, as many rows of accumulators, and the weight sums.
 pub fn conv2d_scratch_len(input: Dims, window: &Window, output: Dims) -> usize {
-    patch_len(input, window) + 2 * output.c as usize
+    let len = patch_len(input, window);
+    let p = block_rows(len);
+    (p * len).div_ceil(2) + (p + 1) * output.c as usize
 }
 
 /// Validate shapes, parameters and buffer lengths.
@@ -121,34 +123,23 @@ pub fn conv2d_s8(
     conv2d_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
     let len = patch_len(a.input, &a.window);
     let cout = a.output.c as usize;
-    let (patch_words, acc) = scratch.split_at_mut(len);
+    let block = block_rows(len);
+    let (patch_words, rest) = scratch.split_at_mut((block * len).div_ceil(2));
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
+    let (wsum, acc) = rest.split_at_mut(cout);
+    weight_sums(weights, len, wsum);
     let (ow, pixels) = (a.output.w as usize, a.output.pixels());
     let mut n = 0;
     while n < pixels {
-        let np = if n + 1 < pixels { 2 } else { 1 };
+        let np = block.min(pixels - n);
         for p in 0..np {
             let (oy, ox) = ((n + p) / ow, (n + p) % ow);
-            fill_patch(
-                input,
-                a.input,
-                &a.window,
-                a.in_zp,
-                oy,
-                ox,
-                &mut patches[p * len..(p + 1) * len],
-            );
+            fill_patch(input, a.input, &a.window, a.in_zp, oy, ox, &mut patches[p * len..(p + 1) * len]);
         }
-        mac_rows(isa, patches, np, len, weights, cout, acc)?;
+        mac_rows(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc)?;
         for p in 0..np {
             let out = &mut output[(n + p) * cout..(n + p + 1) * cout];
-            requant_row(
-                &acc[p * cout..(p + 1) * cout],
-                &a.params,
-                a.out_zp,
-                a.act,
-                out,
-            );
+            requant_row(&acc[p * cout..(p + 1) * cout], &a.params, a.out_zp, a.act, out);
         }
         n += np;
     }
@@ -228,9 +219,11 @@ mod tests {
             conv2d_s8(Isa::Scalar, &args, &qin.q, &wq.q, &mut got, &mut scratch).unwrap();
             let want = out_q.quantize(&real, act);
             assert_within_one(&got, &want)?;
-            let mut fast = std::vec![0i8; got.len()];
-            conv2d_s8(Isa::detect(), &args, &qin.q, &wq.q, &mut fast, &mut scratch).unwrap();
-            prop_assert_eq!(fast, got);
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let mut fast = std::vec![0i8; got.len()];
+                conv2d_s8(isa, &args, &qin.q, &wq.q, &mut fast, &mut scratch).unwrap();
+                prop_assert_eq!(&fast, &got, "{:?}", isa);
+            }
         }
     }
 

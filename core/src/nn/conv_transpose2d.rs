@@ -4,10 +4,13 @@
 //! `oy + pad_top - ky * dilation = iy * stride` for an input row `iy` in range
 //! (and the same for columns). Weights are tap-major, `[k_h][k_w][cout][cin]`,
 //! so each tap's block is a contiguous `cout x cin` matrix for
-//! [`mac_rows`](super::dot::mac_rows).
+//! [`mac_rows`](super::dot::mac_rows). One output row is accumulated at a
+//! time: for each tap, the input pixels feeding that row through the tap are
+//! gathered as a block and multiplied by the tap's matrix at once, so each
+//! weight block is fetched once per output row rather than once per pixel.
 
 use super::conv2d::requant_row;
-use super::dot::{Isa, mac_rows};
+use super::dot::{Isa, block_rows, mac_rows, weight_sums};
 use super::window::{Dims, Window};
 use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
 
@@ -30,9 +33,13 @@ pub struct ConvTransposeArgs<'a> {
     pub act: Act,
 }
 
-/// Scratch (i32 words): a widened input pixel, and two rows of accumulators.
-pub fn conv_transpose_scratch_len(input: Dims, output: Dims) -> usize {
-    (input.c as usize).div_ceil(2) + 2 * output.c as usize
+/// Scratch (i32 words): a block of widened input pixels, their accumulators,
+/// one output row of accumulators, and the weight sums of every tap.
+pub fn conv_transpose_scratch_len(input: Dims, window: &Window, output: Dims) -> usize {
+    let (cin, cout) = (input.c as usize, output.c as usize);
+    let p = block_rows(cin);
+    let taps = window.k_h as usize * window.k_w as usize;
+    (p * cin).div_ceil(2) + p * cout + output.w as usize * cout + taps * cout
 }
 
 /// Validate shapes, parameters and buffer lengths.
@@ -55,7 +62,7 @@ pub fn conv_transpose_check(
     check_len(input, a.input.elems()?)?;
     check_len(output, a.output.elems()?)?;
     check_len(weights, taps * a.output.c as usize * a.input.c as usize)?;
-    if scratch < conv_transpose_scratch_len(a.input, a.output) {
+    if scratch < conv_transpose_scratch_len(a.input, &a.window, a.output) {
         return Err(NnError::ScratchTooSmall);
     }
     Ok(())
@@ -82,50 +89,61 @@ pub fn conv_transpose2d_s8(
 ) -> Result<(), NnError> {
     conv_transpose_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
     let (cin, cout) = (a.input.c as usize, a.output.c as usize);
-    let (patch_words, rest) = scratch.split_at_mut(cin.div_ceil(2));
-    let patch: &mut [i16] = &mut bytemuck::cast_slice_mut(patch_words)[..cin];
-    let (acc, tap_acc) = rest.split_at_mut(cout);
-    let tap_acc = &mut tap_acc[..cout];
+    let block = block_rows(cin);
+    let (patch_words, rest) = scratch.split_at_mut((block * cin).div_ceil(2));
+    let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
+    let (tap_acc, rest) = rest.split_at_mut(block * cout);
+    let (ow, iw) = (a.output.w as usize, a.input.w as usize);
+    let (row_acc, wsum) = rest.split_at_mut(ow * cout);
+    let taps = a.window.k_h as usize * a.window.k_w as usize;
+    let wsum = &mut wsum[..taps * cout];
+    weight_sums(weights, cin, wsum);
     let w = &a.window;
-    let block = cout * cin;
+    let tap_block = cout * cin;
+    let (sw, dil, pl) = (w.stride_w as usize, w.dilation as usize, w.pad_left as usize);
     for oy in 0..a.output.h as usize {
-        for ox in 0..a.output.w as usize {
-            acc.fill(0);
-            for ky in 0..w.k_h as usize {
-                let Some(iy) = source(
-                    oy,
-                    ky,
-                    w.stride_h as usize,
-                    w.dilation as usize,
-                    w.pad_top as usize,
-                    a.input.h as usize,
-                ) else {
-                    continue;
-                };
-                for kx in 0..w.k_w as usize {
-                    let Some(ix) = source(
-                        ox,
-                        kx,
-                        w.stride_w as usize,
-                        w.dilation as usize,
-                        w.pad_left as usize,
-                        a.input.w as usize,
-                    ) else {
-                        continue;
-                    };
-                    let px = &input[(iy * a.input.w as usize + ix) * cin..][..cin];
-                    for (d, &x) in patch.iter_mut().zip(px) {
-                        *d = (x as i32 - a.in_zp) as i16;
+        row_acc.fill(0);
+        for ky in 0..w.k_h as usize {
+            let Some(iy) = source(oy, ky, w.stride_h as usize, dil, w.pad_top as usize, a.input.h as usize) else { continue };
+            for kx in 0..w.k_w as usize {
+                let tap = ky * w.k_w as usize + kx;
+                let wt = &weights[tap * tap_block..][..tap_block];
+                let ws = &wsum[tap * cout..(tap + 1) * cout];
+                // Input column ix feeds output column ix * s - pad + kx * d.
+                let target = |ix: usize| (ix * sw + kx * dil).checked_sub(pl).filter(|&ox| ox < ow);
+                let mut ix = 0;
+                while ix < iw {
+                    let mut np = 0;
+                    let first = ix;
+                    while ix < iw && np < block {
+                        if target(ix).is_some() {
+                            let px = &input[(iy * iw + ix) * cin..][..cin];
+                            for (d, &x) in patches[np * cin..(np + 1) * cin].iter_mut().zip(px) {
+                                *d = (x as i32 - a.in_zp) as i16;
+                            }
+                            np += 1;
+                        }
+                        ix += 1;
                     }
-                    let wt = &weights[(ky * w.k_w as usize + kx) * block..][..block];
-                    mac_rows(isa, patch, 1, cin, wt, cout, tap_acc)?;
-                    for (s, &t) in acc.iter_mut().zip(tap_acc.iter()) {
-                        *s = s.wrapping_add(t);
+                    if np == 0 {
+                        continue;
+                    }
+                    mac_rows(isa, patches, np, cin, a.in_zp, wt, ws, cout, tap_acc)?;
+                    let mut p = 0;
+                    for jx in first..ix {
+                        if let Some(ox) = target(jx) {
+                            for (s, &t) in row_acc[ox * cout..(ox + 1) * cout].iter_mut().zip(&tap_acc[p * cout..(p + 1) * cout]) {
+                                *s = s.wrapping_add(t);
+                            }
+                            p += 1;
+                        }
                     }
                 }
             }
-            let out = &mut output[(oy * a.output.w as usize + ox) * cout..][..cout];
-            requant_row(acc, &a.params, a.out_zp, a.act, out);
+        }
+        for ox in 0..ow {
+            let out = &mut output[(oy * ow + ox) * cout..][..cout];
+            requant_row(&row_acc[ox * cout..(ox + 1) * cout], &a.params, a.out_zp, a.act, out);
         }
     }
     Ok(())
@@ -170,13 +188,15 @@ mod tests {
             let params = wq.channel_params(&bias, qin.scale, oq.scale);
             let args = ConvTransposeArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: oq.zp,
                 params: ChannelParams::new(&params).unwrap(), act: Act::NONE };
-            let mut scratch = std::vec![0; conv_transpose_scratch_len(d, o)];
+            let mut scratch = std::vec![0; conv_transpose_scratch_len(d, &win, o)];
             let mut got = std::vec![0; o.elems().unwrap()];
             conv_transpose2d_s8(Isa::Scalar, &args, &qin.q, &wq.q, &mut got, &mut scratch).unwrap();
             assert_within_one(&got, &oq.quantize(&real, Act::NONE))?;
-            let mut fast = std::vec![0; got.len()];
-            conv_transpose2d_s8(Isa::detect(), &args, &qin.q, &wq.q, &mut fast, &mut scratch).unwrap();
-            prop_assert_eq!(fast, got);
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let mut fast = std::vec![0; got.len()];
+                conv_transpose2d_s8(isa, &args, &qin.q, &wq.q, &mut fast, &mut scratch).unwrap();
+                prop_assert_eq!(&fast, &got, "{:?}", isa);
+            }
         }
     }
 }

@@ -1,10 +1,12 @@
 //! The multiply-accumulate inner loop every matrix-shaped kernel shares,
 //! with a scalar reference and fast paths (x86-64 AVX2, Arm DSP SMLAD).
 //!
-//! `acc[p][c] = sum_l patch[p][l] * w[c][l]` for one or two patches (input
+//! `acc[p][c] = sum_l patch[p][l] * w[c][l]` for a block of patches (input
 //! pixels or token rows, already offset by the input zero point and widened to
-//! i16) against `cout` weight rows. Two patches share every weight load, which
-//! is where the fast paths win. All paths are exact integer arithmetic, so they
+//! i16) against `cout` weight rows. Pairs of patches share every weight load
+//! and a block of patches shares every weight row fetched into cache, which is
+//! where the fast paths win. [`block_rows`] says how many patches a caller
+//! should gather per call. All paths are exact integer arithmetic, so they
 //! give identical results (tested against each other).
 
 use super::NnError;
@@ -16,6 +18,8 @@ pub enum Isa {
     Scalar,
     /// x86-64 AVX2 (`vpmaddwd`); only valid where the CPU has AVX2.
     Avx2,
+    /// x86-64 AVX-VNNI (`vpdpbusd`, u8 x i8 four-way dot products into i32).
+    AvxVnni,
     /// Armv7E-M DSP extension (`SMLAD`, two 16-bit MACs per instruction).
     Dsp,
 }
@@ -26,6 +30,9 @@ impl Isa {
     pub fn detect() -> Isa {
         #[cfg(all(target_arch = "x86_64", feature = "std"))]
         {
+            if Isa::AvxVnni.available() {
+                return Isa::AvxVnni;
+            }
             if std::is_x86_feature_detected!("avx2") {
                 return Isa::Avx2;
             }
@@ -60,31 +67,61 @@ impl Isa {
                     false
                 }
             }
+            Isa::AvxVnni => {
+                #[cfg(all(target_arch = "x86_64", feature = "std"))]
+                {
+                    std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni")
+                }
+                #[cfg(all(target_arch = "x86_64", not(feature = "std")))]
+                {
+                    cfg!(all(target_feature = "avx2", target_feature = "avxvnni"))
+                }
+                #[cfg(not(target_arch = "x86_64"))]
+                {
+                    false
+                }
+            }
             Isa::Dsp => cfg!(all(target_arch = "arm", target_feature = "dsp")),
         }
     }
+
+    /// Every path, for tests and benchmarks that compare them.
+    pub const ALL: [Isa; 4] = [Isa::Scalar, Isa::Avx2, Isa::AvxVnni, Isa::Dsp];
 }
 
-/// Accumulate `patches` (`np` rows of `len` i16, `np` = 1 or 2) against `cout`
-/// weight rows of `len` i8, writing `acc[p * cout + c]`.
+/// Accumulate `patches` (`np` rows of `len` i16) against `cout` weight rows of
+/// `len` i8, writing `acc[p * cout + c]`.
+///
+/// Patch values are `x - in_zp` for int8 inputs `x` (0 for padding). The
+/// patches may be overwritten: the VNNI path narrows them in place to
+/// `x + 128` as u8 and corrects with `wsum`, the sum of each weight row
+/// ([`weight_sums`], computed once per operator by the caller).
+#[allow(clippy::too_many_arguments)]
 pub fn mac_rows(
     isa: Isa,
-    patches: &[i16],
+    patches: &mut [i16],
     np: usize,
     len: usize,
+    in_zp: i32,
     weights: &[i8],
+    wsum: &[i32],
     cout: usize,
     acc: &mut [i32],
 ) -> Result<(), NnError> {
-    if !(np == 1 || np == 2) || len == 0 || len > super::MAX_DOT_LEN {
+    if np == 0 || len == 0 || len > super::MAX_DOT_LEN || !(-128..=127).contains(&in_zp) {
         return Err(NnError::Param);
     }
     let wlen = cout.checked_mul(len).ok_or(NnError::Shape)?;
-    if patches.len() < np * len || weights.len() != wlen || acc.len() < np * cout {
+    if patches.len() < np * len || weights.len() != wlen || acc.len() < np * cout || wsum.len() < cout {
         return Err(NnError::BufferSize);
     }
     let isa = if isa.available() { isa } else { Isa::Scalar };
     match isa {
+        #[cfg(target_arch = "x86_64")]
+        Isa::AvxVnni => {
+            // SAFETY: `available()` confirmed AVX2 and AVX-VNNI; lengths checked above.
+            unsafe { vnni::mac_rows(patches, np, len, in_zp, weights, wsum, cout, acc) }
+        }
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => {
             // SAFETY: `available()` confirmed AVX2; lengths checked above.
@@ -95,6 +132,26 @@ pub fn mac_rows(
         _ => scalar_mac_rows(patches, np, len, weights, cout, acc),
     }
     Ok(())
+}
+
+/// i16 elements of patches a kernel gathers per call (64 KiB), so they stay in L2.
+pub const PATCH_BUDGET: usize = 1 << 15;
+/// Most patches per call.
+pub const MAX_BLOCK_ROWS: usize = 32;
+
+/// Patches per call for patch length `len`: as many as fit [`PATCH_BUDGET`],
+/// even, between 2 and [`MAX_BLOCK_ROWS`].
+pub const fn block_rows(len: usize) -> usize {
+    let n = if len == 0 { MAX_BLOCK_ROWS } else { PATCH_BUDGET / len };
+    let n = if n > MAX_BLOCK_ROWS { MAX_BLOCK_ROWS } else if n < 2 { 2 } else { n };
+    n & !1
+}
+
+/// Sum of each of the `rows` weight rows of `len` (`out[r]`).
+pub fn weight_sums(weights: &[i8], len: usize, out: &mut [i32]) {
+    for (o, row) in out.iter_mut().zip(weights.chunks_exact(len.max(1))) {
+        *o = row.iter().map(|&w| w as i32).sum();
+    }
 }
 
 /// Reference path.
@@ -144,73 +201,216 @@ mod avx2 {
         unsafe { _mm256_cvtepi8_epi16(_mm_loadu_si128(p as *const __m128i)) }
     }
 
+    /// `acc[p][c..c + 4]` (and `acc[p + 1]` when `two`) for four weight rows at `w`.
+    ///
+    /// # Safety
+    /// AVX2 available; `pa`/`pb` point at `len` i16, `w` at `4 * len` i8.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn block_2x4(pa: *const i16, pb: *const i16, w: *const i8, len: usize) -> ([__m256i; 4], [__m256i; 4]) {
+        let body = len & !15;
+        let mut a = [_mm256_setzero_si256(); 4];
+        let mut b = [_mm256_setzero_si256(); 4];
+        let mut l = 0;
+        while l < body {
+            // SAFETY: l + 16 <= len for every pointer offset below.
+            unsafe {
+                let xa = _mm256_loadu_si256(pa.add(l) as *const __m256i);
+                let xb = _mm256_loadu_si256(pb.add(l) as *const __m256i);
+                for j in 0..4 {
+                    let wv = load_w16(w.add(j * len + l));
+                    a[j] = _mm256_add_epi32(a[j], _mm256_madd_epi16(xa, wv));
+                    b[j] = _mm256_add_epi32(b[j], _mm256_madd_epi16(xb, wv));
+                }
+            }
+            l += 16;
+        }
+        (a, b)
+    }
+
+    /// One weight row against two patches.
+    ///
+    /// # Safety
+    /// As [`block_2x4`], with one weight row.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn block_2x1(pa: *const i16, pb: *const i16, w: *const i8, len: usize) -> (__m256i, __m256i) {
+        let body = len & !15;
+        let mut a = _mm256_setzero_si256();
+        let mut b = _mm256_setzero_si256();
+        let mut l = 0;
+        while l < body {
+            // SAFETY: l + 16 <= len.
+            unsafe {
+                let wv = load_w16(w.add(l));
+                a = _mm256_add_epi32(a, _mm256_madd_epi16(_mm256_loadu_si256(pa.add(l) as *const __m256i), wv));
+                b = _mm256_add_epi32(b, _mm256_madd_epi16(_mm256_loadu_si256(pb.add(l) as *const __m256i), wv));
+            }
+            l += 16;
+        }
+        (a, b)
+    }
+
+    /// Channel blocks of four outermost so their weights stay in L1 while
+    /// every pair of patches passes over them.
+    ///
     /// # Safety
     /// AVX2 must be available; slice lengths as checked by `mac_rows`.
     #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn mac_rows(
-        patches: &[i16],
-        np: usize,
-        len: usize,
-        weights: &[i8],
-        cout: usize,
-        acc: &mut [i32],
-    ) {
+    pub(super) unsafe fn mac_rows(patches: &[i16], np: usize, len: usize, weights: &[i8], cout: usize, acc: &mut [i32]) {
         let body = len & !15;
-        let pa = patches.as_ptr();
-        // With one patch, point the second at the first and drop its results.
-        let pb = if np == 2 { unsafe { pa.add(len) } } else { pa };
+        let tail = |p: usize, c: usize| super::dot_scalar(&patches[p * len + body..(p + 1) * len], &weights[c * len + body..(c + 1) * len]);
         let mut c = 0;
-        while c + 4 <= cout {
-            let w = unsafe { weights.as_ptr().add(c * len) };
-            let mut a = [_mm256_setzero_si256(); 4];
-            let mut b = [_mm256_setzero_si256(); 4];
-            let mut l = 0;
-            while l < body {
-                unsafe {
-                    let xa = _mm256_loadu_si256(pa.add(l) as *const __m256i);
-                    let xb = _mm256_loadu_si256(pb.add(l) as *const __m256i);
+        while c < cout {
+            let four = c + 4 <= cout;
+            let w = weights[c * len..].as_ptr();
+            let mut p = 0;
+            while p < np {
+                let two = p + 1 < np;
+                let pa = patches[p * len..].as_ptr();
+                // With one patch left, run it twice and keep one result.
+                let pb = if two { patches[(p + 1) * len..].as_ptr() } else { pa };
+                if four {
+                    // SAFETY: 4 weight rows from c, patches p and p (+1) in range.
+                    let (a, b) = unsafe { block_2x4(pa, pb, w, len) };
                     for j in 0..4 {
-                        let wv = load_w16(w.add(j * len + l));
-                        a[j] = _mm256_add_epi32(a[j], _mm256_madd_epi16(xa, wv));
-                        b[j] = _mm256_add_epi32(b[j], _mm256_madd_epi16(xb, wv));
+                        acc[p * cout + c + j] = hsum(a[j]).wrapping_add(tail(p, c + j));
+                        if two {
+                            acc[(p + 1) * cout + c + j] = hsum(b[j]).wrapping_add(tail(p + 1, c + j));
+                        }
+                    }
+                } else {
+                    // SAFETY: weight row c, patches in range.
+                    let (a, b) = unsafe { block_2x1(pa, pb, w, len) };
+                    acc[p * cout + c] = hsum(a).wrapping_add(tail(p, c));
+                    if two {
+                        acc[(p + 1) * cout + c] = hsum(b).wrapping_add(tail(p + 1, c));
                     }
                 }
-                l += 16;
+                p += 2;
             }
-            for j in 0..4 {
-                let wrow = &weights[(c + j) * len..(c + j + 1) * len];
-                let ta = super::dot_scalar(&patches[body..len], &wrow[body..]);
-                acc[c + j] = hsum(a[j]).wrapping_add(ta);
-                if np == 2 {
-                    let tb = super::dot_scalar(&patches[len + body..2 * len], &wrow[body..]);
-                    acc[cout + c + j] = hsum(b[j]).wrapping_add(tb);
-                }
-            }
-            c += 4;
+            c += if four { 4 } else { 1 };
         }
-        while c < cout {
-            let w = unsafe { weights.as_ptr().add(c * len) };
-            let mut a = _mm256_setzero_si256();
-            let mut b = _mm256_setzero_si256();
-            let mut l = 0;
-            while l < body {
-                unsafe {
-                    let wv = load_w16(w.add(l));
-                    let xa = _mm256_loadu_si256(pa.add(l) as *const __m256i);
-                    let xb = _mm256_loadu_si256(pb.add(l) as *const __m256i);
-                    a = _mm256_add_epi32(a, _mm256_madd_epi16(xa, wv));
-                    b = _mm256_add_epi32(b, _mm256_madd_epi16(xb, wv));
+    }
+}
+
+
+#[cfg(target_arch = "x86_64")]
+mod vnni {
+    use core::arch::x86_64::*;
+
+    /// # Safety
+    /// AVX2 and AVX-VNNI available; `pa`, `pb` at `len` bytes, `w` at `4 * len`.
+    #[inline]
+    #[target_feature(enable = "avx2,avxvnni")]
+    unsafe fn block_2x4(pa: *const u8, pb: *const u8, w: *const i8, len: usize) -> ([__m256i; 4], [__m256i; 4]) {
+        let body = len & !31;
+        let mut a = [_mm256_setzero_si256(); 4];
+        let mut b = [_mm256_setzero_si256(); 4];
+        let mut l = 0;
+        while l < body {
+            // SAFETY: l + 32 <= len for every offset below.
+            unsafe {
+                let xa = _mm256_loadu_si256(pa.add(l) as *const __m256i);
+                let xb = _mm256_loadu_si256(pb.add(l) as *const __m256i);
+                for j in 0..4 {
+                    let wv = _mm256_loadu_si256(w.add(j * len + l) as *const __m256i);
+                    a[j] = _mm256_dpbusd_avx_epi32(a[j], xa, wv);
+                    b[j] = _mm256_dpbusd_avx_epi32(b[j], xb, wv);
                 }
-                l += 16;
             }
-            let wrow = &weights[c * len..(c + 1) * len];
-            let ta = super::dot_scalar(&patches[body..len], &wrow[body..]);
-            acc[c] = hsum(a).wrapping_add(ta);
-            if np == 2 {
-                let tb = super::dot_scalar(&patches[len + body..2 * len], &wrow[body..]);
-                acc[cout + c] = hsum(b).wrapping_add(tb);
+            l += 32;
+        }
+        (a, b)
+    }
+
+    /// # Safety
+    /// As [`block_2x4`] with one weight row.
+    #[inline]
+    #[target_feature(enable = "avx2,avxvnni")]
+    unsafe fn block_2x1(pa: *const u8, pb: *const u8, w: *const i8, len: usize) -> (__m256i, __m256i) {
+        let body = len & !31;
+        let mut a = _mm256_setzero_si256();
+        let mut b = _mm256_setzero_si256();
+        let mut l = 0;
+        while l < body {
+            // SAFETY: l + 32 <= len.
+            unsafe {
+                let wv = _mm256_loadu_si256(w.add(l) as *const __m256i);
+                a = _mm256_dpbusd_avx_epi32(a, _mm256_loadu_si256(pa.add(l) as *const __m256i), wv);
+                b = _mm256_dpbusd_avx_epi32(b, _mm256_loadu_si256(pb.add(l) as *const __m256i), wv);
             }
-            c += 1;
+            l += 32;
+        }
+        (a, b)
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn hsum(v: __m256i) -> i32 {
+        let s = _mm_add_epi32(_mm256_castsi256_si128(v), _mm256_extracti128_si256(v, 1));
+        let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b01_00_11_10));
+        let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b10_11_00_01));
+        _mm_cvtsi128_si32(s)
+    }
+
+    /// `sum (x + 128) w - (in_zp + 128) sum w` equals `sum (x - in_zp) w` exactly.
+    ///
+    /// # Safety
+    /// AVX2 and AVX-VNNI available; lengths as checked by `mac_rows`.
+    #[target_feature(enable = "avx2,avxvnni")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn mac_rows(patches: &mut [i16], np: usize, len: usize, in_zp: i32, weights: &[i8], wsum: &[i32], cout: usize, acc: &mut [i32]) {
+        let off = in_zp + 128;
+        // Narrow in place, front to back: byte j is written after i16 j (bytes 2j, 2j + 1) was read.
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut patches[..np * len]);
+        for j in 0..np * len {
+            let v = i16::from_le_bytes([bytes[2 * j], bytes[2 * j + 1]]) as i32;
+            bytes[j] = (v + off) as u8;
+        }
+        let u: &[u8] = &bytes[..np * len];
+        let body = len & !31;
+        let tail = |p: usize, c: usize| -> i32 {
+            u[p * len + body..(p + 1) * len]
+                .iter()
+                .zip(&weights[c * len + body..(c + 1) * len])
+                .fold(0i32, |s, (&x, &w)| s.wrapping_add(x as i32 * w as i32))
+        };
+        let mut c = 0;
+        while c < cout {
+            let four = c + 4 <= cout;
+            let n = if four { 4 } else { 1 };
+            let mut corr = [0i32; 4];
+            for (j, k) in corr.iter_mut().enumerate().take(n) {
+                *k = off.wrapping_mul(wsum[c + j]);
+            }
+            let w = weights[c * len..].as_ptr();
+            let mut p = 0;
+            while p < np {
+                let two = p + 1 < np;
+                let pa = u[p * len..].as_ptr();
+                let pb = if two { u[(p + 1) * len..].as_ptr() } else { pa };
+                let fix = |v: __m256i, p: usize, j: usize| hsum(v).wrapping_add(tail(p, c + j)).wrapping_sub(corr[j]);
+                if four {
+                    // SAFETY: four weight rows from c and patches p (+1) are in range.
+                    let (a, b) = unsafe { block_2x4(pa, pb, w, len) };
+                    for j in 0..4 {
+                        acc[p * cout + c + j] = fix(a[j], p, j);
+                        if two {
+                            acc[(p + 1) * cout + c + j] = fix(b[j], p + 1, j);
+                        }
+                    }
+                } else {
+                    // SAFETY: weight row c and patches in range.
+                    let (a, b) = unsafe { block_2x1(pa, pb, w, len) };
+                    acc[p * cout + c] = fix(a, p, 0);
+                    if two {
+                        acc[(p + 1) * cout + c] = fix(b, p + 1, 0);
+                    }
+                }
+                p += 2;
+            }
+            c += n;
         }
     }
 }
@@ -292,40 +492,53 @@ mod tests {
 
     proptest! {
         #[test]
-        fn fast_path_equals_scalar(len in 1usize..80, cout in 1usize..11, np in 1usize..3, seed in any::<u64>()) {
+        fn fast_path_equals_scalar(len in 1usize..140, cout in 1usize..11, np in 1usize..8, seed in any::<u64>()) {
             let mut rng = crate::nn::testutil::Lcg(seed);
-            let patches: Vec<i16> = (0..np * len).map(|_| rng.range(-255, 255) as i16).collect();
+            let zp = rng.range(-128, 127) as i32;
+            // Patches as kernels make them: x - zp for int8 x, or 0 (padding).
+            let patches: Vec<i16> = (0..np * len)
+                .map(|_| if rng.range(0, 9) == 0 { 0 } else { (rng.range(-128, 127) as i32 - zp) as i16 })
+                .collect();
             let w: Vec<i8> = (0..cout * len).map(|_| rng.range(-127, 127) as i8).collect();
-            let mut a = std::vec![0; np * cout];
-            let mut b = std::vec![0; np * cout];
-            mac_rows(Isa::Scalar, &patches, np, len, &w, cout, &mut a).unwrap();
-            mac_rows(Isa::detect(), &patches, np, len, &w, cout, &mut b).unwrap();
-            prop_assert_eq!(a, b);
+            let mut ws = std::vec![0; cout];
+            weight_sums(&w, len, &mut ws);
+            let mut want = std::vec![0; np * cout];
+            mac_rows(Isa::Scalar, &mut patches.clone(), np, len, zp, &w, &ws, cout, &mut want).unwrap();
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let mut got = std::vec![0; np * cout];
+                mac_rows(isa, &mut patches.clone(), np, len, zp, &w, &ws, cout, &mut got).unwrap();
+                prop_assert_eq!(&got, &want, "{:?}", isa);
+            }
         }
     }
 
     #[test]
     fn extreme_values_do_not_overflow_differently() {
         let len = 4096;
+        // x = -128 with zero point 127: every patch value is -255.
         let patches = std::vec![-255i16; 2 * len];
         let w = std::vec![-128i8; 8 * len];
+        let mut ws = std::vec![0; 8];
+        weight_sums(&w, len, &mut ws);
         let mut a = std::vec![0; 16];
-        let mut b = std::vec![0; 16];
-        mac_rows(Isa::Scalar, &patches, 2, len, &w, 8, &mut a).unwrap();
-        mac_rows(Isa::detect(), &patches, 2, len, &w, 8, &mut b).unwrap();
-        assert_eq!(a, b);
+        mac_rows(Isa::Scalar, &mut patches.clone(), 2, len, 127, &w, &ws, 8, &mut a).unwrap();
         assert_eq!(a[0], 255 * 128 * len as i32);
+        for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+            let mut b = std::vec![0; 16];
+            mac_rows(isa, &mut patches.clone(), 2, len, 127, &w, &ws, 8, &mut b).unwrap();
+            assert_eq!(a, b, "{isa:?}");
+        }
     }
 
     #[test]
     fn rejects_bad_lengths() {
         let mut acc = [0; 2];
         assert_eq!(
-            mac_rows(Isa::Scalar, &[1; 3], 1, 4, &[1; 8], 2, &mut acc),
+            mac_rows(Isa::Scalar, &mut [1; 3], 1, 4, 0, &[1; 8], &[0; 2], 2, &mut acc),
             Err(NnError::BufferSize)
         );
         assert_eq!(
-            mac_rows(Isa::Scalar, &[1; 4], 3, 4, &[1; 8], 2, &mut acc),
+            mac_rows(Isa::Scalar, &mut [1; 4], 0, 4, 0, &[1; 8], &[0; 2], 2, &mut acc),
             Err(NnError::Param)
         );
     }

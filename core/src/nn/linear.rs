@@ -5,7 +5,7 @@
 //! more than 256 levels.
 
 use super::conv2d::requant_row;
-use super::dot::{Isa, mac_rows};
+use super::dot::{Isa, block_rows, mac_rows, weight_sums};
 use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
 use crate::fixed::requantize;
 
@@ -28,9 +28,11 @@ pub struct LinearArgs<'a> {
     pub act: Act,
 }
 
-/// Scratch (i32 words): two widened rows and two rows of accumulators.
+/// Scratch (i32 words): a block of [`block_rows`] widened rows, their
+/// accumulators, and the weight sums.
 pub fn linear_scratch_len(cin: usize, cout: usize) -> usize {
-    cin + 2 * cout
+    let p = block_rows(cin);
+    (p * cin).div_ceil(2) + (p + 1) * cout
 }
 
 /// Validate shapes, parameters and buffer lengths.
@@ -56,7 +58,7 @@ pub fn linear_check(
     Ok(())
 }
 
-/// Shared loop: accumulate two rows at a time and hand each row's
+/// Shared loop: accumulate a block of rows at a time and hand each row's
 /// accumulators to `emit(row, acc)`.
 fn run(
     isa: Isa,
@@ -66,18 +68,21 @@ fn run(
     scratch: &mut [i32],
     mut emit: impl FnMut(usize, &[i32]),
 ) -> Result<(), NnError> {
-    let (patch_words, acc) = scratch.split_at_mut(a.cin);
+    let block = block_rows(a.cin);
+    let (patch_words, rest) = scratch.split_at_mut((block * a.cin).div_ceil(2));
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
+    let (wsum, acc) = rest.split_at_mut(a.cout);
+    weight_sums(weights, a.cin, wsum);
     let mut r = 0;
     while r < a.rows {
-        let np = if r + 1 < a.rows { 2 } else { 1 };
+        let np = block.min(a.rows - r);
         for p in 0..np {
             let row = &input[(r + p) * a.cin..][..a.cin];
             for (d, &x) in patches[p * a.cin..(p + 1) * a.cin].iter_mut().zip(row) {
                 *d = (x as i32 - a.in_zp) as i16;
             }
         }
-        mac_rows(isa, patches, np, a.cin, weights, a.cout, acc)?;
+        mac_rows(isa, patches, np, a.cin, a.in_zp, weights, wsum, a.cout, acc)?;
         for p in 0..np {
             emit(r + p, &acc[p * a.cout..(p + 1) * a.cout]);
         }
@@ -170,9 +175,34 @@ mod tests {
             let mut got = std::vec![0; rows * cout];
             linear_s8(Isa::Scalar, &args, &x.q, &w.q, &mut got, &mut scratch).unwrap();
             assert_within_one(&got, &oq.quantize(&real, act))?;
-            let mut fast = std::vec![0; rows * cout];
-            linear_s8(Isa::detect(), &args, &x.q, &w.q, &mut fast, &mut scratch).unwrap();
-            prop_assert_eq!(&fast, &got);
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let mut fast = std::vec![0; rows * cout];
+                linear_s8(isa, &args, &x.q, &w.q, &mut fast, &mut scratch).unwrap();
+                prop_assert_eq!(&fast, &got, "{:?}", isa);
+            }
+        }
+
+        #[test]
+        fn many_rows_cross_blocks(rows in 17usize..40, seed in any::<u64>()) {
+            // cin = 2000 gives blocks of 16 rows: several blocks and a remainder.
+            let (cin, cout) = (2000, 5);
+            let mut rng = Lcg(seed);
+            let x = QTensor::random(&mut rng, rows * cin);
+            let w = PerChannelWeights::random(&mut rng, cout, cin);
+            let b: std::vec::Vec<f64> = (0..cout).map(|_| rng.unit()).collect();
+            let real = reference(&x.dequant(), &w.dequant(), &b, rows, cin, cout);
+            let oq = OutQuant::covering(&real, &mut rng);
+            let params = w.channel_params(&b, x.scale, oq.scale);
+            let args = LinearArgs { rows, cin, cout, in_zp: x.zp, out_zp: oq.zp, params: ChannelParams::new(&params).unwrap(), act: Act::NONE };
+            let mut scratch = std::vec![0; linear_scratch_len(cin, cout)];
+            let mut got = std::vec![0; rows * cout];
+            linear_s8(Isa::Scalar, &args, &x.q, &w.q, &mut got, &mut scratch).unwrap();
+            assert_within_one(&got, &oq.quantize(&real, Act::NONE))?;
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let mut fast = std::vec![0; rows * cout];
+                linear_s8(isa, &args, &x.q, &w.q, &mut fast, &mut scratch).unwrap();
+                prop_assert_eq!(&fast, &got, "{:?}", isa);
+            }
         }
 
         #[test]

@@ -1,1 +1,147 @@
-fn main() {}
+//! `vrb-host`: the command-line tool. Parses arguments and wires the library
+//! crates together; the logic lives in those crates.
+
+use clap::{Parser, Subcommand};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Counts every byte allocated, so benchmarks can show the core allocates none.
+struct CountingAlloc;
+
+static ALLOCATED: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    /// Bytes allocated by this thread (the benchmark's own thread, not burn's workers).
+    static THREAD_ALLOCATED: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+// SAFETY: forwards to the system allocator unchanged; only counts.
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATED.fetch_add(layout.size() as u64, Ordering::Relaxed);
+        let _ = THREAD_ALLOCATED.try_with(|c| c.set(c.get() + layout.size() as u64));
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+#[derive(Parser)]
+#[command(name = "vrb-host", version, about = "VRB: affordances from human videos, for robots")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Benchmarks that print figures.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCmd,
+    },
+    /// Write a random-weight, calibrated blob of a configuration (for tests, fuzzing, firmware).
+    DemoBlob {
+        /// `paper` or `tiny`.
+        #[arg(long, default_value = "tiny")]
+        config: String,
+        /// Output `.vrbq` file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Weight seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// int8 engine vs burn f32 on one thread: latency, MACs, bytes.
+    Infer {
+        /// `paper` or `tiny`.
+        #[arg(long, default_value = "paper")]
+        config: String,
+        /// Timed runs of each engine (the median is reported).
+        #[arg(long, default_value_t = 15)]
+        runs: usize,
+        /// Weight seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn config(name: &str) -> Result<vrb_model::config::NetConfig, String> {
+    vrb_model::config::NetConfig::by_name(name).ok_or_else(|| format!("unknown --config `{name}` (expected `paper` or `tiny`)"))
+}
+
+/// Write `bytes` to `path` through a temporary file in the same folder and a rename.
+fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), String> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(|e| format!("writing {}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, path).map_err(|e| format!("renaming {} to {}: {e}", tmp.display(), path.display()))
+}
+
+fn run(cli: Cli) -> Result<(), String> {
+    match cli.cmd {
+        Cmd::Bench { what: BenchCmd::Infer { config: name, runs, seed, json } } => {
+            let cfg = config(&name)?;
+            if runs == 0 {
+                return Err("--runs must be at least 1".into());
+            }
+            let probe = || THREAD_ALLOCATED.with(|c| c.get());
+            let progress = |s: &str| eprintln!("[bench infer {name}] {s}");
+            let b = vrb_model::bench::bench_infer(&cfg, runs, seed, &probe, &progress).map_err(|e| e.to_string())?;
+            if json {
+                println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);
+            } else {
+                println!("bench infer --config {} ({} runs, int8 path {}, one thread)", b.config, b.runs, b.isa);
+                println!("  int8 (vrb-core)   {:9.2} ms   {:.2} GMAC/s", b.int8_ms, b.int8_gmacs);
+                println!("  f32  (burn flex)  {:9.2} ms", b.f32_ms);
+                println!("  speedup           {:9.2} x", b.speedup);
+                println!("  MACs              {:9.1} M", b.macs as f64 / 1e6);
+                println!("  weights           {:9.1} KiB (blob {:.1} KiB)", b.weight_bytes as f64 / 1024.0, b.blob_bytes as f64 / 1024.0);
+                println!("  arena             {:9.1} KiB ({:.2} x the largest op's in+out, {:.1} KiB)", b.arena_bytes as f64 / 1024.0, b.arena_ratio, b.peak_pair_bytes as f64 / 1024.0);
+                println!("  heap in int8 runs {:9} B", b.heap_bytes);
+                println!("  int8 vs f32       contacts {:.3} px, waypoints {:.3} px (worst coordinate)", b.contact_px_int8_vs_f32, b.waypoint_px_int8_vs_f32);
+                let ops: Vec<String> = b.int8_ms_by_op.iter().map(|(k, v)| format!("{k} {v:.2}")).collect();
+                println!("  int8 ms by op     {}", ops.join(", "));
+                let pts = |v: &[[f32; 2]]| v.iter().map(|p| format!("({:.1}, {:.1})", p[0], p[1])).collect::<Vec<_>>().join(" ");
+                println!("  contacts (px)     {}", pts(&b.contacts));
+                println!("  waypoints (px)    {}", pts(&b.waypoints));
+            }
+            Ok(())
+        }
+        Cmd::DemoBlob { config: name, out, seed } => {
+            let cfg = config(&name)?;
+            let device = burn::tensor::Device::flex();
+            device.seed(seed);
+            let net = vrb_model::net::AffordanceNet::new(&cfg, &device);
+            let calib: Vec<Vec<u8>> = (0..4).map(|s| vrb_model::bench::demo_image(cfg.crop, s)).collect();
+            let blob = vrb_model::quantize::calibrate_and_build(&net, &cfg, &calib, &device).map_err(|e| e.to_string())?;
+            write_atomic(&out, &blob)?;
+            eprintln!("wrote {} ({} bytes)", out.display(), blob.len());
+            Ok(())
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

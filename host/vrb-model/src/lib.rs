@@ -5,6 +5,7 @@
 //! - [`calib`]: activation ranges recorded on calibration images.
 //! - [`quantize`]: batch-norm folding, per-channel int8 weights and the `.vrbq` blob.
 
+pub mod bench;
 pub mod calib;
 pub mod config;
 pub mod net;

@@ -1,0 +1,184 @@
+//! `bench infer`: int8 engine vs the same network in burn f32, one thread.
+
+use crate::config::NetConfig;
+use crate::net::{image_tensor, AffordanceNet};
+use crate::quantize::{calibrate_and_build, values, QuantError};
+use burn::tensor::Device;
+use std::time::Instant;
+use vrb_core::affordance::Affordance;
+use vrb_core::model::format::Place;
+use vrb_core::model::Model;
+use vrb_core::nn::Isa;
+
+/// Figures of one `bench infer` run.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct InferBench {
+    /// Configuration name.
+    pub config: String,
+    /// Kernel path of the int8 engine.
+    pub isa: String,
+    /// Timed runs of each engine.
+    pub runs: usize,
+    /// Median int8 latency, ms.
+    pub int8_ms: f64,
+    /// Median burn f32 latency (flex backend), ms.
+    pub f32_ms: f64,
+    /// `f32_ms / int8_ms`.
+    pub speedup: f64,
+    /// Multiply-accumulates per inference.
+    pub macs: u64,
+    /// Achieved int8 GMAC/s.
+    pub int8_gmacs: f64,
+    /// Weight, parameter and table bytes in the blob.
+    pub weight_bytes: usize,
+    /// Blob size.
+    pub blob_bytes: usize,
+    /// Arena bytes.
+    pub arena_bytes: usize,
+    /// Largest sum of one operator's arena inputs and output.
+    pub peak_pair_bytes: usize,
+    /// `arena_bytes / peak_pair_bytes`.
+    pub arena_ratio: f64,
+    /// Heap bytes allocated during the int8 runs (the core must not allocate).
+    pub heap_bytes: u64,
+    /// Worst |int8 - f32| over contact coordinates, crop pixels.
+    pub contact_px_int8_vs_f32: f32,
+    /// Worst |int8 - f32| over waypoint coordinates, crop pixels.
+    pub waypoint_px_int8_vs_f32: f32,
+    /// int8 time per operator kind, ms (one profiled run).
+    pub int8_ms_by_op: std::collections::BTreeMap<String, f64>,
+    /// The int8 contact points, crop pixels.
+    pub contacts: Vec<[f32; 2]>,
+    /// The int8 waypoints, crop pixels.
+    pub waypoints: Vec<[f32; 2]>,
+}
+
+/// A deterministic test card: gradients, a bright disc and stripes.
+pub fn demo_image(crop: usize, seed: u32) -> Vec<u8> {
+    let mut v = Vec::with_capacity(crop * crop * 3);
+    let c = crop as f32;
+    let (cx, cy) = (c * (0.3 + 0.4 * ((seed * 7 % 10) as f32 / 10.0)), c * (0.3 + 0.4 * ((seed * 3 % 10) as f32 / 10.0)));
+    for y in 0..crop {
+        for x in 0..crop {
+            let d = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt();
+            let disc = if d < c / 6.0 { 200.0 } else { 0.0 };
+            let stripe = if (x / 6 + seed as usize) % 2 == 0 { 40.0 } else { 0.0 };
+            v.push((x as f32 / c * 150.0 + disc * 0.5).min(255.0) as u8);
+            v.push((y as f32 / c * 150.0 + stripe).min(255.0) as u8);
+            v.push((disc + stripe).min(255.0) as u8);
+        }
+    }
+    v
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Build a random-weight network of `cfg`, calibrate it, and time both engines.
+///
+/// `heap_probe` returns the process's allocated-bytes counter (a counting
+/// global allocator in the binary); it brackets the int8 runs.
+pub fn bench_infer(cfg: &NetConfig, runs: usize, seed: u64, heap_probe: &dyn Fn() -> u64, progress: &dyn Fn(&str)) -> Result<InferBench, QuantError> {
+    let device = Device::flex();
+    device.seed(seed);
+    progress("building the network and calibrating");
+    let net = AffordanceNet::new(cfg, &device);
+    let calib: Vec<Vec<u8>> = (0..4).map(|s| demo_image(cfg.crop, s)).collect();
+    let blob = calibrate_and_build(&net, cfg, &calib, &device)?;
+    let model = Model::load(&blob).map_err(|e| QuantError::Multiplier(format!("blob rejected: {e:?}")))?;
+    let mut arena = vec![0u32; model.arena_bytes().div_ceil(4)];
+    let arena: &mut [u8] = bytemuck::cast_slice_mut(&mut arena);
+    let img = demo_image(cfg.crop, 11);
+    let isa = Isa::detect();
+
+    progress("timing int8");
+    let _ = model.run(isa, &img, arena);
+    let heap0 = heap_probe();
+    let mut t8 = Vec::with_capacity(runs);
+    let mut raw = None;
+    for _ in 0..runs {
+        let t = Instant::now();
+        let r = model.run(isa, &img, arena);
+        t8.push(t.elapsed().as_secs_f64() * 1e3);
+        raw = Some(r);
+    }
+    let heap_bytes = heap_probe() - heap0;
+    let mut by_op = std::collections::BTreeMap::<String, f64>::new();
+    {
+        let ops = &model.graph().ops;
+        let mut last = Instant::now();
+        let mut observe = |i: usize| {
+            let now = Instant::now();
+            *by_op.entry(ops[i].name().to_string()).or_default() += (now - last).as_secs_f64() * 1e3;
+            last = now;
+        };
+        let _ = model.run_observed(isa, &img, arena, &mut observe);
+    }
+    let raw = raw.and_then(Result::ok).ok_or_else(|| QuantError::Multiplier("int8 run failed".into()))?;
+
+    progress("timing burn f32");
+    let x = image_tensor(&img, cfg.crop, cfg.crop, &device);
+    let _ = values(net.forward(x.clone()).contacts);
+    let mut t32 = Vec::with_capacity(runs);
+    let mut out = None;
+    for _ in 0..runs {
+        let t = Instant::now();
+        let o = net.forward(x.clone());
+        // Force the computation: read both outputs back.
+        let c = values(o.contacts);
+        let w = values(o.waypoints);
+        t32.push(t.elapsed().as_secs_f64() * 1e3);
+        out = Some((c, w));
+    }
+    let (c32, w32) = out.unwrap_or_default();
+
+    let crop = cfg.crop as f32;
+    let aff = Affordance::decode(&raw, crop, crop);
+    let mut dc = 0f32;
+    for (k, p) in aff.contacts.iter().enumerate() {
+        dc = dc.max((p.x - c32[2 * k] * crop).abs()).max((p.y - c32[2 * k + 1] * crop).abs());
+    }
+    let mut dw = 0f32;
+    for (k, p) in aff.waypoints.iter().enumerate() {
+        dw = dw.max((p.dx - w32[2 * k] * crop).abs()).max((p.dy - w32[2 * k + 1] * crop).abs());
+    }
+    let (int8_ms, f32_ms) = (median(t8), median(t32));
+    let macs = model.macs();
+    let g = model.graph();
+    let bytes = |id: u16| match g.tensors[id as usize].place {
+        Place::Arena(_) => g.tensors[id as usize].bytes().unwrap_or(0),
+        Place::Const(_) => 0,
+    };
+    let peak_pair_bytes = g
+        .ops
+        .iter()
+        .map(|op| {
+            let (ins, n) = op.inputs();
+            ins[..n].iter().map(|&i| bytes(i)).sum::<usize>() + bytes(op.output())
+        })
+        .max()
+        .unwrap_or(0);
+    Ok(InferBench {
+        config: cfg.name.clone(),
+        isa: format!("{isa:?}"),
+        runs,
+        int8_ms,
+        f32_ms,
+        speedup: f32_ms / int8_ms,
+        macs,
+        int8_gmacs: macs as f64 / (int8_ms * 1e6),
+        weight_bytes: model.data_bytes(),
+        blob_bytes: blob.len(),
+        arena_bytes: model.arena_bytes(),
+        peak_pair_bytes,
+        arena_ratio: model.arena_bytes() as f64 / peak_pair_bytes.max(1) as f64,
+        heap_bytes,
+        contact_px_int8_vs_f32: dc,
+        waypoint_px_int8_vs_f32: dw,
+        int8_ms_by_op: by_op,
+        contacts: aff.contacts.iter().map(|p| [p.x, p.y]).collect(),
+        waypoints: aff.waypoints.iter().map(|p| [p.dx, p.dy]).collect(),
+    })
+}
