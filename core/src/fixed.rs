@@ -95,8 +95,9 @@ pub fn round_half_away_f64(x: f64) -> f64 {
     if x < 0.0 { -i } else { i }
 }
 
-/// SaturatingRoundingDoublingHighMul: `round(a * b / 2^31)`, ties away from zero,
-/// saturating the single overflowing case `a = b = i32::MIN`.
+/// SaturatingRoundingDoublingHighMul: `round(a * b / 2^31)` with gemmlowp's
+/// nudge (ties round up, so `floor(a b / 2^31 + 1/2)`), saturating the single
+/// overflowing case `a = b = i32::MIN`.
 #[inline(always)]
 pub fn srdhm(a: i32, b: i32) -> i32 {
     if a == i32::MIN && b == i32::MIN {
@@ -174,13 +175,8 @@ mod tests {
 
     fn exact_srdhm(a: i32, b: i32) -> i32 {
         let ab = a as i128 * b as i128;
-        // round(ab / 2^31) half away from zero, saturated.
-        let d = 1i128 << 31;
-        let q = if ab >= 0 {
-            (ab + d / 2) / d
-        } else {
-            -((-ab + d / 2) / d)
-        };
+        // gemmlowp's nudge makes this floor(ab / 2^31 + 1/2): ties go up.
+        let q = (ab + (1i128 << 30)).div_euclid(1i128 << 31);
         q.clamp(i32::MIN as i128, i32::MAX as i128) as i32
     }
 
@@ -236,6 +232,24 @@ mod tests {
     #[test]
     fn srdhm_saturates_min_min() {
         assert_eq!(srdhm(i32::MIN, i32::MIN), i32::MAX);
+    }
+
+    #[test]
+    fn srdhm_ties() {
+        // a b = +-2^30 is exactly one half.
+        assert_eq!(srdhm(1, 1 << 30), 1);
+        assert_eq!(srdhm(-1, 1 << 30), 0);
+        assert_eq!(srdhm(3, 1 << 30), 2);
+        assert_eq!(srdhm(-3, 1 << 30), -1);
+        for (a, b) in [
+            (1, 1 << 30),
+            (-1, 1 << 30),
+            (-3, 1 << 30),
+            (7, -(1 << 30)),
+            (i32::MAX, i32::MIN + 1),
+        ] {
+            assert_eq!(srdhm(a, b), exact_srdhm(a, b), "{a} {b}");
+        }
     }
 
     #[test]

@@ -108,7 +108,13 @@ impl<'a> Model<'a> {
 
     /// [`Model::run`], calling `after_op(i)` when operator `i` has finished
     /// (for profiling from the host; the core itself has no clock).
-    pub fn run_observed(&self, isa: Isa, image: &[u8], arena: &mut [u8], after_op: &mut dyn FnMut(usize)) -> Result<RawOutputs, RunError> {
+    pub fn run_observed(
+        &self,
+        isa: Isa,
+        image: &[u8],
+        arena: &mut [u8],
+        after_op: &mut dyn FnMut(usize),
+    ) -> Result<RawOutputs, RunError> {
         let needed = self.arena_bytes();
         if arena.len() < needed {
             return Err(RunError::ArenaTooSmall { needed });

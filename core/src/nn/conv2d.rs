@@ -6,6 +6,7 @@
 //! neighbouring pixels against every weight row.
 
 use super::dot::{Isa, block_rows, mac_rows, weight_sums};
+use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
 use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
 use crate::fixed::requantize_to_i8;
@@ -35,11 +36,13 @@ fn patch_len(input: Dims, window: &Window) -> usize {
 }
 
 /// Scratch (in i32 words) that [`conv2d_s8`] needs: a block of
-/// [`block_rows`] i16 patches, as many rows of accumulators, and the weight sums.
+/// [`block_rows`] i16 patches, as many rows of accumulators, the weight sums
+/// and the decoded requantization table.
 pub fn conv2d_scratch_len(input: Dims, window: &Window, output: Dims) -> usize {
     let len = patch_len(input, window);
     let p = block_rows(len);
-    (p * len).div_ceil(2) + (p + 1) * output.c as usize
+    let cout = output.c as usize;
+    (p * len).div_ceil(2) + (p + 1) * cout + requant_table_len(cout)
 }
 
 /// Validate shapes, parameters and buffer lengths.
@@ -126,21 +129,36 @@ pub fn conv2d_s8(
     let block = block_rows(len);
     let (patch_words, rest) = scratch.split_at_mut((block * len).div_ceil(2));
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
-    let (wsum, acc) = rest.split_at_mut(cout);
+    let (wsum, rest) = rest.split_at_mut(cout);
     weight_sums(weights, len, wsum);
+    let (table, acc) = rest.split_at_mut(requant_table_len(cout));
+    let table = RequantTable::decode(&a.params, table);
     let (ow, pixels) = (a.output.w as usize, a.output.pixels());
     let mut n = 0;
     while n < pixels {
         let np = block.min(pixels - n);
         for p in 0..np {
             let (oy, ox) = ((n + p) / ow, (n + p) % ow);
-            fill_patch(input, a.input, &a.window, a.in_zp, oy, ox, &mut patches[p * len..(p + 1) * len]);
+            fill_patch(
+                input,
+                a.input,
+                &a.window,
+                a.in_zp,
+                oy,
+                ox,
+                &mut patches[p * len..(p + 1) * len],
+            );
         }
         mac_rows(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc)?;
-        for p in 0..np {
-            let out = &mut output[(n + p) * cout..(n + p + 1) * cout];
-            requant_row(&acc[p * cout..(p + 1) * cout], &a.params, a.out_zp, a.act, out);
-        }
+        requant_rows(
+            isa,
+            &acc[..np * cout],
+            cout,
+            &table,
+            a.out_zp,
+            a.act,
+            &mut output[n * cout..(n + np) * cout],
+        );
         n += np;
     }
     Ok(())

@@ -9,8 +9,8 @@
 //! gathered as a block and multiplied by the tap's matrix at once, so each
 //! weight block is fetched once per output row rather than once per pixel.
 
-use super::conv2d::requant_row;
 use super::dot::{Isa, block_rows, mac_rows, weight_sums};
+use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
 use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
 
@@ -34,12 +34,17 @@ pub struct ConvTransposeArgs<'a> {
 }
 
 /// Scratch (i32 words): a block of widened input pixels, their accumulators,
-/// one output row of accumulators, and the weight sums of every tap.
+/// one output row of accumulators, the weight sums of every tap and the
+/// decoded requantization table.
 pub fn conv_transpose_scratch_len(input: Dims, window: &Window, output: Dims) -> usize {
     let (cin, cout) = (input.c as usize, output.c as usize);
     let p = block_rows(cin);
     let taps = window.k_h as usize * window.k_w as usize;
-    (p * cin).div_ceil(2) + p * cout + output.w as usize * cout + taps * cout
+    (p * cin).div_ceil(2)
+        + p * cout
+        + output.w as usize * cout
+        + taps * cout
+        + requant_table_len(cout)
 }
 
 /// Validate shapes, parameters and buffer lengths.
@@ -96,15 +101,29 @@ pub fn conv_transpose2d_s8(
     let (ow, iw) = (a.output.w as usize, a.input.w as usize);
     let (row_acc, wsum) = rest.split_at_mut(ow * cout);
     let taps = a.window.k_h as usize * a.window.k_w as usize;
-    let wsum = &mut wsum[..taps * cout];
+    let (wsum, table) = wsum.split_at_mut(taps * cout);
     weight_sums(weights, cin, wsum);
+    let table = RequantTable::decode(&a.params, table);
     let w = &a.window;
     let tap_block = cout * cin;
-    let (sw, dil, pl) = (w.stride_w as usize, w.dilation as usize, w.pad_left as usize);
+    let (sw, dil, pl) = (
+        w.stride_w as usize,
+        w.dilation as usize,
+        w.pad_left as usize,
+    );
     for oy in 0..a.output.h as usize {
         row_acc.fill(0);
         for ky in 0..w.k_h as usize {
-            let Some(iy) = source(oy, ky, w.stride_h as usize, dil, w.pad_top as usize, a.input.h as usize) else { continue };
+            let Some(iy) = source(
+                oy,
+                ky,
+                w.stride_h as usize,
+                dil,
+                w.pad_top as usize,
+                a.input.h as usize,
+            ) else {
+                continue;
+            };
             for kx in 0..w.k_w as usize {
                 let tap = ky * w.k_w as usize + kx;
                 let wt = &weights[tap * tap_block..][..tap_block];
@@ -132,7 +151,10 @@ pub fn conv_transpose2d_s8(
                     let mut p = 0;
                     for jx in first..ix {
                         if let Some(ox) = target(jx) {
-                            for (s, &t) in row_acc[ox * cout..(ox + 1) * cout].iter_mut().zip(&tap_acc[p * cout..(p + 1) * cout]) {
+                            for (s, &t) in row_acc[ox * cout..(ox + 1) * cout]
+                                .iter_mut()
+                                .zip(&tap_acc[p * cout..(p + 1) * cout])
+                            {
                                 *s = s.wrapping_add(t);
                             }
                             p += 1;
@@ -141,10 +163,8 @@ pub fn conv_transpose2d_s8(
                 }
             }
         }
-        for ox in 0..ow {
-            let out = &mut output[(oy * ow + ox) * cout..][..cout];
-            requant_row(&row_acc[ox * cout..(ox + 1) * cout], &a.params, a.out_zp, a.act, out);
-        }
+        let out = &mut output[oy * ow * cout..(oy + 1) * ow * cout];
+        requant_rows(isa, row_acc, cout, &table, a.out_zp, a.act, out);
     }
     Ok(())
 }

@@ -70,7 +70,8 @@ impl Isa {
             Isa::AvxVnni => {
                 #[cfg(all(target_arch = "x86_64", feature = "std"))]
                 {
-                    std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni")
+                    std::is_x86_feature_detected!("avx2")
+                        && std::is_x86_feature_detected!("avxvnni")
                 }
                 #[cfg(all(target_arch = "x86_64", not(feature = "std")))]
                 {
@@ -112,7 +113,11 @@ pub fn mac_rows(
         return Err(NnError::Param);
     }
     let wlen = cout.checked_mul(len).ok_or(NnError::Shape)?;
-    if patches.len() < np * len || weights.len() != wlen || acc.len() < np * cout || wsum.len() < cout {
+    if patches.len() < np * len
+        || weights.len() != wlen
+        || acc.len() < np * cout
+        || wsum.len() < cout
+    {
         return Err(NnError::BufferSize);
     }
     let isa = if isa.available() { isa } else { Isa::Scalar };
@@ -142,8 +147,18 @@ pub const MAX_BLOCK_ROWS: usize = 32;
 /// Patches per call for patch length `len`: as many as fit [`PATCH_BUDGET`],
 /// even, between 2 and [`MAX_BLOCK_ROWS`].
 pub const fn block_rows(len: usize) -> usize {
-    let n = if len == 0 { MAX_BLOCK_ROWS } else { PATCH_BUDGET / len };
-    let n = if n > MAX_BLOCK_ROWS { MAX_BLOCK_ROWS } else if n < 2 { 2 } else { n };
+    let n = if len == 0 {
+        MAX_BLOCK_ROWS
+    } else {
+        PATCH_BUDGET / len
+    };
+    let n = if n > MAX_BLOCK_ROWS {
+        MAX_BLOCK_ROWS
+    } else if n < 2 {
+        2
+    } else {
+        n
+    };
     n & !1
 }
 
@@ -207,7 +222,12 @@ mod avx2 {
     /// AVX2 available; `pa`/`pb` point at `len` i16, `w` at `4 * len` i8.
     #[inline]
     #[target_feature(enable = "avx2")]
-    unsafe fn block_2x4(pa: *const i16, pb: *const i16, w: *const i8, len: usize) -> ([__m256i; 4], [__m256i; 4]) {
+    unsafe fn block_2x4(
+        pa: *const i16,
+        pb: *const i16,
+        w: *const i8,
+        len: usize,
+    ) -> ([__m256i; 4], [__m256i; 4]) {
         let body = len & !15;
         let mut a = [_mm256_setzero_si256(); 4];
         let mut b = [_mm256_setzero_si256(); 4];
@@ -234,7 +254,12 @@ mod avx2 {
     /// As [`block_2x4`], with one weight row.
     #[inline]
     #[target_feature(enable = "avx2")]
-    unsafe fn block_2x1(pa: *const i16, pb: *const i16, w: *const i8, len: usize) -> (__m256i, __m256i) {
+    unsafe fn block_2x1(
+        pa: *const i16,
+        pb: *const i16,
+        w: *const i8,
+        len: usize,
+    ) -> (__m256i, __m256i) {
         let body = len & !15;
         let mut a = _mm256_setzero_si256();
         let mut b = _mm256_setzero_si256();
@@ -243,8 +268,14 @@ mod avx2 {
             // SAFETY: l + 16 <= len.
             unsafe {
                 let wv = load_w16(w.add(l));
-                a = _mm256_add_epi32(a, _mm256_madd_epi16(_mm256_loadu_si256(pa.add(l) as *const __m256i), wv));
-                b = _mm256_add_epi32(b, _mm256_madd_epi16(_mm256_loadu_si256(pb.add(l) as *const __m256i), wv));
+                a = _mm256_add_epi32(
+                    a,
+                    _mm256_madd_epi16(_mm256_loadu_si256(pa.add(l) as *const __m256i), wv),
+                );
+                b = _mm256_add_epi32(
+                    b,
+                    _mm256_madd_epi16(_mm256_loadu_si256(pb.add(l) as *const __m256i), wv),
+                );
             }
             l += 16;
         }
@@ -257,9 +288,21 @@ mod avx2 {
     /// # Safety
     /// AVX2 must be available; slice lengths as checked by `mac_rows`.
     #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn mac_rows(patches: &[i16], np: usize, len: usize, weights: &[i8], cout: usize, acc: &mut [i32]) {
+    pub(super) unsafe fn mac_rows(
+        patches: &[i16],
+        np: usize,
+        len: usize,
+        weights: &[i8],
+        cout: usize,
+        acc: &mut [i32],
+    ) {
         let body = len & !15;
-        let tail = |p: usize, c: usize| super::dot_scalar(&patches[p * len + body..(p + 1) * len], &weights[c * len + body..(c + 1) * len]);
+        let tail = |p: usize, c: usize| {
+            super::dot_scalar(
+                &patches[p * len + body..(p + 1) * len],
+                &weights[c * len + body..(c + 1) * len],
+            )
+        };
         let mut c = 0;
         while c < cout {
             let four = c + 4 <= cout;
@@ -269,14 +312,19 @@ mod avx2 {
                 let two = p + 1 < np;
                 let pa = patches[p * len..].as_ptr();
                 // With one patch left, run it twice and keep one result.
-                let pb = if two { patches[(p + 1) * len..].as_ptr() } else { pa };
+                let pb = if two {
+                    patches[(p + 1) * len..].as_ptr()
+                } else {
+                    pa
+                };
                 if four {
                     // SAFETY: 4 weight rows from c, patches p and p (+1) in range.
                     let (a, b) = unsafe { block_2x4(pa, pb, w, len) };
                     for j in 0..4 {
                         acc[p * cout + c + j] = hsum(a[j]).wrapping_add(tail(p, c + j));
                         if two {
-                            acc[(p + 1) * cout + c + j] = hsum(b[j]).wrapping_add(tail(p + 1, c + j));
+                            acc[(p + 1) * cout + c + j] =
+                                hsum(b[j]).wrapping_add(tail(p + 1, c + j));
                         }
                     }
                 } else {
@@ -294,7 +342,6 @@ mod avx2 {
     }
 }
 
-
 #[cfg(target_arch = "x86_64")]
 mod vnni {
     use core::arch::x86_64::*;
@@ -303,7 +350,12 @@ mod vnni {
     /// AVX2 and AVX-VNNI available; `pa`, `pb` at `len` bytes, `w` at `4 * len`.
     #[inline]
     #[target_feature(enable = "avx2,avxvnni")]
-    unsafe fn block_2x4(pa: *const u8, pb: *const u8, w: *const i8, len: usize) -> ([__m256i; 4], [__m256i; 4]) {
+    unsafe fn block_2x4(
+        pa: *const u8,
+        pb: *const u8,
+        w: *const i8,
+        len: usize,
+    ) -> ([__m256i; 4], [__m256i; 4]) {
         let body = len & !31;
         let mut a = [_mm256_setzero_si256(); 4];
         let mut b = [_mm256_setzero_si256(); 4];
@@ -328,7 +380,12 @@ mod vnni {
     /// As [`block_2x4`] with one weight row.
     #[inline]
     #[target_feature(enable = "avx2,avxvnni")]
-    unsafe fn block_2x1(pa: *const u8, pb: *const u8, w: *const i8, len: usize) -> (__m256i, __m256i) {
+    unsafe fn block_2x1(
+        pa: *const u8,
+        pb: *const u8,
+        w: *const i8,
+        len: usize,
+    ) -> (__m256i, __m256i) {
         let body = len & !31;
         let mut a = _mm256_setzero_si256();
         let mut b = _mm256_setzero_si256();
@@ -360,11 +417,40 @@ mod vnni {
     /// AVX2 and AVX-VNNI available; lengths as checked by `mac_rows`.
     #[target_feature(enable = "avx2,avxvnni")]
     #[allow(clippy::too_many_arguments)]
-    pub(super) unsafe fn mac_rows(patches: &mut [i16], np: usize, len: usize, in_zp: i32, weights: &[i8], wsum: &[i32], cout: usize, acc: &mut [i32]) {
+    pub(super) unsafe fn mac_rows(
+        patches: &mut [i16],
+        np: usize,
+        len: usize,
+        in_zp: i32,
+        weights: &[i8],
+        wsum: &[i32],
+        cout: usize,
+        acc: &mut [i32],
+    ) {
         let off = in_zp + 128;
         // Narrow in place, front to back: byte j is written after i16 j (bytes 2j, 2j + 1) was read.
-        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut patches[..np * len]);
-        for j in 0..np * len {
+        let n = np * len;
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut patches[..n]);
+        let body = n & !31;
+        let offv = _mm256_set1_epi16(off as i16);
+        let mut j = 0;
+        while j < body {
+            // SAFETY: reads bytes [2j, 2j + 64) and writes [j, j + 32), both inside
+            // the 2n bytes; the write ends before any byte a later iteration reads.
+            unsafe {
+                let p = bytes.as_mut_ptr();
+                let lo = _mm256_add_epi16(_mm256_loadu_si256(p.add(2 * j) as *const __m256i), offv);
+                let hi = _mm256_add_epi16(
+                    _mm256_loadu_si256(p.add(2 * j + 32) as *const __m256i),
+                    offv,
+                );
+                // packus works per 128-bit lane; restore element order.
+                let packed = _mm256_permute4x64_epi64(_mm256_packus_epi16(lo, hi), 0b11_01_10_00);
+                _mm256_storeu_si256(p.add(j) as *mut __m256i, packed);
+            }
+            j += 32;
+        }
+        for j in body..n {
             let v = i16::from_le_bytes([bytes[2 * j], bytes[2 * j + 1]]) as i32;
             bytes[j] = (v + off) as u8;
         }
@@ -390,7 +476,9 @@ mod vnni {
                 let two = p + 1 < np;
                 let pa = u[p * len..].as_ptr();
                 let pb = if two { u[(p + 1) * len..].as_ptr() } else { pa };
-                let fix = |v: __m256i, p: usize, j: usize| hsum(v).wrapping_add(tail(p, c + j)).wrapping_sub(corr[j]);
+                let fix = |v: __m256i, p: usize, j: usize| {
+                    hsum(v).wrapping_add(tail(p, c + j)).wrapping_sub(corr[j])
+                };
                 if four {
                     // SAFETY: four weight rows from c and patches p (+1) are in range.
                     let (a, b) = unsafe { block_2x4(pa, pb, w, len) };
@@ -521,7 +609,18 @@ mod tests {
         let mut ws = std::vec![0; 8];
         weight_sums(&w, len, &mut ws);
         let mut a = std::vec![0; 16];
-        mac_rows(Isa::Scalar, &mut patches.clone(), 2, len, 127, &w, &ws, 8, &mut a).unwrap();
+        mac_rows(
+            Isa::Scalar,
+            &mut patches.clone(),
+            2,
+            len,
+            127,
+            &w,
+            &ws,
+            8,
+            &mut a,
+        )
+        .unwrap();
         assert_eq!(a[0], 255 * 128 * len as i32);
         for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
             let mut b = std::vec![0; 16];
@@ -534,11 +633,31 @@ mod tests {
     fn rejects_bad_lengths() {
         let mut acc = [0; 2];
         assert_eq!(
-            mac_rows(Isa::Scalar, &mut [1; 3], 1, 4, 0, &[1; 8], &[0; 2], 2, &mut acc),
+            mac_rows(
+                Isa::Scalar,
+                &mut [1; 3],
+                1,
+                4,
+                0,
+                &[1; 8],
+                &[0; 2],
+                2,
+                &mut acc
+            ),
             Err(NnError::BufferSize)
         );
         assert_eq!(
-            mac_rows(Isa::Scalar, &mut [1; 4], 0, 4, 0, &[1; 8], &[0; 2], 2, &mut acc),
+            mac_rows(
+                Isa::Scalar,
+                &mut [1; 4],
+                0,
+                4,
+                0,
+                &[1; 8],
+                &[0; 2],
+                2,
+                &mut acc
+            ),
             Err(NnError::Param)
         );
     }

@@ -4,8 +4,8 @@
 //! with its own fine scale, for heads whose outputs are coordinates and need
 //! more than 256 levels.
 
-use super::conv2d::requant_row;
 use super::dot::{Isa, block_rows, mac_rows, weight_sums};
+use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
 use crate::fixed::requantize;
 
@@ -29,10 +29,10 @@ pub struct LinearArgs<'a> {
 }
 
 /// Scratch (i32 words): a block of [`block_rows`] widened rows, their
-/// accumulators, and the weight sums.
+/// accumulators, the weight sums and the decoded requantization table.
 pub fn linear_scratch_len(cin: usize, cout: usize) -> usize {
     let p = block_rows(cin);
-    (p * cin).div_ceil(2) + (p + 1) * cout
+    (p * cin).div_ceil(2) + (p + 1) * cout + requant_table_len(cout)
 }
 
 /// Validate shapes, parameters and buffer lengths.
@@ -58,21 +58,23 @@ pub fn linear_check(
     Ok(())
 }
 
-/// Shared loop: accumulate a block of rows at a time and hand each row's
-/// accumulators to `emit(row, acc)`.
+/// Shared loop: accumulate a block of rows at a time and hand the block's
+/// accumulators to `emit(first_row, acc, table)`.
 fn run(
     isa: Isa,
     a: &LinearArgs,
     input: &[i8],
     weights: &[i8],
     scratch: &mut [i32],
-    mut emit: impl FnMut(usize, &[i32]),
+    mut emit: impl FnMut(usize, &[i32], &RequantTable),
 ) -> Result<(), NnError> {
     let block = block_rows(a.cin);
     let (patch_words, rest) = scratch.split_at_mut((block * a.cin).div_ceil(2));
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
-    let (wsum, acc) = rest.split_at_mut(a.cout);
+    let (wsum, rest) = rest.split_at_mut(a.cout);
     weight_sums(weights, a.cin, wsum);
+    let (table, acc) = rest.split_at_mut(requant_table_len(a.cout));
+    let table = RequantTable::decode(&a.params, table);
     let mut r = 0;
     while r < a.rows {
         let np = block.min(a.rows - r);
@@ -83,9 +85,7 @@ fn run(
             }
         }
         mac_rows(isa, patches, np, a.cin, a.in_zp, weights, wsum, a.cout, acc)?;
-        for p in 0..np {
-            emit(r + p, &acc[p * a.cout..(p + 1) * a.cout]);
-        }
+        emit(r, &acc[..np * a.cout], &table);
         r += np;
     }
     Ok(())
@@ -101,14 +101,9 @@ pub fn linear_s8(
     scratch: &mut [i32],
 ) -> Result<(), NnError> {
     linear_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
-    run(isa, a, input, weights, scratch, |r, acc| {
-        requant_row(
-            acc,
-            &a.params,
-            a.out_zp,
-            a.act,
-            &mut output[r * a.cout..(r + 1) * a.cout],
-        );
+    run(isa, a, input, weights, scratch, |r, acc, table| {
+        let out = &mut output[r * a.cout..r * a.cout + acc.len()];
+        requant_rows(isa, acc, a.cout, table, a.out_zp, a.act, out);
     })
 }
 
@@ -122,13 +117,10 @@ pub fn linear_s8_s32(
     scratch: &mut [i32],
 ) -> Result<(), NnError> {
     linear_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
-    run(isa, a, input, weights, scratch, |r, acc| {
-        for (c, (o, &v)) in output[r * a.cout..(r + 1) * a.cout]
-            .iter_mut()
-            .zip(acc)
-            .enumerate()
-        {
-            let (bias, m) = a.params.get(c);
+    run(isa, a, input, weights, scratch, |r, acc, _| {
+        let out = &mut output[r * a.cout..r * a.cout + acc.len()];
+        for (j, (o, &v)) in out.iter_mut().zip(acc).enumerate() {
+            let (bias, m) = a.params.get(j % a.cout);
             *o = requantize(v.saturating_add(bias), m).saturating_add(a.out_zp);
         }
     })

@@ -19,6 +19,7 @@ pub mod layer_norm;
 pub mod linear;
 pub mod lut;
 pub mod pool;
+pub mod requant;
 pub mod soft_argmax;
 pub mod softmax;
 pub mod window;

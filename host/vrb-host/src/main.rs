@@ -35,7 +35,11 @@ unsafe impl GlobalAlloc for CountingAlloc {
 static GLOBAL: CountingAlloc = CountingAlloc;
 
 #[derive(Parser)]
-#[command(name = "vrb-host", version, about = "VRB: affordances from human videos, for robots")]
+#[command(
+    name = "vrb-host",
+    version,
+    about = "VRB: affordances from human videos, for robots"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -69,6 +73,9 @@ enum BenchCmd {
         /// `paper` or `tiny`.
         #[arg(long, default_value = "paper")]
         config: String,
+        /// int8 kernel path: auto, scalar, avx2, avx-vnni, dsp.
+        #[arg(long, default_value = "auto")]
+        isa: String,
         /// Timed runs of each engine (the median is reported).
         #[arg(long, default_value_t = 15)]
         runs: usize,
@@ -82,53 +89,123 @@ enum BenchCmd {
 }
 
 fn config(name: &str) -> Result<vrb_model::config::NetConfig, String> {
-    vrb_model::config::NetConfig::by_name(name).ok_or_else(|| format!("unknown --config `{name}` (expected `paper` or `tiny`)"))
+    vrb_model::config::NetConfig::by_name(name)
+        .ok_or_else(|| format!("unknown --config `{name}` (expected `paper` or `tiny`)"))
+}
+
+fn parse_isa(s: &str) -> Result<vrb_core::nn::Isa, String> {
+    use vrb_core::nn::Isa;
+    let isa = match s {
+        "auto" => return Ok(Isa::detect()),
+        "scalar" => Isa::Scalar,
+        "avx2" => Isa::Avx2,
+        "avx-vnni" => Isa::AvxVnni,
+        "dsp" => Isa::Dsp,
+        _ => {
+            return Err(format!(
+                "unknown --isa `{s}` (expected auto, scalar, avx2, avx-vnni or dsp)"
+            ));
+        }
+    };
+    if !isa.available() {
+        return Err(format!("--isa {s} is not available on this CPU"));
+    }
+    Ok(isa)
 }
 
 /// Write `bytes` to `path` through a temporary file in the same folder and a rename.
 fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), String> {
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, bytes).map_err(|e| format!("writing {}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, path).map_err(|e| format!("renaming {} to {}: {e}", tmp.display(), path.display()))
+    std::fs::rename(&tmp, path)
+        .map_err(|e| format!("renaming {} to {}: {e}", tmp.display(), path.display()))
 }
 
 fn run(cli: Cli) -> Result<(), String> {
     match cli.cmd {
-        Cmd::Bench { what: BenchCmd::Infer { config: name, runs, seed, json } } => {
+        Cmd::Bench {
+            what:
+                BenchCmd::Infer {
+                    config: name,
+                    isa,
+                    runs,
+                    seed,
+                    json,
+                },
+        } => {
             let cfg = config(&name)?;
             if runs == 0 {
                 return Err("--runs must be at least 1".into());
             }
+            let isa = parse_isa(&isa)?;
             let probe = || THREAD_ALLOCATED.with(|c| c.get());
             let progress = |s: &str| eprintln!("[bench infer {name}] {s}");
-            let b = vrb_model::bench::bench_infer(&cfg, runs, seed, &probe, &progress).map_err(|e| e.to_string())?;
+            let b = vrb_model::bench::bench_infer(&cfg, isa, runs, seed, &probe, &progress)
+                .map_err(|e| e.to_string())?;
             if json {
                 println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);
             } else {
-                println!("bench infer --config {} ({} runs, int8 path {}, one thread)", b.config, b.runs, b.isa);
-                println!("  int8 (vrb-core)   {:9.2} ms   {:.2} GMAC/s", b.int8_ms, b.int8_gmacs);
-                println!("  f32  (burn flex)  {:9.2} ms", b.f32_ms);
+                println!(
+                    "bench infer --config {} ({} runs, int8 path {}, one thread)",
+                    b.config, b.runs, b.isa
+                );
+                println!(
+                    "  int8 (vrb-core)   {:9.2} ms median, {:.2} min   {:.2} GMAC/s",
+                    b.int8_ms, b.int8_min_ms, b.int8_gmacs
+                );
+                println!(
+                    "  f32  (burn flex)  {:9.2} ms median, {:.2} min",
+                    b.f32_ms, b.f32_min_ms
+                );
                 println!("  speedup           {:9.2} x", b.speedup);
                 println!("  MACs              {:9.1} M", b.macs as f64 / 1e6);
-                println!("  weights           {:9.1} KiB (blob {:.1} KiB)", b.weight_bytes as f64 / 1024.0, b.blob_bytes as f64 / 1024.0);
-                println!("  arena             {:9.1} KiB ({:.2} x the largest op's in+out, {:.1} KiB)", b.arena_bytes as f64 / 1024.0, b.arena_ratio, b.peak_pair_bytes as f64 / 1024.0);
+                println!(
+                    "  weights           {:9.1} KiB (blob {:.1} KiB)",
+                    b.weight_bytes as f64 / 1024.0,
+                    b.blob_bytes as f64 / 1024.0
+                );
+                println!(
+                    "  arena             {:9.1} KiB ({:.2} x the largest op's in+out, {:.1} KiB)",
+                    b.arena_bytes as f64 / 1024.0,
+                    b.arena_ratio,
+                    b.peak_pair_bytes as f64 / 1024.0
+                );
                 println!("  heap in int8 runs {:9} B", b.heap_bytes);
-                println!("  int8 vs f32       contacts {:.3} px, waypoints {:.3} px (worst coordinate)", b.contact_px_int8_vs_f32, b.waypoint_px_int8_vs_f32);
-                let ops: Vec<String> = b.int8_ms_by_op.iter().map(|(k, v)| format!("{k} {v:.2}")).collect();
+                println!(
+                    "  int8 vs f32       contacts {:.3} px, waypoints {:.3} px (worst coordinate)",
+                    b.contact_px_int8_vs_f32, b.waypoint_px_int8_vs_f32
+                );
+                let ops: Vec<String> = b
+                    .int8_ms_by_op
+                    .iter()
+                    .map(|(k, v)| format!("{k} {v:.2}"))
+                    .collect();
                 println!("  int8 ms by op     {}", ops.join(", "));
-                let pts = |v: &[[f32; 2]]| v.iter().map(|p| format!("({:.1}, {:.1})", p[0], p[1])).collect::<Vec<_>>().join(" ");
+                let pts = |v: &[[f32; 2]]| {
+                    v.iter()
+                        .map(|p| format!("({:.1}, {:.1})", p[0], p[1]))
+                        .collect::<Vec<_>>()
+                        .join(" ")
+                };
                 println!("  contacts (px)     {}", pts(&b.contacts));
                 println!("  waypoints (px)    {}", pts(&b.waypoints));
             }
             Ok(())
         }
-        Cmd::DemoBlob { config: name, out, seed } => {
+        Cmd::DemoBlob {
+            config: name,
+            out,
+            seed,
+        } => {
             let cfg = config(&name)?;
             let device = burn::tensor::Device::flex();
             device.seed(seed);
             let net = vrb_model::net::AffordanceNet::new(&cfg, &device);
-            let calib: Vec<Vec<u8>> = (0..4).map(|s| vrb_model::bench::demo_image(cfg.crop, s)).collect();
-            let blob = vrb_model::quantize::calibrate_and_build(&net, &cfg, &calib, &device).map_err(|e| e.to_string())?;
+            let calib: Vec<Vec<u8>> = (0..4)
+                .map(|s| vrb_model::bench::demo_image(cfg.crop, s))
+                .collect();
+            let blob = vrb_model::quantize::calibrate_and_build(&net, &cfg, &calib, &device)
+                .map_err(|e| e.to_string())?;
             write_atomic(&out, &blob)?;
             eprintln!("wrote {} ({} bytes)", out.display(), blob.len());
             Ok(())

@@ -1,13 +1,13 @@
 //! `bench infer`: int8 engine vs the same network in burn f32, one thread.
 
 use crate::config::NetConfig;
-use crate::net::{image_tensor, AffordanceNet};
-use crate::quantize::{calibrate_and_build, values, QuantError};
+use crate::net::{AffordanceNet, image_tensor};
+use crate::quantize::{QuantError, calibrate_and_build, values};
 use burn::tensor::Device;
 use std::time::Instant;
 use vrb_core::affordance::Affordance;
-use vrb_core::model::format::Place;
 use vrb_core::model::Model;
+use vrb_core::model::format::Place;
 use vrb_core::nn::Isa;
 
 /// Figures of one `bench infer` run.
@@ -23,6 +23,10 @@ pub struct InferBench {
     pub int8_ms: f64,
     /// Median burn f32 latency (flex backend), ms.
     pub f32_ms: f64,
+    /// Fastest int8 run, ms.
+    pub int8_min_ms: f64,
+    /// Fastest f32 run, ms.
+    pub f32_min_ms: f64,
     /// `f32_ms / int8_ms`.
     pub speedup: f64,
     /// Multiply-accumulates per inference.
@@ -57,12 +61,19 @@ pub struct InferBench {
 pub fn demo_image(crop: usize, seed: u32) -> Vec<u8> {
     let mut v = Vec::with_capacity(crop * crop * 3);
     let c = crop as f32;
-    let (cx, cy) = (c * (0.3 + 0.4 * ((seed * 7 % 10) as f32 / 10.0)), c * (0.3 + 0.4 * ((seed * 3 % 10) as f32 / 10.0)));
+    let (cx, cy) = (
+        c * (0.3 + 0.4 * ((seed * 7 % 10) as f32 / 10.0)),
+        c * (0.3 + 0.4 * ((seed * 3 % 10) as f32 / 10.0)),
+    );
     for y in 0..crop {
         for x in 0..crop {
             let d = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt();
             let disc = if d < c / 6.0 { 200.0 } else { 0.0 };
-            let stripe = if (x / 6 + seed as usize) % 2 == 0 { 40.0 } else { 0.0 };
+            let stripe = if (x / 6 + seed as usize) % 2 == 0 {
+                40.0
+            } else {
+                0.0
+            };
             v.push((x as f32 / c * 150.0 + disc * 0.5).min(255.0) as u8);
             v.push((y as f32 / c * 150.0 + stripe).min(255.0) as u8);
             v.push((disc + stripe).min(255.0) as u8);
@@ -80,57 +91,71 @@ fn median(mut v: Vec<f64>) -> f64 {
 ///
 /// `heap_probe` returns the process's allocated-bytes counter (a counting
 /// global allocator in the binary); it brackets the int8 runs.
-pub fn bench_infer(cfg: &NetConfig, runs: usize, seed: u64, heap_probe: &dyn Fn() -> u64, progress: &dyn Fn(&str)) -> Result<InferBench, QuantError> {
+pub fn bench_infer(
+    cfg: &NetConfig,
+    isa: Isa,
+    runs: usize,
+    seed: u64,
+    heap_probe: &dyn Fn() -> u64,
+    progress: &dyn Fn(&str),
+) -> Result<InferBench, QuantError> {
     let device = Device::flex();
     device.seed(seed);
     progress("building the network and calibrating");
     let net = AffordanceNet::new(cfg, &device);
     let calib: Vec<Vec<u8>> = (0..4).map(|s| demo_image(cfg.crop, s)).collect();
     let blob = calibrate_and_build(&net, cfg, &calib, &device)?;
-    let model = Model::load(&blob).map_err(|e| QuantError::Multiplier(format!("blob rejected: {e:?}")))?;
+    let model =
+        Model::load(&blob).map_err(|e| QuantError::Multiplier(format!("blob rejected: {e:?}")))?;
     let mut arena = vec![0u32; model.arena_bytes().div_ceil(4)];
     let arena: &mut [u8] = bytemuck::cast_slice_mut(&mut arena);
     let img = demo_image(cfg.crop, 11);
-    let isa = Isa::detect();
 
-    progress("timing int8");
+    progress("timing int8 and burn f32, interleaved");
+    // Interleave the two engines so both see the same machine conditions
+    // (frequency, neighbours); the heap counter brackets the int8 runs only.
+    let x = image_tensor(&img, cfg.crop, cfg.crop, &device);
     let _ = model.run(isa, &img, arena);
-    let heap0 = heap_probe();
-    let mut t8 = Vec::with_capacity(runs);
+    let _ = values(net.forward(x.clone()).contacts);
+    let trace = std::env::var_os("VRB_BENCH_TRACE").is_some();
+    let (mut t8, mut t32) = (Vec::with_capacity(runs), Vec::with_capacity(runs));
+    let mut heap_bytes = 0;
     let mut raw = None;
+    let mut out = None;
     for _ in 0..runs {
+        let heap0 = heap_probe();
         let t = Instant::now();
         let r = model.run(isa, &img, arena);
-        t8.push(t.elapsed().as_secs_f64() * 1e3);
+        let dt = t.elapsed().as_secs_f64() * 1e3;
+        heap_bytes += heap_probe() - heap0;
         raw = Some(r);
+        let t = Instant::now();
+        let o = net.forward(x.clone());
+        // Force the computation: read both outputs back.
+        let c = values(o.contacts);
+        let w = values(o.waypoints);
+        let dt32 = t.elapsed().as_secs_f64() * 1e3;
+        out = Some((c, w));
+        if trace {
+            eprintln!("int8 {dt:.2} ms, f32 {dt32:.2} ms");
+        }
+        t8.push(dt);
+        t32.push(dt32);
     }
-    let heap_bytes = heap_probe() - heap0;
+    let raw = raw
+        .and_then(Result::ok)
+        .ok_or_else(|| QuantError::Multiplier("int8 run failed".into()))?;
     let mut by_op = std::collections::BTreeMap::<String, f64>::new();
     {
         let ops = &model.graph().ops;
         let mut last = Instant::now();
         let mut observe = |i: usize| {
             let now = Instant::now();
-            *by_op.entry(ops[i].name().to_string()).or_default() += (now - last).as_secs_f64() * 1e3;
+            *by_op.entry(ops[i].name().to_string()).or_default() +=
+                (now - last).as_secs_f64() * 1e3;
             last = now;
         };
         let _ = model.run_observed(isa, &img, arena, &mut observe);
-    }
-    let raw = raw.and_then(Result::ok).ok_or_else(|| QuantError::Multiplier("int8 run failed".into()))?;
-
-    progress("timing burn f32");
-    let x = image_tensor(&img, cfg.crop, cfg.crop, &device);
-    let _ = values(net.forward(x.clone()).contacts);
-    let mut t32 = Vec::with_capacity(runs);
-    let mut out = None;
-    for _ in 0..runs {
-        let t = Instant::now();
-        let o = net.forward(x.clone());
-        // Force the computation: read both outputs back.
-        let c = values(o.contacts);
-        let w = values(o.waypoints);
-        t32.push(t.elapsed().as_secs_f64() * 1e3);
-        out = Some((c, w));
     }
     let (c32, w32) = out.unwrap_or_default();
 
@@ -138,12 +163,18 @@ pub fn bench_infer(cfg: &NetConfig, runs: usize, seed: u64, heap_probe: &dyn Fn(
     let aff = Affordance::decode(&raw, crop, crop);
     let mut dc = 0f32;
     for (k, p) in aff.contacts.iter().enumerate() {
-        dc = dc.max((p.x - c32[2 * k] * crop).abs()).max((p.y - c32[2 * k + 1] * crop).abs());
+        dc = dc
+            .max((p.x - c32[2 * k] * crop).abs())
+            .max((p.y - c32[2 * k + 1] * crop).abs());
     }
     let mut dw = 0f32;
     for (k, p) in aff.waypoints.iter().enumerate() {
-        dw = dw.max((p.dx - w32[2 * k] * crop).abs()).max((p.dy - w32[2 * k + 1] * crop).abs());
+        dw = dw
+            .max((p.dx - w32[2 * k] * crop).abs())
+            .max((p.dy - w32[2 * k + 1] * crop).abs());
     }
+    let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let (int8_min_ms, f32_min_ms) = (min(&t8), min(&t32));
     let (int8_ms, f32_ms) = (median(t8), median(t32));
     let macs = model.macs();
     let g = model.graph();
@@ -166,6 +197,8 @@ pub fn bench_infer(cfg: &NetConfig, runs: usize, seed: u64, heap_probe: &dyn Fn(
         runs,
         int8_ms,
         f32_ms,
+        int8_min_ms,
+        f32_min_ms,
         speedup: f32_ms / int8_ms,
         macs,
         int8_gmacs: macs as f64 / (int8_ms * 1e6),

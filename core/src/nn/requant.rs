@@ -1,0 +1,220 @@
+//! Requantizing rows of accumulators to int8, with an AVX2 path.
+//!
+//! The per-channel parameters are decoded once per operator from the blob's
+//! little-endian bytes into three i32 arrays (in the operator's scratch), so
+//! eight channels can be requantized at a time. The vector path is the exact
+//! scalar rule ([`crate::fixed::requantize_to_i8`] after a saturating bias add)
+//! in lanes; it is used only when every exponent is `<= 0` and no mantissa is
+//! `i32::MIN` (always the case for multipliers below 1 from a well-formed
+//! blob), and the scalar rule covers the rest.
+
+use super::dot::Isa;
+use super::{Act, ChannelParams};
+use crate::fixed::{Multiplier, requantize_to_i8};
+
+/// Decoded per-channel parameters: `[bias | m0 | shift]`, `cout` words each.
+#[derive(Clone, Copy, Debug)]
+pub struct RequantTable<'s> {
+    bias: &'s [i32],
+    m0: &'s [i32],
+    shift: &'s [i32],
+    vector_ok: bool,
+}
+
+/// Scratch words [`RequantTable::decode`] needs.
+pub const fn requant_table_len(cout: usize) -> usize {
+    3 * cout
+}
+
+impl<'s> RequantTable<'s> {
+    /// Decode `params` into `words` (at least [`requant_table_len`] long).
+    pub fn decode(params: &ChannelParams, words: &'s mut [i32]) -> Self {
+        let n = params.len();
+        let (bias, rest) = words.split_at_mut(n);
+        let (m0, rest) = rest.split_at_mut(n);
+        let shift = &mut rest[..n];
+        let mut vector_ok = true;
+        for c in 0..n {
+            let (b, m) = params.get(c);
+            bias[c] = b;
+            m0[c] = m.m0;
+            shift[c] = m.shift;
+            vector_ok &= m.shift <= 0 && m.m0 != i32::MIN;
+        }
+        Self {
+            bias,
+            m0,
+            shift,
+            vector_ok,
+        }
+    }
+
+    #[inline(always)]
+    fn scalar(&self, c: usize, acc: i32, zp: i32, act: Act) -> i8 {
+        let m = Multiplier {
+            m0: self.m0[c],
+            shift: self.shift[c],
+        };
+        requantize_to_i8(acc.saturating_add(self.bias[c]), m, zp, act.min, act.max)
+    }
+}
+
+/// `out[r][c] = requantize(acc[r][c] + bias[c])` for `rows x cout` values.
+pub fn requant_rows(
+    isa: Isa,
+    acc: &[i32],
+    cout: usize,
+    t: &RequantTable,
+    zp: i32,
+    act: Act,
+    out: &mut [i8],
+) {
+    let n = acc.len().min(out.len());
+    #[cfg(target_arch = "x86_64")]
+    {
+        if t.vector_ok && matches!(isa, Isa::Avx2 | Isa::AvxVnni) && isa.available() {
+            // SAFETY: AVX2 is available (both paths imply it).
+            unsafe { avx2::requant_rows(&acc[..n], cout, t, zp, act, &mut out[..n]) };
+            return;
+        }
+    }
+    let _ = isa;
+    for (row_acc, row_out) in acc[..n].chunks(cout).zip(out[..n].chunks_mut(cout)) {
+        for (c, (o, &a)) in row_out.iter_mut().zip(row_acc).enumerate() {
+            *o = t.scalar(c, a, zp, act);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{Act, RequantTable};
+    use core::arch::x86_64::*;
+
+    /// Eight lanes of the scalar rule.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn lanes(
+        acc: __m256i,
+        bias: __m256i,
+        m0: __m256i,
+        shift: __m256i,
+        zp: __m256i,
+        lo: __m256i,
+        hi: __m256i,
+    ) -> __m256i {
+        // Saturating acc + bias.
+        let sum = _mm256_add_epi32(acc, bias);
+        let ovf = _mm256_and_si256(_mm256_xor_si256(acc, sum), _mm256_xor_si256(bias, sum));
+        let sat = _mm256_xor_si256(_mm256_srai_epi32(acc, 31), _mm256_set1_epi32(i32::MAX));
+        let x = _mm256_blendv_epi8(sum, sat, _mm256_srai_epi32(ovf, 31));
+        // SRDHM: floor((x m0 + 2^30) / 2^31); the low 32 bits of a logical
+        // 64-bit shift equal those of the arithmetic one.
+        let nudge = _mm256_set1_epi64x(1 << 30);
+        let even = _mm256_srli_epi64(_mm256_add_epi64(_mm256_mul_epi32(x, m0), nudge), 31);
+        let odd = _mm256_mul_epi32(_mm256_srli_epi64(x, 32), _mm256_srli_epi64(m0, 32));
+        let odd = _mm256_srli_epi64(_mm256_add_epi64(odd, nudge), 31);
+        let r = _mm256_blend_epi32(even, _mm256_slli_epi64(odd, 32), 0b1010_1010);
+        // RDBPOT by e = -shift, half away from zero.
+        let one = _mm256_set1_epi32(1);
+        let e = _mm256_sub_epi32(_mm256_setzero_si256(), shift);
+        let mask = _mm256_sub_epi32(_mm256_sllv_epi32(one, e), one);
+        let rem = _mm256_and_si256(r, mask);
+        let thr = _mm256_add_epi32(
+            _mm256_srli_epi32(mask, 1),
+            _mm256_and_si256(_mm256_srai_epi32(r, 31), one),
+        );
+        let q = _mm256_add_epi32(
+            _mm256_srav_epi32(r, e),
+            _mm256_and_si256(_mm256_cmpgt_epi32(rem, thr), one),
+        );
+        // Bound q so adding the zero point cannot wrap; the int8 clamp gives
+        // the same result as the scalar saturating add.
+        let q = _mm256_max_epi32(
+            _mm256_min_epi32(q, _mm256_set1_epi32(1 << 30)),
+            _mm256_set1_epi32(-(1 << 30)),
+        );
+        _mm256_min_epi32(_mm256_max_epi32(_mm256_add_epi32(q, zp), lo), hi)
+    }
+
+    /// # Safety
+    /// AVX2 available; `acc.len() == out.len()`, a multiple of `cout` long rows.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn requant_rows(
+        acc: &[i32],
+        cout: usize,
+        t: &RequantTable,
+        zp: i32,
+        act: Act,
+        out: &mut [i8],
+    ) {
+        let body = cout & !7;
+        let (zpv, lo, hi) = (
+            _mm256_set1_epi32(zp),
+            _mm256_set1_epi32(act.min as i32),
+            _mm256_set1_epi32(act.max as i32),
+        );
+        let ld = |s: &[i32], i: usize| -> __m256i {
+            // SAFETY: i + 8 <= body <= s.len().
+            unsafe { _mm256_loadu_si256(s[i..i + 8].as_ptr() as *const __m256i) }
+        };
+        for (row_acc, row_out) in acc.chunks(cout).zip(out.chunks_mut(cout)) {
+            let mut c = 0;
+            while c < body.min(row_acc.len()) {
+                let v = lanes(
+                    ld(row_acc, c),
+                    ld(t.bias, c),
+                    ld(t.m0, c),
+                    ld(t.shift, c),
+                    zpv,
+                    lo,
+                    hi,
+                );
+                let mut tmp = [0i32; 8];
+                // SAFETY: tmp holds 8 i32.
+                unsafe { _mm256_storeu_si256(tmp.as_mut_ptr() as *mut __m256i, v) };
+                for (o, &x) in row_out[c..c + 8].iter_mut().zip(&tmp) {
+                    *o = x as i8;
+                }
+                c += 8;
+            }
+            for (k, (o, &a)) in row_out.iter_mut().zip(row_acc).enumerate().skip(c) {
+                *o = t.scalar(k, a, zp, act);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::encode_channel_params;
+    use crate::nn::testutil::Lcg;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn vector_equals_scalar(rows in 1usize..4, cout in 1usize..40, seed in any::<u64>(), wide in any::<bool>()) {
+            let mut rng = Lcg(seed);
+            let params: std::vec::Vec<_> = (0..cout).map(|_| {
+                let bias = if wide { rng.range(i32::MIN as i64, i32::MAX as i64) as i32 } else { rng.range(-5000, 5000) as i32 };
+                let m = Multiplier { m0: rng.range(-(1i64 << 31) + 1, (1i64 << 31) - 1) as i32, shift: rng.range(-31, 0) as i32 };
+                (bias, m)
+            }).collect();
+            let bytes = encode_channel_params(&params);
+            let cp = ChannelParams::new(&bytes).unwrap();
+            let mut words = std::vec![0; requant_table_len(cout)];
+            let t = RequantTable::decode(&cp, &mut words);
+            let acc: std::vec::Vec<i32> = (0..rows * cout).map(|_| if wide { rng.range(i32::MIN as i64, i32::MAX as i64) as i32 } else { rng.range(-1 << 20, 1 << 20) as i32 }).collect();
+            let zp = rng.range(-128, 127) as i32;
+            let act = Act { min: rng.range(-128, 0) as i8, max: rng.range(0, 127) as i8 };
+            let mut want = std::vec![0i8; rows * cout];
+            requant_rows(Isa::Scalar, &acc, cout, &t, zp, act, &mut want);
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let mut got = std::vec![0i8; rows * cout];
+                requant_rows(isa, &acc, cout, &t, zp, act, &mut got);
+                prop_assert_eq!(&got, &want, "{:?}", isa);
+            }
+        }
+    }
+}
