@@ -86,8 +86,8 @@ fn frexp(x: f64) -> (f64, i32) {
 
 /// Round half away from zero without libm.
 pub fn round_half_away_f64(x: f64) -> f64 {
-    // Values this large are already integers.
-    if !(x.abs() < 4_503_599_627_370_496.0) {
+    // Values this large (and NaN) are already integers or beyond help.
+    if x.is_nan() || x.abs() >= 4_503_599_627_370_496.0 {
         return x;
     }
     let t = x.abs() + 0.5;

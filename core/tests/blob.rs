@@ -40,9 +40,7 @@ fn tiny_blob() -> Vec<u8> {
     let mut g = GraphBuilder::new("test");
     let a = q(0.05, -3);
     let input = g.tensor(Dims::new(8, 8, 3), DType::I8, q(0.02, 0));
-    let lut: Vec<u8> = (0..768)
-        .map(|i| ((i % 256) as i32 - 128) as i8 as u8)
-        .collect();
+    let lut: Vec<u8> = (0..768).map(|i| ((i % 256) - 128) as i8 as u8).collect();
     let lut = g.section(&lut);
     let c1 = g.tensor(Dims::new(8, 8, 6), DType::I8, a);
     let (w, p) = (g.section_i8(&weights(6 * 27, 1)), g.section(&params(6, 3)));

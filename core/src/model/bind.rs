@@ -136,7 +136,7 @@ impl<'g, 'd> Binder<'g, 'd> {
 
     fn arena_range(&self, offset: u32, bytes: usize) -> Result<Range<usize>, Fault> {
         let start = offset as usize;
-        if start % super::format::ARENA_ALIGN != 0 {
+        if !start.is_multiple_of(super::format::ARENA_ALIGN) {
             return Err(Fault::Misaligned);
         }
         let end = start.checked_add(bytes).ok_or(Fault::ArenaOutOfRange)?;
@@ -475,10 +475,10 @@ impl<'g, 'd> Binder<'g, 'd> {
         // The output must not alias anything else the kernel touches.
         let overlaps = |a: &Range<usize>, b: &Range<usize>| a.start < b.end && b.start < a.end;
         for loc in inputs.iter().flatten() {
-            if let Loc::Arena(r) = loc {
-                if overlaps(r, &output) || overlaps(r, &scratch) {
-                    return Err(Fault::Overlap);
-                }
+            if let Loc::Arena(r) = loc
+                && (overlaps(r, &output) || overlaps(r, &scratch))
+            {
+                return Err(Fault::Overlap);
             }
         }
         if overlaps(&output, &scratch) {

@@ -119,7 +119,7 @@ impl<'a> Model<'a> {
         if arena.len() < needed {
             return Err(RunError::ArenaTooSmall { needed });
         }
-        if arena.as_ptr() as usize % ARENA_BASE_ALIGN != 0 {
+        if !(arena.as_ptr() as usize).is_multiple_of(ARENA_BASE_ALIGN) {
             return Err(RunError::ArenaMisaligned);
         }
         let arena = &mut arena[..needed];

@@ -51,7 +51,7 @@ pub fn attention_check(
     if a.tokens == 0 || a.width == 0 || a.heads == 0 {
         return Err(NnError::Shape);
     }
-    if a.width % a.heads != 0
+    if !a.width.is_multiple_of(a.heads)
         || a.width / a.heads > MAX_HEAD_DIM
         || a.tokens > MAX_SOFTMAX_LEN
         || !a.score_mult.is_valid()

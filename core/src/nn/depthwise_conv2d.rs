@@ -42,7 +42,10 @@ pub fn depthwise_check(
     scratch: usize,
 ) -> Result<(), NnError> {
     a.window.check_forward(a.input, a.output)?;
-    if a.output.c % a.input.c != 0 || !a.act.is_valid() || a.params.len() != a.output.c as usize {
+    if !a.output.c.is_multiple_of(a.input.c)
+        || !a.act.is_valid()
+        || a.params.len() != a.output.c as usize
+    {
         return Err(NnError::Param);
     }
     check_len(input, a.input.elems()?)?;

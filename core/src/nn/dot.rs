@@ -147,10 +147,9 @@ pub const MAX_BLOCK_ROWS: usize = 32;
 /// Patches per call for patch length `len`: as many as fit [`PATCH_BUDGET`],
 /// even, between 2 and [`MAX_BLOCK_ROWS`].
 pub const fn block_rows(len: usize) -> usize {
-    let n = if len == 0 {
-        MAX_BLOCK_ROWS
-    } else {
-        PATCH_BUDGET / len
+    let n = match PATCH_BUDGET.checked_div(len) {
+        Some(n) => n,
+        None => MAX_BLOCK_ROWS,
     };
     let n = if n > MAX_BLOCK_ROWS {
         MAX_BLOCK_ROWS

@@ -92,7 +92,7 @@ impl<'a> ChannelParams<'a> {
     /// Wrap a section; its length must be a multiple of [`CHANNEL_PARAM_BYTES`]
     /// and every multiplier exponent in range.
     pub fn new(bytes: &'a [u8]) -> Result<Self, NnError> {
-        if bytes.len() % CHANNEL_PARAM_BYTES != 0 {
+        if !bytes.len().is_multiple_of(CHANNEL_PARAM_BYTES) {
             return Err(NnError::BufferSize);
         }
         let p = Self { bytes };

@@ -18,6 +18,7 @@ pub struct RequantTable<'s> {
     bias: &'s [i32],
     m0: &'s [i32],
     shift: &'s [i32],
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     vector_ok: bool,
 }
 

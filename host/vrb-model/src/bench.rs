@@ -69,7 +69,7 @@ pub fn demo_image(crop: usize, seed: u32) -> Vec<u8> {
         for x in 0..crop {
             let d = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt();
             let disc = if d < c / 6.0 { 200.0 } else { 0.0 };
-            let stripe = if (x / 6 + seed as usize) % 2 == 0 {
+            let stripe = if (x / 6 + seed as usize).is_multiple_of(2) {
                 40.0
             } else {
                 0.0

@@ -1,0 +1,58 @@
+# The commands the README names. Each target does the set-up it needs first.
+SHELL := /bin/bash
+CARGO ?= cargo
+THUMB := thumbv7em-none-eabihf
+STAMP := target/.setup-done
+
+.PHONY: setup run test lint firmware-check bench fuzz fmt
+
+# Idempotent: installs only what is missing. Re-run it after pulling.
+setup: $(STAMP)
+$(STAMP): Makefile
+	@rustup target list --installed | grep -qx $(THUMB) || rustup target add $(THUMB)
+	@rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy rustfmt
+	@if ! command -v qemu-system-arm >/dev/null; then \
+		if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq qemu-system-arm; \
+		else sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq qemu-system-arm; fi; \
+	fi
+	@mkdir -p target && touch $(STAMP)
+
+# The main job. Today: build a random-weight, calibrated network of each
+# configuration, run it with the int8 engine and with burn f32, print what
+# both computed and how fast.
+run: setup
+	$(CARGO) build --release -p vrb-host
+	./target/release/vrb-host bench infer --config tiny
+	./target/release/vrb-host bench infer --config paper
+
+# Every test: unit, property, blob, integration, CLI, and the no_std build
+# for the Cortex-M4F target.
+test: setup firmware-check
+	$(CARGO) test --workspace
+
+firmware-check: setup
+	$(CARGO) build -p vrb-core --target $(THUMB) --release
+
+lint: setup
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --workspace --all-targets -- -D warnings
+	$(CARGO) clippy -p vrb-core --target $(THUMB) -- -D warnings
+
+bench: setup
+	$(CARGO) build --release -p vrb-host
+	./target/release/vrb-host bench infer --config paper --json
+	./target/release/vrb-host bench infer --config tiny --json
+
+fmt:
+	$(CARGO) fmt --all
+
+# Fuzz the blob loader (and executor) for FUZZ_SECONDS, seeded with a real
+# tiny blob. cargo-fuzz needs nightly flags; RUSTC_BOOTSTRAP lets the stable
+# toolchain accept them, and the sanitizer is off (stable ships no ASan runtime).
+FUZZ_SECONDS ?= 60
+fuzz: setup
+	@command -v cargo-fuzz >/dev/null || $(CARGO) install cargo-fuzz --locked
+	$(CARGO) build --release -p vrb-host
+	mkdir -p fuzz/corpus/blob_load
+	./target/release/vrb-host demo-blob --config tiny --out fuzz/corpus/blob_load/tiny.vrbq
+	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none blob_load -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048
