@@ -46,13 +46,15 @@ bench: setup
 fmt:
 	$(CARGO) fmt --all
 
-# Fuzz the blob loader (and executor) for FUZZ_SECONDS, seeded with a real
+# Fuzz the blob loader (and executor) for FUZZ_SECONDS per target, seeded with a real
 # tiny blob. cargo-fuzz needs nightly flags; RUSTC_BOOTSTRAP lets the stable
 # toolchain accept them, and the sanitizer is off (stable ships no ASan runtime).
 FUZZ_SECONDS ?= 60
 fuzz: setup
 	@command -v cargo-fuzz >/dev/null || $(CARGO) install cargo-fuzz --locked
 	$(CARGO) build --release -p vrb-host
-	mkdir -p fuzz/corpus/blob_load
+	mkdir -p fuzz/corpus/blob_load fuzz/corpus/blob_fixed_crc
 	./target/release/vrb-host demo-blob --config tiny --out fuzz/corpus/blob_load/tiny.vrbq
+	cp fuzz/corpus/blob_load/tiny.vrbq fuzz/corpus/blob_fixed_crc/
 	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none blob_load -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048
+	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none blob_fixed_crc -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048
