@@ -25,18 +25,27 @@ run: setup
 	./target/release/vrb-host bench infer --config tiny
 	./target/release/vrb-host bench infer --config paper
 
-# Every test: unit, property, blob, integration, CLI, and the no_std build
-# for the Cortex-M4F target.
-test: setup firmware-check
+# Every test: unit, property, blob, integration, CLI, then the Cortex-M4F
+# build and its check under QEMU.
+test: setup
 	$(CARGO) test --workspace
+	$(MAKE) firmware-check
 
+# vrb-core for thumbv7em (with and without the DSP path), then kernel_check
+# under QEMU: DSP == scalar on the emulated Cortex-M4, for a tiny model in flash.
+FW_BLOB := $(CURDIR)/target/firmware/tiny.vrbq
 firmware-check: setup
 	$(CARGO) build -p vrb-core --target $(THUMB) --release
+	$(CARGO) build -p vrb-core --target $(THUMB) --release --features dsp
+	mkdir -p target/firmware
+	$(CARGO) run -q -p vrb-host -- demo-blob --config tiny --out $(FW_BLOB)
+	cd firmware-shim && VRB_BLOB=$(FW_BLOB) timeout 600 $(CARGO) run --release --bin kernel_check
 
 lint: setup
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
-	$(CARGO) clippy -p vrb-core --target $(THUMB) -- -D warnings
+	$(CARGO) clippy -p vrb-core --target $(THUMB) --features dsp -- -D warnings
+	cd firmware-shim && $(CARGO) fmt -- --check && VRB_BLOB=$(FW_BLOB) $(CARGO) clippy --release -- -D warnings
 
 bench: setup
 	$(CARGO) build --release -p vrb-host

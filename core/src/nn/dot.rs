@@ -20,7 +20,8 @@ pub enum Isa {
     Avx2,
     /// x86-64 AVX-VNNI (`vpdpbusd`, u8 x i8 four-way dot products into i32).
     AvxVnni,
-    /// Armv7E-M DSP extension (`SMLAD`, two 16-bit MACs per instruction).
+    /// Armv7E-M DSP extension (`SMLAD`, two 16-bit MACs per instruction);
+    /// compiled in on Arm with the crate feature `dsp`.
     Dsp,
 }
 
@@ -41,7 +42,7 @@ impl Isa {
         {
             return Isa::Avx2;
         }
-        #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+        #[cfg(all(target_arch = "arm", feature = "dsp"))]
         {
             return Isa::Dsp;
         }
@@ -82,7 +83,7 @@ impl Isa {
                     false
                 }
             }
-            Isa::Dsp => cfg!(all(target_arch = "arm", target_feature = "dsp")),
+            Isa::Dsp => cfg!(all(target_arch = "arm", feature = "dsp")),
         }
     }
 
@@ -132,7 +133,7 @@ pub fn mac_rows(
             // SAFETY: `available()` confirmed AVX2; lengths checked above.
             unsafe { avx2::mac_rows(patches, np, len, weights, cout, acc) }
         }
-        #[cfg(target_arch = "arm")]
+        #[cfg(all(target_arch = "arm", feature = "dsp"))]
         Isa::Dsp => dsp::mac_rows(patches, np, len, weights, cout, acc),
         _ => scalar_mac_rows(patches, np, len, weights, cout, acc),
     }
@@ -502,7 +503,7 @@ mod vnni {
     }
 }
 
-#[cfg(target_arch = "arm")]
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
 mod dsp {
     use core::arch::asm;
 

@@ -1,0 +1,22 @@
+//! Puts `memory.x` on the linker path and embeds the model blob named by
+//! `VRB_BLOB` (written by `vrb-host demo-blob`; `make firmware-check` does it).
+
+use std::path::PathBuf;
+
+fn main() {
+    let out = PathBuf::from(std::env::var_os("OUT_DIR").expect("OUT_DIR"));
+    std::fs::copy("memory.x", out.join("memory.x")).expect("copy memory.x");
+    println!("cargo:rustc-link-search={}", out.display());
+    println!("cargo:rerun-if-changed=memory.x");
+    println!("cargo:rerun-if-env-changed=VRB_BLOB");
+    let blob = std::env::var_os("VRB_BLOB").map(PathBuf::from);
+    let dst = out.join("model.vrbq");
+    match blob {
+        Some(p) => {
+            println!("cargo:rerun-if-changed={}", p.display());
+            std::fs::copy(&p, &dst).unwrap_or_else(|e| panic!("VRB_BLOB={}: {e}", p.display()));
+        }
+        // No model given: embed an empty blob; the check then reports that and fails.
+        None => std::fs::write(&dst, []).expect("write empty blob"),
+    }
+}
