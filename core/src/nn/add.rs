@@ -85,7 +85,7 @@ pub fn add_s8(p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), NnE
         *y = requantize((q - p.b_zp) << p.left_shift, p.b_mult);
     }
     for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
-        let sum = ta[(x as i32 + 128) as usize] + tb[(y as i32 + 128) as usize];
+        let sum = ta[(x as i32 + 128) as usize].saturating_add(tb[(y as i32 + 128) as usize]);
         let v = requantize(sum, p.out_mult) + p.out_zp;
         *o = v.clamp(p.act.min as i32, p.act.max as i32) as i8;
     }

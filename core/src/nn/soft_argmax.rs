@@ -42,7 +42,11 @@ pub fn soft_argmax_s8(
             sy += e * (2 * y + 1);
         }
         // s >= table[0] > 0 (the maximum's own entry).
-        let q = |num: u64, den: u64| (((num << COORD_FRAC_BITS) + den / 2) / den) as i32;
+        // 128-bit so the shifted numerator cannot overflow for any accepted size.
+        let q = |num: u64, den: u64| {
+            let (num, den) = (num as u128, den as u128);
+            (((num << COORD_FRAC_BITS) + den / 2) / den) as i32
+        };
         out[2 * ch] = q(sx, 2 * w * s);
         out[2 * ch + 1] = q(sy, 2 * h * s);
     }

@@ -92,3 +92,18 @@ impl NetConfig {
         self.grid() * 8
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grids_follow_the_strides() {
+        // 150 -> 75 -> 38 -> 19 -> 10 -> 5 tokens per side; heatmaps 40.
+        assert_eq!(NetConfig::paper().grid(), 5);
+        assert_eq!(NetConfig::paper().heatmap(), 40);
+        assert_eq!(NetConfig::tiny().grid(), 3);
+        assert_eq!(NetConfig::by_name("tiny"), Some(NetConfig::tiny()));
+        assert_eq!(NetConfig::by_name("large"), None);
+    }
+}

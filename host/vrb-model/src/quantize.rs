@@ -600,3 +600,28 @@ pub fn calibrate_and_build(
     }
     build_blob(net, cfg, &ranges, device)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn missing_calibration_is_named() {
+        let device = Device::flex();
+        let cfg = NetConfig::tiny();
+        let net = AffordanceNet::new(&cfg, &device);
+        let err = build_blob(&net, &cfg, &Ranges::default(), &device).unwrap_err();
+        assert!(
+            matches!(&err, QuantError::MissingRange(n) if n == "enc.stem"),
+            "{err}"
+        );
+        assert!(err.to_string().contains("enc.stem"));
+    }
+
+    #[test]
+    fn per_channel_scales_cover_each_channel() {
+        let (q, s) = quantize_per_channel(&[0.5, -1.0, 0.25, 2.0, 0.0, -0.5], 3);
+        assert_eq!(s, vec![1.0 / 127.0, 2.0 / 127.0]);
+        assert_eq!(q, vec![64, -127, 32, 127, 0, -32]);
+    }
+}
