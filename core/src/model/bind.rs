@@ -9,11 +9,9 @@ use super::format::{ConvOp, DType, Op, Place, Section, TensorDesc, TensorId};
 use crate::fixed::Multiplier;
 use crate::nn::add::AddArgs;
 use crate::nn::attention::{AttentionArgs, attention_check, attention_scratch_len};
-use crate::nn::conv_transpose2d::{
-    ConvTransposeArgs, conv_transpose_check, conv_transpose_scratch_len,
-};
-use crate::nn::conv2d::{Conv2dArgs, conv2d_check, conv2d_scratch_len};
-use crate::nn::depthwise_conv2d::{DepthwiseArgs, depthwise_check, depthwise_scratch_len};
+use crate::nn::conv_transpose2d::{conv_transpose_check, conv_transpose_scratch_len};
+use crate::nn::conv2d::{ConvArgs, conv2d_check, conv2d_scratch_len};
+use crate::nn::depthwise_conv2d::{depthwise_check, depthwise_scratch_len};
 use crate::nn::layer_norm::LayerNormArgs;
 use crate::nn::linear::{LinearArgs, linear_check, linear_scratch_len};
 use crate::nn::lut::LUT_LEN;
@@ -68,11 +66,11 @@ pub enum Loc<'d> {
 #[derive(Clone, Debug)]
 pub enum Kernel<'d> {
     /// Convolution, groups = 1.
-    Conv2d(Conv2dArgs<'d>, &'d [i8]),
+    Conv2d(ConvArgs<'d>, &'d [i8]),
     /// Depthwise convolution.
-    Depthwise(DepthwiseArgs<'d>, &'d [i8]),
+    Depthwise(ConvArgs<'d>, &'d [i8]),
     /// Transposed convolution.
-    ConvTranspose(ConvTransposeArgs<'d>, &'d [i8]),
+    ConvTranspose(ConvArgs<'d>, &'d [i8]),
     /// Linear with int8 output.
     Linear(LinearArgs<'d>, &'d [i8]),
     /// Linear with int32 output.
@@ -199,16 +197,7 @@ impl<'g, 'd> Binder<'g, 'd> {
         let output = self.out(op.output())?;
         let (kernel, scratch_off, words) = match *op {
             Op::Conv2d(c) => {
-                let (a, w) = self.conv(&c)?;
-                let args = Conv2dArgs {
-                    input: a.0,
-                    output: a.1,
-                    window: c.window,
-                    in_zp: a.2,
-                    out_zp: a.3,
-                    params: a.4,
-                    act: c.act,
-                };
+                let (args, w) = self.conv(&c)?;
                 let words = conv2d_scratch_len(args.input, &c.window, args.output);
                 conv2d_check(
                     &args,
@@ -220,16 +209,7 @@ impl<'g, 'd> Binder<'g, 'd> {
                 (Kernel::Conv2d(args, w), c.scratch, words)
             }
             Op::DepthwiseConv2d(c) => {
-                let (a, w) = self.conv(&c)?;
-                let args = DepthwiseArgs {
-                    input: a.0,
-                    output: a.1,
-                    window: c.window,
-                    in_zp: a.2,
-                    out_zp: a.3,
-                    params: a.4,
-                    act: c.act,
-                };
+                let (args, w) = self.conv(&c)?;
                 let words = depthwise_scratch_len(args.output);
                 depthwise_check(
                     &args,
@@ -241,16 +221,7 @@ impl<'g, 'd> Binder<'g, 'd> {
                 (Kernel::Depthwise(args, w), c.scratch, words)
             }
             Op::ConvTranspose2d(c) => {
-                let (a, w) = self.conv(&c)?;
-                let args = ConvTransposeArgs {
-                    input: a.0,
-                    output: a.1,
-                    window: c.window,
-                    in_zp: a.2,
-                    out_zp: a.3,
-                    params: a.4,
-                    act: c.act,
-                };
+                let (args, w) = self.conv(&c)?;
                 let words = conv_transpose_scratch_len(args.input, &c.window, args.output);
                 conv_transpose_check(
                     &args,
@@ -493,18 +464,20 @@ impl<'g, 'd> Binder<'g, 'd> {
     }
 
     /// Shared part of the convolution family: dims, zero points, parameters, weights.
-    #[allow(clippy::type_complexity)]
-    fn conv(
-        &self,
-        c: &ConvOp,
-    ) -> Result<((Dims, Dims, i32, i32, ChannelParams<'d>), &'d [i8]), Fault> {
-        let (ti, di) = self.int8(c.input)?;
-        let (to, dout) = self.int8(c.output)?;
+    fn conv(&self, c: &ConvOp) -> Result<(ConvArgs<'d>, &'d [i8]), Fault> {
+        let (ti, input) = self.int8(c.input)?;
+        let (to, output) = self.int8(c.output)?;
         let params = ChannelParams::new(self.section(c.params)?)?;
-        Ok((
-            (di, dout, ti.zero_point, to.zero_point, params),
-            self.i8s(c.weights)?,
-        ))
+        let args = ConvArgs {
+            input,
+            output,
+            window: c.window,
+            in_zp: ti.zero_point,
+            out_zp: to.zero_point,
+            params,
+            act: c.act,
+        };
+        Ok((args, self.i8s(c.weights)?))
     }
 }
 

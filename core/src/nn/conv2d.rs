@@ -11,9 +11,10 @@ use super::window::{Dims, Window};
 use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
 use crate::fixed::requantize_to_i8;
 
-/// Everything but the tensors.
+/// Everything but the tensors, for the whole convolution family
+/// (conv2d, depthwise, transposed).
 #[derive(Clone, Copy, Debug)]
-pub struct Conv2dArgs<'a> {
+pub struct ConvArgs<'a> {
     /// Input dimensions.
     pub input: Dims,
     /// Output dimensions.
@@ -29,6 +30,9 @@ pub struct Conv2dArgs<'a> {
     /// Fused activation.
     pub act: Act,
 }
+
+/// Arguments of [`conv2d_s8`].
+pub type Conv2dArgs<'a> = ConvArgs<'a>;
 
 /// Length of one receptive-field patch.
 fn patch_len(input: Dims, window: &Window) -> usize {
@@ -47,7 +51,7 @@ pub fn conv2d_scratch_len(input: Dims, window: &Window, output: Dims) -> usize {
 
 /// Validate shapes, parameters and buffer lengths.
 pub fn conv2d_check(
-    a: &Conv2dArgs,
+    a: &ConvArgs,
     input: usize,
     weights: usize,
     output: usize,
@@ -117,7 +121,7 @@ pub(crate) fn requant_row(
 /// Run the convolution.
 pub fn conv2d_s8(
     isa: Isa,
-    a: &Conv2dArgs,
+    a: &ConvArgs,
     input: &[i8],
     weights: &[i8],
     output: &mut [i8],
@@ -230,7 +234,7 @@ mod tests {
             let out_q = OutQuant::covering(&real, &mut rng);
             let params = wq.channel_params(&bias_f, qin.scale, out_q.scale);
             let act = if relu { Act::relu(out_q.zp) } else { Act::NONE };
-            let args = Conv2dArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: out_q.zp,
+            let args = ConvArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: out_q.zp,
                 params: ChannelParams::new(&params).unwrap(), act };
             let mut scratch = std::vec![0i32; conv2d_scratch_len(d, &win, o)];
             let mut got = std::vec![0i8; o.elems().unwrap()];
@@ -259,7 +263,7 @@ mod tests {
                 },
             ); 3],
         );
-        let args = Conv2dArgs {
+        let args = ConvArgs {
             input: d,
             output: o,
             window: win,
@@ -292,7 +296,7 @@ mod tests {
             ),
             Err(NnError::ScratchTooSmall)
         );
-        let bad = Conv2dArgs {
+        let bad = ConvArgs {
             output: Dims::new(3, 4, 3),
             ..args
         };

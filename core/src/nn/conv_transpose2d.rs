@@ -12,26 +12,10 @@
 use super::dot::{Isa, block_rows, mac_rows, weight_sums};
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
-use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
+use super::{MAX_DOT_LEN, NnError, check_len};
 
-/// Everything but the tensors.
-#[derive(Clone, Copy, Debug)]
-pub struct ConvTransposeArgs<'a> {
-    /// Input dimensions.
-    pub input: Dims,
-    /// Output dimensions.
-    pub output: Dims,
-    /// Kernel, stride, padding (padding trims the full output, as in PyTorch).
-    pub window: Window,
-    /// Input zero point.
-    pub in_zp: i32,
-    /// Output zero point.
-    pub out_zp: i32,
-    /// Bias and multiplier per output channel.
-    pub params: ChannelParams<'a>,
-    /// Fused activation.
-    pub act: Act,
-}
+/// Arguments of the kernel (the convolution family's shared set).
+pub type ConvTransposeArgs<'a> = super::conv2d::ConvArgs<'a>;
 
 /// Scratch (i32 words): a block of widened input pixels, their accumulators,
 /// one output row of accumulators, the weight sums of every tap and the
@@ -173,6 +157,7 @@ pub fn conv_transpose2d_s8(
 mod tests {
     use super::*;
     use crate::nn::testutil::*;
+    use crate::nn::{Act, ChannelParams};
     use proptest::prelude::*;
 
     proptest! {

@@ -6,27 +6,11 @@
 //! compiler vectorises; no hand-written fast path (no model here uses it hot).
 
 use super::conv2d::requant_row;
-use super::window::{Dims, Window};
-use super::{Act, ChannelParams, NnError, check_len};
+use super::window::Dims;
+use super::{NnError, check_len};
 
-/// Everything but the tensors.
-#[derive(Clone, Copy, Debug)]
-pub struct DepthwiseArgs<'a> {
-    /// Input dimensions.
-    pub input: Dims,
-    /// Output dimensions (`c` = input channels x multiplier).
-    pub output: Dims,
-    /// Kernel, stride, padding.
-    pub window: Window,
-    /// Input zero point.
-    pub in_zp: i32,
-    /// Output zero point.
-    pub out_zp: i32,
-    /// Bias and multiplier per output channel.
-    pub params: ChannelParams<'a>,
-    /// Fused activation.
-    pub act: Act,
-}
+/// Arguments of the kernel (the convolution family's shared set).
+pub type DepthwiseArgs<'a> = super::conv2d::ConvArgs<'a>;
 
 /// Scratch (i32 words): one row of accumulators.
 pub fn depthwise_scratch_len(output: Dims) -> usize {
@@ -107,6 +91,8 @@ pub fn depthwise_conv2d_s8(
 mod tests {
     use super::*;
     use crate::nn::testutil::*;
+    use crate::nn::window::Window;
+    use crate::nn::{Act, ChannelParams};
     use proptest::prelude::*;
 
     proptest! {
