@@ -2,20 +2,17 @@
 SHELL := /bin/bash
 CARGO ?= cargo
 THUMB := thumbv7em-none-eabihf
-STAMP := target/.setup-done
 
 .PHONY: setup run test lint firmware-check bench fuzz fmt
 
-# Idempotent: installs only what is missing. Re-run it after pulling.
-setup: $(STAMP)
-$(STAMP): Makefile
+# Idempotent: checks each piece and installs only what is missing.
+setup:
 	@rustup target list --installed | grep -qx $(THUMB) || rustup target add $(THUMB)
 	@rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy rustfmt
 	@if ! command -v qemu-system-arm >/dev/null; then \
 		if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq qemu-system-arm; \
 		else sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq qemu-system-arm; fi; \
 	fi
-	@mkdir -p target && touch $(STAMP)
 
 # The main job. Today: build a random-weight, calibrated network of each
 # configuration, run it with the int8 engine and with burn f32, print what
