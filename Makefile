@@ -35,7 +35,10 @@ firmware-check: setup
 	$(CARGO) build -p vrb-core --target $(THUMB) --release
 	$(CARGO) build -p vrb-core --target $(THUMB) --release --features dsp
 	mkdir -p target/firmware
-	$(CARGO) run -q -p vrb-host -- demo-blob --config tiny --out $(FW_BLOB)
+	@# The test build's binary: `cargo run` would resolve features without the
+	@# dev-dependencies and rebuild burn.
+	$(CARGO) test --workspace --no-run -q
+	./target/debug/vrb-host demo-blob --config tiny --out $(FW_BLOB)
 	cd firmware-shim && VRB_BLOB=$(FW_BLOB) timeout 600 $(CARGO) run --release --bin kernel_check
 
 lint: setup
