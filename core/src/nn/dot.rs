@@ -20,6 +20,9 @@ pub enum Isa {
     Avx2,
     /// x86-64 AVX-VNNI (`vpdpbusd`, u8 x i8 four-way dot products into i32).
     AvxVnni,
+    /// The same on 256-bit vectors with the AVX512-VNNI (+VL) encoding, for
+    /// CPUs that have it but not AVX-VNNI (e.g. AMD Zen 4, Intel Ice Lake server).
+    Avx512Vnni,
     /// Armv7E-M DSP extension (`SMLAD`, two 16-bit MACs per instruction);
     /// compiled in on Arm with the crate feature `dsp`.
     Dsp,
@@ -33,6 +36,9 @@ impl Isa {
         {
             if Isa::AvxVnni.available() {
                 return Isa::AvxVnni;
+            }
+            if Isa::Avx512Vnni.available() {
+                return Isa::Avx512Vnni;
             }
             if std::is_x86_feature_detected!("avx2") {
                 return Isa::Avx2;
@@ -83,12 +89,38 @@ impl Isa {
                     false
                 }
             }
+            Isa::Avx512Vnni => {
+                #[cfg(all(target_arch = "x86_64", feature = "std"))]
+                {
+                    std::is_x86_feature_detected!("avx2")
+                        && std::is_x86_feature_detected!("avx512vnni")
+                        && std::is_x86_feature_detected!("avx512vl")
+                }
+                #[cfg(all(target_arch = "x86_64", not(feature = "std")))]
+                {
+                    cfg!(all(
+                        target_feature = "avx2",
+                        target_feature = "avx512vnni",
+                        target_feature = "avx512vl"
+                    ))
+                }
+                #[cfg(not(target_arch = "x86_64"))]
+                {
+                    false
+                }
+            }
             Isa::Dsp => cfg!(all(target_arch = "arm", feature = "dsp")),
         }
     }
 
     /// Every path, for tests and benchmarks that compare them.
-    pub const ALL: [Isa; 4] = [Isa::Scalar, Isa::Avx2, Isa::AvxVnni, Isa::Dsp];
+    pub const ALL: [Isa; 5] = [
+        Isa::Scalar,
+        Isa::Avx2,
+        Isa::AvxVnni,
+        Isa::Avx512Vnni,
+        Isa::Dsp,
+    ];
 }
 
 /// Accumulate `patches` (`np` rows of `len` i16) against `cout` weight rows of
@@ -127,6 +159,11 @@ pub fn mac_rows(
         Isa::AvxVnni => {
             // SAFETY: `available()` confirmed AVX2 and AVX-VNNI; lengths checked above.
             unsafe { vnni::mac_rows(patches, np, len, in_zp, weights, wsum, cout, acc) }
+        }
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512Vnni => {
+            // SAFETY: `available()` confirmed AVX2, AVX512-VNNI and VL; lengths checked above.
+            unsafe { vnni512::mac_rows(patches, np, len, in_zp, weights, wsum, cout, acc) }
         }
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => {
@@ -342,166 +379,179 @@ mod avx2 {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-mod vnni {
-    use core::arch::x86_64::*;
+/// The VNNI kernels, instantiated for the VEX (AVX-VNNI) and EVEX
+/// (AVX512-VNNI + VL, 256-bit) encodings of the same `vpdpbusd`.
+macro_rules! vnni_module {
+    ($name:ident, $feat:literal, $dp:ident) => {
+        #[cfg(target_arch = "x86_64")]
+        mod $name {
+            use core::arch::x86_64::*;
 
-    /// # Safety
-    /// AVX2 and AVX-VNNI available; `pa`, `pb` at `len` bytes, `w` at `4 * len`.
-    #[inline]
-    #[target_feature(enable = "avx2,avxvnni")]
-    unsafe fn block_2x4(
-        pa: *const u8,
-        pb: *const u8,
-        w: *const i8,
-        len: usize,
-    ) -> ([__m256i; 4], [__m256i; 4]) {
-        let body = len & !31;
-        let mut a = [_mm256_setzero_si256(); 4];
-        let mut b = [_mm256_setzero_si256(); 4];
-        let mut l = 0;
-        while l < body {
-            // SAFETY: l + 32 <= len for every offset below.
-            unsafe {
-                let xa = _mm256_loadu_si256(pa.add(l) as *const __m256i);
-                let xb = _mm256_loadu_si256(pb.add(l) as *const __m256i);
-                for j in 0..4 {
-                    let wv = _mm256_loadu_si256(w.add(j * len + l) as *const __m256i);
-                    a[j] = _mm256_dpbusd_avx_epi32(a[j], xa, wv);
-                    b[j] = _mm256_dpbusd_avx_epi32(b[j], xb, wv);
-                }
-            }
-            l += 32;
-        }
-        (a, b)
-    }
-
-    /// # Safety
-    /// As [`block_2x4`] with one weight row.
-    #[inline]
-    #[target_feature(enable = "avx2,avxvnni")]
-    unsafe fn block_2x1(
-        pa: *const u8,
-        pb: *const u8,
-        w: *const i8,
-        len: usize,
-    ) -> (__m256i, __m256i) {
-        let body = len & !31;
-        let mut a = _mm256_setzero_si256();
-        let mut b = _mm256_setzero_si256();
-        let mut l = 0;
-        while l < body {
-            // SAFETY: l + 32 <= len.
-            unsafe {
-                let wv = _mm256_loadu_si256(w.add(l) as *const __m256i);
-                a = _mm256_dpbusd_avx_epi32(a, _mm256_loadu_si256(pa.add(l) as *const __m256i), wv);
-                b = _mm256_dpbusd_avx_epi32(b, _mm256_loadu_si256(pb.add(l) as *const __m256i), wv);
-            }
-            l += 32;
-        }
-        (a, b)
-    }
-
-    #[inline]
-    #[target_feature(enable = "avx2")]
-    fn hsum(v: __m256i) -> i32 {
-        let s = _mm_add_epi32(_mm256_castsi256_si128(v), _mm256_extracti128_si256(v, 1));
-        let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b01_00_11_10));
-        let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b10_11_00_01));
-        _mm_cvtsi128_si32(s)
-    }
-
-    /// `sum (x + 128) w - (in_zp + 128) sum w` equals `sum (x - in_zp) w` exactly.
-    ///
-    /// # Safety
-    /// AVX2 and AVX-VNNI available; lengths as checked by `mac_rows`.
-    #[target_feature(enable = "avx2,avxvnni")]
-    #[allow(clippy::too_many_arguments)]
-    pub(super) unsafe fn mac_rows(
-        patches: &mut [i16],
-        np: usize,
-        len: usize,
-        in_zp: i32,
-        weights: &[i8],
-        wsum: &[i32],
-        cout: usize,
-        acc: &mut [i32],
-    ) {
-        let off = in_zp + 128;
-        // Narrow in place, front to back: byte j is written after i16 j (bytes 2j, 2j + 1) was read.
-        let n = np * len;
-        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut patches[..n]);
-        let body = n & !31;
-        let offv = _mm256_set1_epi16(off as i16);
-        let mut j = 0;
-        while j < body {
-            // SAFETY: reads bytes [2j, 2j + 64) and writes [j, j + 32), both inside
-            // the 2n bytes; the write ends before any byte a later iteration reads.
-            unsafe {
-                let p = bytes.as_mut_ptr();
-                let lo = _mm256_add_epi16(_mm256_loadu_si256(p.add(2 * j) as *const __m256i), offv);
-                let hi = _mm256_add_epi16(
-                    _mm256_loadu_si256(p.add(2 * j + 32) as *const __m256i),
-                    offv,
-                );
-                // packus works per 128-bit lane; restore element order.
-                let packed = _mm256_permute4x64_epi64(_mm256_packus_epi16(lo, hi), 0b11_01_10_00);
-                _mm256_storeu_si256(p.add(j) as *mut __m256i, packed);
-            }
-            j += 32;
-        }
-        for j in body..n {
-            let v = i16::from_le_bytes([bytes[2 * j], bytes[2 * j + 1]]) as i32;
-            bytes[j] = (v + off) as u8;
-        }
-        let u: &[u8] = &bytes[..np * len];
-        let body = len & !31;
-        let tail = |p: usize, c: usize| -> i32 {
-            u[p * len + body..(p + 1) * len]
-                .iter()
-                .zip(&weights[c * len + body..(c + 1) * len])
-                .fold(0i32, |s, (&x, &w)| s.wrapping_add(x as i32 * w as i32))
-        };
-        let mut c = 0;
-        while c < cout {
-            let four = c + 4 <= cout;
-            let n = if four { 4 } else { 1 };
-            let mut corr = [0i32; 4];
-            for (j, k) in corr.iter_mut().enumerate().take(n) {
-                *k = off.wrapping_mul(wsum[c + j]);
-            }
-            let w = weights[c * len..].as_ptr();
-            let mut p = 0;
-            while p < np {
-                let two = p + 1 < np;
-                let pa = u[p * len..].as_ptr();
-                let pb = if two { u[(p + 1) * len..].as_ptr() } else { pa };
-                let fix = |v: __m256i, p: usize, j: usize| {
-                    hsum(v).wrapping_add(tail(p, c + j)).wrapping_sub(corr[j])
-                };
-                if four {
-                    // SAFETY: four weight rows from c and patches p (+1) are in range.
-                    let (a, b) = unsafe { block_2x4(pa, pb, w, len) };
-                    for j in 0..4 {
-                        acc[p * cout + c + j] = fix(a[j], p, j);
-                        if two {
-                            acc[(p + 1) * cout + c + j] = fix(b[j], p + 1, j);
+            /// # Safety
+            /// AVX2 and AVX-VNNI available; `pa`, `pb` at `len` bytes, `w` at `4 * len`.
+            #[inline]
+            #[target_feature(enable = $feat)]
+            unsafe fn block_2x4(
+                pa: *const u8,
+                pb: *const u8,
+                w: *const i8,
+                len: usize,
+            ) -> ([__m256i; 4], [__m256i; 4]) {
+                let body = len & !31;
+                let mut a = [_mm256_setzero_si256(); 4];
+                let mut b = [_mm256_setzero_si256(); 4];
+                let mut l = 0;
+                while l < body {
+                    // SAFETY: l + 32 <= len for every offset below.
+                    unsafe {
+                        let xa = _mm256_loadu_si256(pa.add(l) as *const __m256i);
+                        let xb = _mm256_loadu_si256(pb.add(l) as *const __m256i);
+                        for j in 0..4 {
+                            let wv = _mm256_loadu_si256(w.add(j * len + l) as *const __m256i);
+                            a[j] = $dp(a[j], xa, wv);
+                            b[j] = $dp(b[j], xb, wv);
                         }
                     }
-                } else {
-                    // SAFETY: weight row c and patches in range.
-                    let (a, b) = unsafe { block_2x1(pa, pb, w, len) };
-                    acc[p * cout + c] = fix(a, p, 0);
-                    if two {
-                        acc[(p + 1) * cout + c] = fix(b, p + 1, 0);
-                    }
+                    l += 32;
                 }
-                p += 2;
+                (a, b)
             }
-            c += n;
+
+            /// # Safety
+            /// As [`block_2x4`] with one weight row.
+            #[inline]
+            #[target_feature(enable = $feat)]
+            unsafe fn block_2x1(
+                pa: *const u8,
+                pb: *const u8,
+                w: *const i8,
+                len: usize,
+            ) -> (__m256i, __m256i) {
+                let body = len & !31;
+                let mut a = _mm256_setzero_si256();
+                let mut b = _mm256_setzero_si256();
+                let mut l = 0;
+                while l < body {
+                    // SAFETY: l + 32 <= len.
+                    unsafe {
+                        let wv = _mm256_loadu_si256(w.add(l) as *const __m256i);
+                        a = $dp(a, _mm256_loadu_si256(pa.add(l) as *const __m256i), wv);
+                        b = $dp(b, _mm256_loadu_si256(pb.add(l) as *const __m256i), wv);
+                    }
+                    l += 32;
+                }
+                (a, b)
+            }
+
+            #[inline]
+            #[target_feature(enable = "avx2")]
+            fn hsum(v: __m256i) -> i32 {
+                let s = _mm_add_epi32(_mm256_castsi256_si128(v), _mm256_extracti128_si256(v, 1));
+                let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b01_00_11_10));
+                let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b10_11_00_01));
+                _mm_cvtsi128_si32(s)
+            }
+
+            /// `sum (x + 128) w - (in_zp + 128) sum w` equals `sum (x - in_zp) w` exactly.
+            ///
+            /// # Safety
+            /// AVX2 and AVX-VNNI available; lengths as checked by `mac_rows`.
+            #[target_feature(enable = $feat)]
+            #[allow(clippy::too_many_arguments)]
+            pub(super) unsafe fn mac_rows(
+                patches: &mut [i16],
+                np: usize,
+                len: usize,
+                in_zp: i32,
+                weights: &[i8],
+                wsum: &[i32],
+                cout: usize,
+                acc: &mut [i32],
+            ) {
+                let off = in_zp + 128;
+                // Narrow in place, front to back: byte j is written after i16 j (bytes 2j, 2j + 1) was read.
+                let n = np * len;
+                let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut patches[..n]);
+                let body = n & !31;
+                let offv = _mm256_set1_epi16(off as i16);
+                let mut j = 0;
+                while j < body {
+                    // SAFETY: reads bytes [2j, 2j + 64) and writes [j, j + 32), both inside
+                    // the 2n bytes; the write ends before any byte a later iteration reads.
+                    unsafe {
+                        let p = bytes.as_mut_ptr();
+                        let lo = _mm256_add_epi16(
+                            _mm256_loadu_si256(p.add(2 * j) as *const __m256i),
+                            offv,
+                        );
+                        let hi = _mm256_add_epi16(
+                            _mm256_loadu_si256(p.add(2 * j + 32) as *const __m256i),
+                            offv,
+                        );
+                        // packus works per 128-bit lane; restore element order.
+                        let packed =
+                            _mm256_permute4x64_epi64(_mm256_packus_epi16(lo, hi), 0b11_01_10_00);
+                        _mm256_storeu_si256(p.add(j) as *mut __m256i, packed);
+                    }
+                    j += 32;
+                }
+                for j in body..n {
+                    let v = i16::from_le_bytes([bytes[2 * j], bytes[2 * j + 1]]) as i32;
+                    bytes[j] = (v + off) as u8;
+                }
+                let u: &[u8] = &bytes[..np * len];
+                let body = len & !31;
+                let tail = |p: usize, c: usize| -> i32 {
+                    u[p * len + body..(p + 1) * len]
+                        .iter()
+                        .zip(&weights[c * len + body..(c + 1) * len])
+                        .fold(0i32, |s, (&x, &w)| s.wrapping_add(x as i32 * w as i32))
+                };
+                let mut c = 0;
+                while c < cout {
+                    let four = c + 4 <= cout;
+                    let n = if four { 4 } else { 1 };
+                    let mut corr = [0i32; 4];
+                    for (j, k) in corr.iter_mut().enumerate().take(n) {
+                        *k = off.wrapping_mul(wsum[c + j]);
+                    }
+                    let w = weights[c * len..].as_ptr();
+                    let mut p = 0;
+                    while p < np {
+                        let two = p + 1 < np;
+                        let pa = u[p * len..].as_ptr();
+                        let pb = if two { u[(p + 1) * len..].as_ptr() } else { pa };
+                        let fix = |v: __m256i, p: usize, j: usize| {
+                            hsum(v).wrapping_add(tail(p, c + j)).wrapping_sub(corr[j])
+                        };
+                        if four {
+                            // SAFETY: four weight rows from c and patches p (+1) are in range.
+                            let (a, b) = unsafe { block_2x4(pa, pb, w, len) };
+                            for j in 0..4 {
+                                acc[p * cout + c + j] = fix(a[j], p, j);
+                                if two {
+                                    acc[(p + 1) * cout + c + j] = fix(b[j], p + 1, j);
+                                }
+                            }
+                        } else {
+                            // SAFETY: weight row c and patches in range.
+                            let (a, b) = unsafe { block_2x1(pa, pb, w, len) };
+                            acc[p * cout + c] = fix(a, p, 0);
+                            if two {
+                                acc[(p + 1) * cout + c] = fix(b, p + 1, 0);
+                            }
+                        }
+                        p += 2;
+                    }
+                    c += n;
+                }
+            }
         }
-    }
+    };
 }
+
+vnni_module!(vnni, "avx2,avxvnni", _mm256_dpbusd_avx_epi32);
+vnni_module!(vnni512, "avx2,avx512vnni,avx512vl", _mm256_dpbusd_epi32);
 
 #[cfg(all(target_arch = "arm", feature = "dsp"))]
 mod dsp {

@@ -73,7 +73,10 @@ pub fn requant_rows(
     let n = acc.len().min(out.len());
     #[cfg(target_arch = "x86_64")]
     {
-        if t.vector_ok && matches!(isa, Isa::Avx2 | Isa::AvxVnni) && isa.available() {
+        if t.vector_ok
+            && matches!(isa, Isa::Avx2 | Isa::AvxVnni | Isa::Avx512Vnni)
+            && isa.available()
+        {
             // SAFETY: AVX2 is available (both paths imply it).
             unsafe { avx2::requant_rows(&acc[..n], cout, t, zp, act, &mut out[..n]) };
             return;

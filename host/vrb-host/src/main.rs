@@ -73,7 +73,7 @@ enum BenchCmd {
         /// `paper` or `tiny`.
         #[arg(long, default_value = "paper")]
         config: String,
-        /// int8 kernel path: auto, scalar, avx2, avx-vnni, dsp.
+        /// int8 kernel path: auto, scalar, avx2, avx-vnni, avx512-vnni, dsp.
         #[arg(long, default_value = "auto")]
         isa: String,
         /// Timed runs of each engine (the median is reported).
@@ -100,10 +100,11 @@ fn parse_isa(s: &str) -> Result<vrb_core::nn::Isa, String> {
         "scalar" => Isa::Scalar,
         "avx2" => Isa::Avx2,
         "avx-vnni" => Isa::AvxVnni,
+        "avx512-vnni" => Isa::Avx512Vnni,
         "dsp" => Isa::Dsp,
         _ => {
             return Err(format!(
-                "unknown --isa `{s}` (expected auto, scalar, avx2, avx-vnni or dsp)"
+                "unknown --isa `{s}` (expected auto, scalar, avx2, avx-vnni, avx512-vnni or dsp)"
             ));
         }
     };
