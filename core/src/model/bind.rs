@@ -197,38 +197,23 @@ impl<'g, 'd> Binder<'g, 'd> {
         let output = self.out(op.output())?;
         let (kernel, scratch_off, words) = match *op {
             Op::Conv2d(c) => {
-                let (args, w) = self.conv(&c)?;
-                let words = conv2d_scratch_len(args.input, &c.window, args.output);
-                conv2d_check(
-                    &args,
-                    args.input.elems()?,
-                    w.len(),
-                    args.output.elems()?,
-                    words,
+                let (args, w, words) = self.conv(
+                    &c,
+                    |a| conv2d_scratch_len(a.input, &a.window, a.output),
+                    conv2d_check,
                 )?;
                 (Kernel::Conv2d(args, w), c.scratch, words)
             }
             Op::DepthwiseConv2d(c) => {
-                let (args, w) = self.conv(&c)?;
-                let words = depthwise_scratch_len(args.output);
-                depthwise_check(
-                    &args,
-                    args.input.elems()?,
-                    w.len(),
-                    args.output.elems()?,
-                    words,
-                )?;
+                let (args, w, words) =
+                    self.conv(&c, |a| depthwise_scratch_len(a.output), depthwise_check)?;
                 (Kernel::Depthwise(args, w), c.scratch, words)
             }
             Op::ConvTranspose2d(c) => {
-                let (args, w) = self.conv(&c)?;
-                let words = conv_transpose_scratch_len(args.input, &c.window, args.output);
-                conv_transpose_check(
-                    &args,
-                    args.input.elems()?,
-                    w.len(),
-                    args.output.elems()?,
-                    words,
+                let (args, w, words) = self.conv(
+                    &c,
+                    |a| conv_transpose_scratch_len(a.input, &a.window, a.output),
+                    conv_transpose_check,
                 )?;
                 (Kernel::ConvTranspose(args, w), c.scratch, words)
             }
@@ -463,8 +448,15 @@ impl<'g, 'd> Binder<'g, 'd> {
         })
     }
 
-    /// Shared part of the convolution family: dims, zero points, parameters, weights.
-    fn conv(&self, c: &ConvOp) -> Result<(ConvArgs<'d>, &'d [i8]), Fault> {
+    /// Shared part of the convolution family: dims, zero points, parameters,
+    /// weights, and the kernel's own check with its working-memory size.
+    #[allow(clippy::type_complexity)]
+    fn conv(
+        &self,
+        c: &ConvOp,
+        scratch_len: impl Fn(&ConvArgs) -> usize,
+        check: fn(&ConvArgs, usize, usize, usize, usize) -> Result<(), NnError>,
+    ) -> Result<(ConvArgs<'d>, &'d [i8], usize), Fault> {
         let (ti, input) = self.int8(c.input)?;
         let (to, output) = self.int8(c.output)?;
         let params = ChannelParams::new(self.section(c.params)?)?;
@@ -477,7 +469,10 @@ impl<'g, 'd> Binder<'g, 'd> {
             params,
             act: c.act,
         };
-        Ok((args, self.i8s(c.weights)?))
+        let w = self.i8s(c.weights)?;
+        let words = scratch_len(&args);
+        check(&args, input.elems()?, w.len(), output.elems()?, words)?;
+        Ok((args, w, words))
     }
 }
 
