@@ -5,6 +5,11 @@
 //! - [`nn`]: int8 kernels with a scalar reference and AVX2 / Arm DSP fast paths.
 //! - [`model`]: the `.vrbq` blob (borrowed zero-copy), its validation and executor.
 //! - [`affordance`]: network outputs as contact points and waypoints in crop pixels.
+//! - [`kin`]: serial-chain forward kinematics and the geometric Jacobian.
+//! - [`traj`]: the waypoint queue and min-jerk interpolation.
+//! - [`control`]: joint and Cartesian impedance, limits, safe stop.
+//! - [`wire`]: host <-> controller messages, COBS + CRC-32 framing.
+//! - [`plant`]: a simple simulated arm to close the loop in tests.
 //!
 //! Nothing here allocates; the optional `alloc` feature adds the blob writer
 //! for host tools, and `std` adds run-time CPU feature detection.
@@ -18,7 +23,12 @@ extern crate alloc;
 extern crate std;
 
 pub mod affordance;
+pub mod control;
 pub mod fixed;
+pub mod kin;
 pub mod model;
 pub mod nn;
+pub mod plant;
 pub mod quant;
+pub mod traj;
+pub mod wire;
