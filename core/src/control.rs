@@ -79,7 +79,10 @@ impl JointGains {
     pub fn panda() -> Self {
         let k = [600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0, 0.0];
         let d = [50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0, 0.0];
-        Self { k: JointVec::from(k), d: JointVec::from(d) }
+        Self {
+            k: JointVec::from(k),
+            d: JointVec::from(d),
+        }
     }
 }
 
@@ -96,7 +99,11 @@ pub struct CartesianGains {
 
 impl CartesianGains {
     /// franka_ros's Cartesian impedance example: 200 N/m, 10 Nm/rad, nullspace 0.5.
-    pub const FRANKA: Self = Self { translational: 200.0, rotational: 10.0, nullspace: 0.5 };
+    pub const FRANKA: Self = Self {
+        translational: 200.0,
+        rotational: 10.0,
+        nullspace: 0.5,
+    };
 }
 
 /// Why a command was refused.
@@ -211,7 +218,10 @@ fn cart_vectors(g: &CartesianGains) -> (Vector6<f32>, Vector6<f32>) {
 /// franka_ros's orientation error: flip `current` into `desired`'s hemisphere,
 /// take the vector part of current^-1 desired, and express it in the base frame
 /// with the sign that makes -K e a restoring torque.
-pub fn orientation_error(current: &UnitQuaternion<f32>, desired: &UnitQuaternion<f32>) -> Vector3<f32> {
+pub fn orientation_error(
+    current: &UnitQuaternion<f32>,
+    desired: &UnitQuaternion<f32>,
+) -> Vector3<f32> {
     let mut c = *current;
     if c.coords.dot(&desired.coords) < 0.0 {
         c = UnitQuaternion::new_unchecked(-c.into_inner());
@@ -406,7 +416,12 @@ impl Controller {
         };
         let tau = self.limit(raw);
         self.tau_prev = tau;
-        Output { tau, mode: self.mode, faults: self.faults, tool: kin.tool }
+        Output {
+            tau,
+            mode: self.mode,
+            faults: self.faults,
+            tool: kin.tool,
+        }
     }
 
     /// Filters start at the measured state: no jump when tracking begins.
@@ -422,7 +437,11 @@ impl Controller {
     fn bias(&self, s: &ArmState) -> JointVec {
         let mut t = JointVec::zeros();
         for i in 0..self.chain.dof() {
-            t[i] = if s.coriolis[i].is_finite() { s.coriolis[i] } else { 0.0 };
+            t[i] = if s.coriolis[i].is_finite() {
+                s.coriolis[i]
+            } else {
+                0.0
+            };
         }
         t
     }
@@ -462,7 +481,12 @@ impl Controller {
                 self.f.dq = self.f.dq * (1.0 - a) + dq * a;
                 Mode::Joint
             }
-            Some(Reference::Cartesian { pose, linear, angular, .. }) => {
+            Some(Reference::Cartesian {
+                pose,
+                linear,
+                angular,
+                ..
+            }) => {
                 if self.mode != Mode::Cartesian {
                     self.f.pose = kin.tool;
                     self.f.twist = Vector6::zeros();
@@ -507,8 +531,10 @@ impl Controller {
         let mut e = Vector6::zeros();
         let ep = kin.tool.translation.vector - self.f.pose.translation.vector;
         e.fixed_rows_mut::<3>(0).copy_from(&ep);
-        e.fixed_rows_mut::<3>(3)
-            .copy_from(&orientation_error(&kin.tool.rotation, &self.f.pose.rotation));
+        e.fixed_rows_mut::<3>(3).copy_from(&orientation_error(
+            &kin.tool.rotation,
+            &self.f.pose.rotation,
+        ));
         let v = j * s.dq - self.f.twist;
         let wrench = -self.f.k_cart.component_mul(&e) - self.f.d_cart.component_mul(&v);
         let task = j.transpose() * wrench;
@@ -547,7 +573,11 @@ impl Controller {
 
 /// First-order filter step on the rotation group (`a` small): slerp by `a`
 /// along the shortest arc, without nalgebra's panic at 180 degrees.
-fn slerp_small(from: &UnitQuaternion<f32>, to: &UnitQuaternion<f32>, a: f32) -> UnitQuaternion<f32> {
+fn slerp_small(
+    from: &UnitQuaternion<f32>,
+    to: &UnitQuaternion<f32>,
+    a: f32,
+) -> UnitQuaternion<f32> {
     let mut rel = from.inverse() * to;
     if rel.coords.w < 0.0 {
         rel = UnitQuaternion::new_unchecked(-rel.into_inner());
@@ -568,7 +598,12 @@ mod tests {
     }
 
     fn state(q: JointVec, stamp: u32) -> ArmState {
-        ArmState { q, dq: JointVec::zeros(), coriolis: JointVec::zeros(), stamp }
+        ArmState {
+            q,
+            dq: JointVec::zeros(),
+            coriolis: JointVec::zeros(),
+            stamp,
+        }
     }
 
     #[test]
@@ -593,7 +628,11 @@ mod tests {
             Translation3::from(start_pose.translation.vector + Vector3::new(0.05, -0.05, 0.05)),
             start_pose.rotation * UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2),
         );
-        c.push(Waypoint::Cartesian { pose: target, min_duration: 0.5 }).unwrap();
+        c.push(Waypoint::Cartesian {
+            pose: target,
+            min_duration: 0.5,
+        })
+        .unwrap();
         let mut out = None;
         for tick in 0..4000u32 {
             c.heartbeat();
@@ -618,7 +657,11 @@ mod tests {
         let mut goal = home();
         goal[0] += 0.4;
         goal[3] += 0.3;
-        c.push(Waypoint::Joint { q: goal, min_duration: 0.0 }).unwrap();
+        c.push(Waypoint::Joint {
+            q: goal,
+            min_duration: 0.0,
+        })
+        .unwrap();
         for tick in 0..4000u32 {
             c.heartbeat();
             let o = c.step(&arm.state(tick));
@@ -641,7 +684,10 @@ mod tests {
         assert!(c.faults().has(Faults::WATCHDOG));
         assert_eq!(c.mode(), Mode::SafeStop);
         assert_eq!(
-            c.push(Waypoint::Joint { q: home(), min_duration: 0.0 }),
+            c.push(Waypoint::Joint {
+                q: home(),
+                min_duration: 0.0
+            }),
             Err(CommandError::SafeStopped)
         );
         c.start();

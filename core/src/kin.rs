@@ -104,7 +104,11 @@ fn finite(v: &[f32]) -> bool {
 
 impl Chain {
     /// Validates the table and precomputes each joint's fixed origin.
-    pub fn new(joints: &[JointSpec], tool_xyz: [f32; 3], tool_rpy: [f32; 3]) -> Result<Self, KinError> {
+    pub fn new(
+        joints: &[JointSpec],
+        tool_xyz: [f32; 3],
+        tool_rpy: [f32; 3],
+    ) -> Result<Self, KinError> {
         if joints.is_empty() || joints.len() > MAX_JOINTS {
             return Err(KinError::JointCount(joints.len()));
         }
@@ -116,7 +120,12 @@ impl Chain {
             origin: [Pose::identity(); MAX_JOINTS],
             axis: [Vector3::z_axis(); MAX_JOINTS],
             kind: [JointKind::Revolute; MAX_JOINTS],
-            limits: [Limits { lower: 0.0, upper: 0.0, velocity: 1.0, effort: 1.0 }; MAX_JOINTS],
+            limits: [Limits {
+                lower: 0.0,
+                upper: 0.0,
+                velocity: 1.0,
+                effort: 1.0,
+            }; MAX_JOINTS],
             tool: pose_from_xyz_rpy(tool_xyz, tool_rpy),
         };
         for (i, j) in joints.iter().enumerate() {
@@ -129,9 +138,8 @@ impl Chain {
                 return Err(KinError::BadJoint(i));
             }
             let l = j.limits;
-            let ok = l.lower.is_finite()
-                && l.upper.is_finite()
-                && l.lower <= l.upper
+            // Infinite position limits are allowed (continuous joints), NaN is not.
+            let ok = l.lower <= l.upper
                 && l.velocity > 0.0
                 && l.effort > 0.0
                 && l.velocity.is_finite()
@@ -186,7 +194,10 @@ impl Chain {
             frame = frame * self.origin[i] * motion;
             links[i] = frame;
         }
-        Kinematics { links, tool: frame * self.tool }
+        Kinematics {
+            links,
+            tool: frame * self.tool,
+        }
     }
 
     /// The geometric Jacobian of the tool point for the frames `k` (from [`Chain::fk`]).
@@ -230,7 +241,9 @@ pub fn panda() -> Chain {
     const D: [f32; 7] = [0.333, 0.0, 0.316, 0.0, 0.384, 0.0, 0.0];
     const H: f32 = core::f32::consts::FRAC_PI_2;
     const ALPHA: [f32; 7] = [0.0, -H, H, H, -H, H, H];
-    const LO: [f32; 7] = [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973];
+    const LO: [f32; 7] = [
+        -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
+    ];
     const HI: [f32; 7] = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
     const VEL: [f32; 7] = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
     const EFF: [f32; 7] = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0];
@@ -239,7 +252,12 @@ pub fn panda() -> Chain {
         axis: [0.0, 0.0, 1.0],
         xyz: [0.0; 3],
         rpy: [0.0; 3],
-        limits: Limits { lower: 0.0, upper: 0.0, velocity: 1.0, effort: 1.0 },
+        limits: Limits {
+            lower: 0.0,
+            upper: 0.0,
+            velocity: 1.0,
+            effort: 1.0,
+        },
     }; 7];
     for (i, j) in joints.iter_mut().enumerate() {
         let (s, c) = libm::sincosf(ALPHA[i]);
@@ -248,7 +266,12 @@ pub fn panda() -> Chain {
         let z = if D[i] == 0.0 { 0.0 } else { c * D[i] };
         j.xyz = [A[i], y, z];
         j.rpy = [ALPHA[i], 0.0, 0.0];
-        j.limits = Limits { lower: LO[i], upper: HI[i], velocity: VEL[i], effort: EFF[i] };
+        j.limits = Limits {
+            lower: LO[i],
+            upper: HI[i],
+            velocity: VEL[i],
+            effort: EFF[i],
+        };
     }
     // Infallible for this constant table; a test proves it.
     match Chain::new(&joints, [0.0, 0.0, 0.107], [0.0; 3]) {
@@ -265,7 +288,12 @@ fn unreachable_chain() -> Chain {
         origin: [Pose::identity(); MAX_JOINTS],
         axis: [Vector3::z_axis(); MAX_JOINTS],
         kind: [JointKind::Revolute; MAX_JOINTS],
-        limits: [Limits { lower: -1.0, upper: 1.0, velocity: 1.0, effort: 1.0 }; MAX_JOINTS],
+        limits: [Limits {
+            lower: -1.0,
+            upper: 1.0,
+            velocity: 1.0,
+            effort: 1.0,
+        }; MAX_JOINTS],
         tool: Pose::identity(),
     }
 }
@@ -290,8 +318,22 @@ mod tests {
         let (sa, ca) = alpha.sin_cos();
         let (st, ct) = theta.sin_cos();
         Matrix4::new(
-            ct, -st, 0.0, a, st * ca, ct * ca, -sa, -sa * d, st * sa, ct * sa, ca, ca * d, 0.0, 0.0,
-            0.0, 1.0,
+            ct,
+            -st,
+            0.0,
+            a,
+            st * ca,
+            ct * ca,
+            -sa,
+            -sa * d,
+            st * sa,
+            ct * sa,
+            ca,
+            ca * d,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
         )
     }
 
@@ -310,8 +352,11 @@ mod tests {
 
     fn q_strategy() -> impl Strategy<Value = [f64; 7]> {
         let c = panda();
-        let l: std::vec::Vec<(f64, f64)> =
-            c.limits().iter().map(|l| (l.lower as f64, l.upper as f64)).collect();
+        let l: std::vec::Vec<(f64, f64)> = c
+            .limits()
+            .iter()
+            .map(|l| (l.lower as f64, l.upper as f64))
+            .collect();
         (
             l[0].0..l[0].1,
             l[1].0..l[1].1,
@@ -379,31 +424,83 @@ mod tests {
 
     #[test]
     fn prismatic_joint_moves_along_its_axis() {
-        let lim = Limits { lower: 0.0, upper: 1.0, velocity: 1.0, effort: 10.0 };
+        let lim = Limits {
+            lower: 0.0,
+            upper: 1.0,
+            velocity: 1.0,
+            effort: 10.0,
+        };
         let joints = [
-            JointSpec { kind: JointKind::Prismatic, axis: [0.0, 0.0, 2.0], xyz: [0.0; 3], rpy: [0.0; 3], limits: lim },
-            JointSpec { kind: JointKind::Revolute, axis: [0.0, 0.0, 1.0], xyz: [0.5, 0.0, 0.0], rpy: [0.0; 3], limits: lim },
+            JointSpec {
+                kind: JointKind::Prismatic,
+                axis: [0.0, 0.0, 2.0],
+                xyz: [0.0; 3],
+                rpy: [0.0; 3],
+                limits: lim,
+            },
+            JointSpec {
+                kind: JointKind::Revolute,
+                axis: [0.0, 0.0, 1.0],
+                xyz: [0.5, 0.0, 0.0],
+                rpy: [0.0; 3],
+                limits: lim,
+            },
         ];
         let c = Chain::new(&joints, [0.1, 0.0, 0.0], [0.0; 3]).unwrap();
         let k = c.fk(&joint_vec(&[0.3, core::f32::consts::FRAC_PI_2]));
         let p = k.tool.translation.vector;
         assert!((p - Vector3::new(0.5, 0.1, 0.3)).norm() < 1e-6, "{p}");
         let j = c.jacobian(&k);
-        assert_eq!(j.column(0).into_owned(), nalgebra::Vector6::new(0.0, 0.0, 1.0, 0.0, 0.0, 0.0));
+        assert_eq!(
+            j.column(0).into_owned(),
+            nalgebra::Vector6::new(0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+        );
         assert!((j[(0, 1)] + 0.1).abs() < 1e-6 && (j[(5, 1)] - 1.0).abs() < 1e-6);
     }
 
     #[test]
     fn bad_tables_are_refused() {
-        let lim = Limits { lower: 0.0, upper: 1.0, velocity: 1.0, effort: 1.0 };
-        let j = JointSpec { kind: JointKind::Revolute, axis: [0.0; 3], xyz: [0.0; 3], rpy: [0.0; 3], limits: lim };
-        assert_eq!(Chain::new(&[j], [0.0; 3], [0.0; 3]), Err(KinError::BadJoint(0)));
-        assert_eq!(Chain::new(&[], [0.0; 3], [0.0; 3]), Err(KinError::JointCount(0)));
-        let ok = JointSpec { axis: [1.0, 0.0, 0.0], ..j };
-        let bad = JointSpec { limits: Limits { lower: 2.0, ..lim }, ..ok };
-        assert_eq!(Chain::new(&[ok, bad], [0.0; 3], [0.0; 3]), Err(KinError::BadLimits(1)));
-        assert_eq!(Chain::new(&[ok], [f32::NAN, 0.0, 0.0], [0.0; 3]), Err(KinError::BadTool));
-        assert_eq!(Chain::new(&[ok; 9], [0.0; 3], [0.0; 3]), Err(KinError::JointCount(9)));
+        let lim = Limits {
+            lower: 0.0,
+            upper: 1.0,
+            velocity: 1.0,
+            effort: 1.0,
+        };
+        let j = JointSpec {
+            kind: JointKind::Revolute,
+            axis: [0.0; 3],
+            xyz: [0.0; 3],
+            rpy: [0.0; 3],
+            limits: lim,
+        };
+        assert_eq!(
+            Chain::new(&[j], [0.0; 3], [0.0; 3]),
+            Err(KinError::BadJoint(0))
+        );
+        assert_eq!(
+            Chain::new(&[], [0.0; 3], [0.0; 3]),
+            Err(KinError::JointCount(0))
+        );
+        let ok = JointSpec {
+            axis: [1.0, 0.0, 0.0],
+            ..j
+        };
+        let bad = JointSpec {
+            limits: Limits { lower: 2.0, ..lim },
+            ..ok
+        };
+        assert_eq!(
+            Chain::new(&[ok, bad], [0.0; 3], [0.0; 3]),
+            Err(KinError::BadLimits(1))
+        );
+        assert_eq!(
+            Chain::new(&[ok], [f32::NAN, 0.0, 0.0], [0.0; 3]),
+            Err(KinError::BadTool)
+        );
+        assert_eq!(
+            Chain::new(&[ok; 9], [0.0; 3], [0.0; 3]),
+            Err(KinError::JointCount(9))
+        );
         assert_eq!(panda().dof(), 7);
     }
 }

@@ -34,7 +34,12 @@ impl Plant {
 
     /// The measured state with the given stamp (no bias torques in this plant).
     pub fn state(&self, stamp: u32) -> ArmState {
-        ArmState { q: self.q, dq: self.dq, coriolis: JointVec::zeros(), stamp }
+        ArmState {
+            q: self.q,
+            dq: self.dq,
+            coriolis: JointVec::zeros(),
+            stamp,
+        }
     }
 
     /// Advances by `dt` under torques `tau` (non-finite torques count as zero).

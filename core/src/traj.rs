@@ -172,8 +172,15 @@ fn duration_for(delta: f32, v: f32, a: f32) -> f32 {
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Segment {
-    Joint { from: JointVec, to: JointVec },
-    Cartesian { from: Pose, to: Pose, axis_angle: Vector3<f32> },
+    Joint {
+        from: JointVec,
+        to: JointVec,
+    },
+    Cartesian {
+        from: Pose,
+        to: Pose,
+        axis_angle: Vector3<f32>,
+    },
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -197,15 +204,23 @@ pub struct Planner {
 impl Planner {
     /// A planner ticking every `dt` seconds (> 0).
     pub fn new(dt: f32, joint: JointBounds, cart: CartesianBounds) -> Self {
-        Self { queue: Deque::new(), active: None, hold: None, dt: dt.max(1e-6), joint, cart }
+        Self {
+            queue: Deque::new(),
+            active: None,
+            hold: None,
+            dt: dt.max(1e-6),
+            joint,
+            cart,
+        }
     }
 
     /// Appends a waypoint; a full queue or a bad waypoint is an error, never a drop.
     pub fn push(&mut self, w: Waypoint) -> Result<(), TrajError> {
         let (finite, dur) = match &w {
-            Waypoint::Joint { q, min_duration } => {
-                (q.iter().take(self.joint.dof).all(|x| x.is_finite()), *min_duration)
-            }
+            Waypoint::Joint { q, min_duration } => (
+                q.iter().take(self.joint.dof).all(|x| x.is_finite()),
+                *min_duration,
+            ),
             Waypoint::Cartesian { pose, min_duration } => (
                 pose.translation.vector.iter().all(|x| x.is_finite())
                     && pose.rotation.coords.iter().all(|x| x.is_finite()),
@@ -291,7 +306,13 @@ impl Planner {
                     *dq = JointVec::zeros();
                     *ddq = JointVec::zeros();
                 }
-                Reference::Cartesian { linear, angular, linear_acc, angular_acc, .. } => {
+                Reference::Cartesian {
+                    linear,
+                    angular,
+                    linear_acc,
+                    angular_acc,
+                    ..
+                } => {
                     *linear = Vector3::zeros();
                     *angular = Vector3::zeros();
                     *linear_acc = Vector3::zeros();
@@ -302,7 +323,9 @@ impl Planner {
     }
 
     fn start_next(&mut self, q_now: &JointVec, pose_now: &Pose) {
-        let Some(w) = self.queue.pop_front() else { return };
+        let Some(w) = self.queue.pop_front() else {
+            return;
+        };
         let (seg, min_t, t_limits) = match w {
             Waypoint::Joint { q, min_duration } => {
                 let from = match self.hold {
@@ -312,7 +335,11 @@ impl Planner {
                 let mut t = 0.0f32;
                 for i in 0..self.joint.dof.min(MAX_JOINTS) {
                     let b = &self.joint;
-                    t = t.max(duration_for(q[i] - from[i], b.velocity[i], b.acceleration[i]));
+                    t = t.max(duration_for(
+                        q[i] - from[i],
+                        b.velocity[i],
+                        b.acceleration[i],
+                    ));
                 }
                 (Segment::Joint { from, to: q }, min_duration, t)
             }
@@ -328,16 +355,31 @@ impl Planner {
                 let axis_angle = rel.scaled_axis();
                 let c = &self.cart;
                 let dp = (pose.translation.vector - from.translation.vector).norm();
-                let t = duration_for(dp, c.linear_velocity, c.linear_acceleration).max(
-                    duration_for(axis_angle.norm(), c.angular_velocity, c.angular_acceleration),
-                );
-                (Segment::Cartesian { from, to: pose, axis_angle }, min_duration, t)
+                let t =
+                    duration_for(dp, c.linear_velocity, c.linear_acceleration).max(duration_for(
+                        axis_angle.norm(),
+                        c.angular_velocity,
+                        c.angular_acceleration,
+                    ));
+                (
+                    Segment::Cartesian {
+                        from,
+                        to: pose,
+                        axis_angle,
+                    },
+                    min_duration,
+                    t,
+                )
             }
         };
         let t = min_t.max(t_limits).min(MAX_SEGMENT_S);
         // Round up so the bounds hold at tick resolution.
         let ticks = libm::ceilf(t / self.dt).max(1.0) as u32;
-        self.active = Some(Active { seg, ticks, elapsed: 0 });
+        self.active = Some(Active {
+            seg,
+            ticks,
+            elapsed: 0,
+        });
     }
 
     fn eval(&self, a: &Active) -> Reference {
@@ -347,9 +389,17 @@ impl Planner {
         match a.seg {
             Segment::Joint { from, to } => {
                 let d = to - from;
-                Reference::Joint { q: from + d * s, dq: d * v, ddq: d * acc }
+                Reference::Joint {
+                    q: from + d * s,
+                    dq: d * v,
+                    ddq: d * acc,
+                }
             }
-            Segment::Cartesian { from, to, axis_angle } => {
+            Segment::Cartesian {
+                from,
+                to,
+                axis_angle,
+            } => {
                 let dp = to.translation.vector - from.translation.vector;
                 let rot = from.rotation * UnitQuaternion::from_scaled_axis(axis_angle * s);
                 // The relative axis is in the start frame; rates are wanted in the base frame.
@@ -393,16 +443,25 @@ mod tests {
     #[test]
     fn full_queue_is_an_error() {
         let mut p = planner();
-        let w = Waypoint::Joint { q: joint_vec(&[0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0]), min_duration: 0.1 };
+        let w = Waypoint::Joint {
+            q: joint_vec(&[0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0]),
+            min_duration: 0.1,
+        };
         for _ in 0..QUEUE_CAPACITY {
             p.push(w).unwrap();
         }
         assert_eq!(p.push(w), Err(TrajError::QueueFull));
         assert_eq!(p.depth(), QUEUE_CAPACITY);
-        let bad = Waypoint::Joint { q: joint_vec(&[9.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0]), min_duration: 0.1 };
+        let bad = Waypoint::Joint {
+            q: joint_vec(&[9.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0]),
+            min_duration: 0.1,
+        };
         let mut p = planner();
         assert_eq!(p.push(bad), Err(TrajError::OutOfLimits(0)));
-        let nan = Waypoint::Joint { q: joint_vec(&[0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0]), min_duration: f32::NAN };
+        let nan = Waypoint::Joint {
+            q: joint_vec(&[0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0]),
+            min_duration: f32::NAN,
+        };
         assert_eq!(p.push(nan), Err(TrajError::NonFinite));
     }
 
@@ -414,7 +473,11 @@ mod tests {
         let r = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.5);
         let far = UnitQuaternion::new_unchecked(-r.into_inner());
         let to = Pose::from_parts(Translation3::new(0.4, 0.1, 0.4), far);
-        p.push(Waypoint::Cartesian { pose: to, min_duration: 0.0 }).unwrap();
+        p.push(Waypoint::Cartesian {
+            pose: to,
+            min_duration: 0.0,
+        })
+        .unwrap();
         let q0 = JointVec::zeros();
         let mut last = None;
         let mut peak_w = 0.0f32;

@@ -43,6 +43,27 @@ pub struct RawOutputs {
     pub waypoint_zero_point: i32,
 }
 
+impl RawOutputs {
+    /// CRC-32 of every output integer (little-endian, in order: counts,
+    /// contacts, waypoints, scale bits, zero point): equal digests mean
+    /// bit-identical outputs, so a firmware can check itself against the host.
+    pub fn digest(&self) -> u32 {
+        let mut d = crate::model::load::CRC32.digest();
+        d.update(&(self.contacts.len() as u32).to_le_bytes());
+        for c in &self.contacts {
+            d.update(&c[0].to_le_bytes());
+            d.update(&c[1].to_le_bytes());
+        }
+        d.update(&(self.waypoints.len() as u32).to_le_bytes());
+        for w in &self.waypoints {
+            d.update(&w.to_le_bytes());
+        }
+        d.update(&self.waypoint_scale.to_bits().to_le_bytes());
+        d.update(&self.waypoint_zero_point.to_le_bytes());
+        d.finalize()
+    }
+}
+
 /// The arena split around an operator's writable ranges: the output, the
 /// working memory, and the read-only rest (up to three gaps).
 struct Views<'b> {

@@ -33,7 +33,11 @@ pub enum FrameError {
 /// length (delimiter included).
 pub fn encode<M: Serialize>(seq: u16, msg: &M, out: &mut [u8]) -> Result<usize, FrameError> {
     let mut body = [0u8; MAX_BODY];
-    let env = Envelope { version: PROTOCOL_VERSION, seq, msg };
+    let env = Envelope {
+        version: PROTOCOL_VERSION,
+        seq,
+        msg,
+    };
     let used = postcard::to_slice(&env, &mut body[..MAX_BODY - 4])
         .map_err(|_| FrameError::TooLarge)?
         .len();
@@ -81,7 +85,16 @@ impl Default for Decoder {
 impl Decoder {
     /// An empty decoder.
     pub const fn new() -> Self {
-        Self { buf: [0; MAX_FRAME], len: 0, overflow: false, stats: DecodeStats { frames: 0, malformed: 0, version: 0 } }
+        Self {
+            buf: [0; MAX_FRAME],
+            len: 0,
+            overflow: false,
+            stats: DecodeStats {
+                frames: 0,
+                malformed: 0,
+                version: 0,
+            },
+        }
     }
 
     /// What was decoded and dropped so far.
@@ -91,7 +104,10 @@ impl Decoder {
 
     /// Takes one byte; at a delimiter returns the frame it ended (or why it
     /// was dropped). Empty frames (two delimiters in a row) are skipped.
-    pub fn feed<M: DeserializeOwned>(&mut self, byte: u8) -> Option<Result<Envelope<M>, FrameError>> {
+    pub fn feed<M: DeserializeOwned>(
+        &mut self,
+        byte: u8,
+    ) -> Option<Result<Envelope<M>, FrameError>> {
         if byte != 0 {
             if self.len < MAX_FRAME {
                 self.buf[self.len] = byte;
@@ -114,7 +130,9 @@ impl Decoder {
         let r = Self::parse(&mut self.buf[..len]);
         match &r {
             Ok(_) => self.stats.frames = self.stats.frames.saturating_add(1),
-            Err(FrameError::Version(_)) => self.stats.version = self.stats.version.saturating_add(1),
+            Err(FrameError::Version(_)) => {
+                self.stats.version = self.stats.version.saturating_add(1)
+            }
             Err(_) => self.stats.malformed = self.stats.malformed.saturating_add(1),
         }
         Some(r)
@@ -122,7 +140,11 @@ impl Decoder {
 
     /// Feeds `bytes`, calling `on_frame` for each good frame; dropped frames
     /// are only counted.
-    pub fn feed_all<M: DeserializeOwned>(&mut self, bytes: &[u8], mut on_frame: impl FnMut(Envelope<M>)) {
+    pub fn feed_all<M: DeserializeOwned>(
+        &mut self,
+        bytes: &[u8],
+        mut on_frame: impl FnMut(Envelope<M>),
+    ) {
         for &b in bytes {
             if let Some(Ok(f)) = self.feed::<M>(b) {
                 on_frame(f);
@@ -145,7 +167,8 @@ impl Decoder {
         if payload[0] != PROTOCOL_VERSION {
             return Err(FrameError::Version(payload[0]));
         }
-        let (env, rest) = postcard::take_from_bytes::<Envelope<M>>(payload).map_err(|_| FrameError::Body)?;
+        let (env, rest) =
+            postcard::take_from_bytes::<Envelope<M>>(payload).map_err(|_| FrameError::Body)?;
         if !rest.is_empty() {
             return Err(FrameError::Body);
         }
@@ -167,10 +190,25 @@ mod tests {
         }
         std::vec![
             HostMsg::Heartbeat,
-            HostMsg::PushJoint { q: [0.1, -0.2, 0.3, -1.5, 0.0, 1.5, 0.7, 0.0], min_duration: 1.0 },
-            HostMsg::PushCartesian { position: [0.4, 0.0, 0.5], quaternion_wxyz: [0.0, 1.0, 0.0, 0.0], min_duration: 0.5 },
-            HostMsg::ImageChunk { offset: 27392, data: chunk },
-            HostMsg::ArmState { q: [1.0; 8], dq: [f32::NAN; 8], coriolis: [0.0; 8], stamp: u32::MAX },
+            HostMsg::PushJoint {
+                q: [0.1, -0.2, 0.3, -1.5, 0.0, 1.5, 0.7, 0.0],
+                min_duration: 1.0
+            },
+            HostMsg::PushCartesian {
+                position: [0.4, 0.0, 0.5],
+                quaternion_wxyz: [0.0, 1.0, 0.0, 0.0],
+                min_duration: 0.5
+            },
+            HostMsg::ImageChunk {
+                offset: 27392,
+                data: chunk
+            },
+            HostMsg::ArmState {
+                q: [1.0; 8],
+                dq: [f32::NAN; 8],
+                coriolis: [0.0; 8],
+                stamp: u32::MAX
+            },
             HostMsg::EStop,
         ]
     }
@@ -218,7 +256,11 @@ mod tests {
         assert_eq!(d.stats().malformed, 1);
         // Another version: re-encode by hand.
         let mut raw = [0u8; 64];
-        let env = Envelope { version: 9, seq: 1, msg: HostMsg::Start };
+        let env = Envelope {
+            version: 9,
+            seq: 1,
+            msg: HostMsg::Start,
+        };
         let mut body = postcard::to_slice(&env, &mut raw).unwrap().to_vec();
         let crc = CRC32.checksum(&body).to_le_bytes();
         body.extend_from_slice(&crc);

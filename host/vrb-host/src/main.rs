@@ -52,6 +52,11 @@ enum Cmd {
         #[command(subcommand)]
         what: BenchCmd,
     },
+    /// Robot descriptions: kinematics from a URDF.
+    Robot {
+        #[command(subcommand)]
+        what: RobotCmd,
+    },
     /// Write a random-weight, calibrated blob of a configuration (for tests, fuzzing, firmware).
     DemoBlob {
         /// `paper` or `tiny`.
@@ -63,6 +68,29 @@ enum Cmd {
         /// Weight seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Also write a demo input crop and the int8 engine's output digest
+        /// for it (what the firmware self-test compares against).
+        #[arg(long)]
+        expect: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
+enum RobotCmd {
+    /// Tool pose and geometric Jacobian at a joint configuration.
+    Fk {
+        /// URDF file (plain URDF, not xacro).
+        #[arg(long)]
+        urdf: PathBuf,
+        /// Joint positions, comma-separated, one per moving joint (rad or m).
+        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+        q: Vec<f32>,
+        /// Tip link (default: the one leaf of the tree).
+        #[arg(long)]
+        tip: Option<String>,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -82,6 +110,18 @@ enum BenchCmd {
         /// Weight seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Time per full 7-DoF Cartesian control cycle of vrb-core on this CPU.
+    Control {
+        /// URDF of the arm (default: the core's built-in Panda table).
+        #[arg(long)]
+        urdf: Option<PathBuf>,
+        /// Cycles to time.
+        #[arg(long, default_value_t = 100_000)]
+        cycles: usize,
         /// Print one JSON object on stdout.
         #[arg(long)]
         json: bool,
@@ -193,10 +233,70 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             Ok(())
         }
+        Cmd::Robot {
+            what: RobotCmd::Fk { urdf, q, tip, json },
+        } => {
+            let r = vrb_robot::urdf::load(&urdf, tip.as_deref()).map_err(|e| e.to_string())?;
+            let rep = vrb_robot::fk_report(&r.chain, &q).map_err(|e| e.to_string())?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string(&rep).map_err(|e| e.to_string())?
+                );
+            } else {
+                println!(
+                    "{} ({} joints, {} -> {})",
+                    r.name,
+                    r.chain.dof(),
+                    r.base_link,
+                    r.tip_link
+                );
+                println!("  position (m)      {:?}", rep.position);
+                println!("  quaternion wxyz   {:?}", rep.quaternion_wxyz);
+                println!("  within limits     {}", rep.within_limits);
+                println!("  jacobian (vx vy vz wx wy wz rows)");
+                for row in &rep.jacobian {
+                    let cells: Vec<String> = row.iter().map(|x| format!("{x:8.4}")).collect();
+                    println!("    {}", cells.join(" "));
+                }
+            }
+            Ok(())
+        }
+        Cmd::Bench {
+            what: BenchCmd::Control { urdf, cycles, json },
+        } => {
+            if cycles == 0 {
+                return Err("--cycles must be at least 1".into());
+            }
+            let chain = match urdf {
+                Some(p) => {
+                    vrb_robot::urdf::load(&p, None)
+                        .map_err(|e| e.to_string())?
+                        .chain
+                }
+                None => vrb_core::kin::panda(),
+            };
+            eprintln!("[bench control] timing {cycles} cycles");
+            let b = vrb_robot::bench::bench_control(&chain, cycles);
+            if json {
+                println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);
+            } else {
+                println!(
+                    "bench control ({} joints, {} cycles, Cartesian impedance + nullspace)",
+                    b.dof, b.cycles
+                );
+                println!(
+                    "  per cycle  {:.3} us median, {:.3} us p99, {:.3} us max",
+                    b.host_us_per_cycle, b.host_us_p99, b.host_us_max
+                );
+            }
+            Ok(())
+        }
         Cmd::DemoBlob {
             config: name,
             out,
             seed,
+            expect,
         } => {
             let cfg = config(&name)?;
             let device = burn::tensor::Device::flex();
@@ -209,6 +309,18 @@ fn run(cli: Cli) -> Result<(), String> {
                 .map_err(|e| e.to_string())?;
             write_atomic(&out, &blob)?;
             eprintln!("wrote {} ({} bytes)", out.display(), blob.len());
+            if let Some(path) = expect {
+                let image = vrb_model::bench::demo_image(cfg.crop, 99);
+                let digest =
+                    vrb_model::bench::int8_digest(&blob, &image).map_err(|e| e.to_string())?;
+                let mut bytes = image;
+                bytes.extend_from_slice(&digest.to_le_bytes());
+                write_atomic(&path, &bytes)?;
+                eprintln!(
+                    "wrote {} (input crop + output digest {digest:08x})",
+                    path.display()
+                );
+            }
             Ok(())
         }
     }

@@ -57,6 +57,18 @@ pub struct InferBench {
     pub waypoints: Vec<[f32; 2]>,
 }
 
+/// The int8 engine's output digest ([`vrb_core::model::RawOutputs::digest`])
+/// for `image` on the blob, with the scalar reference path.
+pub fn int8_digest(blob: &[u8], image: &[u8]) -> Result<u32, String> {
+    let model = Model::load(blob).map_err(|e| format!("blob: {e:?}"))?;
+    let mut arena = vec![0u8; model.arena_bytes() + 16];
+    let off = arena.as_ptr().align_offset(16);
+    let out = model
+        .run(Isa::Scalar, image, &mut arena[off..])
+        .map_err(|e| format!("run: {e:?}"))?;
+    Ok(out.digest())
+}
+
 /// A deterministic test card: gradients, a bright disc and stripes.
 pub fn demo_image(crop: usize, seed: u32) -> Vec<u8> {
     let mut v = Vec::with_capacity(crop * crop * 3);
