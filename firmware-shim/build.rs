@@ -1,5 +1,6 @@
 //! Puts `memory.x` on the linker path and embeds the model blob named by
-//! `VRB_BLOB` (written by `vrb-host demo-blob`; `make firmware-check` does it).
+//! `VRB_BLOB` (written by `vrb-host demo-blob`; `make firmware-check` does it),
+//! and the self-test's expectation named by `VRB_EXPECT` (`demo-blob --expect`).
 
 use std::path::PathBuf;
 
@@ -18,5 +19,14 @@ fn main() {
         }
         // No model given: embed an empty blob; the check then reports that and fails.
         None => std::fs::write(&dst, []).expect("write empty blob"),
+    }
+    println!("cargo:rerun-if-env-changed=VRB_EXPECT");
+    let dst = out.join("expect.bin");
+    match std::env::var_os("VRB_EXPECT").map(PathBuf::from) {
+        Some(p) => {
+            println!("cargo:rerun-if-changed={}", p.display());
+            std::fs::copy(&p, &dst).unwrap_or_else(|e| panic!("VRB_EXPECT={}: {e}", p.display()));
+        }
+        None => std::fs::write(&dst, []).expect("write empty expectation"),
     }
 }

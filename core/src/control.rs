@@ -352,6 +352,16 @@ impl Controller {
         self.fault(Faults::ESTOP);
     }
 
+    /// Sets the watchdog time in cycles (0: off).
+    pub fn set_watchdog_cycles(&mut self, cycles: u32) {
+        self.cfg.watchdog_cycles = cycles;
+    }
+
+    /// The settings in use.
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
     /// Feeds the watchdog.
     pub fn heartbeat(&mut self) {
         self.since_heartbeat = 0;

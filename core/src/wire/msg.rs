@@ -96,6 +96,11 @@ pub enum HostMsg {
         /// Measurement counter.
         stamp: u32,
     },
+    /// Safe stop when no message arrives for this long (0: never).
+    SetWatchdog {
+        /// Timeout, milliseconds.
+        timeout_ms: u16,
+    },
     /// Send [`CtrlMsg::State`] every `every_cycles` control cycles (0: never).
     SetStateRate {
         /// Period in cycles.

@@ -1,0 +1,388 @@
+//! The firmware's behaviour, independent of interrupts and registers: the
+//! control side ([`Control`], run once per tick) and the inference side
+//! ([`Inference`], run from the main loop), each answering over a [`Tx`].
+
+use vrb_core::control::{
+    ArmState, CartesianGains, CommandError, Config, Controller, JointGains, Mode, Output,
+};
+use vrb_core::kin::{JointVec, Pose, joint_vec, panda};
+use vrb_core::model::{Model, RawOutputs};
+use vrb_core::nn::Isa;
+use vrb_core::plant::Plant;
+use vrb_core::traj::{TrajError, Waypoint};
+use vrb_core::wire::{
+    self, CtrlMsg, CycleStats, ErrorCode, HoldMode, HostMsg, MAX_FRAME, StateReport,
+};
+
+/// Where encoded frames go.
+pub trait Tx {
+    /// Sends one whole frame.
+    fn send(&mut self, bytes: &[u8]);
+}
+
+/// Encodes and sends `msg`; a message too large for a frame is a bug in this
+/// firmware, not in the input, and is dropped.
+pub fn send(tx: &mut dyn Tx, seq: u16, msg: &CtrlMsg) {
+    let mut buf = [0u8; MAX_FRAME];
+    if let Ok(n) = wire::encode(seq, msg, &mut buf) {
+        tx.send(&buf[..n]);
+    }
+}
+
+/// The Panda's ready pose (inside every joint's limits).
+pub fn ready_pose() -> JointVec {
+    joint_vec(&[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+}
+
+fn arr(v: &JointVec) -> [f32; 8] {
+    let mut a = [0.0; 8];
+    a.copy_from_slice(v.as_slice());
+    a
+}
+
+fn error_code(e: CommandError) -> ErrorCode {
+    match e {
+        CommandError::BadGains => ErrorCode::BadGains,
+        CommandError::SafeStopped => ErrorCode::SafeStopped,
+        CommandError::Traj(TrajError::QueueFull) => ErrorCode::QueueFull,
+        CommandError::Traj(TrajError::NonFinite) => ErrorCode::NonFinite,
+        CommandError::Traj(TrajError::TooLong) => ErrorCode::TooLong,
+        CommandError::Traj(TrajError::OutOfLimits(j)) => ErrorCode::OutOfLimits(j as u8),
+    }
+}
+
+/// The control side: controller, the arm it drives, state reporting.
+pub struct Control {
+    /// The impedance controller (Panda chain, 1 kHz).
+    pub ctrl: Controller,
+    /// The built-in simulated arm, used until an external state arrives.
+    pub plant: Plant,
+    external: Option<ArmState>,
+    external_mode: bool,
+    /// Control cycles run.
+    pub tick: u32,
+    state_every: u16,
+    gripper_width: f32,
+    /// Cycle timing (filled by whoever times the cycles).
+    pub stats: CycleStats,
+    /// Frames the decoder dropped (mirrored in state reports).
+    pub bad_frames: u32,
+    /// The last cycle's output.
+    pub last: Option<Output>,
+    seq: u16,
+}
+
+impl Default for Control {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Control {
+    /// A Panda controller, its simulated arm at the ready pose, state every 20 cycles.
+    pub fn new() -> Self {
+        Self {
+            ctrl: Controller::new(panda(), Config::panda()),
+            plant: Plant::panda_like(ready_pose()),
+            external: None,
+            external_mode: false,
+            tick: 0,
+            state_every: 20,
+            gripper_width: 0.08,
+            stats: CycleStats::default(),
+            bad_frames: 0,
+            last: None,
+            seq: 0,
+        }
+    }
+
+    fn next_seq(&mut self) -> u16 {
+        self.seq = self.seq.wrapping_add(1);
+        self.seq
+    }
+
+    /// One control cycle: state in, law, torques out (to the simulated arm,
+    /// or back over the wire to an external one), and a state report when due.
+    pub fn cycle(&mut self, tx: &mut dyn Tx) -> Output {
+        let s = if self.external_mode {
+            // A missing state repeats the last stamp: the controller counts it stale.
+            self.external.unwrap_or(ArmState {
+                stamp: 0,
+                ..self.plant.state(0)
+            })
+        } else {
+            self.plant.state(self.tick)
+        };
+        let out = self.ctrl.step(&s);
+        if self.external_mode {
+            let seq = self.next_seq();
+            let msg = CtrlMsg::Torques {
+                stamp: s.stamp,
+                tau: arr(&out.tau),
+                mode: out.mode,
+                faults: out.faults,
+            };
+            send(tx, seq, &msg);
+        } else {
+            self.plant.apply(&out.tau, self.ctrl.config().dt);
+        }
+        self.tick = self.tick.wrapping_add(1);
+        self.last = Some(out);
+        if self.state_every > 0 && self.tick % self.state_every as u32 == 0 {
+            let seq = self.next_seq();
+            send(tx, seq, &CtrlMsg::State(self.report(&s, &out)));
+        }
+        out
+    }
+
+    /// The state report for a cycle.
+    pub fn report(&self, s: &ArmState, out: &Output) -> StateReport {
+        let t = out.tool.translation.vector;
+        let r = out.tool.rotation.into_inner();
+        StateReport {
+            tick: self.tick,
+            q: arr(&s.q),
+            dq: arr(&s.dq),
+            tau: arr(&out.tau),
+            tool_position: [t.x, t.y, t.z],
+            tool_quaternion_wxyz: [r.w, r.i, r.j, r.k],
+            mode: out.mode,
+            faults: out.faults,
+            queue_depth: self.ctrl.queue_depth().min(255) as u8,
+            gripper_width: self.gripper_width,
+            cycle: self.stats,
+            bad_frames: self.bad_frames,
+        }
+    }
+
+    /// Applies a control message and acknowledges it (or says why not).
+    /// Image and inference messages belong to [`Inference`] and are ignored here.
+    pub fn apply(&mut self, seq: u16, msg: &HostMsg, tx: &mut dyn Tx) {
+        let r: Result<(), ErrorCode> = match msg {
+            HostMsg::Heartbeat => {
+                self.ctrl.heartbeat();
+                Ok(())
+            }
+            HostMsg::SetHoldMode(m) => {
+                self.ctrl.set_hold_mode(match m {
+                    HoldMode::Joint => Mode::Joint,
+                    HoldMode::Cartesian => Mode::Cartesian,
+                });
+                Ok(())
+            }
+            HostMsg::SetJointGains { k, d } => self
+                .ctrl
+                .set_joint_gains(JointGains {
+                    k: JointVec::from(*k),
+                    d: JointVec::from(*d),
+                })
+                .map_err(error_code),
+            HostMsg::SetCartesianGains {
+                translational,
+                rotational,
+                nullspace,
+            } => self
+                .ctrl
+                .set_cartesian_gains(CartesianGains {
+                    translational: *translational,
+                    rotational: *rotational,
+                    nullspace: *nullspace,
+                })
+                .map_err(error_code),
+            HostMsg::PushJoint { q, min_duration } => self
+                .ctrl
+                .push(Waypoint::Joint {
+                    q: JointVec::from(*q),
+                    min_duration: *min_duration,
+                })
+                .map_err(error_code),
+            HostMsg::PushCartesian {
+                position,
+                quaternion_wxyz,
+                min_duration,
+            } => match pose_from_wire(position, quaternion_wxyz) {
+                Some(pose) => self
+                    .ctrl
+                    .push(Waypoint::Cartesian {
+                        pose,
+                        min_duration: *min_duration,
+                    })
+                    .map_err(error_code),
+                None => Err(ErrorCode::NonFinite),
+            },
+            HostMsg::Gripper { width, force } => {
+                if width.is_finite() && force.is_finite() && *width >= 0.0 && *force >= 0.0 {
+                    self.gripper_width = width.min(0.08);
+                    Ok(())
+                } else {
+                    Err(ErrorCode::NonFinite)
+                }
+            }
+            HostMsg::Start => {
+                self.ctrl.start();
+                Ok(())
+            }
+            HostMsg::Stop => {
+                self.ctrl.stop();
+                Ok(())
+            }
+            HostMsg::EStop => {
+                self.ctrl.estop();
+                Ok(())
+            }
+            HostMsg::ArmState {
+                q,
+                dq,
+                coriolis,
+                stamp,
+            } => {
+                self.external_mode = true;
+                self.ctrl.heartbeat();
+                self.external = Some(ArmState {
+                    q: JointVec::from(*q),
+                    dq: JointVec::from(*dq),
+                    coriolis: JointVec::from(*coriolis),
+                    stamp: *stamp,
+                });
+                // Torques answer it; no separate acknowledgement at 1 kHz.
+                return;
+            }
+            HostMsg::SetWatchdog { timeout_ms } => {
+                let cycles = *timeout_ms as u32 * crate::clock::CONTROL_HZ / 1000;
+                self.ctrl.set_watchdog_cycles(cycles);
+                Ok(())
+            }
+            HostMsg::SetStateRate { every_cycles } => {
+                self.state_every = *every_cycles;
+                Ok(())
+            }
+            HostMsg::ImageChunk { .. } | HostMsg::Infer => return,
+        };
+        let reply = match r {
+            Ok(()) => CtrlMsg::Ack { seq },
+            Err(code) => CtrlMsg::Error { seq, code },
+        };
+        let s = self.next_seq();
+        send(tx, s, &reply);
+    }
+
+    /// The next outgoing sequence number (for frames the caller sends).
+    pub fn seq(&mut self) -> u16 {
+        self.next_seq()
+    }
+}
+
+/// A pose from wire position and `w, x, y, z` quaternion (normalised); `None`
+/// if non-finite or of zero length.
+pub fn pose_from_wire(p: &[f32; 3], q: &[f32; 4]) -> Option<Pose> {
+    if !p.iter().chain(q.iter()).all(|x| x.is_finite()) {
+        return None;
+    }
+    let quat = nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]);
+    let n = quat.norm();
+    if !(n > 1e-6) {
+        return None;
+    }
+    Some(Pose::from_parts(
+        nalgebra::Translation3::new(p[0], p[1], p[2]),
+        nalgebra::UnitQuaternion::new_unchecked(quat / n),
+    ))
+}
+
+/// Arena for the `tiny` network (it needs 85,504 bytes), 16-byte aligned.
+#[repr(C, align(16))]
+pub struct Arena(pub [u8; ARENA_BYTES]);
+/// Bytes of [`Arena`].
+pub const ARENA_BYTES: usize = 128 * 1024;
+/// Largest input crop the firmware accepts (96 x 96 RGB for `tiny`).
+pub const IMAGE_BYTES: usize = 96 * 96 * 3;
+
+/// The inference side: the model in flash, the crop being uploaded, the arena.
+pub struct Inference {
+    model: Option<Model<'static>>,
+    /// The uploaded crop.
+    pub image: [u8; IMAGE_BYTES],
+    arena: &'static mut Arena,
+}
+
+impl Inference {
+    /// Loads `blob` (a bad or missing blob leaves inference refusing with `Model`).
+    pub fn new(blob: &'static [u8], arena: &'static mut Arena) -> Self {
+        Self {
+            model: Model::load(blob).ok(),
+            image: [0; IMAGE_BYTES],
+            arena,
+        }
+    }
+
+    /// The loaded model, if the blob was valid.
+    pub fn model(&self) -> Option<&Model<'static>> {
+        self.model.as_ref()
+    }
+
+    fn crop_bytes(&self) -> usize {
+        self.model
+            .as_ref()
+            .map(|m| {
+                let (w, h) = m.input_size();
+                w * h * 3
+            })
+            .unwrap_or(0)
+    }
+
+    /// Runs the model on the uploaded crop with the DSP path (when compiled in).
+    pub fn run(&mut self) -> Result<RawOutputs, ErrorCode> {
+        let n = self.crop_bytes();
+        let model = self.model.as_ref().ok_or(ErrorCode::Model)?;
+        if n == 0 || n > IMAGE_BYTES {
+            return Err(ErrorCode::Model);
+        }
+        let isa = if Isa::Dsp.available() {
+            Isa::Dsp
+        } else {
+            Isa::Scalar
+        };
+        model
+            .run(isa, &self.image[..n], &mut self.arena.0)
+            .map_err(|_| ErrorCode::Model)
+    }
+
+    /// Handles an image or inference message; returns the reply to send
+    /// (`None` for other messages). `now_us` is the clock that times inference.
+    pub fn handle(&mut self, seq: u16, msg: &HostMsg, now_us: &dyn Fn() -> u64) -> Option<CtrlMsg> {
+        match msg {
+            HostMsg::ImageChunk { offset, data } => {
+                let start = *offset as usize;
+                let limit = if self.model.is_some() {
+                    self.crop_bytes()
+                } else {
+                    IMAGE_BYTES
+                };
+                Some(match start.checked_add(data.len()) {
+                    Some(end) if end <= limit.min(IMAGE_BYTES) => {
+                        self.image[start..end].copy_from_slice(data);
+                        CtrlMsg::Ack { seq }
+                    }
+                    _ => CtrlMsg::Error {
+                        seq,
+                        code: ErrorCode::ImageBounds,
+                    },
+                })
+            }
+            HostMsg::Infer => {
+                let t0 = now_us();
+                Some(match self.run() {
+                    Ok(o) => CtrlMsg::Affordance {
+                        contacts: o.contacts,
+                        waypoints: o.waypoints,
+                        waypoint_scale: o.waypoint_scale,
+                        waypoint_zero_point: o.waypoint_zero_point,
+                        elapsed_us: now_us().saturating_sub(t0).min(u32::MAX as u64) as u32,
+                    },
+                    Err(code) => CtrlMsg::Error { seq, code },
+                })
+            }
+            _ => None,
+        }
+    }
+}

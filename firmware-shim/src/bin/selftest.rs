@@ -1,0 +1,357 @@
+//! Built-in scenario, reported over semihosting, exit code pass/fail:
+//! every message goes through the real encoder and stream decoder.
+//!
+//! 1. start, Cartesian and joint waypoints on the built-in simulated arm: converge;
+//! 2. a malformed frame is counted and dropped, the next frame still works;
+//! 3. a full queue answers `QueueFull`;
+//! 4. the watchdog trips without heartbeats and safe stop brings the arm to rest;
+//! 5. the tiny network in flash gives the host engine's output bit for bit,
+//!    called directly and through uploaded image chunks;
+//! 6. the control cycle runs from the real SysTick interrupt at 1 kHz.
+#![no_std]
+#![no_main]
+
+use core::cell::RefCell;
+use core::sync::atomic::Ordering;
+use cortex_m::interrupt::{self, Mutex};
+use cortex_m_rt::{entry, exception};
+use cortex_m_semihosting::{debug, hprintln};
+use vrb_core::control::{Faults, Mode};
+use vrb_core::wire::{self, CtrlMsg, Decoder, ErrorCode, HostMsg, IMAGE_CHUNK, MAX_FRAME};
+use vrb_firmware::app::{self, Arena, Control, Inference, Tx};
+use vrb_firmware::clock::{self, RELOAD, WRAPS};
+
+/// Decodes what the firmware sends, as a host would.
+#[derive(Default)]
+struct Host {
+    dec: Decoder,
+    acks: u32,
+    errors: heapless::Vec<ErrorCode, 8>,
+    states: u32,
+    last: Option<CtrlMsg>,
+}
+
+impl Tx for Host {
+    fn send(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            if let Some(Ok(env)) = self.dec.feed::<CtrlMsg>(b) {
+                match &env.msg {
+                    CtrlMsg::Ack { .. } => self.acks += 1,
+                    CtrlMsg::Error { code, .. } => {
+                        let _ = self.errors.push(*code);
+                    }
+                    CtrlMsg::State(_) => self.states += 1,
+                    _ => {}
+                }
+                self.last = Some(env.msg);
+            }
+        }
+    }
+}
+
+/// Encodes `msg` as a host frame and pushes it through a firmware-side decoder.
+fn deliver(fw_dec: &mut Decoder, c: &mut Control, host: &mut Host, seq: u16, msg: &HostMsg) {
+    let mut buf = [0u8; MAX_FRAME];
+    let Ok(n) = wire::encode(seq, msg, &mut buf) else {
+        return;
+    };
+    feed(fw_dec, c, host, &buf[..n]);
+}
+
+fn feed(fw_dec: &mut Decoder, c: &mut Control, host: &mut Host, bytes: &[u8]) {
+    for &b in bytes {
+        if let Some(r) = fw_dec.feed::<HostMsg>(b) {
+            c.bad_frames = fw_dec.stats().dropped();
+            if let Ok(env) = r {
+                c.apply(env.seq, &env.msg, host);
+            }
+        }
+    }
+}
+
+fn check(ok: &mut bool, cond: bool, what: &str) {
+    hprintln!("  [{}] {}", if cond { "ok" } else { "FAIL" }, what);
+    *ok &= cond;
+}
+
+static mut ARENA: Arena = Arena([0; app::ARENA_BYTES]);
+static LIVE: Mutex<RefCell<Option<Control>>> = Mutex::new(RefCell::new(None));
+
+#[entry]
+fn main() -> ! {
+    let mut ok = true;
+    let mut c = Control::new();
+    let mut host = Host::default();
+    let mut fw = Decoder::new();
+    let mut seq = 0u16;
+    let mut next = || {
+        seq = seq.wrapping_add(1);
+        seq
+    };
+
+    hprintln!("1. waypoints on the simulated arm");
+    deliver(&mut fw, &mut c, &mut host, next(), &HostMsg::Start);
+    let start = c.ctrl.chain().fk(&app::ready_pose()).tool;
+    let p = start.translation.vector;
+    let target = [p.x + 0.05, p.y - 0.04, p.z + 0.03];
+    let r = start.rotation.into_inner();
+    let quat = [r.w, r.i, r.j, r.k];
+    let push = HostMsg::PushCartesian {
+        position: target,
+        quaternion_wxyz: quat,
+        min_duration: 0.5,
+    };
+    deliver(&mut fw, &mut c, &mut host, next(), &push);
+    for t in 0..3000 {
+        if t % 10 == 0 {
+            deliver(&mut fw, &mut c, &mut host, next(), &HostMsg::Heartbeat);
+        }
+        c.cycle(&mut host);
+    }
+    let out = c.last.unwrap_or_else(|| c.cycle(&mut host));
+    let e = out.tool.translation.vector - nalgebra::Vector3::new(target[0], target[1], target[2]);
+    hprintln!("  tool error {} mm after 3 s", e.norm() * 1e3);
+    check(
+        &mut ok,
+        e.norm() < 5e-3,
+        "Cartesian target reached within 5 mm",
+    );
+    check(
+        &mut ok,
+        out.faults.is_empty() && out.mode == Mode::Cartesian,
+        "no fault, Cartesian law",
+    );
+    let mut q = [0.0f32; 8];
+    q.copy_from_slice(app::ready_pose().as_slice());
+    q[0] += 0.3;
+    deliver(
+        &mut fw,
+        &mut c,
+        &mut host,
+        next(),
+        &HostMsg::PushJoint {
+            q,
+            min_duration: 0.2,
+        },
+    );
+    for t in 0..2500 {
+        if t % 10 == 0 {
+            deliver(&mut fw, &mut c, &mut host, next(), &HostMsg::Heartbeat);
+        }
+        c.cycle(&mut host);
+    }
+    let err = (c.plant.q[0] - q[0]).abs();
+    hprintln!("  joint 1 error {} mrad", err * 1e3);
+    check(
+        &mut ok,
+        err < 2e-3 && c.ctrl.mode() == Mode::Joint,
+        "joint waypoint reached within 2 mrad",
+    );
+    check(
+        &mut ok,
+        host.states >= 250,
+        "state reports streamed (every 20 cycles)",
+    );
+
+    hprintln!("2. malformed frame");
+    let mut buf = [0u8; MAX_FRAME];
+    let n = wire::encode(next(), &HostMsg::Heartbeat, &mut buf).unwrap_or(0);
+    if n > 2 {
+        buf[1] ^= 0x5a;
+    }
+    let acks = host.acks;
+    feed(&mut fw, &mut c, &mut host, &buf[..n]);
+    feed(&mut fw, &mut c, &mut host, &[0x13, 0x37, 0x00]);
+    deliver(&mut fw, &mut c, &mut host, next(), &HostMsg::Heartbeat);
+    check(
+        &mut ok,
+        fw.stats().malformed == 2,
+        "two malformed frames counted",
+    );
+    check(
+        &mut ok,
+        host.acks == acks + 1,
+        "the next good frame is acknowledged",
+    );
+
+    hprintln!("3. full queue");
+    for _ in 0..=vrb_core::traj::QUEUE_CAPACITY {
+        deliver(
+            &mut fw,
+            &mut c,
+            &mut host,
+            next(),
+            &HostMsg::PushJoint {
+                q,
+                min_duration: 0.1,
+            },
+        );
+    }
+    check(
+        &mut ok,
+        host.errors.contains(&ErrorCode::QueueFull),
+        "QueueFull reported, nothing dropped silently",
+    );
+    deliver(&mut fw, &mut c, &mut host, next(), &HostMsg::Stop);
+
+    hprintln!("4. watchdog");
+    for _ in 0..49 {
+        c.cycle(&mut host);
+    }
+    check(&mut ok, c.ctrl.faults().is_empty(), "no trip within 49 ms");
+    for _ in 0..2 {
+        c.cycle(&mut host);
+    }
+    check(
+        &mut ok,
+        c.ctrl.faults().has(Faults::WATCHDOG),
+        "watchdog trips after 50 ms",
+    );
+    check(&mut ok, c.ctrl.mode() == Mode::SafeStop, "safe stop");
+    for _ in 0..500 {
+        c.cycle(&mut host);
+    }
+    let speed = c.plant.dq.norm();
+    check(&mut ok, speed < 1e-3, "arm at rest under safe-stop damping");
+
+    hprintln!("5. affordance network");
+    // SAFETY: the only reference to ARENA, taken once here.
+    let arena = unsafe { &mut *core::ptr::addr_of_mut!(ARENA) };
+    let mut inf = Inference::new(vrb_firmware::BLOB, arena);
+    match inf.model() {
+        None => check(&mut ok, false, "model blob in flash loads"),
+        Some(m) => {
+            let (w, h) = m.input_size();
+            let n = w * h * 3;
+            let ex = vrb_firmware::EXPECT;
+            if ex.len() != n + 4 {
+                check(
+                    &mut ok,
+                    false,
+                    "expectation file matches the model's input size",
+                );
+            } else {
+                let want = u32::from_le_bytes([ex[n], ex[n + 1], ex[n + 2], ex[n + 3]]);
+                inf.image[..n].copy_from_slice(&ex[..n]);
+                let direct = inf.run();
+                let got = direct.as_ref().map(|o| o.digest()).unwrap_or(0);
+                hprintln!("  digest firmware {:08x}, host {:08x}", got, want);
+                check(
+                    &mut ok,
+                    got == want,
+                    "firmware output == host engine output, bit for bit",
+                );
+                // The same through the wire: chunks, then Infer.
+                inf.image.fill(0);
+                let mut at = 0;
+                let mut acked = 0;
+                while at < n {
+                    let end = (at + IMAGE_CHUNK).min(n);
+                    let mut data = heapless::Vec::new();
+                    let _ = data.extend_from_slice(&ex[at..end]);
+                    let msg = HostMsg::ImageChunk {
+                        offset: at as u32,
+                        data,
+                    };
+                    if let Some(CtrlMsg::Ack { .. }) = inf.handle(next(), &msg, &|| 0) {
+                        acked += 1;
+                    }
+                    at = end;
+                }
+                let reply = inf.handle(next(), &HostMsg::Infer, &|| 0);
+                let same = match (reply, direct) {
+                    (
+                        Some(CtrlMsg::Affordance {
+                            contacts,
+                            waypoints,
+                            ..
+                        }),
+                        Ok(d),
+                    ) => contacts == d.contacts && waypoints == d.waypoints,
+                    _ => false,
+                };
+                check(
+                    &mut ok,
+                    acked == n.div_ceil(IMAGE_CHUNK) && same,
+                    "uploaded crop gives the same output",
+                );
+                let bad = HostMsg::ImageChunk {
+                    offset: n as u32,
+                    data: heapless::Vec::from_slice(&[1]).unwrap_or_default(),
+                };
+                let r = inf.handle(next(), &bad, &|| 0);
+                check(
+                    &mut ok,
+                    matches!(
+                        r,
+                        Some(CtrlMsg::Error {
+                            code: ErrorCode::ImageBounds,
+                            ..
+                        })
+                    ),
+                    "chunk past the crop refused",
+                );
+            }
+        }
+    }
+
+    hprintln!("6. SysTick at 1 kHz");
+    let mut live = Control::new();
+    let mut h2 = Host::default();
+    live.apply(1, &HostMsg::SetWatchdog { timeout_ms: 0 }, &mut h2);
+    live.apply(2, &HostMsg::Start, &mut h2);
+    interrupt::free(|cs| LIVE.borrow(cs).replace(Some(live)));
+    if let Some(mut cp) = cortex_m::Peripherals::take() {
+        clock::start(&mut cp.SYST, RELOAD);
+        while WRAPS.load(Ordering::Acquire) < 200 {
+            cortex_m::asm::wfi();
+        }
+        cp.SYST.disable_interrupt();
+    }
+    let ticks = interrupt::free(|cs| {
+        LIVE.borrow(cs)
+            .borrow()
+            .as_ref()
+            .map(|c| c.tick)
+            .unwrap_or(0)
+    });
+    check(
+        &mut ok,
+        ticks >= 200,
+        "200 control cycles ran from the SysTick handler",
+    );
+
+    hprintln!("self-test {}", if ok { "passed" } else { "FAILED" });
+    debug::exit(if ok {
+        debug::EXIT_SUCCESS
+    } else {
+        debug::EXIT_FAILURE
+    });
+    loop {
+        cortex_m::asm::nop();
+    }
+}
+
+struct Discard;
+impl Tx for Discard {
+    fn send(&mut self, _: &[u8]) {}
+}
+
+#[exception]
+fn SysTick() {
+    WRAPS.fetch_add(1, Ordering::Release);
+    interrupt::free(|cs| {
+        if let Some(c) = LIVE.borrow(cs).borrow_mut().as_mut() {
+            c.cycle(&mut Discard);
+        }
+    });
+}
+
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo) -> ! {
+    hprintln!("panic: {}", info);
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::nop();
+    }
+}

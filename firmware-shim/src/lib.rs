@@ -1,0 +1,21 @@
+//! vrb-firmware: vrb-core as Cortex-M4F firmware for QEMU's `mps2-an386`.
+//!
+//! - [`uart`]: the board's CMSDK APB UART0 (polled), where the wire protocol runs.
+//! - [`clock`]: SysTick as the 1 kHz control tick and as a cycle counter.
+//! - [`app`]: what the firmware does with messages and ticks: the controller,
+//!   its simulated arm (or an external one over the wire), state reports and
+//!   the affordance network. Shared by the firmware, its self-test and benchmark.
+//!
+//! The control cycle runs in the SysTick handler, above the main loop that
+//! decodes frames and runs inference, so a long inference never delays a cycle.
+#![no_std]
+
+pub mod app;
+pub mod clock;
+pub mod uart;
+
+/// The model blob the firmware was built with (`VRB_BLOB`; empty if none).
+pub static BLOB: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/model.vrbq"));
+/// The self-test's input crop followed by the host engine's output digest
+/// (`VRB_EXPECT`, written by `vrb-host demo-blob --expect`; empty if none).
+pub static EXPECT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/expect.bin"));
