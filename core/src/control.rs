@@ -8,9 +8,10 @@
 //! waypoint is tracked with the joint law, a Cartesian one with the
 //! Cartesian law; when the queue runs dry the last reference is held.
 
+use crate::fmath;
 use crate::kin::{Chain, JointVec, Kinematics, MAX_JOINTS, Pose};
 use crate::traj::{CartesianBounds, JointBounds, Planner, Reference, TrajError, Waypoint};
-use nalgebra::{Cholesky, SMatrix, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{SMatrix, UnitQuaternion, Vector3, Vector6};
 
 /// What the controller does with the arm.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -196,6 +197,8 @@ pub struct Controller {
     f: Filtered,
     joint_target: JointGains,
     cart_target: CartesianGains,
+    /// Stiffness and damping vectors of `cart_target` (damping computed once, not per cycle).
+    cart_target_kd: (Vector6<f32>, Vector6<f32>),
     q_nullspace: JointVec,
     tau_max: JointVec,
     tau_prev: JointVec,
@@ -212,7 +215,46 @@ fn finite_n(v: &JointVec, n: usize) -> bool {
 fn cart_vectors(g: &CartesianGains) -> (Vector6<f32>, Vector6<f32>) {
     let (t, r) = (g.translational, g.rotational);
     let k = Vector6::new(t, t, t, r, r, r);
-    (k, k.map(|x| 2.0 * libm::sqrtf(x)))
+    (k, k.map(|x| 2.0 * fmath::sqrt(x)))
+}
+
+/// Solves `m x = b` for a symmetric positive definite 6 x 6 `m` by LDL^T
+/// (no square roots); `None` if a pivot is not positive and finite.
+fn solve_spd6(m: &SMatrix<f32, 6, 6>, b: &Vector6<f32>) -> Option<Vector6<f32>> {
+    let mut l = SMatrix::<f32, 6, 6>::identity();
+    let mut d = [0.0f32; 6];
+    for j in 0..6 {
+        let mut dj = m[(j, j)];
+        for k in 0..j {
+            dj -= l[(j, k)] * l[(j, k)] * d[k];
+        }
+        if !(dj > 0.0 && dj.is_finite()) {
+            return None;
+        }
+        d[j] = dj;
+        for i in j + 1..6 {
+            let mut v = m[(i, j)];
+            for k in 0..j {
+                v -= l[(i, k)] * l[(j, k)] * d[k];
+            }
+            l[(i, j)] = v / dj;
+        }
+    }
+    let mut y = *b;
+    for i in 0..6 {
+        for k in 0..i {
+            y[i] -= l[(i, k)] * y[k];
+        }
+    }
+    for i in 0..6 {
+        y[i] /= d[i];
+    }
+    for i in (0..6).rev() {
+        for k in i + 1..6 {
+            y[i] -= l[(k, i)] * y[k];
+        }
+    }
+    Some(y)
 }
 
 /// franka_ros's orientation error: flip `current` into `desired`'s hemisphere,
@@ -259,6 +301,7 @@ impl Controller {
             },
             joint_target: joint,
             cart_target: CartesianGains::FRANKA,
+            cart_target_kd: (k_cart, d_cart),
             q_nullspace: JointVec::zeros(),
             tau_max,
             tau_prev: JointVec::zeros(),
@@ -319,6 +362,7 @@ impl Controller {
             return Err(CommandError::BadGains);
         }
         self.cart_target = g;
+        self.cart_target_kd = cart_vectors(&g);
         Ok(())
     }
 
@@ -467,7 +511,7 @@ impl Controller {
 
     fn filter_gains(&mut self) {
         let a = self.cfg.filter;
-        let (k, d) = cart_vectors(&self.cart_target);
+        let (k, d) = self.cart_target_kd;
         let f = &mut self.f;
         f.joint.k = f.joint.k * (1.0 - a) + self.joint_target.k * a;
         f.joint.d = f.joint.d * (1.0 - a) + self.joint_target.d * a;
@@ -550,15 +594,15 @@ impl Controller {
         let task = j.transpose() * wrench;
         // Nullspace: (I - J^T pinv(J^T)) t with the damped pinv(J^T) = (J J^T + l^2 I)^-1 J.
         let k = self.f.k_ns;
-        let dns = 2.0 * libm::sqrtf(k.max(0.0));
+        let dns = 2.0 * fmath::sqrt(k.max(0.0));
         let mut t0 = JointVec::zeros();
         for i in 0..n {
             t0[i] = k * (self.q_nullspace[i] - s.q[i]) - dns * s.dq[i];
         }
         let l2 = self.cfg.pinv_damping * self.cfg.pinv_damping;
         let m: SMatrix<f32, 6, 6> = j * j.transpose() + SMatrix::<f32, 6, 6>::identity() * l2;
-        let ns = match Cholesky::new(m) {
-            Some(c) => t0 - j.transpose() * c.solve(&(j * t0)),
+        let ns = match solve_spd6(&m, &(j * t0)) {
+            Some(x) => t0 - j.transpose() * x,
             None => JointVec::zeros(),
         };
         let mut t = self.bias(s) + task + ns;
@@ -614,6 +658,16 @@ mod tests {
             coriolis: JointVec::zeros(),
             stamp,
         }
+    }
+
+    #[test]
+    fn ldlt_solves_like_lu() {
+        let j = panda().jacobian(&panda().fk(&home()));
+        let m: SMatrix<f32, 6, 6> = j * j.transpose() + SMatrix::<f32, 6, 6>::identity() * 0.04;
+        let b = Vector6::new(1.0, -2.0, 0.5, 0.3, 0.0, -1.0);
+        let x = solve_spd6(&m, &b).unwrap();
+        assert!((m * x - b).norm() < 1e-4, "{}", m * x - b);
+        assert!(solve_spd6(&SMatrix::<f32, 6, 6>::zeros(), &b).is_none());
     }
 
     #[test]

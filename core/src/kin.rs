@@ -6,10 +6,12 @@
 //! X, Y, Z axes), then by the joint motion along/about `axis` (in that joint
 //! frame). The tool point is a fixed pose in the last link's frame. The
 //! Jacobian has linear rows first, expressed in the base frame, for the tool
-//! point. Trigonometry is libm's (micromath's approximations err by ~1e-3 rad,
-//! a millimetre at arm's length, too coarse for kinematics).
+//! point. Trigonometry is [`crate::fmath::sin_cos`] (f32, within 2e-7;
+//! micromath's approximations err by ~1e-3, a millimetre at arm's length).
 
-use nalgebra::{Isometry3, SMatrix, SVector, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Quaternion, SMatrix, SVector, Translation3, Unit, UnitQuaternion, Vector3,
+};
 
 /// Most joints a chain may have (the Panda has 7; a mobile manipulator 8).
 pub const MAX_JOINTS: usize = 8;
@@ -182,10 +184,14 @@ impl Chain {
         let mut frame = Pose::identity();
         for i in 0..self.dof {
             let motion = match self.kind[i] {
-                JointKind::Revolute => Isometry3::from_parts(
-                    Translation3::identity(),
-                    UnitQuaternion::from_axis_angle(&self.axis[i], q[i]),
-                ),
+                JointKind::Revolute => {
+                    let (s, c) = crate::fmath::sin_cos(0.5 * q[i]);
+                    let v = self.axis[i].into_inner() * s;
+                    Isometry3::from_parts(
+                        Translation3::identity(),
+                        UnitQuaternion::new_unchecked(Quaternion::new(c, v.x, v.y, v.z)),
+                    )
+                }
                 JointKind::Prismatic => Isometry3::from_parts(
                     Translation3::from(self.axis[i].into_inner() * q[i]),
                     UnitQuaternion::identity(),
@@ -260,7 +266,7 @@ pub fn panda() -> Chain {
         },
     }; 7];
     for (i, j) in joints.iter_mut().enumerate() {
-        let (s, c) = libm::sincosf(ALPHA[i]);
+        let (s, c) = crate::fmath::sin_cos(ALPHA[i]);
         // Exact zeros where the product should vanish, so the table reads cleanly.
         let y = if D[i] == 0.0 { 0.0 } else { -s * D[i] };
         let z = if D[i] == 0.0 { 0.0 } else { c * D[i] };

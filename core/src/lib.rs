@@ -5,6 +5,7 @@
 //! - [`nn`]: int8 kernels with a scalar reference and AVX2 / Arm DSP fast paths.
 //! - [`model`]: the `.vrbq` blob (borrowed zero-copy), its validation and executor.
 //! - [`affordance`]: network outputs as contact points and waypoints in crop pixels.
+//! - [`fmath`]: f32 sqrt and sin/cos fast on FPUs without f64.
 //! - [`kin`]: serial-chain forward kinematics and the geometric Jacobian.
 //! - [`traj`]: the waypoint queue and min-jerk interpolation.
 //! - [`control`]: joint and Cartesian impedance, limits, safe stop.
@@ -25,6 +26,7 @@ extern crate std;
 pub mod affordance;
 pub mod control;
 pub mod fixed;
+pub mod fmath;
 pub mod kin;
 pub mod model;
 pub mod nn;

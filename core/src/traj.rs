@@ -10,7 +10,7 @@
 
 use crate::kin::{JointVec, MAX_JOINTS, Pose};
 use heapless::Deque;
-use nalgebra::{Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Quaternion, Translation3, UnitQuaternion, Vector3};
 
 /// Waypoints the queue holds beyond the one being executed.
 pub const QUEUE_CAPACITY: usize = 32;
@@ -179,7 +179,8 @@ enum Segment {
     Cartesian {
         from: Pose,
         to: Pose,
-        axis_angle: Vector3<f32>,
+        axis: Vector3<f32>,
+        angle: f32,
     },
 }
 
@@ -352,20 +353,25 @@ impl Planner {
                 if rel.coords.w < 0.0 {
                     rel = UnitQuaternion::new_unchecked(-rel.into_inner());
                 }
-                let axis_angle = rel.scaled_axis();
+                let v = rel.imag();
+                let sin_half = v.norm();
+                let angle = 2.0 * libm::atan2f(sin_half, rel.coords.w);
+                let axis = if sin_half > 1e-9 {
+                    v / sin_half
+                } else {
+                    Vector3::z()
+                };
                 let c = &self.cart;
                 let dp = (pose.translation.vector - from.translation.vector).norm();
-                let t =
-                    duration_for(dp, c.linear_velocity, c.linear_acceleration).max(duration_for(
-                        axis_angle.norm(),
-                        c.angular_velocity,
-                        c.angular_acceleration,
-                    ));
+                let t = duration_for(dp, c.linear_velocity, c.linear_acceleration).max(
+                    duration_for(angle, c.angular_velocity, c.angular_acceleration),
+                );
                 (
                     Segment::Cartesian {
                         from,
                         to: pose,
-                        axis_angle,
+                        axis,
+                        angle,
                     },
                     min_duration,
                     t,
@@ -398,12 +404,15 @@ impl Planner {
             Segment::Cartesian {
                 from,
                 to,
-                axis_angle,
+                axis,
+                angle,
             } => {
                 let dp = to.translation.vector - from.translation.vector;
-                let rot = from.rotation * UnitQuaternion::from_scaled_axis(axis_angle * s);
+                let (sh, ch) = crate::fmath::sin_cos(0.5 * angle * s);
+                let part = Quaternion::from_parts(ch, axis * sh);
+                let rot = from.rotation * UnitQuaternion::new_unchecked(part);
                 // The relative axis is in the start frame; rates are wanted in the base frame.
-                let w = from.rotation * axis_angle;
+                let w = from.rotation * (axis * angle);
                 Reference::Cartesian {
                     pose: Pose::from_parts(
                         Translation3::from(from.translation.vector + dp * s),

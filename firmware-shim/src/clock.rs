@@ -25,6 +25,13 @@ pub fn start(syst: &mut SYST, period: u32) {
     syst.clear_current();
     syst.enable_interrupt();
     syst.enable_counter();
+    // The cleared counter reads 0 until the first reload; wait for it so the
+    // first reading does not look like the end of a period (a few counts).
+    for _ in 0..10_000 {
+        if SYST::get_current() != 0 {
+            break;
+        }
+    }
 }
 
 /// Counts elapsed within the current period (SysTick counts down).

@@ -1,0 +1,209 @@
+//! Instruction counts on the emulated Cortex-M4 (run under QEMU with
+//! `-icount shift=0`, where time advances one step per instruction): one
+//! control cycle, one `tiny` inference, and flash/RAM from the linker.
+//! Prints one JSON line prefixed `BENCH ` over semihosting.
+#![no_std]
+#![no_main]
+
+use core::sync::atomic::Ordering;
+use cortex_m_rt::{entry, exception};
+use cortex_m_semihosting::{debug, hprintln};
+use vrb_core::control::{Config, Controller};
+use vrb_core::kin::{Pose, panda};
+use vrb_core::model::Model;
+use vrb_core::model::format::Op;
+use vrb_core::nn::Isa;
+use vrb_core::plant::Plant;
+use vrb_core::traj::Waypoint;
+use vrb_firmware::app::{self, Arena};
+use vrb_firmware::clock::{self, WRAPS};
+
+/// SysTick period: the full 24 bits, so wraps are rare.
+const PERIOD: u32 = 1 << 24;
+const CYCLES: usize = 2000;
+
+static mut ARENA: Arena = Arena([0; app::ARENA_BYTES]);
+static mut SAMPLES: [u32; CYCLES] = [0; CYCLES];
+
+unsafe extern "C" {
+    static __sidata: u32;
+    static __sdata: u32;
+    static __edata: u32;
+    static __sheap: u32;
+    static _stack_start: u32;
+}
+
+const PAINT: u32 = 0xC0FF_EE11;
+
+fn addr(p: &u32) -> usize {
+    p as *const u32 as usize
+}
+
+/// Fills the unused RAM between the statics and the current stack with a pattern.
+fn paint_stack() -> (usize, usize) {
+    // SAFETY: linker symbols; only their addresses are used.
+    let (lo, top) = unsafe { (addr(&__sheap), addr(&_stack_start)) };
+    let sp = cortex_m::register::msp::read() as usize;
+    let mut a = lo;
+    while a + 4 < sp - 256 {
+        // SAFETY: [lo, sp - 256) is RAM no one uses: above the statics, below the live stack.
+        unsafe { core::ptr::write_volatile(a as *mut u32, PAINT) };
+        a += 4;
+    }
+    (lo, top)
+}
+
+fn stack_used(lo: usize, top: usize) -> usize {
+    let mut a = lo;
+    // SAFETY: reading back the painted range.
+    while a < top && unsafe { core::ptr::read_volatile(a as *const u32) } == PAINT {
+        a += 4;
+    }
+    top - a
+}
+
+/// Instructions per SysTick count, from a loop of known length (2 per turn).
+fn calibrate() -> f32 {
+    let n: u32 = 200_000;
+    let t0 = clock::now(PERIOD);
+    // SAFETY: a register-only countdown loop.
+    unsafe {
+        core::arch::asm!("2:", "subs {0}, {0}, #1", "bne 2b", inout(reg) n => _, options(nomem, nostack));
+    }
+    let t1 = clock::now(PERIOD);
+    (2 * n) as f32 / (t1 - t0).max(1) as f32
+}
+
+fn median(v: &mut [u32]) -> u32 {
+    v.sort_unstable();
+    v[v.len() / 2]
+}
+
+#[entry]
+fn main() -> ! {
+    let Some(mut cp) = cortex_m::Peripherals::take() else {
+        loop {}
+    };
+    let (lo, top) = paint_stack();
+    clock::start(&mut cp.SYST, PERIOD);
+    let ipc = calibrate();
+    // What reading the clock twice costs, subtracted from every sample.
+    let t0 = clock::now(PERIOD);
+    let overhead = clock::now(PERIOD) - t0;
+
+    // Control: full Cartesian cycles (FK, Jacobian, interpolation, impedance
+    // with nullspace, limits) on the simulated arm, a waypoint always running.
+    let chain = panda();
+    let mut c = Controller::new(chain.clone(), Config::panda());
+    let mut arm = Plant::panda_like(app::ready_pose());
+    let home = chain.fk(&app::ready_pose()).tool;
+    let away = Pose::from_parts(
+        (home.translation.vector + nalgebra::Vector3::new(0.05, 0.05, -0.05)).into(),
+        home.rotation,
+    );
+    c.start();
+    // SAFETY: the only reference to SAMPLES.
+    let samples = unsafe { &mut *core::ptr::addr_of_mut!(SAMPLES) };
+    let mut flip = false;
+    for (tick, slot) in samples.iter_mut().enumerate() {
+        if c.queue_depth() == 0 {
+            let pose = if flip { home } else { away };
+            flip = !flip;
+            let _ = c.push(Waypoint::Cartesian {
+                pose,
+                min_duration: 0.2,
+            });
+        }
+        c.heartbeat();
+        let s = arm.state(tick as u32);
+        let t0 = clock::now(PERIOD);
+        let out = c.step(&s);
+        let t1 = clock::now(PERIOD);
+        *slot = (t1 - t0).saturating_sub(overhead) as u32;
+        arm.apply(&out.tau, 1e-3);
+    }
+    let max = samples.iter().copied().max().unwrap_or(0);
+    let cyc = median(samples);
+    let insns_cycle = cyc as f32 * ipc;
+    let insns_cycle_max = max as f32 * ipc;
+
+    // Inference: the tiny network in flash, DSP path, per-operator clock.
+    let (mut insns_inf, mut macs, mut conv_insns, mut conv_macs) = (0.0f32, 0u64, 0.0f32, 0u64);
+    if let Ok(model) = Model::load(vrb_firmware::BLOB) {
+        let (w, h) = model.input_size();
+        let image = vrb_firmware::EXPECT.get(..w * h * 3).unwrap_or(&[]);
+        // SAFETY: the only reference to ARENA, taken once here.
+        let arena = unsafe { &mut (*core::ptr::addr_of_mut!(ARENA)).0 };
+        let ops = &model.graph().ops;
+        let tensors = &model.graph().tensors;
+        let mut last = clock::now(PERIOD);
+        let start = last;
+        let isa = if Isa::Dsp.available() {
+            Isa::Dsp
+        } else {
+            Isa::Scalar
+        };
+        let r = model.run_observed(isa, image, arena, &mut |i| {
+            let now = clock::now(PERIOD);
+            if let Some(op) = ops.get(i) {
+                if matches!(
+                    op,
+                    Op::Conv2d(_) | Op::DepthwiseConv2d(_) | Op::ConvTranspose2d(_)
+                ) {
+                    conv_insns += (now - last) as f32 * ipc;
+                    conv_macs += op.macs(tensors);
+                }
+            }
+            last = clock::now(PERIOD);
+        });
+        insns_inf = (clock::now(PERIOD) - start) as f32 * ipc;
+        macs = model.macs();
+        if r.is_err() {
+            hprintln!("inference failed: {:?}", r.err());
+        }
+    }
+
+    // SAFETY: linker symbols; only their addresses are used.
+    let (flash, ram) = unsafe {
+        let data = addr(&__edata) - addr(&__sdata);
+        (addr(&__sidata) + data, addr(&__sheap) - 0x2000_0000)
+    };
+    let stack = stack_used(lo, top);
+    hprintln!(
+        "BENCH {{\"insns_per_count\":{},\"insns_per_cycle\":{},\"insns_per_cycle_max\":{},\"cycles\":{},\"insns_per_inference\":{},\"macs\":{},\"insns_per_mac\":{},\"conv_macs\":{},\"conv_insns_per_mac\":{},\"flash_bytes\":{},\"ram_bytes\":{},\"stack_bytes\":{}}}",
+        ipc,
+        insns_cycle,
+        insns_cycle_max,
+        CYCLES,
+        insns_inf,
+        macs,
+        if macs > 0 {
+            insns_inf / macs as f32
+        } else {
+            0.0
+        },
+        conv_macs,
+        if conv_macs > 0 {
+            conv_insns / conv_macs as f32
+        } else {
+            0.0
+        },
+        flash,
+        ram,
+        stack
+    );
+    debug::exit(debug::EXIT_SUCCESS);
+    loop {}
+}
+
+#[exception]
+fn SysTick() {
+    WRAPS.fetch_add(1, Ordering::Release);
+}
+
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo) -> ! {
+    hprintln!("panic: {}", info);
+    debug::exit(debug::EXIT_FAILURE);
+    loop {}
+}
