@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 /// First four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"VRBQ";
 /// Version this code reads and writes.
-pub const FORMAT_VERSION: u16 = 1;
+pub const FORMAT_VERSION: u16 = 2;
 /// Capacity for tensors in one graph.
 pub const MAX_TENSORS: usize = 256;
 /// Capacity for operators in one graph.

@@ -1,8 +1,9 @@
 //! Layer normalisation over the channels of each row, in integers only.
 //!
 //! With `C` channels, `d_i = C x_i - sum(x)` is `C` times the deviation from
-//! the mean, exactly. `t = sum(d_i^2) / C + eps_c2` equals
-//! `C^2 (var + eps / s_in^2)`, so `n_i = d_i / sqrt(t)` is the normalised value;
+//! the mean, exactly. `t = 2^8 sum(d_i^2) / C + eps_c2` equals
+//! `2^8 C^2 (var + eps / s_in^2)` (8 fraction bits keep an epsilon below one
+//! input step squared from rounding to zero), so `n_i = d_i / sqrt(t)` is the normalised value;
 //! it is formed in Q12 with an integer square root (a fixed-point inverse
 //! square root, computed once per row). Then per channel
 //! `q = out_zp + beta_c + requantize(n_q12, gamma_c)` where the channel
@@ -11,6 +12,9 @@
 
 use super::{ChannelParams, NnError, check_len};
 use crate::fixed::{isqrt_u64, requantize};
+
+/// Fraction bits of `t` (and of `eps_c2`).
+const T_FRAC_BITS: u32 = 8;
 
 /// Largest channel count accepted (keeps every intermediate in 64 bits).
 pub const MAX_LAYER_NORM_CHANNELS: usize = 4096;
@@ -26,7 +30,7 @@ pub struct LayerNormArgs<'a> {
     pub in_zp: i32,
     /// Output zero point.
     pub out_zp: i32,
-    /// `round(eps / s_in^2 * C^2)`.
+    /// `round(eps / s_in^2 * C^2 * 2^8)`.
     pub eps_c2: u64,
     /// Per channel: `(beta_c, gamma_c)` as described above.
     pub params: ChannelParams<'a>,
@@ -34,7 +38,10 @@ pub struct LayerNormArgs<'a> {
 
 /// `eps_c2` for a float epsilon and input scale.
 pub fn layer_norm_eps(eps: f64, s_in: f32, channels: usize) -> u64 {
-    let v = eps / (s_in as f64 * s_in as f64) * (channels as f64) * (channels as f64);
+    let v = eps / (s_in as f64 * s_in as f64)
+        * (channels as f64)
+        * (channels as f64)
+        * (1u64 << T_FRAC_BITS) as f64;
     if v >= 1.8e19 {
         u64::MAX
     } else {
@@ -64,9 +71,9 @@ pub fn layer_norm_s8(a: &LayerNormArgs, input: &[i8], output: &mut [i8]) -> Resu
             .iter()
             .map(|&x| (x as i64 * cc - sum).unsigned_abs().pow(2))
             .sum();
-        let t = (ss / c as u64).saturating_add(a.eps_c2);
-        // 256 sqrt(t), at least 1 so the division below is defined.
-        let root = isqrt_u64(t.saturating_mul(1 << 16)).max(1) as i64;
+        let t = (ss.saturating_mul(1 << T_FRAC_BITS) / c as u64).saturating_add(a.eps_c2);
+        // 256 sqrt(t / 2^8), at least 1 so the division below is defined.
+        let root = isqrt_u64(t.saturating_mul(1 << (16 - T_FRAC_BITS))).max(1) as i64;
         for (ch, (o, &x)) in out.iter_mut().zip(row).enumerate() {
             let d = x as i64 * cc - sum;
             // n in Q12: d * 2^12 * 256 / root, rounded half away from zero.
