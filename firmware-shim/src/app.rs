@@ -2,6 +2,8 @@
 //! control side ([`Control`], run once per tick) and the inference side
 //! ([`Inference`], run from the main loop), each answering over a [`Tx`].
 
+use core::cell::UnsafeCell;
+use core::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use vrb_core::control::{
     ArmState, CartesianGains, CommandError, Config, Controller, JointGains, Mode, Output,
 };
@@ -11,7 +13,7 @@ use vrb_core::nn::Isa;
 use vrb_core::plant::Plant;
 use vrb_core::traj::{TrajError, Waypoint};
 use vrb_core::wire::{
-    self, CtrlMsg, CycleStats, ErrorCode, HoldMode, HostMsg, MAX_FRAME, StateReport,
+    self, CtrlMsg, CycleStats, Decoder, ErrorCode, HoldMode, HostMsg, MAX_FRAME, StateReport,
 };
 
 /// Where encoded frames go.
@@ -70,6 +72,7 @@ pub struct Control {
     /// The last cycle's output.
     pub last: Option<Output>,
     seq: u16,
+    decoder: Decoder,
 }
 
 impl Default for Control {
@@ -93,6 +96,7 @@ impl Control {
             bad_frames: 0,
             last: None,
             seq: 0,
+            decoder: Decoder::new(),
         }
     }
 
@@ -297,11 +301,83 @@ pub const ARENA_BYTES: usize = 128 * 1024;
 /// Largest input crop the firmware accepts (96 x 96 RGB for `tiny`).
 pub const IMAGE_BYTES: usize = 96 * 96 * 3;
 
-/// The inference side: the model in flash, the crop being uploaded, the arena.
+/// The crop buffer, shared between the receive path (which writes chunks,
+/// inside a critical section) and the main loop (which reads it during an
+/// inference). `busy` hands it over: chunks are refused while it is set.
+pub struct ImageSlot {
+    busy: AtomicBool,
+    requested: AtomicBool,
+    seq: AtomicU32,
+    buf: UnsafeCell<[u8; IMAGE_BYTES]>,
+}
+
+// SAFETY: single core. Writes happen only with `busy` clear and inside a
+// critical section; the reader sets `busy` before reading, so no write can
+// start after that, and a write in progress cannot be preempted by the reader.
+unsafe impl Sync for ImageSlot {}
+
+impl Default for ImageSlot {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl ImageSlot {
+    /// An empty slot.
+    pub const fn new() -> Self {
+        Self {
+            busy: AtomicBool::new(false),
+            requested: AtomicBool::new(false),
+            seq: AtomicU32::new(0),
+            buf: UnsafeCell::new([0; IMAGE_BYTES]),
+        }
+    }
+
+    /// Copies a chunk in at `offset` (below `limit`); refused while an inference reads the crop.
+    pub fn write(&self, offset: usize, data: &[u8], limit: usize) -> Result<(), ErrorCode> {
+        if self.busy.load(Ordering::Acquire) || self.requested.load(Ordering::Acquire) {
+            return Err(ErrorCode::Busy);
+        }
+        let end = offset
+            .checked_add(data.len())
+            .ok_or(ErrorCode::ImageBounds)?;
+        if end > limit.min(IMAGE_BYTES) {
+            return Err(ErrorCode::ImageBounds);
+        }
+        // SAFETY: see the `Sync` impl: no reader while `busy` is clear.
+        unsafe { (&mut *self.buf.get())[offset..end].copy_from_slice(data) };
+        Ok(())
+    }
+
+    /// Asks the main loop to run the model on the crop (answering `seq`).
+    pub fn request(&self, seq: u16) -> Result<(), ErrorCode> {
+        if self.busy.load(Ordering::Acquire) || self.requested.load(Ordering::Acquire) {
+            return Err(ErrorCode::Busy);
+        }
+        self.seq.store(seq as u32, Ordering::Release);
+        self.requested.store(true, Ordering::Release);
+        Ok(())
+    }
+
+    /// For the main loop: if an inference was requested, marks the crop busy
+    /// and runs `f` on the request's sequence number and the crop.
+    pub fn serve<R>(&self, f: impl FnOnce(u16, &[u8; IMAGE_BYTES]) -> R) -> Option<R> {
+        if !self.requested.load(Ordering::Acquire) {
+            return None;
+        }
+        self.busy.store(true, Ordering::Release);
+        self.requested.store(false, Ordering::Release);
+        let seq = self.seq.load(Ordering::Acquire) as u16;
+        // SAFETY: `busy` is set, so no writer touches the buffer until it is cleared.
+        let r = f(seq, unsafe { &*self.buf.get() });
+        self.busy.store(false, Ordering::Release);
+        Some(r)
+    }
+}
+
+/// The model in flash and its arena (main loop only).
 pub struct Inference {
     model: Option<Model<'static>>,
-    /// The uploaded crop.
-    pub image: [u8; IMAGE_BYTES],
     arena: &'static mut Arena,
 }
 
@@ -310,7 +386,6 @@ impl Inference {
     pub fn new(blob: &'static [u8], arena: &'static mut Arena) -> Self {
         Self {
             model: Model::load(blob).ok(),
-            image: [0; IMAGE_BYTES],
             arena,
         }
     }
@@ -320,7 +395,8 @@ impl Inference {
         self.model.as_ref()
     }
 
-    fn crop_bytes(&self) -> usize {
+    /// Bytes of the model's input crop (0 without a model).
+    pub fn crop_bytes(&self) -> usize {
         self.model
             .as_ref()
             .map(|m| {
@@ -330,59 +406,96 @@ impl Inference {
             .unwrap_or(0)
     }
 
-    /// Runs the model on the uploaded crop with the DSP path (when compiled in).
-    pub fn run(&mut self) -> Result<RawOutputs, ErrorCode> {
+    /// Runs the model on `image` with the DSP path (when compiled in).
+    pub fn run(&mut self, image: &[u8]) -> Result<RawOutputs, ErrorCode> {
         let n = self.crop_bytes();
         let model = self.model.as_ref().ok_or(ErrorCode::Model)?;
-        if n == 0 || n > IMAGE_BYTES {
-            return Err(ErrorCode::Model);
-        }
+        let image = image.get(..n).ok_or(ErrorCode::Model)?;
         let isa = if Isa::Dsp.available() {
             Isa::Dsp
         } else {
             Isa::Scalar
         };
         model
-            .run(isa, &self.image[..n], &mut self.arena.0)
+            .run(isa, image, &mut self.arena.0)
             .map_err(|_| ErrorCode::Model)
     }
 
-    /// Handles an image or inference message; returns the reply to send
-    /// (`None` for other messages). `now_us` is the clock that times inference.
-    pub fn handle(&mut self, seq: u16, msg: &HostMsg, now_us: &dyn Fn() -> u64) -> Option<CtrlMsg> {
-        match msg {
-            HostMsg::ImageChunk { offset, data } => {
-                let start = *offset as usize;
-                let limit = if self.model.is_some() {
-                    self.crop_bytes()
-                } else {
-                    IMAGE_BYTES
-                };
-                Some(match start.checked_add(data.len()) {
-                    Some(end) if end <= limit.min(IMAGE_BYTES) => {
-                        self.image[start..end].copy_from_slice(data);
-                        CtrlMsg::Ack { seq }
-                    }
-                    _ => CtrlMsg::Error {
-                        seq,
-                        code: ErrorCode::ImageBounds,
-                    },
-                })
-            }
-            HostMsg::Infer => {
-                let t0 = now_us();
-                Some(match self.run() {
-                    Ok(o) => CtrlMsg::Affordance {
-                        contacts: o.contacts,
-                        waypoints: o.waypoints,
-                        waypoint_scale: o.waypoint_scale,
-                        waypoint_zero_point: o.waypoint_zero_point,
-                        elapsed_us: now_us().saturating_sub(t0).min(u32::MAX as u64) as u32,
-                    },
-                    Err(code) => CtrlMsg::Error { seq, code },
-                })
-            }
-            _ => None,
+    /// The reply to an inference request.
+    pub fn reply(&mut self, seq: u16, image: &[u8], now_us: &dyn Fn() -> u64) -> CtrlMsg {
+        let t0 = now_us();
+        match self.run(image) {
+            Ok(o) => CtrlMsg::Affordance {
+                contacts: o.contacts,
+                waypoints: o.waypoints,
+                waypoint_scale: o.waypoint_scale,
+                waypoint_zero_point: o.waypoint_zero_point,
+                elapsed_us: now_us().saturating_sub(t0).min(u32::MAX as u64) as u32,
+            },
+            Err(code) => CtrlMsg::Error { seq, code },
         }
+    }
+}
+
+/// Where received bytes come from.
+pub trait Rx {
+    /// The next byte, if one is waiting.
+    fn read(&mut self) -> Option<u8>;
+}
+
+impl Rx for &[u8] {
+    fn read(&mut self) -> Option<u8> {
+        let (&b, rest) = self.split_first()?;
+        *self = rest;
+        Some(b)
+    }
+}
+
+impl Control {
+    /// Decodes waiting bytes (at most `budget`, so a flood cannot stall a
+    /// cycle) and handles each frame: control messages here, image chunks
+    /// into `image`, inference requests handed to the main loop through
+    /// `image`. `crop_bytes` bounds chunks.
+    pub fn poll(
+        &mut self,
+        rx: &mut dyn Rx,
+        tx: &mut dyn Tx,
+        image: &ImageSlot,
+        crop_bytes: usize,
+        budget: usize,
+    ) {
+        for _ in 0..budget {
+            let Some(b) = rx.read() else { return };
+            let Some(frame) = self.decoder.feed::<HostMsg>(b) else {
+                continue;
+            };
+            self.bad_frames = self.decoder.stats().dropped();
+            let Ok(env) = frame else { continue };
+            let r = match &env.msg {
+                HostMsg::ImageChunk { offset, data } => {
+                    image.write(*offset as usize, data, crop_bytes)
+                }
+                HostMsg::Infer => match image.request(env.seq) {
+                    // The result answers it.
+                    Ok(()) => continue,
+                    Err(e) => Err(e),
+                },
+                _ => {
+                    self.apply(env.seq, &env.msg, tx);
+                    continue;
+                }
+            };
+            let reply = match r {
+                Ok(()) => CtrlMsg::Ack { seq: env.seq },
+                Err(code) => CtrlMsg::Error { seq: env.seq, code },
+            };
+            let s = self.next_seq();
+            send(tx, s, &reply);
+        }
+    }
+
+    /// What the decoder has seen.
+    pub fn decode_stats(&self) -> vrb_core::wire::DecodeStats {
+        self.decoder.stats()
     }
 }

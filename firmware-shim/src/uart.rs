@@ -55,6 +55,12 @@ impl Uart {
     }
 }
 
+impl crate::app::Rx for Uart {
+    fn read(&mut self) -> Option<u8> {
+        Uart::read(self)
+    }
+}
+
 impl crate::app::Tx for Uart {
     fn send(&mut self, bytes: &[u8]) {
         self.write(bytes);

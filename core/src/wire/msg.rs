@@ -176,6 +176,8 @@ pub enum ErrorCode {
     ImageBounds,
     /// The model could not run (no model, or its error).
     Model,
+    /// An inference is running or queued: the crop cannot change now.
+    Busy,
 }
 
 /// Controller to host.

@@ -18,7 +18,7 @@ use cortex_m_rt::{entry, exception};
 use cortex_m_semihosting::{debug, hprintln};
 use vrb_core::control::{Faults, Mode};
 use vrb_core::wire::{self, CtrlMsg, Decoder, ErrorCode, HostMsg, IMAGE_CHUNK, MAX_FRAME};
-use vrb_firmware::app::{self, Arena, Control, Inference, Tx};
+use vrb_firmware::app::{self, Arena, Control, ImageSlot, Inference, Tx};
 use vrb_firmware::clock::{self, RELOAD, WRAPS};
 
 /// Decodes what the firmware sends, as a host would.
@@ -49,24 +49,22 @@ impl Tx for Host {
     }
 }
 
-/// Encodes `msg` as a host frame and pushes it through a firmware-side decoder.
-fn deliver(fw_dec: &mut Decoder, c: &mut Control, host: &mut Host, seq: u16, msg: &HostMsg) {
+static IMAGE: ImageSlot = ImageSlot::new();
+/// Crop bytes of the model in flash (set once in main).
+static CROP: core::sync::atomic::AtomicUsize = core::sync::atomic::AtomicUsize::new(0);
+
+/// Encodes `msg` as a host frame and pushes it through the firmware's receive path.
+fn deliver(c: &mut Control, host: &mut Host, seq: u16, msg: &HostMsg) {
     let mut buf = [0u8; MAX_FRAME];
     let Ok(n) = wire::encode(seq, msg, &mut buf) else {
         return;
     };
-    feed(fw_dec, c, host, &buf[..n]);
+    feed(c, host, &buf[..n]);
 }
 
-fn feed(fw_dec: &mut Decoder, c: &mut Control, host: &mut Host, bytes: &[u8]) {
-    for &b in bytes {
-        if let Some(r) = fw_dec.feed::<HostMsg>(b) {
-            c.bad_frames = fw_dec.stats().dropped();
-            if let Ok(env) = r {
-                c.apply(env.seq, &env.msg, host);
-            }
-        }
-    }
+fn feed(c: &mut Control, host: &mut Host, mut bytes: &[u8]) {
+    let crop = CROP.load(Ordering::Relaxed);
+    c.poll(&mut bytes, host, &IMAGE, crop, usize::MAX);
 }
 
 fn check(ok: &mut bool, cond: bool, what: &str) {
@@ -82,7 +80,6 @@ fn main() -> ! {
     let mut ok = true;
     let mut c = Control::new();
     let mut host = Host::default();
-    let mut fw = Decoder::new();
     let mut seq = 0u16;
     let mut next = || {
         seq = seq.wrapping_add(1);
@@ -90,7 +87,7 @@ fn main() -> ! {
     };
 
     hprintln!("1. waypoints on the simulated arm");
-    deliver(&mut fw, &mut c, &mut host, next(), &HostMsg::Start);
+    deliver(&mut c, &mut host, next(), &HostMsg::Start);
     let start = c.ctrl.chain().fk(&app::ready_pose()).tool;
     let p = start.translation.vector;
     let target = [p.x + 0.05, p.y - 0.04, p.z + 0.03];
@@ -101,10 +98,10 @@ fn main() -> ! {
         quaternion_wxyz: quat,
         min_duration: 0.5,
     };
-    deliver(&mut fw, &mut c, &mut host, next(), &push);
+    deliver(&mut c, &mut host, next(), &push);
     for t in 0..3000 {
         if t % 10 == 0 {
-            deliver(&mut fw, &mut c, &mut host, next(), &HostMsg::Heartbeat);
+            deliver(&mut c, &mut host, next(), &HostMsg::Heartbeat);
         }
         c.cycle(&mut host);
     }
@@ -125,7 +122,6 @@ fn main() -> ! {
     q.copy_from_slice(app::ready_pose().as_slice());
     q[0] += 0.3;
     deliver(
-        &mut fw,
         &mut c,
         &mut host,
         next(),
@@ -136,7 +132,7 @@ fn main() -> ! {
     );
     for t in 0..2500 {
         if t % 10 == 0 {
-            deliver(&mut fw, &mut c, &mut host, next(), &HostMsg::Heartbeat);
+            deliver(&mut c, &mut host, next(), &HostMsg::Heartbeat);
         }
         c.cycle(&mut host);
     }
@@ -160,12 +156,12 @@ fn main() -> ! {
         buf[1] ^= 0x5a;
     }
     let acks = host.acks;
-    feed(&mut fw, &mut c, &mut host, &buf[..n]);
-    feed(&mut fw, &mut c, &mut host, &[0x13, 0x37, 0x00]);
-    deliver(&mut fw, &mut c, &mut host, next(), &HostMsg::Heartbeat);
+    feed(&mut c, &mut host, &buf[..n]);
+    feed(&mut c, &mut host, &[0x13, 0x37, 0x00]);
+    deliver(&mut c, &mut host, next(), &HostMsg::Heartbeat);
     check(
         &mut ok,
-        fw.stats().malformed == 2,
+        c.decode_stats().malformed == 2,
         "two malformed frames counted",
     );
     check(
@@ -177,7 +173,6 @@ fn main() -> ! {
     hprintln!("3. full queue");
     for _ in 0..=vrb_core::traj::QUEUE_CAPACITY {
         deliver(
-            &mut fw,
             &mut c,
             &mut host,
             next(),
@@ -192,7 +187,7 @@ fn main() -> ! {
         host.errors.contains(&ErrorCode::QueueFull),
         "QueueFull reported, nothing dropped silently",
     );
-    deliver(&mut fw, &mut c, &mut host, next(), &HostMsg::Stop);
+    deliver(&mut c, &mut host, next(), &HostMsg::Stop);
 
     hprintln!("4. watchdog");
     for _ in 0..49 {
@@ -218,81 +213,81 @@ fn main() -> ! {
     // SAFETY: the only reference to ARENA, taken once here.
     let arena = unsafe { &mut *core::ptr::addr_of_mut!(ARENA) };
     let mut inf = Inference::new(vrb_firmware::BLOB, arena);
-    match inf.model() {
-        None => check(&mut ok, false, "model blob in flash loads"),
-        Some(m) => {
-            let (w, h) = m.input_size();
-            let n = w * h * 3;
-            let ex = vrb_firmware::EXPECT;
-            if ex.len() != n + 4 {
-                check(
-                    &mut ok,
-                    false,
-                    "expectation file matches the model's input size",
-                );
-            } else {
-                let want = u32::from_le_bytes([ex[n], ex[n + 1], ex[n + 2], ex[n + 3]]);
-                inf.image[..n].copy_from_slice(&ex[..n]);
-                let direct = inf.run();
-                let got = direct.as_ref().map(|o| o.digest()).unwrap_or(0);
-                hprintln!("  digest firmware {:08x}, host {:08x}", got, want);
-                check(
-                    &mut ok,
-                    got == want,
-                    "firmware output == host engine output, bit for bit",
-                );
-                // The same through the wire: chunks, then Infer.
-                inf.image.fill(0);
-                let mut at = 0;
-                let mut acked = 0;
-                while at < n {
-                    let end = (at + IMAGE_CHUNK).min(n);
-                    let mut data = heapless::Vec::new();
-                    let _ = data.extend_from_slice(&ex[at..end]);
-                    let msg = HostMsg::ImageChunk {
-                        offset: at as u32,
-                        data,
-                    };
-                    if let Some(CtrlMsg::Ack { .. }) = inf.handle(next(), &msg, &|| 0) {
-                        acked += 1;
-                    }
-                    at = end;
-                }
-                let reply = inf.handle(next(), &HostMsg::Infer, &|| 0);
-                let same = match (reply, direct) {
-                    (
-                        Some(CtrlMsg::Affordance {
-                            contacts,
-                            waypoints,
-                            ..
-                        }),
-                        Ok(d),
-                    ) => contacts == d.contacts && waypoints == d.waypoints,
-                    _ => false,
-                };
-                check(
-                    &mut ok,
-                    acked == n.div_ceil(IMAGE_CHUNK) && same,
-                    "uploaded crop gives the same output",
-                );
-                let bad = HostMsg::ImageChunk {
-                    offset: n as u32,
-                    data: heapless::Vec::from_slice(&[1]).unwrap_or_default(),
-                };
-                let r = inf.handle(next(), &bad, &|| 0);
-                check(
-                    &mut ok,
-                    matches!(
-                        r,
-                        Some(CtrlMsg::Error {
-                            code: ErrorCode::ImageBounds,
-                            ..
-                        })
-                    ),
-                    "chunk past the crop refused",
-                );
-            }
+    let n = inf.crop_bytes();
+    CROP.store(n, Ordering::Relaxed);
+    let ex = vrb_firmware::EXPECT;
+    if inf.model().is_none() || ex.len() != n + 4 {
+        check(
+            &mut ok,
+            false,
+            "model in flash loads and the expectation matches its input size",
+        );
+    } else {
+        let want = u32::from_le_bytes([ex[n], ex[n + 1], ex[n + 2], ex[n + 3]]);
+        let direct = inf.run(&ex[..n]);
+        let got = direct.as_ref().map(|o| o.digest()).unwrap_or(0);
+        hprintln!("  digest firmware {:08x}, host {:08x}", got, want);
+        check(
+            &mut ok,
+            got == want,
+            "firmware output == host engine output, bit for bit",
+        );
+        // The same through the wire: chunks, Infer, then the main loop serves it.
+        let acks = host.acks;
+        let mut at = 0;
+        while at < n {
+            let end = (at + IMAGE_CHUNK).min(n);
+            let data = heapless::Vec::from_slice(&ex[at..end]).unwrap_or_default();
+            deliver(
+                &mut c,
+                &mut host,
+                next(),
+                &HostMsg::ImageChunk {
+                    offset: at as u32,
+                    data,
+                },
+            );
+            at = end;
         }
+        let chunks = n.div_ceil(IMAGE_CHUNK) as u32;
+        deliver(&mut c, &mut host, next(), &HostMsg::Infer);
+        let busy = HostMsg::ImageChunk {
+            offset: 0,
+            data: heapless::Vec::from_slice(&[1]).unwrap_or_default(),
+        };
+        deliver(&mut c, &mut host, next(), &busy);
+        check(
+            &mut ok,
+            host.errors.contains(&ErrorCode::Busy),
+            "chunk refused while an inference is pending",
+        );
+        let reply = IMAGE.serve(|seq, img| inf.reply(seq, img, &|| 0));
+        let same = match (reply, direct) {
+            (
+                Some(CtrlMsg::Affordance {
+                    contacts,
+                    waypoints,
+                    ..
+                }),
+                Ok(d),
+            ) => contacts == d.contacts && waypoints == d.waypoints,
+            _ => false,
+        };
+        check(
+            &mut ok,
+            host.acks == acks + chunks && same,
+            "uploaded crop gives the same output",
+        );
+        let past = HostMsg::ImageChunk {
+            offset: n as u32,
+            data: heapless::Vec::from_slice(&[1]).unwrap_or_default(),
+        };
+        deliver(&mut c, &mut host, next(), &past);
+        check(
+            &mut ok,
+            host.errors.contains(&ErrorCode::ImageBounds),
+            "chunk past the crop refused",
+        );
     }
 
     hprintln!("6. SysTick at 1 kHz");

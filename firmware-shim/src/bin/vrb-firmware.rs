@@ -1,19 +1,45 @@
 //! The controller firmware: the wire protocol on UART0, the impedance law at
 //! 1 kHz from SysTick, the affordance network on request.
+//!
+//! The SysTick handler runs the control cycle and then drains the UART, so
+//! heartbeats and commands are handled every millisecond even while the main
+//! loop is busy with an inference; the main loop drains it too when idle.
 #![no_std]
 #![no_main]
 
 use core::cell::RefCell;
+use core::sync::atomic::{AtomicUsize, Ordering};
 use cortex_m::interrupt::{self, Mutex};
 use cortex_m::peripheral::SCB;
 use cortex_m_rt::{entry, exception};
-use vrb_core::wire::{Decoder, HostMsg};
-use vrb_firmware::app::{self, Arena, Control, Inference, Tx};
+use vrb_firmware::app::{self, Arena, Control, ImageSlot, Inference};
 use vrb_firmware::clock::{self, RELOAD, WRAPS};
 use vrb_firmware::uart::Uart;
 
 static CONTROL: Mutex<RefCell<Option<Control>>> = Mutex::new(RefCell::new(None));
+static IMAGE: ImageSlot = ImageSlot::new();
+static CROP_BYTES: AtomicUsize = AtomicUsize::new(0);
 static mut ARENA: Arena = Arena([0; app::ARENA_BYTES]);
+
+/// Bytes the control handler decodes per cycle (about 100 us at 168 MHz).
+const ISR_BUDGET: usize = 256;
+/// Bytes the idle main loop decodes per critical section.
+const MAIN_BUDGET: usize = 64;
+
+fn poll(budget: usize) {
+    interrupt::free(|cs| {
+        if let Some(c) = CONTROL.borrow(cs).borrow_mut().as_mut() {
+            let crop = CROP_BYTES.load(Ordering::Relaxed);
+            c.poll(
+                &mut Uart::shared(),
+                &mut Uart::shared(),
+                &IMAGE,
+                crop,
+                budget,
+            );
+        }
+    });
+}
 
 #[entry]
 fn main() -> ! {
@@ -23,53 +49,35 @@ fn main() -> ! {
             cortex_m::asm::wfi();
         }
     };
-    let mut uart = Uart::init();
+    let _uart = Uart::init();
     interrupt::free(|cs| CONTROL.borrow(cs).replace(Some(Control::new())));
     // SAFETY: the only reference to ARENA, taken once here before any interrupt uses it.
     let arena = unsafe { &mut *core::ptr::addr_of_mut!(ARENA) };
     let mut infer = Inference::new(vrb_firmware::BLOB, arena);
-    let mut decoder = Decoder::new();
+    CROP_BYTES.store(infer.crop_bytes(), Ordering::Relaxed);
     clock::start(&mut cp.SYST, RELOAD);
     let now_us = || clock::now(RELOAD) / (clock::CORE_HZ as u64 / 1_000_000);
     loop {
-        let Some(byte) = uart.read() else { continue };
-        let frame = decoder.feed::<HostMsg>(byte);
-        let Some(frame) = frame else { continue };
-        let dropped = decoder.stats().dropped();
-        let Ok(env) = frame else {
-            interrupt::free(|cs| {
-                if let Some(c) = CONTROL.borrow(cs).borrow_mut().as_mut() {
-                    c.bad_frames = dropped;
-                }
-            });
-            continue;
-        };
+        poll(MAIN_BUDGET);
         // Inference runs here, preemptible by the control cycle.
-        if let Some(reply) = infer.handle(env.seq, &env.msg, &now_us) {
+        if let Some(reply) = IMAGE.serve(|seq, image| infer.reply(seq, image, &now_us)) {
             interrupt::free(|cs| {
                 if let Some(c) = CONTROL.borrow(cs).borrow_mut().as_mut() {
                     let seq = c.seq();
-                    app::send(&mut uart, seq, &reply);
+                    app::send(&mut Uart::shared(), seq, &reply);
                 }
             });
-            continue;
         }
-        interrupt::free(|cs| {
-            if let Some(c) = CONTROL.borrow(cs).borrow_mut().as_mut() {
-                c.apply(env.seq, &env.msg, &mut uart as &mut dyn Tx);
-            }
-        });
     }
 }
 
 #[exception]
 fn SysTick() {
-    WRAPS.fetch_add(1, core::sync::atomic::Ordering::Release);
+    WRAPS.fetch_add(1, Ordering::Release);
     let start = clock::within_period(RELOAD);
     interrupt::free(|cs| {
         if let Some(c) = CONTROL.borrow(cs).borrow_mut().as_mut() {
-            let mut uart = Uart::shared();
-            c.cycle(&mut uart);
+            c.cycle(&mut Uart::shared());
             let end = clock::within_period(RELOAD);
             let us = end.saturating_sub(start) as f32 / (clock::CORE_HZ / 1_000_000) as f32;
             c.stats.last_us = us;
@@ -80,6 +88,7 @@ fn SysTick() {
             }
         }
     });
+    poll(ISR_BUDGET);
 }
 
 #[panic_handler]

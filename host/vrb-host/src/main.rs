@@ -57,6 +57,11 @@ enum Cmd {
         #[command(subcommand)]
         what: RobotCmd,
     },
+    /// The controller firmware under QEMU: a scripted session, or its benchmark.
+    Firmware {
+        #[command(subcommand)]
+        what: FirmwareCmd,
+    },
     /// Write a random-weight, calibrated blob of a configuration (for tests, fuzzing, firmware).
     DemoBlob {
         /// `paper` or `tiny`.
@@ -72,6 +77,40 @@ enum Cmd {
         /// for it (what the firmware self-test compares against).
         #[arg(long)]
         expect: Option<PathBuf>,
+    },
+}
+
+const FW_DIR: &str = "firmware-shim/target/thumbv7em-none-eabihf/release";
+
+#[derive(Subcommand)]
+enum FirmwareCmd {
+    /// Start the firmware under QEMU (UART on loopback TCP), push a Cartesian
+    /// waypoint, stream state with heartbeats, then go silent and watch the
+    /// watchdog stop the arm.
+    Run {
+        /// Firmware ELF (built by `make firmware`).
+        #[arg(long, default_value_t = format!("{FW_DIR}/vrb-firmware"))]
+        elf: String,
+        /// Seconds of tracking with heartbeats.
+        #[arg(long, default_value_t = 3.0)]
+        track_s: f64,
+        /// The blob the firmware embeds: also run an inference over the wire
+        /// and compare it with this host's engine, bit for bit.
+        #[arg(long)]
+        blob: Option<PathBuf>,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Instructions per control cycle and per inference, flash and RAM
+    /// (QEMU with -icount shift=0).
+    Bench {
+        /// Benchmark ELF (built by `make firmware`).
+        #[arg(long, default_value_t = format!("{FW_DIR}/bench"))]
+        elf: String,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -259,6 +298,94 @@ fn run(cli: Cli) -> Result<(), String> {
                     let cells: Vec<String> = row.iter().map(|x| format!("{x:8.4}")).collect();
                     println!("    {}", cells.join(" "));
                 }
+            }
+            Ok(())
+        }
+        Cmd::Firmware {
+            what:
+                FirmwareCmd::Run {
+                    elf,
+                    track_s,
+                    blob,
+                    json,
+                },
+        } => {
+            let infer = match blob {
+                Some(p) => {
+                    let b = std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+                    let m = vrb_core::model::Model::load(&b)
+                        .map_err(|e| format!("{}: not a model blob: {e:?}", p.display()))?;
+                    let crop = m.input_size().0;
+                    Some((b, vrb_model::bench::demo_image(crop, 99)))
+                }
+                None => None,
+            };
+            let opts = vrb_robot::firmware::SessionOpts {
+                track_s,
+                infer,
+                ..Default::default()
+            };
+            let progress = |s: &str| eprintln!("[firmware run] {s}");
+            let r = vrb_robot::firmware::run_session(std::path::Path::new(&elf), &opts, &progress)
+                .map_err(|e| e.to_string())?;
+            if json {
+                println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?);
+            } else {
+                println!("firmware run ({elf})");
+                println!(
+                    "  states {} (missing {}), acks {}, errors {:?}",
+                    r.states, r.states_missing, r.acks, r.errors
+                );
+                println!(
+                    "  target {:?} m, final {:?} m, error {:.2} mm",
+                    r.target, r.final_position, r.final_error_mm
+                );
+                match r.safe_stop_after_ms {
+                    Some(ms) => println!(
+                        "  silent host -> safe stop after {ms} ms (faults {:#x})",
+                        r.faults
+                    ),
+                    None => println!(
+                        "  silent host -> NO safe stop (mode {}, faults {:#x})",
+                        r.final_mode, r.faults
+                    ),
+                }
+                println!(
+                    "  cycle max {:.1} us, overruns {}, bad frames fw {} host {}",
+                    r.max_cycle_us, r.overruns, r.firmware_bad_frames, r.host_bad_frames
+                );
+                if let Some(m) = r.inference_matches {
+                    println!(
+                        "  inference over the wire: {} us, equals host engine: {m}",
+                        r.inference_us.unwrap_or(0)
+                    );
+                }
+            }
+            Ok(())
+        }
+        Cmd::Firmware {
+            what: FirmwareCmd::Bench { elf, json },
+        } => {
+            let b = vrb_robot::firmware::run_bench(std::path::Path::new(&elf))
+                .map_err(|e| e.to_string())?;
+            if json {
+                println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);
+            } else {
+                println!("firmware bench (QEMU mps2-an386 Cortex-M4F, -icount shift=0; {elf})");
+                println!(
+                    "  control cycle   {:8.0} instructions median, {:.0} max (7-DoF Cartesian + nullspace)",
+                    b.insns_per_cycle, b.insns_per_cycle_max
+                );
+                println!(
+                    "  tiny inference  {:8.1} M instructions, {:.2} per MAC ({:.2} per MAC in conv layers)",
+                    b.insns_per_inference / 1e6,
+                    b.insns_per_mac,
+                    b.conv_insns_per_mac
+                );
+                println!(
+                    "  flash {} B, static RAM {} B, peak stack {} B",
+                    b.flash_bytes, b.ram_bytes, b.stack_bytes
+                );
             }
             Ok(())
         }

@@ -1,0 +1,529 @@
+//! The host side of the firmware link: QEMU running the controller firmware
+//! with its UART on a loopback TCP socket, the wire protocol over it, and a
+//! scripted session (waypoints in, state out, then silence -> safe stop).
+
+use std::io::{Read, Write};
+use std::net::{TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use vrb_core::control::{Faults, Mode};
+use vrb_core::wire::{
+    self, CtrlMsg, Decoder, Envelope, HostMsg, IMAGE_CHUNK, MAX_FRAME, StateReport,
+};
+
+/// What went wrong on the link.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// The firmware ELF is not there.
+    #[error("firmware ELF {0} not found (build it with `make firmware`)")]
+    NoElf(PathBuf),
+    /// QEMU could not be started.
+    #[error("starting {qemu}: {err} (install qemu-system-arm; `make setup` does)")]
+    Spawn {
+        /// The QEMU binary.
+        qemu: String,
+        /// The OS error.
+        err: std::io::Error,
+    },
+    /// Socket trouble.
+    #[error("link: {0}")]
+    Io(#[from] std::io::Error),
+    /// QEMU did not connect, or exited.
+    #[error("QEMU: {0}")]
+    Qemu(String),
+    /// The firmware did not answer in time.
+    #[error("no {what} from the firmware within {ms} ms")]
+    Timeout {
+        /// What was awaited.
+        what: &'static str,
+        /// How long.
+        ms: u64,
+    },
+}
+
+/// The QEMU command line for an ELF on the MPS2 AN386 (Cortex-M4F).
+pub fn qemu_command(elf: &Path, icount: bool) -> Command {
+    let mut c =
+        Command::new(std::env::var("VRB_QEMU").unwrap_or_else(|_| "qemu-system-arm".into()));
+    c.args([
+        "-cpu",
+        "cortex-m4",
+        "-machine",
+        "mps2-an386",
+        "-display",
+        "none",
+        "-monitor",
+        "none",
+    ]);
+    c.args(["-semihosting-config", "enable=on,target=native"]);
+    if icount {
+        c.args(["-icount", "shift=0"]);
+    }
+    c.arg("-kernel").arg(elf);
+    c
+}
+
+/// A running firmware under QEMU, connected.
+pub struct FirmwareLink {
+    child: Child,
+    stream: TcpStream,
+    decoder: Decoder,
+    seq: u16,
+    pending: std::collections::VecDeque<Envelope<CtrlMsg>>,
+}
+
+impl FirmwareLink {
+    /// Starts QEMU on `elf` with UART0 connected to a socket this process
+    /// listens on, and waits for the connection.
+    pub fn spawn(elf: &Path) -> Result<Self, LinkError> {
+        if !elf.is_file() {
+            return Err(LinkError::NoElf(elf.to_path_buf()));
+        }
+        let listener = TcpListener::bind("127.0.0.1:0")?;
+        let port = listener.local_addr()?.port();
+        let mut cmd = qemu_command(elf, false);
+        cmd.args(["-serial", &format!("tcp:127.0.0.1:{port}")]);
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        let qemu = format!("{:?}", cmd.get_program());
+        let mut child = cmd.spawn().map_err(|err| LinkError::Spawn { qemu, err })?;
+        listener.set_nonblocking(true)?;
+        let t0 = Instant::now();
+        let stream = loop {
+            match listener.accept() {
+                Ok((s, _)) => break s,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    if let Some(status) = child.try_wait()? {
+                        let mut err = String::new();
+                        if let Some(mut e) = child.stderr.take() {
+                            let _ = e.read_to_string(&mut err);
+                        }
+                        return Err(LinkError::Qemu(format!(
+                            "exited ({status}) before connecting: {}",
+                            err.trim()
+                        )));
+                    }
+                    if t0.elapsed() > Duration::from_secs(20) {
+                        let _ = child.kill();
+                        return Err(LinkError::Qemu("did not connect within 20 s".into()));
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                Err(e) => return Err(e.into()),
+            }
+        };
+        stream.set_nonblocking(false)?;
+        stream.set_nodelay(true)?;
+        Ok(Self {
+            child,
+            stream,
+            decoder: Decoder::new(),
+            seq: 0,
+            pending: Default::default(),
+        })
+    }
+
+    /// Sends one message; returns its sequence number.
+    pub fn send(&mut self, msg: &HostMsg) -> Result<u16, LinkError> {
+        self.seq = self.seq.wrapping_add(1);
+        let mut buf = [0u8; MAX_FRAME];
+        let n = wire::encode(self.seq, msg, &mut buf)
+            .map_err(|e| LinkError::Qemu(format!("message does not fit a frame: {e:?}")))?;
+        self.stream.write_all(&buf[..n])?;
+        Ok(self.seq)
+    }
+
+    /// Frames the host decoder dropped as malformed.
+    pub fn dropped(&self) -> u32 {
+        self.decoder.stats().dropped()
+    }
+
+    /// The next frame from the firmware, waiting up to `timeout`.
+    pub fn recv(&mut self, timeout: Duration) -> Result<Option<Envelope<CtrlMsg>>, LinkError> {
+        let deadline = Instant::now() + timeout;
+        let mut buf = [0u8; 4096];
+        loop {
+            if let Some(f) = self.pending.pop_front() {
+                return Ok(Some(f));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            self.stream
+                .set_read_timeout(Some(left.max(Duration::from_millis(1))))?;
+            match self.stream.read(&mut buf) {
+                Ok(0) => return Err(LinkError::Qemu("closed the connection".into())),
+                Ok(n) => {
+                    let pending = &mut self.pending;
+                    self.decoder
+                        .feed_all::<CtrlMsg>(&buf[..n], |f| pending.push_back(f));
+                }
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) => {}
+                Err(e) => return Err(e.into()),
+            }
+        }
+    }
+}
+
+impl Drop for FirmwareLink {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Settings of [`run_session`].
+#[derive(Clone, Debug)]
+pub struct SessionOpts {
+    /// Tool displacement to command, metres (base frame).
+    pub offset: [f32; 3],
+    /// Heartbeat-fed tracking time, seconds.
+    pub track_s: f64,
+    /// Heartbeat period, milliseconds.
+    pub heartbeat_ms: u64,
+    /// State report period, control cycles.
+    pub state_every: u16,
+    /// An int8 blob and crop to run on the firmware and compare with the host engine.
+    pub infer: Option<(Vec<u8>, Vec<u8>)>,
+}
+
+impl Default for SessionOpts {
+    fn default() -> Self {
+        Self {
+            offset: [0.05, -0.04, 0.03],
+            track_s: 3.0,
+            heartbeat_ms: 10,
+            state_every: 10,
+            infer: None,
+        }
+    }
+}
+
+/// What a session saw.
+#[derive(Clone, Debug, Serialize)]
+pub struct SessionReport {
+    /// State reports received.
+    pub states: usize,
+    /// Reports missing from the sequence of ticks (lost frames).
+    pub states_missing: u64,
+    /// Acknowledgements received.
+    pub acks: usize,
+    /// Errors the firmware answered with.
+    pub errors: Vec<String>,
+    /// Commanded tool target, metres.
+    pub target: [f32; 3],
+    /// Tool position at the end of tracking, metres.
+    pub final_position: [f32; 3],
+    /// Distance to the target at the end of tracking, millimetres.
+    pub final_error_mm: f32,
+    /// Firmware milliseconds from the last heartbeat to the first safe-stop report.
+    pub safe_stop_after_ms: Option<u32>,
+    /// Faults latched at the end.
+    pub faults: u16,
+    /// Mode at the end.
+    pub final_mode: String,
+    /// Longest control cycle the firmware measured, microseconds.
+    pub max_cycle_us: f32,
+    /// Control cycles that started late.
+    pub overruns: u32,
+    /// Frames the firmware dropped as malformed.
+    pub firmware_bad_frames: u32,
+    /// Frames the host dropped as malformed.
+    pub host_bad_frames: u32,
+    /// Firmware inference output digest equals the host engine's (when asked).
+    pub inference_matches: Option<bool>,
+    /// Firmware microseconds per inference (its own clock under QEMU).
+    pub inference_us: Option<u32>,
+}
+
+/// A session in progress: the link, heartbeats on schedule, and what was seen.
+struct Session<'a> {
+    link: FirmwareLink,
+    opts: &'a SessionOpts,
+    report: SessionReport,
+    last: Option<StateReport>,
+    next_heartbeat: Instant,
+    heartbeats: bool,
+    /// A sequence number whose reply is awaited (cleared when it comes).
+    awaiting: Option<u16>,
+}
+
+impl Session<'_> {
+    /// Receives for up to `dur`, feeding the watchdog on schedule and noting
+    /// states, acks and errors; returns the first other message, if any.
+    fn pump(&mut self, dur: Duration) -> Result<Option<Envelope<CtrlMsg>>, LinkError> {
+        let end = Instant::now() + dur;
+        loop {
+            if self.heartbeats && Instant::now() >= self.next_heartbeat {
+                self.link.send(&HostMsg::Heartbeat)?;
+                self.next_heartbeat += Duration::from_millis(self.opts.heartbeat_ms);
+            }
+            let left = end.saturating_duration_since(Instant::now());
+            let Some(f) = self.link.recv(left.min(Duration::from_millis(2)))? else {
+                if left.is_zero() {
+                    return Ok(None);
+                }
+                continue;
+            };
+            match &f.msg {
+                CtrlMsg::State(s) => {
+                    let r = &mut self.report;
+                    r.states += 1;
+                    if let Some(prev) = &self.last {
+                        let gap = s.tick.wrapping_sub(prev.tick) as u64;
+                        r.states_missing +=
+                            (gap / self.opts.state_every.max(1) as u64).saturating_sub(1);
+                    }
+                    self.last = Some(s.clone());
+                }
+                CtrlMsg::Ack { seq } => {
+                    self.report.acks += 1;
+                    if self.awaiting == Some(*seq) {
+                        self.awaiting = None;
+                    }
+                }
+                CtrlMsg::Error { seq, code } => {
+                    self.report.errors.push(format!("message {seq}: {code:?}"));
+                    if self.awaiting == Some(*seq) {
+                        self.awaiting = None;
+                    }
+                }
+                _ => return Ok(Some(f)),
+            }
+            if left.is_zero() {
+                return Ok(None);
+            }
+        }
+    }
+
+    /// Pumps until the firmware acknowledges (or refuses) message `seq`.
+    fn await_reply(&mut self, seq: u16, wait: Duration) -> Result<(), LinkError> {
+        let t0 = Instant::now();
+        self.awaiting = Some(seq);
+        while t0.elapsed() < wait {
+            self.pump(Duration::from_millis(1))?;
+            if self.awaiting.is_none() {
+                return Ok(());
+            }
+        }
+        Err(LinkError::Timeout {
+            what: "acknowledgement",
+            ms: wait.as_millis() as u64,
+        })
+    }
+}
+
+/// Runs the scripted session on `elf`: start, one Cartesian waypoint at
+/// `opts.offset` from the start pose, heartbeats for `opts.track_s`, an
+/// optional inference (the crop uploaded chunk by chunk, each acknowledged
+/// before the next, with heartbeats in between), then silence until the
+/// firmware reports a watchdog safe stop.
+pub fn run_session(
+    elf: &Path,
+    opts: &SessionOpts,
+    progress: &dyn Fn(&str),
+) -> Result<SessionReport, LinkError> {
+    let link = FirmwareLink::spawn(elf)?;
+    progress("connected");
+    let mut s = Session {
+        link,
+        opts,
+        report: SessionReport {
+            states: 0,
+            states_missing: 0,
+            acks: 0,
+            errors: Vec::new(),
+            target: [0.0; 3],
+            final_position: [0.0; 3],
+            final_error_mm: f32::NAN,
+            safe_stop_after_ms: None,
+            faults: 0,
+            final_mode: String::new(),
+            max_cycle_us: 0.0,
+            overruns: 0,
+            firmware_bad_frames: 0,
+            host_bad_frames: 0,
+            inference_matches: None,
+            inference_us: None,
+        },
+        last: None,
+        next_heartbeat: Instant::now(),
+        heartbeats: true,
+        awaiting: None,
+    };
+    s.link.send(&HostMsg::SetStateRate {
+        every_cycles: opts.state_every,
+    })?;
+    s.link.send(&HostMsg::Start)?;
+    let t0 = Instant::now();
+    while s.last.is_none() && t0.elapsed() < Duration::from_secs(10) {
+        s.pump(Duration::from_millis(10))?;
+    }
+    let s0 = s.last.clone().ok_or(LinkError::Timeout {
+        what: "state report",
+        ms: 10_000,
+    })?;
+    let p = s0.tool_position;
+    let target = [
+        p[0] + opts.offset[0],
+        p[1] + opts.offset[1],
+        p[2] + opts.offset[2],
+    ];
+    s.report.target = target;
+    s.link.send(&HostMsg::PushCartesian {
+        position: target,
+        quaternion_wxyz: s0.tool_quaternion_wxyz,
+        min_duration: 1.0,
+    })?;
+    s.pump(Duration::from_secs_f64(opts.track_s))?;
+    progress("tracked");
+    let last = s.last.clone().unwrap_or(s0);
+    s.report.final_position = last.tool_position;
+    let d: f32 = (0..3)
+        .map(|i| (last.tool_position[i] - target[i]).powi(2))
+        .sum::<f32>()
+        .sqrt();
+    s.report.final_error_mm = d * 1e3;
+
+    if let Some((blob, image)) = &opts.infer {
+        let want = host_digest(blob, image);
+        for (i, chunk) in image.chunks(IMAGE_CHUNK).enumerate() {
+            let data =
+                heapless::Vec::from_slice(chunk).map_err(|_| LinkError::Qemu("chunk".into()))?;
+            let seq = s.link.send(&HostMsg::ImageChunk {
+                offset: (i * IMAGE_CHUNK) as u32,
+                data,
+            })?;
+            s.await_reply(seq, Duration::from_secs(5))?;
+        }
+        s.link.send(&HostMsg::Infer)?;
+        let t1 = Instant::now();
+        let mut got = None;
+        while got.is_none() && t1.elapsed() < Duration::from_secs(60) {
+            if let Some(Envelope {
+                msg:
+                    CtrlMsg::Affordance {
+                        contacts,
+                        waypoints,
+                        waypoint_scale,
+                        waypoint_zero_point,
+                        elapsed_us,
+                    },
+                ..
+            }) = s.pump(Duration::from_millis(5))?
+            {
+                let raw = vrb_core::model::RawOutputs {
+                    contacts,
+                    waypoints,
+                    waypoint_scale,
+                    waypoint_zero_point,
+                };
+                got = Some((raw.digest(), elapsed_us));
+            }
+        }
+        let (digest, us) = got.ok_or(LinkError::Timeout {
+            what: "inference result",
+            ms: 60_000,
+        })?;
+        s.report.inference_matches = Some(want.ok() == Some(digest));
+        s.report.inference_us = Some(us);
+        progress("inference done");
+    }
+
+    // Silence: the watchdog must stop the arm.
+    let before = s.last.clone().map(|l| (l.mode, l.faults));
+    if before.is_some_and(|(m, _)| m == Mode::SafeStop) {
+        s.report
+            .errors
+            .push("safe stop before the host went silent".into());
+    }
+    s.heartbeats = false;
+    let silent_from = s.last.as_ref().map(|l| l.tick).unwrap_or(0);
+    let t2 = Instant::now();
+    while t2.elapsed() < Duration::from_secs(5) {
+        s.pump(Duration::from_millis(5))?;
+        if let Some(l) = &s.last {
+            if l.mode == Mode::SafeStop && l.faults.has(Faults::WATCHDOG) {
+                s.report.safe_stop_after_ms = Some(l.tick.wrapping_sub(silent_from));
+                break;
+            }
+        }
+    }
+    if let Some(l) = &s.last {
+        s.report.faults = l.faults.0;
+        s.report.final_mode = format!("{:?}", l.mode);
+        s.report.max_cycle_us = l.cycle.max_us;
+        s.report.overruns = l.cycle.overruns;
+        s.report.firmware_bad_frames = l.bad_frames;
+    }
+    s.report.host_bad_frames = s.link.dropped();
+    Ok(s.report)
+}
+
+/// The host engine's output digest for `image` on `blob` (scalar path).
+pub fn host_digest(blob: &[u8], image: &[u8]) -> Result<u32, String> {
+    let model = vrb_core::model::Model::load(blob).map_err(|e| format!("blob: {e:?}"))?;
+    let mut arena = vec![0u8; model.arena_bytes() + 16];
+    let off = arena.as_ptr().align_offset(16);
+    let out = model
+        .run(vrb_core::nn::Isa::Scalar, image, &mut arena[off..])
+        .map_err(|e| format!("run: {e:?}"))?;
+    Ok(out.digest())
+}
+
+/// Figures printed by the firmware benchmark.
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct FirmwareBench {
+    /// Instructions per SysTick count (measured: 40 at 25 MHz, 1 ns per instruction).
+    pub insns_per_count: f64,
+    /// Median instructions of a full 7-DoF Cartesian control cycle.
+    pub insns_per_cycle: f64,
+    /// Most instructions of one cycle.
+    pub insns_per_cycle_max: f64,
+    /// Cycles measured.
+    pub cycles: u64,
+    /// Instructions of one `tiny` inference (DSP path).
+    pub insns_per_inference: f64,
+    /// MACs of the model.
+    pub macs: u64,
+    /// Instructions per MAC over the whole inference.
+    pub insns_per_mac: f64,
+    /// MACs of the convolution layers.
+    pub conv_macs: u64,
+    /// Instructions per MAC over the convolution layers.
+    pub conv_insns_per_mac: f64,
+    /// Flash used: code, constants and the initial values of data (the model blob included).
+    pub flash_bytes: u64,
+    /// Static RAM: data, bss (the inference arena included).
+    pub ram_bytes: u64,
+    /// Peak stack measured by painting.
+    pub stack_bytes: u64,
+}
+
+/// Runs the benchmark ELF under QEMU with `-icount shift=0` and parses its figures.
+pub fn run_bench(elf: &Path) -> Result<FirmwareBench, LinkError> {
+    if !elf.is_file() {
+        return Err(LinkError::NoElf(elf.to_path_buf()));
+    }
+    let mut cmd = qemu_command(elf, true);
+    cmd.args(["-serial", "null"]);
+    let qemu = format!("{:?}", cmd.get_program());
+    let out = cmd.output().map_err(|err| LinkError::Spawn { qemu, err })?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .find_map(|l| l.strip_prefix("BENCH "))
+        .ok_or_else(|| {
+            LinkError::Qemu(format!("no BENCH line ({}): {}", out.status, text.trim()))
+        })?;
+    serde_json::from_str(line).map_err(|e| LinkError::Qemu(format!("bad BENCH line {line:?}: {e}")))
+}

@@ -1,0 +1,59 @@
+//! The host drives the real controller firmware under QEMU over its UART
+//! (loopback TCP): waypoints in, converging state out, an inference over the
+//! wire equal to the host engine's, then a silent host makes the firmware stop
+//! safely. Needs the firmware built (`make test` builds it first; the ELF and
+//! blob paths can be set with VRB_FIRMWARE_ELF and VRB_BLOB).
+
+use std::path::PathBuf;
+use vrb_robot::firmware::{SessionOpts, run_session};
+
+fn path(var: &str, default: &str) -> PathBuf {
+    std::env::var_os(var).map(PathBuf::from).unwrap_or_else(|| {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("..")
+            .join(default)
+    })
+}
+
+#[test]
+fn firmware_tracks_waypoints_and_stops_when_the_host_falls_silent() {
+    let elf = path(
+        "VRB_FIRMWARE_ELF",
+        "firmware-shim/target/thumbv7em-none-eabihf/release/vrb-firmware",
+    );
+    let blob_path = path("VRB_BLOB", "target/firmware/tiny.vrbq");
+    assert!(
+        elf.is_file() && blob_path.is_file(),
+        "{} or {} missing: run `make test` (it builds the firmware first)",
+        elf.display(),
+        blob_path.display()
+    );
+    let blob = std::fs::read(&blob_path).unwrap();
+    let model = vrb_core::model::Model::load(&blob).unwrap();
+    let image = vrb_model::bench::demo_image(model.input_size().0, 7);
+    let opts = SessionOpts {
+        infer: Some((blob.clone(), image)),
+        ..Default::default()
+    };
+    let r = run_session(&elf, &opts, &|s| eprintln!("[firmware] {s}")).unwrap();
+    eprintln!("{r:#?}");
+    // Stated tolerance: 5 mm after 3 s of tracking a 7 cm move.
+    assert!(
+        r.final_error_mm < 5.0,
+        "final error {} mm",
+        r.final_error_mm
+    );
+    assert!(r.errors.is_empty(), "{:?}", r.errors);
+    // No frame lost either way over the run.
+    assert_eq!(r.states_missing, 0);
+    assert_eq!(r.firmware_bad_frames, 0);
+    assert_eq!(r.host_bad_frames, 0);
+    assert!(r.states > 250, "{} states", r.states);
+    assert_eq!(r.inference_matches, Some(true));
+    // Watchdog 50 ms, state every 10 ms, plus the last heartbeat's age.
+    let ms = r
+        .safe_stop_after_ms
+        .expect("no safe stop after the host fell silent");
+    assert!((40..=200).contains(&ms), "safe stop after {ms} ms");
+    assert_eq!(r.final_mode, "SafeStop");
+}
