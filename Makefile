@@ -3,7 +3,7 @@ SHELL := /bin/bash
 CARGO ?= cargo
 THUMB := thumbv7em-none-eabihf
 
-.PHONY: setup run test lint firmware-check bench fuzz fmt
+.PHONY: setup run test lint firmware firmware-test firmware-bench firmware-check bench fuzz fmt
 
 # Idempotent: checks each piece and installs only what is missing.
 setup:
@@ -22,40 +22,71 @@ run: setup
 	./target/release/vrb-host bench infer --config tiny
 	./target/release/vrb-host bench infer --config paper
 
-# Every test: unit, property, blob, integration, CLI, then the Cortex-M4F
-# build and its check under QEMU.
+# Every test: unit, property, blob, integration (the host driving the real
+# firmware under QEMU), CLI; then the Cortex-M4F builds, the firmware
+# self-test and kernel check under QEMU, and a C program on the C ABI.
 test: setup
+	$(CARGO) test --workspace --no-run -q
+	$(MAKE) firmware
 	$(CARGO) test --workspace
-	$(MAKE) firmware-check
+	$(MAKE) firmware-test
 
-# vrb-core for thumbv7em (with and without the DSP path), then kernel_check
-# under QEMU: DSP == scalar on the emulated Cortex-M4, for a tiny model in flash.
-FW_BLOB := $(CURDIR)/target/firmware/tiny.vrbq
-firmware-check: setup
-	$(CARGO) build -p vrb-core --target $(THUMB) --release
-	$(CARGO) build -p vrb-core --target $(THUMB) --release --features dsp
-	mkdir -p target/firmware
+# The firmware and its inputs: a random-weight tiny blob plus the host
+# engine's output digest for a demo crop (what the self-test compares), the
+# firmware binaries for thumbv7em, and the C-ABI library for host and thumb.
+FW_DIR := $(CURDIR)/target/firmware
+FW_BLOB := $(FW_DIR)/tiny.vrbq
+FW_EXPECT := $(FW_DIR)/tiny.expect
+FW_ENV := VRB_BLOB=$(FW_BLOB) VRB_EXPECT=$(FW_EXPECT)
+HOST_TRIPLE := $(shell rustc -vV | sed -n 's/^host: //p')
+firmware: setup
+	mkdir -p $(FW_DIR)
 	@# The test build's binary: `cargo run` would resolve features without the
 	@# dev-dependencies and rebuild burn.
-	$(CARGO) test --workspace --no-run -q
-	./target/debug/vrb-host demo-blob --config tiny --out $(FW_BLOB)
-	cd firmware-shim && VRB_BLOB=$(FW_BLOB) timeout 600 $(CARGO) run --release --bin kernel_check
+	@test -x ./target/debug/vrb-host || $(CARGO) test --workspace --no-run -q
+	./target/debug/vrb-host demo-blob --config tiny --out $(FW_BLOB) --expect $(FW_EXPECT)
+	$(CARGO) build -p vrb-core --target $(THUMB) --release
+	$(CARGO) build -p vrb-core --target $(THUMB) --release --features dsp
+	cd firmware-shim && $(FW_ENV) $(CARGO) build --release --bins
+	cd firmware-shim && $(CARGO) build --release -p vrb-capi
+	cd firmware-shim && $(CARGO) build --release -p vrb-capi --target $(HOST_TRIPLE)
+
+# Under QEMU: the self-test scenario and the kernel check (each exits with
+# its verdict), then a C program linked against the C-ABI library.
+firmware-test: firmware
+	cd firmware-shim && $(FW_ENV) timeout 600 $(CARGO) run --release --bin selftest
+	cd firmware-shim && $(FW_ENV) timeout 600 $(CARGO) run --release --bin kernel_check
+	gcc -std=c11 -Wall -Wextra -Werror -O2 -Ifirmware-shim/capi/include \
+		firmware-shim/capi/tests/control_step.c \
+		firmware-shim/target/$(HOST_TRIPLE)/release/libvrb_capi.a -lm -o $(FW_DIR)/control_step
+	$(FW_DIR)/control_step
+
+# Instructions per control cycle and per inference (QEMU -icount shift=0), flash, RAM.
+firmware-bench: firmware
+	./target/debug/vrb-host firmware bench
+	./target/debug/vrb-host firmware bench --json
+
+# Backwards-compatible name for the kernel check alone.
+firmware-check: firmware
+	cd firmware-shim && $(FW_ENV) timeout 600 $(CARGO) run --release --bin kernel_check
 
 lint: setup
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
 	$(CARGO) clippy -p vrb-core --target $(THUMB) --features dsp -- -D warnings
-	cd firmware-shim && $(CARGO) fmt -- --check && VRB_BLOB=$(FW_BLOB) $(CARGO) clippy --release -- -D warnings
+	cd firmware-shim && $(CARGO) fmt --all -- --check && $(FW_ENV) $(CARGO) clippy --release --workspace -- -D warnings
+	cd firmware-shim && $(CARGO) clippy --release -p vrb-capi --target $(HOST_TRIPLE) -- -D warnings
 
 bench: setup
 	$(CARGO) build --release -p vrb-host
 	./target/release/vrb-host bench infer --config paper --json
 	./target/release/vrb-host bench infer --config tiny --json
+	./target/release/vrb-host bench control --json
 
 fmt:
 	$(CARGO) fmt --all
 
-# Fuzz the blob loader (and executor) for FUZZ_SECONDS per target, seeded with a real
+# Fuzz the blob loader (and executor) and the wire decoder for FUZZ_SECONDS per target, seeded with a real
 # tiny blob. cargo-fuzz needs nightly flags; RUSTC_BOOTSTRAP lets the stable
 # toolchain accept them, and the sanitizer is off (stable ships no ASan runtime).
 FUZZ_SECONDS ?= 60
@@ -67,3 +98,4 @@ fuzz: setup
 	cp fuzz/corpus/blob_load/tiny.vrbq fuzz/corpus/blob_fixed_crc/
 	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none blob_load -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048
 	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none blob_fixed_crc -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048
+	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none wire_decoder -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048

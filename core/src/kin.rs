@@ -9,9 +9,7 @@
 //! point. Trigonometry is [`crate::fmath::sin_cos`] (f32, within 2e-7;
 //! micromath's approximations err by ~1e-3, a millimetre at arm's length).
 
-use nalgebra::{
-    Isometry3, Quaternion, SMatrix, SVector, Translation3, Unit, UnitQuaternion, Vector3,
-};
+use nalgebra::{Isometry3, SMatrix, SVector, Unit, Vector3};
 
 /// Most joints a chain may have (the Panda has 7; a mobile manipulator 8).
 pub const MAX_JOINTS: usize = 8;
@@ -21,6 +19,8 @@ pub type JointVec = SVector<f32, MAX_JOINTS>;
 pub type Jacobian = SMatrix<f32, 6, MAX_JOINTS>;
 /// A rigid pose (rotation as a unit quaternion) in metres.
 pub type Pose = Isometry3<f32>;
+/// nalgebra's types the poses are made of, re-exported for crates without nalgebra.
+pub use nalgebra::{Quaternion, Translation3, UnitQuaternion};
 
 /// How a joint moves.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -136,7 +136,7 @@ impl Chain {
             }
             let axis = Vector3::from(j.axis);
             let norm = axis.norm();
-            if !(norm > 1e-6) {
+            if norm.is_nan() || norm <= 1e-6 {
                 return Err(KinError::BadJoint(i));
             }
             let l = j.limits;
@@ -302,6 +302,23 @@ fn unreachable_chain() -> Chain {
         }; MAX_JOINTS],
         tool: Pose::identity(),
     }
+}
+
+/// A pose from a position (m) and a `w, x, y, z` quaternion, normalised here;
+/// `None` if a number is not finite or the quaternion has zero length.
+pub fn pose_from_wxyz(position: &[f32; 3], wxyz: &[f32; 4]) -> Option<Pose> {
+    if !position.iter().chain(wxyz.iter()).all(|x| x.is_finite()) {
+        return None;
+    }
+    let q = Quaternion::new(wxyz[0], wxyz[1], wxyz[2], wxyz[3]);
+    let n = q.norm();
+    if n.is_nan() || n <= 1e-6 {
+        return None;
+    }
+    Some(Pose::from_parts(
+        Translation3::new(position[0], position[1], position[2]),
+        UnitQuaternion::new_unchecked(q / n),
+    ))
 }
 
 /// A joint vector from a slice (missing entries zero, extra ignored).

@@ -20,7 +20,7 @@ pub const MAX_SEGMENT_S: f32 = 600.0;
 /// Peak |ds/dτ| of the min-jerk profile.
 const PEAK_VEL: f32 = 1.875;
 /// Peak |d²s/dτ²| of the min-jerk profile (10/√3).
-const PEAK_ACC: f32 = 5.773_502_7;
+const PEAK_ACC: f32 = 5.773_503;
 
 /// Speed and acceleration bounds per joint (rad/s, rad/s² or m/s, m/s²) and
 /// the position range waypoints must lie in.
@@ -228,7 +228,7 @@ impl Planner {
                 *min_duration,
             ),
         };
-        if !finite || !(dur >= 0.0) {
+        if !finite || dur.is_nan() || dur < 0.0 {
             return Err(TrajError::NonFinite);
         }
         if dur > MAX_SEGMENT_S {

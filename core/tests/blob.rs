@@ -165,10 +165,11 @@ fn version_and_magic() {
     blob[0] = b'X';
     assert_eq!(Model::load(&blob).unwrap_err(), LoadError::BadMagic);
     let mut blob = tiny_blob();
-    blob[4] = 2; // postcard varint of the version
+    let other = vrb_core::model::format::FORMAT_VERSION as u8 + 1;
+    blob[4] = other; // postcard varint of the version
     assert_eq!(
         Model::load(&blob).unwrap_err(),
-        LoadError::UnsupportedVersion(2)
+        LoadError::UnsupportedVersion(other as u16)
     );
     let mut blob = tiny_blob();
     let n = blob.len();

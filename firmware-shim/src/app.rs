@@ -7,7 +7,7 @@ use core::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use vrb_core::control::{
     ArmState, CartesianGains, CommandError, Config, Controller, JointGains, Mode, Output,
 };
-use vrb_core::kin::{JointVec, Pose, joint_vec, panda};
+use vrb_core::kin::{JointVec, joint_vec, panda};
 use vrb_core::model::{Model, RawOutputs};
 use vrb_core::nn::Isa;
 use vrb_core::plant::Plant;
@@ -132,7 +132,7 @@ impl Control {
         }
         self.tick = self.tick.wrapping_add(1);
         self.last = Some(out);
-        if self.state_every > 0 && self.tick % self.state_every as u32 == 0 {
+        if self.state_every > 0 && self.tick.is_multiple_of(self.state_every as u32) {
             let seq = self.next_seq();
             send(tx, seq, &CtrlMsg::State(self.report(&s, &out)));
         }
@@ -204,7 +204,7 @@ impl Control {
                 position,
                 quaternion_wxyz,
                 min_duration,
-            } => match pose_from_wire(position, quaternion_wxyz) {
+            } => match vrb_core::kin::pose_from_wxyz(position, quaternion_wxyz) {
                 Some(pose) => self
                     .ctrl
                     .push(Waypoint::Cartesian {
@@ -274,23 +274,6 @@ impl Control {
     pub fn seq(&mut self) -> u16 {
         self.next_seq()
     }
-}
-
-/// A pose from wire position and `w, x, y, z` quaternion (normalised); `None`
-/// if non-finite or of zero length.
-pub fn pose_from_wire(p: &[f32; 3], q: &[f32; 4]) -> Option<Pose> {
-    if !p.iter().chain(q.iter()).all(|x| x.is_finite()) {
-        return None;
-    }
-    let quat = nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]);
-    let n = quat.norm();
-    if !(n > 1e-6) {
-        return None;
-    }
-    Some(Pose::from_parts(
-        nalgebra::Translation3::new(p[0], p[1], p[2]),
-        nalgebra::UnitQuaternion::new_unchecked(quat / n),
-    ))
 }
 
 /// Arena for the `tiny` network (it needs 85,504 bytes), 16-byte aligned.

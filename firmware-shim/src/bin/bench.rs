@@ -82,7 +82,9 @@ fn median(v: &mut [u32]) -> u32 {
 #[entry]
 fn main() -> ! {
     let Some(mut cp) = cortex_m::Peripherals::take() else {
-        loop {}
+        loop {
+            cortex_m::asm::wfi();
+        }
     };
     let (lo, top) = paint_stack();
     clock::start(&mut cp.SYST, PERIOD);
@@ -145,14 +147,14 @@ fn main() -> ! {
         };
         let r = model.run_observed(isa, image, arena, &mut |i| {
             let now = clock::now(PERIOD);
-            if let Some(op) = ops.get(i) {
-                if matches!(
+            if let Some(op) = ops.get(i)
+                && matches!(
                     op,
                     Op::Conv2d(_) | Op::DepthwiseConv2d(_) | Op::ConvTranspose2d(_)
-                ) {
-                    conv_insns += (now - last) as f32 * ipc;
-                    conv_macs += op.macs(tensors);
-                }
+                )
+            {
+                conv_insns += (now - last) as f32 * ipc;
+                conv_macs += op.macs(tensors);
             }
             last = clock::now(PERIOD);
         });
@@ -193,7 +195,9 @@ fn main() -> ! {
         stack
     );
     debug::exit(debug::EXIT_SUCCESS);
-    loop {}
+    loop {
+        cortex_m::asm::wfi();
+    }
 }
 
 #[exception]
@@ -205,5 +209,7 @@ fn SysTick() {
 fn panic(info: &core::panic::PanicInfo) -> ! {
     hprintln!("panic: {}", info);
     debug::exit(debug::EXIT_FAILURE);
-    loop {}
+    loop {
+        cortex_m::asm::wfi();
+    }
 }

@@ -451,11 +451,12 @@ pub fn run_session(
     let t2 = Instant::now();
     while t2.elapsed() < Duration::from_secs(5) {
         s.pump(Duration::from_millis(5))?;
-        if let Some(l) = &s.last {
-            if l.mode == Mode::SafeStop && l.faults.has(Faults::WATCHDOG) {
-                s.report.safe_stop_after_ms = Some(l.tick.wrapping_sub(silent_from));
-                break;
-            }
+        if let Some(l) = &s.last
+            && l.mode == Mode::SafeStop
+            && l.faults.has(Faults::WATCHDOG)
+        {
+            s.report.safe_stop_after_ms = Some(l.tick.wrapping_sub(silent_from));
+            break;
         }
     }
     if let Some(l) = &s.last {
