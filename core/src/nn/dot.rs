@@ -558,14 +558,14 @@ mod dsp {
     use core::arch::asm;
 
     #[inline(always)]
-    fn smlad(acc: i32, a: u32, b: u32) -> i32 {
-        let out: i32;
+    fn smlad(mut acc: i32, a: u32, b: u32) -> i32 {
         // SAFETY: pure register arithmetic; SMLAD exists on Armv7E-M (DSP).
+        // The accumulator is tied in and out so no copies are needed.
         unsafe {
-            asm!("smlad {o}, {a}, {b}, {c}", o = lateout(reg) out, a = in(reg) a, b = in(reg) b,
-                 c = in(reg) acc, options(pure, nomem, nostack));
+            asm!("smlad {c}, {a}, {b}, {c}", c = inout(reg) acc, a = in(reg) a, b = in(reg) b,
+                 options(pure, nomem, nostack));
         }
-        out
+        acc
     }
 
     /// Sign-extend bytes 0 and 2 of `x` into two halfwords.
@@ -579,45 +579,154 @@ mod dsp {
         out
     }
 
-    /// (x0, x2) and (x1, x3) halfword pairs, matching `sxtb16` of a weight word.
+    /// Sign-extend bytes 1 and 3 of `x` into two halfwords (the rotate is free).
     #[inline(always)]
-    fn patch_quad(p: &[i16], i: usize) -> (u32, u32) {
-        let x02 = (p[i] as u16 as u32) | ((p[i + 2] as u16 as u32) << 16);
-        let x13 = (p[i + 1] as u16 as u32) | ((p[i + 3] as u16 as u32) << 16);
-        (x02, x13)
+    fn sxtb16_ror8(x: u32) -> u32 {
+        let out: u32;
+        // SAFETY: pure register arithmetic.
+        unsafe {
+            asm!("sxtb16 {o}, {x}, ror #8", o = lateout(reg) out, x = in(reg) x, options(pure, nomem, nostack));
+        }
+        out
     }
 
+    /// A 32-bit load at any alignment (Armv7E-M LDR allows unaligned words).
+    ///
+    /// # Safety
+    /// `p .. p + 4` must be readable.
     #[inline(always)]
-    fn dot(p: &[i16], w: &[i8], len: usize) -> i32 {
+    unsafe fn ld32<T>(p: *const T) -> u32 {
+        // SAFETY: per the caller.
+        unsafe { core::ptr::read_unaligned(p as *const u32) }
+    }
+
+    /// One patch row against one weight row: reordered body, natural tail.
+    ///
+    /// # Safety
+    /// `p` and `w` hold at least `len` elements; the body quads of `p` are reordered.
+    #[inline(always)]
+    unsafe fn dot1(p: *const i16, w: *const i8, len: usize) -> i32 {
         let body = len & !3;
         let mut acc = 0i32;
         let mut l = 0;
         while l < body {
-            let word =
-                u32::from_le_bytes([w[l] as u8, w[l + 1] as u8, w[l + 2] as u8, w[l + 3] as u8]);
-            let w02 = sxtb16(word);
-            let w13 = sxtb16(word.rotate_right(8));
-            let (x02, x13) = patch_quad(p, l);
-            acc = smlad(acc, x02, w02);
-            acc = smlad(acc, x13, w13);
+            // SAFETY: l + 4 <= body <= len.
+            unsafe {
+                let x = (ld32(p.add(l)), ld32(p.add(l + 2)));
+                let wv = ld32(w.add(l));
+                acc = smlad(acc, x.0, sxtb16(wv));
+                acc = smlad(acc, x.1, sxtb16_ror8(wv));
+            }
             l += 4;
         }
-        acc.wrapping_add(super::dot_scalar(&p[body..len], &w[body..len]))
+        // SAFETY: the tail lies within both rows.
+        let (pt, wt) = unsafe {
+            (
+                core::slice::from_raw_parts(p.add(body), len - body),
+                core::slice::from_raw_parts(w.add(body), len - body),
+            )
+        };
+        acc.wrapping_add(super::dot_scalar(pt, wt))
     }
 
+    /// Two patch rows against two weight rows (CMSIS-NN's 2 x 2 block): every
+    /// weight word and patch word loaded once feeds two SMLADs.
+    ///
+    /// # Safety
+    /// As [`dot1`] for each of the two patches and two weight rows.
+    #[inline(always)]
+    unsafe fn dot2x2(
+        pa: *const i16,
+        pb: *const i16,
+        wa: *const i8,
+        wb: *const i8,
+        len: usize,
+    ) -> [i32; 4] {
+        let body = len & !3;
+        let (mut a0, mut a1, mut b0, mut b1) = (0i32, 0i32, 0i32, 0i32);
+        let mut l = 0;
+        while l < body {
+            // SAFETY: l + 4 <= body <= len for all four rows.
+            unsafe {
+                let (xa02, xa13) = (ld32(pa.add(l)), ld32(pa.add(l + 2)));
+                let (xb02, xb13) = (ld32(pb.add(l)), ld32(pb.add(l + 2)));
+                let w = ld32(wa.add(l));
+                let (w02, w13) = (sxtb16(w), sxtb16_ror8(w));
+                a0 = smlad(a0, xa02, w02);
+                a0 = smlad(a0, xa13, w13);
+                b0 = smlad(b0, xb02, w02);
+                b0 = smlad(b0, xb13, w13);
+                let w = ld32(wb.add(l));
+                let (w02, w13) = (sxtb16(w), sxtb16_ror8(w));
+                a1 = smlad(a1, xa02, w02);
+                a1 = smlad(a1, xa13, w13);
+                b1 = smlad(b1, xb02, w02);
+                b1 = smlad(b1, xb13, w13);
+            }
+            l += 4;
+        }
+        if body < len {
+            let n = len - body;
+            // SAFETY: the tails lie within the rows.
+            let t = |p: *const i16, w: *const i8| unsafe {
+                super::dot_scalar(
+                    core::slice::from_raw_parts(p.add(body), n),
+                    core::slice::from_raw_parts(w.add(body), n),
+                )
+            };
+            a0 = a0.wrapping_add(t(pa, wa));
+            a1 = a1.wrapping_add(t(pa, wb));
+            b0 = b0.wrapping_add(t(pb, wa));
+            b1 = b1.wrapping_add(t(pb, wb));
+        }
+        [a0, a1, b0, b1]
+    }
+
+    /// The caller ([`super::mac_rows`]) checked every length.
     pub(super) fn mac_rows(
-        patches: &[i16],
+        patches: &mut [i16],
         np: usize,
         len: usize,
         weights: &[i8],
         cout: usize,
         acc: &mut [i32],
     ) {
-        for p in 0..np {
-            let patch = &patches[p * len..(p + 1) * len];
-            for (c, w) in weights.chunks_exact(len).enumerate() {
-                acc[p * cout + c] = dot(patch, w, len);
+        // Reorder each quad (x0 x1 x2 x3) -> (x0 x2 x1 x3) so one word load
+        // pairs with `sxtb16` of a weight word (bytes 0, 2) and the other with
+        // its ror-8 twin (bytes 1, 3). Done once per patch, used by every channel.
+        let body = len & !3;
+        for row in patches[..np * len].chunks_exact_mut(len) {
+            for q in row[..body].chunks_exact_mut(4) {
+                q.swap(1, 2);
             }
+        }
+        let (pp, wp) = (patches.as_ptr(), weights.as_ptr());
+        let mut p = 0;
+        while p < np {
+            let two = p + 1 < np;
+            let mut c = 0;
+            while c < cout {
+                // SAFETY: rows p, p + 1 (if `two`) < np and c, c + 1 < cout, each of
+                // `len` elements, lie within `patches` and `weights` (checked by the caller).
+                unsafe {
+                    let (pa, wa) = (pp.add(p * len), wp.add(c * len));
+                    if two && c + 1 < cout {
+                        let r = dot2x2(pa, pa.add(len), wa, wa.add(len), len);
+                        acc[p * cout + c] = r[0];
+                        acc[p * cout + c + 1] = r[1];
+                        acc[(p + 1) * cout + c] = r[2];
+                        acc[(p + 1) * cout + c + 1] = r[3];
+                        c += 2;
+                    } else {
+                        acc[p * cout + c] = dot1(pa, wa, len);
+                        if two {
+                            acc[(p + 1) * cout + c] = dot1(pa.add(len), wa, len);
+                        }
+                        c += 1;
+                    }
+                }
+            }
+            p += if two { 2 } else { 1 };
         }
     }
 }
