@@ -629,57 +629,70 @@ mod dsp {
         acc.wrapping_add(super::dot_scalar(pt, wt))
     }
 
-    /// Two patch rows against two weight rows (CMSIS-NN's 2 x 2 block): every
-    /// weight word and patch word loaded once feeds two SMLADs.
+    /// Two patch rows against one weight row over `quads` reordered quads:
+    /// each weight word is loaded and sign-extended once for both patches.
+    /// Hand-scheduled because LLVM spills the accumulators of this loop to
+    /// the stack: 24 instructions per 16 MACs in the unrolled body.
     ///
     /// # Safety
-    /// As [`dot1`] for each of the two patches and two weight rows.
+    /// `pa`, `pb` hold `4 * quads` i16 and `w` `4 * quads` i8, readable.
     #[inline(always)]
-    unsafe fn dot2x2(
-        pa: *const i16,
-        pb: *const i16,
-        wa: *const i8,
-        wb: *const i8,
-        len: usize,
-    ) -> [i32; 4] {
-        let body = len & !3;
-        let (mut a0, mut a1, mut b0, mut b1) = (0i32, 0i32, 0i32, 0i32);
-        let mut l = 0;
-        while l < body {
-            // SAFETY: l + 4 <= body <= len for all four rows.
+    unsafe fn dot2x1(pa: *const i16, pb: *const i16, w: *const i8, quads: usize) -> (i32, i32) {
+        let (mut a, mut b) = (0i32, 0i32);
+        let (mut pa, mut pb, mut w) = (pa, pb, w);
+        let pairs = quads / 2;
+        if pairs > 0 {
+            // SAFETY: reads 2 * pairs quads from each row, within the caller's bounds.
             unsafe {
-                let (xa02, xa13) = (ld32(pa.add(l)), ld32(pa.add(l + 2)));
-                let (xb02, xb13) = (ld32(pb.add(l)), ld32(pb.add(l + 2)));
-                let w = ld32(wa.add(l));
-                let (w02, w13) = (sxtb16(w), sxtb16_ror8(w));
-                a0 = smlad(a0, xa02, w02);
-                a0 = smlad(a0, xa13, w13);
-                b0 = smlad(b0, xb02, w02);
-                b0 = smlad(b0, xb13, w13);
-                let w = ld32(wb.add(l));
-                let (w02, w13) = (sxtb16(w), sxtb16_ror8(w));
-                a1 = smlad(a1, xa02, w02);
-                a1 = smlad(a1, xa13, w13);
-                b1 = smlad(b1, xb02, w02);
-                b1 = smlad(b1, xb13, w13);
+                asm!(
+                    "2:",
+                    "ldr {wv}, [{w}], #4",
+                    "sxtb16 {w13}, {wv}, ror #8",
+                    "sxtb16 {wv}, {wv}",
+                    "ldr {x}, [{pa}], #4",
+                    "smlad {a}, {x}, {wv}, {a}",
+                    "ldr {x}, [{pa}], #4",
+                    "smlad {a}, {x}, {w13}, {a}",
+                    "ldr {x}, [{pb}], #4",
+                    "smlad {b}, {x}, {wv}, {b}",
+                    "ldr {x}, [{pb}], #4",
+                    "smlad {b}, {x}, {w13}, {b}",
+                    "ldr {wv}, [{w}], #4",
+                    "sxtb16 {w13}, {wv}, ror #8",
+                    "sxtb16 {wv}, {wv}",
+                    "ldr {x}, [{pa}], #4",
+                    "smlad {a}, {x}, {wv}, {a}",
+                    "ldr {x}, [{pa}], #4",
+                    "smlad {a}, {x}, {w13}, {a}",
+                    "ldr {x}, [{pb}], #4",
+                    "smlad {b}, {x}, {wv}, {b}",
+                    "ldr {x}, [{pb}], #4",
+                    "smlad {b}, {x}, {w13}, {b}",
+                    "subs {n}, {n}, #1",
+                    "bne 2b",
+                    a = inout(reg) a,
+                    b = inout(reg) b,
+                    pa = inout(reg) pa,
+                    pb = inout(reg) pb,
+                    w = inout(reg) w,
+                    n = inout(reg) pairs => _,
+                    wv = out(reg) _,
+                    w13 = out(reg) _,
+                    x = out(reg) _,
+                    options(nostack, readonly),
+                );
             }
-            l += 4;
         }
-        if body < len {
-            let n = len - body;
-            // SAFETY: the tails lie within the rows.
-            let t = |p: *const i16, w: *const i8| unsafe {
-                super::dot_scalar(
-                    core::slice::from_raw_parts(p.add(body), n),
-                    core::slice::from_raw_parts(w.add(body), n),
-                )
-            };
-            a0 = a0.wrapping_add(t(pa, wa));
-            a1 = a1.wrapping_add(t(pa, wb));
-            b0 = b0.wrapping_add(t(pb, wa));
-            b1 = b1.wrapping_add(t(pb, wb));
+        if quads % 2 == 1 {
+            // SAFETY: the last quad lies within the rows.
+            unsafe {
+                let wv = ld32(w);
+                let (w02, w13) = (sxtb16(wv), sxtb16_ror8(wv));
+                a = smlad(smlad(a, ld32(pa), w02), ld32(pa.add(2)), w13);
+                b = smlad(smlad(b, ld32(pb), w02), ld32(pb.add(2)), w13);
+            }
         }
-        [a0, a1, b0, b1]
+        (a, b)
     }
 
     /// The caller ([`super::mac_rows`]) checked every length.
@@ -701,32 +714,37 @@ mod dsp {
             }
         }
         let (pp, wp) = (patches.as_ptr(), weights.as_ptr());
+        let tail = len - body;
         let mut p = 0;
-        while p < np {
-            let two = p + 1 < np;
-            let mut c = 0;
-            while c < cout {
-                // SAFETY: rows p, p + 1 (if `two`) < np and c, c + 1 < cout, each of
-                // `len` elements, lie within `patches` and `weights` (checked by the caller).
+        while p + 1 < np {
+            for c in 0..cout {
+                // SAFETY: rows p, p + 1 < np and c < cout, each `len` long, lie
+                // within `patches` and `weights` (checked by the caller).
                 unsafe {
-                    let (pa, wa) = (pp.add(p * len), wp.add(c * len));
-                    if two && c + 1 < cout {
-                        let r = dot2x2(pa, pa.add(len), wa, wa.add(len), len);
-                        acc[p * cout + c] = r[0];
-                        acc[p * cout + c + 1] = r[1];
-                        acc[(p + 1) * cout + c] = r[2];
-                        acc[(p + 1) * cout + c + 1] = r[3];
-                        c += 2;
-                    } else {
-                        acc[p * cout + c] = dot1(pa, wa, len);
-                        if two {
-                            acc[(p + 1) * cout + c] = dot1(pa.add(len), wa, len);
-                        }
-                        c += 1;
+                    let (pa, pb, w) = (pp.add(p * len), pp.add((p + 1) * len), wp.add(c * len));
+                    let (mut x, mut y) = dot2x1(pa, pb, w, body / 4);
+                    if tail > 0 {
+                        let wt = core::slice::from_raw_parts(w.add(body), tail);
+                        x = x.wrapping_add(super::dot_scalar(
+                            core::slice::from_raw_parts(pa.add(body), tail),
+                            wt,
+                        ));
+                        y = y.wrapping_add(super::dot_scalar(
+                            core::slice::from_raw_parts(pb.add(body), tail),
+                            wt,
+                        ));
                     }
+                    acc[p * cout + c] = x;
+                    acc[(p + 1) * cout + c] = y;
                 }
             }
-            p += if two { 2 } else { 1 };
+            p += 2;
+        }
+        if p < np {
+            for c in 0..cout {
+                // SAFETY: as above, for the last row.
+                acc[p * cout + c] = unsafe { dot1(pp.add(p * len), wp.add(c * len), len) };
+            }
         }
     }
 }
