@@ -57,3 +57,19 @@ fn firmware_tracks_waypoints_and_stops_when_the_host_falls_silent() {
     assert!((40..=200).contains(&ms), "safe stop after {ms} ms");
     assert_eq!(r.final_mode, "SafeStop");
 }
+
+#[test]
+fn firmware_bench_reports_its_figures() {
+    let elf = path(
+        "VRB_FIRMWARE_BENCH_ELF",
+        "firmware-shim/target/thumbv7em-none-eabihf/release/bench",
+    );
+    assert!(elf.is_file(), "{} missing: run `make test`", elf.display());
+    let b = vrb_robot::firmware::run_bench(&elf).unwrap();
+    // Figures, not targets: they must exist and be plausible.
+    assert!((b.insns_per_count - 40.0).abs() < 1.0, "{b:?}");
+    assert!(b.insns_per_cycle > 1000.0 && b.cycles > 0);
+    assert!(b.insns_per_inference > b.macs as f64 * 0.5 && b.conv_macs <= b.macs);
+    assert!(b.flash_bytes > 1_000_000, "the tiny blob is in flash");
+    assert!(b.ram_bytes > 85_504, "the arena is in RAM");
+}

@@ -73,3 +73,79 @@ fn demo_blob_writes_a_loadable_model() {
     assert_eq!(model.input_size(), (96, 96));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+fn panda_urdf() -> String {
+    format!(
+        "{}/../../fixtures/robots/panda.urdf",
+        env!("CARGO_MANIFEST_DIR")
+    )
+}
+
+#[test]
+fn robot_fk_json_gives_pose_and_jacobian() {
+    let out = vrb_host()
+        .args([
+            "robot",
+            "fk",
+            "--urdf",
+            &panda_urdf(),
+            "--q",
+            "0,-0.785,0,-2.356,0,1.571,0.785",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let p: Vec<f64> = v["position"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    // Franka's ready pose: flange at about (0.307, 0, 0.590).
+    assert!(
+        (p[0] - 0.307).abs() < 1e-3 && p[1].abs() < 1e-3 && (p[2] - 0.590).abs() < 1e-3,
+        "{p:?}"
+    );
+    assert_eq!(v["quaternion_wxyz"].as_array().unwrap().len(), 4);
+    let j = v["jacobian"].as_array().unwrap();
+    assert_eq!(j.len(), 6);
+    assert!(j.iter().all(|r| r.as_array().unwrap().len() == 7));
+}
+
+#[test]
+fn robot_fk_names_bad_input() {
+    let out = vrb_host()
+        .args(["robot", "fk", "--urdf", &panda_urdf(), "--q", "0,0,0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("3 values; the chain has 7"));
+    let out = vrb_host()
+        .args(["robot", "fk", "--urdf", "/nonexistent.urdf", "--q", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent.urdf"));
+}
+
+#[test]
+fn bench_control_json_has_host_us_per_cycle() {
+    let out = vrb_host()
+        .args(["bench", "control", "--cycles", "2000", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["host_us_per_cycle"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["dof"], 7);
+}
