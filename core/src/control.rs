@@ -648,7 +648,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn home() -> JointVec {
-        joint_vec(&[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+        crate::kin::panda_ready()
     }
 
     fn state(q: JointVec, stamp: u32) -> ArmState {

@@ -321,6 +321,11 @@ pub fn pose_from_wxyz(position: &[f32; 3], wxyz: &[f32; 4]) -> Option<Pose> {
     ))
 }
 
+/// The Panda's "ready" configuration (inside every joint's limits).
+pub fn panda_ready() -> JointVec {
+    joint_vec(&[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+}
+
 /// A joint vector from a slice (missing entries zero, extra ignored).
 pub fn joint_vec(q: &[f32]) -> JointVec {
     let mut v = JointVec::zeros();

@@ -7,7 +7,7 @@ use core::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use vrb_core::control::{
     ArmState, CartesianGains, CommandError, Config, Controller, JointGains, Mode, Output,
 };
-use vrb_core::kin::{JointVec, joint_vec, panda};
+use vrb_core::kin::{JointVec, panda};
 use vrb_core::model::{Model, RawOutputs};
 use vrb_core::nn::Isa;
 use vrb_core::plant::Plant;
@@ -32,9 +32,7 @@ pub fn send(tx: &mut dyn Tx, seq: u16, msg: &CtrlMsg) {
 }
 
 /// The Panda's ready pose (inside every joint's limits).
-pub fn ready_pose() -> JointVec {
-    joint_vec(&[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
-}
+pub use vrb_core::kin::panda_ready as ready_pose;
 
 fn arr(v: &JointVec) -> [f32; 8] {
     let mut a = [0.0; 8];

@@ -8,13 +8,11 @@
 use core::sync::atomic::Ordering;
 use cortex_m_rt::{entry, exception};
 use cortex_m_semihosting::{debug, hprintln};
-use vrb_core::control::{Config, Controller};
-use vrb_core::kin::{Pose, panda};
+use vrb_core::kin::{panda, panda_ready};
 use vrb_core::model::Model;
 use vrb_core::model::format::Op;
 use vrb_core::nn::Isa;
-use vrb_core::plant::Plant;
-use vrb_core::traj::Waypoint;
+use vrb_core::plant::Shuttle;
 use vrb_firmware::app::{self, Arena};
 use vrb_firmware::clock::{self, WRAPS};
 
@@ -95,34 +93,16 @@ fn main() -> ! {
 
     // Control: full Cartesian cycles (FK, Jacobian, interpolation, impedance
     // with nullspace, limits) on the simulated arm, a waypoint always running.
-    let chain = panda();
-    let mut c = Controller::new(chain.clone(), Config::panda());
-    let mut arm = Plant::panda_like(app::ready_pose());
-    let home = chain.fk(&app::ready_pose()).tool;
-    let away = Pose::from_parts(
-        (home.translation.vector + nalgebra::Vector3::new(0.05, 0.05, -0.05)).into(),
-        home.rotation,
-    );
-    c.start();
+    let mut sh = Shuttle::new(panda(), panda_ready());
     // SAFETY: the only reference to SAMPLES.
     let samples = unsafe { &mut *core::ptr::addr_of_mut!(SAMPLES) };
-    let mut flip = false;
-    for (tick, slot) in samples.iter_mut().enumerate() {
-        if c.queue_depth() == 0 {
-            let pose = if flip { home } else { away };
-            flip = !flip;
-            let _ = c.push(Waypoint::Cartesian {
-                pose,
-                min_duration: 0.2,
-            });
-        }
-        c.heartbeat();
-        let s = arm.state(tick as u32);
+    for slot in samples.iter_mut() {
+        let s = sh.next_state();
         let t0 = clock::now(PERIOD);
-        let out = c.step(&s);
+        let out = sh.ctrl.step(&s);
         let t1 = clock::now(PERIOD);
         *slot = (t1 - t0).saturating_sub(overhead) as u32;
-        arm.apply(&out.tau, 1e-3);
+        sh.finish(&out);
     }
     let max = samples.iter().copied().max().unwrap_or(0);
     let cyc = median(samples);

@@ -2,10 +2,8 @@
 
 use serde::Serialize;
 use std::time::Instant;
-use vrb_core::control::{Config, Controller};
-use vrb_core::kin::{Chain, JointVec, Pose, joint_vec};
-use vrb_core::plant::Plant;
-use vrb_core::traj::Waypoint;
+use vrb_core::kin::{Chain, JointVec, panda_ready};
+use vrb_core::plant::Shuttle;
 
 /// Figures of `vrb-host bench control`.
 #[derive(Clone, Debug, Serialize)]
@@ -23,40 +21,31 @@ pub struct ControlBench {
     pub host_us_max: f64,
 }
 
-/// A Panda-like ready pose inside every joint's limits.
-pub fn ready_pose() -> JointVec {
-    joint_vec(&[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
-}
-
-/// Runs `cycles` Cartesian cycles of `chain` closed over the test plant, with
-/// a waypoint always running, and times each one.
+/// Runs `cycles` Cartesian cycles of `chain` (from the Panda's ready pose,
+/// or mid-range for other arms) closed over the test plant, with a waypoint
+/// always running, and times each one.
 pub fn bench_control(chain: &Chain, cycles: usize) -> ControlBench {
-    let mut c = Controller::new(chain.clone(), Config::panda());
-    let q0 = ready_pose();
-    let mut arm = Plant::panda_like(q0);
-    let home = chain.fk(&q0).tool;
-    let away = Pose::from_parts(
-        (home.translation.vector + nalgebra::Vector3::new(0.05, 0.05, -0.05)).into(),
-        home.rotation,
-    );
-    c.start();
-    let mut times = Vec::with_capacity(cycles);
-    let mut flip = false;
-    for tick in 0..cycles as u32 {
-        if c.queue_depth() == 0 {
-            let pose = if flip { home } else { away };
-            flip = !flip;
-            let _ = c.push(Waypoint::Cartesian {
-                pose,
-                min_duration: 0.2,
-            });
+    let q0 = if chain.dof() == 7 {
+        panda_ready()
+    } else {
+        let mut q = JointVec::zeros();
+        for (i, l) in chain.limits().iter().enumerate() {
+            q[i] = if l.lower.is_finite() && l.upper.is_finite() {
+                0.5 * (l.lower + l.upper)
+            } else {
+                0.0
+            };
         }
-        c.heartbeat();
-        let s = arm.state(tick);
+        q
+    };
+    let mut sh = Shuttle::new(chain.clone(), q0);
+    let mut times = Vec::with_capacity(cycles);
+    for _ in 0..cycles {
+        let s = sh.next_state();
         let t0 = Instant::now();
-        let out = std::hint::black_box(c.step(std::hint::black_box(&s)));
+        let out = std::hint::black_box(sh.ctrl.step(std::hint::black_box(&s)));
         times.push(t0.elapsed().as_secs_f64() * 1e6);
-        arm.apply(&out.tau, 1e-3);
+        sh.finish(&out);
     }
     times.sort_by(f64::total_cmp);
     let at = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
