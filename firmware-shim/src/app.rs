@@ -274,11 +274,11 @@ impl Control {
     }
 }
 
-/// Arena for the `tiny` network (it needs 85,504 bytes), 16-byte aligned.
+/// Arena for the `tiny` network (it needs 85,504 bytes; 96 KiB leaves room), 16-byte aligned.
 #[repr(C, align(16))]
 pub struct Arena(pub [u8; ARENA_BYTES]);
 /// Bytes of [`Arena`].
-pub const ARENA_BYTES: usize = 128 * 1024;
+pub const ARENA_BYTES: usize = 96 * 1024;
 /// Largest input crop the firmware accepts (96 x 96 RGB for `tiny`).
 pub const IMAGE_BYTES: usize = 96 * 96 * 3;
 

@@ -77,22 +77,11 @@ fn median(v: &mut [u32]) -> u32 {
     v[v.len() / 2]
 }
 
-#[entry]
-fn main() -> ! {
-    let Some(mut cp) = cortex_m::Peripherals::take() else {
-        loop {
-            cortex_m::asm::wfi();
-        }
-    };
-    let (lo, top) = paint_stack();
-    clock::start(&mut cp.SYST, PERIOD);
-    let ipc = calibrate();
-    // What reading the clock twice costs, subtracted from every sample.
-    let t0 = clock::now(PERIOD);
-    let overhead = clock::now(PERIOD) - t0;
-
-    // Control: full Cartesian cycles (FK, Jacobian, interpolation, impedance
-    // with nullspace, limits) on the simulated arm, a waypoint always running.
+/// Median and largest instructions of a full Cartesian control cycle (FK,
+/// Jacobian, interpolation, impedance with nullspace, limits) on the simulated
+/// arm, a waypoint always running.
+#[inline(never)]
+fn bench_control(ipc: f32, overhead: u64) -> (f32, f32) {
     let mut sh = Shuttle::new(panda(), panda_ready());
     // SAFETY: the only reference to SAMPLES.
     let samples = unsafe { &mut *core::ptr::addr_of_mut!(SAMPLES) };
@@ -105,12 +94,14 @@ fn main() -> ! {
         sh.finish(&out);
     }
     let max = samples.iter().copied().max().unwrap_or(0);
-    let cyc = median(samples);
-    let insns_cycle = cyc as f32 * ipc;
-    let insns_cycle_max = max as f32 * ipc;
+    (median(samples) as f32 * ipc, max as f32 * ipc)
+}
 
-    // Inference: the tiny network in flash, DSP path, per-operator clock.
-    let (mut insns_inf, mut macs, mut conv_insns, mut conv_macs) = (0.0f32, 0u64, 0.0f32, 0u64);
+/// Instructions of one tiny inference (DSP path), its MACs, and the same
+/// for the convolution layers alone.
+#[inline(never)]
+fn bench_inference(ipc: f32) -> (f32, u64, f32, u64) {
+    let (mut insns, mut macs, mut conv_insns, mut conv_macs) = (0.0f32, 0u64, 0.0f32, 0u64);
     if let Ok(model) = Model::load(vrb_firmware::BLOB) {
         let (w, h) = model.input_size();
         let image = vrb_firmware::EXPECT.get(..w * h * 3).unwrap_or(&[]);
@@ -138,21 +129,53 @@ fn main() -> ! {
             }
             last = clock::now(PERIOD);
         });
-        insns_inf = (clock::now(PERIOD) - start) as f32 * ipc;
+        insns = (clock::now(PERIOD) - start) as f32 * ipc;
         macs = model.macs();
         if r.is_err() {
             hprintln!("inference failed: {:?}", r.err());
         }
     }
+    (insns, macs, conv_insns, conv_macs)
+}
+
+#[inline(never)]
+fn load_only() -> bool {
+    let m = Model::load(vrb_firmware::BLOB);
+    core::hint::black_box(&m);
+    m.is_ok()
+}
+
+#[entry]
+fn main() -> ! {
+    let Some(mut cp) = cortex_m::Peripherals::take() else {
+        loop {
+            cortex_m::asm::wfi();
+        }
+    };
+    clock::start(&mut cp.SYST, PERIOD);
+    let ipc = calibrate();
+    // What reading the clock twice costs, subtracted from every sample.
+    let t0 = clock::now(PERIOD);
+    let overhead = clock::now(PERIOD) - t0;
+    // Each part's peak stack, painted afresh before it runs.
+    let (lo, top) = paint_stack();
+    let (insns_cycle, insns_cycle_max) = bench_control(ipc, overhead);
+    let stack_control = stack_used(lo, top);
+    let (lo, top) = paint_stack();
+    let ok = load_only();
+    hprintln!("load only: stack {} ok {}", stack_used(lo, top), ok);
+    let (lo, top) = paint_stack();
+    let (insns_inf, macs, conv_insns, conv_macs) = bench_inference(ipc);
+    let stack_inference = stack_used(lo, top);
 
     // SAFETY: linker symbols; only their addresses are used.
     let (flash, ram) = unsafe {
         let data = addr(&__edata) - addr(&__sdata);
         (addr(&__sidata) + data, addr(&__sheap) - 0x2000_0000)
     };
-    let stack = stack_used(lo, top);
+    let stack = stack_control.max(stack_inference);
     hprintln!(
-        "BENCH {{\"insns_per_count\":{},\"insns_per_cycle\":{},\"insns_per_cycle_max\":{},\"cycles\":{},\"insns_per_inference\":{},\"macs\":{},\"insns_per_mac\":{},\"conv_macs\":{},\"conv_insns_per_mac\":{},\"flash_bytes\":{},\"ram_bytes\":{},\"stack_bytes\":{}}}",
+        "BENCH {{\"insns_per_count\":{},\"insns_per_cycle\":{},\"insns_per_cycle_max\":{},\"cycles\":{},\"insns_per_inference\":{},\"macs\":{},\"insns_per_mac\":{},\"conv_macs\":{},\"conv_insns_per_mac\":{},\"flash_bytes\":{},\"ram_bytes\":{},\"stack_bytes\":{},\"stack_control_bytes\":{},\"stack_inference_bytes\":{}}}",
         ipc,
         insns_cycle,
         insns_cycle_max,
@@ -172,7 +195,9 @@ fn main() -> ! {
         },
         flash,
         ram,
-        stack
+        stack,
+        stack_control,
+        stack_inference
     );
     debug::exit(debug::EXIT_SUCCESS);
     loop {
