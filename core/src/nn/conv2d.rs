@@ -5,7 +5,9 @@
 //! padding as 0), then [`mac_rows`](super::dot::mac_rows) runs the patch of two
 //! neighbouring pixels against every weight row.
 
-use super::dot::{Isa, block_rows, mac_rows, weight_sums};
+use super::dot::{
+    Isa, block_rows, gather, gathers_in_layout, mac_rows, mac_rows_in_layout, weight_sums,
+};
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
 use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
@@ -71,16 +73,10 @@ pub fn conv2d_check(
     Ok(())
 }
 
-/// Gather the receptive field of output pixel `(oy, ox)` into `patch`.
-pub(crate) fn fill_patch(
-    input: &[i8],
-    dims: Dims,
-    w: &Window,
-    zp: i32,
-    oy: usize,
-    ox: usize,
-    patch: &mut [i16],
-) {
+/// Gather the receptive field of output pixel `(oy, ox)` into `patch`, in
+/// `isa`'s layout (pass `Isa::Scalar` for the natural order).
+fn fill_patch(isa: Isa, a: &ConvArgs, input: &[i8], oy: usize, ox: usize, patch: &mut [i16]) {
+    let (dims, w, zp) = (a.input, &a.window, a.in_zp);
     let (ih, iw, c) = (dims.h as isize, dims.w as isize, dims.c as usize);
     let mut o = 0;
     for ky in 0..w.k_h as isize {
@@ -92,9 +88,7 @@ pub(crate) fn fill_patch(
             let dst = &mut patch[o..o + c];
             if iy >= 0 && iy < ih && ix >= 0 && ix < iw {
                 let s = ((iy * iw + ix) as usize) * c;
-                for (d, &x) in dst.iter_mut().zip(&input[s..s + c]) {
-                    *d = (x as i32 - zp) as i16;
-                }
+                gather(isa, &input[s..s + c], zp, dst);
             } else {
                 dst.fill(0);
             }
@@ -138,22 +132,29 @@ pub fn conv2d_s8(
     let (table, acc) = rest.split_at_mut(requant_table_len(cout));
     let table = RequantTable::decode(&a.params, table);
     let (ow, pixels) = (a.output.w as usize, a.output.pixels());
+    // Each tap's run of `cin` values starts on a multiple of `cin`: when the
+    // kernel's layout can be written run by run, gather straight into it.
+    let in_layout = gathers_in_layout(isa, a.input.c as usize);
+    let gather_isa = if in_layout { isa } else { Isa::Scalar };
     let mut n = 0;
     while n < pixels {
         let np = block.min(pixels - n);
         for p in 0..np {
             let (oy, ox) = ((n + p) / ow, (n + p) % ow);
             fill_patch(
+                gather_isa,
+                a,
                 input,
-                a.input,
-                &a.window,
-                a.in_zp,
                 oy,
                 ox,
                 &mut patches[p * len..(p + 1) * len],
             );
         }
-        mac_rows(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc)?;
+        if in_layout {
+            mac_rows_in_layout(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc)?;
+        } else {
+            mac_rows(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc)?;
+        }
         requant_rows(
             isa,
             &acc[..np * cout],

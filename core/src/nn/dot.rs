@@ -142,6 +142,42 @@ pub fn mac_rows(
     cout: usize,
     acc: &mut [i32],
 ) -> Result<(), NnError> {
+    mac_rows_impl(
+        isa, false, patches, np, len, in_zp, weights, wsum, cout, acc,
+    )
+}
+
+/// [`mac_rows`] for patches already in `isa`'s layout: written by
+/// [`gather`] where [`gathers_in_layout`] holds, which saves the DSP path
+/// its reordering pass.
+#[allow(clippy::too_many_arguments)]
+pub fn mac_rows_in_layout(
+    isa: Isa,
+    patches: &mut [i16],
+    np: usize,
+    len: usize,
+    in_zp: i32,
+    weights: &[i8],
+    wsum: &[i32],
+    cout: usize,
+    acc: &mut [i32],
+) -> Result<(), NnError> {
+    mac_rows_impl(isa, true, patches, np, len, in_zp, weights, wsum, cout, acc)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn mac_rows_impl(
+    isa: Isa,
+    in_layout: bool,
+    patches: &mut [i16],
+    np: usize,
+    len: usize,
+    in_zp: i32,
+    weights: &[i8],
+    wsum: &[i32],
+    cout: usize,
+    acc: &mut [i32],
+) -> Result<(), NnError> {
     if np == 0 || len == 0 || len > super::MAX_DOT_LEN || !(-128..=127).contains(&in_zp) {
         return Err(NnError::Param);
     }
@@ -154,6 +190,7 @@ pub fn mac_rows(
         return Err(NnError::BufferSize);
     }
     let isa = if isa.available() { isa } else { Isa::Scalar };
+    let _ = in_layout;
     match isa {
         #[cfg(target_arch = "x86_64")]
         Isa::AvxVnni => {
@@ -171,10 +208,41 @@ pub fn mac_rows(
             unsafe { avx2::mac_rows(patches, np, len, weights, cout, acc) }
         }
         #[cfg(all(target_arch = "arm", feature = "dsp"))]
-        Isa::Dsp => dsp::mac_rows(patches, np, len, weights, cout, acc),
+        Isa::Dsp => {
+            if !in_layout {
+                dsp::to_layout(patches, np, len);
+            }
+            dsp::mac_rows(patches, np, len, weights, cout, acc)
+        }
         _ => scalar_mac_rows(patches, np, len, weights, cout, acc),
     }
     Ok(())
+}
+
+/// Whether a gather can write `isa`'s patch layout directly for runs of
+/// `run` elements that start on multiples of `run` (see [`gather`]).
+pub fn gathers_in_layout(isa: Isa, run: usize) -> bool {
+    isa == Isa::Dsp && isa.available() && run.is_multiple_of(4)
+}
+
+/// `dst[i] = src[i] - zp` as i16, in `isa`'s patch layout. For the DSP path
+/// (when [`gathers_in_layout`] holds) each quad `x0 x1 x2 x3` is stored
+/// `x0 x2 x1 x3`, produced four at a time with SXTB16 and SSUB16; every other
+/// path stores the natural order. `dst` must start on a quad boundary of the
+/// patch for the DSP layout to line up.
+pub fn gather(isa: Isa, src: &[i8], zp: i32, dst: &mut [i16]) {
+    let n = src.len().min(dst.len());
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    {
+        if gathers_in_layout(isa, n) {
+            dsp::gather(&src[..n], zp, &mut dst[..n]);
+            return;
+        }
+    }
+    let _ = isa;
+    for (d, &x) in dst[..n].iter_mut().zip(&src[..n]) {
+        *d = (x as i32 - zp) as i16;
+    }
 }
 
 /// i16 elements of patches a kernel gathers per call (64 KiB), so they stay in L2.
@@ -695,24 +763,56 @@ mod dsp {
         (a, b)
     }
 
-    /// The caller ([`super::mac_rows`]) checked every length.
-    pub(super) fn mac_rows(
-        patches: &mut [i16],
-        np: usize,
-        len: usize,
-        weights: &[i8],
-        cout: usize,
-        acc: &mut [i32],
-    ) {
-        // Reorder each quad (x0 x1 x2 x3) -> (x0 x2 x1 x3) so one word load
-        // pairs with `sxtb16` of a weight word (bytes 0, 2) and the other with
-        // its ror-8 twin (bytes 1, 3). Done once per patch, used by every channel.
+    /// Reorders each whole quad (x0 x1 x2 x3) -> (x0 x2 x1 x3) so one word
+    /// load pairs with `sxtb16` of a weight word (bytes 0, 2) and the other
+    /// with its ror-8 twin (bytes 1, 3). Once per patch, used by every channel.
+    pub(super) fn to_layout(patches: &mut [i16], np: usize, len: usize) {
         let body = len & !3;
         for row in patches[..np * len].chunks_exact_mut(len) {
             for q in row[..body].chunks_exact_mut(4) {
                 q.swap(1, 2);
             }
         }
+    }
+
+    #[inline(always)]
+    fn ssub16(a: u32, b: u32) -> u32 {
+        let out: u32;
+        // SAFETY: pure register arithmetic.
+        unsafe {
+            asm!("ssub16 {o}, {a}, {b}", o = lateout(reg) out, a = in(reg) a, b = in(reg) b,
+                 options(pure, nomem, nostack));
+        }
+        out
+    }
+
+    /// `src - zp` into `dst` in the reordered layout, four bytes at a time
+    /// (`src.len()` is a multiple of 4 and equals `dst.len()`).
+    pub(super) fn gather(src: &[i8], zp: i32, dst: &mut [i16]) {
+        let z = zp as i16 as u16 as u32;
+        let zz = z | (z << 16);
+        for (s, d) in src.chunks_exact(4).zip(dst.chunks_exact_mut(4)) {
+            // SAFETY: both chunks hold exactly 4 elements.
+            unsafe {
+                let w = ld32(s.as_ptr());
+                let p = d.as_mut_ptr() as *mut u32;
+                core::ptr::write_unaligned(p, ssub16(sxtb16(w), zz));
+                core::ptr::write_unaligned(p.add(1), ssub16(sxtb16_ror8(w), zz));
+            }
+        }
+    }
+
+    /// Patches in the reordered layout ([`to_layout`]); the caller
+    /// ([`super::mac_rows`]) checked every length.
+    pub(super) fn mac_rows(
+        patches: &[i16],
+        np: usize,
+        len: usize,
+        weights: &[i8],
+        cout: usize,
+        acc: &mut [i32],
+    ) {
+        let body = len & !3;
         let (pp, wp) = (patches.as_ptr(), weights.as_ptr());
         let tail = len - body;
         let mut p = 0;

@@ -97,6 +97,44 @@ fn bench_control(ipc: f32, overhead: u64) -> (f32, f32) {
     (median(samples) as f32 * ipc, max as f32 * ipc)
 }
 
+/// Instructions per MAC of the DSP multiply-accumulate alone (with its
+/// patch reordering) on a 3x3x64 -> 64 convolution's shape, 32 pixels.
+#[inline(never)]
+fn bench_kernel(ipc: f32) -> f32 {
+    const NP: usize = 32;
+    const LEN: usize = 576;
+    const COUT: usize = 64;
+    // SAFETY: the only reference to ARENA at this point; 80 KiB of its 96 are used.
+    let arena = unsafe { &mut (*core::ptr::addr_of_mut!(ARENA)).0 };
+    let (p, rest) = arena.split_at_mut(NP * LEN * 2);
+    let (w, rest) = rest.split_at_mut(COUT * LEN);
+    let (a, _) = rest.split_at_mut(NP * COUT * 4);
+    let (p, w, a): (&mut [i16], &[i8], &mut [i32]) = (
+        bytemuck_i16(p),
+        // SAFETY: i8 and u8 have the same layout.
+        unsafe { core::slice::from_raw_parts(w.as_ptr() as *const i8, w.len()) },
+        bytemuck_i32(a),
+    );
+    let wsum = [0i32; COUT];
+    let t0 = clock::now(PERIOD);
+    let r = vrb_core::nn::dot::mac_rows(Isa::Dsp, p, NP, LEN, 0, w, &wsum, COUT, a);
+    let t1 = clock::now(PERIOD);
+    if r.is_err() {
+        return 0.0;
+    }
+    (t1 - t0) as f32 * ipc / (NP * LEN * COUT) as f32
+}
+
+fn bytemuck_i16(b: &mut [u8]) -> &mut [i16] {
+    // SAFETY: the arena is 16-byte aligned and the split points are even.
+    unsafe { core::slice::from_raw_parts_mut(b.as_mut_ptr() as *mut i16, b.len() / 2) }
+}
+
+fn bytemuck_i32(b: &mut [u8]) -> &mut [i32] {
+    // SAFETY: the arena is 16-byte aligned and the split points are multiples of 4.
+    unsafe { core::slice::from_raw_parts_mut(b.as_mut_ptr() as *mut i32, b.len() / 4) }
+}
+
 /// Instructions of one tiny inference (DSP path), its MACs, and the same
 /// for the convolution layers alone.
 #[inline(never)]
@@ -138,13 +176,6 @@ fn bench_inference(ipc: f32) -> (f32, u64, f32, u64) {
     (insns, macs, conv_insns, conv_macs)
 }
 
-#[inline(never)]
-fn load_only() -> bool {
-    let m = Model::load(vrb_firmware::BLOB);
-    core::hint::black_box(&m);
-    m.is_ok()
-}
-
 #[entry]
 fn main() -> ! {
     let Some(mut cp) = cortex_m::Peripherals::take() else {
@@ -157,13 +188,11 @@ fn main() -> ! {
     // What reading the clock twice costs, subtracted from every sample.
     let t0 = clock::now(PERIOD);
     let overhead = clock::now(PERIOD) - t0;
+    let kernel_ipm = bench_kernel(ipc);
     // Each part's peak stack, painted afresh before it runs.
     let (lo, top) = paint_stack();
     let (insns_cycle, insns_cycle_max) = bench_control(ipc, overhead);
     let stack_control = stack_used(lo, top);
-    let (lo, top) = paint_stack();
-    let ok = load_only();
-    hprintln!("load only: stack {} ok {}", stack_used(lo, top), ok);
     let (lo, top) = paint_stack();
     let (insns_inf, macs, conv_insns, conv_macs) = bench_inference(ipc);
     let stack_inference = stack_used(lo, top);
@@ -175,7 +204,7 @@ fn main() -> ! {
     };
     let stack = stack_control.max(stack_inference);
     hprintln!(
-        "BENCH {{\"insns_per_count\":{},\"insns_per_cycle\":{},\"insns_per_cycle_max\":{},\"cycles\":{},\"insns_per_inference\":{},\"macs\":{},\"insns_per_mac\":{},\"conv_macs\":{},\"conv_insns_per_mac\":{},\"flash_bytes\":{},\"ram_bytes\":{},\"stack_bytes\":{},\"stack_control_bytes\":{},\"stack_inference_bytes\":{}}}",
+        "BENCH {{\"insns_per_count\":{},\"insns_per_cycle\":{},\"insns_per_cycle_max\":{},\"cycles\":{},\"insns_per_inference\":{},\"macs\":{},\"insns_per_mac\":{},\"conv_macs\":{},\"conv_insns_per_mac\":{},\"flash_bytes\":{},\"ram_bytes\":{},\"stack_bytes\":{},\"stack_control_bytes\":{},\"stack_inference_bytes\":{},\"kernel_insns_per_mac\":{}}}",
         ipc,
         insns_cycle,
         insns_cycle_max,
@@ -197,7 +226,8 @@ fn main() -> ! {
         ram,
         stack,
         stack_control,
-        stack_inference
+        stack_inference,
+        kernel_ipm
     );
     debug::exit(debug::EXIT_SUCCESS);
     loop {

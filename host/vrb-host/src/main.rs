@@ -383,8 +383,16 @@ fn run(cli: Cli) -> Result<(), String> {
                     b.conv_insns_per_mac
                 );
                 println!(
-                    "  flash {} B, static RAM {} B, peak stack {} B",
-                    b.flash_bytes, b.ram_bytes, b.stack_bytes
+                    "  MAC kernel      {:8.2} instructions per MAC (DSP, 3x3x64 -> 64 shape)",
+                    b.kernel_insns_per_mac
+                );
+                println!(
+                    "  flash {} B, static RAM {} B, peak stack {} B (control {} B, inference {} B)",
+                    b.flash_bytes,
+                    b.ram_bytes,
+                    b.stack_bytes,
+                    b.stack_control_bytes,
+                    b.stack_inference_bytes
                 );
             }
             Ok(())

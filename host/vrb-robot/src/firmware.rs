@@ -506,8 +506,14 @@ pub struct FirmwareBench {
     pub flash_bytes: u64,
     /// Static RAM: data, bss (the inference arena included).
     pub ram_bytes: u64,
-    /// Peak stack measured by painting.
+    /// Peak stack measured by painting (the larger of the two below).
     pub stack_bytes: u64,
+    /// Peak stack of the control cycle.
+    pub stack_control_bytes: u64,
+    /// Peak stack of loading and running the model.
+    pub stack_inference_bytes: u64,
+    /// Instructions per MAC of the DSP multiply-accumulate alone (3x3x64 -> 64 shape).
+    pub kernel_insns_per_mac: f64,
 }
 
 /// Runs the benchmark ELF under QEMU with `-icount shift=0` and parses its figures.
