@@ -9,9 +9,12 @@ THUMB := thumbv7em-none-eabihf
 setup:
 	@rustup target list --installed | grep -qx $(THUMB) || rustup target add $(THUMB)
 	@rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy rustfmt
-	@if ! command -v qemu-system-arm >/dev/null; then \
-		if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq qemu-system-arm; \
-		else sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq qemu-system-arm; fi; \
+	@# Debian packages: QEMU for the Cortex-M4F tests, gcc for the C-ABI test.
+	@missing=""; command -v qemu-system-arm >/dev/null || missing="$$missing qemu-system-arm"; \
+	command -v gcc >/dev/null || missing="$$missing gcc"; \
+	if [ -n "$$missing" ]; then \
+		if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
+		else sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; fi; \
 	fi
 
 # The main job. Today: build a random-weight, calibrated network of each
