@@ -374,9 +374,9 @@ impl Controller {
         self.planner.push(w).map_err(CommandError::Traj)
     }
 
-    /// Clears latched faults and starts holding the current state with the
-    /// hold law; the next cycle re-checks every fault condition. Also arms
-    /// the watchdog.
+    /// Clears latched faults, drops queued waypoints and starts holding the
+    /// current state with the hold law; the next cycle re-checks every fault
+    /// condition. Also arms the watchdog. Queue waypoints after this.
     pub fn start(&mut self) {
         self.faults = Faults::default();
         self.planner.reset();
@@ -447,7 +447,8 @@ impl Controller {
     pub fn step(&mut self, s: &ArmState) -> Output {
         let n = self.chain.dof();
         self.check(s);
-        let kin = if self.faults.is_empty() {
+        // The measured pose is reported even in safe stop, unless q itself is unusable.
+        let kin = if finite_n(&s.q, n) {
             self.chain.fk(&s.q)
         } else {
             self.chain.fk(&JointVec::zeros())
