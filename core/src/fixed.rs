@@ -112,12 +112,14 @@ pub fn srdhm(a: i32, b: i32) -> i32 {
 /// RoundingDivideByPOT: `x / 2^exponent` rounded half away from zero; `exponent` in 0..=31.
 #[inline(always)]
 pub fn rdbpot(x: i32, exponent: u32) -> i32 {
+    // All in 32 bits (2 instructions per 64-bit step on a Cortex-M4): the
+    // mask fits for exponents up to 31, and `(x >> e) + 1` cannot overflow
+    // because the remainder test is false when `e` is 0.
     let exponent = exponent & 31;
-    let mask: i64 = (1i64 << exponent) - 1;
-    let x64 = x as i64;
-    let remainder = x64 & mask;
-    let threshold = (mask >> 1) + i64::from(x < 0);
-    ((x64 >> exponent) + i64::from(remainder > threshold)) as i32
+    let mask = ((1u32 << exponent).wrapping_sub(1)) as i32;
+    let remainder = x & mask;
+    let threshold = (mask >> 1) + i32::from(x < 0);
+    (x >> exponent) + i32::from(remainder > threshold)
 }
 
 /// MultiplyByQuantizedMultiplier: `acc * M` in integer arithmetic (TFLite's rule).
