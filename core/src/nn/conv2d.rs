@@ -78,15 +78,30 @@ pub fn conv2d_check(
 fn fill_patch(isa: Isa, a: &ConvArgs, input: &[i8], oy: usize, ox: usize, patch: &mut [i16]) {
     let (dims, w, zp) = (a.input, &a.window, a.in_zp);
     let (ih, iw, c) = (dims.h as isize, dims.w as isize, dims.c as usize);
+    let row = w.k_w as usize * c;
+    let ix0 = (ox * w.stride_w as usize) as isize - w.pad_left as isize;
+    // With no dilation a kernel row wholly inside the image is one
+    // contiguous run of the HWC input: gather it in one go.
+    let row_inside = w.dilation == 1 && ix0 >= 0 && ix0 + w.k_w as isize <= iw;
     let mut o = 0;
     for ky in 0..w.k_h as isize {
         let iy =
             (oy * w.stride_h as usize) as isize - w.pad_top as isize + ky * w.dilation as isize;
+        if iy < 0 || iy >= ih {
+            patch[o..o + row].fill(0);
+            o += row;
+            continue;
+        }
+        if row_inside {
+            let s = ((iy * iw + ix0) as usize) * c;
+            gather(isa, &input[s..s + row], zp, &mut patch[o..o + row]);
+            o += row;
+            continue;
+        }
         for kx in 0..w.k_w as isize {
-            let ix = (ox * w.stride_w as usize) as isize - w.pad_left as isize
-                + kx * w.dilation as isize;
+            let ix = ix0 + kx * w.dilation as isize;
             let dst = &mut patch[o..o + c];
-            if iy >= 0 && iy < ih && ix >= 0 && ix < iw {
+            if ix >= 0 && ix < iw {
                 let s = ((iy * iw + ix) as usize) * c;
                 gather(isa, &input[s..s + c], zp, dst);
             } else {
