@@ -2,6 +2,7 @@
 //!
 //! - [`uart`]: the board's CMSDK APB UART0 (polled), where the wire protocol runs.
 //! - [`clock`]: SysTick as the 1 kHz control tick and as a cycle counter.
+//! - [`semihost`]: ending a QEMU test run with its verdict (self-test, checks, bench).
 //! - [`app`]: what the firmware does with messages and ticks: the controller,
 //!   its simulated arm (or an external one over the wire), state reports and
 //!   the affordance network. Shared by the firmware, its self-test and benchmark.
@@ -12,6 +13,7 @@
 
 pub mod app;
 pub mod clock;
+pub mod semihost;
 pub mod uart;
 
 /// The model blob the firmware was built with (`VRB_BLOB`; empty if none).

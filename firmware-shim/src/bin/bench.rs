@@ -7,7 +7,7 @@
 
 use core::sync::atomic::Ordering;
 use cortex_m_rt::{entry, exception};
-use cortex_m_semihosting::{debug, hprintln};
+use cortex_m_semihosting::hprintln;
 use vrb_core::kin::{panda, panda_ready};
 use vrb_core::model::Model;
 use vrb_core::model::format::Op;
@@ -229,10 +229,7 @@ fn main() -> ! {
         stack_inference,
         kernel_ipm
     );
-    debug::exit(debug::EXIT_SUCCESS);
-    loop {
-        cortex_m::asm::wfi();
-    }
+    vrb_firmware::semihost::exit(true)
 }
 
 #[exception]
@@ -242,9 +239,5 @@ fn SysTick() {
 
 #[panic_handler]
 fn panic(info: &core::panic::PanicInfo) -> ! {
-    hprintln!("panic: {}", info);
-    debug::exit(debug::EXIT_FAILURE);
-    loop {
-        cortex_m::asm::wfi();
-    }
+    vrb_firmware::semihost::panic(info)
 }

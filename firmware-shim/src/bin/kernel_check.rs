@@ -5,7 +5,7 @@
 #![no_main]
 
 use cortex_m_rt::entry;
-use cortex_m_semihosting::{debug, hprintln};
+use cortex_m_semihosting::hprintln;
 use vrb_core::model::Model;
 use vrb_core::nn::Isa;
 use vrb_core::nn::dot::{mac_rows, weight_sums};
@@ -122,21 +122,10 @@ fn main() -> ! {
         }
     }
     hprintln!("kernel check {}", if ok { "passed" } else { "FAILED" });
-    debug::exit(if ok {
-        debug::EXIT_SUCCESS
-    } else {
-        debug::EXIT_FAILURE
-    });
-    loop {
-        cortex_m::asm::nop();
-    }
+    vrb_firmware::semihost::exit(ok)
 }
 
 #[panic_handler]
 fn panic(info: &core::panic::PanicInfo) -> ! {
-    hprintln!("panic: {}", info);
-    debug::exit(debug::EXIT_FAILURE);
-    loop {
-        cortex_m::asm::nop();
-    }
+    vrb_firmware::semihost::panic(info)
 }

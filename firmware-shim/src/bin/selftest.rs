@@ -15,7 +15,7 @@ use core::cell::RefCell;
 use core::sync::atomic::Ordering;
 use cortex_m::interrupt::{self, Mutex};
 use cortex_m_rt::{entry, exception};
-use cortex_m_semihosting::{debug, hprintln};
+use cortex_m_semihosting::hprintln;
 use vrb_core::control::{Faults, Mode};
 use vrb_core::wire::{self, CtrlMsg, Decoder, ErrorCode, HostMsg, IMAGE_CHUNK, MAX_FRAME};
 use vrb_firmware::app::{self, Arena, Control, ImageSlot, Inference, Tx};
@@ -317,14 +317,7 @@ fn main() -> ! {
     );
 
     hprintln!("self-test {}", if ok { "passed" } else { "FAILED" });
-    debug::exit(if ok {
-        debug::EXIT_SUCCESS
-    } else {
-        debug::EXIT_FAILURE
-    });
-    loop {
-        cortex_m::asm::nop();
-    }
+    vrb_firmware::semihost::exit(ok)
 }
 
 struct Discard;
@@ -344,9 +337,5 @@ fn SysTick() {
 
 #[panic_handler]
 fn panic(info: &core::panic::PanicInfo) -> ! {
-    hprintln!("panic: {}", info);
-    debug::exit(debug::EXIT_FAILURE);
-    loop {
-        cortex_m::asm::nop();
-    }
+    vrb_firmware::semihost::panic(info)
 }
