@@ -16,6 +16,8 @@ setup:
 		if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
 		else sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; fi; \
 	fi
+	@# MuJoCo 3.17.0, the kitchen assets, Mesa EGL, Python protobuf (into .deps/ and the system).
+	@./scripts/setup-sim.sh
 
 # The main job. Today: build a random-weight, calibrated network of each
 # configuration, run it with the int8 engine and with burn f32, print what

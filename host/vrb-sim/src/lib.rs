@@ -1,0 +1,44 @@
+//! vrb-sim: the Franka Kitchen in MuJoCo (mujoco-rs, libmujoco 3.17.0) as the
+//! project's world. It owns loading the kitchen (assets from
+//! gymnasium-robotics, made torque-driven), stepping it at 1 kHz under
+//! vrb-core's controller, rendering RGB, depth and robot masks from named
+//! cameras, the tasks and their success checks, scene variation, and the
+//! generator of synthetic egocentric human videos in the EPIC-KITCHENS layout.
+
+pub mod assets;
+pub mod camera;
+pub mod kitchen;
+pub mod render;
+pub mod tasks;
+pub mod variation;
+
+pub use camera::{CameraInfo, Intrinsics};
+pub use kitchen::Kitchen;
+pub use render::{Frame, Layers, Renderer, Visual};
+pub use tasks::Task;
+pub use variation::{SceneId, TrainSeed, Variation};
+
+/// What can go wrong in the simulator.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The kitchen assets are missing or not the expected version.
+    #[error("kitchen assets: {0}")]
+    Assets(String),
+    /// MuJoCo refused the model, or a named object is missing.
+    #[error("kitchen model: {0}")]
+    Model(String),
+    /// Offscreen rendering failed (EGL / OpenGL).
+    #[error("renderer: {0}")]
+    Render(String),
+    /// A caller's argument is out of range.
+    #[error("{0}")]
+    Input(String),
+    /// Writing an output failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+}

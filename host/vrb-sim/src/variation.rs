@@ -1,0 +1,171 @@
+//! Scene variation by seed: object placements, colours and texture scales,
+//! lighting, fixed-camera poses. A variation is plain data drawn from a seed,
+//! then applied to a fresh copy of the model.
+//!
+//! The held-out evaluation scene is drawn from its own stream (a different
+//! domain tag), so no training seed can produce it; generators of training
+//! data take a [`TrainSeed`], which cannot name it.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// The bodies whose placement varies (the kettle varies through its free joint).
+pub const MOVABLE_BODIES: [&str; 3] = ["microwave", "slidecabinet", "hingecabinet"];
+
+/// The cameras whose pose varies (the egocentric camera moves on its own).
+pub const VARIED_CAMERAS: [&str; 3] = ["left_cap", "right_cap", "front"];
+
+/// A seed for training scenes; never the held-out scene.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct TrainSeed(pub u64);
+
+/// Which scene: the shipped default, a training variation, or the held-out one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum SceneId {
+    /// The kitchen exactly as shipped.
+    Default,
+    /// A training variation.
+    Train(TrainSeed),
+    /// The evaluation variation no training generator uses.
+    HeldOut,
+}
+
+impl SceneId {
+    /// `default`, `heldout`, or a number (a training seed).
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "default" => Ok(SceneId::Default),
+            "heldout" | "held-out" => Ok(SceneId::HeldOut),
+            n => n
+                .parse::<u64>()
+                .map(|v| SceneId::Train(TrainSeed(v)))
+                .map_err(|_| format!("scene `{s}`: expected `default`, `heldout` or a seed number")),
+        }
+    }
+}
+
+/// What changes in one scene, in the units the model uses.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Variation {
+    /// The scene this was drawn for.
+    pub scene: SceneId,
+    /// Offset (x, y) of each of [`MOVABLE_BODIES`], metres.
+    pub body_shift: [[f64; 2]; 3],
+    /// Offset (x, y) of the kettle's start position, metres.
+    pub kettle_shift: [f64; 2],
+    /// Per-material RGB multiplier (cycled over the materials).
+    pub material_tint: Vec<[f32; 3]>,
+    /// Per-material texture-repeat multiplier (cycled over the materials).
+    pub texture_scale: Vec<f32>,
+    /// Multiplier of every light's diffuse colour.
+    pub light_gain: f32,
+    /// Offset added to each light's direction (then normalised).
+    pub light_dir_shift: [f64; 3],
+    /// Ambient light of the headlight.
+    pub ambient: f32,
+    /// Offset of each of [`VARIED_CAMERAS`], metres.
+    pub camera_shift: [[f64; 3]; 3],
+    /// Small rotation (axis-angle vector, radians) of each of [`VARIED_CAMERAS`].
+    pub camera_tilt: [[f64; 3]; 3],
+}
+
+fn sym(rng: &mut ChaCha8Rng, r: f64) -> f64 {
+    rng.random_range(-r..=r)
+}
+
+impl Variation {
+    /// No change at all.
+    pub fn none() -> Self {
+        Self {
+            scene: SceneId::Default,
+            body_shift: [[0.0; 2]; 3],
+            kettle_shift: [0.0; 2],
+            material_tint: vec![[1.0; 3]],
+            texture_scale: vec![1.0],
+            light_gain: 1.0,
+            light_dir_shift: [0.0; 3],
+            ambient: 0.1,
+            camera_shift: [[0.0; 3]; 3],
+            camera_tilt: [[0.0; 3]; 3],
+        }
+    }
+
+    /// The variation of a scene.
+    pub fn of(scene: SceneId) -> Self {
+        let stream = match scene {
+            SceneId::Default => return Self::none(),
+            // Domain tags keep the two streams apart for every seed.
+            SceneId::Train(TrainSeed(s)) => (0x7472_6169_6e00_0000u64, s),
+            SceneId::HeldOut => (0x6865_6c64_6f75_7400u64, 0),
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(stream.0);
+        rng.set_stream(stream.1);
+        let mut v = Self::none();
+        v.scene = scene;
+        for s in &mut v.body_shift {
+            *s = [sym(&mut rng, 0.03), sym(&mut rng, 0.02)];
+        }
+        v.kettle_shift = [sym(&mut rng, 0.05), sym(&mut rng, 0.04)];
+        v.material_tint = (0..32)
+            .map(|_| {
+                let g = rng.random_range(0.7f32..1.2);
+                [
+                    g * rng.random_range(0.85f32..1.15),
+                    g * rng.random_range(0.85f32..1.15),
+                    g * rng.random_range(0.85f32..1.15),
+                ]
+            })
+            .collect();
+        v.texture_scale = (0..32).map(|_| rng.random_range(0.6f32..1.6)).collect();
+        v.light_gain = rng.random_range(0.6..1.4);
+        v.light_dir_shift = [sym(&mut rng, 0.3), sym(&mut rng, 0.3), sym(&mut rng, 0.15)];
+        v.ambient = rng.random_range(0.05..0.3);
+        for s in &mut v.camera_shift {
+            *s = [sym(&mut rng, 0.03), sym(&mut rng, 0.03), sym(&mut rng, 0.03)];
+        }
+        for t in &mut v.camera_tilt {
+            let r = 3f64.to_radians();
+            *t = [sym(&mut rng, r), sym(&mut rng, r), sym(&mut rng, r)];
+        }
+        v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_seed_always_gives_the_same_scene_and_seeds_differ() {
+        let a = Variation::of(SceneId::Train(TrainSeed(7)));
+        assert_eq!(a, Variation::of(SceneId::Train(TrainSeed(7))));
+        assert_ne!(a.body_shift, Variation::of(SceneId::Train(TrainSeed(8))).body_shift);
+    }
+
+    #[test]
+    fn no_training_seed_reproduces_the_held_out_scene() {
+        let h = Variation::of(SceneId::HeldOut);
+        for s in (0..2000).chain([u64::MAX, 0x6865_6c64_6f75_7400]) {
+            let t = Variation::of(SceneId::Train(TrainSeed(s)));
+            assert_ne!(t.body_shift, h.body_shift, "seed {s}");
+        }
+    }
+
+    #[test]
+    fn shifts_stay_within_their_ranges() {
+        for s in 0..200 {
+            let v = Variation::of(SceneId::Train(TrainSeed(s)));
+            assert!(v.body_shift.iter().all(|b| b[0].abs() <= 0.03 && b[1].abs() <= 0.02));
+            assert!(v.camera_tilt.iter().flatten().all(|a| a.abs() <= 3f64.to_radians()));
+            assert!((0.6..1.4).contains(&v.light_gain));
+        }
+    }
+
+    #[test]
+    fn scene_names_parse() {
+        assert_eq!(SceneId::parse("heldout").unwrap(), SceneId::HeldOut);
+        assert_eq!(SceneId::parse("12").unwrap(), SceneId::Train(TrainSeed(12)));
+        assert!(SceneId::parse("x").unwrap_err().contains("heldout"));
+    }
+}

@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# Installs what the simulator needs, from the registries only, into .deps/
+# (git-ignored). Safe to run twice: each piece is checked first.
+#   .deps/mujoco/lib/          libmujoco.so.3.17.0 (+ libmujoco.so link), from
+#                              the PyPI wheel mujoco==3.17.0 (mujoco-rs =7.0.0
+#                              needs exactly this version)
+#   .deps/kitchen_franka/      the Franka Kitchen assets, from the PyPI wheel
+#                              gymnasium-robotics (MIT / Apache-2.0)
+# and, system-wide: Debian's Mesa EGL (offscreen rendering on the CPU), and the
+# Python packages the format tests read our files with (protobuf).
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+deps="$root/.deps"
+MUJOCO_VERSION=3.17.0
+GYM_ROBOTICS_VERSION=1.4.2
+PROTOBUF_VERSION=6.33.6
+mkdir -p "$deps"
+
+as_root() { if [ "$(id -u)" = 0 ]; then "$@"; else sudo "$@"; fi; }
+
+missing=""
+for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri unzip; do
+	dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q 'install ok installed' || missing="$missing $pkg"
+done
+if [ -n "$missing" ]; then
+	echo "setup-sim: installing Debian packages:$missing" >&2
+	as_root apt-get update -qq
+	as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing
+fi
+
+lib="$deps/mujoco/lib"
+if [ ! -f "$lib/libmujoco.so.$MUJOCO_VERSION" ]; then
+	echo "setup-sim: fetching libmujoco $MUJOCO_VERSION (PyPI wheel)" >&2
+	tmp="$(mktemp -d)"
+	python3 -m pip download -q --no-deps --only-binary=:all: \
+		--python-version 3.11 --platform manylinux_2_28_x86_64 \
+		"mujoco==$MUJOCO_VERSION" -d "$tmp"
+	unzip -q -o "$tmp"/mujoco-*.whl "mujoco/libmujoco.so.$MUJOCO_VERSION" -d "$tmp/x"
+	mkdir -p "$lib"
+	mv "$tmp/x/mujoco/libmujoco.so.$MUJOCO_VERSION" "$lib/.libmujoco.tmp"
+	mv "$lib/.libmujoco.tmp" "$lib/libmujoco.so.$MUJOCO_VERSION"
+	rm -rf "$tmp"
+fi
+ln -sfn "libmujoco.so.$MUJOCO_VERSION" "$lib/libmujoco.so"
+
+kitchen="$deps/kitchen_franka"
+if [ ! -f "$kitchen/kitchen_assets/kitchen_env_model.xml" ]; then
+	echo "setup-sim: fetching the Franka Kitchen assets (gymnasium-robotics $GYM_ROBOTICS_VERSION)" >&2
+	tmp="$(mktemp -d)"
+	python3 -m pip download -q --no-deps "gymnasium-robotics==$GYM_ROBOTICS_VERSION" -d "$tmp"
+	unzip -q -o "$tmp"/gymnasium_robotics-*.whl 'gymnasium_robotics/envs/assets/kitchen_franka/*' -d "$tmp/x"
+	rm -rf "$kitchen.tmp"
+	mv "$tmp/x/gymnasium_robotics/envs/assets/kitchen_franka" "$kitchen.tmp"
+	rm -rf "$kitchen"
+	mv "$kitchen.tmp" "$kitchen"
+	rm -rf "$tmp"
+fi
+
+if ! python3 -c "import google.protobuf" 2>/dev/null; then
+	echo "setup-sim: installing Python protobuf $PROTOBUF_VERSION" >&2
+	python3 -m pip install -q "protobuf==$PROTOBUF_VERSION"
+fi
