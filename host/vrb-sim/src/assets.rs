@@ -38,23 +38,26 @@ fn additions() -> String {
     let skin = SKIN_RGBA.map(|c| c.to_string()).join(" ");
     let mut s = String::new();
     s.push_str("<body name='vrb_hand' mocap='true' pos='0 -3 0.2'>\n");
-    // Palm behind the contact point, fingers reaching it.
+    // Palm behind the contact point, fingers (6-7 cm) reaching it.
     s.push_str(&format!(
-        "  <geom name='vrb_palm' type='box' size='0.045 0.042 0.013' pos='-0.085 0 0.01' rgba='{skin}' contype='0' conaffinity='0' group='5' mass='0'/>\n"
+        "  <geom name='vrb_palm' type='box' size='0.045 0.042 0.014' pos='-0.115 0 0.008' rgba='{skin}' contype='0' conaffinity='0' group='5' mass='0'/>\n"
     ));
     for (i, y) in [-0.031f64, -0.0105, 0.0105, 0.031].iter().enumerate() {
-        let len = [0.030, 0.036, 0.034, 0.026][i];
+        let len = [0.055, 0.066, 0.063, 0.05][i];
         s.push_str(&format!(
-            "  <geom name='vrb_finger{i}' type='capsule' size='0.0095' fromto='-0.04 {y} 0.008 {} {y} 0.0' rgba='{skin}' contype='0' conaffinity='0' group='5' mass='0'/>\n",
-            -0.04 + len
+            "  <geom name='vrb_finger{i}' type='capsule' size='0.0095' fromto='-0.075 {y} 0.008 {} {y} 0.0' rgba='{skin}' contype='0' conaffinity='0' group='5' mass='0'/>\n",
+            -0.075 + len
         ));
     }
     s.push_str(&format!(
-        "  <geom name='vrb_thumb' type='capsule' size='0.011' fromto='-0.09 0.04 0.0 -0.045 0.07 -0.012' rgba='{skin}' contype='0' conaffinity='0' group='5' mass='0'/>\n"
+        "  <geom name='vrb_thumb' type='capsule' size='0.011' fromto='-0.13 0.04 0.0 -0.075 0.075 -0.015' rgba='{skin}' contype='0' conaffinity='0' group='5' mass='0'/>\n"
     ));
-    // A wrist and forearm so the hand enters the frame from outside.
+    s.push_str("</body>\n");
+    // The forearm, its own mocap body: from the wrist (origin) along +z
+    // toward the shoulder, so the arm always joins the body, whatever the grip.
+    s.push_str("<body name='vrb_forearm' mocap='true' pos='0 -3 0.2'>\n");
     s.push_str(&format!(
-        "  <geom name='vrb_forearm' type='capsule' size='0.03' fromto='-0.13 0 0.01 -0.42 0 0.06' rgba='{skin}' contype='0' conaffinity='0' group='5' mass='0'/>\n"
+        "  <geom name='vrb_forearm' type='capsule' size='0.028' fromto='0 0 0 0 0 0.32' rgba='{skin}' contype='0' conaffinity='0' group='5' mass='0'/>\n"
     ));
     s.push_str("</body>\n");
     // The head: the camera looks along the body's -z (MuJoCo's convention).

@@ -49,6 +49,7 @@ struct Ids {
     link0: usize,
     robot_root: usize,
     hand_mocap: usize,
+    forearm_mocap: usize,
     head_mocap: usize,
     kettle_qpos: usize,
     movable: [usize; 3],
@@ -151,6 +152,7 @@ impl Kitchen {
             link0: body_id(&m, "panda0_link0")?,
             robot_root: 0,
             hand_mocap: mocap_id(&m, "vrb_hand")?,
+            forearm_mocap: mocap_id(&m, "vrb_forearm")?,
             head_mocap: mocap_id(&m, "vrb_head")?,
             kettle_qpos: {
                 let j = object_id(&m, MjtObjBase::mjOBJ_JOINT, "kettle")?;
@@ -170,6 +172,7 @@ impl Kitchen {
         let ids = Ids { robot_root: m.body_rootid()[ids.link0] as usize, ..ids };
         // Visible geoms into three groups: robot, hand, kitchen.
         let hand = body_id(&m, "vrb_hand")?;
+        let forearm = body_id(&m, "vrb_forearm")?;
         let nbody = m.ffi().nbody as usize;
         let roots: Vec<usize> = m.body_rootid().iter().map(|&r| r as usize).collect();
         let bodies: Vec<usize> = m.geom_bodyid().iter().map(|&b| b as usize).collect();
@@ -180,7 +183,7 @@ impl Kitchen {
             let b = bodies[g];
             *grp = if b < nbody && roots[b] == ids.robot_root {
                 group::ROBOT
-            } else if b == hand {
+            } else if b == hand || b == forearm {
                 group::HAND
             } else {
                 group::SCENE
@@ -423,10 +426,16 @@ impl Kitchen {
         set_mocap(&mut self.data, self.ids.hand_mocap, pose);
     }
 
-    /// Moves the hand far away, out of every view.
+    /// Places the forearm: origin at the wrist, its z axis toward the elbow.
+    pub fn set_forearm(&mut self, pose: &Isometry3<f64>) {
+        set_mocap(&mut self.data, self.ids.forearm_mocap, pose);
+    }
+
+    /// Moves the hand and forearm far away, out of every view.
     pub fn hide_hand(&mut self) {
         let away = Isometry3::translation(0.0, -6.0, -3.0);
         set_mocap(&mut self.data, self.ids.hand_mocap, &away);
+        set_mocap(&mut self.data, self.ids.forearm_mocap, &away);
     }
 
     /// Places the head (the `ego` camera's body; the camera looks along its -z).

@@ -7,6 +7,7 @@
 
 pub mod assets;
 pub mod camera;
+pub mod human;
 pub mod kitchen;
 pub mod render;
 pub mod tasks;
@@ -33,6 +34,9 @@ pub enum SimError {
     /// A caller's argument is out of range.
     #[error("{0}")]
     Input(String),
+    /// An EPIC-format file could not be written or read.
+    #[error(transparent)]
+    Epic(#[from] vrb_epic::EpicError),
     /// Writing an output failed.
     #[error("{path}: {source}")]
     Io {

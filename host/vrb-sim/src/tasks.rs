@@ -76,6 +76,23 @@ impl Task {
         }
     }
 
+    /// The moving body a detector would box as the object.
+    pub fn object_body(self) -> &'static str {
+        match self {
+            Task::Light => "lightswitchroot",
+            Task::SlideCabinet => "slidelink",
+            Task::HingeCabinet => "hingerightdoor",
+            Task::Microwave => "microdoorroot",
+            Task::Kettle => "kettle",
+        }
+    }
+
+    /// Whether the object is carried (a PORTABLE_OBJECT contact) rather than
+    /// articulated in place (STATIONARY_OBJECT).
+    pub fn portable(self) -> bool {
+        self == Task::Kettle
+    }
+
     /// The EPIC-KITCHENS verb and noun a person doing this would be narrated with.
     pub fn narration(self) -> (&'static str, &'static str) {
         match self {

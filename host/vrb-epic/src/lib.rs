@@ -1,0 +1,66 @@
+//! vrb-epic: EPIC-KITCHENS-100 as it lies on disk, read and written.
+//!
+//! - [`layout`]: `PXX/rgb_frames/PXX_YY/frame_%010d.jpg` and `PXX/PXX_YY.pkl`,
+//!   video ids.
+//! - [`detections`]: the 100DOH hand-object detections (`proto/detections.proto`
+//!   as prost messages) and the pickle of serialized messages around them.
+//! - [`annotations`]: the `EPIC_100_train.csv` action segments.
+//! - [`truth`]: the ground truth the synthetic generator writes beside its videos.
+
+pub mod annotations;
+pub mod detections;
+pub mod layout;
+pub mod truth;
+
+/// The frame size of EPIC-KITCHENS-100's `rgb_frames` (and the detections' normaliser).
+pub const FRAME_WIDTH: u32 = 456;
+/// See [`FRAME_WIDTH`].
+pub const FRAME_HEIGHT: u32 = 256;
+
+/// What can go wrong reading or writing EPIC files; each names its file.
+#[derive(Debug, thiserror::Error)]
+pub enum EpicError {
+    /// The file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The file's content is not what the format says.
+    #[error("{path}: {what}")]
+    Format {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong, with the entry or field.
+        what: String,
+    },
+    /// A video id or other name is malformed.
+    #[error("{0}")]
+    Name(String),
+}
+
+impl EpicError {
+    pub(crate) fn io(path: &std::path::Path, source: std::io::Error) -> Self {
+        EpicError::Io { path: path.to_path_buf(), source }
+    }
+    pub(crate) fn format(path: &std::path::Path, what: impl Into<String>) -> Self {
+        EpicError::Format { path: path.to_path_buf(), what: what.into() }
+    }
+}
+
+/// Writes a file through a temporary file in the same folder and a rename,
+/// so a reader never sees half a file and an old file survives a failure.
+pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), EpicError> {
+    use std::io::Write;
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| EpicError::io(dir, e))?;
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    let mut f = std::fs::File::create(&tmp).map_err(|e| EpicError::io(&tmp, e))?;
+    f.write_all(bytes).map_err(|e| EpicError::io(&tmp, e))?;
+    f.sync_all().map_err(|e| EpicError::io(&tmp, e))?;
+    drop(f);
+    std::fs::rename(&tmp, path).map_err(|e| EpicError::io(path, e))
+}
