@@ -7,6 +7,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+mod sim;
+
 /// Counts every byte allocated, so benchmarks can show the core allocates none.
 struct CountingAlloc;
 
@@ -61,6 +63,16 @@ enum Cmd {
     Firmware {
         #[command(subcommand)]
         what: FirmwareCmd,
+    },
+    /// The MuJoCo Franka Kitchen: renders and task state.
+    Sim {
+        #[command(subcommand)]
+        what: sim::SimCmd,
+    },
+    /// Synthetic data: egocentric human videos in the EPIC-KITCHENS layout.
+    Fixtures {
+        #[command(subcommand)]
+        what: sim::FixturesCmd,
     },
     /// Write a random-weight, calibrated blob of a configuration (for tests, fuzzing, firmware).
     DemoBlob {
@@ -153,6 +165,16 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Simulator speed: physics steps/s, environment steps/s with a 128x128
+    /// RGB-D render, human-video generator frames/s.
+    SimSpeed {
+        /// Length of each measurement (1.0: a few seconds each).
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Time per full 7-DoF Cartesian control cycle of vrb-core on this CPU.
     Control {
         /// URDF of the arm (default: the core's built-in Panda table).
@@ -203,6 +225,11 @@ fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), String> {
 
 fn run(cli: Cli) -> Result<(), String> {
     match cli.cmd {
+        Cmd::Sim { what } => sim::run_sim(what),
+        Cmd::Fixtures { what } => sim::run_fixtures(what),
+        Cmd::Bench {
+            what: BenchCmd::SimSpeed { scale, json },
+        } => sim::bench_sim_speed(scale, json),
         Cmd::Bench {
             what:
                 BenchCmd::Infer {

@@ -1,6 +1,16 @@
 //! probe
+use vrb_sim::*;
 fn main() {
-    let cfg = vrb_sim::human::HumanVideoConfig { clips: 5, seed: 1, fps: 50.0, jpeg_quality: 90 };
-    let s = vrb_sim::human::generate(std::path::Path::new("/tmp/hv"), &cfg, &mut |p| eprintln!("{p:?}")).unwrap();
-    eprintln!("{s:?} fps {}", s.frames as f64 / s.seconds);
+    let mut k = Kitchen::new().unwrap();
+    let mut r = Renderer::new(&k, 128, 128).unwrap();
+    for (name, l) in [("all", Layers::RGBD), ("norobot", Layers{robot:false, ..Layers::RGB})] {
+        r.render(&mut k, "front", l).unwrap();
+        let t = std::time::Instant::now();
+        for _ in 0..20 { r.render(&mut k, "front", l).unwrap(); }
+        eprintln!("{name}: {:.1} ms", t.elapsed().as_secs_f64() * 50.0);
+    }
+    let mut r = Renderer::new(&k, 640, 480).unwrap();
+    let f = r.render(&mut k, "front", Layers::ALL).unwrap();
+    vrb_sim::images::save_rgb(std::path::Path::new("/tmp/fast.png"), &f).unwrap();
+    vrb_sim::images::save_mask(std::path::Path::new("/tmp/fastmask.png"), &f).unwrap();
 }

@@ -54,6 +54,9 @@ struct Ids {
     kettle_qpos: usize,
     movable: [usize; 3],
     cameras: [usize; 3],
+    /// The robot's visual meshes (~134k triangles) and collision hulls (~2.4k).
+    robot_visual: Vec<usize>,
+    robot_collision: Vec<usize>,
 }
 
 fn body_id(m: &MjModel, name: &str) -> Result<usize, SimError> {
@@ -168,8 +171,11 @@ impl Kitchen {
                 object_id(&m, MjtObjBase::mjOBJ_CAMERA, VARIED_CAMERAS[1])?,
                 object_id(&m, MjtObjBase::mjOBJ_CAMERA, VARIED_CAMERAS[2])?,
             ],
+            robot_visual: Vec::new(),
+            robot_collision: Vec::new(),
         };
-        let ids = Ids { robot_root: m.body_rootid()[ids.link0] as usize, ..ids };
+        let robot_root = m.body_rootid()[ids.link0] as usize;
+        let mut ids = Ids { robot_root, ..ids };
         // Visible geoms into three groups: robot, hand, kitchen.
         let hand = body_id(&m, "vrb_hand")?;
         let forearm = body_id(&m, "vrb_forearm")?;
@@ -177,11 +183,18 @@ impl Kitchen {
         let roots: Vec<usize> = m.body_rootid().iter().map(|&r| r as usize).collect();
         let bodies: Vec<usize> = m.geom_bodyid().iter().map(|&b| b as usize).collect();
         for (g, grp) in m.geom_group_mut().iter_mut().enumerate() {
+            let b = bodies[g];
+            let robot = b < nbody && roots[b] == ids.robot_root;
             if *grp > 2 {
+                if robot && *grp == 3 {
+                    ids.robot_collision.push(g);
+                }
                 continue;
             }
-            let b = bodies[g];
-            *grp = if b < nbody && roots[b] == ids.robot_root {
+            if robot {
+                ids.robot_visual.push(g);
+            }
+            *grp = if robot {
                 group::ROBOT
             } else if b == hand || b == forearm {
                 group::HAND
@@ -215,7 +228,9 @@ impl Kitchen {
         let v = Variation::of(scene);
         let mut m = self.pristine.clone();
         apply_variation(&mut m, &self.ids, &v);
-        crate::render::apply_visual(&mut m, self.visual);
+        if self.visual == Visual::Fast {
+            crate::render::apply_fast_visual(&mut m, &self.ids.robot_visual, &self.ids.robot_collision);
+        }
         self.data = MjData::new(Box::new(m));
         // The keyframe exists in every shipped version of the scene.
         let _ = self.data.reset_keyframe(0);

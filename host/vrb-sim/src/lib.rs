@@ -6,8 +6,10 @@
 //! generator of synthetic egocentric human videos in the EPIC-KITCHENS layout.
 
 pub mod assets;
+pub mod bench;
 pub mod camera;
 pub mod human;
+pub mod images;
 pub mod kitchen;
 pub mod render;
 pub mod tasks;

@@ -74,11 +74,11 @@ pub struct Renderer {
     height: u32,
 }
 
-/// Settings the renderer reads from the model.
-pub(crate) fn apply_visual(m: &mut MjModel, v: Visual) {
-    if v == Visual::Full {
-        return;
-    }
+/// Fast settings, in the model the renderer reads: no multisampling,
+/// shadows or reflections, and the robot drawn with its collision hulls
+/// (2.4k triangles instead of 134k; its visual meshes cost llvmpipe ~25 ms a
+/// frame).
+pub(crate) fn apply_fast_visual(m: &mut MjModel, robot_visual: &[usize], robot_collision: &[usize]) {
     m.vis_mut().quality.offsamples = 0;
     for s in m.light_castshadow_mut() {
         *s = false;
@@ -86,7 +86,18 @@ pub(crate) fn apply_visual(m: &mut MjModel, v: Visual) {
     for r in m.mat_reflectance_mut() {
         *r = 0.0;
     }
+    let colour = robot_visual.first().map(|g| m.geom_rgba()[*g]).unwrap_or([0.95, 0.99, 0.92, 1.0]);
+    for g in robot_visual {
+        m.geom_group_mut()[*g] = HIDDEN_GROUP;
+    }
+    for g in robot_collision {
+        m.geom_group_mut()[*g] = group::ROBOT as i32;
+        m.geom_rgba_mut()[*g] = [colour[0], colour[1], colour[2], 1.0];
+    }
 }
+
+/// A geom group no render shows.
+const HIDDEN_GROUP: i32 = 3;
 
 fn render_err(e: RendererError) -> SimError {
     SimError::Render(format!("{e} ({e:?}); offscreen rendering needs EGL (Debian: libegl1 libegl-mesa0 libgl1-mesa-dri, installed by `make setup`)"))

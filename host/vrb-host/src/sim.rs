@@ -1,0 +1,232 @@
+//! `vrb-host sim ...`, `fixtures human-videos`, `bench sim-speed`: argument
+//! parsing and wiring around vrb-sim.
+
+use std::path::PathBuf;
+
+use clap::Subcommand;
+use indicatif::{ProgressBar, ProgressStyle};
+use vrb_sim::{Kitchen, Layers, Renderer, SceneId, Task, TrainSeed, Visual};
+
+/// The simulator's commands.
+#[derive(Subcommand)]
+pub enum SimCmd {
+    /// Render a named camera of the kitchen (RGB, and depth / robot mask on request).
+    Render {
+        /// The task whose state to show and report: light, slide-cabinet,
+        /// hinge-cabinet, microwave, kettle.
+        #[arg(long, default_value = "microwave")]
+        task: String,
+        /// RGB output (.png or .jpg).
+        #[arg(long)]
+        out: PathBuf,
+        /// Depth output: 16-bit PNG in millimetres.
+        #[arg(long)]
+        depth: Option<PathBuf>,
+        /// Robot mask output: 8-bit PNG, 255 = robot.
+        #[arg(long)]
+        mask: Option<PathBuf>,
+        /// Training-scene seed (scene variation); default: the shipped scene.
+        #[arg(long, conflicts_with = "scene")]
+        seed: Option<u64>,
+        /// `default`, `heldout` (the evaluation scene) or a seed.
+        #[arg(long)]
+        scene: Option<String>,
+        /// Camera: front, left_cap, right_cap, ego.
+        #[arg(long, default_value = "front")]
+        camera: String,
+        /// Image width, pixels.
+        #[arg(long, default_value_t = 640)]
+        width: u32,
+        /// Image height, pixels.
+        #[arg(long, default_value_t = 480)]
+        height: u32,
+        /// Put the task's joints at its goal first (what success looks like).
+        #[arg(long)]
+        goal: bool,
+        /// Simulated seconds to step the torque-controlled arm before rendering.
+        #[arg(long, default_value_t = 0.0)]
+        settle: f64,
+        /// The kitchen's own visual settings (shadows, reflections, multisampling; slow).
+        #[arg(long)]
+        full_quality: bool,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Synthetic data generators.
+#[derive(Subcommand)]
+pub enum FixturesCmd {
+    /// Egocentric human videos in the EPIC-KITCHENS-100 layout, with 100DOH
+    /// detections, annotations and ground truth (resumable).
+    HumanVideos {
+        /// Run folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of clips (one video, one action segment each).
+        #[arg(long, default_value_t = 10)]
+        clips: usize,
+        /// Seed of tasks, scenes, motion and detector noise.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Frames per second (EPIC-KITCHENS-100: 50).
+        #[arg(long, default_value_t = 50.0)]
+        fps: f64,
+        /// JPEG quality.
+        #[arg(long, default_value_t = 90)]
+        quality: u8,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn scene_of(seed: Option<u64>, scene: Option<&str>) -> Result<SceneId, String> {
+    match (seed, scene) {
+        (Some(s), _) => Ok(SceneId::Train(TrainSeed(s))),
+        (None, Some(s)) => SceneId::parse(s),
+        (None, None) => Ok(SceneId::Default),
+    }
+}
+
+/// Runs a `sim` command.
+pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
+    let SimCmd::Render {
+        task,
+        out,
+        depth,
+        mask,
+        seed,
+        scene,
+        camera,
+        width,
+        height,
+        goal,
+        settle,
+        full_quality,
+        json,
+    } = cmd;
+    let task: Task = task.parse()?;
+    let scene = scene_of(seed, scene.as_deref())?;
+    if !(0.0..=600.0).contains(&settle) {
+        return Err(format!("--settle {settle}: must be 0..=600 s"));
+    }
+    let mut k = Kitchen::new().map_err(|e| e.to_string())?;
+    if full_quality {
+        k.set_visual(Visual::Full);
+    }
+    k.reset(scene);
+    if goal {
+        k.set_task_joints(task, task.goal()).map_err(|e| e.to_string())?;
+    }
+    k.run_for(settle);
+    let mut r = Renderer::new(&k, width, height).map_err(|e| e.to_string())?;
+    let layers = Layers { depth: depth.is_some(), robot_mask: mask.is_some(), ..Layers::RGB };
+    let f = r.render(&mut k, &camera, layers).map_err(|e| e.to_string())?;
+    vrb_sim::images::save_rgb(&out, &f).map_err(|e| e.to_string())?;
+    let mut files = vec![out.display().to_string()];
+    if let Some(p) = &depth {
+        vrb_sim::images::save_depth_mm(p, &f).map_err(|e| e.to_string())?;
+        files.push(p.display().to_string());
+    }
+    if let Some(p) = &mask {
+        vrb_sim::images::save_mask(p, &f).map_err(|e| e.to_string())?;
+        files.push(p.display().to_string());
+    }
+    let c = &f.camera;
+    let t = c.world_from_camera.translation.vector;
+    let q = c.world_from_camera.rotation.into_inner();
+    let robot_px = f.robot_mask.as_ref().map(|m| m.iter().filter(|b| **b).count());
+    let report = serde_json::json!({
+        "task": task.name(),
+        "scene": format!("{scene:?}"),
+        "task_distance": k.task_distance(task),
+        "task_success": k.task_success(task),
+        "camera": camera,
+        "image_size": [f.width, f.height],
+        "intrinsics": {"fx": c.intrinsics.fx, "fy": c.intrinsics.fy, "cx": c.intrinsics.cx, "cy": c.intrinsics.cy},
+        "world_from_camera_opencv": {"position": [t.x, t.y, t.z], "quaternion_wxyz": [q.w, q.i, q.j, q.k]},
+        "robot_pixels": robot_px,
+        "files": files,
+    });
+    if json {
+        println!("{report}");
+    } else {
+        println!("{} ({}x{}, camera {camera}, scene {scene:?})", files.join(", "), f.width, f.height);
+        println!(
+            "  task {}: distance to goal {:.3} (success below {}): {}",
+            task,
+            k.task_distance(task),
+            vrb_sim::tasks::SUCCESS_DISTANCE,
+            if k.task_success(task) { "done" } else { "not done" }
+        );
+        println!(
+            "  intrinsics fx {:.1} fy {:.1} cx {:.1} cy {:.1}",
+            c.intrinsics.fx, c.intrinsics.fy, c.intrinsics.cx, c.intrinsics.cy
+        );
+        if let Some(n) = robot_px {
+            println!("  robot pixels {n}");
+        }
+    }
+    Ok(())
+}
+
+fn bar(total: u64, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(total);
+    pb.set_style(
+        ProgressStyle::with_template("{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} {msg} (eta {eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb.set_prefix(what.to_string());
+    pb
+}
+
+/// Runs a `fixtures` command.
+pub fn run_fixtures(cmd: FixturesCmd) -> Result<(), String> {
+    let FixturesCmd::HumanVideos { out, clips, seed, fps, quality, json } = cmd;
+    let cfg = vrb_sim::human::HumanVideoConfig { clips, seed, fps, jpeg_quality: quality };
+    let pb = bar(clips as u64, "human-videos");
+    let s = vrb_sim::human::generate(&out, &cfg, &mut |p| {
+        pb.set_position(p.done as u64);
+        pb.set_message(format!("videos, {} frames rendered", p.frames));
+    })
+    .map_err(|e| e.to_string())?;
+    pb.finish_and_clear();
+    let fps_now = if s.seconds > 0.0 { s.frames as f64 / s.seconds } else { 0.0 };
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"out": out.display().to_string(), "videos": s.videos, "generated": s.generated,
+                "frames": s.frames, "seconds": s.seconds, "frames_per_s": fps_now})
+        );
+    } else {
+        let paths = vrb_sim::human::RunPaths { root: out.clone() };
+        println!("{}: {} videos ({} generated now, {} frames, {:.1} frames/s)", out.display(), s.videos, s.generated, s.frames, fps_now);
+        println!("  frames       {}", paths.frames_root().display());
+        println!("  detections   {}", paths.detections_root().display());
+        println!("  annotations  {}", paths.annotations().display());
+        println!("  ground truth {}", paths.truth().display());
+    }
+    Ok(())
+}
+
+/// `bench sim-speed`.
+pub fn bench_sim_speed(scale: f64, json: bool) -> Result<(), String> {
+    let b = vrb_sim::bench::sim_speed(scale, &|s| eprintln!("[bench sim-speed] {s}")).map_err(|e| e.to_string())?;
+    if json {
+        println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);
+    } else {
+        println!("bench sim-speed (Franka Kitchen, MuJoCo 3.17.0, 1 kHz, one thread)");
+        println!("  physics            {:10.0} steps/s ({:.1}x real time)", b.physics_steps_per_s, b.physics_realtime_factor);
+        println!("  physics + control  {:10.0} steps/s", b.control_steps_per_s);
+        println!(
+            "  env steps          {:10.1} /s ({} control cycles + one 128x128 RGB-D render, {:.1} ms)",
+            b.env_steps_per_s,
+            vrb_sim::bench::CYCLES_PER_ENV_STEP,
+            b.render_128_ms
+        );
+        println!("  human-video frames {:10.1} /s (456x256: render, detections, JPEG)", b.generator_fps);
+    }
+    Ok(())
+}

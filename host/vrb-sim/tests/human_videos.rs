@@ -1,0 +1,120 @@
+//! The synthetic human videos: EPIC layout, detections readable by Python's
+//! own pickle and protobuf, ground truth consistent with the frames, resume.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use vrb_epic::detections::{HandState, read_pickle};
+use vrb_epic::layout::VideoId;
+use vrb_sim::human::{HumanVideoConfig, RunPaths, generate};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+#[test]
+fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
+    let out = std::env::temp_dir().join(format!("vrb-human-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    // Two clips at a low frame rate keep the test short; the layout is the same.
+    let cfg = HumanVideoConfig { clips: 2, seed: 5, fps: 12.0, jpeg_quality: 80 };
+    let mut seen = 0;
+    let s = generate(&out, &cfg, &mut |p| seen = p.done).unwrap();
+    assert_eq!((s.generated, seen), (2, 2));
+    let paths = RunPaths { root: out.clone() };
+
+    let rows = vrb_epic::annotations::read_csv(&paths.annotations()).unwrap();
+    let truth = vrb_epic::truth::read_jsonl(&paths.truth()).unwrap();
+    assert_eq!((rows.len(), truth.len()), (2, 2));
+    for (row, t) in rows.iter().zip(&truth) {
+        let v: VideoId = row.video_id.parse().unwrap();
+        let n = t.camera_poses.len() as u32;
+        assert_eq!(row.stop_frame, n);
+        // Every frame exists, 1-indexed, 456 x 256 JPEG; nothing past the end.
+        for f in [1, n] {
+            let img = image::open(v.frame_path(&paths.frames_root(), f)).unwrap();
+            assert_eq!((img.width(), img.height()), (456, 256));
+        }
+        assert!(!v.frame_path(&paths.frames_root(), n + 1).exists());
+        let dets = read_pickle(&v.detections_path(&paths.detections_root())).unwrap();
+        assert_eq!(dets.len() as u32, n);
+        // After contact the (noisy) detector mostly reports a hand in contact.
+        let after = &dets[t.contact_frame as usize - 1..];
+        let in_contact = after
+            .iter()
+            .filter(|d| d.hands.iter().any(|h| h.hand_state() != Some(HandState::NoContact)))
+            .count();
+        assert!(in_contact * 10 >= after.len() * 7, "{in_contact} of {} frames", after.len());
+        // Before a human-free frame there is one with no real hand in view.
+        if let Some(hf) = t.human_free_frame {
+            assert!(hf < t.contact_frame);
+            assert_eq!(t.reference_frame, hf);
+        }
+        assert_eq!(t.contact_points.len(), 5);
+        assert!(t.contact_points.iter().flatten().all(|x| x.is_finite()));
+        assert_eq!(t.homographies_to_reference.len() as u32, n);
+        let h = t.homographies_to_reference[t.reference_frame as usize - 1];
+        for (i, x) in h.iter().enumerate() {
+            let id = if i % 4 == 0 { 1.0 } else { 0.0 };
+            assert!((x - id).abs() < 1e-9, "the reference frame's homography is not the identity: {h:?}");
+        }
+    }
+
+    // Python's pickle and protobuf read exactly what Rust wrote.
+    let py = Command::new("python3")
+        .arg(repo().join("scripts/check_epic.py"))
+        .arg(paths.detections_root())
+        .output()
+        .expect("python3 (installed by make setup)");
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    let parsed: serde_json::Value = serde_json::from_slice(&py.stdout).unwrap();
+    for row in &rows {
+        let v: VideoId = row.video_id.parse().unwrap();
+        let dets = read_pickle(&v.detections_path(&paths.detections_root())).unwrap();
+        let frames = parsed[row.video_id.as_str()].as_array().unwrap();
+        assert_eq!(frames.len(), dets.len());
+        for (d, p) in dets.iter().zip(frames) {
+            assert_eq!(p["video_id"], d.video_id.as_str());
+            assert_eq!(p["frame_number"], d.frame_number);
+            let hands = p["hands"].as_array().unwrap();
+            assert_eq!(hands.len(), d.hands.len());
+            for (h, ph) in d.hands.iter().zip(hands) {
+                let b = h.bbox.unwrap();
+                let pb: Vec<f64> = ph["bbox"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+                for (a, c) in [b.left, b.top, b.right, b.bottom].iter().zip(&pb) {
+                    // Both are the stored f32 (JSON parsing may be 1 ulp off in f64).
+                    assert_eq!(*a, *c as f32);
+                }
+                assert_eq!(ph["state"], h.state);
+                assert_eq!(ph["side"], h.side);
+                assert_eq!(ph["score"].as_f64().unwrap() as f32, h.score);
+            }
+            assert_eq!(p["objects"].as_array().unwrap().len(), d.objects.len());
+        }
+    }
+
+    // A rerun finds both videos finished and generates nothing.
+    let again = generate(&out, &cfg, &mut |_| {}).unwrap();
+    assert_eq!(again.generated, 0);
+    assert_eq!(vrb_epic::truth::read_jsonl(&paths.truth()).unwrap(), truth);
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn the_same_seed_gives_the_same_video() {
+    let a = std::env::temp_dir().join(format!("vrb-human-a-{}", std::process::id()));
+    let b = std::env::temp_dir().join(format!("vrb-human-b-{}", std::process::id()));
+    let cfg = HumanVideoConfig { clips: 1, seed: 9, fps: 5.0, jpeg_quality: 70 };
+    generate(&a, &cfg, &mut |_| {}).unwrap();
+    generate(&b, &cfg, &mut |_| {}).unwrap();
+    let v = VideoId::new(1, 1);
+    let fa = std::fs::read(v.frame_path(&a.join("EPIC-KITCHENS"), 3)).unwrap();
+    let fb = std::fs::read(v.frame_path(&b.join("EPIC-KITCHENS"), 3)).unwrap();
+    assert_eq!(fa, fb);
+    assert_eq!(
+        std::fs::read(v.detections_path(&a.join("hand-objects"))).unwrap(),
+        std::fs::read(v.detections_path(&b.join("hand-objects"))).unwrap()
+    );
+    std::fs::remove_dir_all(&a).unwrap();
+    std::fs::remove_dir_all(&b).unwrap();
+}
