@@ -21,11 +21,15 @@ setup:
 
 # The main job. Today: build a random-weight, calibrated network of each
 # configuration, run it with the int8 engine and with burn f32, print what
-# both computed and how fast.
+# both computed and how fast; render the MuJoCo kitchen; synthesize five
+# egocentric human videos in the EPIC-KITCHENS layout (into out/).
 run: setup
 	$(CARGO) build --release -p vrb-host
 	./target/release/vrb-host bench infer --config tiny
 	./target/release/vrb-host bench infer --config paper
+	mkdir -p out/sim
+	./target/release/vrb-host sim render --task microwave --out out/sim/microwave.png --depth out/sim/microwave_depth.png --mask out/sim/microwave_robot.png
+	./target/release/vrb-host fixtures human-videos --out out/human-videos --clips 5 --seed 0
 
 # Every test: unit, property, blob, integration (the host driving the real
 # firmware under QEMU), CLI; then the Cortex-M4F builds, the firmware
@@ -87,6 +91,7 @@ bench: setup
 	./target/release/vrb-host bench infer --config paper --json
 	./target/release/vrb-host bench infer --config tiny --json
 	./target/release/vrb-host bench control --json
+	./target/release/vrb-host bench sim-speed --json
 
 fmt:
 	$(CARGO) fmt --all
@@ -104,3 +109,5 @@ fuzz: setup
 	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none blob_load -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048
 	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none blob_fixed_crc -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048
 	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none wire_decoder -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048
+	mkdir -p fuzz/corpus/epic_pickle && cp fixtures/human-videos/hand-objects/P01/*.pkl fuzz/corpus/epic_pickle/
+	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none epic_pickle -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048

@@ -44,7 +44,13 @@ pub struct Annotation {
 /// `HH:MM:SS.fff` of a time in seconds (EPIC's timestamp format).
 pub fn timestamp(seconds: f64) -> String {
     let ms = (seconds.max(0.0) * 1000.0).round() as u64;
-    format!("{:02}:{:02}:{:02}.{:03}", ms / 3_600_000, ms / 60_000 % 60, ms / 1000 % 60, ms % 1000)
+    format!(
+        "{:02}:{:02}:{:02}.{:03}",
+        ms / 3_600_000,
+        ms / 60_000 % 60,
+        ms / 1000 % 60,
+        ms % 1000
+    )
 }
 
 /// Seconds of an `HH:MM:SS.fff` timestamp.
@@ -63,9 +69,12 @@ pub fn parse_timestamp(s: &str) -> Option<f64> {
 pub fn write_csv(path: &Path, rows: &[Annotation]) -> Result<(), EpicError> {
     let mut w = csv::Writer::from_writer(Vec::new());
     for r in rows {
-        w.serialize(r).map_err(|e| EpicError::format(path, format!("row {}: {e}", r.narration_id)))?;
+        w.serialize(r)
+            .map_err(|e| EpicError::format(path, format!("row {}: {e}", r.narration_id)))?;
     }
-    let bytes = w.into_inner().map_err(|e| EpicError::format(path, e.to_string()))?;
+    let bytes = w
+        .into_inner()
+        .map_err(|e| EpicError::format(path, e.to_string()))?;
     write_atomic(path, &bytes)
 }
 
@@ -92,7 +101,10 @@ pub fn read_csv(path: &Path) -> Result<Vec<Annotation>, EpicError> {
         if row.stop_frame < row.start_frame || row.start_frame == 0 {
             return Err(EpicError::format(
                 path,
-                format!("{}: frames {}..{} (1-indexed, start <= stop)", row.narration_id, row.start_frame, row.stop_frame),
+                format!(
+                    "{}: frames {}..{} (1-indexed, start <= stop)",
+                    row.narration_id, row.start_frame, row.stop_frame
+                ),
             ));
         }
         out.push(row);

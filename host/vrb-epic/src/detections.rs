@@ -116,7 +116,12 @@ impl BBox {
     /// A box from pixel edges of a 456 x 256 frame.
     pub fn from_pixels(left: f32, top: f32, right: f32, bottom: f32) -> Self {
         let (w, h) = (FRAME_WIDTH as f32, FRAME_HEIGHT as f32);
-        Self { left: left / w, top: top / h, right: right / w, bottom: bottom / h }
+        Self {
+            left: left / w,
+            top: top / h,
+            right: right / w,
+            bottom: bottom / h,
+        }
     }
 
     /// Edges in pixels of a `width` x `height` frame: (left, top, right, bottom).
@@ -127,7 +132,10 @@ impl BBox {
 
     /// Centre, normalised.
     pub fn centre(&self) -> (f32, f32) {
-        (0.5 * (self.left + self.right), 0.5 * (self.top + self.bottom))
+        (
+            0.5 * (self.left + self.right),
+            0.5 * (self.top + self.bottom),
+        )
     }
 }
 
@@ -144,7 +152,11 @@ impl HandDetection {
 
     /// The object this hand touches: the one whose centre is nearest to the
     /// hand centre plus its offset (100DOH's matching rule), above `min_score`.
-    pub fn matched_object<'a>(&self, objects: &'a [ObjectDetection], min_score: f32) -> Option<&'a ObjectDetection> {
+    pub fn matched_object<'a>(
+        &self,
+        objects: &'a [ObjectDetection],
+        min_score: f32,
+    ) -> Option<&'a ObjectDetection> {
         let (hx, hy) = self.bbox?.centre();
         let off = self.object_offset.unwrap_or_default();
         let (tx, ty) = (hx + off.x, hy + off.y);
@@ -168,11 +180,20 @@ pub fn write_pickle(path: &Path, frames: &[Detections]) -> Result<(), EpicError>
         if d.frame_number != i as i32 + 1 {
             return Err(EpicError::format(
                 path,
-                format!("entry {i} holds frame {} (must be {})", d.frame_number, i + 1),
+                format!(
+                    "entry {i} holds frame {} (must be {})",
+                    d.frame_number,
+                    i + 1
+                ),
             ));
         }
     }
-    let list = Value::List(frames.iter().map(|d| Value::Bytes(d.encode_to_vec())).collect());
+    let list = Value::List(
+        frames
+            .iter()
+            .map(|d| Value::Bytes(d.encode_to_vec()))
+            .collect(),
+    );
     let bytes = serde_pickle::value_to_vec(&list, SerOptions::new())
         .map_err(|e| EpicError::format(path, format!("pickling: {e}")))?;
     write_atomic(path, &bytes)
@@ -182,7 +203,12 @@ pub fn write_pickle(path: &Path, frames: &[Detections]) -> Result<(), EpicError>
 /// entry i is frame i + 1.
 pub fn read_pickle(path: &Path) -> Result<Vec<Detections>, EpicError> {
     let bytes = std::fs::read(path).map_err(|e| EpicError::io(path, e))?;
-    let value = serde_pickle::value_from_slice(&bytes, DeOptions::new())
+    parse_pickle(path, &bytes)
+}
+
+/// [`read_pickle`] on bytes already read; `path` names them in errors.
+pub fn parse_pickle(path: &Path, bytes: &[u8]) -> Result<Vec<Detections>, EpicError> {
+    let value = serde_pickle::value_from_slice(bytes, DeOptions::new())
         .map_err(|e| EpicError::format(path, format!("not a pickle: {e}")))?;
     let items = match value {
         Value::List(v) | Value::Tuple(v) => v,
@@ -198,14 +224,22 @@ pub fn read_pickle(path: &Path) -> Result<Vec<Detections>, EpicError> {
         .enumerate()
         .map(|(i, item)| {
             let Value::Bytes(b) = item else {
-                return Err(EpicError::format(path, format!("entry {i}: expected bytes, found {}", kind(&item))));
+                return Err(EpicError::format(
+                    path,
+                    format!("entry {i}: expected bytes, found {}", kind(&item)),
+                ));
             };
-            let d = Detections::decode(b.as_slice())
-                .map_err(|e| EpicError::format(path, format!("entry {i}: not a Detections message: {e}")))?;
+            let d = Detections::decode(b.as_slice()).map_err(|e| {
+                EpicError::format(path, format!("entry {i}: not a Detections message: {e}"))
+            })?;
             if d.frame_number != i as i32 + 1 {
                 return Err(EpicError::format(
                     path,
-                    format!("entry {i}: frame_number {} (expected {})", d.frame_number, i + 1),
+                    format!(
+                        "entry {i}: frame_number {} (expected {})",
+                        d.frame_number,
+                        i + 1
+                    ),
                 ));
             }
             Ok(d)
@@ -243,7 +277,10 @@ mod tests {
                 object_offset: Some(FloatVector { x: 0.05, y: -0.02 }),
                 side: HandSide::Right as i32,
             }],
-            objects: vec![ObjectDetection { bbox: Some(BBox::from_pixels(140.0, 20.0, 260.0, 110.0)), score: 0.8 }],
+            objects: vec![ObjectDetection {
+                bbox: Some(BBox::from_pixels(140.0, 20.0, 260.0, 110.0)),
+                score: 0.8,
+            }],
         }
     }
 
@@ -264,23 +301,61 @@ mod tests {
         let p = dir.join("x.pkl");
         std::fs::write(&p, b"not a pickle").unwrap();
         assert!(read_pickle(&p).unwrap_err().to_string().contains("x.pkl"));
-        let list = Value::List(vec![Value::Bytes(sample(1).encode_to_vec()), Value::String("no".into())]);
-        std::fs::write(&p, serde_pickle::value_to_vec(&list, SerOptions::new()).unwrap()).unwrap();
+        let list = Value::List(vec![
+            Value::Bytes(sample(1).encode_to_vec()),
+            Value::String("no".into()),
+        ]);
+        std::fs::write(
+            &p,
+            serde_pickle::value_to_vec(&list, SerOptions::new()).unwrap(),
+        )
+        .unwrap();
         let e = read_pickle(&p).unwrap_err().to_string();
         assert!(e.contains("entry 1") && e.contains("bytes"), "{e}");
         // Frames out of order.
         let list = Value::List(vec![Value::Bytes(sample(2).encode_to_vec())]);
-        std::fs::write(&p, serde_pickle::value_to_vec(&list, SerOptions::new()).unwrap()).unwrap();
-        assert!(read_pickle(&p).unwrap_err().to_string().contains("frame_number 2"));
+        std::fs::write(
+            &p,
+            serde_pickle::value_to_vec(&list, SerOptions::new()).unwrap(),
+        )
+        .unwrap();
+        assert!(
+            read_pickle(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("frame_number 2")
+        );
         assert!(write_pickle(&p, &[sample(3)]).is_err());
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(512))]
+        #[test]
+        fn arbitrary_or_damaged_pickles_are_errors_not_panics(
+            cut in 0usize..400,
+            flips in proptest::collection::vec((0usize..400, proptest::prelude::any::<u8>()), 0..6),
+            noise in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..64),
+        ) {
+            let list = Value::List((1..=3).map(|i| Value::Bytes(sample(i).encode_to_vec())).collect());
+            let mut b = serde_pickle::value_to_vec(&list, SerOptions::new()).unwrap();
+            for (i, x) in flips {
+                if let Some(v) = b.get_mut(i) { *v ^= x; }
+            }
+            b.truncate(cut.max(1));
+            let _ = parse_pickle(Path::new("x.pkl"), &b);
+            let _ = parse_pickle(Path::new("x.pkl"), &noise);
+        }
     }
 
     #[test]
     fn the_hand_matches_the_object_its_offset_points_at() {
         let d = sample(1);
         let mut objs = d.objects.clone();
-        objs.push(ObjectDetection { bbox: Some(BBox::from_pixels(0.0, 200.0, 40.0, 250.0)), score: 0.9 });
+        objs.push(ObjectDetection {
+            bbox: Some(BBox::from_pixels(0.0, 200.0, 40.0, 250.0)),
+            score: 0.9,
+        });
         let m = d.hands[0].matched_object(&objs, 0.5).unwrap();
         assert_eq!(m, &d.objects[0]);
         assert!(d.hands[0].matched_object(&objs, 0.95).is_none());

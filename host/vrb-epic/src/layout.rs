@@ -17,7 +17,11 @@ pub struct VideoId {
 impl VideoId {
     /// A video id from participant and video numbers (two digits each, more when needed).
     pub fn new(participant: u16, video: u16) -> Self {
-        Self { participant, video, digits: if video > 99 { 3 } else { 2 } }
+        Self {
+            participant,
+            video,
+            digits: if video > 99 { 3 } else { 2 },
+        }
     }
 
     /// `PXX`.
@@ -27,7 +31,9 @@ impl VideoId {
 
     /// The frame folder: `ROOT/PXX/rgb_frames/PXX_YY`.
     pub fn frames_dir(&self, root: &Path) -> PathBuf {
-        root.join(self.participant()).join("rgb_frames").join(self.to_string())
+        root.join(self.participant())
+            .join("rgb_frames")
+            .join(self.to_string())
     }
 
     /// One frame (1-indexed): `ROOT/PXX/rgb_frames/PXX_YY/frame_0000000001.jpg`.
@@ -48,7 +54,13 @@ pub fn frame_name(frame_number: u32) -> String {
 
 impl fmt::Display for VideoId {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "P{:02}_{:0w$}", self.participant, self.video, w = self.digits as usize)
+        write!(
+            f,
+            "P{:02}_{:0w$}",
+            self.participant,
+            self.video,
+            w = self.digits as usize
+        )
     }
 }
 

@@ -43,10 +43,16 @@ pub enum EpicError {
 
 impl EpicError {
     pub(crate) fn io(path: &std::path::Path, source: std::io::Error) -> Self {
-        EpicError::Io { path: path.to_path_buf(), source }
+        EpicError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     }
     pub(crate) fn format(path: &std::path::Path, what: impl Into<String>) -> Self {
-        EpicError::Format { path: path.to_path_buf(), what: what.into() }
+        EpicError::Format {
+            path: path.to_path_buf(),
+            what: what.into(),
+        }
     }
 }
 
@@ -54,7 +60,10 @@ impl EpicError {
 /// so a reader never sees half a file and an old file survives a failure.
 pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), EpicError> {
     use std::io::Write;
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(std::path::Path::new("."));
     std::fs::create_dir_all(dir).map_err(|e| EpicError::io(dir, e))?;
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));

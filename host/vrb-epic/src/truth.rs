@@ -75,7 +75,11 @@ pub fn read_jsonl(path: &Path) -> Result<Vec<SegmentTruth>, EpicError> {
             if r.version != TRUTH_VERSION {
                 return Err(EpicError::format(
                     path,
-                    format!("line {}: version {} (this build reads {TRUTH_VERSION})", i + 1, r.version),
+                    format!(
+                        "line {}: version {} (this build reads {TRUTH_VERSION})",
+                        i + 1,
+                        r.version
+                    ),
                 ));
             }
             Ok(r)

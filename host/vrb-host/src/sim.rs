@@ -118,12 +118,19 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
     }
     k.reset(scene);
     if goal {
-        k.set_task_joints(task, task.goal()).map_err(|e| e.to_string())?;
+        k.set_task_joints(task, task.goal())
+            .map_err(|e| e.to_string())?;
     }
     k.run_for(settle);
     let mut r = Renderer::new(&k, width, height).map_err(|e| e.to_string())?;
-    let layers = Layers { depth: depth.is_some(), robot_mask: mask.is_some(), ..Layers::RGB };
-    let f = r.render(&mut k, &camera, layers).map_err(|e| e.to_string())?;
+    let layers = Layers {
+        depth: depth.is_some(),
+        robot_mask: mask.is_some(),
+        ..Layers::RGB
+    };
+    let f = r
+        .render(&mut k, &camera, layers)
+        .map_err(|e| e.to_string())?;
     vrb_sim::images::save_rgb(&out, &f).map_err(|e| e.to_string())?;
     let mut files = vec![out.display().to_string()];
     if let Some(p) = &depth {
@@ -137,7 +144,10 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
     let c = &f.camera;
     let t = c.world_from_camera.translation.vector;
     let q = c.world_from_camera.rotation.into_inner();
-    let robot_px = f.robot_mask.as_ref().map(|m| m.iter().filter(|b| **b).count());
+    let robot_px = f
+        .robot_mask
+        .as_ref()
+        .map(|m| m.iter().filter(|b| **b).count());
     let report = serde_json::json!({
         "task": task.name(),
         "scene": format!("{scene:?}"),
@@ -153,13 +163,22 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
     if json {
         println!("{report}");
     } else {
-        println!("{} ({}x{}, camera {camera}, scene {scene:?})", files.join(", "), f.width, f.height);
+        println!(
+            "{} ({}x{}, camera {camera}, scene {scene:?})",
+            files.join(", "),
+            f.width,
+            f.height
+        );
         println!(
             "  task {}: distance to goal {:.3} (success below {}): {}",
             task,
             k.task_distance(task),
             vrb_sim::tasks::SUCCESS_DISTANCE,
-            if k.task_success(task) { "done" } else { "not done" }
+            if k.task_success(task) {
+                "done"
+            } else {
+                "not done"
+            }
         );
         println!(
             "  intrinsics fx {:.1} fy {:.1} cx {:.1} cy {:.1}",
@@ -175,8 +194,10 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
 fn bar(total: u64, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(total);
     pb.set_style(
-        ProgressStyle::with_template("{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} {msg} (eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template(
+            "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} {msg} (eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     pb.set_prefix(what.to_string());
     pb
@@ -184,8 +205,20 @@ fn bar(total: u64, what: &str) -> ProgressBar {
 
 /// Runs a `fixtures` command.
 pub fn run_fixtures(cmd: FixturesCmd) -> Result<(), String> {
-    let FixturesCmd::HumanVideos { out, clips, seed, fps, quality, json } = cmd;
-    let cfg = vrb_sim::human::HumanVideoConfig { clips, seed, fps, jpeg_quality: quality };
+    let FixturesCmd::HumanVideos {
+        out,
+        clips,
+        seed,
+        fps,
+        quality,
+        json,
+    } = cmd;
+    let cfg = vrb_sim::human::HumanVideoConfig {
+        clips,
+        seed,
+        fps,
+        jpeg_quality: quality,
+    };
     let pb = bar(clips as u64, "human-videos");
     let s = vrb_sim::human::generate(&out, &cfg, &mut |p| {
         pb.set_position(p.done as u64);
@@ -193,7 +226,11 @@ pub fn run_fixtures(cmd: FixturesCmd) -> Result<(), String> {
     })
     .map_err(|e| e.to_string())?;
     pb.finish_and_clear();
-    let fps_now = if s.seconds > 0.0 { s.frames as f64 / s.seconds } else { 0.0 };
+    let fps_now = if s.seconds > 0.0 {
+        s.frames as f64 / s.seconds
+    } else {
+        0.0
+    };
     if json {
         println!(
             "{}",
@@ -202,7 +239,14 @@ pub fn run_fixtures(cmd: FixturesCmd) -> Result<(), String> {
         );
     } else {
         let paths = vrb_sim::human::RunPaths { root: out.clone() };
-        println!("{}: {} videos ({} generated now, {} frames, {:.1} frames/s)", out.display(), s.videos, s.generated, s.frames, fps_now);
+        println!(
+            "{}: {} videos ({} generated now, {} frames, {:.1} frames/s)",
+            out.display(),
+            s.videos,
+            s.generated,
+            s.frames,
+            fps_now
+        );
         println!("  frames       {}", paths.frames_root().display());
         println!("  detections   {}", paths.detections_root().display());
         println!("  annotations  {}", paths.annotations().display());
@@ -213,20 +257,30 @@ pub fn run_fixtures(cmd: FixturesCmd) -> Result<(), String> {
 
 /// `bench sim-speed`.
 pub fn bench_sim_speed(scale: f64, json: bool) -> Result<(), String> {
-    let b = vrb_sim::bench::sim_speed(scale, &|s| eprintln!("[bench sim-speed] {s}")).map_err(|e| e.to_string())?;
+    let b = vrb_sim::bench::sim_speed(scale, &|s| eprintln!("[bench sim-speed] {s}"))
+        .map_err(|e| e.to_string())?;
     if json {
         println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);
     } else {
         println!("bench sim-speed (Franka Kitchen, MuJoCo 3.17.0, 1 kHz, one thread)");
-        println!("  physics            {:10.0} steps/s ({:.1}x real time)", b.physics_steps_per_s, b.physics_realtime_factor);
-        println!("  physics + control  {:10.0} steps/s", b.control_steps_per_s);
+        println!(
+            "  physics            {:10.0} steps/s ({:.1}x real time)",
+            b.physics_steps_per_s, b.physics_realtime_factor
+        );
+        println!(
+            "  physics + control  {:10.0} steps/s",
+            b.control_steps_per_s
+        );
         println!(
             "  env steps          {:10.1} /s ({} control cycles + one 128x128 RGB-D render, {:.1} ms)",
             b.env_steps_per_s,
             vrb_sim::bench::CYCLES_PER_ENV_STEP,
             b.render_128_ms
         );
-        println!("  human-video frames {:10.1} /s (456x256: render, detections, JPEG)", b.generator_fps);
+        println!(
+            "  human-video frames {:10.1} /s (456x256: render, detections, JPEG)",
+            b.generator_fps
+        );
     }
     Ok(())
 }

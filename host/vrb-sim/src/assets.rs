@@ -80,7 +80,10 @@ fn additions() -> String {
 }
 
 fn join(v: &[f64]) -> String {
-    v.iter().map(|x| format!("{x:.6}")).collect::<Vec<_>>().join(" ")
+    v.iter()
+        .map(|x| format!("{x:.6}"))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// MJCF `xyaxes` of a camera at `eye` looking at `target` with world z up

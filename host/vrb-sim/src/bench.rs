@@ -67,7 +67,10 @@ pub fn sim_speed(scale: f64, progress: &dyn Fn(&str)) -> Result<SimSpeed, SimErr
     progress("human-video generator");
     let dir = std::env::temp_dir().join(format!("vrb-sim-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let cfg = HumanVideoConfig { clips: (2.0 * scale).ceil().max(1.0) as usize, ..Default::default() };
+    let cfg = HumanVideoConfig {
+        clips: (2.0 * scale).ceil().max(1.0) as usize,
+        ..Default::default()
+    };
     let s = generate(&dir, &cfg, &mut |_| {});
     let _ = std::fs::remove_dir_all(&dir);
     let s = s?;

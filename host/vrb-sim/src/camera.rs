@@ -55,9 +55,7 @@ pub struct CameraInfo {
 
 /// MuJoCo cameras look along their -z with y up; OpenCV's along +z with y down.
 fn opencv_from_mujoco() -> Rotation3<f64> {
-    Rotation3::from_matrix_unchecked(Matrix3::new(
-        1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0,
-    ))
+    Rotation3::from_matrix_unchecked(Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0))
 }
 
 impl CameraInfo {
@@ -98,7 +96,10 @@ impl CameraInfo {
 
     /// Whether a pixel lies inside the image.
     pub fn in_image(&self, u: f64, v: f64) -> bool {
-        u >= 0.0 && v >= 0.0 && u < self.intrinsics.width as f64 && v < self.intrinsics.height as f64
+        u >= 0.0
+            && v >= 0.0
+            && u < self.intrinsics.width as f64
+            && v < self.intrinsics.height as f64
     }
 
     /// The camera's optical axis in the world.
@@ -114,7 +115,11 @@ mod tests {
     #[test]
     fn lift_and_project_are_inverse() {
         let k = Intrinsics::from_fovy(456, 256, 70.0);
-        let cam = CameraInfo::from_mujoco(k, [0.1, -0.4, 2.3], [1.0, 0.0, 0.0, 0.0, 0.6, -0.8, 0.0, 0.8, 0.6]);
+        let cam = CameraInfo::from_mujoco(
+            k,
+            [0.1, -0.4, 2.3],
+            [1.0, 0.0, 0.0, 0.0, 0.6, -0.8, 0.0, 0.8, 0.6],
+        );
         for (u, v, z) in [(10.5, 20.5, 0.7), (228.0, 128.0, 1.3), (450.0, 250.0, 3.0)] {
             let p = cam.lift(u, v, z);
             let (u2, v2, z2) = cam.project(&p).unwrap();
@@ -126,7 +131,11 @@ mod tests {
     fn the_centre_pixel_lies_on_the_optical_axis_and_mujoco_looks_along_minus_z() {
         let k = Intrinsics::from_fovy(100, 80, 45.0);
         // Identity MuJoCo orientation: the camera looks down the world -z.
-        let cam = CameraInfo::from_mujoco(k, [0.0, 0.0, 2.0], [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+        let cam = CameraInfo::from_mujoco(
+            k,
+            [0.0, 0.0, 2.0],
+            [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        );
         let p = cam.lift(50.0, 40.0, 1.5);
         assert!((p - Point3::new(0.0, 0.0, 0.5)).norm() < 1e-12);
         // Image up (smaller v) is world +y, image right is world +x.

@@ -27,18 +27,20 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use vrb_epic::annotations::{Annotation, timestamp};
-use vrb_epic::detections::{BBox, Detections, FloatVector, HandDetection, HandSide, HandState, ObjectDetection};
+use vrb_epic::detections::{
+    BBox, Detections, FloatVector, HandDetection, HandSide, HandState, ObjectDetection,
+};
 use vrb_epic::layout::VideoId;
 use vrb_epic::truth::{SegmentTruth, TRUTH_VERSION};
 use vrb_epic::{FRAME_HEIGHT, FRAME_WIDTH};
 
+use crate::SimError;
 use crate::assets::look_at_axes;
 use crate::camera::CameraInfo;
 use crate::kitchen::{Kitchen, object_id};
 use crate::render::{Layers, Renderer, camera_info};
 use crate::tasks::Task;
 use crate::variation::{SceneId, TrainSeed};
-use crate::SimError;
 
 /// Frames-root folder name inside a run folder.
 pub const FRAMES_DIR: &str = "EPIC-KITCHENS";
@@ -65,7 +67,12 @@ pub struct HumanVideoConfig {
 
 impl Default for HumanVideoConfig {
     fn default() -> Self {
-        Self { clips: 10, seed: 0, fps: 50.0, jpeg_quality: 90 }
+        Self {
+            clips: 10,
+            seed: 0,
+            fps: 50.0,
+            jpeg_quality: 90,
+        }
     }
 }
 
@@ -168,11 +175,19 @@ fn plan(seed: u64, clip: usize, task_order: &[Task]) -> Plan {
     };
     let mut sway = [[0.0; 3]; 3];
     for w in &mut sway {
-        *w = [r.random_range(0.005..0.02), r.random_range(0.2..0.8), r.random_range(0.0..6.283)];
+        *w = [
+            r.random_range(0.005..0.02),
+            r.random_range(0.2..0.8),
+            r.random_range(0.0..std::f64::consts::TAU),
+        ];
     }
     let mut look = [[0.0; 3]; 2];
     for w in &mut look {
-        *w = [r.random_range(0.01..0.04), r.random_range(0.15..0.5), r.random_range(0.0..6.283)];
+        *w = [
+            r.random_range(0.01..0.04),
+            r.random_range(0.15..0.5),
+            r.random_range(0.0..std::f64::consts::TAU),
+        ];
     }
     Plan {
         video: video_of_clip(clip),
@@ -187,7 +202,10 @@ fn plan(seed: u64, clip: usize, task_order: &[Task]) -> Plan {
         sway,
         look,
         drift: [s(&mut r, 0.04), s(&mut r, 0.03), s(&mut r, 0.02)],
-        roll: [r.random_range(0.005..0.03), r.random_range(0.0..6.283)],
+        roll: [
+            r.random_range(0.005..0.03),
+            r.random_range(0.0..std::f64::consts::TAU),
+        ],
         eye_offset: [s(&mut r, 0.08), s(&mut r, 0.06), s(&mut r, 0.05)],
         look_offset: [s(&mut r, 0.05), s(&mut r, 0.05), s(&mut r, 0.04)],
         noise_seed: r.random(),
@@ -215,14 +233,22 @@ impl HandGeoms {
         let g = |n: &str| object_id(m, MjtObjBase::mjOBJ_GEOM, n);
         Ok(Self {
             palm: g("vrb_palm")?,
-            fingers: [g("vrb_finger0")?, g("vrb_finger1")?, g("vrb_finger2")?, g("vrb_finger3")?],
+            fingers: [
+                g("vrb_finger0")?,
+                g("vrb_finger1")?,
+                g("vrb_finger2")?,
+                g("vrb_finger3")?,
+            ],
             thumb: g("vrb_thumb")?,
         })
     }
 }
 
 fn geom_frame(d: &MjData<Box<MjModel>>, g: usize) -> (Vector3<f64>, Matrix3<f64>) {
-    (Vector3::from(d.geom_xpos()[g]), Matrix3::from_row_slice(&d.geom_xmat()[g]))
+    (
+        Vector3::from(d.geom_xpos()[g]),
+        Matrix3::from_row_slice(&d.geom_xmat()[g]),
+    )
 }
 
 /// Points on the hand's surface (palm corners, finger and thumb capsules).
@@ -233,7 +259,9 @@ fn hand_points(d: &MjData<Box<MjModel>>, h: &HandGeoms) -> Vec<Point3<f64>> {
     let sz = m.geom_size()[h.palm];
     for i in 0..8 {
         let sgn = |b: usize| if i & (1 << b) != 0 { 1.0 } else { -1.0 };
-        pts.push(Point3::from(c + r * Vector3::new(sgn(0) * sz[0], sgn(1) * sz[1], sgn(2) * sz[2])));
+        pts.push(Point3::from(
+            c + r * Vector3::new(sgn(0) * sz[0], sgn(1) * sz[1], sgn(2) * sz[2]),
+        ));
     }
     for g in h.fingers.iter().chain([&h.thumb]) {
         let (c, r) = geom_frame(d, *g);
@@ -279,7 +307,11 @@ fn body_points(d: &MjData<Box<MjModel>>, body: usize) -> Vec<Point3<f64>> {
         let a = m.geom_aabb()[g];
         for i in 0..8 {
             let sgn = |k: usize| if i & (1 << k) != 0 { 1.0 } else { -1.0 };
-            let local = Vector3::new(a[0] + sgn(0) * a[3], a[1] + sgn(1) * a[4], a[2] + sgn(2) * a[5]);
+            let local = Vector3::new(
+                a[0] + sgn(0) * a[3],
+                a[1] + sgn(1) * a[4],
+                a[2] + sgn(2) * a[5],
+            );
             pts.push(Point3::from(c + r * local));
         }
     }
@@ -290,7 +322,12 @@ fn body_points(d: &MjData<Box<MjModel>>, body: usize) -> Vec<Point3<f64>> {
 /// point is in front of the camera or the visible part is tiny.
 fn pixel_box(cam: &CameraInfo, pts: &[Point3<f64>]) -> Option<[f64; 4]> {
     let (w, h) = (cam.intrinsics.width as f64, cam.intrinsics.height as f64);
-    let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+    let mut b = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
     let mut any_inside = false;
     for p in pts {
         let (u, v, _) = cam.project(p)?;
@@ -300,7 +337,12 @@ fn pixel_box(cam: &CameraInfo, pts: &[Point3<f64>]) -> Option<[f64; 4]> {
     if !any_inside {
         return None;
     }
-    let b = [b[0].clamp(0.0, w), b[1].clamp(0.0, h), b[2].clamp(0.0, w), b[3].clamp(0.0, h)];
+    let b = [
+        b[0].clamp(0.0, w),
+        b[1].clamp(0.0, h),
+        b[2].clamp(0.0, w),
+        b[3].clamp(0.0, h),
+    ];
     ((b[2] - b[0]) * (b[3] - b[1]) >= 30.0).then_some(b)
 }
 
@@ -313,7 +355,12 @@ fn gauss(r: &mut ChaCha8Rng, sigma: f64) -> f64 {
 
 fn jitter_box(r: &mut ChaCha8Rng, b: [f64; 4], sigma: f64) -> BBox {
     let (w, h) = (FRAME_WIDTH as f64, FRAME_HEIGHT as f64);
-    let mut e = [b[0] + gauss(r, sigma), b[1] + gauss(r, sigma), b[2] + gauss(r, sigma), b[3] + gauss(r, sigma)];
+    let mut e = [
+        b[0] + gauss(r, sigma),
+        b[1] + gauss(r, sigma),
+        b[2] + gauss(r, sigma),
+        b[3] + gauss(r, sigma),
+    ];
     e[0] = e[0].clamp(0.0, w - 1.0);
     e[1] = e[1].clamp(0.0, h - 1.0);
     e[2] = e[2].clamp(e[0] + 1.0, w);
@@ -332,7 +379,12 @@ fn detect(
 ) -> Detections {
     let mut hands = Vec::new();
     let mut objects = Vec::new();
-    let obj_box = object.map(|b| (jitter_box(r, b, 3.0), (0.82 + gauss(r, 0.07)).clamp(0.3, 0.99) as f32));
+    let obj_box = object.map(|b| {
+        (
+            jitter_box(r, b, 3.0),
+            (0.82 + gauss(r, 0.07)).clamp(0.3, 0.99) as f32,
+        )
+    });
     if let Some(hb) = hand {
         // Missed detections: more often when only part of the hand is visible.
         let area = (hb[2] - hb[0]) * (hb[3] - hb[1]);
@@ -342,16 +394,26 @@ fn detect(
             let truth_state = contact.unwrap_or(HandState::NoContact);
             // Contact flicker.
             let state = if r.random_bool(0.05) {
-                if truth_state == HandState::NoContact { HandState::StationaryObject } else { HandState::NoContact }
+                if truth_state == HandState::NoContact {
+                    HandState::StationaryObject
+                } else {
+                    HandState::NoContact
+                }
             } else {
                 truth_state
             };
             let (hx, hy) = bbox.centre();
             let offset = match (state, obj_box) {
-                (HandState::NoContact, _) | (_, None) => FloatVector { x: gauss(r, 0.05) as f32, y: gauss(r, 0.05) as f32 },
+                (HandState::NoContact, _) | (_, None) => FloatVector {
+                    x: gauss(r, 0.05) as f32,
+                    y: gauss(r, 0.05) as f32,
+                },
                 (_, Some((ob, _))) => {
                     let (ox, oy) = ob.centre();
-                    FloatVector { x: ox - hx + gauss(r, 0.01) as f32, y: oy - hy + gauss(r, 0.01) as f32 }
+                    FloatVector {
+                        x: ox - hx + gauss(r, 0.01) as f32,
+                        y: oy - hy + gauss(r, 0.01) as f32,
+                    }
                 }
             };
             hands.push(HandDetection {
@@ -366,30 +428,58 @@ fn detect(
     if let Some((ob, score)) = obj_box {
         // Objects are reported with or without contact, though not always.
         if contact.is_some() || r.random_bool(0.6) {
-            objects.push(ObjectDetection { bbox: Some(ob), score });
+            objects.push(ObjectDetection {
+                bbox: Some(ob),
+                score,
+            });
         }
     }
     // Spurious boxes.
     if r.random_bool(0.03) {
         let (w, h) = (r.random_range(25.0..60.0), r.random_range(25.0..60.0));
-        let (x, y) = (r.random_range(0.0..FRAME_WIDTH as f64 - w), r.random_range(0.0..FRAME_HEIGHT as f64 - h));
+        let (x, y) = (
+            r.random_range(0.0..FRAME_WIDTH as f64 - w),
+            r.random_range(0.0..FRAME_HEIGHT as f64 - h),
+        );
         hands.push(HandDetection {
-            bbox: Some(BBox::from_pixels(x as f32, y as f32, (x + w) as f32, (y + h) as f32)),
+            bbox: Some(BBox::from_pixels(
+                x as f32,
+                y as f32,
+                (x + w) as f32,
+                (y + h) as f32,
+            )),
             score: r.random_range(0.5..0.75),
             state: HandState::NoContact as i32,
             object_offset: Some(FloatVector::default()),
-            side: if r.random_bool(0.5) { HandSide::Left } else { HandSide::Right } as i32,
+            side: if r.random_bool(0.5) {
+                HandSide::Left
+            } else {
+                HandSide::Right
+            } as i32,
         });
     }
     if r.random_bool(0.03) {
         let (w, h) = (r.random_range(30.0..120.0), r.random_range(30.0..90.0));
-        let (x, y) = (r.random_range(0.0..FRAME_WIDTH as f64 - w), r.random_range(0.0..FRAME_HEIGHT as f64 - h));
+        let (x, y) = (
+            r.random_range(0.0..FRAME_WIDTH as f64 - w),
+            r.random_range(0.0..FRAME_HEIGHT as f64 - h),
+        );
         objects.push(ObjectDetection {
-            bbox: Some(BBox::from_pixels(x as f32, y as f32, (x + w) as f32, (y + h) as f32)),
+            bbox: Some(BBox::from_pixels(
+                x as f32,
+                y as f32,
+                (x + w) as f32,
+                (y + h) as f32,
+            )),
             score: r.random_range(0.5..0.7),
         });
     }
-    Detections { video_id: video.to_string(), frame_number: frame as i32, hands, objects }
+    Detections {
+        video_id: video.to_string(),
+        frame_number: frame as i32,
+        hands,
+        objects,
+    }
 }
 
 /// The head's pose at time t: a look-at toward the task, swaying.
@@ -407,7 +497,8 @@ fn head_pose(p: &Plan, eye0: &Point3<f64>, look0: &Point3<f64>, t: f64) -> Isome
     let z = x.cross(&y);
     let base = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
     let roll = p.roll[0] * (std::f64::consts::TAU * 0.3 * t + p.roll[1]).sin();
-    let r = UnitQuaternion::from_rotation_matrix(&base) * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), roll);
+    let r = UnitQuaternion::from_rotation_matrix(&base)
+        * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), roll);
     Isometry3::from_parts(Translation3::from(eye), r)
 }
 
@@ -431,20 +522,31 @@ fn hand_rotation(task: Task, approach: &Vector3<f64>) -> UnitQuaternion<f64> {
             (z.cross(&x), z)
         }
     };
-    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z])))
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::from_columns(
+        &[x, y, z],
+    )))
 }
 
 /// The wrist of the hand frame, and the right shoulder below and beside the eye.
 fn forearm_pose(hand: &Isometry3<f64>, head: &Isometry3<f64>) -> Isometry3<f64> {
     let wrist = hand * Point3::new(-0.155, 0.0, 0.008);
     let shoulder = Point3::from(head.translation.vector + Vector3::new(0.2, -0.05, -0.3));
-    let dir = (shoulder - wrist).try_normalize(1e-9).unwrap_or(-Vector3::z());
-    let r = UnitQuaternion::rotation_between(&Vector3::z(), &dir)
-        .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+    let dir = (shoulder - wrist)
+        .try_normalize(1e-9)
+        .unwrap_or(-Vector3::z());
+    let r = UnitQuaternion::rotation_between(&Vector3::z(), &dir).unwrap_or_else(|| {
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+    });
     Isometry3::from_parts(Translation3::from(wrist.coords), r)
 }
 
-fn set_object(k: &mut Kitchen, task: Task, initial: &[f64], target: &[f64], s: f64) -> Result<(), SimError> {
+fn set_object(
+    k: &mut Kitchen,
+    task: Task,
+    initial: &[f64],
+    target: &[f64],
+    s: f64,
+) -> Result<(), SimError> {
     let v: Vec<f64> = match task {
         Task::Kettle => {
             // Lift, carry, set down: position blends to the target with an arc.
@@ -455,20 +557,42 @@ fn set_object(k: &mut Kitchen, task: Task, initial: &[f64], target: &[f64], s: f
             q[2] += 0.12 * (std::f64::consts::PI * s).sin();
             q
         }
-        _ => initial.iter().zip(target).map(|(a, b)| a + (b - a) * s).collect(),
+        _ => initial
+            .iter()
+            .zip(target)
+            .map(|(a, b)| a + (b - a) * s)
+            .collect(),
     };
     k.set_task_joints(task, &v)
 }
 
-fn homography(k: &Matrix3<f64>, from: &Isometry3<f64>, to: &Isometry3<f64>, n_w: &Vector3<f64>, p_w: &Point3<f64>) -> [f64; 9] {
+fn homography(
+    k: &Matrix3<f64>,
+    from: &Isometry3<f64>,
+    to: &Isometry3<f64>,
+    n_w: &Vector3<f64>,
+    p_w: &Point3<f64>,
+) -> [f64; 9] {
     // Plane n.X = d in the world; maps pixels of camera `from` to camera `to`.
     let rel = to.inverse() * from;
     let n_c = from.rotation.inverse() * n_w;
     let d_c = n_w.dot(&(p_w.coords - from.translation.vector));
-    let h = k * (rel.rotation.to_rotation_matrix().matrix() + rel.translation.vector * n_c.transpose() / d_c)
+    let h = k
+        * (rel.rotation.to_rotation_matrix().matrix()
+            + rel.translation.vector * n_c.transpose() / d_c)
         * k.try_inverse().unwrap_or(Matrix3::identity());
     let h = h / h[(2, 2)];
-    [h[(0, 0)], h[(0, 1)], h[(0, 2)], h[(1, 0)], h[(1, 1)], h[(1, 2)], h[(2, 0)], h[(2, 1)], h[(2, 2)]]
+    [
+        h[(0, 0)],
+        h[(0, 1)],
+        h[(0, 2)],
+        h[(1, 0)],
+        h[(1, 1)],
+        h[(1, 2)],
+        h[(2, 0)],
+        h[(2, 1)],
+        h[(2, 2)],
+    ]
 }
 
 fn pose7(p: &Isometry3<f64>) -> [f64; 7] {
@@ -485,7 +609,10 @@ struct VideoRecord {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
-    move |source| SimError::Io { path: path.to_path_buf(), source }
+    move |source| SimError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 /// Renders, detects and writes one clip; returns its record and frame count.
@@ -523,7 +650,9 @@ fn render_clip(
     let grip = |site: &Point3<f64>| site - approach * 0.02;
     let contact_pose = Isometry3::from_parts(Translation3::from(grip(&handle0).coords), rot);
     let pre = Isometry3::from_parts(
-        Translation3::from((grip(&handle0) - approach * 0.14 + Vector3::new(0.0, 0.0, 0.03)).coords),
+        Translation3::from(
+            (grip(&handle0) - approach * 0.14 + Vector3::new(0.0, 0.0, 0.03)).coords,
+        ),
         rot,
     );
     // The start: beside and below the eye, in view or well out of it.
@@ -534,13 +663,20 @@ fn render_clip(
         Vector3::new(0.35, 0.75, 0.25)
     };
     // OpenCV axes of the head camera: MuJoCo's camera frame with y and z flipped.
-    let cv = head0.rotation * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
-    let start = Isometry3::from_parts(Translation3::from(head0.translation.vector + cv * start_local), rot);
+    let cv =
+        head0.rotation * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    let start = Isometry3::from_parts(
+        Translation3::from(head0.translation.vector + cv * start_local),
+        rot,
+    );
 
     let fps = cfg.fps;
     let n = (p.duration() * fps).ceil().max(2.0) as u32;
     let contact_frame = (p.t_contact() * fps).ceil() as u32 + 1;
-    let tmp = p.video.frames_dir(&paths.frames_root()).with_extension("partial");
+    let tmp = p
+        .video
+        .frames_dir(&paths.frames_root())
+        .with_extension("partial");
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
     }
@@ -553,7 +689,12 @@ fn render_clip(
     let mut handle_track = Vec::with_capacity(n as usize);
     let mut tips_at_contact = Vec::new();
     let object_body = object_id(k.data().model(), MjtObjBase::mjOBJ_BODY, task.object_body())?;
-    let layers = Layers { depth: false, robot_mask: false, robot: false, hand: true };
+    let layers = Layers {
+        depth: false,
+        robot_mask: false,
+        robot: false,
+        hand: true,
+    };
     for f in 1..=n {
         let t = (f - 1) as f64 / fps;
         let tc = p.t_contact();
@@ -564,13 +705,27 @@ fn render_clip(
             let pose = if s < 0.75 {
                 let a = min_jerk(s / 0.75);
                 Isometry3::from_parts(
-                    Translation3::from(lerp3(&start.translation.vector.into(), &pre.translation.vector.into(), a).coords),
+                    Translation3::from(
+                        lerp3(
+                            &start.translation.vector.into(),
+                            &pre.translation.vector.into(),
+                            a,
+                        )
+                        .coords,
+                    ),
                     start.rotation.slerp(&rot, a),
                 )
             } else {
                 let a = min_jerk((s - 0.75) / 0.25);
                 Isometry3::from_parts(
-                    Translation3::from(lerp3(&pre.translation.vector.into(), &contact_pose.translation.vector.into(), a).coords),
+                    Translation3::from(
+                        lerp3(
+                            &pre.translation.vector.into(),
+                            &contact_pose.translation.vector.into(),
+                            a,
+                        )
+                        .coords,
+                    ),
                     rot,
                 )
             };
@@ -607,7 +762,12 @@ fn render_clip(
         let path = tmp.join(vrb_epic::layout::frame_name(f));
         let mut buf = Vec::with_capacity(40_000);
         JpegEncoder::new_with_quality(&mut buf, cfg.jpeg_quality)
-            .encode(&frame.rgb, frame.width, frame.height, image::ExtendedColorType::Rgb8)
+            .encode(
+                &frame.rgb,
+                frame.width,
+                frame.height,
+                image::ExtendedColorType::Rgb8,
+            )
             .map_err(|e| SimError::Input(format!("{}: JPEG encoding: {e}", path.display())))?;
         std::fs::write(&path, &buf).map_err(io(&path))?;
         cams.push(frame.camera);
@@ -621,11 +781,16 @@ fn render_clip(
     vrb_epic::detections::write_pickle(&pkl, &dets)?;
 
     // Ground truth in the reference frame: the last hand-free frame before contact.
-    let human_free = (1..contact_frame).rev().find(|f| !hand_visible[(*f - 1) as usize]);
+    let human_free = (1..contact_frame)
+        .rev()
+        .find(|f| !hand_visible[(*f - 1) as usize]);
     let reference = human_free.unwrap_or(1);
     let ref_cam = cams[(reference - 1) as usize];
     let to_ref = |w: &Point3<f64>| -> [f64; 2] {
-        ref_cam.project(w).map(|(u, v, _)| [u, v]).unwrap_or([f64::NAN, f64::NAN])
+        ref_cam
+            .project(w)
+            .map(|(u, v, _)| [u, v])
+            .unwrap_or([f64::NAN, f64::NAN])
     };
     let contact_points: Vec<[f64; 2]> = tips_at_contact.iter().map(to_ref).collect();
     let hand_trajectory: Vec<[f64; 2]> = handle_track[(contact_frame - 1) as usize..]
@@ -635,7 +800,15 @@ fn render_clip(
     let kmat = ref_cam.intrinsics.matrix();
     let homographies = cams
         .iter()
-        .map(|c| homography(&kmat, &c.world_from_camera, &ref_cam.world_from_camera, &(-approach), &handle0))
+        .map(|c| {
+            homography(
+                &kmat,
+                &c.world_from_camera,
+                &ref_cam.world_from_camera,
+                &(-approach),
+                &handle0,
+            )
+        })
         .collect();
     let (verb, noun) = task.narration();
     let ts = |f: u32| timestamp((f - 1) as f64 / fps);
@@ -715,17 +888,33 @@ pub struct Progress {
 }
 
 /// Generates (or finishes) a run folder of synthetic human videos.
-pub fn generate(out: &Path, cfg: &HumanVideoConfig, progress: &mut dyn FnMut(Progress)) -> Result<GenerateSummary, SimError> {
+pub fn generate(
+    out: &Path,
+    cfg: &HumanVideoConfig,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<GenerateSummary, SimError> {
     if cfg.clips == 0 || cfg.clips > 4 * 99 * 99 {
-        return Err(SimError::Input(format!("--clips {}: must be 1..={}", cfg.clips, 4 * 99 * 99)));
+        return Err(SimError::Input(format!(
+            "--clips {}: must be 1..={}",
+            cfg.clips,
+            4 * 99 * 99
+        )));
     }
     if !(1.0..=120.0).contains(&cfg.fps) {
-        return Err(SimError::Input(format!("--fps {}: must be 1..=120", cfg.fps)));
+        return Err(SimError::Input(format!(
+            "--fps {}: must be 1..=120",
+            cfg.fps
+        )));
     }
     if !(1..=100).contains(&cfg.jpeg_quality) {
-        return Err(SimError::Input(format!("JPEG quality {}: must be 1..=100", cfg.jpeg_quality)));
+        return Err(SimError::Input(format!(
+            "JPEG quality {}: must be 1..=100",
+            cfg.jpeg_quality
+        )));
     }
-    let paths = RunPaths { root: out.to_path_buf() };
+    let paths = RunPaths {
+        root: out.to_path_buf(),
+    };
     let records = out.join(RECORDS_DIR);
     std::fs::create_dir_all(&records).map_err(io(&records))?;
     let mut order = Task::ALL.to_vec();
@@ -737,7 +926,10 @@ pub fn generate(out: &Path, cfg: &HumanVideoConfig, progress: &mut dyn FnMut(Pro
         }
     }
     let t0 = std::time::Instant::now();
-    let mut summary = GenerateSummary { videos: cfg.clips, ..Default::default() };
+    let mut summary = GenerateSummary {
+        videos: cfg.clips,
+        ..Default::default()
+    };
     let mut scene: Option<(Kitchen, Renderer, HandGeoms)> = None;
     let mut all = Vec::with_capacity(cfg.clips);
     for clip in 0..cfg.clips {
@@ -749,7 +941,11 @@ pub fn generate(out: &Path, cfg: &HumanVideoConfig, progress: &mut dyn FnMut(Pro
             && fp == fingerprint
         {
             all.push(rec);
-            progress(Progress { done: clip + 1, total: cfg.clips, frames: summary.frames });
+            progress(Progress {
+                done: clip + 1,
+                total: cfg.clips,
+                frames: summary.frames,
+            });
             continue;
         }
         if scene.is_none() {
@@ -758,14 +954,21 @@ pub fn generate(out: &Path, cfg: &HumanVideoConfig, progress: &mut dyn FnMut(Pro
             let h = HandGeoms::new(k.data().model())?;
             scene = Some((k, r, h));
         }
-        let Some((k, r, h)) = scene.as_mut() else { unreachable!() };
+        let Some((k, r, h)) = scene.as_mut() else {
+            unreachable!()
+        };
         let (rec, frames) = render_clip(k, r, h, &p, cfg, &paths)?;
-        let text = serde_json::to_string(&(fingerprint, &rec)).map_err(|e| SimError::Input(e.to_string()))?;
+        let text = serde_json::to_string(&(fingerprint, &rec))
+            .map_err(|e| SimError::Input(e.to_string()))?;
         vrb_epic::write_atomic(&rec_path, text.as_bytes())?;
         summary.generated += 1;
         summary.frames += frames;
         all.push(rec);
-        progress(Progress { done: clip + 1, total: cfg.clips, frames: summary.frames });
+        progress(Progress {
+            done: clip + 1,
+            total: cfg.clips,
+            frames: summary.frames,
+        });
     }
     let annotations: Vec<Annotation> = all.iter().map(|r| r.annotation.clone()).collect();
     vrb_epic::annotations::write_csv(&paths.annotations(), &annotations)?;

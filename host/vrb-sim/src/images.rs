@@ -10,10 +10,19 @@ use image::{ExtendedColorType, ImageFormat};
 use crate::SimError;
 use crate::render::Frame;
 
-fn encode(path: &Path, bytes: &[u8], w: u32, h: u32, ty: ExtendedColorType) -> Result<(), SimError> {
+fn encode(
+    path: &Path,
+    bytes: &[u8],
+    w: u32,
+    h: u32,
+    ty: ExtendedColorType,
+) -> Result<(), SimError> {
     let fmt = ImageFormat::from_path(path).unwrap_or(ImageFormat::Png);
     if !matches!(fmt, ImageFormat::Png | ImageFormat::Jpeg) {
-        return Err(SimError::Input(format!("{}: write .png or .jpg", path.display())));
+        return Err(SimError::Input(format!(
+            "{}: write .png or .jpg",
+            path.display()
+        )));
     }
     let mut buf = Cursor::new(Vec::new());
     image::write_buffer_with_format(&mut buf, bytes, w, h, ty, fmt)
@@ -37,11 +46,18 @@ pub fn save_depth_mm(path: &Path, f: &Frame) -> Result<(), SimError> {
         .iter()
         .map(|z| {
             let mm = (z * 1000.0).round();
-            if mm.is_finite() && (1.0..=65535.0).contains(&mm) { mm as u16 } else { 0 }
+            if mm.is_finite() && (1.0..=65535.0).contains(&mm) {
+                mm as u16
+            } else {
+                0
+            }
         })
         .collect();
     if ImageFormat::from_path(path).ok() != Some(ImageFormat::Png) {
-        return Err(SimError::Input(format!("{}: depth is written as 16-bit .png", path.display())));
+        return Err(SimError::Input(format!(
+            "{}: depth is written as 16-bit .png",
+            path.display()
+        )));
     }
     let img = image::ImageBuffer::<image::Luma<u16>, _>::from_raw(f.width, f.height, samples)
         .ok_or_else(|| SimError::Input("depth buffer size".into()))?;

@@ -89,13 +89,25 @@ fn arm_chain(m: &MjModel) -> Result<Chain, SimError> {
         axis: [0.0, 0.0, 1.0],
         xyz: [0.0; 3],
         rpy: [0.0; 3],
-        limits: Limits { lower: 0.0, upper: 0.0, velocity: 1.0, effort: 1.0 },
+        limits: Limits {
+            lower: 0.0,
+            upper: 0.0,
+            velocity: 1.0,
+            effort: 1.0,
+        },
     }; 7];
     for (i, spec) in specs.iter_mut().enumerate() {
         let b = body_id(m, &format!("panda0_link{}", i + 1))?;
-        let j = object_id(m, MjtObjBase::mjOBJ_JOINT, &format!("robot:panda0_joint{}", i + 1))?;
+        let j = object_id(
+            m,
+            MjtObjBase::mjOBJ_JOINT,
+            &format!("robot:panda0_joint{}", i + 1),
+        )?;
         if m.jnt_pos()[j].iter().any(|x| x.abs() > 1e-9) {
-            return Err(SimError::Model(format!("joint {} is not at its body's origin", i + 1)));
+            return Err(SimError::Model(format!(
+                "joint {} is not at its body's origin",
+                i + 1
+            )));
         }
         let (r, p, y) = quat(m.body_quat()[b]).euler_angles();
         let range = m.jnt_range()[j];
@@ -114,8 +126,12 @@ fn arm_chain(m: &MjModel) -> Result<Chain, SimError> {
     }
     let site = object_id(m, MjtObjBase::mjOBJ_SITE, "end_effector")?;
     let (r, p, y) = quat(m.site_quat()[site]).euler_angles();
-    Chain::new(&specs, m.site_pos()[site].map(|v| v as f32), [r as f32, p as f32, y as f32])
-        .map_err(|e| SimError::Model(format!("the arm's chain: {e:?}")))
+    Chain::new(
+        &specs,
+        m.site_pos()[site].map(|v| v as f32),
+        [r as f32, p as f32, y as f32],
+    )
+    .map_err(|e| SimError::Model(format!("the arm's chain: {e:?}")))
 }
 
 /// The kitchen with its robot.
@@ -142,8 +158,9 @@ impl Kitchen {
     /// Loads the kitchen from an assets folder (the extracted `kitchen_franka`).
     pub fn load(dir: &Path) -> Result<Self, SimError> {
         let xml = assets::scene_xml(dir)?;
-        let mut m = MjModel::from_xml_string(&xml)
-            .map_err(|e| SimError::Model(format!("{}: {e}", dir.join(assets::SCENE_FILE).display())))?;
+        let mut m = MjModel::from_xml_string(&xml).map_err(|e| {
+            SimError::Model(format!("{}: {e}", dir.join(assets::SCENE_FILE).display()))
+        })?;
         m.opt_mut().timestep = TIMESTEP;
         // The kitchen damps the arm's joints (100 / 10 Nm s/rad) to steady its
         // position servos; under torque control the controller damps, and the
@@ -229,7 +246,11 @@ impl Kitchen {
         let mut m = self.pristine.clone();
         apply_variation(&mut m, &self.ids, &v);
         if self.visual == Visual::Fast {
-            crate::render::apply_fast_visual(&mut m, &self.ids.robot_visual, &self.ids.robot_collision);
+            crate::render::apply_fast_visual(
+                &mut m,
+                &self.ids.robot_visual,
+                &self.ids.robot_collision,
+            );
         }
         self.data = MjData::new(Box::new(m));
         // The keyframe exists in every shipped version of the scene.
@@ -241,7 +262,8 @@ impl Kitchen {
         self.data.forward();
         let xp = self.data.xpos()[self.ids.link0];
         let xq = self.data.xquat()[self.ids.link0];
-        self.world_from_base = Isometry3::from_parts(Translation3::new(xp[0], xp[1], xp[2]), quat(xq));
+        self.world_from_base =
+            Isometry3::from_parts(Translation3::new(xp[0], xp[1], xp[2]), quat(xq));
         let mut cfg = Config::panda();
         // In-process link: no messages to lose, so no watchdog.
         cfg.watchdog_cycles = 0;
@@ -326,8 +348,8 @@ impl Kitchen {
         self.stamp = self.stamp.wrapping_add(1);
         let out = self.controller.step(&self.arm_state());
         let ctrl = self.data.ctrl_mut();
-        for i in 0..7 {
-            ctrl[i] = out.tau[i] as f64;
+        for (c, t) in ctrl.iter_mut().zip(out.tau.iter()).take(7) {
+            *c = *t as f64;
         }
         ctrl[7] = self.gripper;
         ctrl[8] = self.gripper;
@@ -421,7 +443,10 @@ impl Kitchen {
     pub fn body_pose(&self, name: &str) -> Result<Isometry3<f64>, SimError> {
         let id = body_id(self.data.model(), name)?;
         let p = self.data.xpos()[id];
-        Ok(Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), quat(self.data.xquat()[id])))
+        Ok(Isometry3::from_parts(
+            Translation3::new(p[0], p[1], p[2]),
+            quat(self.data.xquat()[id]),
+        ))
     }
 
     /// The tool pose (the `end_effector` site) in the world, from MuJoCo.

@@ -33,11 +33,23 @@ pub struct Layers {
 
 impl Layers {
     /// RGB only, robot drawn, hand drawn.
-    pub const RGB: Layers = Layers { depth: false, robot_mask: false, robot: true, hand: true };
+    pub const RGB: Layers = Layers {
+        depth: false,
+        robot_mask: false,
+        robot: true,
+        hand: true,
+    };
     /// RGB and depth.
-    pub const RGBD: Layers = Layers { depth: true, ..Layers::RGB };
+    pub const RGBD: Layers = Layers {
+        depth: true,
+        ..Layers::RGB
+    };
     /// RGB, depth and the robot mask.
-    pub const ALL: Layers = Layers { depth: true, robot_mask: true, ..Layers::RGB };
+    pub const ALL: Layers = Layers {
+        depth: true,
+        robot_mask: true,
+        ..Layers::RGB
+    };
 }
 
 /// One rendered view.
@@ -63,7 +75,9 @@ impl Frame {
         if u >= self.width || v >= self.height {
             return None;
         }
-        self.depth.as_ref().map(|d| d[(v * self.width + u) as usize])
+        self.depth
+            .as_ref()
+            .map(|d| d[(v * self.width + u) as usize])
     }
 }
 
@@ -78,7 +92,11 @@ pub struct Renderer {
 /// shadows or reflections, and the robot drawn with its collision hulls
 /// (2.4k triangles instead of 134k; its visual meshes cost llvmpipe ~25 ms a
 /// frame).
-pub(crate) fn apply_fast_visual(m: &mut MjModel, robot_visual: &[usize], robot_collision: &[usize]) {
+pub(crate) fn apply_fast_visual(
+    m: &mut MjModel,
+    robot_visual: &[usize],
+    robot_collision: &[usize],
+) {
     m.vis_mut().quality.offsamples = 0;
     for s in m.light_castshadow_mut() {
         *s = false;
@@ -86,7 +104,10 @@ pub(crate) fn apply_fast_visual(m: &mut MjModel, robot_visual: &[usize], robot_c
     for r in m.mat_reflectance_mut() {
         *r = 0.0;
     }
-    let colour = robot_visual.first().map(|g| m.geom_rgba()[*g]).unwrap_or([0.95, 0.99, 0.92, 1.0]);
+    let colour = robot_visual
+        .first()
+        .map(|g| m.geom_rgba()[*g])
+        .unwrap_or([0.95, 0.99, 0.92, 1.0]);
     for g in robot_visual {
         m.geom_group_mut()[*g] = HIDDEN_GROUP;
     }
@@ -100,7 +121,9 @@ pub(crate) fn apply_fast_visual(m: &mut MjModel, robot_visual: &[usize], robot_c
 const HIDDEN_GROUP: i32 = 3;
 
 fn render_err(e: RendererError) -> SimError {
-    SimError::Render(format!("{e} ({e:?}); offscreen rendering needs EGL (Debian: libegl1 libegl-mesa0 libgl1-mesa-dri, installed by `make setup`)"))
+    SimError::Render(format!(
+        "{e} ({e:?}); offscreen rendering needs EGL (Debian: libegl1 libegl-mesa0 libgl1-mesa-dri, installed by `make setup`)"
+    ))
 }
 
 impl Renderer {
@@ -118,7 +141,11 @@ impl Renderer {
             .depth(true)
             .build(kitchen.data().model())
             .map_err(render_err)?;
-        Ok(Self { inner, width, height })
+        Ok(Self {
+            inner,
+            width,
+            height,
+        })
     }
 
     /// The intrinsics and pose of a named camera at this renderer's size.
@@ -126,23 +153,40 @@ impl Renderer {
         camera_info(kitchen, camera, self.width, self.height)
     }
 
-    fn draw(&mut self, kitchen: &mut Kitchen, cam: usize, robot: bool, hand: bool) -> Result<(), SimError> {
+    fn draw(
+        &mut self,
+        kitchen: &mut Kitchen,
+        cam: usize,
+        robot: bool,
+        hand: bool,
+    ) -> Result<(), SimError> {
         self.inner.set_camera(MjvCamera::new_fixed(cam));
         let opts = self.inner.opts_mut();
         opts.geomgroup = [0; 6];
         opts.geomgroup[group::SCENE] = 1;
         opts.geomgroup[group::ROBOT] = robot as u8;
         opts.geomgroup[group::HAND] = hand as u8;
-        self.inner.sync_data(kitchen.data_mut()).map_err(render_err)?;
+        self.inner
+            .sync_data(kitchen.data_mut())
+            .map_err(render_err)?;
         self.inner.render().map_err(render_err)
     }
 
     /// Renders a named camera.
-    pub fn render(&mut self, kitchen: &mut Kitchen, camera: &str, layers: Layers) -> Result<Frame, SimError> {
+    pub fn render(
+        &mut self,
+        kitchen: &mut Kitchen,
+        camera: &str,
+        layers: Layers,
+    ) -> Result<Frame, SimError> {
         let cam = object_id(kitchen.data().model(), MjtObjBase::mjOBJ_CAMERA, camera)?;
         let info = self.camera_info(kitchen, camera)?;
         self.draw(kitchen, cam, layers.robot, layers.hand)?;
-        let rgb = self.inner.rgb_flat().ok_or_else(|| SimError::Render("no RGB buffer".into()))?.to_vec();
+        let rgb = self
+            .inner
+            .rgb_flat()
+            .ok_or_else(|| SimError::Render("no RGB buffer".into()))?
+            .to_vec();
         let depth = self
             .inner
             .depth_flat()
@@ -159,17 +203,39 @@ impl Renderer {
                 .depth_flat()
                 .ok_or_else(|| SimError::Render("no depth buffer".into()))?;
             // A robot pixel: the robot is the nearest surface there (1 mm margin).
-            Some(depth.iter().zip(without).map(|(a, b)| *a < *b - 1e-3).collect())
+            Some(
+                depth
+                    .iter()
+                    .zip(without)
+                    .map(|(a, b)| *a < *b - 1e-3)
+                    .collect(),
+            )
         };
         let depth = layers.depth.then_some(depth);
-        Ok(Frame { width: self.width, height: self.height, rgb, depth, robot_mask, camera: info })
+        Ok(Frame {
+            width: self.width,
+            height: self.height,
+            rgb,
+            depth,
+            robot_mask,
+            camera: info,
+        })
     }
 }
 
 /// The intrinsics and pose of a named camera for a given image size.
-pub fn camera_info(kitchen: &Kitchen, camera: &str, width: u32, height: u32) -> Result<CameraInfo, SimError> {
+pub fn camera_info(
+    kitchen: &Kitchen,
+    camera: &str,
+    width: u32,
+    height: u32,
+) -> Result<CameraInfo, SimError> {
     let d = kitchen.data();
     let id = object_id(d.model(), MjtObjBase::mjOBJ_CAMERA, camera)?;
     let k = Intrinsics::from_fovy(width, height, d.model().cam_fovy()[id]);
-    Ok(CameraInfo::from_mujoco(k, d.cam_xpos()[id], d.cam_xmat()[id]))
+    Ok(CameraInfo::from_mujoco(
+        k,
+        d.cam_xpos()[id],
+        d.cam_xmat()[id],
+    ))
 }

@@ -115,7 +115,11 @@ impl Task {
             .zip(self.goal())
             .map(|(a, b)| (a - b) * (a - b))
             .sum();
-        if d.is_finite() { d.sqrt() } else { f64::INFINITY }
+        if d.is_finite() {
+            d.sqrt()
+        } else {
+            f64::INFINITY
+        }
     }
 
     /// Whether the task is done in this qpos.
@@ -142,7 +146,10 @@ impl FromStr for Task {
             "kettle" => Task::Kettle,
             other => {
                 let names: Vec<_> = Task::ALL.iter().map(|t| t.name()).collect();
-                return Err(format!("unknown task `{other}` (one of: {})", names.join(", ")));
+                return Err(format!(
+                    "unknown task `{other}` (one of: {})",
+                    names.join(", ")
+                ));
             }
         };
         Ok(t)
@@ -155,16 +162,46 @@ mod tests {
 
     /// The kitchen's initial qpos (its keyframe): no task done.
     const INIT: [f64; 30] = [
-        0.16, -1.76, 1.84, -2.51, 0.36, 0.79, 1.55, 0.0, 0.0, 1.25561e-05, 1.57437e-07,
-        1.25561e-05, 1.57437e-07, 1.25561e-05, 1.57437e-07, 1.25561e-05, 1.57437e-07, 8.24417e-05,
-        9.48283e-05, 0.0, 0.0, 0.0, 0.0, -0.269, 0.35, 1.61523, 1.0, 1.34939e-19, -3.51612e-05,
+        0.16,
+        -1.76,
+        1.84,
+        -2.51,
+        0.36,
+        0.79,
+        1.55,
+        0.0,
+        0.0,
+        1.25561e-05,
+        1.57437e-07,
+        1.25561e-05,
+        1.57437e-07,
+        1.25561e-05,
+        1.57437e-07,
+        1.25561e-05,
+        1.57437e-07,
+        8.24417e-05,
+        9.48283e-05,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        -0.269,
+        0.35,
+        1.61523,
+        1.0,
+        1.34939e-19,
+        -3.51612e-05,
         -7.50168e-19,
     ];
 
     #[test]
     fn nothing_is_done_at_the_start() {
         for t in Task::ALL {
-            assert!(!t.success(&INIT), "{t} done at start, d = {}", t.distance(&INIT));
+            assert!(
+                !t.success(&INIT),
+                "{t} done at start, d = {}",
+                t.distance(&INIT)
+            );
         }
     }
 

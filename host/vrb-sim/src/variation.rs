@@ -40,7 +40,9 @@ impl SceneId {
             n => n
                 .parse::<u64>()
                 .map(|v| SceneId::Train(TrainSeed(v)))
-                .map_err(|_| format!("scene `{s}`: expected `default`, `heldout` or a seed number")),
+                .map_err(|_| {
+                    format!("scene `{s}`: expected `default`, `heldout` or a seed number")
+                }),
         }
     }
 }
@@ -122,7 +124,11 @@ impl Variation {
         v.light_dir_shift = [sym(&mut rng, 0.3), sym(&mut rng, 0.3), sym(&mut rng, 0.15)];
         v.ambient = rng.random_range(0.05..0.3);
         for s in &mut v.camera_shift {
-            *s = [sym(&mut rng, 0.03), sym(&mut rng, 0.03), sym(&mut rng, 0.03)];
+            *s = [
+                sym(&mut rng, 0.03),
+                sym(&mut rng, 0.03),
+                sym(&mut rng, 0.03),
+            ];
         }
         for t in &mut v.camera_tilt {
             let r = 3f64.to_radians();
@@ -140,7 +146,10 @@ mod tests {
     fn a_seed_always_gives_the_same_scene_and_seeds_differ() {
         let a = Variation::of(SceneId::Train(TrainSeed(7)));
         assert_eq!(a, Variation::of(SceneId::Train(TrainSeed(7))));
-        assert_ne!(a.body_shift, Variation::of(SceneId::Train(TrainSeed(8))).body_shift);
+        assert_ne!(
+            a.body_shift,
+            Variation::of(SceneId::Train(TrainSeed(8))).body_shift
+        );
     }
 
     #[test]
@@ -156,8 +165,17 @@ mod tests {
     fn shifts_stay_within_their_ranges() {
         for s in 0..200 {
             let v = Variation::of(SceneId::Train(TrainSeed(s)));
-            assert!(v.body_shift.iter().all(|b| b[0].abs() <= 0.03 && b[1].abs() <= 0.02));
-            assert!(v.camera_tilt.iter().flatten().all(|a| a.abs() <= 3f64.to_radians()));
+            assert!(
+                v.body_shift
+                    .iter()
+                    .all(|b| b[0].abs() <= 0.03 && b[1].abs() <= 0.02)
+            );
+            assert!(
+                v.camera_tilt
+                    .iter()
+                    .flatten()
+                    .all(|a| a.abs() <= 3f64.to_radians())
+            );
             assert!((0.6..1.4).contains(&v.light_gain));
         }
     }

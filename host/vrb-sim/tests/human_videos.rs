@@ -17,7 +17,12 @@ fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
     let out = std::env::temp_dir().join(format!("vrb-human-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     // Two clips at a low frame rate keep the test short; the layout is the same.
-    let cfg = HumanVideoConfig { clips: 2, seed: 5, fps: 12.0, jpeg_quality: 80 };
+    let cfg = HumanVideoConfig {
+        clips: 2,
+        seed: 5,
+        fps: 12.0,
+        jpeg_quality: 80,
+    };
     let mut seen = 0;
     let s = generate(&out, &cfg, &mut |p| seen = p.done).unwrap();
     assert_eq!((s.generated, seen), (2, 2));
@@ -42,9 +47,17 @@ fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
         let after = &dets[t.contact_frame as usize - 1..];
         let in_contact = after
             .iter()
-            .filter(|d| d.hands.iter().any(|h| h.hand_state() != Some(HandState::NoContact)))
+            .filter(|d| {
+                d.hands
+                    .iter()
+                    .any(|h| h.hand_state() != Some(HandState::NoContact))
+            })
             .count();
-        assert!(in_contact * 10 >= after.len() * 7, "{in_contact} of {} frames", after.len());
+        assert!(
+            in_contact * 10 >= after.len() * 7,
+            "{in_contact} of {} frames",
+            after.len()
+        );
         // Before a human-free frame there is one with no real hand in view.
         if let Some(hf) = t.human_free_frame {
             assert!(hf < t.contact_frame);
@@ -56,7 +69,10 @@ fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
         let h = t.homographies_to_reference[t.reference_frame as usize - 1];
         for (i, x) in h.iter().enumerate() {
             let id = if i % 4 == 0 { 1.0 } else { 0.0 };
-            assert!((x - id).abs() < 1e-9, "the reference frame's homography is not the identity: {h:?}");
+            assert!(
+                (x - id).abs() < 1e-9,
+                "the reference frame's homography is not the identity: {h:?}"
+            );
         }
     }
 
@@ -66,7 +82,11 @@ fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
         .arg(paths.detections_root())
         .output()
         .expect("python3 (installed by make setup)");
-    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    assert!(
+        py.status.success(),
+        "{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
     let parsed: serde_json::Value = serde_json::from_slice(&py.stdout).unwrap();
     for row in &rows {
         let v: VideoId = row.video_id.parse().unwrap();
@@ -80,7 +100,12 @@ fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
             assert_eq!(hands.len(), d.hands.len());
             for (h, ph) in d.hands.iter().zip(hands) {
                 let b = h.bbox.unwrap();
-                let pb: Vec<f64> = ph["bbox"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+                let pb: Vec<f64> = ph["bbox"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap())
+                    .collect();
                 for (a, c) in [b.left, b.top, b.right, b.bottom].iter().zip(&pb) {
                     // Both are the stored f32 (JSON parsing may be 1 ulp off in f64).
                     assert_eq!(*a, *c as f32);
@@ -104,7 +129,12 @@ fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
 fn the_same_seed_gives_the_same_video() {
     let a = std::env::temp_dir().join(format!("vrb-human-a-{}", std::process::id()));
     let b = std::env::temp_dir().join(format!("vrb-human-b-{}", std::process::id()));
-    let cfg = HumanVideoConfig { clips: 1, seed: 9, fps: 5.0, jpeg_quality: 70 };
+    let cfg = HumanVideoConfig {
+        clips: 1,
+        seed: 9,
+        fps: 5.0,
+        jpeg_quality: 70,
+    };
     generate(&a, &cfg, &mut |_| {}).unwrap();
     generate(&b, &cfg, &mut |_| {}).unwrap();
     let v = VideoId::new(1, 1);

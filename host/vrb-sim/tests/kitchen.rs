@@ -30,22 +30,37 @@ fn the_panda_reaches_a_cartesian_target_with_vrb_cores_controller() {
     // vrb-core's FK of the chain read from MuJoCo agrees with MuJoCo.
     let fk = k.tool_base();
     let fk_world = k.world_from_base()
-        * Point3::new(fk.translation.x as f64, fk.translation.y as f64, fk.translation.z as f64);
+        * Point3::new(
+            fk.translation.x as f64,
+            fk.translation.y as f64,
+            fk.translation.z as f64,
+        );
     assert!((fk_world - tool_world(&k)).norm() < 1e-4);
     // The kitchen's keyframe has joint 2 within 3 mrad of its limit: first a
     // joint move away from it, then the Cartesian move from there.
-    let mut q = vrb_core::kin::joint_vec(&k.qpos()[..7].iter().map(|v| *v as f32).collect::<Vec<_>>());
+    let mut q =
+        vrb_core::kin::joint_vec(&k.qpos()[..7].iter().map(|v| *v as f32).collect::<Vec<_>>());
     q[1] = -1.4;
     k.controller_mut()
-        .push(Waypoint::Joint { q, min_duration: 1.0 })
+        .push(Waypoint::Joint {
+            q,
+            min_duration: 1.0,
+        })
         .unwrap();
     k.run_for(2.5);
-    assert!((k.qpos()[1] + 1.4).abs() < 0.01, "joint move: q2 = {}", k.qpos()[1]);
+    assert!(
+        (k.qpos()[1] + 1.4).abs() < 0.01,
+        "joint move: q2 = {}",
+        k.qpos()[1]
+    );
     let fk = k.tool_base();
     let mut target: Pose = fk;
     target.translation.vector += nalgebra::Vector3::new(0.08, -0.06, 0.05);
     k.controller_mut()
-        .push(Waypoint::Cartesian { pose: target, min_duration: 1.5 })
+        .push(Waypoint::Cartesian {
+            pose: target,
+            min_duration: 1.5,
+        })
         .unwrap();
     k.set_gripper(0.0);
     let out = k.run_for(5.0).unwrap();
@@ -62,10 +77,18 @@ fn the_panda_reaches_a_cartesian_target_with_vrb_cores_controller() {
     eprintln!("Cartesian reach: {:.2} mm, {ang:.4} rad", err * 1e3);
     // Rotational stiffness is 10 Nm/rad (franka_ros): a few hundredths of a radian of static error.
     assert!(ang < 0.05, "orientation error {ang} rad");
-    assert!(k.gripper_opening() < 0.005, "gripper did not close: {}", k.gripper_opening());
+    assert!(
+        k.gripper_opening() < 0.005,
+        "gripper did not close: {}",
+        k.gripper_opening()
+    );
     k.set_gripper(0.04);
     k.run_for(1.0);
-    assert!(k.gripper_opening() > 0.03, "gripper did not open: {}", k.gripper_opening());
+    assert!(
+        k.gripper_opening() > 0.03,
+        "gripper did not open: {}",
+        k.gripper_opening()
+    );
 }
 
 #[test]
@@ -84,7 +107,8 @@ fn task_checks_follow_scripted_joint_states() {
     assert!(k.task_success(Task::Light));
     k.set_task_joints(Task::HingeCabinet, &[0.0, 1.3]).unwrap();
     assert!(k.task_success(Task::HingeCabinet));
-    k.set_task_joints(Task::Kettle, Task::Kettle.goal()).unwrap();
+    k.set_task_joints(Task::Kettle, Task::Kettle.goal())
+        .unwrap();
     assert!(k.task_success(Task::Kettle));
     assert!(k.set_task_joints(Task::Kettle, &[0.0]).is_err());
     // The scripted state is physical: the opened microwave handle moved.
@@ -119,8 +143,14 @@ fn renders_are_deterministic_per_seed_and_depth_lifts_to_the_right_point() {
     k.reset(SceneId::Default);
     let f = r.render(&mut k, "front", Layers::RGBD).unwrap();
     let handle = k.site_position("microhandle_site").unwrap();
-    let (u, v, z) = f.camera.project(&handle).expect("handle in front of the camera");
-    assert!(f.camera.in_image(u, v), "handle at ({u}, {v}) outside the image");
+    let (u, v, z) = f
+        .camera
+        .project(&handle)
+        .expect("handle in front of the camera");
+    assert!(
+        f.camera.in_image(u, v),
+        "handle at ({u}, {v}) outside the image"
+    );
     let d = f.depth_at(u as u32, v as u32).unwrap() as f64;
     // The handle is a 2 cm capsule around the site: depth within its radius.
     assert!((d - z).abs() < 0.03, "depth {d} vs {z}");
@@ -129,5 +159,8 @@ fn renders_are_deterministic_per_seed_and_depth_lifts_to_the_right_point() {
     assert!(err < 0.04, "lifted point {err} m from the handle");
     // Flat surfaces lift exactly: the depth of a pixel on the floor-facing
     // counter is consistent with its neighbours along the optical axis.
-    assert!(f.camera.forward().dot(&Vector3::z()) < 0.0, "front camera looks down");
+    assert!(
+        f.camera.forward().dot(&Vector3::z()) < 0.0,
+        "front camera looks down"
+    );
 }
