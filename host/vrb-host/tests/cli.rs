@@ -149,3 +149,77 @@ fn bench_control_json_has_host_us_per_cycle() {
     assert!(v["host_us_per_cycle"].as_f64().unwrap() > 0.0);
     assert_eq!(v["dof"], 7);
 }
+
+#[test]
+fn sim_render_writes_the_images_and_reports_the_task() {
+    let dir = std::env::temp_dir().join(format!("vrb-cli-sim-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (rgb, depth, mask) = (
+        dir.join("rgb.png"),
+        dir.join("depth.png"),
+        dir.join("mask.png"),
+    );
+    let out = vrb_host()
+        .args([
+            "sim",
+            "render",
+            "--task",
+            "microwave",
+            "--goal",
+            "--seed",
+            "3",
+            "--width",
+            "160",
+            "--height",
+            "120",
+        ])
+        .arg("--out")
+        .arg(&rgb)
+        .arg("--depth")
+        .arg(&depth)
+        .arg("--mask")
+        .arg(&mask)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(v["task"], "microwave");
+    assert_eq!(v["task_success"], true, "{v}");
+    assert!(v["robot_pixels"].as_u64().unwrap() > 0);
+    assert!(v["intrinsics"]["fx"].as_f64().unwrap() > 0.0);
+    for p in [&rgb, &depth, &mask] {
+        assert!(std::fs::metadata(p).unwrap().len() > 100, "{}", p.display());
+    }
+    // A bad task names itself and the choices.
+    let bad = vrb_host()
+        .args(["sim", "render", "--task", "oven", "--out"])
+        .arg(&rgb)
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    let e = String::from_utf8_lossy(&bad.stderr);
+    assert!(e.contains("oven") && e.contains("microwave"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bench_sim_speed_json_has_the_documented_keys() {
+    let out = vrb_host()
+        .args(["bench", "sim-speed", "--scale", "0.05", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    for key in ["physics_steps_per_s", "env_steps_per_s", "generator_fps"] {
+        assert!(v[key].as_f64().unwrap() > 0.0, "missing {key} in {v}");
+    }
+}
