@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::EpicError;
 
 /// The format version written in every line.
-pub const TRUTH_VERSION: u32 = 1;
+pub const TRUTH_VERSION: u32 = 2;
 
 /// The truth of one action segment.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -29,12 +29,17 @@ pub struct SegmentTruth {
     pub contact_frame: u32,
     /// The hand side in contact (`left` / `right`).
     pub hand_side: String,
-    /// True contact points on the object at the contact frame, in the
-    /// human-free frame's pixels (or the first frame's when there is none).
+    /// The five finger and thumb tips at the contact frame (the physical
+    /// contact), in the reference frame's pixels.
     pub contact_points: Vec<[f64; 2]>,
-    /// The hand's true trajectory after contact (centre of the contact
-    /// points, per frame), in the same frame's pixels.
-    pub hand_trajectory: Vec<[f64; 2]>,
+    /// The contact region as the labels define it: the true hand
+    /// silhouette's boundary pixels inside the true object box at the
+    /// contact frame, mapped into the reference frame (at most 256, subsampled).
+    pub contact_region: Vec<[f64; 2]>,
+    /// The true hand-box centre (of the visible hand, as a perfect detector
+    /// would box it) per frame from the contact frame to the last, mapped
+    /// into the reference frame; `null` where the hand is out of view.
+    pub hand_trajectory: Vec<Option<[f64; 2]>>,
     /// Per frame (index i = frame i + 1): the homography (row-major 3x3)
     /// mapping that frame's pixels to the reference frame's, induced by the
     /// plane through the handle facing the person (exact for that plane; the

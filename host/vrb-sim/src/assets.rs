@@ -57,7 +57,7 @@ fn additions() -> String {
     // toward the shoulder, so the arm always joins the body, whatever the grip.
     s.push_str("<body name='vrb_forearm' mocap='true' pos='0 -3 0.2'>\n");
     s.push_str(&format!(
-        "  <geom name='vrb_forearm' type='capsule' size='0.028' fromto='0 0 0 0 0 0.32' rgba='{skin}' contype='0' conaffinity='0' group='5' mass='0'/>\n"
+        "  <geom name='vrb_forearm' type='capsule' size='0.028' fromto='0 0 0 0 0 0.32' rgba='{skin}' contype='0' conaffinity='0' group='2' mass='0'/>\n"
     ));
     s.push_str("</body>\n");
     // The head: the camera looks along the body's -z (MuJoCo's convention).

@@ -176,7 +176,7 @@ fn plan(seed: u64, clip: usize, task_order: &[Task]) -> Plan {
     let mut sway = [[0.0; 3]; 3];
     for w in &mut sway {
         *w = [
-            r.random_range(0.005..0.02),
+            r.random_range(0.002..0.008),
             r.random_range(0.2..0.8),
             r.random_range(0.0..std::f64::consts::TAU),
         ];
@@ -184,7 +184,7 @@ fn plan(seed: u64, clip: usize, task_order: &[Task]) -> Plan {
     let mut look = [[0.0; 3]; 2];
     for w in &mut look {
         *w = [
-            r.random_range(0.01..0.04),
+            r.random_range(0.02..0.06),
             r.random_range(0.15..0.5),
             r.random_range(0.0..std::f64::consts::TAU),
         ];
@@ -201,7 +201,7 @@ fn plan(seed: u64, clip: usize, task_order: &[Task]) -> Plan {
         target,
         sway,
         look,
-        drift: [s(&mut r, 0.04), s(&mut r, 0.03), s(&mut r, 0.02)],
+        drift: [s(&mut r, 0.015), s(&mut r, 0.01), s(&mut r, 0.01)],
         roll: [
             r.random_range(0.005..0.03),
             r.random_range(0.0..std::f64::consts::TAU),
@@ -527,10 +527,11 @@ fn hand_rotation(task: Task, approach: &Vector3<f64>) -> UnitQuaternion<f64> {
     )))
 }
 
-/// The wrist of the hand frame, and the right shoulder below and beside the eye.
+/// From the wrist of the hand frame toward the elbow: below and to the right
+/// of the eye, so the hand is seen from above, not hidden behind its arm.
 fn forearm_pose(hand: &Isometry3<f64>, head: &Isometry3<f64>) -> Isometry3<f64> {
     let wrist = hand * Point3::new(-0.155, 0.0, 0.008);
-    let shoulder = Point3::from(head.translation.vector + Vector3::new(0.2, -0.05, -0.3));
+    let shoulder = Point3::from(head.translation.vector + Vector3::new(0.3, -0.1, -0.65));
     let dir = (shoulder - wrist)
         .try_normalize(1e-9)
         .unwrap_or(-Vector3::z());
@@ -594,6 +595,69 @@ fn homography(
         h[(2, 2)],
     ]
 }
+
+/// Margin a detector's object box has around the object, pixels.
+const OBJECT_MARGIN_PX: f64 = 4.0;
+
+fn grow(b: [f64; 4], m: f64) -> [f64; 4] {
+    let (w, h) = (FRAME_WIDTH as f64, FRAME_HEIGHT as f64);
+    [
+        (b[0] - m).max(0.0),
+        (b[1] - m).max(0.0),
+        (b[2] + m).min(w),
+        (b[3] + m).min(h),
+    ]
+}
+
+/// A pixel through a row-major homography.
+fn apply_h(h: &[f64; 9], p: [f64; 2]) -> [f64; 2] {
+    let w = h[6] * p[0] + h[7] * p[1] + h[8];
+    [
+        (h[0] * p[0] + h[1] * p[1] + h[2]) / w,
+        (h[3] * p[0] + h[4] * p[1] + h[5]) / w,
+    ]
+}
+
+/// The hand silhouette's boundary pixels (centres) inside a box: where the
+/// hand meets the object. At most [`MAX_REGION_POINTS`], evenly subsampled.
+fn boundary_in_box(mask: &[bool], w: u32, h: u32, b: [f64; 4]) -> Vec<[f64; 2]> {
+    let (w, h) = (w as usize, h as usize);
+    let at = |x: usize, y: usize| mask[y * w + x];
+    let mut pts = Vec::new();
+    let (x0, y0) = (
+        b[0].floor().max(0.0) as usize,
+        b[1].floor().max(0.0) as usize,
+    );
+    let (x1, y1) = ((b[2].ceil() as usize).min(w), (b[3].ceil() as usize).min(h));
+    for y in y0..y1 {
+        for x in x0..x1 {
+            if !at(x, y) {
+                continue;
+            }
+            let edge = x == 0
+                || y == 0
+                || x + 1 == w
+                || y + 1 == h
+                || !at(x - 1, y)
+                || !at(x + 1, y)
+                || !at(x, y - 1)
+                || !at(x, y + 1);
+            if edge {
+                pts.push([x as f64 + 0.5, y as f64 + 0.5]);
+            }
+        }
+    }
+    if pts.len() > MAX_REGION_POINTS {
+        let step = pts.len() as f64 / MAX_REGION_POINTS as f64;
+        pts = (0..MAX_REGION_POINTS)
+            .map(|i| pts[(i as f64 * step) as usize])
+            .collect();
+    }
+    pts
+}
+
+/// The most contact-region points kept per segment in the ground truth.
+pub const MAX_REGION_POINTS: usize = 256;
 
 fn pose7(p: &Isometry3<f64>) -> [f64; 7] {
     let t = p.translation.vector;
@@ -686,15 +750,17 @@ fn render_clip(
     let mut dets = Vec::with_capacity(n as usize);
     let mut cams: Vec<CameraInfo> = Vec::with_capacity(n as usize);
     let mut hand_visible = Vec::with_capacity(n as usize);
-    let mut handle_track = Vec::with_capacity(n as usize);
     let mut tips_at_contact = Vec::new();
     let object_body = object_id(k.data().model(), MjtObjBase::mjOBJ_BODY, task.object_body())?;
     let layers = Layers {
         depth: false,
         robot_mask: false,
+        hand_mask: false,
         robot: false,
         hand: true,
     };
+    let mut hand_centres: Vec<Option<[f64; 2]>> = Vec::with_capacity(n as usize);
+    let mut region_at_contact: Vec<[f64; 2]> = Vec::new();
     for f in 1..=n {
         let t = (f - 1) as f64 / fps;
         let tc = p.t_contact();
@@ -746,7 +812,9 @@ fn render_clip(
         k.set_forearm(&forearm_pose(&hand_pose, &head));
         let cam = camera_info(k, "ego", FRAME_WIDTH, FRAME_HEIGHT)?;
         let hb = pixel_box(&cam, &hand_points(k.data(), hand));
-        let ob = pixel_box(&cam, &body_points(k.data(), object_body));
+        // Detectors box objects with a little margin around the surface.
+        let ob =
+            pixel_box(&cam, &body_points(k.data(), object_body)).map(|b| grow(b, OBJECT_MARGIN_PX));
         if f == contact_frame {
             tips_at_contact = fingertips(k.data(), hand);
         }
@@ -757,8 +825,19 @@ fn render_clip(
         });
         dets.push(detect(&mut noise, &p.video, f, hb, ob, contact));
         hand_visible.push(hb.is_some());
-        handle_track.push(site);
-        let frame = r.render(k, "ego", layers)?;
+        hand_centres.push(hb.map(|b| [0.5 * (b[0] + b[2]), 0.5 * (b[1] + b[3])]));
+        let at_contact = f == contact_frame;
+        let frame = r.render(
+            k,
+            "ego",
+            Layers {
+                hand_mask: at_contact,
+                ..layers
+            },
+        )?;
+        if let (true, Some(mask), Some(ob)) = (at_contact, frame.hand_mask.as_ref(), ob) {
+            region_at_contact = boundary_in_box(mask, frame.width, frame.height, ob);
+        }
         let path = tmp.join(vrb_epic::layout::frame_name(f));
         let mut buf = Vec::with_capacity(40_000);
         JpegEncoder::new_with_quality(&mut buf, cfg.jpeg_quality)
@@ -786,19 +865,8 @@ fn render_clip(
         .find(|f| !hand_visible[(*f - 1) as usize]);
     let reference = human_free.unwrap_or(1);
     let ref_cam = cams[(reference - 1) as usize];
-    let to_ref = |w: &Point3<f64>| -> [f64; 2] {
-        ref_cam
-            .project(w)
-            .map(|(u, v, _)| [u, v])
-            .unwrap_or([f64::NAN, f64::NAN])
-    };
-    let contact_points: Vec<[f64; 2]> = tips_at_contact.iter().map(to_ref).collect();
-    let hand_trajectory: Vec<[f64; 2]> = handle_track[(contact_frame - 1) as usize..]
-        .iter()
-        .map(|s| to_ref(&grip(s)))
-        .collect();
     let kmat = ref_cam.intrinsics.matrix();
-    let homographies = cams
+    let homographies: Vec<[f64; 9]> = cams
         .iter()
         .map(|c| {
             homography(
@@ -809,6 +877,22 @@ fn render_clip(
                 &handle0,
             )
         })
+        .collect();
+    let finite = |p: [f64; 2]| p.iter().all(|x| x.is_finite());
+    let contact_points: Vec<[f64; 2]> = tips_at_contact
+        .iter()
+        .filter_map(|w| ref_cam.project(w).map(|(u, v, _)| [u, v]))
+        .collect();
+    let h_contact = &homographies[(contact_frame - 1) as usize];
+    let contact_region: Vec<[f64; 2]> = region_at_contact
+        .iter()
+        .map(|p| apply_h(h_contact, *p))
+        .filter(|p| finite(*p))
+        .collect();
+    let hand_trajectory: Vec<Option<[f64; 2]>> = hand_centres[(contact_frame - 1) as usize..]
+        .iter()
+        .zip(&homographies[(contact_frame - 1) as usize..])
+        .map(|(c, h)| c.map(|c| apply_h(h, c)).filter(|p| finite(*p)))
         .collect();
     let (verb, noun) = task.narration();
     let ts = |f: u32| timestamp((f - 1) as f64 / fps);
@@ -843,6 +927,7 @@ fn render_clip(
         contact_frame,
         hand_side: "right".into(),
         contact_points,
+        contact_region,
         hand_trajectory,
         homographies_to_reference: homographies,
         reference_frame: reference,

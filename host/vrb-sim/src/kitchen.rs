@@ -34,8 +34,10 @@ pub mod group {
     pub const ROBOT: usize = 0;
     /// The kitchen.
     pub const SCENE: usize = 1;
-    /// The synthetic human hand.
+    /// The synthetic human hand (palm, fingers, thumb).
     pub const HAND: usize = 5;
+    /// The synthetic forearm (drawn with the hand, not part of the hand mask).
+    pub const ARM: usize = 2;
 }
 
 /// Gripper opening, metres per finger (0 closed, 0.04 open).
@@ -213,8 +215,10 @@ impl Kitchen {
             }
             *grp = if robot {
                 group::ROBOT
-            } else if b == hand || b == forearm {
+            } else if b == hand {
                 group::HAND
+            } else if b == forearm {
+                group::ARM
             } else {
                 group::SCENE
             } as i32;

@@ -25,9 +25,11 @@ pub struct Layers {
     pub depth: bool,
     /// Which pixels show the robot (one more render).
     pub robot_mask: bool,
+    /// Which pixels show the synthetic hand (not the forearm; one more render).
+    pub hand_mask: bool,
     /// Draw the robot (off for the human videos: the robot is out of the scene).
     pub robot: bool,
-    /// Draw the synthetic hand.
+    /// Draw the synthetic hand and forearm.
     pub hand: bool,
 }
 
@@ -36,6 +38,7 @@ impl Layers {
     pub const RGB: Layers = Layers {
         depth: false,
         robot_mask: false,
+        hand_mask: false,
         robot: true,
         hand: true,
     };
@@ -65,6 +68,8 @@ pub struct Frame {
     pub depth: Option<Vec<f32>>,
     /// Row-major: true where the robot is the visible surface, if asked.
     pub robot_mask: Option<Vec<bool>>,
+    /// Row-major: true where the hand (not the forearm) is the visible surface, if asked.
+    pub hand_mask: Option<Vec<bool>>,
     /// The camera at this size.
     pub camera: CameraInfo,
 }
@@ -159,6 +164,7 @@ impl Renderer {
         cam: usize,
         robot: bool,
         hand: bool,
+        arm: bool,
     ) -> Result<(), SimError> {
         self.inner.set_camera(MjvCamera::new_fixed(cam));
         let opts = self.inner.opts_mut();
@@ -166,10 +172,34 @@ impl Renderer {
         opts.geomgroup[group::SCENE] = 1;
         opts.geomgroup[group::ROBOT] = robot as u8;
         opts.geomgroup[group::HAND] = hand as u8;
+        opts.geomgroup[group::ARM] = arm as u8;
         self.inner
             .sync_data(kitchen.data_mut())
             .map_err(render_err)?;
         self.inner.render().map_err(render_err)
+    }
+
+    /// Pixels where `depth` is nearer (by 1 mm) than a render drawing only
+    /// what `robot` and `hand` say: the part left out is the visible surface there.
+    fn nearer_than_without(
+        &mut self,
+        kitchen: &mut Kitchen,
+        cam: usize,
+        depth: &[f32],
+        robot: bool,
+        hand: bool,
+        arm: bool,
+    ) -> Result<Vec<bool>, SimError> {
+        self.draw(kitchen, cam, robot, hand, arm)?;
+        let without = self
+            .inner
+            .depth_flat()
+            .ok_or_else(|| SimError::Render("no depth buffer".into()))?;
+        Ok(depth
+            .iter()
+            .zip(without)
+            .map(|(a, b)| *a < *b - 1e-3)
+            .collect())
     }
 
     /// Renders a named camera.
@@ -181,7 +211,7 @@ impl Renderer {
     ) -> Result<Frame, SimError> {
         let cam = object_id(kitchen.data().model(), MjtObjBase::mjOBJ_CAMERA, camera)?;
         let info = self.camera_info(kitchen, camera)?;
-        self.draw(kitchen, cam, layers.robot, layers.hand)?;
+        self.draw(kitchen, cam, layers.robot, layers.hand, layers.hand)?;
         let rgb = self
             .inner
             .rgb_flat()
@@ -192,24 +222,24 @@ impl Renderer {
             .depth_flat()
             .ok_or_else(|| SimError::Render("no depth buffer".into()))?
             .to_vec();
-        let robot_mask = if !layers.robot_mask {
-            None
-        } else if !layers.robot {
-            Some(vec![false; depth.len()])
-        } else {
-            self.draw(kitchen, cam, false, layers.hand)?;
-            let without = self
-                .inner
-                .depth_flat()
-                .ok_or_else(|| SimError::Render("no depth buffer".into()))?;
-            // A robot pixel: the robot is the nearest surface there (1 mm margin).
-            Some(
-                depth
-                    .iter()
-                    .zip(without)
-                    .map(|(a, b)| *a < *b - 1e-3)
-                    .collect(),
-            )
+        let robot_mask = match (layers.robot_mask, layers.robot) {
+            (false, _) => None,
+            (true, false) => Some(vec![false; depth.len()]),
+            (true, true) => Some(self.nearer_than_without(
+                kitchen,
+                cam,
+                &depth,
+                false,
+                layers.hand,
+                layers.hand,
+            )?),
+        };
+        let hand_mask = match (layers.hand_mask, layers.hand) {
+            (false, _) => None,
+            (true, false) => Some(vec![false; depth.len()]),
+            (true, true) => {
+                Some(self.nearer_than_without(kitchen, cam, &depth, layers.robot, false, true)?)
+            }
         };
         let depth = layers.depth.then_some(depth);
         Ok(Frame {
@@ -218,6 +248,7 @@ impl Renderer {
             rgb,
             depth,
             robot_mask,
+            hand_mask,
             camera: info,
         })
     }

@@ -83,7 +83,7 @@ impl Task {
             Task::SlideCabinet => "slidelink",
             Task::HingeCabinet => "hingerightdoor",
             Task::Microwave => "microdoorroot",
-            Task::Kettle => "kettle",
+            Task::Kettle => "kettleroot",
         }
     }
 

@@ -64,6 +64,14 @@ fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
             assert_eq!(t.reference_frame, hf);
         }
         assert_eq!(t.contact_points.len(), 5);
+        assert!(
+            !t.contact_region.is_empty(),
+            "{}: no hand pixels in the object box",
+            t.narration_id
+        );
+        assert!(
+            t.hand_trajectory.iter().filter(|p| p.is_some()).count() * 2 >= t.hand_trajectory.len()
+        );
         assert!(t.contact_points.iter().flatten().all(|x| x.is_finite()));
         assert_eq!(t.homographies_to_reference.len() as u32, n);
         let h = t.homographies_to_reference[t.reference_frame as usize - 1];
