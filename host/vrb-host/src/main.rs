@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+mod extract;
 mod sim;
 
 /// Counts every byte allocated, so benchmarks can show the core allocates none.
@@ -69,6 +70,8 @@ enum Cmd {
         #[command(subcommand)]
         what: sim::SimCmd,
     },
+    /// Affordance labels from egocentric videos (EPIC-KITCHENS + 100DOH detections).
+    Extract(extract::ExtractCmd),
     /// Synthetic data: egocentric human videos in the EPIC-KITCHENS layout.
     Fixtures {
         #[command(subcommand)]
@@ -175,6 +178,8 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// The extraction's speed: frames/s of the whole pipeline, homography pairs/s per core.
+    Extract(extract::RunArgs),
     /// Time per full 7-DoF Cartesian control cycle of vrb-core on this CPU.
     Control {
         /// URDF of the arm (default: the core's built-in Panda table).
@@ -227,6 +232,10 @@ fn run(cli: Cli) -> Result<(), String> {
     match cli.cmd {
         Cmd::Sim { what } => sim::run_sim(what),
         Cmd::Fixtures { what } => sim::run_fixtures(what),
+        Cmd::Extract(cmd) => extract::run(cmd),
+        Cmd::Bench {
+            what: BenchCmd::Extract(args),
+        } => extract::bench(args),
         Cmd::Bench {
             what: BenchCmd::SimSpeed { scale, json },
         } => sim::bench_sim_speed(scale, json),

@@ -223,3 +223,86 @@ fn bench_sim_speed_json_has_the_documented_keys() {
         assert!(v[key].as_f64().unwrap() > 0.0, "missing {key} in {v}");
     }
 }
+
+fn sample_args() -> Vec<String> {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/human-videos");
+    vec![
+        "--frames".into(),
+        root.join("EPIC-KITCHENS").display().to_string(),
+        "--detections".into(),
+        root.join("hand-objects").display().to_string(),
+        "--annotations".into(),
+        root.join("annotations/EPIC_100_train.csv")
+            .display()
+            .to_string(),
+    ]
+}
+
+#[test]
+fn extract_then_score_and_bench_print_the_documented_keys() {
+    let out = std::env::temp_dir().join(format!("vrb-cli-extract-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let run = vrb_host()
+        .arg("extract")
+        .args(sample_args())
+        .arg("--out")
+        .arg(&out)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let s: serde_json::Value = serde_json::from_slice(&run.stdout).expect("one JSON object");
+    assert_eq!(s["segments"], 2);
+    let truth = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fixtures/human-videos/ground_truth.jsonl");
+    let score = vrb_host()
+        .args(["extract", "score", "--labels"])
+        .arg(&out)
+        .arg("--truth")
+        .arg(&truth)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        score.status.success(),
+        "{}",
+        String::from_utf8_lossy(&score.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&score.stdout).unwrap();
+    for key in [
+        "contact_px_median",
+        "waypoint_px_median",
+        "homography_px_median",
+        "kept_fraction",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key} in {v}");
+    }
+    let bench = vrb_host()
+        .args(["bench", "extract"])
+        .args(sample_args())
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        bench.status.success(),
+        "{}",
+        String::from_utf8_lossy(&bench.stderr)
+    );
+    let b: serde_json::Value = serde_json::from_slice(&bench.stdout).unwrap();
+    assert!(b["frames_per_s"].as_f64().unwrap() > 0.0);
+    assert!(b["homography_pairs_per_s_per_core"].as_f64().unwrap() > 0.0);
+    // A bad shard names the value.
+    let bad = vrb_host()
+        .arg("extract")
+        .args(sample_args())
+        .args(["--out", "/tmp/x", "--shard", "4/4"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("4/4"));
+    std::fs::remove_dir_all(&out).unwrap();
+}

@@ -1,0 +1,200 @@
+//! The extraction end to end on the committed synthetic sample
+//! (`fixtures/human-videos`: 2 clips, 8 fps), and on damaged copies of it.
+
+use std::path::{Path, PathBuf};
+
+use vrb_extract::pipeline::{Config, merge, run};
+use vrb_extract::{Labels, Shard};
+
+fn sample() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/human-videos")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("vrb-extract-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let dst = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &dst);
+        } else {
+            std::fs::copy(e.path(), dst).unwrap();
+        }
+    }
+}
+
+fn config(root: &Path, out: &Path) -> Config {
+    let mut c = Config::new(
+        root.join("EPIC-KITCHENS"),
+        root.join("hand-objects"),
+        root.join("annotations/EPIC_100_train.csv"),
+        out.to_path_buf(),
+    );
+    c.workers = 2;
+    c
+}
+
+#[test]
+fn extracts_the_committed_sample_and_resumes() {
+    let out = tmp("sample");
+    let s = run(&config(&sample(), &out), &|_| {}).unwrap();
+    assert_eq!((s.videos, s.segments, s.videos_failed), (2, 2, 0));
+    assert!(s.kept >= 1, "{s:?}");
+    let labels = Labels::read(&out).unwrap();
+    assert_eq!(labels.samples.len() as u64, s.kept);
+    for x in &labels.samples {
+        assert!(x.frame < x.contact_frame);
+        assert!(!x.crops.is_empty());
+        for c in &x.crops {
+            let img = image::open(labels.crop_path(c)).unwrap();
+            assert_eq!((img.width(), img.height()), (150, 150));
+            assert!(
+                c.contacts
+                    .iter()
+                    .all(|p| p[0] >= 0.0 && p[1] >= 0.0 && p[0] < 150.0 && p[1] < 150.0)
+            );
+        }
+        assert!(
+            sample().join("EPIC-KITCHENS").join(&x.image).is_file(),
+            "{}",
+            x.image
+        );
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["kept"], s.kept);
+    // A rerun finds both videos finished: it decodes nothing.
+    let again = run(&config(&sample(), &out), &|_| {}).unwrap();
+    assert_eq!(again.kept, s.kept);
+    assert_eq!(Labels::read(&out).unwrap().samples, labels.samples);
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn shards_merge_into_the_whole() {
+    let whole = tmp("whole");
+    run(&config(&sample(), &whole), &|_| {}).unwrap();
+    let out = tmp("shards");
+    for i in 0..2 {
+        let mut c = config(&sample(), &out);
+        c.shard = Shard { index: i, count: 2 };
+        run(&c, &|_| {}).unwrap();
+        assert!(
+            out.join(format!("summary.shard-{i:02}-of-02.json"))
+                .is_file()
+        );
+    }
+    let m = merge(&out).unwrap();
+    assert_eq!(m.videos, 2);
+    let mut a = Labels::read(&whole).unwrap().samples;
+    let mut b = Labels::read(&out).unwrap().samples;
+    a.sort_by(|x, y| x.segment_id.cmp(&y.segment_id));
+    b.sort_by(|x, y| x.segment_id.cmp(&y.segment_id));
+    assert_eq!(a, b);
+    std::fs::remove_dir_all(&whole).unwrap();
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn bad_inputs_are_reported_with_their_file_and_the_rest_goes_on() {
+    let root = tmp("bad-in");
+    copy_dir(&sample(), &root);
+    let out = tmp("bad-out");
+    // A good first run, then damage: its output must survive.
+    run(&config(&root, &out), &|_| {}).unwrap();
+    let before = std::fs::read_to_string(out.join("videos/P01_01.jsonl")).unwrap();
+
+    // P01_02: truncated pickle. P01_01 untouched but a new segment past its end.
+    let pkl = root.join("hand-objects/P01/P01_02.pkl");
+    let bytes = std::fs::read(&pkl).unwrap();
+    std::fs::write(&pkl, &bytes[..bytes.len() / 2]).unwrap();
+    let csv = root.join("annotations/EPIC_100_train.csv");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let first = text.lines().nth(1).unwrap().to_string();
+    let fields: Vec<&str> = first.split(',').collect();
+    let past = format!(
+        "P01_01_9,P01,P01_01,{},{},{},{},{},{}",
+        fields[3],
+        fields[4],
+        fields[5],
+        fields[6],
+        9999,
+        fields[8..].join(",")
+    );
+    std::fs::write(&csv, format!("{text}{past}\n")).unwrap();
+    let out2 = tmp("bad-out2");
+    let s = run(&config(&root, &out2), &|_| {}).unwrap();
+    let f2 = s
+        .failures
+        .iter()
+        .find(|f| f.video_id == "P01_02")
+        .expect("the truncated pickle is reported");
+    assert!(
+        f2.file.ends_with("P01_02.pkl") && f2.reason.contains("detections"),
+        "{f2:?}"
+    );
+    let f1 = s
+        .failures
+        .iter()
+        .find(|f| f.segment_id.as_deref() == Some("P01_01_9"))
+        .expect("the row past the end is reported");
+    assert_eq!(f1.reason, "past_video_end");
+    assert!(f1.file.ends_with("EPIC_100_train.csv"));
+    // The good segment of P01_01 still gives its sample.
+    assert_eq!(
+        std::fs::read_to_string(out2.join("videos/P01_01.jsonl")).unwrap(),
+        before
+    );
+
+    // A missing frame: the frame count disagrees with the detections.
+    std::fs::remove_file(root.join("EPIC-KITCHENS/P01/rgb_frames/P01_01/frame_0000000003.jpg"))
+        .unwrap();
+    let out3 = tmp("bad-out3");
+    let s = run(&config(&root, &out3), &|_| {}).unwrap();
+    let f = s.failures.iter().find(|f| f.video_id == "P01_01").unwrap();
+    assert!(f.reason.contains("frames but"), "{f:?}");
+    // The first run's output was not touched by any of this.
+    assert_eq!(
+        std::fs::read_to_string(out.join("videos/P01_01.jsonl")).unwrap(),
+        before
+    );
+    for d in [root, out, out2, out3] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
+
+#[test]
+fn nan_and_inverted_boxes_drop_segments_without_panicking() {
+    use vrb_epic::detections::{read_pickle, write_pickle};
+    let root = tmp("nan-in");
+    copy_dir(&sample(), &root);
+    let pkl = root.join("hand-objects/P01/P01_01.pkl");
+    let mut dets = read_pickle(&pkl).unwrap();
+    for (i, d) in dets.iter_mut().enumerate() {
+        for h in &mut d.hands {
+            if let Some(b) = h.bbox.as_mut() {
+                if i % 2 == 0 {
+                    b.left = f32::NAN;
+                } else {
+                    std::mem::swap(&mut b.left, &mut b.right);
+                }
+            }
+        }
+    }
+    write_pickle(&pkl, &dets).unwrap();
+    let out = tmp("nan-out");
+    let s = run(&config(&root, &out), &|_| {}).unwrap();
+    assert_eq!(s.videos_failed, 0);
+    assert!(
+        s.dropped.get("no_contact").copied().unwrap_or(0) >= 1,
+        "{s:?}"
+    );
+    std::fs::remove_dir_all(&root).unwrap();
+    std::fs::remove_dir_all(&out).unwrap();
+}

@@ -1,0 +1,245 @@
+//! `vrb-host extract ...` and `bench extract`: argument parsing and wiring around vrb-extract.
+
+use std::path::PathBuf;
+
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use vrb_extract::pipeline::{Config, Summary};
+
+/// `extract`: the pipeline, or one of its helpers.
+#[derive(Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct ExtractCmd {
+    #[command(subcommand)]
+    sub: Option<ExtractSub>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+/// The inputs and settings of an extraction run.
+#[derive(Args)]
+pub struct RunArgs {
+    /// EPIC frames root (holds PXX/rgb_frames/PXX_YY/frame_%010d.jpg).
+    #[arg(long)]
+    pub(crate) frames: Option<PathBuf>,
+    /// 100DOH detections root (holds PXX/PXX_YY.pkl).
+    #[arg(long)]
+    detections: Option<PathBuf>,
+    /// Annotations CSV (EPIC_100_train.csv layout).
+    #[arg(long)]
+    annotations: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Process shard I of N (by video id), e.g. 3/16.
+    #[arg(long, default_value = "0/1")]
+    shard: String,
+    /// Worker threads (videos in parallel).
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    /// Seconds after contact the waypoints span.
+    #[arg(long, default_value_t = 1.0)]
+    horizon_s: f64,
+    /// Crops per sample.
+    #[arg(long, default_value_t = 3)]
+    crops: usize,
+    /// Print the summary as one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Subcommand)]
+enum ExtractSub {
+    /// Join the finished videos of every shard in OUT into labels.jsonl and summary.json.
+    Merge {
+        /// The shared output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Print the summary as one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Score labels against the synthetic videos' ground truth.
+    Score {
+        /// Labels folder (holds labels.jsonl).
+        #[arg(long)]
+        labels: PathBuf,
+        /// ground_truth.jsonl of the synthetic run.
+        #[arg(long)]
+        truth: PathBuf,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn need(v: Option<PathBuf>, flag: &str) -> Result<PathBuf, String> {
+    v.ok_or_else(|| format!("extract needs --{flag}"))
+}
+
+fn config(a: &RunArgs, out: PathBuf) -> Result<Config, String> {
+    let mut c = Config::new(
+        need(a.frames.clone(), "frames")?,
+        need(a.detections.clone(), "detections")?,
+        need(a.annotations.clone(), "annotations")?,
+        out,
+    );
+    c.shard = a.shard.parse()?;
+    if a.workers == 0 || a.workers > 256 {
+        return Err(format!("--workers {}: must be 1..=256", a.workers));
+    }
+    c.workers = a.workers;
+    if !(0.04..=30.0).contains(&a.horizon_s) {
+        return Err(format!("--horizon-s {}: must be 0.04..=30", a.horizon_s));
+    }
+    c.horizon_s = a.horizon_s;
+    c.crops = a.crops;
+    Ok(c)
+}
+
+fn print_summary(s: &Summary, json: bool) -> Result<(), String> {
+    if json {
+        println!("{}", serde_json::to_string(s).map_err(|e| e.to_string())?);
+        return Ok(());
+    }
+    println!(
+        "{} videos ({} failed), {} segments: {} samples kept",
+        s.videos, s.videos_failed, s.segments, s.kept
+    );
+    for (k, v) in &s.dropped {
+        println!("  dropped {k:24} {v}");
+    }
+    for f in &s.failures {
+        println!(
+            "  bad input: {} {} {}: {}",
+            f.video_id,
+            f.segment_id.as_deref().unwrap_or(""),
+            f.reason,
+            f.file
+        );
+    }
+    let stages: Vec<String> = s
+        .stage_s
+        .iter()
+        .map(|(k, v)| format!("{k} {v:.1}s"))
+        .collect();
+    println!("  time by stage: {}", stages.join(", "));
+    Ok(())
+}
+
+fn progress_bar(what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(0);
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} videos {msg} (eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb.set_prefix(what.to_string());
+    pb
+}
+
+/// Runs an `extract` command.
+pub fn run(cmd: ExtractCmd) -> Result<(), String> {
+    match cmd.sub {
+        Some(ExtractSub::Merge { out, json }) => {
+            let s = vrb_extract::pipeline::merge(&out).map_err(|e| e.to_string())?;
+            print_summary(&s, json)
+        }
+        Some(ExtractSub::Score {
+            labels,
+            truth,
+            json,
+        }) => {
+            let s = vrb_extract::score::score(&labels, &truth).map_err(|e| e.to_string())?;
+            if json {
+                println!("{}", serde_json::to_string(&s).map_err(|e| e.to_string())?);
+            } else {
+                println!(
+                    "{} of {} segments kept ({:.1} %)",
+                    s.samples,
+                    s.segments,
+                    100.0 * s.kept_fraction
+                );
+                println!(
+                    "  contact points  {:6.2} px median, {:.2} p90 (to the true contact region; {:.2} to the nearest finger tip)",
+                    s.contact_px_median, s.contact_px_p90, s.contact_tip_px_median
+                );
+                println!(
+                    "  waypoints       {:6.2} px median, {:.2} p90",
+                    s.waypoint_px_median, s.waypoint_px_p90
+                );
+                println!(
+                    "  homography      {:6.2} px median (contact frame to labelled frame)",
+                    s.homography_px_median
+                );
+            }
+            Ok(())
+        }
+        None => {
+            let out = need(cmd.run.out.clone(), "out")?;
+            let cfg = config(&cmd.run, out)?;
+            let pb = progress_bar("extract");
+            let s = vrb_extract::pipeline::run(&cfg, &|p| {
+                pb.set_length(p.total as u64);
+                pb.set_position(p.done as u64);
+                pb.set_message(format!("{} samples", p.kept));
+            })
+            .map_err(|e| e.to_string())?;
+            pb.finish_and_clear();
+            print_summary(&s, cmd.run.json)
+        }
+    }
+}
+
+/// `bench extract`: the whole pipeline's frames/s and the homography stage's pairs/s per core.
+pub fn bench(a: RunArgs) -> Result<(), String> {
+    let dir = std::env::temp_dir().join(format!("vrb-bench-extract-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let cfg = config(&a, dir.clone())?;
+    let t = std::time::Instant::now();
+    let s = vrb_extract::pipeline::run(&cfg, &|_| {});
+    let wall = t.elapsed().as_secs_f64();
+    let _ = std::fs::remove_dir_all(&dir);
+    let s = s.map_err(|e| e.to_string())?;
+    let stage = |k: &str| s.stage_s.get(k).copied().unwrap_or(0.0);
+    let h_s = stage("features") + stage("homography");
+    let report = serde_json::json!({
+        "frames_per_s": s.frames_decoded as f64 / wall,
+        "homography_pairs_per_s_per_core": if h_s > 0.0 { s.homography_pairs as f64 / h_s } else { 0.0 },
+        "frames_decoded": s.frames_decoded,
+        "homography_pairs": s.homography_pairs,
+        "workers": cfg.workers,
+        "wall_s": wall,
+        "stage_s": s.stage_s,
+        "kept": s.kept,
+        "segments": s.segments,
+    });
+    if a.json {
+        println!("{report}");
+    } else {
+        println!(
+            "bench extract ({} workers, {} segments, {} kept)",
+            cfg.workers, s.segments, s.kept
+        );
+        println!(
+            "  whole pipeline   {:8.1} frames/s ({} frames in {:.1} s)",
+            report["frames_per_s"].as_f64().unwrap_or(0.0),
+            s.frames_decoded,
+            wall
+        );
+        println!(
+            "  homography stage {:8.1} pairs/s per core (features + matching + RANSAC)",
+            report["homography_pairs_per_s_per_core"]
+                .as_f64()
+                .unwrap_or(0.0)
+        );
+        let stages: Vec<String> = s
+            .stage_s
+            .iter()
+            .map(|(k, v)| format!("{k} {v:.2}s"))
+            .collect();
+        println!("  core-seconds by stage: {}", stages.join(", "));
+    }
+    Ok(())
+}
