@@ -22,7 +22,8 @@ setup:
 # The main job. Today: build a random-weight, calibrated network of each
 # configuration, run it with the int8 engine and with burn f32, print what
 # both computed and how fast; render the MuJoCo kitchen; synthesize five
-# egocentric human videos in the EPIC-KITCHENS layout (into out/).
+# egocentric human videos in the EPIC-KITCHENS layout, extract affordance
+# labels from them and score the labels against the videos' ground truth (into out/).
 run: setup
 	$(CARGO) build --release -p vrb-host
 	./target/release/vrb-host bench infer --config tiny
@@ -30,6 +31,9 @@ run: setup
 	mkdir -p out/sim
 	./target/release/vrb-host sim render --task microwave --out out/sim/microwave.png --depth out/sim/microwave_depth.png --mask out/sim/microwave_robot.png
 	./target/release/vrb-host fixtures human-videos --out out/human-videos --clips 5 --seed 0
+	./target/release/vrb-host extract --frames out/human-videos/EPIC-KITCHENS --detections out/human-videos/hand-objects \
+		--annotations out/human-videos/annotations/EPIC_100_train.csv --out out/labels
+	./target/release/vrb-host extract score --labels out/labels --truth out/human-videos/ground_truth.jsonl
 
 # Every test: unit, property, blob, integration (the host driving the real
 # firmware under QEMU), CLI; then the Cortex-M4F builds, the firmware

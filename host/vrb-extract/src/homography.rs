@@ -269,19 +269,8 @@ pub fn ransac(pairs: &[([f64; 2], [f64; 2])], p: &Params, seed: u64) -> Option<F
             }
         }
     }
-    let (_, mut h) = best?;
-    // Refine twice: fit all inliers, recompute the inlier set.
-    for _ in 0..2 {
-        let inl: Vec<_> = pairs
-            .iter()
-            .copied()
-            .filter(|q| err(&h, q) < p.ransac_px)
-            .collect();
-        if inl.len() < p.min_inliers {
-            return None;
-        }
-        h = dlt(&inl)?;
-    }
+    let (_, h) = best?;
+    let h = refit(pairs, h, p)?;
     let inl: Vec<f64> = pairs
         .iter()
         .map(|q| err(&h, q))
@@ -299,17 +288,8 @@ pub fn ransac(pairs: &[([f64; 2], [f64; 2])], p: &Params, seed: u64) -> Option<F
     })
 }
 
-/// Refines a prior homography from frame `a` to a distant frame `b`
-/// (chained through the frames between): the ratio-test matches that
-/// agree with the prior within twice the RANSAC threshold, then two rounds
-/// of DLT on the inliers. This removes the chain's drift; `None` when too
-/// few matches agree.
-pub fn refine(a: &Features, b: &Features, prior: &H, p: &Params) -> Option<H> {
-    let pairs: Vec<_> = match_features(a, b, p.ratio)
-        .into_iter()
-        .filter(|q| err(prior, q) < 2.0 * p.ransac_px)
-        .collect();
-    let mut h = *prior;
+/// Two rounds of: the inliers of `h` within the threshold, then the DLT on them.
+fn refit(pairs: &[([f64; 2], [f64; 2])], mut h: H, p: &Params) -> Option<H> {
     for _ in 0..2 {
         let inl: Vec<_> = pairs
             .iter()
@@ -321,6 +301,20 @@ pub fn refine(a: &Features, b: &Features, prior: &H, p: &Params) -> Option<H> {
         }
         h = dlt(&inl)?;
     }
+    Some(h)
+}
+
+/// Refines a prior homography from frame `a` to a distant frame `b`
+/// (chained through the frames between): the ratio-test matches that
+/// agree with the prior within twice the RANSAC threshold, then two rounds
+/// of DLT on the inliers. This removes the chain's drift; `None` when too
+/// few matches agree.
+pub fn refine(a: &Features, b: &Features, prior: &H, p: &Params) -> Option<H> {
+    let pairs: Vec<_> = match_features(a, b, p.ratio)
+        .into_iter()
+        .filter(|q| err(prior, q) < 2.0 * p.ransac_px)
+        .collect();
+    let h = refit(&pairs, *prior, p)?;
     Some(h)
 }
 

@@ -50,6 +50,9 @@ pub struct Config {
     pub homography: homography::Params,
     /// Seconds after contact the waypoints span.
     pub horizon_s: f64,
+    /// How far before contact the hand-free frame may lie, seconds (bounds
+    /// the frames decoded per segment however long the video).
+    pub lookback_s: f64,
     /// Frame rate when the annotations do not tell (EPIC-KITCHENS-100: 50).
     pub default_fps: f64,
     /// Crops per sample.
@@ -82,6 +85,7 @@ impl Config {
             contact: ContactParams::default(),
             homography: homography::Params::default(),
             horizon_s: 1.0,
+            lookback_s: 4.0,
             default_fps: 50.0,
             crops: 3,
             crop_size: 150,
@@ -385,10 +389,13 @@ fn segment(ctx: &Ctx, v: &Video, row: &Annotation, sum: &mut Summary) -> Result<
         (f.saturating_sub(1).max(1)..=(f + 1).min(contact - 1))
             .all(|g| !any_hand(&v.dets[g as usize - 1], p.hand_score))
     };
-    let (reference, hand_free, ref_hand) = match (1..contact).rev().find(|f| no_hand(*f)) {
+    let earliest = contact
+        .saturating_sub((cfg.lookback_s * fps).round() as u32)
+        .max(1);
+    let (reference, hand_free, ref_hand) = match (earliest..contact).rev().find(|f| no_hand(*f)) {
         Some(f) => (f, true, None),
         None => {
-            let clear = (1..contact).rev().find_map(|f| {
+            let clear = (earliest..contact).rev().find_map(|f| {
                 let d = &v.dets[f as usize - 1];
                 let boxes: Vec<[f64; 4]> = d
                     .hands

@@ -368,6 +368,16 @@ fn jitter_box(r: &mut ChaCha8Rng, b: [f64; 4], sigma: f64) -> BBox {
     BBox::from_pixels(e[0] as f32, e[1] as f32, e[2] as f32, e[3] as f32)
 }
 
+/// A box of random size and place inside the frame.
+fn random_box(r: &mut ChaCha8Rng, w: std::ops::Range<f64>, h: std::ops::Range<f64>) -> BBox {
+    let (w, h) = (r.random_range(w), r.random_range(h));
+    let (x, y) = (
+        r.random_range(0.0..FRAME_WIDTH as f64 - w),
+        r.random_range(0.0..FRAME_HEIGHT as f64 - h),
+    );
+    BBox::from_pixels(x as f32, y as f32, (x + w) as f32, (y + h) as f32)
+}
+
 /// What a hand-object detector reports for one frame, given the truth.
 fn detect(
     r: &mut ChaCha8Rng,
@@ -436,18 +446,8 @@ fn detect(
     }
     // Spurious boxes.
     if r.random_bool(0.03) {
-        let (w, h) = (r.random_range(25.0..60.0), r.random_range(25.0..60.0));
-        let (x, y) = (
-            r.random_range(0.0..FRAME_WIDTH as f64 - w),
-            r.random_range(0.0..FRAME_HEIGHT as f64 - h),
-        );
         hands.push(HandDetection {
-            bbox: Some(BBox::from_pixels(
-                x as f32,
-                y as f32,
-                (x + w) as f32,
-                (y + h) as f32,
-            )),
+            bbox: Some(random_box(r, 25.0..60.0, 25.0..60.0)),
             score: r.random_range(0.5..0.75),
             state: HandState::NoContact as i32,
             object_offset: Some(FloatVector::default()),
@@ -459,18 +459,8 @@ fn detect(
         });
     }
     if r.random_bool(0.03) {
-        let (w, h) = (r.random_range(30.0..120.0), r.random_range(30.0..90.0));
-        let (x, y) = (
-            r.random_range(0.0..FRAME_WIDTH as f64 - w),
-            r.random_range(0.0..FRAME_HEIGHT as f64 - h),
-        );
         objects.push(ObjectDetection {
-            bbox: Some(BBox::from_pixels(
-                x as f32,
-                y as f32,
-                (x + w) as f32,
-                (y + h) as f32,
-            )),
+            bbox: Some(random_box(r, 30.0..120.0, 30.0..90.0)),
             score: r.random_range(0.5..0.7),
         });
     }
