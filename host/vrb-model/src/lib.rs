@@ -4,9 +4,47 @@
 //! - [`net`]: the f32 network (burn), the twin of the core's int8 graph.
 //! - [`calib`]: activation ranges recorded on calibration images.
 //! - [`quantize`]: batch-norm folding, per-channel int8 weights and the `.vrbq` blob.
+//! - [`train`]: training on extracted labels (Adam, cosine, matched loss, checkpoints).
 
 pub mod bench;
 pub mod calib;
 pub mod config;
 pub mod net;
 pub mod quantize;
+pub mod train;
+
+/// What can go wrong in training; each error names its file or value.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// Labels or crops that cannot be used.
+    #[error("training data: {0}")]
+    Data(String),
+    /// A checkpoint that cannot be written or read, or is of another configuration.
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
+    /// The loss became NaN or infinite.
+    #[error("training diverged at epoch {epoch}, step {step} (loss not finite)")]
+    Diverged {
+        /// Epoch.
+        epoch: usize,
+        /// Step.
+        step: usize,
+    },
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
+
+impl TrainError {
+    pub(crate) fn io(path: &std::path::Path, source: std::io::Error) -> Self {
+        TrainError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+}

@@ -1,0 +1,419 @@
+//! Training the affordance network with burn: Adam, lr 1e-4 on a cosine
+//! schedule, matched contact L2 + waypoint L2, a held-out split by segment,
+//! a checkpoint every epoch (model, optimizer, counters; written to a
+//! temporary folder and renamed), resume, `metrics.jsonl`.
+//!
+//! Batches are drawn from (seed, epoch), augmentation from (seed, epoch,
+//! batch), so a resumed run takes exactly the steps an uninterrupted one would.
+
+pub mod data;
+pub mod loss;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::TrainError;
+use crate::config::NetConfig;
+use crate::net::{AffordanceNet, IMAGENET_MEAN, IMAGENET_STD};
+use data::Example;
+
+/// How to train.
+#[derive(Clone, Debug)]
+pub struct TrainConfig {
+    /// The network's size.
+    pub net: NetConfig,
+    /// Epochs in all (a resumed run continues to this).
+    pub epochs: usize,
+    /// Batch size.
+    pub batch: usize,
+    /// Initial learning rate (cosine to 0 over all steps).
+    pub lr: f64,
+    /// Fraction of segments held out.
+    pub heldout: f64,
+    /// Seed of the split, batches and augmentation.
+    pub seed: u64,
+    /// Augment training examples.
+    pub augment: bool,
+    /// Stop after this many epochs in this call (a time box; resume continues).
+    pub stop_after: Option<usize>,
+}
+
+impl TrainConfig {
+    /// The paper's optimiser settings for a network size.
+    pub fn new(net: NetConfig) -> Self {
+        Self {
+            net,
+            epochs: 10,
+            batch: 8,
+            lr: 1e-4,
+            heldout: 0.1,
+            seed: 0,
+            augment: true,
+            stop_after: None,
+        }
+    }
+}
+
+/// What a checkpoint records besides the weights.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunState {
+    /// Network configuration name.
+    pub config: String,
+    /// Epochs finished.
+    pub epoch: usize,
+    /// Optimiser steps taken.
+    pub step: usize,
+    /// The seed.
+    pub seed: u64,
+    /// Batch size.
+    pub batch: usize,
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EpochMetrics {
+    /// Epoch (1-based).
+    pub epoch: usize,
+    /// Steps so far.
+    pub step: usize,
+    /// Learning rate at the end of the epoch.
+    pub lr: f64,
+    /// Mean training loss (contact + waypoint).
+    pub train_loss: f64,
+    /// Mean training contact term.
+    pub train_contact: f64,
+    /// Mean training waypoint term.
+    pub train_waypoint: f64,
+    /// Held-out loss (no augmentation).
+    pub heldout_loss: f64,
+    /// Held-out mean matched contact error, crop pixels.
+    pub heldout_contact_px: f64,
+    /// Held-out mean waypoint error, crop pixels.
+    pub heldout_waypoint_px: f64,
+    /// Training throughput.
+    pub samples_per_s: f64,
+}
+
+/// The checkpoint folder of a run.
+pub fn checkpoint_dir(run: &Path) -> PathBuf {
+    run.join("checkpoint")
+}
+
+fn lr_at(cfg: &TrainConfig, step: usize, total: usize) -> f64 {
+    let t = (step as f64 / total.max(1) as f64).min(1.0);
+    0.5 * cfg.lr * (1.0 + (std::f64::consts::PI * t).cos())
+}
+
+/// A batch as tensors: images `[b, 3, c, c]`, contacts `[b, K, 2]`, waypoints `[b, 2N]`.
+pub fn batch_tensors(
+    ex: &[Example],
+    crop: usize,
+    device: &Device,
+) -> (Tensor<4>, Tensor<3>, Tensor<2>) {
+    let b = ex.len();
+    let plane = crop * crop;
+    let mut img = vec![0f32; b * 3 * plane];
+    for (s, e) in ex.iter().enumerate() {
+        for (i, px) in e.rgb.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                img[(s * 3 + c) * plane + i] =
+                    (px[c] as f32 / 255.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
+            }
+        }
+    }
+    let k = ex[0].contacts.len();
+    let n = ex[0].waypoints.len();
+    let c: Vec<f32> = ex
+        .iter()
+        .flat_map(|e| e.contacts.iter().flatten().copied())
+        .collect();
+    let w: Vec<f32> = ex
+        .iter()
+        .flat_map(|e| e.waypoints.iter().flatten().copied())
+        .collect();
+    (
+        Tensor::from_data(TensorData::new(img, [b, 3, crop, crop]), device),
+        Tensor::from_data(TensorData::new(c, [b, k, 2]), device),
+        Tensor::from_data(TensorData::new(w, [b, 2 * n]), device),
+    )
+}
+
+fn scalar(t: Tensor<1>) -> f64 {
+    t.into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .ok()
+        .and_then(|v| v.first().copied())
+        .unwrap_or(f32::NAN) as f64
+}
+
+/// Held-out loss and mean pixel errors, inference mode.
+pub fn evaluate(
+    model: &AffordanceNet,
+    ex: &[Example],
+    cfg: &TrainConfig,
+    device: &Device,
+) -> (f64, f64, f64) {
+    if ex.is_empty() {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    let m = model.valid();
+    let crop = cfg.net.crop as f64;
+    let (mut loss, mut cpx, mut wpx, mut n) = (0.0, 0.0, 0.0, 0usize);
+    for chunk in ex.chunks(cfg.batch.max(1)) {
+        let (x, tc, tw) = batch_tensors(chunk, cfg.net.crop, device);
+        let out = m.forward(x);
+        let pc = out
+            .contacts
+            .to_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
+        let pw = out
+            .waypoints
+            .to_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
+        let l = loss::losses(out.contacts, out.waypoints, tc, tw);
+        loss += (scalar(l.contact) + scalar(l.waypoint)) * chunk.len() as f64;
+        let k = chunk[0].contacts.len();
+        let tcv: Vec<f32> = chunk
+            .iter()
+            .flat_map(|e| e.contacts.iter().flatten().copied())
+            .collect();
+        let order = loss::best_assignment(&pc, &tcv, chunk.len(), k);
+        for (s, e) in chunk.iter().enumerate() {
+            for (i, j) in order[s].iter().enumerate() {
+                let p = &pc[(s * k + i) * 2..(s * k + i) * 2 + 2];
+                let t = e.contacts[*j];
+                cpx += (((p[0] - t[0]).powi(2) + (p[1] - t[1]).powi(2)).sqrt() as f64) * crop
+                    / k as f64;
+            }
+            let nw = e.waypoints.len();
+            for (i, t) in e.waypoints.iter().enumerate() {
+                let p = &pw[s * 2 * nw + 2 * i..s * 2 * nw + 2 * i + 2];
+                wpx += (((p[0] - t[0]).powi(2) + (p[1] - t[1]).powi(2)).sqrt() as f64) * crop
+                    / nw as f64;
+            }
+        }
+        n += chunk.len();
+    }
+    (loss / n as f64, cpx / n as f64, wpx / n as f64)
+}
+
+fn write_checkpoint(
+    run: &Path,
+    model: &AffordanceNet,
+    optim: &burn::optim::ModuleOptimizer,
+    state: &RunState,
+) -> Result<(), TrainError> {
+    let dir = checkpoint_dir(run);
+    let tmp = run.join("checkpoint.partial");
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
+    let mb = model
+        .clone()
+        .into_record()
+        .into_bytes()
+        .map_err(|e| TrainError::Checkpoint(format!("model: {e:?}")))?;
+    std::fs::write(tmp.join("model.bpk"), &mb[..]).map_err(|e| TrainError::io(&tmp, e))?;
+    let ob = optim
+        .into_bytes()
+        .map_err(|e| TrainError::Checkpoint(format!("optimizer: {e:?}")))?;
+    std::fs::write(tmp.join("optim.bpk"), &ob[..]).map_err(|e| TrainError::io(&tmp, e))?;
+    let st =
+        serde_json::to_string_pretty(state).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+    std::fs::write(tmp.join("state.json"), st).map_err(|e| TrainError::io(&tmp, e))?;
+    let old = run.join("checkpoint.old");
+    let _ = std::fs::remove_dir_all(&old);
+    if dir.exists() {
+        std::fs::rename(&dir, &old).map_err(|e| TrainError::io(&dir, e))?;
+    }
+    std::fs::rename(&tmp, &dir).map_err(|e| TrainError::io(&dir, e))?;
+    let _ = std::fs::remove_dir_all(&old);
+    Ok(())
+}
+
+/// Loads a run's checkpoint for a network configuration; an error names
+/// the file and says when the configuration differs.
+pub fn load_checkpoint(
+    run: &Path,
+    cfg: &NetConfig,
+    device: &Device,
+) -> Result<(AffordanceNet, RunState, Vec<u8>), TrainError> {
+    let dir = checkpoint_dir(run);
+    let sp = dir.join("state.json");
+    let text = std::fs::read_to_string(&sp).map_err(|e| TrainError::io(&sp, e))?;
+    let state: RunState = serde_json::from_str(&text)
+        .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", sp.display())))?;
+    if state.config != cfg.name {
+        return Err(TrainError::Checkpoint(format!(
+            "{}: a `{}` checkpoint, not `{}`",
+            sp.display(),
+            state.config,
+            cfg.name
+        )));
+    }
+    let mp = dir.join("model.bpk");
+    let mb = std::fs::read(&mp).map_err(|e| TrainError::io(&mp, e))?;
+    let rec = burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(mb))
+        .map_err(|e| TrainError::Checkpoint(format!("{}: {e:?}", mp.display())))?;
+    let model = AffordanceNet::new(cfg, device)
+        .try_load_record(rec)
+        .map_err(|e| TrainError::Checkpoint(format!("{}: {e:?}", mp.display())))?;
+    let op = dir.join("optim.bpk");
+    let ob = std::fs::read(&op).map_err(|e| TrainError::io(&op, e))?;
+    Ok((model, state, ob))
+}
+
+/// Progress during an epoch.
+#[derive(Clone, Copy, Debug)]
+pub struct StepProgress {
+    /// Epoch (1-based).
+    pub epoch: usize,
+    /// Steps done in the epoch.
+    pub step_in_epoch: usize,
+    /// Steps per epoch.
+    pub steps_per_epoch: usize,
+    /// Last batch loss.
+    pub loss: f64,
+    /// Samples per second so far this epoch.
+    pub samples_per_s: f64,
+}
+
+/// Trains (or resumes) a run in `run`; returns the metrics of the epochs run now.
+pub fn train(
+    examples: Vec<Example>,
+    run: &Path,
+    cfg: &TrainConfig,
+    resume: bool,
+    progress: &mut dyn FnMut(StepProgress),
+) -> Result<Vec<EpochMetrics>, TrainError> {
+    let device = Device::default().autodiff();
+    // Weight initialisation from the run's seed: the same run twice starts the same.
+    device.seed(cfg.seed);
+    let (train_set, heldout): (Vec<Example>, Vec<Example>) = examples
+        .into_iter()
+        .partition(|e| !data::held_out(&e.segment, cfg.heldout));
+    if train_set.is_empty() {
+        return Err(TrainError::Data(
+            "every example is held out: too few segments".into(),
+        ));
+    }
+    std::fs::create_dir_all(run).map_err(|e| TrainError::io(run, e))?;
+    let mut optim = AdamConfig::new().init();
+    let (mut model, mut state) = if resume && checkpoint_dir(run).join("state.json").exists() {
+        let (m, s, ob) = load_checkpoint(run, &cfg.net, &device)?;
+        optim = optim
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(ob))
+            .map_err(|e| TrainError::Checkpoint(format!("optimizer: {e:?}")))?;
+        (m, s)
+    } else {
+        (
+            AffordanceNet::new(&cfg.net, &device),
+            RunState {
+                config: cfg.net.name.clone(),
+                epoch: 0,
+                step: 0,
+                seed: cfg.seed,
+                batch: cfg.batch,
+            },
+        )
+    };
+    let steps_per_epoch = train_set.len().div_ceil(cfg.batch.max(1));
+    let total = steps_per_epoch * cfg.epochs;
+    let mut metrics = Vec::new();
+    let last = cfg
+        .stop_after
+        .map_or(cfg.epochs, |n| (state.epoch + n).min(cfg.epochs));
+    while state.epoch < last {
+        let epoch = state.epoch + 1;
+        let mut order: Vec<usize> = (0..train_set.len()).collect();
+        order.shuffle(&mut ChaCha8Rng::seed_from_u64(
+            cfg.seed ^ ((epoch as u64) << 32),
+        ));
+        let t0 = Instant::now();
+        let (mut sum, mut sc, mut sw, mut seen) = (0.0, 0.0, 0.0, 0usize);
+        for (bi, idx) in order.chunks(cfg.batch.max(1)).enumerate() {
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                cfg.seed ^ ((epoch as u64) << 32) ^ ((bi as u64) << 8) ^ 0xa5,
+            );
+            let batch: Vec<Example> = idx
+                .iter()
+                .map(|i| {
+                    if cfg.augment {
+                        data::augment(&train_set[*i], cfg.net.crop, &mut rng)
+                    } else {
+                        train_set[*i].clone()
+                    }
+                })
+                .collect();
+            let (x, tc, tw) = batch_tensors(&batch, cfg.net.crop, &device);
+            let out = model.forward(x);
+            let l = loss::losses(out.contacts, out.waypoints, tc, tw);
+            let loss = l.contact.clone() + l.waypoint.clone();
+            let lv = scalar(loss.clone());
+            if !lv.is_finite() {
+                return Err(TrainError::Diverged {
+                    epoch,
+                    step: state.step,
+                });
+            }
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            let lr = lr_at(cfg, state.step, total);
+            model = optim.step(lr, model, grads);
+            state.step += 1;
+            sum += lv * batch.len() as f64;
+            sc += scalar(l.contact) * batch.len() as f64;
+            sw += scalar(l.waypoint) * batch.len() as f64;
+            seen += batch.len();
+            progress(StepProgress {
+                epoch,
+                step_in_epoch: bi + 1,
+                steps_per_epoch,
+                loss: lv,
+                samples_per_s: seen as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+            });
+        }
+        let sps = seen as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+        let (hl, hc, hw) = evaluate(&model, &heldout, cfg, &device);
+        state.epoch = epoch;
+        write_checkpoint(run, &model, &optim, &state)?;
+        let m = EpochMetrics {
+            epoch,
+            step: state.step,
+            lr: lr_at(cfg, state.step, total),
+            train_loss: sum / seen as f64,
+            train_contact: sc / seen as f64,
+            train_waypoint: sw / seen as f64,
+            heldout_loss: hl,
+            heldout_contact_px: hc,
+            heldout_waypoint_px: hw,
+            samples_per_s: sps,
+        };
+        append_metrics(run, &m)?;
+        metrics.push(m);
+    }
+    Ok(metrics)
+}
+
+fn append_metrics(run: &Path, m: &EpochMetrics) -> Result<(), TrainError> {
+    use std::io::Write;
+    let p = run.join("metrics.jsonl");
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&p)
+        .map_err(|e| TrainError::io(&p, e))?;
+    let line = serde_json::to_string(m).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+    writeln!(f, "{line}").map_err(|e| TrainError::io(&p, e))
+}

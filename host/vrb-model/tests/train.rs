@@ -1,0 +1,101 @@
+//! Training for real on tiny data: the loss falls, resume is exact.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use vrb_model::config::NetConfig;
+use vrb_model::train::data::Example;
+use vrb_model::train::{TrainConfig, train};
+
+/// Examples whose contacts sit on bright blobs drawn into noise.
+fn examples(n: usize, crop: usize) -> Vec<Example> {
+    let mut r = ChaCha8Rng::seed_from_u64(4);
+    (0..n)
+        .map(|i| {
+            let mut rgb: Vec<u8> = (0..crop * crop * 3)
+                .map(|_| r.random_range(0..80))
+                .collect();
+            let contacts: Vec<[f32; 2]> = (0..5)
+                .map(|_| [r.random_range(0.15..0.85), r.random_range(0.15..0.85)])
+                .collect();
+            for c in &contacts {
+                let (cx, cy) = ((c[0] * crop as f32) as i64, (c[1] * crop as f32) as i64);
+                for y in (cy - 3).max(0)..(cy + 3).min(crop as i64) {
+                    for x in (cx - 3).max(0)..(cx + 3).min(crop as i64) {
+                        let o = (y as usize * crop + x as usize) * 3;
+                        rgb[o..o + 3].copy_from_slice(&[250, 200, 160]);
+                    }
+                }
+            }
+            let waypoints = (0..5)
+                .map(|k| [0.05 * k as f32, -0.03 * k as f32])
+                .collect();
+            Example {
+                rgb,
+                contacts,
+                waypoints,
+                segment: format!("P01_01_{i}"),
+            }
+        })
+        .collect()
+}
+
+fn cfg(epochs: usize) -> TrainConfig {
+    let mut c = TrainConfig::new(NetConfig::tiny());
+    c.epochs = epochs;
+    c.batch = 4;
+    // A handful of samples: a larger step than the paper's 1e-4 to overfit quickly.
+    c.lr = 2e-3;
+    c.heldout = 0.0;
+    c.augment = false;
+    c
+}
+
+#[test]
+fn a_tiny_model_overfits_a_handful_of_samples() {
+    let run = std::env::temp_dir().join(format!("vrb-train-overfit-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&run);
+    let ex = examples(4, NetConfig::tiny().crop);
+    let m = train(ex, &run, &cfg(40), false, &mut |_| {}).unwrap();
+    let (first, last) = (m[0].train_loss, m[m.len() - 1].train_loss);
+    eprintln!("loss {first:.4} -> {last:.4} over {} epochs", m.len());
+    // Stated factor: at least 4x lower after 40 steps.
+    assert!(last * 4.0 < first, "loss {first} -> {last}");
+    let lines = std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .count();
+    assert_eq!(lines, 40);
+    std::fs::remove_dir_all(&run).unwrap();
+}
+
+#[test]
+fn a_resumed_run_takes_the_same_steps_as_an_uninterrupted_one() {
+    let ex = examples(4, NetConfig::tiny().crop);
+    let a = std::env::temp_dir().join(format!("vrb-train-a-{}", std::process::id()));
+    let b = std::env::temp_dir().join(format!("vrb-train-b-{}", std::process::id()));
+    for d in [&a, &b] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+    let mut c = cfg(3);
+    c.augment = true;
+    // Uninterrupted: 3 epochs. Interrupted after 2, resumed to 3 (weights from the checkpoint).
+    let full = train(ex.clone(), &a, &c, false, &mut |_| {}).unwrap();
+    let mut c2 = c.clone();
+    c2.stop_after = Some(2);
+    train(ex.clone(), &b, &c2, false, &mut |_| {}).unwrap();
+    // The uninterrupted run's epoch-3 loss must come out of the resumed run too.
+    let resumed = train(ex, &b, &c, true, &mut |_| {}).unwrap();
+    assert_eq!(resumed.len(), 1);
+    let (x, y) = (full[2].train_loss, resumed[0].train_loss);
+    assert!((x - y).abs() <= 1e-6 * x.abs().max(1.0), "{x} vs {y}");
+    // A checkpoint of another configuration is refused by name.
+    let mut other = c.clone();
+    other.net = NetConfig::paper();
+    let e = train(examples(2, 150), &b, &other, true, &mut |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("tiny") && e.contains("paper"), "{e}");
+    for d in [a, b] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
