@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 mod extract;
 mod sim;
+mod train;
 
 /// Counts every byte allocated, so benchmarks can show the core allocates none.
 struct CountingAlloc;
@@ -72,6 +73,10 @@ enum Cmd {
     },
     /// Affordance labels from egocentric videos (EPIC-KITCHENS + 100DOH detections).
     Extract(extract::ExtractCmd),
+    /// Train the affordance network on extracted labels (burn, CPU).
+    Train(train::TrainArgs),
+    /// Quantize a trained run to the core's int8 blob, with the parity report.
+    Quantize(train::QuantizeArgs),
     /// Synthetic data: egocentric human videos in the EPIC-KITCHENS layout.
     Fixtures {
         #[command(subcommand)]
@@ -233,6 +238,8 @@ fn run(cli: Cli) -> Result<(), String> {
         Cmd::Sim { what } => sim::run_sim(what),
         Cmd::Fixtures { what } => sim::run_fixtures(what),
         Cmd::Extract(cmd) => extract::run(cmd),
+        Cmd::Train(args) => train::run(args),
+        Cmd::Quantize(args) => train::quantize(args),
         Cmd::Bench {
             what: BenchCmd::Extract(args),
         } => extract::bench(args),

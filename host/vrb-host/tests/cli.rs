@@ -306,3 +306,76 @@ fn extract_then_score_and_bench_print_the_documented_keys() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("4/4"));
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn train_then_quantize_a_tiny_model_on_the_sample_labels() {
+    let base = std::env::temp_dir().join(format!("vrb-cli-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let labels = base.join("labels");
+    let ok = |o: std::process::Output| {
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        o
+    };
+    ok(vrb_host()
+        .arg("extract")
+        .args(sample_args())
+        .arg("--out")
+        .arg(&labels)
+        .output()
+        .unwrap());
+    let run = base.join("run");
+    let t = ok(vrb_host()
+        .args([
+            "train", "--config", "tiny", "--epochs", "1", "--batch", "2", "--json", "--data",
+        ])
+        .arg(&labels)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap());
+    let m: serde_json::Value = serde_json::from_slice(&t.stdout).unwrap();
+    assert_eq!(m["epoch"], 1);
+    assert!(m["samples_per_s"].as_f64().unwrap() > 0.0);
+    let blob = base.join("model.vrbq");
+    let q = ok(vrb_host()
+        .args(["quantize", "--json", "--run"])
+        .arg(&run)
+        .arg("--calib")
+        .arg(&labels)
+        .arg("--out")
+        .arg(&blob)
+        .output()
+        .unwrap());
+    let p: serde_json::Value = serde_json::from_slice(&q.stdout).unwrap();
+    for key in [
+        "contact_px_int8_vs_f32",
+        "waypoint_px_int8_vs_f32",
+        "contact_px_heldout_f32",
+        "contact_px_heldout_int8",
+    ] {
+        assert!(p[key].as_f64().is_some(), "missing {key} in {p}");
+    }
+    assert!(std::fs::metadata(&blob).unwrap().len() > 100_000);
+    // Resuming a finished run with another configuration names both.
+    let bad = vrb_host()
+        .args(["train", "--config", "paper", "--resume", "--data"])
+        .arg(&labels)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    let e = String::from_utf8_lossy(&bad.stderr);
+    assert!(e.contains("tiny") && e.contains("paper"), "{e}");
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
+#[test]
+fn the_committed_trained_model_loads_in_the_core() {
+    let blob = std::fs::read(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../fixtures/models/tiny/model.vrbq"),
+    )
+    .unwrap();
+    vrb_core::model::Model::load(&blob).expect("the committed model loads");
+}

@@ -8,6 +8,7 @@
 
 pub mod data;
 pub mod loss;
+pub mod parity;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -304,11 +305,13 @@ pub fn train(
     let (train_set, heldout): (Vec<Example>, Vec<Example>) = examples
         .into_iter()
         .partition(|e| !data::held_out(&e.segment, cfg.heldout));
-    if train_set.is_empty() {
-        return Err(TrainError::Data(
-            "every example is held out: too few segments".into(),
-        ));
-    }
+    // With very few segments the split can hold every one out: then train on
+    // all of them and report no held-out figures (NaN).
+    let (train_set, heldout) = if train_set.is_empty() {
+        (heldout, Vec::new())
+    } else {
+        (train_set, heldout)
+    };
     std::fs::create_dir_all(run).map_err(|e| TrainError::io(run, e))?;
     let mut optim = AdamConfig::new().init();
     let (mut model, mut state) = if resume && checkpoint_dir(run).join("state.json").exists() {

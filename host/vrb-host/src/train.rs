@@ -1,0 +1,168 @@
+//! `vrb-host train`: argument parsing and wiring around vrb-model's trainer.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use vrb_model::train::{TrainConfig, data, train};
+
+/// Train the affordance network on extracted labels.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Labels folder (an extraction's output: labels.jsonl and crops/).
+    #[arg(long)]
+    data: PathBuf,
+    /// `tiny` or `paper`.
+    #[arg(long, default_value = "tiny")]
+    config: String,
+    /// Run folder: checkpoint/, metrics.jsonl.
+    #[arg(long)]
+    out: PathBuf,
+    /// Epochs in all.
+    #[arg(long, default_value_t = 10)]
+    epochs: usize,
+    /// Batch size.
+    #[arg(long, default_value_t = 8)]
+    batch: usize,
+    /// Initial learning rate (cosine schedule to 0).
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f64,
+    /// Seed of the split, batches, augmentation and initial weights.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// `cpu` (burn's flex backend). CUDA is not built into this binary yet.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// Continue from RUN/checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Print the last epoch's metrics as one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `train`.
+pub fn run(a: TrainArgs) -> Result<(), String> {
+    let net = vrb_model::config::NetConfig::by_name(&a.config)
+        .ok_or_else(|| format!("--config `{}`: expected `tiny` or `paper`", a.config))?;
+    if a.device != "cpu" {
+        return Err(format!(
+            "--device `{}`: this build trains on the CPU only (`cpu`); CUDA and multi-GPU are not built yet",
+            a.device
+        ));
+    }
+    if a.batch == 0 || a.epochs == 0 {
+        return Err("--batch and --epochs must be at least 1".into());
+    }
+    if !(a.lr.is_finite() && a.lr > 0.0) {
+        return Err(format!("--lr {}: must be a positive number", a.lr));
+    }
+    let mut cfg = TrainConfig::new(net);
+    cfg.epochs = a.epochs;
+    cfg.batch = a.batch;
+    cfg.lr = a.lr;
+    cfg.seed = a.seed;
+    eprintln!("loading {} ...", a.data.display());
+    let examples = data::load(&a.data, cfg.net.crop).map_err(|e| e.to_string())?;
+    eprintln!(
+        "{} examples (crops); {} config, crop {} px",
+        examples.len(),
+        cfg.net.name,
+        cfg.net.crop
+    );
+    let pb = ProgressBar::new(0);
+    pb.set_style(
+        ProgressStyle::with_template(
+            "epoch {prefix} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let metrics = train(examples, &a.out, &cfg, a.resume, &mut |p| {
+        pb.set_prefix(format!("{}/{}", p.epoch, cfg.epochs));
+        pb.set_length(p.steps_per_epoch as u64);
+        pb.set_position(p.step_in_epoch as u64);
+        pb.set_message(format!(
+            "loss {:.4}, {:.1} samples/s",
+            p.loss, p.samples_per_s
+        ));
+    })
+    .map_err(|e| e.to_string())?;
+    pb.finish_and_clear();
+    for m in &metrics {
+        if !a.json {
+            println!(
+                "epoch {:3}  train {:.4} (contact {:.4}, waypoints {:.4})  held-out {:.4}: contacts {:.2} px, waypoints {:.2} px  {:.1} samples/s",
+                m.epoch,
+                m.train_loss,
+                m.train_contact,
+                m.train_waypoint,
+                m.heldout_loss,
+                m.heldout_contact_px,
+                m.heldout_waypoint_px,
+                m.samples_per_s
+            );
+        }
+    }
+    if a.json {
+        let last = metrics
+            .last()
+            .ok_or("nothing to do: the run already reached --epochs")?;
+        println!(
+            "{}",
+            serde_json::to_string(last).map_err(|e| e.to_string())?
+        );
+    }
+    Ok(())
+}
+
+/// Quantize a trained run to the core's int8 blob and report parity.
+#[derive(Args)]
+pub struct QuantizeArgs {
+    /// Run folder (its checkpoint/ is read; the configuration comes from it).
+    #[arg(long)]
+    run: PathBuf,
+    /// Labels folder whose training crops calibrate and whose held-out crops are compared.
+    #[arg(long)]
+    calib: PathBuf,
+    /// Output `.vrbq`.
+    #[arg(long)]
+    out: PathBuf,
+    /// Print the parity report as one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `quantize`.
+pub fn quantize(a: QuantizeArgs) -> Result<(), String> {
+    let (blob, p) =
+        vrb_model::train::parity::quantize_run(&a.run, &a.calib, 0.1).map_err(|e| e.to_string())?;
+    vrb_epic::write_atomic(&a.out, &blob).map_err(|e| e.to_string())?;
+    if a.json {
+        println!("{}", serde_json::to_string(&p).map_err(|e| e.to_string())?);
+    } else {
+        println!(
+            "{} ({} config, {} bytes; calibrated on {} crops)",
+            a.out.display(),
+            p.config,
+            p.blob_bytes,
+            p.calib_crops
+        );
+        println!(
+            "  on {} held-out crops (medians, crop pixels):",
+            p.heldout_crops
+        );
+        println!(
+            "  int8 vs f32      contacts {:.2} px, waypoints {:.2} px",
+            p.contact_px_int8_vs_f32, p.waypoint_px_int8_vs_f32
+        );
+        println!(
+            "  f32 vs labels    contacts {:.2} px, waypoints {:.2} px",
+            p.contact_px_heldout_f32, p.waypoint_px_heldout_f32
+        );
+        println!(
+            "  int8 vs labels   contacts {:.2} px, waypoints {:.2} px",
+            p.contact_px_heldout_int8, p.waypoint_px_heldout_int8
+        );
+    }
+    Ok(())
+}

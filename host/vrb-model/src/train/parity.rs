@@ -1,0 +1,171 @@
+//! From a trained run to the core's blob: load the checkpoint, calibrate
+//! activation ranges on label crops, write the int8 `.vrbq`, and measure
+//! int8 against f32 (and both against the labels) on the held-out split.
+
+use std::path::Path;
+
+use burn::tensor::Device;
+use serde::Serialize;
+use vrb_core::affordance::Affordance;
+use vrb_core::model::Model;
+use vrb_core::nn::Isa;
+
+use super::data::{self, Example};
+use super::loss::best_assignment;
+use crate::TrainError;
+use crate::config::NetConfig;
+use crate::net::{AffordanceNet, image_tensor};
+use crate::quantize::{calibrate_and_build, values};
+
+/// Calibration crops used at most.
+pub const MAX_CALIB: usize = 300;
+
+/// The parity report (crop pixels, medians over the held-out examples).
+#[derive(Clone, Debug, Serialize)]
+pub struct Parity {
+    /// Configuration of the run.
+    pub config: String,
+    /// Crops calibrated on.
+    pub calib_crops: usize,
+    /// Held-out crops compared.
+    pub heldout_crops: usize,
+    /// Median |int8 - f32| contact point distance.
+    pub contact_px_int8_vs_f32: f64,
+    /// Median |int8 - f32| waypoint distance.
+    pub waypoint_px_int8_vs_f32: f64,
+    /// Median matched contact error of f32 against the labels.
+    pub contact_px_heldout_f32: f64,
+    /// Median matched contact error of int8 against the labels.
+    pub contact_px_heldout_int8: f64,
+    /// Median waypoint error of f32 against the labels.
+    pub waypoint_px_heldout_f32: f64,
+    /// Median waypoint error of int8 against the labels.
+    pub waypoint_px_heldout_int8: f64,
+    /// Blob size, bytes.
+    pub blob_bytes: usize,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn d(a: [f32; 2], b: [f32; 2]) -> f64 {
+    (((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)) as f64).sqrt()
+}
+
+/// Matched mean contact error (pixels) of predictions against a label.
+fn matched(pred: &[[f32; 2]], e: &Example, crop: f32) -> f64 {
+    let pv: Vec<f32> = pred.iter().flatten().copied().collect();
+    let tv: Vec<f32> = e.contacts.iter().flatten().copied().collect();
+    let order = best_assignment(&pv, &tv, 1, pred.len());
+    order[0]
+        .iter()
+        .enumerate()
+        .map(|(i, j)| {
+            d(
+                pred[i],
+                [e.contacts[*j][0] * crop, e.contacts[*j][1] * crop],
+            ) * 1.0
+        })
+        .sum::<f64>()
+        / pred.len() as f64
+}
+
+/// Quantizes a run's checkpoint and reports parity; the blob is returned.
+pub fn quantize_run(
+    run: &Path,
+    calib_dir: &Path,
+    heldout_fraction: f64,
+) -> Result<(Vec<u8>, Parity), TrainError> {
+    let sp = super::checkpoint_dir(run).join("state.json");
+    let text = std::fs::read_to_string(&sp).map_err(|e| TrainError::io(&sp, e))?;
+    let state: super::RunState = serde_json::from_str(&text)
+        .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", sp.display())))?;
+    let cfg = NetConfig::by_name(&state.config).ok_or_else(|| {
+        TrainError::Checkpoint(format!(
+            "{}: unknown configuration `{}`",
+            sp.display(),
+            state.config
+        ))
+    })?;
+    let device = Device::default();
+    let (net, _, _) = super::load_checkpoint(run, &cfg, &device)?;
+    let net: AffordanceNet = net;
+    let examples = data::load(calib_dir, cfg.crop)?;
+    let (heldout, train): (Vec<Example>, Vec<Example>) = examples
+        .into_iter()
+        .partition(|e| data::held_out(&e.segment, heldout_fraction));
+    // Too few segments for a split: calibrate and compare on what there is.
+    let source = if train.is_empty() { &heldout } else { &train };
+    let calib: Vec<Vec<u8>> = source
+        .iter()
+        .take(MAX_CALIB)
+        .map(|e| e.rgb.clone())
+        .collect();
+    if calib.is_empty() {
+        return Err(TrainError::Data(format!(
+            "{}: no training crops to calibrate on",
+            calib_dir.display()
+        )));
+    }
+    let blob = calibrate_and_build(&net, &cfg, &calib, &device)
+        .map_err(|e| TrainError::Checkpoint(format!("quantizing: {e}")))?;
+    let model = Model::load(&blob).map_err(|e| {
+        TrainError::Checkpoint(format!("the blob just written does not load: {e:?}"))
+    })?;
+    let mut arena = vec![0u32; model.arena_bytes().div_ceil(4)];
+    let arena: &mut [u8] = bytemuck::cast_slice_mut(&mut arena);
+    let crop = cfg.crop as f32;
+    let compare = if heldout.is_empty() { &train } else { &heldout };
+    let (mut c8f, mut w8f, mut cf, mut c8, mut wf, mut w8) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    for e in compare {
+        let o = net.forward(image_tensor(&e.rgb, cfg.crop, cfg.crop, &device));
+        let (c32, w32) = (values(o.contacts), values(o.waypoints));
+        let raw = model
+            .run(Isa::detect(), &e.rgb, arena)
+            .map_err(|x| TrainError::Checkpoint(format!("int8 run: {x:?}")))?;
+        let aff = Affordance::decode(&raw, crop, crop);
+        let p32: Vec<[f32; 2]> = c32
+            .chunks_exact(2)
+            .map(|c| [c[0] * crop, c[1] * crop])
+            .collect();
+        let p8: Vec<[f32; 2]> = aff.contacts.iter().map(|p| [p.x, p.y]).collect();
+        let q32: Vec<[f32; 2]> = w32
+            .chunks_exact(2)
+            .map(|c| [c[0] * crop, c[1] * crop])
+            .collect();
+        let q8: Vec<[f32; 2]> = aff.waypoints.iter().map(|p| [p.dx, p.dy]).collect();
+        c8f.extend(p32.iter().zip(&p8).map(|(a, b)| d(*a, *b)));
+        w8f.extend(q32.iter().zip(&q8).map(|(a, b)| d(*a, *b)));
+        cf.push(matched(&p32, e, crop));
+        c8.push(matched(&p8, e, crop));
+        let lw: Vec<[f32; 2]> = e
+            .waypoints
+            .iter()
+            .map(|w| [w[0] * crop, w[1] * crop])
+            .collect();
+        wf.extend(q32.iter().zip(&lw).map(|(a, b)| d(*a, *b)));
+        w8.extend(q8.iter().zip(&lw).map(|(a, b)| d(*a, *b)));
+    }
+    let blob_bytes = blob.len();
+    Ok((
+        blob,
+        Parity {
+            config: cfg.name.clone(),
+            calib_crops: calib.len(),
+            heldout_crops: compare.len(),
+            contact_px_int8_vs_f32: median(c8f),
+            waypoint_px_int8_vs_f32: median(w8f),
+            contact_px_heldout_f32: median(cf),
+            contact_px_heldout_int8: median(c8),
+            waypoint_px_heldout_f32: median(wf),
+            waypoint_px_heldout_int8: median(w8),
+            blob_bytes,
+        },
+    ))
+}
