@@ -420,7 +420,10 @@ fn segment(ctx: &Ctx, v: &Video, row: &Annotation, sum: &mut Summary) -> Result<
         }
     };
     let hframes = (cfg.horizon_s * fps).round().max(1.0) as u32;
-    let end = (contact + hframes).min(row.stop_frame).min(v.frames);
+    // The contact frame may sit up to 2 frames past the segment (see above): keep it.
+    let end = (contact + hframes)
+        .min(row.stop_frame.max(contact))
+        .min(v.frames);
 
     // The homography chain back to the labelled frame, one frame decoded at a time.
     let mut chain: Vec<Matrix3<f64>> = Vec::with_capacity((end - reference + 1) as usize);
@@ -791,7 +794,8 @@ pub fn run(cfg: &Config, progress: &(dyn Fn(Progress) + Sync)) -> Result<Summary
                         .ok()
                         .and_then(|t| serde_json::from_str::<Summary>(&t).ok());
                     let sum = match finished {
-                        Some(s) if lpath.exists() => s,
+                        // A video that met bad input is tried again (the input may be fixed).
+                        Some(s) if lpath.exists() && s.failures.is_empty() => s,
                         _ => {
                             let (samples, sum) = process_video(&ctx, id, rows);
                             let r = vrb_epic::write_atomic(

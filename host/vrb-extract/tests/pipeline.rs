@@ -151,6 +151,14 @@ fn bad_inputs_are_reported_with_their_file_and_the_rest_goes_on() {
         std::fs::read_to_string(out2.join("videos/P01_01.jsonl")).unwrap(),
         before
     );
+    // Fixing the pickle and rerunning retries that video (finished good ones are skipped).
+    std::fs::write(&pkl, &bytes).unwrap();
+    let s = run(&config(&root, &out2), &|_| {}).unwrap();
+    assert!(
+        s.failures.iter().all(|f| f.video_id != "P01_02"),
+        "{:?}",
+        s.failures
+    );
 
     // A missing frame: the frame count disagrees with the detections.
     std::fs::remove_file(root.join("EPIC-KITCHENS/P01/rgb_frames/P01_01/frame_0000000003.jpg"))
