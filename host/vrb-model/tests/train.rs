@@ -39,6 +39,10 @@ fn examples(n: usize, crop: usize) -> Vec<Example> {
         .collect()
 }
 
+/// Trainings in one process share burn's autodiff and backend state: two at
+/// once are not bit-reproducible (seen here), so these tests take turns.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn cfg(epochs: usize) -> TrainConfig {
     let mut c = TrainConfig::new(NetConfig::tiny());
     c.epochs = epochs;
@@ -52,6 +56,7 @@ fn cfg(epochs: usize) -> TrainConfig {
 
 #[test]
 fn a_tiny_model_overfits_a_handful_of_samples() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let run = std::env::temp_dir().join(format!("vrb-train-overfit-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&run);
     let ex = examples(4, NetConfig::tiny().crop);
@@ -70,6 +75,7 @@ fn a_tiny_model_overfits_a_handful_of_samples() {
 
 #[test]
 fn a_resumed_run_takes_the_same_steps_as_an_uninterrupted_one() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let ex = examples(4, NetConfig::tiny().crop);
     let a = std::env::temp_dir().join(format!("vrb-train-a-{}", std::process::id()));
     let b = std::env::temp_dir().join(format!("vrb-train-b-{}", std::process::id()));

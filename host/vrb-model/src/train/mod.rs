@@ -108,6 +108,18 @@ pub fn checkpoint_dir(run: &Path) -> PathBuf {
     run.join("checkpoint")
 }
 
+/// Serialises seeding and initialisation: the backend's generator is
+/// shared by every run in the process.
+static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Fresh weights drawn from `seed`: the same seed gives the same network,
+/// even with other runs in the same process.
+fn seeded_init(cfg: &NetConfig, seed: u64, device: &Device) -> AffordanceNet {
+    let _guard = INIT.lock().unwrap_or_else(|p| p.into_inner());
+    device.seed(seed);
+    AffordanceNet::new(cfg, device)
+}
+
 fn lr_at(cfg: &TrainConfig, step: usize, total: usize) -> f64 {
     let t = (step as f64 / total.max(1) as f64).min(1.0);
     0.5 * cfg.lr * (1.0 + (std::f64::consts::PI * t).cos())
@@ -300,8 +312,6 @@ pub fn train(
     progress: &mut dyn FnMut(StepProgress),
 ) -> Result<Vec<EpochMetrics>, TrainError> {
     let device = Device::default().autodiff();
-    // Weight initialisation from the run's seed: the same run twice starts the same.
-    device.seed(cfg.seed);
     let (train_set, heldout): (Vec<Example>, Vec<Example>) = examples
         .into_iter()
         .partition(|e| !data::held_out(&e.segment, cfg.heldout));
@@ -322,7 +332,7 @@ pub fn train(
         (m, s)
     } else {
         (
-            AffordanceNet::new(&cfg.net, &device),
+            seeded_init(&cfg.net, cfg.seed, &device),
             RunState {
                 config: cfg.net.name.clone(),
                 epoch: 0,
