@@ -9,9 +9,10 @@ THUMB := thumbv7em-none-eabihf
 setup:
 	@rustup target list --installed | grep -qx $(THUMB) || rustup target add $(THUMB)
 	@rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy rustfmt
-	@# Debian packages: QEMU for the Cortex-M4F tests, gcc for the C-ABI test.
+	@# Debian packages: QEMU for the Cortex-M4F tests, gcc for the C-ABI test, a font for the plots.
 	@missing=""; command -v qemu-system-arm >/dev/null || missing="$$missing qemu-system-arm"; \
 	command -v gcc >/dev/null || missing="$$missing gcc"; \
+	test -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf || missing="$$missing fonts-dejavu-core"; \
 	if [ -n "$$missing" ]; then \
 		if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
 		else sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; fi; \
@@ -23,7 +24,9 @@ setup:
 # configuration, run it with the int8 engine and with burn f32, print what
 # both computed and how fast; render the MuJoCo kitchen; synthesize five
 # egocentric human videos in the EPIC-KITCHENS layout, extract affordance
-# labels from them and score the labels against the videos' ground truth (into out/).
+# labels from them and score the labels against the videos' ground truth;
+# time the committed trained model and draw its prediction on a frame (into out/).
+TINY_DIR := fixtures/models/tiny
 run: setup
 	$(CARGO) build --release -p vrb-host
 	./target/release/vrb-host bench infer --config tiny
@@ -34,6 +37,11 @@ run: setup
 	./target/release/vrb-host extract --frames out/human-videos/EPIC-KITCHENS --detections out/human-videos/hand-objects \
 		--annotations out/human-videos/annotations/EPIC_100_train.csv --out out/labels
 	./target/release/vrb-host extract score --labels out/labels --truth out/human-videos/ground_truth.jsonl
+	@# The committed trained tiny model: timed with its weights, run on a frame (overlay in out/infer/).
+	./target/release/vrb-host bench infer --weights $(TINY_DIR)/model.safetensors --blob $(TINY_DIR)/model.vrbq
+	mkdir -p out/infer
+	./target/release/vrb-host infer --model $(TINY_DIR)/model.vrbq --box 100,0,200,200 \
+		--image out/human-videos/EPIC-KITCHENS/P01/rgb_frames/P01_01/frame_0000000001.jpg --overlay out/infer/overlay.png
 
 # Every test: unit, property, blob, integration (the host driving the real
 # firmware under QEMU), CLI; then the Cortex-M4F builds, the firmware
@@ -44,10 +52,11 @@ test: setup
 	$(CARGO) test --workspace
 	$(MAKE) firmware-test
 
-# The firmware and its inputs: a random-weight tiny blob plus the host
+# The firmware and its inputs: the committed trained tiny blob plus the host
 # engine's output digest for a demo crop (what the self-test compares), the
 # firmware binaries for thumbv7em, and the C-ABI library for host and thumb.
 FW_DIR := $(CURDIR)/target/firmware
+TINY_MODEL := $(CURDIR)/$(TINY_DIR)/model.vrbq
 FW_BLOB := $(FW_DIR)/tiny.vrbq
 FW_EXPECT := $(FW_DIR)/tiny.expect
 FW_ENV := VRB_BLOB=$(FW_BLOB) VRB_EXPECT=$(FW_EXPECT)
@@ -57,7 +66,9 @@ firmware: setup
 	@# The test build's binary: `cargo run` would resolve features without the
 	@# dev-dependencies and rebuild burn.
 	@test -x ./target/debug/vrb-host || $(CARGO) test --workspace --no-run -q
-	./target/debug/vrb-host demo-blob --config tiny --out $(FW_BLOB) --expect $(FW_EXPECT)
+	@# Copied only when it differs, so an unchanged model does not rebuild the firmware.
+	cmp -s $(TINY_MODEL) $(FW_BLOB) || cp $(TINY_MODEL) $(FW_BLOB)
+	./target/debug/vrb-host expect --blob $(FW_BLOB) --out $(FW_EXPECT)
 	$(CARGO) build -p vrb-core --target $(THUMB) --release
 	$(CARGO) build -p vrb-core --target $(THUMB) --release --features dsp
 	cd firmware-shim && $(FW_ENV) $(CARGO) build --release --bins
@@ -86,6 +97,9 @@ firmware-check: firmware
 lint: setup
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
+	@# The CUDA training path, type-checked: DOCS_RS=1 makes cubecl-llvm's build
+	@# script skip its LLVM download (no internet here; nothing is linked by a check).
+	DOCS_RS=1 $(CARGO) check -p vrb-model --features cuda
 	$(CARGO) clippy -p vrb-core --target $(THUMB) --features dsp -- -D warnings
 	cd firmware-shim && $(CARGO) fmt --all -- --check && $(FW_ENV) $(CARGO) clippy --release --workspace -- -D warnings
 	cd firmware-shim && $(CARGO) clippy --release -p vrb-capi --target $(HOST_TRIPLE) -- -D warnings

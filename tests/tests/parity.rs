@@ -77,3 +77,74 @@ fn tiny_int8_tracks_f32() {
     assert!(worst_c < 3.0, "contact error {worst_c} px");
     assert!(worst_w < 3.0, "waypoint error {worst_w} px");
 }
+
+/// The committed trained model: its int8 blob (made by `vrb-host quantize`)
+/// tracks its f32 weights (made by `vrb-host export` from the same run) on
+/// crops of the committed human-video frames and on synthetic images.
+/// Bounds: the 1.5 px (contacts) and 2 px (waypoints) at 150 px
+/// crops, scaled to the tiny model's 96 px.
+#[test]
+fn trained_int8_tracks_f32() {
+    use vrb_model::predict::{Engine, PixelBox, predict, read_image};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let models = root.join("fixtures/models/tiny");
+    let int8 = Engine::open(&models.join("model.vrbq")).unwrap();
+    let f32 = Engine::open(&models.join("model.safetensors")).unwrap();
+    assert_eq!(int8.input_size(), f32.input_size());
+    let frames = root.join("fixtures/human-videos/EPIC-KITCHENS/P01/rgb_frames");
+    let mut images: Vec<std::path::PathBuf> = std::fs::read_dir(&frames)
+        .unwrap()
+        .flat_map(|v| std::fs::read_dir(v.unwrap().path()).unwrap())
+        .map(|f| f.unwrap().path())
+        .collect();
+    images.sort();
+    let (mut dc, mut dw) = (vec![], vec![]);
+    let d = |a: &[f32; 2], b: &[f32; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+    for path in images.iter().step_by(4) {
+        let img = read_image(path).unwrap();
+        // Centre square and a 150 px box at the left third (the kitchen's handles).
+        for b in [
+            None,
+            Some(PixelBox {
+                x: 60,
+                y: 40,
+                w: 150,
+                h: 150,
+            }),
+        ] {
+            let p8 = predict(&int8, &img, b).unwrap();
+            let p32 = predict(&f32, &img, b).unwrap();
+            // Back to crop pixels: the box side over the model's input.
+            let s = p8.crop_box.w as f32 / int8.input_size().0 as f32;
+            dc.extend(
+                p8.contacts
+                    .iter()
+                    .zip(&p32.contacts)
+                    .map(|(a, b)| d(a, b) / s),
+            );
+            dw.extend(
+                p8.waypoints
+                    .iter()
+                    .zip(&p32.waypoints)
+                    .map(|(a, b)| d(a, b) / s),
+            );
+        }
+    }
+    let crop = int8.input_size().0;
+    for s in 30..34 {
+        let img = image(crop, s);
+        let a = int8.run(&img).unwrap();
+        let b = f32.run(&img).unwrap();
+        dc.extend(a.contacts.iter().zip(&b.contacts).map(|(x, y)| d(x, y)));
+        dw.extend(a.waypoints.iter().zip(&b.waypoints).map(|(x, y)| d(x, y)));
+    }
+    let median = |mut v: Vec<f32>| {
+        v.sort_by(f32::total_cmp);
+        v[v.len() / 2]
+    };
+    let (mc, mw) = (median(dc), median(dw));
+    let scale = crop as f32 / 150.0;
+    eprintln!("trained tiny, int8 vs f32 (medians, crop px): contacts {mc:.3}, waypoints {mw:.3}");
+    assert!(mc <= 1.5 * scale, "contacts {mc} px");
+    assert!(mw <= 2.0 * scale, "waypoints {mw} px");
+}

@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 mod extract;
+mod infer;
 mod sim;
 mod train;
 
@@ -73,10 +74,14 @@ enum Cmd {
     },
     /// Affordance labels from egocentric videos (EPIC-KITCHENS + 100DOH detections).
     Extract(extract::ExtractCmd),
-    /// Train the affordance network on extracted labels (burn, CPU).
+    /// Train the affordance network on extracted labels (burn; CPU, or CUDA GPUs in a `cuda` build).
     Train(train::TrainArgs),
     /// Quantize a trained run to the core's int8 blob, with the parity report.
     Quantize(train::QuantizeArgs),
+    /// Export a trained run's f32 weights as SafeTensors (named tensors).
+    Export(infer::ExportArgs),
+    /// Run a model (int8 `.vrbq` or f32 `.safetensors`) on an image.
+    Infer(infer::InferArgs),
     /// Synthetic data: egocentric human videos in the EPIC-KITCHENS layout.
     Fixtures {
         #[command(subcommand)]
@@ -97,6 +102,16 @@ enum Cmd {
         /// for it (what the firmware self-test compares against).
         #[arg(long)]
         expect: Option<PathBuf>,
+    },
+    /// Write the firmware self-test's expectation for an existing blob: a
+    /// demo input crop and the int8 engine's output digest for it.
+    Expect {
+        /// The `.vrbq` the firmware embeds.
+        #[arg(long)]
+        blob: PathBuf,
+        /// Output file (crop bytes, then the digest, little-endian).
+        #[arg(long)]
+        out: PathBuf,
     },
 }
 
@@ -166,9 +181,16 @@ enum BenchCmd {
         /// Timed runs of each engine (the median is reported).
         #[arg(long, default_value_t = 15)]
         runs: usize,
-        /// Weight seed.
+        /// Weight seed (random weights).
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Trained f32 weights (`vrb-host export`) instead of random ones;
+        /// the configuration comes from the file.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// The int8 blob made from `--weights` (default: calibrate one on test cards).
+        #[arg(long, requires = "weights")]
+        blob: Option<PathBuf>,
         /// Print one JSON object on stdout.
         #[arg(long)]
         json: bool,
@@ -240,6 +262,8 @@ fn run(cli: Cli) -> Result<(), String> {
         Cmd::Extract(cmd) => extract::run(cmd),
         Cmd::Train(args) => train::run(args),
         Cmd::Quantize(args) => train::quantize(args),
+        Cmd::Export(args) => infer::export(args),
+        Cmd::Infer(args) => infer::infer(args),
         Cmd::Bench {
             what: BenchCmd::Extract(args),
         } => extract::bench(args),
@@ -253,24 +277,44 @@ fn run(cli: Cli) -> Result<(), String> {
                     isa,
                     runs,
                     seed,
+                    weights,
+                    blob,
                     json,
                 },
         } => {
-            let cfg = config(&name)?;
             if runs == 0 {
                 return Err("--runs must be at least 1".into());
             }
             let isa = parse_isa(&isa)?;
+            let (cfg, w) = match weights {
+                None => (config(&name)?, vrb_model::bench::Weights::Random(seed)),
+                Some(path) => {
+                    let device = burn::tensor::Device::flex();
+                    let (net, cfg) = vrb_model::export::load_safetensors(&path, &device)
+                        .map_err(|e| e.to_string())?;
+                    let blob = match blob {
+                        Some(b) => {
+                            Some(std::fs::read(&b).map_err(|e| format!("{}: {e}", b.display()))?)
+                        }
+                        None => None,
+                    };
+                    let w = vrb_model::bench::Weights::Trained {
+                        net: Box::new(net),
+                        blob,
+                    };
+                    (cfg, w)
+                }
+            };
             let probe = || THREAD_ALLOCATED.with(|c| c.get());
-            let progress = |s: &str| eprintln!("[bench infer {name}] {s}");
-            let b = vrb_model::bench::bench_infer(&cfg, isa, runs, seed, &probe, &progress)
+            let progress = |s: &str| eprintln!("[bench infer {}] {s}", cfg.name);
+            let b = vrb_model::bench::bench_infer(&cfg, w, isa, runs, &probe, &progress)
                 .map_err(|e| e.to_string())?;
             if json {
                 println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);
             } else {
                 println!(
-                    "bench infer --config {} ({} runs, int8 path {}, one thread)",
-                    b.config, b.runs, b.isa
+                    "bench infer --config {} ({} weights, {} runs, int8 path {}, one thread)",
+                    b.config, b.weights, b.runs, b.isa
                 );
                 println!(
                     "  int8 (vrb-core)   {:9.2} ms median, {:.2} min   {:.2} GMAC/s",
@@ -487,21 +531,36 @@ fn run(cli: Cli) -> Result<(), String> {
                 .map_err(|e| e.to_string())?;
             write_atomic(&out, &blob)?;
             eprintln!("wrote {} ({} bytes)", out.display(), blob.len());
-            if let Some(path) = expect {
-                let image = vrb_model::bench::demo_image(cfg.crop, 99);
-                let digest =
-                    vrb_model::bench::int8_digest(&blob, &image).map_err(|e| e.to_string())?;
-                let mut bytes = image;
-                bytes.extend_from_slice(&digest.to_le_bytes());
-                write_atomic(&path, &bytes)?;
-                eprintln!(
-                    "wrote {} (input crop + output digest {digest:08x})",
-                    path.display()
-                );
+            match expect {
+                Some(path) => write_expect(&blob, &path),
+                None => Ok(()),
             }
-            Ok(())
+        }
+        Cmd::Expect { blob, out } => {
+            let bytes = std::fs::read(&blob).map_err(|e| format!("{}: {e}", blob.display()))?;
+            write_expect(&bytes, &out).map_err(|e| format!("{}: {e}", blob.display()))
         }
     }
+}
+
+/// The firmware self-test's expectation for a blob: a demo input crop of
+/// the blob's size followed by the int8 engine's output digest for it.
+fn write_expect(blob: &[u8], path: &std::path::Path) -> Result<(), String> {
+    let model = vrb_core::model::Model::load(blob).map_err(|e| format!("blob: {e:?}"))?;
+    let (w, h) = model.input_size();
+    if w != h {
+        return Err(format!("a {w}x{h} input: the demo crop is square"));
+    }
+    let image = vrb_model::bench::demo_image(w, 99);
+    let digest = vrb_model::bench::int8_digest(blob, &image)?;
+    let mut bytes = image;
+    bytes.extend_from_slice(&digest.to_le_bytes());
+    write_atomic(path, &bytes)?;
+    eprintln!(
+        "wrote {} (input crop + output digest {digest:08x})",
+        path.display()
+    );
+    Ok(())
 }
 
 fn main() -> ExitCode {

@@ -30,7 +30,8 @@ pub struct TrainArgs {
     /// Seed of the split, batches, augmentation and initial weights.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// `cpu` (burn's flex backend). CUDA is not built into this binary yet.
+    /// `cpu` (burn's flex backend), `cpu:N` (N data-parallel CPU workers) or
+    /// `cuda:0[,1...]` (data-parallel over those GPUs; a `--features cuda` build).
     #[arg(long, default_value = "cpu")]
     device: String,
     /// Continue from RUN/checkpoint.
@@ -45,12 +46,7 @@ pub struct TrainArgs {
 pub fn run(a: TrainArgs) -> Result<(), String> {
     let net = vrb_model::config::NetConfig::by_name(&a.config)
         .ok_or_else(|| format!("--config `{}`: expected `tiny` or `paper`", a.config))?;
-    if a.device != "cpu" {
-        return Err(format!(
-            "--device `{}`: this build trains on the CPU only (`cpu`); CUDA and multi-GPU are not built yet",
-            a.device
-        ));
-    }
+    let devices = vrb_model::train::parallel::parse_devices(&a.device)?;
     if a.batch == 0 || a.epochs == 0 {
         return Err("--batch and --epochs must be at least 1".into());
     }
@@ -62,6 +58,7 @@ pub fn run(a: TrainArgs) -> Result<(), String> {
     cfg.batch = a.batch;
     cfg.lr = a.lr;
     cfg.seed = a.seed;
+    cfg.devices = devices;
     eprintln!("loading {} ...", a.data.display());
     let examples = data::load(&a.data, cfg.net.crop).map_err(|e| e.to_string())?;
     eprintln!(

@@ -356,6 +356,48 @@ fn train_then_quantize_a_tiny_model_on_the_sample_labels() {
         assert!(p[key].as_f64().is_some(), "missing {key} in {p}");
     }
     assert!(std::fs::metadata(&blob).unwrap().len() > 100_000);
+    assert!(run.join("loss.png").is_file());
+    // Export, then run both the f32 file and the int8 blob on a frame.
+    let st = base.join("model.safetensors");
+    ok(vrb_host()
+        .args(["export", "--run"])
+        .arg(&run)
+        .arg("--out")
+        .arg(&st)
+        .output()
+        .unwrap());
+    let frame = fixture_frame();
+    let mut preds = Vec::new();
+    for model in [&st, &blob] {
+        let overlay = base.join("overlay.png");
+        let o = ok(vrb_host()
+            .args(["infer", "--json", "--box", "100,20,150,150", "--model"])
+            .arg(model)
+            .arg("--image")
+            .arg(&frame)
+            .arg("--overlay")
+            .arg(&overlay)
+            .output()
+            .unwrap());
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(v["image_size"], serde_json::json!([456, 256]), "{v}");
+        for key in ["contacts", "waypoints"] {
+            let pts = v[key].as_array().unwrap();
+            assert_eq!(pts.len(), 5, "{v}");
+            assert!(pts.iter().all(|p| p.as_array().unwrap().len() == 2));
+        }
+        let img = image::open(&overlay).unwrap();
+        assert_eq!((img.width(), img.height()), (456, 256));
+        preds.push(v);
+    }
+    // int8 and f32 agree within a few pixels.
+    let (a, b) = (&preds[0]["contacts"], &preds[1]["contacts"]);
+    for k in 0..5 {
+        for c in 0..2 {
+            let d = a[k][c].as_f64().unwrap() - b[k][c].as_f64().unwrap();
+            assert!(d.abs() < 4.0, "f32 {a} vs int8 {b}");
+        }
+    }
     // Resuming a finished run with another configuration names both.
     let bad = vrb_host()
         .args(["train", "--config", "paper", "--resume", "--data"])
@@ -378,4 +420,70 @@ fn the_committed_trained_model_loads_in_the_core() {
     )
     .unwrap();
     vrb_core::model::Model::load(&blob).expect("the committed model loads");
+}
+
+fn fixture_frame() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(
+        "../../fixtures/human-videos/EPIC-KITCHENS/P01/rgb_frames/P01_01/frame_0000000001.jpg",
+    )
+}
+
+#[test]
+fn infer_names_bad_input() {
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fixtures/models/tiny/model.vrbq");
+    let frame = fixture_frame();
+    let not_image = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml");
+    let cases: Vec<(Vec<std::ffi::OsString>, &str)> = vec![
+        (
+            vec!["--image".into(), not_image.clone().into()],
+            "Cargo.toml",
+        ),
+        (
+            vec!["--image".into(), "/nonexistent.png".into()],
+            "/nonexistent.png",
+        ),
+        (
+            vec![
+                "--image".into(),
+                frame.clone().into(),
+                "--box".into(),
+                "400,0,100,100".into(),
+            ],
+            "leaves the 456x256 image",
+        ),
+        (
+            vec![
+                "--image".into(),
+                frame.clone().into(),
+                "--box".into(),
+                "1,2,3".into(),
+            ],
+            "--box `1,2,3`",
+        ),
+    ];
+    for (args, want) in cases {
+        let o = vrb_host()
+            .arg("infer")
+            .arg("--model")
+            .arg(&model)
+            .args(&args)
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(want), "{args:?}: {e}");
+    }
+    let o = vrb_host()
+        .args(["infer", "--model"])
+        .arg(&not_image)
+        .arg("--image")
+        .arg(&frame)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("expected a .vrbq or .safetensors"),
+        "{e}"
+    );
 }

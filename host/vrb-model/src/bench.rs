@@ -15,6 +15,8 @@ use vrb_core::nn::Isa;
 pub struct InferBench {
     /// Configuration name.
     pub config: String,
+    /// `random` or `trained`.
+    pub weights: &'static str,
     /// Kernel path of the int8 engine.
     pub isa: String,
     /// Timed runs of each engine.
@@ -99,26 +101,62 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Build a random-weight network of `cfg`, calibrate it, and time both engines.
+/// Which weights `bench infer` times.
+pub enum Weights {
+    /// A random-weight network drawn from this seed, calibrated on test cards.
+    Random(u64),
+    /// Trained f32 weights and, when given, the int8 blob made from them
+    /// (otherwise one is calibrated on test cards).
+    Trained {
+        /// The f32 network.
+        net: Box<AffordanceNet>,
+        /// Its `.vrbq`, if any.
+        blob: Option<Vec<u8>>,
+    },
+}
+
+/// Time both engines on `cfg` with `weights`.
 ///
 /// `heap_probe` returns the process's allocated-bytes counter (a counting
 /// global allocator in the binary); it brackets the int8 runs.
 pub fn bench_infer(
     cfg: &NetConfig,
+    weights: Weights,
     isa: Isa,
     runs: usize,
-    seed: u64,
     heap_probe: &dyn Fn() -> u64,
     progress: &dyn Fn(&str),
 ) -> Result<InferBench, QuantError> {
     let device = Device::flex();
-    device.seed(seed);
-    progress("building the network and calibrating");
-    let net = AffordanceNet::new(cfg, &device);
+    let weights_kind = match weights {
+        Weights::Random(_) => "random",
+        Weights::Trained { .. } => "trained",
+    };
     let calib: Vec<Vec<u8>> = (0..4).map(|s| demo_image(cfg.crop, s)).collect();
-    let blob = calibrate_and_build(&net, cfg, &calib, &device)?;
+    let (net, blob) = match weights {
+        Weights::Random(seed) => {
+            progress("building the network and calibrating");
+            device.seed(seed);
+            let net = AffordanceNet::new(cfg, &device);
+            let blob = calibrate_and_build(&net, cfg, &calib, &device)?;
+            (net, blob)
+        }
+        Weights::Trained { net, blob: Some(b) } => (*net, b),
+        Weights::Trained { net, blob: None } => {
+            progress("calibrating the trained network on test cards");
+            let blob = calibrate_and_build(&net, cfg, &calib, &device)?;
+            (*net, blob)
+        }
+    };
     let model =
         Model::load(&blob).map_err(|e| QuantError::Multiplier(format!("blob rejected: {e:?}")))?;
+    if model.input_size() != (cfg.crop, cfg.crop) {
+        return Err(QuantError::Multiplier(format!(
+            "the blob takes {:?} crops, the weights {} px: not made from them",
+            model.input_size(),
+            cfg.crop
+        )));
+    }
     let mut arena = vec![0u32; model.arena_bytes().div_ceil(4)];
     let arena: &mut [u8] = bytemuck::cast_slice_mut(&mut arena);
     let img = demo_image(cfg.crop, 11);
@@ -205,6 +243,7 @@ pub fn bench_infer(
         .unwrap_or(0);
     Ok(InferBench {
         config: cfg.name.clone(),
+        weights: weights_kind,
         isa: format!("{isa:?}"),
         runs,
         int8_ms,

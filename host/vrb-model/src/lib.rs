@@ -4,12 +4,18 @@
 //! - [`net`]: the f32 network (burn), the twin of the core's int8 graph.
 //! - [`calib`]: activation ranges recorded on calibration images.
 //! - [`quantize`]: batch-norm folding, per-channel int8 weights and the `.vrbq` blob.
+//! - [`export`]: f32 weights as SafeTensors, with the configuration in the metadata.
+//! - [`predict`]: a model (int8 or f32) on a whole image, mapped back to its pixels.
+//! - [`overlay`]: a prediction drawn over its image.
 //! - [`train`]: training on extracted labels (Adam, cosine, matched loss, checkpoints).
 
 pub mod bench;
 pub mod calib;
 pub mod config;
+pub mod export;
 pub mod net;
+pub mod overlay;
+pub mod predict;
 pub mod quantize;
 pub mod train;
 

@@ -70,6 +70,8 @@ fn a_tiny_model_overfits_a_handful_of_samples() {
         .lines()
         .count();
     assert_eq!(lines, 40);
+    let plot = image::open(run.join("loss.png")).unwrap();
+    assert_eq!((plot.width(), plot.height()), (800, 500));
     std::fs::remove_dir_all(&run).unwrap();
 }
 
@@ -104,4 +106,58 @@ fn a_resumed_run_takes_the_same_steps_as_an_uninterrupted_one() {
     for d in [a, b] {
         std::fs::remove_dir_all(d).unwrap();
     }
+}
+
+/// Data parallel: two shards of one example each give the gradient of the
+/// two-example batch when the examples are equal (then even batch norm's
+/// statistics agree), and a two-worker run learns.
+#[test]
+fn data_parallel_steps_average_the_shards() {
+    use burn::tensor::Device;
+    use vrb_model::net::AffordanceNet;
+    use vrb_model::quantize::values;
+    use vrb_model::train::parallel::step_grads;
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let crop = NetConfig::tiny().crop;
+    let e = examples(1, crop).remove(0);
+    let batch = vec![e.clone(), e];
+    let device = Device::flex().autodiff();
+    device.seed(3);
+    let model = AffordanceNet::new(&NetConfig::tiny(), &device);
+    let one = step_grads(&model, &batch, crop, std::slice::from_ref(&device)).unwrap();
+    let two = step_grads(&model, &batch, crop, &[device.clone(), device.clone()]).unwrap();
+    assert!((one.loss - two.loss).abs() < 1e-5 * one.loss.abs().max(1.0));
+    let id = model.heat.weight.id;
+    let (a, b) = (
+        values(one.grads.get::<4>(id).unwrap()),
+        values(two.grads.get::<4>(id).unwrap()),
+    );
+    let scale = a.iter().fold(0f32, |m, v| m.max(v.abs()));
+    assert!(scale > 0.0);
+    let worst = a
+        .iter()
+        .zip(&b)
+        .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+    assert!(worst <= 1e-4 * scale, "worst {worst}, scale {scale}");
+    let id = model.encoder.stem.conv.weight.id;
+    let (a, b) = (
+        values(one.grads.get::<4>(id).unwrap()),
+        values(two.grads.get::<4>(id).unwrap()),
+    );
+    let scale = a.iter().fold(0f32, |m, v| m.max(v.abs()));
+    let worst = a
+        .iter()
+        .zip(&b)
+        .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+    assert!(worst <= 1e-3 * scale, "stem: worst {worst}, scale {scale}");
+
+    let run = std::env::temp_dir().join(format!("vrb-train-ddp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&run);
+    let mut c = cfg(20);
+    c.devices = vec![Device::flex(), Device::flex()];
+    let m = train(examples(4, crop), &run, &c, false, &mut |_| {}).unwrap();
+    let (first, last) = (m[0].train_loss, m[m.len() - 1].train_loss);
+    eprintln!("two workers: loss {first:.4} -> {last:.4}");
+    assert!(last * 2.0 < first, "loss {first} -> {last}");
+    std::fs::remove_dir_all(&run).unwrap();
 }

@@ -107,7 +107,7 @@ mod tests {
 
     #[test]
     fn the_matching_loss_ignores_the_targets_order() {
-        let d = Device::default();
+        let d = Device::flex();
         let pred = Tensor::<3>::from_data(
             TensorData::new(
                 (0..20).map(|i| i as f32 * 0.05).collect::<Vec<_>>(),

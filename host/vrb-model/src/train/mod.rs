@@ -1,20 +1,22 @@
 //! Training the affordance network with burn: Adam, lr 1e-4 on a cosine
 //! schedule, matched contact L2 + waypoint L2, a held-out split by segment,
 //! a checkpoint every epoch (model, optimizer, counters; written to a
-//! temporary folder and renamed), resume, `metrics.jsonl`.
+//! temporary folder and renamed), resume, `metrics.jsonl` and `loss.png`.
 //!
 //! Batches are drawn from (seed, epoch), augmentation from (seed, epoch,
 //! batch), so a resumed run takes exactly the steps an uninterrupted one would.
 
 pub mod data;
 pub mod loss;
+pub mod parallel;
 pub mod parity;
+pub mod plot;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::AdamConfig;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -45,6 +47,9 @@ pub struct TrainConfig {
     pub augment: bool,
     /// Stop after this many epochs in this call (a time box; resume continues).
     pub stop_after: Option<usize>,
+    /// Devices: one, or several for data-parallel training (the model and
+    /// optimiser live on the first).
+    pub devices: Vec<Device>,
 }
 
 impl TrainConfig {
@@ -59,6 +64,7 @@ impl TrainConfig {
             seed: 0,
             augment: true,
             stop_after: None,
+            devices: vec![Device::flex()],
         }
     }
 }
@@ -78,6 +84,12 @@ pub struct RunState {
     pub batch: usize,
 }
 
+/// JSON has no NaN (serde_json writes it as `null`, e.g. the held-out
+/// figures of a run without a held-out split): read `null` back as NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
 /// One line of `metrics.jsonl`.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct EpochMetrics {
@@ -86,20 +98,28 @@ pub struct EpochMetrics {
     /// Steps so far.
     pub step: usize,
     /// Learning rate at the end of the epoch.
+    #[serde(deserialize_with = "nan_if_null")]
     pub lr: f64,
     /// Mean training loss (contact + waypoint).
+    #[serde(deserialize_with = "nan_if_null")]
     pub train_loss: f64,
     /// Mean training contact term.
+    #[serde(deserialize_with = "nan_if_null")]
     pub train_contact: f64,
     /// Mean training waypoint term.
+    #[serde(deserialize_with = "nan_if_null")]
     pub train_waypoint: f64,
     /// Held-out loss (no augmentation).
+    #[serde(deserialize_with = "nan_if_null")]
     pub heldout_loss: f64,
     /// Held-out mean matched contact error, crop pixels.
+    #[serde(deserialize_with = "nan_if_null")]
     pub heldout_contact_px: f64,
     /// Held-out mean waypoint error, crop pixels.
+    #[serde(deserialize_with = "nan_if_null")]
     pub heldout_waypoint_px: f64,
     /// Training throughput.
+    #[serde(deserialize_with = "nan_if_null")]
     pub samples_per_s: f64,
 }
 
@@ -288,6 +308,23 @@ pub fn load_checkpoint(
     Ok((model, state, ob))
 }
 
+/// Loads a run's latest checkpoint with the configuration it records.
+pub fn load_run(run: &Path, device: &Device) -> Result<(AffordanceNet, NetConfig), TrainError> {
+    let sp = checkpoint_dir(run).join("state.json");
+    let text = std::fs::read_to_string(&sp).map_err(|e| TrainError::io(&sp, e))?;
+    let state: RunState = serde_json::from_str(&text)
+        .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", sp.display())))?;
+    let cfg = NetConfig::by_name(&state.config).ok_or_else(|| {
+        TrainError::Checkpoint(format!(
+            "{}: unknown configuration `{}`",
+            sp.display(),
+            state.config
+        ))
+    })?;
+    let (net, _, _) = load_checkpoint(run, &cfg, device)?;
+    Ok((net, cfg))
+}
+
 /// Progress during an epoch.
 #[derive(Clone, Copy, Debug)]
 pub struct StepProgress {
@@ -311,7 +348,11 @@ pub fn train(
     resume: bool,
     progress: &mut dyn FnMut(StepProgress),
 ) -> Result<Vec<EpochMetrics>, TrainError> {
-    let device = Device::default().autodiff();
+    if cfg.devices.is_empty() {
+        return Err(TrainError::Data("no device to train on".into()));
+    }
+    let devices: Vec<Device> = cfg.devices.iter().map(|d| d.clone().autodiff()).collect();
+    let device = devices[0].clone();
     let (train_set, heldout): (Vec<Example>, Vec<Example>) = examples
         .into_iter()
         .partition(|e| !data::held_out(&e.segment, cfg.heldout));
@@ -370,24 +411,20 @@ pub fn train(
                     }
                 })
                 .collect();
-            let (x, tc, tw) = batch_tensors(&batch, cfg.net.crop, &device);
-            let out = model.forward(x);
-            let l = loss::losses(out.contacts, out.waypoints, tc, tw);
-            let loss = l.contact.clone() + l.waypoint.clone();
-            let lv = scalar(loss.clone());
+            let g = parallel::step_grads(&model, &batch, cfg.net.crop, &devices)?;
+            let lv = g.loss;
             if !lv.is_finite() {
                 return Err(TrainError::Diverged {
                     epoch,
                     step: state.step,
                 });
             }
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
             let lr = lr_at(cfg, state.step, total);
-            model = optim.step(lr, model, grads);
+            model = optim.step(lr, model, g.grads);
             state.step += 1;
             sum += lv * batch.len() as f64;
-            sc += scalar(l.contact) * batch.len() as f64;
-            sw += scalar(l.waypoint) * batch.len() as f64;
+            sc += g.contact * batch.len() as f64;
+            sw += g.waypoint * batch.len() as f64;
             seen += batch.len();
             progress(StepProgress {
                 epoch,
@@ -414,6 +451,10 @@ pub fn train(
             samples_per_s: sps,
         };
         append_metrics(run, &m)?;
+        // The plot is a convenience: a failure to draw it must not stop training.
+        if let Err(e) = plot::plot_losses(run) {
+            eprintln!("warning: loss plot not written: {e}");
+        }
         metrics.push(m);
     }
     Ok(metrics)

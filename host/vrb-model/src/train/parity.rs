@@ -13,8 +13,7 @@ use vrb_core::nn::Isa;
 use super::data::{self, Example};
 use super::loss::best_assignment;
 use crate::TrainError;
-use crate::config::NetConfig;
-use crate::net::{AffordanceNet, image_tensor};
+use crate::net::image_tensor;
 use crate::quantize::{calibrate_and_build, values};
 
 /// Calibration crops used at most.
@@ -81,20 +80,8 @@ pub fn quantize_run(
     calib_dir: &Path,
     heldout_fraction: f64,
 ) -> Result<(Vec<u8>, Parity), TrainError> {
-    let sp = super::checkpoint_dir(run).join("state.json");
-    let text = std::fs::read_to_string(&sp).map_err(|e| TrainError::io(&sp, e))?;
-    let state: super::RunState = serde_json::from_str(&text)
-        .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", sp.display())))?;
-    let cfg = NetConfig::by_name(&state.config).ok_or_else(|| {
-        TrainError::Checkpoint(format!(
-            "{}: unknown configuration `{}`",
-            sp.display(),
-            state.config
-        ))
-    })?;
-    let device = Device::default();
-    let (net, _, _) = super::load_checkpoint(run, &cfg, &device)?;
-    let net: AffordanceNet = net;
+    let device = Device::flex();
+    let (net, cfg) = super::load_run(run, &device)?;
     let examples = data::load(calib_dir, cfg.crop)?;
     let (heldout, train): (Vec<Example>, Vec<Example>) = examples
         .into_iter()

@@ -1,0 +1,338 @@
+//! Running a model on a whole image: crop a box (or the centred square),
+//! resize it to the network's input, run the int8 core or the f32 twin, and
+//! map the affordance back to the image's pixels.
+//!
+//! The network predicts waypoints as offsets from the first one; in image
+//! pixels the trajectory is anchored at the mean of the contact points (the
+//! labels' first waypoint is the hand at contact, which the contacts surround).
+
+use std::path::Path;
+
+use burn::tensor::Device;
+use image::RgbImage;
+use image::imageops::FilterType;
+use serde::Serialize;
+use vrb_core::affordance::Affordance;
+use vrb_core::model::Model;
+use vrb_core::nn::Isa;
+
+use crate::TrainError;
+use crate::config::NetConfig;
+use crate::net::{AffordanceNet, image_tensor};
+use crate::quantize::values;
+
+/// Smallest box side accepted, pixels.
+pub const MIN_BOX: u32 = 8;
+
+/// A rectangle in image pixels (top-left corner, size).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct PixelBox {
+    /// Left column.
+    pub x: u32,
+    /// Top row.
+    pub y: u32,
+    /// Width.
+    pub w: u32,
+    /// Height.
+    pub h: u32,
+}
+
+impl PixelBox {
+    /// The largest centred square of a `width x height` image.
+    pub fn centre_square(width: u32, height: u32) -> Self {
+        let s = width.min(height);
+        Self {
+            x: (width - s) / 2,
+            y: (height - s) / 2,
+            w: s,
+            h: s,
+        }
+    }
+
+    /// Parses `x,y,w,h` (pixels).
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let v: Vec<u32> = s
+            .split(',')
+            .map(|p| p.trim().parse::<u32>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| format!("--box `{s}`: {e}; expected x,y,w,h in pixels"))?;
+        match v[..] {
+            [x, y, w, h] => Ok(Self { x, y, w, h }),
+            _ => Err(format!(
+                "--box `{s}`: {} numbers, expected 4 (x,y,w,h)",
+                v.len()
+            )),
+        }
+    }
+
+    /// Checks the box lies inside a `width x height` image and is not too small.
+    pub fn check(&self, width: u32, height: u32) -> Result<(), String> {
+        let inside = self.x.checked_add(self.w).is_some_and(|r| r <= width)
+            && self.y.checked_add(self.h).is_some_and(|b| b <= height);
+        if !inside {
+            return Err(format!(
+                "box {},{},{},{} leaves the {width}x{height} image",
+                self.x, self.y, self.w, self.h
+            ));
+        }
+        if self.w < MIN_BOX || self.h < MIN_BOX {
+            return Err(format!(
+                "box {},{},{},{} is smaller than {MIN_BOX} px",
+                self.x, self.y, self.w, self.h
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// An affordance in the pixels of the crop the network saw.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CropAffordance {
+    /// Contact points, crop pixels.
+    pub contacts: Vec<[f32; 2]>,
+    /// Waypoint offsets from the first, crop pixels.
+    pub waypoints: Vec<[f32; 2]>,
+}
+
+/// An affordance in the pixels of the whole image.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Prediction {
+    /// Contact points `[x, y]`, image pixels.
+    pub contacts: Vec<[f32; 2]>,
+    /// Waypoints `[x, y]`, image pixels, the first at the contacts' mean.
+    pub waypoints: Vec<[f32; 2]>,
+    /// `[width, height]` of the image.
+    pub image_size: [u32; 2],
+    /// The box that was cropped.
+    pub crop_box: PixelBox,
+    /// `int8` or `f32`.
+    pub engine: &'static str,
+}
+
+/// A loaded model: the int8 blob the core runs, or exported f32 weights.
+pub enum Engine {
+    /// A `.vrbq` blob (checked on load), run by vrb-core.
+    Int8 {
+        /// The blob.
+        blob: Vec<u8>,
+        /// Input `(width, height)`.
+        input: (usize, usize),
+    },
+    /// Exported SafeTensors weights, run by burn.
+    F32 {
+        /// The network.
+        net: Box<AffordanceNet>,
+        /// Its configuration.
+        cfg: NetConfig,
+        /// Where it runs.
+        device: Device,
+    },
+}
+
+fn model_err(path: &Path, what: String) -> TrainError {
+    TrainError::Checkpoint(format!("{}: {what}", path.display()))
+}
+
+impl Engine {
+    /// Opens a model by its extension: `.vrbq` (int8) or `.safetensors` (f32).
+    pub fn open(path: &Path) -> Result<Self, TrainError> {
+        match path.extension().and_then(|e| e.to_str()) {
+            Some("vrbq") => {
+                let blob = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
+                let input = Model::load(&blob)
+                    .map_err(|e| model_err(path, format!("not a loadable .vrbq blob: {e:?}")))?
+                    .input_size();
+                Ok(Engine::Int8 { blob, input })
+            }
+            Some("safetensors") => {
+                let device = Device::flex();
+                let (net, cfg) = crate::export::load_safetensors(path, &device)?;
+                Ok(Engine::F32 {
+                    net: Box::new(net),
+                    cfg,
+                    device,
+                })
+            }
+            _ => Err(model_err(
+                path,
+                "unknown model kind: expected a .vrbq or .safetensors file".into(),
+            )),
+        }
+    }
+
+    /// Input `(width, height)` in pixels.
+    pub fn input_size(&self) -> (usize, usize) {
+        match self {
+            Engine::Int8 { input, .. } => *input,
+            Engine::F32 { cfg, .. } => (cfg.crop, cfg.crop),
+        }
+    }
+
+    /// `int8` or `f32`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Engine::Int8 { .. } => "int8",
+            Engine::F32 { .. } => "f32",
+        }
+    }
+
+    /// Runs on an RGB8 crop of exactly [`Engine::input_size`].
+    pub fn run(&self, rgb: &[u8]) -> Result<CropAffordance, TrainError> {
+        let (w, h) = self.input_size();
+        if rgb.len() != w * h * 3 {
+            return Err(TrainError::Data(format!(
+                "crop of {} bytes, the model takes {w}x{h} RGB",
+                rgb.len()
+            )));
+        }
+        match self {
+            Engine::Int8 { blob, .. } => {
+                let model = Model::load(blob)
+                    .map_err(|e| TrainError::Checkpoint(format!("blob: {e:?}")))?;
+                let mut arena = vec![0u32; model.arena_bytes().div_ceil(4)];
+                let raw = model
+                    .run(Isa::detect(), rgb, bytemuck::cast_slice_mut(&mut arena))
+                    .map_err(|e| TrainError::Checkpoint(format!("int8 run: {e:?}")))?;
+                let a = Affordance::decode(&raw, w as f32, h as f32);
+                Ok(CropAffordance {
+                    contacts: a.contacts.iter().map(|p| [p.x, p.y]).collect(),
+                    waypoints: a.waypoints.iter().map(|p| [p.dx, p.dy]).collect(),
+                })
+            }
+            Engine::F32 { net, cfg, device } => {
+                let o = net.forward(image_tensor(rgb, w, h, device));
+                let s = cfg.crop as f32;
+                let px = |v: Vec<f32>| v.chunks_exact(2).map(|c| [c[0] * s, c[1] * s]).collect();
+                Ok(CropAffordance {
+                    contacts: px(values(o.contacts)),
+                    waypoints: px(values(o.waypoints)),
+                })
+            }
+        }
+    }
+}
+
+/// Decodes an image file to RGB8; the error names the file.
+pub fn read_image(path: &Path) -> Result<RgbImage, TrainError> {
+    let img = image::open(path)
+        .map_err(|e| TrainError::Data(format!("{}: cannot decode image: {e}", path.display())))?;
+    Ok(img.to_rgb8())
+}
+
+/// Crops `bbox` (default: the centred square), resizes, runs, maps back.
+pub fn predict(
+    engine: &Engine,
+    image: &RgbImage,
+    bbox: Option<PixelBox>,
+) -> Result<Prediction, TrainError> {
+    let (iw, ih) = image.dimensions();
+    let b = bbox.unwrap_or_else(|| PixelBox::centre_square(iw, ih));
+    b.check(iw, ih).map_err(TrainError::Data)?;
+    let (w, h) = engine.input_size();
+    let sub = image::imageops::crop_imm(image, b.x, b.y, b.w, b.h).to_image();
+    let crop = image::imageops::resize(&sub, w as u32, h as u32, FilterType::Triangle);
+    let a = engine.run(crop.as_raw())?;
+    let (sx, sy) = (b.w as f32 / w as f32, b.h as f32 / h as f32);
+    let contacts: Vec<[f32; 2]> = a
+        .contacts
+        .iter()
+        .map(|p| [b.x as f32 + p[0] * sx, b.y as f32 + p[1] * sy])
+        .collect();
+    let n = contacts.len().max(1) as f32;
+    let anchor = contacts
+        .iter()
+        .fold([0.0, 0.0], |s, p| [s[0] + p[0] / n, s[1] + p[1] / n]);
+    let waypoints = a
+        .waypoints
+        .iter()
+        .map(|d| [anchor[0] + d[0] * sx, anchor[1] + d[1] * sy])
+        .collect();
+    Ok(Prediction {
+        contacts,
+        waypoints,
+        image_size: [iw, ih],
+        crop_box: b,
+        engine: engine.kind(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn boxes_parse_and_check() {
+        assert_eq!(
+            PixelBox::parse("10, 20,30,40").unwrap(),
+            PixelBox {
+                x: 10,
+                y: 20,
+                w: 30,
+                h: 40
+            }
+        );
+        assert!(PixelBox::parse("1,2,3").unwrap_err().contains("3 numbers"));
+        assert!(
+            PixelBox::parse("1,2,x,4")
+                .unwrap_err()
+                .contains("`1,2,x,4`")
+        );
+        assert!(
+            PixelBox::parse("0,0,100,10")
+                .unwrap()
+                .check(99, 99)
+                .is_err()
+        );
+        assert!(PixelBox::parse("0,0,4,40").unwrap().check(99, 99).is_err());
+        assert!(
+            PixelBox::parse("4294967295,0,9,9")
+                .unwrap()
+                .check(99, 99)
+                .is_err()
+        );
+        assert_eq!(
+            PixelBox::centre_square(456, 256),
+            PixelBox {
+                x: 100,
+                y: 0,
+                w: 256,
+                h: 256
+            }
+        );
+    }
+
+    #[test]
+    fn predictions_map_back_to_the_image() {
+        // The f32 engine on a box at (40, 10): contacts land inside the box
+        // and equal the crop's prediction scaled and shifted.
+        let device = Device::flex();
+        let cfg = NetConfig::tiny();
+        let net = AffordanceNet::new(&cfg, &device);
+        let engine = Engine::F32 {
+            net: Box::new(net),
+            cfg: cfg.clone(),
+            device,
+        };
+        let img = RgbImage::from_fn(300, 210, |x, y| image::Rgb([x as u8, y as u8, 90]));
+        let b = PixelBox {
+            x: 40,
+            y: 10,
+            w: 192,
+            h: 192,
+        };
+        let p = predict(&engine, &img, Some(b)).unwrap();
+        assert_eq!(p.image_size, [300, 210]);
+        assert_eq!(p.contacts.len(), 5);
+        assert_eq!(p.waypoints.len(), 5);
+        let sub = image::imageops::crop_imm(&img, 40, 10, 192, 192).to_image();
+        let crop = image::imageops::resize(&sub, 96, 96, FilterType::Triangle);
+        let a = engine.run(crop.as_raw()).unwrap();
+        for (q, c) in p.contacts.iter().zip(&a.contacts) {
+            assert!((q[0] - (40.0 + 2.0 * c[0])).abs() < 1e-3);
+            assert!((q[1] - (10.0 + 2.0 * c[1])).abs() < 1e-3);
+            assert!(q[0] >= 40.0 && q[0] <= 232.0 && q[1] >= 10.0 && q[1] <= 202.0);
+        }
+        let e = predict(&engine, &img, Some(PixelBox { x: 200, ..b })).unwrap_err();
+        assert!(e.to_string().contains("leaves the 300x210 image"), "{e}");
+    }
+}
