@@ -1,11 +1,14 @@
-//! vrb-robot: robots as data for VRB's controllers. Today: URDF to the core's
-//! chain table ([`urdf`]), forward-kinematics reports ([`fk`]), the
-//! control-cycle benchmark ([`bench`]), and the link to the controller
-//! firmware under QEMU ([`firmware`]).
+//! vrb-robot: from an affordance in pixels to robot motion. URDF to the
+//! core's chain table ([`urdf`]), forward-kinematics reports ([`fk`]),
+//! cameras, calibration and lifting ([`camera`]), the execution primitive
+//! with IK and plan checks ([`primitive`]), the control-cycle benchmark
+//! ([`bench`]), and the link to the controller firmware under QEMU ([`firmware`]).
 
 pub mod bench;
+pub mod camera;
 pub mod firmware;
 pub mod fk;
+pub mod primitive;
 pub mod urdf;
 
 pub use fk::{FkError, FkReport, fk_report};

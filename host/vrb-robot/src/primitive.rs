@@ -1,0 +1,644 @@
+//! The execution primitive of the paper: choose a gripper rotation, approach
+//! the contact point from a pre-grasp offset, close the gripper, move through
+//! the lifted waypoints, open, retreat. The result is a list of Cartesian
+//! targets for the controller, each with the joint configuration that
+//! damped-least-squares IK found for it (to check limits and speeds before
+//! anything moves) and a duration.
+//!
+//! Rotations (paper, appendix): the Franka's joints 5 and 6 take offsets in
+//! {0, 30, 45} degrees from the home configuration and the gripper keeps the
+//! orientation that gives; the Stretch varies its wrist roll in {0, 45, 90}
+//! degrees. Moves are position-led: IK weights orientation less than
+//! position, as the paper does not hold the orientation exactly.
+
+use std::path::Path;
+
+use nalgebra::{DMatrix, DVector, Isometry3, Point3, UnitQuaternion, Vector3, Vector6};
+use serde::Serialize;
+use vrb_core::control::orientation_error;
+use vrb_core::kin::{Chain, JointKind, JointVec, MAX_JOINTS, Pose};
+
+use crate::camera::LiftedAffordance;
+
+/// The robots the primitive knows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum RobotKind {
+    /// Franka Emika Panda, 7 revolute joints.
+    Panda,
+    /// Hello Robot Stretch: lift, telescoping arm, wrist yaw/pitch/roll.
+    Stretch,
+}
+
+/// An axis-aligned box in the base frame, metres.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Workspace {
+    /// Lowest corner.
+    pub min: [f64; 3],
+    /// Highest corner.
+    pub max: [f64; 3],
+}
+
+impl Workspace {
+    fn contains(&self, p: &Point3<f64>) -> bool {
+        (0..3).all(|i| p[i] >= self.min[i] && p[i] <= self.max[i])
+    }
+}
+
+/// A robot as the primitive uses it.
+#[derive(Clone, Debug)]
+pub struct Robot {
+    /// Which robot.
+    pub kind: RobotKind,
+    /// Kinematic chain, base to the grasp point.
+    pub chain: Chain,
+    /// Home configuration (rotations are offsets from it).
+    pub home: Vec<f64>,
+    /// Where targets may lie.
+    pub workspace: Workspace,
+    /// The gripper's approach direction in the tool frame.
+    pub approach_tool: Vector3<f64>,
+}
+
+/// The Stretch's chain description (URDF, kinematics only).
+pub const STRETCH_URDF: &str = include_str!("../../../fixtures/robots/stretch.urdf");
+
+impl Robot {
+    /// The Panda on `chain` (the core's table, a URDF's, or the simulator's).
+    pub fn panda(chain: Chain) -> Self {
+        Self {
+            kind: RobotKind::Panda,
+            chain,
+            home: vrb_core::kin::panda_ready().as_slice()[..7]
+                .iter()
+                .map(|&v| v as f64)
+                .collect(),
+            // A box around the reach (0.855 m from the shoulder at 0.333 m), not below the base.
+            workspace: Workspace {
+                min: [-0.3, -0.85, -0.05],
+                max: [0.9, 0.85, 1.2],
+            },
+            approach_tool: Vector3::z(),
+        }
+    }
+
+    /// The Stretch from `fixtures/robots/stretch.urdf`.
+    pub fn stretch() -> Result<Self, crate::UrdfError> {
+        let rc = crate::urdf::from_str(STRETCH_URDF, None, "fixtures/robots/stretch.urdf")?;
+        Ok(Self {
+            kind: RobotKind::Stretch,
+            chain: rc.chain,
+            home: vec![0.6, 0.1, 0.0, 0.0, 0.0],
+            workspace: Workspace {
+                min: [-0.4, -1.1, 0.0],
+                max: [0.4, 0.0, 1.4],
+            },
+            approach_tool: -Vector3::y(),
+        })
+    }
+
+    /// By name: `panda` (the core's table) or `stretch`.
+    pub fn by_name(name: &str) -> Result<Self, String> {
+        match name {
+            "panda" => Ok(Self::panda(vrb_core::kin::panda())),
+            "stretch" => Self::stretch().map_err(|e| e.to_string()),
+            _ => Err(format!("--robot `{name}`: expected panda or stretch")),
+        }
+    }
+
+    /// The Panda from a URDF file.
+    pub fn panda_urdf(path: &Path) -> Result<Self, crate::UrdfError> {
+        Ok(Self::panda(crate::urdf::load(path, None)?.chain))
+    }
+
+    /// The rotations the paper samples, as joint offsets from home (radians)
+    /// with a label.
+    pub fn rotations(&self) -> Vec<Rotation> {
+        let d = |v: f64| v.to_radians();
+        match self.kind {
+            RobotKind::Panda => {
+                let mut v = Vec::new();
+                for a in [0.0, 30.0, 45.0] {
+                    for b in [0.0, 30.0, 45.0] {
+                        let mut off = vec![0.0; self.chain.dof()];
+                        off[4] = d(a);
+                        off[5] = d(b);
+                        v.push(Rotation {
+                            label: format!("joint5 {a:.0} deg, joint6 {b:.0} deg"),
+                            offsets: off,
+                        });
+                    }
+                }
+                v
+            }
+            RobotKind::Stretch => [0.0, 45.0, 90.0]
+                .iter()
+                .map(|&r| {
+                    let mut off = vec![0.0; self.chain.dof()];
+                    let last = off.len() - 1;
+                    off[last] = d(r);
+                    Rotation {
+                        label: format!("roll {r:.0} deg"),
+                        offsets: off,
+                    }
+                })
+                .collect(),
+        }
+    }
+
+    fn fk(&self, q: &[f64]) -> Isometry3<f64> {
+        self.chain.fk(&jv(q)).tool.cast::<f64>()
+    }
+}
+
+/// One of the paper's gripper rotations.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Rotation {
+    /// For reports.
+    pub label: String,
+    /// Joint offsets from home, radians (or metres).
+    pub offsets: Vec<f64>,
+}
+
+fn jv(q: &[f64]) -> JointVec {
+    let mut v = JointVec::zeros();
+    for (i, x) in q.iter().take(MAX_JOINTS).enumerate() {
+        v[i] = *x as f32;
+    }
+    v
+}
+
+/// Settings of the primitive.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PrimitiveConfig {
+    /// Distance of the pre-grasp point behind the contact along the approach, metres.
+    pub pregrasp_m: f64,
+    /// Retreat distance after opening, metres.
+    pub retreat_m: f64,
+    /// Cartesian speed for the segments, m/s.
+    pub speed_m_s: f64,
+    /// Fraction of each joint's speed limit a segment may use at its peak.
+    pub joint_speed_fraction: f64,
+    /// Shortest segment, seconds.
+    pub min_segment_s: f64,
+    /// Position tolerance of IK, metres.
+    pub ik_tolerance_m: f64,
+    /// Longest segment, seconds: a segment that would need longer to keep
+    /// its joints within their speed limits is refused.
+    pub max_segment_s: f64,
+}
+
+impl Default for PrimitiveConfig {
+    fn default() -> Self {
+        Self {
+            pregrasp_m: 0.08,
+            retreat_m: 0.08,
+            speed_m_s: 0.15,
+            joint_speed_fraction: 0.5,
+            min_segment_s: 0.4,
+            ik_tolerance_m: 0.005,
+            max_segment_s: 20.0,
+        }
+    }
+}
+
+/// What a step does.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum StepKind {
+    /// Move to the pre-grasp point with the chosen orientation.
+    PreGrasp,
+    /// Move onto the contact point.
+    Contact,
+    /// Close the gripper (no motion).
+    Close,
+    /// Follow the post-contact trajectory (waypoint index).
+    Follow(usize),
+    /// Open the gripper (no motion).
+    Open,
+    /// Back off along the approach.
+    Retreat,
+}
+
+/// One step of a plan.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Step {
+    /// What it does.
+    pub kind: StepKind,
+    /// Target tool pose in the base frame.
+    pub pose: Isometry3<f64>,
+    /// The IK solution for it.
+    pub q: Vec<f64>,
+    /// Segment duration, seconds.
+    pub duration_s: f64,
+}
+
+/// A checked plan.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Plan {
+    /// The rotation chosen.
+    pub rotation: Rotation,
+    /// The steps in order.
+    pub steps: Vec<Step>,
+}
+
+impl Plan {
+    /// Total duration, seconds.
+    pub fn duration_s(&self) -> f64 {
+        self.steps.iter().map(|s| s.duration_s).sum()
+    }
+}
+
+/// Why a plan was refused; each names the step.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    /// A target outside the workspace box.
+    #[error(
+        "step {step} ({kind:?}): target ({:.3}, {:.3}, {:.3}) m leaves the workspace {min:?}..{max:?}",
+        point[0], point[1], point[2]
+    )]
+    Workspace {
+        /// Step index.
+        step: usize,
+        /// Its kind.
+        kind: StepKind,
+        /// The target.
+        point: [f64; 3],
+        /// Box corner.
+        min: [f64; 3],
+        /// Box corner.
+        max: [f64; 3],
+    },
+    /// IK did not reach the target.
+    #[error("step {step} ({kind:?}): unreachable, IK stopped {residual_m:.3} m away")]
+    Unreachable {
+        /// Step index.
+        step: usize,
+        /// Its kind.
+        kind: StepKind,
+        /// Remaining position error, metres.
+        residual_m: f64,
+    },
+    /// A joint limit would be crossed.
+    #[error("step {step} ({kind:?}): joint {joint} at {value:.3} outside {lower:.3}..{upper:.3}")]
+    JointLimit {
+        /// Step index.
+        step: usize,
+        /// Its kind.
+        kind: StepKind,
+        /// Joint index (0-based).
+        joint: usize,
+        /// The value.
+        value: f64,
+        /// Lower limit.
+        lower: f64,
+        /// Upper limit.
+        upper: f64,
+    },
+    /// A segment would need a joint faster than allowed.
+    #[error(
+        "step {step} ({kind:?}): joint {joint} needs {speed:.2} at peak over the longest segment, above {limit:.2}"
+    )]
+    Speed {
+        /// Step index.
+        step: usize,
+        /// Its kind.
+        kind: StepKind,
+        /// Joint index.
+        joint: usize,
+        /// Needed peak speed.
+        speed: f64,
+        /// Allowed peak speed.
+        limit: f64,
+    },
+    /// The affordance has no waypoints, or the rotation does not fit the robot.
+    #[error("bad input: {0}")]
+    Input(String),
+}
+
+/// Peak speed of a min-jerk segment relative to its mean speed.
+const MIN_JERK_PEAK: f64 = 1.875;
+/// Weight of orientation against position in IK (metres per radian).
+const IK_ORIENTATION_WEIGHT: f64 = 0.3;
+/// IK damping.
+const IK_LAMBDA: f64 = 0.05;
+/// IK iterations at most.
+const IK_ITERATIONS: usize = 300;
+
+/// Damped-least-squares IK toward `target` from `q0`, joints clamped to
+/// their limits; returns the solution and its remaining position error.
+pub fn ik(chain: &Chain, target: &Isometry3<f64>, q0: &[f64]) -> (Vec<f64>, f64) {
+    let n = chain.dof();
+    let mut q: Vec<f64> = q0.to_vec();
+    let lim = chain.limits();
+    let target32: Pose = target.cast::<f32>();
+    let mut best = (q.clone(), f64::INFINITY);
+    for _ in 0..IK_ITERATIONS {
+        let k = chain.fk(&jv(&q));
+        let p = k.tool.translation.vector.cast::<f64>();
+        let ep = target.translation.vector - p;
+        let eo = orientation_error(&target32.rotation, &k.tool.rotation).cast::<f64>();
+        let res = ep.norm();
+        if res < best.1 {
+            best = (q.clone(), res);
+        }
+        if res < 1e-4 && eo.norm() < 1e-3 {
+            break;
+        }
+        let j = chain.jacobian(&k);
+        let e = Vector6::new(
+            ep.x,
+            ep.y,
+            ep.z,
+            IK_ORIENTATION_WEIGHT * eo.x,
+            IK_ORIENTATION_WEIGHT * eo.y,
+            IK_ORIENTATION_WEIGHT * eo.z,
+        );
+        let mut jm = DMatrix::<f64>::zeros(6, n);
+        for c in 0..n {
+            for r in 0..6 {
+                let w = if r < 3 { 1.0 } else { IK_ORIENTATION_WEIGHT };
+                jm[(r, c)] = j[(r, c)] as f64 * w;
+            }
+        }
+        let jjt = &jm * jm.transpose() + DMatrix::<f64>::identity(6, 6) * IK_LAMBDA.powi(2);
+        let Some(inv) = jjt.try_inverse() else { break };
+        let dq: DVector<f64> = jm.transpose() * inv * DVector::from_column_slice(e.as_slice());
+        for i in 0..n {
+            // Small steps keep DLS in its linear range.
+            let step = dq[i].clamp(-0.2, 0.2);
+            q[i] = (q[i] + step).clamp(lim[i].lower as f64, lim[i].upper as f64);
+        }
+    }
+    best
+}
+
+/// Plans the primitive for `aff` from the configuration `q_now` with `rotation`.
+pub fn plan(
+    robot: &Robot,
+    q_now: &[f64],
+    aff: &LiftedAffordance,
+    rotation: &Rotation,
+    cfg: &PrimitiveConfig,
+) -> Result<Plan, PlanError> {
+    let n = robot.chain.dof();
+    if q_now.len() != n || rotation.offsets.len() != n || robot.home.len() != n {
+        return Err(PlanError::Input(format!(
+            "{n} joints, but {} current positions, {} rotation offsets",
+            q_now.len(),
+            rotation.offsets.len()
+        )));
+    }
+    if aff.waypoints.is_empty() {
+        return Err(PlanError::Input("the affordance has no waypoints".into()));
+    }
+    let q_rot: Vec<f64> = robot
+        .home
+        .iter()
+        .zip(&rotation.offsets)
+        .map(|(h, o)| h + o)
+        .collect();
+    let orient: UnitQuaternion<f64> = robot.fk(&q_rot).rotation;
+    let approach = orient * robot.approach_tool;
+    let at = |p: Point3<f64>| Isometry3::from_parts(p.into(), orient);
+    // The trajectory is relative to the contact: its first waypoint is where the
+    // contact is (the network's offsets start at 0).
+    let shift = aff.contact - aff.waypoints[0];
+    let mut targets = vec![
+        (
+            StepKind::PreGrasp,
+            at(aff.contact - approach * cfg.pregrasp_m),
+        ),
+        (StepKind::Contact, at(aff.contact)),
+        (StepKind::Close, at(aff.contact)),
+    ];
+    for (i, w) in aff.waypoints.iter().enumerate().skip(1) {
+        targets.push((StepKind::Follow(i), at(w + shift)));
+    }
+    let last = targets[targets.len() - 1].1;
+    targets.push((StepKind::Open, last));
+    targets.push((
+        StepKind::Retreat,
+        at(Point3::from(last.translation.vector) - approach * cfg.retreat_m),
+    ));
+
+    let lim = robot.chain.limits();
+    let mut steps: Vec<Step> = Vec::with_capacity(targets.len());
+    let mut q_prev = q_now.to_vec();
+    let mut p_prev = robot.fk(q_now).translation.vector;
+    for (i, (kind, pose)) in targets.into_iter().enumerate() {
+        let p = Point3::from(pose.translation.vector);
+        if !robot.workspace.contains(&p) {
+            return Err(PlanError::Workspace {
+                step: i,
+                kind,
+                point: [p.x, p.y, p.z],
+                min: robot.workspace.min,
+                max: robot.workspace.max,
+            });
+        }
+        let seed = if i == 0 { &q_rot } else { &q_prev };
+        let (q, residual) = ik(&robot.chain, &pose, seed);
+        if residual > cfg.ik_tolerance_m {
+            return Err(PlanError::Unreachable {
+                step: i,
+                kind,
+                residual_m: residual,
+            });
+        }
+        for (j, v) in q.iter().enumerate() {
+            let (lo, hi) = (lim[j].lower as f64, lim[j].upper as f64);
+            // IK clamps to the limits: a solution on a limit is refused too,
+            // with a margin the impedance law can overshoot into.
+            let margin = match robot.chain.kinds()[j] {
+                JointKind::Revolute => 0.01,
+                JointKind::Prismatic => 0.002,
+            };
+            if *v < lo + margin || *v > hi - margin {
+                return Err(PlanError::JointLimit {
+                    step: i,
+                    kind,
+                    joint: j,
+                    value: *v,
+                    lower: lo,
+                    upper: hi,
+                });
+            }
+        }
+        let dist = (pose.translation.vector - p_prev).norm();
+        let mut duration = (dist / cfg.speed_m_s).max(cfg.min_segment_s);
+        if matches!(kind, StepKind::Close | StepKind::Open) {
+            duration = duration.max(0.5);
+        }
+        // Stretch the segment until every joint's min-jerk peak is within its limit.
+        for (j, (a, b)) in q_prev.iter().zip(&q).enumerate() {
+            let vmax = lim[j].velocity as f64 * cfg.joint_speed_fraction;
+            duration = duration.max(MIN_JERK_PEAK * (b - a).abs() / vmax);
+        }
+        if duration > cfg.max_segment_s {
+            let (j, d) = q_prev
+                .iter()
+                .zip(&q)
+                .map(|(a, b)| (b - a).abs())
+                .enumerate()
+                .max_by(|x, y| x.1.total_cmp(&y.1))
+                .unwrap_or((0, 0.0));
+            return Err(PlanError::Speed {
+                step: i,
+                kind,
+                joint: j,
+                speed: MIN_JERK_PEAK * d / cfg.max_segment_s,
+                limit: lim[j].velocity as f64 * cfg.joint_speed_fraction,
+            });
+        }
+        p_prev = pose.translation.vector;
+        q_prev = q.clone();
+        steps.push(Step {
+            kind,
+            pose,
+            q,
+            duration_s: duration,
+        });
+    }
+    Ok(Plan {
+        rotation: rotation.clone(),
+        steps,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lifted(contact: [f64; 3], dir: [f64; 3]) -> LiftedAffordance {
+        let c = Point3::from(contact);
+        let d = Vector3::from(dir);
+        LiftedAffordance {
+            contact: c,
+            waypoints: (0..5).map(|k| c + d * (k as f64 / 4.0)).collect(),
+            depth_m: 1.0,
+        }
+    }
+
+    #[test]
+    fn a_reachable_panda_target_gives_a_checked_plan() {
+        let r = Robot::by_name("panda").unwrap();
+        let rot = &r.rotations()[4];
+        let aff = lifted([0.5, 0.1, 0.4], [0.0, 0.15, 0.0]);
+        let p = plan(&r, &r.home, &aff, rot, &PrimitiveConfig::default()).unwrap();
+        let kinds: Vec<StepKind> = p.steps.iter().map(|s| s.kind).collect();
+        assert_eq!(kinds[0], StepKind::PreGrasp);
+        assert_eq!(kinds[1], StepKind::Contact);
+        assert_eq!(kinds[2], StepKind::Close);
+        assert_eq!(kinds[kinds.len() - 1], StepKind::Retreat);
+        assert_eq!(kinds.len(), 3 + 4 + 2);
+        // Every IK solution puts the tool on its target.
+        for s in &p.steps {
+            let t = r.fk(&s.q).translation.vector;
+            assert!((t - s.pose.translation.vector).norm() < 0.005, "{s:?}");
+        }
+        // The pre-grasp lies 8 cm behind the contact along the approach.
+        let d = (p.steps[1].pose.translation.vector - p.steps[0].pose.translation.vector).norm();
+        assert!((d - 0.08).abs() < 1e-6);
+        // The last follow step is 15 cm along +y from the contact.
+        let f = p.steps[6].pose.translation.vector;
+        assert!((f - Vector3::new(0.5, 0.25, 0.4)).norm() < 1e-6);
+        assert!(p.duration_s() > 2.0 && p.duration_s() < 30.0);
+    }
+
+    #[test]
+    fn unreachable_and_outside_targets_are_refused_by_step() {
+        let r = Robot::by_name("panda").unwrap();
+        let rot = &r.rotations()[0];
+        let cfg = PrimitiveConfig::default();
+        // Outside the box: names step 0 and the point.
+        let e = plan(
+            &r,
+            &r.home,
+            &lifted([1.5, 0.0, 0.4], [0.0, 0.1, 0.0]),
+            rot,
+            &cfg,
+        )
+        .unwrap_err();
+        assert!(matches!(e, PlanError::Workspace { step: 0, .. }), "{e}");
+        assert!(e.to_string().contains("1.500"), "{e}");
+        // Inside the box but beyond the reach (0.9 m out at table height).
+        let e = plan(
+            &r,
+            &r.home,
+            &lifted([0.88, 0.6, 0.1], [0.0, 0.1, 0.0]),
+            rot,
+            &cfg,
+        )
+        .unwrap_err();
+        assert!(
+            matches!(
+                e,
+                PlanError::Unreachable { .. } | PlanError::JointLimit { .. }
+            ),
+            "{e}"
+        );
+        // A trajectory that runs out of the workspace: refused at that waypoint.
+        let e = plan(
+            &r,
+            &r.home,
+            &lifted([0.5, 0.0, 0.4], [0.0, 0.0, 1.0]),
+            rot,
+            &cfg,
+        )
+        .unwrap_err();
+        assert!(
+            matches!(
+                e,
+                PlanError::Workspace {
+                    kind: StepKind::Follow(_),
+                    ..
+                } | PlanError::Unreachable {
+                    kind: StepKind::Follow(_),
+                    ..
+                }
+            ),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_stretch_reaches_to_its_side_with_its_prismatic_joints() {
+        let r = Robot::by_name("stretch").unwrap();
+        assert_eq!(r.chain.dof(), 5);
+        assert_eq!(r.rotations().len(), 3);
+        let home = r.fk(&r.home).translation.vector;
+        // A target 20 cm further out and 20 cm up from home.
+        let c = home + Vector3::new(0.0, -0.2, 0.2);
+        let aff = lifted([c.x, c.y + 0.08, c.z], [0.0, 0.0, 0.1]);
+        let p = plan(
+            &r,
+            &r.home,
+            &aff,
+            &r.rotations()[2],
+            &PrimitiveConfig::default(),
+        )
+        .unwrap();
+        let contact = &p.steps[1];
+        // Lift and arm did the work.
+        assert!(contact.q[0] > r.home[0] + 0.1, "{:?}", contact.q);
+        assert!(contact.q[1] > r.home[1] + 0.05, "{:?}", contact.q);
+        // Beyond the telescope's 0.52 m: refused.
+        let far = home + Vector3::new(0.0, -0.7, 0.0);
+        let e = plan(
+            &r,
+            &r.home,
+            &lifted([far.x, far.y, far.z], [0.0, 0.0, 0.1]),
+            &r.rotations()[0],
+            &PrimitiveConfig::default(),
+        )
+        .unwrap_err();
+        assert!(
+            matches!(
+                e,
+                PlanError::Unreachable { .. }
+                    | PlanError::JointLimit { .. }
+                    | PlanError::Workspace { .. }
+            ),
+            "{e}"
+        );
+    }
+}
