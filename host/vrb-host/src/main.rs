@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+mod act;
 mod extract;
 mod infer;
 mod sim;
@@ -82,6 +83,8 @@ enum Cmd {
     Export(infer::ExportArgs),
     /// Run a model (int8 `.vrbq` or f32 `.safetensors`) on an image.
     Infer(infer::InferArgs),
+    /// One image -> affordance -> plan -> execution on a link (default: the simulator).
+    Run(act::RunArgs),
     /// Synthetic data: egocentric human videos in the EPIC-KITCHENS layout.
     Fixtures {
         #[command(subcommand)]
@@ -264,6 +267,7 @@ fn run(cli: Cli) -> Result<(), String> {
         Cmd::Quantize(args) => train::quantize(args),
         Cmd::Export(args) => infer::export(args),
         Cmd::Infer(args) => infer::infer(args),
+        Cmd::Run(args) => act::run(args),
         Cmd::Bench {
             what: BenchCmd::Extract(args),
         } => extract::bench(args),

@@ -49,6 +49,13 @@ pub enum SimCmd {
         /// The kitchen's own visual settings (shadows, reflections, multisampling; slow).
         #[arg(long)]
         full_quality: bool,
+        /// Leave the arm out of the picture (what `vrb-host run` looks at).
+        #[arg(long)]
+        no_robot: bool,
+        /// Also write the camera's calibration (intrinsics, pose in the robot
+        /// base frame, depth in mm) as the JSON `vrb-host run --camera` reads.
+        #[arg(long)]
+        calib: Option<PathBuf>,
         /// Print one JSON object on stdout.
         #[arg(long)]
         json: bool,
@@ -105,6 +112,8 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
         goal,
         settle,
         full_quality,
+        no_robot,
+        calib,
         json,
     } = cmd;
     let task: Task = task.parse()?;
@@ -126,11 +135,17 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
     let layers = Layers {
         depth: depth.is_some(),
         robot_mask: mask.is_some(),
+        robot: !no_robot,
         ..Layers::RGB
     };
     let f = r
         .render(&mut k, &camera, layers)
         .map_err(|e| e.to_string())?;
+    if let Some(path) = &calib {
+        let c = f.camera.calibration(&k.world_from_base()).to_file();
+        let text = serde_json::to_string_pretty(&c).map_err(|e| e.to_string())?;
+        vrb_epic::write_atomic(path, text.as_bytes()).map_err(|e| e.to_string())?;
+    }
     vrb_sim::images::save_rgb(&out, &f).map_err(|e| e.to_string())?;
     let mut files = vec![out.display().to_string()];
     if let Some(p) = &depth {

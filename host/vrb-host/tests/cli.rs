@@ -2,6 +2,12 @@
 
 use std::process::Command;
 
+/// Asserts the command succeeded, showing its stderr otherwise.
+fn ok(o: std::process::Output) -> std::process::Output {
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    o
+}
+
 fn vrb_host() -> Command {
     Command::new(env!("CARGO_BIN_EXE_vrb-host"))
 }
@@ -312,10 +318,6 @@ fn train_then_quantize_a_tiny_model_on_the_sample_labels() {
     let base = std::env::temp_dir().join(format!("vrb-cli-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let labels = base.join("labels");
-    let ok = |o: std::process::Output| {
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        o
-    };
     ok(vrb_host()
         .arg("extract")
         .args(sample_args())
@@ -486,4 +488,103 @@ fn infer_names_bad_input() {
         !o.status.success() && e.contains("expected a .vrbq or .safetensors"),
         "{e}"
     );
+}
+
+fn tiny_model() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/models/tiny/model.vrbq")
+}
+
+#[test]
+fn run_in_the_simulator_plans_executes_and_reports() {
+    let o = ok(vrb_host()
+        .args(["run", "--task", "slide-cabinet", "--json", "--model"])
+        .arg(tiny_model())
+        .output()
+        .unwrap());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["link"], "sim");
+    let a = &v["attempts"][0];
+    assert!(a.get("error").is_none(), "{a}");
+    let steps = a["plan"]["steps"].as_array().unwrap();
+    assert_eq!(steps[0]["kind"], "PreGrasp");
+    assert!(a["task_distance_after"].as_f64().is_some(), "{a}");
+    assert!(a["success"].is_boolean());
+    assert_eq!(a["contacts"].as_array().unwrap().len(), 5);
+}
+
+#[test]
+fn run_plans_from_a_saved_image_depth_and_calibration() {
+    let dir = std::env::temp_dir().join(format!("vrb-cli-run-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (rgb, depth, calib) = (
+        dir.join("rgb.png"),
+        dir.join("depth.png"),
+        dir.join("calib.json"),
+    );
+    ok(vrb_host()
+        .args([
+            "sim",
+            "render",
+            "--task",
+            "slide-cabinet",
+            "--no-robot",
+            "--out",
+        ])
+        .arg(&rgb)
+        .arg("--depth")
+        .arg(&depth)
+        .arg("--calib")
+        .arg(&calib)
+        .output()
+        .unwrap());
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&calib).unwrap()).unwrap();
+    assert_eq!(c["version"], 1);
+    assert_eq!(c["depth_unit_m"], 0.001);
+    for robot in ["panda", "stretch"] {
+        let o = vrb_host()
+            .args(["run", "--dry-run", "--json", "--robot", robot, "--model"])
+            .arg(tiny_model())
+            .arg("--image")
+            .arg(&rgb)
+            .arg("--depth")
+            .arg(&depth)
+            .arg("--camera")
+            .arg(&calib)
+            .output()
+            .unwrap();
+        // A plan, or a refusal that names the step: both are answers; a crash is not.
+        let err = String::from_utf8_lossy(&o.stderr);
+        if o.status.success() {
+            let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+            assert!(!v["plan"]["steps"].as_array().unwrap().is_empty(), "{v}");
+        } else {
+            assert!(
+                err.contains("step") || err.contains("no contact"),
+                "{robot}: {err}"
+            );
+        }
+    }
+    // A calibration with a bad field is named.
+    let text = std::fs::read_to_string(&calib)
+        .unwrap()
+        .replace("\"fx\": ", "\"fx\": -");
+    std::fs::write(&calib, text).unwrap();
+    let o = vrb_host()
+        .args(["run", "--dry-run", "--model"])
+        .arg(tiny_model())
+        .arg("--image")
+        .arg(&rgb)
+        .arg("--depth")
+        .arg(&depth)
+        .arg("--camera")
+        .arg(&calib)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("intrinsics.fx") && e.contains("calib.json"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
 }

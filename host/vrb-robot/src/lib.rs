@@ -4,10 +4,12 @@
 //! with IK and plan checks ([`primitive`]), the control-cycle benchmark
 //! ([`bench`]), and the link to the controller firmware under QEMU ([`firmware`]).
 
+pub mod act;
 pub mod bench;
 pub mod camera;
 pub mod firmware;
 pub mod fk;
+pub mod link;
 pub mod primitive;
 pub mod urdf;
 

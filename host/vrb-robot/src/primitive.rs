@@ -29,6 +29,17 @@ pub enum RobotKind {
     Stretch,
 }
 
+/// How the pre-grasp point is placed behind the contact.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub enum Approach {
+    /// Horizontally outward from the base's vertical axis to the contact:
+    /// the pre-grasp is nearer the robot, so it is reachable whenever the
+    /// contact is (an arm on a fixed base).
+    FromBase,
+    /// Along a fixed base-frame direction (the Stretch's telescope).
+    Fixed([f64; 3]),
+}
+
 /// An axis-aligned box in the base frame, metres.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Workspace {
@@ -51,12 +62,17 @@ pub struct Robot {
     pub kind: RobotKind,
     /// Kinematic chain, base to the grasp point.
     pub chain: Chain,
-    /// Home configuration (rotations are offsets from it).
+    /// Home configuration: a well-conditioned posture; the rotations are
+    /// offsets from it, after turning the azimuth joint toward the contact.
     pub home: Vec<f64>,
+    /// The joint that turns the arm about the vertical (the Panda's first), if any.
+    pub azimuth_joint: Option<usize>,
+    /// More IK starting points, tried when the first does not converge.
+    pub seeds: Vec<Vec<f64>>,
     /// Where targets may lie.
     pub workspace: Workspace,
-    /// The gripper's approach direction in the tool frame.
-    pub approach_tool: Vector3<f64>,
+    /// The direction the gripper comes in from (and backs off along).
+    pub approach: Approach,
 }
 
 /// The Stretch's chain description (URDF, kinematics only).
@@ -72,12 +88,21 @@ impl Robot {
                 .iter()
                 .map(|&v| v as f64)
                 .collect(),
-            // A box around the reach (0.855 m from the shoulder at 0.333 m), not below the base.
+            azimuth_joint: Some(0),
+            // Upright and leaning out: postures from which DLS reaches the near and far field.
+            seeds: vec![
+                vec![0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785],
+                vec![0.0, 0.5, 0.0, -1.5, 0.0, 1.9, 0.785],
+                vec![0.0, 1.0, 0.0, -0.9, 0.0, 1.9, 0.785],
+            ],
+            // A box around the reach (0.855 m from the shoulder at 0.333 m), down to
+            // 0.45 m below the base (the kitchen's Panda stands on a pedestal above the
+            // counter); a set-up on a table narrows it to the table's top.
             workspace: Workspace {
-                min: [-0.3, -0.85, -0.05],
+                min: [-0.3, -0.85, -0.45],
                 max: [0.9, 0.85, 1.2],
             },
-            approach_tool: Vector3::z(),
+            approach: Approach::FromBase,
         }
     }
 
@@ -88,11 +113,16 @@ impl Robot {
             kind: RobotKind::Stretch,
             chain: rc.chain,
             home: vec![0.6, 0.1, 0.0, 0.0, 0.0],
+            azimuth_joint: None,
+            seeds: vec![
+                vec![0.3, 0.05, 0.0, 0.0, 0.0],
+                vec![0.9, 0.4, 0.0, 0.0, 0.0],
+            ],
             workspace: Workspace {
                 min: [-0.4, -1.1, 0.0],
                 max: [0.4, 0.0, 1.4],
             },
-            approach_tool: -Vector3::y(),
+            approach: Approach::Fixed([0.0, -1.0, 0.0]),
         })
     }
 
@@ -174,6 +204,10 @@ pub struct PrimitiveConfig {
     pub pregrasp_m: f64,
     /// Retreat distance after opening, metres.
     pub retreat_m: f64,
+    /// Longest post-contact travel, metres: a longer lifted trajectory is
+    /// scaled down about the contact (human hands travel further in a second
+    /// than a grasped handle can).
+    pub max_travel_m: f64,
     /// Cartesian speed for the segments, m/s.
     pub speed_m_s: f64,
     /// Fraction of each joint's speed limit a segment may use at its peak.
@@ -192,6 +226,7 @@ impl Default for PrimitiveConfig {
         Self {
             pregrasp_m: 0.08,
             retreat_m: 0.08,
+            max_travel_m: 0.25,
             speed_m_s: 0.15,
             joint_speed_fraction: 0.5,
             min_segment_s: 0.4,
@@ -218,7 +253,11 @@ pub enum StepKind {
     Retreat,
 }
 
-/// One step of a plan.
+/// One step of a plan. The free-space moves (to the pre-grasp, onto the
+/// contact) run in joint space to the IK solution, so the path between two
+/// in-limit configurations stays within the limits; the moves in contact
+/// (the trajectory, the retreat) are Cartesian, for the impedance law's
+/// compliance while the gripper holds the handle.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Step {
     /// What it does.
@@ -323,9 +362,35 @@ const IK_LAMBDA: f64 = 0.05;
 /// IK iterations at most.
 const IK_ITERATIONS: usize = 300;
 
+/// The smallest distance of any joint to its nearer limit, as a fraction of its range.
+fn relative_margin(chain: &Chain, q: &[f64]) -> f64 {
+    chain
+        .limits()
+        .iter()
+        .zip(q)
+        .map(|(l, v)| {
+            let (lo, hi) = (l.lower as f64, l.upper as f64);
+            if hi - lo > 1e-9 && hi.is_finite() && lo.is_finite() {
+                (v - lo).min(hi - v) / (hi - lo)
+            } else {
+                0.5
+            }
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// How far inside a joint's limits IK stays (rad or m).
+fn limit_margin(kind: JointKind) -> f64 {
+    match kind {
+        JointKind::Revolute => 0.03,
+        JointKind::Prismatic => 0.005,
+    }
+}
+
 /// Damped-least-squares IK toward `target` from `q0`, joints clamped to
-/// their limits; returns the solution and its remaining position error.
-pub fn ik(chain: &Chain, target: &Isometry3<f64>, q0: &[f64]) -> (Vec<f64>, f64) {
+/// their limits, orientation weighted by `w_orient` metres per radian (0:
+/// position only); returns the solution and its remaining position error.
+pub fn ik(chain: &Chain, target: &Isometry3<f64>, q0: &[f64], w_orient: f64) -> (Vec<f64>, f64) {
     let n = chain.dof();
     let mut q: Vec<f64> = q0.to_vec();
     let lim = chain.limits();
@@ -340,7 +405,7 @@ pub fn ik(chain: &Chain, target: &Isometry3<f64>, q0: &[f64]) -> (Vec<f64>, f64)
         if res < best.1 {
             best = (q.clone(), res);
         }
-        if res < 1e-4 && eo.norm() < 1e-3 {
+        if res < 1e-4 && (w_orient == 0.0 || eo.norm() < 1e-3) {
             break;
         }
         let j = chain.jacobian(&k);
@@ -348,14 +413,14 @@ pub fn ik(chain: &Chain, target: &Isometry3<f64>, q0: &[f64]) -> (Vec<f64>, f64)
             ep.x,
             ep.y,
             ep.z,
-            IK_ORIENTATION_WEIGHT * eo.x,
-            IK_ORIENTATION_WEIGHT * eo.y,
-            IK_ORIENTATION_WEIGHT * eo.z,
+            w_orient * eo.x,
+            w_orient * eo.y,
+            w_orient * eo.z,
         );
         let mut jm = DMatrix::<f64>::zeros(6, n);
         for c in 0..n {
             for r in 0..6 {
-                let w = if r < 3 { 1.0 } else { IK_ORIENTATION_WEIGHT };
+                let w = if r < 3 { 1.0 } else { w_orient };
                 jm[(r, c)] = j[(r, c)] as f64 * w;
             }
         }
@@ -365,7 +430,8 @@ pub fn ik(chain: &Chain, target: &Isometry3<f64>, q0: &[f64]) -> (Vec<f64>, f64)
         for i in 0..n {
             // Small steps keep DLS in its linear range.
             let step = dq[i].clamp(-0.2, 0.2);
-            q[i] = (q[i] + step).clamp(lim[i].lower as f64, lim[i].upper as f64);
+            let m = limit_margin(chain.kinds()[i]);
+            q[i] = (q[i] + step).clamp(lim[i].lower as f64 + m, lim[i].upper as f64 - m);
         }
     }
     best
@@ -390,18 +456,47 @@ pub fn plan(
     if aff.waypoints.is_empty() {
         return Err(PlanError::Input("the affordance has no waypoints".into()));
     }
-    let q_rot: Vec<f64> = robot
+    let mut q_rot: Vec<f64> = robot
         .home
         .iter()
         .zip(&rotation.offsets)
         .map(|(h, o)| h + o)
         .collect();
+    // Turn the home posture about the vertical until it faces the contact.
+    let mut seeds = robot.seeds.clone();
+    if let Some(j) = robot.azimuth_joint {
+        let lim = robot.chain.limits()[j];
+        let home_tool = robot.fk(&robot.home).translation.vector;
+        let turn = aff.contact.y.atan2(aff.contact.x) - home_tool.y.atan2(home_tool.x);
+        q_rot[j] = (q_rot[j] + turn).clamp(lim.lower as f64, lim.upper as f64);
+        for s in &mut seeds {
+            s[j] = aff
+                .contact
+                .y
+                .atan2(aff.contact.x)
+                .clamp(lim.lower as f64, lim.upper as f64);
+        }
+    }
     let orient: UnitQuaternion<f64> = robot.fk(&q_rot).rotation;
-    let approach = orient * robot.approach_tool;
+    let approach = match robot.approach {
+        Approach::FromBase => Vector3::new(aff.contact.x, aff.contact.y, 0.0)
+            .try_normalize(1e-9)
+            .unwrap_or(Vector3::x()),
+        Approach::Fixed(d) => Vector3::from(d).try_normalize(1e-9).unwrap_or(Vector3::x()),
+    };
     let at = |p: Point3<f64>| Isometry3::from_parts(p.into(), orient);
     // The trajectory is relative to the contact: its first waypoint is where the
     // contact is (the network's offsets start at 0).
-    let shift = aff.contact - aff.waypoints[0];
+    let travel = aff
+        .waypoints
+        .iter()
+        .map(|w| (w - aff.waypoints[0]).norm())
+        .fold(0.0, f64::max);
+    let scale = if travel > cfg.max_travel_m {
+        cfg.max_travel_m / travel
+    } else {
+        1.0
+    };
     let mut targets = vec![
         (
             StepKind::PreGrasp,
@@ -411,7 +506,8 @@ pub fn plan(
         (StepKind::Close, at(aff.contact)),
     ];
     for (i, w) in aff.waypoints.iter().enumerate().skip(1) {
-        targets.push((StepKind::Follow(i), at(w + shift)));
+        let off = (w - aff.waypoints[0]) * scale;
+        targets.push((StepKind::Follow(i), at(aff.contact + off)));
     }
     let last = targets[targets.len() - 1].1;
     targets.push((StepKind::Open, last));
@@ -435,8 +531,37 @@ pub fn plan(
                 max: robot.workspace.max,
             });
         }
-        let seed = if i == 0 { &q_rot } else { &q_prev };
-        let (q, residual) = ik(&robot.chain, &pose, seed);
+        // The chosen orientation where it can be had, position only where not
+        // (the paper lets the orientation go rather than miss the point); the
+        // controller then gets the orientation the solution has. Start where
+        // the last step left the arm (the rotated home for the first), then
+        // from the seed postures.
+        let first = if i == 0 { &q_rot } else { &q_prev };
+        let starts: Vec<&Vec<f64>> = std::iter::once(first).chain(&seeds).collect();
+        // Of the solutions within tolerance, the one farthest from its joint
+        // limits (relative to each range): the compliant arm wanders a little
+        // around any solution, and a limit trips the controller's fault.
+        let (mut q, mut residual) = (first.clone(), f64::INFINITY);
+        let mut best_margin = f64::NEG_INFINITY;
+        for w in [IK_ORIENTATION_WEIGHT, 0.0] {
+            for s in &starts {
+                let (qs, r) = ik(&robot.chain, &pose, s, w);
+                let m = relative_margin(&robot.chain, &qs);
+                let better = match (r <= cfg.ik_tolerance_m, residual <= cfg.ik_tolerance_m) {
+                    (true, true) => m > best_margin,
+                    (true, false) => true,
+                    (false, true) => false,
+                    (false, false) => r < residual,
+                };
+                if better {
+                    (q, residual, best_margin) = (qs, r, m);
+                }
+            }
+            if residual <= cfg.ik_tolerance_m {
+                break;
+            }
+        }
+        let pose = Isometry3::from_parts(pose.translation, robot.fk(&q).rotation);
         if residual > cfg.ik_tolerance_m {
             return Err(PlanError::Unreachable {
                 step: i,
@@ -446,12 +571,9 @@ pub fn plan(
         }
         for (j, v) in q.iter().enumerate() {
             let (lo, hi) = (lim[j].lower as f64, lim[j].upper as f64);
-            // IK clamps to the limits: a solution on a limit is refused too,
-            // with a margin the impedance law can overshoot into.
-            let margin = match robot.chain.kinds()[j] {
-                JointKind::Revolute => 0.01,
-                JointKind::Prismatic => 0.002,
-            };
+            // IK keeps a margin inside the limits (the impedance law overshoots
+            // a little); anything closer is refused.
+            let margin = 0.5 * limit_margin(robot.chain.kinds()[j]);
             if *v < lo + margin || *v > hi - margin {
                 return Err(PlanError::JointLimit {
                     step: i,
@@ -559,7 +681,7 @@ mod tests {
         )
         .unwrap_err();
         assert!(matches!(e, PlanError::Workspace { step: 0, .. }), "{e}");
-        assert!(e.to_string().contains("1.500"), "{e}");
+        assert!(e.to_string().contains("(1.420, 0.000, 0.400)"), "{e}");
         // Inside the box but beyond the reach (0.9 m out at table height).
         let e = plan(
             &r,
@@ -576,11 +698,12 @@ mod tests {
             ),
             "{e}"
         );
-        // A trajectory that runs out of the workspace: refused at that waypoint.
+        // A trajectory that runs out of the workspace (even scaled to 25 cm):
+        // refused at that waypoint.
         let e = plan(
             &r,
             &r.home,
-            &lifted([0.5, 0.0, 0.4], [0.0, 0.0, 1.0]),
+            &lifted([0.3, 0.7, 0.4], [0.0, 1.0, 0.0]),
             rot,
             &cfg,
         )

@@ -4,45 +4,10 @@
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
+use vrb_robot::camera::Calibration;
 
-/// Pinhole intrinsics in pixels. Pixel (u, v) = (0, 0) is the top-left
-/// pixel's top-left corner; a pixel's centre is at (i + 0.5, j + 0.5).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Intrinsics {
-    /// Image width, pixels.
-    pub width: u32,
-    /// Image height, pixels.
-    pub height: u32,
-    /// Focal length along x, pixels.
-    pub fx: f64,
-    /// Focal length along y, pixels.
-    pub fy: f64,
-    /// Principal point x, pixels.
-    pub cx: f64,
-    /// Principal point y, pixels.
-    pub cy: f64,
-}
-
-impl Intrinsics {
-    /// MuJoCo's camera: square pixels, `fovy` degrees across the image height,
-    /// principal point at the centre.
-    pub fn from_fovy(width: u32, height: u32, fovy_deg: f64) -> Self {
-        let f = 0.5 * height as f64 / (0.5 * fovy_deg.to_radians()).tan();
-        Self {
-            width,
-            height,
-            fx: f,
-            fy: f,
-            cx: 0.5 * width as f64,
-            cy: 0.5 * height as f64,
-        }
-    }
-
-    /// The 3x3 matrix K.
-    pub fn matrix(&self) -> Matrix3<f64> {
-        Matrix3::new(self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
-    }
-}
+/// Pinhole intrinsics (shared with the robot side).
+pub use vrb_robot::camera::Intrinsics;
 
 /// A camera's intrinsics and pose.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -100,6 +65,17 @@ impl CameraInfo {
             && v >= 0.0
             && u < self.intrinsics.width as f64
             && v < self.intrinsics.height as f64
+    }
+
+    /// The calibration a real robot would have for this camera: intrinsics
+    /// and the pose in the robot base frame (`world_from_base` is the
+    /// robot's mounting); depth images as this crate writes them (mm).
+    pub fn calibration(&self, world_from_base: &Isometry3<f64>) -> Calibration {
+        Calibration {
+            intrinsics: self.intrinsics,
+            base_from_camera: world_from_base.inverse() * self.world_from_camera,
+            depth_unit_m: 0.001,
+        }
     }
 
     /// The camera's optical axis in the world.

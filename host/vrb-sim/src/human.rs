@@ -482,14 +482,34 @@ fn head_pose(p: &Plan, eye0: &Point3<f64>, look0: &Point3<f64>, t: f64) -> Isome
     let mut look = look0.coords;
     look.x += p.look[0][0] * (std::f64::consts::TAU * p.look[0][1] * t + p.look[0][2]).sin();
     look.z += p.look[1][0] * (std::f64::consts::TAU * p.look[1][1] * t + p.look[1][2]).sin();
-    let (x, y) = look_at_axes(eye.into(), look.into());
+    let roll = p.roll[0] * (std::f64::consts::TAU * 0.3 * t + p.roll[1]).sin();
+    let level = look_at(&eye.into(), &look.into());
+    Isometry3::from_parts(
+        level.translation,
+        level.rotation * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), roll),
+    )
+}
+
+/// The head's pose at `eye` looking at `look`, level (no roll).
+pub fn look_at(eye: &Point3<f64>, look: &Point3<f64>) -> Isometry3<f64> {
+    let (x, y) = look_at_axes(eye.coords.into(), look.coords.into());
     let (x, y) = (Vector3::from(x), Vector3::from(y));
     let z = x.cross(&y);
     let base = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
-    let roll = p.roll[0] * (std::f64::consts::TAU * 0.3 * t + p.roll[1]).sin();
-    let r = UnitQuaternion::from_rotation_matrix(&base)
-        * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), roll);
-    Isometry3::from_parts(Translation3::from(eye), r)
+    Isometry3::from_parts(
+        Translation3::from(eye.coords),
+        UnitQuaternion::from_rotation_matrix(&base),
+    )
+}
+
+/// Where a person stands to use a handle: an arm's length in front of it,
+/// a little to its right (a right hand reaches it), eyes at standing
+/// height, looking just below it. Returns (eye, look-at point).
+pub fn nominal_view(handle: &Point3<f64>) -> (Point3<f64>, Point3<f64>) {
+    (
+        Point3::new(handle.x + 0.1, handle.y - 0.62, 2.35),
+        Point3::new(handle.x, handle.y, handle.z - 0.12),
+    )
 }
 
 /// The hand's orientation for a task: fingers forward along the approach;
@@ -682,18 +702,9 @@ fn render_clip(
     let task = p.task;
     let q_init: Vec<f64> = k.qpos()[task.qpos_range()].to_vec();
     let handle0 = k.site_position(task.handle_site())?;
-    // The person stands an arm's length in front of the handle, a little to
-    // its right (a right hand reaches it), eyes at standing height.
-    let eye0 = Point3::new(
-        handle0.x + 0.1 + p.eye_offset[0],
-        handle0.y - 0.62 + p.eye_offset[1],
-        2.35 + p.eye_offset[2],
-    );
-    let look0 = Point3::new(
-        handle0.x + p.look_offset[0],
-        handle0.y + p.look_offset[1],
-        handle0.z - 0.12 + p.look_offset[2],
-    );
+    let (eye, look) = nominal_view(&handle0);
+    let eye0 = eye + Vector3::from(p.eye_offset);
+    let look0 = look + Vector3::from(p.look_offset);
     let mut approach = handle0 - eye0;
     if !matches!(task, Task::Kettle | Task::Light) {
         approach.z = 0.0;

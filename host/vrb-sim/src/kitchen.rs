@@ -42,6 +42,8 @@ pub mod group {
 
 /// Gripper opening, metres per finger (0 closed, 0.04 open).
 pub const GRIPPER_OPEN: f64 = 0.04;
+/// How far inside its limits each arm joint starts after a reset, rad.
+pub const KEYFRAME_MARGIN: f64 = 0.05;
 
 type Data = MjData<Box<MjModel>>;
 
@@ -259,6 +261,18 @@ impl Kitchen {
         self.data = MjData::new(Box::new(m));
         // The keyframe exists in every shipped version of the scene.
         let _ = self.data.reset_keyframe(0);
+        // The keyframe puts joint 2 3 mrad from its limit; a torque-controlled
+        // arm overshoots that much on its first move and trips the limit
+        // fault, so the start is moved inside every limit by a margin.
+        for (i, l) in self.chain.limits().iter().enumerate().take(7) {
+            let (lo, hi) = (
+                l.lower as f64 + KEYFRAME_MARGIN,
+                l.upper as f64 - KEYFRAME_MARGIN,
+            );
+            if lo < hi {
+                self.data.qpos_mut()[i] = self.data.qpos()[i].clamp(lo, hi);
+            }
+        }
         let k = self.ids.kettle_qpos;
         self.data.qpos_mut()[k] += v.kettle_shift[0];
         self.data.qpos_mut()[k + 1] += v.kettle_shift[1];
@@ -271,6 +285,13 @@ impl Kitchen {
         let mut cfg = Config::panda();
         // In-process link: no messages to lose, so no watchdog.
         cfg.watchdog_cycles = 0;
+        // The planner checks joint targets against the limits of the model
+        // the controller runs on (the kitchen's ranges differ from the
+        // datasheet's, e.g. joint 6 may go negative here).
+        for (i, l) in self.chain.limits().iter().enumerate() {
+            cfg.joint_bounds.lower[i] = l.lower;
+            cfg.joint_bounds.upper[i] = l.upper;
+        }
         self.controller = Controller::new(self.chain.clone(), cfg);
         self.controller.start();
         self.stamp = 0;

@@ -11,6 +11,8 @@ pub mod camera;
 pub mod human;
 pub mod images;
 pub mod kitchen;
+pub mod link;
+pub mod observe;
 pub mod render;
 pub mod tasks;
 pub mod variation;

@@ -1,0 +1,397 @@
+//! `vrb-host run`: one image -> the model's affordance -> a checked plan ->
+//! execution on a link, and a report. Wiring only: the parts live in
+//! vrb-model (prediction), vrb-robot (lifting, primitive, links) and vrb-sim
+//! (the simulator's camera and arm).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::Args;
+use serde_json::json;
+use vrb_model::predict::{Engine, PixelBox, Prediction, predict, read_image};
+use vrb_robot::act::{Chosen, ImageAffordance, choose_plan};
+use vrb_robot::camera::{Calibration, DepthImage, Pixel};
+use vrb_robot::link::{Guarded, execute};
+use vrb_robot::primitive::{PrimitiveConfig, Robot};
+use vrb_sim::link::SimLink;
+use vrb_sim::observe::observe;
+use vrb_sim::{Kitchen, Renderer, SceneId, Task};
+
+/// Run the affordance model on one image and act on it.
+#[derive(Args)]
+pub struct RunArgs {
+    /// `sim` (the MuJoCo kitchen in this process), `serial:PORT` or `can:IFACE`.
+    #[arg(long, default_value = "sim")]
+    link: String,
+    /// `panda` or `stretch`.
+    #[arg(long, default_value = "panda")]
+    robot: String,
+    /// Calibration JSON (intrinsics, base_from_camera, depth_unit_m). With
+    /// the simulator it defaults to the simulated camera's.
+    #[arg(long)]
+    camera: Option<PathBuf>,
+    /// The model: `.vrbq` (int8) or `.safetensors` (f32).
+    #[arg(long)]
+    model: PathBuf,
+    /// The task (simulator): light, slide-cabinet, hinge-cabinet, microwave, kettle.
+    #[arg(long, default_value = "microwave")]
+    task: String,
+    /// An RGB image instead of the simulator's camera (needs --depth and --camera).
+    #[arg(long, requires_all = ["depth", "camera"])]
+    image: Option<PathBuf>,
+    /// 16-bit depth PNG for --image (counts of the calibration's depth_unit_m).
+    #[arg(long, requires = "image")]
+    depth: Option<PathBuf>,
+    /// Crop box `x,y,w,h` (default: the task's handle in the simulator, else the centred square).
+    #[arg(long, value_parser = PixelBox::parse)]
+    r#box: Option<PixelBox>,
+    /// The simulator camera: `task` (a camera at standing height in front
+    /// of the task, the human videos' viewpoint, 456x256) or a scene camera
+    /// (`front`, `left_cap`, `right_cap`; 640x480).
+    #[arg(long, default_value = "task")]
+    sim_camera: String,
+    /// Simulator scene: `default`, `heldout` or a training seed.
+    #[arg(long, default_value = "default")]
+    scene: String,
+    /// Seed of the contact/rotation choice (and of the crop jitter in later attempts).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Attempts (simulator): each resets the scene, jitters the crop and picks anew.
+    #[arg(long, default_value_t = 1)]
+    attempts: u32,
+    /// Print the plan; move nothing.
+    #[arg(long)]
+    dry_run: bool,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Square side of the simulator's task box, pixels (the labels' crops are 150 px).
+const TASK_BOX: u32 = 150;
+/// Image size of the simulator's scene cameras.
+const SIM_IMAGE: (u32, u32) = (640, 480);
+/// Image size of the task camera (EPIC-KITCHENS' frames).
+const TASK_IMAGE: (u32, u32) = (456, 256);
+
+fn image_affordance(p: &Prediction) -> ImageAffordance {
+    let px = |v: &[[f32; 2]]| {
+        v.iter()
+            .map(|q| Pixel {
+                u: q[0] as f64,
+                v: q[1] as f64,
+            })
+            .collect()
+    };
+    ImageAffordance {
+        contacts: px(&p.contacts),
+        waypoints: px(&p.waypoints),
+    }
+}
+
+/// The crop of attempt `i`: the base box, shifted and scaled by up to 10 %
+/// from attempt 1 on (the paper feeds random sub-crops of the task crop).
+fn jitter(b: PixelBox, image: (u32, u32), seed: u64, i: u32) -> PixelBox {
+    if i == 0 {
+        return b;
+    }
+    use rand::{Rng, SeedableRng};
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ (i as u64) << 20);
+    let s = (b.w.min(b.h) as f32 * r.random_range(0.9..1.1)).round() as u32;
+    let s = s.clamp(16, image.0.min(image.1));
+    let cx = b.x as f32 + b.w as f32 / 2.0 + r.random_range(-0.1..0.1) * s as f32;
+    let cy = b.y as f32 + b.h as f32 / 2.0 + r.random_range(-0.1..0.1) * s as f32;
+    let x = (cx - s as f32 / 2.0)
+        .round()
+        .clamp(0.0, (image.0 - s) as f32) as u32;
+    let y = (cy - s as f32 / 2.0)
+        .round()
+        .clamp(0.0, (image.1 - s) as f32) as u32;
+    PixelBox { x, y, w: s, h: s }
+}
+
+fn plan_json(c: &Chosen) -> serde_json::Value {
+    json!({
+        "contact_index": c.contact,
+        "rotation": c.plan.rotation.label,
+        "contact_base_m": [c.lifted.contact.x, c.lifted.contact.y, c.lifted.contact.z],
+        "depth_m": c.lifted.depth_m,
+        "rejected": c.rejected.len(),
+        "duration_s": c.plan.duration_s(),
+        "steps": c.plan.steps.iter().map(|s| {
+            let t = s.pose.translation.vector;
+            json!({"kind": format!("{:?}", s.kind), "position_m": [t.x, t.y, t.z], "duration_s": s.duration_s})
+        }).collect::<Vec<_>>(),
+    })
+}
+
+fn print_plan(c: &Chosen) {
+    println!(
+        "  plan: contact {} at ({:.3}, {:.3}, {:.3}) m (depth {:.3} m), {}, {:.1} s; {} tries refused",
+        c.contact,
+        c.lifted.contact.x,
+        c.lifted.contact.y,
+        c.lifted.contact.z,
+        c.lifted.depth_m,
+        c.plan.rotation.label,
+        c.plan.duration_s(),
+        c.rejected.len()
+    );
+    for s in &c.plan.steps {
+        let t = s.pose.translation.vector;
+        println!(
+            "    {:<10} ({:+.3}, {:+.3}, {:+.3}) m  {:.2} s",
+            format!("{:?}", s.kind),
+            t.x,
+            t.y,
+            t.z,
+            s.duration_s
+        );
+    }
+}
+
+/// Runs `run`.
+pub fn run(a: RunArgs) -> Result<(), String> {
+    let engine = Engine::open(&a.model).map_err(|e| e.to_string())?;
+    let cfg = PrimitiveConfig::default();
+    if let Some(image) = &a.image {
+        return run_on_image(&a, &engine, image, &cfg);
+    }
+    match a.link.split_once(':').map_or(a.link.as_str(), |(k, _)| k) {
+        "sim" => {}
+        "serial" | "can" => {
+            return Err(format!(
+                "--link {}: only the simulator link drives `run` in this build; the serial \
+                 firmware link is exercised by `vrb-host firmware run`, CAN is not built yet",
+                a.link
+            ));
+        }
+        other => {
+            return Err(format!(
+                "--link `{other}`: expected sim, serial:PORT or can:IFACE"
+            ));
+        }
+    }
+    if a.robot != "panda" {
+        return Err(format!(
+            "--robot {}: the simulator's arm is a Panda (plan for a {} with --image/--depth --dry-run)",
+            a.robot, a.robot
+        ));
+    }
+    let task: Task = a.task.parse().map_err(|e: String| e)?;
+    let scene = SceneId::parse(&a.scene)?;
+    let given = match &a.camera {
+        Some(p) => Some(Calibration::load(p).map_err(|e| e.to_string())?),
+        None => None,
+    };
+    let mut kitchen = Kitchen::new().map_err(|e| e.to_string())?;
+    let task_camera = a.sim_camera == "task";
+    let (size, camera) = if task_camera {
+        (TASK_IMAGE, vrb_sim::observe::TASK_CAMERA)
+    } else {
+        (SIM_IMAGE, a.sim_camera.as_str())
+    };
+    let mut renderer = Renderer::new(&kitchen, size.0, size.1).map_err(|e| e.to_string())?;
+    let mut reports = Vec::new();
+    let mut successes = 0;
+    let t0 = Instant::now();
+    for i in 0..a.attempts.max(1) {
+        kitchen.reset(scene);
+        kitchen.run_for(0.3);
+        if task_camera {
+            vrb_sim::observe::place_task_camera(&mut kitchen, task).map_err(|e| e.to_string())?;
+        }
+        let obs = observe(&mut kitchen, &mut renderer, camera, task, TASK_BOX)
+            .map_err(|e| e.to_string())?;
+
+        let calib = given.unwrap_or(obs.calibration);
+        let base = a
+            .r#box
+            .or(obs.task_box.map(|[x, y, w, h]| PixelBox { x, y, w, h }))
+            .ok_or_else(|| {
+                format!(
+                    "the {} handle is not in the {} camera's view: give --box",
+                    task.name(),
+                    a.sim_camera
+                )
+            })?;
+        let crop = jitter(base, size, a.seed, i);
+        let pred = predict(&engine, &obs.rgb, Some(crop)).map_err(|e| e.to_string())?;
+        let q_now: Vec<f64> = kitchen.qpos()[..7].to_vec();
+        // The rotations are offsets from the arm's pose at the start (the
+        // kitchen's keyframe faces the appliances), turned toward the contact.
+        let mut robot = Robot::panda(kitchen.chain().clone());
+        robot.home = q_now.clone();
+        let before = kitchen.task_distance(task);
+        let chosen = choose_plan(
+            &robot,
+            &q_now,
+            &calib,
+            &obs.depth,
+            &image_affordance(&pred),
+            &cfg,
+            a.seed.wrapping_add(i as u64),
+        );
+        let mut report = json!({
+            "attempt": i,
+            "crop_box": [crop.x, crop.y, crop.w, crop.h],
+            "contacts": pred.contacts,
+            "waypoints": pred.waypoints,
+            "task_distance_before": before,
+        });
+        let chosen = match chosen {
+            Ok(c) => c,
+            Err(e) => {
+                if !a.json {
+                    println!("attempt {i}: {e}");
+                }
+
+                report["error"] = json!(e.to_string());
+                report["rejected"] = json!(e.rejected);
+                reports.push(report);
+                continue;
+            }
+        };
+        report["plan"] = plan_json(&chosen);
+        if !a.json {
+            println!(
+                "attempt {i}: crop {},{},{},{}; contact ({:.1}, {:.1}) px",
+                crop.x,
+                crop.y,
+                crop.w,
+                crop.h,
+                pred.contacts[chosen.contact][0],
+                pred.contacts[chosen.contact][1]
+            );
+            print_plan(&chosen);
+        }
+        if a.dry_run {
+            reports.push(report);
+            continue;
+        }
+        let mut link = Guarded::new(SimLink::new(kitchen));
+        let exec = execute(&mut link, &chosen.plan);
+        kitchen = link_into_kitchen(link);
+        let after = kitchen.task_distance(task);
+        let success = kitchen.task_success(task);
+        successes += usize::from(success);
+        match &exec {
+            Ok(x) => {
+                report["tracking_error_m"] = json!(x.errors_m);
+            }
+            Err(e) => {
+                report["error"] = json!(e.to_string());
+            }
+        }
+        report["task_distance_after"] = json!(after);
+        report["success"] = json!(success);
+        if !a.json {
+            match &exec {
+                Ok(x) => println!(
+                    "  executed: tracking error at each stop {:?} mm",
+                    x.errors_m
+                        .iter()
+                        .map(|e| (e * 1000.0).round() as i64)
+                        .collect::<Vec<_>>()
+                ),
+                Err(e) => println!("  execution stopped: {e}"),
+            }
+            println!(
+                "  {}: distance to goal {before:.3} -> {after:.3}: {}",
+                task.name(),
+                if success { "success" } else { "not reached" }
+            );
+        }
+        reports.push(report);
+    }
+    let n = reports.len();
+    if a.json {
+        let out = json!({
+            "link": a.link,
+            "robot": a.robot,
+            "task": task.name(),
+            "model": a.model.display().to_string(),
+            "engine": engine.kind(),
+            "dry_run": a.dry_run,
+            "attempts": reports,
+            "successes": successes,
+            "success_rate": if a.dry_run { serde_json::Value::Null } else { json!(successes as f64 / n as f64) },
+            "seconds": t0.elapsed().as_secs_f64(),
+        });
+        println!("{out}");
+    } else if !a.dry_run {
+        println!(
+            "{}: {successes}/{n} attempts succeeded ({:.0} s)",
+            task.name(),
+            t0.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+fn link_into_kitchen(g: Guarded<SimLink>) -> Kitchen {
+    g.into_inner().into_kitchen()
+}
+
+fn run_on_image(
+    a: &RunArgs,
+    engine: &Engine,
+    image: &std::path::Path,
+    cfg: &PrimitiveConfig,
+) -> Result<(), String> {
+    if !a.dry_run {
+        return Err(
+            "--image: executing needs a live link with this camera; use --dry-run to print the plan"
+                .into(),
+        );
+    }
+    let calib_path = a.camera.as_ref().ok_or("--image needs --camera")?;
+    let calib = Calibration::load(calib_path).map_err(|e| e.to_string())?;
+    let depth_path = a.depth.as_ref().ok_or("--image needs --depth")?;
+    let depth = DepthImage::load_png(depth_path, calib.depth_unit_m).map_err(|e| e.to_string())?;
+    let rgb = read_image(image).map_err(|e| e.to_string())?;
+    let k = calib.intrinsics;
+    if rgb.dimensions() != (k.width, k.height) || (depth.width, depth.height) != (k.width, k.height)
+    {
+        return Err(format!(
+            "{}: image {}x{}, depth {}x{}, calibration {}x{}: they must agree",
+            calib_path.display(),
+            rgb.width(),
+            rgb.height(),
+            depth.width,
+            depth.height,
+            k.width,
+            k.height
+        ));
+    }
+    let robot = Robot::by_name(&a.robot)?;
+    let pred = predict(engine, &rgb, a.r#box).map_err(|e| e.to_string())?;
+    let home = robot.home.clone();
+    let chosen = choose_plan(
+        &robot,
+        &home,
+        &calib,
+        &depth,
+        &image_affordance(&pred),
+        cfg,
+        a.seed,
+    )
+    .map_err(|e| e.to_string())?;
+    if a.json {
+        println!(
+            "{}",
+            json!({"robot": a.robot, "contacts": pred.contacts, "waypoints": pred.waypoints,
+                   "plan": plan_json(&chosen), "dry_run": true})
+        );
+    } else {
+        println!(
+            "{} ({}): {} contacts; planning for the {} from its home pose",
+            image.display(),
+            engine.kind(),
+            pred.contacts.len(),
+            a.robot
+        );
+        print_plan(&chosen);
+    }
+    Ok(())
+}
