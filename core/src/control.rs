@@ -396,6 +396,13 @@ impl Controller {
         self.fault(Faults::ESTOP);
     }
 
+    /// Trips the watchdog from outside (a link that measures silence in its
+    /// own clock, e.g. a controller stepped per received state): latched
+    /// safe stop with [`Faults::WATCHDOG`] until the next `start`.
+    pub fn trip_watchdog(&mut self) {
+        self.fault(Faults::WATCHDOG);
+    }
+
     /// Sets the watchdog time in cycles (0: off).
     pub fn set_watchdog_cycles(&mut self, cycles: u32) {
         self.cfg.watchdog_cycles = cycles;
@@ -735,6 +742,19 @@ mod tests {
         let err = (arm.q - goal).norm();
         assert!(err < 2e-3, "joint error {err}");
         assert_eq!(c.mode(), Mode::Joint);
+    }
+
+    #[test]
+    fn an_outside_watchdog_latches_until_start() {
+        let mut c = Controller::new(panda(), Config::panda());
+        c.start();
+        c.step(&state(home(), 0));
+        c.trip_watchdog();
+        assert!(c.faults().has(Faults::WATCHDOG));
+        assert_eq!(c.step(&state(home(), 1)).mode, Mode::SafeStop);
+        c.start();
+        c.heartbeat();
+        assert!(c.step(&state(home(), 2)).faults.is_empty());
     }
 
     #[test]

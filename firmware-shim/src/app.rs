@@ -59,6 +59,10 @@ pub struct Control {
     pub plant: Plant,
     external: Option<ArmState>,
     external_mode: bool,
+    /// A state arrived that the law has not answered yet.
+    external_fresh: bool,
+    /// Ticks since the last external state.
+    silent_ticks: u32,
     /// Control cycles run.
     pub tick: u32,
     state_every: u16,
@@ -87,6 +91,8 @@ impl Control {
             plant: Plant::panda_like(ready_pose()),
             external: None,
             external_mode: false,
+            external_fresh: false,
+            silent_ticks: 0,
             tick: 0,
             state_every: 20,
             gripper_width: 0.08,
@@ -103,15 +109,24 @@ impl Control {
         self.seq
     }
 
-    /// One control cycle: state in, law, torques out (to the simulated arm,
+    /// One control tick: state in, law, torques out (to the simulated arm,
     /// or back over the wire to an external one), and a state report when due.
+    ///
+    /// With an external arm the law runs once per received state, in lock
+    /// step (the arm's state paces the loop, as libfranka's does; an
+    /// emulator or a slow link then slows the loop instead of feeding the law
+    /// repeated states); ticks without a new state only count silence, and
+    /// silence longer than the watchdog time latches a watchdog safe stop.
     pub fn cycle(&mut self, tx: &mut dyn Tx) -> Output {
         let s = if self.external_mode {
-            // A missing state repeats the last stamp: the controller counts it stale.
-            self.external.unwrap_or(ArmState {
-                stamp: 0,
-                ..self.plant.state(0)
-            })
+            match self.external {
+                Some(s) if self.external_fresh => {
+                    self.external_fresh = false;
+                    self.silent_ticks = 0;
+                    s
+                }
+                last => return self.silent_tick(last, tx),
+            }
         } else {
             self.plant.state(self.tick)
         };
@@ -131,6 +146,33 @@ impl Control {
         self.tick = self.tick.wrapping_add(1);
         self.last = Some(out);
         if self.state_every > 0 && self.tick.is_multiple_of(self.state_every as u32) {
+            let seq = self.next_seq();
+            send(tx, seq, &CtrlMsg::State(self.report(&s, &out)));
+        }
+        out
+    }
+
+    /// A tick without a new external state: count it, trip the watchdog
+    /// when the silence is too long, keep reporting.
+    fn silent_tick(&mut self, last: Option<ArmState>, tx: &mut dyn Tx) -> Output {
+        self.silent_ticks = self.silent_ticks.saturating_add(1);
+        let w = self.ctrl.config().watchdog_cycles;
+        if w > 0 && self.silent_ticks > w && self.ctrl.mode() != Mode::SafeStop {
+            self.ctrl.trip_watchdog();
+        }
+        self.tick = self.tick.wrapping_add(1);
+        let out = Output {
+            tau: JointVec::zeros(),
+            mode: self.ctrl.mode(),
+            faults: self.ctrl.faults(),
+            tool: self
+                .last
+                .map_or(vrb_core::kin::Pose::identity(), |o| o.tool),
+        };
+        if let Some(s) = last
+            && self.state_every > 0
+            && self.tick.is_multiple_of(self.state_every as u32)
+        {
             let seq = self.next_seq();
             send(tx, seq, &CtrlMsg::State(self.report(&s, &out)));
         }
@@ -239,6 +281,7 @@ impl Control {
                 stamp,
             } => {
                 self.external_mode = true;
+                self.external_fresh = true;
                 self.ctrl.heartbeat();
                 self.external = Some(ArmState {
                     q: JointVec::from(*q),

@@ -395,3 +395,87 @@ fn run_on_image(
     }
     Ok(())
 }
+
+/// Hardware in the loop: the firmware under QEMU controls the MuJoCo Panda.
+#[derive(Args)]
+pub struct HilArgs {
+    /// Firmware ELF (built by `make firmware`).
+    #[arg(
+        long,
+        default_value = "firmware-shim/target/thumbv7em-none-eabihf/release/vrb-firmware"
+    )]
+    elf: PathBuf,
+    /// Move the tool toward this task's handle.
+    #[arg(long, default_value = "microwave")]
+    task: String,
+    /// Distance to move, metres.
+    #[arg(long, default_value_t = 0.08)]
+    distance: f32,
+    /// Control cycles to run with the link up (one per exchanged state, 1 ms
+    /// of simulated time each; QEMU's UART carries about 18 a second).
+    #[arg(long, default_value_t = 2000)]
+    cycles: u32,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `hil`.
+pub fn hil(a: HilArgs) -> Result<(), String> {
+    if !(a.distance.is_finite() && (0.0..=0.3).contains(&a.distance)) {
+        return Err(format!("--distance {}: must be 0..=0.3 m", a.distance));
+    }
+    let task: Task = a.task.parse()?;
+    let mut kitchen = Kitchen::new().map_err(|e| e.to_string())?;
+    kitchen.reset(SceneId::Default);
+    // From the Panda's ready pose, far from every joint limit (the kitchen's
+    // keyframe sits near joint 2's).
+    kitchen.set_arm(&vrb_sim::hil::READY);
+    let handle = kitchen.to_base(
+        &kitchen
+            .site_position(task.handle_site())
+            .map_err(|e| e.to_string())?,
+    );
+    let tool = kitchen.tool_base().translation.vector.cast::<f64>();
+    let dir = (handle.coords - tool)
+        .try_normalize(1e-9)
+        .unwrap_or(nalgebra::Vector3::x());
+    let off = dir * a.distance as f64;
+    let cfg = vrb_sim::hil::HilConfig {
+        offset: [off.x as f32, off.y as f32, off.z as f32],
+        cycles: a.cycles,
+        ..Default::default()
+    };
+    eprintln!("[hil] starting the firmware under QEMU");
+    let mut fw = vrb_robot::firmware::FirmwareLink::spawn(&a.elf).map_err(|e| e.to_string())?;
+    let r = vrb_sim::hil::run_hil(&mut kitchen, &mut fw, &cfg).map_err(|e| e.to_string())?;
+    if a.json {
+        println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?);
+    } else {
+        println!(
+            "hil: {} cycles ({:.0} Hz), {} lost, {} repeated, {} bad frames",
+            r.cycles, r.state_rate_hz, r.lost, r.repeats, r.host_bad_frames
+        );
+        println!(
+            "  round trip {:.3} ms median, {:.3} ms p99",
+            r.roundtrip_ms_median, r.roundtrip_ms_p99
+        );
+        println!(
+            "  {:.0} mm toward the {} handle: final error {:.1} mm",
+            a.distance * 1e3,
+            task.name(),
+            r.final_error_m * 1e3
+        );
+        println!(
+            "  link cut: firmware {} (faults {:#06x}){}",
+            r.mode_after_cut,
+            r.faults_after_cut,
+            if r.stopped_safely {
+                ", stopped by its watchdog"
+            } else {
+                ", NOT stopped"
+            }
+        );
+    }
+    Ok(())
+}

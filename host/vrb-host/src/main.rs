@@ -85,6 +85,8 @@ enum Cmd {
     Infer(infer::InferArgs),
     /// One image -> affordance -> plan -> execution on a link (default: the simulator).
     Run(act::RunArgs),
+    /// Hardware in the loop: the firmware under QEMU drives the MuJoCo Panda over its UART.
+    Hil(act::HilArgs),
     /// Synthetic data: egocentric human videos in the EPIC-KITCHENS layout.
     Fixtures {
         #[command(subcommand)]
@@ -268,6 +270,7 @@ fn run(cli: Cli) -> Result<(), String> {
         Cmd::Export(args) => infer::export(args),
         Cmd::Infer(args) => infer::infer(args),
         Cmd::Run(args) => act::run(args),
+        Cmd::Hil(args) => act::hil(args),
         Cmd::Bench {
             what: BenchCmd::Extract(args),
         } => extract::bench(args),

@@ -369,18 +369,32 @@ impl Kitchen {
     /// One 1 ms cycle: forward dynamics up to the controls, the controller's
     /// law on the measured state, torques to the motors, integration.
     pub fn step(&mut self) -> Output {
+        let s = self.begin_cycle();
+        let out = self.controller.step(&s);
+        self.end_cycle(out.tau.as_slice());
+        self.last = Some(out);
+        out
+    }
+
+    /// The first half of a cycle driven by an outside controller (hardware
+    /// in the loop): forward dynamics up to the controls, and the measured
+    /// state with a fresh stamp.
+    pub fn begin_cycle(&mut self) -> ArmState {
         self.data.step1();
         self.stamp = self.stamp.wrapping_add(1);
-        let out = self.controller.step(&self.arm_state());
+        self.arm_state()
+    }
+
+    /// The second half: `tau` (7 arm torques, Nm; non-finite ones count as 0)
+    /// to the motors, the gripper servo, integration.
+    pub fn end_cycle(&mut self, tau: &[f32]) {
         let ctrl = self.data.ctrl_mut();
-        for (c, t) in ctrl.iter_mut().zip(out.tau.iter()).take(7) {
-            *c = *t as f64;
+        for (c, t) in ctrl.iter_mut().zip(tau.iter()).take(7) {
+            *c = if t.is_finite() { *t as f64 } else { 0.0 };
         }
         ctrl[7] = self.gripper;
         ctrl[8] = self.gripper;
         self.data.step2();
-        self.last = Some(out);
-        out
     }
 
     /// Steps for `seconds` of simulated time; the last cycle's output.

@@ -8,6 +8,7 @@
 pub mod assets;
 pub mod bench;
 pub mod camera;
+pub mod hil;
 pub mod human;
 pub mod images;
 pub mod kitchen;
