@@ -25,7 +25,8 @@ setup:
 # both computed and how fast; render the MuJoCo kitchen; synthesize five
 # egocentric human videos in the EPIC-KITCHENS layout, extract affordance
 # labels from them and score the labels against the videos' ground truth;
-# time the committed trained model and draw its prediction on a frame (into out/).
+# time the committed trained model, draw its prediction on a frame (into
+# out/) and let it open the slide cabinet in the simulator.
 TINY_DIR := fixtures/models/tiny
 run: setup
 	$(CARGO) build --release -p vrb-host
@@ -42,6 +43,8 @@ run: setup
 	mkdir -p out/infer
 	./target/release/vrb-host infer --model $(TINY_DIR)/model.vrbq --box 100,0,200,200 \
 		--image out/human-videos/EPIC-KITCHENS/P01/rgb_frames/P01_01/frame_0000000001.jpg --overlay out/infer/overlay.png
+	@# ... and acts on it in the kitchen: look, predict, lift, plan, execute (3 attempts).
+	./target/release/vrb-host run --model $(TINY_DIR)/model.vrbq --task slide-cabinet --attempts 3
 
 # Every test: unit, property, blob, integration (the host driving the real
 # firmware under QEMU), CLI; then the Cortex-M4F builds, the firmware
