@@ -3,7 +3,7 @@ SHELL := /bin/bash
 CARGO ?= cargo
 THUMB := thumbv7em-none-eabihf
 
-.PHONY: setup run test lint firmware firmware-test firmware-bench firmware-check bench fuzz fmt
+.PHONY: setup run test lint check-cuda firmware firmware-test firmware-bench firmware-check bench fuzz fmt
 
 # Idempotent: checks each piece and installs only what is missing.
 setup:
@@ -100,12 +100,15 @@ firmware-check: firmware
 lint: setup
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
-	@# The CUDA training path, type-checked: DOCS_RS=1 makes cubecl-llvm's build
-	@# script skip its LLVM download (no internet here; nothing is linked by a check).
-	DOCS_RS=1 $(CARGO) check -p vrb-model --features cuda
 	$(CARGO) clippy -p vrb-core --target $(THUMB) --features dsp -- -D warnings
 	cd firmware-shim && $(CARGO) fmt --all -- --check && $(FW_ENV) $(CARGO) clippy --release --workspace -- -D warnings
 	cd firmware-shim && $(CARGO) clippy --release -p vrb-capi --target $(HOST_TRIPLE) -- -D warnings
+
+# The CUDA training path, type-checked (kept out of `lint` for CI time):
+# DOCS_RS=1 makes cubecl-llvm's build script skip its LLVM download (no
+# internet here; nothing is linked by a check).
+check-cuda: setup
+	DOCS_RS=1 $(CARGO) check -p vrb-model --features cuda
 
 bench: setup
 	$(CARGO) build --release -p vrb-host

@@ -11,8 +11,10 @@ use serde_json::json;
 use vrb_model::predict::{Engine, PixelBox, Prediction, predict, read_image};
 use vrb_robot::act::{Chosen, ImageAffordance, choose_plan};
 use vrb_robot::camera::{Calibration, DepthImage, Pixel};
-use vrb_robot::link::{Guarded, execute};
+use vrb_robot::link::{ArmLink, Guarded, execute};
 use vrb_robot::primitive::{PrimitiveConfig, Robot};
+use vrb_robot::serial::{SerialLink, SerialOpts};
+use vrb_robot::transport::Endpoint;
 use vrb_sim::link::SimLink;
 use vrb_sim::observe::observe;
 use vrb_sim::{Kitchen, Renderer, SceneId, Task};
@@ -68,7 +70,7 @@ pub struct RunArgs {
 }
 
 /// Square side of the simulator's task box, pixels (the labels' crops are 150 px).
-const TASK_BOX: u32 = 150;
+pub const TASK_BOX: u32 = 150;
 /// Image size of the simulator's scene cameras.
 const SIM_IMAGE: (u32, u32) = (640, 480);
 /// Image size of the task camera (EPIC-KITCHENS' frames).
@@ -157,18 +159,12 @@ pub fn run(a: RunArgs) -> Result<(), String> {
     if let Some(image) = &a.image {
         return run_on_image(&a, &engine, image, &cfg);
     }
-    match a.link.split_once(':').map_or(a.link.as_str(), |(k, _)| k) {
-        "sim" => {}
-        "serial" | "can" => {
+    match LinkSpec::parse(&a.link)? {
+        LinkSpec::Sim => {}
+        _ => {
             return Err(format!(
-                "--link {}: only the simulator link drives `run` in this build; the serial \
-                 firmware link is exercised by `vrb-host firmware run`, CAN is not built yet",
+                "--link {}: a live link needs its camera's image: give --image, --depth and --camera",
                 a.link
-            ));
-        }
-        other => {
-            return Err(format!(
-                "--link `{other}`: expected sim, serial:PORT or can:IFACE"
             ));
         }
     }
@@ -333,15 +329,40 @@ fn link_into_kitchen(g: Guarded<SimLink>) -> Kitchen {
     g.into_inner().into_kitchen()
 }
 
+/// What `--link` names.
+enum LinkSpec {
+    Sim,
+    Serial(Endpoint),
+}
+
+impl LinkSpec {
+    fn parse(s: &str) -> Result<Self, String> {
+        match s.split_once(':') {
+            None if s == "sim" => Ok(Self::Sim),
+            Some(("serial", rest)) => Ok(Self::Serial(
+                Endpoint::parse(rest).map_err(|e| format!("--link {s}: {e}"))?,
+            )),
+            Some(("can", iface)) => Err(format!(
+                "--link {s}: CAN joint drives are not wired into `run` yet ({iface})"
+            )),
+            _ => Err(format!(
+                "--link `{s}`: expected sim, serial:PORT or can:IFACE"
+            )),
+        }
+    }
+}
+
 fn run_on_image(
     a: &RunArgs,
     engine: &Engine,
     image: &std::path::Path,
     cfg: &PrimitiveConfig,
 ) -> Result<(), String> {
-    if !a.dry_run {
+    let spec = LinkSpec::parse(&a.link)?;
+    if !a.dry_run && matches!(spec, LinkSpec::Sim) {
         return Err(
-            "--image: executing needs a live link with this camera; use --dry-run to print the plan"
+            "--image with --link sim: the simulator looks through its own camera; drop --image, \
+             name a live link (serial:PORT) or use --dry-run to print the plan"
                 .into(),
         );
     }
@@ -364,8 +385,23 @@ fn run_on_image(
             k.height
         ));
     }
-    let robot = Robot::by_name(&a.robot)?;
     let pred = predict(engine, &rgb, a.r#box).map_err(|e| e.to_string())?;
+    if let (false, LinkSpec::Serial(ep)) = (a.dry_run, &spec) {
+        if a.robot != "panda" {
+            return Err(format!(
+                "--robot {}: the firmware drives a Panda (vrb_core::kin::panda)",
+                a.robot
+            ));
+        }
+        // TCP endpoints are taken for QEMU's emulated UART (slow: longer watchdog).
+        let opts = match ep {
+            Endpoint::Tcp(_) => SerialOpts::qemu(),
+            Endpoint::Port { .. } => SerialOpts::default(),
+        };
+        let link = SerialLink::open(ep.clone(), opts).map_err(|e| e.to_string())?;
+        return act_on_link(a, Guarded::new(link), &calib, &depth, &pred, cfg);
+    }
+    let robot = Robot::by_name(&a.robot)?;
     let home = robot.home.clone();
     let chosen = choose_plan(
         &robot,
@@ -394,6 +430,71 @@ fn run_on_image(
         print_plan(&chosen);
     }
     Ok(())
+}
+
+/// Plans from the arm's current pose and executes on a live link; prints
+/// what happened. The paper's rotations are offsets from the pose the arm
+/// is in when asked (its ready pose).
+fn act_on_link<L: ArmLink>(
+    a: &RunArgs,
+    mut link: Guarded<L>,
+    calib: &Calibration,
+    depth: &DepthImage,
+    pred: &Prediction,
+    cfg: &PrimitiveConfig,
+) -> Result<(), String> {
+    let t0 = Instant::now();
+    link.start().map_err(|e| e.to_string())?;
+    let now = link.state().map_err(|e| e.to_string())?;
+    let mut robot = Robot::panda(link.inner_mut().chain());
+    robot.home = now.q.clone();
+    let chosen = choose_plan(
+        &robot,
+        &now.q,
+        calib,
+        depth,
+        &image_affordance(pred),
+        cfg,
+        a.seed,
+    )
+    .map_err(|e| e.to_string())?;
+    if !a.json {
+        println!(
+            "{}: contact ({:.1}, {:.1}) px",
+            link.inner_mut().name(),
+            pred.contacts[chosen.contact][0],
+            pred.contacts[chosen.contact][1]
+        );
+        print_plan(&chosen);
+    }
+    let exec = execute(&mut link, &chosen.plan);
+    let report = match &exec {
+        Ok(x) => json!({"steps_done": x.steps_done, "tracking_error_m": x.errors_m,
+                        "mode": format!("{:?}", x.last.mode), "error": null}),
+        Err(e) => json!({"error": e.to_string()}),
+    };
+    if a.json {
+        println!(
+            "{}",
+            json!({"link": link.inner_mut().name(), "robot": a.robot,
+                   "model": a.model.display().to_string(), "contacts": pred.contacts,
+                   "waypoints": pred.waypoints, "plan": plan_json(&chosen), "dry_run": false,
+                   "execution": report, "seconds": t0.elapsed().as_secs_f64()})
+        );
+    } else {
+        match &exec {
+            Ok(x) => println!(
+                "  executed {} steps: tracking error at each stop {:?} mm",
+                x.steps_done,
+                x.errors_m
+                    .iter()
+                    .map(|e| (e * 1000.0).round() as i64)
+                    .collect::<Vec<_>>()
+            ),
+            Err(e) => println!("  execution stopped (e-stop sent): {e}"),
+        }
+    }
+    exec.map(|_| ()).map_err(|e| e.to_string())
 }
 
 /// Hardware in the loop: the firmware under QEMU controls the MuJoCo Panda.

@@ -31,7 +31,9 @@ pub enum SimCmd {
         /// `default`, `heldout` (the evaluation scene) or a seed.
         #[arg(long)]
         scene: Option<String>,
-        /// Camera: front, left_cap, right_cap, ego.
+        /// Camera: front, left_cap, right_cap, ego, or `task` (the task
+        /// camera `vrb-host run` looks through: standing height in front of
+        /// the task; use --width 456 --height 256 for its image size).
         #[arg(long, default_value = "front")]
         camera: String,
         /// Image width, pixels.
@@ -138,8 +140,16 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
         robot: !no_robot,
         ..Layers::RGB
     };
+    let cam_name = if camera == "task" {
+        vrb_sim::observe::place_task_camera(&mut k, task).map_err(|e| e.to_string())?;
+        vrb_sim::observe::TASK_CAMERA
+    } else {
+        camera.as_str()
+    };
     let f = r
-        .render(&mut k, &camera, layers)
+        .render(&mut k, cam_name, layers)
+        .map_err(|e| e.to_string())?;
+    let task_box = vrb_sim::observe::task_box(&k, &f.camera, task, crate::act::TASK_BOX)
         .map_err(|e| e.to_string())?;
     if let Some(path) = &calib {
         let c = f.camera.calibration(&k.world_from_base()).to_file();
@@ -173,6 +183,7 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
         "intrinsics": {"fx": c.intrinsics.fx, "fy": c.intrinsics.fy, "cx": c.intrinsics.cx, "cy": c.intrinsics.cy},
         "world_from_camera_opencv": {"position": [t.x, t.y, t.z], "quaternion_wxyz": [q.w, q.i, q.j, q.k]},
         "robot_pixels": robot_px,
+        "task_box": task_box,
         "files": files,
     });
     if json {

@@ -521,13 +521,21 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
         dir.join("depth.png"),
         dir.join("calib.json"),
     );
-    ok(vrb_host()
+    // What `run` sees in the simulator: the task camera, the arm out of view.
+    let o = ok(vrb_host()
         .args([
             "sim",
             "render",
             "--task",
             "slide-cabinet",
+            "--camera",
+            "task",
+            "--width",
+            "456",
+            "--height",
+            "256",
             "--no-robot",
+            "--json",
             "--out",
         ])
         .arg(&rgb)
@@ -537,6 +545,14 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
         .arg(&calib)
         .output()
         .unwrap());
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let b: Vec<String> = r["task_box"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.to_string())
+        .collect();
+    let task_box = b.join(",");
     let c: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&calib).unwrap()).unwrap();
     assert_eq!(c["version"], 1);
@@ -551,6 +567,7 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
             .arg(&depth)
             .arg("--camera")
             .arg(&calib)
+            .args(["--box", &task_box])
             .output()
             .unwrap();
         // A plan, or a refusal that names the step: both are answers; a crash is not.
@@ -565,6 +582,56 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
             );
         }
     }
+    // Executed over the serial link on the firmware under QEMU (its built-in
+    // simulated Panda): the same image, planned from the arm's pose, run.
+    let elf = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../firmware-shim/target/thumbv7em-none-eabihf/release/vrb-firmware");
+    assert!(elf.is_file(), "{} missing: run `make test`", elf.display());
+    let qemu = vrb_robot::firmware::QemuServer::spawn(&elf).unwrap();
+    let o = ok(vrb_host()
+        .args(["run", "--json", "--link"])
+        .arg(format!("serial:tcp:{}", qemu.addr))
+        .arg("--model")
+        .arg(tiny_model())
+        .arg("--image")
+        .arg(&rgb)
+        .arg("--depth")
+        .arg(&depth)
+        .arg("--camera")
+        .arg(&calib)
+        .args(["--box", &task_box])
+        .output()
+        .unwrap());
+    drop(qemu);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(
+        v["link"].as_str().unwrap().starts_with("serial:tcp:"),
+        "{v}"
+    );
+    let x = &v["execution"];
+    assert!(x["error"].is_null(), "{v}");
+    let steps = v["plan"]["steps"].as_array().unwrap().len();
+    assert_eq!(x["steps_done"].as_u64().unwrap() as usize, steps, "{v}");
+    for e in x["tracking_error_m"].as_array().unwrap() {
+        assert!(e.as_f64().unwrap() < 0.05, "{v}");
+    }
+    // A serial device that is not there is named.
+    let o = vrb_host()
+        .args(["run", "--link", "serial:/dev/vrb-no-such-port", "--model"])
+        .arg(tiny_model())
+        .arg("--image")
+        .arg(&rgb)
+        .arg("--depth")
+        .arg(&depth)
+        .arg("--camera")
+        .arg(&calib)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("/dev/vrb-no-such-port"),
+        "{e}"
+    );
     // A calibration with a bad field is named.
     let text = std::fs::read_to_string(&calib)
         .unwrap()

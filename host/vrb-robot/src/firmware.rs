@@ -66,6 +66,63 @@ pub fn qemu_command(elf: &Path, icount: bool) -> Command {
     c
 }
 
+/// The firmware under QEMU with its UART as a TCP server on loopback, for
+/// links that connect (and reconnect) as clients. Killed on drop.
+pub struct QemuServer {
+    child: Child,
+    /// The UART's `HOST:PORT`.
+    pub addr: String,
+}
+
+impl QemuServer {
+    /// Starts QEMU on `elf` and waits until its UART port accepts connections.
+    pub fn spawn(elf: &Path) -> Result<Self, LinkError> {
+        if !elf.is_file() {
+            return Err(LinkError::NoElf(elf.to_path_buf()));
+        }
+        // A free port: bound and released here, taken by QEMU right after.
+        let port = TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+        let addr = format!("127.0.0.1:{port}");
+        let mut cmd = qemu_command(elf, false);
+        cmd.args(["-serial", &format!("tcp:{addr},server=on,wait=off")]);
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        let qemu = format!("{:?}", cmd.get_program());
+        let mut child = cmd.spawn().map_err(|err| LinkError::Spawn { qemu, err })?;
+        let t0 = Instant::now();
+        loop {
+            // A probe connection; QEMU serves the next client after it closes.
+            if TcpStream::connect(&addr).is_ok() {
+                break;
+            }
+            if let Some(status) = child.try_wait()? {
+                let mut err = String::new();
+                if let Some(mut e) = child.stderr.take() {
+                    let _ = e.read_to_string(&mut err);
+                }
+                return Err(LinkError::Qemu(format!(
+                    "exited ({status}): {}",
+                    err.trim()
+                )));
+            }
+            if t0.elapsed() > Duration::from_secs(20) {
+                let _ = child.kill();
+                return Err(LinkError::Qemu(format!("{addr} not listening within 20 s")));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Ok(Self { child, addr })
+    }
+}
+
+impl Drop for QemuServer {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
 /// A running firmware under QEMU, connected.
 pub struct FirmwareLink {
     child: Child,

@@ -2,7 +2,9 @@
 //! core's chain table ([`urdf`]), forward-kinematics reports ([`fk`]),
 //! cameras, calibration and lifting ([`camera`]), the execution primitive
 //! with IK and plan checks ([`primitive`]), the control-cycle benchmark
-//! ([`bench`]), and the link to the controller firmware under QEMU ([`firmware`]).
+//! ([`bench`]), the link to the controller firmware under QEMU ([`firmware`]), and
+//! the arm links ([`link`]; the wire protocol over a serial port or TCP:
+//! [`serial`], [`transport`]).
 
 pub mod act;
 pub mod bench;
@@ -11,6 +13,8 @@ pub mod firmware;
 pub mod fk;
 pub mod link;
 pub mod primitive;
+pub mod serial;
+pub mod transport;
 pub mod urdf;
 
 pub use fk::{FkError, FkReport, fk_report};

@@ -68,20 +68,32 @@ pub fn observe(
         height: h,
         metres: f.depth.unwrap_or_default(),
     };
-    let handle = kitchen.site_position(task.handle_site())?;
-    let task_box = f.camera.project(&handle).and_then(|(u, v, _)| {
-        let s = box_side.min(w).min(h);
-        if !f.camera.in_image(u, v) {
-            return None;
-        }
-        let x = (u - s as f64 / 2.0).round().clamp(0.0, (w - s) as f64) as u32;
-        let y = (v - s as f64 / 2.0).round().clamp(0.0, (h - s) as f64) as u32;
-        Some([x, y, s, s])
-    });
+    let task_box = task_box(kitchen, &f.camera, task, box_side)?;
     Ok(Observation {
         rgb,
         depth,
         calibration: f.camera.calibration(&kitchen.world_from_base()),
         task_box,
     })
+}
+
+/// A `box_side` square (clamped to the image) centred on the task's handle
+/// as `camera` sees it, `[x, y, w, h]`; `None` when the handle is out of view.
+pub fn task_box(
+    kitchen: &Kitchen,
+    camera: &crate::camera::CameraInfo,
+    task: Task,
+    box_side: u32,
+) -> Result<Option<[u32; 4]>, SimError> {
+    let handle = kitchen.site_position(task.handle_site())?;
+    let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
+    Ok(camera.project(&handle).and_then(|(u, v, _)| {
+        let s = box_side.min(w).min(h);
+        if !camera.in_image(u, v) {
+            return None;
+        }
+        let x = (u - s as f64 / 2.0).round().clamp(0.0, (w - s) as f64) as u32;
+        let y = (v - s as f64 / 2.0).round().clamp(0.0, (h - s) as f64) as u32;
+        Some([x, y, s, s])
+    }))
 }

@@ -1,0 +1,586 @@
+//! [`ArmLink`] over the wire protocol to the controller firmware, on a
+//! serial port or TCP ([`crate::transport`]).
+//!
+//! An I/O thread owns the transport: it feeds the firmware's watchdog with
+//! heartbeats on a fixed period whatever the caller is doing (planning,
+//! inference), writes queued messages, decodes state reports and replies,
+//! and on a loss reopens the endpoint with back-off. While the link is down
+//! the firmware's watchdog stops the arm on its own; after a reconnect the
+//! state shows the safe stop, so a [`Guarded`](crate::link::Guarded) link
+//! stays latched until re-armed. Calls time out rather than block.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use serde::Serialize;
+use vrb_core::control::Mode;
+use vrb_core::kin::Chain;
+use vrb_core::traj::Waypoint;
+use vrb_core::wire::{self, CtrlMsg, Decoder, ErrorCode, HostMsg, MAX_FRAME, StateReport};
+
+use crate::link::{ArmLink, LinkError, LinkState};
+use crate::transport::{Endpoint, Transport};
+
+/// Timing of a serial link.
+#[derive(Clone, Debug)]
+pub struct SerialOpts {
+    /// Heartbeat period.
+    pub heartbeat: Duration,
+    /// Firmware watchdog time set on [`ArmLink::start`] (its safe stop on silence).
+    pub watchdog_ms: u16,
+    /// State report period, control cycles.
+    pub state_every: u16,
+    /// How long to wait for an acknowledgement.
+    pub reply_timeout: Duration,
+    /// A state older than this counts as a lost link.
+    pub stale_after: Duration,
+    /// First reconnect delay (doubles up to 1 s).
+    pub reconnect_backoff: Duration,
+}
+
+impl Default for SerialOpts {
+    /// 10 ms heartbeats and a 100 ms watchdog: a real UART at 921600 baud
+    /// carries a heartbeat in 0.1 ms. Under QEMU (about 2 bytes per ms into
+    /// the guest) use [`SerialOpts::qemu`].
+    fn default() -> Self {
+        Self {
+            heartbeat: Duration::from_millis(10),
+            watchdog_ms: 100,
+            state_every: 10,
+            reply_timeout: Duration::from_secs(1),
+            stale_after: Duration::from_millis(500),
+            reconnect_backoff: Duration::from_millis(50),
+        }
+    }
+}
+
+impl SerialOpts {
+    /// For QEMU's slow emulated UART: 20 ms heartbeats, 250 ms watchdog.
+    pub fn qemu() -> Self {
+        Self {
+            heartbeat: Duration::from_millis(20),
+            watchdog_ms: 250,
+            reply_timeout: Duration::from_secs(2),
+            ..Self::default()
+        }
+    }
+}
+
+/// Link counters.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct SerialStats {
+    /// Frames sent (heartbeats included).
+    pub sent: u64,
+    /// State reports received.
+    pub states: u64,
+    /// Frames the host decoder dropped as malformed.
+    pub bad_frames: u32,
+    /// Times the link was lost.
+    pub losses: u32,
+    /// Times it was reopened.
+    pub reconnects: u32,
+    /// Acknowledgement round trips, milliseconds (the last 1000).
+    pub rtt_ms: Vec<f64>,
+}
+
+#[derive(Default)]
+struct Shared {
+    last: Option<(Instant, StateReport)>,
+    replies: HashMap<u16, Result<(), ErrorCode>>,
+    sent_at: HashMap<u16, Instant>,
+    down: Option<String>,
+    stats: SerialStats,
+}
+
+struct Inner {
+    shared: Mutex<Shared>,
+    changed: Condvar,
+    stop: AtomicBool,
+    /// Set to drop the connection (tests and fault drills), with how long
+    /// to stay off before reconnecting.
+    cut: Mutex<Option<Duration>>,
+}
+
+/// The firmware over a serial line.
+pub struct SerialLink {
+    endpoint: Endpoint,
+    opts: SerialOpts,
+    inner: Arc<Inner>,
+    out: Sender<(u16, HostMsg)>,
+    seq: u16,
+    /// Joints of the firmware's arm.
+    dof: usize,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl SerialLink {
+    /// Opens `endpoint` and starts the I/O thread. The first open must
+    /// succeed; later losses are reconnected in the background.
+    pub fn open(endpoint: Endpoint, opts: SerialOpts) -> Result<Self, LinkError> {
+        let name = format!("serial:{endpoint}");
+        let transport = endpoint.open().map_err(|e| LinkError::Disconnected {
+            link: name.clone(),
+            why: format!("cannot open: {e}"),
+        })?;
+        let inner = Arc::new(Inner {
+            shared: Mutex::new(Shared::default()),
+            changed: Condvar::new(),
+            stop: AtomicBool::new(false),
+            cut: Mutex::new(None),
+        });
+        let (out, rx) = mpsc::channel();
+        let thread = {
+            let inner = inner.clone();
+            let endpoint = endpoint.clone();
+            let opts = opts.clone();
+            std::thread::Builder::new()
+                .name("vrb-serial".into())
+                .spawn(move || io_loop(transport, endpoint, opts, inner, rx))
+                .map_err(|e| LinkError::Disconnected {
+                    link: name,
+                    why: format!("I/O thread: {e}"),
+                })?
+        };
+        Ok(Self {
+            endpoint,
+            opts,
+            inner,
+            out,
+            seq: 0,
+            dof: vrb_core::kin::panda().dof(),
+            thread: Some(thread),
+        })
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> SerialStats {
+        self.lock().stats.clone()
+    }
+
+    /// Drops the connection as a pulled cable would, for `off` (the I/O
+    /// thread then reconnects). For tests and fault drills.
+    pub fn cut(&self, off: Duration) {
+        *self.inner.cut.lock().unwrap_or_else(|p| p.into_inner()) = Some(off);
+    }
+
+    /// The latest raw state report and its age.
+    pub fn report(&self) -> Option<(Duration, StateReport)> {
+        self.lock()
+            .last
+            .as_ref()
+            .map(|(t, s)| (t.elapsed(), s.clone()))
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Shared> {
+        self.inner.shared.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn disconnected(&self, why: String) -> LinkError {
+        LinkError::Disconnected {
+            link: self.name(),
+            why,
+        }
+    }
+
+    /// Queues `msg` for the I/O thread; returns its sequence number.
+    fn post(&mut self, msg: HostMsg) -> Result<u16, LinkError> {
+        // Sequence numbers 1..=0x7fff are the caller's; the I/O thread's
+        // heartbeats use the upper half, so replies never collide.
+        self.seq = self.seq % 0x7fff + 1;
+        let seq = self.seq;
+        self.lock().replies.remove(&seq);
+        self.out
+            .send((seq, msg))
+            .map_err(|_| self.disconnected("I/O thread stopped".into()))?;
+        Ok(seq)
+    }
+
+    /// Sends `msg` and waits for its acknowledgement.
+    fn request(&mut self, msg: HostMsg, what: &str) -> Result<(), LinkError> {
+        let seq = self.post(msg)?;
+        let deadline = Instant::now() + self.opts.reply_timeout;
+        let mut g = self.lock();
+        loop {
+            if let Some(r) = g.replies.remove(&seq) {
+                drop(g);
+                return r.map_err(|code| LinkError::Refused {
+                    link: self.name(),
+                    why: format!("{what}: {}", describe(code)),
+                });
+            }
+            if let Some(why) = &g.down {
+                let why = why.clone();
+                drop(g);
+                return Err(self.disconnected(why));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                drop(g);
+                return Err(LinkError::Timeout {
+                    link: self.name(),
+                    what: format!("the acknowledgement of {what}"),
+                    after: self.opts.reply_timeout,
+                });
+            }
+            g = self
+                .inner
+                .changed
+                .wait_timeout(g, left)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+    }
+
+    /// Waits for a state report received after `since`.
+    fn fresh_state(&self, since: Instant, wait: Duration) -> Result<StateReport, LinkError> {
+        let deadline = since.max(Instant::now()) + wait;
+        let mut g = self.lock();
+        loop {
+            if let Some((t, s)) = &g.last
+                && *t > since
+            {
+                return Ok(s.clone());
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                let why = g.down.clone();
+                drop(g);
+                return Err(match why {
+                    Some(why) => self.disconnected(why),
+                    None => LinkError::Timeout {
+                        link: self.name(),
+                        what: "a state report".into(),
+                        after: wait,
+                    },
+                });
+            }
+            g = self
+                .inner
+                .changed
+                .wait_timeout(g, left)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+    }
+}
+
+impl Drop for SerialLink {
+    fn drop(&mut self) {
+        self.inner.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Words for the firmware's refusal codes.
+fn describe(code: ErrorCode) -> String {
+    match code {
+        ErrorCode::QueueFull => "the waypoint queue is full".into(),
+        ErrorCode::OutOfLimits(j) => format!("joint {} is outside its limits", j as usize + 1),
+        ErrorCode::NonFinite => "a value is not finite (or a duration is negative)".into(),
+        ErrorCode::TooLong => "the segment is longer than the planner allows".into(),
+        ErrorCode::BadGains => "a gain is negative or not finite".into(),
+        ErrorCode::SafeStopped => "the controller is in safe stop".into(),
+        other => format!("{other:?}"),
+    }
+}
+
+/// The firmware's state report as a link state (its joint vectors hold the
+/// Panda's 7 joints; the wire pads them to 8).
+pub fn link_state(s: &StateReport, dof: usize) -> LinkState {
+    let p = s.tool_position;
+    let [w, x, y, z] = s.tool_quaternion_wxyz;
+    let rot = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z).cast::<f64>());
+    LinkState {
+        q: s.q[..dof].iter().map(|&v| v as f64).collect(),
+        dq: s.dq[..dof].iter().map(|&v| v as f64).collect(),
+        tool: Isometry3::from_parts(
+            Translation3::new(p[0] as f64, p[1] as f64, p[2] as f64),
+            rot,
+        ),
+        mode: s.mode,
+        faults: s.faults,
+        queue_depth: s.queue_depth as usize,
+        gripper_m: f64::NAN,
+    }
+}
+
+fn joints(q: &[f32]) -> wire::Joints {
+    let mut a = [0.0; 8];
+    for (d, s) in a.iter_mut().zip(q) {
+        *d = *s;
+    }
+    a
+}
+
+/// After the queue drains, how long the arm may take to come to rest.
+const SETTLE: Duration = Duration::from_millis(1500);
+/// Joint speed below which the arm counts as at rest, rad/s.
+const AT_REST: f32 = 0.02;
+
+impl SerialLink {
+    /// Waits (up to [`SETTLE`]) for the impedance law to pull the arm onto the
+    /// last reference: the reference ends on time, the arm lags it.
+    fn settle(&self, mut s: StateReport, mut since: Instant) -> Result<LinkState, LinkError> {
+        let t0 = Instant::now();
+        while t0.elapsed() < SETTLE && s.mode != Mode::SafeStop {
+            if s.dq.iter().all(|v| v.abs() < AT_REST) {
+                break;
+            }
+            s = self.fresh_state(since, self.opts.stale_after)?;
+            since = Instant::now();
+        }
+        Ok(link_state(&s, self.dof))
+    }
+}
+
+impl ArmLink for SerialLink {
+    fn name(&self) -> String {
+        format!("serial:{}", self.endpoint)
+    }
+
+    /// The firmware's chain: the Panda of `vrb_core::kin::panda`.
+    fn chain(&self) -> Chain {
+        vrb_core::kin::panda()
+    }
+
+    fn state(&mut self) -> Result<LinkState, LinkError> {
+        let g = self.lock();
+        if let Some(why) = &g.down {
+            let why = why.clone();
+            drop(g);
+            return Err(self.disconnected(why));
+        }
+        match &g.last {
+            Some((t, s)) if t.elapsed() <= self.opts.stale_after => Ok(link_state(s, self.dof)),
+            Some((t, _)) => {
+                let age = t.elapsed();
+                drop(g);
+                Err(LinkError::Timeout {
+                    link: self.name(),
+                    what: "a fresh state report".into(),
+                    after: age,
+                })
+            }
+            None => {
+                drop(g);
+                self.fresh_state(Instant::now(), self.opts.reply_timeout)
+                    .map(|s| link_state(&s, self.dof))
+            }
+        }
+    }
+
+    fn start(&mut self) -> Result<(), LinkError> {
+        self.request(
+            HostMsg::SetStateRate {
+                every_cycles: self.opts.state_every,
+            },
+            "the state rate",
+        )?;
+        self.request(
+            HostMsg::SetWatchdog {
+                timeout_ms: self.opts.watchdog_ms,
+            },
+            "the watchdog time",
+        )?;
+        self.request(HostMsg::Start, "start")?;
+        // The state after the start: safe stop cleared, queue empty.
+        self.fresh_state(Instant::now(), self.opts.reply_timeout)?;
+        Ok(())
+    }
+
+    fn push(&mut self, w: Waypoint) -> Result<(), LinkError> {
+        let msg = match w {
+            Waypoint::Joint { q, min_duration } => HostMsg::PushJoint {
+                q: joints(q.as_slice()),
+                min_duration,
+            },
+            Waypoint::Cartesian { pose, min_duration } => {
+                let t = pose.translation.vector;
+                let r = pose.rotation.into_inner();
+                HostMsg::PushCartesian {
+                    position: [t.x, t.y, t.z],
+                    quaternion_wxyz: [r.w, r.i, r.j, r.k],
+                    min_duration,
+                }
+            }
+        };
+        self.request(msg, "a waypoint")
+    }
+
+    /// The firmware takes the gripper target and reports it back; it has no
+    /// finger feedback, so this returns once the target is acknowledged and
+    /// the fingers' travel time (0.5 s, the Panda hand's) has passed.
+    fn gripper(&mut self, open: bool, timeout: Duration) -> Result<(), LinkError> {
+        let (width, force) = if open { (0.08, 0.0) } else { (0.0, 40.0) };
+        self.request(HostMsg::Gripper { width, force }, "the gripper target")?;
+        std::thread::sleep(timeout.min(Duration::from_millis(500)));
+        Ok(())
+    }
+
+    fn wait_idle(&mut self, timeout: Duration) -> Result<LinkState, LinkError> {
+        let t0 = Instant::now();
+        // Reports from before the last push may still say "idle".
+        let mut since = t0;
+        loop {
+            let s = self.fresh_state(since, self.opts.stale_after)?;
+            since = Instant::now();
+            if s.mode == Mode::SafeStop {
+                return Ok(link_state(&s, self.dof));
+            }
+            if s.queue_depth == 0 {
+                return self.settle(s, since);
+            }
+            if t0.elapsed() > timeout {
+                return Err(LinkError::Timeout {
+                    link: self.name(),
+                    what: format!("the queue to drain ({} waypoints left)", s.queue_depth),
+                    after: timeout,
+                });
+            }
+        }
+    }
+
+    fn estop(&mut self) -> Result<(), LinkError> {
+        self.request(HostMsg::EStop, "the e-stop")
+    }
+}
+
+/// Heartbeats use sequence numbers from here up (the caller's stay below).
+const HEARTBEAT_SEQ: u16 = 0x8000;
+
+fn io_loop(
+    first: Box<dyn Transport>,
+    endpoint: Endpoint,
+    opts: SerialOpts,
+    inner: Arc<Inner>,
+    rx: Receiver<(u16, HostMsg)>,
+) {
+    let mut transport = Some(first);
+    let mut decoder = Decoder::new();
+    let mut hb_seq = HEARTBEAT_SEQ;
+    let mut next_hb = Instant::now();
+    let mut backoff = opts.reconnect_backoff;
+    let mut retry_at = Instant::now();
+    let mut buf = [0u8; 1024];
+    let lock = || inner.shared.lock().unwrap_or_else(|p| p.into_inner());
+    while !inner.stop.load(Ordering::SeqCst) {
+        let cut = inner.cut.lock().unwrap_or_else(|p| p.into_inner()).take();
+        if let Some(off) = cut {
+            transport = None;
+            let mut g = lock();
+            g.down = Some("connection cut".into());
+            g.stats.losses += 1;
+            drop(g);
+            inner.changed.notify_all();
+            retry_at = Instant::now() + off;
+        }
+        let Some(t) = transport.as_mut() else {
+            // Down: drop what callers queued (they see `down`), retry with back-off.
+            while rx.try_recv().is_ok() {}
+            if Instant::now() >= retry_at {
+                match endpoint.open() {
+                    Ok(t) => {
+                        transport = Some(t);
+                        decoder = Decoder::new();
+                        backoff = opts.reconnect_backoff;
+                        let mut g = lock();
+                        g.down = None;
+                        g.last = None;
+                        g.stats.reconnects += 1;
+                    }
+                    Err(_) => {
+                        backoff = (backoff * 2).min(Duration::from_secs(1));
+                        retry_at = Instant::now() + backoff;
+                    }
+                }
+                inner.changed.notify_all();
+            }
+            std::thread::sleep(Duration::from_millis(2));
+            continue;
+        };
+        let mut frame = [0u8; MAX_FRAME];
+        let mut failed: Option<String> = None;
+        let mut send = |t: &mut Box<dyn Transport>, seq: u16, msg: &HostMsg| {
+            match wire::encode(seq, msg, &mut frame) {
+                Ok(n) => t.write_all(&frame[..n]).map_err(|e| format!("write: {e}")),
+                // Every HostMsg fits a frame; a failure here is a bug, not input.
+                Err(e) => Err(format!("encode: {e:?}")),
+            }
+        };
+        if Instant::now() >= next_hb {
+            hb_seq = hb_seq.wrapping_add(1).max(HEARTBEAT_SEQ);
+            if let Err(e) = send(t, hb_seq, &HostMsg::Heartbeat) {
+                failed = Some(e);
+            }
+            lock().stats.sent += 1;
+            next_hb += opts.heartbeat;
+            if next_hb < Instant::now() {
+                next_hb = Instant::now() + opts.heartbeat;
+            }
+        }
+        while failed.is_none() {
+            let Ok((seq, msg)) = rx.try_recv() else { break };
+            let r = send(t, seq, &msg);
+            let mut g = lock();
+            g.stats.sent += 1;
+            g.sent_at.insert(seq, Instant::now());
+            drop(g);
+            if let Err(e) = r {
+                failed = Some(e);
+            }
+        }
+        if failed.is_none() {
+            let wait = next_hb.saturating_duration_since(Instant::now());
+            match t.read(&mut buf, wait.min(Duration::from_millis(2))) {
+                Ok(n) if n > 0 => {
+                    let mut g = lock();
+                    let now = Instant::now();
+                    decoder.feed_all::<CtrlMsg>(&buf[..n], |f| match f.msg {
+                        CtrlMsg::State(s) => {
+                            g.stats.states += 1;
+                            g.last = Some((now, s));
+                        }
+                        CtrlMsg::Ack { seq } => reply(&mut g, seq, Ok(()), now),
+                        CtrlMsg::Error { seq, code } => reply(&mut g, seq, Err(code), now),
+                        _ => {}
+                    });
+                    g.stats.bad_frames = decoder.stats().dropped();
+                    drop(g);
+                    inner.changed.notify_all();
+                }
+                Ok(_) => {}
+                Err(e) => failed = Some(format!("read: {e}")),
+            }
+        }
+        if let Some(why) = failed {
+            transport = None;
+            let mut g = lock();
+            g.down = Some(why);
+            g.stats.losses += 1;
+            drop(g);
+            inner.changed.notify_all();
+            retry_at = Instant::now() + backoff;
+        }
+    }
+}
+
+fn reply(g: &mut Shared, seq: u16, r: Result<(), ErrorCode>, now: Instant) {
+    if seq >= HEARTBEAT_SEQ {
+        return; // heartbeats are acknowledged too; nobody waits for them
+    }
+    if let Some(t) = g.sent_at.remove(&seq) {
+        let rtt = &mut g.stats.rtt_ms;
+        if rtt.len() >= 1000 {
+            rtt.remove(0);
+        }
+        rtt.push((now - t).as_secs_f64() * 1e3);
+    }
+    g.replies.insert(seq, r);
+}
