@@ -8,6 +8,8 @@
 //! The joint is a rigid inertia with viscous friction, no gravity.
 
 use std::collections::VecDeque;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use crate::bus::{Bus, BusError};
@@ -329,8 +331,9 @@ pub struct SimBus {
     now: Duration,
     /// Frames carried (both directions).
     pub frames: u64,
-    /// Set to make the bus drop everything (a cut cable).
-    pub cut: bool,
+    /// Set to make the bus drop everything (a cut cable); shareable with
+    /// whoever holds the bus's master.
+    pub cut: Arc<AtomicBool>,
 }
 
 /// Simulation step of [`SimBus`].
@@ -344,7 +347,7 @@ impl SimBus {
             inbox: VecDeque::new(),
             now: Duration::ZERO,
             frames: 0,
-            cut: false,
+            cut: Arc::new(AtomicBool::new(false)),
         }
     }
 
@@ -372,7 +375,7 @@ impl SimBus {
             d.step(SIM_STEP, &mut out);
         }
         self.now += SIM_STEP;
-        if !self.cut {
+        if !self.cut.load(Ordering::Relaxed) {
             self.frames += out.len() as u64;
             self.inbox.extend(out);
         }
@@ -387,7 +390,7 @@ impl Bus for SimBus {
         self.now
     }
     fn send(&mut self, f: &Frame) -> Result<(), BusError> {
-        if self.cut {
+        if self.cut.load(Ordering::Relaxed) {
             return Ok(());
         }
         self.frames += 1;

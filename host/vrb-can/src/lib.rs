@@ -6,6 +6,7 @@
 //! mode; [`drive`] simulates drives where none is attached; [`dbc`] writes
 //! the DBC that describes every frame; [`link`] is the arm link over it.
 
+pub mod bench;
 pub mod bus;
 pub mod candump;
 pub mod canopen;
@@ -13,6 +14,7 @@ pub mod cia402;
 pub mod dbc;
 pub mod drive;
 pub mod frame;
+pub mod link;
 pub mod master;
 pub mod pdo;
 pub mod session;

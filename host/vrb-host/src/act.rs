@@ -8,6 +8,8 @@ use std::time::Instant;
 
 use clap::Args;
 use serde_json::json;
+use vrb_can::bus::SocketBus;
+use vrb_can::link::CanLink;
 use vrb_model::predict::{Engine, PixelBox, Prediction, predict, read_image};
 use vrb_robot::act::{Chosen, ImageAffordance, choose_plan};
 use vrb_robot::camera::{Calibration, DepthImage, Pixel};
@@ -333,6 +335,7 @@ fn link_into_kitchen(g: Guarded<SimLink>) -> Kitchen {
 enum LinkSpec {
     Sim,
     Serial(Endpoint),
+    Can(String),
 }
 
 impl LinkSpec {
@@ -342,9 +345,7 @@ impl LinkSpec {
             Some(("serial", rest)) => Ok(Self::Serial(
                 Endpoint::parse(rest).map_err(|e| format!("--link {s}: {e}"))?,
             )),
-            Some(("can", iface)) => Err(format!(
-                "--link {s}: CAN joint drives are not wired into `run` yet ({iface})"
-            )),
+            Some(("can", iface)) if !iface.is_empty() => Ok(Self::Can(iface.to_string())),
             _ => Err(format!(
                 "--link `{s}`: expected sim, serial:PORT or can:IFACE"
             )),
@@ -399,6 +400,17 @@ fn run_on_image(
             Endpoint::Port { .. } => SerialOpts::default(),
         };
         let link = SerialLink::open(ep.clone(), opts).map_err(|e| e.to_string())?;
+        return act_on_link(a, Guarded::new(link), &calib, &depth, &pred, cfg);
+    }
+    if let (false, LinkSpec::Can(iface)) = (a.dry_run, &spec) {
+        if a.robot != "panda" {
+            return Err(format!(
+                "--robot {}: the CAN link drives seven CiA 402 joints as a Panda",
+                a.robot
+            ));
+        }
+        let bus = SocketBus::open(iface).map_err(|e| e.to_string())?;
+        let link = CanLink::open(bus, vrb_core::kin::panda()).map_err(|e| e.to_string())?;
         return act_on_link(a, Guarded::new(link), &calib, &depth, &pred, cfg);
     }
     let robot = Robot::by_name(&a.robot)?;
@@ -470,7 +482,7 @@ fn act_on_link<L: ArmLink>(
     let exec = execute(&mut link, &chosen.plan);
     let report = match &exec {
         Ok(x) => json!({"steps_done": x.steps_done, "tracking_error_m": x.errors_m,
-                        "mode": format!("{:?}", x.last.mode), "error": null}),
+                        "mode": format!("{:?}", x.last.mode), "gripper": x.gripper, "error": null}),
         Err(e) => json!({"error": e.to_string()}),
     };
     if a.json {

@@ -212,6 +212,26 @@ enum BenchCmd {
     },
     /// The extraction's speed: frames/s of the whole pipeline, homography pairs/s per core.
     Extract(extract::RunArgs),
+    /// The links: host<->firmware round trip and state rate over QEMU's
+    /// emulated UART, CAN frames encoded/decoded per second, the CANopen
+    /// master's cycle, planning time per primitive.
+    Link {
+        /// Firmware ELF (built by `make firmware`).
+        #[arg(
+            long,
+            default_value = "firmware-shim/target/thumbv7em-none-eabihf/release/vrb-firmware"
+        )]
+        elf: PathBuf,
+        /// Acknowledged requests to time over the UART.
+        #[arg(long, default_value_t = 200)]
+        requests: usize,
+        /// Seconds to count state reports.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Time per full 7-DoF Cartesian control cycle of vrb-core on this CPU.
     Control {
         /// URDF of the arm (default: the core's built-in Panda table).
@@ -487,6 +507,62 @@ fn run(cli: Cli) -> Result<(), String> {
                     b.stack_bytes,
                     b.stack_control_bytes,
                     b.stack_inference_bytes
+                );
+            }
+            Ok(())
+        }
+        Cmd::Bench {
+            what:
+                BenchCmd::Link {
+                    elf,
+                    requests,
+                    seconds,
+                    json,
+                },
+        } => {
+            if requests == 0 || !(seconds > 0.0 && seconds <= 600.0) {
+                return Err("--requests must be at least 1 and --seconds in (0, 600]".into());
+            }
+            eprintln!("[bench link] planning");
+            let plan = vrb_robot::bench::bench_plan();
+            eprintln!("[bench link] CAN frames and master cycles");
+            let can = vrb_can::bench::bench_can(300_000, 2_000);
+            eprintln!(
+                "[bench link] UART to the firmware under QEMU ({})",
+                elf.display()
+            );
+            let uart = vrb_robot::bench::bench_uart(&elf, requests, seconds)?;
+            if json {
+                let v = serde_json::json!({
+                    "uart_roundtrip_ms": uart.uart_roundtrip_ms,
+                    "state_rate_hz": uart.state_rate_hz,
+                    "can_frames_per_s": can.can_frames_per_s,
+                    "plan_ms": plan.plan_ms,
+                    "uart": uart,
+                    "can": can,
+                    "plan": plan,
+                });
+                println!("{v}");
+            } else {
+                println!("bench link");
+                println!(
+                    "  UART (QEMU)   round trip {:.1} ms median, {:.1} ms p99 over {} requests; {:.0} state reports/s (asked {:.0})",
+                    uart.uart_roundtrip_ms,
+                    uart.uart_roundtrip_p99_ms,
+                    uart.requests,
+                    uart.state_rate_hz,
+                    uart.state_rate_asked_hz
+                );
+                println!(
+                    "  CAN           {:.2e} PDO frames encoded+decoded/s; master {:.0} cycles/s on 7 simulated drives; {:.0} frames/cycle, {:.0} % of 1 Mbit/s at 250 Hz",
+                    can.can_frames_per_s,
+                    can.master_cycles_per_s,
+                    can.frames_per_cycle,
+                    can.bus_load_1mbit * 100.0
+                );
+                println!(
+                    "  plan          {:.2} ms median, {:.2} ms p99 per primitive ({} plans, {} refused)",
+                    plan.plan_ms, plan.plan_p99_ms, plan.plans, plan.refused
                 );
             }
             Ok(())

@@ -632,6 +632,20 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
         !o.status.success() && e.contains("/dev/vrb-no-such-port"),
         "{e}"
     );
+    // A CAN interface that is not there is named (this machine has no CAN sockets).
+    let o = vrb_host()
+        .args(["run", "--link", "can:vrbcan9", "--model"])
+        .arg(tiny_model())
+        .arg("--image")
+        .arg(&rgb)
+        .arg("--depth")
+        .arg(&depth)
+        .arg("--camera")
+        .arg(&calib)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("vrbcan9"), "{e}");
     // A calibration with a bad field is named.
     let text = std::fs::read_to_string(&calib)
         .unwrap()
@@ -654,4 +668,35 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
         "{e}"
     );
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bench_link_json_has_the_documented_keys() {
+    let elf = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../firmware-shim/target/thumbv7em-none-eabihf/release/vrb-firmware");
+    assert!(elf.is_file(), "{} missing: run `make test`", elf.display());
+    let o = ok(vrb_host()
+        .args([
+            "bench",
+            "link",
+            "--json",
+            "--requests",
+            "20",
+            "--seconds",
+            "0.5",
+            "--elf",
+        ])
+        .arg(&elf)
+        .output()
+        .unwrap());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for k in [
+        "uart_roundtrip_ms",
+        "state_rate_hz",
+        "can_frames_per_s",
+        "plan_ms",
+    ] {
+        let x = v[k].as_f64().unwrap_or(f64::NAN);
+        assert!(x.is_finite() && x > 0.0, "{k}: {v}");
+    }
 }

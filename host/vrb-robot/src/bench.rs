@@ -57,3 +57,115 @@ pub fn bench_control(chain: &Chain, cycles: usize) -> ControlBench {
         host_us_max: at(1.0),
     }
 }
+
+/// Figures of the serial link to the firmware (part of `vrb-host bench link`).
+#[derive(Clone, Debug, Serialize)]
+pub struct UartBench {
+    /// Acknowledged requests timed.
+    pub requests: usize,
+    /// Median host -> firmware -> host round trip of an acknowledged request, ms.
+    pub uart_roundtrip_ms: f64,
+    /// 99th percentile, ms.
+    pub uart_roundtrip_p99_ms: f64,
+    /// State reports received per second with one asked for every control cycle.
+    pub state_rate_hz: f64,
+    /// The rate asked for, Hz (the firmware's 1 kHz cycle).
+    pub state_rate_asked_hz: f64,
+}
+
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// Runs the firmware `elf` under QEMU, connects a [`crate::serial::SerialLink`]
+/// over its emulated UART, times `requests` acknowledged requests, then
+/// counts state reports for `seconds` with one asked for every cycle.
+pub fn bench_uart(
+    elf: &std::path::Path,
+    requests: usize,
+    seconds: f64,
+) -> Result<UartBench, String> {
+    use crate::link::ArmLink;
+    use crate::serial::{SerialLink, SerialOpts};
+    let qemu = crate::firmware::QemuServer::spawn(elf).map_err(|e| e.to_string())?;
+    let opts = SerialOpts {
+        state_every: 1,
+        ..SerialOpts::qemu()
+    };
+    let mut link = SerialLink::open(crate::transport::Endpoint::Tcp(qemu.addr.clone()), opts)
+        .map_err(|e| e.to_string())?;
+    link.start().map_err(|e| e.to_string())?;
+    let before = link.stats().states;
+    let t0 = Instant::now();
+    std::thread::sleep(std::time::Duration::from_secs_f64(seconds));
+    let states = link.stats().states - before;
+    let rate = states as f64 / t0.elapsed().as_secs_f64();
+    // Round trips: an e-stop is acknowledged like any command and harmless
+    // here; start clears it again.
+    for _ in 0..requests {
+        link.estop().map_err(|e| e.to_string())?;
+    }
+    let mut rtt = link.stats().rtt_ms;
+    let n = rtt.len();
+    Ok(UartBench {
+        requests: n,
+        uart_roundtrip_p99_ms: percentile(&mut rtt, 0.99),
+        uart_roundtrip_ms: percentile(&mut rtt, 0.5),
+        state_rate_hz: rate,
+        state_rate_asked_hz: 1000.0,
+    })
+}
+
+/// Planning time of the execution primitive.
+#[derive(Clone, Debug, Serialize)]
+pub struct PlanBench {
+    /// Plans timed (reachable targets around the Panda's workspace, all rotations).
+    pub plans: usize,
+    /// Of them, refused (unreachable for that rotation).
+    pub refused: usize,
+    /// Median time of one `plan` call, ms.
+    pub plan_ms: f64,
+    /// 99th percentile, ms.
+    pub plan_p99_ms: f64,
+}
+
+/// Times `plan` for a grid of Panda targets under each of the paper's rotations.
+pub fn bench_plan() -> PlanBench {
+    use crate::camera::LiftedAffordance;
+    use crate::primitive::{PrimitiveConfig, Robot, plan};
+    use nalgebra::{Point3, Vector3};
+    let robot = Robot::panda(vrb_core::kin::panda());
+    let cfg = PrimitiveConfig::default();
+    let mut times = Vec::new();
+    let mut refused = 0;
+    for x in [0.4, 0.5, 0.6] {
+        for y in [-0.2, 0.0, 0.2] {
+            for z in [0.3, 0.5] {
+                let c = Point3::new(x, y, z);
+                let aff = LiftedAffordance {
+                    contact: c,
+                    waypoints: (0..5)
+                        .map(|k| c + Vector3::new(0.0, 0.1, 0.05) * (k as f64 / 4.0))
+                        .collect(),
+                    depth_m: 1.0,
+                };
+                for rot in robot.rotations() {
+                    let t0 = Instant::now();
+                    let r = plan(&robot, &robot.home, &aff, &rot, &cfg);
+                    times.push(t0.elapsed().as_secs_f64() * 1e3);
+                    refused += usize::from(r.is_err());
+                }
+            }
+        }
+    }
+    PlanBench {
+        plans: times.len(),
+        refused,
+        plan_p99_ms: percentile(&mut times, 0.99),
+        plan_ms: percentile(&mut times, 0.5),
+    }
+}

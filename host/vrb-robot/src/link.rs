@@ -92,6 +92,11 @@ pub trait ArmLink {
     fn start(&mut self) -> Result<(), LinkError>;
     /// Queues a waypoint.
     fn push(&mut self, w: Waypoint) -> Result<(), LinkError>;
+    /// Whether the link drives a gripper (the plan's Close/Open steps are
+    /// skipped, and reported so, when it does not).
+    fn has_gripper(&self) -> bool {
+        true
+    }
     /// Opens (true) or closes the gripper; returns when it has moved or after `timeout`.
     fn gripper(&mut self, open: bool, timeout: Duration) -> Result<(), LinkError>;
     /// Lets the arm run until the queue is empty (or `timeout`); the state then.
@@ -170,9 +175,12 @@ impl<L: ArmLink> Guarded<L> {
         self.inner.push(w)
     }
 
-    /// Moves the gripper (refused while latched).
+    /// Moves the gripper (refused while latched; nothing to do without one).
     pub fn gripper(&mut self, open: bool, timeout: Duration) -> Result<(), LinkError> {
         self.check()?;
+        if !self.inner.has_gripper() {
+            return Ok(());
+        }
         self.inner.gripper(open, timeout)
     }
 
@@ -200,6 +208,8 @@ pub struct Execution {
     pub errors_m: Vec<f64>,
     /// The final state.
     pub last: LinkState,
+    /// Whether the gripper steps ran (false: the link has no gripper).
+    pub gripper: bool,
 }
 
 /// Slack on top of a segment's planned time before waiting counts as a failure.
@@ -271,6 +281,7 @@ fn run<L: ArmLink>(link: &mut Guarded<L>, plan: &Plan) -> Result<Execution, Link
         steps_done: done,
         errors_m: errors,
         last,
+        gripper: link.inner_mut().has_gripper(),
     })
 }
 

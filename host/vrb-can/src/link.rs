@@ -1,0 +1,422 @@
+//! [`ArmLink`] over CAN: the host runs the impedance law (vrb-core's
+//! controller, the firmware's code) at the SYNC rate on the drives'
+//! feedback and sends the torques as CST targets. A control thread owns the
+//! master; calls talk to it through a channel and time out.
+//!
+//! Safety: a lost heartbeat, an emergency or a bus error puts the
+//! controller in safe stop and quick-stops every drive; each drive also
+//! stops on its own when SYNC stops (abort-connection option 3, set at
+//! boot). After a loss the next [`ArmLink::start`] reopens the bus and
+//! boots the drives again. Bias torques are zero: the drives are taken to
+//! compensate gravity themselves, as the Panda's joints do.
+
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use vrb_core::control::{ArmState, Config, Controller, Mode};
+use vrb_core::kin::{Chain, JointVec};
+use vrb_core::traj::Waypoint;
+use vrb_robot::link::{ArmLink, LinkError, LinkState};
+
+use crate::bus::Bus;
+use crate::master::{Master, MasterConfig, MasterStats};
+
+/// Link counters.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct CanStats {
+    /// The master's counters.
+    pub master: MasterStats,
+    /// Errors that stopped the arm, in order.
+    pub stops: Vec<String>,
+    /// Times the drives were booted.
+    pub boots: u32,
+}
+
+#[derive(Default)]
+struct Shared {
+    state: Option<LinkState>,
+    /// Cycles run (the bus clock's ticks, for settling).
+    cycles: u64,
+    stats: CanStats,
+    stopped: bool,
+}
+
+enum Cmd {
+    Start(Sender<Result<(), String>>),
+    Push(Waypoint, Sender<Result<(), String>>),
+    EStop(Sender<Result<(), String>>),
+}
+
+/// Joint drives on a CAN bus as one arm.
+pub struct CanLink {
+    name: String,
+    chain: Chain,
+    shared: Arc<(Mutex<Shared>, Condvar)>,
+    cmd: Sender<Cmd>,
+    thread: Option<JoinHandle<()>>,
+    period: Duration,
+}
+
+/// Controller settings for a CAN period: the Panda's, with the target
+/// filter rescaled so it settles in the same time as at 1 kHz.
+pub fn controller_config(period: Duration) -> Config {
+    let mut c = Config::panda();
+    let ratio = period.as_secs_f32() / c.dt;
+    c.filter = 1.0 - (1.0 - c.filter).powf(ratio);
+    c.dt = period.as_secs_f32();
+    // The law runs in this process, beside the master: no wire to watch.
+    c.watchdog_cycles = 0;
+    c
+}
+
+impl CanLink {
+    /// Boots the drives on `bus` (one per joint of `chain`, nodes 1..=dof)
+    /// and starts the control thread; the arm is held disabled until `start`.
+    pub fn open<B: Bus + 'static>(bus: B, chain: Chain) -> Result<Self, LinkError> {
+        let name = bus.name();
+        let cfg = MasterConfig::chain(chain.dof() as u8);
+        let period = cfg.period;
+        let mut master = Master::new(bus, cfg);
+        master.boot().map_err(|e| LinkError::Disconnected {
+            link: name.clone(),
+            why: format!("booting the drives: {e}"),
+        })?;
+        let shared = Arc::new((Mutex::new(Shared::default()), Condvar::new()));
+        shared
+            .0
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .stats
+            .boots = 1;
+        let (tx, rx) = mpsc::channel();
+        let thread = {
+            let shared = shared.clone();
+            let chain = chain.clone();
+            std::thread::Builder::new()
+                .name("vrb-can".into())
+                .spawn(move || control_loop(master, chain, shared, rx))
+                .map_err(|e| LinkError::Disconnected {
+                    link: name.clone(),
+                    why: format!("control thread: {e}"),
+                })?
+        };
+        let link = Self {
+            name,
+            chain,
+            shared,
+            cmd: tx,
+            thread: Some(thread),
+            period,
+        };
+        link.wait_state(Duration::from_secs(1))?;
+        Ok(link)
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> CanStats {
+        self.lock().stats.clone()
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Shared> {
+        self.shared.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn wait_state(&self, timeout: Duration) -> Result<LinkState, LinkError> {
+        let deadline = Instant::now() + timeout;
+        let mut g = self.lock();
+        loop {
+            if let Some(s) = &g.state {
+                return Ok(s.clone());
+            }
+            if g.stopped {
+                return Err(self.gone());
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Err(LinkError::Timeout {
+                    link: self.name.clone(),
+                    what: "drive feedback".into(),
+                    after: timeout,
+                });
+            }
+            g = self
+                .shared
+                .1
+                .wait_timeout(g, left)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+    }
+
+    fn gone(&self) -> LinkError {
+        LinkError::Disconnected {
+            link: self.name.clone(),
+            why: "the control thread stopped".into(),
+        }
+    }
+
+    fn request(
+        &self,
+        make: impl FnOnce(Sender<Result<(), String>>) -> Cmd,
+        what: &str,
+    ) -> Result<(), LinkError> {
+        let (tx, rx) = mpsc::channel();
+        self.cmd.send(make(tx)).map_err(|_| self.gone())?;
+        match rx.recv_timeout(Duration::from_secs(5)) {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(why)) => Err(LinkError::Refused {
+                link: self.name.clone(),
+                why: format!("{what}: {why}"),
+            }),
+            Err(_) => Err(LinkError::Timeout {
+                link: self.name.clone(),
+                what: format!("the answer to {what}"),
+                after: Duration::from_secs(5),
+            }),
+        }
+    }
+}
+
+impl Drop for CanLink {
+    fn drop(&mut self) {
+        // Closing the channel ends the loop, which disables the drives.
+        let (tx, _) = mpsc::channel();
+        self.cmd = tx;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Settling after the queue drains: up to this long on the bus clock.
+const SETTLE: Duration = Duration::from_millis(1500);
+/// Joint speed below which the arm counts as at rest, rad/s.
+const AT_REST: f64 = 0.02;
+
+impl ArmLink for CanLink {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn chain(&self) -> Chain {
+        self.chain.clone()
+    }
+
+    fn state(&mut self) -> Result<LinkState, LinkError> {
+        let g = self.lock();
+        if g.stopped {
+            drop(g);
+            return Err(self.gone());
+        }
+        g.state.clone().ok_or_else(|| LinkError::Timeout {
+            link: self.name.clone(),
+            what: "drive feedback".into(),
+            after: Duration::ZERO,
+        })
+    }
+
+    fn start(&mut self) -> Result<(), LinkError> {
+        self.request(Cmd::Start, "enabling the drives")
+    }
+
+    fn push(&mut self, w: Waypoint) -> Result<(), LinkError> {
+        self.request(|tx| Cmd::Push(w, tx), "a waypoint")
+    }
+
+    fn has_gripper(&self) -> bool {
+        false
+    }
+
+    fn gripper(&mut self, _open: bool, _timeout: Duration) -> Result<(), LinkError> {
+        Err(LinkError::Refused {
+            link: self.name.clone(),
+            why: "no gripper on this link (the drives are the arm's joints)".into(),
+        })
+    }
+
+    fn wait_idle(&mut self, timeout: Duration) -> Result<LinkState, LinkError> {
+        let t0 = Instant::now();
+        let settle_cycles = (SETTLE.as_secs_f64() / self.period.as_secs_f64()) as u64;
+        let mut idle_since: Option<u64> = None;
+        let mut g = self.lock();
+        // The snapshot at entry may predate the last push: wait for a newer one.
+        let entry = g.cycles;
+        loop {
+            if g.stopped {
+                drop(g);
+                return Err(self.gone());
+            }
+            if let (Some(s), true) = (&g.state, g.cycles > entry + 1) {
+                if s.mode == Mode::SafeStop {
+                    return Ok(s.clone());
+                }
+                if s.queue_depth == 0 {
+                    let since = *idle_since.get_or_insert(g.cycles);
+                    let rest = s.dq.iter().all(|v| v.abs() < AT_REST);
+                    if rest || g.cycles >= since + settle_cycles {
+                        return Ok(s.clone());
+                    }
+                } else {
+                    idle_since = None;
+                }
+            }
+            if t0.elapsed() > timeout {
+                let depth = g.state.as_ref().map_or(0, |s| s.queue_depth);
+                drop(g);
+                return Err(LinkError::Timeout {
+                    link: self.name.clone(),
+                    what: format!("the queue to drain ({depth} waypoints left)"),
+                    after: timeout,
+                });
+            }
+            g = self
+                .shared
+                .1
+                .wait_timeout(g, Duration::from_millis(20))
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+    }
+
+    fn estop(&mut self) -> Result<(), LinkError> {
+        self.request(Cmd::EStop, "the e-stop")
+    }
+}
+
+fn control_loop<B: Bus>(
+    mut master: Master<B>,
+    chain: Chain,
+    shared: Arc<(Mutex<Shared>, Condvar)>,
+    rx: Receiver<Cmd>,
+) {
+    let n = chain.dof();
+    let mut ctrl = Controller::new(chain.clone(), controller_config(master.config().period));
+    let mut enable = false;
+    let mut needs_boot = false;
+    let mut pending_start: Option<(Sender<Result<(), String>>, Duration)> = None;
+    let mut stamp = 0u32;
+    let lock = || shared.0.lock().unwrap_or_else(|p| p.into_inner());
+    let stop = |master: &mut Master<B>, ctrl: &mut Controller, why: String, enable: &mut bool| {
+        ctrl.estop();
+        *enable = false;
+        let _ = master.quick_stop_all();
+        lock().stats.stops.push(why);
+    };
+    loop {
+        // Commands.
+        loop {
+            match rx.try_recv() {
+                Ok(Cmd::Start(reply)) => {
+                    if needs_boot {
+                        match master.boot() {
+                            Ok(()) => {
+                                needs_boot = false;
+                                lock().stats.boots += 1;
+                            }
+                            Err(e) => {
+                                let _ = reply.send(Err(format!("booting the drives: {e}")));
+                                continue;
+                            }
+                        }
+                    }
+                    enable = true;
+                    pending_start = Some((reply, master.bus_mut().now() + Duration::from_secs(1)));
+                }
+                Ok(Cmd::Push(w, reply)) => {
+                    let r = ctrl.push(w).map_err(|e| format!("{e:?}"));
+                    let _ = reply.send(r);
+                }
+                Ok(Cmd::EStop(reply)) => {
+                    stop(
+                        &mut master,
+                        &mut ctrl,
+                        "e-stop asked for".into(),
+                        &mut enable,
+                    );
+                    let _ = reply.send(Ok(()));
+                }
+                Err(mpsc::TryRecvError::Empty) => break,
+                Err(mpsc::TryRecvError::Disconnected) => {
+                    let _ = master.disable();
+                    lock().stopped = true;
+                    shared.1.notify_all();
+                    return;
+                }
+            }
+        }
+        // The law on the latest feedback.
+        let mut q = JointVec::zeros();
+        let mut dq = JointVec::zeros();
+        for (i, d) in master.drives.iter().enumerate().take(n) {
+            q[i] = d.q as f32;
+            dq[i] = d.dq as f32;
+        }
+        stamp = stamp.wrapping_add(1);
+        let s = ArmState {
+            q,
+            dq,
+            coriolis: JointVec::zeros(),
+            stamp,
+        };
+        // No law before every drive has reported a position.
+        let measured = master.drives.iter().all(|d| d.q.is_finite());
+        let tau: Vec<f64> = if measured {
+            ctrl.heartbeat();
+            let out = ctrl.step(&s);
+            (0..n).map(|i| out.tau[i] as f64).collect()
+        } else {
+            vec![0.0; n]
+        };
+        if let Err(e) = master.cycle(&tau, enable, pending_start.is_some()) {
+            stop(&mut master, &mut ctrl, e.to_string(), &mut enable);
+            needs_boot = true;
+            if let Some((reply, _)) = pending_start.take() {
+                let _ = reply.send(Err(e.to_string()));
+            }
+        }
+        // A start completes when every drive is enabled.
+        if let Some((_, deadline)) = &pending_start {
+            let all = master
+                .drives
+                .iter()
+                .all(|d| d.state == crate::cia402::State::OperationEnabled);
+            if all {
+                ctrl.start();
+                let (reply, _) = pending_start.take().expect("checked");
+                let _ = reply.send(Ok(()));
+            } else if master.bus_mut().now() > *deadline {
+                let d = master
+                    .drives
+                    .iter()
+                    .find(|d| d.state != crate::cia402::State::OperationEnabled)
+                    .expect("one is not enabled");
+                let why = format!("node {} stays in {:?}", d.node, d.state);
+                let (reply, _) = pending_start.take().expect("checked");
+                let _ = reply.send(Err(why));
+                enable = false;
+            }
+        }
+        if !measured {
+            continue;
+        }
+        let k = chain.fk(&q);
+        let state = LinkState {
+            q: (0..n).map(|i| master.drives[i].q).collect(),
+            dq: (0..n).map(|i| master.drives[i].dq).collect(),
+            tool: k.tool.cast::<f64>(),
+            mode: ctrl.mode(),
+            faults: ctrl.faults(),
+            queue_depth: ctrl.queue_depth(),
+            gripper_m: f64::NAN,
+        };
+        let mut g = lock();
+        g.state = Some(state);
+        g.cycles += 1;
+        g.stats.master = master.stats.clone();
+        drop(g);
+        shared.1.notify_all();
+    }
+}
