@@ -11,8 +11,8 @@ use serde_json::json;
 use vrb_can::bus::SocketBus;
 use vrb_can::link::CanLink;
 use vrb_model::predict::{Engine, PixelBox, Prediction, predict, read_image};
-use vrb_robot::act::{Chosen, ImageAffordance, choose_plan};
-use vrb_robot::camera::{Calibration, DepthImage, Pixel};
+use vrb_robot::act::{Choice, Chosen, ImageAffordance, choose_plan};
+use vrb_robot::camera::{Calibration, DepthImage, DepthRule, Pixel};
 use vrb_robot::link::{ArmLink, Guarded, execute};
 use vrb_robot::primitive::{PrimitiveConfig, Robot};
 use vrb_robot::serial::{SerialLink, SerialOpts};
@@ -63,6 +63,15 @@ pub struct RunArgs {
     /// Attempts (simulator): each resets the scene, jitters the crop and picks anew.
     #[arg(long, default_value_t = 1)]
     attempts: u32,
+    /// How a contact's depth is read: `nearest` (the nearest surface near
+    /// the contact, the 20 % depth quantile in a 9x9 window: the handle bar,
+    /// not the door behind it) or `median` (median of valid depth in 7x7).
+    #[arg(long, default_value = "nearest")]
+    lift: String,
+    /// Fractions of the predicted trajectory to try in turn when the whole
+    /// of it leaves the arm's reach (`1` alone: all or nothing).
+    #[arg(long, default_value = "1,0.6,0.35", value_delimiter = ',')]
+    travel_scales: Vec<f64>,
     /// Print the plan; move nothing.
     #[arg(long)]
     dry_run: bool,
@@ -121,6 +130,7 @@ fn plan_json(c: &Chosen) -> serde_json::Value {
         "contact_base_m": [c.lifted.contact.x, c.lifted.contact.y, c.lifted.contact.z],
         "depth_m": c.lifted.depth_m,
         "rejected": c.rejected.len(),
+        "travel_scale": c.travel_scale,
         "duration_s": c.plan.duration_s(),
         "steps": c.plan.steps.iter().map(|s| {
             let t = s.pose.translation.vector;
@@ -131,13 +141,14 @@ fn plan_json(c: &Chosen) -> serde_json::Value {
 
 fn print_plan(c: &Chosen) {
     println!(
-        "  plan: contact {} at ({:.3}, {:.3}, {:.3}) m (depth {:.3} m), {}, {:.1} s; {} tries refused",
+        "  plan: contact {} at ({:.3}, {:.3}, {:.3}) m (depth {:.3} m), {}, {:.0} % of the trajectory, {:.1} s; {} tries refused",
         c.contact,
         c.lifted.contact.x,
         c.lifted.contact.y,
         c.lifted.contact.z,
         c.lifted.depth_m,
         c.plan.rotation.label,
+        c.travel_scale * 100.0,
         c.plan.duration_s(),
         c.rejected.len()
     );
@@ -177,6 +188,7 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         ));
     }
     let task: Task = a.task.parse().map_err(|e: String| e)?;
+    let choice = choice(&a)?;
     let scene = SceneId::parse(&a.scene)?;
     let given = match &a.camera {
         Some(p) => Some(Calibration::load(p).map_err(|e| e.to_string())?),
@@ -221,6 +233,11 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         let mut robot = Robot::panda(kitchen.chain().clone());
         robot.home = q_now.clone();
         let before = kitchen.task_distance(task);
+        // Where the handle really is (the simulator knows): how far the choice landed.
+        let handle_base = kitchen.site_position(task.handle_site()).ok().map(|p| {
+            let b = kitchen.world_from_base().inverse() * nalgebra::Point3::from(p);
+            [b.x, b.y, b.z]
+        });
         let chosen = choose_plan(
             &robot,
             &q_now,
@@ -228,6 +245,7 @@ pub fn run(a: RunArgs) -> Result<(), String> {
             &obs.depth,
             &image_affordance(&pred),
             &cfg,
+            &choice,
             a.seed.wrapping_add(i as u64),
         );
         let mut report = json!({
@@ -236,6 +254,7 @@ pub fn run(a: RunArgs) -> Result<(), String> {
             "contacts": pred.contacts,
             "waypoints": pred.waypoints,
             "task_distance_before": before,
+            "handle_base_m": handle_base,
         });
         let chosen = match chosen {
             Ok(c) => c,
@@ -331,6 +350,25 @@ fn link_into_kitchen(g: Guarded<SimLink>) -> Kitchen {
     g.into_inner().into_kitchen()
 }
 
+/// The contact/trajectory choice from `--lift` and `--travel-scales`.
+fn choice(a: &RunArgs) -> Result<Choice, String> {
+    let depth = match a.lift.as_str() {
+        "nearest" => Choice::handles().depth,
+        "median" => DepthRule::default(),
+        other => return Err(format!("--lift {other}: expected nearest or median")),
+    };
+    if a.travel_scales.is_empty() || a.travel_scales.iter().any(|&s| !(s > 0.0 && s <= 1.0)) {
+        return Err(format!(
+            "--travel-scales {:?}: each must be in (0, 1]",
+            a.travel_scales
+        ));
+    }
+    Ok(Choice {
+        depth,
+        travel_scales: a.travel_scales.clone(),
+    })
+}
+
 /// What `--link` names.
 enum LinkSpec {
     Sim,
@@ -422,6 +460,7 @@ fn run_on_image(
         &depth,
         &image_affordance(&pred),
         cfg,
+        &choice(a)?,
         a.seed,
     )
     .map_err(|e| e.to_string())?;
@@ -467,6 +506,7 @@ fn act_on_link<L: ArmLink>(
         depth,
         &image_affordance(pred),
         cfg,
+        &choice(a)?,
         a.seed,
     )
     .map_err(|e| e.to_string())?;

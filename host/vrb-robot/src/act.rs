@@ -10,7 +10,9 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::camera::{Calibration, DepthImage, LiftedAffordance, Pixel, lift_affordance};
+use crate::camera::{
+    Calibration, DepthImage, DepthRule, LiftedAffordance, Pixel, lift_affordance_by,
+};
 use crate::primitive::{Plan, PrimitiveConfig, Robot, plan};
 
 /// An affordance in image pixels.
@@ -29,6 +31,10 @@ pub struct Rejected {
     pub contact: usize,
     /// Rotation label.
     pub rotation: String,
+    /// Fraction of the predicted trajectory tried.
+    pub travel_scale: f64,
+    /// The lifted contact point (base frame, metres), when lifting worked.
+    pub contact_m: Option<[f64; 3]>,
     /// Why.
     pub why: String,
 }
@@ -38,6 +44,8 @@ pub struct Rejected {
 pub struct Chosen {
     /// Contact index used.
     pub contact: usize,
+    /// Fraction of the predicted trajectory planned.
+    pub travel_scale: f64,
     /// The lifted affordance (base frame).
     pub lifted: LiftedAffordance,
     /// The plan.
@@ -54,7 +62,45 @@ pub struct NoPlan {
     pub rejected: Vec<Rejected>,
 }
 
-/// Tries contacts x rotations in a seeded order; the first valid plan.
+/// How [`choose_plan`] turns pixels into tries.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Choice {
+    /// How the contact's depth is read.
+    pub depth: DepthRule,
+    /// Fractions of the predicted trajectory to try, in order, for each
+    /// contact and rotation: when the whole motion leaves the arm's reach,
+    /// the arm follows as much of its start as it can (1.0 only: all or nothing).
+    pub travel_scales: Vec<f64>,
+}
+
+impl Default for Choice {
+    /// The rule: median depth, the whole trajectory.
+    fn default() -> Self {
+        Self {
+            depth: DepthRule::default(),
+            travel_scales: vec![1.0],
+        }
+    }
+}
+
+impl Choice {
+    /// For handles (what the simulator's tasks are): grasp the nearest
+    /// surface near the contact (the 20 % depth quantile in a 9x9 window),
+    /// and shorten a trajectory that leaves the reach to 60 % or 35 %.
+    pub fn handles() -> Self {
+        Self {
+            depth: DepthRule::Nearest {
+                radius: 4,
+                fraction: 0.2,
+            },
+            travel_scales: vec![1.0, 0.6, 0.35],
+        }
+    }
+}
+
+/// Tries contacts x rotations in a seeded order (and, for each, the
+/// trajectory fractions of `choice`); the first valid plan.
+#[allow(clippy::too_many_arguments)]
 pub fn choose_plan(
     robot: &Robot,
     q_now: &[f64],
@@ -62,6 +108,7 @@ pub fn choose_plan(
     depth: &DepthImage,
     aff: &ImageAffordance,
     cfg: &PrimitiveConfig,
+    choice: &Choice,
     seed: u64,
 ) -> Result<Chosen, NoPlan> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -78,37 +125,101 @@ pub fn choose_plan(
             Some(w0) => (contact.u - w0.u, contact.v - w0.v),
             None => (0.0, 0.0),
         };
-        let wps: Vec<Pixel> = aff
-            .waypoints
-            .iter()
-            .map(|w| Pixel {
-                u: w.u + du,
-                v: w.v + dv,
-            })
-            .collect();
-        let refuse = |why: String| Rejected {
-            contact: c,
-            rotation: rotations[r].label.clone(),
-            why,
-        };
-        let lifted = match lift_affordance(calib, depth, contact, &wps) {
-            Ok(l) => l,
-            Err(e) => {
-                rejected.push(refuse(e.to_string()));
-                continue;
+        for &scale in &choice.travel_scales {
+            // Waypoints shifted to the contact, their offsets scaled.
+            let wps: Vec<Pixel> = aff
+                .waypoints
+                .iter()
+                .map(|w| Pixel {
+                    u: contact.u + scale * (w.u + du - contact.u),
+                    v: contact.v + scale * (w.v + dv - contact.v),
+                })
+                .collect();
+            let refuse = |why: String, at: Option<&LiftedAffordance>| Rejected {
+                contact: c,
+                rotation: rotations[r].label.clone(),
+                travel_scale: scale,
+                contact_m: at.map(|l| [l.contact.x, l.contact.y, l.contact.z]),
+                why,
+            };
+            let lifted = match lift_affordance_by(calib, depth, contact, &wps, choice.depth) {
+                Ok(l) => l,
+                Err(e) => {
+                    rejected.push(refuse(e.to_string(), None));
+                    break;
+                }
+            };
+            match plan(robot, q_now, &lifted, &rotations[r], cfg) {
+                Ok(p) => {
+                    return Ok(Chosen {
+                        contact: c,
+                        travel_scale: scale,
+                        lifted,
+                        plan: p,
+                        rejected,
+                    });
+                }
+                Err(e) => rejected.push(refuse(e.to_string(), Some(&lifted))),
             }
-        };
-        match plan(robot, q_now, &lifted, &rotations[r], cfg) {
-            Ok(p) => {
-                return Ok(Chosen {
-                    contact: c,
-                    lifted,
-                    plan: p,
-                    rejected,
-                });
-            }
-            Err(e) => rejected.push(refuse(e.to_string())),
         }
     }
     Err(NoPlan { rejected })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{CalibrationFile, Intrinsics, PoseFile};
+
+    #[test]
+    fn a_trajectory_beyond_reach_is_shortened_when_allowed() {
+        // A camera 1 m above a table 0.4 m high, looking straight down at x = 0.6.
+        let f = CalibrationFile {
+            version: 1,
+            intrinsics: Intrinsics {
+                width: 640,
+                height: 480,
+                fx: 500.0,
+                fy: 500.0,
+                cx: 320.0,
+                cy: 240.0,
+            },
+            base_from_camera: PoseFile {
+                translation_m: [0.6, 0.0, 1.4],
+                quaternion_wxyz: [0.0, 1.0, 0.0, 0.0],
+            },
+            depth_unit_m: 0.001,
+        };
+        let cal = Calibration::from_file(&f, std::path::Path::new("t.json")).unwrap();
+        let depth = DepthImage {
+            width: 640,
+            height: 480,
+            metres: vec![1.0; 640 * 480],
+        };
+        // Contact at x = 0.72 m, a 25 cm push straight away from the robot.
+        let aff = ImageAffordance {
+            contacts: vec![Pixel { u: 380.0, v: 240.0 }],
+            waypoints: (0..5)
+                .map(|k| Pixel {
+                    u: 380.0 + 125.0 * k as f64 / 4.0,
+                    v: 240.0,
+                })
+                .collect(),
+        };
+        let robot = Robot::by_name("panda").unwrap();
+        let cfg = PrimitiveConfig::default();
+        let home = robot.home.clone();
+        let strict = choose_plan(&robot, &home, &cal, &depth, &aff, &cfg, &Choice::default(), 0);
+        let e = strict.unwrap_err();
+        assert!(e.rejected.iter().all(|r| r.travel_scale == 1.0));
+        let lenient = Choice {
+            travel_scales: vec![1.0, 0.6, 0.35],
+            ..Choice::default()
+        };
+        let c = choose_plan(&robot, &home, &cal, &depth, &aff, &cfg, &lenient, 0).unwrap();
+        assert!(c.travel_scale < 1.0);
+        let last = c.lifted.waypoints.last().unwrap();
+        assert!((last.x - (0.72 + 0.25 * c.travel_scale)).abs() < 1e-6, "{last:?}");
+        assert!((c.lifted.contact.x - 0.72).abs() < 1e-6);
+    }
 }

@@ -323,8 +323,8 @@ impl DepthImage {
         (d.is_finite() && (MIN_DEPTH_M..=MAX_DEPTH_M).contains(&d)).then_some(d)
     }
 
-    /// The median valid depth within `radius` pixels of `px` (a square window).
-    pub fn robust_depth(&self, px: Pixel, radius: u32) -> Result<f64, CameraError> {
+    /// The valid depths within `radius` pixels of `px` (a square window), sorted.
+    fn window(&self, px: Pixel, radius: u32) -> Result<Vec<f64>, CameraError> {
         if !(px.u >= 0.0 && px.v >= 0.0 && px.u < self.width as f64 && px.v < self.height as f64) {
             return Err(CameraError::Outside {
                 u: px.u,
@@ -348,7 +348,55 @@ impl DepthImage {
             });
         }
         vals.sort_by(f64::total_cmp);
+        Ok(vals)
+    }
+
+    /// The median valid depth within `radius` pixels of `px` (a square window).
+    pub fn robust_depth(&self, px: Pixel, radius: u32) -> Result<f64, CameraError> {
+        let vals = self.window(px, radius)?;
         Ok(vals[vals.len() / 2])
+    }
+
+    /// The depth at `px` by `rule` (errors as [`DepthImage::robust_depth`]).
+    pub fn depth_by(&self, px: Pixel, rule: DepthRule) -> Result<f64, CameraError> {
+        match rule {
+            DepthRule::Median { radius } => self.robust_depth(px, radius),
+            DepthRule::Nearest { radius, fraction } => {
+                let vals = self.window(px, radius)?;
+                let k = ((vals.len() - 1) as f64 * fraction.clamp(0.0, 1.0)).round() as usize;
+                Ok(vals[k])
+            }
+        }
+    }
+}
+
+/// How a contact pixel's depth is read from the depth image.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub enum DepthRule {
+    /// The median of valid depth in a `(2r+1)²` window: robust to holes and
+    /// to the odd wrong pixel; on a thin handle in front of a door it picks
+    /// whichever covers most of the window.
+    Median {
+        /// Window half-size, pixels.
+        radius: u32,
+    },
+    /// The `fraction` quantile (0 = nearest) of valid depth in the window:
+    /// the nearest surface near the contact that covers at least that
+    /// fraction of the window, i.e. the handle bar rather than the door
+    /// behind it, still robust to holes and single noisy pixels.
+    Nearest {
+        /// Window half-size, pixels.
+        radius: u32,
+        /// Quantile of the sorted valid depths, 0..=1.
+        fraction: f64,
+    },
+}
+
+impl Default for DepthRule {
+    fn default() -> Self {
+        Self::Median {
+            radius: DEPTH_WINDOW,
+        }
     }
 }
 
@@ -374,7 +422,18 @@ pub fn lift_affordance(
     contact: Pixel,
     waypoints: &[Pixel],
 ) -> Result<LiftedAffordance, CameraError> {
-    let z = depth.robust_depth(contact, DEPTH_WINDOW)?;
+    lift_affordance_by(cal, depth, contact, waypoints, DepthRule::default())
+}
+
+/// [`lift_affordance`] with the contact's depth read by `rule`.
+pub fn lift_affordance_by(
+    cal: &Calibration,
+    depth: &DepthImage,
+    contact: Pixel,
+    waypoints: &[Pixel],
+    rule: DepthRule,
+) -> Result<LiftedAffordance, CameraError> {
+    let z = depth.depth_by(contact, rule)?;
     let k = &cal.intrinsics;
     let to_base = |p: Pixel| cal.base_from_camera * k.lift(p, z);
     Ok(LiftedAffordance {
@@ -430,6 +489,49 @@ mod tests {
             height: h as u32,
             metres,
         }
+    }
+
+    #[test]
+    fn the_nearest_rule_grasps_a_thin_bar_the_median_misses() {
+        // A plane 1 m away with a 3 px wide bar 0.9 m away down the middle column.
+        let mut d = DepthImage {
+            width: 64,
+            height: 48,
+            metres: vec![1.0; 64 * 48],
+        };
+        for y in 0..48 {
+            for x in 31..34 {
+                d.metres[y * 64 + x] = 0.9;
+            }
+        }
+        d.metres[24 * 64 + 30] = f32::NAN; // a hole beside it changes nothing
+        let px = Pixel { u: 30.0, v: 24.0 };
+        let median = d.depth_by(px, DepthRule::Median { radius: 4 }).unwrap();
+        let near = d
+            .depth_by(
+                px,
+                DepthRule::Nearest {
+                    radius: 4,
+                    fraction: 0.2,
+                },
+            )
+            .unwrap();
+        assert!((median - 1.0).abs() < 1e-6, "{median}");
+        assert!((near - 0.9).abs() < 1e-6, "{near}");
+        // One stray near pixel is not a surface.
+        let mut d2 = d.clone();
+        d2.metres.iter_mut().for_each(|v| *v = 1.0);
+        d2.metres[24 * 64 + 30] = 0.5;
+        let near = d2
+            .depth_by(
+                px,
+                DepthRule::Nearest {
+                    radius: 4,
+                    fraction: 0.2,
+                },
+            )
+            .unwrap();
+        assert!((near - 1.0).abs() < 1e-6);
     }
 
     #[test]

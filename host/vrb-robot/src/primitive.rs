@@ -363,6 +363,64 @@ const IK_LAMBDA: f64 = 0.05;
 const IK_ITERATIONS: usize = 300;
 
 /// The smallest distance of any joint to its nearer limit, as a fraction of its range.
+/// The IK solution for `pose` from `starts`: the chosen orientation where
+/// it can be had, position only where not (the paper lets the orientation
+/// go rather than miss the point; the controller then gets the orientation
+/// the solution has). The solution continued from `reference` (the step
+/// before) wins when it reaches; otherwise, of the solutions within `tol`,
+/// the one farthest from its joint limits (relative to each range: the
+/// compliant arm wanders a little around any solution, and a limit trips
+/// the controller's fault), less [`JUMP_WEIGHT`] per radian away from
+/// `reference`. Returns the solution and its position residual.
+fn best_ik(
+    robot: &Robot,
+    pose: &Isometry3<f64>,
+    starts: &[&Vec<f64>],
+    reference: Option<&Vec<f64>>,
+    tol: f64,
+) -> (Vec<f64>, f64) {
+    // Continuing from the step before wins when it reaches at all.
+    if let Some(q0) = reference {
+        for w in [IK_ORIENTATION_WEIGHT, 0.0] {
+            let (qs, r) = ik(&robot.chain, pose, q0, w);
+            if r <= tol {
+                return (qs, r);
+            }
+        }
+    }
+    let (mut q, mut residual) = (starts[0].clone(), f64::INFINITY);
+    let mut best = f64::NEG_INFINITY;
+    for w in [IK_ORIENTATION_WEIGHT, 0.0] {
+        for s in starts {
+            let (qs, r) = ik(&robot.chain, pose, s, w);
+            let jump = reference.map_or(0.0, |q0| {
+                qs.iter()
+                    .zip(q0)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f64::max)
+            });
+            let m = relative_margin(&robot.chain, &qs) - JUMP_WEIGHT * jump;
+            let better = match (r <= tol, residual <= tol) {
+                (true, true) => m > best,
+                (true, false) => true,
+                (false, true) => false,
+                (false, false) => r < residual,
+            };
+            if better {
+                (q, residual, best) = (qs, r, m);
+            }
+        }
+        if residual <= tol {
+            break;
+        }
+    }
+    (q, residual)
+}
+
+/// Relative joint margin a radian (or metre) of jump from the previous
+/// step's solution is worth when choosing among IK solutions.
+const JUMP_WEIGHT: f64 = 0.05;
+
 fn relative_margin(chain: &Chain, q: &[f64]) -> f64 {
     chain
         .limits()
@@ -517,10 +575,44 @@ pub fn plan(
     ));
 
     let lim = robot.chain.limits();
+    // IK order: the contact first (the hardest pose, free to pick its branch
+    // among the seeds), then the pre-grasp from the contact's solution, then
+    // the rest in order from the step before, so the arm stays on one branch
+    // rather than swinging through the scene between steps.
+    let n_targets = targets.len();
+    let order: Vec<usize> = std::iter::once(1)
+        .chain(std::iter::once(0))
+        .chain(2..n_targets)
+        .collect();
+    let mut solved: Vec<Option<(Vec<f64>, f64)>> = vec![None; n_targets];
+    for &i in &order {
+        let pose = &targets[i].1;
+        let reference: Option<&Vec<f64>> = match i {
+            1 => None,
+            0 => solved[1].as_ref().map(|s| &s.0),
+            _ => solved[i - 1].as_ref().map(|s| &s.0),
+        };
+        let first = reference.unwrap_or(&q_rot);
+        // The gripper keeps the orientation the contact was reached with
+        // (it holds the handle through the motion); only the contact itself
+        // aims for the sampled rotation.
+        let pose = match reference {
+            Some(r) => Isometry3::from_parts(pose.translation, robot.fk(r).rotation),
+            None => *pose,
+        };
+        let starts: Vec<&Vec<f64>> = std::iter::once(first).chain(&seeds).collect();
+        solved[i] = Some(best_ik(
+            robot,
+            &pose,
+            &starts,
+            reference,
+            cfg.ik_tolerance_m,
+        ));
+    }
     let mut steps: Vec<Step> = Vec::with_capacity(targets.len());
     let mut q_prev = q_now.to_vec();
     let mut p_prev = robot.fk(q_now).translation.vector;
-    for (i, (kind, pose)) in targets.into_iter().enumerate() {
+    for (i, ((kind, pose), sol)) in targets.into_iter().zip(solved).enumerate() {
         let p = Point3::from(pose.translation.vector);
         if !robot.workspace.contains(&p) {
             return Err(PlanError::Workspace {
@@ -531,36 +623,7 @@ pub fn plan(
                 max: robot.workspace.max,
             });
         }
-        // The chosen orientation where it can be had, position only where not
-        // (the paper lets the orientation go rather than miss the point); the
-        // controller then gets the orientation the solution has. Start where
-        // the last step left the arm (the rotated home for the first), then
-        // from the seed postures.
-        let first = if i == 0 { &q_rot } else { &q_prev };
-        let starts: Vec<&Vec<f64>> = std::iter::once(first).chain(&seeds).collect();
-        // Of the solutions within tolerance, the one farthest from its joint
-        // limits (relative to each range): the compliant arm wanders a little
-        // around any solution, and a limit trips the controller's fault.
-        let (mut q, mut residual) = (first.clone(), f64::INFINITY);
-        let mut best_margin = f64::NEG_INFINITY;
-        for w in [IK_ORIENTATION_WEIGHT, 0.0] {
-            for s in &starts {
-                let (qs, r) = ik(&robot.chain, &pose, s, w);
-                let m = relative_margin(&robot.chain, &qs);
-                let better = match (r <= cfg.ik_tolerance_m, residual <= cfg.ik_tolerance_m) {
-                    (true, true) => m > best_margin,
-                    (true, false) => true,
-                    (false, true) => false,
-                    (false, false) => r < residual,
-                };
-                if better {
-                    (q, residual, best_margin) = (qs, r, m);
-                }
-            }
-            if residual <= cfg.ik_tolerance_m {
-                break;
-            }
-        }
+        let (q, residual) = sol.unwrap_or((q_prev.clone(), f64::INFINITY));
         let pose = Isometry3::from_parts(pose.translation, robot.fk(&q).rotation);
         if residual > cfg.ik_tolerance_m {
             return Err(PlanError::Unreachable {
