@@ -209,7 +209,16 @@ mod tests {
         let robot = Robot::by_name("panda").unwrap();
         let cfg = PrimitiveConfig::default();
         let home = robot.home.clone();
-        let strict = choose_plan(&robot, &home, &cal, &depth, &aff, &cfg, &Choice::default(), 0);
+        let strict = choose_plan(
+            &robot,
+            &home,
+            &cal,
+            &depth,
+            &aff,
+            &cfg,
+            &Choice::default(),
+            0,
+        );
         let e = strict.unwrap_err();
         assert!(e.rejected.iter().all(|r| r.travel_scale == 1.0));
         let lenient = Choice {
@@ -219,7 +228,10 @@ mod tests {
         let c = choose_plan(&robot, &home, &cal, &depth, &aff, &cfg, &lenient, 0).unwrap();
         assert!(c.travel_scale < 1.0);
         let last = c.lifted.waypoints.last().unwrap();
-        assert!((last.x - (0.72 + 0.25 * c.travel_scale)).abs() < 1e-6, "{last:?}");
+        assert!(
+            (last.x - (0.72 + 0.25 * c.travel_scale)).abs() < 1e-6,
+            "{last:?}"
+        );
         assert!((c.lifted.contact.x - 0.72).abs() < 1e-6);
     }
 }

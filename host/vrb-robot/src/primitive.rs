@@ -155,6 +155,22 @@ impl Robot {
                         v.push(Rotation {
                             label: format!("joint5 {a:.0} deg, joint6 {b:.0} deg"),
                             offsets: off,
+                            aim: Aim::Posture,
+                        });
+                    }
+                }
+                // Beyond the paper's set (offsets from a home posture it does
+                // not publish): grasps facing the contact, tilted down, for
+                // handles at the edge of the reach (the kitchen's microwave).
+                for tilt in [45.0, 60.0] {
+                    for roll in [0.0, 90.0] {
+                        v.push(Rotation {
+                            label: format!("facing, tilt {tilt:.0} deg, roll {roll:.0} deg"),
+                            offsets: vec![0.0; self.chain.dof()],
+                            aim: Aim::Facing {
+                                tilt: d(tilt),
+                                roll: d(roll),
+                            },
                         });
                     }
                 }
@@ -169,6 +185,7 @@ impl Robot {
                     Rotation {
                         label: format!("roll {r:.0} deg"),
                         offsets: off,
+                        aim: Aim::Posture,
                     }
                 })
                 .collect(),
@@ -187,6 +204,44 @@ pub struct Rotation {
     pub label: String,
     /// Joint offsets from home, radians (or metres).
     pub offsets: Vec<f64>,
+    /// Where the gripper's orientation comes from.
+    pub aim: Aim,
+}
+
+/// How a [`Rotation`] sets the gripper's orientation at the contact.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub enum Aim {
+    /// The home posture's, offset by the joint offsets (the paper's set).
+    Posture,
+    /// Facing the contact: the approach axis (tool z) points horizontally
+    /// from the base toward the contact, tilted down by `tilt` rad, then
+    /// rolled about itself by `roll` rad (0: fingers close horizontally,
+    /// around a vertical bar).
+    Facing {
+        /// Downward tilt of the approach axis, radians.
+        tilt: f64,
+        /// Roll about the approach axis, radians.
+        roll: f64,
+    },
+}
+
+impl Aim {
+    /// The orientation for a contact at `c` (base frame), or None for `Posture`.
+    pub fn facing(&self, c: &Point3<f64>) -> Option<UnitQuaternion<f64>> {
+        let Self::Facing { tilt, roll } = *self else {
+            return None;
+        };
+        let yaw = c.y.atan2(c.x);
+        let z = Vector3::new(yaw.cos() * tilt.cos(), yaw.sin() * tilt.cos(), -tilt.sin());
+        let y = Vector3::new(-yaw.sin(), yaw.cos(), 0.0);
+        let x = y.cross(&z);
+        let r =
+            nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z]));
+        Some(
+            UnitQuaternion::from_rotation_matrix(&r)
+                * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), roll),
+        )
+    }
 }
 
 fn jv(q: &[f64]) -> JointVec {
@@ -535,7 +590,10 @@ pub fn plan(
                 .clamp(lim.lower as f64, lim.upper as f64);
         }
     }
-    let orient: UnitQuaternion<f64> = robot.fk(&q_rot).rotation;
+    let orient: UnitQuaternion<f64> = rotation
+        .aim
+        .facing(&aff.contact)
+        .unwrap_or_else(|| robot.fk(&q_rot).rotation);
     let approach = match robot.approach {
         Approach::FromBase => Vector3::new(aff.contact.x, aff.contact.y, 0.0)
             .try_normalize(1e-9)
@@ -701,6 +759,43 @@ mod tests {
             waypoints: (0..5).map(|k| c + d * (k as f64 / 4.0)).collect(),
             depth_m: 1.0,
         }
+    }
+
+    #[test]
+    fn facing_grasps_point_at_the_contact_tilted_down() {
+        let c = Point3::new(0.3, 0.3, 0.2);
+        let q = Aim::Facing {
+            tilt: 60f64.to_radians(),
+            roll: 0.0,
+        }
+        .facing(&c)
+        .unwrap();
+        let z = q * Vector3::z();
+        let y = q * Vector3::y();
+        // Approach axis: toward the contact's azimuth (45 deg), 60 deg below horizontal.
+        assert!((z.z + 60f64.to_radians().sin()).abs() < 1e-9);
+        assert!((z.y.atan2(z.x) - std::f64::consts::FRAC_PI_4).abs() < 1e-9);
+        // Closing axis horizontal, across the approach.
+        assert!(y.z.abs() < 1e-9 && y.dot(&z).abs() < 1e-9);
+        let rolled = Aim::Facing {
+            tilt: 60f64.to_radians(),
+            roll: std::f64::consts::FRAC_PI_2,
+        }
+        .facing(&c)
+        .unwrap();
+        assert!(((rolled * Vector3::z()) - z).norm() < 1e-9);
+        assert!((rolled * Vector3::y()).z.abs() > 0.4);
+        assert!(Aim::Posture.facing(&c).is_none());
+        // The Panda's set: the paper's 9 plus 4 facing grasps.
+        let r = Robot::by_name("panda").unwrap();
+        assert_eq!(r.rotations().len(), 13);
+        assert_eq!(
+            r.rotations()
+                .iter()
+                .filter(|r| r.aim == Aim::Posture)
+                .count(),
+            9
+        );
     }
 
     #[test]
