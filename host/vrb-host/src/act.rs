@@ -10,6 +10,8 @@ use clap::Args;
 use serde_json::json;
 use vrb_can::bus::SocketBus;
 use vrb_can::link::CanLink;
+use vrb_learn::episode::{EpisodeSpec, SimWorld, run_episode};
+use vrb_learn::prior::PriorKind;
 use vrb_model::predict::{Engine, PixelBox, Prediction, predict, read_image};
 use vrb_robot::act::{Choice, Chosen, ImageAffordance, choose_plan};
 use vrb_robot::camera::{Calibration, DepthImage, DepthRule, Pixel};
@@ -17,9 +19,7 @@ use vrb_robot::link::{ArmLink, Guarded, execute};
 use vrb_robot::primitive::{PrimitiveConfig, Robot};
 use vrb_robot::serial::{SerialLink, SerialOpts};
 use vrb_robot::transport::Endpoint;
-use vrb_sim::link::SimLink;
-use vrb_sim::observe::observe;
-use vrb_sim::{Kitchen, Renderer, SceneId, Task};
+use vrb_sim::{Kitchen, SceneId, Task};
 
 /// Run the affordance model on one image and act on it.
 #[derive(Args)]
@@ -80,12 +80,7 @@ pub struct RunArgs {
     json: bool,
 }
 
-/// Square side of the simulator's task box, pixels (the labels' crops are 150 px).
-pub const TASK_BOX: u32 = 150;
-/// Image size of the simulator's scene cameras.
-const SIM_IMAGE: (u32, u32) = (640, 480);
-/// Image size of the task camera (EPIC-KITCHENS' frames).
-const TASK_IMAGE: (u32, u32) = (456, 256);
+pub use vrb_learn::episode::TASK_BOX;
 
 fn image_affordance(p: &Prediction) -> ImageAffordance {
     let px = |v: &[[f32; 2]]| {
@@ -100,27 +95,6 @@ fn image_affordance(p: &Prediction) -> ImageAffordance {
         contacts: px(&p.contacts),
         waypoints: px(&p.waypoints),
     }
-}
-
-/// The crop of attempt `i`: the base box, shifted and scaled by up to 10 %
-/// from attempt 1 on (the paper feeds random sub-crops of the task crop).
-fn jitter(b: PixelBox, image: (u32, u32), seed: u64, i: u32) -> PixelBox {
-    if i == 0 {
-        return b;
-    }
-    use rand::{Rng, SeedableRng};
-    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ (i as u64) << 20);
-    let s = (b.w.min(b.h) as f32 * r.random_range(0.9..1.1)).round() as u32;
-    let s = s.clamp(16, image.0.min(image.1));
-    let cx = b.x as f32 + b.w as f32 / 2.0 + r.random_range(-0.1..0.1) * s as f32;
-    let cy = b.y as f32 + b.h as f32 / 2.0 + r.random_range(-0.1..0.1) * s as f32;
-    let x = (cx - s as f32 / 2.0)
-        .round()
-        .clamp(0.0, (image.0 - s) as f32) as u32;
-    let y = (cy - s as f32 / 2.0)
-        .round()
-        .clamp(0.0, (image.1 - s) as f32) as u32;
-    PixelBox { x, y, w: s, h: s }
 }
 
 fn plan_json(c: &Chosen) -> serde_json::Value {
@@ -194,129 +168,87 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         Some(p) => Some(Calibration::load(p).map_err(|e| e.to_string())?),
         None => None,
     };
-    let mut kitchen = Kitchen::new().map_err(|e| e.to_string())?;
-    let task_camera = a.sim_camera == "task";
-    let (size, camera) = if task_camera {
-        (TASK_IMAGE, vrb_sim::observe::TASK_CAMERA)
-    } else {
-        (SIM_IMAGE, a.sim_camera.as_str())
-    };
-    let mut renderer = Renderer::new(&kitchen, size.0, size.1).map_err(|e| e.to_string())?;
+    let mut world = SimWorld::new(&a.sim_camera).map_err(|e| e.to_string())?;
     let mut reports = Vec::new();
     let mut successes = 0;
     let t0 = Instant::now();
     for i in 0..a.attempts.max(1) {
-        kitchen.reset(scene);
-        kitchen.run_for(0.3);
-        if task_camera {
-            vrb_sim::observe::place_task_camera(&mut kitchen, task).map_err(|e| e.to_string())?;
-        }
-        let obs = observe(&mut kitchen, &mut renderer, camera, task, TASK_BOX)
-            .map_err(|e| e.to_string())?;
-
-        let calib = given.unwrap_or(obs.calibration);
-        let base = a
-            .r#box
-            .or(obs.task_box.map(|[x, y, w, h]| PixelBox { x, y, w, h }))
-            .ok_or_else(|| {
-                format!(
-                    "the {} handle is not in the {} camera's view: give --box",
-                    task.name(),
-                    a.sim_camera
-                )
-            })?;
-        let crop = jitter(base, size, a.seed, i);
-        let pred = predict(&engine, &obs.rgb, Some(crop)).map_err(|e| e.to_string())?;
-        let q_now: Vec<f64> = kitchen.qpos()[..7].to_vec();
-        // The rotations are offsets from the arm's pose at the start (the
-        // kitchen's keyframe faces the appliances), turned toward the contact.
-        let mut robot = Robot::panda(kitchen.chain().clone());
-        robot.home = q_now.clone();
-        let before = kitchen.task_distance(task);
-        // Where the handle really is (the simulator knows): how far the choice landed.
-        let handle_base = kitchen.site_position(task.handle_site()).ok().map(|p| {
-            let b = kitchen.world_from_base().inverse() * nalgebra::Point3::from(p);
-            [b.x, b.y, b.z]
-        });
-        let chosen = choose_plan(
-            &robot,
-            &q_now,
-            &calib,
-            &obs.depth,
-            &image_affordance(&pred),
+        let spec = EpisodeSpec {
+            task,
+            scene,
+            seed: a.seed.wrapping_mul(1_000_003).wrapping_add(i as u64),
+            jitter: i > 0,
+            crop: a.r#box,
+            contact_sigma: 0.0,
+            calibration: given,
+        };
+        let ep = run_episode(
+            &mut world,
+            PriorKind::Vrb,
+            Some(&engine),
+            &spec,
             &cfg,
             &choice,
-            a.seed.wrapping_add(i as u64),
-        );
+            !a.dry_run,
+        )
+        .map_err(|e| e.to_string())?;
+        let crop = ep.crop;
+        let pts = |v: &[Pixel]| v.iter().map(|p| [p.u, p.v]).collect::<Vec<_>>();
         let mut report = json!({
             "attempt": i,
             "crop_box": [crop.x, crop.y, crop.w, crop.h],
-            "contacts": pred.contacts,
-            "waypoints": pred.waypoints,
-            "task_distance_before": before,
-            "handle_base_m": handle_base,
+            "contacts": pts(&ep.affordance.contacts),
+            "waypoints": pts(&ep.affordance.waypoints),
+            "task_distance_before": ep.distance_before,
+            "handle_base_m": ep.handle_base_m,
+            "rejected": ep.rejected,
         });
-        let chosen = match chosen {
-            Ok(c) => c,
-            Err(e) => {
-                if !a.json {
-                    println!("attempt {i}: {e}");
-                }
-
-                report["error"] = json!(e.to_string());
-                report["rejected"] = json!(e.rejected);
-                reports.push(report);
-                continue;
+        let Some(chosen) = &ep.chosen else {
+            let why = ep.failure.clone().unwrap_or_default();
+            if !a.json {
+                println!("attempt {i}: {why}");
             }
+            report["error"] = json!(why);
+            reports.push(report);
+            continue;
         };
-        report["plan"] = plan_json(&chosen);
+        report["plan"] = plan_json(chosen);
         if !a.json {
+            let c = ep.affordance.contacts[chosen.contact];
             println!(
                 "attempt {i}: crop {},{},{},{}; contact ({:.1}, {:.1}) px",
-                crop.x,
-                crop.y,
-                crop.w,
-                crop.h,
-                pred.contacts[chosen.contact][0],
-                pred.contacts[chosen.contact][1]
+                crop.x, crop.y, crop.w, crop.h, c.u, c.v
             );
-            print_plan(&chosen);
+            print_plan(chosen);
         }
         if a.dry_run {
             reports.push(report);
             continue;
         }
-        let mut link = Guarded::new(SimLink::new(kitchen));
-        let exec = execute(&mut link, &chosen.plan);
-        kitchen = link_into_kitchen(link);
-        let after = kitchen.task_distance(task);
-        let success = kitchen.task_success(task);
-        successes += usize::from(success);
-        match &exec {
-            Ok(x) => {
-                report["tracking_error_m"] = json!(x.errors_m);
-            }
-            Err(e) => {
-                report["error"] = json!(e.to_string());
-            }
+        successes += usize::from(ep.success);
+        match &ep.failure {
+            None => report["tracking_error_m"] = json!(ep.tracking_error_m),
+            Some(e) => report["error"] = json!(e),
         }
-        report["task_distance_after"] = json!(after);
-        report["success"] = json!(success);
+        report["task_distance_after"] = json!(ep.distance_after);
+        report["success"] = json!(ep.success);
         if !a.json {
-            match &exec {
-                Ok(x) => println!(
+            match &ep.failure {
+                None => println!(
                     "  executed: tracking error at each stop {:?} mm",
-                    x.errors_m
+                    ep.tracking_error_m
                         .iter()
                         .map(|e| (e * 1000.0).round() as i64)
                         .collect::<Vec<_>>()
                 ),
-                Err(e) => println!("  execution stopped: {e}"),
+                Some(e) => println!("  execution stopped: {e}"),
             }
             println!(
-                "  {}: distance to goal {before:.3} -> {after:.3}: {}",
+                "  {}: distance to goal {:.3} -> {:.3}: {}",
                 task.name(),
-                if success { "success" } else { "not reached" }
+                ep.distance_before,
+                ep.distance_after,
+                if ep.success { "success" } else { "not reached" }
             );
         }
         reports.push(report);
@@ -344,10 +276,6 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         );
     }
     Ok(())
-}
-
-fn link_into_kitchen(g: Guarded<SimLink>) -> Kitchen {
-    g.into_inner().into_kitchen()
 }
 
 /// The contact/trajectory choice from `--lift` and `--travel-scales`.

@@ -1,0 +1,8 @@
+//! vrb-learn: robot learning with the affordance prior in the simulated
+//! Franka Kitchen. [`prior`] proposes contacts and trajectories (VRB and the
+//! baselines), [`episode`] runs one look-propose-plan-execute episode,
+//! [`table`] turns counts into success rates with confidence intervals.
+
+pub mod episode;
+pub mod prior;
+pub mod table;
