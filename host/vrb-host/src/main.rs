@@ -10,6 +10,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 mod act;
 mod extract;
 mod infer;
+mod learn;
 mod sim;
 mod train;
 
@@ -53,6 +54,11 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Robot learning in the simulated kitchen (the paper's paradigms).
+    Learn {
+        #[command(subcommand)]
+        what: learn::LearnCmd,
+    },
     /// Benchmarks that print figures.
     Bench {
         #[command(subcommand)]
@@ -290,6 +296,7 @@ fn run(cli: Cli) -> Result<(), String> {
         Cmd::Export(args) => infer::export(args),
         Cmd::Infer(args) => infer::infer(args),
         Cmd::Run(args) => act::run(args),
+        Cmd::Learn { what } => learn::run(what),
         Cmd::Hil(args) => act::hil(args),
         Cmd::Bench {
             what: BenchCmd::Extract(args),

@@ -69,9 +69,15 @@ mod tests {
             "{r:?}"
         );
         let r = Rate::new(0, 10);
-        assert!(r.low.abs() < 1e-12 && (r.high - 0.2775).abs() < 1e-3, "{r:?}");
+        assert!(
+            r.low.abs() < 1e-12 && (r.high - 0.2775).abs() < 1e-3,
+            "{r:?}"
+        );
         let r = Rate::new(10, 10);
-        assert!((r.high - 1.0).abs() < 1e-12 && (r.low - 0.7225).abs() < 1e-3, "{r:?}");
+        assert!(
+            (r.high - 1.0).abs() < 1e-12 && (r.low - 0.7225).abs() < 1e-3,
+            "{r:?}"
+        );
         assert!(Rate::new(0, 0).rate.is_nan());
         assert_eq!(Rate::new(6, 10).cell(), "0.60 [0.31, 0.83] (6/10)");
     }

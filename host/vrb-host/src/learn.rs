@@ -1,0 +1,103 @@
+//! `vrb-host learn ...`: the robot-learning paradigms on the simulator link.
+//! Wiring only; the parts live in vrb-learn.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use vrb_learn::collect::{Plan, collect};
+use vrb_learn::episode::SimWorld;
+use vrb_learn::prior::PriorKind;
+use vrb_model::predict::Engine;
+use vrb_sim::{SceneId, Task};
+
+/// The paradigms.
+#[derive(Subcommand)]
+pub enum LearnCmd {
+    /// Paradigm A, first half: run episodes with a prior and keep them on
+    /// disk (appendable; an interrupted run resumes where it stopped).
+    Collect(CollectArgs),
+}
+
+/// Arguments of `learn collect`.
+#[derive(Args)]
+pub struct CollectArgs {
+    /// The task: light, slide-cabinet, hinge-cabinet, microwave, kettle.
+    #[arg(long)]
+    task: String,
+    /// vrb, random, contact-only or trajectory-only.
+    #[arg(long, default_value = "vrb")]
+    prior: String,
+    /// The model (`.vrbq` or `.safetensors`; every prior but random).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Episodes the folder should hold in the end.
+    #[arg(long, default_value_t = 20)]
+    episodes: u64,
+    /// The collection folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Scene: `default`, `heldout` or a training seed.
+    #[arg(long, default_value = "heldout")]
+    scene: String,
+    /// Collection seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs a `learn` command.
+pub fn run(cmd: LearnCmd) -> Result<(), String> {
+    let LearnCmd::Collect(a) = cmd;
+    let task: Task = a.task.parse()?;
+    let prior: PriorKind = a.prior.parse()?;
+    let scene = SceneId::parse(&a.scene)?;
+    let engine = match (&a.model, prior.needs_model()) {
+        (Some(p), _) => Some(Engine::open(p).map_err(|e| e.to_string())?),
+        (None, true) => return Err(format!("--prior {}: needs --model", prior.name())),
+        (None, false) => None,
+    };
+    let mut world = SimWorld::new("task").map_err(|e| e.to_string())?;
+    let pb = ProgressBar::new(a.episodes);
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} (eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb.set_prefix(format!("collect {} {}", task.name(), prior.name()));
+    let t0 = Instant::now();
+    let plan = Plan {
+        task,
+        prior,
+        engine: engine.as_ref(),
+        scene,
+        scene_name: a.scene.clone(),
+        seed: a.seed,
+        episodes: a.episodes,
+    };
+    let records = collect(&a.out, &mut world, &plan, &mut |d, _| pb.set_position(d))
+        .map_err(|e| e.to_string())?;
+    pb.finish_and_clear();
+    let n = records.len();
+    let ok = records.iter().filter(|r| r.success).count();
+    let failed = records.iter().filter(|r| r.failure.is_some()).count();
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({"out": a.out.display().to_string(), "task": task.name(), "prior": prior.name(),
+                               "episodes": n, "successes": ok, "success_rate": ok as f64 / n.max(1) as f64,
+                               "failed_to_run": failed, "seconds": t0.elapsed().as_secs_f64()})
+        );
+    } else {
+        println!(
+            "{}: {n} episodes ({ok} successes, {failed} did not run to the end) in {:.0} s",
+            a.out.display(),
+            t0.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}

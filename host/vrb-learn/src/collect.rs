@@ -1,0 +1,365 @@
+//! Paradigm A's first half: run N episodes with a prior and keep them on
+//! disk, appendable and resumable.
+//!
+//! A collection is a folder:
+//! - `collection.json`: `{"version": 1, "task", "prior", "scene", "seed"}`,
+//!   fixed when the folder is made; resuming with other settings is refused
+//!   by field.
+//! - `episodes.jsonl`: one [`Record`] per line, `index` 0, 1, 2, ... in order.
+//! - `frames/NNNNNN_first.png` (what the prior saw, I_0) and
+//!   `frames/NNNNNN_last.png` (after the motion, O_k), written atomically
+//!   before their line.
+//!
+//! An episode counts once its line is complete. On resume a trailing
+//! partial line (an interrupted write) is cut off and the collection goes on
+//! from the next index; each episode's seed derives from the collection's
+//! seed and its index, so an interrupted and resumed collection holds the
+//! same episodes as an uninterrupted one.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use vrb_model::predict::Engine;
+use vrb_robot::act::Choice;
+use vrb_robot::primitive::PrimitiveConfig;
+use vrb_sim::{SceneId, Task};
+
+use crate::episode::{EpisodeSpec, SimWorld, run_episode};
+use crate::prior::{CONTACT_SIGMA, PriorKind};
+
+/// Collection format version.
+pub const VERSION: u32 = 1;
+
+/// What a collection holds (its `collection.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Header {
+    /// Format version.
+    pub version: u32,
+    /// Task name.
+    pub task: String,
+    /// Prior name.
+    pub prior: String,
+    /// Scene (`default`, `heldout` or a seed).
+    pub scene: String,
+    /// Collection seed.
+    pub seed: u64,
+}
+
+/// One stored episode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Record {
+    /// Position in the collection.
+    pub index: u64,
+    /// The episode's seed.
+    pub seed: u64,
+    /// Crop `[x, y, w, h]`.
+    pub crop: [u32; 4],
+    /// Proposed contacts (image pixels).
+    pub contacts: Vec<[f64; 2]>,
+    /// Proposed waypoints (image pixels).
+    pub waypoints: Vec<[f64; 2]>,
+    /// Task success.
+    pub success: bool,
+    /// Distance to the goal before.
+    pub distance_before: f64,
+    /// And after.
+    pub distance_after: f64,
+    /// Why it did not run to the end, if it did not.
+    pub failure: Option<String>,
+    /// I_0, relative to the collection folder.
+    pub first: String,
+    /// O_k, relative to the collection folder (none when nothing moved).
+    pub last: Option<String>,
+    /// Wall seconds the episode took.
+    pub seconds: f64,
+}
+
+/// Collection trouble.
+#[derive(Debug, thiserror::Error)]
+pub enum CollectError {
+    /// A file could not be read or written.
+    #[error("{path}: {err}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        err: String,
+    },
+    /// The folder holds another collection or a damaged one.
+    #[error("{path}: {why}")]
+    Bad {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        why: String,
+    },
+    /// The simulator failed as a whole (not one episode).
+    #[error(transparent)]
+    World(#[from] crate::episode::WorldError),
+}
+
+fn io(path: &Path, e: impl std::fmt::Display) -> CollectError {
+    CollectError::Io {
+        path: path.to_path_buf(),
+        err: e.to_string(),
+    }
+}
+
+/// The seed of episode `index` of a collection seeded `seed`.
+pub fn episode_seed(seed: u64, index: u64) -> u64 {
+    // SplitMix64 of the pair: neighbouring indices get unrelated seeds.
+    let mut z = seed.wrapping_add(index.wrapping_add(1).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// Opens (or creates) the collection in `dir` for `header`; returns the
+/// complete records already there (a partial last line is cut off).
+pub fn open(dir: &Path, header: &Header) -> Result<Vec<Record>, CollectError> {
+    std::fs::create_dir_all(dir.join("frames")).map_err(|e| io(dir, e))?;
+    let hp = dir.join("collection.json");
+    if hp.exists() {
+        let text = std::fs::read_to_string(&hp).map_err(|e| io(&hp, e))?;
+        let have: Header = serde_json::from_str(&text).map_err(|e| CollectError::Bad {
+            path: hp.clone(),
+            why: e.to_string(),
+        })?;
+        for (field, a, b) in [
+            ("task", &have.task, &header.task),
+            ("prior", &have.prior, &header.prior),
+            ("scene", &have.scene, &header.scene),
+        ] {
+            if a != b {
+                return Err(CollectError::Bad {
+                    path: hp,
+                    why: format!(
+                        "this collection has {field} `{a}`, not `{b}`: use another folder"
+                    ),
+                });
+            }
+        }
+        if have.seed != header.seed || have.version != header.version {
+            return Err(CollectError::Bad {
+                path: hp,
+                why: format!(
+                    "this collection has seed {} (version {}), not seed {} (version {})",
+                    have.seed, have.version, header.seed, header.version
+                ),
+            });
+        }
+    } else {
+        let text = serde_json::to_string_pretty(header).map_err(|e| io(&hp, e))?;
+        vrb_epic::write_atomic(&hp, text.as_bytes()).map_err(|e| io(&hp, e))?;
+    }
+    let ep = dir.join("episodes.jsonl");
+    if !ep.exists() {
+        return Ok(Vec::new());
+    }
+    let text = std::fs::read_to_string(&ep).map_err(|e| io(&ep, e))?;
+    let complete = text.rfind('\n').map_or(0, |i| i + 1);
+    if complete < text.len() {
+        // An interrupted append: keep the complete lines only.
+        let f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&ep)
+            .map_err(|e| io(&ep, e))?;
+        f.set_len(complete as u64).map_err(|e| io(&ep, e))?;
+    }
+    let mut out = Vec::new();
+    for (i, line) in text[..complete].lines().enumerate() {
+        let r: Record = serde_json::from_str(line).map_err(|e| CollectError::Bad {
+            path: ep.clone(),
+            why: format!("line {}: {e}", i + 1),
+        })?;
+        if r.index != i as u64 {
+            return Err(CollectError::Bad {
+                path: ep.clone(),
+                why: format!("line {} holds episode {}, expected {i}", i + 1, r.index),
+            });
+        }
+        out.push(r);
+    }
+    Ok(out)
+}
+
+fn append(dir: &Path, r: &Record) -> Result<(), CollectError> {
+    let ep = dir.join("episodes.jsonl");
+    let mut line = serde_json::to_string(r).map_err(|e| io(&ep, e))?;
+    line.push('\n');
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&ep)
+        .map_err(|e| io(&ep, e))?;
+    f.write_all(line.as_bytes()).map_err(|e| io(&ep, e))?;
+    f.sync_data().map_err(|e| io(&ep, e))
+}
+
+fn save_png(dir: &Path, rel: &str, img: &image::RgbImage) -> Result<(), CollectError> {
+    let p = dir.join(rel);
+    let mut bytes = Vec::new();
+    img.write_to(
+        &mut std::io::Cursor::new(&mut bytes),
+        image::ImageFormat::Png,
+    )
+    .map_err(|e| io(&p, e))?;
+    vrb_epic::write_atomic(&p, &bytes).map_err(|e| io(&p, e))
+}
+
+/// What to collect.
+pub struct Plan<'a> {
+    /// The task.
+    pub task: Task,
+    /// The prior.
+    pub prior: PriorKind,
+    /// The model (every prior but random).
+    pub engine: Option<&'a Engine>,
+    /// The scene.
+    pub scene: SceneId,
+    /// Its name for the header.
+    pub scene_name: String,
+    /// Collection seed.
+    pub seed: u64,
+    /// Episodes wanted in total (those already there count).
+    pub episodes: u64,
+}
+
+/// Collects until the folder holds `plan.episodes` episodes; calls
+/// `progress(done, total)` after each. Returns every record.
+pub fn collect(
+    dir: &Path,
+    world: &mut SimWorld,
+    plan: &Plan,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<Vec<Record>, CollectError> {
+    let header = Header {
+        version: VERSION,
+        task: plan.task.name().to_string(),
+        prior: plan.prior.name().to_string(),
+        scene: plan.scene_name.clone(),
+        seed: plan.seed,
+    };
+    let mut records = open(dir, &header)?;
+    let cfg = PrimitiveConfig::default();
+    let choice = Choice::handles();
+    progress(records.len() as u64, plan.episodes);
+    while (records.len() as u64) < plan.episodes {
+        let index = records.len() as u64;
+        let seed = episode_seed(plan.seed, index);
+        let t0 = std::time::Instant::now();
+        let spec = EpisodeSpec {
+            task: plan.task,
+            scene: plan.scene,
+            seed,
+            jitter: true,
+            crop: None,
+            contact_sigma: CONTACT_SIGMA,
+            calibration: None,
+        };
+        let ep = run_episode(world, plan.prior, plan.engine, &spec, &cfg, &choice, true)?;
+        let first = format!("frames/{index:06}_first.png");
+        if let Some(img) = &ep.first {
+            save_png(dir, &first, img)?;
+        }
+        let last = match &ep.last {
+            Some(img) => {
+                let rel = format!("frames/{index:06}_last.png");
+                save_png(dir, &rel, img)?;
+                Some(rel)
+            }
+            None => None,
+        };
+        let pts = |v: &[vrb_robot::camera::Pixel]| v.iter().map(|p| [p.u, p.v]).collect::<Vec<_>>();
+        let r = Record {
+            index,
+            seed,
+            crop: [ep.crop.x, ep.crop.y, ep.crop.w, ep.crop.h],
+            contacts: pts(&ep.affordance.contacts),
+            waypoints: pts(&ep.affordance.waypoints),
+            success: ep.success,
+            distance_before: ep.distance_before,
+            distance_after: ep.distance_after,
+            failure: ep.failure.clone(),
+            first,
+            last,
+            seconds: t0.elapsed().as_secs_f64(),
+        };
+        append(dir, &r)?;
+        records.push(r);
+        progress(records.len() as u64, plan.episodes);
+    }
+    Ok(records)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn header() -> Header {
+        Header {
+            version: VERSION,
+            task: "light".into(),
+            prior: "random".into(),
+            scene: "default".into(),
+            seed: 7,
+        }
+    }
+
+    fn record(i: u64) -> Record {
+        Record {
+            index: i,
+            seed: episode_seed(7, i),
+            crop: [0, 0, 150, 150],
+            contacts: vec![[1.0, 2.0]],
+            waypoints: vec![[1.0, 2.0]],
+            success: i.is_multiple_of(2),
+            distance_before: 1.0,
+            distance_after: 0.5,
+            failure: None,
+            first: format!("frames/{i:06}_first.png"),
+            last: None,
+            seconds: 0.1,
+        }
+    }
+
+    #[test]
+    fn a_partial_line_is_cut_and_other_settings_are_refused() {
+        let dir = std::env::temp_dir().join(format!("vrb-collect-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        assert!(open(&dir, &header()).unwrap().is_empty());
+        append(&dir, &record(0)).unwrap();
+        append(&dir, &record(1)).unwrap();
+        // An interrupted third append.
+        let ep = dir.join("episodes.jsonl");
+        let mut f = std::fs::OpenOptions::new().append(true).open(&ep).unwrap();
+        f.write_all(b"{\"index\": 2, \"seed\"").unwrap();
+        drop(f);
+        let got = open(&dir, &header()).unwrap();
+        assert_eq!(got, vec![record(0), record(1)]);
+        assert!(std::fs::read_to_string(&ep).unwrap().ends_with("}\n"));
+        // Another prior in the same folder is refused by field.
+        let mut h = header();
+        h.prior = "vrb".into();
+        let e = open(&dir, &h).unwrap_err().to_string();
+        assert!(
+            e.contains("prior `random`") && e.contains("collection.json"),
+            "{e}"
+        );
+        // A gap in the indices is named by line.
+        append(&dir, &record(5)).unwrap();
+        let e = open(&dir, &header()).unwrap_err().to_string();
+        assert!(e.contains("line 3") && e.contains("episode 5"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn episode_seeds_differ_and_repeat() {
+        assert_eq!(episode_seed(1, 5), episode_seed(1, 5));
+        assert_ne!(episode_seed(1, 5), episode_seed(1, 6));
+        assert_ne!(episode_seed(1, 5), episode_seed(2, 5));
+    }
+}

@@ -1,0 +1,51 @@
+//! A tiny collection in the kitchen: episodes run, land on disk with their
+//! frames, and an interrupted collection resumes without losing or
+//! duplicating episodes (the resumed one equals an uninterrupted one).
+
+use vrb_learn::collect::{Plan, collect};
+use vrb_learn::episode::SimWorld;
+use vrb_learn::prior::PriorKind;
+use vrb_sim::{SceneId, Task};
+
+#[test]
+fn a_collection_resumes_where_it_stopped() {
+    let base = std::env::temp_dir().join(format!("vrb-learn-collect-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let mut world = SimWorld::new("task").unwrap();
+    let plan = |n| Plan {
+        task: Task::SlideCabinet,
+        prior: PriorKind::Random,
+        engine: None,
+        scene: SceneId::Default,
+        scene_name: "default".into(),
+        seed: 11,
+        episodes: n,
+    };
+    let (a, b) = (base.join("a"), base.join("b"));
+    let whole = collect(&a, &mut world, &plan(2), &mut |_, _| {}).unwrap();
+    assert_eq!(whole.len(), 2);
+    // "Interrupted" after one, then resumed to two.
+    let one = collect(&b, &mut world, &plan(1), &mut |_, _| {}).unwrap();
+    assert_eq!(one.len(), 1);
+    let mut seen = Vec::new();
+    let resumed = collect(&b, &mut world, &plan(2), &mut |d, t| seen.push((d, t))).unwrap();
+    assert_eq!(seen.first(), Some(&(1, 2)));
+    assert_eq!(resumed.len(), 2);
+    for (x, y) in whole.iter().zip(&resumed) {
+        assert_eq!(
+            (x.index, x.seed, x.crop, x.success),
+            (y.index, y.seed, y.crop, y.success)
+        );
+        // Through JSON the last digit may differ.
+        for (p, q) in x.contacts.iter().zip(&y.contacts) {
+            assert!((p[0] - q[0]).abs() < 1e-9 && (p[1] - q[1]).abs() < 1e-9);
+        }
+        assert!(b.join(&y.first).is_file());
+        if let Some(l) = &y.last {
+            assert!(b.join(l).is_file());
+        }
+    }
+    let lines = std::fs::read_to_string(b.join("episodes.jsonl")).unwrap();
+    assert_eq!(lines.lines().count(), 2);
+    std::fs::remove_dir_all(&base).unwrap();
+}
