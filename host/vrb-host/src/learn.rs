@@ -101,3 +101,99 @@ pub fn run(cmd: LearnCmd) -> Result<(), String> {
     }
     Ok(())
 }
+
+/// Arguments of `bench sim`.
+#[derive(Args)]
+pub struct BenchSimArgs {
+    /// Tasks, comma-separated.
+    #[arg(long, default_value = "light,microwave,kettle", value_delimiter = ',')]
+    tasks: Vec<String>,
+    /// The paradigm (knn: paradigm A with k-NN; the others are not built yet).
+    #[arg(long, default_value = "knn")]
+    paradigm: String,
+    /// Priors, comma-separated.
+    #[arg(
+        long,
+        default_value = "vrb,random,contact-only,trajectory-only",
+        value_delimiter = ','
+    )]
+    priors: Vec<String>,
+    /// Episodes collected per task and prior.
+    #[arg(long, default_value_t = 20)]
+    episodes: u64,
+    /// k-NN re-runs the nearest K.
+    #[arg(long, default_value_t = 10)]
+    k: usize,
+    /// The model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Where the collections go (a rerun reuses and extends them).
+    #[arg(long, default_value = "out/bench-sim")]
+    out: PathBuf,
+    /// Scene.
+    #[arg(long, default_value = "heldout")]
+    scene: String,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `bench sim`.
+pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
+    if a.paradigm != "knn" {
+        return Err(format!(
+            "--paradigm {}: only knn (paradigm A) is built so far",
+            a.paradigm
+        ));
+    }
+    if a.episodes == 0 || a.k == 0 {
+        return Err("--episodes and --k must be at least 1".into());
+    }
+    let tasks: Vec<Task> = a
+        .tasks
+        .iter()
+        .map(|t| t.parse())
+        .collect::<Result<_, _>>()?;
+    let priors: Vec<PriorKind> = a
+        .priors
+        .iter()
+        .map(|p| p.parse())
+        .collect::<Result<_, _>>()?;
+    let engine = match (&a.model, priors.iter().any(|p| p.needs_model())) {
+        (Some(p), _) => Some(Engine::open(p).map_err(|e| e.to_string())?),
+        (None, true) => return Err("--model is needed by every prior but random".into()),
+        (None, false) => None,
+    };
+    let scene = SceneId::parse(&a.scene)?;
+    let mut world = SimWorld::new("task").map_err(|e| e.to_string())?;
+    let b = vrb_learn::bench::SimBench {
+        tasks,
+        priors,
+        episodes: a.episodes,
+        k: a.k,
+        out: a.out.clone(),
+        scene,
+        scene_name: a.scene.clone(),
+        seed: a.seed,
+        engine: engine.as_ref(),
+    };
+    let pb = ProgressBar::new_spinner();
+    let t = vrb_learn::bench::bench_sim(&mut world, &b, &mut |m| pb.set_message(m.to_string()))
+        .map_err(|e| e.to_string())?;
+    pb.finish_and_clear();
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({"episodes": t.episodes, "k": t.k, "paradigm": t.paradigm,
+                               "features": t.features, "scene": t.scene, "table": t.rates(),
+                               "cells": t.cells, "seconds": t.seconds})
+        );
+    } else {
+        print!("{}", t.markdown());
+        println!("({:.0} s)", t.seconds);
+    }
+    Ok(())
+}

@@ -218,6 +218,9 @@ enum BenchCmd {
     },
     /// The extraction's speed: frames/s of the whole pipeline, homography pairs/s per core.
     Extract(extract::RunArgs),
+    /// The simulation table: per task and prior, collect episodes on the
+    /// held-out scene and re-run the k-NN top K (success rate, 95 % interval).
+    Sim(learn::BenchSimArgs),
     /// The links: host<->firmware round trip and state rate over QEMU's
     /// emulated UART, CAN frames encoded/decoded per second, the CANopen
     /// master's cycle, planning time per primitive.
@@ -301,6 +304,9 @@ fn run(cli: Cli) -> Result<(), String> {
         Cmd::Bench {
             what: BenchCmd::Extract(args),
         } => extract::bench(args),
+        Cmd::Bench {
+            what: BenchCmd::Sim(args),
+        } => learn::bench_sim(args),
         Cmd::Bench {
             what: BenchCmd::SimSpeed { scale, json },
         } => sim::bench_sim_speed(scale, json),

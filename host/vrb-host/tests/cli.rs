@@ -700,3 +700,57 @@ fn bench_link_json_has_the_documented_keys() {
         assert!(x.is_finite() && x > 0.0, "{k}: {v}");
     }
 }
+
+#[test]
+fn bench_sim_prints_the_table_with_counts_and_intervals() {
+    let dir = std::env::temp_dir().join(format!("vrb-cli-bench-sim-{}", std::process::id()));
+    let o = ok(vrb_host()
+        .args([
+            "bench",
+            "sim",
+            "--tasks",
+            "slide-cabinet",
+            "--priors",
+            "vrb,random",
+            "--episodes",
+            "2",
+            "--k",
+            "1",
+            "--scene",
+            "default",
+            "--json",
+            "--model",
+        ])
+        .arg(tiny_model())
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["episodes"], 2);
+    for p in ["vrb", "random"] {
+        let r = v["table"][p]["slide-cabinet"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&r), "{v}");
+        let c = &v["cells"][p]["slide-cabinet"]["knn"];
+        assert!(
+            c["low"].as_f64().unwrap() <= r && r <= c["high"].as_f64().unwrap(),
+            "{v}"
+        );
+        assert_eq!(c["n"], 1);
+    }
+    // The collections stay and are reused: a second run collects nothing new.
+    let lines = std::fs::read_to_string(dir.join("vrb-slide-cabinet/episodes.jsonl")).unwrap();
+    assert_eq!(lines.lines().count(), 2);
+    // Bad input is named.
+    let o = vrb_host()
+        .args(["bench", "sim", "--priors", "hap"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("hap"));
+    let o = vrb_host()
+        .args(["bench", "sim", "--paradigm", "dqn"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("dqn"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -132,14 +132,76 @@ pub fn jitter(b: PixelBox, image: (u32, u32), rng: &mut impl Rng) -> PixelBox {
     PixelBox { x, y, w: s, h: s }
 }
 
-/// Runs one episode. `execute_plan: false` stops after choosing (dry run).
-/// Errors are the world's own (it cannot render or step); an episode that
-/// merely fails is an `Ok` with `failure` set.
+/// Where an episode's affordance comes from.
+pub enum Source<'a> {
+    /// A prior asked on the episode's image.
+    Prior {
+        /// Which.
+        kind: PriorKind,
+        /// The model (every prior but random).
+        engine: Option<&'a Engine>,
+    },
+    /// A stored proposal replayed (k-NN re-runs a collected episode).
+    Fixed {
+        /// Its crop.
+        crop: PixelBox,
+        /// Its contacts and waypoints, image pixels.
+        affordance: ImageAffordance,
+    },
+}
+
+/// Runs one episode with a prior (see [`run_source`]).
 #[allow(clippy::too_many_arguments)]
 pub fn run_episode(
     world: &mut SimWorld,
     prior: PriorKind,
     engine: Option<&Engine>,
+    spec: &EpisodeSpec,
+    cfg: &PrimitiveConfig,
+    choice: &Choice,
+    execute_plan: bool,
+) -> Result<Episode, WorldError> {
+    run_source(
+        world,
+        &Source::Prior {
+            kind: prior,
+            engine,
+        },
+        spec,
+        cfg,
+        choice,
+        execute_plan,
+    )
+}
+
+impl SimWorld {
+    /// What the episodes' camera sees with `task` at its goal (the goal image).
+    pub fn goal_image(&mut self, task: Task, scene: SceneId) -> Result<RgbImage, WorldError> {
+        let err = |e: &dyn std::fmt::Display| WorldError(e.to_string());
+        let k = self
+            .kitchen
+            .as_mut()
+            .ok_or_else(|| WorldError("the kitchen was lost".into()))?;
+        k.reset(scene);
+        k.set_task_joints(task, task.goal()).map_err(|e| err(&e))?;
+        k.run_for(0.3);
+        let cam = if self.camera == "task" {
+            place_task_camera(k, task).map_err(|e| err(&e))?;
+            TASK_CAMERA.to_string()
+        } else {
+            self.camera.clone()
+        };
+        let o = observe(k, &mut self.renderer, &cam, task, TASK_BOX).map_err(|e| err(&e))?;
+        Ok(o.rgb)
+    }
+}
+
+/// Runs one episode. `execute_plan: false` stops after choosing (dry run).
+/// Errors are the world's own (it cannot render or step); an episode that
+/// merely fails is an `Ok` with `failure` set.
+pub fn run_source(
+    world: &mut SimWorld,
+    source: &Source,
     spec: &EpisodeSpec,
     cfg: &PrimitiveConfig,
     choice: &Choice,
@@ -177,10 +239,10 @@ pub fn run_episode(
             world.camera
         )));
     };
-    let crop = if spec.jitter {
-        jitter(base, world.size, &mut rng)
-    } else {
-        base
+    let crop = match source {
+        Source::Fixed { crop, .. } => *crop,
+        Source::Prior { .. } if spec.jitter => jitter(base, world.size, &mut rng),
+        Source::Prior { .. } => base,
     };
     let distance_before = kitchen.task_distance(spec.task);
     let handle_base_m = kitchen
@@ -207,7 +269,13 @@ pub fn run_episode(
         first: Some(obs.rgb.clone()),
         last: None,
     };
-    match propose(prior, engine, &obs.rgb, crop, spec.contact_sigma, &mut rng) {
+    let proposal = match source {
+        Source::Prior { kind, engine } => {
+            propose(*kind, *engine, &obs.rgb, crop, spec.contact_sigma, &mut rng)
+        }
+        Source::Fixed { affordance, .. } => Ok(affordance.clone()),
+    };
+    match proposal {
         Ok(a) => ep.affordance = a,
         Err(e) => {
             ep.failure = Some(format!("prior: {e}"));

@@ -4,7 +4,9 @@
 //! [`collect`] keeps episodes on disk (paradigm A, resumable),
 //! [`table`] turns counts into success rates with confidence intervals.
 
+pub mod bench;
 pub mod collect;
 pub mod episode;
+pub mod knn;
 pub mod prior;
 pub mod table;

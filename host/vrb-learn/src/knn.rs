@@ -1,0 +1,216 @@
+//! Paradigm A's second half, k-NN: rank the collected episodes by how close
+//! any of their frames comes to a goal image, and run the top K again.
+//!
+//! Features: a pixel baseline ([`pixel_features`]: the image averaged down
+//! to 32x18 RGB, values in 0..1, compared by Euclidean distance). The
+//! issue's other feature, the VRB encoder's pooled activations, is not
+//! wired yet.
+
+use std::path::Path;
+
+use image::RgbImage;
+use serde::Serialize;
+use vrb_model::predict::PixelBox;
+use vrb_robot::act::{Choice, ImageAffordance};
+use vrb_robot::camera::Pixel;
+use vrb_robot::primitive::PrimitiveConfig;
+use vrb_sim::{SceneId, Task};
+
+use crate::collect::{CollectError, Record};
+use crate::episode::{EpisodeSpec, SimWorld, Source, run_source};
+
+/// Pixel-feature grid, columns x rows (the task camera's 456x256 aspect).
+pub const GRID: (u32, u32) = (32, 18);
+
+/// The image averaged over a [`GRID`] of cells, RGB in 0..1, row-major.
+pub fn pixel_features(img: &RgbImage) -> Vec<f32> {
+    let (w, h) = img.dimensions();
+    let (gw, gh) = GRID;
+    let mut out = vec![0f32; (gw * gh * 3) as usize];
+    for gy in 0..gh {
+        for gx in 0..gw {
+            let (x0, x1) = (gx * w / gw, ((gx + 1) * w / gw).max(gx * w / gw + 1).min(w));
+            let (y0, y1) = (gy * h / gh, ((gy + 1) * h / gh).max(gy * h / gh + 1).min(h));
+            let mut acc = [0f64; 3];
+            let mut n = 0f64;
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    let p = img.get_pixel(x, y).0;
+                    for c in 0..3 {
+                        acc[c] += p[c] as f64;
+                    }
+                    n += 1.0;
+                }
+            }
+            for c in 0..3 {
+                out[((gy * gw + gx) * 3) as usize + c] = (acc[c] / n.max(1.0) / 255.0) as f32;
+            }
+        }
+    }
+    out
+}
+
+/// Euclidean distance of two feature vectors (infinite when they differ in length).
+pub fn distance(a: &[f32], b: &[f32]) -> f64 {
+    if a.len() != b.len() {
+        return f64::INFINITY;
+    }
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| ((x - y) as f64).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// An episode's index and the features of each of its stored frames.
+pub type EpisodeFrames = (u64, Vec<Vec<f32>>);
+
+/// One ranked episode.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Ranked {
+    /// Its index in the collection.
+    pub index: u64,
+    /// Min over its frames of the distance to the goal.
+    pub distance: f64,
+}
+
+/// Ranks `frames` (per episode, the features of each stored frame) by the
+/// smallest distance of any frame to `goal`; nearest first, ties by index.
+pub fn rank(goal: &[f32], frames: &[EpisodeFrames]) -> Vec<Ranked> {
+    let mut r: Vec<Ranked> = frames
+        .iter()
+        .map(|(i, fs)| Ranked {
+            index: *i,
+            distance: fs
+                .iter()
+                .map(|f| distance(goal, f))
+                .fold(f64::INFINITY, f64::min),
+        })
+        .collect();
+    r.sort_by(|a, b| {
+        a.distance
+            .total_cmp(&b.distance)
+            .then(a.index.cmp(&b.index))
+    });
+    r
+}
+
+/// Reads the stored frames of `records` (in `dir`) as pixel features.
+pub fn record_features(dir: &Path, records: &[Record]) -> Result<Vec<EpisodeFrames>, CollectError> {
+    records
+        .iter()
+        .map(|r| {
+            let mut fs = Vec::new();
+            for rel in std::iter::once(&r.first).chain(r.last.as_ref()) {
+                let p = dir.join(rel);
+                let img = image::open(&p)
+                    .map_err(|e| CollectError::Io {
+                        path: p.clone(),
+                        err: e.to_string(),
+                    })?
+                    .to_rgb8();
+                fs.push(pixel_features(&img));
+            }
+            Ok((r.index, fs))
+        })
+        .collect()
+}
+
+/// What re-running the top K did.
+#[derive(Clone, Debug, Serialize)]
+pub struct KnnRun {
+    /// The episodes re-run, nearest first.
+    pub ranked: Vec<Ranked>,
+    /// Success of each re-run, in that order.
+    pub success: Vec<bool>,
+}
+
+/// Ranks `records` against the task's goal image and runs the top `k`
+/// again (their stored crop and affordance, a fresh episode each).
+pub fn knn(
+    dir: &Path,
+    world: &mut SimWorld,
+    records: &[Record],
+    task: Task,
+    scene: SceneId,
+    k: usize,
+) -> Result<KnnRun, CollectError> {
+    let goal = pixel_features(&world.goal_image(task, scene)?);
+    let ranked: Vec<Ranked> = rank(&goal, &record_features(dir, records)?)
+        .into_iter()
+        .take(k)
+        .collect();
+    let cfg = PrimitiveConfig::default();
+    let choice = Choice::handles();
+    let mut success = Vec::new();
+    for r in &ranked {
+        let rec = &records[r.index as usize];
+        let px = |v: &[[f64; 2]]| v.iter().map(|p| Pixel { u: p[0], v: p[1] }).collect();
+        let source = Source::Fixed {
+            crop: PixelBox {
+                x: rec.crop[0],
+                y: rec.crop[1],
+                w: rec.crop[2],
+                h: rec.crop[3],
+            },
+            affordance: ImageAffordance {
+                contacts: px(&rec.contacts),
+                waypoints: px(&rec.waypoints),
+            },
+        };
+        let spec = EpisodeSpec {
+            task,
+            scene,
+            seed: rec.seed,
+            jitter: false,
+            crop: None,
+            contact_sigma: 0.0,
+            calibration: None,
+        };
+        let ep = run_source(world, &source, &spec, &cfg, &choice, true)?;
+        success.push(ep.success);
+    }
+    Ok(KnnRun { ranked, success })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ranking_takes_the_nearest_frame_of_each_episode() {
+        let goal = vec![1.0, 1.0];
+        let frames = vec![
+            (0, vec![vec![0.0, 0.0], vec![0.9, 1.0]]), // its last frame is near
+            (1, vec![vec![1.0, 0.0]]),
+            (2, vec![vec![5.0, 5.0], vec![0.0, 1.0]]),
+            (3, vec![vec![1.0, 1.0]]), // exactly the goal
+        ];
+        let r = rank(&goal, &frames);
+        let order: Vec<u64> = r.iter().map(|x| x.index).collect();
+        assert_eq!(order, [3, 0, 1, 2]);
+        assert!((r[1].distance - 0.1).abs() < 1e-6);
+        // Ties go by index.
+        let tie = rank(
+            &goal,
+            &[(5, vec![vec![0.0, 1.0]]), (4, vec![vec![1.0, 0.0]])],
+        );
+        assert_eq!(tie[0].index, 4);
+    }
+
+    #[test]
+    fn pixel_features_average_cells() {
+        let img = RgbImage::from_fn(64, 36, |x, _| {
+            if x < 32 {
+                image::Rgb([255, 0, 0])
+            } else {
+                image::Rgb([0, 0, 255])
+            }
+        });
+        let f = pixel_features(&img);
+        assert_eq!(f.len(), 32 * 18 * 3);
+        assert_eq!(&f[..3], &[1.0, 0.0, 0.0]);
+        assert_eq!(&f[f.len() - 3..], &[0.0, 0.0, 1.0]);
+        assert!(distance(&f, &f) == 0.0 && distance(&f, &f[1..]).is_infinite());
+    }
+}
