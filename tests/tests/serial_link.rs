@@ -40,14 +40,7 @@ fn a_primitive_runs_on_the_firmware_over_serial_and_a_cut_link_stops_it() {
     assert_eq!(s0.q.len(), 7);
 
     let robot = Robot::panda(g.inner_mut().chain());
-    let c = Point3::new(0.5, 0.1, 0.4);
-    let aff = LiftedAffordance {
-        contact: c,
-        waypoints: (0..5)
-            .map(|k| c + Vector3::new(0.0, 0.12, 0.0) * (k as f64 / 4.0))
-            .collect(),
-        depth_m: 1.0,
-    };
+    let aff = LiftedAffordance::straight(Point3::new(0.5, 0.1, 0.4), Vector3::new(0.0, 0.12, 0.0));
     let p = plan(
         &robot,
         &s0.q,

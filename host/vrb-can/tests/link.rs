@@ -30,14 +30,7 @@ fn a_primitive_runs_on_can_drives_and_a_cut_bus_stops_the_arm() {
     g.start().unwrap();
     let s0 = g.state().unwrap();
     let robot = Robot::panda(g.inner_mut().chain());
-    let c = Point3::new(0.5, 0.1, 0.4);
-    let aff = LiftedAffordance {
-        contact: c,
-        waypoints: (0..5)
-            .map(|k| c + Vector3::new(0.0, 0.12, 0.0) * (k as f64 / 4.0))
-            .collect(),
-        depth_m: 1.0,
-    };
+    let aff = LiftedAffordance::straight(Point3::new(0.5, 0.1, 0.4), Vector3::new(0.0, 0.12, 0.0));
     let p = plan(
         &robot,
         &s0.q,

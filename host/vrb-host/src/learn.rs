@@ -49,17 +49,25 @@ pub struct CollectArgs {
     json: bool,
 }
 
+/// The model when given; an error naming the prior that needs one when not.
+fn open_engine(
+    model: Option<&std::path::Path>,
+    priors: &[PriorKind],
+) -> Result<Option<Engine>, String> {
+    match (model, priors.iter().find(|p| p.needs_model())) {
+        (Some(p), _) => Ok(Some(Engine::open(p).map_err(|e| e.to_string())?)),
+        (None, Some(p)) => Err(format!("--prior {}: needs --model", p.name())),
+        (None, None) => Ok(None),
+    }
+}
+
 /// Runs a `learn` command.
 pub fn run(cmd: LearnCmd) -> Result<(), String> {
     let LearnCmd::Collect(a) = cmd;
     let task: Task = a.task.parse()?;
     let prior: PriorKind = a.prior.parse()?;
     let scene = SceneId::parse(&a.scene)?;
-    let engine = match (&a.model, prior.needs_model()) {
-        (Some(p), _) => Some(Engine::open(p).map_err(|e| e.to_string())?),
-        (None, true) => return Err(format!("--prior {}: needs --model", prior.name())),
-        (None, false) => None,
-    };
+    let engine = open_engine(a.model.as_deref(), &[prior])?;
     let mut world = SimWorld::new("task").map_err(|e| e.to_string())?;
     let pb = ProgressBar::new(a.episodes);
     pb.set_style(
@@ -162,11 +170,7 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
         .iter()
         .map(|p| p.parse())
         .collect::<Result<_, _>>()?;
-    let engine = match (&a.model, priors.iter().any(|p| p.needs_model())) {
-        (Some(p), _) => Some(Engine::open(p).map_err(|e| e.to_string())?),
-        (None, true) => return Err("--model is needed by every prior but random".into()),
-        (None, false) => None,
-    };
+    let engine = open_engine(a.model.as_deref(), &priors)?;
     let scene = SceneId::parse(&a.scene)?;
     let mut world = SimWorld::new("task").map_err(|e| e.to_string())?;
     let b = vrb_learn::bench::SimBench {

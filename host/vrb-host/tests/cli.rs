@@ -512,6 +512,27 @@ fn run_in_the_simulator_plans_executes_and_reports() {
     assert_eq!(a["contacts"].as_array().unwrap().len(), 5);
 }
 
+/// `vrb-host run` on a saved image, depth and calibration, then `extra`.
+fn run_on_files(
+    files: (&std::path::Path, &std::path::Path, &std::path::Path),
+    extra: &[&str],
+) -> std::process::Output {
+    let (rgb, depth, calib) = files;
+    vrb_host()
+        .arg("run")
+        .args(extra)
+        .arg("--model")
+        .arg(tiny_model())
+        .arg("--image")
+        .arg(rgb)
+        .arg("--depth")
+        .arg(depth)
+        .arg("--camera")
+        .arg(calib)
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn run_plans_from_a_saved_image_depth_and_calibration() {
     let dir = std::env::temp_dir().join(format!("vrb-cli-run-{}", std::process::id()));
@@ -557,19 +578,12 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
         serde_json::from_str(&std::fs::read_to_string(&calib).unwrap()).unwrap();
     assert_eq!(c["version"], 1);
     assert_eq!(c["depth_unit_m"], 0.001);
+    let files = (rgb.as_path(), depth.as_path(), calib.as_path());
     for robot in ["panda", "stretch"] {
-        let o = vrb_host()
-            .args(["run", "--dry-run", "--json", "--robot", robot, "--model"])
-            .arg(tiny_model())
-            .arg("--image")
-            .arg(&rgb)
-            .arg("--depth")
-            .arg(&depth)
-            .arg("--camera")
-            .arg(&calib)
-            .args(["--box", &task_box])
-            .output()
-            .unwrap();
+        let o = run_on_files(
+            files,
+            &["--dry-run", "--json", "--robot", robot, "--box", &task_box],
+        );
         // A plan, or a refusal that names the step: both are answers; a crash is not.
         let err = String::from_utf8_lossy(&o.stderr);
         if o.status.success() {
@@ -588,20 +602,11 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
         .join("../../firmware-shim/target/thumbv7em-none-eabihf/release/vrb-firmware");
     assert!(elf.is_file(), "{} missing: run `make test`", elf.display());
     let qemu = vrb_robot::firmware::QemuServer::spawn(&elf).unwrap();
-    let o = ok(vrb_host()
-        .args(["run", "--json", "--link"])
-        .arg(format!("serial:tcp:{}", qemu.addr))
-        .arg("--model")
-        .arg(tiny_model())
-        .arg("--image")
-        .arg(&rgb)
-        .arg("--depth")
-        .arg(&depth)
-        .arg("--camera")
-        .arg(&calib)
-        .args(["--box", &task_box])
-        .output()
-        .unwrap());
+    let link = format!("serial:tcp:{}", qemu.addr);
+    let o = ok(run_on_files(
+        files,
+        &["--json", "--link", &link, "--box", &task_box],
+    ));
     drop(qemu);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(
@@ -616,34 +621,14 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
         assert!(e.as_f64().unwrap() < 0.05, "{v}");
     }
     // A serial device that is not there is named.
-    let o = vrb_host()
-        .args(["run", "--link", "serial:/dev/vrb-no-such-port", "--model"])
-        .arg(tiny_model())
-        .arg("--image")
-        .arg(&rgb)
-        .arg("--depth")
-        .arg(&depth)
-        .arg("--camera")
-        .arg(&calib)
-        .output()
-        .unwrap();
+    let o = run_on_files(files, &["--link", "serial:/dev/vrb-no-such-port"]);
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && e.contains("/dev/vrb-no-such-port"),
         "{e}"
     );
     // A CAN interface that is not there is named (this machine has no CAN sockets).
-    let o = vrb_host()
-        .args(["run", "--link", "can:vrbcan9", "--model"])
-        .arg(tiny_model())
-        .arg("--image")
-        .arg(&rgb)
-        .arg("--depth")
-        .arg(&depth)
-        .arg("--camera")
-        .arg(&calib)
-        .output()
-        .unwrap();
+    let o = run_on_files(files, &["--link", "can:vrbcan9"]);
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("vrbcan9"), "{e}");
     // A calibration with a bad field is named.
@@ -651,17 +636,7 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
         .unwrap()
         .replace("\"fx\": ", "\"fx\": -");
     std::fs::write(&calib, text).unwrap();
-    let o = vrb_host()
-        .args(["run", "--dry-run", "--model"])
-        .arg(tiny_model())
-        .arg("--image")
-        .arg(&rgb)
-        .arg("--depth")
-        .arg(&depth)
-        .arg("--camera")
-        .arg(&calib)
-        .output()
-        .unwrap();
+    let o = run_on_files(files, &["--dry-run"]);
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && e.contains("intrinsics.fx") && e.contains("calib.json"),

@@ -145,14 +145,8 @@ pub fn bench_plan() -> PlanBench {
     for x in [0.4, 0.5, 0.6] {
         for y in [-0.2, 0.0, 0.2] {
             for z in [0.3, 0.5] {
-                let c = Point3::new(x, y, z);
-                let aff = LiftedAffordance {
-                    contact: c,
-                    waypoints: (0..5)
-                        .map(|k| c + Vector3::new(0.0, 0.1, 0.05) * (k as f64 / 4.0))
-                        .collect(),
-                    depth_m: 1.0,
-                };
+                let aff =
+                    LiftedAffordance::straight(Point3::new(x, y, z), Vector3::new(0.0, 0.1, 0.05));
                 for rot in robot.rotations() {
                     let t0 = Instant::now();
                     let r = plan(&robot, &robot.home, &aff, &rot, &cfg);

@@ -411,6 +411,20 @@ pub struct LiftedAffordance {
     pub depth_m: f64,
 }
 
+impl LiftedAffordance {
+    /// A straight motion of `travel` from `contact` in 5 evenly spaced
+    /// waypoints (the first at the contact): targets for tests and benchmarks.
+    pub fn straight(contact: Point3<f64>, travel: nalgebra::Vector3<f64>) -> Self {
+        Self {
+            contact,
+            waypoints: (0..5)
+                .map(|k| contact + travel * (k as f64 / 4.0))
+                .collect(),
+            depth_m: 1.0,
+        }
+    }
+}
+
 /// Default depth window half-size, pixels.
 pub const DEPTH_WINDOW: u32 = 3;
 

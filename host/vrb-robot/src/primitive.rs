@@ -752,13 +752,7 @@ mod tests {
     use super::*;
 
     fn lifted(contact: [f64; 3], dir: [f64; 3]) -> LiftedAffordance {
-        let c = Point3::from(contact);
-        let d = Vector3::from(dir);
-        LiftedAffordance {
-            contact: c,
-            waypoints: (0..5).map(|k| c + d * (k as f64 / 4.0)).collect(),
-            depth_m: 1.0,
-        }
+        LiftedAffordance::straight(Point3::from(contact), Vector3::from(dir))
     }
 
     #[test]
