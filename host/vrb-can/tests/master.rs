@@ -250,3 +250,34 @@ fn cantools_decodes_the_log_with_the_dbc() {
     }
     assert!(checked.iter().all(|&c| c > 0), "{checked:?}");
 }
+
+mod garbage {
+    use super::*;
+    use proptest::prelude::*;
+    use vrb_can::Frame;
+    use vrb_can::candump::Entry;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        /// Whatever a bus carries, the master answers with an error or goes
+        /// on; it never panics (frames are decoded from untrusted bytes).
+        #[test]
+        fn the_master_survives_any_frames(frames in proptest::collection::vec((0u16..0x800, proptest::collection::vec(any::<u8>(), 0..=8)), 0..200)) {
+            let log: Vec<Entry> = frames
+                .iter()
+                .enumerate()
+                .map(|(i, (id, d))| Entry { t: i as f64 * 1e-3, iface: "can0".into(), frame: Frame::new(*id, d).unwrap() })
+                .collect();
+            let mut cfg = MasterConfig::chain(3);
+            cfg.boot_timeout = Duration::from_millis(50);
+            let mut m = Master::new(ReplayBus::new(&log), cfg);
+            if m.boot().is_ok() {
+                for _ in 0..20 {
+                    if m.cycle(&[1.0, -1.0, 0.5], true, true).is_err() {
+                        break;
+                    }
+                }
+            }
+        }
+    }
+}
