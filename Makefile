@@ -20,7 +20,9 @@ setup:
 	@# MuJoCo 3.17.0, the kitchen assets, Mesa EGL, Python protobuf (into .deps/ and the system).
 	@./scripts/setup-sim.sh
 	@# cantools: the CAN test decodes the project's candump logs with it and fixtures/can/vrb_cia402.dbc.
-	@python3 -c "import cantools" 2>/dev/null || python3 -m pip install -q "cantools==45.1.0"
+	@# (Debian's PEP 668 Python refuses plain pip installs: retry with --break-system-packages.)
+	@python3 -c "import cantools" 2>/dev/null || python3 -m pip install -q "cantools==45.1.0" \
+		|| python3 -m pip install -q --break-system-packages "cantools==45.1.0"
 
 # The main job. Today: build a random-weight, calibrated network of each
 # configuration, run it with the int8 engine and with burn f32, print what

@@ -22,6 +22,8 @@ missing=""
 for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri unzip; do
 	dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q 'install ok installed' || missing="$missing $pkg"
 done
+# pip fetches the wheels below and installs protobuf and cantools.
+python3 -m pip --version >/dev/null 2>&1 || missing="$missing python3-pip"
 if [ -n "$missing" ]; then
 	echo "setup-sim: installing Debian packages:$missing" >&2
 	as_root apt-get update -qq
@@ -58,5 +60,6 @@ fi
 
 if ! python3 -c "import google.protobuf" 2>/dev/null; then
 	echo "setup-sim: installing Python protobuf $PROTOBUF_VERSION" >&2
-	python3 -m pip install -q "protobuf==$PROTOBUF_VERSION"
+	python3 -m pip install -q "protobuf==$PROTOBUF_VERSION" ||
+		python3 -m pip install -q --break-system-packages "protobuf==$PROTOBUF_VERSION"
 fi
