@@ -294,6 +294,7 @@ fn choice(a: &RunArgs) -> Result<Choice, String> {
     Ok(Choice {
         depth,
         travel_scales: a.travel_scales.clone(),
+        only: None,
     })
 }
 

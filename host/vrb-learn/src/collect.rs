@@ -61,6 +61,12 @@ pub struct Record {
     pub contacts: Vec<[f64; 2]>,
     /// Proposed waypoints (image pixels).
     pub waypoints: Vec<[f64; 2]>,
+    /// The contact index the plan used (none when no plan was found).
+    #[serde(default)]
+    pub contact_index: Option<usize>,
+    /// The gripper rotation the plan used.
+    #[serde(default)]
+    pub rotation: Option<String>,
     /// Task success.
     pub success: bool,
     /// Distance to the goal before.
@@ -280,6 +286,8 @@ pub fn collect(
             crop: [ep.crop.x, ep.crop.y, ep.crop.w, ep.crop.h],
             contacts: pts(&ep.affordance.contacts),
             waypoints: pts(&ep.affordance.waypoints),
+            contact_index: ep.chosen.as_ref().map(|c| c.contact),
+            rotation: ep.chosen.as_ref().map(|c| c.plan.rotation.label.clone()),
             success: ep.success,
             distance_before: ep.distance_before,
             distance_after: ep.distance_after,
@@ -316,6 +324,8 @@ mod tests {
             crop: [0, 0, 150, 150],
             contacts: vec![[1.0, 2.0]],
             waypoints: vec![[1.0, 2.0]],
+            contact_index: Some(0),
+            rotation: Some("joint5 0 deg, joint6 0 deg".into()),
             success: i.is_multiple_of(2),
             distance_before: 1.0,
             distance_after: 0.5,

@@ -1,5 +1,6 @@
 //! Paradigm A's second half, k-NN: rank the collected episodes by how close
-//! any of their frames comes to a goal image, and run the top K again.
+//! any of their frames comes to a goal image, and run the top K again (their
+//! crop, affordance, contact and gripper rotation as recorded).
 //!
 //! Features: a pixel baseline ([`pixel_features`]: the image averaged down
 //! to 32x18 RGB, values in 0..1, compared by Euclidean distance). The
@@ -141,10 +142,14 @@ pub fn knn(
         .take(k)
         .collect();
     let cfg = PrimitiveConfig::default();
-    let choice = Choice::handles();
     let mut success = Vec::new();
     for r in &ranked {
         let rec = &records[r.index as usize];
+        // The recorded contact and rotation, when the episode had a plan.
+        let choice = Choice {
+            only: rec.contact_index.zip(rec.rotation.clone()),
+            ..Choice::handles()
+        };
         let px = |v: &[[f64; 2]]| v.iter().map(|p| Pixel { u: p[0], v: p[1] }).collect();
         let source = Source::Fixed {
             crop: PixelBox {

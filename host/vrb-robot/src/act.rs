@@ -71,6 +71,8 @@ pub struct Choice {
     /// contact and rotation: when the whole motion leaves the arm's reach,
     /// the arm follows as much of its start as it can (1.0 only: all or nothing).
     pub travel_scales: Vec<f64>,
+    /// Only this contact index and rotation label (replaying a recorded try).
+    pub only: Option<(usize, String)>,
 }
 
 impl Default for Choice {
@@ -79,6 +81,7 @@ impl Default for Choice {
         Self {
             depth: DepthRule::default(),
             travel_scales: vec![1.0],
+            only: None,
         }
     }
 }
@@ -94,6 +97,7 @@ impl Choice {
                 fraction: 0.2,
             },
             travel_scales: vec![1.0, 0.6, 0.35],
+            only: None,
         }
     }
 }
@@ -118,6 +122,9 @@ pub fn choose_plan(
         .collect();
     tries.shuffle(&mut rng);
     let mut rejected = Vec::new();
+    if let Some((c, label)) = &choice.only {
+        tries.retain(|&(tc, tr)| tc == *c && rotations[tr].label == *label);
+    }
     for (c, r) in tries {
         let contact = aff.contacts[c];
         // The trajectory starts at the chosen contact: shift it there.
@@ -227,6 +234,16 @@ mod tests {
         };
         let c = choose_plan(&robot, &home, &cal, &depth, &aff, &cfg, &lenient, 0).unwrap();
         assert!(c.travel_scale < 1.0);
+        // Replaying that choice tries only its contact and rotation.
+        let label = c.plan.rotation.label.clone();
+        let replay = Choice {
+            only: Some((c.contact, label.clone())),
+            ..lenient.clone()
+        };
+        let again = choose_plan(&robot, &home, &cal, &depth, &aff, &cfg, &replay, 99).unwrap();
+        assert_eq!(again.plan.rotation.label, label);
+        assert!(again.rejected.iter().all(|r| r.rotation == label));
+        assert!((again.travel_scale - c.travel_scale).abs() < 1e-12);
         let last = c.lifted.waypoints.last().unwrap();
         assert!(
             (last.x - (0.72 + 0.25 * c.travel_scale)).abs() < 1e-6,
