@@ -29,24 +29,31 @@ pub struct CollectArgs {
     /// vrb, random, contact-only or trajectory-only.
     #[arg(long, default_value = "vrb")]
     prior: String,
-    /// The model (`.vrbq` or `.safetensors`; every prior but random).
-    #[arg(long)]
-    model: Option<PathBuf>,
+    #[command(flatten)]
+    sim: SimOpts,
     /// Episodes the folder should hold in the end.
     #[arg(long, default_value_t = 20)]
     episodes: u64,
     /// The collection folder.
     #[arg(long)]
     out: PathBuf,
-    /// Scene: `default`, `heldout` or a training seed.
-    #[arg(long, default_value = "heldout")]
-    scene: String,
-    /// Collection seed.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
+}
+
+/// The model, scene and seed every simulated-learning command takes.
+#[derive(Args)]
+pub struct SimOpts {
+    /// The model (`.vrbq` or `.safetensors`; every prior but random).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Scene: `default`, `heldout` or a training seed.
+    #[arg(long, default_value = "heldout")]
+    scene: String,
+    /// Seed of the collections.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 /// The model when given; an error naming the prior that needs one when not.
@@ -66,8 +73,8 @@ pub fn run(cmd: LearnCmd) -> Result<(), String> {
     let LearnCmd::Collect(a) = cmd;
     let task: Task = a.task.parse()?;
     let prior: PriorKind = a.prior.parse()?;
-    let scene = SceneId::parse(&a.scene)?;
-    let engine = open_engine(a.model.as_deref(), &[prior])?;
+    let scene = SceneId::parse(&a.sim.scene)?;
+    let engine = open_engine(a.sim.model.as_deref(), &[prior])?;
     let mut world = SimWorld::new("task").map_err(|e| e.to_string())?;
     let pb = ProgressBar::new(a.episodes);
     pb.set_style(
@@ -83,8 +90,8 @@ pub fn run(cmd: LearnCmd) -> Result<(), String> {
         prior,
         engine: engine.as_ref(),
         scene,
-        scene_name: a.scene.clone(),
-        seed: a.seed,
+        scene_name: a.sim.scene.clone(),
+        seed: a.sim.seed,
         episodes: a.episodes,
     };
     let records = collect(&a.out, &mut world, &plan, &mut |d, _| pb.set_position(d))
@@ -132,18 +139,11 @@ pub struct BenchSimArgs {
     /// k-NN re-runs the nearest K.
     #[arg(long, default_value_t = 10)]
     k: usize,
-    /// The model.
-    #[arg(long)]
-    model: Option<PathBuf>,
+    #[command(flatten)]
+    sim: SimOpts,
     /// Where the collections go (a rerun reuses and extends them).
     #[arg(long, default_value = "out/bench-sim")]
     out: PathBuf,
-    /// Scene.
-    #[arg(long, default_value = "heldout")]
-    scene: String,
-    /// Seed.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -170,8 +170,8 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
         .iter()
         .map(|p| p.parse())
         .collect::<Result<_, _>>()?;
-    let engine = open_engine(a.model.as_deref(), &priors)?;
-    let scene = SceneId::parse(&a.scene)?;
+    let engine = open_engine(a.sim.model.as_deref(), &priors)?;
+    let scene = SceneId::parse(&a.sim.scene)?;
     let mut world = SimWorld::new("task").map_err(|e| e.to_string())?;
     let b = vrb_learn::bench::SimBench {
         tasks,
@@ -180,8 +180,8 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
         k: a.k,
         out: a.out.clone(),
         scene,
-        scene_name: a.scene.clone(),
-        seed: a.seed,
+        scene_name: a.sim.scene.clone(),
+        seed: a.sim.seed,
         engine: engine.as_ref(),
     };
     let pb = ProgressBar::new_spinner();

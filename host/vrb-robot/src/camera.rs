@@ -520,31 +520,19 @@ mod tests {
         }
         d.metres[24 * 64 + 30] = f32::NAN; // a hole beside it changes nothing
         let px = Pixel { u: 30.0, v: 24.0 };
+        let nearest = DepthRule::Nearest {
+            radius: 4,
+            fraction: 0.2,
+        };
         let median = d.depth_by(px, DepthRule::Median { radius: 4 }).unwrap();
-        let near = d
-            .depth_by(
-                px,
-                DepthRule::Nearest {
-                    radius: 4,
-                    fraction: 0.2,
-                },
-            )
-            .unwrap();
+        let near = d.depth_by(px, nearest).unwrap();
         assert!((median - 1.0).abs() < 1e-6, "{median}");
         assert!((near - 0.9).abs() < 1e-6, "{near}");
         // One stray near pixel is not a surface.
         let mut d2 = d.clone();
         d2.metres.iter_mut().for_each(|v| *v = 1.0);
         d2.metres[24 * 64 + 30] = 0.5;
-        let near = d2
-            .depth_by(
-                px,
-                DepthRule::Nearest {
-                    radius: 4,
-                    fraction: 0.2,
-                },
-            )
-            .unwrap();
+        let near = d2.depth_by(px, nearest).unwrap();
         assert!((near - 1.0).abs() < 1e-6);
     }
 
