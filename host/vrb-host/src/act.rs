@@ -14,7 +14,7 @@ use vrb_learn::episode::{EpisodeSpec, SimWorld, run_episode};
 use vrb_learn::prior::PriorKind;
 use vrb_model::predict::{Engine, PixelBox, Prediction, predict, read_image};
 use vrb_robot::act::{Choice, Chosen, ImageAffordance, choose_plan};
-use vrb_robot::camera::{Calibration, DepthImage, DepthRule, Pixel};
+use vrb_robot::camera::{Calibration, DepthImage, DepthRule, Pixel, TrajectoryPlane};
 use vrb_robot::link::{ArmLink, Guarded, execute};
 use vrb_robot::primitive::{PrimitiveConfig, Robot};
 use vrb_robot::serial::{SerialLink, SerialOpts};
@@ -72,6 +72,11 @@ pub struct RunArgs {
     /// of it leaves the arm's reach (`1` alone: all or nothing).
     #[arg(long, default_value = "1,0.6,0.35", value_delimiter = ',')]
     travel_scales: Vec<f64>,
+    /// Planes the trajectory may be lifted onto, picked at random per try:
+    /// `image` (through the contact, parallel to the image plane) and
+    /// `horizontal` (through the contact: doors and drawers seen from above).
+    #[arg(long, default_value = "image,horizontal", value_delimiter = ',')]
+    planes: Vec<String>,
     /// Print the plan; move nothing.
     #[arg(long)]
     dry_run: bool,
@@ -101,6 +106,7 @@ fn plan_json(c: &Chosen) -> serde_json::Value {
     json!({
         "contact_index": c.contact,
         "rotation": c.plan.rotation.label,
+        "plane": c.plane,
         "contact_base_m": [c.lifted.contact.x, c.lifted.contact.y, c.lifted.contact.z],
         "depth_m": c.lifted.depth_m,
         "rejected": c.rejected.len(),
@@ -115,7 +121,7 @@ fn plan_json(c: &Chosen) -> serde_json::Value {
 
 fn print_plan(c: &Chosen) {
     println!(
-        "  plan: contact {} at ({:.3}, {:.3}, {:.3}) m (depth {:.3} m), {}, {:.0} % of the trajectory, {:.1} s; {} tries refused",
+        "  plan: contact {} at ({:.3}, {:.3}, {:.3}) m (depth {:.3} m), {}, {:.0} % of the trajectory on the {:?} plane, {:.1} s; {} tries refused",
         c.contact,
         c.lifted.contact.x,
         c.lifted.contact.y,
@@ -123,6 +129,7 @@ fn print_plan(c: &Chosen) {
         c.lifted.depth_m,
         c.plan.rotation.label,
         c.travel_scale * 100.0,
+        c.plane,
         c.plan.duration_s(),
         c.rejected.len()
     );
@@ -278,7 +285,7 @@ pub fn run(a: RunArgs) -> Result<(), String> {
     Ok(())
 }
 
-/// The contact/trajectory choice from `--lift` and `--travel-scales`.
+/// The contact/trajectory choice from `--lift`, `--travel-scales` and `--planes`.
 fn choice(a: &RunArgs) -> Result<Choice, String> {
     let depth = match a.lift.as_str() {
         "nearest" => Choice::handles().depth,
@@ -291,9 +298,22 @@ fn choice(a: &RunArgs) -> Result<Choice, String> {
             a.travel_scales
         ));
     }
+    let planes = a
+        .planes
+        .iter()
+        .map(|p| match p.as_str() {
+            "image" => Ok(TrajectoryPlane::Image),
+            "horizontal" => Ok(TrajectoryPlane::Horizontal),
+            other => Err(format!("--planes {other}: expected image or horizontal")),
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    if planes.is_empty() {
+        return Err("--planes: give at least one of image, horizontal".into());
+    }
     Ok(Choice {
         depth,
         travel_scales: a.travel_scales.clone(),
+        planes,
         only: None,
     })
 }

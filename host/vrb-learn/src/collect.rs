@@ -22,6 +22,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use vrb_model::predict::Engine;
 use vrb_robot::act::Choice;
+use vrb_robot::camera::TrajectoryPlane;
 use vrb_robot::primitive::PrimitiveConfig;
 use vrb_sim::{SceneId, Task};
 
@@ -67,6 +68,9 @@ pub struct Record {
     /// The gripper rotation the plan used.
     #[serde(default)]
     pub rotation: Option<String>,
+    /// The plane the plan lifted the trajectory onto (older records: the image plane).
+    #[serde(default)]
+    pub plane: TrajectoryPlane,
     /// Task success.
     pub success: bool,
     /// Distance to the goal before.
@@ -288,6 +292,7 @@ pub fn collect(
             waypoints: pts(&ep.affordance.waypoints),
             contact_index: ep.chosen.as_ref().map(|c| c.contact),
             rotation: ep.chosen.as_ref().map(|c| c.plan.rotation.label.clone()),
+            plane: ep.chosen.as_ref().map(|c| c.plane).unwrap_or_default(),
             success: ep.success,
             distance_before: ep.distance_before,
             distance_after: ep.distance_after,
@@ -326,6 +331,7 @@ mod tests {
             waypoints: vec![[1.0, 2.0]],
             contact_index: Some(0),
             rotation: Some("joint5 0 deg, joint6 0 deg".into()),
+            plane: TrajectoryPlane::Horizontal,
             success: i.is_multiple_of(2),
             distance_before: 1.0,
             distance_after: 0.5,

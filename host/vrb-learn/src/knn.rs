@@ -12,7 +12,7 @@ use std::path::Path;
 use image::RgbImage;
 use serde::Serialize;
 use vrb_model::predict::PixelBox;
-use vrb_robot::act::{Choice, ImageAffordance};
+use vrb_robot::act::{Choice, ImageAffordance, Replay};
 use vrb_robot::camera::Pixel;
 use vrb_robot::primitive::PrimitiveConfig;
 use vrb_sim::{SceneId, Task};
@@ -145,9 +145,16 @@ pub fn knn(
     let mut success = Vec::new();
     for r in &ranked {
         let rec = &records[r.index as usize];
-        // The recorded contact and rotation, when the episode had a plan.
+        // The recorded contact, rotation and plane, when the episode had a plan.
         let choice = Choice {
-            only: rec.contact_index.zip(rec.rotation.clone()),
+            only: rec
+                .contact_index
+                .zip(rec.rotation.clone())
+                .map(|(contact, rotation)| Replay {
+                    contact,
+                    rotation,
+                    plane: rec.plane,
+                }),
             ..Choice::handles()
         };
         let px = |v: &[[f64; 2]]| v.iter().map(|p| Pixel { u: p[0], v: p[1] }).collect();

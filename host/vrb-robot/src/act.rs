@@ -1,17 +1,19 @@
 //! From an affordance in image pixels to a checked plan: pick a contact
-//! point (the model gives several, the GMM means) and one of the paper's
-//! gripper rotations, lift both contact and trajectory with depth, and plan
-//! the primitive; the first pair that gives a valid plan wins. The order of
+//! point (the model gives several, the GMM means), one of the paper's
+//! gripper rotations and a plane to lift the trajectory onto, lift both
+//! contact and trajectory with depth, and plan the primitive; the first try
+//! that gives a valid plan wins. The order of
 //! the tries comes from a seed, so a run is reproducible and repeated runs
 //! explore (the paper samples rotations per trajectory).
 
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::camera::{
-    Calibration, DepthImage, DepthRule, LiftedAffordance, Pixel, lift_affordance_by,
+    Calibration, DepthImage, DepthRule, LiftedAffordance, Pixel, TrajectoryPlane,
+    lift_affordance_by,
 };
 use crate::primitive::{Plan, PrimitiveConfig, Robot, plan};
 
@@ -31,6 +33,8 @@ pub struct Rejected {
     pub contact: usize,
     /// Rotation label.
     pub rotation: String,
+    /// The plane the trajectory was lifted onto.
+    pub plane: TrajectoryPlane,
     /// Fraction of the predicted trajectory tried.
     pub travel_scale: f64,
     /// The lifted contact point (base frame, metres), when lifting worked.
@@ -44,6 +48,8 @@ pub struct Rejected {
 pub struct Chosen {
     /// Contact index used.
     pub contact: usize,
+    /// The plane the trajectory was lifted onto.
+    pub plane: TrajectoryPlane,
     /// Fraction of the predicted trajectory planned.
     pub travel_scale: f64,
     /// The lifted affordance (base frame).
@@ -56,7 +62,7 @@ pub struct Chosen {
 
 /// No try gave a plan.
 #[derive(Debug, thiserror::Error)]
-#[error("no contact/rotation gave a valid plan ({} tried); first refusal: {}", .rejected.len(), .rejected.first().map(|r| r.why.as_str()).unwrap_or("none"))]
+#[error("no contact/rotation/plane gave a valid plan ({} tried); first refusal: {}", .rejected.len(), .rejected.first().map(|r| r.why.as_str()).unwrap_or("none"))]
 pub struct NoPlan {
     /// Every refusal.
     pub rejected: Vec<Rejected>,
@@ -71,16 +77,30 @@ pub struct Choice {
     /// contact and rotation: when the whole motion leaves the arm's reach,
     /// the arm follows as much of its start as it can (1.0 only: all or nothing).
     pub travel_scales: Vec<f64>,
-    /// Only this contact index and rotation label (replaying a recorded try).
-    pub only: Option<(usize, String)>,
+    /// The planes the trajectory may be lifted onto (each a try of its own).
+    pub planes: Vec<TrajectoryPlane>,
+    /// Only this try (replaying a recorded one).
+    pub only: Option<Replay>,
+}
+
+/// A recorded try to replay: contact index, rotation label and plane.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Replay {
+    /// Contact index.
+    pub contact: usize,
+    /// Rotation label.
+    pub rotation: String,
+    /// Trajectory plane.
+    pub plane: TrajectoryPlane,
 }
 
 impl Default for Choice {
-    /// The rule: median depth, the whole trajectory.
+    /// The rule: median depth, the whole trajectory on the image plane.
     fn default() -> Self {
         Self {
             depth: DepthRule::default(),
             travel_scales: vec![1.0],
+            planes: vec![TrajectoryPlane::Image],
             only: None,
         }
     }
@@ -89,7 +109,8 @@ impl Default for Choice {
 impl Choice {
     /// For handles (what the simulator's tasks are): grasp the nearest
     /// surface near the contact (the 20 % depth quantile in a 9x9 window),
-    /// and shorten a trajectory that leaves the reach to 60 % or 35 %.
+    /// shorten a trajectory that leaves the reach to 60 % or 35 %, and lift
+    /// it onto the image plane or the horizontal one, at random.
     pub fn handles() -> Self {
         Self {
             depth: DepthRule::Nearest {
@@ -97,13 +118,14 @@ impl Choice {
                 fraction: 0.2,
             },
             travel_scales: vec![1.0, 0.6, 0.35],
+            planes: TrajectoryPlane::ALL.to_vec(),
             only: None,
         }
     }
 }
 
-/// Tries contacts x rotations in a seeded order (and, for each, the
-/// trajectory fractions of `choice`); the first valid plan.
+/// Tries contacts x rotations x planes in a seeded order (and, for each,
+/// the trajectory fractions of `choice`); the first valid plan.
 #[allow(clippy::too_many_arguments)]
 pub fn choose_plan(
     robot: &Robot,
@@ -117,15 +139,19 @@ pub fn choose_plan(
 ) -> Result<Chosen, NoPlan> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let rotations = robot.rotations();
-    let mut tries: Vec<(usize, usize)> = (0..aff.contacts.len())
-        .flat_map(|c| (0..rotations.len()).map(move |r| (c, r)))
+    let mut tries: Vec<(usize, usize, TrajectoryPlane)> = (0..aff.contacts.len())
+        .flat_map(|c| {
+            (0..rotations.len()).flat_map(move |r| choice.planes.iter().map(move |&p| (c, r, p)))
+        })
         .collect();
     tries.shuffle(&mut rng);
     let mut rejected = Vec::new();
-    if let Some((c, label)) = &choice.only {
-        tries.retain(|&(tc, tr)| tc == *c && rotations[tr].label == *label);
+    if let Some(only) = &choice.only {
+        tries.retain(|&(c, r, p)| {
+            c == only.contact && rotations[r].label == only.rotation && p == only.plane
+        });
     }
-    for (c, r) in tries {
+    for (c, r, plane) in tries {
         let contact = aff.contacts[c];
         // The trajectory starts at the chosen contact: shift it there.
         let (du, dv) = match aff.waypoints.first() {
@@ -145,11 +171,13 @@ pub fn choose_plan(
             let refuse = |why: String, at: Option<&LiftedAffordance>| Rejected {
                 contact: c,
                 rotation: rotations[r].label.clone(),
+                plane,
                 travel_scale: scale,
                 contact_m: at.map(|l| [l.contact.x, l.contact.y, l.contact.z]),
                 why,
             };
-            let lifted = match lift_affordance_by(calib, depth, contact, &wps, choice.depth) {
+            let lifted = match lift_affordance_by(calib, depth, contact, &wps, choice.depth, plane)
+            {
                 Ok(l) => l,
                 Err(e) => {
                     rejected.push(refuse(e.to_string(), None));
@@ -160,6 +188,7 @@ pub fn choose_plan(
                 Ok(p) => {
                     return Ok(Chosen {
                         contact: c,
+                        plane,
                         travel_scale: scale,
                         lifted,
                         plan: p,
@@ -237,7 +266,11 @@ mod tests {
         // Replaying that choice tries only its contact and rotation.
         let label = c.plan.rotation.label.clone();
         let replay = Choice {
-            only: Some((c.contact, label.clone())),
+            only: Some(Replay {
+                contact: c.contact,
+                rotation: label.clone(),
+                plane: c.plane,
+            }),
             ..lenient.clone()
         };
         let again = choose_plan(&robot, &home, &cal, &depth, &aff, &cfg, &replay, 99).unwrap();

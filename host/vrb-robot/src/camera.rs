@@ -15,6 +15,13 @@
 //! the image plane, so a trajectory the network drew in pixels becomes a
 //! motion of the same apparent size in metres. Everything is then mapped
 //! into the base frame with the calibration.
+//!
+//! A 2D trajectory has lost its motion along the viewing ray, and the image
+//! plane puts none back. [`TrajectoryPlane::Horizontal`] is the second rule:
+//! each waypoint's ray meets the horizontal plane (base frame) through the
+//! contact. Seen from above, a door swinging about a vertical hinge or a
+//! drawer on its rails moves in that plane, and the downward pixel motion of
+//! a pull becomes the pull toward the camera the image plane cannot give.
 
 use std::path::{Path, PathBuf};
 
@@ -133,6 +140,17 @@ pub enum CameraError {
         v: f64,
         /// Window half-size searched.
         radius: u32,
+    },
+    /// A waypoint's ray never meets the horizontal plane through the
+    /// contact (it runs parallel to it or leaves the camera away from it).
+    #[error("the ray through pixel ({u:.1}, {v:.1}) misses the horizontal plane at z = {z_m:.3} m")]
+    MissesPlane {
+        /// Column.
+        u: f64,
+        /// Row.
+        v: f64,
+        /// The plane's height, base frame, metres.
+        z_m: f64,
     },
     /// A pixel outside the image.
     #[error("pixel ({u:.1}, {v:.1}) is outside the {width}x{height} image")]
@@ -400,6 +418,22 @@ impl Default for DepthRule {
     }
 }
 
+/// Where a trajectory's waypoints are lifted to (see the module docs).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TrajectoryPlane {
+    /// The plane through the contact parallel to the image plane.
+    #[default]
+    Image,
+    /// The horizontal plane (base frame) through the contact.
+    Horizontal,
+}
+
+impl TrajectoryPlane {
+    /// Both rules, the first.
+    pub const ALL: [TrajectoryPlane; 2] = [TrajectoryPlane::Image, TrajectoryPlane::Horizontal];
+}
+
 /// An affordance in the robot base frame, metres.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct LiftedAffordance {
@@ -436,23 +470,55 @@ pub fn lift_affordance(
     contact: Pixel,
     waypoints: &[Pixel],
 ) -> Result<LiftedAffordance, CameraError> {
-    lift_affordance_by(cal, depth, contact, waypoints, DepthRule::default())
+    lift_affordance_by(
+        cal,
+        depth,
+        contact,
+        waypoints,
+        DepthRule::default(),
+        TrajectoryPlane::Image,
+    )
 }
 
-/// [`lift_affordance`] with the contact's depth read by `rule`.
+/// [`lift_affordance`] with the contact's depth read by `rule` and the
+/// waypoints lifted onto `plane`.
 pub fn lift_affordance_by(
     cal: &Calibration,
     depth: &DepthImage,
     contact: Pixel,
     waypoints: &[Pixel],
     rule: DepthRule,
+    plane: TrajectoryPlane,
 ) -> Result<LiftedAffordance, CameraError> {
     let z = depth.depth_by(contact, rule)?;
     let k = &cal.intrinsics;
     let to_base = |p: Pixel| cal.base_from_camera * k.lift(p, z);
+    let contact_m = to_base(contact);
+    let waypoints = match plane {
+        TrajectoryPlane::Image => waypoints.iter().map(|&w| to_base(w)).collect(),
+        TrajectoryPlane::Horizontal => {
+            let centre = cal.base_from_camera.translation.vector;
+            waypoints
+                .iter()
+                .map(|&w| {
+                    // The ray through the pixel at unit camera depth, in the base frame.
+                    let ray = cal.base_from_camera.rotation * k.lift(w, 1.0).coords;
+                    let t = (contact_m.z - centre.z) / ray.z;
+                    if ray.z.abs() < 1e-9 || !(t > 0.0) || !t.is_finite() {
+                        return Err(CameraError::MissesPlane {
+                            u: w.u,
+                            v: w.v,
+                            z_m: contact_m.z,
+                        });
+                    }
+                    Ok(Point3::from(centre + ray * t))
+                })
+                .collect::<Result<Vec<_>, _>>()?
+        }
+    };
     Ok(LiftedAffordance {
-        contact: to_base(contact),
-        waypoints: waypoints.iter().map(|&w| to_base(w)).collect(),
+        contact: contact_m,
+        waypoints,
         depth_m: z,
     })
 }
@@ -571,6 +637,73 @@ mod tests {
         assert!(e.contains("(5.0, 5.0)"), "{e}");
         let e = lift_affordance(&c, &d, Pixel { u: 64.0, v: 5.0 }, &[]).unwrap_err();
         assert!(matches!(e, CameraError::Outside { .. }));
+    }
+
+    #[test]
+    fn the_horizontal_rule_turns_downward_pixels_into_a_pull_toward_the_camera() {
+        // A camera 2 m up looking along base +x, 45 deg down: image right = base -y,
+        // image down = (-1, 0, -1)/sqrt(2).
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let axes = Matrix3::new(0.0, -h, h, -1.0, 0.0, 0.0, 0.0, -h, -h);
+        let rot =
+            UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(axes));
+        let c = Calibration {
+            base_from_camera: Isometry3::from_parts(Translation3::new(0.0, 0.0, 2.0), rot),
+            ..cal()
+        };
+        let d = DepthImage {
+            width: 64,
+            height: 48,
+            metres: vec![2f32.sqrt(); 64 * 48],
+        };
+        let centre = Pixel { u: 32.0, v: 24.0 };
+        let below = Pixel { u: 32.0, v: 34.0 };
+        let lift = |plane, wps: &[Pixel]| {
+            lift_affordance_by(&c, &d, centre, wps, DepthRule::default(), plane)
+        };
+        let l = lift(TrajectoryPlane::Horizontal, &[centre, below]).unwrap();
+        assert!(
+            (l.contact - Point3::new(1.0, 0.0, 1.0)).norm() < 1e-6,
+            "{l:?}"
+        );
+        assert!((l.waypoints[0] - l.contact).norm() < 1e-6);
+        // 10 px down: the ray (0, 0.2, 1) meets z = 1 at x = 2/3, a pull of 1/3 m.
+        assert!((l.waypoints[1] - Point3::new(2.0 / 3.0, 0.0, 1.0)).norm() < 1e-6);
+        // The image plane sends the same pixel down and toward the camera, off the plane.
+        let flat = lift(TrajectoryPlane::Image, &[below]).unwrap();
+        assert!(flat.waypoints[0].z < 0.9);
+        // A ray above the horizon never meets the plane: an error naming the pixel.
+        let e = lift(TrajectoryPlane::Horizontal, &[Pixel { u: 32.0, v: -36.0 }])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("(32.0, -36.0)") && e.contains("z = 1.000"),
+            "{e}"
+        );
+        // Looking straight down, the two rules agree.
+        let (c, d) = (cal(), depth());
+        let wps = [Pixel { u: 45.0, v: 15.0 }, Pixel { u: 55.0, v: 12.0 }];
+        let a = lift_affordance_by(
+            &c,
+            &d,
+            wps[0],
+            &wps,
+            DepthRule::default(),
+            TrajectoryPlane::Image,
+        )
+        .unwrap();
+        let b = lift_affordance_by(
+            &c,
+            &d,
+            wps[0],
+            &wps,
+            DepthRule::default(),
+            TrajectoryPlane::Horizontal,
+        )
+        .unwrap();
+        for (p, q) in a.waypoints.iter().zip(&b.waypoints) {
+            assert!((p - q).norm() < 1e-9);
+        }
     }
 
     #[test]

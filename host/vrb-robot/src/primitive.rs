@@ -257,6 +257,10 @@ fn jv(q: &[f64]) -> JointVec {
 pub struct PrimitiveConfig {
     /// Distance of the pre-grasp point behind the contact along the approach, metres.
     pub pregrasp_m: f64,
+    /// How far past the seen surface the fingers close, along the
+    /// approach, metres: depth sees a handle's front, and a grasp centred
+    /// there closes in front of the bar rather than around it.
+    pub grasp_depth_m: f64,
     /// Retreat distance after opening, metres.
     pub retreat_m: f64,
     /// Longest post-contact travel, metres: a longer lifted trajectory is
@@ -280,6 +284,7 @@ impl Default for PrimitiveConfig {
     fn default() -> Self {
         Self {
             pregrasp_m: 0.08,
+            grasp_depth_m: 0.02,
             retreat_m: 0.08,
             max_travel_m: 0.25,
             speed_m_s: 0.15,
@@ -495,7 +500,7 @@ fn relative_margin(chain: &Chain, q: &[f64]) -> f64 {
 /// How far inside a joint's limits IK stays (rad or m).
 fn limit_margin(kind: JointKind) -> f64 {
     match kind {
-        JointKind::Revolute => 0.03,
+        JointKind::Revolute => 0.08,
         JointKind::Prismatic => 0.005,
     }
 }
@@ -613,17 +618,15 @@ pub fn plan(
     } else {
         1.0
     };
+    let grasp = aff.contact + approach * cfg.grasp_depth_m;
     let mut targets = vec![
-        (
-            StepKind::PreGrasp,
-            at(aff.contact - approach * cfg.pregrasp_m),
-        ),
-        (StepKind::Contact, at(aff.contact)),
-        (StepKind::Close, at(aff.contact)),
+        (StepKind::PreGrasp, at(grasp - approach * cfg.pregrasp_m)),
+        (StepKind::Contact, at(grasp)),
+        (StepKind::Close, at(grasp)),
     ];
     for (i, w) in aff.waypoints.iter().enumerate().skip(1) {
         let off = (w - aff.waypoints[0]) * scale;
-        targets.push((StepKind::Follow(i), at(aff.contact + off)));
+        targets.push((StepKind::Follow(i), at(grasp + off)));
     }
     let last = targets[targets.len() - 1].1;
     targets.push((StepKind::Open, last));
@@ -812,9 +815,13 @@ mod tests {
         // The pre-grasp lies 8 cm behind the contact along the approach.
         let d = (p.steps[1].pose.translation.vector - p.steps[0].pose.translation.vector).norm();
         assert!((d - 0.08).abs() < 1e-6);
-        // The last follow step is 15 cm along +y from the contact.
+        // The fingers close 2 cm past the seen surface, along the approach.
+        let approach = Vector3::new(0.5, 0.1, 0.0).normalize();
+        let grasp = Vector3::new(0.5, 0.1, 0.4) + approach * 0.02;
+        assert!((p.steps[1].pose.translation.vector - grasp).norm() < 1e-6);
+        // The last follow step is 15 cm along +y from the grasp.
         let f = p.steps[6].pose.translation.vector;
-        assert!((f - Vector3::new(0.5, 0.25, 0.4)).norm() < 1e-6);
+        assert!((f - grasp - Vector3::new(0.0, 0.15, 0.0)).norm() < 1e-6);
         assert!(p.duration_s() > 2.0 && p.duration_s() < 30.0);
     }
 
@@ -823,7 +830,8 @@ mod tests {
         let r = Robot::by_name("panda").unwrap();
         let rot = &r.rotations()[0];
         let cfg = PrimitiveConfig::default();
-        // Outside the box: names step 0 and the point.
+        // Outside the box: names step 0 and the point (8 cm before the grasp, 2 cm
+        // past the contact).
         let e = plan(
             &r,
             &r.home,
@@ -833,7 +841,7 @@ mod tests {
         )
         .unwrap_err();
         assert!(matches!(e, PlanError::Workspace { step: 0, .. }), "{e}");
-        assert!(e.to_string().contains("(1.420, 0.000, 0.400)"), "{e}");
+        assert!(e.to_string().contains("(1.440, 0.000, 0.400)"), "{e}");
         // Inside the box but beyond the reach (0.9 m out at table height).
         let e = plan(
             &r,
