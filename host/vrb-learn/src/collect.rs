@@ -2,9 +2,10 @@
 //! disk, appendable and resumable.
 //!
 //! A collection is a folder:
-//! - `collection.json`: `{"version": 1, "task", "prior", "scene", "seed"}`,
-//!   fixed when the folder is made; resuming with other settings is refused
-//!   by field.
+//! - `collection.json`: `{"version": 1, "task", "prior", "scene", "seed"}`
+//!   (and `"paradigm"` with its settings for the exploration, goal-reaching
+//!   and action-space loops), fixed when the folder is made; resuming with
+//!   other settings is refused by field.
 //! - `episodes.jsonl`: one [`Record`] per line, `index` 0, 1, 2, ... in order.
 //! - `frames/NNNNNN_first.png` (what the prior saw, I_0) and
 //!   `frames/NNNNNN_last.png` (after the motion, O_k), written atomically
@@ -26,7 +27,7 @@ use vrb_robot::camera::TrajectoryPlane;
 use vrb_robot::primitive::PrimitiveConfig;
 use vrb_sim::{SceneId, Task};
 
-use crate::episode::{EpisodeSpec, SimWorld, run_episode};
+use crate::episode::{Episode, EpisodeSpec, SimWorld, Source, run_source};
 use crate::prior::{CONTACT_SIGMA, PriorKind};
 
 /// Collection format version.
@@ -46,6 +47,9 @@ pub struct Header {
     pub scene: String,
     /// Collection seed.
     pub seed: u64,
+    /// The loop that made it and its settings (none: paradigm A's collection).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub paradigm: Option<String>,
 }
 
 /// One stored episode.
@@ -85,6 +89,24 @@ pub struct Record {
     pub last: Option<String>,
     /// Wall seconds the episode took.
     pub seconds: f64,
+    /// Environment change, first to last frame, robot masked (when the plan ran).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub change: Option<f64>,
+    /// Feature distance of the last frame to the goal image (goal-driven loops).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_distance: Option<f64>,
+    /// The loop's iteration (0: the initial collection).
+    #[serde(default)]
+    pub iteration: u32,
+    /// Whether the affordance came from the elite fit rather than the prior.
+    #[serde(default)]
+    pub from_fit: bool,
+    /// The discrete action taken (the action-space loop).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action: Option<usize>,
+    /// The reward given (the action-space loop).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reward: Option<f64>,
 }
 
 /// Collection trouble.
@@ -138,10 +160,16 @@ pub fn open(dir: &Path, header: &Header) -> Result<Vec<Record>, CollectError> {
             path: hp.clone(),
             why: e.to_string(),
         })?;
+        let none = String::from("none");
         for (field, a, b) in [
             ("task", &have.task, &header.task),
             ("prior", &have.prior, &header.prior),
             ("scene", &have.scene, &header.scene),
+            (
+                "paradigm",
+                have.paradigm.as_ref().unwrap_or(&none),
+                header.paradigm.as_ref().unwrap_or(&none),
+            ),
         ] {
             if a != b {
                 return Err(CollectError::Bad {
@@ -196,7 +224,8 @@ pub fn open(dir: &Path, header: &Header) -> Result<Vec<Record>, CollectError> {
     Ok(out)
 }
 
-fn append(dir: &Path, r: &Record) -> Result<(), CollectError> {
+/// Appends one complete record line (synced).
+pub fn append(dir: &Path, r: &Record) -> Result<(), CollectError> {
     let ep = dir.join("episodes.jsonl");
     let mut line = serde_json::to_string(r).map_err(|e| io(&ep, e))?;
     line.push('\n');
@@ -218,6 +247,77 @@ fn save_png(dir: &Path, rel: &str, img: &image::RgbImage) -> Result<(), CollectE
     )
     .map_err(|e| io(&p, e))?;
     vrb_epic::write_atomic(&p, &bytes).map_err(|e| io(&p, e))
+}
+
+/// Runs episode `index` (seed `seed`) from `source`, writes its frames and
+/// returns its record, not yet appended (the caller may add the loop's
+/// fields), with the episode itself.
+#[allow(clippy::too_many_arguments)]
+pub fn run_recorded(
+    dir: &Path,
+    world: &mut SimWorld,
+    index: u64,
+    seed: u64,
+    task: Task,
+    scene: SceneId,
+    source: &Source,
+    choice: &Choice,
+) -> Result<(Record, Episode), CollectError> {
+    let t0 = std::time::Instant::now();
+    let spec = EpisodeSpec {
+        task,
+        scene,
+        seed,
+        jitter: true,
+        crop: None,
+        contact_sigma: CONTACT_SIGMA,
+        calibration: None,
+    };
+    let ep = run_source(
+        world,
+        source,
+        &spec,
+        &PrimitiveConfig::default(),
+        choice,
+        true,
+    )?;
+    let first = format!("frames/{index:06}_first.png");
+    if let Some(img) = &ep.first {
+        save_png(dir, &first, img)?;
+    }
+    let last = match &ep.last {
+        Some(img) => {
+            let rel = format!("frames/{index:06}_last.png");
+            save_png(dir, &rel, img)?;
+            Some(rel)
+        }
+        None => None,
+    };
+    let pts = |v: &[vrb_robot::camera::Pixel]| v.iter().map(|p| [p.u, p.v]).collect::<Vec<_>>();
+    let r = Record {
+        index,
+        seed,
+        crop: [ep.crop.x, ep.crop.y, ep.crop.w, ep.crop.h],
+        contacts: pts(&ep.affordance.contacts),
+        waypoints: pts(&ep.affordance.waypoints),
+        contact_index: ep.chosen.as_ref().map(|c| c.contact),
+        rotation: ep.chosen.as_ref().map(|c| c.plan.rotation.label.clone()),
+        plane: ep.chosen.as_ref().map(|c| c.plane).unwrap_or_default(),
+        success: ep.success,
+        distance_before: ep.distance_before,
+        distance_after: ep.distance_after,
+        failure: ep.failure.clone(),
+        first,
+        last,
+        seconds: t0.elapsed().as_secs_f64(),
+        change: ep.change,
+        goal_distance: None,
+        iteration: 0,
+        from_fit: false,
+        action: None,
+        reward: None,
+    };
+    Ok((r, ep))
 }
 
 /// What to collect.
@@ -252,55 +352,21 @@ pub fn collect(
         prior: plan.prior.name().to_string(),
         scene: plan.scene_name.clone(),
         seed: plan.seed,
+        paradigm: None,
     };
     let mut records = open(dir, &header)?;
-    let cfg = PrimitiveConfig::default();
     let choice = Choice::handles();
     progress(records.len() as u64, plan.episodes);
     while (records.len() as u64) < plan.episodes {
         let index = records.len() as u64;
         let seed = episode_seed(plan.seed, index);
-        let t0 = std::time::Instant::now();
-        let spec = EpisodeSpec {
-            task: plan.task,
-            scene: plan.scene,
-            seed,
-            jitter: true,
-            crop: None,
-            contact_sigma: CONTACT_SIGMA,
-            calibration: None,
+        let source = Source::Prior {
+            kind: plan.prior,
+            engine: plan.engine,
         };
-        let ep = run_episode(world, plan.prior, plan.engine, &spec, &cfg, &choice, true)?;
-        let first = format!("frames/{index:06}_first.png");
-        if let Some(img) = &ep.first {
-            save_png(dir, &first, img)?;
-        }
-        let last = match &ep.last {
-            Some(img) => {
-                let rel = format!("frames/{index:06}_last.png");
-                save_png(dir, &rel, img)?;
-                Some(rel)
-            }
-            None => None,
-        };
-        let pts = |v: &[vrb_robot::camera::Pixel]| v.iter().map(|p| [p.u, p.v]).collect::<Vec<_>>();
-        let r = Record {
-            index,
-            seed,
-            crop: [ep.crop.x, ep.crop.y, ep.crop.w, ep.crop.h],
-            contacts: pts(&ep.affordance.contacts),
-            waypoints: pts(&ep.affordance.waypoints),
-            contact_index: ep.chosen.as_ref().map(|c| c.contact),
-            rotation: ep.chosen.as_ref().map(|c| c.plan.rotation.label.clone()),
-            plane: ep.chosen.as_ref().map(|c| c.plane).unwrap_or_default(),
-            success: ep.success,
-            distance_before: ep.distance_before,
-            distance_after: ep.distance_after,
-            failure: ep.failure.clone(),
-            first,
-            last,
-            seconds: t0.elapsed().as_secs_f64(),
-        };
+        let (r, _) = run_recorded(
+            dir, world, index, seed, plan.task, plan.scene, &source, &choice,
+        )?;
         append(dir, &r)?;
         records.push(r);
         progress(records.len() as u64, plan.episodes);
@@ -319,6 +385,7 @@ mod tests {
             prior: "random".into(),
             scene: "default".into(),
             seed: 7,
+            paradigm: None,
         }
     }
 
@@ -339,6 +406,12 @@ mod tests {
             first: format!("frames/{i:06}_first.png"),
             last: None,
             seconds: 0.1,
+            change: Some(0.25),
+            goal_distance: None,
+            iteration: 1,
+            from_fit: true,
+            action: None,
+            reward: None,
         }
     }
 

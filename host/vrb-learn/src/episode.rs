@@ -13,9 +13,10 @@ use vrb_robot::act::{Choice, Chosen, ImageAffordance, Rejected, choose_plan};
 use vrb_robot::link::{Guarded, execute};
 use vrb_robot::primitive::{PrimitiveConfig, Robot};
 use vrb_sim::link::SimLink;
-use vrb_sim::observe::{TASK_CAMERA, observe, place_task_camera};
+use vrb_sim::observe::{TASK_CAMERA, observe, observe_with_robot, place_task_camera};
 use vrb_sim::{Kitchen, Renderer, SceneId, Task};
 
+use crate::change::{ChangeConfig, environment_change};
 use crate::prior::{PriorKind, propose};
 
 /// Square side of the task box, pixels (the labels' crops are 150 px).
@@ -114,6 +115,9 @@ pub struct Episode {
     /// The last image, after the motion (same camera).
     #[serde(skip)]
     pub last: Option<RgbImage>,
+    /// Environment change from the first to the last frame with the arm in
+    /// view and masked out ([`crate::change`]), when the plan ran.
+    pub change: Option<f64>,
 }
 
 /// Jitters a box by up to 10 % in size and position, inside the image
@@ -177,13 +181,26 @@ pub fn run_episode(
 impl SimWorld {
     /// What the episodes' camera sees with `task` at its goal (the goal image).
     pub fn goal_image(&mut self, task: Task, scene: SceneId) -> Result<RgbImage, WorldError> {
+        Ok(self.look(task, scene, true)?.0)
+    }
+
+    /// What an episode's camera sees after the reset (`at_goal`: with the
+    /// task's joints at their goal), and the task box.
+    pub fn look(
+        &mut self,
+        task: Task,
+        scene: SceneId,
+        at_goal: bool,
+    ) -> Result<(RgbImage, Option<PixelBox>), WorldError> {
         let err = |e: &dyn std::fmt::Display| WorldError(e.to_string());
         let k = self
             .kitchen
             .as_mut()
             .ok_or_else(|| WorldError("the kitchen was lost".into()))?;
         k.reset(scene);
-        k.set_task_joints(task, task.goal()).map_err(|e| err(&e))?;
+        if at_goal {
+            k.set_task_joints(task, task.goal()).map_err(|e| err(&e))?;
+        }
         k.run_for(0.3);
         let cam = if self.camera == "task" {
             place_task_camera(k, task).map_err(|e| err(&e))?;
@@ -192,7 +209,13 @@ impl SimWorld {
             self.camera.clone()
         };
         let o = observe(k, &mut self.renderer, &cam, task, TASK_BOX).map_err(|e| err(&e))?;
-        Ok(o.rgb)
+        let b = o.task_box.map(|[x, y, w, h]| PixelBox { x, y, w, h });
+        Ok((o.rgb, b))
+    }
+
+    /// The image size of the episodes' camera.
+    pub fn image_size(&self) -> (u32, u32) {
+        self.size
     }
 }
 
@@ -268,6 +291,7 @@ pub fn run_source(
         handle_base_m,
         first: Some(obs.rgb.clone()),
         last: None,
+        change: None,
     };
     let proposal = match source {
         Source::Prior { kind, engine } => {
@@ -310,6 +334,8 @@ pub fn run_source(
     };
     ep.rejected = chosen.rejected.clone();
     if execute_plan {
+        // The scene as a camera sees it with the arm, before and after.
+        let before = observe_with_robot(&mut kitchen, &mut world.renderer, &cam).ok();
         let mut link = Guarded::new(SimLink::new(kitchen));
         let exec = execute(&mut link, &chosen.plan);
         kitchen = link.into_inner().into_kitchen();
@@ -322,6 +348,17 @@ pub fn run_source(
         // What the camera sees afterwards (the arm left out, as before).
         if let Ok(o) = observe(&mut kitchen, &mut world.renderer, &cam, spec.task, TASK_BOX) {
             ep.last = Some(o.rgb);
+        }
+        let after = observe_with_robot(&mut kitchen, &mut world.renderer, &cam).ok();
+        if let (Some(a), Some(b)) = (before, after) {
+            ep.change = environment_change(
+                &a.rgb,
+                &b.rgb,
+                &a.robot_mask,
+                &b.robot_mask,
+                &ChangeConfig::default(),
+            )
+            .ok();
         }
     }
     ep.chosen = Some(chosen);

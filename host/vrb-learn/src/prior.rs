@@ -70,7 +70,8 @@ pub const RANDOM_TRAVEL: f64 = 0.3;
 /// Waypoints in a proposal (the model's count).
 pub const WAYPOINTS: usize = 5;
 
-fn gauss(rng: &mut impl Rng) -> f64 {
+/// A standard normal sample.
+pub fn gaussian(rng: &mut impl Rng) -> f64 {
     // Box-Muller; u1 in (0, 1] keeps the log finite.
     let u1: f64 = 1.0 - rng.random::<f64>();
     let u2: f64 = rng.random();
@@ -141,8 +142,8 @@ pub fn propose(
         PriorKind::Vrb => {
             let mut a = model()?;
             for c in &mut a.contacts {
-                c.u += gauss(rng) * sigma * side;
-                c.v += gauss(rng) * sigma * side;
+                c.u += gaussian(rng) * sigma * side;
+                c.v += gaussian(rng) * sigma * side;
             }
             a
         }
@@ -220,7 +221,7 @@ mod tests {
     #[test]
     fn gaussian_samples_have_unit_spread() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let v: Vec<f64> = (0..20_000).map(|_| gauss(&mut rng)).collect();
+        let v: Vec<f64> = (0..20_000).map(|_| gaussian(&mut rng)).collect();
         let m = v.iter().sum::<f64>() / v.len() as f64;
         let s = (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt();
         assert!(m.abs() < 0.03 && (s - 1.0).abs() < 0.03, "{m} {s}");

@@ -504,7 +504,7 @@ pub fn lift_affordance_by(
                     // The ray through the pixel at unit camera depth, in the base frame.
                     let ray = cal.base_from_camera.rotation * k.lift(w, 1.0).coords;
                     let t = (contact_m.z - centre.z) / ray.z;
-                    if ray.z.abs() < 1e-9 || !(t > 0.0) || !t.is_finite() {
+                    if ray.z.abs() < 1e-9 || !t.is_finite() || t <= 0.0 {
                         return Err(CameraError::MissesPlane {
                             u: w.u,
                             v: w.v,

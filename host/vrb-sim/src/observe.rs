@@ -77,6 +77,38 @@ pub fn observe(
     })
 }
 
+/// What a camera sees with the arm in the picture: the RGB image and which
+/// pixels show the robot (the simulator's segmentation; a real set-up draws
+/// the arm from its URDF pose), for measuring how the scene changed.
+pub struct RobotView {
+    /// The RGB image, arm drawn.
+    pub rgb: RgbImage,
+    /// Row-major, true where the robot is the visible surface.
+    pub robot_mask: Vec<bool>,
+}
+
+/// Renders `camera` with the arm and its mask.
+pub fn observe_with_robot(
+    kitchen: &mut Kitchen,
+    renderer: &mut Renderer,
+    camera: &str,
+) -> Result<RobotView, SimError> {
+    let layers = Layers {
+        depth: false,
+        robot_mask: true,
+        hand_mask: false,
+        robot: true,
+        hand: false,
+    };
+    let f = renderer.render(kitchen, camera, layers)?;
+    let rgb = RgbImage::from_raw(f.width, f.height, f.rgb)
+        .ok_or_else(|| SimError::Render("frame size does not match its pixels".into()))?;
+    let robot_mask = f
+        .robot_mask
+        .ok_or_else(|| SimError::Render("no robot mask rendered".into()))?;
+    Ok(RobotView { rgb, robot_mask })
+}
+
 /// A `box_side` square (clamped to the image) centred on the task's handle
 /// as `camera` sees it, `[x, y, w, h]`; `None` when the handle is out of view.
 pub fn task_box(

@@ -1,0 +1,204 @@
+//! Paradigms B, C and D end to end in the kitchen on a tiny budget, with the
+//! committed tiny model: the loops run, sample their fits, land on disk, and
+//! an interrupted loop resumes to the same episodes.
+
+use std::path::PathBuf;
+
+use vrb_learn::dqn::DqnConfig;
+use vrb_learn::episode::SimWorld;
+use vrb_learn::explore::{LoopPlan, Ranking, run_loop};
+use vrb_learn::knn::pixel_features;
+use vrb_learn::prior::PriorKind;
+use vrb_learn::rl::{RlPlan, run_rl};
+use vrb_model::predict::Engine;
+use vrb_sim::{SceneId, Task};
+
+fn model() -> Engine {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/models/tiny/model.vrbq");
+    Engine::open(&p).unwrap()
+}
+
+fn plan<'a>(engine: &'a Engine, ranking: Ranking, iterations: u32) -> LoopPlan<'a> {
+    LoopPlan {
+        task: Task::SlideCabinet,
+        prior: PriorKind::Vrb,
+        engine: Some(engine),
+        scene: SceneId::Default,
+        scene_name: "default".into(),
+        seed: 5,
+        n0: 2,
+        ns: 2,
+        iterations,
+        k: 2,
+        // Always the fit after the first collection, so the test sees it used.
+        p_prior: 0.0,
+        ranking,
+    }
+}
+
+#[test]
+fn exploration_and_goal_reaching_fit_their_elites_and_resume() {
+    let base = std::env::temp_dir().join(format!("vrb-learn-loops-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let engine = model();
+    let mut world = SimWorld::new("task").unwrap();
+    let goal = pixel_features(
+        &world
+            .goal_image(Task::SlideCabinet, SceneId::Default)
+            .unwrap(),
+    );
+
+    // B in one go.
+    let dir = base.join("explore");
+    let b = run_loop(
+        &dir,
+        &mut world,
+        &plan(&engine, Ranking::Change, 1),
+        None,
+        &mut |_, _| {},
+    )
+    .unwrap();
+    assert_eq!(b.records.len(), 4);
+    assert_eq!(b.iterations.len(), 2);
+    assert!(
+        b.records[..2]
+            .iter()
+            .all(|r| !r.from_fit && r.iteration == 0)
+    );
+    assert!(
+        b.records[2..]
+            .iter()
+            .all(|r| r.from_fit && r.iteration == 1)
+    );
+    for r in &b.records {
+        // Every episode that ran its plan measured the change.
+        assert!(r.failure.is_some() || r.change.is_some(), "{r:?}");
+        // A sample from the fit has one contact, with an elite's crop.
+        if r.from_fit {
+            assert_eq!(r.contacts.len(), 1);
+            assert!(b.records[..2].iter().any(|e| e.crop == r.crop));
+        }
+    }
+    // The same loop interrupted after its first collection (the file cut to
+    // two lines), then resumed: the same episodes.
+    let cut = base.join("explore-cut");
+    std::fs::create_dir_all(cut.join("frames")).unwrap();
+    std::fs::copy(dir.join("collection.json"), cut.join("collection.json")).unwrap();
+    let lines: Vec<String> = std::fs::read_to_string(dir.join("episodes.jsonl"))
+        .unwrap()
+        .lines()
+        .take(2)
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(cut.join("episodes.jsonl"), lines.concat()).unwrap();
+    let resumed = run_loop(
+        &cut,
+        &mut world,
+        &plan(&engine, Ranking::Change, 1),
+        None,
+        &mut |_, _| {},
+    )
+    .unwrap();
+    for (x, y) in b.records.iter().zip(&resumed.records) {
+        assert_eq!(
+            (x.index, x.seed, x.from_fit, x.crop, &x.rotation, x.success),
+            (y.index, y.seed, y.from_fit, y.crop, &y.rotation, y.success)
+        );
+    }
+    // Other settings in the same folder are refused by field.
+    let e = run_loop(
+        &dir,
+        &mut world,
+        &plan(&engine, Ranking::Change, 2),
+        None,
+        &mut |_, _| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("paradigm") && e.contains("j=1"), "{e}");
+
+    // C, with the goal image.
+    let dir = base.join("goal");
+    let c = run_loop(
+        &dir,
+        &mut world,
+        &plan(&engine, Ranking::Goal, 1),
+        Some(&goal),
+        &mut |_, _| {},
+    )
+    .unwrap();
+    assert!(
+        c.records
+            .iter()
+            .all(|r| r.failure.is_some() || r.goal_distance.is_some())
+    );
+    // Resuming a finished loop runs nothing and returns the same records.
+    let again = run_loop(
+        &dir,
+        &mut world,
+        &plan(&engine, Ranking::Goal, 1),
+        Some(&goal),
+        &mut |_, _| {},
+    )
+    .unwrap();
+    assert_eq!(again.records.len(), 4);
+    for (x, y) in c.records.iter().zip(&again.records) {
+        assert_eq!((x.index, x.seed, x.from_fit), (y.index, y.seed, y.from_fit));
+    }
+    // Without a goal image, goal reaching is refused.
+    assert!(
+        run_loop(
+            &base.join("nogoal"),
+            &mut world,
+            &plan(&engine, Ranking::Goal, 1),
+            None,
+            &mut |_, _| {}
+        )
+        .is_err()
+    );
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
+#[test]
+fn the_action_space_loop_runs_dqn_and_resumes() {
+    let base = std::env::temp_dir().join(format!("vrb-learn-dqn-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let engine = model();
+    let mut world = SimWorld::new("task").unwrap();
+    let goal = pixel_features(
+        &world
+            .goal_image(Task::SlideCabinet, SceneId::Default)
+            .unwrap(),
+    );
+    let plan = |episodes| RlPlan {
+        task: Task::SlideCabinet,
+        prior: PriorKind::Vrb,
+        engine: Some(&engine),
+        scene: SceneId::Default,
+        scene_name: "default".into(),
+        seed: 2,
+        queries: 40,
+        centres: 4,
+        episodes,
+        dqn: DqnConfig::default(),
+    };
+    let dir = base.join("dqn");
+    let one = run_rl(&dir, &mut world, &plan(1), &goal, &mut |_, _| {}).unwrap();
+    assert_eq!(one.space.len(), 16);
+    assert!(dir.join("space.json").is_file());
+    let two = run_rl(&dir, &mut world, &plan(3), &goal, &mut |_, _| {}).unwrap();
+    assert_eq!(two.space, one.space);
+    assert_eq!(two.records.len(), 3);
+    let (x, y) = (&one.records[0], &two.records[0]);
+    assert_eq!(
+        (x.index, x.seed, x.action, x.success),
+        (y.index, y.seed, y.action, y.success)
+    );
+    for r in &two.records {
+        assert!(r.action.unwrap() < 16);
+        let rew = r.reward.unwrap();
+        assert!((-1.0..=1.0).contains(&rew), "{rew}");
+    }
+    assert_eq!(two.q_values.len(), 16);
+    std::fs::remove_dir_all(&base).unwrap();
+}
