@@ -6,9 +6,14 @@ use std::time::Instant;
 
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use vrb_learn::bench::Paradigm;
 use vrb_learn::collect::{Plan, collect};
+use vrb_learn::dqn::DqnConfig;
 use vrb_learn::episode::SimWorld;
+use vrb_learn::explore::{LoopPlan, Ranking, cumulative_successes, run_loop};
+use vrb_learn::knn::pixel_features;
 use vrb_learn::prior::PriorKind;
+use vrb_learn::rl::{RlPlan, run_rl};
 use vrb_model::predict::Engine;
 use vrb_sim::{SceneId, Task};
 
@@ -18,6 +23,72 @@ pub enum LearnCmd {
     /// Paradigm A, first half: run episodes with a prior and keep them on
     /// disk (appendable; an interrupted run resumes where it stopped).
     Collect(CollectArgs),
+    /// Paradigm B: reward-free exploration. Collect N0 episodes with the
+    /// prior, rank by environment change (robot masked), fit the top K, then
+    /// J iterations of Ns episodes sampling the fit (prior with probability
+    /// p); counts coincidental successes; writes `curve.png`.
+    Explore(LoopArgs),
+    /// Paradigm C: goal reaching; the same loop ranked by the distance of
+    /// the last frame to the goal image.
+    Goal(LoopArgs),
+    /// Paradigm D: query the prior q times, fit 4 contact x 4 trajectory
+    /// centres (16 actions), learn with DQN toward the goal image; writes
+    /// `curve.png`.
+    Dqn(DqnArgs),
+}
+
+/// What every learning loop takes.
+#[derive(Args)]
+pub struct LoopCommon {
+    /// The task: light, slide-cabinet, hinge-cabinet, microwave, kettle.
+    #[arg(long)]
+    task: String,
+    /// vrb, random, contact-only or trajectory-only.
+    #[arg(long, default_value = "vrb")]
+    prior: String,
+    #[command(flatten)]
+    sim: SimOpts,
+    /// The run's folder (an interrupted run resumes there).
+    #[arg(long)]
+    out: PathBuf,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Arguments of `learn explore` and `learn goal`.
+#[derive(Args)]
+pub struct LoopArgs {
+    #[command(flatten)]
+    common: LoopCommon,
+    /// Initial episodes N0.
+    #[arg(long, default_value_t = 20)]
+    n0: u64,
+    /// Episodes per iteration Ns.
+    #[arg(long, default_value_t = 10)]
+    ns: u64,
+    /// Iterations J.
+    #[arg(long, default_value_t = vrb_learn::explore::ITERATIONS)]
+    iterations: u32,
+    /// Elite size K.
+    #[arg(long, default_value_t = vrb_learn::explore::ELITE_K)]
+    k: usize,
+    /// Probability of asking the prior rather than the fit.
+    #[arg(long, default_value_t = vrb_learn::explore::P_PRIOR)]
+    p: f64,
+}
+
+/// Arguments of `learn dqn`.
+#[derive(Args)]
+pub struct DqnArgs {
+    #[command(flatten)]
+    common: LoopCommon,
+    /// Prior queries q for the action space.
+    #[arg(long, default_value_t = vrb_learn::rl::QUERIES)]
+    queries: usize,
+    /// DQN episodes.
+    #[arg(long, default_value_t = 40)]
+    episodes: u64,
 }
 
 /// Arguments of `learn collect`.
@@ -70,20 +141,213 @@ fn open_engine(
 
 /// Runs a `learn` command.
 pub fn run(cmd: LearnCmd) -> Result<(), String> {
-    let LearnCmd::Collect(a) = cmd;
-    let task: Task = a.task.parse()?;
-    let prior: PriorKind = a.prior.parse()?;
-    let scene = SceneId::parse(&a.sim.scene)?;
-    let engine = open_engine(a.sim.model.as_deref(), &[prior])?;
-    let mut world = SimWorld::new("task").map_err(|e| e.to_string())?;
-    let pb = ProgressBar::new(a.episodes);
+    match cmd {
+        LearnCmd::Collect(a) => run_collect(a),
+        LearnCmd::Explore(a) => run_elite_loop(a, Ranking::Change),
+        LearnCmd::Goal(a) => run_elite_loop(a, Ranking::Goal),
+        LearnCmd::Dqn(a) => run_dqn(a),
+    }
+}
+
+fn bar(total: u64, prefix: String) -> ProgressBar {
+    let pb = ProgressBar::new(total);
     pb.set_style(
         ProgressStyle::with_template(
             "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} (eta {eta})",
         )
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    pb.set_prefix(format!("collect {} {}", task.name(), prior.name()));
+    pb.set_prefix(prefix);
+    pb
+}
+
+/// The task, prior, scene and model of a loop, and the kitchen.
+struct Setup {
+    task: Task,
+    prior: PriorKind,
+    scene: SceneId,
+    engine: Option<Engine>,
+    world: SimWorld,
+}
+
+fn setup(c: &LoopCommon) -> Result<Setup, String> {
+    let prior: PriorKind = c.prior.parse()?;
+    Ok(Setup {
+        task: c.task.parse()?,
+        prior,
+        scene: SceneId::parse(&c.sim.scene)?,
+        engine: open_engine(c.sim.model.as_deref(), &[prior])?,
+        world: SimWorld::new("task").map_err(|e| e.to_string())?,
+    })
+}
+
+/// Draws the cumulative successes into `OUT/curve.png`; a failure only warns.
+fn curve(c: &LoopCommon, title: &str, records: &[vrb_learn::collect::Record]) -> Option<PathBuf> {
+    let p = c.out.join("curve.png");
+    let mut chart = vrb_plot::Chart::new(title, "episode", "successes so far");
+    chart.series.push(vrb_plot::Series {
+        label: c.prior.clone(),
+        points: cumulative_successes(records),
+    });
+    match chart.save(&p) {
+        Ok(_) => Some(p),
+        Err(e) => {
+            eprintln!("warning: {e}");
+            None
+        }
+    }
+}
+
+fn run_elite_loop(a: LoopArgs, ranking: Ranking) -> Result<(), String> {
+    let c = &a.common;
+    if a.n0 == 0 || a.k == 0 || !(0.0..=1.0).contains(&a.p) {
+        return Err(format!(
+            "--n0 {} --k {} --p {}: N0 and K must be at least 1, p in [0, 1]",
+            a.n0, a.k, a.p
+        ));
+    }
+    let mut s = setup(c)?;
+    let goal = pixel_features(
+        &s.world
+            .goal_image(s.task, s.scene)
+            .map_err(|e| e.to_string())?,
+    );
+    let plan = LoopPlan {
+        task: s.task,
+        prior: s.prior,
+        engine: s.engine.as_ref(),
+        scene: s.scene,
+        scene_name: c.sim.scene.clone(),
+        seed: c.sim.seed,
+        n0: a.n0,
+        ns: a.ns,
+        iterations: a.iterations,
+        k: a.k,
+        p_prior: a.p,
+        ranking,
+    };
+    let pb = bar(
+        plan.total(),
+        format!("{} {} {}", ranking.name(), s.task.name(), s.prior.name()),
+    );
+    let t0 = Instant::now();
+    let run = run_loop(&c.out, &mut s.world, &plan, Some(&goal), &mut |d, _| {
+        pb.set_position(d)
+    })
+    .map_err(|e| e.to_string())?;
+    pb.finish_and_clear();
+    let chart = curve(
+        c,
+        &format!(
+            "{} {} ({}): cumulative successes",
+            ranking.name(),
+            s.task.name(),
+            c.prior
+        ),
+        &run.records,
+    );
+    if c.json {
+        println!(
+            "{}",
+            serde_json::json!({"out": c.out.display().to_string(), "paradigm": ranking.name(),
+                               "task": s.task.name(), "prior": s.prior.name(),
+                               "episodes": run.records.len(), "iterations": run.iterations,
+                               "curve": chart.map(|p| p.display().to_string()),
+                               "seconds": t0.elapsed().as_secs_f64()})
+        );
+    } else {
+        for it in &run.iterations {
+            println!(
+                "iteration {}: success {} ({} from the fit), mean change {:.4}{}",
+                it.iteration,
+                it.success.cell(),
+                it.from_fit,
+                it.mean_change,
+                it.mean_goal_distance
+                    .map_or(String::new(), |d| format!(", mean goal distance {d:.3}"))
+            );
+        }
+        println!("({:.0} s)", t0.elapsed().as_secs_f64());
+    }
+    Ok(())
+}
+
+fn run_dqn(a: DqnArgs) -> Result<(), String> {
+    let c = &a.common;
+    if a.queries == 0 || a.episodes == 0 {
+        return Err("--queries and --episodes must be at least 1".into());
+    }
+    let mut s = setup(c)?;
+    let goal = pixel_features(
+        &s.world
+            .goal_image(s.task, s.scene)
+            .map_err(|e| e.to_string())?,
+    );
+    let plan = RlPlan {
+        task: s.task,
+        prior: s.prior,
+        engine: s.engine.as_ref(),
+        scene: s.scene,
+        scene_name: c.sim.scene.clone(),
+        seed: c.sim.seed,
+        queries: a.queries,
+        centres: vrb_learn::rl::CENTRES,
+        episodes: a.episodes,
+        dqn: DqnConfig {
+            eps_steps: (a.episodes as usize * 3 / 4).max(1),
+            ..DqnConfig::default()
+        },
+    };
+    let pb = bar(
+        a.episodes,
+        format!("dqn {} {}", s.task.name(), s.prior.name()),
+    );
+    let t0 = Instant::now();
+    let run = run_rl(&c.out, &mut s.world, &plan, &goal, &mut |d, _| {
+        pb.set_position(d)
+    })
+    .map_err(|e| e.to_string())?;
+    pb.finish_and_clear();
+    let chart = curve(
+        c,
+        &format!("dqn {} ({}): cumulative successes", s.task.name(), c.prior),
+        &run.records,
+    );
+    let ok = run.records.iter().filter(|r| r.success).count();
+    if c.json {
+        println!(
+            "{}",
+            serde_json::json!({"out": c.out.display().to_string(), "paradigm": "dqn",
+                               "task": s.task.name(), "prior": s.prior.name(),
+                               "episodes": run.records.len(), "successes": ok,
+                               "actions": run.space.len(), "greedy": run.greedy,
+                               "q_values": run.q_values,
+                               "curve": chart.map(|p| p.display().to_string()),
+                               "seconds": t0.elapsed().as_secs_f64()})
+        );
+    } else {
+        println!(
+            "{} episodes over {} actions: {ok} successes; greedy action {} (Q {:.3}) ({:.0} s)",
+            run.records.len(),
+            run.space.len(),
+            run.greedy,
+            run.q_values.get(run.greedy).copied().unwrap_or(f32::NAN),
+            t0.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+fn run_collect(a: CollectArgs) -> Result<(), String> {
+    let task: Task = a.task.parse()?;
+    let prior: PriorKind = a.prior.parse()?;
+    let scene = SceneId::parse(&a.sim.scene)?;
+    let engine = open_engine(a.sim.model.as_deref(), &[prior])?;
+    let mut world = SimWorld::new("task").map_err(|e| e.to_string())?;
+    let pb = bar(
+        a.episodes,
+        format!("collect {} {}", task.name(), prior.name()),
+    );
     let t0 = Instant::now();
     let plan = Plan {
         task,
@@ -123,7 +387,7 @@ pub struct BenchSimArgs {
     /// Tasks, comma-separated.
     #[arg(long, default_value = "light,microwave,kettle", value_delimiter = ',')]
     tasks: Vec<String>,
-    /// The paradigm (knn: paradigm A with k-NN; the others are not built yet).
+    /// The paradigm: knn (A), explore (B), goal (C) or dqn (D).
     #[arg(long, default_value = "knn")]
     paradigm: String,
     /// Priors, comma-separated.
@@ -133,12 +397,16 @@ pub struct BenchSimArgs {
         value_delimiter = ','
     )]
     priors: Vec<String>,
-    /// Episodes collected per task and prior.
+    /// Episodes per task and prior: collected (knn), N0 with N0 / 2 per
+    /// iteration (explore, goal), or DQN episodes (dqn).
     #[arg(long, default_value_t = 20)]
     episodes: u64,
-    /// k-NN re-runs the nearest K.
+    /// k-NN re-runs the nearest K; the elite size of explore and goal.
     #[arg(long, default_value_t = 10)]
     k: usize,
+    /// Prior queries for dqn's action space.
+    #[arg(long, default_value_t = vrb_learn::rl::QUERIES)]
+    queries: usize,
     #[command(flatten)]
     sim: SimOpts,
     /// Where the collections go (a rerun reuses and extends them).
@@ -151,14 +419,9 @@ pub struct BenchSimArgs {
 
 /// Runs `bench sim`.
 pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
-    if a.paradigm != "knn" {
-        return Err(format!(
-            "--paradigm {}: only knn (paradigm A) is built so far",
-            a.paradigm
-        ));
-    }
-    if a.episodes == 0 || a.k == 0 {
-        return Err("--episodes and --k must be at least 1".into());
+    let paradigm: Paradigm = a.paradigm.parse()?;
+    if a.episodes == 0 || a.k == 0 || a.queries == 0 {
+        return Err("--episodes, --k and --queries must be at least 1".into());
     }
     let tasks: Vec<Task> = a
         .tasks
@@ -176,8 +439,10 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
     let b = vrb_learn::bench::SimBench {
         tasks,
         priors,
+        paradigm,
         episodes: a.episodes,
         k: a.k,
+        queries: a.queries,
         out: a.out.clone(),
         scene,
         scene_name: a.sim.scene.clone(),
@@ -193,10 +458,13 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
             "{}",
             serde_json::json!({"episodes": t.episodes, "k": t.k, "paradigm": t.paradigm,
                                "features": t.features, "scene": t.scene, "table": t.rates(),
-                               "cells": t.cells, "seconds": t.seconds})
+                               "cells": t.cells, "curves": t.curves, "seconds": t.seconds})
         );
     } else {
         print!("{}", t.markdown());
+        for c in &t.curves {
+            println!("learning curve: {}", c.display());
+        }
         println!("({:.0} s)", t.seconds);
     }
     Ok(())

@@ -706,7 +706,7 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
     for p in ["vrb", "random"] {
         let r = v["table"][p]["slide-cabinet"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&r), "{v}");
-        let c = &v["cells"][p]["slide-cabinet"]["knn"];
+        let c = &v["cells"][p]["slide-cabinet"]["rate"];
         assert!(
             c["low"].as_f64().unwrap() <= r && r <= c["high"].as_f64().unwrap(),
             "{v}"
@@ -714,7 +714,7 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
         assert_eq!(c["n"], 1);
     }
     // The collections stay and are reused: a second run collects nothing new.
-    let lines = std::fs::read_to_string(dir.join("vrb-slide-cabinet/episodes.jsonl")).unwrap();
+    let lines = std::fs::read_to_string(dir.join("knn-vrb-slide-cabinet/episodes.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 2);
     // Bad input is named.
     let o = vrb_host()
@@ -723,9 +723,59 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
         .unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("hap"));
     let o = vrb_host()
-        .args(["bench", "sim", "--paradigm", "dqn"])
+        .args(["bench", "sim", "--paradigm", "ppo"])
         .output()
         .unwrap();
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("dqn"));
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("ppo"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn learn_explore_and_dqn_run_report_and_draw_their_curves() {
+    let dir = std::env::temp_dir().join(format!("vrb-cli-learn-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let common = |cmd: &str, out: &std::path::Path| {
+        let mut c = vrb_host();
+        c.args([
+            "learn",
+            cmd,
+            "--task",
+            "slide-cabinet",
+            "--scene",
+            "default",
+            "--json",
+        ])
+        .arg("--model")
+        .arg(tiny_model())
+        .arg("--out")
+        .arg(out);
+        c
+    };
+    let o = ok(common("explore", &dir.join("b"))
+        .args(["--n0", "2", "--ns", "1", "--iterations", "1", "--k", "1"])
+        .output()
+        .unwrap());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["episodes"], 3, "{v}");
+    assert_eq!(v["iterations"].as_array().unwrap().len(), 2, "{v}");
+    assert!(dir.join("b/curve.png").is_file());
+    let o = ok(common("dqn", &dir.join("d"))
+        .args(["--queries", "30", "--episodes", "2"])
+        .output()
+        .unwrap());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (v["episodes"].clone(), v["actions"].clone()),
+        (2.into(), 16.into()),
+        "{v}"
+    );
+    assert_eq!(v["q_values"].as_array().unwrap().len(), 16);
+    assert!(dir.join("d/curve.png").is_file() && dir.join("d/space.json").is_file());
+    // Bad settings are named.
+    let o = common("explore", &dir.join("x"))
+        .args(["--p", "2"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--p 2"));
     std::fs::remove_dir_all(&dir).unwrap();
 }

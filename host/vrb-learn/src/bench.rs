@@ -1,6 +1,8 @@
-//! The simulation table (`vrb-host bench sim`): per task and prior, collect
-//! episodes on the held-out scene, then k-NN re-runs the top K; the cell is
-//! their success rate with a 95 % Wilson interval, next to the paper's.
+//! The simulation table (`vrb-host bench sim`): per task and prior, run a
+//! paradigm on the held-out scene (A: collect, then k-NN re-runs the top K;
+//! B, C: the elite loops; D: DQN over the affordance action space); the cell
+//! is its success rate with a 95 % Wilson interval, next to the paper's
+//! (paradigm A) numbers, and B, C and D draw their learning curves.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -9,10 +11,15 @@ use serde::Serialize;
 use vrb_model::predict::Engine;
 use vrb_sim::{SceneId, Task};
 
-use crate::collect::{CollectError, Plan, collect};
+use vrb_plot::{Chart, Series};
+
+use crate::collect::{CollectError, Plan, Record, collect};
+use crate::dqn::DqnConfig;
 use crate::episode::SimWorld;
-use crate::knn::knn;
+use crate::explore::{ITERATIONS, LoopPlan, P_PRIOR, Ranking, cumulative_successes, run_loop};
+use crate::knn::{knn, pixel_features};
 use crate::prior::PriorKind;
+use crate::rl::{CENTRES, RlPlan, run_rl};
 use crate::table::Rate;
 
 /// The paper's simulation table (paradigm A), success rates.
@@ -26,16 +33,62 @@ pub const PAPER: [(&str, [f64; 3]); 5] = [
 /// The paper's columns.
 pub const PAPER_TASKS: [&str; 3] = ["light", "microwave", "kettle"];
 
+/// Which paradigm fills the table.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum Paradigm {
+    /// A: collect, then re-run the K nearest to the goal image.
+    Knn,
+    /// B: exploration; the cell is the last iteration's coincidental success.
+    Explore,
+    /// C: goal reaching; the cell is the last iteration's success.
+    Goal,
+    /// D: DQN over the affordance action space; the cell is the success of
+    /// the last quarter of the episodes.
+    Dqn,
+}
+
+impl std::str::FromStr for Paradigm {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "knn" => Ok(Self::Knn),
+            "explore" => Ok(Self::Explore),
+            "goal" => Ok(Self::Goal),
+            "dqn" => Ok(Self::Dqn),
+            other => Err(format!(
+                "--paradigm {other}: expected knn, explore, goal or dqn"
+            )),
+        }
+    }
+}
+
+impl Paradigm {
+    /// The name used on the command line and in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Knn => "knn",
+            Self::Explore => "explore",
+            Self::Goal => "goal",
+            Self::Dqn => "dqn",
+        }
+    }
+}
+
 /// What to run.
 pub struct SimBench<'a> {
     /// Tasks (columns).
     pub tasks: Vec<Task>,
     /// Priors (rows).
     pub priors: Vec<PriorKind>,
-    /// Episodes collected per cell.
+    /// The paradigm.
+    pub paradigm: Paradigm,
+    /// Episodes per cell: collected (A), N0 with N0 / 2 per iteration (B, C),
+    /// or DQN episodes (D).
     pub episodes: u64,
-    /// Re-runs of the nearest (K).
+    /// Re-runs of the nearest (A) or elite size (B, C).
     pub k: usize,
+    /// Prior queries for D's action space.
+    pub queries: usize,
     /// Where the collections go (resumable: a rerun reuses them).
     pub out: PathBuf,
     /// Scene.
@@ -51,42 +104,59 @@ pub struct SimBench<'a> {
 /// One cell.
 #[derive(Clone, Debug, Serialize)]
 pub struct Cell {
-    /// k-NN re-runs' success.
-    pub knn: Rate,
-    /// The collection's own success (before ranking).
+    /// The paradigm's success (see [`Paradigm`]).
+    pub rate: Rate,
+    /// Success over every episode the cell ran (A: the collection itself).
     pub collected: Rate,
 }
 
 /// The table.
 #[derive(Clone, Debug, Serialize)]
 pub struct SimTable {
-    /// Episodes collected per cell.
+    /// Episodes per cell (see [`SimBench::episodes`]).
     pub episodes: u64,
-    /// K of k-NN.
+    /// K.
     pub k: usize,
     /// Paradigm.
     pub paradigm: &'static str,
-    /// Features k-NN ranks by.
+    /// Features the ranking and rewards use.
     pub features: &'static str,
     /// Scene.
     pub scene: String,
     /// prior -> task -> cell.
     pub cells: BTreeMap<String, BTreeMap<String, Cell>>,
+    /// The learning-curve charts written (B, C, D), one per task.
+    pub curves: Vec<PathBuf>,
     /// Wall seconds.
     pub seconds: f64,
 }
 
-/// Runs the table; `progress(message)` after each collection and re-run.
-pub fn bench_sim(
+fn rate_of(records: &[Record]) -> Rate {
+    Rate::new(
+        records.iter().filter(|r| r.success).count() as u32,
+        records.len() as u32,
+    )
+}
+
+/// One cell's run: the paradigm's rate and every episode it ran.
+fn run_cell(
     world: &mut SimWorld,
     b: &SimBench,
+    prior: PriorKind,
+    task: Task,
+    goal: &[f32],
     progress: &mut dyn FnMut(&str),
-) -> Result<SimTable, CollectError> {
-    let t0 = std::time::Instant::now();
-    let mut cells: BTreeMap<String, BTreeMap<String, Cell>> = BTreeMap::new();
-    for &prior in &b.priors {
-        for &task in &b.tasks {
-            let dir = b.out.join(format!("{}-{}", prior.name(), task.name()));
+) -> Result<(Rate, Vec<Record>), CollectError> {
+    let dir = b.out.join(format!(
+        "{}-{}-{}",
+        b.paradigm.name(),
+        prior.name(),
+        task.name()
+    ));
+    let label = format!("{} {} {}", b.paradigm.name(), prior.name(), task.name());
+    let mut tell = |d: u64, n: u64| progress(&format!("{label}: {d}/{n}"));
+    match b.paradigm {
+        Paradigm::Knn => {
             let plan = Plan {
                 task,
                 prior,
@@ -96,51 +166,137 @@ pub fn bench_sim(
                 seed: b.seed,
                 episodes: b.episodes,
             };
-            let records = collect(&dir, world, &plan, &mut |d, n| {
-                progress(&format!(
-                    "{} {}: collected {d}/{n}",
-                    prior.name(),
-                    task.name()
-                ))
-            })?;
-            let ok = records.iter().filter(|r| r.success).count() as u32;
+            let records = collect(&dir, world, &plan, &mut tell)?;
             let run = knn(&dir, world, &records, task, b.scene, b.k)?;
             let wins = run.success.iter().filter(|&&s| s).count() as u32;
+            Ok((Rate::new(wins, run.success.len() as u32), records))
+        }
+        Paradigm::Explore | Paradigm::Goal => {
+            let ranking = if b.paradigm == Paradigm::Explore {
+                Ranking::Change
+            } else {
+                Ranking::Goal
+            };
+            let plan = LoopPlan {
+                task,
+                prior,
+                engine: b.engine,
+                scene: b.scene,
+                scene_name: b.scene_name.clone(),
+                seed: b.seed,
+                n0: b.episodes,
+                ns: (b.episodes / 2).max(1),
+                iterations: ITERATIONS,
+                k: b.k,
+                p_prior: P_PRIOR,
+                ranking,
+            };
+            let run = run_loop(&dir, world, &plan, Some(goal), &mut tell)?;
+            let last: Vec<Record> = run
+                .records
+                .iter()
+                .filter(|r| r.iteration == ITERATIONS)
+                .cloned()
+                .collect();
+            Ok((rate_of(&last), run.records))
+        }
+        Paradigm::Dqn => {
+            let plan = RlPlan {
+                task,
+                prior,
+                engine: b.engine,
+                scene: b.scene,
+                scene_name: b.scene_name.clone(),
+                seed: b.seed,
+                queries: b.queries,
+                centres: CENTRES,
+                episodes: b.episodes,
+                dqn: DqnConfig {
+                    eps_steps: (b.episodes as usize * 3 / 4).max(1),
+                    ..DqnConfig::default()
+                },
+            };
+            let run = run_rl(&dir, world, &plan, goal, &mut tell)?;
+            let tail = run.records.len() - (run.records.len() / 4).max(1).min(run.records.len());
+            Ok((rate_of(&run.records[tail..]), run.records))
+        }
+    }
+}
+
+/// Runs the table; `progress(message)` as episodes finish.
+pub fn bench_sim(
+    world: &mut SimWorld,
+    b: &SimBench,
+    progress: &mut dyn FnMut(&str),
+) -> Result<SimTable, CollectError> {
+    let t0 = std::time::Instant::now();
+    let mut cells: BTreeMap<String, BTreeMap<String, Cell>> = BTreeMap::new();
+    let mut curves = Vec::new();
+    for &task in &b.tasks {
+        let goal = pixel_features(&world.goal_image(task, b.scene)?);
+        let mut chart = Chart::new(
+            &format!(
+                "{} ({}), {} scene: cumulative successes",
+                task.name(),
+                b.paradigm.name(),
+                b.scene_name
+            ),
+            "episode",
+            "successes so far",
+        );
+        for &prior in &b.priors {
+            let (rate, records) = run_cell(world, b, prior, task, &goal, progress)?;
             progress(&format!(
-                "{} {}: k-NN {wins}/{}",
+                "{} {} {}: {}",
+                b.paradigm.name(),
                 prior.name(),
                 task.name(),
-                run.success.len()
+                rate.cell()
             ));
+            chart.series.push(Series {
+                label: prior.name().to_string(),
+                points: cumulative_successes(&records),
+            });
             cells.entry(prior.name().to_string()).or_default().insert(
                 task.name().to_string(),
                 Cell {
-                    knn: Rate::new(wins, run.success.len() as u32),
-                    collected: Rate::new(ok, records.len() as u32),
+                    rate,
+                    collected: rate_of(&records),
                 },
             );
+        }
+        if b.paradigm != Paradigm::Knn {
+            let p = b
+                .out
+                .join(format!("curve-{}-{}.png", b.paradigm.name(), task.name()));
+            // A chart that cannot be drawn only loses the picture.
+            match chart.save(&p) {
+                Ok(_) => curves.push(p),
+                Err(e) => progress(&format!("warning: {e}")),
+            }
         }
     }
     Ok(SimTable {
         episodes: b.episodes,
         k: b.k,
-        paradigm: "knn",
+        paradigm: b.paradigm.name(),
         features: "pixels (32x18 RGB means)",
         scene: b.scene_name.clone(),
         cells,
+        curves,
         seconds: t0.elapsed().as_secs_f64(),
     })
 }
 
 impl SimTable {
-    /// `{"vrb": {"light": rate, ...}, ...}` (k-NN success rates).
+    /// `{"vrb": {"light": rate, ...}, ...}` (the paradigm's success rates).
     pub fn rates(&self) -> BTreeMap<String, BTreeMap<String, f64>> {
         self.cells
             .iter()
             .map(|(p, row)| {
                 (
                     p.clone(),
-                    row.iter().map(|(t, c)| (t.clone(), c.knn.rate)).collect(),
+                    row.iter().map(|(t, c)| (t.clone(), c.rate.rate)).collect(),
                 )
             })
             .collect()
@@ -154,10 +310,16 @@ impl SimTable {
             .next()
             .map(|r| r.keys().collect())
             .unwrap_or_default();
+        let what = match self.paradigm {
+            "knn" => format!("k-NN top {} of {} episodes", self.k, self.episodes),
+            "explore" | "goal" => format!(
+                "{}, last of {ITERATIONS} iterations after N0 = {}, elite K = {}",
+                self.paradigm, self.episodes, self.k
+            ),
+            _ => format!("DQN, last quarter of {} episodes", self.episodes),
+        };
         let mut s = format!(
-            "| prior (ours, k-NN top {} of {} episodes, {} scene) | {} |\n|---|{}\n",
-            self.k,
-            self.episodes,
+            "| prior (ours, {what}, {} scene) | {} |\n|---|{}\n",
             self.scene,
             tasks
                 .iter()
@@ -169,7 +331,7 @@ impl SimTable {
         for (p, row) in &self.cells {
             let cells: Vec<String> = tasks
                 .iter()
-                .map(|t| row.get(*t).map_or("-".into(), |c| c.knn.cell()))
+                .map(|t| row.get(*t).map_or("-".into(), |c| c.rate.cell()))
                 .collect();
             s.push_str(&format!("| {p} | {} |\n", cells.join(" | ")));
         }

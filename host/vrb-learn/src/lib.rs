@@ -1,10 +1,17 @@
 //! vrb-learn: robot learning with the affordance prior in the simulated
-//! Franka Kitchen. [`prior`] proposes contacts and trajectories (VRB and the
-//! baselines), [`episode`] runs one look-propose-plan-execute episode,
-//! [`collect`] keeps episodes on disk (paradigm A, resumable),
-//! [`table`] turns counts into success rates with confidence intervals,
-//! [`action_space`] and [`dqn`] are paradigm D's discrete affordance actions
-//! and the Q-learner over them.
+//! Franka Kitchen, the paper's four paradigms.
+//!
+//! - [`prior`] proposes contacts and trajectories (VRB and the baselines);
+//!   [`episode`] runs one look-propose-plan-execute episode.
+//! - A: [`collect`] keeps episodes on disk (resumable), [`knn`] re-runs the
+//!   nearest to a goal image.
+//! - B, C: [`explore`] runs the elite loop ranked by [`change`]
+//!   (environment change, robot masked) or by goal distance, fitting
+//!   [`elite`].
+//! - D: [`action_space`] turns prior queries into 16 discrete actions,
+//!   [`rl`] learns over them with [`dqn`].
+//! - [`table`] turns counts into success rates with confidence intervals;
+//!   [`bench`] is the simulation table and its learning curves.
 
 pub mod action_space;
 pub mod bench;
