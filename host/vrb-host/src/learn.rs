@@ -387,7 +387,8 @@ pub struct BenchSimArgs {
     /// Tasks, comma-separated.
     #[arg(long, default_value = "light,microwave,kettle", value_delimiter = ',')]
     tasks: Vec<String>,
-    /// The paradigm: knn (A), explore (B), goal (C) or dqn (D).
+    /// The paradigm: knn or bc (A: k-NN or behaviour cloning), explore (B),
+    /// goal (C) or dqn (D).
     #[arg(long, default_value = "knn")]
     paradigm: String,
     /// Priors, comma-separated.

@@ -714,7 +714,8 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
         assert_eq!(c["n"], 1);
     }
     // The collections stay and are reused: a second run collects nothing new.
-    let lines = std::fs::read_to_string(dir.join("knn-vrb-slide-cabinet/episodes.jsonl")).unwrap();
+    let lines =
+        std::fs::read_to_string(dir.join("collect-vrb-slide-cabinet/episodes.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 2);
     // Bad input is named.
     let o = vrb_host()

@@ -13,6 +13,7 @@ use vrb_sim::{SceneId, Task};
 
 use vrb_plot::{Chart, Series};
 
+use crate::bc::{SAMPLES, TOP, behaviour_cloning};
 use crate::collect::{CollectError, Plan, Record, collect};
 use crate::dqn::DqnConfig;
 use crate::episode::SimWorld;
@@ -38,6 +39,8 @@ pub const PAPER_TASKS: [&str; 3] = ["light", "microwave", "kettle"];
 pub enum Paradigm {
     /// A: collect, then re-run the K nearest to the goal image.
     Knn,
+    /// A: collect, then clone the 20 nearest with a CVAE and run 10 samples.
+    Bc,
     /// B: exploration; the cell is the last iteration's coincidental success.
     Explore,
     /// C: goal reaching; the cell is the last iteration's success.
@@ -52,11 +55,12 @@ impl std::str::FromStr for Paradigm {
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
             "knn" => Ok(Self::Knn),
+            "bc" => Ok(Self::Bc),
             "explore" => Ok(Self::Explore),
             "goal" => Ok(Self::Goal),
             "dqn" => Ok(Self::Dqn),
             other => Err(format!(
-                "--paradigm {other}: expected knn, explore, goal or dqn"
+                "--paradigm {other}: expected knn, bc, explore, goal or dqn"
             )),
         }
     }
@@ -67,6 +71,7 @@ impl Paradigm {
     pub fn name(self) -> &'static str {
         match self {
             Self::Knn => "knn",
+            Self::Bc => "bc",
             Self::Explore => "explore",
             Self::Goal => "goal",
             Self::Dqn => "dqn",
@@ -156,7 +161,7 @@ fn run_cell(
     let label = format!("{} {} {}", b.paradigm.name(), prior.name(), task.name());
     let mut tell = |d: u64, n: u64| progress(&format!("{label}: {d}/{n}"));
     match b.paradigm {
-        Paradigm::Knn => {
+        Paradigm::Knn | Paradigm::Bc => {
             let plan = Plan {
                 task,
                 prior,
@@ -166,10 +171,18 @@ fn run_cell(
                 seed: b.seed,
                 episodes: b.episodes,
             };
+            // Both halves of A share one collection per prior and task.
+            let dir = b
+                .out
+                .join(format!("collect-{}-{}", prior.name(), task.name()));
             let records = collect(&dir, world, &plan, &mut tell)?;
-            let run = knn(&dir, world, &records, task, b.scene, b.k)?;
-            let wins = run.success.iter().filter(|&&s| s).count() as u32;
-            Ok((Rate::new(wins, run.success.len() as u32), records))
+            let success = if b.paradigm == Paradigm::Knn {
+                knn(&dir, world, &records, task, b.scene, b.k)?.success
+            } else {
+                behaviour_cloning(&dir, world, &records, task, b.scene, b.seed, SAMPLES)?.success
+            };
+            let wins = success.iter().filter(|&&s| s).count() as u32;
+            Ok((Rate::new(wins, success.len() as u32), records))
         }
         Paradigm::Explore | Paradigm::Goal => {
             let ranking = if b.paradigm == Paradigm::Explore {
@@ -265,7 +278,7 @@ pub fn bench_sim(
                 },
             );
         }
-        if b.paradigm != Paradigm::Knn {
+        if !matches!(b.paradigm, Paradigm::Knn | Paradigm::Bc) {
             let p = b
                 .out
                 .join(format!("curve-{}-{}.png", b.paradigm.name(), task.name()));
@@ -312,6 +325,10 @@ impl SimTable {
             .unwrap_or_default();
         let what = match self.paradigm {
             "knn" => format!("k-NN top {} of {} episodes", self.k, self.episodes),
+            "bc" => format!(
+                "CVAE on the top {TOP} of {} episodes, {SAMPLES} samples",
+                self.episodes
+            ),
             "explore" | "goal" => format!(
                 "{}, last of {ITERATIONS} iterations after N0 = {}, elite K = {}",
                 self.paradigm, self.episodes, self.k

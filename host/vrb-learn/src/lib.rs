@@ -4,7 +4,7 @@
 //! - [`prior`] proposes contacts and trajectories (VRB and the baselines);
 //!   [`episode`] runs one look-propose-plan-execute episode.
 //! - A: [`collect`] keeps episodes on disk (resumable), [`knn`] re-runs the
-//!   nearest to a goal image.
+//!   nearest to a goal image, [`bc`] clones the nearest with a CVAE.
 //! - B, C: [`explore`] runs the elite loop ranked by [`change`]
 //!   (environment change, robot masked) or by goal distance, fitting
 //!   [`elite`].
@@ -14,6 +14,7 @@
 //!   [`bench`] is the simulation table and its learning curves.
 
 pub mod action_space;
+pub mod bc;
 pub mod bench;
 pub mod change;
 pub mod collect;

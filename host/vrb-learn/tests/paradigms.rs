@@ -202,3 +202,35 @@ fn the_action_space_loop_runs_dqn_and_resumes() {
     assert_eq!(two.q_values.len(), 16);
     std::fs::remove_dir_all(&base).unwrap();
 }
+
+#[test]
+fn behaviour_cloning_trains_on_a_collection_and_runs_its_samples() {
+    let base = std::env::temp_dir().join(format!("vrb-learn-bc-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let engine = model();
+    let mut world = SimWorld::new("task").unwrap();
+    let plan = vrb_learn::collect::Plan {
+        task: Task::SlideCabinet,
+        prior: PriorKind::Vrb,
+        engine: Some(&engine),
+        scene: SceneId::Default,
+        scene_name: "default".into(),
+        seed: 3,
+        episodes: 3,
+    };
+    let records = vrb_learn::collect::collect(&base, &mut world, &plan, &mut |_, _| {}).unwrap();
+    let run = vrb_learn::bc::behaviour_cloning(
+        &base,
+        &mut world,
+        &records,
+        Task::SlideCabinet,
+        SceneId::Default,
+        0,
+        2,
+    )
+    .unwrap();
+    assert_eq!(run.success.len(), 2);
+    assert!(!run.trained_on.is_empty() && run.trained_on.len() <= 3);
+    assert!(run.loss.is_finite());
+    std::fs::remove_dir_all(&base).unwrap();
+}
