@@ -3,7 +3,7 @@ SHELL := /bin/bash
 CARGO ?= cargo
 THUMB := thumbv7em-none-eabihf
 
-.PHONY: setup run test lint check-cuda firmware firmware-test firmware-bench firmware-check bench fuzz fmt
+.PHONY: setup run run-quick reproduce test lint check-cuda firmware firmware-test firmware-bench firmware-check bench fuzz fmt
 
 # Idempotent: checks each piece and installs only what is missing.
 setup:
@@ -24,31 +24,29 @@ setup:
 	@python3 -c "import cantools" 2>/dev/null || python3 -m pip install -q "cantools==45.1.0" \
 		|| python3 -m pip install -q --break-system-packages "cantools==45.1.0"
 
-# The main job. Today: build a random-weight, calibrated network of each
-# configuration, run it with the int8 engine and with burn f32, print what
-# both computed and how fast; render the MuJoCo kitchen; synthesize five
-# egocentric human videos in the EPIC-KITCHENS layout, extract affordance
-# labels from them and score the labels against the videos' ground truth;
-# time the committed trained model, draw its prediction on a frame (into
-# out/) and let it open the slide cabinet in the simulator.
+# The main job: the end-to-end demo on the default small data
+# (scripts/demo.sh): synthesize 30 egocentric human videos, extract affordance
+# labels and score them against the videos' ground truth, train the tiny
+# network, quantize it to int8, run paradigm A in the MuJoCo kitchen (collect
+# with VRB and the random prior on the held-out scene, k-NN re-runs) and print
+# the success table beside the paper's; then the int8 engine's speed and one
+# single-shot microwave run with the committed model. Everything lands in out/.
+# `make run-quick` uses the committed trained model and fewer episodes;
+# `make reproduce` runs every paradigm at the paper's counts (hours).
 TINY_DIR := fixtures/models/tiny
 run: setup
 	$(CARGO) build --release -p vrb-host
-	./target/release/vrb-host bench infer --config tiny
-	./target/release/vrb-host bench infer --config paper
-	mkdir -p out/sim
-	./target/release/vrb-host sim render --task microwave --out out/sim/microwave.png --depth out/sim/microwave_depth.png --mask out/sim/microwave_robot.png
-	./target/release/vrb-host fixtures human-videos --out out/human-videos --clips 5 --seed 0
-	./target/release/vrb-host extract --frames out/human-videos/EPIC-KITCHENS --detections out/human-videos/hand-objects \
-		--annotations out/human-videos/annotations/EPIC_100_train.csv --out out/labels
-	./target/release/vrb-host extract score --labels out/labels --truth out/human-videos/ground_truth.jsonl
-	@# The committed trained tiny model: timed with its weights, run on a frame (overlay in out/infer/).
+	./scripts/demo.sh
 	./target/release/vrb-host bench infer --weights $(TINY_DIR)/model.safetensors --blob $(TINY_DIR)/model.vrbq
-	mkdir -p out/infer
-	./target/release/vrb-host infer --model $(TINY_DIR)/model.vrbq --box 100,0,200,200 \
-		--image out/human-videos/EPIC-KITCHENS/P01/rgb_frames/P01_01/frame_0000000001.jpg --overlay out/infer/overlay.png
-	@# ... and acts on it in the kitchen: look, predict, lift, plan, execute (3 attempts).
-	./target/release/vrb-host run --model $(TINY_DIR)/model.vrbq --task slide-cabinet --attempts 3
+	./target/release/vrb-host run --model $(TINY_DIR)/model.vrbq --task microwave --attempts 3
+
+run-quick: setup
+	$(CARGO) build --release -p vrb-host
+	./scripts/demo.sh --quick
+
+reproduce: setup
+	$(CARGO) build --release -p vrb-host
+	./scripts/demo.sh --reproduce
 
 # Every test: unit, property, blob, integration (the host driving the real
 # firmware under QEMU), CLI; then the Cortex-M4F builds, the firmware

@@ -1,0 +1,71 @@
+#!/usr/bin/env bash
+# The end-to-end demo (`make run`, `make run-quick`, `make reproduce`):
+# synthesize egocentric human videos, extract affordance labels, train the
+# tiny network, quantize it to int8, then run paradigm A in the MuJoCo
+# kitchen (collect with each prior on the held-out scene, k-NN re-runs the
+# nearest to the goal image) and print the success table beside the paper's.
+#
+#   scripts/demo.sh            # the default small data (see README for times)
+#   scripts/demo.sh --quick    # the committed trained model, fewer episodes
+#   scripts/demo.sh --reproduce  # every paradigm at the paper's counts (hours)
+#
+# Every step resumes: videos, labels and the quantized model are kept when
+# present, training resumes from its checkpoint, collections from their
+# last complete episode. OUT (default out/demo) holds everything.
+set -euo pipefail
+mode=${1:-full}
+BIN=${BIN:-./target/release/vrb-host}
+OUT=${OUT:-out/demo}
+TASKS=light,microwave,kettle
+mkdir -p "$OUT"
+step() { printf '\n== %s\n' "$*" >&2; }
+
+if [ "$mode" = --quick ]; then
+    MODEL=fixtures/models/tiny/model.vrbq
+    step "quick: the committed tiny model (fixtures/models/tiny/README.md says how it was trained)"
+else
+    CLIPS=${CLIPS:-30}
+    EPOCHS=${EPOCHS:-12}
+    if [ ! -f "$OUT/human-videos/ground_truth.jsonl" ]; then
+        step "synthesize $CLIPS egocentric human videos (EPIC-KITCHENS layout)"
+        rm -rf "$OUT/human-videos.partial"
+        "$BIN" fixtures human-videos --out "$OUT/human-videos.partial" --clips "$CLIPS" --seed 7
+        mv "$OUT/human-videos.partial" "$OUT/human-videos"
+    fi
+    if [ ! -d "$OUT/labels" ]; then
+        step "extract contact points and trajectories from the videos"
+        "$BIN" extract --frames "$OUT/human-videos/EPIC-KITCHENS" --detections "$OUT/human-videos/hand-objects" \
+            --annotations "$OUT/human-videos/annotations/EPIC_100_train.csv" --out "$OUT/labels.partial"
+        rm -rf "$OUT/labels"
+        mv "$OUT/labels.partial" "$OUT/labels"
+    fi
+    "$BIN" extract score --labels "$OUT/labels" --truth "$OUT/human-videos/ground_truth.jsonl"
+    step "train the tiny network ($EPOCHS epochs; resumes)"
+    "$BIN" train --data "$OUT/labels" --config tiny --out "$OUT/train" --epochs "$EPOCHS" --batch 16 --lr 1e-3 --resume
+    step "quantize to int8"
+    "$BIN" quantize --run "$OUT/train" --calib "$OUT/labels" --out "$OUT/model.vrbq"
+    MODEL=$OUT/model.vrbq
+fi
+
+case "$mode" in
+    --quick) EPISODES=4; K=2; PRIORS=vrb,random ;;
+    --reproduce) EPISODES=100; K=10; PRIORS=vrb,random,contact-only,trajectory-only ;;
+    *) EPISODES=10; K=5; PRIORS=vrb,random ;;
+esac
+step "paradigm A in the kitchen: $EPISODES episodes per task and prior, k-NN top $K (held-out scene)"
+"$BIN" bench sim --paradigm knn --tasks "$TASKS" --priors "$PRIORS" --episodes "$EPISODES" --k "$K" \
+    --model "$MODEL" --out "$OUT/bench-sim"
+
+if [ "$mode" = --reproduce ]; then
+    step "paradigm A, behaviour cloning (CVAE on the top 20, 10 samples)"
+    "$BIN" bench sim --paradigm bc --tasks "$TASKS" --priors "$PRIORS" --episodes "$EPISODES" \
+        --model "$MODEL" --out "$OUT/bench-sim"
+    for p in explore goal; do
+        step "paradigm $p: N0 = 50, Ns = 25, J = 2, K = 10, p = 0.35"
+        "$BIN" bench sim --paradigm "$p" --tasks "$TASKS" --priors "$PRIORS" --episodes 50 --k 10 \
+            --model "$MODEL" --out "$OUT/bench-sim"
+    done
+    step "paradigm D: q = 2000 queries, 16 actions, DQN over 100 episodes"
+    "$BIN" bench sim --paradigm dqn --tasks "$TASKS" --priors "$PRIORS" --episodes 100 --queries 2000 \
+        --model "$MODEL" --out "$OUT/bench-sim"
+fi
