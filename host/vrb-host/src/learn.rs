@@ -11,7 +11,7 @@ use vrb_learn::collect::{Plan, collect};
 use vrb_learn::dqn::DqnConfig;
 use vrb_learn::episode::SimWorld;
 use vrb_learn::explore::{LoopPlan, Ranking, cumulative_successes, run_loop};
-use vrb_learn::knn::pixel_features;
+use vrb_learn::knn::{Features, pixel_features};
 use vrb_learn::prior::PriorKind;
 use vrb_learn::rl::{RlPlan, run_rl};
 use vrb_model::predict::Engine;
@@ -408,6 +408,11 @@ pub struct BenchSimArgs {
     /// Prior queries for dqn's action space.
     #[arg(long, default_value_t = vrb_learn::rl::QUERIES)]
     queries: usize,
+    /// What knn and bc rank frames by: `pixels` (32x18 RGB means) or `vrb`
+    /// (the VRB encoder's pooled features of the task crop; needs an f32
+    /// `--model` `.safetensors`, which then is also the prior).
+    #[arg(long, default_value = "pixels")]
+    features: String,
     #[command(flatten)]
     sim: SimOpts,
     /// Where the collections go (a rerun reuses and extends them).
@@ -435,9 +440,18 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
         .map(|p| p.parse())
         .collect::<Result<_, _>>()?;
     let engine = open_engine(a.sim.model.as_deref(), &priors)?;
+    let features = match (a.features.as_str(), engine.as_ref()) {
+        ("pixels", _) => Features::Pixels,
+        ("vrb", Some(e)) if e.kind() == "f32" => Features::Encoder(e),
+        ("vrb", _) => {
+            return Err("--features vrb: needs an f32 model (--model MODEL.safetensors)".into());
+        }
+        (other, _) => return Err(format!("--features {other}: expected pixels or vrb")),
+    };
     let scene = SceneId::parse(&a.sim.scene)?;
     let mut world = SimWorld::new("task").map_err(|e| e.to_string())?;
     let b = vrb_learn::bench::SimBench {
+        features,
         tasks,
         priors,
         paradigm,

@@ -724,6 +724,12 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
         .unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("hap"));
     let o = vrb_host()
+        .args(["bench", "sim", "--features", "vrb", "--model"])
+        .arg(tiny_model())
+        .output()
+        .unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("safetensors"));
+    let o = vrb_host()
         .args(["bench", "sim", "--paradigm", "ppo"])
         .output()
         .unwrap();

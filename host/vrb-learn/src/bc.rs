@@ -4,7 +4,8 @@
 //!
 //! The action is the contact used and its 4 waypoint offsets, in units of
 //! the crop side with the contact relative to the crop's corner; the
-//! context is the first frame's pixel features. Encoder and decoder are
+//! context is the first frame's features (as ranked: pixels or the VRB
+//! encoder's). Encoder and decoder are
 //! 2-layer MLPs (64 hidden, ReLU), latent 4; the loss is the reconstruction
 //! MSE plus `beta` times the KL divergence to N(0, I); full-batch Adam.
 //! A sample is decoded from z ~ N(0, I) and executed with the crop, gripper
@@ -32,7 +33,7 @@ use vrb_sim::{SceneId, Task};
 use crate::collect::{CollectError, Record};
 use crate::elite::action_vector;
 use crate::episode::{EpisodeSpec, SimWorld, Source, run_source};
-use crate::knn::{pixel_features, rank, record_features};
+use crate::knn::{Features, goal_features, rank, record_features};
 use crate::prior::gaussian;
 
 /// Training episodes (the paper's).
@@ -253,6 +254,7 @@ pub struct BcRun {
 
 /// Trains on the top [`TOP`] of `records` (ranked against the goal image)
 /// and executes `samples` samples on the scene (the paper: [`SAMPLES`]).
+#[allow(clippy::too_many_arguments)]
 pub fn behaviour_cloning(
     dir: &Path,
     world: &mut SimWorld,
@@ -261,9 +263,10 @@ pub fn behaviour_cloning(
     scene: SceneId,
     seed: u64,
     samples: usize,
+    features: Features,
 ) -> Result<BcRun, CollectError> {
-    let goal = pixel_features(&world.goal_image(task, scene)?);
-    let frames = record_features(dir, records)?;
+    let goal = goal_features(world, task, scene, features, records)?;
+    let frames = record_features(dir, records, features)?;
     let top: Vec<&Record> = rank(&goal, &frames)
         .into_iter()
         .filter_map(|r| records.get(r.index as usize))
@@ -291,8 +294,11 @@ pub fn behaviour_cloning(
     let (policy, loss) = train(&pairs, &cfg).ok_or_else(|| {
         bad("behaviour cloning: no collected episode had a plan to learn from".into())
     })?;
-    let (now, _) = world.look(task, scene, false)?;
-    let ctx = pixel_features(&now);
+    let (now, now_box) = world.look(task, scene, false)?;
+    let crop = now_box.unwrap_or(PixelBox::centre_square(now.width(), now.height()));
+    let ctx = features
+        .of(&now, crop)
+        .map_err(|e| bad(format!("the scene's features: {e}")))?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xbc);
     let mut success = Vec::new();
     for s in 0..samples {

@@ -18,7 +18,7 @@ use crate::collect::{CollectError, Plan, Record, collect};
 use crate::dqn::DqnConfig;
 use crate::episode::SimWorld;
 use crate::explore::{ITERATIONS, LoopPlan, P_PRIOR, Ranking, cumulative_successes, run_loop};
-use crate::knn::{knn, pixel_features};
+use crate::knn::{Features, knn, pixel_features};
 use crate::prior::PriorKind;
 use crate::rl::{CENTRES, RlPlan, run_rl};
 use crate::table::Rate;
@@ -104,6 +104,8 @@ pub struct SimBench<'a> {
     pub seed: u64,
     /// The model.
     pub engine: Option<&'a Engine>,
+    /// What A's ranking compares frames by (B, C and D use pixels).
+    pub features: Features<'a>,
 }
 
 /// One cell.
@@ -177,9 +179,12 @@ fn run_cell(
                 .join(format!("collect-{}-{}", prior.name(), task.name()));
             let records = collect(&dir, world, &plan, &mut tell)?;
             let success = if b.paradigm == Paradigm::Knn {
-                knn(&dir, world, &records, task, b.scene, b.k)?.success
+                knn(&dir, world, &records, task, b.scene, b.k, b.features)?.success
             } else {
-                behaviour_cloning(&dir, world, &records, task, b.scene, b.seed, SAMPLES)?.success
+                behaviour_cloning(
+                    &dir, world, &records, task, b.scene, b.seed, SAMPLES, b.features,
+                )?
+                .success
             };
             let wins = success.iter().filter(|&&s| s).count() as u32;
             Ok((Rate::new(wins, success.len() as u32), records))
@@ -293,7 +298,10 @@ pub fn bench_sim(
         episodes: b.episodes,
         k: b.k,
         paradigm: b.paradigm.name(),
-        features: "pixels (32x18 RGB means)",
+        features: match b.paradigm {
+            Paradigm::Knn | Paradigm::Bc => b.features.name(),
+            _ => Features::Pixels.name(),
+        },
         scene: b.scene_name.clone(),
         cells,
         curves,

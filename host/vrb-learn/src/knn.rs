@@ -2,16 +2,16 @@
 //! any of their frames comes to a goal image, and run the top K again (their
 //! crop, affordance, contact and gripper rotation as recorded).
 //!
-//! Features: a pixel baseline ([`pixel_features`]: the image averaged down
-//! to 32x18 RGB, values in 0..1, compared by Euclidean distance). The
-//! issue's other feature, the VRB encoder's pooled activations, is not
-//! wired yet.
+//! Features ([`Features`]): a pixel baseline ([`pixel_features`]: the
+//! whole image averaged down to 32x18 RGB, values in 0..1), or the VRB
+//! encoder's pooled activations of the frame's task crop (the f32 model);
+//! both compared by Euclidean distance.
 
 use std::path::Path;
 
 use image::RgbImage;
 use serde::Serialize;
-use vrb_model::predict::PixelBox;
+use vrb_model::predict::{Engine, PixelBox};
 use vrb_robot::act::{Choice, ImageAffordance, Replay};
 use vrb_robot::camera::Pixel;
 use vrb_robot::primitive::PrimitiveConfig;
@@ -49,6 +49,33 @@ pub fn pixel_features(img: &RgbImage) -> Vec<f32> {
         }
     }
     out
+}
+
+/// What frames are compared by.
+#[derive(Clone, Copy)]
+pub enum Features<'a> {
+    /// [`pixel_features`] of the whole frame.
+    Pixels,
+    /// The VRB encoder's pooled features of the frame's task crop (an f32 model).
+    Encoder(&'a Engine),
+}
+
+impl Features<'_> {
+    /// A name for tables and logs.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Features::Pixels => "pixels (32x18 RGB means)",
+            Features::Encoder(_) => "VRB encoder (pooled, f32, task crop)",
+        }
+    }
+
+    /// The features of `img` whose task crop is `crop`.
+    pub fn of(&self, img: &RgbImage, crop: PixelBox) -> Result<Vec<f32>, String> {
+        match self {
+            Features::Pixels => Ok(pixel_features(img)),
+            Features::Encoder(e) => e.crop_features(img, crop).map_err(|e| e.to_string()),
+        }
+    }
 }
 
 /// Euclidean distance of two feature vectors (infinite when they differ in length).
@@ -96,25 +123,53 @@ pub fn rank(goal: &[f32], frames: &[EpisodeFrames]) -> Vec<Ranked> {
     r
 }
 
-/// Reads the stored frames of `records` (in `dir`) as pixel features.
-pub fn record_features(dir: &Path, records: &[Record]) -> Result<Vec<EpisodeFrames>, CollectError> {
+/// Reads the stored frames of `records` (in `dir`) as `features` (each
+/// with its record's crop).
+pub fn record_features(
+    dir: &Path,
+    records: &[Record],
+    features: Features,
+) -> Result<Vec<EpisodeFrames>, CollectError> {
     records
         .iter()
         .map(|r| {
             let mut fs = Vec::new();
+            let [x, y, w, h] = r.crop;
             for rel in std::iter::once(&r.first).chain(r.last.as_ref()) {
                 let p = dir.join(rel);
-                let img = image::open(&p)
-                    .map_err(|e| CollectError::Io {
-                        path: p.clone(),
-                        err: e.to_string(),
-                    })?
-                    .to_rgb8();
-                fs.push(pixel_features(&img));
+                let bad = |err: String| CollectError::Io {
+                    path: p.clone(),
+                    err,
+                };
+                let img = image::open(&p).map_err(|e| bad(e.to_string()))?.to_rgb8();
+                fs.push(features.of(&img, PixelBox { x, y, w, h }).map_err(bad)?);
             }
             Ok((r.index, fs))
         })
         .collect()
+}
+
+/// The goal image's features (its crop: the task box, else the first record's).
+pub fn goal_features(
+    world: &mut SimWorld,
+    task: Task,
+    scene: SceneId,
+    features: Features,
+    records: &[Record],
+) -> Result<Vec<f32>, CollectError> {
+    let (img, task_box) = world.look(task, scene, true)?;
+    let crop = task_box
+        .or(records.first().map(|r| PixelBox {
+            x: r.crop[0],
+            y: r.crop[1],
+            w: r.crop[2],
+            h: r.crop[3],
+        }))
+        .unwrap_or(PixelBox::centre_square(img.width(), img.height()));
+    features.of(&img, crop).map_err(|e| CollectError::Bad {
+        path: "goal image".into(),
+        why: e,
+    })
 }
 
 /// What re-running the top K did.
@@ -135,9 +190,10 @@ pub fn knn(
     task: Task,
     scene: SceneId,
     k: usize,
+    features: Features,
 ) -> Result<KnnRun, CollectError> {
-    let goal = pixel_features(&world.goal_image(task, scene)?);
-    let ranked: Vec<Ranked> = rank(&goal, &record_features(dir, records)?)
+    let goal = goal_features(world, task, scene, features, records)?;
+    let ranked: Vec<Ranked> = rank(&goal, &record_features(dir, records, features)?)
         .into_iter()
         .take(k)
         .collect();

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use vrb_learn::dqn::DqnConfig;
 use vrb_learn::episode::SimWorld;
 use vrb_learn::explore::{LoopPlan, Ranking, run_loop};
-use vrb_learn::knn::pixel_features;
+use vrb_learn::knn::{Features, pixel_features};
 use vrb_learn::prior::PriorKind;
 use vrb_learn::rl::{RlPlan, run_rl};
 use vrb_model::predict::Engine;
@@ -219,6 +219,22 @@ fn behaviour_cloning_trains_on_a_collection_and_runs_its_samples() {
         episodes: 3,
     };
     let records = vrb_learn::collect::collect(&base, &mut world, &plan, &mut |_, _| {}).unwrap();
+    // Ranked and conditioned on the VRB encoder's pooled features (the f32 twin).
+    let f32_model = Engine::open(
+        &PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../../fixtures/models/tiny/model.safetensors"),
+    )
+    .unwrap();
+    let feats = Features::Encoder(&f32_model);
+    let frames = vrb_learn::knn::record_features(&base, &records, feats).unwrap();
+    assert_eq!(frames.len(), 3);
+    let dim = frames[0].1[0].len();
+    assert!(dim > 0 && frames.iter().all(|(_, f)| f.iter().all(|v| v.len() == dim)));
+    // The int8 blob has no encoder features to give: said so.
+    let e = vrb_learn::knn::record_features(&base, &records, Features::Encoder(&engine))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("f32 model"), "{e}");
     let run = vrb_learn::bc::behaviour_cloning(
         &base,
         &mut world,
@@ -227,6 +243,7 @@ fn behaviour_cloning_trains_on_a_collection_and_runs_its_samples() {
         SceneId::Default,
         0,
         2,
+        Features::Encoder(&f32_model),
     )
     .unwrap();
     assert_eq!(run.success.len(), 2);

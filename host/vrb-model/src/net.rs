@@ -235,6 +235,19 @@ impl AffordanceNet {
         self.forward_tapped(x, &mut None)
     }
 
+    /// The encoder's output averaged over its spatial grid: `[batch, channels]`
+    /// (the image feature k-NN and behaviour cloning can rank by).
+    pub fn pooled(&self, x: Tensor<4>) -> Tensor<2> {
+        let e = &self.encoder;
+        let t = &mut None;
+        let mut h = e.pool.forward(e.stem.forward(x, "enc.stem", t));
+        for (i, b) in e.blocks.iter().enumerate() {
+            h = b.forward(h, &format!("enc.b{i}"), t);
+        }
+        let [b, c, _, _] = h.dims();
+        h.mean_dim(3).mean_dim(2).reshape([b, c])
+    }
+
     /// Forward pass, recording named activation ranges when `t` is set.
     pub fn forward_tapped(&self, x: Tensor<4>, t: &mut Tap) -> NetOutput {
         tap(t, "input", &x);

@@ -212,6 +212,39 @@ impl Engine {
     }
 }
 
+impl Engine {
+    /// The encoder's pooled features of an RGB8 crop of exactly
+    /// [`Engine::input_size`]. Only the f32 model has them: the int8 engine
+    /// runs the network end to end in the core without exposing its layers.
+    pub fn pooled_features(&self, rgb: &[u8]) -> Result<Vec<f32>, TrainError> {
+        let (w, h) = self.input_size();
+        if rgb.len() != w * h * 3 {
+            return Err(TrainError::Data(format!(
+                "crop of {} bytes, the model takes {w}x{h} RGB",
+                rgb.len()
+            )));
+        }
+        match self {
+            Engine::Int8 { .. } => Err(TrainError::Data(
+                "encoder features need the f32 model (.safetensors), not the int8 blob".into(),
+            )),
+            Engine::F32 { net, device, .. } => {
+                Ok(values(net.pooled(image_tensor(rgb, w, h, device))))
+            }
+        }
+    }
+
+    /// [`Engine::pooled_features`] of `bbox` in `image`, resized to the input.
+    pub fn crop_features(&self, image: &RgbImage, bbox: PixelBox) -> Result<Vec<f32>, TrainError> {
+        let (iw, ih) = image.dimensions();
+        bbox.check(iw, ih).map_err(TrainError::Data)?;
+        let (w, h) = self.input_size();
+        let sub = image::imageops::crop_imm(image, bbox.x, bbox.y, bbox.w, bbox.h).to_image();
+        let crop = image::imageops::resize(&sub, w as u32, h as u32, FilterType::Triangle);
+        self.pooled_features(crop.as_raw())
+    }
+}
+
 /// Decodes an image file to RGB8; the error names the file.
 pub fn read_image(path: &Path) -> Result<RgbImage, TrainError> {
     let img = image::open(path)
