@@ -7,7 +7,7 @@ use std::time::Instant;
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use vrb_learn::bench::Paradigm;
-use vrb_learn::collect::{Plan, collect};
+use vrb_learn::collect::{Plan, Target, collect};
 use vrb_learn::dqn::DqnConfig;
 use vrb_learn::episode::SimWorld;
 use vrb_learn::explore::{LoopPlan, Ranking, cumulative_successes, run_loop};
@@ -94,23 +94,11 @@ pub struct DqnArgs {
 /// Arguments of `learn collect`.
 #[derive(Args)]
 pub struct CollectArgs {
-    /// The task: light, slide-cabinet, hinge-cabinet, microwave, kettle.
-    #[arg(long)]
-    task: String,
-    /// vrb, random, contact-only or trajectory-only.
-    #[arg(long, default_value = "vrb")]
-    prior: String,
     #[command(flatten)]
-    sim: SimOpts,
+    common: LoopCommon,
     /// Episodes the folder should hold in the end.
     #[arg(long, default_value_t = 20)]
     episodes: u64,
-    /// The collection folder.
-    #[arg(long)]
-    out: PathBuf,
-    /// Print one JSON object on stdout.
-    #[arg(long)]
-    json: bool,
 }
 
 /// The model, scene and seed every simulated-learning command takes.
@@ -161,24 +149,54 @@ fn bar(total: u64, prefix: String) -> ProgressBar {
     pb
 }
 
-/// The task, prior, scene and model of a loop, and the kitchen.
+/// The task, prior, scene and model of a run, and the kitchen.
 struct Setup {
     task: Task,
     prior: PriorKind,
     scene: SceneId,
+    scene_name: String,
+    seed: u64,
     engine: Option<Engine>,
     world: SimWorld,
 }
 
-fn setup(c: &LoopCommon) -> Result<Setup, String> {
-    let prior: PriorKind = c.prior.parse()?;
+fn setup(task: &str, prior: &str, sim: &SimOpts) -> Result<Setup, String> {
+    let prior: PriorKind = prior.parse()?;
     Ok(Setup {
-        task: c.task.parse()?,
+        task: task.parse()?,
         prior,
-        scene: SceneId::parse(&c.sim.scene)?,
-        engine: open_engine(c.sim.model.as_deref(), &[prior])?,
+        scene: SceneId::parse(&sim.scene)?,
+        scene_name: sim.scene.clone(),
+        seed: sim.seed,
+        engine: open_engine(sim.model.as_deref(), &[prior])?,
         world: SimWorld::new("task").map_err(|e| e.to_string())?,
     })
+}
+
+impl Setup {
+    /// The run's target (the kitchen stays with the setup).
+    fn split(&mut self) -> (Target<'_>, &mut SimWorld) {
+        (
+            Target {
+                task: self.task,
+                prior: self.prior,
+                engine: self.engine.as_ref(),
+                scene: self.scene,
+                scene_name: self.scene_name.clone(),
+                seed: self.seed,
+            },
+            &mut self.world,
+        )
+    }
+
+    /// The goal image's pixel features.
+    fn goal(&mut self) -> Result<Vec<f32>, String> {
+        let img = self
+            .world
+            .goal_image(self.task, self.scene)
+            .map_err(|e| e.to_string())?;
+        Ok(pixel_features(&img))
+    }
 }
 
 /// Draws the cumulative successes into `OUT/curve.png`; a failure only warns.
@@ -206,19 +224,12 @@ fn run_elite_loop(a: LoopArgs, ranking: Ranking) -> Result<(), String> {
             a.n0, a.k, a.p
         ));
     }
-    let mut s = setup(c)?;
-    let goal = pixel_features(
-        &s.world
-            .goal_image(s.task, s.scene)
-            .map_err(|e| e.to_string())?,
-    );
+    let mut s = setup(&c.task, &c.prior, &c.sim)?;
+    let goal = s.goal()?;
+    let (task, prior) = (s.task, s.prior);
+    let (target, world) = s.split();
     let plan = LoopPlan {
-        task: s.task,
-        prior: s.prior,
-        engine: s.engine.as_ref(),
-        scene: s.scene,
-        scene_name: c.sim.scene.clone(),
-        seed: c.sim.seed,
+        target,
         n0: a.n0,
         ns: a.ns,
         iterations: a.iterations,
@@ -228,10 +239,10 @@ fn run_elite_loop(a: LoopArgs, ranking: Ranking) -> Result<(), String> {
     };
     let pb = bar(
         plan.total(),
-        format!("{} {} {}", ranking.name(), s.task.name(), s.prior.name()),
+        format!("{} {} {}", ranking.name(), task.name(), prior.name()),
     );
     let t0 = Instant::now();
-    let run = run_loop(&c.out, &mut s.world, &plan, Some(&goal), &mut |d, _| {
+    let run = run_loop(&c.out, world, &plan, Some(&goal), &mut |d, _| {
         pb.set_position(d)
     })
     .map_err(|e| e.to_string())?;
@@ -241,7 +252,7 @@ fn run_elite_loop(a: LoopArgs, ranking: Ranking) -> Result<(), String> {
         &format!(
             "{} {} ({}): cumulative successes",
             ranking.name(),
-            s.task.name(),
+            task.name(),
             c.prior
         ),
         &run.records,
@@ -250,7 +261,7 @@ fn run_elite_loop(a: LoopArgs, ranking: Ranking) -> Result<(), String> {
         println!(
             "{}",
             serde_json::json!({"out": c.out.display().to_string(), "paradigm": ranking.name(),
-                               "task": s.task.name(), "prior": s.prior.name(),
+                               "task": task.name(), "prior": prior.name(),
                                "episodes": run.records.len(), "iterations": run.iterations,
                                "curve": chart.map(|p| p.display().to_string()),
                                "seconds": t0.elapsed().as_secs_f64()})
@@ -277,40 +288,25 @@ fn run_dqn(a: DqnArgs) -> Result<(), String> {
     if a.queries == 0 || a.episodes == 0 {
         return Err("--queries and --episodes must be at least 1".into());
     }
-    let mut s = setup(c)?;
-    let goal = pixel_features(
-        &s.world
-            .goal_image(s.task, s.scene)
-            .map_err(|e| e.to_string())?,
-    );
+    let mut s = setup(&c.task, &c.prior, &c.sim)?;
+    let goal = s.goal()?;
+    let (task, prior) = (s.task, s.prior);
+    let (target, world) = s.split();
     let plan = RlPlan {
-        task: s.task,
-        prior: s.prior,
-        engine: s.engine.as_ref(),
-        scene: s.scene,
-        scene_name: c.sim.scene.clone(),
-        seed: c.sim.seed,
+        target,
         queries: a.queries,
         centres: vrb_learn::rl::CENTRES,
         episodes: a.episodes,
-        dqn: DqnConfig {
-            eps_steps: (a.episodes as usize * 3 / 4).max(1),
-            ..DqnConfig::default()
-        },
+        dqn: DqnConfig::for_episodes(a.episodes),
     };
-    let pb = bar(
-        a.episodes,
-        format!("dqn {} {}", s.task.name(), s.prior.name()),
-    );
+    let pb = bar(a.episodes, format!("dqn {} {}", task.name(), prior.name()));
     let t0 = Instant::now();
-    let run = run_rl(&c.out, &mut s.world, &plan, &goal, &mut |d, _| {
-        pb.set_position(d)
-    })
-    .map_err(|e| e.to_string())?;
+    let run = run_rl(&c.out, world, &plan, &goal, &mut |d, _| pb.set_position(d))
+        .map_err(|e| e.to_string())?;
     pb.finish_and_clear();
     let chart = curve(
         c,
-        &format!("dqn {} ({}): cumulative successes", s.task.name(), c.prior),
+        &format!("dqn {} ({}): cumulative successes", task.name(), c.prior),
         &run.records,
     );
     let ok = run.records.iter().filter(|r| r.success).count();
@@ -318,7 +314,7 @@ fn run_dqn(a: DqnArgs) -> Result<(), String> {
         println!(
             "{}",
             serde_json::json!({"out": c.out.display().to_string(), "paradigm": "dqn",
-                               "task": s.task.name(), "prior": s.prior.name(),
+                               "task": task.name(), "prior": prior.name(),
                                "episodes": run.records.len(), "successes": ok,
                                "actions": run.space.len(), "greedy": run.greedy,
                                "q_values": run.q_values,
@@ -339,42 +335,36 @@ fn run_dqn(a: DqnArgs) -> Result<(), String> {
 }
 
 fn run_collect(a: CollectArgs) -> Result<(), String> {
-    let task: Task = a.task.parse()?;
-    let prior: PriorKind = a.prior.parse()?;
-    let scene = SceneId::parse(&a.sim.scene)?;
-    let engine = open_engine(a.sim.model.as_deref(), &[prior])?;
-    let mut world = SimWorld::new("task").map_err(|e| e.to_string())?;
+    let c = &a.common;
+    let mut s = setup(&c.task, &c.prior, &c.sim)?;
+    let (task, prior) = (s.task, s.prior);
+    let (target, world) = s.split();
     let pb = bar(
         a.episodes,
         format!("collect {} {}", task.name(), prior.name()),
     );
     let t0 = Instant::now();
     let plan = Plan {
-        task,
-        prior,
-        engine: engine.as_ref(),
-        scene,
-        scene_name: a.sim.scene.clone(),
-        seed: a.sim.seed,
+        target,
         episodes: a.episodes,
     };
-    let records = collect(&a.out, &mut world, &plan, &mut |d, _| pb.set_position(d))
-        .map_err(|e| e.to_string())?;
+    let records =
+        collect(&c.out, world, &plan, &mut |d, _| pb.set_position(d)).map_err(|e| e.to_string())?;
     pb.finish_and_clear();
     let n = records.len();
     let ok = records.iter().filter(|r| r.success).count();
     let failed = records.iter().filter(|r| r.failure.is_some()).count();
-    if a.json {
+    if c.json {
         println!(
             "{}",
-            serde_json::json!({"out": a.out.display().to_string(), "task": task.name(), "prior": prior.name(),
+            serde_json::json!({"out": c.out.display().to_string(), "task": task.name(), "prior": prior.name(),
                                "episodes": n, "successes": ok, "success_rate": ok as f64 / n.max(1) as f64,
                                "failed_to_run": failed, "seconds": t0.elapsed().as_secs_f64()})
         );
     } else {
         println!(
             "{}: {n} episodes ({ok} successes, {failed} did not run to the end) in {:.0} s",
-            a.out.display(),
+            c.out.display(),
             t0.elapsed().as_secs_f64()
         );
     }

@@ -14,7 +14,7 @@ use vrb_sim::{SceneId, Task};
 use vrb_plot::{Chart, Series};
 
 use crate::bc::{SAMPLES, TOP, behaviour_cloning};
-use crate::collect::{CollectError, Plan, Record, collect};
+use crate::collect::{CollectError, Plan, Record, Target, collect};
 use crate::dqn::DqnConfig;
 use crate::episode::SimWorld;
 use crate::explore::{ITERATIONS, LoopPlan, P_PRIOR, Ranking, cumulative_successes, run_loop};
@@ -162,15 +162,18 @@ fn run_cell(
     ));
     let label = format!("{} {} {}", b.paradigm.name(), prior.name(), task.name());
     let mut tell = |d: u64, n: u64| progress(&format!("{label}: {d}/{n}"));
+    let target = Target {
+        task,
+        prior,
+        engine: b.engine,
+        scene: b.scene,
+        scene_name: b.scene_name.clone(),
+        seed: b.seed,
+    };
     match b.paradigm {
         Paradigm::Knn | Paradigm::Bc => {
             let plan = Plan {
-                task,
-                prior,
-                engine: b.engine,
-                scene: b.scene,
-                scene_name: b.scene_name.clone(),
-                seed: b.seed,
+                target,
                 episodes: b.episodes,
             };
             // Both halves of A share one collection per prior and task.
@@ -196,12 +199,7 @@ fn run_cell(
                 Ranking::Goal
             };
             let plan = LoopPlan {
-                task,
-                prior,
-                engine: b.engine,
-                scene: b.scene,
-                scene_name: b.scene_name.clone(),
-                seed: b.seed,
+                target,
                 n0: b.episodes,
                 ns: (b.episodes / 2).max(1),
                 iterations: ITERATIONS,
@@ -220,19 +218,11 @@ fn run_cell(
         }
         Paradigm::Dqn => {
             let plan = RlPlan {
-                task,
-                prior,
-                engine: b.engine,
-                scene: b.scene,
-                scene_name: b.scene_name.clone(),
-                seed: b.seed,
+                target,
                 queries: b.queries,
                 centres: CENTRES,
                 episodes: b.episodes,
-                dqn: DqnConfig {
-                    eps_steps: (b.episodes as usize * 3 / 4).max(1),
-                    ..DqnConfig::default()
-                },
+                dqn: DqnConfig::for_episodes(b.episodes),
             };
             let run = run_rl(&dir, world, &plan, goal, &mut tell)?;
             let tail = run.records.len() - (run.records.len() / 4).max(1).min(run.records.len());

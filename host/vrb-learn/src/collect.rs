@@ -320,8 +320,9 @@ pub fn run_recorded(
     Ok((r, ep))
 }
 
-/// What to collect.
-pub struct Plan<'a> {
+/// What every collection runs with: task, prior, model, scene and seed.
+#[derive(Clone)]
+pub struct Target<'a> {
     /// The task.
     pub task: Task,
     /// The prior.
@@ -334,6 +335,34 @@ pub struct Plan<'a> {
     pub scene_name: String,
     /// Collection seed.
     pub seed: u64,
+}
+
+impl Target<'_> {
+    /// The folder's header, for the loop `paradigm` names (none: paradigm A).
+    pub fn header(&self, paradigm: Option<String>) -> Header {
+        Header {
+            version: VERSION,
+            task: self.task.name().to_string(),
+            prior: self.prior.name().to_string(),
+            scene: self.scene_name.clone(),
+            seed: self.seed,
+            paradigm,
+        }
+    }
+
+    /// The prior as an episode source.
+    pub fn prior_source(&self) -> Source<'_> {
+        Source::Prior {
+            kind: self.prior,
+            engine: self.engine,
+        }
+    }
+}
+
+/// What to collect.
+pub struct Plan<'a> {
+    /// Task, prior, model, scene, seed.
+    pub target: Target<'a>,
     /// Episodes wanted in total (those already there count).
     pub episodes: u64,
 }
@@ -346,26 +375,22 @@ pub fn collect(
     plan: &Plan,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<Vec<Record>, CollectError> {
-    let header = Header {
-        version: VERSION,
-        task: plan.task.name().to_string(),
-        prior: plan.prior.name().to_string(),
-        scene: plan.scene_name.clone(),
-        seed: plan.seed,
-        paradigm: None,
-    };
-    let mut records = open(dir, &header)?;
+    let t = &plan.target;
+    let mut records = open(dir, &t.header(None))?;
     let choice = Choice::handles();
     progress(records.len() as u64, plan.episodes);
     while (records.len() as u64) < plan.episodes {
         let index = records.len() as u64;
-        let seed = episode_seed(plan.seed, index);
-        let source = Source::Prior {
-            kind: plan.prior,
-            engine: plan.engine,
-        };
+        let seed = episode_seed(t.seed, index);
         let (r, _) = run_recorded(
-            dir, world, index, seed, plan.task, plan.scene, &source, &choice,
+            dir,
+            world,
+            index,
+            seed,
+            t.task,
+            t.scene,
+            &t.prior_source(),
+            &choice,
         )?;
         append(dir, &r)?;
         records.push(r);

@@ -92,6 +92,17 @@ impl Default for DqnConfig {
     }
 }
 
+impl DqnConfig {
+    /// The defaults for a run of `episodes` one-step episodes: exploration
+    /// decays over the first three quarters of them.
+    pub fn for_episodes(episodes: u64) -> Self {
+        Self {
+            eps_steps: (episodes as usize * 3 / 4).max(1),
+            ..Self::default()
+        }
+    }
+}
+
 /// One stored step.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Transition {

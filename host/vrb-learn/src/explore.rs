@@ -16,17 +16,13 @@ use std::path::Path;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use vrb_model::predict::{Engine, PixelBox};
+use vrb_model::predict::PixelBox;
 use vrb_robot::act::Choice;
-use vrb_sim::{SceneId, Task};
 
-use crate::collect::{
-    CollectError, Header, Record, VERSION, append, episode_seed, open, run_recorded,
-};
+use crate::collect::{CollectError, Record, Target, append, episode_seed, open, run_recorded};
 use crate::elite;
 use crate::episode::{SimWorld, Source};
 use crate::knn::{distance, pixel_features};
-use crate::prior::PriorKind;
 use crate::table::Rate;
 
 /// Elite size K (the paper's).
@@ -65,18 +61,8 @@ impl Ranking {
 
 /// The loop's settings.
 pub struct LoopPlan<'a> {
-    /// The task.
-    pub task: Task,
-    /// The prior.
-    pub prior: PriorKind,
-    /// The model (every prior but random).
-    pub engine: Option<&'a Engine>,
-    /// The scene.
-    pub scene: SceneId,
-    /// Its name for the header.
-    pub scene_name: String,
-    /// Seed.
-    pub seed: u64,
+    /// Task, prior, model, scene, seed.
+    pub target: Target<'a>,
     /// Initial episodes N0.
     pub n0: u64,
     /// Episodes per iteration Ns.
@@ -173,20 +159,13 @@ pub fn run_loop(
             why: "goal reaching needs a goal image".into(),
         });
     }
-    let header = Header {
-        version: VERSION,
-        task: plan.task.name().to_string(),
-        prior: plan.prior.name().to_string(),
-        scene: plan.scene_name.clone(),
-        seed: plan.seed,
-        paradigm: Some(plan.settings()),
-    };
-    let mut records = open(dir, &header)?;
+    let t = &plan.target;
+    let mut records = open(dir, &t.header(Some(plan.settings())))?;
     let total = plan.total();
     progress(records.len() as u64, total);
     while (records.len() as u64) < total {
         let index = records.len() as u64;
-        let seed = episode_seed(plan.seed, index);
+        let seed = episode_seed(t.seed, index);
         let iteration = plan.iteration_of(index);
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0e11_7e00);
         let fit = if iteration > 0 && rng.random::<f64>() >= plan.p_prior {
@@ -210,17 +189,9 @@ pub fn run_loop(
                     },
                 )
             }
-            None => (
-                Source::Prior {
-                    kind: plan.prior,
-                    engine: plan.engine,
-                },
-                Choice::handles(),
-            ),
+            None => (t.prior_source(), Choice::handles()),
         };
-        let (mut r, ep) = run_recorded(
-            dir, world, index, seed, plan.task, plan.scene, &source, &choice,
-        )?;
+        let (mut r, ep) = run_recorded(dir, world, index, seed, t.task, t.scene, &source, &choice)?;
         r.iteration = iteration;
         r.from_fit = fit.is_some();
         r.goal_distance = goal.and_then(|g| {
@@ -278,6 +249,8 @@ pub fn cumulative_successes(records: &[Record]) -> Vec<(f64, f64)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::prior::PriorKind;
+    use vrb_sim::{SceneId, Task};
 
     fn rec(index: u64, change: f64, goal: f64) -> Record {
         let mut r: Record = serde_json::from_str(&format!(
@@ -301,12 +274,14 @@ mod tests {
         let by_goal: Vec<u64> = rank(&rs, Ranking::Goal).iter().map(|r| r.index).collect();
         assert_eq!(by_goal, vec![2, 0, 1]);
         let plan = LoopPlan {
-            task: Task::Light,
-            prior: PriorKind::Random,
-            engine: None,
-            scene: SceneId::Default,
-            scene_name: "default".into(),
-            seed: 0,
+            target: Target {
+                task: Task::Light,
+                prior: PriorKind::Random,
+                engine: None,
+                scene: SceneId::Default,
+                scene_name: "default".into(),
+                seed: 0,
+            },
             n0: 4,
             ns: 3,
             iterations: 2,

@@ -19,18 +19,14 @@ use std::path::Path;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use vrb_model::predict::Engine;
 use vrb_robot::act::Choice;
-use vrb_sim::{SceneId, Task};
 
 use crate::action_space::ActionSpace;
-use crate::collect::{
-    CollectError, Header, Record, VERSION, append, episode_seed, open, run_recorded,
-};
+use crate::collect::{CollectError, Record, Target, append, episode_seed, open, run_recorded};
 use crate::dqn::{Dqn, DqnConfig, Transition};
 use crate::episode::{SimWorld, Source, jitter};
 use crate::knn::{distance, pixel_features};
-use crate::prior::{CONTACT_SIGMA, PriorKind, propose};
+use crate::prior::{CONTACT_SIGMA, propose};
 
 /// Prior queries q (the paper's).
 pub const QUERIES: usize = 2000;
@@ -41,18 +37,8 @@ pub const UPDATES_PER_EPISODE: usize = 8;
 
 /// The loop's settings.
 pub struct RlPlan<'a> {
-    /// The task.
-    pub task: Task,
-    /// The prior.
-    pub prior: PriorKind,
-    /// The model (every prior but random).
-    pub engine: Option<&'a Engine>,
-    /// The scene.
-    pub scene: SceneId,
-    /// Its name for the header.
-    pub scene_name: String,
-    /// Seed.
-    pub seed: u64,
+    /// Task, prior, model, scene, seed.
+    pub target: Target<'a>,
     /// Prior queries.
     pub queries: usize,
     /// Centres per mixture.
@@ -107,31 +93,34 @@ fn action_space(
             why: e.to_string(),
         });
     }
-    let (rgb, base) = world.look(plan.task, plan.scene, false)?;
+    let (rgb, base) = world.look(plan.target.task, plan.target.scene, false)?;
     let base = base.ok_or_else(|| CollectError::Bad {
         path: dir.to_path_buf(),
-        why: format!("the {} handle is not in view", plan.task.name()),
+        why: format!("the {} handle is not in view", plan.target.task.name()),
     })?;
-    let mut rng = ChaCha8Rng::seed_from_u64(plan.seed ^ 0xac7);
+    let mut rng = ChaCha8Rng::seed_from_u64(plan.target.seed ^ 0xac7);
     let size = world.image_size();
     let mut proposals = Vec::with_capacity(plan.queries);
     for _ in 0..plan.queries {
         let crop = jitter(base, size, &mut rng);
-        let a =
-            propose(plan.prior, plan.engine, &rgb, crop, CONTACT_SIGMA, &mut rng).map_err(|e| {
-                CollectError::Bad {
-                    path: dir.to_path_buf(),
-                    why: format!("prior: {e}"),
-                }
-            })?;
+        let a = propose(
+            plan.target.prior,
+            plan.target.engine,
+            &rgb,
+            crop,
+            CONTACT_SIGMA,
+            &mut rng,
+        )
+        .map_err(|e| CollectError::Bad {
+            path: dir.to_path_buf(),
+            why: format!("prior: {e}"),
+        })?;
         proposals.push(a);
     }
-    let mut space =
-        ActionSpace::fit(&proposals, plan.centres, plan.centres, plan.seed).map_err(|e| {
-            CollectError::Bad {
-                path: dir.to_path_buf(),
-                why: e.to_string(),
-            }
+    let mut space = ActionSpace::fit(&proposals, plan.centres, plan.centres, plan.target.seed)
+        .map_err(|e| CollectError::Bad {
+            path: dir.to_path_buf(),
+            why: e.to_string(),
         })?;
     space.crop = [base.x, base.y, base.w, base.h];
     let text = serde_json::to_string_pretty(&space).map_err(|e| io(&p, e))?;
@@ -159,26 +148,22 @@ pub fn run_rl(
     goal: &[f32],
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<RlRun, CollectError> {
-    let header = Header {
-        version: VERSION,
-        task: plan.task.name().to_string(),
-        prior: plan.prior.name().to_string(),
-        scene: plan.scene_name.clone(),
-        seed: plan.seed,
-        paradigm: Some(format!(
+    let t = &plan.target;
+    let mut records = open(
+        dir,
+        &t.header(Some(format!(
             "dqn q={} centres={} lr={} hidden={}",
             plan.queries, plan.centres, plan.dqn.lr, plan.dqn.hidden
-        )),
-    };
-    let mut records = open(dir, &header)?;
+        ))),
+    )?;
     let space = action_space(dir, world, plan)?;
-    let (rgb, _) = world.look(plan.task, plan.scene, false)?;
+    let (rgb, _) = world.look(plan.target.task, plan.target.scene, false)?;
     let state = pixel_features(&rgb);
     let mut agent = Dqn::new(
         state.len(),
         space.len(),
         DqnConfig {
-            seed: plan.seed,
+            seed: plan.target.seed,
             ..plan.dqn.clone()
         },
     );
@@ -210,7 +195,7 @@ pub fn run_rl(
     progress(records.len() as u64, plan.episodes);
     while (records.len() as u64) < plan.episodes {
         let index = records.len() as u64;
-        let seed = episode_seed(plan.seed, index);
+        let seed = episode_seed(plan.target.seed, index);
         let a = agent.act(&state);
         let affordance = space.action(a).ok_or_else(|| CollectError::Bad {
             path: dir.to_path_buf(),
@@ -225,8 +210,8 @@ pub fn run_rl(
             world,
             index,
             seed,
-            plan.task,
-            plan.scene,
+            plan.target.task,
+            plan.target.scene,
             &source,
             &Choice::handles(),
         )?;

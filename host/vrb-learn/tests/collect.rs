@@ -2,7 +2,7 @@
 //! frames, and an interrupted collection resumes without losing or
 //! duplicating episodes (the resumed one equals an uninterrupted one).
 
-use vrb_learn::collect::{Plan, collect};
+use vrb_learn::collect::{Plan, Target, collect};
 use vrb_learn::episode::SimWorld;
 use vrb_learn::prior::PriorKind;
 use vrb_sim::{SceneId, Task};
@@ -13,12 +13,14 @@ fn a_collection_resumes_where_it_stopped() {
     let _ = std::fs::remove_dir_all(&base);
     let mut world = SimWorld::new("task").unwrap();
     let plan = |n| Plan {
-        task: Task::SlideCabinet,
-        prior: PriorKind::Random,
-        engine: None,
-        scene: SceneId::Default,
-        scene_name: "default".into(),
-        seed: 11,
+        target: Target {
+            task: Task::SlideCabinet,
+            prior: PriorKind::Random,
+            engine: None,
+            scene: SceneId::Default,
+            scene_name: "default".into(),
+            seed: 11,
+        },
         episodes: n,
     };
     let (a, b) = (base.join("a"), base.join("b"));

@@ -4,6 +4,7 @@
 
 use std::path::PathBuf;
 
+use vrb_learn::collect::Target;
 use vrb_learn::dqn::DqnConfig;
 use vrb_learn::episode::SimWorld;
 use vrb_learn::explore::{LoopPlan, Ranking, run_loop};
@@ -18,14 +19,30 @@ fn model() -> Engine {
     Engine::open(&p).unwrap()
 }
 
-fn plan<'a>(engine: &'a Engine, ranking: Ranking, iterations: u32) -> LoopPlan<'a> {
-    LoopPlan {
+/// VRB with the tiny model on the slide cabinet, default scene.
+fn target(engine: &Engine, seed: u64) -> Target<'_> {
+    Target {
         task: Task::SlideCabinet,
         prior: PriorKind::Vrb,
         engine: Some(engine),
         scene: SceneId::Default,
         scene_name: "default".into(),
-        seed: 5,
+        seed,
+    }
+}
+
+/// The goal image's pixel features.
+fn goal(world: &mut SimWorld) -> Vec<f32> {
+    pixel_features(
+        &world
+            .goal_image(Task::SlideCabinet, SceneId::Default)
+            .unwrap(),
+    )
+}
+
+fn plan<'a>(engine: &'a Engine, ranking: Ranking, iterations: u32) -> LoopPlan<'a> {
+    LoopPlan {
+        target: target(engine, 5),
         n0: 2,
         ns: 2,
         iterations,
@@ -42,11 +59,7 @@ fn exploration_and_goal_reaching_fit_their_elites_and_resume() {
     let _ = std::fs::remove_dir_all(&base);
     let engine = model();
     let mut world = SimWorld::new("task").unwrap();
-    let goal = pixel_features(
-        &world
-            .goal_image(Task::SlideCabinet, SceneId::Default)
-            .unwrap(),
-    );
+    let goal = goal(&mut world);
 
     // B in one go.
     let dir = base.join("explore");
@@ -165,18 +178,9 @@ fn the_action_space_loop_runs_dqn_and_resumes() {
     let _ = std::fs::remove_dir_all(&base);
     let engine = model();
     let mut world = SimWorld::new("task").unwrap();
-    let goal = pixel_features(
-        &world
-            .goal_image(Task::SlideCabinet, SceneId::Default)
-            .unwrap(),
-    );
+    let goal = goal(&mut world);
     let plan = |episodes| RlPlan {
-        task: Task::SlideCabinet,
-        prior: PriorKind::Vrb,
-        engine: Some(&engine),
-        scene: SceneId::Default,
-        scene_name: "default".into(),
-        seed: 2,
+        target: target(&engine, 2),
         queries: 40,
         centres: 4,
         episodes,
@@ -210,12 +214,7 @@ fn behaviour_cloning_trains_on_a_collection_and_runs_its_samples() {
     let engine = model();
     let mut world = SimWorld::new("task").unwrap();
     let plan = vrb_learn::collect::Plan {
-        task: Task::SlideCabinet,
-        prior: PriorKind::Vrb,
-        engine: Some(&engine),
-        scene: SceneId::Default,
-        scene_name: "default".into(),
-        seed: 3,
+        target: target(&engine, 3),
         episodes: 3,
     };
     let records = vrb_learn::collect::collect(&base, &mut world, &plan, &mut |_, _| {}).unwrap();

@@ -176,8 +176,8 @@ impl Engine {
         }
     }
 
-    /// Runs on an RGB8 crop of exactly [`Engine::input_size`].
-    pub fn run(&self, rgb: &[u8]) -> Result<CropAffordance, TrainError> {
+    /// The input size, when `rgb` is an RGB8 crop of it.
+    fn checked_input(&self, rgb: &[u8]) -> Result<(usize, usize), TrainError> {
         let (w, h) = self.input_size();
         if rgb.len() != w * h * 3 {
             return Err(TrainError::Data(format!(
@@ -185,6 +185,12 @@ impl Engine {
                 rgb.len()
             )));
         }
+        Ok((w, h))
+    }
+
+    /// Runs on an RGB8 crop of exactly [`Engine::input_size`].
+    pub fn run(&self, rgb: &[u8]) -> Result<CropAffordance, TrainError> {
+        let (w, h) = self.checked_input(rgb)?;
         match self {
             Engine::Int8 { blob, .. } => {
                 let model = Model::load(blob)
@@ -217,13 +223,7 @@ impl Engine {
     /// [`Engine::input_size`]. Only the f32 model has them: the int8 engine
     /// runs the network end to end in the core without exposing its layers.
     pub fn pooled_features(&self, rgb: &[u8]) -> Result<Vec<f32>, TrainError> {
-        let (w, h) = self.input_size();
-        if rgb.len() != w * h * 3 {
-            return Err(TrainError::Data(format!(
-                "crop of {} bytes, the model takes {w}x{h} RGB",
-                rgb.len()
-            )));
-        }
+        let (w, h) = self.checked_input(rgb)?;
         match self {
             Engine::Int8 { .. } => Err(TrainError::Data(
                 "encoder features need the f32 model (.safetensors), not the int8 blob".into(),
@@ -236,12 +236,21 @@ impl Engine {
 
     /// [`Engine::pooled_features`] of `bbox` in `image`, resized to the input.
     pub fn crop_features(&self, image: &RgbImage, bbox: PixelBox) -> Result<Vec<f32>, TrainError> {
+        self.pooled_features(self.input_crop(image, bbox)?.as_raw())
+    }
+
+    /// `bbox` of `image` (checked) resized to the model's input.
+    fn input_crop(&self, image: &RgbImage, bbox: PixelBox) -> Result<RgbImage, TrainError> {
         let (iw, ih) = image.dimensions();
         bbox.check(iw, ih).map_err(TrainError::Data)?;
         let (w, h) = self.input_size();
         let sub = image::imageops::crop_imm(image, bbox.x, bbox.y, bbox.w, bbox.h).to_image();
-        let crop = image::imageops::resize(&sub, w as u32, h as u32, FilterType::Triangle);
-        self.pooled_features(crop.as_raw())
+        Ok(image::imageops::resize(
+            &sub,
+            w as u32,
+            h as u32,
+            FilterType::Triangle,
+        ))
     }
 }
 
@@ -260,11 +269,8 @@ pub fn predict(
 ) -> Result<Prediction, TrainError> {
     let (iw, ih) = image.dimensions();
     let b = bbox.unwrap_or_else(|| PixelBox::centre_square(iw, ih));
-    b.check(iw, ih).map_err(TrainError::Data)?;
     let (w, h) = engine.input_size();
-    let sub = image::imageops::crop_imm(image, b.x, b.y, b.w, b.h).to_image();
-    let crop = image::imageops::resize(&sub, w as u32, h as u32, FilterType::Triangle);
-    let a = engine.run(crop.as_raw())?;
+    let a = engine.run(engine.input_crop(image, b)?.as_raw())?;
     let (sx, sy) = (b.w as f32 / w as f32, b.h as f32 / h as f32);
     let contacts: Vec<[f32; 2]> = a
         .contacts
