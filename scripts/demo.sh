@@ -25,7 +25,7 @@ if [ "$mode" = --quick ]; then
     step "quick: the committed tiny model (fixtures/models/tiny/README.md says how it was trained)"
 else
     CLIPS=${CLIPS:-30}
-    EPOCHS=${EPOCHS:-12}
+    EPOCHS=${EPOCHS:-40}
     if [ ! -f "$OUT/human-videos/ground_truth.jsonl" ]; then
         step "synthesize $CLIPS egocentric human videos (EPIC-KITCHENS layout)"
         rm -rf "$OUT/human-videos.partial"

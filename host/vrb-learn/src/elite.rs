@@ -1,8 +1,11 @@
-//! The elite fit of paradigms B and C: the top K episodes' (c, tau) as one
-//! Gaussian per dimension (contact pixel and waypoint offsets from it), and
-//! samples from it. Each sample borrows the crop, gripper rotation and
-//! trajectory plane of one elite member drawn at random, so the fit also
-//! keeps the grasps that worked.
+//! The elite fit of paradigms B and C: a Gaussian kernel density over the
+//! top K episodes' (c, tau) (contact pixel and waypoint offsets from it):
+//! a sample picks one elite member at random and perturbs its action with
+//! [`BANDWIDTH`] times the elites' spread per dimension. The paper runs the
+//! elites' mean; a mean of a few successes and their failed neighbours lands
+//! between them, off a thin handle, where the kernel density keeps each
+//! elite's own mode. The sample also takes that member's crop, gripper
+//! rotation and trajectory plane, so the fit keeps the grasps that worked.
 
 use rand::Rng;
 use rand::seq::IndexedRandom;
@@ -16,6 +19,8 @@ use crate::prior::gaussian;
 /// Smallest standard deviation of the fit, pixels: K near-identical elites
 /// still leave the samples some room.
 pub const MIN_STD_PX: f64 = 2.0;
+/// Kernel width as a fraction of the elites' spread.
+pub const BANDWIDTH: f64 = 0.25;
 
 /// One elite member's discrete choices.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -26,6 +31,8 @@ pub struct Member {
     pub rotation: Option<String>,
     /// Its trajectory plane.
     pub plane: TrajectoryPlane,
+    /// Its action `[cu, cv, du1, dv1, ...]`, pixels.
+    pub action: Vec<f64>,
 }
 
 /// The fit.
@@ -33,7 +40,7 @@ pub struct Member {
 pub struct EliteFit {
     /// Mean of `[cu, cv, du1, dv1, ..., du4, dv4]`, pixels.
     pub mean: Vec<f64>,
-    /// Standard deviation per dimension, pixels.
+    /// The elites' standard deviation per dimension, pixels.
     pub std: Vec<f64>,
     /// The members.
     pub members: Vec<Member>,
@@ -82,10 +89,11 @@ pub fn fit(ranked: &[&Record], k: usize) -> Option<EliteFit> {
         std,
         members: top
             .iter()
-            .map(|(r, _)| Member {
+            .map(|(r, v)| Member {
                 crop: r.crop,
                 rotation: r.rotation.clone(),
                 plane: r.plane,
+                action: v.clone(),
             })
             .collect(),
     })
@@ -98,12 +106,13 @@ pub fn sample(fit: &EliteFit, rng: &mut impl Rng) -> (Member, ImageAffordance, O
         crop: [0, 0, 1, 1],
         rotation: None,
         plane: TrajectoryPlane::Image,
+        action: fit.mean.clone(),
     });
-    let x: Vec<f64> = fit
-        .mean
+    let x: Vec<f64> = m
+        .action
         .iter()
         .zip(&fit.std)
-        .map(|(m, s)| m + s * gaussian(rng))
+        .map(|(c, s)| c + BANDWIDTH * s * gaussian(rng))
         .collect();
     let contact = Pixel { u: x[0], v: x[1] };
     let mut waypoints = vec![contact];
@@ -168,10 +177,25 @@ mod tests {
             let replay = replay.unwrap();
             assert!(replay.rotation == "a" || replay.rotation == "b");
             assert_eq!(replay.plane, TrajectoryPlane::Horizontal);
-            assert!((a.contacts[0].u - 100.0).abs() < 30.0);
+            // Near its own member's contact (spread 3.3 px, kernel a quarter of it).
+            assert!(
+                (a.contacts[0].u - m.action[0]).abs() < 4.0 * MIN_STD_PX,
+                "{a:?} {m:?}"
+            );
             assert_eq!(a.waypoints.len(), 5);
             assert_eq!(a.waypoints[0], a.contacts[0]);
         }
         assert!(fit(&[], 3).is_none());
+        // Two modes: the samples stay on them, not on the mean between.
+        let two = [rec(50.0, 20.0, "a"), rec(150.0, 20.0, "a")];
+        let f = fit(&two.iter().collect::<Vec<_>>(), 2).unwrap();
+        assert!((f.mean[0] - 100.0).abs() < 1e-9);
+        let on_modes = (0..50)
+            .filter(|_| {
+                let u = sample(&f, &mut rng).1.contacts[0].u;
+                (u - 50.0).abs() < 25.0 || (u - 150.0).abs() < 25.0
+            })
+            .count();
+        assert!(on_modes >= 40, "{on_modes}/50");
     }
 }
