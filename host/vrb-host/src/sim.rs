@@ -128,6 +128,14 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
         k.set_visual(Visual::Full);
     }
     k.reset(scene);
+    // The task camera stands in front of the handle at the start (as in
+    // `vrb-host run`), also when the goal moves the handle away.
+    let cam_name = if camera == "task" {
+        vrb_sim::observe::place_task_camera(&mut k, task).map_err(|e| e.to_string())?;
+        vrb_sim::observe::TASK_CAMERA
+    } else {
+        camera.as_str()
+    };
     if goal {
         k.set_task_joints(task, task.goal())
             .map_err(|e| e.to_string())?;
@@ -139,12 +147,6 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
         robot_mask: mask.is_some(),
         robot: !no_robot,
         ..Layers::RGB
-    };
-    let cam_name = if camera == "task" {
-        vrb_sim::observe::place_task_camera(&mut k, task).map_err(|e| e.to_string())?;
-        vrb_sim::observe::TASK_CAMERA
-    } else {
-        camera.as_str()
     };
     let f = r
         .render(&mut k, cam_name, layers)

@@ -185,7 +185,8 @@ impl SimWorld {
     }
 
     /// What an episode's camera sees after the reset (`at_goal`: with the
-    /// task's joints at their goal), and the task box.
+    /// task's joints at their goal, the camera where it stands at the
+    /// start), and the task box at the start.
     pub fn look(
         &mut self,
         task: Task,
@@ -193,24 +194,33 @@ impl SimWorld {
         at_goal: bool,
     ) -> Result<(RgbImage, Option<PixelBox>), WorldError> {
         let err = |e: &dyn std::fmt::Display| WorldError(e.to_string());
+        // The goal is cropped where the episodes are: around the handle's start.
+        let start_box = if at_goal {
+            self.look(task, scene, false)?.1
+        } else {
+            None
+        };
         let k = self
             .kitchen
             .as_mut()
             .ok_or_else(|| WorldError("the kitchen was lost".into()))?;
         k.reset(scene);
-        if at_goal {
-            k.set_task_joints(task, task.goal()).map_err(|e| err(&e))?;
-        }
         k.run_for(0.3);
+        // The camera stands where the episodes' does: in front of the
+        // handle at the start, not where the goal has moved it.
         let cam = if self.camera == "task" {
             place_task_camera(k, task).map_err(|e| err(&e))?;
             TASK_CAMERA.to_string()
         } else {
             self.camera.clone()
         };
+        if at_goal {
+            k.set_task_joints(task, task.goal()).map_err(|e| err(&e))?;
+            k.run_for(0.3);
+        }
         let o = observe(k, &mut self.renderer, &cam, task, TASK_BOX).map_err(|e| err(&e))?;
         let b = o.task_box.map(|[x, y, w, h]| PixelBox { x, y, w, h });
-        Ok((o.rgb, b))
+        Ok((o.rgb, if at_goal { start_box } else { b }))
     }
 
     /// The image size of the episodes' camera.
