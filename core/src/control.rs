@@ -139,11 +139,21 @@ pub struct Config {
     pub joint_bounds: JointBounds,
     /// Tool speed/acceleration bounds for the planner.
     pub cartesian_bounds: CartesianBounds,
+    /// Joint-limit barrier (both laws): within this many radians (metres
+    /// for a prismatic joint) of a limit a torque pushes the joint back,
+    /// so that contact forces do not drive a compliant arm into its limit
+    /// and a safe stop. 0 turns it off.
+    pub limit_margin: f32,
+    /// The barrier's torque at the limit, as a fraction of each joint's
+    /// effort limit (it ramps up linearly over the margin).
+    pub limit_torque: f32,
 }
 
 impl Config {
     /// The Panda at 1 kHz: franka_ros filter 0.005, 1000 Nm/s (1 Nm per cycle),
-    /// 50 ms watchdog, Franka's 20 missed cycles, half the rated speeds.
+    /// 50 ms watchdog, Franka's 20 missed cycles, half the rated speeds; a
+    /// joint-limit barrier over the last 0.05 rad reaching half the effort
+    /// limit (6 Nm on the wrist joints).
     pub fn panda() -> Self {
         Self {
             dt: 1e-3,
@@ -155,6 +165,8 @@ impl Config {
             pinv_damping: 0.2,
             joint_bounds: JointBounds::panda(0.5),
             cartesian_bounds: CartesianBounds::CAUTIOUS,
+            limit_margin: 0.05,
+            limit_torque: 0.5,
         }
     }
 }
@@ -572,10 +584,38 @@ impl Controller {
             }
         };
         self.mode = law;
-        match law {
+        let t = match law {
             Mode::Joint => self.joint_law(s),
             _ => self.cartesian_law(s, kin),
+        };
+        t + self.limit_barrier(s)
+    }
+
+    /// Torque away from a near joint limit: `limit_torque` x effort at the
+    /// limit, falling linearly to 0 at `limit_margin`, plus the safe-stop
+    /// damping against motion toward the limit, scaled alike.
+    fn limit_barrier(&self, s: &ArmState) -> JointVec {
+        let mut t = JointVec::zeros();
+        let m = self.cfg.limit_margin;
+        if !(m > 0.0 && m.is_finite()) {
+            return t;
         }
+        for (i, l) in self.chain.limits().iter().enumerate() {
+            let (q, dq) = (s.q[i], s.dq[i]);
+            // Depth into the margin (0..=1) and the direction out of it.
+            let (depth, out) = if q - l.lower < m {
+                ((l.lower + m - q) / m, 1.0)
+            } else if l.upper - q < m {
+                ((q - (l.upper - m)) / m, -1.0)
+            } else {
+                continue;
+            };
+            let depth = depth.clamp(0.0, 1.0);
+            let toward = (-dq * out).max(0.0);
+            t[i] = out * depth * (self.cfg.limit_torque * self.tau_max[i])
+                + out * depth * self.cfg.safe_damping[i] * toward;
+        }
+        t
     }
 
     fn joint_law(&self, s: &ArmState) -> JointVec {
@@ -719,6 +759,41 @@ mod tests {
         // Stated tolerance: 5 mm and 0.05 rad after 4 s (no gravity error in this plant).
         assert!(pos_err < 5e-3, "position error {pos_err}");
         assert!(rot_err < 0.05, "rotation error {rot_err}");
+    }
+
+    /// A joint held 0.01 rad inside its upper limit while an outside torque
+    /// (a contact) pushes it outward; the final `q` and the faults.
+    fn pushed_toward_a_limit(cfg: Config) -> (f32, f32, Faults) {
+        let chain = panda();
+        let upper = chain.limits()[5].upper;
+        let mut c = Controller::new(chain, cfg);
+        let mut q = home();
+        q[5] = upper - 0.01;
+        let mut arm = Plant::panda_like(q);
+        c.set_hold_mode(Mode::Joint);
+        c.start();
+        for tick in 0..3000u32 {
+            c.heartbeat();
+            let o = c.step(&arm.state(tick));
+            let mut tau = o.tau;
+            tau[5] += 4.0;
+            arm.apply(&tau, 1e-3);
+        }
+        (arm.q[5], upper, c.faults())
+    }
+
+    #[test]
+    fn the_limit_barrier_keeps_a_pushed_joint_off_its_limit() {
+        let (q, upper, faults) = pushed_toward_a_limit(Config::panda());
+        assert!(faults.is_empty(), "{faults:?}");
+        assert!(q < upper, "{q} >= {upper}");
+        // Without it the same push ends in a safe stop at the limit.
+        let off = Config {
+            limit_margin: 0.0,
+            ..Config::panda()
+        };
+        let (_, _, faults) = pushed_toward_a_limit(off);
+        assert!(faults.has(Faults::JOINT_LIMIT), "{faults:?}");
     }
 
     #[test]
