@@ -33,7 +33,7 @@ use vrb_sim::{SceneId, Task};
 use crate::collect::{CollectError, Record};
 use crate::elite::action_vector;
 use crate::episode::{EpisodeSpec, SimWorld, Source, run_source};
-use crate::knn::{Features, goal_features, rank, record_features};
+use crate::knn::{Features, rank_records};
 use crate::prior::gaussian;
 
 /// Training episodes (the paper's).
@@ -265,9 +265,8 @@ pub fn behaviour_cloning(
     samples: usize,
     features: Features,
 ) -> Result<BcRun, CollectError> {
-    let goal = goal_features(world, task, scene, features, records)?;
-    let frames = record_features(dir, records, features)?;
-    let top: Vec<&Record> = rank(&goal, &frames)
+    let (ranked, frames) = rank_records(dir, world, records, task, scene, features)?;
+    let top: Vec<&Record> = ranked
         .into_iter()
         .filter_map(|r| records.get(r.index as usize))
         .filter(|r| r.contact_index.is_some())

@@ -81,7 +81,8 @@ pub struct Record {
     pub distance_before: f64,
     /// And after.
     pub distance_after: f64,
-    /// Why it did not run to the end, if it did not.
+    /// Why it did not run to the end, or what of it was not measured (the
+    /// last frame, the environment change), if anything.
     pub failure: Option<String>,
     /// I_0, relative to the collection folder.
     pub first: String,
@@ -107,6 +108,14 @@ pub struct Record {
     /// The reward given (the action-space loop).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reward: Option<f64>,
+}
+
+impl Record {
+    /// The episode's crop as a box.
+    pub fn crop_box(&self) -> vrb_model::predict::PixelBox {
+        let [x, y, w, h] = self.crop;
+        vrb_model::predict::PixelBox { x, y, w, h }
+    }
 }
 
 /// Collection trouble.

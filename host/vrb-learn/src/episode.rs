@@ -105,7 +105,8 @@ pub struct Episode {
     pub rejected: Vec<Rejected>,
     /// Distance from each motion group's target when it finished, metres.
     pub tracking_error_m: Vec<f64>,
-    /// Why it failed to run to the end, if it did not.
+    /// Why it failed to run to the end, or what of it was not measured (the
+    /// last frame, the environment change), if anything.
     pub failure: Option<String>,
     /// The task's handle in the base frame, metres (the simulator knows).
     pub handle_base_m: Option<[f64; 3]>,
@@ -345,7 +346,7 @@ pub fn run_source(
     ep.rejected = chosen.rejected.clone();
     if execute_plan {
         // The scene as a camera sees it with the arm, before and after.
-        let before = observe_with_robot(&mut kitchen, &mut world.renderer, &cam).ok();
+        let before = observe_with_robot(&mut kitchen, &mut world.renderer, &cam);
         let mut link = Guarded::new(SimLink::new(kitchen));
         let exec = execute(&mut link, &chosen.plan);
         kitchen = link.into_inner().into_kitchen();
@@ -356,19 +357,33 @@ pub fn run_source(
         ep.distance_after = kitchen.task_distance(spec.task);
         ep.success = kitchen.task_success(spec.task);
         // What the camera sees afterwards (the arm left out, as before).
-        if let Ok(o) = observe(&mut kitchen, &mut world.renderer, &cam, spec.task, TASK_BOX) {
-            ep.last = Some(o.rgb);
+        // A frame or a change not measured (a render failed after a fault,
+        // say) is kept apart from "nothing changed" and its reason recorded.
+        match observe(&mut kitchen, &mut world.renderer, &cam, spec.task, TASK_BOX) {
+            Ok(o) => ep.last = Some(o.rgb),
+            Err(e) => {
+                ep.failure
+                    .get_or_insert_with(|| format!("last frame not rendered: {e}"));
+            }
         }
-        let after = observe_with_robot(&mut kitchen, &mut world.renderer, &cam).ok();
-        if let (Some(a), Some(b)) = (before, after) {
-            ep.change = environment_change(
-                &a.rgb,
+        let after = observe_with_robot(&mut kitchen, &mut world.renderer, &cam);
+        let change = match (before, after) {
+            (Ok(b), Ok(a)) => environment_change(
                 &b.rgb,
-                &a.robot_mask,
+                &a.rgb,
                 &b.robot_mask,
+                &a.robot_mask,
                 &ChangeConfig::default(),
             )
-            .ok();
+            .map_err(|e| e.to_string()),
+            (Err(e), _) | (_, Err(e)) => Err(e.to_string()),
+        };
+        match change {
+            Ok(c) => ep.change = Some(c),
+            Err(e) => {
+                ep.failure
+                    .get_or_insert_with(|| format!("environment change not measured: {e}"));
+            }
         }
     }
     ep.chosen = Some(chosen);

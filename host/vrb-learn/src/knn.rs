@@ -134,7 +134,6 @@ pub fn record_features(
         .iter()
         .map(|r| {
             let mut fs = Vec::new();
-            let [x, y, w, h] = r.crop;
             for rel in std::iter::once(&r.first).chain(r.last.as_ref()) {
                 let p = dir.join(rel);
                 let bad = |err: String| CollectError::Io {
@@ -142,7 +141,7 @@ pub fn record_features(
                     err,
                 };
                 let img = image::open(&p).map_err(|e| bad(e.to_string()))?.to_rgb8();
-                fs.push(features.of(&img, PixelBox { x, y, w, h }).map_err(bad)?);
+                fs.push(features.of(&img, r.crop_box()).map_err(bad)?);
             }
             Ok((r.index, fs))
         })
@@ -159,17 +158,27 @@ pub fn goal_features(
 ) -> Result<Vec<f32>, CollectError> {
     let (img, task_box) = world.look(task, scene, true)?;
     let crop = task_box
-        .or(records.first().map(|r| PixelBox {
-            x: r.crop[0],
-            y: r.crop[1],
-            w: r.crop[2],
-            h: r.crop[3],
-        }))
+        .or(records.first().map(Record::crop_box))
         .unwrap_or(PixelBox::centre_square(img.width(), img.height()));
     features.of(&img, crop).map_err(|e| CollectError::Bad {
         path: "goal image".into(),
         why: e,
     })
+}
+
+/// Ranks `records` (stored in `dir`) against the task's goal image; also
+/// gives each episode's frame features, in `records`' order.
+pub fn rank_records(
+    dir: &Path,
+    world: &mut SimWorld,
+    records: &[Record],
+    task: Task,
+    scene: SceneId,
+    features: Features,
+) -> Result<(Vec<Ranked>, Vec<EpisodeFrames>), CollectError> {
+    let goal = goal_features(world, task, scene, features, records)?;
+    let frames = record_features(dir, records, features)?;
+    Ok((rank(&goal, &frames), frames))
 }
 
 /// What re-running the top K did.
@@ -192,11 +201,8 @@ pub fn knn(
     k: usize,
     features: Features,
 ) -> Result<KnnRun, CollectError> {
-    let goal = goal_features(world, task, scene, features, records)?;
-    let ranked: Vec<Ranked> = rank(&goal, &record_features(dir, records, features)?)
-        .into_iter()
-        .take(k)
-        .collect();
+    let (mut ranked, _) = rank_records(dir, world, records, task, scene, features)?;
+    ranked.truncate(k);
     let cfg = PrimitiveConfig::default();
     let mut success = Vec::new();
     for r in &ranked {
@@ -215,12 +221,7 @@ pub fn knn(
         };
         let px = |v: &[[f64; 2]]| v.iter().map(|p| Pixel { u: p[0], v: p[1] }).collect();
         let source = Source::Fixed {
-            crop: PixelBox {
-                x: rec.crop[0],
-                y: rec.crop[1],
-                w: rec.crop[2],
-                h: rec.crop[3],
-            },
+            crop: rec.crop_box(),
             affordance: ImageAffordance {
                 contacts: px(&rec.contacts),
                 waypoints: px(&rec.waypoints),
