@@ -9,7 +9,7 @@
 //! Cartesian law; when the queue runs dry the last reference is held.
 
 use crate::fmath;
-use crate::kin::{Chain, JointVec, Kinematics, MAX_JOINTS, Pose};
+use crate::kin::{Chain, JointKind, JointVec, Kinematics, MAX_JOINTS, Pose};
 use crate::traj::{CartesianBounds, JointBounds, Planner, Reference, TrajError, Waypoint};
 use nalgebra::{SMatrix, UnitQuaternion, Vector3, Vector6};
 
@@ -139,11 +139,15 @@ pub struct Config {
     pub joint_bounds: JointBounds,
     /// Tool speed/acceleration bounds for the planner.
     pub cartesian_bounds: CartesianBounds,
-    /// Joint-limit barrier (both laws): within this many radians (metres
-    /// for a prismatic joint) of a limit a torque pushes the joint back,
-    /// so that contact forces do not drive a compliant arm into its limit
-    /// and a safe stop. 0 turns it off.
+    /// Joint-limit barrier (both laws): within this many radians of a
+    /// revolute joint's limit the law stops pushing toward it and a torque
+    /// pushes the joint back, so that a target or a light contact does not
+    /// drive a compliant arm into its limit and a safe stop (stay under
+    /// the planner's IK margin, 0.08 rad, so reachable targets are not
+    /// bent). 0 turns it off.
     pub limit_margin: f32,
+    /// The same for prismatic joints, metres.
+    pub limit_margin_linear: f32,
     /// The barrier's torque at the limit, as a fraction of each joint's
     /// effort limit (it ramps up linearly over the margin).
     pub limit_torque: f32,
@@ -166,6 +170,7 @@ impl Config {
             joint_bounds: JointBounds::panda(0.5),
             cartesian_bounds: CartesianBounds::CAUTIOUS,
             limit_margin: 0.05,
+            limit_margin_linear: 0.003,
             limit_torque: 0.5,
         }
     }
@@ -588,19 +593,28 @@ impl Controller {
             Mode::Joint => self.joint_law(s),
             _ => self.cartesian_law(s, kin),
         };
-        t + self.limit_barrier(s)
+        // The bias (gravity on a simulator) stays whole: fading it would
+        // let the joint sag into the limit.
+        let bias = self.bias(s);
+        self.limit_barrier(s, t - bias) + bias
     }
 
-    /// Torque away from a near joint limit: `limit_torque` x effort at the
-    /// limit, falling linearly to 0 at `limit_margin`, plus the safe-stop
-    /// damping against motion toward the limit, scaled alike.
-    fn limit_barrier(&self, s: &ArmState) -> JointVec {
-        let mut t = JointVec::zeros();
-        let m = self.cfg.limit_margin;
-        if !(m > 0.0 && m.is_finite()) {
-            return t;
-        }
+    /// The law's torque `t` (without the bias) near a joint limit: its part toward the limit
+    /// fades out over `limit_margin` (a pose target beyond the limit, or a
+    /// contact the law pushes against, would otherwise drive the joint
+    /// into it), and a torque away from it grows to `limit_torque` x effort
+    /// at the limit, plus the safe-stop damping against motion toward it,
+    /// scaled alike.
+    fn limit_barrier(&self, s: &ArmState, mut t: JointVec) -> JointVec {
+        let kinds = self.chain.kinds();
         for (i, l) in self.chain.limits().iter().enumerate() {
+            let m = match kinds[i] {
+                JointKind::Revolute => self.cfg.limit_margin,
+                JointKind::Prismatic => self.cfg.limit_margin_linear,
+            };
+            if !(m > 0.0 && m.is_finite()) {
+                continue;
+            }
             let (q, dq) = (s.q[i], s.dq[i]);
             // Depth into the margin (0..=1) and the direction out of it.
             let (depth, out) = if q - l.lower < m {
@@ -612,8 +626,12 @@ impl Controller {
             };
             let depth = depth.clamp(0.0, 1.0);
             let toward = (-dq * out).max(0.0);
-            t[i] = out * depth * (self.cfg.limit_torque * self.tau_max[i])
-                + out * depth * self.cfg.safe_damping[i] * toward;
+            if t[i] * out < 0.0 {
+                t[i] *= 1.0 - depth;
+            }
+            t[i] += out
+                * depth
+                * (self.cfg.limit_torque * self.tau_max[i] + self.cfg.safe_damping[i] * toward);
         }
         t
     }
