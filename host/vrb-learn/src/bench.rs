@@ -130,6 +130,10 @@ pub struct SimTable {
     pub features: &'static str,
     /// Scene.
     pub scene: String,
+    /// The tasks in the order asked for (the Markdown's columns).
+    pub tasks: Vec<String>,
+    /// The priors in the order asked for (the Markdown's rows).
+    pub priors: Vec<String>,
     /// prior -> task -> cell.
     pub cells: BTreeMap<String, BTreeMap<String, Cell>>,
     /// The learning-curve charts written (B, C, D), one per task.
@@ -293,6 +297,8 @@ pub fn bench_sim(
             _ => Features::Pixels.name(),
         },
         scene: b.scene_name.clone(),
+        tasks: b.tasks.iter().map(|t| t.name().to_string()).collect(),
+        priors: b.priors.iter().map(|p| p.name().to_string()).collect(),
         cells,
         curves,
         seconds: t0.elapsed().as_secs_f64(),
@@ -315,12 +321,7 @@ impl SimTable {
 
     /// The table in Markdown, the paper's rows beneath ours.
     pub fn markdown(&self) -> String {
-        let tasks: Vec<&String> = self
-            .cells
-            .values()
-            .next()
-            .map(|r| r.keys().collect())
-            .unwrap_or_default();
+        let tasks = &self.tasks;
         let what = match self.paradigm {
             "knn" => format!("k-NN top {} of {} episodes", self.k, self.episodes),
             "bc" => format!(
@@ -343,10 +344,14 @@ impl SimTable {
                 .join(" | "),
             "---|".repeat(tasks.len())
         );
-        for (p, row) in &self.cells {
+        for p in &self.priors {
+            let row = self.cells.get(p);
             let cells: Vec<String> = tasks
                 .iter()
-                .map(|t| row.get(*t).map_or("-".into(), |c| c.rate.cell()))
+                .map(|t| {
+                    row.and_then(|r| r.get(t))
+                        .map_or("-".into(), |c| c.rate.cell())
+                })
                 .collect();
             s.push_str(&format!("| {p} | {} |\n", cells.join(" | ")));
         }
@@ -363,5 +368,41 @@ impl SimTable {
             s.push_str(&format!("| paper: {name} | {} |\n", cells.join(" | ")));
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_markdown_keeps_the_order_asked_for() {
+        let cell = |s| Cell {
+            rate: Rate::new(s, 10),
+            collected: Rate::new(s, 100),
+        };
+        let row = |a, b| BTreeMap::from([("light".into(), cell(a)), ("kettle".into(), cell(b))]);
+        let t = SimTable {
+            episodes: 100,
+            k: 10,
+            paradigm: "knn",
+            features: "pixels",
+            scene: "heldout".into(),
+            tasks: vec!["light".into(), "kettle".into()],
+            priors: vec!["vrb".into(), "random".into()],
+            cells: BTreeMap::from([("random".into(), row(1, 2)), ("vrb".into(), row(7, 6))]),
+            curves: vec![],
+            seconds: 1.0,
+        };
+        let md = t.markdown();
+        let lines: Vec<&str> = md.lines().collect();
+        assert!(lines[0].contains("| light | kettle |"), "{md}");
+        assert!(
+            lines[2].starts_with("| vrb | 0.70") && lines[2].contains("(6/10)"),
+            "{md}"
+        );
+        assert!(lines[3].starts_with("| random | 0.10"), "{md}");
+        // The paper's rows follow the same columns (light 0.75, kettle 0.55).
+        assert!(md.contains("| paper: vrb | 0.75 | 0.55 |"), "{md}");
     }
 }
