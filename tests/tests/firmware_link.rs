@@ -15,8 +15,14 @@ fn path(var: &str, default: &str) -> PathBuf {
     })
 }
 
+/// One QEMU at a time: the bench's instruction-counting guest beside the
+/// session's starves the session's host thread on 2 cores, and a host
+/// stall past the firmware's 50 ms watchdog is a real safe stop.
+static QEMU: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn firmware_tracks_waypoints_and_stops_when_the_host_falls_silent() {
+    let _one = QEMU.lock().unwrap_or_else(|e| e.into_inner());
     let elf = path(
         "VRB_FIRMWARE_ELF",
         "firmware-shim/target/thumbv7em-none-eabihf/release/vrb-firmware",
@@ -60,6 +66,7 @@ fn firmware_tracks_waypoints_and_stops_when_the_host_falls_silent() {
 
 #[test]
 fn firmware_bench_reports_its_figures() {
+    let _one = QEMU.lock().unwrap_or_else(|e| e.into_inner());
     let elf = path(
         "VRB_FIRMWARE_BENCH_ELF",
         "firmware-shim/target/thumbv7em-none-eabihf/release/bench",

@@ -14,6 +14,11 @@ use vrb_core::wire::{
     self, CtrlMsg, Decoder, Envelope, HostMsg, IMAGE_CHUNK, MAX_FRAME, StateReport,
 };
 
+/// The firmware's watchdog at boot (the Panda's 50 cycles at 1 kHz), ms.
+const SESSION_WATCHDOG_MS: u16 = 50;
+/// The watchdog while a session uploads a crop and waits for an inference, ms.
+const QEMU_INFER_WATCHDOG_MS: u16 = 250;
+
 /// What went wrong on the link.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
@@ -452,6 +457,15 @@ pub fn run_session(
     s.report.final_error_mm = d * 1e3;
 
     if let Some((blob, image)) = &opts.infer {
+        // The upload and the inference run under a longer watchdog: under
+        // QEMU (TCG, wall-clock SysTick) a guest busy with an inference falls
+        // behind and a burst of catch-up ticks can outrun the heartbeats
+        // queued on the emulated UART (seen: 1 run in 5 tripping 50 ms). The
+        // firmware's own watchdog is restored before the silence below.
+        let seq = s.link.send(&HostMsg::SetWatchdog {
+            timeout_ms: QEMU_INFER_WATCHDOG_MS,
+        })?;
+        s.await_reply(seq, Duration::from_secs(5))?;
         let want = host_digest(blob, image);
         for (i, chunk) in image.chunks(IMAGE_CHUNK).enumerate() {
             let data =
@@ -494,6 +508,11 @@ pub fn run_session(
         s.report.inference_matches = Some(want.ok() == Some(digest));
         s.report.inference_us = Some(us);
         progress("inference done");
+        let seq = s.link.send(&HostMsg::SetWatchdog {
+            timeout_ms: SESSION_WATCHDOG_MS,
+        })?;
+        s.await_reply(seq, Duration::from_secs(5))?;
+        s.pump(Duration::from_millis(200))?;
     }
 
     // Silence: the watchdog must stop the arm.
