@@ -599,12 +599,12 @@ impl Controller {
         self.limit_barrier(s, t - bias) + bias
     }
 
-    /// The law's torque `t` (without the bias) near a joint limit: its part toward the limit
-    /// fades out over `limit_margin` (a pose target beyond the limit, or a
-    /// contact the law pushes against, would otherwise drive the joint
-    /// into it), and a torque away from it grows to `limit_torque` x effort
-    /// at the limit, plus the safe-stop damping against motion toward it,
-    /// scaled alike.
+    /// The law's torque `t` (without the bias) near a joint limit: its part
+    /// toward the limit fades out over the margin (a pose target beyond the
+    /// limit, or a contact the law pushes against, would otherwise drive
+    /// the joint into it), and a torque away from it grows to
+    /// `limit_torque` x effort at the limit, plus the safe-stop damping
+    /// against motion toward it, scaled alike.
     fn limit_barrier(&self, s: &ArmState, mut t: JointVec) -> JointVec {
         let kinds = self.chain.kinds();
         for (i, l) in self.chain.limits().iter().enumerate() {

@@ -15,9 +15,10 @@ fn path(var: &str, default: &str) -> PathBuf {
     })
 }
 
-/// One QEMU at a time: the bench's instruction-counting guest beside the
-/// session's starves the session's host thread on 2 cores, and a host
-/// stall past the firmware's 50 ms watchdog is a real safe stop.
+/// One QEMU at a time on 2 cores: the session is timed on the wall clock and
+/// the bench's instruction-counting guest would load it. (This alone did
+/// not stop the session's watchdog trips; `run_session`'s longer watchdog
+/// during the inference did.)
 static QEMU: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 #[test]

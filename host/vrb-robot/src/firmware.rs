@@ -9,13 +9,11 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use vrb_core::control::{Faults, Mode};
+use vrb_core::control::{Config, Faults, Mode};
 use vrb_core::wire::{
     self, CtrlMsg, Decoder, Envelope, HostMsg, IMAGE_CHUNK, MAX_FRAME, StateReport,
 };
 
-/// The firmware's watchdog at boot (the Panda's 50 cycles at 1 kHz), ms.
-const SESSION_WATCHDOG_MS: u16 = 50;
 /// The watchdog while a session uploads a crop and waits for an inference, ms.
 const QEMU_INFER_WATCHDOG_MS: u16 = 250;
 
@@ -458,10 +456,11 @@ pub fn run_session(
 
     if let Some((blob, image)) = &opts.infer {
         // The upload and the inference run under a longer watchdog: under
-        // QEMU (TCG, wall-clock SysTick) a guest busy with an inference falls
-        // behind and a burst of catch-up ticks can outrun the heartbeats
-        // queued on the emulated UART (seen: 1 run in 5 tripping 50 ms). The
-        // firmware's own watchdog is restored before the silence below.
+        // QEMU (TCG, SysTick on the wall clock) the 50 ms one tripped during
+        // them in about 1 run of 5, with the host's heartbeats on schedule
+        // (most likely the busy guest falling behind and catching up ticks
+        // faster than the emulated UART delivers). The firmware's own
+        // watchdog is restored before the silence below.
         let seq = s.link.send(&HostMsg::SetWatchdog {
             timeout_ms: QEMU_INFER_WATCHDOG_MS,
         })?;
@@ -508,8 +507,10 @@ pub fn run_session(
         s.report.inference_matches = Some(want.ok() == Some(digest));
         s.report.inference_us = Some(us);
         progress("inference done");
+        // The firmware boots with the Panda's (cycles at its 1 kHz = ms).
+        let boot_ms = Config::panda().watchdog_cycles;
         let seq = s.link.send(&HostMsg::SetWatchdog {
-            timeout_ms: SESSION_WATCHDOG_MS,
+            timeout_ms: u16::try_from(boot_ms).unwrap_or(u16::MAX),
         })?;
         s.await_reply(seq, Duration::from_secs(5))?;
         s.pump(Duration::from_millis(200))?;
