@@ -15,6 +15,7 @@ use vrb_learn::prior::PriorKind;
 use vrb_model::predict::{Engine, PixelBox, Prediction, predict, read_image};
 use vrb_robot::act::{Choice, Chosen, ImageAffordance, choose_plan};
 use vrb_robot::camera::{Calibration, DepthImage, DepthRule, Pixel, TrajectoryPlane};
+use vrb_robot::handle::BarRule;
 use vrb_robot::link::{ArmLink, Guarded, execute};
 use vrb_robot::primitive::{PrimitiveConfig, Robot};
 use vrb_robot::serial::{SerialLink, SerialOpts};
@@ -77,6 +78,10 @@ pub struct RunArgs {
     /// `horizontal` (through the contact: doors and drawers seen from above).
     #[arg(long, default_value = "image,horizontal", value_delimiter = ',')]
     planes: Vec<String>,
+    /// Grasp contacts on a vertical bar (seen in depth) with the paper's
+    /// rotations too, rather than facing the bar with the fingers across it.
+    #[arg(long)]
+    paper_rotations: bool,
     /// Print the plan; move nothing.
     #[arg(long)]
     dry_run: bool,
@@ -315,6 +320,7 @@ fn choice(a: &RunArgs) -> Result<Choice, String> {
         travel_scales: a.travel_scales.clone(),
         planes,
         only: None,
+        bars: (!a.paper_rotations).then(BarRule::default),
     })
 }
 

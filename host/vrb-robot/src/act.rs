@@ -5,6 +5,11 @@
 //! that gives a valid plan wins. The order of
 //! the tries comes from a seed, so a run is reproducible and repeated runs
 //! explore (the paper samples rotations per trajectory).
+//!
+//! Beyond the paper: with [`Choice::bars`] set, a contact on a vertical
+//! bar (found in the depth image, [`crate::handle`]) is grasped facing it
+//! with the fingers across it instead of with the paper's rotations, none
+//! of which closes around a vertical bar's middle.
 
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -15,7 +20,11 @@ use crate::camera::{
     Calibration, DepthImage, DepthRule, LiftedAffordance, Pixel, TrajectoryPlane,
     lift_affordance_by,
 };
-use crate::primitive::{Plan, PrimitiveConfig, Robot, plan};
+use crate::handle::{BarRule, find_bar};
+use crate::primitive::{Plan, PrimitiveConfig, Robot, Rotation, plan};
+
+/// A bar whose axis is within this many degrees of vertical counts as vertical.
+pub const VERTICAL_BAR_DEG: f64 = 30.0;
 
 /// An affordance in image pixels.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -81,6 +90,9 @@ pub struct Choice {
     pub planes: Vec<TrajectoryPlane>,
     /// Only this try (replaying a recorded one).
     pub only: Option<Replay>,
+    /// Look for a vertical bar at each contact and grasp it across (none:
+    /// the paper's rotations everywhere).
+    pub bars: Option<BarRule>,
 }
 
 /// A recorded try to replay: contact index, rotation label and plane.
@@ -102,6 +114,7 @@ impl Default for Choice {
             travel_scales: vec![1.0],
             planes: vec![TrajectoryPlane::Image],
             only: None,
+            bars: None,
         }
     }
 }
@@ -110,7 +123,8 @@ impl Choice {
     /// For handles (what the simulator's tasks are): grasp the nearest
     /// surface near the contact (the 20 % depth quantile in a 9x9 window),
     /// shorten a trajectory that leaves the reach to 60 % or 35 %, and lift
-    /// it onto the image plane or the horizontal one, at random.
+    /// it onto the image plane or the horizontal one, at random; grasp
+    /// vertical bars across.
     pub fn handles() -> Self {
         Self {
             depth: DepthRule::Nearest {
@@ -120,6 +134,7 @@ impl Choice {
             travel_scales: vec![1.0, 0.6, 0.35],
             planes: TrajectoryPlane::ALL.to_vec(),
             only: None,
+            bars: Some(BarRule::default()),
         }
     }
 }
@@ -138,20 +153,27 @@ pub fn choose_plan(
     seed: u64,
 ) -> Result<Chosen, NoPlan> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let rotations = robot.rotations();
-    let mut tries: Vec<(usize, usize, TrajectoryPlane)> = (0..aff.contacts.len())
-        .flat_map(|c| {
-            (0..rotations.len()).flat_map(move |r| choice.planes.iter().map(move |&p| (c, r, p)))
+    let rotations: Vec<Vec<Rotation>> = aff
+        .contacts
+        .iter()
+        .map(|&px| rotations_at(robot, calib, depth, px, choice))
+        .collect();
+    let mut tries: Vec<(usize, usize, TrajectoryPlane)> = rotations
+        .iter()
+        .enumerate()
+        .flat_map(|(c, rs)| {
+            (0..rs.len()).flat_map(move |r| choice.planes.iter().map(move |&p| (c, r, p)))
         })
         .collect();
     tries.shuffle(&mut rng);
     let mut rejected = Vec::new();
     if let Some(only) = &choice.only {
         tries.retain(|&(c, r, p)| {
-            c == only.contact && rotations[r].label == only.rotation && p == only.plane
+            c == only.contact && rotations[c][r].label == only.rotation && p == only.plane
         });
     }
     for (c, r, plane) in tries {
+        let rotations = &rotations[c];
         let contact = aff.contacts[c];
         // The trajectory starts at the chosen contact: shift it there.
         let (du, dv) = match aff.waypoints.first() {
@@ -200,6 +222,25 @@ pub fn choose_plan(
         }
     }
     Err(NoPlan { rejected })
+}
+
+/// The rotations to try at a contact: across the bar when `choice` looks
+/// for bars and a vertical one is there, else the robot's set.
+fn rotations_at(
+    robot: &Robot,
+    calib: &Calibration,
+    depth: &DepthImage,
+    px: Pixel,
+    choice: &Choice,
+) -> Vec<Rotation> {
+    let bar = choice.bars.as_ref().and_then(|rule| {
+        let z = depth.depth_by(px, choice.depth).ok()?;
+        find_bar(calib, depth, px, z, rule).filter(|b| b.is_vertical(VERTICAL_BAR_DEG))
+    });
+    match bar.map(|b| robot.across_rotations(&b.axis)) {
+        Some(rs) if !rs.is_empty() => rs,
+        _ => robot.rotations(),
+    }
 }
 
 #[cfg(test)]
@@ -283,5 +324,69 @@ mod tests {
             "{last:?}"
         );
         assert!((c.lifted.contact.x - 0.72).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_contact_on_a_vertical_bar_is_grasped_across_it() {
+        // A camera 0.3 m above the base looking along base +x (image down =
+        // base -z) at a wall 0.65 m away, with a vertical bar 6 cm in front.
+        let f = CalibrationFile {
+            version: 1,
+            intrinsics: Intrinsics {
+                width: 160,
+                height: 120,
+                fx: 200.0,
+                fy: 200.0,
+                cx: 80.0,
+                cy: 60.0,
+            },
+            base_from_camera: PoseFile {
+                translation_m: [0.0, 0.0, 0.3],
+                quaternion_wxyz: [0.5, -0.5, 0.5, -0.5],
+            },
+            depth_unit_m: 0.001,
+        };
+        let cal = Calibration::from_file(&f, std::path::Path::new("t.json")).unwrap();
+        let mut metres = vec![0.65f32; 160 * 120];
+        for y in 0..120 {
+            for x in 76..84 {
+                metres[y * 160 + x] = 0.59;
+            }
+        }
+        let depth = DepthImage {
+            width: 160,
+            height: 120,
+            metres,
+        };
+        let aff = |u: f64| ImageAffordance {
+            contacts: vec![Pixel { u, v: 60.0 }],
+            waypoints: (0..5)
+                .map(|k| Pixel {
+                    u: u - 8.0 * k as f64,
+                    v: 60.0,
+                })
+                .collect(),
+        };
+        let robot = Robot::by_name("panda").unwrap();
+        let cfg = PrimitiveConfig::default();
+        let home = robot.home.clone();
+        let pick = |u: f64, choice: &Choice, seed: u64| {
+            choose_plan(&robot, &home, &cal, &depth, &aff(u), &cfg, choice, seed)
+                .unwrap()
+                .plan
+                .rotation
+        };
+        for seed in 0..4 {
+            let on_bar = pick(80.0, &Choice::handles(), seed);
+            assert!(on_bar.label.starts_with("across the bar"), "{on_bar:?}");
+            // Beside the bar (the wall), and without the bar rule: the paper's set.
+            let beside = pick(120.0, &Choice::handles(), seed);
+            assert!(!beside.label.starts_with("across"), "{beside:?}");
+            let paper = Choice {
+                bars: None,
+                ..Choice::handles()
+            };
+            assert!(!pick(80.0, &paper, seed).label.starts_with("across"));
+        }
     }
 }

@@ -336,7 +336,9 @@ impl DepthImage {
         })
     }
 
-    fn at(&self, x: u32, y: u32) -> Option<f64> {
+    /// The depth of pixel (x, y) when it is valid (finite, within
+    /// [`MIN_DEPTH_M`, `MAX_DEPTH_M`]).
+    pub fn at(&self, x: u32, y: u32) -> Option<f64> {
         let d = *self.metres.get((y * self.width + x) as usize)? as f64;
         (d.is_finite() && (MIN_DEPTH_M..=MAX_DEPTH_M).contains(&d)).then_some(d)
     }

@@ -11,6 +11,7 @@ pub mod bench;
 pub mod camera;
 pub mod firmware;
 pub mod fk;
+pub mod handle;
 pub mod link;
 pub mod primitive;
 pub mod serial;

@@ -192,6 +192,27 @@ impl Robot {
         }
     }
 
+    /// The grasps for a contact on a bar along `axis` (base frame): facing
+    /// the contact, tilted down 45 or 60 degrees, the fingers closing across
+    /// the bar. None for a robot whose wrist the paper's set already rolls
+    /// (the Stretch).
+    pub fn across_rotations(&self, axis: &Vector3<f64>) -> Vec<Rotation> {
+        match self.kind {
+            RobotKind::Panda => [45.0f64, 60.0]
+                .iter()
+                .map(|&tilt| Rotation {
+                    label: format!("across the bar, tilt {tilt:.0} deg"),
+                    offsets: vec![0.0; self.chain.dof()],
+                    aim: Aim::Across {
+                        tilt: tilt.to_radians(),
+                        axis: *axis,
+                    },
+                })
+                .collect(),
+            RobotKind::Stretch => Vec::new(),
+        }
+    }
+
     fn fk(&self, q: &[f64]) -> Isometry3<f64> {
         self.chain.fk(&jv(q)).tool.cast::<f64>()
     }
@@ -223,25 +244,49 @@ pub enum Aim {
         /// Roll about the approach axis, radians.
         roll: f64,
     },
+    /// Facing the contact as [`Aim::Facing`], rolled so that the fingers
+    /// close across a bar (see [`crate::handle`]).
+    Across {
+        /// Downward tilt of the approach axis, radians.
+        tilt: f64,
+        /// The bar's axis, base frame.
+        axis: Vector3<f64>,
+    },
 }
 
 impl Aim {
     /// The orientation for a contact at `c` (base frame), or None for `Posture`.
     pub fn facing(&self, c: &Point3<f64>) -> Option<UnitQuaternion<f64>> {
-        let Self::Facing { tilt, roll } = *self else {
-            return None;
-        };
-        let yaw = c.y.atan2(c.x);
-        let z = Vector3::new(yaw.cos() * tilt.cos(), yaw.sin() * tilt.cos(), -tilt.sin());
-        let y = Vector3::new(-yaw.sin(), yaw.cos(), 0.0);
-        let x = y.cross(&z);
-        let r =
-            nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z]));
-        Some(
-            UnitQuaternion::from_rotation_matrix(&r)
-                * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), roll),
-        )
+        match *self {
+            Self::Posture => None,
+            Self::Facing { tilt, roll } => Some(facing_rolled(c, tilt, roll)),
+            Self::Across { tilt, axis } => {
+                // The fingers close along tool y: roll tool x onto the bar's
+                // axis (seen along the approach); either way round will do.
+                let r0 = facing_rolled(c, tilt, 0.0);
+                let (x, y) = (r0 * Vector3::x(), r0 * Vector3::y());
+                let mut roll = axis.dot(&y).atan2(axis.dot(&x));
+                if roll > std::f64::consts::FRAC_PI_2 {
+                    roll -= std::f64::consts::PI;
+                } else if roll <= -std::f64::consts::FRAC_PI_2 {
+                    roll += std::f64::consts::PI;
+                }
+                Some(facing_rolled(c, tilt, roll))
+            }
+        }
     }
+}
+
+/// Tool z horizontal from the base toward `c`, tilted down by `tilt`, then
+/// rolled about itself by `roll` (0: tool y horizontal).
+fn facing_rolled(c: &Point3<f64>, tilt: f64, roll: f64) -> UnitQuaternion<f64> {
+    let yaw = c.y.atan2(c.x);
+    let z = Vector3::new(yaw.cos() * tilt.cos(), yaw.sin() * tilt.cos(), -tilt.sin());
+    let y = Vector3::new(-yaw.sin(), yaw.cos(), 0.0);
+    let x = y.cross(&z);
+    let r = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z]));
+    UnitQuaternion::from_rotation_matrix(&r)
+        * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), roll)
 }
 
 fn jv(q: &[f64]) -> JointVec {
@@ -756,6 +801,35 @@ mod tests {
 
     fn lifted(contact: [f64; 3], dir: [f64; 3]) -> LiftedAffordance {
         LiftedAffordance::straight(Point3::from(contact), Vector3::from(dir))
+    }
+
+    #[test]
+    fn across_grasps_close_the_fingers_across_the_bar() {
+        let c = Point3::new(0.4, 0.5, 0.1);
+        let tilt = 45f64.to_radians();
+        let across = |axis: Vector3<f64>| {
+            Aim::Across {
+                tilt,
+                axis: axis.normalize(),
+            }
+            .facing(&c)
+            .unwrap()
+        };
+        // A vertical bar: the facing grasp with the fingers horizontal.
+        let v = across(Vector3::z());
+        let f = Aim::Facing { tilt, roll: 0.0 }.facing(&c).unwrap();
+        assert!(v.angle_to(&f) < 1e-9);
+        // Any bar not along the approach: the closing axis is square to it.
+        for axis in [
+            Vector3::new(1.0, 0.0, 0.3),
+            Vector3::new(-0.2, 1.0, 0.5),
+            Vector3::new(0.0, 0.0, -1.0),
+        ] {
+            let q = across(axis);
+            assert!((q * Vector3::y()).dot(&axis.normalize()).abs() < 1e-9);
+            // The approach is the facing one whatever the roll.
+            assert!(((q * Vector3::z()) - f * Vector3::z()).norm() < 1e-9);
+        }
     }
 
     #[test]
