@@ -16,7 +16,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use vrb_core::control::{ArmState, Config, Controller, Mode};
+use vrb_core::control::{ArmState, CartesianGains, Config, Controller, Mode};
 use vrb_core::kin::{Chain, JointVec};
 use vrb_core::traj::Waypoint;
 use vrb_robot::link::{ArmLink, LinkError, LinkState};
@@ -47,6 +47,7 @@ struct Shared {
 enum Cmd {
     Start(Sender<Result<(), String>>),
     Push(Waypoint, Sender<Result<(), String>>),
+    Gains(CartesianGains, Sender<Result<(), String>>),
     EStop(Sender<Result<(), String>>),
 }
 
@@ -226,6 +227,10 @@ impl ArmLink for CanLink {
         self.request(|tx| Cmd::Push(w, tx), "a waypoint")
     }
 
+    fn set_cartesian_gains(&mut self, g: CartesianGains) -> Result<(), LinkError> {
+        self.request(|tx| Cmd::Gains(g, tx), "the Cartesian gains")
+    }
+
     fn has_gripper(&self) -> bool {
         false
     }
@@ -327,6 +332,10 @@ fn control_loop<B: Bus>(
                 }
                 Ok(Cmd::Push(w, reply)) => {
                     let r = ctrl.push(w).map_err(|e| format!("{e:?}"));
+                    let _ = reply.send(r);
+                }
+                Ok(Cmd::Gains(g, reply)) => {
+                    let r = ctrl.set_cartesian_gains(g).map_err(|e| format!("{e:?}"));
                     let _ = reply.send(r);
                 }
                 Ok(Cmd::EStop(reply)) => {

@@ -17,7 +17,7 @@ use vrb_robot::act::{Choice, Chosen, ImageAffordance, choose_plan};
 use vrb_robot::camera::{Calibration, DepthImage, DepthRule, Pixel, TrajectoryPlane};
 use vrb_robot::handle::BarRule;
 use vrb_robot::link::{ArmLink, Guarded, execute};
-use vrb_robot::primitive::{PrimitiveConfig, Robot};
+use vrb_robot::primitive::{PrimitiveConfig, Robot, Stiffness};
 use vrb_robot::serial::{SerialLink, SerialOpts};
 use vrb_robot::transport::Endpoint;
 use vrb_sim::{Kitchen, SceneId, Task};
@@ -82,6 +82,10 @@ pub struct RunArgs {
     /// rotations too, rather than facing the bar with the fingers across it.
     #[arg(long)]
     paper_rotations: bool,
+    /// Cartesian stiffness of the plan's Cartesian segments,
+    /// `N_PER_M,NM_PER_RAD`.
+    #[arg(long, default_value = "600,30", value_delimiter = ',')]
+    stiffness: Vec<f64>,
     /// Print the plan; move nothing.
     #[arg(long)]
     dry_run: bool,
@@ -154,7 +158,10 @@ fn print_plan(c: &Chosen) {
 /// Runs `run`.
 pub fn run(a: RunArgs) -> Result<(), String> {
     let engine = Engine::open(&a.model).map_err(|e| e.to_string())?;
-    let cfg = PrimitiveConfig::default();
+    let cfg = PrimitiveConfig {
+        stiffness: stiffness(&a.stiffness)?,
+        ..PrimitiveConfig::default()
+    };
     if let Some(image) = &a.image {
         return run_on_image(&a, &engine, image, &cfg);
     }
@@ -288,6 +295,19 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         );
     }
     Ok(())
+}
+
+/// `--stiffness`: two finite, non-negative numbers.
+fn stiffness(v: &[f64]) -> Result<Stiffness, String> {
+    match v {
+        [t, r] if t.is_finite() && r.is_finite() && *t >= 0.0 && *r >= 0.0 => Ok(Stiffness {
+            translational: *t,
+            rotational: *r,
+        }),
+        _ => Err(format!(
+            "--stiffness {v:?}: expected N_PER_M,NM_PER_RAD, both finite and >= 0"
+        )),
+    }
 }
 
 /// The contact/trajectory choice from `--lift`, `--travel-scales` and `--planes`.
@@ -586,4 +606,26 @@ pub fn hil(a: HilArgs) -> Result<(), String> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stiffness_takes_two_non_negative_numbers() {
+        let s = stiffness(&[450.0, 20.0]).unwrap();
+        assert_eq!((s.translational, s.rotational), (450.0, 20.0));
+        for bad in [
+            &[600.0][..],
+            &[600.0, -1.0],
+            &[f64::NAN, 30.0],
+            &[1.0, 2.0, 3.0],
+        ] {
+            assert!(
+                stiffness(bad).unwrap_err().contains("--stiffness"),
+                "{bad:?}"
+            );
+        }
+    }
 }

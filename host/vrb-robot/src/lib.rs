@@ -1,7 +1,8 @@
 //! vrb-robot: from an affordance in pixels to robot motion. URDF to the
 //! core's chain table ([`urdf`]), forward-kinematics reports ([`fk`]),
-//! cameras, calibration and lifting ([`camera`]), the execution primitive
-//! with IK and plan checks ([`primitive`]), the control-cycle benchmark
+//! cameras, calibration and lifting ([`camera`]), handle bars seen in depth
+//! ([`handle`]), the execution primitive with IK and plan checks
+//! ([`primitive`]) and the choice of contact, rotation and plane ([`act`]), the control-cycle benchmark
 //! ([`bench`]), the link to the controller firmware under QEMU ([`firmware`]), and
 //! the arm links ([`link`]; the wire protocol over a serial port or TCP:
 //! [`serial`], [`transport`]).

@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use nalgebra::Isometry3;
 use serde::Serialize;
-use vrb_core::control::{Faults, Mode};
+use vrb_core::control::{CartesianGains, Faults, Mode};
 use vrb_core::kin::Chain;
 use vrb_core::traj::Waypoint;
 
@@ -92,6 +92,8 @@ pub trait ArmLink {
     fn start(&mut self) -> Result<(), LinkError>;
     /// Queues a waypoint.
     fn push(&mut self, w: Waypoint) -> Result<(), LinkError>;
+    /// Sets the Cartesian impedance (the controller blends to it).
+    fn set_cartesian_gains(&mut self, g: CartesianGains) -> Result<(), LinkError>;
     /// Whether the link drives a gripper (the plan's Close/Open steps are
     /// skipped, and reported so, when it does not).
     fn has_gripper(&self) -> bool {
@@ -175,6 +177,12 @@ impl<L: ArmLink> Guarded<L> {
         self.inner.push(w)
     }
 
+    /// Sets the Cartesian impedance (refused while latched).
+    pub fn set_cartesian_gains(&mut self, g: CartesianGains) -> Result<(), LinkError> {
+        self.check()?;
+        self.inner.set_cartesian_gains(g)
+    }
+
     /// Moves the gripper (refused while latched; nothing to do without one).
     pub fn gripper(&mut self, open: bool, timeout: Duration) -> Result<(), LinkError> {
         self.check()?;
@@ -215,8 +223,9 @@ pub struct Execution {
 /// Slack on top of a segment's planned time before waiting counts as a failure.
 const WAIT_SLACK: Duration = Duration::from_secs(3);
 
-/// Runs `plan` through `link`: motions are queued as Cartesian waypoints,
-/// the gripper is actuated at `Close`/`Open`, and each group of motions is
+/// Runs `plan` through `link` with the plan's Cartesian stiffness: the
+/// free-space moves are queued as joint waypoints, the rest as Cartesian
+/// ones, the gripper is actuated at `Close`/`Open`, and each group of motions is
 /// awaited before the next gripper action. An error (timeout, safe stop,
 /// lost link) e-stops the controller and latches the guard.
 pub fn execute<L: ArmLink>(link: &mut Guarded<L>, plan: &Plan) -> Result<Execution, LinkError> {
@@ -244,6 +253,7 @@ fn flush<L: ArmLink>(
 
 fn run<L: ArmLink>(link: &mut Guarded<L>, plan: &Plan) -> Result<Execution, LinkError> {
     link.start()?;
+    link.set_cartesian_gains(plan.stiffness.gains())?;
     link.gripper(true, Duration::from_secs(2))?;
     let mut errors = Vec::new();
     let mut pending: Vec<&crate::primitive::Step> = Vec::new();
@@ -322,6 +332,10 @@ mod tests {
             self.sent.push("push".into());
             Ok(())
         }
+        fn set_cartesian_gains(&mut self, g: CartesianGains) -> Result<(), LinkError> {
+            self.sent.push(format!("gains {}", g.translational));
+            Ok(())
+        }
         fn gripper(&mut self, open: bool, _: Duration) -> Result<(), LinkError> {
             self.sent.push(format!("gripper {open}"));
             Ok(())
@@ -334,6 +348,27 @@ mod tests {
             self.mode = Mode::SafeStop;
             Ok(())
         }
+    }
+
+    #[test]
+    fn a_plan_runs_with_its_stiffness() {
+        let mut g = Guarded::new(Recorder {
+            sent: vec![],
+            mode: Mode::Idle,
+        });
+        let plan = Plan {
+            rotation: crate::primitive::Robot::by_name("panda")
+                .unwrap()
+                .rotations()[0]
+                .clone(),
+            steps: vec![],
+            stiffness: crate::primitive::Stiffness {
+                translational: 450.0,
+                rotational: 20.0,
+            },
+        };
+        execute(&mut g, &plan).unwrap();
+        assert_eq!(g.inner_mut().sent, ["start", "gains 450", "gripper true"]);
     }
 
     #[test]

@@ -323,6 +323,42 @@ pub struct PrimitiveConfig {
     /// Longest segment, seconds: a segment that would need longer to keep
     /// its joints within their speed limits is refused.
     pub max_segment_s: f64,
+    /// Cartesian stiffness while the plan runs (the follow and retreat
+    /// segments are Cartesian).
+    pub stiffness: Stiffness,
+}
+
+/// Cartesian impedance of a plan's Cartesian segments.
+///
+/// Why not franka_ros's example gains (200 N/m, 10 Nm/rad): a grasped part
+/// with friction pushes back, and at 200 N/m the arm lags a whole short
+/// trajectory. The kitchen's light switch has 1 Nm of friction on a 7.5 cm
+/// lever, about 13 N at the fingers: 6.5 cm of lag at 200 N/m, 2.2 cm at
+/// 600. Replaying 100 collected VRB light episodes: 8 successes at 200,
+/// 11 at 600, 10 at 1000 (with 25 safe stops against 6).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Stiffness {
+    /// Translational stiffness, N/m.
+    pub translational: f64,
+    /// Rotational stiffness, Nm/rad.
+    pub rotational: f64,
+}
+
+impl Stiffness {
+    /// 600 N/m, 30 Nm/rad: three times franka_ros's example gains.
+    pub const CONTACT: Self = Self {
+        translational: 600.0,
+        rotational: 30.0,
+    };
+
+    /// The controller's gains (the nullspace stiffness stays franka_ros's).
+    pub fn gains(&self) -> vrb_core::control::CartesianGains {
+        vrb_core::control::CartesianGains {
+            translational: self.translational as f32,
+            rotational: self.rotational as f32,
+            nullspace: vrb_core::control::CartesianGains::FRANKA.nullspace,
+        }
+    }
 }
 
 impl Default for PrimitiveConfig {
@@ -337,6 +373,7 @@ impl Default for PrimitiveConfig {
             min_segment_s: 0.4,
             ik_tolerance_m: 0.005,
             max_segment_s: 20.0,
+            stiffness: Stiffness::CONTACT,
         }
     }
 }
@@ -382,6 +419,8 @@ pub struct Plan {
     pub rotation: Rotation,
     /// The steps in order.
     pub steps: Vec<Step>,
+    /// Cartesian stiffness to run it with.
+    pub stiffness: Stiffness,
 }
 
 impl Plan {
@@ -792,6 +831,7 @@ pub fn plan(
     Ok(Plan {
         rotation: rotation.clone(),
         steps,
+        stiffness: cfg.stiffness,
     })
 }
 

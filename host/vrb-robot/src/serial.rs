@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::Serialize;
-use vrb_core::control::Mode;
+use vrb_core::control::{CartesianGains, Mode};
 use vrb_core::kin::Chain;
 use vrb_core::traj::Waypoint;
 use vrb_core::wire::{self, CtrlMsg, Decoder, ErrorCode, HostMsg, MAX_FRAME, StateReport};
@@ -412,6 +412,17 @@ impl ArmLink for SerialLink {
             }
         };
         self.request(msg, "a waypoint")
+    }
+
+    fn set_cartesian_gains(&mut self, g: CartesianGains) -> Result<(), LinkError> {
+        self.request(
+            HostMsg::SetCartesianGains {
+                translational: g.translational,
+                rotational: g.rotational,
+                nullspace: g.nullspace,
+            },
+            "the Cartesian gains",
+        )
     }
 
     /// The firmware takes the gripper target and reports it back; it has no

@@ -5,7 +5,7 @@
 
 use std::time::Duration;
 
-use vrb_core::control::Mode;
+use vrb_core::control::{CartesianGains, Mode};
 use vrb_core::kin::Chain;
 use vrb_core::traj::Waypoint;
 use vrb_robot::link::{ArmLink, LinkError, LinkState};
@@ -91,6 +91,16 @@ impl ArmLink for SimLink {
             link: "sim".into(),
             why: format!("{e:?}"),
         })
+    }
+
+    fn set_cartesian_gains(&mut self, g: CartesianGains) -> Result<(), LinkError> {
+        self.kitchen
+            .controller_mut()
+            .set_cartesian_gains(g)
+            .map_err(|e| LinkError::Refused {
+                link: "sim".into(),
+                why: format!("Cartesian gains {g:?}: {e:?}"),
+            })
     }
 
     fn gripper(&mut self, open: bool, timeout: Duration) -> Result<(), LinkError> {
