@@ -246,28 +246,12 @@ fn rotations_at(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::{CalibrationFile, Intrinsics, PoseFile};
+    use crate::camera::test_calibration;
 
     #[test]
     fn a_trajectory_beyond_reach_is_shortened_when_allowed() {
         // A camera 1 m above a table 0.4 m high, looking straight down at x = 0.6.
-        let f = CalibrationFile {
-            version: 1,
-            intrinsics: Intrinsics {
-                width: 640,
-                height: 480,
-                fx: 500.0,
-                fy: 500.0,
-                cx: 320.0,
-                cy: 240.0,
-            },
-            base_from_camera: PoseFile {
-                translation_m: [0.6, 0.0, 1.4],
-                quaternion_wxyz: [0.0, 1.0, 0.0, 0.0],
-            },
-            depth_unit_m: 0.001,
-        };
-        let cal = Calibration::from_file(&f, std::path::Path::new("t.json")).unwrap();
+        let cal = test_calibration(640, 480, 500.0, [0.6, 0.0, 1.4], [0.0, 1.0, 0.0, 0.0]);
         let depth = DepthImage {
             width: 640,
             height: 480,
@@ -330,23 +314,7 @@ mod tests {
     fn a_contact_on_a_vertical_bar_is_grasped_across_it() {
         // A camera 0.3 m above the base looking along base +x (image down =
         // base -z) at a wall 0.65 m away, with a vertical bar 6 cm in front.
-        let f = CalibrationFile {
-            version: 1,
-            intrinsics: Intrinsics {
-                width: 160,
-                height: 120,
-                fx: 200.0,
-                fy: 200.0,
-                cx: 80.0,
-                cy: 60.0,
-            },
-            base_from_camera: PoseFile {
-                translation_m: [0.0, 0.0, 0.3],
-                quaternion_wxyz: [0.5, -0.5, 0.5, -0.5],
-            },
-            depth_unit_m: 0.001,
-        };
-        let cal = Calibration::from_file(&f, std::path::Path::new("t.json")).unwrap();
+        let cal = test_calibration(160, 120, 200.0, [0.0, 0.0, 0.3], [0.5, -0.5, 0.5, -0.5]);
         let mut metres = vec![0.65f32; 160 * 120];
         for y in 0..120 {
             for x in 76..84 {

@@ -525,6 +525,35 @@ pub fn lift_affordance_by(
     })
 }
 
+/// A calibration for tests: a `width` x `height` pinhole of focal length
+/// `f` pixels, principal point at the centre, posed in the base frame.
+#[cfg(test)]
+pub(crate) fn test_calibration(
+    width: u32,
+    height: u32,
+    f: f64,
+    translation_m: [f64; 3],
+    quaternion_wxyz: [f64; 4],
+) -> Calibration {
+    let file = CalibrationFile {
+        version: 1,
+        intrinsics: Intrinsics {
+            width,
+            height,
+            fx: f,
+            fy: f,
+            cx: width as f64 / 2.0,
+            cy: height as f64 / 2.0,
+        },
+        base_from_camera: PoseFile {
+            translation_m,
+            quaternion_wxyz,
+        },
+        depth_unit_m: 0.001,
+    };
+    Calibration::from_file(&file, Path::new("test.json")).unwrap()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -533,23 +562,7 @@ mod tests {
     fn cal() -> Calibration {
         // A camera 1 m above the base origin looking straight down (camera z = base -z),
         // image right = base +x, image down = base -y.
-        let f = CalibrationFile {
-            version: 1,
-            intrinsics: Intrinsics {
-                width: 64,
-                height: 48,
-                fx: 50.0,
-                fy: 50.0,
-                cx: 32.0,
-                cy: 24.0,
-            },
-            base_from_camera: PoseFile {
-                translation_m: [0.0, 0.0, 1.0],
-                quaternion_wxyz: [0.0, 1.0, 0.0, 0.0],
-            },
-            depth_unit_m: 0.001,
-        };
-        Calibration::from_file(&f, Path::new("cal.json")).unwrap()
+        test_calibration(64, 48, 50.0, [0.0, 0.0, 1.0], [0.0, 1.0, 0.0, 0.0])
     }
 
     /// A table 0.8 m below the camera with a 10 cm box (top at 0.6 m) and a hole.

@@ -178,29 +178,12 @@ pub fn find_bar(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::{CalibrationFile, Intrinsics, PoseFile};
-    use std::path::Path;
+    use crate::camera::test_calibration;
 
     /// A camera at the base origin looking along base +x, image down = base -z.
     fn cal() -> Calibration {
         // Camera axes (x right, y down, z forward) = base (-y, -z, +x).
-        let f = CalibrationFile {
-            version: 1,
-            intrinsics: Intrinsics {
-                width: 96,
-                height: 96,
-                fx: 300.0,
-                fy: 300.0,
-                cx: 48.0,
-                cy: 48.0,
-            },
-            base_from_camera: PoseFile {
-                translation_m: [0.0, 0.0, 0.0],
-                quaternion_wxyz: [0.5, -0.5, 0.5, -0.5],
-            },
-            depth_unit_m: 0.001,
-        };
-        Calibration::from_file(&f, Path::new("cal.json")).unwrap()
+        test_calibration(96, 96, 300.0, [0.0, 0.0, 0.0], [0.5, -0.5, 0.5, -0.5])
     }
 
     /// A wall 1 m away with a strip `w` pixels wide 6 cm in front of it,
