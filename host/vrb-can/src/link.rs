@@ -386,7 +386,10 @@ fn control_loop<B: Bus>(
                 let _ = reply.send(Err(e.to_string()));
             }
         }
-        // A start completes when every drive is enabled.
+        // A start completes when every drive is enabled; it is answered once
+        // the state that shows it is published (else the host can read the
+        // safe stop from before and latch again).
+        let mut started = None;
         if let Some((_, deadline)) = &pending_start {
             let all = master
                 .drives
@@ -394,8 +397,7 @@ fn control_loop<B: Bus>(
                 .all(|d| d.state == crate::cia402::State::OperationEnabled);
             if all {
                 ctrl.start();
-                let (reply, _) = pending_start.take().expect("checked");
-                let _ = reply.send(Ok(()));
+                started = pending_start.take().map(|(reply, _)| reply);
             } else if master.bus_mut().now() > *deadline {
                 let d = master
                     .drives
@@ -409,6 +411,9 @@ fn control_loop<B: Bus>(
             }
         }
         if !measured {
+            if let Some(reply) = started {
+                let _ = reply.send(Ok(()));
+            }
             continue;
         }
         let k = chain.fk(&q);
@@ -427,5 +432,8 @@ fn control_loop<B: Bus>(
         g.stats.master = master.stats.clone();
         drop(g);
         shared.1.notify_all();
+        if let Some(reply) = started {
+            let _ = reply.send(Ok(()));
+        }
     }
 }

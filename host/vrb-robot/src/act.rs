@@ -8,8 +8,8 @@
 //!
 //! Beyond the paper: with [`Choice::bars`] set, a contact on a vertical
 //! bar (found in the depth image, [`crate::handle`]) is grasped facing it
-//! with the fingers across it instead of with the paper's rotations, none
-//! of which closes around a vertical bar's middle.
+//! with the fingers across it instead of with the paper's rotations, which
+//! rarely close around a vertical bar's middle.
 
 use rand::SeedableRng;
 use rand::seq::SliceRandom;

@@ -3,9 +3,10 @@
 //! which axis it runs.
 //!
 //! Why: the paper's gripper rotations are offsets from a posture that
-//! points the fingers down and forward; none of them can close around the
-//! middle of a *vertical* bar (the microwave's handle, a cabinet's), and
-//! the two facing grasps that can were 2 of 13 random draws. When the depth
+//! points the fingers down and forward; they rarely close around the
+//! middle of a *vertical* bar (the microwave's handle, a cabinet's: 1
+//! success in 27 tries on the bar), and the two facing grasps that do (4 of
+//! 4 moved the door) were 2 of 13 random draws. When the depth
 //! shows such a bar at the contact, [`crate::act::choose_plan`] grasps it
 //! facing the contact with the fingers closing across it.
 //!
