@@ -83,9 +83,9 @@ pub struct RunArgs {
     #[arg(long)]
     paper_rotations: bool,
     /// Cartesian stiffness of the plan's Cartesian segments,
-    /// `N_PER_M,NM_PER_RAD`.
-    #[arg(long, default_value = "600,30", value_delimiter = ',')]
-    stiffness: Vec<f64>,
+    /// `N_PER_M,NM_PER_RAD` (default: `Stiffness::CONTACT`, 600,30).
+    #[arg(long, value_delimiter = ',')]
+    stiffness: Option<Vec<f64>>,
     /// Print the plan; move nothing.
     #[arg(long)]
     dry_run: bool,
@@ -159,7 +159,10 @@ fn print_plan(c: &Chosen) {
 pub fn run(a: RunArgs) -> Result<(), String> {
     let engine = Engine::open(&a.model).map_err(|e| e.to_string())?;
     let cfg = PrimitiveConfig {
-        stiffness: stiffness(&a.stiffness)?,
+        stiffness: match &a.stiffness {
+            Some(v) => stiffness(v)?,
+            None => Stiffness::CONTACT,
+        },
         ..PrimitiveConfig::default()
     };
     if let Some(image) = &a.image {

@@ -108,6 +108,8 @@ pub fn find_bar(
     let (sy0, sy1) = span(cy, rule.seed_radius, depth.height);
     let seed = (sy0..=sy1)
         .flat_map(|y| (sx0..=sx1).map(move |x| (x, y)))
+        // Inside the window even if the seed window is set larger.
+        .filter(|&(x, y)| (x0..=x1).contains(&x) && (y0..=y1).contains(&y))
         .filter_map(|(x, y)| depth.at(x, y).map(|d| ((x - x0, y - y0), (d - z_m).abs())))
         .min_by(|a, b| a.1.total_cmp(&b.1))?
         .0;

@@ -194,7 +194,7 @@ impl Robot {
 
     /// The grasps for a contact on a bar along `axis` (base frame): facing
     /// the contact, tilted down 45 or 60 degrees, the fingers closing across
-    /// the bar. None for a robot whose wrist the paper's set already rolls
+    /// the bar. Empty for a robot whose wrist the paper's set already rolls
     /// (the Stretch).
     pub fn across_rotations(&self, axis: &Vector3<f64>) -> Vec<Rotation> {
         match self.kind {
@@ -334,8 +334,9 @@ pub struct PrimitiveConfig {
 /// with friction pushes back, and at 200 N/m the arm lags a whole short
 /// trajectory. The kitchen's light switch has 1 Nm of friction on a 7.5 cm
 /// lever, about 13 N at the fingers: 6.5 cm of lag at 200 N/m, 2.2 cm at
-/// 600. Replaying 100 collected VRB light episodes: 8 successes at 200,
-/// 11 at 600, 10 at 1000 (with 25 safe stops against 6).
+/// 600. Replaying 100 collected VRB light episodes: 8 successes at 200
+/// and 400 N/m, 11 at 600, 10 at 800 and 1000 (with 16 and 25 safe stops
+/// against 6).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Stiffness {
     /// Translational stiffness, N/m.
