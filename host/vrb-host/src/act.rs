@@ -78,8 +78,8 @@ pub struct RunArgs {
     /// `horizontal` (through the contact: doors and drawers seen from above).
     #[arg(long, default_value = "image,horizontal", value_delimiter = ',')]
     planes: Vec<String>,
-    /// Grasp contacts on a vertical bar (seen in depth) with the paper's
-    /// rotations too, rather than facing the bar with the fingers across it.
+    /// Grasp contacts on a bar (a handle seen in depth) with the paper's
+    /// rotations too, rather than across the bar about its axis.
     #[arg(long)]
     paper_rotations: bool,
     /// Cartesian stiffness of the plan's Cartesian segments,

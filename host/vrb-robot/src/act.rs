@@ -6,10 +6,11 @@
 //! the tries comes from a seed, so a run is reproducible and repeated runs
 //! explore (the paper samples rotations per trajectory).
 //!
-//! Beyond the paper: with [`Choice::bars`] set, a contact on a vertical
-//! bar (found in the depth image, [`crate::handle`]) is grasped facing it
-//! with the fingers across it instead of with the paper's rotations, which
-//! rarely close around a vertical bar's middle.
+//! Beyond the paper: with [`Choice::bars`] set, a contact on a bar (a
+//! handle, found in the depth image, [`crate::handle`]) is grasped with the
+//! fingers across it, centred on its axis, instead of with the paper's
+//! rotations, which rarely close around a vertical bar's middle and miss a
+//! thick horizontal one.
 
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -22,9 +23,6 @@ use crate::camera::{
 };
 use crate::handle::{BarRule, find_bar};
 use crate::primitive::{Plan, PrimitiveConfig, Robot, Rotation, plan};
-
-/// A bar whose axis is within this many degrees of vertical counts as vertical.
-pub const VERTICAL_BAR_DEG: f64 = 30.0;
 
 /// An affordance in image pixels.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -90,8 +88,8 @@ pub struct Choice {
     pub planes: Vec<TrajectoryPlane>,
     /// Only this try (replaying a recorded one).
     pub only: Option<Replay>,
-    /// Look for a vertical bar at each contact and grasp it across (none:
-    /// the paper's rotations everywhere).
+    /// Look for a bar at each contact and grasp it across (none: the
+    /// paper's rotations everywhere).
     pub bars: Option<BarRule>,
 }
 
@@ -124,7 +122,7 @@ impl Choice {
     /// surface near the contact (the 20 % depth quantile in a 9x9 window),
     /// shorten a trajectory that leaves the reach to 60 % or 35 %, and lift
     /// it onto the image plane or the horizontal one, at random; grasp
-    /// vertical bars across.
+    /// bars across.
     pub fn handles() -> Self {
         Self {
             depth: DepthRule::Nearest {
@@ -225,7 +223,7 @@ pub fn choose_plan(
 }
 
 /// The rotations to try at a contact: across the bar when `choice` looks
-/// for bars and a vertical one is there, else the robot's set.
+/// for bars and one is there, else the robot's set.
 fn rotations_at(
     robot: &Robot,
     calib: &Calibration,
@@ -235,9 +233,9 @@ fn rotations_at(
 ) -> Vec<Rotation> {
     let bar = choice.bars.as_ref().and_then(|rule| {
         let z = depth.depth_by(px, choice.depth).ok()?;
-        find_bar(calib, depth, px, z, rule).filter(|b| b.is_vertical(VERTICAL_BAR_DEG))
+        find_bar(calib, depth, px, z, rule)
     });
-    match bar.map(|b| robot.across_rotations(&b.axis)) {
+    match bar.map(|b| robot.across_rotations(&b)) {
         Some(rs) if !rs.is_empty() => rs,
         _ => robot.rotations(),
     }

@@ -6,17 +6,30 @@
 //! points the fingers down and forward; they rarely close around the
 //! middle of a *vertical* bar (the microwave's handle, a cabinet's: 1
 //! success in 27 tries on the bar), and the two facing grasps that do (4 of
-//! 4 moved the door) were 2 of 13 random draws. When the depth
-//! shows such a bar at the contact, [`crate::act::choose_plan`] grasps it
-//! facing the contact with the fingers closing across it.
+//! 4 moved the door) were 2 of 13 random draws. On a horizontal bar they
+//! miss as well: the kitchen kettle's handle is 6.4 cm thick and the
+//! Panda's fingers open 8 cm, so a grasp more than 8 mm off the handle's
+//! axis lands a finger on it (in 24 logged kettle episodes the fingers
+//! closed on nothing every time; the 3 successes were pushes). When the
+//! depth shows a bar at the contact, [`crate::act::choose_plan`] grasps it
+//! with the fingers closing across it, centred on its estimated axis
+//! ([`Bar::nearest_on_axis`]).
 //!
-//! The test, on the valid depths in a square window around the contact:
-//! the pixels within `band_m` of the contact's depth (the part itself) must
-//! be a thin, long strip in the base frame (principal axes of their 3D
-//! points), with almost nothing nearer the camera (the part is in front)
-//! and a good share farther (something behind it on the sides). A flat
-//! surface fills the window; a surface's edge fills half of it, which is
-//! not elongated enough; a bar fills a narrow strip.
+//! The test, in a square window around the contact: the part is the pixels
+//! joined to the seed (the pixel near the contact whose depth is the
+//! contact's) by small depth steps. It must be a thin, long strip in the
+//! base frame (principal axes of its 3D points), cover less than a share
+//! of the window, and its outline must step away from the camera (the part
+//! is in front of what lies behind it) on both of its long sides. A flat
+//! surface fills the window; a surface's edge steps away on one side only;
+//! a bar fills a strip with something behind it on either side.
+//!
+//! The axis: a bar is taken to be a cylinder. The camera sees the half
+//! facing it; weighted by the area each pixel covers, those points spread
+//! across the bar with a standard deviation of r / sqrt 3 and their
+//! centroid sits pi r / 4 in front of the axis. (The kettle's handle, r =
+//! 3.2 cm, seen at 0.75 m: the grasps across it land 4 mm from its axis;
+//! the seen surface plus the primitive's 2 cm grasp depth, 2-3 cm.)
 
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 use serde::Serialize;
@@ -41,6 +54,9 @@ pub struct BarRule {
     pub max_share: f64,
     /// Least share of the part's outline that steps away from the camera.
     pub min_behind: f64,
+    /// Least share of the outline stepping away that must lie on each long
+    /// side of the part (an edge has all of it on one side).
+    pub min_side: f64,
     /// Fewest pixels in the part.
     pub min_points: usize,
 }
@@ -51,10 +67,13 @@ impl Default for BarRule {
             radius: 16,
             seed_radius: 4,
             max_step_m: 0.015,
-            min_elongation: 6.0,
+            // The kettle's handle seen at 0.75 m: 4.5-5.5 in a 33x33
+            // window, covering 42-50 % of it.
+            min_elongation: 4.0,
             max_width_m: 0.02,
-            max_share: 0.45,
+            max_share: 0.6,
             min_behind: 0.8,
+            min_side: 0.2,
             min_points: 20,
         }
     }
@@ -69,9 +88,24 @@ pub struct Bar {
     pub centre: Point3<f64>,
     /// Largest over second principal variance.
     pub elongation: f64,
+    /// Its radius as a cylinder, metres (sqrt 3 x the spread across it).
+    pub radius_m: f64,
+    /// A point on its axis: the centroid moved away from the camera,
+    /// square to the axis, by pi / 4 of the radius (base frame).
+    pub on_axis: Point3<f64>,
 }
 
 impl Bar {
+    /// The point of the axis nearest to `p` (base frame).
+    pub fn nearest_on_axis(&self, p: &Point3<f64>) -> Point3<f64> {
+        self.on_axis + self.axis * (p - self.on_axis).dot(&self.axis)
+    }
+
+    /// Whether the axis is within `deg` degrees of the base's horizontal.
+    pub fn is_horizontal(&self, deg: f64) -> bool {
+        self.axis.z.abs() <= deg.to_radians().sin()
+    }
+
     /// Whether the axis is within `deg` degrees of the base's vertical.
     pub fn is_vertical(&self, deg: f64) -> bool {
         self.axis.z >= deg.to_radians().cos()
@@ -116,7 +150,10 @@ pub fn find_bar(
     let mut part = vec![false; w * h];
     let mut stack = vec![(seed.0 as usize, seed.1 as usize)];
     part[seed.1 as usize * w + seed.0 as usize] = true;
-    let (mut behind, mut outline) = (0usize, 0usize);
+    let mut outline = 0usize;
+    // Pixels of the part whose neighbour steps away from the camera.
+    let mut behind_at: Vec<(f64, f64)> = Vec::new();
+    let mut pix: Vec<(f64, f64)> = Vec::new();
     let mut pts = Vec::new();
     while let Some((x, y)) = stack.pop() {
         let Some(d) = at(x, y) else { continue };
@@ -125,6 +162,7 @@ pub fn find_bar(
             v: (y0 as usize + y) as f64 + 0.5,
         };
         pts.push(cal.base_from_camera * cal.intrinsics.lift(px, d));
+        pix.push((px.u, px.v));
         let n = [
             (x.wrapping_sub(1), y),
             (x + 1, y),
@@ -142,7 +180,9 @@ pub fn find_bar(
                 }
                 Some(nd) => {
                     outline += 1;
-                    behind += (nd > d) as usize;
+                    if nd > d {
+                        behind_at.push((px.u, px.v));
+                    }
                 }
                 None => {}
             }
@@ -150,8 +190,49 @@ pub fn find_bar(
     }
     if pts.len() < rule.min_points
         || pts.len() as f64 > rule.max_share * (w * h) as f64
-        || (behind as f64) < rule.min_behind * outline as f64
+        || (behind_at.len() as f64) < rule.min_behind * outline as f64
+        || !steps_away_on_both_sides(&pix, &behind_at, rule.min_side)
     {
+        return None;
+    }
+    // Posts or a door edge joined to the bar stick out across it: fit, drop
+    // the points farther from the fitted line than twice the median, refit.
+    let (centre, axis, l1, l2) = principal(&pts)?;
+    let mut off: Vec<f64> = pts.iter().map(|p| off_line(p, &centre, &axis)).collect();
+    off.sort_by(f64::total_cmp);
+    let keep = 2.0 * off[off.len() / 2];
+    let near: Vec<Point3<f64>> = pts
+        .iter()
+        .filter(|p| off_line(p, &centre, &axis) <= keep)
+        .copied()
+        .collect();
+    let (centre, axis, l1, l2) = if near.len() >= rule.min_points {
+        principal(&near)?
+    } else {
+        (centre, axis, l1, l2)
+    };
+    if !(l2 > 0.0 && l1 / l2 >= rule.min_elongation && l2.sqrt() <= rule.max_width_m) {
+        return None;
+    }
+    let axis = if axis.z < 0.0 { -axis } else { axis };
+    let radius_m = 3f64.sqrt() * l2.sqrt();
+    // Away from the camera, square to the axis (none when looking along it).
+    let view = centre - Point3::from(cal.base_from_camera.translation.vector);
+    let away = (view - axis * view.dot(&axis))
+        .try_normalize(1e-9)
+        .unwrap_or_else(Vector3::zeros);
+    Some(Bar {
+        axis,
+        centre,
+        elongation: l1 / l2,
+        radius_m,
+        on_axis: centre + away * (std::f64::consts::FRAC_PI_4 * radius_m),
+    })
+}
+
+/// Centroid, long axis and the two largest variances of `pts`.
+fn principal(pts: &[Point3<f64>]) -> Option<(Point3<f64>, Vector3<f64>, f64, f64)> {
+    if pts.is_empty() {
         return None;
     }
     let n = pts.len() as f64;
@@ -163,19 +244,44 @@ pub fn find_bar(
     let eig = SymmetricEigen::new(cov);
     let mut order = [0usize, 1, 2];
     order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    let (l1, l2) = (eig.eigenvalues[order[0]], eig.eigenvalues[order[1]]);
-    if !(l2 > 0.0 && l1 / l2 >= rule.min_elongation && l2.sqrt() <= rule.max_width_m) {
-        return None;
-    }
-    let mut axis: Vector3<f64> = eig.eigenvectors.column(order[0]).into_owned();
-    if axis.z < 0.0 {
-        axis = -axis;
-    }
-    Some(Bar {
-        axis,
+    let axis = eig.eigenvectors.column(order[0]).into_owned();
+    Some((
         centre,
-        elongation: l1 / l2,
-    })
+        axis,
+        eig.eigenvalues[order[0]],
+        eig.eigenvalues[order[1]],
+    ))
+}
+
+/// Distance of `p` from the line through `c` along the unit `axis`.
+fn off_line(p: &Point3<f64>, c: &Point3<f64>, axis: &Vector3<f64>) -> f64 {
+    let d = p - c;
+    (d - axis * d.dot(axis)).norm()
+}
+
+/// Whether at least `min_side` of the `behind` pixels lie on each side of
+/// the part's long axis in the image (principal axis of `part`'s pixels).
+fn steps_away_on_both_sides(part: &[(f64, f64)], behind: &[(f64, f64)], min_side: f64) -> bool {
+    if part.is_empty() || behind.is_empty() {
+        return false;
+    }
+    let n = part.len() as f64;
+    let (mu, mv) = part
+        .iter()
+        .fold((0.0, 0.0), |(a, b), &(u, v)| (a + u / n, b + v / n));
+    let (suu, suv, svv) = part.iter().fold((0.0, 0.0, 0.0), |(a, b, c), &(u, v)| {
+        let (du, dv) = (u - mu, v - mv);
+        (a + du * du, b + du * dv, c + dv * dv)
+    });
+    // The long axis's angle, then the normal to it.
+    let theta = 0.5 * (2.0 * suv).atan2(suu - svv);
+    let (nu, nv) = (-theta.sin(), theta.cos());
+    let left = behind
+        .iter()
+        .filter(|&&(u, v)| (u - mu) * nu + (v - mv) * nv < 0.0)
+        .count() as f64;
+    let total = behind.len() as f64;
+    left >= min_side * total && total - left >= min_side * total
 }
 
 #[cfg(test)]
@@ -235,6 +341,57 @@ mod tests {
         );
     }
 
+    /// A wall 1 m away with a horizontal cylinder of radius `r` in front
+    /// of it, its axis at x = 0.9 m on the camera's height, along base y;
+    /// with `post`, a 6 px strip joining it from below (a handle's mount).
+    fn wall_with_cylinder(r: f64, post: bool) -> DepthImage {
+        let c = cal();
+        let mut metres = vec![1.0f32; 96 * 96];
+        for y in 0..96u32 {
+            for x in 0..96u32 {
+                let px = Pixel {
+                    u: x as f64 + 0.5,
+                    v: y as f64 + 0.5,
+                };
+                // The ray's point at camera depth 1 (base frame, from the origin).
+                let d = c.base_from_camera * c.intrinsics.lift(px, 1.0);
+                // (t dx - 0.9)^2 + (t dz)^2 = r^2, nearest root.
+                let (a, b, k) = (d.x * d.x + d.z * d.z, -2.0 * 0.9 * d.x, 0.81 - r * r);
+                let disc = b * b - 4.0 * a * k;
+                let i = (y * 96 + x) as usize;
+                if disc >= 0.0 {
+                    metres[i] = ((-b - disc.sqrt()) / (2.0 * a)) as f32;
+                } else if post && (45..51).contains(&x) && y > 48 {
+                    metres[i] = (0.9 - r) as f32;
+                }
+            }
+        }
+        DepthImage {
+            width: 96,
+            height: 96,
+            metres,
+        }
+    }
+
+    #[test]
+    fn a_cylinders_axis_is_found_behind_its_seen_face() {
+        for r in [0.015, 0.02, 0.025] {
+            let depth = wall_with_cylinder(r, false);
+            let bar = find_bar(&cal(), &depth, AT, 0.9 - r, &BarRule::default())
+                .unwrap_or_else(|| panic!("r = {r}"));
+            assert!(bar.is_horizontal(5.0), "{bar:?}");
+            assert!((bar.radius_m - r).abs() < 0.004, "r = {r}: {bar:?}");
+            // The centroid of the seen face is in front; the axis estimate is on it.
+            let off = |p: &Point3<f64>| ((p.x - 0.9).powi(2) + p.z.powi(2)).sqrt();
+            assert!(off(&bar.centre) > 0.5 * r, "r = {r}: {bar:?}");
+            assert!(off(&bar.on_axis) < 0.004, "r = {r}: {bar:?}");
+        }
+        // A mount joined to it from below does not turn it.
+        let depth = wall_with_cylinder(0.02, true);
+        let bar = find_bar(&cal(), &depth, AT, 0.88, &BarRule::default()).unwrap();
+        assert!(bar.is_horizontal(5.0), "{bar:?}");
+    }
+
     #[test]
     fn a_flat_wall_an_edge_or_a_wide_panel_is_not_a_bar() {
         let c = cal();
@@ -244,14 +401,17 @@ mod tests {
             find_bar(&c, &wall_with_strip(0, true), AT, 1.0, &rule),
             None
         );
-        // A panel filling the left half (an edge at the contact).
-        let mut edge = wall_with_strip(0, true);
-        for y in 0..96 {
-            for x in 0..49 {
-                edge.metres[y * 96 + x] = 0.94;
+        // A panel filling the left half (an edge at the contact), or a
+        // third of the window: it steps away on one side only.
+        for right in [49, 42] {
+            let mut edge = wall_with_strip(0, true);
+            for y in 0..96 {
+                for x in 0..right {
+                    edge.metres[y * 96 + x] = 0.94;
+                }
             }
+            assert_eq!(find_bar(&c, &edge, AT, 0.94, &rule), None, "{right}");
         }
-        assert_eq!(find_bar(&c, &edge, AT, 0.94, &rule), None);
         // A panel wider than the width allowed (24 px = 8 cm at 1 m).
         assert_eq!(
             find_bar(&c, &wall_with_strip(24, true), AT, 0.94, &rule),

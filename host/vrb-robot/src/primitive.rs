@@ -19,6 +19,7 @@ use vrb_core::control::orientation_error;
 use vrb_core::kin::{Chain, JointKind, JointVec, MAX_JOINTS, Pose};
 
 use crate::camera::LiftedAffordance;
+use crate::handle::Bar;
 
 /// The robots the primitive knows.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -77,6 +78,10 @@ pub struct Robot {
 
 /// The Stretch's chain description (URDF, kinematics only).
 pub const STRETCH_URDF: &str = include_str!("../../../fixtures/robots/stretch.urdf");
+
+/// A bar within this many degrees of horizontal may also be grasped from
+/// above (steeper, looking down the fingers runs along the bar).
+pub const FROM_ABOVE_DEG: f64 = 30.0;
 
 impl Robot {
     /// The Panda on `chain` (the core's table, a URDF's, or the simulator's).
@@ -192,20 +197,26 @@ impl Robot {
         }
     }
 
-    /// The grasps for a contact on a bar along `axis` (base frame): facing
-    /// the contact, tilted down 45 or 60 degrees, the fingers closing across
-    /// the bar. Empty for a robot whose wrist the paper's set already rolls
-    /// (the Stretch).
-    pub fn across_rotations(&self, axis: &Vector3<f64>) -> Vec<Rotation> {
+    /// The grasps for a contact on `bar`: facing the contact, tilted down
+    /// 45 or 60 degrees (and, for a bar within [`FROM_ABOVE_DEG`] of
+    /// horizontal, 90: from above), the fingers closing across the bar
+    /// about its axis. Empty for a robot whose wrist the paper's set
+    /// already rolls (the Stretch).
+    pub fn across_rotations(&self, bar: &Bar) -> Vec<Rotation> {
+        let tilts: &[f64] = if bar.is_horizontal(FROM_ABOVE_DEG) {
+            &[45.0, 60.0, 90.0]
+        } else {
+            &[45.0, 60.0]
+        };
         match self.kind {
-            RobotKind::Panda => [45.0f64, 60.0]
+            RobotKind::Panda => tilts
                 .iter()
                 .map(|&tilt| Rotation {
                     label: format!("across the bar, tilt {tilt:.0} deg"),
                     offsets: vec![0.0; self.chain.dof()],
                     aim: Aim::Across {
                         tilt: tilt.to_radians(),
-                        axis: *axis,
+                        bar: *bar,
                     },
                 })
                 .collect(),
@@ -245,12 +256,13 @@ pub enum Aim {
         roll: f64,
     },
     /// Facing the contact as [`Aim::Facing`], rolled so that the fingers
-    /// close across a bar (see [`crate::handle`]).
+    /// close across a bar (see [`crate::handle`]); the grasp is centred on
+    /// the bar's axis and approached along the fingers.
     Across {
         /// Downward tilt of the approach axis, radians.
         tilt: f64,
-        /// The bar's axis, base frame.
-        axis: Vector3<f64>,
+        /// The bar, base frame.
+        bar: Bar,
     },
 }
 
@@ -260,7 +272,8 @@ impl Aim {
         match *self {
             Self::Posture => None,
             Self::Facing { tilt, roll } => Some(facing_rolled(c, tilt, roll)),
-            Self::Across { tilt, axis } => {
+            Self::Across { tilt, bar } => {
+                let axis = bar.axis;
                 // The fingers close along tool y: roll tool x onto the bar's
                 // axis (seen along the approach); either way round will do.
                 let r0 = facing_rolled(c, tilt, 0.0);
@@ -304,7 +317,8 @@ pub struct PrimitiveConfig {
     pub pregrasp_m: f64,
     /// How far past the seen surface the fingers close, along the
     /// approach, metres: depth sees a handle's front, and a grasp centred
-    /// there closes in front of the bar rather than around it.
+    /// there closes in front of the bar rather than around it. (Grasps
+    /// across a found bar close on its estimated axis instead.)
     pub grasp_depth_m: f64,
     /// Retreat distance after opening, metres.
     pub retreat_m: f64,
@@ -703,7 +717,22 @@ pub fn plan(
     } else {
         1.0
     };
-    let grasp = aff.contact + approach * cfg.grasp_depth_m;
+    // Across a bar: on its axis, coming in along the fingers square to the
+    // bar (a finger sweeping sideways onto a bar nearly as thick as the
+    // opening pushes it away: from above, the kettle's handle; the part of
+    // the fingers' direction along a vertical bar is left out: on the
+    // microwave's handle, 21 of 24 grasps opened the door approaching
+    // horizontally, 1 of 24 approaching along the fingers).
+    let (grasp, approach) = match &rotation.aim {
+        Aim::Across { bar, .. } => {
+            let z = orient * Vector3::z();
+            let square = (z - bar.axis * z.dot(&bar.axis))
+                .try_normalize(1e-6)
+                .unwrap_or(approach);
+            (bar.nearest_on_axis(&aff.contact), square)
+        }
+        _ => (aff.contact + approach * cfg.grasp_depth_m, approach),
+    };
     let mut targets = vec![
         (StepKind::PreGrasp, at(grasp - approach * cfg.pregrasp_m)),
         (StepKind::Contact, at(grasp)),
@@ -844,6 +873,17 @@ mod tests {
         LiftedAffordance::straight(Point3::from(contact), Vector3::from(dir))
     }
 
+    /// A 2 cm bar along `axis` through `on_axis` (base frame).
+    fn bar(axis: Vector3<f64>, on_axis: Point3<f64>) -> Bar {
+        Bar {
+            axis: axis.normalize(),
+            centre: on_axis,
+            elongation: 10.0,
+            radius_m: 0.02,
+            on_axis,
+        }
+    }
+
     #[test]
     fn across_grasps_close_the_fingers_across_the_bar() {
         let c = Point3::new(0.4, 0.5, 0.1);
@@ -851,7 +891,7 @@ mod tests {
         let across = |axis: Vector3<f64>| {
             Aim::Across {
                 tilt,
-                axis: axis.normalize(),
+                bar: bar(axis, c),
             }
             .facing(&c)
             .unwrap()
@@ -871,6 +911,75 @@ mod tests {
             // The approach is the facing one whatever the roll.
             assert!(((q * Vector3::z()) - f * Vector3::z()).norm() < 1e-9);
         }
+    }
+
+    #[test]
+    fn a_grasp_across_a_bar_closes_on_its_axis_coming_in_square_to_it() {
+        let robot = Robot::by_name("panda").unwrap();
+        let cfg = PrimitiveConfig::default();
+        let home = robot.home.clone();
+        // A horizontal bar along base y, 3 cm below the seen contact and
+        // 1 cm toward the robot of it; from above, then facing it.
+        let seen = Point3::new(0.5, 0.05, 0.3);
+        let axis_at = Point3::new(0.49, 0.0, 0.27);
+        let b = bar(Vector3::y(), axis_at);
+        let rotations = robot.across_rotations(&b);
+        let labels: Vec<&str> = rotations.iter().map(|r| r.label.as_str()).collect();
+        assert_eq!(
+            labels,
+            [
+                "across the bar, tilt 45 deg",
+                "across the bar, tilt 60 deg",
+                "across the bar, tilt 90 deg"
+            ]
+        );
+        let aff = lifted([seen.x, seen.y, seen.z], [0.1, 0.0, 0.0]);
+        for r in &rotations {
+            let p =
+                plan(&robot, &home, &aff, r, &cfg).unwrap_or_else(|e| panic!("{}: {e}", r.label));
+            let at = |k: StepKind| p.steps.iter().find(|s| s.kind == k).unwrap().pose;
+            let grasp = at(StepKind::Contact).translation.vector;
+            // On the axis, where the contact is along it.
+            assert!(
+                (grasp - Vector3::new(0.49, 0.05, 0.27)).norm() < 1e-9,
+                "{grasp:?}"
+            );
+            // The approach is square to the bar.
+            let into = (grasp - at(StepKind::PreGrasp).translation.vector).normalize();
+            assert!(
+                into.dot(&Vector3::y()).abs() < 1e-9,
+                "{}: {into:?}",
+                r.label
+            );
+            // The fingers close across it.
+            let closing = at(StepKind::Close).rotation * Vector3::y();
+            assert!(
+                closing.dot(&Vector3::y()).abs() < 1e-3,
+                "{}: {closing:?}",
+                r.label
+            );
+        }
+        // From above: straight down onto it.
+        let p = plan(&robot, &home, &aff, &rotations[2], &cfg).unwrap();
+        let pre = p.steps[0].pose.translation.vector;
+        assert!(
+            (pre - Vector3::new(0.49, 0.05, 0.27 + cfg.pregrasp_m)).norm() < 1e-9,
+            "{pre:?}"
+        );
+        // A vertical bar: only the facing tilts, coming in level.
+        let v = bar(Vector3::z(), Point3::new(0.5, 0.2, 0.3));
+        let rotations = robot.across_rotations(&v);
+        assert_eq!(rotations.len(), 2);
+        let p = plan(
+            &robot,
+            &home,
+            &lifted([0.48, 0.2, 0.3], [0.0, -0.1, 0.0]),
+            &rotations[0],
+            &cfg,
+        )
+        .unwrap();
+        let into = p.steps[1].pose.translation.vector - p.steps[0].pose.translation.vector;
+        assert!(into.z.abs() < 1e-9 && into.norm() > 0.05, "{into:?}");
     }
 
     #[test]
