@@ -67,8 +67,8 @@ impl Default for BarRule {
             radius: 16,
             seed_radius: 4,
             max_step_m: 0.015,
-            // The kettle's handle seen at 0.75 m: 4.5-5.5 in a 33x33
-            // window, covering 42-50 % of it.
+            // The kettle's handle seen at 0.75 m: 3.8-5.9 (its mounts
+            // dropped) in a 33x33 window, covering 45-56 % of it.
             min_elongation: 4.0,
             max_width_m: 0.02,
             max_share: 0.6,
