@@ -80,7 +80,7 @@ pub struct Robot {
 pub const STRETCH_URDF: &str = include_str!("../../../fixtures/robots/stretch.urdf");
 
 /// A bar within this many degrees of horizontal may also be grasped from
-/// above (steeper, looking down the fingers runs along the bar).
+/// above (a steeper one would run nearly along fingers pointing down).
 pub const FROM_ABOVE_DEG: f64 = 30.0;
 
 impl Robot {
@@ -257,7 +257,7 @@ pub enum Aim {
     },
     /// Facing the contact as [`Aim::Facing`], rolled so that the fingers
     /// close across a bar (see [`crate::handle`]); the grasp is centred on
-    /// the bar's axis and approached along the fingers.
+    /// the bar's axis and approached along the fingers, square to the bar.
     Across {
         /// Downward tilt of the approach axis, radians.
         tilt: f64,
