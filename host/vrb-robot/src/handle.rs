@@ -198,13 +198,15 @@ pub fn find_bar(
     // Posts or a door edge joined to the bar stick out across it: fit, drop
     // the points farther from the fitted line than twice the median, refit.
     let (centre, axis, l1, l2) = principal(&pts)?;
-    let mut off: Vec<f64> = pts.iter().map(|p| off_line(p, &centre, &axis)).collect();
-    off.sort_by(f64::total_cmp);
-    let keep = 2.0 * off[off.len() / 2];
+    let off: Vec<f64> = pts.iter().map(|p| off_line(p, &centre, &axis)).collect();
+    let mut sorted = off.clone();
+    sorted.sort_by(f64::total_cmp);
+    let keep = 2.0 * sorted[sorted.len() / 2];
     let near: Vec<Point3<f64>> = pts
         .iter()
-        .filter(|p| off_line(p, &centre, &axis) <= keep)
-        .copied()
+        .zip(&off)
+        .filter(|&(_, &d)| d <= keep)
+        .map(|(p, _)| *p)
         .collect();
     let (centre, axis, l1, l2) = if near.len() >= rule.min_points {
         principal(&near)?
