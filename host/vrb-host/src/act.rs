@@ -13,9 +13,8 @@ use vrb_can::link::CanLink;
 use vrb_learn::episode::{EpisodeSpec, SimWorld, run_episode};
 use vrb_learn::prior::PriorKind;
 use vrb_model::predict::{Engine, PixelBox, Prediction, predict, read_image};
-use vrb_robot::act::{Choice, Chosen, ImageAffordance, choose_plan};
+use vrb_robot::act::{Choice, Chosen, Grasps, ImageAffordance, choose_plan};
 use vrb_robot::camera::{Calibration, DepthImage, DepthRule, Pixel, TrajectoryPlane};
-use vrb_robot::handle::BarRule;
 use vrb_robot::link::{ArmLink, Guarded, execute};
 use vrb_robot::primitive::{PrimitiveConfig, Robot, Stiffness};
 use vrb_robot::serial::{SerialLink, SerialOpts};
@@ -47,14 +46,13 @@ pub struct RunArgs {
     /// 16-bit depth PNG for --image (counts of the calibration's depth_unit_m).
     #[arg(long, requires = "image")]
     depth: Option<PathBuf>,
-    /// Crop box `x,y,w,h` (default: the task's handle in the simulator, else the centred square).
+    /// Crop box `x,y,w,h` (default: the detector stand-in's object box in the simulator, else the centred square).
     #[arg(long, value_parser = PixelBox::parse)]
     r#box: Option<PixelBox>,
-    /// The simulator camera: `task` (a camera at standing height in front
-    /// of the task, the human videos' viewpoint, 456x256) or a scene camera
-    /// (`front`, `left_cap`, `right_cap`; 640x480).
-    #[arg(long, default_value = "task")]
-    sim_camera: String,
+    /// The simulator's rig camera (`fixtures/kitchen/cameras.json`: `left`,
+    /// `right`); default: the first camera that lists the task.
+    #[arg(long)]
+    sim_camera: Option<String>,
     /// Simulator scene: `default`, `heldout` or a training seed.
     #[arg(long, default_value = "default")]
     scene: String,
@@ -78,10 +76,11 @@ pub struct RunArgs {
     /// `horizontal` (through the contact: doors and drawers seen from above).
     #[arg(long, default_value = "image,horizontal", value_delimiter = ',')]
     planes: Vec<String>,
-    /// Grasp contacts on a bar (a handle seen in depth) with the paper's
-    /// rotations too, rather than across the bar about its axis.
-    #[arg(long)]
-    paper_rotations: bool,
+    /// Which grasps a plan may use: `paper` (the paper's rotations), `facing`
+    /// (and the facing grasps) or `all` (and the bar rule: a bar found in
+    /// depth is grasped across its axis).
+    #[arg(long, default_value = "all")]
+    grasps: Grasps,
     /// Cartesian stiffness of the plan's Cartesian segments,
     /// `N_PER_M,NM_PER_RAD` (default: `Stiffness::CONTACT`, 600,30).
     #[arg(long, value_delimiter = ',')]
@@ -94,7 +93,6 @@ pub struct RunArgs {
     json: bool,
 }
 
-pub use vrb_learn::episode::TASK_BOX;
 
 fn image_affordance(p: &Prediction) -> ImageAffordance {
     let px = |v: &[[f32; 2]]| {
@@ -190,7 +188,7 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         Some(p) => Some(Calibration::load(p).map_err(|e| e.to_string())?),
         None => None,
     };
-    let mut world = SimWorld::new(&a.sim_camera).map_err(|e| e.to_string())?;
+    let mut world = SimWorld::new(a.sim_camera.as_deref()).map_err(|e| e.to_string())?;
     let mut reports = Vec::new();
     let mut successes = 0;
     let t0 = Instant::now();
@@ -342,8 +340,7 @@ fn choice(a: &RunArgs) -> Result<Choice, String> {
         depth,
         travel_scales: a.travel_scales.clone(),
         planes,
-        only: None,
-        bars: (!a.paper_rotations).then(BarRule::default),
+        ..Choice::handles_with(a.grasps)
     })
 }
 

@@ -7,6 +7,7 @@ use std::time::Instant;
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use vrb_learn::bench::Paradigm;
+use vrb_robot::act::Grasps;
 use vrb_learn::collect::{Plan, Target, collect};
 use vrb_learn::dqn::DqnConfig;
 use vrb_learn::episode::SimWorld;
@@ -113,6 +114,14 @@ pub struct SimOpts {
     /// Seed of the collections.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Which grasps a plan may use, for every prior: `paper` (the paper's
+    /// rotations), `facing` (and the facing grasps), `all` (and the bar rule).
+    #[arg(long, default_value = "all")]
+    grasps: Grasps,
+    /// The rig camera (`fixtures/kitchen/cameras.json`); default: the first
+    /// that lists the task.
+    #[arg(long)]
+    camera: Option<String>,
 }
 
 /// The model when given; an error naming the prior that needs one when not.
@@ -156,6 +165,7 @@ struct Setup {
     scene: SceneId,
     scene_name: String,
     seed: u64,
+    grasps: Grasps,
     engine: Option<Engine>,
     world: SimWorld,
 }
@@ -168,8 +178,9 @@ fn setup(task: &str, prior: &str, sim: &SimOpts) -> Result<Setup, String> {
         scene: SceneId::parse(&sim.scene)?,
         scene_name: sim.scene.clone(),
         seed: sim.seed,
+        grasps: sim.grasps,
         engine: open_engine(sim.model.as_deref(), &[prior])?,
-        world: SimWorld::new("task").map_err(|e| e.to_string())?,
+        world: SimWorld::new(sim.camera.as_deref()).map_err(|e| e.to_string())?,
     })
 }
 
@@ -184,6 +195,7 @@ impl Setup {
                 scene: self.scene,
                 scene_name: self.scene_name.clone(),
                 seed: self.seed,
+                grasps: self.grasps,
             },
             &mut self.world,
         )
@@ -439,8 +451,9 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
         (other, _) => return Err(format!("--features {other}: expected pixels or vrb")),
     };
     let scene = SceneId::parse(&a.sim.scene)?;
-    let mut world = SimWorld::new("task").map_err(|e| e.to_string())?;
+    let mut world = SimWorld::new(a.sim.camera.as_deref()).map_err(|e| e.to_string())?;
     let b = vrb_learn::bench::SimBench {
+        grasps: a.sim.grasps,
         features,
         tasks,
         priors,
@@ -462,7 +475,8 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
         println!(
             "{}",
             serde_json::json!({"episodes": t.episodes, "k": t.k, "paradigm": t.paradigm,
-                               "features": t.features, "scene": t.scene, "table": t.rates(),
+                               "features": t.features, "scene": t.scene, "grasps": a.sim.grasps,
+                               "tasks": t.tasks, "priors": t.priors, "table": t.rates(),
                                "cells": t.cells, "curves": t.curves, "seconds": t.seconds})
         );
     } else {

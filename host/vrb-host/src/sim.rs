@@ -31,15 +31,16 @@ pub enum SimCmd {
         /// `default`, `heldout` (the evaluation scene) or a seed.
         #[arg(long)]
         scene: Option<String>,
-        /// Camera: front, left_cap, right_cap, ego, or `task` (the task
-        /// camera `vrb-host run` looks through: standing height in front of
-        /// the task; use --width 456 --height 256 for its image size).
+        /// Camera: a rig camera of `fixtures/kitchen/cameras.json` (`left`,
+        /// `right`: what `vrb-host run` and the benchmarks look through, at
+        /// the rig's image size, the arm at the camera's observation
+        /// posture) or a scene camera (front, left_cap, right_cap, ego).
         #[arg(long, default_value = "front")]
         camera: String,
-        /// Image width, pixels.
+        /// Image width, pixels (scene cameras).
         #[arg(long, default_value_t = 640)]
         width: u32,
-        /// Image height, pixels.
+        /// Image height, pixels (scene cameras).
         #[arg(long, default_value_t = 480)]
         height: u32,
         /// Put the task's joints at its goal first (what success looks like).
@@ -127,14 +128,18 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
     if full_quality {
         k.set_visual(Visual::Full);
     }
+    let rig = vrb_sim::rig::Rig::kitchen().map_err(|e| e.to_string())?;
+    let rig_cam = rig.cameras.iter().find(|c| c.name == camera);
+    if let Some(c) = rig_cam {
+        c.place(&mut k);
+    }
     k.reset(scene);
-    // The task camera stands in front of the handle at the start (as in
-    // `vrb-host run`), also when the goal moves the handle away.
-    let cam_name = if camera == "task" {
-        vrb_sim::observe::place_task_camera(&mut k, task).map_err(|e| e.to_string())?;
-        vrb_sim::observe::TASK_CAMERA
-    } else {
-        camera.as_str()
+    let (cam_name, width, height) = match rig_cam {
+        Some(c) => {
+            k.set_arm(&c.observe_q);
+            (vrb_sim::rig::RIG_CAMERA, c.size().0, c.size().1)
+        }
+        None => (camera.as_str(), width, height),
     };
     if goal {
         k.set_task_joints(task, task.goal())
@@ -151,8 +156,10 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
     let f = r
         .render(&mut k, cam_name, layers)
         .map_err(|e| e.to_string())?;
-    let task_box = vrb_sim::observe::task_box(&k, &f.camera, task, crate::act::TASK_BOX)
-        .map_err(|e| e.to_string())?;
+    let object_box = vrb_sim::detect::object_box(&k, &f.camera, task)
+        .map_err(|e| e.to_string())?
+        .map(|b| b.map(|v| v.round() as u32))
+        .map(|[x0, y0, x1, y1]| [x0, y0, x1 - x0, y1 - y0]);
     if let Some(path) = &calib {
         let c = f.camera.calibration(&k.world_from_base()).to_file();
         let text = serde_json::to_string_pretty(&c).map_err(|e| e.to_string())?;
@@ -185,7 +192,7 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
         "intrinsics": {"fx": c.intrinsics.fx, "fy": c.intrinsics.fy, "cx": c.intrinsics.cx, "cy": c.intrinsics.cy},
         "world_from_camera_opencv": {"position": [t.x, t.y, t.z], "quaternion_wxyz": [q.w, q.i, q.j, q.k]},
         "robot_pixels": robot_px,
-        "task_box": task_box,
+        "object_box": object_box,
         "files": files,
     });
     if json {

@@ -33,7 +33,7 @@ use vrb_sim::{SceneId, Task};
 use crate::collect::{CollectError, Record};
 use crate::elite::action_vector;
 use crate::episode::{EpisodeSpec, SimWorld, Source, run_source};
-use crate::knn::{Features, rank_records};
+use crate::knn::{Features, ReRuns, rank_records};
 use crate::prior::gaussian;
 
 /// Training episodes (the paper's).
@@ -261,10 +261,11 @@ pub fn behaviour_cloning(
     records: &[Record],
     task: Task,
     scene: SceneId,
-    seed: u64,
     samples: usize,
     features: Features,
+    reruns: &ReRuns,
 ) -> Result<BcRun, CollectError> {
+    let seed = reruns.seed;
     let (ranked, frames) = rank_records(dir, world, records, task, scene, features)?;
     let top: Vec<&Record> = ranked
         .into_iter()
@@ -293,7 +294,7 @@ pub fn behaviour_cloning(
     let (policy, loss) = train(&pairs, &cfg).ok_or_else(|| {
         bad("behaviour cloning: no collected episode had a plan to learn from".into())
     })?;
-    let (now, now_box) = world.look(task, scene, false)?;
+    let (now, now_box) = world.view(task, scene, seed ^ 0x5ce0e, false)?;
     let crop = now_box.unwrap_or(PixelBox::centre_square(now.width(), now.height()));
     let ctx = features
         .of(&now, crop)
@@ -316,13 +317,13 @@ pub fn behaviour_cloning(
                 rotation,
                 plane: member.plane,
             }),
-            ..Choice::handles()
+            ..Choice::handles_with(reruns.grasps)
         };
         let spec = EpisodeSpec {
             task,
             scene,
-            seed: seed.wrapping_add(1_000 + s as u64),
-            jitter: false,
+            seed: reruns.trial_seed(member.index, 1 + s as u64),
+            jitter: true,
             crop: None,
             contact_sigma: 0.0,
             calibration: None,

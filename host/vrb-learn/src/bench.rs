@@ -18,10 +18,11 @@ use crate::collect::{CollectError, Plan, Record, Target, collect};
 use crate::dqn::DqnConfig;
 use crate::episode::SimWorld;
 use crate::explore::{ITERATIONS, LoopPlan, P_PRIOR, Ranking, cumulative_successes, run_loop};
-use crate::knn::{Features, knn, pixel_features};
+use crate::knn::{Features, ReRuns, knn, pixel_features};
 use crate::prior::PriorKind;
 use crate::rl::{CENTRES, RlPlan, run_rl};
 use crate::table::Rate;
+use vrb_robot::act::Grasps;
 
 /// The paper's simulation table (paradigm A), success rates.
 pub const PAPER: [(&str, [f64; 3]); 5] = [
@@ -106,15 +107,68 @@ pub struct SimBench<'a> {
     pub engine: Option<&'a Engine>,
     /// What A's ranking compares frames by (B, C and D use pixels).
     pub features: Features<'a>,
+    /// The grasps every plan may use (the same for every prior).
+    pub grasps: Grasps,
+}
+
+/// How the single-shot episodes ended.
+#[derive(Clone, Debug, Serialize)]
+pub struct FailureModes {
+    /// The task's joints did not move toward the goal.
+    pub fail: Rate,
+    /// They moved toward it (by at least [`MOVED`]) but not within the
+    /// success distance.
+    pub partial: Rate,
+    /// Success.
+    pub success: Rate,
+}
+
+/// How far toward the goal (L2 of the task's joints) counts as moved.
+pub const MOVED: f64 = 0.02;
+
+impl FailureModes {
+    /// Of `records`.
+    pub fn of(records: &[&Record]) -> Self {
+        let n = records.len() as u32;
+        let count = |f: &dyn Fn(&Record) -> bool| records.iter().filter(|r| f(r)).count() as u32;
+        let success = count(&|r| r.success);
+        let partial = count(&|r| !r.success && r.distance_after < r.distance_before - MOVED);
+        Self {
+            fail: Rate::new(n - success - partial, n),
+            partial: Rate::new(partial, n),
+            success: Rate::new(success, n),
+        }
+    }
 }
 
 /// One cell.
 #[derive(Clone, Debug, Serialize)]
 pub struct Cell {
+    /// Single-shot success: each episode the prior alone proposed, run once
+    /// (A: the N collected; B, C: the N0 initial; D: every episode). The headline.
+    pub single_shot: Rate,
     /// The paradigm's success (see [`Paradigm`]).
     pub rate: Rate,
-    /// Success over every episode the cell ran (A: the collection itself).
+    /// How the single-shot episodes ended.
+    pub failure_modes: FailureModes,
+    /// Success over every episode the cell ran.
     pub collected: Rate,
+}
+
+impl Cell {
+    /// A cell from the paradigm's rate and every episode the cell ran.
+    pub fn new(rate: Rate, records: &[Record], paradigm: Paradigm) -> Self {
+        let single: Vec<&Record> = records
+            .iter()
+            .filter(|r| paradigm == Paradigm::Dqn || (r.iteration == 0 && !r.from_fit))
+            .collect();
+        Self {
+            single_shot: rate_of(&single),
+            rate,
+            failure_modes: FailureModes::of(&single),
+            collected: rate_of(&records.iter().collect::<Vec<_>>()),
+        }
+    }
 }
 
 /// The table.
@@ -142,7 +196,7 @@ pub struct SimTable {
     pub seconds: f64,
 }
 
-fn rate_of(records: &[Record]) -> Rate {
+fn rate_of(records: &[&Record]) -> Rate {
     Rate::new(
         records.iter().filter(|r| r.success).count() as u32,
         records.len() as u32,
@@ -159,8 +213,9 @@ fn run_cell(
     progress: &mut dyn FnMut(&str),
 ) -> Result<(Rate, Vec<Record>), CollectError> {
     let dir = b.out.join(format!(
-        "{}-{}-{}",
+        "{}-{}-{}-{}",
         b.paradigm.name(),
+        b.grasps.name(),
         prior.name(),
         task.name()
     ));
@@ -173,6 +228,11 @@ fn run_cell(
         scene: b.scene,
         scene_name: b.scene_name.clone(),
         seed: b.seed,
+        grasps: b.grasps,
+    };
+    let reruns = ReRuns {
+        grasps: b.grasps,
+        seed: b.seed,
     };
     match b.paradigm {
         Paradigm::Knn | Paradigm::Bc => {
@@ -181,15 +241,18 @@ fn run_cell(
                 episodes: b.episodes,
             };
             // Both halves of A share one collection per prior and task.
-            let dir = b
-                .out
-                .join(format!("collect-{}-{}", prior.name(), task.name()));
+            let dir = b.out.join(format!(
+                "collect-{}-{}-{}",
+                b.grasps.name(),
+                prior.name(),
+                task.name()
+            ));
             let records = collect(&dir, world, &plan, &mut tell)?;
             let success = if b.paradigm == Paradigm::Knn {
-                knn(&dir, world, &records, task, b.scene, b.k, b.features)?.success
+                knn(&dir, world, &records, task, b.scene, b.k, b.features, &reruns)?.success
             } else {
                 behaviour_cloning(
-                    &dir, world, &records, task, b.scene, b.seed, SAMPLES, b.features,
+                    &dir, world, &records, task, b.scene, SAMPLES, b.features, &reruns,
                 )?
                 .success
             };
@@ -212,11 +275,10 @@ fn run_cell(
                 ranking,
             };
             let run = run_loop(&dir, world, &plan, Some(goal), &mut tell)?;
-            let last: Vec<Record> = run
+            let last: Vec<&Record> = run
                 .records
                 .iter()
                 .filter(|r| r.iteration == ITERATIONS)
-                .cloned()
                 .collect();
             Ok((rate_of(&last), run.records))
         }
@@ -230,7 +292,8 @@ fn run_cell(
             };
             let run = run_rl(&dir, world, &plan, goal, &mut tell)?;
             let tail = run.records.len() - (run.records.len() / 4).max(1).min(run.records.len());
-            Ok((rate_of(&run.records[tail..]), run.records))
+            let tail: Vec<&Record> = run.records[tail..].iter().collect();
+            Ok((rate_of(&tail), run.records))
         }
     }
 }
@@ -269,13 +332,10 @@ pub fn bench_sim(
                 label: prior.name().to_string(),
                 points: cumulative_successes(&records),
             });
-            cells.entry(prior.name().to_string()).or_default().insert(
-                task.name().to_string(),
-                Cell {
-                    rate,
-                    collected: rate_of(&records),
-                },
-            );
+            cells
+                .entry(prior.name().to_string())
+                .or_default()
+                .insert(task.name().to_string(), Cell::new(rate, &records, b.paradigm));
         }
         if !matches!(b.paradigm, Paradigm::Knn | Paradigm::Bc) {
             let p = b
@@ -378,7 +438,9 @@ mod tests {
     #[test]
     fn the_markdown_keeps_the_order_asked_for() {
         let cell = |s| Cell {
+            single_shot: Rate::new(s, 100),
             rate: Rate::new(s, 10),
+            failure_modes: FailureModes::of(&[]),
             collected: Rate::new(s, 100),
         };
         let row = |a, b| BTreeMap::from([("light".into(), cell(a)), ("kettle".into(), cell(b))]);

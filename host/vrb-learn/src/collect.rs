@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use vrb_model::predict::Engine;
-use vrb_robot::act::Choice;
+use vrb_robot::act::{Choice, Grasps};
 use vrb_robot::camera::TrajectoryPlane;
 use vrb_robot::primitive::PrimitiveConfig;
 use vrb_sim::{SceneId, Task};
@@ -30,8 +30,9 @@ use vrb_sim::{SceneId, Task};
 use crate::episode::{Episode, EpisodeSpec, SimWorld, Source, run_source};
 use crate::prior::{CONTACT_SIGMA, PriorKind};
 
-/// Collection format version.
-pub const VERSION: u32 = 1;
+/// Collection format version (2: rig cameras, sensor noise, detector
+/// crops, the grasp set in the header; version 1 collections are refused).
+pub const VERSION: u32 = 2;
 
 /// What a collection holds (its `collection.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -47,6 +48,8 @@ pub struct Header {
     pub scene: String,
     /// Collection seed.
     pub seed: u64,
+    /// The grasp set (`paper`, `facing`, `all`).
+    pub grasps: Grasps,
     /// The loop that made it and its settings (none: paradigm A's collection).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub paradigm: Option<String>,
@@ -174,6 +177,11 @@ pub fn open(dir: &Path, header: &Header) -> Result<Vec<Record>, CollectError> {
             ("task", &have.task, &header.task),
             ("prior", &have.prior, &header.prior),
             ("scene", &have.scene, &header.scene),
+            (
+                "grasps",
+                &have.grasps.name().to_string(),
+                &header.grasps.name().to_string(),
+            ),
             (
                 "paradigm",
                 have.paradigm.as_ref().unwrap_or(&none),
@@ -344,9 +352,16 @@ pub struct Target<'a> {
     pub scene_name: String,
     /// Collection seed.
     pub seed: u64,
+    /// The grasps every plan may use.
+    pub grasps: Grasps,
 }
 
 impl Target<'_> {
+    /// How plans are chosen: for handles, with this target's grasps.
+    pub fn choice(&self) -> Choice {
+        Choice::handles_with(self.grasps)
+    }
+
     /// The folder's header, for the loop `paradigm` names (none: paradigm A).
     pub fn header(&self, paradigm: Option<String>) -> Header {
         Header {
@@ -355,6 +370,7 @@ impl Target<'_> {
             prior: self.prior.name().to_string(),
             scene: self.scene_name.clone(),
             seed: self.seed,
+            grasps: self.grasps,
             paradigm,
         }
     }
@@ -386,7 +402,7 @@ pub fn collect(
 ) -> Result<Vec<Record>, CollectError> {
     let t = &plan.target;
     let mut records = open(dir, &t.header(None))?;
-    let choice = Choice::handles();
+    let choice = t.choice();
     progress(records.len() as u64, plan.episodes);
     while (records.len() as u64) < plan.episodes {
         let index = records.len() as u64;
@@ -419,6 +435,7 @@ mod tests {
             prior: "random".into(),
             scene: "default".into(),
             seed: 7,
+            grasps: Grasps::All,
             paradigm: None,
         }
     }

@@ -1,6 +1,12 @@
-//! One episode in the simulated kitchen: reset the scene, look through the
-//! task camera, ask a prior for an affordance in the (jittered) task box,
-//! choose a plan, execute it on the simulated arm, and record what happened.
+//! One episode in the simulated kitchen, as a robot would run it: reset the
+//! scene (a new trial: objects a few millimetres apart, the light slightly
+//! changed), the arm at the camera's observation posture, capture an RGB-D
+//! image with sensor noise from a fixed rig camera, crop the detector's
+//! object box (squared, then a random sub-crop), ask a prior, move the arm
+//! home, choose a plan with the rig's calibration and the noisy depth,
+//! execute it on the simulated arm, move the arm back and look again.
+//! Simulator truth scores the episode (the task's joints) and draws the
+//! robot mask for the environment change; the policy never reads it.
 //! Every way an episode can fail (no plan, a safe stop, a simulator error)
 //! is recorded with its reason; the caller goes on.
 
@@ -10,28 +16,32 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use vrb_model::predict::{Engine, PixelBox};
 use vrb_robot::act::{Choice, Chosen, ImageAffordance, Rejected, choose_plan};
+use vrb_robot::camera::Pixel;
 use vrb_robot::link::{Guarded, execute};
 use vrb_robot::primitive::{PrimitiveConfig, Robot};
 use vrb_sim::link::SimLink;
-use vrb_sim::observe::{TASK_CAMERA, observe, observe_with_robot, place_task_camera};
+use vrb_sim::observe::{Capture, Observation, observe};
+use vrb_sim::rig::{Rig, RigCamera};
 use vrb_sim::{Kitchen, Renderer, SceneId, Task};
 
 use crate::change::{ChangeConfig, environment_change};
 use crate::prior::{PriorKind, propose};
 
-/// Square side of the task box, pixels (the labels' crops are 150 px).
-pub const TASK_BOX: u32 = 150;
-/// Image size of the task camera (EPIC-KITCHENS' frames).
-pub const TASK_IMAGE: (u32, u32) = (456, 256);
-/// Image size of the scene cameras.
-pub const SCENE_IMAGE: (u32, u32) = (640, 480);
+/// Smallest crop side, pixels: a detector box smaller than the model's
+/// input is cropped at this size around its centre.
+pub const MIN_CROP: u32 = 96;
+/// Random sub-crops keep this fraction of the squared box's side, at least.
+pub const SUB_CROP_MIN: f32 = 0.8;
+/// Simulated seconds an arm move between postures may take.
+const MOVE_S: f64 = 6.0;
 
-/// The kitchen, a renderer and the camera the episodes look through.
+/// The kitchen, the camera rig, a renderer per image size, and which
+/// camera the episodes look through.
 pub struct SimWorld {
     kitchen: Option<Kitchen>,
-    renderer: Renderer,
-    camera: String,
-    size: (u32, u32),
+    renderers: Vec<((u32, u32), Renderer)>,
+    rig: Rig,
+    camera: Option<String>,
 }
 
 /// What went wrong setting the world up.
@@ -39,23 +49,27 @@ pub struct SimWorld {
 #[error("simulator: {0}")]
 pub struct WorldError(pub String);
 
+fn werr(e: impl std::fmt::Display) -> WorldError {
+    WorldError(e.to_string())
+}
+
 impl SimWorld {
-    /// The kitchen with `camera`: `task` (in front of the task at standing
-    /// height, the human videos' viewpoint) or a scene camera (`front`, ...).
-    pub fn new(camera: &str) -> Result<Self, WorldError> {
-        let kitchen = Kitchen::new().map_err(|e| WorldError(e.to_string()))?;
-        let size = if camera == "task" {
-            TASK_IMAGE
-        } else {
-            SCENE_IMAGE
-        };
-        let renderer =
-            Renderer::new(&kitchen, size.0, size.1).map_err(|e| WorldError(e.to_string()))?;
+    /// The kitchen with the committed rig; `camera`: a rig camera's name, or
+    /// `None` for each task's default camera.
+    pub fn new(camera: Option<&str>) -> Result<Self, WorldError> {
+        Self::with_rig(Rig::kitchen().map_err(werr)?, camera)
+    }
+
+    /// The kitchen with another rig.
+    pub fn with_rig(rig: Rig, camera: Option<&str>) -> Result<Self, WorldError> {
+        if let Some(c) = camera {
+            rig.camera(c).map_err(werr)?;
+        }
         Ok(Self {
-            kitchen: Some(kitchen),
-            renderer,
-            camera: camera.to_string(),
-            size,
+            kitchen: Some(Kitchen::new().map_err(werr)?),
+            renderers: Vec::new(),
+            rig,
+            camera: camera.map(str::to_string),
         })
     }
 
@@ -63,7 +77,95 @@ impl SimWorld {
     pub fn kitchen(&mut self) -> Option<&mut Kitchen> {
         self.kitchen.as_mut()
     }
+
+    /// The rig camera a task's episodes look through.
+    pub fn camera_for(&self, task: Task) -> Result<RigCamera, WorldError> {
+        match &self.camera {
+            Some(c) => self.rig.camera(c).cloned().map_err(werr),
+            None => self.rig.for_task(task).cloned().map_err(werr),
+        }
+    }
+
+    /// The image size of a task's camera.
+    pub fn image_size(&self, task: Task) -> Result<(u32, u32), WorldError> {
+        Ok(self.camera_for(task)?.size())
+    }
+
+    fn renderer(&mut self, k: &Kitchen, size: (u32, u32)) -> Result<&mut Renderer, WorldError> {
+        let i = match self.renderers.iter().position(|(s, _)| *s == size) {
+            Some(i) => i,
+            None => {
+                let r = Renderer::new(k, size.0, size.1).map_err(werr)?;
+                self.renderers.push((size, r));
+                self.renderers.len() - 1
+            }
+        };
+        Ok(&mut self.renderers[i].1)
+    }
+
+    /// Resets `k` for trial `seed` of `scene`, the arm at `cam`'s observation
+    /// posture (a reset puts it there, as the robot waits there between
+    /// trials), and captures the view.
+    fn capture(
+        &mut self,
+        k: &mut Kitchen,
+        cam: &RigCamera,
+        task: Task,
+        scene: SceneId,
+        seed: u64,
+        at_goal: bool,
+    ) -> Result<Observation, WorldError> {
+        cam.place(k);
+        k.reset_trial(scene, Some(seed));
+        k.set_arm(&cam.observe_q);
+        if at_goal {
+            k.set_task_joints(task, task.goal()).map_err(werr)?;
+        }
+        k.run_for(0.3);
+        self.look(k, cam, task, seed)
+    }
+
+    fn look(
+        &mut self,
+        k: &mut Kitchen,
+        cam: &RigCamera,
+        task: Task,
+        seed: u64,
+    ) -> Result<Observation, WorldError> {
+        let r = self.renderer(k, cam.size())?;
+        observe(k, r, cam, task, &Capture::real(seed)).map_err(werr)
+    }
+
+    /// What the episodes' camera sees after a reset (a capture of trial
+    /// `seed`; `at_goal`: with the task's joints at their goal) and the
+    /// detector's squared crop.
+    pub fn view(
+        &mut self,
+        task: Task,
+        scene: SceneId,
+        seed: u64,
+        at_goal: bool,
+    ) -> Result<(RgbImage, Option<PixelBox>), WorldError> {
+        let cam = self.camera_for(task)?;
+        let mut k = self
+            .kitchen
+            .take()
+            .ok_or_else(|| WorldError("the kitchen was lost".into()))?;
+        let o = self.capture(&mut k, &cam, task, scene, seed, at_goal);
+        self.kitchen = Some(k);
+        let o = o?;
+        let crop = o.object_box.map(|b| square_crop(b, cam.size()));
+        Ok((o.rgb, crop))
+    }
+
+    /// The goal image alone.
+    pub fn goal_image(&mut self, task: Task, scene: SceneId) -> Result<RgbImage, WorldError> {
+        Ok(self.view(task, scene, GOAL_SEED, true)?.0)
+    }
 }
+
+/// The capture seed of goal images.
+pub const GOAL_SEED: u64 = 0x60a1;
 
 /// One episode's settings.
 #[derive(Clone, Debug)]
@@ -72,16 +174,17 @@ pub struct EpisodeSpec {
     pub task: Task,
     /// The scene variation.
     pub scene: SceneId,
-    /// Seed of everything random in the episode (crop jitter, prior, plan choice).
+    /// Seed of the trial: the scene's small perturbations, sensor noise,
+    /// the detection, the sub-crop, the prior's sampling, the plan's choice.
     pub seed: u64,
-    /// Jitter the task box (later attempts) or not (the first).
+    /// Take a random sub-crop of the detector's box (else the squared box).
     pub jitter: bool,
-    /// A crop box instead of the task box.
+    /// A crop box instead of the detector's.
     pub crop: Option<PixelBox>,
     /// Spread of the contact sampling around the model's means, as a
     /// fraction of the crop side (0: the means themselves).
     pub contact_sigma: f64,
-    /// A camera calibration instead of the simulated camera's own.
+    /// A camera calibration instead of the rig's.
     pub calibration: Option<vrb_robot::camera::Calibration>,
 }
 
@@ -108,33 +211,55 @@ pub struct Episode {
     /// Why it failed to run to the end, or what of it was not measured (the
     /// last frame, the environment change), if anything.
     pub failure: Option<String>,
-    /// The task's handle in the base frame, metres (the simulator knows).
+    /// The task's handle in the base frame, metres (simulator truth, for
+    /// diagnostics only: the policy never reads it).
     pub handle_base_m: Option<[f64; 3]>,
     /// The first image (what the prior saw).
     #[serde(skip)]
     pub first: Option<RgbImage>,
-    /// The last image, after the motion (same camera).
+    /// The last image, after the motion, the arm back at its observation posture.
     #[serde(skip)]
     pub last: Option<RgbImage>,
-    /// Environment change from the first to the last frame with the arm in
-    /// view and masked out ([`crate::change`]), when the plan ran.
+    /// Environment change from the first to the last frame, the arm masked
+    /// out ([`crate::change`]), when the plan ran.
     pub change: Option<f64>,
+    /// The rig camera the episode looked through.
+    pub camera: String,
 }
 
-/// Jitters a box by up to 10 % in size and position, inside the image
-/// (the paper feeds random sub-crops of the task crop).
-pub fn jitter(b: PixelBox, image: (u32, u32), rng: &mut impl Rng) -> PixelBox {
-    let s = (b.w.min(b.h) as f32 * rng.random_range(0.9..1.1)).round() as u32;
-    let s = s.clamp(16, image.0.min(image.1));
-    let cx = b.x as f32 + b.w as f32 / 2.0 + rng.random_range(-0.1..0.1) * s as f32;
-    let cy = b.y as f32 + b.h as f32 / 2.0 + rng.random_range(-0.1..0.1) * s as f32;
-    let x = (cx - s as f32 / 2.0)
-        .round()
-        .clamp(0.0, (image.0 - s) as f32) as u32;
-    let y = (cy - s as f32 / 2.0)
-        .round()
-        .clamp(0.0, (image.1 - s) as f32) as u32;
+/// The detector's box made square about its centre (side: its longer
+/// side, at least [`MIN_CROP`]), inside the image, as the released VRB
+/// demo squares its box.
+pub fn square_crop(b: [u32; 4], image: (u32, u32)) -> PixelBox {
+    let s = b[2].max(b[3]).max(MIN_CROP).min(image.0.min(image.1));
+    let cx = b[0] as f32 + b[2] as f32 / 2.0;
+    let cy = b[1] as f32 + b[3] as f32 / 2.0;
+    let x = (cx - s as f32 / 2.0).round().clamp(0.0, (image.0 - s) as f32) as u32;
+    let y = (cy - s as f32 / 2.0).round().clamp(0.0, (image.1 - s) as f32) as u32;
     PixelBox { x, y, w: s, h: s }
+}
+
+/// A random square sub-crop of `b` (side [`SUB_CROP_MIN`] to 1 of its own,
+/// anywhere inside it): the paper passes random sub-crops of the task's box.
+pub fn sub_crop(b: PixelBox, rng: &mut impl Rng) -> PixelBox {
+    let side = b.w.min(b.h);
+    let s = ((side as f32 * rng.random_range(SUB_CROP_MIN..=1.0)).round() as u32).clamp(16.min(side), side);
+    let x = b.x + rng.random_range(0..=b.w - s);
+    let y = b.y + rng.random_range(0..=b.h - s);
+    PixelBox { x, y, w: s, h: s }
+}
+
+/// `aff`, proposed in crop `from`, at the same crop fractions of crop `to`
+/// (a stored action executed in a new trial, whose detection differs).
+pub fn move_to_crop(aff: &ImageAffordance, from: PixelBox, to: PixelBox) -> ImageAffordance {
+    let map = |p: &Pixel| Pixel {
+        u: to.x as f64 + (p.u - from.x as f64) / from.w.max(1) as f64 * to.w as f64,
+        v: to.y as f64 + (p.v - from.y as f64) / from.h.max(1) as f64 * to.h as f64,
+    };
+    ImageAffordance {
+        contacts: aff.contacts.iter().map(map).collect(),
+        waypoints: aff.waypoints.iter().map(map).collect(),
+    }
 }
 
 /// Where an episode's affordance comes from.
@@ -179,57 +304,6 @@ pub fn run_episode(
     )
 }
 
-impl SimWorld {
-    /// What the episodes' camera sees with `task` at its goal (the goal image).
-    pub fn goal_image(&mut self, task: Task, scene: SceneId) -> Result<RgbImage, WorldError> {
-        Ok(self.look(task, scene, true)?.0)
-    }
-
-    /// What an episode's camera sees after the reset (`at_goal`: with the
-    /// task's joints at their goal, the camera where it stands at the
-    /// start), and the task box at the start.
-    pub fn look(
-        &mut self,
-        task: Task,
-        scene: SceneId,
-        at_goal: bool,
-    ) -> Result<(RgbImage, Option<PixelBox>), WorldError> {
-        let err = |e: &dyn std::fmt::Display| WorldError(e.to_string());
-        // The goal is cropped where the episodes are: around the handle's start.
-        let start_box = if at_goal {
-            self.look(task, scene, false)?.1
-        } else {
-            None
-        };
-        let k = self
-            .kitchen
-            .as_mut()
-            .ok_or_else(|| WorldError("the kitchen was lost".into()))?;
-        k.reset(scene);
-        k.run_for(0.3);
-        // The camera stands where the episodes' does: in front of the
-        // handle at the start, not where the goal has moved it.
-        let cam = if self.camera == "task" {
-            place_task_camera(k, task).map_err(|e| err(&e))?;
-            TASK_CAMERA.to_string()
-        } else {
-            self.camera.clone()
-        };
-        if at_goal {
-            k.set_task_joints(task, task.goal()).map_err(|e| err(&e))?;
-            k.run_for(0.3);
-        }
-        let o = observe(k, &mut self.renderer, &cam, task, TASK_BOX).map_err(|e| err(&e))?;
-        let b = o.task_box.map(|[x, y, w, h]| PixelBox { x, y, w, h });
-        Ok((o.rgb, if at_goal { start_box } else { b }))
-    }
-
-    /// The image size of the episodes' camera.
-    pub fn image_size(&self) -> (u32, u32) {
-        self.size
-    }
-}
-
 /// Runs one episode. `execute_plan: false` stops after choosing (dry run).
 /// Errors are the world's own (it cannot render or step); an episode that
 /// merely fails is an `Ok` with `failure` set.
@@ -241,42 +315,47 @@ pub fn run_source(
     choice: &Choice,
     execute_plan: bool,
 ) -> Result<Episode, WorldError> {
-    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
-    let err = |e: &dyn std::fmt::Display| WorldError(e.to_string());
+    let cam = world.camera_for(spec.task)?;
     let mut kitchen = world
         .kitchen
         .take()
         .ok_or_else(|| WorldError("the kitchen was lost in an earlier episode".into()))?;
-    kitchen.reset(spec.scene);
-    kitchen.run_for(0.3);
-    let cam = if world.camera == "task" {
-        place_task_camera(&mut kitchen, spec.task).map_err(|e| err(&e))?;
-        TASK_CAMERA.to_string()
-    } else {
-        world.camera.clone()
-    };
-    let obs = match observe(&mut kitchen, &mut world.renderer, &cam, spec.task, TASK_BOX) {
-        Ok(o) => o,
-        Err(e) => {
-            world.kitchen = Some(kitchen);
-            return Err(err(&e));
-        }
-    };
-    let Some(base) = spec
-        .crop
-        .or(obs.task_box.map(|[x, y, w, h]| PixelBox { x, y, w, h }))
-    else {
-        world.kitchen = Some(kitchen);
+    let r = episode_in(world, &mut kitchen, &cam, source, spec, cfg, choice, execute_plan);
+    world.kitchen = Some(kitchen);
+    r
+}
+
+/// The crop of this trial: the given one, or the detector's box squared
+/// and (with `jitter`) sub-cropped.
+fn trial_crop(
+    spec: &EpisodeSpec,
+    obs: &Observation,
+    size: (u32, u32),
+    rng: &mut impl Rng,
+) -> Option<PixelBox> {
+    let base = spec.crop.or(obs.object_box.map(|b| square_crop(b, size)))?;
+    Some(if spec.jitter { sub_crop(base, rng) } else { base })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn episode_in(
+    world: &mut SimWorld,
+    kitchen: &mut Kitchen,
+    cam: &RigCamera,
+    source: &Source,
+    spec: &EpisodeSpec,
+    cfg: &PrimitiveConfig,
+    choice: &Choice,
+    execute_plan: bool,
+) -> Result<Episode, WorldError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
+    let obs = world.capture(kitchen, cam, spec.task, spec.scene, spec.seed, false)?;
+    let Some(crop) = trial_crop(spec, &obs, cam.size(), &mut rng) else {
         return Err(WorldError(format!(
-            "the {} handle is not in the {} camera's view: give a crop box",
+            "the {} is not in the `{}` camera's view: give a crop box",
             spec.task.name(),
-            world.camera
+            cam.name
         )));
-    };
-    let crop = match source {
-        Source::Fixed { crop, .. } => *crop,
-        Source::Prior { .. } if spec.jitter => jitter(base, world.size, &mut rng),
-        Source::Prior { .. } => base,
     };
     let distance_before = kitchen.task_distance(spec.task);
     let handle_base_m = kitchen
@@ -303,28 +382,33 @@ pub fn run_source(
         first: Some(obs.rgb.clone()),
         last: None,
         change: None,
+        camera: cam.name.clone(),
     };
     let proposal = match source {
         Source::Prior { kind, engine } => {
             propose(*kind, *engine, &obs.rgb, crop, spec.contact_sigma, &mut rng)
         }
-        Source::Fixed { affordance, .. } => Ok(affordance.clone()),
+        Source::Fixed { crop: from, affordance } => Ok(move_to_crop(affordance, *from, crop)),
     };
     match proposal {
         Ok(a) => ep.affordance = a,
         Err(e) => {
             ep.failure = Some(format!("prior: {e}"));
-            world.kitchen = Some(kitchen);
             return Ok(ep);
         }
     }
-    // The rotations are offsets from the arm's pose at the start (the
-    // kitchen's keyframe faces the appliances), turned toward the contact.
+    // From the observation posture to home (the rotations are offsets
+    // from it: the kitchen's keyframe faces the appliances).
+    let home = kitchen.home_q();
+    if let Err(e) = kitchen.move_arm(&home, MOVE_S) {
+        ep.failure = Some(format!("moving home: {e}"));
+        return Ok(ep);
+    }
     let q_now: Vec<f64> = kitchen.qpos()[..7].to_vec();
     let mut robot = Robot::panda(kitchen.chain().clone());
-    robot.home = q_now.clone();
+    robot.home = home.to_vec();
     let calib = spec.calibration.as_ref().unwrap_or(&obs.calibration);
-    let chosen = choose_plan(
+    let chosen = match choose_plan(
         &robot,
         &q_now,
         calib,
@@ -333,60 +417,73 @@ pub fn run_source(
         cfg,
         choice,
         rng.random(),
-    );
-    let chosen = match chosen {
+    ) {
         Ok(c) => c,
         Err(e) => {
             ep.failure = Some(e.to_string());
             ep.rejected = e.rejected;
-            world.kitchen = Some(kitchen);
             return Ok(ep);
         }
     };
     ep.rejected = chosen.rejected.clone();
     if execute_plan {
-        // The scene as a camera sees it with the arm, before and after.
-        let before = observe_with_robot(&mut kitchen, &mut world.renderer, &cam);
-        let mut link = Guarded::new(SimLink::new(kitchen));
-        let exec = execute(&mut link, &chosen.plan);
-        kitchen = link.into_inner().into_kitchen();
-        match exec {
-            Ok(x) => ep.tracking_error_m = x.errors_m,
-            Err(e) => ep.failure = Some(format!("execution: {e}")),
-        }
-        ep.distance_after = kitchen.task_distance(spec.task);
-        ep.success = kitchen.task_success(spec.task);
-        // What the camera sees afterwards (the arm left out, as before).
-        // A frame or a change not measured (a render failed after a fault,
-        // say) is kept apart from "nothing changed" and its reason recorded.
-        match observe(&mut kitchen, &mut world.renderer, &cam, spec.task, TASK_BOX) {
-            Ok(o) => ep.last = Some(o.rgb),
-            Err(e) => {
-                ep.failure
-                    .get_or_insert_with(|| format!("last frame not rendered: {e}"));
-            }
-        }
-        let after = observe_with_robot(&mut kitchen, &mut world.renderer, &cam);
-        let change = match (before, after) {
-            (Ok(b), Ok(a)) => environment_change(
-                &b.rgb,
-                &a.rgb,
-                &b.robot_mask,
-                &a.robot_mask,
-                &ChangeConfig::default(),
-            )
-            .map_err(|e| e.to_string()),
-            (Err(e), _) | (_, Err(e)) => Err(e.to_string()),
-        };
-        match change {
-            Ok(c) => ep.change = Some(c),
-            Err(e) => {
-                ep.failure
-                    .get_or_insert_with(|| format!("environment change not measured: {e}"));
-            }
-        }
+        run_plan(world, kitchen, cam, spec, &chosen, &obs, &mut ep)?;
     }
     ep.chosen = Some(chosen);
-    world.kitchen = Some(kitchen);
     Ok(ep)
+}
+
+/// Executes `chosen`, scores it, moves the arm back to the observation
+/// posture and looks again.
+fn run_plan(
+    world: &mut SimWorld,
+    kitchen: &mut Kitchen,
+    cam: &RigCamera,
+    spec: &EpisodeSpec,
+    chosen: &Chosen,
+    first: &Observation,
+    ep: &mut Episode,
+) -> Result<(), WorldError> {
+    let mut link = Guarded::new(SimLink::new(&mut *kitchen));
+    let exec = execute(&mut link, &chosen.plan);
+    drop(link);
+    match exec {
+        Ok(x) => ep.tracking_error_m = x.errors_m,
+        Err(e) => ep.failure = Some(format!("execution: {e}")),
+    }
+    ep.distance_after = kitchen.task_distance(spec.task);
+    ep.success = kitchen.task_success(spec.task);
+    // The arm goes back out of the view for the last image (a safe-stopped
+    // arm is restarted first, as an operator would).
+    if kitchen.mode() == vrb_core::control::Mode::SafeStop {
+        kitchen.controller_mut().start();
+    }
+    if let Err(e) = kitchen.move_arm(&cam.observe_q, MOVE_S) {
+        ep.failure.get_or_insert_with(|| format!("moving back to observe: {e}"));
+    }
+    let last = world.look(kitchen, cam, spec.task, spec.seed ^ 0x1a57);
+    match last {
+        Ok(o) => {
+            let change = environment_change(
+                &first.rgb,
+                &o.rgb,
+                &first.robot_mask,
+                &o.robot_mask,
+                &ChangeConfig::default(),
+            );
+            match change {
+                Ok(c) => ep.change = Some(c),
+                Err(e) => {
+                    ep.failure
+                        .get_or_insert_with(|| format!("environment change not measured: {e}"));
+                }
+            }
+            ep.last = Some(o.rgb);
+        }
+        Err(e) => {
+            ep.failure
+                .get_or_insert_with(|| format!("last frame not rendered: {e}"));
+        }
+    }
+    Ok(())
 }

@@ -185,11 +185,11 @@ pub fn run_loop(
                     },
                     Choice {
                         only: replay,
-                        ..Choice::handles()
+                        ..t.choice()
                     },
                 )
             }
-            None => (t.prior_source(), Choice::handles()),
+            None => (t.prior_source(), t.choice()),
         };
         let (mut r, ep) = run_recorded(dir, world, index, seed, t.task, t.scene, &source, &choice)?;
         r.iteration = iteration;
@@ -281,6 +281,7 @@ mod tests {
                 scene: SceneId::Default,
                 scene_name: "default".into(),
                 seed: 0,
+                grasps: vrb_robot::act::Grasps::All,
             },
             n0: 4,
             ns: 3,

@@ -12,12 +12,12 @@ use std::path::Path;
 use image::RgbImage;
 use serde::Serialize;
 use vrb_model::predict::{Engine, PixelBox};
-use vrb_robot::act::{Choice, ImageAffordance, Replay};
+use vrb_robot::act::{Choice, Grasps, ImageAffordance, Replay};
 use vrb_robot::camera::Pixel;
 use vrb_robot::primitive::PrimitiveConfig;
 use vrb_sim::{SceneId, Task};
 
-use crate::collect::{CollectError, Record};
+use crate::collect::{CollectError, Record, episode_seed};
 use crate::episode::{EpisodeSpec, SimWorld, Source, run_source};
 
 /// Pixel-feature grid, columns x rows (the task camera's 456x256 aspect).
@@ -156,7 +156,7 @@ pub fn goal_features(
     features: Features,
     records: &[Record],
 ) -> Result<Vec<f32>, CollectError> {
-    let (img, task_box) = world.look(task, scene, true)?;
+    let (img, task_box) = world.view(task, scene, crate::episode::GOAL_SEED, true)?;
     let crop = task_box
         .or(records.first().map(Record::crop_box))
         .unwrap_or(PixelBox::centre_square(img.width(), img.height()));
@@ -181,6 +181,25 @@ pub fn rank_records(
     Ok((rank(&goal, &frames), frames))
 }
 
+/// How stored actions are executed again: with which grasps, and the
+/// seed their trials derive from (never a collected episode's own: a
+/// re-run is a new trial, with new sensor noise, detection, sub-crop and
+/// small scene perturbations).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReRuns {
+    /// The grasps (those of the collection).
+    pub grasps: Grasps,
+    /// Seed of the re-runs' trials.
+    pub seed: u64,
+}
+
+impl ReRuns {
+    /// The trial seed of the `n`-th re-run of a collection's episode `index`.
+    pub fn trial_seed(&self, index: u64, n: u64) -> u64 {
+        episode_seed(self.seed ^ 0x7265_7275_6e00_0000, index.wrapping_mul(1_000).wrapping_add(n))
+    }
+}
+
 /// What re-running the top K did.
 #[derive(Clone, Debug, Serialize)]
 pub struct KnnRun {
@@ -200,6 +219,7 @@ pub fn knn(
     scene: SceneId,
     k: usize,
     features: Features,
+    reruns: &ReRuns,
 ) -> Result<KnnRun, CollectError> {
     let (mut ranked, _) = rank_records(dir, world, records, task, scene, features)?;
     ranked.truncate(k);
@@ -217,7 +237,7 @@ pub fn knn(
                     rotation,
                     plane: rec.plane,
                 }),
-            ..Choice::handles()
+            ..Choice::handles_with(reruns.grasps)
         };
         let px = |v: &[[f64; 2]]| v.iter().map(|p| Pixel { u: p[0], v: p[1] }).collect();
         let source = Source::Fixed {
@@ -230,8 +250,8 @@ pub fn knn(
         let spec = EpisodeSpec {
             task,
             scene,
-            seed: rec.seed,
-            jitter: false,
+            seed: reruns.trial_seed(rec.index, 0),
+            jitter: true,
             crop: None,
             contact_sigma: 0.0,
             calibration: None,

@@ -19,12 +19,11 @@ use std::path::Path;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use vrb_robot::act::Choice;
 
 use crate::action_space::ActionSpace;
 use crate::collect::{CollectError, Record, Target, append, episode_seed, open, run_recorded};
 use crate::dqn::{Dqn, DqnConfig, Transition};
-use crate::episode::{SimWorld, Source, jitter};
+use crate::episode::{SimWorld, Source, sub_crop};
 use crate::knn::{distance, pixel_features};
 use crate::prior::{CONTACT_SIGMA, propose};
 
@@ -93,16 +92,15 @@ fn action_space(
             why: e.to_string(),
         });
     }
-    let (rgb, base) = world.look(plan.target.task, plan.target.scene, false)?;
+    let (rgb, base) = world.view(plan.target.task, plan.target.scene, plan.target.seed, false)?;
     let base = base.ok_or_else(|| CollectError::Bad {
         path: dir.to_path_buf(),
-        why: format!("the {} handle is not in view", plan.target.task.name()),
+        why: format!("the {} is not in view", plan.target.task.name()),
     })?;
     let mut rng = ChaCha8Rng::seed_from_u64(plan.target.seed ^ 0xac7);
-    let size = world.image_size();
     let mut proposals = Vec::with_capacity(plan.queries);
     for _ in 0..plan.queries {
-        let crop = jitter(base, size, &mut rng);
+        let crop = sub_crop(base, &mut rng);
         let a = propose(
             plan.target.prior,
             plan.target.engine,
@@ -157,7 +155,7 @@ pub fn run_rl(
         ))),
     )?;
     let space = action_space(dir, world, plan)?;
-    let (rgb, _) = world.look(plan.target.task, plan.target.scene, false)?;
+    let (rgb, _) = world.view(plan.target.task, plan.target.scene, plan.target.seed, false)?;
     let state = pixel_features(&rgb);
     let mut agent = Dqn::new(
         state.len(),
@@ -213,7 +211,7 @@ pub fn run_rl(
             plan.target.task,
             plan.target.scene,
             &source,
-            &Choice::handles(),
+            &plan.target.choice(),
         )?;
         let first = ep
             .first

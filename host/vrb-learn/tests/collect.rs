@@ -11,7 +11,7 @@ use vrb_sim::{SceneId, Task};
 fn a_collection_resumes_where_it_stopped() {
     let base = std::env::temp_dir().join(format!("vrb-learn-collect-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
-    let mut world = SimWorld::new("task").unwrap();
+    let mut world = SimWorld::new(None).unwrap();
     let plan = |n| Plan {
         target: Target {
             task: Task::SlideCabinet,
@@ -20,6 +20,7 @@ fn a_collection_resumes_where_it_stopped() {
             scene: SceneId::Default,
             scene_name: "default".into(),
             seed: 11,
+            grasps: vrb_robot::act::Grasps::All,
         },
         episodes: n,
     };

@@ -28,6 +28,7 @@ fn target(engine: &Engine, seed: u64) -> Target<'_> {
         scene: SceneId::Default,
         scene_name: "default".into(),
         seed,
+        grasps: vrb_robot::act::Grasps::All,
     }
 }
 
@@ -58,7 +59,7 @@ fn exploration_and_goal_reaching_fit_their_elites_and_resume() {
     let base = std::env::temp_dir().join(format!("vrb-learn-loops-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let engine = model();
-    let mut world = SimWorld::new("task").unwrap();
+    let mut world = SimWorld::new(None).unwrap();
     let goal = goal(&mut world);
 
     // B in one go.
@@ -177,7 +178,7 @@ fn the_action_space_loop_runs_dqn_and_resumes() {
     let base = std::env::temp_dir().join(format!("vrb-learn-dqn-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let engine = model();
-    let mut world = SimWorld::new("task").unwrap();
+    let mut world = SimWorld::new(None).unwrap();
     let goal = goal(&mut world);
     let plan = |episodes| RlPlan {
         target: target(&engine, 2),
@@ -212,7 +213,7 @@ fn behaviour_cloning_trains_on_a_collection_and_runs_its_samples() {
     let base = std::env::temp_dir().join(format!("vrb-learn-bc-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let engine = model();
-    let mut world = SimWorld::new("task").unwrap();
+    let mut world = SimWorld::new(None).unwrap();
     let plan = vrb_learn::collect::Plan {
         target: target(&engine, 3),
         episodes: 3,
@@ -240,9 +241,12 @@ fn behaviour_cloning_trains_on_a_collection_and_runs_its_samples() {
         &records,
         Task::SlideCabinet,
         SceneId::Default,
-        0,
         2,
         Features::Encoder(&f32_model),
+        &vrb_learn::knn::ReRuns {
+            grasps: vrb_robot::act::Grasps::All,
+            seed: 0,
+        },
     )
     .unwrap();
     assert_eq!(run.success.len(), 2);

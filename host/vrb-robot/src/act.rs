@@ -22,7 +22,7 @@ use crate::camera::{
     lift_affordance_by,
 };
 use crate::handle::{BarRule, find_bar};
-use crate::primitive::{Plan, PrimitiveConfig, Robot, Rotation, plan};
+use crate::primitive::{Aim, Plan, PrimitiveConfig, Robot, Rotation, plan};
 
 /// An affordance in image pixels.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -91,6 +91,45 @@ pub struct Choice {
     /// Look for a bar at each contact and grasp it across (none: the
     /// paper's rotations everywhere).
     pub bars: Option<BarRule>,
+    /// Add the facing grasps to the robot's set (false: the paper's rotations only).
+    pub facing: bool,
+}
+
+/// Which grasps a plan may use, the same for every prior.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Grasps {
+    /// The paper's primitive: its rotations only (the Panda's nine of joints 5 and 6).
+    Paper,
+    /// The paper's rotations and the facing grasps.
+    Facing,
+    /// Those and the bar rule (a bar found in depth is grasped across its axis).
+    #[default]
+    All,
+}
+
+impl Grasps {
+    /// Every set, for help texts.
+    pub const ALL: [Grasps; 3] = [Grasps::Paper, Grasps::Facing, Grasps::All];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Grasps::Paper => "paper",
+            Grasps::Facing => "facing",
+            Grasps::All => "all",
+        }
+    }
+}
+
+impl std::str::FromStr for Grasps {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|g| g.name() == s)
+            .ok_or_else(|| format!("--grasps {s}: expected paper, facing or all"))
+    }
 }
 
 /// A recorded try to replay: contact index, rotation label and plane.
@@ -113,6 +152,7 @@ impl Default for Choice {
             planes: vec![TrajectoryPlane::Image],
             only: None,
             bars: None,
+            facing: true,
         }
     }
 }
@@ -133,6 +173,16 @@ impl Choice {
             planes: TrajectoryPlane::ALL.to_vec(),
             only: None,
             bars: Some(BarRule::default()),
+            facing: true,
+        }
+    }
+
+    /// [`Choice::handles`] with only the grasps of `g`.
+    pub fn handles_with(g: Grasps) -> Self {
+        Self {
+            bars: (g == Grasps::All).then(BarRule::default),
+            facing: g != Grasps::Paper,
+            ..Self::handles()
         }
     }
 }
@@ -237,7 +287,11 @@ fn rotations_at(
     });
     match bar.map(|b| robot.across_rotations(&b)) {
         Some(rs) if !rs.is_empty() => rs,
-        _ => robot.rotations(),
+        _ => robot
+            .rotations()
+            .into_iter()
+            .filter(|r| choice.facing || r.aim == Aim::Posture)
+            .collect(),
     }
 }
 
@@ -353,6 +407,13 @@ mod tests {
                 ..Choice::handles()
             };
             assert!(!pick(80.0, &paper, seed).label.starts_with("across"));
+            // The paper's grasps: neither across nor facing, on the bar or not.
+            for u in [80.0, 120.0] {
+                let r = pick(u, &Choice::handles_with(Grasps::Paper), seed);
+                assert_eq!(r.aim, Aim::Posture, "{r:?}");
+            }
+            let f = pick(80.0, &Choice::handles_with(Grasps::Facing), seed);
+            assert!(!f.label.starts_with("across"), "{f:?}");
         }
     }
 }

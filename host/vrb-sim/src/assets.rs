@@ -69,6 +69,11 @@ fn additions() -> String {
     ));
     s.push_str("  <camera name='ego' pos='0 0 0' fovy='70'/>\n");
     s.push_str("</body>\n");
+    // The evaluation rig's camera: placed and given its field of view from
+    // the rig's calibration file (`crate::rig`) before each view.
+    s.push_str("<body name='vrb_rig' mocap='true' pos='0 -2 2.4'>\n");
+    s.push_str("  <camera name='rig' pos='0 0 0' fovy='45'/>\n");
+    s.push_str("</body>\n");
     // A fixed view of the workspace from behind and above the robot.
     let front = [-0.1, -0.75, 2.75];
     s.push_str(&format!(

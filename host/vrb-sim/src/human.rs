@@ -36,6 +36,7 @@ use vrb_epic::{FRAME_HEIGHT, FRAME_WIDTH};
 
 use crate::SimError;
 use crate::assets::look_at_axes;
+use crate::detect::{body_points, pixel_box};
 use crate::camera::CameraInfo;
 use crate::kitchen::{Kitchen, object_id};
 use crate::render::{Layers, Renderer, camera_info};
@@ -293,57 +294,6 @@ fn fingertips(d: &MjData<Box<MjModel>>, h: &HandGeoms) -> Vec<Point3<f64>> {
             Point3::from(c + r * Vector3::new(0.0, 0.0, m.geom_size()[*g][1]))
         })
         .collect()
-}
-
-/// Corners of the bounding boxes of a body's geoms.
-fn body_points(d: &MjData<Box<MjModel>>, body: usize) -> Vec<Point3<f64>> {
-    let m = d.model();
-    let mut pts = Vec::new();
-    for (g, b) in m.geom_bodyid().iter().enumerate() {
-        if *b as usize != body {
-            continue;
-        }
-        let (c, r) = geom_frame(d, g);
-        let a = m.geom_aabb()[g];
-        for i in 0..8 {
-            let sgn = |k: usize| if i & (1 << k) != 0 { 1.0 } else { -1.0 };
-            let local = Vector3::new(
-                a[0] + sgn(0) * a[3],
-                a[1] + sgn(1) * a[4],
-                a[2] + sgn(2) * a[5],
-            );
-            pts.push(Point3::from(c + r * local));
-        }
-    }
-    pts
-}
-
-/// The pixel box of projected points, clipped to the frame; `None` when no
-/// point is in front of the camera or the visible part is tiny.
-fn pixel_box(cam: &CameraInfo, pts: &[Point3<f64>]) -> Option<[f64; 4]> {
-    let (w, h) = (cam.intrinsics.width as f64, cam.intrinsics.height as f64);
-    let mut b = [
-        f64::INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::NEG_INFINITY,
-    ];
-    let mut any_inside = false;
-    for p in pts {
-        let (u, v, _) = cam.project(p)?;
-        any_inside |= cam.in_image(u, v);
-        b = [b[0].min(u), b[1].min(v), b[2].max(u), b[3].max(v)];
-    }
-    if !any_inside {
-        return None;
-    }
-    let b = [
-        b[0].clamp(0.0, w),
-        b[1].clamp(0.0, h),
-        b[2].clamp(0.0, w),
-        b[3].clamp(0.0, h),
-    ];
-    ((b[2] - b[0]) * (b[3] - b[1]) >= 30.0).then_some(b)
 }
 
 fn gauss(r: &mut ChaCha8Rng, sigma: f64) -> f64 {
@@ -815,7 +765,7 @@ fn render_clip(
         let hb = pixel_box(&cam, &hand_points(k.data(), hand));
         // Detectors box objects with a little margin around the surface.
         let ob =
-            pixel_box(&cam, &body_points(k.data(), object_body)).map(|b| grow(b, OBJECT_MARGIN_PX));
+            pixel_box(&cam, &body_points(k.data(), &[object_body])).map(|b| grow(b, OBJECT_MARGIN_PX));
         if f == contact_frame {
             tips_at_contact = fingertips(k.data(), hand);
         }

@@ -13,7 +13,7 @@ use crate::SimError;
 use crate::assets::{self, ARM_TORQUE_LIMITS};
 use crate::render::Visual;
 use crate::tasks::Task;
-use crate::variation::{MOVABLE_BODIES, SceneId, VARIED_CAMERAS, Variation};
+use crate::variation::{MOVABLE_BODIES, Perturbation, SceneId, VARIED_CAMERAS, Variation};
 
 /// Control (and physics) period: the controller runs at 1 kHz.
 pub const TIMESTEP: f64 = 1e-3;
@@ -55,6 +55,8 @@ struct Ids {
     hand_mocap: usize,
     forearm_mocap: usize,
     head_mocap: usize,
+    rig_mocap: usize,
+    rig_camera: usize,
     kettle_qpos: usize,
     movable: [usize; 3],
     cameras: [usize; 3],
@@ -151,6 +153,9 @@ pub struct Kitchen {
     variation: Variation,
     visual: Visual,
     last: Option<Output>,
+    rig: Option<(Isometry3<f64>, f64)>,
+    trial: Option<u64>,
+    home: [f64; 7],
 }
 
 impl Kitchen {
@@ -178,6 +183,8 @@ impl Kitchen {
             hand_mocap: mocap_id(&m, "vrb_hand")?,
             forearm_mocap: mocap_id(&m, "vrb_forearm")?,
             head_mocap: mocap_id(&m, "vrb_head")?,
+            rig_mocap: mocap_id(&m, "vrb_rig")?,
+            rig_camera: object_id(&m, MjtObjBase::mjOBJ_CAMERA, crate::rig::RIG_CAMERA)?,
             kettle_qpos: {
                 let j = object_id(&m, MjtObjBase::mjOBJ_JOINT, "kettle")?;
                 m.jnt_qposadr()[j] as usize
@@ -240,6 +247,9 @@ impl Kitchen {
             variation: Variation::none(),
             visual: Visual::Fast,
             last: None,
+            rig: None,
+            trial: None,
+            home: [0.0; 7],
         };
         k.reset(SceneId::Default);
         Ok(k)
@@ -248,9 +258,23 @@ impl Kitchen {
     /// Starts an episode in a scene: a fresh copy of the model with the
     /// scene's variation, the initial keyframe, the robot holding still.
     pub fn reset(&mut self, scene: SceneId) {
-        let v = Variation::of(scene);
+        self.reset_trial(scene, None);
+    }
+
+    /// [`Kitchen::reset`] for one trial: with a seed, the scene's objects
+    /// move by a few millimetres and its light changes slightly
+    /// ([`Perturbation`]), so that repeating a stored action is a new trial
+    /// rather than a replay of a deterministic simulation.
+    pub fn reset_trial(&mut self, scene: SceneId, trial: Option<u64>) {
+        let mut v = Variation::of(scene);
+        if let Some(seed) = trial {
+            Perturbation::of(seed).apply(&mut v);
+        }
         let mut m = self.pristine.clone();
         apply_variation(&mut m, &self.ids, &v);
+        if let Some((_, f)) = self.rig {
+            m.cam_fovy_mut()[self.ids.rig_camera] = f;
+        }
         if self.visual == Visual::Fast {
             crate::render::apply_fast_visual(
                 &mut m,
@@ -273,10 +297,14 @@ impl Kitchen {
                 self.data.qpos_mut()[i] = self.data.qpos()[i].clamp(lo, hi);
             }
         }
+        self.home.copy_from_slice(&self.data.qpos()[..7]);
         let k = self.ids.kettle_qpos;
         self.data.qpos_mut()[k] += v.kettle_shift[0];
         self.data.qpos_mut()[k + 1] += v.kettle_shift[1];
         self.hide_hand();
+        if let Some((pose, _)) = self.rig {
+            set_mocap(&mut self.data, self.ids.rig_mocap, &pose);
+        }
         self.data.forward();
         let xp = self.data.xpos()[self.ids.link0];
         let xq = self.data.xquat()[self.ids.link0];
@@ -297,6 +325,7 @@ impl Kitchen {
         self.stamp = 0;
         self.gripper = GRIPPER_OPEN;
         self.variation = v;
+        self.trial = trial;
         self.last = None;
         self.release_brakes();
     }
@@ -321,7 +350,20 @@ impl Kitchen {
     /// Render quality for later resets (and this one: resets now).
     pub fn set_visual(&mut self, v: Visual) {
         self.visual = v;
-        self.reset(self.variation.scene);
+        self.reset_trial(self.variation.scene, self.trial);
+    }
+
+    /// Places the rig camera (world pose in MuJoCo's camera axes) with its
+    /// vertical field of view; it stays through resets. A changed field of
+    /// view rebuilds the model (a reset), so set it before an episode's reset.
+    pub fn set_rig(&mut self, pose: &Isometry3<f64>, fovy_deg: f64) {
+        let refit = self.rig.is_none_or(|(_, f)| f != fovy_deg);
+        self.rig = Some((*pose, fovy_deg));
+        if refit {
+            self.reset_trial(self.variation.scene, self.trial);
+        } else {
+            set_mocap(&mut self.data, self.ids.rig_mocap, pose);
+        }
     }
 
     /// The scene's variation.
@@ -459,6 +501,54 @@ impl Kitchen {
         self.data.forward();
         self.controller.start();
         self.release_brakes();
+    }
+
+    /// The arm's posture after a reset (the kitchen's keyframe, inside the limits).
+    pub fn home_q(&self) -> [f64; 7] {
+        self.home
+    }
+
+    /// Moves the arm to `q` with a joint waypoint under the controller
+    /// (real motion: the arm may touch things on the way) and waits until it
+    /// settles, at most `timeout_s` of simulated time.
+    pub fn move_arm(&mut self, q: &[f64; 7], timeout_s: f64) -> Result<(), SimError> {
+        let mut target = JointVec::zeros();
+        for (t, v) in target.iter_mut().zip(q) {
+            *t = *v as f32;
+        }
+        self.controller
+            .push(vrb_core::traj::Waypoint::Joint {
+                q: target,
+                min_duration: 0.5,
+            })
+            .map_err(|e| SimError::Input(format!("arm move refused: {e:?}")))?;
+        let steps = (timeout_s / TIMESTEP).ceil() as u64;
+        let mut drained_at = None;
+        for n in 0..steps {
+            self.step();
+            if self.controller.mode() == Mode::SafeStop {
+                return Err(SimError::Input(format!(
+                    "the arm safe-stopped moving to {q:?} (faults {:#x})",
+                    self.controller.faults().0
+                )));
+            }
+            // As the links wait: the compliant arm lags the reference; once
+            // it ends, settle until slow or for at most the links' settle time.
+            if self.controller.queue_depth() == 0 {
+                let since = *drained_at.get_or_insert(n);
+                let slow = self.arm_state().dq.iter().take(7).all(|v| v.abs() < 0.02);
+                if slow || (n - since) as f64 * TIMESTEP >= 1.5 {
+                    return Ok(());
+                }
+            }
+        }
+        let s = self.arm_state();
+        let err = s.q.iter().zip(q).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+        Err(SimError::Input(format!(
+            "the arm did not settle at {q:?} within {timeout_s} s (queue {}, largest joint error {err:.3} rad, mode {:?})",
+            self.controller.queue_depth(),
+            self.controller.mode()
+        )))
     }
 
     /// L2 distance of a task's joints to its goal.

@@ -7,6 +7,7 @@
 
 pub mod assets;
 pub mod bench;
+pub mod detect;
 pub mod camera;
 pub mod hil;
 pub mod human;
@@ -15,6 +16,8 @@ pub mod kitchen;
 pub mod link;
 pub mod observe;
 pub mod render;
+pub mod rig;
+pub mod sensor;
 pub mod tasks;
 pub mod variation;
 
@@ -22,7 +25,7 @@ pub use camera::{CameraInfo, Intrinsics};
 pub use kitchen::Kitchen;
 pub use render::{Frame, Layers, Renderer, Visual};
 pub use tasks::Task;
-pub use variation::{SceneId, TrainSeed, Variation};
+pub use variation::{Perturbation, SceneId, TrainSeed, Variation};
 
 /// What can go wrong in the simulator.
 #[derive(Debug, thiserror::Error)]

@@ -3,6 +3,7 @@
 //! time while the host waits. Waiting advances physics, so a timeout here is
 //! simulated time.
 
+use std::borrow::BorrowMut;
 use std::time::Duration;
 
 use vrb_core::control::{CartesianGains, Mode};
@@ -15,72 +16,73 @@ use crate::kitchen::{GRIPPER_OPEN, Kitchen, TIMESTEP};
 /// Longest wait for the arm to come to rest after its reference ends.
 pub const SETTLE: Duration = Duration::from_millis(1500);
 
-/// The kitchen's Panda behind the link interface.
-pub struct SimLink {
-    kitchen: Kitchen,
+/// The kitchen's Panda behind the link interface; owns the kitchen or
+/// borrows it (`SimLink<&mut Kitchen>`).
+pub struct SimLink<K: BorrowMut<Kitchen> = Kitchen> {
+    kitchen: K,
 }
 
-impl SimLink {
+impl<K: BorrowMut<Kitchen>> SimLink<K> {
     /// Wraps a loaded (and reset) kitchen.
-    pub fn new(kitchen: Kitchen) -> Self {
+    pub fn new(kitchen: K) -> Self {
         Self { kitchen }
     }
 
     /// Gives the kitchen back.
-    pub fn into_kitchen(self) -> Kitchen {
+    pub fn into_kitchen(self) -> K {
         self.kitchen
     }
 
     /// The kitchen (task state, renders).
     pub fn kitchen(&self) -> &Kitchen {
-        &self.kitchen
+        self.kitchen.borrow()
     }
 
     /// The kitchen, mutably.
     pub fn kitchen_mut(&mut self) -> &mut Kitchen {
-        &mut self.kitchen
+        self.kitchen.borrow_mut()
     }
 
     fn run(&mut self, d: Duration) {
         let n = (d.as_secs_f64() / TIMESTEP).round() as u64;
         for _ in 0..n {
-            self.kitchen.step();
+            self.kitchen.borrow_mut().step();
         }
     }
 }
 
-impl ArmLink for SimLink {
+impl<K: BorrowMut<Kitchen>> ArmLink for SimLink<K> {
     fn name(&self) -> String {
         "sim".into()
     }
 
     fn chain(&self) -> Chain {
-        self.kitchen.chain().clone()
+        self.kitchen.borrow().chain().clone()
     }
 
     fn state(&mut self) -> Result<LinkState, LinkError> {
-        let s = self.kitchen.arm_state();
-        let c = self.kitchen.controller();
+        let s = self.kitchen.borrow().arm_state();
+        let c = self.kitchen.borrow().controller();
         Ok(LinkState {
             q: s.q.iter().take(7).map(|&v| v as f64).collect(),
             dq: s.dq.iter().take(7).map(|&v| v as f64).collect(),
-            tool: self.kitchen.tool_base().cast::<f64>(),
+            tool: self.kitchen.borrow().tool_base().cast::<f64>(),
             mode: c.mode(),
             faults: c.faults(),
             queue_depth: c.queue_depth(),
-            gripper_m: self.kitchen.gripper_opening(),
+            gripper_m: self.kitchen.borrow().gripper_opening(),
         })
     }
 
     fn start(&mut self) -> Result<(), LinkError> {
-        self.kitchen.controller_mut().start();
+        self.kitchen.borrow_mut().controller_mut().start();
         // One cycle so the hold law takes over from the measured state.
-        self.kitchen.step();
+        self.kitchen.borrow_mut().step();
         Ok(())
     }
 
     fn push(&mut self, w: Waypoint) -> Result<(), LinkError> {
-        let c = self.kitchen.controller_mut();
+        let c = self.kitchen.borrow_mut().controller_mut();
         if c.mode() == Mode::SafeStop {
             return Err(LinkError::SafeStop {
                 link: "sim".into(),
@@ -95,6 +97,7 @@ impl ArmLink for SimLink {
 
     fn set_cartesian_gains(&mut self, g: CartesianGains) -> Result<(), LinkError> {
         self.kitchen
+            .borrow_mut()
             .controller_mut()
             .set_cartesian_gains(g)
             .map_err(|e| LinkError::Refused {
@@ -105,14 +108,14 @@ impl ArmLink for SimLink {
 
     fn gripper(&mut self, open: bool, timeout: Duration) -> Result<(), LinkError> {
         let target = if open { GRIPPER_OPEN } else { 0.0 };
-        self.kitchen.set_gripper(target);
+        self.kitchen.borrow_mut().set_gripper(target);
         // Until the fingers stop (or the timeout): closing on a handle stalls short of 0.
-        let mut last = self.kitchen.gripper_opening();
+        let mut last = self.kitchen.borrow().gripper_opening();
         let mut t = Duration::ZERO;
         while t < timeout {
             self.run(Duration::from_millis(50));
             t += Duration::from_millis(50);
-            let now = self.kitchen.gripper_opening();
+            let now = self.kitchen.borrow().gripper_opening();
             if (now - last).abs() < 1e-4 && t >= Duration::from_millis(200) {
                 break;
             }
@@ -125,8 +128,8 @@ impl ArmLink for SimLink {
         let steps = (timeout.as_secs_f64() / TIMESTEP).ceil() as u64;
         let mut drained_at = None;
         for n in 0..steps {
-            self.kitchen.step();
-            let c = self.kitchen.controller();
+            self.kitchen.borrow_mut().step();
+            let c = self.kitchen.borrow().controller();
             if c.mode() == Mode::SafeStop {
                 return self.state();
             }
@@ -134,7 +137,7 @@ impl ArmLink for SimLink {
             // lags it, so let it settle (slow joints, at most SETTLE).
             if c.queue_depth() == 0 {
                 let since = *drained_at.get_or_insert(n);
-                let slow = self.kitchen.arm_state().dq.iter().all(|v| v.abs() < 0.02);
+                let slow = self.kitchen.borrow().arm_state().dq.iter().all(|v| v.abs() < 0.02);
                 if slow || (n - since) as f64 * TIMESTEP >= SETTLE.as_secs_f64() {
                     return self.state();
                 }
@@ -148,8 +151,8 @@ impl ArmLink for SimLink {
     }
 
     fn estop(&mut self) -> Result<(), LinkError> {
-        self.kitchen.controller_mut().estop();
-        self.kitchen.step();
+        self.kitchen.borrow_mut().controller_mut().estop();
+        self.kitchen.borrow_mut().step();
         Ok(())
     }
 }

@@ -1,131 +1,112 @@
 //! What a robot's camera gives the affordance pipeline in the simulator: an
-//! RGB image, a depth image in metres, the camera's calibration in the
-//! robot base frame, and a task box around the object's handle.
+//! RGB image and a depth image as a D415-like sensor reads them
+//! ([`crate::sensor`]), the camera's calibration from the rig file (what
+//! the robot knows, not the simulator's pose), and the object detector's
+//! stand-in box around the task's whole object ([`crate::detect`]).
 //!
-//! The image is taken with the arm out of the picture, as a real set-up
-//! takes it from an observation pose, so that neither the model nor the
-//! depth sees the gripper in front of the handle. The task box stands in for
-//! the object detector the paper crops with: a square of `box_side` pixels
-//! centred on the projected handle site, shifted to lie inside the image.
+//! The robot is drawn: the caller moves the arm to the camera's
+//! observation posture ([`crate::rig::RigCamera::observe_q`]) first, as a
+//! real set-up does; nothing is hidden from the render.
 
 use image::RgbImage;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use vrb_robot::camera::{Calibration, DepthImage};
 
 use crate::SimError;
+use crate::detect::{DetectorNoise, object_box};
 use crate::kitchen::Kitchen;
-use crate::render::{Layers, Renderer};
+use crate::render::{Frame, Layers, Renderer};
+use crate::rig::{RIG_CAMERA, RigCamera};
+use crate::sensor::SensorNoise;
 use crate::tasks::Task;
+
+/// How one capture is taken.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Capture {
+    /// Sensor noise (none: the perfect render, for figures and tests).
+    pub noise: Option<SensorNoise>,
+    /// The detector stand-in's error model.
+    pub detector: DetectorNoise,
+    /// Seed of the sensor noise and the detection.
+    pub seed: u64,
+}
+
+impl Capture {
+    /// A D415-like capture with the default detector, seeded.
+    pub fn real(seed: u64) -> Self {
+        Self {
+            noise: Some(SensorNoise::D415),
+            detector: DetectorNoise::DEFAULT,
+            seed,
+        }
+    }
+}
 
 /// One observation.
 pub struct Observation {
     /// The RGB image.
     pub rgb: RgbImage,
-    /// Depth, metres.
+    /// Depth, metres (0: no reading).
     pub depth: DepthImage,
-    /// The camera's calibration (base frame).
+    /// The camera's calibration (base frame), from the rig file.
     pub calibration: Calibration,
-    /// `[x, y, w, h]` around the task's handle, when it projects into the image.
-    pub task_box: Option<[u32; 4]>,
-}
-
-/// The camera name that [`place_task_camera`] moves.
-pub const TASK_CAMERA: &str = "ego";
-
-/// Puts the head camera where a person would stand to use the task's
-/// handle ([`crate::human::nominal_view`]): a static RGB-D camera at
-/// standing height in front of the task, the viewpoint of the human videos
-/// the model learnt from. Returns its world pose.
-pub fn place_task_camera(kitchen: &mut Kitchen, task: Task) -> Result<(), SimError> {
-    let handle = kitchen.site_position(task.handle_site())?;
-    let (eye, look) = crate::human::nominal_view(&handle);
-    kitchen.set_head(&crate::human::look_at(&eye, &look));
-    kitchen.hide_hand();
-    kitchen.forward();
-    Ok(())
-}
-
-/// Renders `camera` without the arm and describes it.
-pub fn observe(
-    kitchen: &mut Kitchen,
-    renderer: &mut Renderer,
-    camera: &str,
-    task: Task,
-    box_side: u32,
-) -> Result<Observation, SimError> {
-    let layers = Layers {
-        depth: true,
-        robot_mask: false,
-        hand_mask: false,
-        robot: false,
-        hand: false,
-    };
-    let f = renderer.render(kitchen, camera, layers)?;
-    let (w, h) = (f.width, f.height);
-    let rgb = RgbImage::from_raw(w, h, f.rgb)
-        .ok_or_else(|| SimError::Render("frame size does not match its pixels".into()))?;
-    let depth = DepthImage {
-        width: w,
-        height: h,
-        metres: f.depth.unwrap_or_default(),
-    };
-    let task_box = task_box(kitchen, &f.camera, task, box_side)?;
-    Ok(Observation {
-        rgb,
-        depth,
-        calibration: f.camera.calibration(&kitchen.world_from_base()),
-        task_box,
-    })
-}
-
-/// What a camera sees with the arm in the picture: the RGB image and which
-/// pixels show the robot (the simulator's segmentation; a real set-up draws
-/// the arm from its URDF pose), for measuring how the scene changed.
-pub struct RobotView {
-    /// The RGB image, arm drawn.
-    pub rgb: RgbImage,
-    /// Row-major, true where the robot is the visible surface.
+    /// The detector's `[x, y, w, h]` box of the task's object, when it is in view.
+    pub object_box: Option<[u32; 4]>,
+    /// Row-major, true where the robot is the visible surface (the
+    /// simulator's segmentation; paradigm B masks the arm with it).
     pub robot_mask: Vec<bool>,
 }
 
-/// Renders `camera` with the arm and its mask.
-pub fn observe_with_robot(
+fn frame_rgb(f: &Frame) -> Result<RgbImage, SimError> {
+    RgbImage::from_raw(f.width, f.height, f.rgb.clone())
+        .ok_or_else(|| SimError::Render("frame size does not match its pixels".into()))
+}
+
+/// Renders the rig camera `cam` (placed beforehand with
+/// [`RigCamera::place`]) with the arm drawn, as the sensor reads it.
+pub fn observe(
     kitchen: &mut Kitchen,
     renderer: &mut Renderer,
-    camera: &str,
-) -> Result<RobotView, SimError> {
+    cam: &RigCamera,
+    task: Task,
+    capture: &Capture,
+) -> Result<Observation, SimError> {
     let layers = Layers {
-        depth: false,
+        depth: true,
         robot_mask: true,
         hand_mask: false,
         robot: true,
         hand: false,
     };
-    let f = renderer.render(kitchen, camera, layers)?;
-    let rgb = RgbImage::from_raw(f.width, f.height, f.rgb)
-        .ok_or_else(|| SimError::Render("frame size does not match its pixels".into()))?;
-    let robot_mask = f
-        .robot_mask
-        .ok_or_else(|| SimError::Render("no robot mask rendered".into()))?;
-    Ok(RobotView { rgb, robot_mask })
-}
-
-/// A `box_side` square (clamped to the image) centred on the task's handle
-/// as `camera` sees it, `[x, y, w, h]`; `None` when the handle is out of view.
-pub fn task_box(
-    kitchen: &Kitchen,
-    camera: &crate::camera::CameraInfo,
-    task: Task,
-    box_side: u32,
-) -> Result<Option<[u32; 4]>, SimError> {
-    let handle = kitchen.site_position(task.handle_site())?;
-    let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
-    Ok(camera.project(&handle).and_then(|(u, v, _)| {
-        let s = box_side.min(w).min(h);
-        if !camera.in_image(u, v) {
-            return None;
-        }
-        let x = (u - s as f64 / 2.0).round().clamp(0.0, (w - s) as f64) as u32;
-        let y = (v - s as f64 / 2.0).round().clamp(0.0, (h - s) as f64) as u32;
-        Some([x, y, s, s])
-    }))
+    let f = renderer.render(kitchen, RIG_CAMERA, layers)?;
+    if (f.width, f.height) != cam.size() {
+        return Err(SimError::Input(format!(
+            "camera `{}` is {}x{} but the renderer is {}x{}",
+            cam.name,
+            cam.size().0,
+            cam.size().1,
+            f.width,
+            f.height
+        )));
+    }
+    let mut rgb = frame_rgb(&f)?;
+    let mut metres = f.depth.clone().unwrap_or_default();
+    if let Some(n) = &capture.noise {
+        n.apply(&mut rgb, &mut metres, cam.calibration.intrinsics.fy, capture.seed);
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(capture.seed ^ 0xde7e_c700);
+    let object_box = object_box(kitchen, &f.camera, task)?
+        .map(|b| capture.detector.detect(b, f.width, f.height, &mut rng));
+    Ok(Observation {
+        rgb,
+        depth: DepthImage {
+            width: f.width,
+            height: f.height,
+            metres,
+        },
+        calibration: cam.calibration,
+        object_box,
+        robot_mask: f.robot_mask.unwrap_or_default(),
+    })
 }

@@ -87,6 +87,18 @@ impl Task {
         }
     }
 
+    /// The root body of the whole object a detector boxes: the microwave
+    /// with its door, the kettle, the switch panel, the cabinet.
+    pub fn detector_root(self) -> &'static str {
+        match self {
+            Task::Light => "lightswitchbaseroot",
+            Task::SlideCabinet => "slidecabinet",
+            Task::HingeCabinet => "hingecabinet",
+            Task::Microwave => "microwave",
+            Task::Kettle => "kettleroot",
+        }
+    }
+
     /// Whether the object is carried (a PORTABLE_OBJECT contact) rather than
     /// articulated in place (STATIONARY_OBJECT).
     pub fn portable(self) -> bool {

@@ -76,6 +76,52 @@ fn sym(rng: &mut ChaCha8Rng, r: f64) -> f64 {
     rng.random_range(-r..=r)
 }
 
+/// The ranges a domain's scenes are drawn from. Training and held-out
+/// scenes use disjoint families of light and material appearance
+/// ([`Ranges::TRAIN`], [`Ranges::HELD_OUT`]); placements share their ranges.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ranges {
+    /// Grey level of the material tints.
+    pub tint_gain: (f32, f32),
+    /// Texture-repeat multiplier.
+    pub texture_scale: (f32, f32),
+    /// Multiplier of the lights' diffuse colour.
+    pub light_gain: (f32, f32),
+    /// Ambient light.
+    pub ambient: (f32, f32),
+}
+
+impl Ranges {
+    /// Training scenes (the human videos' kitchens): dimmer light, darker
+    /// materials, finer textures.
+    pub const TRAIN: Ranges = Ranges {
+        tint_gain: (0.7, 0.95),
+        texture_scale: (0.6, 1.05),
+        light_gain: (0.6, 1.0),
+        ambient: (0.05, 0.17),
+    };
+    /// The held-out evaluation scene: brighter light and materials, coarser textures.
+    pub const HELD_OUT: Ranges = Ranges {
+        tint_gain: (1.0, 1.2),
+        texture_scale: (1.1, 1.6),
+        light_gain: (1.05, 1.4),
+        ambient: (0.2, 0.3),
+    };
+
+    /// Whether no range of `self` overlaps the same range of `other`.
+    pub fn disjoint(&self, other: &Ranges) -> bool {
+        let apart = |a: (f32, f32), b: (f32, f32)| a.1 < b.0 || b.1 < a.0;
+        apart(self.tint_gain, other.tint_gain)
+            && apart(self.texture_scale, other.texture_scale)
+            && apart(self.light_gain, other.light_gain)
+            && apart(self.ambient, other.ambient)
+    }
+}
+
+fn draw(rng: &mut ChaCha8Rng, r: (f32, f32)) -> f32 {
+    rng.random_range(r.0..r.1)
+}
+
 impl Variation {
     /// No change at all.
     pub fn none() -> Self {
@@ -95,11 +141,11 @@ impl Variation {
 
     /// The variation of a scene.
     pub fn of(scene: SceneId) -> Self {
-        let stream = match scene {
+        let (stream, ranges) = match scene {
             SceneId::Default => return Self::none(),
             // Domain tags keep the two streams apart for every seed.
-            SceneId::Train(TrainSeed(s)) => (0x7472_6169_6e00_0000u64, s),
-            SceneId::HeldOut => (0x6865_6c64_6f75_7400u64, 0),
+            SceneId::Train(TrainSeed(s)) => ((0x7472_6169_6e00_0000u64, s), Ranges::TRAIN),
+            SceneId::HeldOut => ((0x6865_6c64_6f75_7400u64, 0), Ranges::HELD_OUT),
         };
         let mut rng = ChaCha8Rng::seed_from_u64(stream.0);
         rng.set_stream(stream.1);
@@ -111,7 +157,7 @@ impl Variation {
         v.kettle_shift = [sym(&mut rng, 0.05), sym(&mut rng, 0.04)];
         v.material_tint = (0..32)
             .map(|_| {
-                let g = rng.random_range(0.7f32..1.2);
+                let g = draw(&mut rng, ranges.tint_gain);
                 [
                     g * rng.random_range(0.85f32..1.15),
                     g * rng.random_range(0.85f32..1.15),
@@ -119,10 +165,10 @@ impl Variation {
                 ]
             })
             .collect();
-        v.texture_scale = (0..32).map(|_| rng.random_range(0.6f32..1.6)).collect();
-        v.light_gain = rng.random_range(0.6..1.4);
+        v.texture_scale = (0..32).map(|_| draw(&mut rng, ranges.texture_scale)).collect();
+        v.light_gain = draw(&mut rng, ranges.light_gain);
         v.light_dir_shift = [sym(&mut rng, 0.3), sym(&mut rng, 0.3), sym(&mut rng, 0.15)];
-        v.ambient = rng.random_range(0.05..0.3);
+        v.ambient = draw(&mut rng, ranges.ambient);
         for s in &mut v.camera_shift {
             *s = [
                 sym(&mut rng, 0.03),
@@ -135,6 +181,50 @@ impl Variation {
             *t = [sym(&mut rng, r), sym(&mut rng, r), sym(&mut rng, r)];
         }
         v
+    }
+}
+
+/// What changes between two trials of one scene: objects a few millimetres
+/// apart, the light a little brighter or dimmer (a kitchen is never set up
+/// twice the same).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Perturbation {
+    /// Added to each movable body's (x, y), metres.
+    pub body_shift: [[f64; 2]; 3],
+    /// Added to the kettle's (x, y), metres.
+    pub kettle_shift: [f64; 2],
+    /// Multiplies the light gain.
+    pub light_gain: f32,
+}
+
+impl Perturbation {
+    /// Largest shift of an object, metres.
+    pub const SHIFT_M: f64 = 0.004;
+    /// Largest relative change of the light.
+    pub const LIGHT: f32 = 0.05;
+
+    /// The perturbation of trial `seed`.
+    pub fn of(seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7472_6961_6c00_0000);
+        let mut shift = || [sym(&mut rng, Self::SHIFT_M), sym(&mut rng, Self::SHIFT_M)];
+        let body_shift = [shift(), shift(), shift()];
+        let kettle_shift = shift();
+        Self {
+            body_shift,
+            kettle_shift,
+            light_gain: 1.0 + rng.random_range(-Self::LIGHT..=Self::LIGHT),
+        }
+    }
+
+    /// Adds itself to a scene's variation.
+    pub fn apply(&self, v: &mut Variation) {
+        for (b, s) in v.body_shift.iter_mut().zip(&self.body_shift) {
+            b[0] += s[0];
+            b[1] += s[1];
+        }
+        v.kettle_shift[0] += self.kettle_shift[0];
+        v.kettle_shift[1] += self.kettle_shift[1];
+        v.light_gain *= self.light_gain;
     }
 }
 
@@ -178,6 +268,37 @@ mod tests {
             );
             assert!((0.6..1.4).contains(&v.light_gain));
         }
+    }
+
+    #[test]
+    fn held_out_appearance_ranges_are_disjoint_from_training_ones() {
+        assert!(Ranges::TRAIN.disjoint(&Ranges::HELD_OUT));
+        let h = Variation::of(SceneId::HeldOut);
+        let within = |x: f32, r: (f32, f32)| x >= r.0 && x <= r.1;
+        assert!(within(h.light_gain, Ranges::HELD_OUT.light_gain));
+        assert!(within(h.ambient, Ranges::HELD_OUT.ambient));
+        for s in 0..500 {
+            let t = Variation::of(SceneId::Train(TrainSeed(s)));
+            assert!(within(t.light_gain, Ranges::TRAIN.light_gain), "seed {s}");
+            assert!(within(t.ambient, Ranges::TRAIN.ambient), "seed {s}");
+            assert!(t.texture_scale.iter().all(|&x| within(x, Ranges::TRAIN.texture_scale)));
+            assert!(t.texture_scale.iter().all(|&x| !within(x, Ranges::HELD_OUT.texture_scale)));
+        }
+    }
+
+    #[test]
+    fn trial_perturbations_are_small_and_differ_by_seed() {
+        let (a, b) = (Perturbation::of(1), Perturbation::of(2));
+        assert_ne!(a, b);
+        assert_eq!(a, Perturbation::of(1));
+        for p in [a, b] {
+            assert!(p.body_shift.iter().flatten().all(|x| x.abs() <= Perturbation::SHIFT_M));
+            assert!((p.light_gain - 1.0).abs() <= Perturbation::LIGHT);
+        }
+        let mut v = Variation::of(SceneId::HeldOut);
+        let before = v.body_shift;
+        a.apply(&mut v);
+        assert!((v.body_shift[0][0] - before[0][0] - a.body_shift[0][0]).abs() < 1e-12);
     }
 
     #[test]

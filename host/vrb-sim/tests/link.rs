@@ -1,13 +1,15 @@
 //! The simulator behind the link interface: a planned primitive runs in the
 //! kitchen and the arm ends where the plan says; the e-stop latch holds;
-//! the task camera's lifting lands on the handle.
+//! each rig camera sees its tasks past the arm; the detector box is the object's.
 
 use nalgebra::{Point3, Vector3};
-use vrb_robot::camera::{LiftedAffordance, Pixel, lift_affordance};
+use vrb_robot::camera::{LiftedAffordance, lift_affordance};
 use vrb_robot::link::{ArmLink, Guarded, LinkError, execute};
 use vrb_robot::primitive::{PrimitiveConfig, Robot, StepKind, plan};
 use vrb_sim::link::SimLink;
-use vrb_sim::observe::{TASK_CAMERA, observe, place_task_camera};
+use vrb_sim::detect::object_box;
+use vrb_sim::observe::{Capture, observe};
+use vrb_sim::rig::{RIG_CAMERA, Rig};
 use vrb_sim::{Kitchen, Renderer, SceneId, Task};
 
 #[test]
@@ -66,27 +68,75 @@ fn a_planned_primitive_runs_in_the_kitchen_and_the_latch_holds() {
 }
 
 #[test]
-fn the_task_camera_lifts_the_handle_pixel_onto_the_handle() {
+fn each_rig_camera_sees_its_tasks_with_the_arm_out_of_the_way() {
+    let rig = Rig::kitchen().unwrap();
     let mut k = Kitchen::new().unwrap();
-    k.reset(SceneId::Default);
-    let mut r = Renderer::new(&k, 456, 256).unwrap();
-    for task in [Task::SlideCabinet, Task::Microwave] {
-        place_task_camera(&mut k, task).unwrap();
-        let obs = observe(&mut k, &mut r, TASK_CAMERA, task, 150).unwrap();
-        let [x, y, w, h] = obs.task_box.expect("the handle is in view");
-        // The box is centred on the projected handle (unless pushed by the border).
-        let centre = Pixel {
-            u: x as f64 + w as f64 / 2.0,
-            v: y as f64 + h as f64 / 2.0,
-        };
-        let lifted = lift_affordance(&obs.calibration, &obs.depth, centre, &[centre]).unwrap();
+    let mut renderers: Vec<((u32, u32), Renderer)> = Vec::new();
+    let exact = Capture {
+        noise: None,
+        ..Capture::real(0)
+    };
+    for task in Task::ALL {
+        let cam = rig.for_task(task).unwrap();
+        cam.place(&mut k);
+        k.reset(SceneId::HeldOut);
+        k.set_arm(&cam.observe_q);
+        k.run_for(0.2);
+        if !renderers.iter().any(|(s, _)| *s == cam.size()) {
+            renderers.push((cam.size(), Renderer::new(&k, cam.size().0, cam.size().1).unwrap()));
+        }
+        let r = &mut renderers.iter_mut().find(|(s, _)| *s == cam.size()).unwrap().1;
+        let obs = observe(&mut k, r, cam, task, &exact).unwrap();
+        let [x, y, w, h] = obs.object_box.expect("the object is in view");
+        // The rig file's calibration is the rendered camera: the handle's
+        // projection through it lifts back onto the handle.
         let truth = k.to_base(&k.site_position(task.handle_site()).unwrap());
-        // The site is on the handle's axis; the surface seen is its front, 1-3 cm nearer.
-        let d = (lifted.contact - truth).norm();
+        let (px, _) = obs
+            .calibration
+            .intrinsics
+            .project(&(obs.calibration.base_from_camera.inverse() * truth))
+            .unwrap();
         assert!(
-            d < 0.05,
-            "{task:?}: lifted {:?}, handle {truth:?}",
-            lifted.contact
+            px.u >= x as f64 && px.u <= (x + w) as f64 && px.v >= y as f64 && px.v <= (y + h) as f64,
+            "{task:?}: handle at {px:?} outside the object box {:?}",
+            [x, y, w, h]
+        );
+        let lifted = lift_affordance(&obs.calibration, &obs.depth, px, &[px]).unwrap();
+        let d = (lifted.contact - truth).norm();
+        assert!(d < 0.06, "{task:?}: lifted {:?}, handle {truth:?}", lifted.contact);
+        // The arm is drawn, and out of the object's box.
+        let covered = (y..y + h)
+            .flat_map(|v| (x..x + w).map(move |u| (u, v)))
+            .filter(|&(u, v)| obs.robot_mask[(v * cam.size().0 + u) as usize])
+            .count();
+        assert!(
+            covered * 100 < (w * h) as usize,
+            "{task:?}: the arm covers {covered} of the box's {} pixels",
+            w * h
         );
     }
+}
+
+#[test]
+fn the_object_box_ignores_the_handle() {
+    let rig = Rig::kitchen().unwrap();
+    let mut k = Kitchen::new().unwrap();
+    let cam = rig.for_task(Task::Microwave).unwrap();
+    cam.place(&mut k);
+    k.reset(SceneId::Default);
+    let info = Renderer::new(&k, 640, 360).unwrap().camera_info(&k, RIG_CAMERA).unwrap();
+    let before = object_box(&k, &info, Task::Microwave).unwrap().unwrap();
+    // Move the handle (its site and every geom of the door's handle body) 8 cm.
+    let site = k.site_position(Task::Microwave.handle_site()).unwrap();
+    let id = vrb_sim::kitchen::object_id(
+        k.data().model(),
+        mujoco_rs::prelude::MjtObjBase::mjOBJ_SITE,
+        Task::Microwave.handle_site(),
+    )
+    .unwrap();
+    k.data_mut().site_xpos_mut()[id] = [site.x + 0.08, site.y, site.z - 0.05];
+    let after = object_box(&k, &info, Task::Microwave).unwrap().unwrap();
+    assert_eq!(before, after);
+    // The box holds the whole microwave, far wider than a handle crop.
+    assert!(before[2] - before[0] > 150.0, "{before:?}");
 }
