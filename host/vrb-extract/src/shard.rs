@@ -26,6 +26,22 @@ impl Shard {
         h % self.count as u64 == self.index as u64
     }
 
+    /// Whether item `i` of a numbered sequence is this shard's (`i mod count`).
+    pub fn contains_index(&self, i: u64) -> bool {
+        i % self.count as u64 == self.index as u64
+    }
+
+    /// The tag's shard back (`shard-03-of-16`), if it is one.
+    pub fn from_tag(tag: &str) -> Option<Self> {
+        let rest = tag.strip_prefix("shard-")?;
+        let (i, n) = rest.split_once("-of-")?;
+        let s = Shard {
+            index: i.parse().ok()?,
+            count: n.parse().ok()?,
+        };
+        (s.count > 0 && s.index < s.count).then_some(s)
+    }
+
     /// A file-name tag: `shard-03-of-16`.
     pub fn tag(&self) -> String {
         format!("shard-{:02}-of-{:02}", self.index, self.count)

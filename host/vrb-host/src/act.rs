@@ -93,7 +93,6 @@ pub struct RunArgs {
     json: bool,
 }
 
-
 fn image_affordance(p: &Prediction) -> ImageAffordance {
     let px = |v: &[[f32; 2]]| {
         v.iter()

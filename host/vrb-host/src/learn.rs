@@ -6,9 +6,9 @@ use std::time::Instant;
 
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use vrb_extract::shard::Shard;
 use vrb_learn::bench::Paradigm;
-use vrb_robot::act::Grasps;
-use vrb_learn::collect::{Plan, Target, collect};
+use vrb_learn::collect::{Plan, Target, collect, collect_shard};
 use vrb_learn::dqn::DqnConfig;
 use vrb_learn::episode::SimWorld;
 use vrb_learn::explore::{LoopPlan, Ranking, cumulative_successes, run_loop};
@@ -16,6 +16,7 @@ use vrb_learn::knn::{Features, pixel_features};
 use vrb_learn::prior::PriorKind;
 use vrb_learn::rl::{RlPlan, run_rl};
 use vrb_model::predict::Engine;
+use vrb_robot::act::Grasps;
 use vrb_sim::{SceneId, Task};
 
 /// The paradigms.
@@ -100,6 +101,10 @@ pub struct CollectArgs {
     /// Episodes the folder should hold in the end.
     #[arg(long, default_value_t = 20)]
     episodes: u64,
+    /// Collect only shard I of N of the episode indices (into
+    /// `OUT/shards/`); a run without `--shard` merges the shards.
+    #[arg(long)]
+    shard: Option<Shard>,
 }
 
 /// The model, scene and seed every simulated-learning command takes.
@@ -360,8 +365,14 @@ fn run_collect(a: CollectArgs) -> Result<(), String> {
         target,
         episodes: a.episodes,
     };
-    let records =
-        collect(&c.out, world, &plan, &mut |d, _| pb.set_position(d)).map_err(|e| e.to_string())?;
+    let records = match a.shard {
+        Some(s) => collect_shard(&c.out, world, &plan, s, &mut |d, n| {
+            pb.set_length(n);
+            pb.set_position(d)
+        }),
+        None => collect(&c.out, world, &plan, &mut |d, _| pb.set_position(d)),
+    }
+    .map_err(|e| e.to_string())?;
     pb.finish_and_clear();
     let n = records.len();
     let ok = records.iter().filter(|r| r.success).count();
@@ -420,6 +431,10 @@ pub struct BenchSimArgs {
     /// Where the collections go (a rerun reuses and extends them).
     #[arg(long, default_value = "out/bench-sim")]
     out: PathBuf,
+    /// Collect only shard I of N of every cell's episodes (knn, bc); a run
+    /// without `--shard` on the same `--out` merges them and makes the table.
+    #[arg(long)]
+    shard: Option<Shard>,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -468,6 +483,27 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
         engine: engine.as_ref(),
     };
     let pb = ProgressBar::new_spinner();
+    if let Some(s) = a.shard {
+        let r = vrb_learn::bench::collect_shards(&mut world, &b, s, &mut |m| {
+            pb.set_message(m.to_string())
+        })
+        .map_err(|e| e.to_string())?;
+        pb.finish_and_clear();
+        if a.json {
+            println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?);
+        } else {
+            for c in &r.cells {
+                println!(
+                    "{} {}: {} in {}",
+                    c.prior,
+                    c.task,
+                    c.single_shot.cell(),
+                    c.dir.display()
+                );
+            }
+        }
+        return Ok(());
+    }
     let t = vrb_learn::bench::bench_sim(&mut world, &b, &mut |m| pb.set_message(m.to_string()))
         .map_err(|e| e.to_string())?;
     pb.finish_and_clear();

@@ -542,7 +542,8 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
         dir.join("depth.png"),
         dir.join("calib.json"),
     );
-    // What `run` sees in the simulator: the task camera, the arm out of view.
+    // What `run` sees in the simulator: a rig camera, the arm at its
+    // observation posture (drawn, out of view).
     let o = ok(vrb_host()
         .args([
             "sim",
@@ -550,12 +551,7 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
             "--task",
             "slide-cabinet",
             "--camera",
-            "task",
-            "--width",
-            "456",
-            "--height",
-            "256",
-            "--no-robot",
+            "right",
             "--json",
             "--out",
         ])
@@ -567,7 +563,7 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
         .output()
         .unwrap());
     let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let b: Vec<String> = r["task_box"]
+    let b: Vec<String> = r["object_box"]
         .as_array()
         .unwrap()
         .iter()
@@ -712,10 +708,21 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
             "{v}"
         );
         assert_eq!(c["n"], 1);
+        // The headline: single shot over the collected episodes, with how they ended.
+        let cell = &v["cells"][p]["slide-cabinet"];
+        assert_eq!(cell["single_shot"]["n"], 2, "{v}");
+        let m = &cell["failure_modes"];
+        let total: u64 = ["fail", "partial", "success"]
+            .iter()
+            .map(|k| m[k]["successes"].as_u64().unwrap())
+            .sum();
+        assert_eq!(total, 2, "{v}");
+        assert_eq!(m["success"]["successes"], cell["single_shot"]["successes"]);
     }
+    assert_eq!(v["grasps"], "all");
     // The collections stay and are reused: a second run collects nothing new.
     let lines =
-        std::fs::read_to_string(dir.join("collect-vrb-slide-cabinet/episodes.jsonl")).unwrap();
+        std::fs::read_to_string(dir.join("collect-all-vrb-slide-cabinet/episodes.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 2);
     // Bad input is named.
     let o = vrb_host()
@@ -734,6 +741,13 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
         .output()
         .unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("ppo"));
+    let o = vrb_host()
+        .args(["bench", "sim", "--grasps", "some"])
+        .output()
+        .unwrap();
+    assert!(
+        !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("paper, facing or all")
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

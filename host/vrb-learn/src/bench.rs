@@ -14,7 +14,7 @@ use vrb_sim::{SceneId, Task};
 use vrb_plot::{Chart, Series};
 
 use crate::bc::{SAMPLES, TOP, behaviour_cloning};
-use crate::collect::{CollectError, Plan, Record, Target, collect};
+use crate::collect::{CollectError, Plan, Record, Target, collect, collect_shard, shard_dir};
 use crate::dqn::DqnConfig;
 use crate::episode::SimWorld;
 use crate::explore::{ITERATIONS, LoopPlan, P_PRIOR, Ranking, cumulative_successes, run_loop};
@@ -22,6 +22,7 @@ use crate::knn::{Features, ReRuns, knn, pixel_features};
 use crate::prior::PriorKind;
 use crate::rl::{CENTRES, RlPlan, run_rl};
 use crate::table::Rate;
+use vrb_extract::shard::Shard;
 use vrb_robot::act::Grasps;
 
 /// The paper's simulation table (paradigm A), success rates.
@@ -221,15 +222,7 @@ fn run_cell(
     ));
     let label = format!("{} {} {}", b.paradigm.name(), prior.name(), task.name());
     let mut tell = |d: u64, n: u64| progress(&format!("{label}: {d}/{n}"));
-    let target = Target {
-        task,
-        prior,
-        engine: b.engine,
-        scene: b.scene,
-        scene_name: b.scene_name.clone(),
-        seed: b.seed,
-        grasps: b.grasps,
-    };
+    let target = target(b, prior, task);
     let reruns = ReRuns {
         grasps: b.grasps,
         seed: b.seed,
@@ -240,16 +233,13 @@ fn run_cell(
                 target,
                 episodes: b.episodes,
             };
-            // Both halves of A share one collection per prior and task.
-            let dir = b.out.join(format!(
-                "collect-{}-{}-{}",
-                b.grasps.name(),
-                prior.name(),
-                task.name()
-            ));
+            let dir = collection_dir(b, prior, task);
             let records = collect(&dir, world, &plan, &mut tell)?;
             let success = if b.paradigm == Paradigm::Knn {
-                knn(&dir, world, &records, task, b.scene, b.k, b.features, &reruns)?.success
+                knn(
+                    &dir, world, &records, task, b.scene, b.k, b.features, &reruns,
+                )?
+                .success
             } else {
                 behaviour_cloning(
                     &dir, world, &records, task, b.scene, SAMPLES, b.features, &reruns,
@@ -298,6 +288,98 @@ fn run_cell(
     }
 }
 
+/// One cell's shard.
+#[derive(Clone, Debug, Serialize)]
+pub struct ShardCell {
+    /// Task.
+    pub task: String,
+    /// Prior.
+    pub prior: String,
+    /// Where its episodes are.
+    pub dir: PathBuf,
+    /// Its single-shot success.
+    pub single_shot: Rate,
+}
+
+/// What collecting one shard of every cell did.
+#[derive(Clone, Debug, Serialize)]
+pub struct ShardRun {
+    /// `I/N`.
+    pub shard: String,
+    /// Per task and prior.
+    pub cells: Vec<ShardCell>,
+    /// Wall seconds.
+    pub seconds: f64,
+}
+
+/// Collects shard `shard` of paradigm A's collection of every cell (the
+/// episodes whose index it holds); a plain [`bench_sim`] on the same
+/// `--out` merges the shards and goes on to the re-runs and the table.
+pub fn collect_shards(
+    world: &mut SimWorld,
+    b: &SimBench,
+    shard: Shard,
+    progress: &mut dyn FnMut(&str),
+) -> Result<ShardRun, CollectError> {
+    if !matches!(b.paradigm, Paradigm::Knn | Paradigm::Bc) {
+        return Err(CollectError::Bad {
+            path: b.out.clone(),
+            why: format!(
+                "--shard: only paradigm A's collections (knn, bc) shard; {} runs in order",
+                b.paradigm.name()
+            ),
+        });
+    }
+    let t0 = std::time::Instant::now();
+    let mut cells = Vec::new();
+    for &task in &b.tasks {
+        for &prior in &b.priors {
+            let plan = Plan {
+                target: target(b, prior, task),
+                episodes: b.episodes,
+            };
+            let dir = collection_dir(b, prior, task);
+            let label = format!("{} {} shard {}", prior.name(), task.name(), shard.tag());
+            let records = collect_shard(&dir, world, &plan, shard, &mut |d, n| {
+                progress(&format!("{label}: {d}/{n}"))
+            })?;
+            cells.push(ShardCell {
+                task: task.name().into(),
+                prior: prior.name().into(),
+                dir: shard_dir(&dir, shard),
+                single_shot: rate_of(&records.iter().collect::<Vec<_>>()),
+            });
+        }
+    }
+    Ok(ShardRun {
+        shard: format!("{}/{}", shard.index, shard.count),
+        cells,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+fn target<'a>(b: &SimBench<'a>, prior: PriorKind, task: Task) -> Target<'a> {
+    Target {
+        task,
+        prior,
+        engine: b.engine,
+        scene: b.scene,
+        scene_name: b.scene_name.clone(),
+        seed: b.seed,
+        grasps: b.grasps,
+    }
+}
+
+/// Paradigm A's collection of a cell (k-NN and behaviour cloning share it).
+fn collection_dir(b: &SimBench, prior: PriorKind, task: Task) -> PathBuf {
+    b.out.join(format!(
+        "collect-{}-{}-{}",
+        b.grasps.name(),
+        prior.name(),
+        task.name()
+    ))
+}
+
 /// Runs the table; `progress(message)` as episodes finish.
 pub fn bench_sim(
     world: &mut SimWorld,
@@ -332,10 +414,10 @@ pub fn bench_sim(
                 label: prior.name().to_string(),
                 points: cumulative_successes(&records),
             });
-            cells
-                .entry(prior.name().to_string())
-                .or_default()
-                .insert(task.name().to_string(), Cell::new(rate, &records, b.paradigm));
+            cells.entry(prior.name().to_string()).or_default().insert(
+                task.name().to_string(),
+                Cell::new(rate, &records, b.paradigm),
+            );
         }
         if !matches!(b.paradigm, Paradigm::Knn | Paradigm::Bc) {
             let p = b

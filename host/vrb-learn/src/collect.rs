@@ -21,6 +21,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use vrb_extract::shard::Shard;
 use vrb_model::predict::Engine;
 use vrb_robot::act::{Choice, Grasps};
 use vrb_robot::camera::TrajectoryPlane;
@@ -164,6 +165,12 @@ pub fn episode_seed(seed: u64, index: u64) -> u64 {
 /// Opens (or creates) the collection in `dir` for `header`; returns the
 /// complete records already there (a partial last line is cut off).
 pub fn open(dir: &Path, header: &Header) -> Result<Vec<Record>, CollectError> {
+    open_shard(dir, header, Shard::ALL)
+}
+
+/// [`open`] for a shard's folder, whose lines hold the episodes
+/// `shard.index`, `shard.index + shard.count`, ...
+pub fn open_shard(dir: &Path, header: &Header, shard: Shard) -> Result<Vec<Record>, CollectError> {
     std::fs::create_dir_all(dir.join("frames")).map_err(|e| io(dir, e))?;
     let hp = dir.join("collection.json");
     if hp.exists() {
@@ -230,10 +237,11 @@ pub fn open(dir: &Path, header: &Header) -> Result<Vec<Record>, CollectError> {
             path: ep.clone(),
             why: format!("line {}: {e}", i + 1),
         })?;
-        if r.index != i as u64 {
+        let want = shard.index as u64 + i as u64 * shard.count as u64;
+        if r.index != want {
             return Err(CollectError::Bad {
                 path: ep.clone(),
-                why: format!("line {} holds episode {}, expected {i}", i + 1, r.index),
+                why: format!("line {} holds episode {}, expected {want}", i + 1, r.index),
             });
         }
         out.push(r);
@@ -392,8 +400,90 @@ pub struct Plan<'a> {
     pub episodes: u64,
 }
 
-/// Collects until the folder holds `plan.episodes` episodes; calls
-/// `progress(done, total)` after each. Returns every record.
+/// Where shard `s` of the collection in `dir` is collected.
+pub fn shard_dir(dir: &Path, s: Shard) -> PathBuf {
+    dir.join("shards").join(s.tag())
+}
+
+/// Moves what the shards under `dir/shards/` hold past `records` into the
+/// collection itself (frames copied, lines appended in index order), as
+/// long as the indices follow on: the union of the shards of one seed is
+/// the collection an unsharded run makes.
+fn merge_shards(
+    dir: &Path,
+    header: &Header,
+    records: &mut Vec<Record>,
+    episodes: u64,
+) -> Result<(), CollectError> {
+    let root = dir.join("shards");
+    let Ok(entries) = std::fs::read_dir(&root) else {
+        return Ok(());
+    };
+    let mut found = std::collections::BTreeMap::new();
+    for e in entries {
+        let e = e.map_err(|e| io(&root, e))?;
+        let Some(s) = e.file_name().to_str().and_then(Shard::from_tag) else {
+            continue;
+        };
+        for r in open_shard(&e.path(), header, s)? {
+            found.insert(r.index, (e.path(), r));
+        }
+    }
+    while (records.len() as u64) < episodes {
+        let Some((from, r)) = found.remove(&(records.len() as u64)) else {
+            break;
+        };
+        for rel in std::iter::once(&r.first).chain(r.last.as_ref()) {
+            let (src, dst) = (from.join(rel), dir.join(rel));
+            let bytes = std::fs::read(&src).map_err(|e| io(&src, e))?;
+            vrb_epic::write_atomic(&dst, &bytes).map_err(|e| io(&dst, e))?;
+        }
+        append(dir, &r)?;
+        records.push(r);
+    }
+    Ok(())
+}
+
+/// Collects shard `shard` of the episodes `0..plan.episodes` (those whose
+/// index it holds) into [`shard_dir`]; a later [`collect`] of the same
+/// folder merges the shards. Returns the shard's records.
+pub fn collect_shard(
+    dir: &Path,
+    world: &mut SimWorld,
+    plan: &Plan,
+    shard: Shard,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<Vec<Record>, CollectError> {
+    let t = &plan.target;
+    let sd = shard_dir(dir, shard);
+    let mut records = open_shard(&sd, &t.header(None), shard)?;
+    let mine: Vec<u64> = (0..plan.episodes)
+        .filter(|&i| shard.contains_index(i))
+        .collect();
+    let choice = t.choice();
+    progress(records.len() as u64, mine.len() as u64);
+    for &index in &mine[records.len().min(mine.len())..] {
+        let seed = episode_seed(t.seed, index);
+        let (r, _) = run_recorded(
+            &sd,
+            world,
+            index,
+            seed,
+            t.task,
+            t.scene,
+            &t.prior_source(),
+            &choice,
+        )?;
+        append(&sd, &r)?;
+        records.push(r);
+        progress(records.len() as u64, mine.len() as u64);
+    }
+    Ok(records)
+}
+
+/// Collects until the folder holds `plan.episodes` episodes (first taking
+/// in what its shards collected); calls `progress(done, total)` after each.
+/// Returns every record.
 pub fn collect(
     dir: &Path,
     world: &mut SimWorld,
@@ -401,7 +491,9 @@ pub fn collect(
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<Vec<Record>, CollectError> {
     let t = &plan.target;
-    let mut records = open(dir, &t.header(None))?;
+    let header = t.header(None);
+    let mut records = open(dir, &header)?;
+    merge_shards(dir, &header, &mut records, plan.episodes)?;
     let choice = t.choice();
     progress(records.len() as u64, plan.episodes);
     while (records.len() as u64) < plan.episodes {
@@ -494,6 +586,46 @@ mod tests {
         let e = open(&dir, &header()).unwrap_err().to_string();
         assert!(e.contains("line 3") && e.contains("episode 5"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn shards_merge_into_one_collection_in_index_order() {
+        let base = tempfile::tempdir().unwrap();
+        let dir = base.path().join("c");
+        let h = header();
+        for s in [0u32, 1] {
+            let shard = Shard { index: s, count: 2 };
+            let sd = shard_dir(&dir, shard);
+            assert!(open_shard(&sd, &h, shard).unwrap().is_empty());
+            for i in [s as u64, s as u64 + 2] {
+                let r = record(i);
+                std::fs::write(sd.join(&r.first), format!("frame {i}")).unwrap();
+                append(&sd, &r).unwrap();
+            }
+            // A shard's lines are its own indices: another stride is refused.
+            let wrong = Shard {
+                index: 1 - s,
+                count: 2,
+            };
+            assert!(
+                open_shard(&sd, &h, wrong)
+                    .unwrap_err()
+                    .to_string()
+                    .contains("expected")
+            );
+        }
+        let mut records = open(&dir, &h).unwrap();
+        merge_shards(&dir, &h, &mut records, 3).unwrap();
+        assert_eq!(records, vec![record(0), record(1), record(2)]);
+        assert_eq!(
+            std::fs::read_to_string(dir.join(&record(1).first)).unwrap(),
+            "frame 1"
+        );
+        // Merging again takes the rest, once.
+        let mut again = open(&dir, &h).unwrap();
+        merge_shards(&dir, &h, &mut again, 10).unwrap();
+        assert_eq!(again.len(), 4);
+        assert_eq!(open(&dir, &h).unwrap(), again);
     }
 
     #[test]

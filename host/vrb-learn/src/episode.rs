@@ -234,8 +234,12 @@ pub fn square_crop(b: [u32; 4], image: (u32, u32)) -> PixelBox {
     let s = b[2].max(b[3]).max(MIN_CROP).min(image.0.min(image.1));
     let cx = b[0] as f32 + b[2] as f32 / 2.0;
     let cy = b[1] as f32 + b[3] as f32 / 2.0;
-    let x = (cx - s as f32 / 2.0).round().clamp(0.0, (image.0 - s) as f32) as u32;
-    let y = (cy - s as f32 / 2.0).round().clamp(0.0, (image.1 - s) as f32) as u32;
+    let x = (cx - s as f32 / 2.0)
+        .round()
+        .clamp(0.0, (image.0 - s) as f32) as u32;
+    let y = (cy - s as f32 / 2.0)
+        .round()
+        .clamp(0.0, (image.1 - s) as f32) as u32;
     PixelBox { x, y, w: s, h: s }
 }
 
@@ -243,7 +247,8 @@ pub fn square_crop(b: [u32; 4], image: (u32, u32)) -> PixelBox {
 /// anywhere inside it): the paper passes random sub-crops of the task's box.
 pub fn sub_crop(b: PixelBox, rng: &mut impl Rng) -> PixelBox {
     let side = b.w.min(b.h);
-    let s = ((side as f32 * rng.random_range(SUB_CROP_MIN..=1.0)).round() as u32).clamp(16.min(side), side);
+    let s = ((side as f32 * rng.random_range(SUB_CROP_MIN..=1.0)).round() as u32)
+        .clamp(16.min(side), side);
     let x = b.x + rng.random_range(0..=b.w - s);
     let y = b.y + rng.random_range(0..=b.h - s);
     PixelBox { x, y, w: s, h: s }
@@ -320,7 +325,16 @@ pub fn run_source(
         .kitchen
         .take()
         .ok_or_else(|| WorldError("the kitchen was lost in an earlier episode".into()))?;
-    let r = episode_in(world, &mut kitchen, &cam, source, spec, cfg, choice, execute_plan);
+    let r = episode_in(
+        world,
+        &mut kitchen,
+        &cam,
+        source,
+        spec,
+        cfg,
+        choice,
+        execute_plan,
+    );
     world.kitchen = Some(kitchen);
     r
 }
@@ -334,7 +348,11 @@ fn trial_crop(
     rng: &mut impl Rng,
 ) -> Option<PixelBox> {
     let base = spec.crop.or(obs.object_box.map(|b| square_crop(b, size)))?;
-    Some(if spec.jitter { sub_crop(base, rng) } else { base })
+    Some(if spec.jitter {
+        sub_crop(base, rng)
+    } else {
+        base
+    })
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -388,7 +406,10 @@ fn episode_in(
         Source::Prior { kind, engine } => {
             propose(*kind, *engine, &obs.rgb, crop, spec.contact_sigma, &mut rng)
         }
-        Source::Fixed { crop: from, affordance } => Ok(move_to_crop(affordance, *from, crop)),
+        Source::Fixed {
+            crop: from,
+            affordance,
+        } => Ok(move_to_crop(affordance, *from, crop)),
     };
     match proposal {
         Ok(a) => ep.affordance = a,
@@ -459,7 +480,8 @@ fn run_plan(
         kitchen.controller_mut().start();
     }
     if let Err(e) = kitchen.move_arm(&cam.observe_q, MOVE_S) {
-        ep.failure.get_or_insert_with(|| format!("moving back to observe: {e}"));
+        ep.failure
+            .get_or_insert_with(|| format!("moving back to observe: {e}"));
     }
     let last = world.look(kitchen, cam, spec.task, spec.seed ^ 0x1a57);
     match last {

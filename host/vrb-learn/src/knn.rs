@@ -196,7 +196,10 @@ pub struct ReRuns {
 impl ReRuns {
     /// The trial seed of the `n`-th re-run of a collection's episode `index`.
     pub fn trial_seed(&self, index: u64, n: u64) -> u64 {
-        episode_seed(self.seed ^ 0x7265_7275_6e00_0000, index.wrapping_mul(1_000).wrapping_add(n))
+        episode_seed(
+            self.seed ^ 0x7265_7275_6e00_0000,
+            index.wrapping_mul(1_000).wrapping_add(n),
+        )
     }
 }
 

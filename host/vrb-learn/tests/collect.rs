@@ -14,7 +14,7 @@ fn a_collection_resumes_where_it_stopped() {
     let mut world = SimWorld::new(None).unwrap();
     let plan = |n| Plan {
         target: Target {
-            task: Task::SlideCabinet,
+            task: Task::Light,
             prior: PriorKind::Random,
             engine: None,
             scene: SceneId::Default,

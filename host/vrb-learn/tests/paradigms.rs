@@ -19,10 +19,10 @@ fn model() -> Engine {
     Engine::open(&p).unwrap()
 }
 
-/// VRB with the tiny model on the slide cabinet, default scene.
+/// VRB with the tiny model on the light switch, default scene.
 fn target(engine: &Engine, seed: u64) -> Target<'_> {
     Target {
-        task: Task::SlideCabinet,
+        task: Task::Light,
         prior: PriorKind::Vrb,
         engine: Some(engine),
         scene: SceneId::Default,
@@ -34,11 +34,7 @@ fn target(engine: &Engine, seed: u64) -> Target<'_> {
 
 /// The goal image's pixel features.
 fn goal(world: &mut SimWorld) -> Vec<f32> {
-    pixel_features(
-        &world
-            .goal_image(Task::SlideCabinet, SceneId::Default)
-            .unwrap(),
-    )
+    pixel_features(&world.goal_image(Task::Light, SceneId::Default).unwrap())
 }
 
 fn plan<'a>(engine: &'a Engine, ranking: Ranking, iterations: u32) -> LoopPlan<'a> {
@@ -88,9 +84,16 @@ fn exploration_and_goal_reaching_fit_their_elites_and_resume() {
         // Every episode that ran its plan measured the change.
         assert!(r.failure.is_some() || r.change.is_some(), "{r:?}");
         // A sample from the fit has one contact, with an elite's crop.
+        // (in this trial's own crop: the stored action moves with the detection).
         if r.from_fit {
             assert_eq!(r.contacts.len(), 1);
-            assert!(b.records[..2].iter().any(|e| e.crop == r.crop));
+            let [x, y, w, h] = r.crop.map(f64::from);
+            let c = r.contacts[0];
+            let m = 0.25 * w;
+            assert!(
+                c[0] >= x - m && c[0] <= x + w + m && c[1] >= y - m && c[1] <= y + h + m,
+                "{r:?}"
+            );
         }
     }
     // The same loop interrupted after its first collection (the file cut to
@@ -239,7 +242,7 @@ fn behaviour_cloning_trains_on_a_collection_and_runs_its_samples() {
         &base,
         &mut world,
         &records,
-        Task::SlideCabinet,
+        Task::Light,
         SceneId::Default,
         2,
         Features::Encoder(&f32_model),

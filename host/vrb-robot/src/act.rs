@@ -22,7 +22,7 @@ use crate::camera::{
     lift_affordance_by,
 };
 use crate::handle::{BarRule, find_bar};
-use crate::primitive::{Aim, Plan, PrimitiveConfig, Robot, Rotation, plan};
+use crate::primitive::{Aim, Plan, PrimitiveConfig, Robot, Rotation, StepKind, plan};
 
 /// An affordance in image pixels.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -93,7 +93,14 @@ pub struct Choice {
     pub bars: Option<BarRule>,
     /// Add the facing grasps to the robot's set (false: the paper's rotations only).
     pub facing: bool,
+    /// Give up after this many contact/rotation/plane tries (in the seeded
+    /// order), as a robot bounds its planning time; none: try them all.
+    pub max_tries: Option<usize>,
 }
+
+/// Tries [`Choice::handles`] makes before giving up: a few seconds of
+/// planning on one core (every try runs IK from several postures).
+pub const MAX_TRIES: usize = 48;
 
 /// Which grasps a plan may use, the same for every prior.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -153,6 +160,7 @@ impl Default for Choice {
             only: None,
             bars: None,
             facing: true,
+            max_tries: None,
         }
     }
 }
@@ -174,6 +182,7 @@ impl Choice {
             only: None,
             bars: Some(BarRule::default()),
             facing: true,
+            max_tries: Some(MAX_TRIES),
         }
     }
 
@@ -220,6 +229,9 @@ pub fn choose_plan(
             c == only.contact && rotations[c][r].label == only.rotation && p == only.plane
         });
     }
+    if let Some(m) = choice.max_tries {
+        tries.truncate(m);
+    }
     for (c, r, plane) in tries {
         let rotations = &rotations[c];
         let contact = aff.contacts[c];
@@ -265,7 +277,14 @@ pub fn choose_plan(
                         rejected,
                     });
                 }
-                Err(e) => rejected.push(refuse(e.to_string(), Some(&lifted))),
+                Err(e) => {
+                    rejected.push(refuse(e.to_string(), Some(&lifted)));
+                    // The approach does not depend on how much of the
+                    // trajectory is followed: a shorter one fails the same.
+                    if matches!(e.step_kind(), Some(StepKind::PreGrasp | StepKind::Contact)) {
+                        break;
+                    }
+                }
             }
         }
     }

@@ -512,6 +512,19 @@ pub enum PlanError {
     Input(String),
 }
 
+impl PlanError {
+    /// The step refused, when a step was.
+    pub fn step_kind(&self) -> Option<StepKind> {
+        match self {
+            Self::Workspace { kind, .. }
+            | Self::Unreachable { kind, .. }
+            | Self::JointLimit { kind, .. }
+            | Self::Speed { kind, .. } => Some(*kind),
+            Self::Input(_) => None,
+        }
+    }
+}
+
 /// Peak speed of a min-jerk segment relative to its mean speed.
 const MIN_JERK_PEAK: f64 = 1.875;
 /// Weight of orientation against position in IK (metres per radian).

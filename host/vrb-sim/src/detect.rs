@@ -159,11 +159,17 @@ mod tests {
         let d = DetectorNoise::DEFAULT;
         let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         let tight = [100.0, 50.0, 300.0, 250.0];
-        let boxes: Vec<[u32; 4]> = (0..400).map(|_| d.detect(tight, 640, 360, &mut r)).collect();
+        let boxes: Vec<[u32; 4]> = (0..400)
+            .map(|_| d.detect(tight, 640, 360, &mut r))
+            .collect();
         let mean_w = boxes.iter().map(|b| b[2] as f64).sum::<f64>() / 400.0;
         assert!((mean_w - 200.0 * 1.1).abs() < 3.0, "{mean_w}");
         assert!(boxes.iter().any(|b| b[0] != boxes[0][0]));
         // Clipped to the image.
-        assert!(boxes.iter().all(|b| b[1] + b[3] <= 360 && b[0] + b[2] <= 640));
+        assert!(
+            boxes
+                .iter()
+                .all(|b| b[1] + b[3] <= 360 && b[0] + b[2] <= 640)
+        );
     }
 }

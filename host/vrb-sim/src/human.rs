@@ -36,8 +36,8 @@ use vrb_epic::{FRAME_HEIGHT, FRAME_WIDTH};
 
 use crate::SimError;
 use crate::assets::look_at_axes;
-use crate::detect::{body_points, pixel_box};
 use crate::camera::CameraInfo;
+use crate::detect::{body_points, pixel_box};
 use crate::kitchen::{Kitchen, object_id};
 use crate::render::{Layers, Renderer, camera_info};
 use crate::tasks::Task;
@@ -764,8 +764,8 @@ fn render_clip(
         let cam = camera_info(k, "ego", FRAME_WIDTH, FRAME_HEIGHT)?;
         let hb = pixel_box(&cam, &hand_points(k.data(), hand));
         // Detectors box objects with a little margin around the surface.
-        let ob =
-            pixel_box(&cam, &body_points(k.data(), &[object_body])).map(|b| grow(b, OBJECT_MARGIN_PX));
+        let ob = pixel_box(&cam, &body_points(k.data(), &[object_body]))
+            .map(|b| grow(b, OBJECT_MARGIN_PX));
         if f == contact_frame {
             tips_at_contact = fingertips(k.data(), hand);
         }

@@ -543,7 +543,11 @@ impl Kitchen {
             }
         }
         let s = self.arm_state();
-        let err = s.q.iter().zip(q).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+        let err =
+            s.q.iter()
+                .zip(q)
+                .map(|(a, b)| (*a as f64 - b).abs())
+                .fold(0.0, f64::max);
         Err(SimError::Input(format!(
             "the arm did not settle at {q:?} within {timeout_s} s (queue {}, largest joint error {err:.3} rad, mode {:?})",
             self.controller.queue_depth(),

@@ -7,8 +7,8 @@
 
 pub mod assets;
 pub mod bench;
-pub mod detect;
 pub mod camera;
+pub mod detect;
 pub mod hil;
 pub mod human;
 pub mod images;

@@ -137,7 +137,13 @@ impl<K: BorrowMut<Kitchen>> ArmLink for SimLink<K> {
             // lags it, so let it settle (slow joints, at most SETTLE).
             if c.queue_depth() == 0 {
                 let since = *drained_at.get_or_insert(n);
-                let slow = self.kitchen.borrow().arm_state().dq.iter().all(|v| v.abs() < 0.02);
+                let slow = self
+                    .kitchen
+                    .borrow()
+                    .arm_state()
+                    .dq
+                    .iter()
+                    .all(|v| v.abs() < 0.02);
                 if slow || (n - since) as f64 * TIMESTEP >= SETTLE.as_secs_f64() {
                     return self.state();
                 }

@@ -93,7 +93,12 @@ pub fn observe(
     let mut rgb = frame_rgb(&f)?;
     let mut metres = f.depth.clone().unwrap_or_default();
     if let Some(n) = &capture.noise {
-        n.apply(&mut rgb, &mut metres, cam.calibration.intrinsics.fy, capture.seed);
+        n.apply(
+            &mut rgb,
+            &mut metres,
+            cam.calibration.intrinsics.fy,
+            capture.seed,
+        );
     }
     let mut rng = ChaCha8Rng::seed_from_u64(capture.seed ^ 0xde7e_c700);
     let object_box = object_box(kitchen, &f.camera, task)?

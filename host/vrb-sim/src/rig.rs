@@ -108,7 +108,10 @@ impl Rig {
             let tasks = c
                 .tasks
                 .iter()
-                .map(|t| t.parse::<Task>().map_err(|e| bad(&at, format!("tasks: {e}"))))
+                .map(|t| {
+                    t.parse::<Task>()
+                        .map_err(|e| bad(&at, format!("tasks: {e}")))
+                })
                 .collect::<Result<Vec<_>, _>>()?;
             let calibration = Calibration::from_file(&c.calibration, Path::new(&at))
                 .map_err(|e| SimError::Input(e.to_string()))?;
@@ -155,10 +158,7 @@ impl Rig {
     pub fn camera(&self, name: &str) -> Result<&RigCamera, SimError> {
         self.cameras.iter().find(|c| c.name == name).ok_or_else(|| {
             let names: Vec<&str> = self.cameras.iter().map(|c| c.name.as_str()).collect();
-            SimError::Input(format!(
-                "--camera {name}: the rig has {}",
-                names.join(", ")
-            ))
+            SimError::Input(format!("--camera {name}: the rig has {}", names.join(", ")))
         })
     }
 
@@ -222,7 +222,12 @@ mod tests {
             let c = rig.for_task(t).unwrap();
             assert!(c.tasks.contains(&t));
         }
-        assert!(rig.camera("nope").unwrap_err().to_string().contains("the rig has"));
+        assert!(
+            rig.camera("nope")
+                .unwrap_err()
+                .to_string()
+                .contains("the rig has")
+        );
     }
 
     #[test]
@@ -232,7 +237,10 @@ mod tests {
         let mut f = good.clone();
         f.cameras[0].tasks.push("dishwasher".into());
         let e = Rig::parse(&text(&f), "cams.json").unwrap_err().to_string();
-        assert!(e.contains("cams.json") && e.contains("tasks") && e.contains("dishwasher"), "{e}");
+        assert!(
+            e.contains("cams.json") && e.contains("tasks") && e.contains("dishwasher"),
+            "{e}"
+        );
         let mut f = good.clone();
         f.cameras[0].calibration.intrinsics.cx += 7.0;
         let e = Rig::parse(&text(&f), "cams.json").unwrap_err().to_string();

@@ -127,7 +127,9 @@ fn occluded(row: &[f32], x: usize, fb: f64) -> bool {
     }
     let d = fb / z;
     // A nearer surface k pixels right hides x when its disparity exceeds x's by k.
-    let reach = ((fb / 0.2 - d).max(0.0) as usize).min(row.len() - x - 1).min(64);
+    let reach = ((fb / 0.2 - d).max(0.0) as usize)
+        .min(row.len() - x - 1)
+        .min(64);
     (1..=reach).any(|k| {
         let zn = row[x + k] as f64;
         zn > 0.0 && fb / zn - d > k as f64
@@ -168,7 +170,8 @@ impl DepthNoise {
                 }
                 let edge = is_edge(&clean, w, h, x, y, self.edge_step_m);
                 let l = luma(rgb.get_pixel(x as u32, y as u32).0);
-                let dark = self.dark_dropout * ((self.dark_luma - l) / self.dark_luma).clamp(0.0, 1.0);
+                let dark =
+                    self.dark_dropout * ((self.dark_luma - l) / self.dark_luma).clamp(0.0, 1.0);
                 let drop_p = if edge { self.edge_dropout } else { 0.0 }.max(dark);
                 if drop_p > 0.0 && r.random_bool(drop_p.min(1.0)) {
                     *out = 0.0;
@@ -218,7 +221,11 @@ mod tests {
     }
 
     fn spread(d: &[f32], z: f64) -> f64 {
-        let v: Vec<f64> = d.iter().filter(|&&x| x > 0.0).map(|&x| x as f64 - z).collect();
+        let v: Vec<f64> = d
+            .iter()
+            .filter(|&&x| x > 0.0)
+            .map(|&x| x as f64 - z)
+            .collect();
         (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt()
     }
 
@@ -233,12 +240,22 @@ mod tests {
             let want = n.sigma_m(z as f64, 450.0);
             let got = spread(&d, z as f64);
             assert!((got / want - 1.0).abs() < 0.1, "z {z}: {got} vs {want}");
-            assert!(d.iter().all(|&x| ((x as f64 / 0.001) - (x as f64 / 0.001).round()).abs() < 1e-3));
+            assert!(
+                d.iter()
+                    .all(|&x| ((x as f64 / 0.001) - (x as f64 / 0.001).round()).abs() < 1e-3)
+            );
             s.push(got);
         }
-        assert!((s[1] / s[0] - 4.0).abs() < 0.6 && (s[2] / s[1] - 4.0).abs() < 0.6, "{s:?}");
+        assert!(
+            (s[1] / s[0] - 4.0).abs() < 0.6 && (s[2] / s[1] - 4.0).abs() < 0.6,
+            "{s:?}"
+        );
         // Same seed, same reading; another seed, another.
-        let (mut a, mut b, mut c) = (vec![1.5f32; 20000], vec![1.5f32; 20000], vec![1.5f32; 20000]);
+        let (mut a, mut b, mut c) = (
+            vec![1.5f32; 20000],
+            vec![1.5f32; 20000],
+            vec![1.5f32; 20000],
+        );
         n.apply(&mut a, &img, 450.0, 1);
         n.apply(&mut b, &img, 450.0, 1);
         n.apply(&mut c, &img, 450.0, 2);
@@ -248,11 +265,20 @@ mod tests {
 
     #[test]
     fn a_bar_in_front_of_a_wall_casts_an_occlusion_shadow_and_its_edges_drop() {
-        let n = DepthNoise { edge_dropout: 1.0, ..DepthNoise::D415 };
+        let n = DepthNoise {
+            edge_dropout: 1.0,
+            ..DepthNoise::D415
+        };
         let (w, h) = (120usize, 10usize);
         // Wall at 1.0 m, a bar at 0.8 m over columns 60..70.
         let mut d: Vec<f32> = (0..w * h)
-            .map(|i| if (60..70).contains(&(i % w)) { 0.8 } else { 1.0 })
+            .map(|i| {
+                if (60..70).contains(&(i % w)) {
+                    0.8
+                } else {
+                    1.0
+                }
+            })
             .collect();
         n.apply(&mut d, &grey(w as u32, h as u32, 128), 450.0, 0);
         // Disparity difference: 450 * 0.055 * (1/0.8 - 1/1.0) = 6.2 px: columns 54-59 are hidden.
@@ -294,7 +320,12 @@ mod tests {
         for img in [&a, &b] {
             let m = mean(img);
             assert!((m - 100.0).abs() <= 100.0 * 0.09, "{m}");
-            let sd = (img.pixels().map(|p| (p.0[1] as f64 - m).powi(2)).sum::<f64>() / 4096.0).sqrt();
+            let sd = (img
+                .pixels()
+                .map(|p| (p.0[1] as f64 - m).powi(2))
+                .sum::<f64>()
+                / 4096.0)
+                .sqrt();
             assert!(sd > 2.0 && sd < 5.0, "{sd}");
         }
         let mut c = base.clone();

@@ -165,7 +165,9 @@ impl Variation {
                 ]
             })
             .collect();
-        v.texture_scale = (0..32).map(|_| draw(&mut rng, ranges.texture_scale)).collect();
+        v.texture_scale = (0..32)
+            .map(|_| draw(&mut rng, ranges.texture_scale))
+            .collect();
         v.light_gain = draw(&mut rng, ranges.light_gain);
         v.light_dir_shift = [sym(&mut rng, 0.3), sym(&mut rng, 0.3), sym(&mut rng, 0.15)];
         v.ambient = draw(&mut rng, ranges.ambient);
@@ -281,8 +283,16 @@ mod tests {
             let t = Variation::of(SceneId::Train(TrainSeed(s)));
             assert!(within(t.light_gain, Ranges::TRAIN.light_gain), "seed {s}");
             assert!(within(t.ambient, Ranges::TRAIN.ambient), "seed {s}");
-            assert!(t.texture_scale.iter().all(|&x| within(x, Ranges::TRAIN.texture_scale)));
-            assert!(t.texture_scale.iter().all(|&x| !within(x, Ranges::HELD_OUT.texture_scale)));
+            assert!(
+                t.texture_scale
+                    .iter()
+                    .all(|&x| within(x, Ranges::TRAIN.texture_scale))
+            );
+            assert!(
+                t.texture_scale
+                    .iter()
+                    .all(|&x| !within(x, Ranges::HELD_OUT.texture_scale))
+            );
         }
     }
 
@@ -292,7 +302,12 @@ mod tests {
         assert_ne!(a, b);
         assert_eq!(a, Perturbation::of(1));
         for p in [a, b] {
-            assert!(p.body_shift.iter().flatten().all(|x| x.abs() <= Perturbation::SHIFT_M));
+            assert!(
+                p.body_shift
+                    .iter()
+                    .flatten()
+                    .all(|x| x.abs() <= Perturbation::SHIFT_M)
+            );
             assert!((p.light_gain - 1.0).abs() <= Perturbation::LIGHT);
         }
         let mut v = Variation::of(SceneId::HeldOut);

@@ -6,8 +6,8 @@ use nalgebra::{Point3, Vector3};
 use vrb_robot::camera::{LiftedAffordance, lift_affordance};
 use vrb_robot::link::{ArmLink, Guarded, LinkError, execute};
 use vrb_robot::primitive::{PrimitiveConfig, Robot, StepKind, plan};
-use vrb_sim::link::SimLink;
 use vrb_sim::detect::object_box;
+use vrb_sim::link::SimLink;
 use vrb_sim::observe::{Capture, observe};
 use vrb_sim::rig::{RIG_CAMERA, Rig};
 use vrb_sim::{Kitchen, Renderer, SceneId, Task};
@@ -83,9 +83,16 @@ fn each_rig_camera_sees_its_tasks_with_the_arm_out_of_the_way() {
         k.set_arm(&cam.observe_q);
         k.run_for(0.2);
         if !renderers.iter().any(|(s, _)| *s == cam.size()) {
-            renderers.push((cam.size(), Renderer::new(&k, cam.size().0, cam.size().1).unwrap()));
+            renderers.push((
+                cam.size(),
+                Renderer::new(&k, cam.size().0, cam.size().1).unwrap(),
+            ));
         }
-        let r = &mut renderers.iter_mut().find(|(s, _)| *s == cam.size()).unwrap().1;
+        let r = &mut renderers
+            .iter_mut()
+            .find(|(s, _)| *s == cam.size())
+            .unwrap()
+            .1;
         let obs = observe(&mut k, r, cam, task, &exact).unwrap();
         let [x, y, w, h] = obs.object_box.expect("the object is in view");
         // The rig file's calibration is the rendered camera: the handle's
@@ -97,13 +104,20 @@ fn each_rig_camera_sees_its_tasks_with_the_arm_out_of_the_way() {
             .project(&(obs.calibration.base_from_camera.inverse() * truth))
             .unwrap();
         assert!(
-            px.u >= x as f64 && px.u <= (x + w) as f64 && px.v >= y as f64 && px.v <= (y + h) as f64,
+            px.u >= x as f64
+                && px.u <= (x + w) as f64
+                && px.v >= y as f64
+                && px.v <= (y + h) as f64,
             "{task:?}: handle at {px:?} outside the object box {:?}",
             [x, y, w, h]
         );
         let lifted = lift_affordance(&obs.calibration, &obs.depth, px, &[px]).unwrap();
         let d = (lifted.contact - truth).norm();
-        assert!(d < 0.06, "{task:?}: lifted {:?}, handle {truth:?}", lifted.contact);
+        assert!(
+            d < 0.06,
+            "{task:?}: lifted {:?}, handle {truth:?}",
+            lifted.contact
+        );
         // The arm is drawn, and out of the object's box.
         let covered = (y..y + h)
             .flat_map(|v| (x..x + w).map(move |u| (u, v)))
@@ -124,7 +138,10 @@ fn the_object_box_ignores_the_handle() {
     let cam = rig.for_task(Task::Microwave).unwrap();
     cam.place(&mut k);
     k.reset(SceneId::Default);
-    let info = Renderer::new(&k, 640, 360).unwrap().camera_info(&k, RIG_CAMERA).unwrap();
+    let info = Renderer::new(&k, 640, 360)
+        .unwrap()
+        .camera_info(&k, RIG_CAMERA)
+        .unwrap();
     let before = object_box(&k, &info, Task::Microwave).unwrap().unwrap();
     // Move the handle (its site and every geom of the door's handle body) 8 cm.
     let site = k.site_position(Task::Microwave.handle_site()).unwrap();
