@@ -497,7 +497,7 @@ fn tiny_model() -> std::path::PathBuf {
 #[test]
 fn run_in_the_simulator_plans_executes_and_reports() {
     let o = ok(vrb_host()
-        .args(["run", "--task", "slide-cabinet", "--json", "--model"])
+        .args(["run", "--task", "kettle", "--json", "--model"])
         .arg(tiny_model())
         .output()
         .unwrap());
@@ -546,14 +546,7 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
     // observation posture (drawn, out of view).
     let o = ok(vrb_host()
         .args([
-            "sim",
-            "render",
-            "--task",
-            "slide-cabinet",
-            "--camera",
-            "right",
-            "--json",
-            "--out",
+            "sim", "render", "--task", "light", "--camera", "left", "--json", "--out",
         ])
         .arg(&rgb)
         .arg("--depth")
@@ -680,7 +673,7 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
             "bench",
             "sim",
             "--tasks",
-            "slide-cabinet",
+            "light",
             "--priors",
             "vrb,random",
             "--episodes",
@@ -700,16 +693,16 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["episodes"], 2);
     for p in ["vrb", "random"] {
-        let r = v["table"][p]["slide-cabinet"].as_f64().unwrap();
+        let r = v["table"][p]["light"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&r), "{v}");
-        let c = &v["cells"][p]["slide-cabinet"]["rate"];
+        let c = &v["cells"][p]["light"]["rate"];
         assert!(
             c["low"].as_f64().unwrap() <= r && r <= c["high"].as_f64().unwrap(),
             "{v}"
         );
         assert_eq!(c["n"], 1);
         // The headline: single shot over the collected episodes, with how they ended.
-        let cell = &v["cells"][p]["slide-cabinet"];
+        let cell = &v["cells"][p]["light"];
         assert_eq!(cell["single_shot"]["n"], 2, "{v}");
         let m = &cell["failure_modes"];
         let total: u64 = ["fail", "partial", "success"]
@@ -721,8 +714,7 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
     }
     assert_eq!(v["grasps"], "all");
     // The collections stay and are reused: a second run collects nothing new.
-    let lines =
-        std::fs::read_to_string(dir.join("collect-all-vrb-slide-cabinet/episodes.jsonl")).unwrap();
+    let lines = std::fs::read_to_string(dir.join("collect-all-vrb-light/episodes.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 2);
     // Bad input is named.
     let o = vrb_host()
@@ -758,13 +750,7 @@ fn learn_explore_and_dqn_run_report_and_draw_their_curves() {
     let common = |cmd: &str, out: &std::path::Path| {
         let mut c = vrb_host();
         c.args([
-            "learn",
-            cmd,
-            "--task",
-            "slide-cabinet",
-            "--scene",
-            "default",
-            "--json",
+            "learn", cmd, "--task", "light", "--scene", "default", "--json",
         ])
         .arg("--model")
         .arg(tiny_model())
