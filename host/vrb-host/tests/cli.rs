@@ -713,6 +713,8 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
         assert_eq!(m["success"]["successes"], cell["single_shot"]["successes"]);
     }
     assert_eq!(v["grasps"], "all");
+    // The collected episodes' distances to the goal, drawn per task.
+    assert!(dir.join("distance-knn-all-light.png").is_file(), "{v}");
     // The collections stay and are reused: a second run collects nothing new.
     let lines = std::fs::read_to_string(dir.join("collect-all-vrb-light/episodes.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 2);

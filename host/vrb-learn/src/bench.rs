@@ -204,7 +204,8 @@ fn rate_of(records: &[&Record]) -> Rate {
     )
 }
 
-/// One cell's run: the paradigm's rate and every episode it ran.
+/// One cell's run: the paradigm's rate, every episode it ran, and (k-NN)
+/// each collected episode's feature distance to the goal, nearest first.
 fn run_cell(
     world: &mut SimWorld,
     b: &SimBench,
@@ -212,7 +213,7 @@ fn run_cell(
     task: Task,
     goal: &[f32],
     progress: &mut dyn FnMut(&str),
-) -> Result<(Rate, Vec<Record>), CollectError> {
+) -> Result<(Rate, Vec<Record>, Vec<f64>), CollectError> {
     let dir = b.out.join(format!(
         "{}-{}-{}-{}",
         b.paradigm.name(),
@@ -235,19 +236,19 @@ fn run_cell(
             };
             let dir = collection_dir(b, prior, task);
             let records = collect(&dir, world, &plan, &mut tell)?;
-            let success = if b.paradigm == Paradigm::Knn {
-                knn(
+            let (success, distances) = if b.paradigm == Paradigm::Knn {
+                let run = knn(
                     &dir, world, &records, task, b.scene, b.k, b.features, &reruns,
-                )?
-                .success
+                )?;
+                (run.success, run.all.iter().map(|r| r.distance).collect())
             } else {
-                behaviour_cloning(
+                let run = behaviour_cloning(
                     &dir, world, &records, task, b.scene, SAMPLES, b.features, &reruns,
-                )?
-                .success
+                )?;
+                (run.success, Vec::new())
             };
             let wins = success.iter().filter(|&&s| s).count() as u32;
-            Ok((Rate::new(wins, success.len() as u32), records))
+            Ok((Rate::new(wins, success.len() as u32), records, distances))
         }
         Paradigm::Explore | Paradigm::Goal => {
             let ranking = if b.paradigm == Paradigm::Explore {
@@ -270,7 +271,7 @@ fn run_cell(
                 .iter()
                 .filter(|r| r.iteration == ITERATIONS)
                 .collect();
-            Ok((rate_of(&last), run.records))
+            Ok((rate_of(&last), run.records, Vec::new()))
         }
         Paradigm::Dqn => {
             let plan = RlPlan {
@@ -283,7 +284,7 @@ fn run_cell(
             let run = run_rl(&dir, world, &plan, goal, &mut tell)?;
             let tail = run.records.len() - (run.records.len() / 4).max(1).min(run.records.len());
             let tail: Vec<&Record> = run.records[tail..].iter().collect();
-            Ok((rate_of(&tail), run.records))
+            Ok((rate_of(&tail), run.records, Vec::new()))
         }
     }
 }
@@ -401,8 +402,21 @@ pub fn bench_sim(
             "episode",
             "successes so far",
         );
+        let mut near = Chart::new(
+            &format!(
+                "{}, {} scene: collected episodes' distance to the goal image",
+                task.name(),
+                b.scene_name
+            ),
+            "episodes, nearest first",
+            "feature distance to the goal",
+        );
         for &prior in &b.priors {
-            let (rate, records) = run_cell(world, b, prior, task, &goal, progress)?;
+            let (rate, records, distances) = run_cell(world, b, prior, task, &goal, progress)?;
+            near.series.push(Series {
+                label: prior.name().to_string(),
+                points: (1..).map(f64::from).zip(distances).collect(),
+            });
             progress(&format!(
                 "{} {} {}: {}",
                 b.paradigm.name(),
@@ -419,15 +433,21 @@ pub fn bench_sim(
                 Cell::new(rate, &records, b.paradigm),
             );
         }
-        if !matches!(b.paradigm, Paradigm::Knn | Paradigm::Bc) {
-            let p = b
-                .out
-                .join(format!("curve-{}-{}.png", b.paradigm.name(), task.name()));
-            // A chart that cannot be drawn only loses the picture.
-            match chart.save(&p) {
-                Ok(_) => curves.push(p),
-                Err(e) => progress(&format!("warning: {e}")),
-            }
+        let (name, chart) = match b.paradigm {
+            Paradigm::Knn => ("distance", &near),
+            Paradigm::Bc => continue,
+            _ => ("curve", &chart),
+        };
+        let p = b.out.join(format!(
+            "{name}-{}-{}-{}.png",
+            b.paradigm.name(),
+            b.grasps.name(),
+            task.name()
+        ));
+        // A chart that cannot be drawn only loses the picture.
+        match chart.save(&p) {
+            Ok(_) => curves.push(p),
+            Err(e) => progress(&format!("warning: {e}")),
         }
     }
     Ok(SimTable {

@@ -444,6 +444,30 @@ fn merge_shards(
     Ok(())
 }
 
+/// Runs and appends the episodes `indices` (seeded by index) to the
+/// collection in `dir` that holds `records`.
+fn collect_into(
+    dir: &Path,
+    world: &mut SimWorld,
+    t: &Target,
+    indices: &[u64],
+    records: &mut Vec<Record>,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<(), CollectError> {
+    let choice = t.choice();
+    let total = (records.len() + indices.len()) as u64;
+    progress(records.len() as u64, total);
+    for &index in indices {
+        let seed = episode_seed(t.seed, index);
+        let source = t.prior_source();
+        let (r, _) = run_recorded(dir, world, index, seed, t.task, t.scene, &source, &choice)?;
+        append(dir, &r)?;
+        records.push(r);
+        progress(records.len() as u64, total);
+    }
+    Ok(())
+}
+
 /// Collects shard `shard` of the episodes `0..plan.episodes` (those whose
 /// index it holds) into [`shard_dir`]; a later [`collect`] of the same
 /// folder merges the shards. Returns the shard's records.
@@ -460,24 +484,8 @@ pub fn collect_shard(
     let mine: Vec<u64> = (0..plan.episodes)
         .filter(|&i| shard.contains_index(i))
         .collect();
-    let choice = t.choice();
-    progress(records.len() as u64, mine.len() as u64);
-    for &index in &mine[records.len().min(mine.len())..] {
-        let seed = episode_seed(t.seed, index);
-        let (r, _) = run_recorded(
-            &sd,
-            world,
-            index,
-            seed,
-            t.task,
-            t.scene,
-            &t.prior_source(),
-            &choice,
-        )?;
-        append(&sd, &r)?;
-        records.push(r);
-        progress(records.len() as u64, mine.len() as u64);
-    }
+    let rest = mine[records.len().min(mine.len())..].to_vec();
+    collect_into(&sd, world, t, &rest, &mut records, progress)?;
     Ok(records)
 }
 
@@ -494,25 +502,8 @@ pub fn collect(
     let header = t.header(None);
     let mut records = open(dir, &header)?;
     merge_shards(dir, &header, &mut records, plan.episodes)?;
-    let choice = t.choice();
-    progress(records.len() as u64, plan.episodes);
-    while (records.len() as u64) < plan.episodes {
-        let index = records.len() as u64;
-        let seed = episode_seed(t.seed, index);
-        let (r, _) = run_recorded(
-            dir,
-            world,
-            index,
-            seed,
-            t.task,
-            t.scene,
-            &t.prior_source(),
-            &choice,
-        )?;
-        append(dir, &r)?;
-        records.push(r);
-        progress(records.len() as u64, plan.episodes);
-    }
+    let rest: Vec<u64> = (records.len() as u64..plan.episodes).collect();
+    collect_into(dir, world, t, &rest, &mut records, progress)?;
     Ok(records)
 }
 

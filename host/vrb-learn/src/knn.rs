@@ -206,6 +206,8 @@ impl ReRuns {
 /// What re-running the top K did.
 #[derive(Clone, Debug, Serialize)]
 pub struct KnnRun {
+    /// Every collected episode, nearest to the goal first.
+    pub all: Vec<Ranked>,
     /// The episodes re-run, nearest first.
     pub ranked: Vec<Ranked>,
     /// Success of each re-run, in that order.
@@ -224,8 +226,8 @@ pub fn knn(
     features: Features,
     reruns: &ReRuns,
 ) -> Result<KnnRun, CollectError> {
-    let (mut ranked, _) = rank_records(dir, world, records, task, scene, features)?;
-    ranked.truncate(k);
+    let (all, _) = rank_records(dir, world, records, task, scene, features)?;
+    let ranked: Vec<Ranked> = all.iter().take(k).cloned().collect();
     let cfg = PrimitiveConfig::default();
     let mut success = Vec::new();
     for r in &ranked {
@@ -262,7 +264,11 @@ pub fn knn(
         let ep = run_source(world, &source, &spec, &cfg, &choice, true)?;
         success.push(ep.success);
     }
-    Ok(KnnRun { ranked, success })
+    Ok(KnnRun {
+        all,
+        ranked,
+        success,
+    })
 }
 
 #[cfg(test)]
