@@ -181,6 +181,8 @@ pub struct SimTable {
     pub k: usize,
     /// Paradigm.
     pub paradigm: &'static str,
+    /// The grasp set.
+    pub grasps: &'static str,
     /// Features the ranking and rewards use.
     pub features: &'static str,
     /// Scene.
@@ -454,6 +456,7 @@ pub fn bench_sim(
         episodes: b.episodes,
         k: b.k,
         paradigm: b.paradigm.name(),
+        grasps: b.grasps.name(),
         features: match b.paradigm {
             Paradigm::Knn | Paradigm::Bc => b.features.name(),
             _ => Features::Pixels.name(),
@@ -497,7 +500,8 @@ impl SimTable {
             _ => format!("DQN, last quarter of {} episodes", self.episodes),
         };
         let mut s = format!(
-            "| prior (ours, {what}, {} scene) | {} |\n|---|{}\n",
+            "| prior (ours, {} grasps, {} scene) | {} |\n|---|{}\n",
+            self.grasps,
             self.scene,
             tasks
                 .iter()
@@ -506,16 +510,28 @@ impl SimTable {
                 .join(" | "),
             "---|".repeat(tasks.len())
         );
-        for p in &self.priors {
-            let row = self.cells.get(p);
-            let cells: Vec<String> = tasks
-                .iter()
-                .map(|t| {
-                    row.and_then(|r| r.get(t))
-                        .map_or("-".into(), |c| c.rate.cell())
-                })
-                .collect();
-            s.push_str(&format!("| {p} | {} |\n", cells.join(" | ")));
+        let rows: [(&str, fn(&Cell) -> &Rate); 2] =
+            [("single shot", |c| &c.single_shot), (&what, |c| &c.rate)];
+        for (label, rate) in rows {
+            for p in &self.priors {
+                let row = self.cells.get(p);
+                let cells: Vec<String> = tasks
+                    .iter()
+                    .map(|t| {
+                        row.and_then(|r| r.get(t))
+                            .map_or("-".into(), |c| rate(c).cell())
+                    })
+                    .collect();
+                let ablation = if p.ends_with("-only") {
+                    " (ablation)"
+                } else {
+                    ""
+                };
+                s.push_str(&format!(
+                    "| {p}{ablation}, {label} | {} |\n",
+                    cells.join(" | ")
+                ));
+            }
         }
         for (name, v) in PAPER {
             let cells: Vec<String> = tasks
@@ -527,7 +543,10 @@ impl SimTable {
                         .map_or("-".into(), |i| format!("{:.2}", v[i]))
                 })
                 .collect();
-            s.push_str(&format!("| paper: {name} | {} |\n", cells.join(" | ")));
+            s.push_str(&format!(
+                "| paper's setting: {name}, k-NN top 10 | {} |\n",
+                cells.join(" | ")
+            ));
         }
         s
     }
@@ -550,23 +569,44 @@ mod tests {
             episodes: 100,
             k: 10,
             paradigm: "knn",
+            grasps: "all",
             features: "pixels",
             scene: "heldout".into(),
             tasks: vec!["light".into(), "kettle".into()],
-            priors: vec!["vrb".into(), "random".into()],
-            cells: BTreeMap::from([("random".into(), row(1, 2)), ("vrb".into(), row(7, 6))]),
+            priors: vec!["vrb".into(), "random".into(), "contact-only".into()],
+            cells: BTreeMap::from([
+                ("random".into(), row(1, 2)),
+                ("vrb".into(), row(7, 6)),
+                ("contact-only".into(), row(3, 3)),
+            ]),
             curves: vec![],
             seconds: 1.0,
         };
         let md = t.markdown();
         let lines: Vec<&str> = md.lines().collect();
-        assert!(lines[0].contains("| light | kettle |"), "{md}");
         assert!(
-            lines[2].starts_with("| vrb | 0.70") && lines[2].contains("(6/10)"),
+            lines[0].contains("all grasps") && lines[0].contains("| light | kettle |"),
             "{md}"
         );
-        assert!(lines[3].starts_with("| random | 0.10"), "{md}");
-        // The paper's rows follow the same columns (light 0.75, kettle 0.55).
-        assert!(md.contains("| paper: vrb | 0.75 | 0.55 |"), "{md}");
+        // Single shot first (the headline), then the paradigm's rate, in the order asked for.
+        assert!(
+            lines[2].starts_with("| vrb, single shot | 0.07") && lines[2].contains("(6/100)"),
+            "{md}"
+        );
+        assert!(lines[3].starts_with("| random, single shot | 0.01"), "{md}");
+        assert!(
+            lines[4].starts_with("| contact-only (ablation), single shot"),
+            "{md}"
+        );
+        assert!(
+            lines[5].starts_with("| vrb, k-NN top 10 of 100 episodes | 0.70")
+                && lines[5].contains("(6/10)"),
+            "{md}"
+        );
+        // The paper's rows follow the same columns (light 0.75, kettle 0.55), labelled.
+        assert!(
+            md.contains("| paper's setting: vrb, k-NN top 10 | 0.75 | 0.55 |"),
+            "{md}"
+        );
     }
 }

@@ -143,7 +143,7 @@ fn the_object_box_ignores_the_handle() {
         .camera_info(&k, RIG_CAMERA)
         .unwrap();
     let before = object_box(&k, &info, Task::Microwave).unwrap().unwrap();
-    // Move the handle (its site and every geom of the door's handle body) 8 cm.
+    // Move the handle's site 8 cm: the box is of the whole object, not of its handle.
     let site = k.site_position(Task::Microwave.handle_site()).unwrap();
     let id = vrb_sim::kitchen::object_id(
         k.data().model(),
