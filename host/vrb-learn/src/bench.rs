@@ -25,6 +25,9 @@ use crate::table::Rate;
 use vrb_extract::shard::Shard;
 use vrb_robot::act::Grasps;
 
+/// Which of a cell's rates a table row shows.
+type RatePick = fn(&Cell) -> &Rate;
+
 /// The paper's simulation table (paradigm A), success rates.
 pub const PAPER: [(&str, [f64; 3]); 5] = [
     ("random", [0.20, 0.15, 0.20]),
@@ -510,7 +513,7 @@ impl SimTable {
                 .join(" | "),
             "---|".repeat(tasks.len())
         );
-        let rows: [(&str, fn(&Cell) -> &Rate); 2] =
+        let rows: [(&str, RatePick); 2] =
             [("single shot", |c| &c.single_shot), (&what, |c| &c.rate)];
         for (label, rate) in rows {
             for p in &self.priors {

@@ -465,9 +465,7 @@ fn run_plan(
     first: &Observation,
     ep: &mut Episode,
 ) -> Result<(), WorldError> {
-    let mut link = Guarded::new(SimLink::new(&mut *kitchen));
-    let exec = execute(&mut link, &chosen.plan);
-    drop(link);
+    let exec = execute(&mut Guarded::new(SimLink::new(&mut *kitchen)), &chosen.plan);
     match exec {
         Ok(x) => ep.tracking_error_m = x.errors_m,
         Err(e) => ep.failure = Some(format!("execution: {e}")),

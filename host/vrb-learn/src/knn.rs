@@ -216,6 +216,7 @@ pub struct KnnRun {
 
 /// Ranks `records` against the task's goal image and runs the top `k`
 /// again (their stored crop and affordance, a fresh episode each).
+#[allow(clippy::too_many_arguments)]
 pub fn knn(
     dir: &Path,
     world: &mut SimWorld,

@@ -122,7 +122,7 @@ fn luma(p: [u8; 3]) -> f64 {
 /// `f * B / z`, in pixels).
 fn occluded(row: &[f32], x: usize, fb: f64) -> bool {
     let z = row[x] as f64;
-    if !(z > 0.0) {
+    if z.is_nan() || z <= 0.0 {
         return false;
     }
     let d = fb / z;
@@ -194,10 +194,10 @@ impl RgbNoise {
             g * (1.0 + r.random_range(-self.white_balance..=self.white_balance))
         });
         for p in rgb.pixels_mut() {
-            for c in 0..3 {
-                let v = p.0[c] as f64 * wb[c];
+            for (ch, g) in p.0.iter_mut().zip(wb) {
+                let v = *ch as f64 * g;
                 let s = (self.read_sigma.powi(2) + self.shot.powi(2) * v.max(0.0)).sqrt();
-                p.0[c] = (v + s * gauss(&mut r)).round().clamp(0.0, 255.0) as u8;
+                *ch = (v + s * gauss(&mut r)).round().clamp(0.0, 255.0) as u8;
             }
         }
     }
