@@ -1,8 +1,9 @@
 //! A tiny collection in the kitchen: episodes run, land on disk with their
 //! frames, and an interrupted collection resumes without losing or
-//! duplicating episodes (the resumed one equals an uninterrupted one).
+//! duplicating episodes (the resumed one equals an uninterrupted one), and
+//! shards merge into the collection one run makes.
 
-use vrb_learn::collect::{Plan, Target, collect};
+use vrb_learn::collect::{Plan, Target, collect, collect_shard};
 use vrb_learn::episode::SimWorld;
 use vrb_learn::prior::PriorKind;
 use vrb_sim::{SceneId, Task};
@@ -50,5 +51,26 @@ fn a_collection_resumes_where_it_stopped() {
     }
     let lines = std::fs::read_to_string(b.join("episodes.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 2);
+    // Two shards of the same two episodes, merged by the next plain run:
+    // the same episodes, and nothing run again.
+    let c = base.join("c");
+    for i in 0..2 {
+        let s = vrb_extract::shard::Shard { index: i, count: 2 };
+        let got = collect_shard(&c, &mut world, &plan(2), s, &mut |_, _| {}).unwrap();
+        assert_eq!(
+            got.iter().map(|r| r.index).collect::<Vec<_>>(),
+            vec![i as u64]
+        );
+    }
+    let mut ran = Vec::new();
+    let merged = collect(&c, &mut world, &plan(2), &mut |d, t| ran.push((d, t))).unwrap();
+    assert_eq!(ran, vec![(2, 2)], "the merge runs no episode");
+    for (x, y) in whole.iter().zip(&merged) {
+        assert_eq!(
+            (x.index, x.seed, x.crop, x.success),
+            (y.index, y.seed, y.crop, y.success)
+        );
+        assert!(c.join(&y.first).is_file());
+    }
     std::fs::remove_dir_all(&base).unwrap();
 }
