@@ -440,6 +440,24 @@ pub struct BenchSimArgs {
     json: bool,
 }
 
+/// Reports one shard's collection: JSON, or a line per cell.
+fn print_shard_run(r: &vrb_learn::bench::ShardRun, json: bool) -> Result<(), String> {
+    if json {
+        println!("{}", serde_json::to_string(r).map_err(|e| e.to_string())?);
+    } else {
+        for c in &r.cells {
+            println!(
+                "{} {}: {} in {}",
+                c.prior,
+                c.task,
+                c.single_shot.cell(),
+                c.dir.display()
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Runs `bench sim`.
 pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
     let paradigm: Paradigm = a.paradigm.parse()?;
@@ -489,20 +507,7 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
         })
         .map_err(|e| e.to_string())?;
         pb.finish_and_clear();
-        if a.json {
-            println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?);
-        } else {
-            for c in &r.cells {
-                println!(
-                    "{} {}: {} in {}",
-                    c.prior,
-                    c.task,
-                    c.single_shot.cell(),
-                    c.dir.display()
-                );
-            }
-        }
-        return Ok(());
+        return print_shard_run(&r, a.json);
     }
     let t = vrb_learn::bench::bench_sim(&mut world, &b, &mut |m| pb.set_message(m.to_string()))
         .map_err(|e| e.to_string())?;
