@@ -27,9 +27,9 @@ else
     CLIPS=${CLIPS:-30}
     EPOCHS=${EPOCHS:-40}
     if [ ! -f "$OUT/human-videos/ground_truth.jsonl" ]; then
-        step "synthesize $CLIPS egocentric human videos (EPIC-KITCHENS layout)"
+        step "synthesize $CLIPS egocentric human videos in the other world (no kitchen object; EPIC-KITCHENS layout, 25 fps)"
         rm -rf "$OUT/human-videos.partial"
-        "$BIN" fixtures human-videos --out "$OUT/human-videos.partial" --clips "$CLIPS" --seed 7
+        "$BIN" fixtures human-videos --out "$OUT/human-videos.partial" --clips "$CLIPS" --seed 7 --fps 25
         mv "$OUT/human-videos.partial" "$OUT/human-videos"
     fi
     if [ ! -d "$OUT/labels" ]; then
@@ -40,6 +40,8 @@ else
         mv "$OUT/labels.partial" "$OUT/labels"
     fi
     "$BIN" extract score --labels "$OUT/labels" --truth "$OUT/human-videos/ground_truth.jsonl"
+    step "the videos share no asset file or task-object body with the evaluation kitchen"
+    "$BIN" fixtures check-disjoint --run "$OUT/human-videos"
     step "train the tiny network ($EPOCHS epochs; resumes)"
     "$BIN" train --data "$OUT/labels" --config tiny --out "$OUT/train" --epochs "$EPOCHS" --batch 16 --lr 1e-3 --resume
     step "quantize to int8"

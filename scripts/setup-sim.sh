@@ -6,6 +6,12 @@
 #                              needs exactly this version)
 #   .deps/kitchen_franka/      the Franka Kitchen assets, from the PyPI wheel
 #                              gymnasium-robotics (MIT / Apache-2.0)
+#   .deps/videoworld/          the human-video world's third-party assets:
+#                              metaworld/ (objects, meshes, textures of the
+#                              PyPI wheel metaworld==3.1.1, MIT) and
+#                              robosuite/textures/ (photographic material
+#                              textures of robosuite==1.5.2, MIT); each with
+#                              its LICENSE
 # and, system-wide: Debian's Mesa EGL (offscreen rendering on the CPU), and the
 # Python packages the format tests read our files with (protobuf).
 set -euo pipefail
@@ -14,6 +20,8 @@ deps="$root/.deps"
 MUJOCO_VERSION=3.17.0
 GYM_ROBOTICS_VERSION=1.4.2
 PROTOBUF_VERSION=6.33.6
+METAWORLD_VERSION=3.1.1
+ROBOSUITE_VERSION=1.5.2
 mkdir -p "$deps"
 
 as_root() { if [ "$(id -u)" = 0 ]; then "$@"; else sudo "$@"; fi; }
@@ -55,6 +63,27 @@ if [ ! -f "$kitchen/kitchen_assets/kitchen_env_model.xml" ]; then
 	mv "$tmp/x/gymnasium_robotics/envs/assets/kitchen_franka" "$kitchen.tmp"
 	rm -rf "$kitchen"
 	mv "$kitchen.tmp" "$kitchen"
+	rm -rf "$tmp"
+fi
+
+video="$deps/videoworld"
+if [ ! -f "$video/metaworld/LICENSE" ] || [ ! -f "$video/robosuite/LICENSE" ]; then
+	echo "setup-sim: fetching the human-video world's assets (metaworld $METAWORLD_VERSION, robosuite $ROBOSUITE_VERSION)" >&2
+	tmp="$(mktemp -d)"
+	python3 -m pip download -q --no-deps "metaworld==$METAWORLD_VERSION" "robosuite==$ROBOSUITE_VERSION" -d "$tmp"
+	unzip -q -o "$tmp"/metaworld-*.whl 'metaworld/assets/objects/*' 'metaworld/assets/textures/*' \
+		'metaworld-*.dist-info/licenses/LICENSE' -d "$tmp/x"
+	unzip -q -o "$tmp"/robosuite-*.whl 'robosuite/models/assets/textures/*' \
+		'robosuite-*.dist-info/licenses/*' -d "$tmp/x"
+	rm -rf "$video.tmp"
+	mkdir -p "$video.tmp/metaworld" "$video.tmp/robosuite"
+	mv "$tmp/x/metaworld/assets/objects" "$tmp/x/metaworld/assets/textures" "$video.tmp/metaworld/"
+	mv "$tmp"/x/metaworld-*.dist-info/licenses/LICENSE "$video.tmp/metaworld/LICENSE"
+	mv "$tmp/x/robosuite/models/assets/textures" "$video.tmp/robosuite/"
+	mv "$tmp"/x/robosuite-*.dist-info/licenses/AUTHORS "$video.tmp/robosuite/AUTHORS"
+	mv "$tmp"/x/robosuite-*.dist-info/licenses/LICENSE "$video.tmp/robosuite/LICENSE"
+	rm -rf "$video"
+	mv "$video.tmp" "$video"
 	rm -rf "$tmp"
 fi
 

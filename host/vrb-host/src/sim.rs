@@ -83,9 +83,27 @@ pub enum FixturesCmd {
         /// Frames per second (EPIC-KITCHENS-100: 50).
         #[arg(long, default_value_t = 50.0)]
         fps: f64,
-        /// JPEG quality.
-        #[arg(long, default_value_t = 90)]
-        quality: u8,
+        /// A fixed JPEG quality (default: drawn per clip, 60-95, as cameras differ).
+        #[arg(long)]
+        quality: Option<u8>,
+        /// Object categories: `train` (all but the held-out ones) or
+        /// `held-out` (only those, as targets).
+        #[arg(long, default_value = "train")]
+        split: vrb_video::Split,
+        /// Render only shard I of N (0-based, by video id); shards share `--out`.
+        #[arg(long, default_value = "0/1")]
+        shard: vrb_extract::shard::Shard,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Checks a human-video run against the evaluation kitchen: no asset
+    /// file with a kitchen file's content, no kitchen task-object body
+    /// (exit status 1 when they share one).
+    CheckDisjoint {
+        /// The run folder (its `assets.json`).
+        #[arg(long)]
+        run: PathBuf,
         /// Print one JSON object on stdout.
         #[arg(long)]
         json: bool,
@@ -240,62 +258,90 @@ fn bar(total: u64, what: &str) -> ProgressBar {
 
 /// Runs a `fixtures` command.
 pub fn run_fixtures(cmd: FixturesCmd) -> Result<(), String> {
-    let FixturesCmd::HumanVideos {
-        out,
+    let (out, clips, seed, fps, quality, split, shard, json) = match cmd {
+        FixturesCmd::CheckDisjoint { run, json } => return check_disjoint(&run, json),
+        FixturesCmd::HumanVideos {
+            out,
+            clips,
+            seed,
+            fps,
+            quality,
+            split,
+            shard,
+            json,
+        } => (out, clips, seed, fps, quality, split, shard, json),
+    };
+    let cfg = vrb_video::HumanVideoConfig {
         clips,
         seed,
         fps,
-        quality,
-        json,
-    } = cmd;
-    let cfg = vrb_sim::human::HumanVideoConfig {
-        clips,
-        seed,
-        fps,
+        split,
+        shard,
         jpeg_quality: quality,
     };
     let pb = bar(clips as u64, "human-videos");
-    let s = vrb_sim::human::generate(&out, &cfg, &mut |p| {
+    let s = vrb_video::generate(&out, &cfg, &mut |p| {
+        pb.set_length(p.total as u64);
         pb.set_position(p.done as u64);
         pb.set_message(format!("videos, {} frames rendered", p.frames));
     })
     .map_err(|e| e.to_string())?;
     pb.finish_and_clear();
-    let fps_now = if s.seconds > 0.0 {
-        s.frames as f64 / s.seconds
-    } else {
-        0.0
-    };
     if json {
-        println!(
-            "{}",
-            serde_json::json!({"out": out.display().to_string(), "videos": s.videos, "generated": s.generated,
-                "frames": s.frames, "seconds": s.seconds, "frames_per_s": fps_now})
-        );
+        println!("{}", serde_json::to_string(&s).map_err(|e| e.to_string())?);
     } else {
-        let paths = vrb_sim::human::RunPaths { root: out.clone() };
-        println!(
-            "{}: {} videos ({} generated now, {} frames, {:.1} frames/s)",
-            out.display(),
-            s.videos,
-            s.generated,
-            s.frames,
-            fps_now
-        );
+        let paths = vrb_video::RunPaths { root: out.clone() };
+        println!("{}: {s}", out.display());
         println!("  frames       {}", paths.frames_root().display());
         println!("  detections   {}", paths.detections_root().display());
         println!("  annotations  {}", paths.annotations().display());
         println!("  ground truth {}", paths.truth().display());
+        println!("  assets       {}", paths.assets().display());
     }
     Ok(())
+}
+
+/// `fixtures check-disjoint`.
+fn check_disjoint(run: &std::path::Path, json: bool) -> Result<(), String> {
+    let paths = vrb_video::RunPaths {
+        root: run.to_path_buf(),
+    };
+    let file = paths.assets();
+    let text = std::fs::read_to_string(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+    let assets: vrb_video::RunAssets =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", file.display()))?;
+    let r = vrb_video::disjoint::check(
+        &assets,
+        &vrb_video::assets_dir(),
+        &vrb_sim::assets::assets_dir(),
+    )
+    .map_err(|e| e.to_string())?;
+    if json {
+        println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?);
+    } else {
+        print!("{r}");
+    }
+    if r.disjoint() {
+        Ok(())
+    } else {
+        Err(format!(
+            "{}: the human videos share assets with the evaluation kitchen",
+            run.display()
+        ))
+    }
 }
 
 /// `bench sim-speed`.
 pub fn bench_sim_speed(scale: f64, json: bool) -> Result<(), String> {
     let b = vrb_sim::bench::sim_speed(scale, &|s| eprintln!("[bench sim-speed] {s}"))
         .map_err(|e| e.to_string())?;
+    eprintln!("[bench sim-speed] human-video generator");
+    let clips = (2.0 * scale.clamp(0.05, 100.0)).ceil() as usize;
+    let generator_fps = vrb_video::bench::generator_fps(clips).map_err(|e| e.to_string())?;
     if json {
-        println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);
+        let mut v = serde_json::to_value(&b).map_err(|e| e.to_string())?;
+        v["generator_fps"] = serde_json::json!(generator_fps);
+        println!("{v}");
     } else {
         println!("bench sim-speed (Franka Kitchen, MuJoCo 3.17.0, 1 kHz, one thread)");
         println!(
@@ -313,8 +359,8 @@ pub fn bench_sim_speed(scale: f64, json: bool) -> Result<(), String> {
             b.render_128_ms
         );
         println!(
-            "  human-video frames {:10.1} /s (456x256: render, detections, JPEG)",
-            b.generator_fps
+            "  human-video frames {:10.1} /s (456x256: scene, render, camera pipeline, detections, JPEG)",
+            generator_fps
         );
     }
     Ok(())

@@ -1,10 +1,8 @@
-//! The simulator's speed: physics alone, environment steps with a render,
-//! and the human-video generator.
+//! The simulator's speed: physics alone, and environment steps with a render.
 
 use serde::Serialize;
 
 use crate::SimError;
-use crate::human::{HumanVideoConfig, generate};
 use crate::kitchen::{Kitchen, TIMESTEP};
 use crate::render::{Layers, Renderer};
 
@@ -24,13 +22,11 @@ pub struct SimSpeed {
     pub env_steps_per_s: f64,
     /// One 128 x 128 RGB-D render, milliseconds.
     pub render_128_ms: f64,
-    /// Human-video frames (456 x 256: render, detections, JPEG) per second.
-    pub generator_fps: f64,
     /// Simulated seconds per wall-clock second, physics alone.
     pub physics_realtime_factor: f64,
 }
 
-/// Runs the three measurements; `scale` multiplies their lengths (1.0: a few seconds each).
+/// Runs the two measurements; `scale` multiplies their lengths (1.0: a few seconds each).
 pub fn sim_speed(scale: f64, progress: &dyn Fn(&str)) -> Result<SimSpeed, SimError> {
     let scale = scale.clamp(0.05, 100.0);
     let mut k = Kitchen::new()?;
@@ -63,23 +59,11 @@ pub fn sim_speed(scale: f64, progress: &dyn Fn(&str)) -> Result<SimSpeed, SimErr
         render_s += tr.elapsed().as_secs_f64();
     }
     let env = steps as f64 / t.elapsed().as_secs_f64();
-    drop(r);
-    progress("human-video generator");
-    let dir = std::env::temp_dir().join(format!("vrb-sim-bench-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let cfg = HumanVideoConfig {
-        clips: (2.0 * scale).ceil().max(1.0) as usize,
-        ..Default::default()
-    };
-    let s = generate(&dir, &cfg, &mut |_| {});
-    let _ = std::fs::remove_dir_all(&dir);
-    let s = s?;
     Ok(SimSpeed {
         physics_steps_per_s: physics,
         control_steps_per_s: control,
         env_steps_per_s: env,
         render_128_ms: 1e3 * render_s / steps as f64,
-        generator_fps: s.frames as f64 / s.seconds,
         physics_realtime_factor: physics * TIMESTEP,
     })
 }

@@ -36,7 +36,7 @@ impl DetectorNoise {
 }
 
 /// Corners of the bounding boxes of the visible geoms of `bodies`.
-pub(crate) fn body_points(d: &MjData<Box<MjModel>>, bodies: &[usize]) -> Vec<Point3<f64>> {
+pub fn body_points(d: &MjData<Box<MjModel>>, bodies: &[usize]) -> Vec<Point3<f64>> {
     let m = d.model();
     let mut pts = Vec::new();
     for (g, b) in m.geom_bodyid().iter().enumerate() {
@@ -62,7 +62,7 @@ pub(crate) fn body_points(d: &MjData<Box<MjModel>>, bodies: &[usize]) -> Vec<Poi
 /// The pixel box `[x0, y0, x1, y1]` of projected points, clipped to the
 /// frame; `None` when a point is behind the camera, none is in the image,
 /// or the visible part is tiny.
-pub(crate) fn pixel_box(cam: &CameraInfo, pts: &[Point3<f64>]) -> Option<[f64; 4]> {
+pub fn pixel_box(cam: &CameraInfo, pts: &[Point3<f64>]) -> Option<[f64; 4]> {
     let (w, h) = (cam.intrinsics.width as f64, cam.intrinsics.height as f64);
     let mut b = [
         f64::INFINITY,

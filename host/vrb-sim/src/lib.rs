@@ -2,15 +2,15 @@
 //! project's world. It owns loading the kitchen (assets from
 //! gymnasium-robotics, made torque-driven), stepping it at 1 kHz under
 //! vrb-core's controller, rendering RGB, depth and robot masks from named
-//! cameras, the tasks and their success checks, scene variation, and the
-//! generator of synthetic egocentric human videos in the EPIC-KITCHENS layout.
+//! cameras, the tasks and their success checks, scene variation. The human
+//! videos are rendered elsewhere (`vrb-video`), in rooms that share nothing
+//! with this kitchen.
 
 pub mod assets;
 pub mod bench;
 pub mod camera;
 pub mod detect;
 pub mod hil;
-pub mod human;
 pub mod images;
 pub mod kitchen;
 pub mod link;

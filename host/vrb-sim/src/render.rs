@@ -134,6 +134,11 @@ fn render_err(e: RendererError) -> SimError {
 impl Renderer {
     /// A renderer for `width` x `height` images (start-up: about a second on a CPU).
     pub fn new(kitchen: &Kitchen, width: u32, height: u32) -> Result<Self, SimError> {
+        Self::for_model(kitchen.data().model(), width, height)
+    }
+
+    /// A renderer for any MuJoCo model (a human-video scene, say).
+    pub fn for_model(model: &MjModel, width: u32, height: u32) -> Result<Self, SimError> {
         if width == 0 || height == 0 || width > 2560 || height > 1920 {
             return Err(SimError::Input(format!(
                 "image size {width}x{height}: each side must be 1..=2560 x 1..=1920 (the scene's offscreen buffer)"
@@ -144,7 +149,7 @@ impl Renderer {
             .height(height)
             .rgb(true)
             .depth(true)
-            .build(kitchen.data().model())
+            .build(model)
             .map_err(render_err)?;
         Ok(Self {
             inner,
@@ -160,7 +165,7 @@ impl Renderer {
 
     fn draw(
         &mut self,
-        kitchen: &mut Kitchen,
+        data: &mut MjData<Box<MjModel>>,
         cam: usize,
         robot: bool,
         hand: bool,
@@ -173,9 +178,7 @@ impl Renderer {
         opts.geomgroup[group::ROBOT] = robot as u8;
         opts.geomgroup[group::HAND] = hand as u8;
         opts.geomgroup[group::ARM] = arm as u8;
-        self.inner
-            .sync_data(kitchen.data_mut())
-            .map_err(render_err)?;
+        self.inner.sync_data(data).map_err(render_err)?;
         self.inner.render().map_err(render_err)
     }
 
@@ -183,14 +186,14 @@ impl Renderer {
     /// what `robot` and `hand` say: the part left out is the visible surface there.
     fn nearer_than_without(
         &mut self,
-        kitchen: &mut Kitchen,
+        data: &mut MjData<Box<MjModel>>,
         cam: usize,
         depth: &[f32],
         robot: bool,
         hand: bool,
         arm: bool,
     ) -> Result<Vec<bool>, SimError> {
-        self.draw(kitchen, cam, robot, hand, arm)?;
+        self.draw(data, cam, robot, hand, arm)?;
         let without = self
             .inner
             .depth_flat()
@@ -202,16 +205,26 @@ impl Renderer {
             .collect())
     }
 
-    /// Renders a named camera.
+    /// Renders a named camera of the kitchen.
     pub fn render(
         &mut self,
         kitchen: &mut Kitchen,
         camera: &str,
         layers: Layers,
     ) -> Result<Frame, SimError> {
-        let cam = object_id(kitchen.data().model(), MjtObjBase::mjOBJ_CAMERA, camera)?;
-        let info = self.camera_info(kitchen, camera)?;
-        self.draw(kitchen, cam, layers.robot, layers.hand, layers.hand)?;
+        self.render_data(kitchen.data_mut(), camera, layers)
+    }
+
+    /// Renders a named camera of any model's data.
+    pub fn render_data(
+        &mut self,
+        data: &mut MjData<Box<MjModel>>,
+        camera: &str,
+        layers: Layers,
+    ) -> Result<Frame, SimError> {
+        let cam = object_id(data.model(), MjtObjBase::mjOBJ_CAMERA, camera)?;
+        let info = data_camera_info(data, camera, self.width, self.height)?;
+        self.draw(data, cam, layers.robot, layers.hand, layers.hand)?;
         let rgb = self
             .inner
             .rgb_flat()
@@ -226,7 +239,7 @@ impl Renderer {
             (false, _) => None,
             (true, false) => Some(vec![false; depth.len()]),
             (true, true) => Some(self.nearer_than_without(
-                kitchen,
+                data,
                 cam,
                 &depth,
                 false,
@@ -238,7 +251,7 @@ impl Renderer {
             (false, _) => None,
             (true, false) => Some(vec![false; depth.len()]),
             (true, true) => {
-                Some(self.nearer_than_without(kitchen, cam, &depth, layers.robot, false, true)?)
+                Some(self.nearer_than_without(data, cam, &depth, layers.robot, false, true)?)
             }
         };
         let depth = layers.depth.then_some(depth);
@@ -261,7 +274,16 @@ pub fn camera_info(
     width: u32,
     height: u32,
 ) -> Result<CameraInfo, SimError> {
-    let d = kitchen.data();
+    data_camera_info(kitchen.data(), camera, width, height)
+}
+
+/// The intrinsics and pose of a named camera of any model's data.
+pub fn data_camera_info(
+    d: &MjData<Box<MjModel>>,
+    camera: &str,
+    width: u32,
+    height: u32,
+) -> Result<CameraInfo, SimError> {
     let id = object_id(d.model(), MjtObjBase::mjOBJ_CAMERA, camera)?;
     let k = Intrinsics::from_fovy(width, height, d.model().cam_fovy()[id]);
     Ok(CameraInfo::from_mujoco(

@@ -157,31 +157,3 @@ fn the_object_box_ignores_the_handle() {
     // The box holds the whole microwave, far wider than a handle crop.
     assert!(before[2] - before[0] > 150.0, "{before:?}");
 }
-
-#[test]
-fn rig_cameras_stand_away_from_the_human_videos_viewpoints() {
-    // The head camera of a human video stands at the task's nominal view,
-    // offset by at most 8 / 6 / 5 cm, drifting and swaying by a few cm more,
-    // and the objects move by up to 5 cm between training scenes: a rig
-    // camera 30 cm away from every nominal view is outside that distribution.
-    let rig = Rig::kitchen().unwrap();
-    let mut k = Kitchen::new().unwrap();
-    for cam in &rig.cameras {
-        cam.place(&mut k);
-        k.reset(SceneId::Default);
-        let eye = cam
-            .world_from_camera(&k.world_from_base())
-            .translation
-            .vector;
-        for &task in &cam.tasks {
-            let handle = k.site_position(task.handle_site()).unwrap();
-            let (nominal, _) = vrb_sim::human::nominal_view(&handle);
-            let d = (nominal.coords - eye).norm();
-            assert!(
-                d > 0.3,
-                "camera `{}` is {d:.2} m from the {task:?} videos' view",
-                cam.name
-            );
-        }
-    }
-}

@@ -6,7 +6,7 @@ use std::process::Command;
 
 use vrb_epic::detections::{HandState, read_pickle};
 use vrb_epic::layout::VideoId;
-use vrb_sim::human::{HumanVideoConfig, RunPaths, generate};
+use vrb_video::{HumanVideoConfig, RunPaths, generate};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -14,14 +14,14 @@ fn repo() -> PathBuf {
 
 #[test]
 fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
-    let out = std::env::temp_dir().join(format!("vrb-human-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_path_buf();
     // Two clips at a low frame rate keep the test short; the layout is the same.
     let cfg = HumanVideoConfig {
         clips: 2,
         seed: 5,
         fps: 12.0,
-        jpeg_quality: 80,
+        ..Default::default()
     };
     let mut seen = 0;
     let s = generate(&out, &cfg, &mut |p| seen = p.done).unwrap();
@@ -130,21 +130,20 @@ fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
     let again = generate(&out, &cfg, &mut |_| {}).unwrap();
     assert_eq!(again.generated, 0);
     assert_eq!(vrb_epic::truth::read_jsonl(&paths.truth()).unwrap(), truth);
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
 fn the_same_seed_gives_the_same_video() {
-    let a = std::env::temp_dir().join(format!("vrb-human-a-{}", std::process::id()));
-    let b = std::env::temp_dir().join(format!("vrb-human-b-{}", std::process::id()));
+    let (da, db) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (a, b) = (da.path(), db.path());
     let cfg = HumanVideoConfig {
         clips: 1,
         seed: 9,
         fps: 5.0,
-        jpeg_quality: 70,
+        ..Default::default()
     };
-    generate(&a, &cfg, &mut |_| {}).unwrap();
-    generate(&b, &cfg, &mut |_| {}).unwrap();
+    generate(a, &cfg, &mut |_| {}).unwrap();
+    generate(b, &cfg, &mut |_| {}).unwrap();
     let v = VideoId::new(1, 1);
     let fa = std::fs::read(v.frame_path(&a.join("EPIC-KITCHENS"), 3)).unwrap();
     let fb = std::fs::read(v.frame_path(&b.join("EPIC-KITCHENS"), 3)).unwrap();
@@ -153,6 +152,4 @@ fn the_same_seed_gives_the_same_video() {
         std::fs::read(v.detections_path(&a.join("hand-objects"))).unwrap(),
         std::fs::read(v.detections_path(&b.join("hand-objects"))).unwrap()
     );
-    std::fs::remove_dir_all(&a).unwrap();
-    std::fs::remove_dir_all(&b).unwrap();
 }
