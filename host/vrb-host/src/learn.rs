@@ -529,3 +529,68 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
     }
     Ok(())
 }
+
+/// Arguments of `bench affordance`.
+#[derive(Args)]
+pub struct BenchAffordanceArgs {
+    /// Tasks, comma-separated.
+    #[arg(
+        long,
+        default_value = "light,microwave,kettle,slide-cabinet,hinge-cabinet",
+        value_delimiter = ','
+    )]
+    tasks: Vec<String>,
+    /// Priors, comma-separated (`vrb`, `random`, ...).
+    #[arg(long, default_value = "vrb,random", value_delimiter = ',')]
+    priors: Vec<String>,
+    /// The model (`.vrbq` or `.safetensors`).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Fresh trials per task (held-out scene).
+    #[arg(long, default_value_t = 50)]
+    trials: usize,
+    /// Seed of the trials.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `bench affordance`: contacts on the kitchen's handles, no robot.
+pub fn bench_affordance(a: BenchAffordanceArgs) -> Result<(), String> {
+    let tasks: Vec<Task> = a
+        .tasks
+        .iter()
+        .map(|t| t.parse::<Task>())
+        .collect::<Result<_, _>>()?;
+    let priors: Vec<PriorKind> = a
+        .priors
+        .iter()
+        .map(|p| p.parse::<PriorKind>())
+        .collect::<Result<_, _>>()?;
+    let engine = open_engine(a.model.as_deref(), &priors)?;
+    let mut world = SimWorld::new(None).map_err(|e| e.to_string())?;
+    let mut run = vrb_learn::quality::AffordanceRun::default();
+    for kind in priors {
+        let e = engine.as_ref().filter(|_| kind.needs_model());
+        let tasks =
+            vrb_learn::quality::affordance_quality(&mut world, kind, e, &tasks, a.trials, a.seed)
+                .map_err(|e| e.to_string())?;
+        run.reports.push(vrb_learn::quality::QualityReport {
+            prior: kind.name().into(),
+            model: e.and(a.model.as_ref()).map(|p| p.display().to_string()),
+            tasks,
+            radius_m: vrb_learn::quality::HANDLE_RADIUS_M,
+        });
+    }
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string(&run).map_err(|e| e.to_string())?
+        );
+    } else {
+        print!("{run}");
+    }
+    Ok(())
+}

@@ -221,6 +221,9 @@ enum BenchCmd {
     /// The simulation table: per task and prior, collect episodes on the
     /// held-out scene and re-run the k-NN top K (success rate, 95 % interval).
     Sim(learn::BenchSimArgs),
+    /// Affordance quality without a robot: a prior's contacts on the
+    /// kitchen's rig images against the handles' true regions.
+    Affordance(learn::BenchAffordanceArgs),
     /// The links: host<->firmware round trip and state rate over QEMU's
     /// emulated UART, CAN frames encoded/decoded per second, the CANopen
     /// master's cycle, planning time per primitive.
@@ -307,6 +310,9 @@ fn run(cli: Cli) -> Result<(), String> {
         Cmd::Bench {
             what: BenchCmd::Sim(args),
         } => learn::bench_sim(args),
+        Cmd::Bench {
+            what: BenchCmd::Affordance(args),
+        } => learn::bench_affordance(args),
         Cmd::Bench {
             what: BenchCmd::SimSpeed { scale, json },
         } => sim::bench_sim_speed(scale, json),

@@ -20,7 +20,7 @@ use vrb_robot::camera::Pixel;
 use vrb_robot::link::{Guarded, execute};
 use vrb_robot::primitive::{PrimitiveConfig, Robot};
 use vrb_sim::link::SimLink;
-use vrb_sim::observe::{Capture, Observation, observe};
+use vrb_sim::observe::{Capture, HandleTruth, Observation, handle_truth, observe};
 use vrb_sim::rig::{Rig, RigCamera};
 use vrb_sim::{Kitchen, Renderer, SceneId, Task};
 
@@ -134,6 +134,33 @@ impl SimWorld {
     ) -> Result<Observation, WorldError> {
         let r = self.renderer(k, cam.size())?;
         observe(k, r, cam, task, &Capture::real(seed)).map_err(werr)
+    }
+
+    /// [`SimWorld::view`] of trial `seed` and the simulator's truth about
+    /// the handle in that view (for scoring affordances only).
+    pub fn scored_view(
+        &mut self,
+        task: Task,
+        scene: SceneId,
+        seed: u64,
+        radius_m: f64,
+    ) -> Result<(RgbImage, Option<PixelBox>, HandleTruth), WorldError> {
+        let cam = self.camera_for(task)?;
+        let mut k = self
+            .kitchen
+            .take()
+            .ok_or_else(|| WorldError("the kitchen was lost".into()))?;
+        let o = self
+            .capture(&mut k, &cam, task, scene, seed, false)
+            .and_then(|o| {
+                let r = self.renderer(&k, cam.size())?;
+                let t = handle_truth(&mut k, r, task, radius_m).map_err(werr)?;
+                Ok((o, t))
+            });
+        self.kitchen = Some(k);
+        let (o, t) = o?;
+        let crop = o.object_box.map(|b| square_crop(b, cam.size()));
+        Ok((o.rgb, crop, t))
     }
 
     /// What the episodes' camera sees after a reset (a capture of trial

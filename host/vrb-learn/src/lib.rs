@@ -24,5 +24,6 @@ pub mod episode;
 pub mod explore;
 pub mod knn;
 pub mod prior;
+pub mod quality;
 pub mod rl;
 pub mod table;

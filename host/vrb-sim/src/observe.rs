@@ -115,3 +115,47 @@ pub fn observe(
         robot_mask: f.robot_mask.unwrap_or_default(),
     })
 }
+
+/// Simulator truth about a task's handle in the rig camera (placed
+/// beforehand): for scoring affordances, never shown to a policy.
+#[derive(Clone, Debug)]
+pub struct HandleTruth {
+    /// The handle site's pixel, when in front of the camera.
+    pub site_px: Option<[f64; 2]>,
+    /// Row-major: true where the visible surface lies within `radius_m` of
+    /// the handle site (the handle and the part of the door around it).
+    pub region: Vec<bool>,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+}
+
+/// Renders the rig camera noise-free and marks the handle's region.
+pub fn handle_truth(
+    kitchen: &mut Kitchen,
+    renderer: &mut Renderer,
+    task: Task,
+    radius_m: f64,
+) -> Result<HandleTruth, SimError> {
+    let f = renderer.render(kitchen, RIG_CAMERA, Layers::RGBD)?;
+    let site = kitchen.site_position(task.handle_site())?;
+    let depth = f.depth.as_deref().unwrap_or_default();
+    let mut region = vec![false; (f.width * f.height) as usize];
+    for (i, z) in depth.iter().enumerate() {
+        if *z <= 0.0 || !z.is_finite() {
+            continue;
+        }
+        let (u, v) = (
+            (i as u32 % f.width) as f64 + 0.5,
+            (i as u32 / f.width) as f64 + 0.5,
+        );
+        region[i] = (f.camera.lift(u, v, *z as f64) - site).norm() <= radius_m;
+    }
+    Ok(HandleTruth {
+        site_px: f.camera.project(&site).map(|(u, v, _)| [u, v]),
+        region,
+        width: f.width,
+        height: f.height,
+    })
+}
