@@ -192,6 +192,73 @@ pub fn dress(scene: &mut Scene, p: &Plan) {
     });
 }
 
+/// Sets the scene at time `t`: the part's motion, the head, the acting
+/// hand (pose, closure) and the other hand (resting in view, or hidden).
+fn pose_person(
+    scene: &mut Scene,
+    p: &Plan,
+    s: &Staging,
+    hand: &Hand,
+    other: &Hand,
+    target: usize,
+    t: f64,
+) {
+    let grip_now = scene.grip_point(target);
+    let (pose, closure, s_part) = hand_at(p, s, &grip_now, t);
+    scene.set_part(target, s_part);
+    scene.forward();
+    let grip_now = scene.grip_point(target);
+    let pose = if t >= p.t_contact() {
+        Isometry3::from_parts(
+            Translation3::from((grip_now - s.approach * PAD).coords),
+            s.rot,
+        )
+    } else {
+        pose
+    };
+    let head = head_pose(p, &s.eye, &s.gaze, t);
+    scene.set_head(&head);
+    hand.place(&mut scene.data, &pose, &shoulder(&head, p.side));
+    hand.set_closure(&mut scene.data, s.grip, closure);
+    match p.other_hand {
+        Some((a, b)) if (a..b).contains(&t) => {
+            let at = in_view(&head, Vector3::new(-0.22 * p.side.sign(), 0.28, 0.5));
+            let rot = hand_rotation(Grip::Knob, p.side.other(), &(at - s.eye).normalize());
+            let pose = Isometry3::from_parts(Translation3::from(at.coords), rot);
+            other.place(&mut scene.data, &pose, &shoulder(&head, p.side.other()));
+            other.set_closure(&mut scene.data, Grip::Knob, 0.3);
+        }
+        _ => other.hide(&mut scene.data),
+    }
+    scene.forward();
+}
+
+/// The true hands of a frame for the detector: the acting one (in contact
+/// or not) and the other, when their boxes are in view.
+fn true_hands(
+    p: &Plan,
+    hb: Option<[f64; 4]>,
+    contact: Option<HandState>,
+    other: Option<[f64; 4]>,
+) -> Vec<TrueHand> {
+    let mut truths = Vec::new();
+    if let Some(b) = hb {
+        truths.push(TrueHand {
+            bbox: b,
+            side: p.side,
+            contact,
+        });
+    }
+    if let Some(b) = other {
+        truths.push(TrueHand {
+            bbox: b,
+            side: p.side.other(),
+            contact: None,
+        });
+    }
+    truths
+}
+
 fn render_frames(
     scene: &mut Scene,
     r: &mut Renderer,
@@ -211,38 +278,10 @@ fn render_frames(
     } else {
         HandState::StationaryObject
     };
-    let rest = Vector3::new(-0.22 * p.side.sign(), 0.28, 0.5);
     let mut out = Frames::default();
     for f in 1..=n {
         let t = (f - 1) as f64 / job.fps;
-        let head = head_pose(p, &s.eye, &s.gaze, t);
-        let grip_now = scene.grip_point(job.target);
-        let (pose, closure, s_part) = hand_at(p, s, &grip_now, t);
-        scene.set_part(job.target, s_part);
-        scene.forward();
-        let grip_now = scene.grip_point(job.target);
-        let pose = if t >= p.t_contact() {
-            Isometry3::from_parts(
-                Translation3::from((grip_now - s.approach * PAD).coords),
-                s.rot,
-            )
-        } else {
-            pose
-        };
-        scene.set_head(&head);
-        hand.place(&mut scene.data, &pose, &shoulder(&head, p.side));
-        hand.set_closure(&mut scene.data, s.grip, closure);
-        match p.other_hand {
-            Some((a, b)) if (a..b).contains(&t) => {
-                let at = in_view(&head, rest);
-                let rot = hand_rotation(Grip::Knob, p.side.other(), &(at - s.eye).normalize());
-                let pose = Isometry3::from_parts(Translation3::from(at.coords), rot);
-                other.place(&mut scene.data, &pose, &shoulder(&head, p.side.other()));
-                other.set_closure(&mut scene.data, Grip::Knob, 0.3);
-            }
-            _ => other.hide(&mut scene.data),
-        }
-        scene.forward();
+        pose_person(scene, p, s, &hand, &other, job.target, t);
         let cam = data_camera_info(&scene.data, "ego", FRAME_WIDTH, FRAME_HEIGHT)?;
         let hb = pixel_box(&cam, &hand.points(&scene.data));
         let ob =
@@ -251,22 +290,9 @@ fn render_frames(
         if at_contact {
             out.tips_at_contact = hand.fingertips(&scene.data);
         }
-        let mut truths = Vec::new();
-        if let Some(b) = hb {
-            truths.push(TrueHand {
-                bbox: b,
-                side: p.side,
-                contact: (f >= contact_frame).then_some(contact_state),
-            });
-        }
         let other_box = pixel_box(&cam, &other.points(&scene.data));
-        if let Some(b) = other_box {
-            truths.push(TrueHand {
-                bbox: b,
-                side: p.side.other(),
-                contact: None,
-            });
-        }
+        let contact = (f >= contact_frame).then_some(contact_state);
+        let truths = true_hands(p, hb, contact, other_box);
         out.dets
             .push(detect(&mut noise, &job.video, f, &truths, ob));
         out.hand_visible.push(hb.is_some() || other_box.is_some());

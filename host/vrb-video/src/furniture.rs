@@ -240,6 +240,74 @@ fn carcass(w: f64, d: f64, h: f64, m: &Materials, open_top: bool) -> String {
     s
 }
 
+/// Sizes (width, depth, height), handle and travel drawn for a kind.
+fn dims(r: &mut ChaCha8Rng, kind: Kind) -> ([f64; 3], Handle, f64) {
+    let bars = [Handle::VerticalBar, Handle::Knob, Handle::Recessed];
+    let flat = [Handle::HorizontalBar, Handle::Knob, Handle::Recessed];
+    let pick = |r: &mut ChaCha8Rng, hs: &[Handle]| hs[r.random_range(0..hs.len())];
+    match kind {
+        Kind::HingedDoor { left } => {
+            let a = r.random_range(0.9..1.5);
+            let size = [
+                r.random_range(0.3..0.6),
+                r.random_range(0.3..0.5),
+                r.random_range(0.45..0.8),
+            ];
+            (size, pick(r, &bars), if left { -a } else { a })
+        }
+        Kind::Drawer => (
+            [
+                r.random_range(0.3..0.6),
+                r.random_range(0.35..0.5),
+                r.random_range(0.14..0.3),
+            ],
+            pick(r, &flat),
+            -r.random_range(0.15..0.28),
+        ),
+        Kind::SlidingDoor => {
+            let w = r.random_range(0.5..0.9);
+            (
+                [w, r.random_range(0.3..0.45), r.random_range(0.4..0.7)],
+                pick(r, &bars),
+                w * r.random_range(0.3..0.45),
+            )
+        }
+        Kind::Lid => (
+            [
+                r.random_range(0.2..0.4),
+                r.random_range(0.15..0.3),
+                r.random_range(0.1..0.22),
+            ],
+            pick(r, &flat),
+            -r.random_range(1.0..1.5),
+        ),
+        Kind::Toggle => ([0.08, 0.01, 0.12], Handle::Knob, r.random_range(0.5..0.8)),
+        Kind::Rocker => (
+            [0.08, 0.01, 0.12],
+            Handle::Recessed,
+            r.random_range(0.25..0.4),
+        ),
+        Kind::Kettle => {
+            let side = r.random_bool(0.5);
+            let h = if side {
+                Handle::VerticalBar
+            } else {
+                Handle::HorizontalBar
+            };
+            (
+                [r.random_range(0.12..0.19), 0.0, r.random_range(0.14..0.24)],
+                h,
+                r.random_range(0.08..0.16),
+            )
+        }
+        Kind::Pot => (
+            [r.random_range(0.18..0.28), 0.0, r.random_range(0.08..0.15)],
+            Handle::HorizontalBar,
+            r.random_range(0.06..0.12),
+        ),
+    }
+}
+
 impl Furniture {
     /// Draws an object of `kind` (sizes, handle, travel) at `pos`.
     pub fn draw(
@@ -250,70 +318,7 @@ impl Furniture {
         yaw: f64,
         materials: Materials,
     ) -> Self {
-        let bars = [Handle::VerticalBar, Handle::Knob, Handle::Recessed];
-        let flat = [Handle::HorizontalBar, Handle::Knob, Handle::Recessed];
-        let pick = |r: &mut ChaCha8Rng, hs: &[Handle]| hs[r.random_range(0..hs.len())];
-        let (size, handle, travel) = match kind {
-            Kind::HingedDoor { left } => {
-                let a = r.random_range(0.9..1.5);
-                let size = [
-                    r.random_range(0.3..0.6),
-                    r.random_range(0.3..0.5),
-                    r.random_range(0.45..0.8),
-                ];
-                (size, pick(r, &bars), if left { -a } else { a })
-            }
-            Kind::Drawer => (
-                [
-                    r.random_range(0.3..0.6),
-                    r.random_range(0.35..0.5),
-                    r.random_range(0.14..0.3),
-                ],
-                pick(r, &flat),
-                -r.random_range(0.15..0.28),
-            ),
-            Kind::SlidingDoor => {
-                let w = r.random_range(0.5..0.9);
-                (
-                    [w, r.random_range(0.3..0.45), r.random_range(0.4..0.7)],
-                    pick(r, &bars),
-                    w * r.random_range(0.3..0.45),
-                )
-            }
-            Kind::Lid => (
-                [
-                    r.random_range(0.2..0.4),
-                    r.random_range(0.15..0.3),
-                    r.random_range(0.1..0.22),
-                ],
-                pick(r, &flat),
-                -r.random_range(1.0..1.5),
-            ),
-            Kind::Toggle => ([0.08, 0.01, 0.12], Handle::Knob, r.random_range(0.5..0.8)),
-            Kind::Rocker => (
-                [0.08, 0.01, 0.12],
-                Handle::Recessed,
-                r.random_range(0.25..0.4),
-            ),
-            Kind::Kettle => {
-                let side = r.random_bool(0.5);
-                let h = if side {
-                    Handle::VerticalBar
-                } else {
-                    Handle::HorizontalBar
-                };
-                (
-                    [r.random_range(0.12..0.19), 0.0, r.random_range(0.14..0.24)],
-                    h,
-                    r.random_range(0.08..0.16),
-                )
-            }
-            Kind::Pot => (
-                [r.random_range(0.18..0.28), 0.0, r.random_range(0.08..0.15)],
-                Handle::HorizontalBar,
-                r.random_range(0.06..0.12),
-            ),
-        };
+        let (size, handle, travel) = dims(r, kind);
         let shift = [r.random_range(-0.25..0.25), r.random_range(-0.1..0.05)];
         Self {
             name: format!("vw_{index}"),
@@ -331,153 +336,162 @@ impl Furniture {
     /// The object's MJCF body (for a `<worldbody>`) and the part a person acts on.
     pub fn build(&self) -> (String, Part) {
         let n = &self.name;
-        let [w, d, h] = self.size;
-        let m = &self.materials;
         let mut s = format!(
             "<body name='{n}' pos='{} {} {}' euler='0 0 {}'>\n",
             self.pos[0], self.pos[1], self.pos[2], self.yaw
         );
         let mv = format!("{n}_move");
-        let (inner, grip_local, joint) = match self.kind {
-            Kind::HingedDoor { left } => {
-                let sx = if left { 1.0 } else { -1.0 };
-                s += &carcass(w, d, h, m, false);
-                let (hs, g) = handle_mjcf(
-                    self.handle,
-                    [sx * (w - 0.06), -T, h * 0.55],
-                    Out::Front,
-                    h * 0.35,
-                    m,
-                );
-                let body = format!(
-                    "<body name='{mv}' pos='{} 0 0'>\n<joint type='hinge' axis='0 0 1' range='-1.6 1.6'/>\n{INERTIAL}{}{hs}</body>\n",
-                    -sx * w / 2.0,
-                    boxg(
-                        [w / 2.0 - 0.002, T / 2.0, h / 2.0 - 0.002],
-                        [sx * w / 2.0, -T / 2.0, h / 2.0],
-                        &m.body
-                    )
-                );
-                (body, g, true)
-            }
-            Kind::Drawer => {
-                s += &carcass(w, d, h, m, false);
-                let (hs, g) = handle_mjcf(self.handle, [0.0, -T, h * 0.55], Out::Front, w * 0.4, m);
-                let body = format!(
-                    "<body name='{mv}'>\n<joint type='slide' axis='0 1 0' range='-0.4 0'/>\n{INERTIAL}{}{}{hs}</body>\n",
-                    boxg(
-                        [w / 2.0 - 0.003, T / 2.0, h / 2.0 - 0.003],
-                        [0.0, -T / 2.0, h / 2.0],
-                        &m.body
-                    ),
-                    boxg(
-                        [w / 2.0 - 0.03, d * 0.42, 0.006],
-                        [0.0, d * 0.45, 0.03],
-                        &m.inside
-                    )
-                );
-                (body, g, true)
-            }
-            Kind::SlidingDoor => {
-                s += &carcass(w, d, h, m, false);
-                s += &boxg(
-                    [w / 4.0, T / 2.0, h / 2.0 - 0.003],
-                    [w / 4.0, -T / 2.0, h / 2.0],
-                    &m.body,
-                );
-                let (hs, g) = handle_mjcf(
-                    self.handle,
-                    [-w / 2.0 + 0.06, -2.0 * T, h * 0.5],
-                    Out::Front,
-                    h * 0.3,
-                    m,
-                );
-                let body = format!(
-                    "<body name='{mv}'>\n<joint type='slide' axis='1 0 0' range='0 1'/>\n{INERTIAL}{}{hs}</body>\n",
-                    boxg(
-                        [w / 4.0, T / 2.0, h / 2.0 - 0.003],
-                        [-w / 4.0, -1.5 * T, h / 2.0],
-                        &m.body
-                    )
-                );
-                (body, g, true)
-            }
-            Kind::Lid => {
-                s += &carcass(w, d, h, m, true);
-                s += &boxg(
-                    [w / 2.0, T / 2.0, h / 2.0],
-                    [0.0, T / 2.0, h / 2.0],
-                    &m.body,
-                );
-                let (hs, g) = handle_mjcf(self.handle, [0.0, -d + 0.03, T], Out::Up, w * 0.4, m);
-                let body = format!(
-                    "<body name='{mv}' pos='0 {d} {h}'>\n<joint type='hinge' axis='1 0 0' range='-1.6 0'/>\n{INERTIAL}{}{hs}</body>\n",
-                    boxg(
-                        [w / 2.0 + 0.005, d / 2.0 + 0.005, T / 2.0],
-                        [0.0, -d / 2.0, T / 2.0],
-                        &m.body
-                    )
-                );
-                (body, g, true)
-            }
-            Kind::Toggle | Kind::Rocker => {
-                // The plate's centre is the origin here (wall-mounted).
-                s += &boxg([0.04, 0.005, 0.06], [0.0, -0.005, 0.0], &m.body);
-                let (geoms, g) = if self.kind == Kind::Toggle {
-                    (
-                        capsule([0.0, 0.0, 0.0], [0.0, -0.022, 0.012], 0.005, &m.handle),
-                        [0.0, -0.024, 0.013],
-                    )
-                } else {
-                    (
-                        boxg([0.02, 0.006, 0.035], [0.0, -0.006, 0.0], &m.handle),
-                        [0.0, -0.013, 0.018],
-                    )
-                };
-                let body = format!(
-                    "<body name='{mv}' pos='0 -0.01 0'>\n<joint type='hinge' axis='1 0 0' range='-1 1'/>\n{INERTIAL}{geoms}</body>\n"
-                );
-                (body, g, true)
-            }
+        let (fixed, moving, grip_local) = match self.kind {
+            Kind::HingedDoor { left } => self.hinged(left, &mv),
+            Kind::Drawer => self.drawer(&mv),
+            Kind::SlidingDoor => self.sliding(&mv),
+            Kind::Lid => self.lid(&mv),
+            Kind::Toggle | Kind::Rocker => self.switch(&mv),
             Kind::Kettle | Kind::Pot => {
                 let (body, g) = self.vessel();
-                (body, g, false)
+                (String::new(), body, g)
             }
         };
-        s += &inner;
+        s += &fixed;
+        s += &moving;
         s += "</body>\n";
+        (s, self.part(mv, grip_local))
+    }
+
+    fn part(&self, mv: String, grip_local: [f64; 3]) -> Part {
         let (verb, noun) = self.kind.narration();
-        let (body, motion) = if joint {
-            let from = match self.kind {
-                Kind::Toggle | Kind::Rocker => -self.travel / 2.0,
-                _ => 0.0,
-            };
-            let to = match self.kind {
-                Kind::Toggle | Kind::Rocker => self.travel / 2.0,
-                _ => self.travel,
-            };
-            (mv, Motion::Joint { from, to })
-        } else {
-            (
-                n.clone(),
+        let switch = matches!(self.kind, Kind::Toggle | Kind::Rocker);
+        let (body, motion) = match self.kind {
+            Kind::Kettle | Kind::Pot => (
+                self.name.clone(),
                 Motion::Carry {
                     lift: self.travel,
                     shift: self.shift,
                 },
-            )
+            ),
+            _ => (
+                mv,
+                Motion::Joint {
+                    from: if switch { -self.travel / 2.0 } else { 0.0 },
+                    to: if switch {
+                        self.travel / 2.0
+                    } else {
+                        self.travel
+                    },
+                },
+            ),
         };
-        let part = Part {
+        Part {
             kind: self.kind.name(),
             source: Source::Procedural,
-            root: n.clone(),
+            root: self.name.clone(),
             body,
             grip_local,
             grip: self.handle.grip(),
             motion,
             verb,
             noun,
+        }
+    }
+
+    /// A cabinet and its door on a vertical hinge at the left or right edge.
+    fn hinged(&self, left: bool, mv: &str) -> (String, String, [f64; 3]) {
+        let ([w, d, h], m) = (self.size, &self.materials);
+        let sx = if left { 1.0 } else { -1.0 };
+        let at = [sx * (w - 0.06), -T, h * 0.55];
+        let (hs, g) = handle_mjcf(self.handle, at, Out::Front, h * 0.35, m);
+        let door = boxg(
+            [w / 2.0 - 0.002, T / 2.0, h / 2.0 - 0.002],
+            [sx * w / 2.0, -T / 2.0, h / 2.0],
+            &m.body,
+        );
+        let body = format!(
+            "<body name='{mv}' pos='{} 0 0'>\n<joint type='hinge' axis='0 0 1' range='-1.6 1.6'/>\n{INERTIAL}{door}{hs}</body>\n",
+            -sx * w / 2.0
+        );
+        (carcass(w, d, h, m, false), body, g)
+    }
+
+    /// A unit and its drawer sliding out toward the person.
+    fn drawer(&self, mv: &str) -> (String, String, [f64; 3]) {
+        let ([w, d, h], m) = (self.size, &self.materials);
+        let (hs, g) = handle_mjcf(self.handle, [0.0, -T, h * 0.55], Out::Front, w * 0.4, m);
+        let front = boxg(
+            [w / 2.0 - 0.003, T / 2.0, h / 2.0 - 0.003],
+            [0.0, -T / 2.0, h / 2.0],
+            &m.body,
+        );
+        let tray = boxg(
+            [w / 2.0 - 0.03, d * 0.42, 0.006],
+            [0.0, d * 0.45, 0.03],
+            &m.inside,
+        );
+        let body = format!(
+            "<body name='{mv}'>\n<joint type='slide' axis='0 1 0' range='-0.4 0'/>\n{INERTIAL}{front}{tray}{hs}</body>\n"
+        );
+        (carcass(w, d, h, m, false), body, g)
+    }
+
+    /// A cabinet whose left door slides right, behind a fixed right one.
+    fn sliding(&self, mv: &str) -> (String, String, [f64; 3]) {
+        let ([w, d, h], m) = (self.size, &self.materials);
+        let mut fixed = carcass(w, d, h, m, false);
+        fixed += &boxg(
+            [w / 4.0, T / 2.0, h / 2.0 - 0.003],
+            [w / 4.0, -T / 2.0, h / 2.0],
+            &m.body,
+        );
+        let at = [-w / 2.0 + 0.06, -2.0 * T, h * 0.5];
+        let (hs, g) = handle_mjcf(self.handle, at, Out::Front, h * 0.3, m);
+        let door = boxg(
+            [w / 4.0, T / 2.0, h / 2.0 - 0.003],
+            [-w / 4.0, -1.5 * T, h / 2.0],
+            &m.body,
+        );
+        let body = format!(
+            "<body name='{mv}'>\n<joint type='slide' axis='1 0 0' range='0 1'/>\n{INERTIAL}{door}{hs}</body>\n"
+        );
+        (fixed, body, g)
+    }
+
+    /// A box whose lid hinges up at the back, its handle on top at the front.
+    fn lid(&self, mv: &str) -> (String, String, [f64; 3]) {
+        let ([w, d, h], m) = (self.size, &self.materials);
+        let mut fixed = carcass(w, d, h, m, true);
+        fixed += &boxg(
+            [w / 2.0, T / 2.0, h / 2.0],
+            [0.0, T / 2.0, h / 2.0],
+            &m.body,
+        );
+        let (hs, g) = handle_mjcf(self.handle, [0.0, -d + 0.03, T], Out::Up, w * 0.4, m);
+        let top = boxg(
+            [w / 2.0 + 0.005, d / 2.0 + 0.005, T / 2.0],
+            [0.0, -d / 2.0, T / 2.0],
+            &m.body,
+        );
+        let body = format!(
+            "<body name='{mv}' pos='0 {d} {h}'>\n<joint type='hinge' axis='1 0 0' range='-1.6 0'/>\n{INERTIAL}{top}{hs}</body>\n"
+        );
+        (fixed, body, g)
+    }
+
+    /// A wall plate (centred on the origin) with a toggle lever or a rocker.
+    fn switch(&self, mv: &str) -> (String, String, [f64; 3]) {
+        let m = &self.materials;
+        let plate = boxg([0.04, 0.005, 0.06], [0.0, -0.005, 0.0], &m.body);
+        let (geoms, g) = if self.kind == Kind::Toggle {
+            let lever = capsule([0.0, 0.0, 0.0], [0.0, -0.022, 0.012], 0.005, &m.handle);
+            (lever, [0.0, -0.024, 0.013])
+        } else {
+            (
+                boxg([0.02, 0.006, 0.035], [0.0, -0.006, 0.0], &m.handle),
+                [0.0, -0.013, 0.018],
+            )
         };
-        (s, part)
+        let body = format!(
+            "<body name='{mv}' pos='0 -0.01 0'>\n<joint type='hinge' axis='1 0 0' range='-1 1'/>\n{INERTIAL}{geoms}</body>\n"
+        );
+        (plate, body, g)
     }
 
     /// A kettle or a pot: a free body (its handle's grip in the root's frame).
