@@ -157,3 +157,36 @@ fn the_object_box_ignores_the_handle() {
     // The box holds the whole microwave, far wider than a handle crop.
     assert!(before[2] - before[0] > 150.0, "{before:?}");
 }
+
+#[test]
+fn the_handle_truth_marks_pixels_around_the_handle_and_inside_the_object_box() {
+    let rig = Rig::kitchen().unwrap();
+    let mut k = Kitchen::new().unwrap();
+    let exact = Capture {
+        noise: None,
+        ..Capture::real(0)
+    };
+    for task in Task::ALL {
+        let cam = rig.for_task(task).unwrap();
+        cam.place(&mut k);
+        k.reset(SceneId::HeldOut);
+        k.set_arm(&cam.observe_q);
+        k.run_for(0.2);
+        let mut r = Renderer::new(&k, cam.size().0, cam.size().1).unwrap();
+        let t = vrb_sim::observe::handle_truth(&mut k, &mut r, task, 0.05).unwrap();
+        let obs = observe(&mut k, &mut r, cam, task, &exact).unwrap();
+        let [x, y, w, h] = obs.object_box.unwrap();
+        let marked: Vec<(u32, u32)> = (0..t.region.len() as u32)
+            .filter(|i| t.region[*i as usize])
+            .map(|i| (i % t.width, i / t.width))
+            .collect();
+        assert!(marked.len() > 30, "{task:?}: {} pixels", marked.len());
+        let [su, sv] = t.site_px.unwrap();
+        // Every marked pixel is near the handle's pixel and inside the box.
+        for (u, v) in &marked {
+            let d = ((*u as f64 - su).powi(2) + (*v as f64 - sv).powi(2)).sqrt();
+            assert!(d < 60.0, "{task:?}: pixel ({u}, {v}) is {d:.0} px from the handle");
+            assert!(*u + 2 >= x && *u <= x + w + 2 && *v + 2 >= y && *v <= y + h + 2, "{task:?}");
+        }
+    }
+}
