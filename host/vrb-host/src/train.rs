@@ -124,6 +124,10 @@ pub struct QuantizeArgs {
     /// Output `.vrbq`.
     #[arg(long)]
     out: PathBuf,
+    /// Fraction of `--calib`'s segments compared (by a fixed hash of the
+    /// segment id; 1.0: all, e.g. a labels folder of held-out objects).
+    #[arg(long, default_value_t = 0.1)]
+    heldout_fraction: f64,
     /// Print the parity report as one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -131,8 +135,15 @@ pub struct QuantizeArgs {
 
 /// Runs `quantize`.
 pub fn quantize(a: QuantizeArgs) -> Result<(), String> {
+    if !(a.heldout_fraction > 0.0 && a.heldout_fraction <= 1.0) {
+        return Err(format!(
+            "--heldout-fraction {}: must be in (0, 1]",
+            a.heldout_fraction
+        ));
+    }
     let (blob, p) =
-        vrb_model::train::parity::quantize_run(&a.run, &a.calib, 0.1).map_err(|e| e.to_string())?;
+        vrb_model::train::parity::quantize_run(&a.run, &a.calib, a.heldout_fraction)
+            .map_err(|e| e.to_string())?;
     vrb_epic::write_atomic(&a.out, &blob).map_err(|e| e.to_string())?;
     if a.json {
         println!("{}", serde_json::to_string(&p).map_err(|e| e.to_string())?);
