@@ -141,9 +141,8 @@ pub fn quantize(a: QuantizeArgs) -> Result<(), String> {
             a.heldout_fraction
         ));
     }
-    let (blob, p) =
-        vrb_model::train::parity::quantize_run(&a.run, &a.calib, a.heldout_fraction)
-            .map_err(|e| e.to_string())?;
+    let (blob, p) = vrb_model::train::parity::quantize_run(&a.run, &a.calib, a.heldout_fraction)
+        .map_err(|e| e.to_string())?;
     vrb_epic::write_atomic(&a.out, &blob).map_err(|e| e.to_string())?;
     if a.json {
         println!("{}", serde_json::to_string(&p).map_err(|e| e.to_string())?);

@@ -185,8 +185,14 @@ fn the_handle_truth_marks_pixels_around_the_handle_and_inside_the_object_box() {
         // Every marked pixel is near the handle's pixel and inside the box.
         for (u, v) in &marked {
             let d = ((*u as f64 - su).powi(2) + (*v as f64 - sv).powi(2)).sqrt();
-            assert!(d < 60.0, "{task:?}: pixel ({u}, {v}) is {d:.0} px from the handle");
-            assert!(*u + 2 >= x && *u <= x + w + 2 && *v + 2 >= y && *v <= y + h + 2, "{task:?}");
+            assert!(
+                d < 60.0,
+                "{task:?}: pixel ({u}, {v}) is {d:.0} px from the handle"
+            );
+            assert!(
+                *u + 2 >= x && *u <= x + w + 2 && *v + 2 >= y && *v <= y + h + 2,
+                "{task:?}"
+            );
         }
     }
 }
