@@ -195,8 +195,8 @@ pub struct Hand {
     forearm_mocap: usize,
     /// Every geom of the hand proper (palm, fingers, thumb).
     geoms: Vec<usize>,
-    /// The forearm's geoms: wrist (skin) then sleeve.
-    arm_geoms: Vec<usize>,
+    /// The forearm's geoms: wrist (skin) and sleeve.
+    arm_geoms: [usize; 2],
     /// Fingertip geoms, index..little then thumb.
     tips: Vec<usize>,
     /// qpos addresses of the flexion joints: five chains of three.
@@ -234,45 +234,20 @@ impl Hand {
             mocap: mocap(m, &format!("vw_hand_{t}"))?,
             forearm_mocap: mocap(m, &format!("vw_forearm_{t}"))?,
             geoms,
-            arm_geoms: vec![g(&format!("vw_{t}_wrist"))?, g(&format!("vw_{t}_sleeve"))?],
+            arm_geoms: [g(&format!("vw_{t}_wrist"))?, g(&format!("vw_{t}_sleeve"))?],
             tips,
             joints,
         })
     }
 
-    /// The old rigid capsule hand of the Franka Kitchen model (the in-domain
-    /// world): no finger joints, tips at the capsules' +z ends.
-    pub fn kitchen(m: &MjModel) -> Result<Self, SimError> {
-        let g = |n: &str| object_id(m, MjtObjBase::mjOBJ_GEOM, n);
-        let tips = vec![
-            g("vrb_finger0")?,
-            g("vrb_finger1")?,
-            g("vrb_finger2")?,
-            g("vrb_finger3")?,
-            g("vrb_thumb")?,
-        ];
-        let mut geoms = vec![g("vrb_palm")?];
-        geoms.extend(&tips);
-        Ok(Self {
-            side: Side::Right,
-            mocap: mocap(m, "vrb_hand")?,
-            forearm_mocap: mocap(m, "vrb_forearm")?,
-            geoms,
-            arm_geoms: vec![g("vrb_forearm")?],
-            tips,
-            joints: Vec::new(),
-        })
-    }
-
-    /// Colours the skin (hand and wrist) and the sleeve (linear RGBA).
+    /// Colours the skin (hand and wrist) and the sleeve (MuJoCo RGBA).
     pub fn set_colours(&self, m: &mut MjModel, skin: [f32; 4], sleeve: [f32; 4]) {
         for g in &self.geoms {
             m.geom_rgba_mut()[*g] = skin;
         }
-        for (i, g) in self.arm_geoms.iter().enumerate() {
-            let last = i + 1 == self.arm_geoms.len() && self.arm_geoms.len() > 1;
-            m.geom_rgba_mut()[*g] = if last { sleeve } else { skin };
-        }
+        let [wrist, arm] = self.arm_geoms;
+        m.geom_rgba_mut()[wrist] = skin;
+        m.geom_rgba_mut()[arm] = sleeve;
     }
 
     /// Places the hand's contact frame, and the forearm from the wrist toward
