@@ -13,6 +13,8 @@ use crate::kin::{Chain, JointKind, JointVec, Kinematics, MAX_JOINTS, Pose};
 use crate::traj::{CartesianBounds, JointBounds, Planner, Reference, TrajError, Waypoint};
 use nalgebra::{SMatrix, UnitQuaternion, Vector3, Vector6};
 
+mod safety;
+
 /// What the controller does with the arm.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Mode {
@@ -39,8 +41,15 @@ impl Faults {
     pub const STALE_STATE: u16 = 1 << 2;
     /// No heartbeat from the host within the watchdog time.
     pub const WATCHDOG: u16 = 1 << 3;
-    /// Emergency stop requested.
+    /// Emergency stop requested; stays set until [`Controller::reset_estop`].
     pub const ESTOP: u16 = 1 << 4;
+    /// A measured joint speed beyond [`Config::velocity_limit`] of the joint's rated speed.
+    pub const VELOCITY: u16 = 1 << 5;
+    /// The measured state strayed farther from the reference than [`Config::tracking_limit`].
+    pub const TRACKING: u16 = 1 << 6;
+    /// A waypoint's segment would have taken longer than
+    /// [`crate::traj::MAX_SEGMENT_S`] at the speed bounds.
+    pub const SEGMENT_TOO_LONG: u16 = 1 << 7;
     /// Whether no flag is set.
     pub fn is_empty(self) -> bool {
         self.0 == 0
@@ -116,6 +125,25 @@ pub enum CommandError {
     Traj(TrajError),
     /// Motion commands are refused in safe stop until `start`.
     SafeStopped,
+    /// A watchdog time outside [`WATCHDOG_S`] (zero included).
+    BadWatchdog,
+    /// `start` refused: the e-stop is latched until [`Controller::reset_estop`].
+    EStopLatched,
+}
+
+/// The watchdog times a host may set, seconds: it can be shortened or
+/// lengthened, never turned off. In-process links that have no wire to
+/// watch set [`Config::watchdog_cycles`] to 0 when they build the controller.
+pub const WATCHDOG_S: (f32, f32) = (0.010, 0.250);
+
+/// How far the measured state may stray from the reference before the
+/// controller stops (0 turns a bound off).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackingLimit {
+    /// Largest joint error of the joint law, rad (or m on a prismatic joint).
+    pub joint: f32,
+    /// Largest tool position error of the Cartesian law, m.
+    pub cartesian: f32,
 }
 
 /// Fixed settings of a controller.
@@ -129,6 +157,17 @@ pub struct Config {
     pub torque_rate: JointVec,
     /// Damping of the safe-stop law, Nm s/rad.
     pub safe_damping: JointVec,
+    /// Largest bias torque the safe-stop law passes on, Nm: a sender's bias
+    /// term cannot drive a stopped arm.
+    pub safe_bias_limit: JointVec,
+    /// Largest torque change per second in safe stop, Nm/s (faster than
+    /// `torque_rate`, so the stop is not held up by the normal ramp).
+    pub safe_torque_rate: JointVec,
+    /// Measured joint speed that faults, as a fraction of each joint's
+    /// rated speed (0: off).
+    pub velocity_limit: f32,
+    /// Tracking error that faults.
+    pub tracking_limit: TrackingLimit,
     /// Cycles without a heartbeat before the watchdog trips (0: never).
     pub watchdog_cycles: u32,
     /// Cycles with a repeated state stamp before the state counts as stale.
@@ -157,13 +196,27 @@ impl Config {
     /// The Panda at 1 kHz: franka_ros filter 0.005, 1000 Nm/s (1 Nm per cycle),
     /// 50 ms watchdog, Franka's 20 missed cycles, half the rated speeds; a
     /// joint-limit barrier over the last 0.05 rad reaching half the effort
-    /// limit (6 Nm on the wrist joints).
+    /// limit (6 Nm on the wrist joints). Safe stop: bias within half the
+    /// effort limits, 20 Nm per cycle (87 Nm to 0 in 5 cycles). Faults at
+    /// the rated speeds, 0.5 rad or 0.25 m of tracking error.
     pub fn panda() -> Self {
+        let chain = crate::kin::panda();
+        let mut half_effort = JointVec::zeros();
+        for (i, l) in chain.limits().iter().enumerate() {
+            half_effort[i] = 0.5 * l.effort;
+        }
         Self {
             dt: 1e-3,
             filter: 0.005,
             torque_rate: JointVec::from_element(1000.0),
             safe_damping: JointGains::panda().d,
+            safe_bias_limit: half_effort,
+            safe_torque_rate: JointVec::from_element(20_000.0),
+            velocity_limit: 1.0,
+            tracking_limit: TrackingLimit {
+                joint: 0.5,
+                cartesian: 0.25,
+            },
             watchdog_cycles: 50,
             stale_cycles: 20,
             pinv_damping: 0.2,
@@ -219,6 +272,9 @@ pub struct Controller {
     q_nullspace: JointVec,
     tau_max: JointVec,
     tau_prev: JointVec,
+    /// Each joint's last finite measured speed (what safe stop damps
+    /// against when the measurement turns non-finite).
+    dq_finite: JointVec,
     started: bool,
     last_stamp: Option<u32>,
     stale: u32,
@@ -322,6 +378,7 @@ impl Controller {
             q_nullspace: JointVec::zeros(),
             tau_max,
             tau_prev: JointVec::zeros(),
+            dq_finite: JointVec::zeros(),
             started: false,
             last_stamp: None,
             stale: 0,
@@ -391,80 +448,14 @@ impl Controller {
         self.planner.push(w).map_err(CommandError::Traj)
     }
 
-    /// Clears latched faults, drops queued waypoints and starts holding the
-    /// current state with the hold law; the next cycle re-checks every fault
-    /// condition. Also arms the watchdog. Queue waypoints after this.
-    pub fn start(&mut self) {
-        self.faults = Faults::default();
-        self.planner.reset();
-        self.started = true;
-        self.since_heartbeat = 0;
-        self.stale = 0;
-        self.mode = Mode::Idle; // the next step snaps the filters to the measured state
-    }
-
     /// Stops motion smoothly: drops queued waypoints and holds where the reference is.
     pub fn stop(&mut self) {
         self.planner.clear();
     }
 
-    /// Emergency stop: latched safe stop until the next `start`.
-    pub fn estop(&mut self) {
-        self.fault(Faults::ESTOP);
-    }
-
-    /// Trips the watchdog from outside (a link that measures silence in its
-    /// own clock, e.g. a controller stepped per received state): latched
-    /// safe stop with [`Faults::WATCHDOG`] until the next `start`.
-    pub fn trip_watchdog(&mut self) {
-        self.fault(Faults::WATCHDOG);
-    }
-
-    /// Sets the watchdog time in cycles (0: off).
-    pub fn set_watchdog_cycles(&mut self, cycles: u32) {
-        self.cfg.watchdog_cycles = cycles;
-    }
-
     /// The settings in use.
     pub fn config(&self) -> &Config {
         &self.cfg
-    }
-
-    /// Feeds the watchdog.
-    pub fn heartbeat(&mut self) {
-        self.since_heartbeat = 0;
-    }
-
-    fn fault(&mut self, f: u16) {
-        self.faults.0 |= f;
-        self.mode = Mode::SafeStop;
-        self.started = false;
-        self.planner.reset();
-    }
-
-    fn check(&mut self, s: &ArmState) {
-        let n = self.chain.dof();
-        if !finite_n(&s.q, n) || !finite_n(&s.dq, n) || !finite_n(&s.coriolis, n) {
-            self.fault(Faults::NON_FINITE);
-        } else if self.chain.within_limits(&s.q).is_err() {
-            self.fault(Faults::JOINT_LIMIT);
-        }
-        if self.last_stamp == Some(s.stamp) {
-            self.stale = self.stale.saturating_add(1);
-            if self.stale > self.cfg.stale_cycles && self.mode != Mode::Idle {
-                self.fault(Faults::STALE_STATE);
-            }
-        } else {
-            self.stale = 0;
-        }
-        self.last_stamp = Some(s.stamp);
-        if self.started {
-            self.since_heartbeat = self.since_heartbeat.saturating_add(1);
-            let w = self.cfg.watchdog_cycles;
-            if w > 0 && self.since_heartbeat > w {
-                self.fault(Faults::WATCHDOG);
-            }
-        }
     }
 
     /// One control cycle.
@@ -525,15 +516,6 @@ impl Controller {
         t
     }
 
-    fn safe_torque(&self, s: &ArmState) -> JointVec {
-        let mut t = self.bias(s);
-        for i in 0..self.chain.dof() {
-            let v = if s.dq[i].is_finite() { s.dq[i] } else { 0.0 };
-            t[i] -= self.cfg.safe_damping[i] * v;
-        }
-        t
-    }
-
     fn filter_gains(&mut self) {
         let a = self.cfg.filter;
         let (k, d) = self.cart_target_kd;
@@ -589,6 +571,15 @@ impl Controller {
             }
         };
         self.mode = law;
+        if self.planner.take_refused() {
+            self.fault(Faults::SEGMENT_TOO_LONG);
+        }
+        if self.tracking_exceeded(s, kin) {
+            self.fault(Faults::TRACKING);
+        }
+        if self.mode == Mode::SafeStop {
+            return self.safe_torque(s);
+        }
         let t = match law {
             Mode::Joint => self.joint_law(s),
             _ => self.cartesian_law(s, kin),
@@ -678,11 +669,17 @@ impl Controller {
         t
     }
 
-    /// Torque rate, then magnitude; both hold because the previous torque is within range.
+    /// Torque rate (safe stop's own, faster one in safe stop), then
+    /// magnitude; both hold because the previous torque is within range.
     fn limit(&self, raw: JointVec) -> JointVec {
+        let rate = if self.mode == Mode::SafeStop {
+            &self.cfg.safe_torque_rate
+        } else {
+            &self.cfg.torque_rate
+        };
         let mut t = JointVec::zeros();
         for i in 0..self.chain.dof().min(MAX_JOINTS) {
-            let step = self.cfg.torque_rate[i] * self.cfg.dt;
+            let step = rate[i] * self.cfg.dt;
             let prev = self.tau_prev[i];
             let r = raw[i].clamp(prev - step, prev + step);
             t[i] = r.clamp(-self.tau_max[i], self.tau_max[i]);
@@ -752,7 +749,7 @@ mod tests {
         let chain = panda();
         let mut c = Controller::new(chain.clone(), Config::panda());
         let mut arm = Plant::panda_like(home());
-        c.start();
+        c.start().unwrap();
         let start_pose = chain.fk(&home()).tool;
         let target = Pose::from_parts(
             Translation3::from(start_pose.translation.vector + Vector3::new(0.05, -0.05, 0.05)),
@@ -789,7 +786,7 @@ mod tests {
         q[5] = upper - 0.01;
         let mut arm = Plant::panda_like(q);
         c.set_hold_mode(Mode::Joint);
-        c.start();
+        c.start().unwrap();
         for tick in 0..3000u32 {
             c.heartbeat();
             let o = c.step(&arm.state(tick));
@@ -818,7 +815,7 @@ mod tests {
     fn tracks_joint_waypoints() {
         let mut c = Controller::new(panda(), Config::panda());
         let mut arm = Plant::panda_like(home());
-        c.start();
+        c.start().unwrap();
         let mut goal = home();
         goal[0] += 0.4;
         goal[3] += 0.3;
@@ -840,12 +837,12 @@ mod tests {
     #[test]
     fn an_outside_watchdog_latches_until_start() {
         let mut c = Controller::new(panda(), Config::panda());
-        c.start();
+        c.start().unwrap();
         c.step(&state(home(), 0));
         c.trip_watchdog();
         assert!(c.faults().has(Faults::WATCHDOG));
         assert_eq!(c.step(&state(home(), 1)).mode, Mode::SafeStop);
-        c.start();
+        c.start().unwrap();
         c.heartbeat();
         assert!(c.step(&state(home(), 2)).faults.is_empty());
     }
@@ -853,7 +850,7 @@ mod tests {
     #[test]
     fn faults_latch_safe_stop() {
         let mut c = Controller::new(panda(), Config::panda());
-        c.start();
+        c.start().unwrap();
         c.step(&state(home(), 0));
         // Watchdog: no heartbeat for 50 cycles.
         for t in 1..=51 {
@@ -868,12 +865,12 @@ mod tests {
             }),
             Err(CommandError::SafeStopped)
         );
-        c.start();
+        c.start().unwrap();
         c.heartbeat();
         let mut q = home();
         q[3] = 0.5; // above joint 4's upper limit
         assert!(c.step(&state(q, 100)).faults.has(Faults::JOINT_LIMIT));
-        c.start();
+        c.start().unwrap();
         for _ in 0..25 {
             c.heartbeat();
             c.step(&state(home(), 200));
@@ -892,13 +889,13 @@ mod tests {
                     1 => Just(f32::INFINITY),
                     1 => Just(f32::NEG_INFINITY),
                     1 => -1e30f32..1e30,
-                ], 21), any::<bool>(), 0u8..4),
+                ], 21), any::<bool>(), 0u8..7),
                 1..60),
         ) {
             let chain = panda();
             let cfg = Config::panda();
             let mut c = Controller::new(chain.clone(), cfg);
-            c.start();
+            c.start().unwrap();
             let mut prev = JointVec::zeros();
             for (i, (v, hb, cmd)) in seq.iter().enumerate() {
                 let s = ArmState {
@@ -910,7 +907,10 @@ mod tests {
                 if *hb { c.heartbeat(); }
                 match cmd {
                     1 => { let _ = c.push(Waypoint::Joint { q: home(), min_duration: 0.0 }); }
-                    2 => c.start(),
+                    2 => { let _ = c.start(); }
+                    4 => c.estop(),
+                    5 => c.reset_estop(),
+                    6 => { let _ = c.set_watchdog(v[1]); }
                     3 => { let _ = c.set_cartesian_gains(CartesianGains { translational: v[0].abs() * 1e3, rotational: 5.0, nullspace: 1.0 }); }
                     _ => {}
                 }
@@ -921,7 +921,16 @@ mod tests {
                     let lim = chain.limits()[j].effort;
                     prop_assert!(o.tau[j].is_finite());
                     prop_assert!(o.tau[j].abs() <= lim);
-                    prop_assert!((o.tau[j] - prev[j]).abs() <= cfg.torque_rate[j] * cfg.dt * 1.0001);
+                    let rate = if o.mode == Mode::SafeStop { cfg.safe_torque_rate } else { cfg.torque_rate };
+                    prop_assert!((o.tau[j] - prev[j]).abs() <= rate[j] * cfg.dt * 1.0001);
+                    if o.mode == Mode::SafeStop {
+                        // Bounded bias plus damping only: never more than the bias bound
+                        // against the measured motion.
+                        let v = s.dq[j];
+                        if v.is_finite() && o.tau[j].abs() < lim - 1e-3 && (o.tau[j] - prev[j]).abs() < rate[j] * cfg.dt * 0.999 {
+                            prop_assert!((o.tau[j] + cfg.safe_damping[j] * v).abs() <= cfg.safe_bias_limit[j] + 1e-2);
+                        }
+                    }
                 }
                 prop_assert_eq!(o.tau[7], 0.0);
                 prev = o.tau;

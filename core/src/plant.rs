@@ -74,7 +74,7 @@ impl Shuttle {
         let mut away = home;
         away.translation.vector += nalgebra::Vector3::new(0.05, 0.05, -0.05);
         let mut ctrl = Controller::new(chain, Config::panda());
-        ctrl.start();
+        let _ = ctrl.start();
         Self {
             ctrl,
             arm: Plant::panda_like(q0),

@@ -38,7 +38,32 @@ pub struct JointBounds {
     pub dof: usize,
 }
 
-/// Speed and acceleration bounds of the tool (m/s, m/s², rad/s, rad/s²).
+/// An axis-aligned box in the base frame, metres: where Cartesian
+/// waypoints may put the tool.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Workspace {
+    /// Lowest x, y, z.
+    pub min: [f32; 3],
+    /// Highest x, y, z.
+    pub max: [f32; 3],
+}
+
+impl Workspace {
+    /// The Panda's reach (0.855 m from joint 2) as a box around its base,
+    /// from 0.3 m below the base plate to 1.3 m above it.
+    pub const PANDA: Self = Self {
+        min: [-0.9, -0.9, -0.3],
+        max: [0.9, 0.9, 1.3],
+    };
+
+    /// Whether `p` lies inside (a NaN coordinate is outside).
+    pub fn contains(&self, p: &Vector3<f32>) -> bool {
+        (0..3).all(|i| p[i] >= self.min[i] && p[i] <= self.max[i])
+    }
+}
+
+/// Speed and acceleration bounds of the tool (m/s, m/s², rad/s, rad/s²)
+/// and the box its waypoints must lie in.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CartesianBounds {
     /// Largest translational speed.
@@ -49,16 +74,20 @@ pub struct CartesianBounds {
     pub angular_velocity: f32,
     /// Largest angular acceleration.
     pub angular_acceleration: f32,
+    /// Where Cartesian waypoints may go.
+    pub workspace: Workspace,
 }
 
 impl CartesianBounds {
     /// A cautious default for table-top work: 0.5 m/s, 2 m/s², 1 rad/s, 4 rad/s²
-    /// (the Panda allows 1.7 m/s, 13 m/s², 2.5 rad/s, 25 rad/s²).
+    /// (the Panda allows 1.7 m/s, 13 m/s², 2.5 rad/s, 25 rad/s²), inside
+    /// [`Workspace::PANDA`].
     pub const CAUTIOUS: Self = Self {
         linear_velocity: 0.5,
         linear_acceleration: 2.0,
         angular_velocity: 1.0,
         angular_acceleration: 4.0,
+        workspace: Workspace::PANDA,
     };
 }
 
@@ -123,6 +152,8 @@ pub enum TrajError {
     OutOfLimits(usize),
     /// The waypoint asks for a segment longer than [`MAX_SEGMENT_S`].
     TooLong,
+    /// A Cartesian waypoint lies outside [`CartesianBounds::workspace`].
+    OutOfWorkspace,
 }
 
 /// The reference at one control tick.
@@ -200,6 +231,9 @@ pub struct Planner {
     dt: f32,
     joint: JointBounds,
     cart: CartesianBounds,
+    /// A segment needed more than [`MAX_SEGMENT_S`] at the bounds and was
+    /// not started (see [`Planner::take_refused`]).
+    refused: bool,
 }
 
 impl Planner {
@@ -212,6 +246,7 @@ impl Planner {
             dt: dt.max(1e-6),
             joint,
             cart,
+            refused: false,
         }
     }
 
@@ -234,10 +269,17 @@ impl Planner {
         if dur > MAX_SEGMENT_S {
             return Err(TrajError::TooLong);
         }
-        if let Waypoint::Joint { q, .. } = &w {
-            for i in 0..self.joint.dof {
-                if !(q[i] >= self.joint.lower[i] && q[i] <= self.joint.upper[i]) {
-                    return Err(TrajError::OutOfLimits(i));
+        match &w {
+            Waypoint::Joint { q, .. } => {
+                for i in 0..self.joint.dof {
+                    if !(q[i] >= self.joint.lower[i] && q[i] <= self.joint.upper[i]) {
+                        return Err(TrajError::OutOfLimits(i));
+                    }
+                }
+            }
+            Waypoint::Cartesian { pose, .. } => {
+                if !self.cart.workspace.contains(&pose.translation.vector) {
+                    return Err(TrajError::OutOfWorkspace);
                 }
             }
         }
@@ -269,6 +311,13 @@ impl Planner {
     /// Free places in the queue.
     pub fn free(&self) -> usize {
         QUEUE_CAPACITY - self.queue.len()
+    }
+
+    /// Whether a segment was refused since the last call because the
+    /// bounds would have made it longer than [`MAX_SEGMENT_S`] (capping it
+    /// would break the bounds); the queue was dropped then.
+    pub fn take_refused(&mut self) -> bool {
+        core::mem::take(&mut self.refused)
     }
 
     /// Whether no segment is running and none is queued.
@@ -378,7 +427,14 @@ impl Planner {
                 )
             }
         };
-        let t = min_t.max(t_limits).min(MAX_SEGMENT_S);
+        // Its start is known only now (the previous segment's end or the
+        // measured state), so this is where the bounds can ask too much.
+        if t_limits > MAX_SEGMENT_S || t_limits.is_nan() {
+            self.refused = true;
+            self.queue.clear();
+            return;
+        }
+        let t = min_t.max(t_limits);
         // Round up so the bounds hold at tick resolution.
         let ticks = libm::ceilf(t / self.dt).max(1.0) as u32;
         self.active = Some(Active {
@@ -472,6 +528,56 @@ mod tests {
             min_duration: f32::NAN,
         };
         assert_eq!(p.push(nan), Err(TrajError::NonFinite));
+    }
+
+    #[test]
+    fn a_cartesian_waypoint_outside_the_workspace_is_refused() {
+        let mut p = planner();
+        let at = |x: f32, z: f32| Waypoint::Cartesian {
+            pose: Pose::from_parts(Translation3::new(x, 0.0, z), UnitQuaternion::identity()),
+            min_duration: 0.0,
+        };
+        assert_eq!(p.push(at(0.5, 0.4)), Ok(()));
+        assert_eq!(p.push(at(2.0, 0.4)), Err(TrajError::OutOfWorkspace));
+        assert_eq!(p.push(at(0.5, -1.0)), Err(TrajError::OutOfWorkspace));
+        assert_eq!(p.push(at(f32::NAN, 0.4)), Err(TrajError::NonFinite));
+        assert_eq!(p.depth(), 1);
+    }
+
+    #[test]
+    fn a_segment_the_bounds_make_longer_than_the_cap_is_refused_not_capped() {
+        // 1 mrad/s: a 1 rad move needs about 1,900 s, over the 600 s cap.
+        let mut slow = JointBounds::panda(0.5);
+        slow.velocity = JointVec::from_element(1e-3);
+        let mut p = Planner::new(1e-3, slow, CartesianBounds::CAUTIOUS);
+        let q0 = joint_vec(&[0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0]);
+        let mut q1 = q0;
+        q1[0] = 1.0;
+        let pose = Pose::identity();
+        p.push(Waypoint::Joint {
+            q: q1,
+            min_duration: 0.0,
+        })
+        .unwrap();
+        p.push(Waypoint::Joint {
+            q: q0,
+            min_duration: 0.0,
+        })
+        .unwrap();
+        assert_eq!(p.step(&q0, &pose), None);
+        assert!(p.take_refused());
+        assert!(!p.take_refused(), "reported once");
+        assert!(p.is_idle(), "the rest of the queue is dropped");
+        // A short move under the same bounds still runs.
+        let mut q2 = q0;
+        q2[0] = 0.01;
+        p.push(Waypoint::Joint {
+            q: q2,
+            min_duration: 0.0,
+        })
+        .unwrap();
+        assert!(p.step(&q0, &pose).is_some());
+        assert!(!p.take_refused());
     }
 
     #[test]

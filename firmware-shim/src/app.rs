@@ -44,6 +44,9 @@ fn error_code(e: CommandError) -> ErrorCode {
     match e {
         CommandError::BadGains => ErrorCode::BadGains,
         CommandError::SafeStopped => ErrorCode::SafeStopped,
+        CommandError::BadWatchdog => ErrorCode::BadWatchdog,
+        CommandError::EStopLatched => ErrorCode::EStopLatched,
+        CommandError::Traj(TrajError::OutOfWorkspace) => ErrorCode::OutOfWorkspace,
         CommandError::Traj(TrajError::QueueFull) => ErrorCode::QueueFull,
         CommandError::Traj(TrajError::NonFinite) => ErrorCode::NonFinite,
         CommandError::Traj(TrajError::TooLong) => ErrorCode::TooLong,
@@ -262,8 +265,9 @@ impl Control {
                     Err(ErrorCode::NonFinite)
                 }
             }
-            HostMsg::Start => {
-                self.ctrl.start();
+            HostMsg::Start => self.ctrl.start().map_err(error_code),
+            HostMsg::ResetEStop => {
+                self.ctrl.reset_estop();
                 Ok(())
             }
             HostMsg::Stop => {
@@ -292,11 +296,10 @@ impl Control {
                 // Torques answer it; no separate acknowledgement at 1 kHz.
                 return;
             }
-            HostMsg::SetWatchdog { timeout_ms } => {
-                let cycles = *timeout_ms as u32 * crate::clock::CONTROL_HZ / 1000;
-                self.ctrl.set_watchdog_cycles(cycles);
-                Ok(())
-            }
+            HostMsg::SetWatchdog { timeout_ms } => self
+                .ctrl
+                .set_watchdog(f32::from(*timeout_ms) * 1e-3)
+                .map_err(error_code),
             HostMsg::SetStateRate { every_cycles } => {
                 self.state_every = *every_cycles;
                 Ok(())

@@ -78,7 +78,8 @@ pub enum HostMsg {
         /// Grasp force, newtons (0: position control).
         force: f32,
     },
-    /// Clears faults and starts holding the current state.
+    /// Clears faults and starts holding the current state (refused with
+    /// [`ErrorCode::EStopLatched`] until [`HostMsg::ResetEStop`] after an e-stop).
     Start,
     /// Drops queued waypoints and holds the current reference.
     Stop,
@@ -96,7 +97,9 @@ pub enum HostMsg {
         /// Measurement counter.
         stamp: u32,
     },
-    /// Safe stop when no message arrives for this long (0: never).
+    /// Safe stop when no message arrives for this long; outside
+    /// [`crate::control::WATCHDOG_S`] (10 to 250 ms; 0 included) it is
+    /// refused with [`ErrorCode::BadWatchdog`].
     SetWatchdog {
         /// Timeout, milliseconds.
         timeout_ms: u16,
@@ -115,6 +118,8 @@ pub enum HostMsg {
     },
     /// Runs the affordance network on the crop uploaded so far.
     Infer,
+    /// Releases a latched e-stop (the arm stays in safe stop until [`HostMsg::Start`]).
+    ResetEStop,
 }
 
 /// Control-cycle timing, in microseconds of the controller's clock.
@@ -178,6 +183,12 @@ pub enum ErrorCode {
     Model,
     /// An inference is running or queued: the crop cannot change now.
     Busy,
+    /// A watchdog time outside 10 to 250 ms.
+    BadWatchdog,
+    /// `Start` refused: the e-stop is latched until [`HostMsg::ResetEStop`].
+    EStopLatched,
+    /// A Cartesian waypoint outside the controller's workspace box.
+    OutOfWorkspace,
 }
 
 /// Controller to host.

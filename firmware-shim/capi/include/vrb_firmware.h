@@ -21,7 +21,7 @@
 extern "C" {
 #endif
 
-#define VRB_ABI_VERSION 1u
+#define VRB_ABI_VERSION 2u
 
 #define VRB_OK 0
 #define VRB_ERR_NULL (-1)
@@ -32,6 +32,9 @@ extern "C" {
 #define VRB_ERR_NON_FINITE (-6)
 #define VRB_ERR_TOO_LONG (-7)
 #define VRB_ERR_SAFE_STOPPED (-8)
+#define VRB_ERR_ESTOP_LATCHED (-9)    /* start refused until vrb_controller_reset_estop */
+#define VRB_ERR_OUT_OF_WORKSPACE (-10)
+#define VRB_ERR_BAD_WATCHDOG (-11)   /* outside 10 to 250 ms */
 
 #define VRB_MODE_IDLE 0u
 #define VRB_MODE_JOINT 1u
@@ -43,6 +46,9 @@ extern "C" {
 #define VRB_FAULT_STALE_STATE (1u << 2)
 #define VRB_FAULT_WATCHDOG (1u << 3)
 #define VRB_FAULT_ESTOP (1u << 4)
+#define VRB_FAULT_VELOCITY (1u << 5)
+#define VRB_FAULT_TRACKING (1u << 6)
+#define VRB_FAULT_SEGMENT_TOO_LONG (1u << 7)
 
 /* The measured state for one cycle; 8 joint slots, unused ones zero. */
 typedef struct VrbArmState {
@@ -73,6 +79,8 @@ int32_t vrb_controller_init_panda(uint8_t *mem, size_t len);
 int32_t vrb_controller_start(VrbController *c);
 int32_t vrb_controller_heartbeat(VrbController *c);
 int32_t vrb_controller_estop(VrbController *c);
+int32_t vrb_controller_reset_estop(VrbController *c);
+int32_t vrb_controller_set_watchdog_ms(VrbController *c, uint32_t ms);
 int32_t vrb_controller_push_joint(VrbController *c, const float q[8], float min_duration);
 int32_t vrb_controller_push_cartesian(VrbController *c, const float position[3],
                                       const float quaternion_wxyz[4], float min_duration);

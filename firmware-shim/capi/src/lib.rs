@@ -31,9 +31,15 @@ pub const VRB_ERR_NON_FINITE: i32 = -6;
 pub const VRB_ERR_TOO_LONG: i32 = -7;
 /// Motion refused in safe stop.
 pub const VRB_ERR_SAFE_STOPPED: i32 = -8;
+/// Start refused: the e-stop is latched until `vrb_controller_reset_estop`.
+pub const VRB_ERR_ESTOP_LATCHED: i32 = -9;
+/// A Cartesian waypoint outside the workspace box.
+pub const VRB_ERR_OUT_OF_WORKSPACE: i32 = -10;
+/// A watchdog time outside 10 to 250 ms.
+pub const VRB_ERR_BAD_WATCHDOG: i32 = -11;
 
 /// Version of this ABI (bumped on any change to the header).
-pub const VRB_ABI_VERSION: u32 = 1;
+pub const VRB_ABI_VERSION: u32 = 2;
 
 /// The measured state for one cycle (8 joint slots; unused ones zero).
 #[repr(C)]
@@ -75,6 +81,9 @@ fn code(e: CommandError) -> i32 {
         CommandError::Traj(TrajError::NonFinite) | CommandError::BadGains => VRB_ERR_NON_FINITE,
         CommandError::Traj(TrajError::TooLong) => VRB_ERR_TOO_LONG,
         CommandError::SafeStopped => VRB_ERR_SAFE_STOPPED,
+        CommandError::EStopLatched => VRB_ERR_ESTOP_LATCHED,
+        CommandError::Traj(TrajError::OutOfWorkspace) => VRB_ERR_OUT_OF_WORKSPACE,
+        CommandError::BadWatchdog => VRB_ERR_BAD_WATCHDOG,
     }
 }
 
@@ -141,6 +150,7 @@ unsafe fn ctrl<'a>(c: *mut VrbController) -> Option<&'a mut Controller> {
 }
 
 /// Clears faults and starts holding the current state; arms the watchdog.
+/// After an e-stop: `VRB_ERR_ESTOP_LATCHED` until `vrb_controller_reset_estop`.
 ///
 /// # Safety
 /// `c` must be null or a controller from `vrb_controller_init_panda`.
@@ -148,10 +158,39 @@ unsafe fn ctrl<'a>(c: *mut VrbController) -> Option<&'a mut Controller> {
 pub unsafe extern "C" fn vrb_controller_start(c: *mut VrbController) -> i32 {
     // SAFETY: per the contract.
     match unsafe { ctrl(c) } {
+        Some(c) => c.start().map_or_else(code, |()| VRB_OK),
+        None => VRB_ERR_NULL,
+    }
+}
+
+/// Releases a latched e-stop (the arm stays in safe stop until start).
+///
+/// # Safety
+/// As [`vrb_controller_start`].
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn vrb_controller_reset_estop(c: *mut VrbController) -> i32 {
+    // SAFETY: per the contract.
+    match unsafe { ctrl(c) } {
         Some(c) => {
-            c.start();
+            c.reset_estop();
             VRB_OK
         }
+        None => VRB_ERR_NULL,
+    }
+}
+
+/// Sets the watchdog time in milliseconds (10 to 250; 0 and others are
+/// refused with `VRB_ERR_BAD_WATCHDOG`).
+///
+/// # Safety
+/// As [`vrb_controller_start`].
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn vrb_controller_set_watchdog_ms(c: *mut VrbController, ms: u32) -> i32 {
+    // SAFETY: per the contract.
+    match unsafe { ctrl(c) } {
+        Some(c) => c
+            .set_watchdog(ms as f32 * 1e-3)
+            .map_or_else(code, |()| VRB_OK),
         None => VRB_ERR_NULL,
     }
 }

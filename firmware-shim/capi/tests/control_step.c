@@ -51,5 +51,18 @@ int main(void) {
     e = sqrtf(e);
     printf("C firmware link: controller %zu bytes, tool error %.2f mm after 3 s, mode %u, faults %#x\n",
            vrb_controller_size(), e * 1e3f, o.mode, o.faults);
-    return (e < 5e-3f && o.mode == VRB_MODE_CARTESIAN && o.faults == 0) ? 0 : 1;
+    if (!(e < 5e-3f && o.mode == VRB_MODE_CARTESIAN && o.faults == 0)) return 1;
+    /* The stops: no watchdog off, no start through an e-stop. */
+    if (vrb_controller_set_watchdog_ms(c, 0) != VRB_ERR_BAD_WATCHDOG ||
+        vrb_controller_set_watchdog_ms(c, 100) != VRB_OK) {
+        fprintf(stderr, "watchdog range not enforced\n");
+        return 1;
+    }
+    vrb_controller_estop(c);
+    if (vrb_controller_start(c) != VRB_ERR_ESTOP_LATCHED) {
+        fprintf(stderr, "start cleared an e-stop\n");
+        return 1;
+    }
+    if (vrb_controller_reset_estop(c) != VRB_OK || vrb_controller_start(c) != VRB_OK) return 1;
+    return 0;
 }

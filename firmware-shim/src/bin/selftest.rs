@@ -4,7 +4,9 @@
 //! 1. start, Cartesian and joint waypoints on the built-in simulated arm: converge;
 //! 2. a malformed frame is counted and dropped, the next frame still works;
 //! 3. a full queue answers `QueueFull`;
-//! 4. the watchdog trips without heartbeats and safe stop brings the arm to rest;
+//! 4. the watchdog trips without heartbeats and safe stop brings the arm to
+//!    rest; the watchdog cannot be turned off, and `Start` does not clear an
+//!    e-stop (only `ResetEStop` does);
 //! 5. the tiny network in flash gives the host engine's output bit for bit,
 //!    called directly and through uploaded image chunks;
 //! 6. the control cycle runs from the real SysTick interrupt at 1 kHz.
@@ -208,6 +210,35 @@ fn main() -> ! {
     }
     let speed = c.plant.dq.norm();
     check(&mut ok, speed < 1e-3, "arm at rest under safe-stop damping");
+    let refused = |host: &Host, code| host.errors.last() == Some(&code);
+    deliver(
+        &mut c,
+        &mut host,
+        next(),
+        &HostMsg::SetWatchdog { timeout_ms: 0 },
+    );
+    check(
+        &mut ok,
+        refused(&host, ErrorCode::BadWatchdog) && c.ctrl.config().watchdog_cycles == 50,
+        "SetWatchdog 0 refused (BadWatchdog), 50 ms kept",
+    );
+    deliver(&mut c, &mut host, next(), &HostMsg::EStop);
+    deliver(&mut c, &mut host, next(), &HostMsg::Start);
+    check(
+        &mut ok,
+        refused(&host, ErrorCode::EStopLatched) && c.ctrl.faults().has(Faults::ESTOP),
+        "Start after an e-stop refused (EStopLatched), ESTOP still reported",
+    );
+    let acks = host.acks;
+    deliver(&mut c, &mut host, next(), &HostMsg::ResetEStop);
+    deliver(&mut c, &mut host, next(), &HostMsg::Start);
+    check(
+        &mut ok,
+        host.acks == acks + 2 && c.ctrl.faults().is_empty(),
+        "ResetEStop, then Start, clears it",
+    );
+    deliver(&mut c, &mut host, next(), &HostMsg::EStop);
+    deliver(&mut c, &mut host, next(), &HostMsg::ResetEStop);
 
     hprintln!("5. affordance network");
     // SAFETY: the only reference to ARENA, taken once here.
@@ -293,7 +324,8 @@ fn main() -> ! {
     hprintln!("6. SysTick at 1 kHz");
     let mut live = Control::new();
     let mut h2 = Host::default();
-    live.apply(1, &HostMsg::SetWatchdog { timeout_ms: 0 }, &mut h2);
+    // The longest watchdog outlasts the 200 ms below without heartbeats.
+    live.apply(1, &HostMsg::SetWatchdog { timeout_ms: 250 }, &mut h2);
     live.apply(2, &HostMsg::Start, &mut h2);
     interrupt::free(|cs| LIVE.borrow(cs).replace(Some(live)));
     if let Some(mut cp) = cortex_m::Peripherals::take() {

@@ -16,7 +16,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use vrb_core::control::{ArmState, CartesianGains, Config, Controller, Mode};
+use vrb_core::control::{ArmState, CartesianGains, Config, Controller, Faults, Mode};
 use vrb_core::kin::{Chain, JointVec};
 use vrb_core::traj::Waypoint;
 use vrb_robot::link::{ArmLink, LinkError, LinkState};
@@ -49,6 +49,7 @@ enum Cmd {
     Push(Waypoint, Sender<Result<(), String>>),
     Gains(CartesianGains, Sender<Result<(), String>>),
     EStop(Sender<Result<(), String>>),
+    ResetEStop(Sender<Result<(), String>>),
 }
 
 /// Joint drives on a CAN bus as one arm.
@@ -289,6 +290,10 @@ impl ArmLink for CanLink {
     fn estop(&mut self) -> Result<(), LinkError> {
         self.request(Cmd::EStop, "the e-stop")
     }
+
+    fn reset_estop(&mut self) -> Result<(), LinkError> {
+        self.request(Cmd::ResetEStop, "the e-stop reset")
+    }
 }
 
 fn control_loop<B: Bus>(
@@ -314,6 +319,9 @@ fn control_loop<B: Bus>(
         // Commands.
         loop {
             match rx.try_recv() {
+                Ok(Cmd::Start(reply)) if ctrl.faults().has(Faults::ESTOP) => {
+                    let _ = reply.send(Err("the e-stop is latched: reset it first".into()));
+                }
                 Ok(Cmd::Start(reply)) => {
                     if needs_boot {
                         match master.boot() {
@@ -345,6 +353,10 @@ fn control_loop<B: Bus>(
                         "e-stop asked for".into(),
                         &mut enable,
                     );
+                    let _ = reply.send(Ok(()));
+                }
+                Ok(Cmd::ResetEStop(reply)) => {
+                    ctrl.reset_estop();
                     let _ = reply.send(Ok(()));
                 }
                 Err(mpsc::TryRecvError::Empty) => break,
@@ -396,7 +408,8 @@ fn control_loop<B: Bus>(
                 .iter()
                 .all(|d| d.state == crate::cia402::State::OperationEnabled);
             if all {
-                ctrl.start();
+                // Cannot fail: a latched e-stop refused the request above.
+                let _ = ctrl.start();
                 started = pending_start.take().map(|(reply, _)| reply);
             } else if master.bus_mut().now() > *deadline {
                 let d = master

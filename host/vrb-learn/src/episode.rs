@@ -502,7 +502,9 @@ fn run_plan(
     // The arm goes back out of the view for the last image (a safe-stopped
     // arm is restarted first, as an operator would).
     if kitchen.mode() == vrb_core::control::Mode::SafeStop {
-        kitchen.controller_mut().start();
+        let c = kitchen.controller_mut();
+        c.reset_estop();
+        let _ = c.start(); // cannot fail once the e-stop is released
     }
     if let Err(e) = kitchen.move_arm(&cam.observe_q, MOVE_S) {
         ep.failure

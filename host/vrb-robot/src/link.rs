@@ -103,8 +103,10 @@ pub trait ArmLink {
     fn gripper(&mut self, open: bool, timeout: Duration) -> Result<(), LinkError>;
     /// Lets the arm run until the queue is empty (or `timeout`); the state then.
     fn wait_idle(&mut self, timeout: Duration) -> Result<LinkState, LinkError>;
-    /// Emergency stop on the controller (latched there until `start`).
+    /// Emergency stop on the controller (latched there until `reset_estop`).
     fn estop(&mut self) -> Result<(), LinkError>;
+    /// Releases the controller's e-stop latch (its `start` is refused until then).
+    fn reset_estop(&mut self) -> Result<(), LinkError>;
 }
 
 /// Any link behind the host-side e-stop latch.
@@ -143,8 +145,10 @@ impl<L: ArmLink> Guarded<L> {
         self.inner.estop()
     }
 
-    /// Releases the latch and restarts the controller.
+    /// Releases both latches (the controller's e-stop, then this one) and
+    /// restarts the controller.
     pub fn rearm(&mut self) -> Result<(), LinkError> {
+        self.inner.reset_estop()?;
         self.latched = false;
         self.inner.start()
     }
@@ -343,6 +347,10 @@ mod tests {
         fn wait_idle(&mut self, _: Duration) -> Result<LinkState, LinkError> {
             self.state()
         }
+        fn reset_estop(&mut self) -> Result<(), LinkError> {
+            self.sent.push("reset".into());
+            Ok(())
+        }
         fn estop(&mut self) -> Result<(), LinkError> {
             self.sent.push("estop".into());
             self.mode = Mode::SafeStop;
@@ -392,7 +400,10 @@ mod tests {
         assert_eq!(g.inner_mut().sent, ["start", "estop"]);
         g.rearm().unwrap();
         g.push(w).unwrap();
-        assert_eq!(g.inner_mut().sent, ["start", "estop", "start", "push"]);
+        assert_eq!(
+            g.inner_mut().sent,
+            ["start", "estop", "reset", "start", "push"]
+        );
         // A safe stop reported by the controller latches too.
         g.inner_mut().mode = Mode::SafeStop;
         g.state().unwrap();

@@ -461,6 +461,10 @@ impl ArmLink for SerialLink {
     fn estop(&mut self) -> Result<(), LinkError> {
         self.request(HostMsg::EStop, "the e-stop")
     }
+
+    fn reset_estop(&mut self) -> Result<(), LinkError> {
+        self.request(HostMsg::ResetEStop, "the e-stop reset")
+    }
 }
 
 /// Heartbeats use sequence numbers from here up (the caller's stay below).

@@ -321,7 +321,7 @@ impl Kitchen {
             cfg.joint_bounds.upper[i] = l.upper;
         }
         self.controller = Controller::new(self.chain.clone(), cfg);
-        self.controller.start();
+        self.restart_controller();
         self.stamp = 0;
         self.gripper = GRIPPER_OPEN;
         self.variation = v;
@@ -499,8 +499,15 @@ impl Kitchen {
             *v = 0.0;
         }
         self.data.forward();
-        self.controller.start();
+        self.restart_controller();
         self.release_brakes();
+    }
+
+    /// The simulator's own reset of the arm (between episodes, not a
+    /// command): any e-stop released, then started (which cannot then fail).
+    fn restart_controller(&mut self) {
+        self.controller.reset_estop();
+        let _ = self.controller.start();
     }
 
     /// The arm's posture after a reset (the kitchen's keyframe, inside the limits).

@@ -75,7 +75,14 @@ impl<K: BorrowMut<Kitchen>> ArmLink for SimLink<K> {
     }
 
     fn start(&mut self) -> Result<(), LinkError> {
-        self.kitchen.borrow_mut().controller_mut().start();
+        self.kitchen
+            .borrow_mut()
+            .controller_mut()
+            .start()
+            .map_err(|e| LinkError::Refused {
+                link: "sim".into(),
+                why: format!("start: {e:?}"),
+            })?;
         // One cycle so the hold law takes over from the measured state.
         self.kitchen.borrow_mut().step();
         Ok(())
@@ -159,6 +166,11 @@ impl<K: BorrowMut<Kitchen>> ArmLink for SimLink<K> {
     fn estop(&mut self) -> Result<(), LinkError> {
         self.kitchen.borrow_mut().controller_mut().estop();
         self.kitchen.borrow_mut().step();
+        Ok(())
+    }
+
+    fn reset_estop(&mut self) -> Result<(), LinkError> {
+        self.kitchen.borrow_mut().controller_mut().reset_estop();
         Ok(())
     }
 }
