@@ -25,9 +25,14 @@ impl Multiplier {
     /// Largest exponent a kernel accepts.
     pub const MAX_SHIFT: i32 = 30;
 
-    /// Whether `shift` is in the range the kernels handle without overflow in the shifts.
+    /// Whether the kernels can use it: `shift` in range, and `m0` either
+    /// zero or normalised (`|m0|` in `[2^30, 2^31)`, as [`Multiplier::from_f64`]
+    /// makes it), so a blob cannot hand a kernel an arbitrary integer.
     pub const fn is_valid(&self) -> bool {
-        self.shift >= Self::MIN_SHIFT && self.shift <= Self::MAX_SHIFT
+        let m = self.m0.unsigned_abs();
+        self.shift >= Self::MIN_SHIFT
+            && self.shift <= Self::MAX_SHIFT
+            && (m == 0 || (m >= 1 << 30 && m < 1 << 31))
     }
 
     /// Decompose a real multiplier; `None` for non-finite values or an exponent out of range.
@@ -193,7 +198,32 @@ mod tests {
         q as i32
     }
 
+    #[test]
+    fn only_zero_or_normalised_mantissas_are_valid() {
+        let m = |m0| Multiplier { m0, shift: 0 };
+        for bad in [1, -1, (1 << 30) - 1, -(1 << 30) + 1, i32::MIN] {
+            assert!(!m(bad).is_valid(), "{bad}");
+        }
+        for good in [0, 1 << 30, i32::MAX, -(1 << 30), -i32::MAX] {
+            assert!(m(good).is_valid(), "{good}");
+        }
+        assert!(
+            !Multiplier {
+                m0: 1 << 30,
+                shift: 31
+            }
+            .is_valid()
+        );
+    }
+
     proptest! {
+        #[test]
+        fn from_f64_makes_valid_multipliers(x in -1e9f64..1e9) {
+            if let Some(m) = Multiplier::from_f64(x) {
+                prop_assert!(m.is_valid(), "{:?}", m);
+            }
+        }
+
         #[test]
         fn srdhm_matches_exact(a in any::<i32>(), b in any::<i32>()) {
             prop_assert_eq!(srdhm(a, b), exact_srdhm(a, b));

@@ -191,6 +191,32 @@ fn rewrite(edit: impl FnOnce(&mut Graph)) -> Result<(), LoadError> {
 }
 
 #[test]
+fn a_multiplier_that_is_not_normalised_is_rejected_at_load() {
+    for m0 in [1, -7, i32::MIN, (1 << 30) - 1] {
+        let r = rewrite(|g| {
+            if let Op::Add { args, .. } = &mut g.ops[2] {
+                args.out_mult = Multiplier { m0, shift: 30 };
+            }
+        });
+        assert!(
+            matches!(r, Err(LoadError::Op { index: 2, .. })),
+            "m0 {m0}: {r:?}"
+        );
+    }
+    assert_eq!(rewrite(|_| {}), Ok(()));
+}
+
+#[test]
+fn a_blob_asking_for_more_work_than_the_cap_is_rejected() {
+    // The first convolution's output made 60000 x 60000: 5.8e11 MACs.
+    let r = rewrite(|g| g.tensors[1].dims = Dims::new(60000, 60000, 6));
+    match r {
+        Err(LoadError::TooMuchWork { macs }) => assert!(macs > vrb_core::model::MAX_MACS),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
 fn bad_offsets_and_shapes_are_named() {
     assert_eq!(
         rewrite(|g| g.tensors[1].place = Place::Arena(g.arena_bytes)),

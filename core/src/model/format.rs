@@ -329,27 +329,32 @@ impl Op {
                 .map(|t| t.dims)
                 .unwrap_or(Dims::new(0, 0, 0))
         };
+        // Saturating: a crafted blob's dimensions must not wrap the count.
+        let prod = |xs: &[u64]| xs.iter().fold(1u64, |a, &x| a.saturating_mul(x));
         let px = |x: Dims| x.h as u64 * x.w as u64;
         match *self {
             Op::Conv2d(c) => {
                 let (i, o) = (d(c.input), d(c.output));
-                px(o) * o.c as u64 * c.window.k_h as u64 * c.window.k_w as u64 * i.c as u64
+                let k = c.window.k_h as u64 * c.window.k_w as u64;
+                prod(&[px(o), o.c as u64, k, i.c as u64])
             }
             Op::DepthwiseConv2d(c) => {
                 let o = d(c.output);
-                px(o) * o.c as u64 * c.window.k_h as u64 * c.window.k_w as u64
+                let k = c.window.k_h as u64 * c.window.k_w as u64;
+                prod(&[px(o), o.c as u64, k])
             }
             Op::ConvTranspose2d(c) => {
                 let (i, o) = (d(c.input), d(c.output));
-                px(i) * i.c as u64 * o.c as u64 * c.window.k_h as u64 * c.window.k_w as u64
+                let k = c.window.k_h as u64 * c.window.k_w as u64;
+                prod(&[px(i), i.c as u64, o.c as u64, k])
             }
             Op::Linear { input, output, .. } => {
-                px(d(input)) * d(input).c as u64 * d(output).c as u64
+                prod(&[px(d(input)), d(input).c as u64, d(output).c as u64])
             }
             Op::Attention { input, .. } => {
                 let i = d(input);
                 // QK^T and PV: 2 * tokens^2 * width.
-                2 * px(i) * px(i) * (i.c as u64 / 3)
+                prod(&[2, px(i), px(i), i.c as u64 / 3])
             }
             _ => 0,
         }

@@ -53,7 +53,17 @@ pub enum LoadError {
     Input(Fault),
     /// An output tensor is missing or of the wrong type or shape.
     Output(Fault),
+    /// One run would take more than [`MAX_MACS`] multiply-accumulates.
+    TooMuchWork {
+        /// The blob's count (saturated).
+        macs: u64,
+    },
 }
+
+/// Most multiply-accumulates a blob may ask of one run: 16 G, about 14
+/// times the `paper` network (1.17 G), so a crafted blob cannot make a
+/// controller (or a host) compute for hours; a real network is far below it.
+pub const MAX_MACS: u64 = 16_000_000_000;
 
 /// A validated model borrowing its blob.
 #[derive(Clone, Debug)]
@@ -117,6 +127,11 @@ impl<'a> Model<'a> {
             .get(data_start..body_start + body.len())
             .ok_or(LoadError::BadGraph)?;
         let model = Model { graph, data };
+        // First: cheap, and it bounds what the checks below walk over.
+        let macs = model.macs();
+        if macs > MAX_MACS {
+            return Err(LoadError::TooMuchWork { macs });
+        }
         model.validate()?;
         Ok(model)
     }
@@ -224,6 +239,6 @@ impl<'a> Model<'a> {
             .ops
             .iter()
             .map(|op| op.macs(&self.graph.tensors))
-            .sum()
+            .fold(0u64, u64::saturating_add)
     }
 }

@@ -9,4 +9,4 @@ pub mod load;
 pub mod write;
 
 pub use exec::{RawOutputs, RunError};
-pub use load::{LoadError, Model};
+pub use load::{LoadError, MAX_MACS, Model};

@@ -86,7 +86,7 @@ pub fn add_s8(p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), NnE
     }
     for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
         let sum = ta[(x as i32 + 128) as usize].saturating_add(tb[(y as i32 + 128) as usize]);
-        let v = requantize(sum, p.out_mult) + p.out_zp;
+        let v = requantize(sum, p.out_mult).saturating_add(p.out_zp);
         *o = v.clamp(p.act.min as i32, p.act.max as i32) as i8;
     }
     Ok(())
@@ -97,6 +97,35 @@ mod tests {
     use super::*;
     use crate::nn::testutil::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn an_extreme_output_multiplier_saturates_instead_of_overflowing() {
+        // The largest valid multiplier (just under 2^31) and the highest
+        // zero point: the requantized sum sits at i32::MAX before the zero point.
+        let p = AddArgs {
+            a_zp: -128,
+            b_zp: -128,
+            out_zp: 127,
+            a_mult: Multiplier {
+                m0: i32::MAX,
+                shift: 0,
+            },
+            b_mult: Multiplier {
+                m0: i32::MAX,
+                shift: 0,
+            },
+            out_mult: Multiplier {
+                m0: i32::MAX,
+                shift: 30,
+            },
+            left_shift: 20,
+            act: Act::NONE,
+        };
+        assert!(p.is_valid());
+        let mut out = [0i8; 2];
+        add_s8(&p, &[127, 127], &[127, 127], &mut out).unwrap();
+        assert_eq!(out, [127, 127]);
+    }
 
     proptest! {
         #[test]

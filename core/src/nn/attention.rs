@@ -105,7 +105,9 @@ pub fn attention_s8(
             }
             let out = &mut output[i * c + h * d..][..d];
             for (o, &s) in out.iter_mut().zip(acc.iter()) {
-                *o = (requantize(s, a.out_mult) + a.out_zp).clamp(-128, 127) as i8;
+                *o = requantize(s, a.out_mult)
+                    .saturating_add(a.out_zp)
+                    .clamp(-128, 127) as i8;
             }
         }
     }

@@ -82,7 +82,7 @@ pub fn global_avg_pool_s8(
         }
     }
     for (o, &s) in output.iter_mut().zip(acc.iter()) {
-        *o = (requantize(s, mult) + out_zp).clamp(-128, 127) as i8;
+        *o = requantize(s, mult).saturating_add(out_zp).clamp(-128, 127) as i8;
     }
     Ok(())
 }
@@ -92,6 +92,18 @@ mod tests {
     use super::*;
     use crate::nn::testutil::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn global_pool_saturates_instead_of_overflowing_at_the_zero_point() {
+        let dims = Dims::new(2, 2, 1);
+        let mult = Multiplier {
+            m0: i32::MAX,
+            shift: 30,
+        };
+        let (mut out, mut acc) = ([0i8; 1], [0i32; 1]);
+        global_avg_pool_s8(dims, -128, 127, mult, &[127; 4], &mut out, &mut acc).unwrap();
+        assert_eq!(out, [127]);
+    }
 
     proptest! {
         #[test]

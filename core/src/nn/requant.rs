@@ -202,7 +202,10 @@ mod tests {
             let mut rng = Lcg(seed);
             let params: std::vec::Vec<_> = (0..cout).map(|_| {
                 let bias = if wide { rng.range(i32::MIN as i64, i32::MAX as i64) as i32 } else { rng.range(-5000, 5000) as i32 };
-                let m = Multiplier { m0: rng.range(-(1i64 << 31) + 1, (1i64 << 31) - 1) as i32, shift: rng.range(-31, 0) as i32 };
+                // Normalised mantissas of either sign (what a valid blob holds).
+                let mag = rng.range(1i64 << 30, (1i64 << 31) - 1);
+                let m0 = if rng.range(0, 1) == 0 { mag } else { -mag } as i32;
+                let m = Multiplier { m0, shift: rng.range(-31, 0) as i32 };
                 (bias, m)
             }).collect();
             let bytes = encode_channel_params(&params);
