@@ -164,8 +164,11 @@ pub struct Config {
     /// `torque_rate`, so the stop is not held up by the normal ramp).
     pub safe_torque_rate: JointVec,
     /// Measured joint speed that faults, as a fraction of each joint's
-    /// rated speed (0: off).
+    /// rated speed (0: off)...
     pub velocity_limit: f32,
+    /// ...when it lasts more than this many cycles in a row (one noisy
+    /// sample of a measured speed is not a runaway).
+    pub velocity_cycles: u32,
     /// Tracking error that faults.
     pub tracking_limit: TrackingLimit,
     /// Cycles without a heartbeat before the watchdog trips (0: never).
@@ -198,7 +201,8 @@ impl Config {
     /// joint-limit barrier over the last 0.05 rad reaching half the effort
     /// limit (6 Nm on the wrist joints). Safe stop: bias within half the
     /// effort limits, 20 Nm per cycle (87 Nm to 0 in 5 cycles). Faults at
-    /// the rated speeds, 0.5 rad or 0.25 m of tracking error.
+    /// the rated speeds (for more than 3 cycles), 0.5 rad or 0.25 m of
+    /// tracking error.
     pub fn panda() -> Self {
         let chain = crate::kin::panda();
         let mut half_effort = JointVec::zeros();
@@ -213,6 +217,7 @@ impl Config {
             safe_bias_limit: half_effort,
             safe_torque_rate: JointVec::from_element(20_000.0),
             velocity_limit: 1.0,
+            velocity_cycles: 3,
             tracking_limit: TrackingLimit {
                 joint: 0.5,
                 cartesian: 0.25,
@@ -275,6 +280,8 @@ pub struct Controller {
     /// Each joint's last finite measured speed (what safe stop damps
     /// against when the measurement turns non-finite).
     dq_finite: JointVec,
+    /// Cycles in a row with a joint over its speed limit.
+    over_speed: u32,
     started: bool,
     last_stamp: Option<u32>,
     stale: u32,
@@ -379,6 +386,7 @@ impl Controller {
             tau_max,
             tau_prev: JointVec::zeros(),
             dq_finite: JointVec::zeros(),
+            over_speed: 0,
             started: false,
             last_stamp: None,
             stale: 0,

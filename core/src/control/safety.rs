@@ -78,7 +78,12 @@ impl Controller {
         } else if self.chain.within_limits(&s.q).is_err() {
             self.fault(Faults::JOINT_LIMIT);
         } else if self.too_fast(&s.dq) {
-            self.fault(Faults::VELOCITY);
+            self.over_speed = self.over_speed.saturating_add(1);
+            if self.over_speed > self.cfg.velocity_cycles {
+                self.fault(Faults::VELOCITY);
+            }
+        } else {
+            self.over_speed = 0;
         }
         if self.last_stamp == Some(s.stamp) {
             self.stale = self.stale.saturating_add(1);
@@ -280,8 +285,13 @@ mod tests {
                 .is_empty()
         );
         dq[3] = 1.1 * panda().limits()[3].velocity;
-        c.heartbeat();
-        let o = c.step(&state(panda_ready(), dq, JointVec::zeros(), 2));
+        // One noisy sample is not a runaway; more than 3 cycles in a row is.
+        let mut o = c.step(&at_rest(2));
+        for t in 3..7 {
+            c.heartbeat();
+            assert!(o.faults.is_empty(), "tripped before cycle {t}");
+            o = c.step(&state(panda_ready(), dq, JointVec::zeros(), t));
+        }
         assert!(o.faults.has(Faults::VELOCITY), "{:?}", o.faults);
         assert_eq!(o.mode, Mode::SafeStop);
     }

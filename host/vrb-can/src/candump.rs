@@ -1,7 +1,7 @@
 //! candump log files (`candump -l`, read by `canplayer` and cantools):
 //! one frame per line, `(SECONDS.MICROS) IFACE ID#DATA`, id and data in hex.
 
-use std::io::{BufRead, Write};
+use std::io::BufRead;
 use std::path::Path;
 
 use crate::frame::Frame;
@@ -114,23 +114,17 @@ pub fn read(path: &Path) -> Result<Vec<Entry>, LogError> {
     Ok(out)
 }
 
-/// Writes a log atomically (a temporary file renamed into place).
+/// Writes a log atomically ([`vrb_durable::write_atomic`]).
 pub fn write(path: &Path, entries: &[Entry]) -> Result<(), LogError> {
-    let p = path.display().to_string();
-    let io = |err| LogError::Io {
-        path: p.clone(),
-        err,
-    };
-    let tmp = path.with_extension("log.tmp");
-    let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(io)?);
+    let mut text = String::new();
     for e in entries {
-        writeln!(f, "{}", format_entry(e)).map_err(io)?;
+        text.push_str(&format_entry(e));
+        text.push('\n');
     }
-    f.into_inner()
-        .map_err(|e| io(e.into_error()))?
-        .sync_all()
-        .map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    vrb_durable::write_atomic(path, text.as_bytes()).map_err(|err| LogError::Io {
+        path: path.display().to_string(),
+        err,
+    })
 }
 
 #[cfg(test)]

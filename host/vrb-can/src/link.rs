@@ -309,8 +309,12 @@ fn control_loop<B: Bus>(
     let mut pending_start: Option<(Sender<Result<(), String>>, Duration)> = None;
     let mut stamp = 0u32;
     let lock = || shared.0.lock().unwrap_or_else(|p| p.into_inner());
+    // A lost bus stops the arm as a lost host does (a watchdog fault, which
+    // `start` clears after the reboot); only an asked-for e-stop latches ESTOP.
     let stop = |master: &mut Master<B>, ctrl: &mut Controller, why: String, enable: &mut bool| {
-        ctrl.estop();
+        if ctrl.mode() != Mode::SafeStop {
+            ctrl.trip_watchdog();
+        }
         *enable = false;
         let _ = master.quick_stop_all();
         lock().stats.stops.push(why);
@@ -347,6 +351,7 @@ fn control_loop<B: Bus>(
                     let _ = reply.send(r);
                 }
                 Ok(Cmd::EStop(reply)) => {
+                    ctrl.estop();
                     stop(
                         &mut master,
                         &mut ctrl,

@@ -78,15 +78,45 @@ pub fn write_csv(path: &Path, rows: &[Annotation]) -> Result<(), EpicError> {
     write_atomic(path, &bytes)
 }
 
+/// Whether `id` can be a file name as it is: 1 to 64 ASCII letters,
+/// digits, `_` or `-` (EPIC's `P01_01_0`, `P01_101_12`).
+pub fn is_safe_id(id: &str) -> bool {
+    (1..=64).contains(&id.len())
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+}
+
 /// Reads every row; an error names the line and the column.
 pub fn read_csv(path: &Path) -> Result<Vec<Annotation>, EpicError> {
     let mut r = csv::Reader::from_path(path).map_err(|e| match e.into_kind() {
         csv::ErrorKind::Io(io) => EpicError::io(path, io),
         other => EpicError::format(path, format!("{other:?}")),
     })?;
+    let headers = r
+        .headers()
+        .map_err(|e| EpicError::format(path, e.to_string()))?
+        .clone();
     let mut out = Vec::new();
-    for row in r.deserialize::<Annotation>() {
-        let row = row.map_err(|e| EpicError::format(path, e.to_string()))?;
+    let mut rec = csv::StringRecord::new();
+    while r
+        .read_record(&mut rec)
+        .map_err(|e| EpicError::format(path, e.to_string()))?
+    {
+        let line = rec.position().map_or(0, |p| p.line());
+        let row: Annotation = rec
+            .deserialize(Some(&headers))
+            .map_err(|e| EpicError::format(path, format!("line {line}: {e}")))?;
+        // It names output files (crops, labels): no path may come out of it.
+        if !is_safe_id(&row.narration_id) {
+            return Err(EpicError::format(
+                path,
+                format!(
+                    "line {line}: narration_id `{}` is not an id (1 to 64 letters, digits, `_` or `-`, as EPIC's P01_01_0)",
+                    row.narration_id.escape_debug()
+                ),
+            ));
+        }
         for (field, ts) in [
             ("start_timestamp", &row.start_timestamp),
             ("stop_timestamp", &row.stop_timestamp),
@@ -117,6 +147,26 @@ mod tests {
     use super::*;
 
     #[test]
+    fn an_id_that_could_leave_the_output_folder_is_refused_naming_its_line() {
+        let d = tempfile::tempdir().unwrap();
+        let good = sample();
+        let p = d.path().join("a.csv");
+        write_csv(&p, std::slice::from_ref(&good)).unwrap();
+        assert_eq!(read_csv(&p).unwrap().len(), 1);
+        for bad in ["../../etc/x", "P01/01", "", ".hidden", "P01_01_0 ", "é"] {
+            let mut row = good.clone();
+            row.narration_id = bad.into();
+            write_csv(&p, &[good.clone(), row]).unwrap();
+            let e = read_csv(&p).unwrap_err().to_string();
+            assert!(
+                e.contains("line 3") && e.contains("narration_id"),
+                "{bad}: {e}"
+            );
+        }
+        assert!(is_safe_id("P01_101_12") && is_safe_id("EGTEA-a_3"));
+    }
+
+    #[test]
     fn timestamps_round_trip() {
         assert_eq!(timestamp(3723.5), "01:02:03.500");
         assert_eq!(parse_timestamp("01:02:03.500"), Some(3723.5));
@@ -124,9 +174,8 @@ mod tests {
         assert_eq!(parse_timestamp("x"), None);
     }
 
-    #[test]
-    fn the_header_is_epics_and_rows_round_trip() {
-        let row = Annotation {
+    fn sample() -> Annotation {
+        Annotation {
             narration_id: "P01_01_0".into(),
             participant_id: "P01".into(),
             video_id: "P01_01".into(),
@@ -142,7 +191,12 @@ mod tests {
             noun_class: 87,
             all_nouns: "['microwave']".into(),
             all_noun_classes: "[87]".into(),
-        };
+        }
+    }
+
+    #[test]
+    fn the_header_is_epics_and_rows_round_trip() {
+        let row = sample();
         let dir = std::env::temp_dir().join(format!("vrb-epic-csv-{}", std::process::id()));
         let p = dir.join("EPIC_100_train.csv");
         write_csv(&p, std::slice::from_ref(&row)).unwrap();

@@ -56,20 +56,7 @@ impl EpicError {
     }
 }
 
-/// Writes a file through a temporary file in the same folder and a rename,
-/// so a reader never sees half a file and an old file survives a failure.
+/// [`vrb_durable::write_atomic`] with this crate's error (naming `path`).
 pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), EpicError> {
-    use std::io::Write;
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(std::path::Path::new("."));
-    std::fs::create_dir_all(dir).map_err(|e| EpicError::io(dir, e))?;
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    let mut f = std::fs::File::create(&tmp).map_err(|e| EpicError::io(&tmp, e))?;
-    f.write_all(bytes).map_err(|e| EpicError::io(&tmp, e))?;
-    f.sync_all().map_err(|e| EpicError::io(&tmp, e))?;
-    drop(f);
-    std::fs::rename(&tmp, path).map_err(|e| EpicError::io(path, e))
+    vrb_durable::write_atomic(path, bytes).map_err(|e| EpicError::io(path, e))
 }

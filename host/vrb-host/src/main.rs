@@ -286,10 +286,7 @@ fn parse_isa(s: &str) -> Result<vrb_core::nn::Isa, String> {
 
 /// Write `bytes` to `path` through a temporary file in the same folder and a rename.
 fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), String> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(|e| format!("writing {}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, path)
-        .map_err(|e| format!("renaming {} to {}: {e}", tmp.display(), path.display()))
+    vrb_durable::write_atomic(path, bytes).map_err(|e| format!("writing {}: {e}", path.display()))
 }
 
 fn run(cli: Cli) -> Result<(), String> {

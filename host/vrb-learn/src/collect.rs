@@ -17,7 +17,6 @@
 //! seed and its index, so an interrupted and resumed collection holds the
 //! same episodes as an uninterrupted one.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -221,18 +220,11 @@ pub fn open_shard(dir: &Path, header: &Header, shard: Shard) -> Result<Vec<Recor
     if !ep.exists() {
         return Ok(Vec::new());
     }
+    // An interrupted append: keep the complete lines only.
+    vrb_durable::cut_torn_tail(&ep).map_err(|e| io(&ep, e))?;
     let text = std::fs::read_to_string(&ep).map_err(|e| io(&ep, e))?;
-    let complete = text.rfind('\n').map_or(0, |i| i + 1);
-    if complete < text.len() {
-        // An interrupted append: keep the complete lines only.
-        let f = std::fs::OpenOptions::new()
-            .write(true)
-            .open(&ep)
-            .map_err(|e| io(&ep, e))?;
-        f.set_len(complete as u64).map_err(|e| io(&ep, e))?;
-    }
     let mut out = Vec::new();
-    for (i, line) in text[..complete].lines().enumerate() {
+    for (i, line) in text.lines().enumerate() {
         let r: Record = serde_json::from_str(line).map_err(|e| CollectError::Bad {
             path: ep.clone(),
             why: format!("line {}: {e}", i + 1),
@@ -252,15 +244,8 @@ pub fn open_shard(dir: &Path, header: &Header, shard: Shard) -> Result<Vec<Recor
 /// Appends one complete record line (synced).
 pub fn append(dir: &Path, r: &Record) -> Result<(), CollectError> {
     let ep = dir.join("episodes.jsonl");
-    let mut line = serde_json::to_string(r).map_err(|e| io(&ep, e))?;
-    line.push('\n');
-    let mut f = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&ep)
-        .map_err(|e| io(&ep, e))?;
-    f.write_all(line.as_bytes()).map_err(|e| io(&ep, e))?;
-    f.sync_data().map_err(|e| io(&ep, e))
+    let line = serde_json::to_string(r).map_err(|e| io(&ep, e))?;
+    vrb_durable::append_line(&ep, &line).map_err(|e| io(&ep, e))
 }
 
 fn save_png(dir: &Path, rel: &str, img: &image::RgbImage) -> Result<(), CollectError> {
@@ -558,6 +543,7 @@ mod tests {
         append(&dir, &record(1)).unwrap();
         // An interrupted third append.
         let ep = dir.join("episodes.jsonl");
+        use std::io::Write;
         let mut f = std::fs::OpenOptions::new().append(true).open(&ep).unwrap();
         f.write_all(b"{\"index\": 2, \"seed\"").unwrap();
         drop(f);

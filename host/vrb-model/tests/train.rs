@@ -76,7 +76,7 @@ fn a_tiny_model_overfits_a_handful_of_samples() {
 }
 
 #[test]
-fn a_resumed_run_takes_the_same_steps_as_an_uninterrupted_one() {
+fn a_run_resumed_after_a_kill_mid_save_takes_the_same_steps_as_an_uninterrupted_one() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let ex = examples(4, NetConfig::tiny().crop);
     let a = std::env::temp_dir().join(format!("vrb-train-a-{}", std::process::id()));
@@ -91,11 +91,29 @@ fn a_resumed_run_takes_the_same_steps_as_an_uninterrupted_one() {
     let mut c2 = c.clone();
     c2.stop_after = Some(2);
     train(ex.clone(), &b, &c2, false, &mut |_| {}).unwrap();
+    // A kill between a save's two renames (only `checkpoint.old` left) and
+    // in the middle of a metrics line.
+    std::fs::rename(b.join("checkpoint"), b.join("checkpoint.old")).unwrap();
+    use std::io::Write;
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(b.join("metrics.jsonl"))
+        .unwrap()
+        .write_all(b"{\"epoch\":3,\"st")
+        .unwrap();
+    assert_eq!(vrb_model::train::plot::read_metrics(&b).unwrap().len(), 2);
     // The uninterrupted run's epoch-3 loss must come out of the resumed run too.
     let resumed = train(ex, &b, &c, true, &mut |_| {}).unwrap();
     assert_eq!(resumed.len(), 1);
     let (x, y) = (full[2].train_loss, resumed[0].train_loss);
     assert!((x - y).abs() <= 1e-6 * x.abs().max(1.0), "{x} vs {y}");
+    let epochs: Vec<usize> = vrb_model::train::plot::read_metrics(&b)
+        .unwrap()
+        .iter()
+        .map(|m| m.epoch)
+        .collect();
+    assert_eq!(epochs, [1, 2, 3]);
+    assert!(b.join("checkpoint").is_dir() && !b.join("checkpoint.old").exists());
     // A checkpoint of another configuration is refused by name.
     let mut other = c.clone();
     other.net = NetConfig::paper();

@@ -218,13 +218,13 @@ impl Chart {
             path: path.into(),
             source,
         };
-        let tmp = path.with_extension("png.partial");
-        img.save_with_format(&tmp, image::ImageFormat::Png)
+        let mut png = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut png, image::ImageFormat::Png)
             .map_err(|e| PlotError::Draw {
                 path: path.into(),
                 what: e.to_string(),
             })?;
-        std::fs::rename(&tmp, path).map_err(io)?;
+        vrb_durable::write_atomic(path, png.get_ref()).map_err(io)?;
         Ok(text)
     }
 }

@@ -266,14 +266,28 @@ fn write_checkpoint(
     let st =
         serde_json::to_string_pretty(state).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
     std::fs::write(tmp.join("state.json"), st).map_err(|e| TrainError::io(&tmp, e))?;
-    let old = run.join("checkpoint.old");
-    let _ = std::fs::remove_dir_all(&old);
-    if dir.exists() {
-        std::fs::rename(&dir, &old).map_err(|e| TrainError::io(&dir, e))?;
-    }
-    std::fs::rename(&tmp, &dir).map_err(|e| TrainError::io(&dir, e))?;
-    let _ = std::fs::remove_dir_all(&old);
-    Ok(())
+    vrb_durable::replace_dir(&tmp, &dir, &previous_checkpoint_dir(run))
+        .map_err(|e| TrainError::io(&dir, e))
+}
+
+/// Where the checkpoint before the latest waits while the latest is renamed in.
+fn previous_checkpoint_dir(run: &Path) -> PathBuf {
+    run.join("checkpoint.old")
+}
+
+/// The run's complete checkpoint: `checkpoint/`, or `checkpoint.old/` when a
+/// kill came between a save's two renames.
+fn complete_checkpoint(run: &Path) -> Option<PathBuf> {
+    let (dir, old) = (checkpoint_dir(run), previous_checkpoint_dir(run));
+    vrb_durable::pick_complete(&dir, &old).map(Path::to_path_buf)
+}
+
+/// [`complete_checkpoint`], or an error naming the missing folder.
+fn existing_checkpoint(run: &Path) -> Result<PathBuf, TrainError> {
+    complete_checkpoint(run).ok_or_else(|| {
+        let dir = checkpoint_dir(run);
+        TrainError::io(&dir, std::io::Error::from(std::io::ErrorKind::NotFound))
+    })
 }
 
 /// Loads a run's checkpoint for a network configuration; an error names
@@ -283,7 +297,7 @@ pub fn load_checkpoint(
     cfg: &NetConfig,
     device: &Device,
 ) -> Result<(AffordanceNet, RunState, Vec<u8>), TrainError> {
-    let dir = checkpoint_dir(run);
+    let dir = existing_checkpoint(run)?;
     let sp = dir.join("state.json");
     let text = std::fs::read_to_string(&sp).map_err(|e| TrainError::io(&sp, e))?;
     let state: RunState = serde_json::from_str(&text)
@@ -310,7 +324,7 @@ pub fn load_checkpoint(
 
 /// Loads a run's latest checkpoint with the configuration it records.
 pub fn load_run(run: &Path, device: &Device) -> Result<(AffordanceNet, NetConfig), TrainError> {
-    let sp = checkpoint_dir(run).join("state.json");
+    let sp = existing_checkpoint(run)?.join("state.json");
     let text = std::fs::read_to_string(&sp).map_err(|e| TrainError::io(&sp, e))?;
     let state: RunState = serde_json::from_str(&text)
         .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", sp.display())))?;
@@ -365,7 +379,7 @@ pub fn train(
     };
     std::fs::create_dir_all(run).map_err(|e| TrainError::io(run, e))?;
     let mut optim = AdamConfig::new().init();
-    let (mut model, mut state) = if resume && checkpoint_dir(run).join("state.json").exists() {
+    let (mut model, mut state) = if resume && complete_checkpoint(run).is_some() {
         let (m, s, ob) = load_checkpoint(run, &cfg.net, &device)?;
         optim = optim
             .from_bytes(burn::tensor::Bytes::from_bytes_vec(ob))
@@ -461,13 +475,7 @@ pub fn train(
 }
 
 fn append_metrics(run: &Path, m: &EpochMetrics) -> Result<(), TrainError> {
-    use std::io::Write;
     let p = run.join("metrics.jsonl");
-    let mut f = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&p)
-        .map_err(|e| TrainError::io(&p, e))?;
     let line = serde_json::to_string(m).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
-    writeln!(f, "{line}").map_err(|e| TrainError::io(&p, e))
+    vrb_durable::append_line(&p, &line).map_err(|e| TrainError::io(&p, e))
 }

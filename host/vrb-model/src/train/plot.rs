@@ -13,17 +13,17 @@ pub fn loss_plot_path(run: &Path) -> PathBuf {
     run.join("loss.png")
 }
 
-/// Reads a run's `metrics.jsonl`; a bad line is an error naming its number.
+/// Reads a run's `metrics.jsonl`; a last line a kill cut short is left
+/// out, any other bad line is an error naming its number.
 pub fn read_metrics(run: &Path) -> Result<Vec<EpochMetrics>, TrainError> {
     let p = run.join("metrics.jsonl");
     let text = std::fs::read_to_string(&p).map_err(|e| TrainError::io(&p, e))?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| {
-            serde_json::from_str(l).map_err(|e| {
-                TrainError::Checkpoint(format!("{}: line {}: {e}", p.display(), i + 1))
-            })
+    let (lines, _torn) = vrb_durable::complete_lines(&text);
+    lines
+        .into_iter()
+        .map(|(n, l)| {
+            serde_json::from_str(l)
+                .map_err(|e| TrainError::Checkpoint(format!("{}: line {n}: {e}", p.display())))
         })
         .collect()
 }
