@@ -334,6 +334,8 @@ pub struct SimBus {
     /// Set to make the bus drop everything (a cut cable); shareable with
     /// whoever holds the bus's master.
     pub cut: Arc<AtomicBool>,
+    /// Set to drop the drives' TPDOs only (heartbeats go on): frozen feedback.
+    pub freeze_feedback: Arc<AtomicBool>,
 }
 
 /// Simulation step of [`SimBus`].
@@ -348,6 +350,7 @@ impl SimBus {
             now: Duration::ZERO,
             frames: 0,
             cut: Arc::new(AtomicBool::new(false)),
+            freeze_feedback: Arc::new(AtomicBool::new(false)),
         }
     }
 
@@ -369,16 +372,31 @@ impl SimBus {
         )
     }
 
+    /// Puts the drives' answers on the bus, unless it is cut (or, with
+    /// frozen feedback, without the TPDOs).
+    fn deliver(&mut self, mut out: Vec<Frame>) {
+        if self.cut.load(Ordering::Relaxed) {
+            return;
+        }
+        if self.freeze_feedback.load(Ordering::Relaxed) {
+            out.retain(|f| !matches!(service(f.id()), Service::Tpdo(..)));
+        }
+        self.frames += out.len() as u64;
+        self.inbox.extend(out);
+    }
+
+    /// Queues `f` as if a node had sent it (a faulty drive's frame).
+    pub fn inject(&mut self, f: Frame) {
+        self.inbox.push_back(f);
+    }
+
     fn advance(&mut self) {
         let mut out = Vec::new();
         for d in &mut self.drives {
             d.step(SIM_STEP, &mut out);
         }
         self.now += SIM_STEP;
-        if !self.cut.load(Ordering::Relaxed) {
-            self.frames += out.len() as u64;
-            self.inbox.extend(out);
-        }
+        self.deliver(out);
     }
 }
 
@@ -398,8 +416,7 @@ impl Bus for SimBus {
         for d in &mut self.drives {
             d.on_frame(f, &mut out);
         }
-        self.frames += out.len() as u64;
-        self.inbox.extend(out);
+        self.deliver(out);
         Ok(())
     }
     fn recv_until(&mut self, deadline: Duration) -> Result<Option<Frame>, BusError> {

@@ -380,7 +380,11 @@ fn control_loop<B: Bus>(
             q[i] = d.q as f32;
             dq[i] = d.dq as f32;
         }
-        stamp = stamp.wrapping_add(1);
+        // A repeated stamp tells the law the feedback is old (its stale
+        // check stops the arm); only a complete TPDO set is a new state.
+        if master.feedback_complete() {
+            stamp = stamp.wrapping_add(1);
+        }
         let s = ArmState {
             q,
             dq,

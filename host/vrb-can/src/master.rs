@@ -33,6 +33,10 @@ pub struct MasterConfig {
     pub sdo_timeout: Duration,
     /// Wait for boot-up and NMT state changes.
     pub boot_timeout: Duration,
+    /// Cycles in a row without every drive's two TPDOs before the feedback
+    /// counts as frozen (the drives quick-stopped, an error). Longer than
+    /// the heartbeat timeout, so that a node that is gone is named as lost.
+    pub max_late_cycles: u32,
 }
 
 impl MasterConfig {
@@ -47,6 +51,8 @@ impl MasterConfig {
             heartbeat_timeout: Duration::from_millis(70),
             sdo_timeout: Duration::from_millis(200),
             boot_timeout: Duration::from_secs(3),
+            // 80 ms at 4 ms: after the 70 ms heartbeat timeout.
+            max_late_cycles: 20,
         }
     }
 }
@@ -92,6 +98,16 @@ pub enum MasterError {
     /// A drive sent an emergency.
     #[error("{}; all drives quick-stopped", .0.describe())]
     Emergency(Emcy),
+    /// Some drive's TPDOs stopped arriving while its heartbeat goes on.
+    #[error(
+        "node {node}: feedback frozen ({cycles} cycles without its TPDOs); all drives quick-stopped"
+    )]
+    FeedbackFrozen {
+        /// The first drive whose TPDOs are missing.
+        node: u8,
+        /// Cycles in a row.
+        cycles: u32,
+    },
     /// A drive reports a fault.
     #[error("node {node}: drive in {state:?}")]
     Fault {
@@ -148,6 +164,8 @@ pub struct MasterStats {
     pub received: u64,
     /// Frames not understood.
     pub unknown: u64,
+    /// TPDOs from a known drive that did not decode (wrong length).
+    pub malformed_pdos: u64,
 }
 
 /// The master.
@@ -159,6 +177,8 @@ pub struct Master<B: Bus> {
     /// Counters.
     pub stats: MasterStats,
     next_cycle: Duration,
+    /// Cycles in a row that ended without a complete TPDO set.
+    late_in_a_row: u32,
 }
 
 impl<B: Bus> Master<B> {
@@ -189,6 +209,7 @@ impl<B: Bus> Master<B> {
             drives,
             stats: MasterStats::default(),
             next_cycle: Duration::ZERO,
+            late_in_a_row: 0,
         }
     }
 
@@ -220,8 +241,8 @@ impl<B: Bus> Master<B> {
                     d.last_heartbeat = Some(now);
                 }
             }
-            Service::Tpdo(1, n) => {
-                if let (Some(i), Ok(p)) = (idx(n, &self.drives), Tpdo1::decode(f)) {
+            Service::Tpdo(1, n) => match (idx(n, &self.drives), Tpdo1::decode(f)) {
+                (Some(i), Ok(p)) => {
                     let d = &mut self.drives[i];
                     d.statusword = p.statusword;
                     d.state = State::from_statusword(p.statusword);
@@ -229,15 +250,19 @@ impl<B: Bus> Master<B> {
                     d.last_tpdo = Some(now);
                     d.fresh |= 1;
                 }
-            }
-            Service::Tpdo(2, n) => {
-                if let (Some(i), Ok(p)) = (idx(n, &self.drives), Tpdo2::decode(f)) {
+                (Some(_), Err(_)) => self.stats.malformed_pdos += 1,
+                (None, _) => self.stats.unknown += 1,
+            },
+            Service::Tpdo(2, n) => match (idx(n, &self.drives), Tpdo2::decode(f)) {
+                (Some(i), Ok(p)) => {
                     let d = &mut self.drives[i];
                     d.dq = p.velocity as f64 * rad_per_count();
                     d.tau = p.torque as f64 / 1000.0 * d.rated_nm;
                     d.fresh |= 2;
                 }
-            }
+                (Some(_), Err(_)) => self.stats.malformed_pdos += 1,
+                (None, _) => self.stats.unknown += 1,
+            },
             Service::Emcy(n) => {
                 if let (Some(i), Ok(e)) = (idx(n, &self.drives), Emcy::decode(n, f)) {
                     self.drives[i].emcy.push(e);
@@ -432,10 +457,30 @@ impl<B: Bus> Master<B> {
         self.pump(end, None)?;
         self.next_cycle = end;
         self.stats.cycles += 1;
-        if self.drives.iter().any(|d| d.fresh != 3) {
-            self.stats.late_cycles += 1;
+        match self.drives.iter().find(|d| d.fresh != 3) {
+            None => self.late_in_a_row = 0,
+            Some(d) => {
+                let node = d.node;
+                self.stats.late_cycles += 1;
+                self.late_in_a_row = self.late_in_a_row.saturating_add(1);
+                // Only once the drives run: before that no TPDO is due.
+                let running = self.drives.iter().any(|d| d.last_tpdo.is_some());
+                if running && self.late_in_a_row > self.cfg.max_late_cycles {
+                    self.quick_stop_all()?;
+                    return Err(MasterError::FeedbackFrozen {
+                        node,
+                        cycles: self.late_in_a_row,
+                    });
+                }
+            }
         }
         Ok(())
+    }
+
+    /// Whether the last cycle received every drive's two TPDOs (fresh
+    /// feedback for the law; otherwise the feedback is the last one again).
+    pub fn feedback_complete(&self) -> bool {
+        self.late_in_a_row == 0
     }
 
     /// Cycles (zero torque) until every drive is in operation enabled.

@@ -72,6 +72,42 @@ fn seven_drives_boot_enable_follow_torque_and_stop_on_a_lost_heartbeat() {
 }
 
 #[test]
+fn frozen_feedback_with_live_heartbeats_stops_the_drives() {
+    let q0 = [0.0, -0.5, 0.0, -2.0, 0.0, 1.5, 0.8];
+    let mut m = Master::new(SimBus::panda(&q0), MasterConfig::chain(7));
+    m.boot().unwrap();
+    m.enable(Duration::from_millis(200)).unwrap();
+    m.cycle(&[0.0; 7], true, false).unwrap();
+    assert!(m.feedback_complete());
+    let freeze = m.bus_mut().freeze_feedback.clone();
+    freeze.store(true, std::sync::atomic::Ordering::Relaxed);
+    // The heartbeats go on: the TPDOs' absence must be what stops it,
+    // after max_late_cycles + 1 cycles.
+    let max = MasterConfig::chain(7).max_late_cycles as usize;
+    let mut errs = (0..=max).map(|_| m.cycle(&[0.0; 7], true, false));
+    let first_err = errs.by_ref().position(|r| r.is_err());
+    drop(errs);
+    assert_eq!(first_err, Some(max), "stopped after {first_err:?} cycles");
+    assert!(!m.feedback_complete());
+    assert!(m.stats.late_cycles as usize > max);
+}
+
+#[test]
+fn a_tpdo_of_the_wrong_length_is_counted_not_taken() {
+    let q0 = [0.0; 7];
+    let mut m = Master::new(SimBus::panda(&q0), MasterConfig::chain(7));
+    m.boot().unwrap();
+    m.enable(Duration::from_millis(200)).unwrap();
+    let before = m.stats.malformed_pdos;
+    // A TPDO1 of node 2 with 3 bytes instead of 6, as a faulty drive would send.
+    let bad = vrb_can::frame::Frame::new(0x182, &[1, 2, 3]).unwrap();
+    m.bus_mut().inject(bad);
+    m.cycle(&[0.0; 7], true, false).unwrap();
+    assert_eq!(m.stats.malformed_pdos, before + 1);
+    assert!(m.drives[1].q.abs() < 1e-6, "the bad frame moved joint 2");
+}
+
+#[test]
 fn a_drive_stops_itself_when_the_master_goes_silent() {
     let mut m = Master::new(SimBus::panda(&[0.0; 7]), MasterConfig::chain(7));
     m.boot().unwrap();
