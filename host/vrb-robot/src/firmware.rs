@@ -14,6 +14,9 @@ use vrb_core::wire::{
     self, CtrlMsg, Decoder, Envelope, HostMsg, IMAGE_CHUNK, MAX_FRAME, StateReport,
 };
 
+mod peer;
+mod qmp;
+
 /// The watchdog while a session uploads a crop and waits for an inference, ms.
 const QEMU_INFER_WATCHDOG_MS: u16 = 250;
 
@@ -75,24 +78,37 @@ pub struct QemuServer {
     child: Child,
     /// The UART's `HOST:PORT`.
     pub addr: String,
+    _qmp_dir: tempfile::TempDir,
 }
 
 impl QemuServer {
     /// Starts QEMU on `elf` and waits until its UART port accepts connections.
+    /// QEMU binds the port itself (port 0, the kernel's choice) and says which
+    /// over QMP on a socket in a private folder: no port is released and
+    /// handed over, so no other process can take it in between.
     pub fn spawn(elf: &Path) -> Result<Self, LinkError> {
         if !elf.is_file() {
             return Err(LinkError::NoElf(elf.to_path_buf()));
         }
-        // A free port: bound and released here, taken by QEMU right after.
-        let port = TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-        let addr = format!("127.0.0.1:{port}");
+        let qmp_dir = tempfile::Builder::new().prefix("vrb-qmp").tempdir()?;
+        let qmp = qmp_dir.path().join("qmp.sock");
         let mut cmd = qemu_command(elf, false);
-        cmd.args(["-serial", &format!("tcp:{addr},server=on,wait=off")]);
+        cmd.args(["-serial", "tcp:127.0.0.1:0,server=on,wait=off"]);
+        cmd.arg("-qmp")
+            .arg(format!("unix:{},server=on,wait=off", qmp.display()));
         cmd.stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::piped());
         let qemu = format!("{:?}", cmd.get_program());
         let mut child = cmd.spawn().map_err(|err| LinkError::Spawn { qemu, err })?;
+        let addr = match qmp::serial_address(&qmp, &mut child) {
+            Ok(a) => a,
+            Err(e) => {
+                let _ = child.kill();
+                let _ = child.wait();
+                return Err(e);
+            }
+        };
         let t0 = Instant::now();
         loop {
             // A probe connection; QEMU serves the next client after it closes.
@@ -115,7 +131,11 @@ impl QemuServer {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        Ok(Self { child, addr })
+        Ok(Self {
+            child,
+            addr,
+            _qmp_dir: qmp_dir,
+        })
     }
 }
 
@@ -155,7 +175,13 @@ impl FirmwareLink {
         let t0 = Instant::now();
         let stream = loop {
             match listener.accept() {
-                Ok((s, _)) => break s,
+                // Only QEMU's own connection: anyone else on this machine
+                // could connect to the port first.
+                Ok((s, peer)) if peer::owned_by(child.id(), &peer) => break s,
+                Ok((s, peer)) => {
+                    eprintln!("warning: refused a connection from {peer}: not the QEMU child's");
+                    drop(s);
+                }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
                     if let Some(status) = child.try_wait()? {
                         let mut err = String::new();
@@ -178,6 +204,7 @@ impl FirmwareLink {
         };
         stream.set_nonblocking(false)?;
         stream.set_nodelay(true)?;
+        stream.set_write_timeout(Some(crate::transport::WRITE_TIMEOUT))?;
         Ok(Self {
             child,
             stream,

@@ -21,6 +21,10 @@ pub enum Endpoint {
     Tcp(String),
 }
 
+/// Longest a write may block (a peer that stops reading): then it is an
+/// error and the link goes down instead of hanging the caller.
+pub const WRITE_TIMEOUT: Duration = Duration::from_secs(1);
+
 /// Baud rate when a port names none: the firmware UART's rate on real boards.
 pub const DEFAULT_BAUD: u32 = 921_600;
 
@@ -102,6 +106,7 @@ impl TcpTransport {
             match TcpStream::connect_timeout(&a, Duration::from_secs(2)) {
                 Ok(s) => {
                     s.set_nodelay(true)?;
+                    s.set_write_timeout(Some(WRITE_TIMEOUT))?;
                     return Ok(Self(s));
                 }
                 Err(e) => last = e,
@@ -205,6 +210,28 @@ mod tests {
             .err()
             .unwrap();
         let _ = e.to_string(); // serialport's message; the link adds the path
+    }
+
+    #[test]
+    fn a_peer_that_stops_reading_makes_a_write_fail_not_hang() {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = l.local_addr().unwrap().to_string();
+        let (tx, rx) = std::sync::mpsc::channel::<()>();
+        // Accepts and never reads, until told to go.
+        let h = std::thread::spawn(move || {
+            let (_s, _) = l.accept().unwrap();
+            let _ = rx.recv();
+        });
+        let mut t = TcpTransport::open(&addr).unwrap();
+        let chunk = vec![0u8; 1 << 20];
+        let t0 = std::time::Instant::now();
+        let e = (0..1024)
+            .find_map(|_| t.write_all(&chunk).err())
+            .expect("socket buffers are far below 1 GiB");
+        assert!(quiet(&e), "{e}");
+        assert!(t0.elapsed() < WRITE_TIMEOUT * 5, "{:?}", t0.elapsed());
+        tx.send(()).unwrap();
+        h.join().unwrap();
     }
 
     #[test]
