@@ -45,7 +45,7 @@ impl Controller {
     /// is refused and the old one kept.
     pub fn set_watchdog(&mut self, seconds: f32) -> Result<(), CommandError> {
         let (lo, hi) = WATCHDOG_S;
-        if !(seconds >= lo && seconds <= hi) {
+        if !(lo..=hi).contains(&seconds) {
             return Err(CommandError::BadWatchdog);
         }
         // At least one cycle, whatever the period.
@@ -105,7 +105,7 @@ impl Controller {
 
     fn too_fast(&self, dq: &JointVec) -> bool {
         let f = self.cfg.velocity_limit;
-        if !(f > 0.0) {
+        if f.is_nan() || f <= 0.0 {
             return false;
         }
         let limits = self.chain.limits();
