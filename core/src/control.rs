@@ -50,6 +50,8 @@ impl Faults {
     /// A waypoint's segment would have taken longer than
     /// [`crate::traj::MAX_SEGMENT_S`] at the speed bounds.
     pub const SEGMENT_TOO_LONG: u16 = 1 << 7;
+    /// The firmware panicked (sent once by its panic handler, with zero torque).
+    pub const PANIC: u16 = 1 << 8;
     /// Whether no flag is set.
     pub fn is_empty(self) -> bool {
         self.0 == 0
@@ -201,8 +203,8 @@ impl Config {
     /// joint-limit barrier over the last 0.05 rad reaching half the effort
     /// limit (6 Nm on the wrist joints). Safe stop: bias within half the
     /// effort limits, 20 Nm per cycle (87 Nm to 0 in 5 cycles). Faults at
-    /// the rated speeds (for more than 3 cycles), 0.5 rad or 0.25 m of
-    /// tracking error.
+    /// the rated speeds (for more than 3 cycles), 1 rad or 0.3 m of
+    /// tracking error (a blocked arm, not a lagging one).
     pub fn panda() -> Self {
         let chain = crate::kin::panda();
         let mut half_effort = JointVec::zeros();
@@ -219,8 +221,8 @@ impl Config {
             velocity_limit: 1.0,
             velocity_cycles: 3,
             tracking_limit: TrackingLimit {
-                joint: 0.5,
-                cartesian: 0.25,
+                joint: 1.0,
+                cartesian: 0.3,
             },
             watchdog_cycles: 50,
             stale_cycles: 20,

@@ -31,6 +31,87 @@ pub fn send(tx: &mut dyn Tx, seq: u16, msg: &CtrlMsg) {
     }
 }
 
+/// Bytes [`TxBuffer`] holds: about 13 state reports, or 50 torque
+/// answers; at 921,600 baud 22 ms of output.
+pub const TX_BYTES: usize = 2048;
+
+/// Outgoing bytes waiting for the UART. Senders (the control cycle, the
+/// main loop) put whole frames in without waiting; a frame that does not
+/// fit is dropped and counted, never sent in part. [`TxBuffer::drain`]
+/// hands bytes to the UART as fast as it takes them, without waiting.
+pub struct TxBuffer {
+    q: heapless::Deque<u8, TX_BYTES>,
+    dropped: u32,
+}
+
+impl Default for TxBuffer {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl TxBuffer {
+    /// An empty buffer.
+    pub const fn new() -> Self {
+        Self {
+            q: heapless::Deque::new(),
+            dropped: 0,
+        }
+    }
+
+    /// Frames dropped for want of room.
+    pub fn dropped(&self) -> u32 {
+        self.dropped
+    }
+
+    /// Bytes waiting.
+    pub fn len(&self) -> usize {
+        self.q.len()
+    }
+
+    /// Whether nothing waits.
+    pub fn is_empty(&self) -> bool {
+        self.q.is_empty()
+    }
+
+    /// Moves waiting bytes to `write` while it accepts them (it returns
+    /// false when the transmitter is full); at most [`TX_BYTES`] per call.
+    pub fn drain(&mut self, mut write: impl FnMut(u8) -> bool) {
+        while let Some(&b) = self.q.front() {
+            if !write(b) {
+                return;
+            }
+            self.q.pop_front();
+        }
+    }
+}
+
+impl Tx for TxBuffer {
+    fn send(&mut self, bytes: &[u8]) {
+        if TX_BYTES - self.q.len() < bytes.len() {
+            self.dropped = self.dropped.saturating_add(1);
+            return;
+        }
+        for &b in bytes {
+            // Cannot fail: the room was checked above.
+            let _ = self.q.push_back(b);
+        }
+    }
+}
+
+/// The frame a panic handler sends before it halts: zero torque, safe
+/// stop, [`Faults::PANIC`], answering no particular state (stamp 0).
+/// Returns its length in `buf`.
+pub fn panic_frame(buf: &mut [u8; MAX_FRAME]) -> usize {
+    let msg = CtrlMsg::Torques {
+        stamp: 0,
+        tau: [0.0; 8],
+        mode: Mode::SafeStop,
+        faults: vrb_core::control::Faults(vrb_core::control::Faults::PANIC),
+    };
+    wire::encode(0, &msg, buf).unwrap_or(0)
+}
+
 /// The Panda's ready pose (inside every joint's limits).
 pub use vrb_core::kin::panda_ready as ready_pose;
 

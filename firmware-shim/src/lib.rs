@@ -1,6 +1,7 @@
 //! vrb-firmware: vrb-core as Cortex-M4F firmware for QEMU's `mps2-an386`.
 //!
 //! - [`uart`]: the board's CMSDK APB UART0 (polled), where the wire protocol runs.
+//! - [`watchdog`]: the board's CMSDK APB watchdog, fed by every control cycle.
 //! - [`clock`]: SysTick as the 1 kHz control tick and as a cycle counter.
 //! - [`semihost`]: ending a QEMU test run with its verdict (self-test, checks, bench).
 //! - [`app`]: what the firmware does with messages and ticks: the controller,
@@ -15,6 +16,7 @@ pub mod app;
 pub mod clock;
 pub mod semihost;
 pub mod uart;
+pub mod watchdog;
 
 /// The model blob the firmware was built with (`VRB_BLOB`; empty if none).
 pub static BLOB: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/model.vrbq"));

@@ -43,7 +43,20 @@ impl Uart {
         }
     }
 
-    /// Sends `bytes`, waiting while the transmitter is full.
+    /// Writes `b` if the transmitter has room; false (nothing written) if not.
+    pub fn try_write(&mut self, b: u8) -> bool {
+        // SAFETY: as in `init`.
+        unsafe {
+            if read_volatile(STATE) & TX_FULL != 0 {
+                return false;
+            }
+            write_volatile(DATA, b as u32);
+        }
+        true
+    }
+
+    /// Sends `bytes`, waiting while the transmitter is full (for the panic
+    /// handler only: everything else goes through [`crate::app::TxBuffer`]).
     pub fn write(&mut self, bytes: &[u8]) {
         for &b in bytes {
             // SAFETY: as in `init`. The wait is bounded by the UART draining.

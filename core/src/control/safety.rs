@@ -303,7 +303,7 @@ mod tests {
         c.start().unwrap();
         c.step(&at_rest(0));
         let mut q = panda_ready();
-        q[0] += 1.0;
+        q[0] += 1.5;
         c.push(Waypoint::Joint {
             q,
             min_duration: 0.0,

@@ -13,4 +13,4 @@ pub use frame::{DecodeStats, Decoder, FrameError, MAX_FRAME, encode};
 pub use msg::*;
 
 /// Version of the message set; a frame with another version is refused.
-pub const PROTOCOL_VERSION: u8 = 1;
+pub const PROTOCOL_VERSION: u8 = 2;

@@ -131,6 +131,8 @@ pub struct CycleStats {
     pub max_us: f32,
     /// Ticks whose cycle started late (the previous one ran over).
     pub overruns: u32,
+    /// Outgoing frames dropped because the transmit buffer was full.
+    pub tx_dropped: u32,
 }
 
 /// The controller's state, sent at the configured rate.

@@ -9,7 +9,10 @@
 //!    e-stop (only `ResetEStop` does);
 //! 5. the tiny network in flash gives the host engine's output bit for bit,
 //!    called directly and through uploaded image chunks;
-//! 6. the control cycle runs from the real SysTick interrupt at 1 kHz.
+//! 6. the control cycle runs from the real SysTick interrupt at 1 kHz;
+//! 7. the transmit buffer drops whole frames when full and counts them, and
+//!    the panic handler's frame commands zero torque;
+//! 0. (first, across a reset) the hardware watchdog resets a hung firmware.
 #![no_std]
 #![no_main]
 
@@ -20,7 +23,7 @@ use cortex_m_rt::{entry, exception};
 use cortex_m_semihosting::hprintln;
 use vrb_core::control::{Faults, Mode};
 use vrb_core::wire::{self, CtrlMsg, Decoder, ErrorCode, HostMsg, IMAGE_CHUNK, MAX_FRAME};
-use vrb_firmware::app::{self, Arena, Control, ImageSlot, Inference, Tx};
+use vrb_firmware::app::{self, Arena, Control, ImageSlot, Inference, Tx, TxBuffer};
 use vrb_firmware::clock::{self, RELOAD, WRAPS};
 
 /// Decodes what the firmware sends, as a host would.
@@ -75,11 +78,69 @@ fn check(ok: &mut bool, cond: bool, what: &str) {
 }
 
 static mut ARENA: Arena = Arena([0; app::ARENA_BYTES]);
+
+/// Survives a reset (not zeroed by the runtime): says the watchdog test ran.
+#[unsafe(link_section = ".uninit.WDOG")]
+static mut WDOG_MARK: core::mem::MaybeUninit<u32> = core::mem::MaybeUninit::uninit();
+const WDOG_MAGIC: u32 = 0x5744_4f47;
+
+/// Step 0: on the first boot, start the watchdog and hang (never feed it):
+/// the reset must come and boot this again, which then sees the mark.
+fn watchdog_resets_a_hang(ok: &mut bool) {
+    hprintln!("0. hardware watchdog");
+    let mark = core::ptr::addr_of_mut!(WDOG_MARK).cast::<u32>();
+    // SAFETY: single-threaded here, before any interrupt is enabled; a
+    // never-written word reads as whatever RAM held.
+    if unsafe { mark.read_volatile() } == WDOG_MAGIC {
+        unsafe { mark.write_volatile(0) };
+        check(ok, true, "the watchdog reset the hung firmware");
+        return;
+    }
+    unsafe { mark.write_volatile(WDOG_MAGIC) };
+    let _w = vrb_firmware::watchdog::Watchdog::start(2);
+    // Hang: 4 ms of time-out are about 100k cycles; wait far longer.
+    for _ in 0..50_000_000u32 {
+        cortex_m::asm::nop();
+    }
+    unsafe { mark.write_volatile(0) };
+    check(ok, false, "the watchdog reset the hung firmware");
+}
+
+fn tx_buffer_and_panic_frame(ok: &mut bool) {
+    hprintln!("7. transmit buffer, panic frame");
+    let mut tx = TxBuffer::new();
+    let frame = [7u8; 100];
+    for _ in 0..30 {
+        tx.send(&frame);
+    }
+    check(
+        ok,
+        tx.len() == 2000 && tx.dropped() == 10,
+        "20 frames of 100 bytes kept, 10 dropped whole and counted",
+    );
+    let mut taken = 0;
+    tx.drain(|_| {
+        taken += 1;
+        taken <= 150
+    });
+    check(ok, tx.len() == 1850, "drain stops when the UART is full");
+    let mut buf = [0u8; MAX_FRAME];
+    let n = app::panic_frame(&mut buf);
+    let mut dec = Decoder::new();
+    let got = buf[..n].iter().find_map(|&b| dec.feed::<CtrlMsg>(b));
+    let zero = matches!(
+        got,
+        Some(Ok(wire::Envelope { msg: CtrlMsg::Torques { tau, mode: Mode::SafeStop, faults, .. }, .. }))
+            if tau == [0.0; 8] && faults.has(Faults::PANIC)
+    );
+    check(ok, zero, "the panic frame is zero torque, safe stop, PANIC");
+}
 static LIVE: Mutex<RefCell<Option<Control>>> = Mutex::new(RefCell::new(None));
 
 #[entry]
 fn main() -> ! {
     let mut ok = true;
+    watchdog_resets_a_hang(&mut ok);
     let mut c = Control::new();
     let mut host = Host::default();
     let mut seq = 0u16;
@@ -348,6 +409,7 @@ fn main() -> ! {
         "200 control cycles ran from the SysTick handler",
     );
 
+    tx_buffer_and_panic_frame(&mut ok);
     hprintln!("self-test {}", if ok { "passed" } else { "FAILED" });
     vrb_firmware::semihost::exit(ok)
 }

@@ -1,9 +1,11 @@
 //! The controller firmware: the wire protocol on UART0, the impedance law at
 //! 1 kHz from SysTick, the affordance network on request.
 //!
-//! The SysTick handler runs the control cycle and then drains the UART, so
-//! heartbeats and commands are handled every millisecond even while the main
-//! loop is busy with an inference; the main loop drains it too when idle.
+//! The SysTick handler runs the control cycle, feeds the watchdog and then
+//! drains the UART both ways, so heartbeats and commands are handled every
+//! millisecond even while the main loop is busy with an inference; the main
+//! loop drains it too when idle. Output goes through a buffer (whole frames
+//! or none, drops counted in the state report): no handler waits on the UART.
 #![no_std]
 #![no_main]
 
@@ -12,11 +14,17 @@ use core::sync::atomic::{AtomicUsize, Ordering};
 use cortex_m::interrupt::{self, Mutex};
 use cortex_m::peripheral::SCB;
 use cortex_m_rt::{entry, exception};
-use vrb_firmware::app::{self, Arena, Control, ImageSlot, Inference};
+use vrb_firmware::app::{self, Arena, Control, ImageSlot, Inference, TxBuffer};
 use vrb_firmware::clock::{self, RELOAD, WRAPS};
 use vrb_firmware::uart::Uart;
+use vrb_firmware::watchdog::Watchdog;
 
 static CONTROL: Mutex<RefCell<Option<Control>>> = Mutex::new(RefCell::new(None));
+static TX: Mutex<RefCell<TxBuffer>> = Mutex::new(RefCell::new(TxBuffer::new()));
+static WATCHDOG: Mutex<RefCell<Option<Watchdog>>> = Mutex::new(RefCell::new(None));
+/// The hardware watchdog's time-out: the chip resets 1 s after the last
+/// control cycle (generous: QEMU's ticks come late on a loaded host).
+const WATCHDOG_MS: u32 = 500;
 static IMAGE: ImageSlot = ImageSlot::new();
 static CROP_BYTES: AtomicUsize = AtomicUsize::new(0);
 static mut ARENA: Arena = Arena([0; app::ARENA_BYTES]);
@@ -28,16 +36,12 @@ const MAIN_BUDGET: usize = 64;
 
 fn poll(budget: usize) {
     interrupt::free(|cs| {
+        let mut tx = TX.borrow(cs).borrow_mut();
         if let Some(c) = CONTROL.borrow(cs).borrow_mut().as_mut() {
             let crop = CROP_BYTES.load(Ordering::Relaxed);
-            c.poll(
-                &mut Uart::shared(),
-                &mut Uart::shared(),
-                &IMAGE,
-                crop,
-                budget,
-            );
+            c.poll(&mut Uart::shared(), &mut *tx, &IMAGE, crop, budget);
         }
+        tx.drain(|b| Uart::shared().try_write(b));
     });
 }
 
@@ -50,7 +54,12 @@ fn main() -> ! {
         }
     };
     let _uart = Uart::init();
-    interrupt::free(|cs| CONTROL.borrow(cs).replace(Some(Control::new())));
+    interrupt::free(|cs| {
+        CONTROL.borrow(cs).replace(Some(Control::new()));
+        WATCHDOG
+            .borrow(cs)
+            .replace(Some(Watchdog::start(WATCHDOG_MS)));
+    });
     // SAFETY: the only reference to ARENA, taken once here before any interrupt uses it.
     let arena = unsafe { &mut *core::ptr::addr_of_mut!(ARENA) };
     let mut infer = Inference::new(vrb_firmware::BLOB, arena);
@@ -64,7 +73,7 @@ fn main() -> ! {
             interrupt::free(|cs| {
                 if let Some(c) = CONTROL.borrow(cs).borrow_mut().as_mut() {
                     let seq = c.seq();
-                    app::send(&mut Uart::shared(), seq, &reply);
+                    app::send(&mut *TX.borrow(cs).borrow_mut(), seq, &reply);
                 }
             });
         }
@@ -76,8 +85,13 @@ fn SysTick() {
     WRAPS.fetch_add(1, Ordering::Release);
     let start = clock::within_period(RELOAD);
     interrupt::free(|cs| {
+        let mut tx = TX.borrow(cs).borrow_mut();
         if let Some(c) = CONTROL.borrow(cs).borrow_mut().as_mut() {
-            c.cycle(&mut Uart::shared());
+            c.cycle(&mut *tx);
+            if let Some(w) = WATCHDOG.borrow(cs).borrow_mut().as_mut() {
+                w.feed();
+            }
+            c.stats.tx_dropped = tx.dropped();
             let end = clock::within_period(RELOAD);
             let us = end.saturating_sub(start) as f32 / (clock::CORE_HZ / 1_000_000) as f32;
             c.stats.last_us = us;
@@ -93,8 +107,13 @@ fn SysTick() {
 
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo) -> ! {
-    // No panic is reachable from input; should one happen, stop commanding torque.
+    // No panic is reachable from input; should one happen, command zero
+    // torque once (past whatever is buffered), then halt: the watchdog,
+    // no longer fed, resets the chip.
     interrupt::disable();
+    let mut buf = [0u8; vrb_core::wire::MAX_FRAME];
+    let n = app::panic_frame(&mut buf);
+    Uart::shared().write(&buf[..n]);
     loop {
         cortex_m::asm::wfi();
     }

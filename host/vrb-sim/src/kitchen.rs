@@ -313,6 +313,10 @@ impl Kitchen {
         let mut cfg = Config::panda();
         // In-process link: no messages to lose, so no watchdog.
         cfg.watchdog_cycles = 0;
+        // The simulated arm's contacts (a wrist knocked free of a handle)
+        // spin its light wrist joints past their rating for a few ms, which
+        // a geared arm does not do: the speed fault here trips at twice it.
+        cfg.velocity_limit = 2.0;
         // The planner checks joint targets against the limits of the model
         // the controller runs on (the kitchen's ranges differ from the
         // datasheet's, e.g. joint 6 may go negative here).
