@@ -122,18 +122,12 @@ bench: setup
 fmt:
 	$(CARGO) fmt --all
 
-# Fuzz the blob loader (and executor) and the wire decoder for FUZZ_SECONDS per target, seeded with a real
-# tiny blob. cargo-fuzz needs nightly flags; RUSTC_BOOTSTRAP lets the stable
-# toolchain accept them, and the sanitizer is off (stable ships no ASan runtime).
+# Every fuzz target (blob loader and executor, wire decoder, 100DOH pickle,
+# the firmware's receive path with its controller, candump lines, the CAN
+# frame decoders) for FUZZ_SECONDS each, from the committed seeds
+# (scripts/fuzz.sh); `.ci/run` runs them for FUZZ_SECONDS=$(CI_FUZZ_SECONDS).
 FUZZ_SECONDS ?= 60
+CI_FUZZ_SECONDS := 10
 fuzz: setup
 	@command -v cargo-fuzz >/dev/null || $(CARGO) install cargo-fuzz --locked
-	$(CARGO) build --release -p vrb-host
-	mkdir -p fuzz/corpus/blob_load fuzz/corpus/blob_fixed_crc
-	./target/release/vrb-host demo-blob --config tiny --out fuzz/corpus/blob_load/tiny.vrbq
-	cp fuzz/corpus/blob_load/tiny.vrbq fuzz/corpus/blob_fixed_crc/
-	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none blob_load -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048
-	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none blob_fixed_crc -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048
-	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none wire_decoder -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048
-	mkdir -p fuzz/corpus/epic_pickle && cp fixtures/human-videos/hand-objects/P01/*.pkl fuzz/corpus/epic_pickle/
-	cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run --sanitizer none epic_pickle -- -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=2048
+	FUZZ_SECONDS=$(FUZZ_SECONDS) ./scripts/fuzz.sh
