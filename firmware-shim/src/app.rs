@@ -20,6 +20,12 @@ use vrb_core::wire::{
 pub trait Tx {
     /// Sends one whole frame.
     fn send(&mut self, bytes: &[u8]);
+    /// Sends a frame that the next one of its kind replaces (a periodic
+    /// state report): a sender short of room drops these first, keeping
+    /// room for replies and torques.
+    fn send_periodic(&mut self, bytes: &[u8]) {
+        self.send(bytes);
+    }
 }
 
 /// Encodes and sends `msg`; a message too large for a frame is a bug in this
@@ -27,7 +33,10 @@ pub trait Tx {
 pub fn send(tx: &mut dyn Tx, seq: u16, msg: &CtrlMsg) {
     let mut buf = [0u8; MAX_FRAME];
     if let Ok(n) = wire::encode(seq, msg, &mut buf) {
-        tx.send(&buf[..n]);
+        match msg {
+            CtrlMsg::State(_) => tx.send_periodic(&buf[..n]),
+            _ => tx.send(&buf[..n]),
+        }
     }
 }
 
@@ -86,9 +95,9 @@ impl TxBuffer {
     }
 }
 
-impl Tx for TxBuffer {
-    fn send(&mut self, bytes: &[u8]) {
-        if TX_BYTES - self.q.len() < bytes.len() {
+impl TxBuffer {
+    fn push(&mut self, bytes: &[u8], keep_free: usize) {
+        if TX_BYTES - self.q.len() < bytes.len() + keep_free {
             self.dropped = self.dropped.saturating_add(1);
             return;
         }
@@ -96,6 +105,19 @@ impl Tx for TxBuffer {
             // Cannot fail: the room was checked above.
             let _ = self.q.push_back(b);
         }
+    }
+}
+
+/// Room a periodic frame leaves for replies: two of the largest frames.
+const REPLY_RESERVE: usize = 2 * MAX_FRAME;
+
+impl Tx for TxBuffer {
+    fn send(&mut self, bytes: &[u8]) {
+        self.push(bytes, 0);
+    }
+
+    fn send_periodic(&mut self, bytes: &[u8]) {
+        self.push(bytes, REPLY_RESERVE);
     }
 }
 
