@@ -3,7 +3,7 @@
 //! never panics and its torques stay finite and within the arm's limits.
 
 use proptest::prelude::*;
-use vrb_core::wire::{self, HostMsg, HoldMode, MAX_FRAME};
+use vrb_core::wire::{self, HoldMode, HostMsg, MAX_FRAME};
 use vrb_firmware::app::{Control, ImageSlot, TxBuffer};
 
 /// Finite values mostly, the troublesome ones sometimes.
@@ -45,11 +45,13 @@ fn message() -> impl Strategy<Value = HostMsg> {
             proptest::array::uniform4(value()),
             value()
         )
-            .prop_map(|(position, quaternion_wxyz, min_duration)| HostMsg::PushCartesian {
-                position,
-                quaternion_wxyz,
-                min_duration,
-            }),
+            .prop_map(
+                |(position, quaternion_wxyz, min_duration)| HostMsg::PushCartesian {
+                    position,
+                    quaternion_wxyz,
+                    min_duration,
+                }
+            ),
         (value(), value()).prop_map(|(width, force)| HostMsg::Gripper { width, force }),
         (joints(), joints(), joints(), any::<u32>()).prop_map(|(q, dq, coriolis, stamp)| {
             HostMsg::ArmState {

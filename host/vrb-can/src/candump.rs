@@ -58,7 +58,11 @@ pub fn parse_line(text: &str) -> Result<Entry, String> {
         .next()
         .and_then(|s| s.strip_prefix('(')?.strip_suffix(')'))
         .ok_or("no (timestamp)")?;
-    let t: f64 = t.parse().map_err(|_| format!("timestamp {t:?}"))?;
+    let t: f64 = t
+        .parse()
+        .ok()
+        .filter(|t: &f64| t.is_finite())
+        .ok_or_else(|| format!("timestamp {t:?}"))?;
     let iface = it.next().ok_or("no interface")?.to_string();
     let body = it.next().ok_or("no ID#DATA")?;
     if it.next().is_some() {
@@ -74,7 +78,7 @@ pub fn parse_line(text: &str) -> Result<Entry, String> {
     if data.starts_with('R') {
         return Err("remote frames are not used by CANopen here".into());
     }
-    if data.len() % 2 != 0 || data.len() > 16 {
+    if data.len() % 2 != 0 || data.len() > 16 || !data.is_ascii() {
         return Err(format!(
             "data {data:?}: expected up to 8 bytes of hex pairs"
         ));
@@ -169,6 +173,18 @@ mod tests {
                 .unwrap_err()
                 .contains("remote")
         );
+    }
+
+    #[test]
+    fn non_finite_times_and_non_ascii_data_are_refused_not_panicked_on() {
+        for bad in [
+            "(NaN) can0 181#00",
+            "(inf) can0 181#00",
+            // 4 bytes, an even count: the old hex loop sliced into the é.
+            "(1.0) can0 181#aéb",
+        ] {
+            assert!(parse_line(bad).is_err(), "{bad}");
+        }
     }
 
     #[test]
