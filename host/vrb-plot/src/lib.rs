@@ -167,7 +167,9 @@ impl Chart {
                     let mut chart = $chart;
                     let mut mesh = chart.configure_mesh();
                     if text {
-                        mesh.x_desc(&self.x_label).y_desc(&self.y_label);
+                        mesh.x_desc(&self.x_label)
+                            .y_desc(&self.y_label)
+                            .y_label_formatter(&|v| tick_label(*v));
                     } else {
                         mesh.disable_x_axis().disable_y_axis();
                     }
@@ -229,8 +231,36 @@ impl Chart {
     }
 }
 
+/// An axis value with three significant digits and no float noise
+/// (log-scale ticks such as 0.6000000000000001 read 0.6).
+fn tick_label(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let mag = v.abs().log10().floor() as i32;
+    if !(-3..6).contains(&mag) {
+        return format!("{v:.2e}");
+    }
+    let decimals = (2 - mag).max(0) as usize;
+    let s = format!("{v:.decimals$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn tick_labels_carry_no_float_noise() {
+        assert_eq!(super::tick_label(0.6000000000000001), "0.6");
+        assert_eq!(super::tick_label(0.30000000000000004), "0.3");
+        assert_eq!(super::tick_label(12.5), "12.5");
+        assert_eq!(super::tick_label(1500.0), "1500");
+        assert_eq!(super::tick_label(0.0001234), "1.23e-4");
+    }
+
     use super::*;
 
     #[test]
