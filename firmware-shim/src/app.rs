@@ -21,8 +21,8 @@ pub trait Tx {
     /// Sends one whole frame.
     fn send(&mut self, bytes: &[u8]);
     /// Sends a frame that the next one of its kind replaces (a periodic
-    /// state report): a sender short of room drops these first, keeping
-    /// room for replies and torques.
+    /// state report): a buffered sender drops these first, keeping room
+    /// for replies and torques and the reports fresh.
     fn send_periodic(&mut self, bytes: &[u8]) {
         self.send(bytes);
     }
@@ -108,8 +108,10 @@ impl TxBuffer {
     }
 }
 
-/// Room a periodic frame leaves for replies: two of the largest frames.
-const REPLY_RESERVE: usize = 2 * MAX_FRAME;
+/// Most bytes a periodic frame may find waiting: a state report is sent
+/// only into a nearly empty buffer, so reports reach the host fresh (a
+/// backlog of them on a slow UART is old news) and replies keep the room.
+const PERIODIC_BACKLOG: usize = 256;
 
 impl Tx for TxBuffer {
     fn send(&mut self, bytes: &[u8]) {
@@ -117,7 +119,7 @@ impl Tx for TxBuffer {
     }
 
     fn send_periodic(&mut self, bytes: &[u8]) {
-        self.push(bytes, REPLY_RESERVE);
+        self.push(bytes, TX_BYTES.saturating_sub(PERIODIC_BACKLOG));
     }
 }
 

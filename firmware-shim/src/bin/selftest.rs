@@ -124,14 +124,21 @@ fn tx_buffer_and_panic_frame(ok: &mut bool) {
         taken <= 150
     });
     check(ok, tx.len() == 1850, "drain stops when the UART is full");
-    // State reports leave room for replies: refused while a reply still fits.
+    // State reports go only into a nearly empty buffer; a reply still fits.
     let dropped = tx.dropped();
     tx.send_periodic(&[1u8; 100]);
     tx.send(&[2u8; 100]);
     check(
         ok,
         tx.dropped() == dropped + 1 && tx.len() == 1950,
-        "a state report is dropped first, a reply still goes in",
+        "a state report is dropped behind a backlog, a reply still goes in",
+    );
+    tx.drain(|_| true);
+    tx.send_periodic(&[1u8; 100]);
+    check(
+        ok,
+        tx.len() == 100,
+        "a state report goes into an empty buffer",
     );
     let mut buf = [0u8; MAX_FRAME];
     let n = app::panic_frame(&mut buf);
