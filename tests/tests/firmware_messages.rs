@@ -76,13 +76,13 @@ fn message() -> impl Strategy<Value = HostMsg> {
 /// a cut frame).
 #[derive(Debug, Clone)]
 enum Input {
-    Msg(HostMsg),
+    Msg(Box<HostMsg>),
     Bytes(Vec<u8>),
 }
 
 fn input() -> impl Strategy<Value = Input> {
     prop_oneof![
-        4 => message().prop_map(Input::Msg),
+        4 => message().prop_map(|m| Input::Msg(Box::new(m))),
         1 => proptest::collection::vec(any::<u8>(), 0..64).prop_map(Input::Bytes),
     ]
 }
@@ -102,7 +102,7 @@ proptest! {
         for (i, (inp, cycles)) in seq.iter().enumerate() {
             let bytes: Vec<u8> = match inp {
                 Input::Msg(m) => {
-                    let n = wire::encode(i as u16, m, &mut frame).unwrap_or(0);
+                    let n = wire::encode(i as u16, m.as_ref(), &mut frame).unwrap_or(0);
                     frame[..n].to_vec()
                 }
                 Input::Bytes(b) => b.clone(),
