@@ -25,13 +25,14 @@ setup:
 		|| python3 -m pip install -q --break-system-packages "cantools==45.1.0"
 
 # The main job: the end-to-end demo on the default small data
-# (scripts/demo.sh): synthesize 30 egocentric human videos, extract affordance
-# labels and score them against the videos' ground truth, train the tiny
-# network, quantize it to int8, run paradigm A in the MuJoCo kitchen (collect
-# with VRB and the random prior on the held-out scene, k-NN re-runs) and print
-# the success table beside the paper's; then the int8 engine's speed and one
-# single-shot microwave run with the committed model. Everything lands in out/.
-# `make run-quick` uses the committed trained model and fewer episodes;
+# (scripts/demo.sh): synthesize 30 egocentric human videos of the other
+# world, extract affordance labels and score them against the videos'
+# ground truth, check they share nothing with the kitchen, train the tiny
+# network, quantize it to int8 (its held-out label error), then measure its
+# contacts against the handles' true regions in the MuJoCo kitchen beside
+# the committed model's and random contacts'; then the int8 engine's speed
+# and one single-shot microwave run with the committed model. Everything
+# lands in out/. `make run-quick` measures the committed model only;
 # `make reproduce` runs every paradigm at the paper's counts (hours).
 TINY_DIR := fixtures/models/tiny
 run: setup

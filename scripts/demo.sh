@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # The end-to-end demo (`make run`, `make run-quick`, `make reproduce`):
 # synthesize egocentric human videos, extract affordance labels, train the
-# tiny network, quantize it to int8, then run paradigm A in the MuJoCo
-# kitchen (collect with each prior on the held-out scene, k-NN re-runs the
-# nearest to the goal image) and print the success table beside the paper's.
+# tiny network, quantize it to int8, then measure its contacts against the
+# handles' true regions in the MuJoCo kitchen's rig images, beside the
+# committed model's and random contacts'.
 #
 #   scripts/demo.sh            # the default small data (see README for times)
-#   scripts/demo.sh --quick    # the committed trained model, fewer episodes
+#   scripts/demo.sh --quick    # the committed trained model only
 #   scripts/demo.sh --reproduce  # every paradigm at the paper's counts (hours)
 #
 # Every step resumes: videos, labels and the quantized model are kept when
@@ -49,11 +49,23 @@ else
     MODEL=$OUT/model.vrbq
 fi
 
-case "$mode" in
-    --quick) EPISODES=4; K=2; PRIORS=vrb,random ;;
-    --reproduce) EPISODES=100; K=10; PRIORS=vrb,random,contact-only,trajectory-only ;;
-    *) EPISODES=10; K=5; PRIORS=vrb,random ;;
-esac
+COMMITTED=fixtures/models/tiny/model.vrbq
+if [ "$mode" != --reproduce ]; then
+    # A table of a few episodes per cell is decided by noise (the priors'
+    # intervals overlap far below N = 100): this ends instead with what
+    # separates the priors in minutes, the contacts against the handles'
+    # true regions in the kitchen's rig images, for the model made here and
+    # for the committed one. The simulation table at N0 = 100 (README, about
+    # 25 min per prior and grasp set) is `vrb-host bench sim ... --episodes 100`.
+    if [ "$MODEL" != "$COMMITTED" ]; then
+        step "this run's model in the kitchen, no robot: contacts on the handles (30 fresh trials per task)"
+        "$BIN" bench affordance --model "$MODEL" --trials 30 --seed 1 --tasks "$TASKS"
+    fi
+    step "the committed model (trained on 2,000 videos of the other world) in the kitchen, no robot: contacts on the handles"
+    "$BIN" bench affordance --model "$COMMITTED" --trials 30 --seed 1 --tasks "$TASKS"
+    exit 0
+fi
+EPISODES=100; K=10; PRIORS=vrb,random,contact-only,trajectory-only
 step "paradigm A in the kitchen: $EPISODES episodes per task and prior, k-NN top $K (held-out scene)"
 "$BIN" bench sim --paradigm knn --tasks "$TASKS" --priors "$PRIORS" --episodes "$EPISODES" --k "$K" \
     --model "$MODEL" --out "$OUT/bench-sim"
