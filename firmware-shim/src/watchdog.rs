@@ -18,7 +18,7 @@ const UNLOCK: u32 = 0x1ACC_E551;
 const RUN_AND_RESET: u32 = 0b11;
 
 /// Time-outs the watchdog takes, ms (the reset comes after two).
-pub const TIMEOUT_MS: (u32, u32) = (1, 500);
+pub const TIMEOUT_MS: (u32, u32) = (1, 1000);
 
 /// The watchdog, started.
 pub struct Watchdog(());

@@ -22,9 +22,11 @@ use vrb_firmware::watchdog::Watchdog;
 static CONTROL: Mutex<RefCell<Option<Control>>> = Mutex::new(RefCell::new(None));
 static TX: Mutex<RefCell<TxBuffer>> = Mutex::new(RefCell::new(TxBuffer::new()));
 static WATCHDOG: Mutex<RefCell<Option<Watchdog>>> = Mutex::new(RefCell::new(None));
-/// The hardware watchdog's time-out: the chip resets 1 s after the last
-/// control cycle (generous: QEMU's ticks come late on a loaded host).
-const WATCHDOG_MS: u32 = 500;
+/// The hardware watchdog's time-out: the chip resets 2 s after the last
+/// control cycle. It is the last resort for a hung firmware (the link's
+/// 10-250 ms watchdog stops the arm first), and generous because QEMU's
+/// ticks come late on a loaded host.
+const WATCHDOG_MS: u32 = 1000;
 static IMAGE: ImageSlot = ImageSlot::new();
 static CROP_BYTES: AtomicUsize = AtomicUsize::new(0);
 static mut ARENA: Arena = Arena([0; app::ARENA_BYTES]);
