@@ -42,8 +42,14 @@ fn header_and_library_agree_on_the_functions() {
         .collect();
     assert!(defined.len() >= 10, "{defined:?}");
     assert_eq!(declared, defined, "header vs library");
+    // One version number on both sides.
+    let version = lib
+        .split("VRB_ABI_VERSION: u32 = ")
+        .nth(1)
+        .and_then(|r| r.split(';').next())
+        .expect("the library defines VRB_ABI_VERSION");
     assert!(
-        header.contains(&format!("#define VRB_ABI_VERSION {}u", 1))
-            && lib.contains("VRB_ABI_VERSION: u32 = 1")
+        header.contains(&format!("#define VRB_ABI_VERSION {version}u")),
+        "the header's VRB_ABI_VERSION is not the library's {version}"
     );
 }
