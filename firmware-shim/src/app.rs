@@ -307,21 +307,9 @@ impl Control {
         }
     }
 
-    /// Applies a control message and acknowledges it (or says why not).
-    /// Image and inference messages belong to [`Inference`] and are ignored here.
-    pub fn apply(&mut self, seq: u16, msg: &HostMsg, tx: &mut dyn Tx) {
-        let r: Result<(), ErrorCode> = match msg {
-            HostMsg::Heartbeat => {
-                self.ctrl.heartbeat();
-                Ok(())
-            }
-            HostMsg::SetHoldMode(m) => {
-                self.ctrl.set_hold_mode(match m {
-                    HoldMode::Joint => Mode::Joint,
-                    HoldMode::Cartesian => Mode::Cartesian,
-                });
-                Ok(())
-            }
+    /// The gain and waypoint messages (the others are [`Control::apply`]'s).
+    fn motion(&mut self, msg: &HostMsg) -> Result<(), ErrorCode> {
+        match msg {
             HostMsg::SetJointGains { k, d } => self
                 .ctrl
                 .set_joint_gains(JointGains {
@@ -362,6 +350,29 @@ impl Control {
                     .map_err(error_code),
                 None => Err(ErrorCode::NonFinite),
             },
+            _ => Ok(()),
+        }
+    }
+
+    /// Applies a control message and acknowledges it (or says why not).
+    /// Image and inference messages belong to [`Inference`] and are ignored here.
+    pub fn apply(&mut self, seq: u16, msg: &HostMsg, tx: &mut dyn Tx) {
+        let r: Result<(), ErrorCode> = match msg {
+            HostMsg::Heartbeat => {
+                self.ctrl.heartbeat();
+                Ok(())
+            }
+            HostMsg::SetHoldMode(m) => {
+                self.ctrl.set_hold_mode(match m {
+                    HoldMode::Joint => Mode::Joint,
+                    HoldMode::Cartesian => Mode::Cartesian,
+                });
+                Ok(())
+            }
+            HostMsg::SetJointGains { .. }
+            | HostMsg::SetCartesianGains { .. }
+            | HostMsg::PushJoint { .. }
+            | HostMsg::PushCartesian { .. } => self.motion(msg),
             HostMsg::Gripper { width, force } => {
                 if width.is_finite() && force.is_finite() && *width >= 0.0 && *force >= 0.0 {
                     self.gripper_width = width.min(0.08);

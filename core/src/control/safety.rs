@@ -171,6 +171,23 @@ mod tests {
         state(panda_ready(), JointVec::zeros(), JointVec::zeros(), stamp)
     }
 
+    /// A started controller holding in joint mode, with a waypoint that
+    /// moves joint 0 by `by` rad queued at tick 0.
+    fn moving_joint_0(cfg: Config, by: f32) -> Controller {
+        let mut c = Controller::new(panda(), cfg);
+        c.set_hold_mode(Mode::Joint);
+        c.start().unwrap();
+        c.step(&at_rest(0));
+        let mut q = panda_ready();
+        q[0] += by;
+        c.push(Waypoint::Joint {
+            q,
+            min_duration: 0.0,
+        })
+        .unwrap();
+        c
+    }
+
     fn started() -> Controller {
         let mut c = Controller::new(panda(), Config::panda());
         c.start().unwrap();
@@ -222,19 +239,9 @@ mod tests {
 
     #[test]
     fn safe_stop_ramps_down_from_full_torque_within_five_cycles() {
-        let mut c = Controller::new(panda(), Config::panda());
-        c.start().unwrap();
         // A joint-0 target far off: the joint law's torque climbs at 1 Nm
         // per cycle to the effort limit.
-        let mut q = panda_ready();
-        c.set_hold_mode(Mode::Joint);
-        c.step(&at_rest(0));
-        q[0] += 1.0;
-        c.push(Waypoint::Joint {
-            q,
-            min_duration: 0.0,
-        })
-        .unwrap();
+        let mut c = moving_joint_0(Config::panda(), 1.0);
         let mut t = 1;
         let mut tau0 = 0.0;
         // Hold the measured state still: the error, and the torque, grow.
@@ -298,17 +305,7 @@ mod tests {
 
     #[test]
     fn an_arm_that_does_not_follow_its_reference_faults() {
-        let mut c = Controller::new(panda(), Config::panda());
-        c.set_hold_mode(Mode::Joint);
-        c.start().unwrap();
-        c.step(&at_rest(0));
-        let mut q = panda_ready();
-        q[0] += 1.5;
-        c.push(Waypoint::Joint {
-            q,
-            min_duration: 0.0,
-        })
-        .unwrap();
+        let mut c = moving_joint_0(Config::panda(), 1.5);
         // The arm is held still (a blocked joint): the filtered reference
         // runs away from it until the bound trips.
         let mut faults = Faults::default();
@@ -327,17 +324,7 @@ mod tests {
         let mut cfg = Config::panda();
         cfg.joint_bounds = JointBounds::panda(0.5);
         cfg.joint_bounds.velocity = JointVec::from_element(1e-3);
-        let mut c = Controller::new(panda(), cfg);
-        c.set_hold_mode(Mode::Joint);
-        c.start().unwrap();
-        c.step(&at_rest(0));
-        let mut q = panda_ready();
-        q[0] += 1.0;
-        c.push(Waypoint::Joint {
-            q,
-            min_duration: 0.0,
-        })
-        .unwrap();
+        let mut c = moving_joint_0(cfg, 1.0);
         c.heartbeat();
         let o = c.step(&at_rest(1));
         assert!(o.faults.has(Faults::SEGMENT_TOO_LONG), "{:?}", o.faults);
