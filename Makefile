@@ -3,15 +3,17 @@ SHELL := /bin/bash
 CARGO ?= cargo
 THUMB := thumbv7em-none-eabihf
 
-.PHONY: setup run run-quick reproduce test lint check-cuda firmware firmware-test firmware-bench firmware-check bench fuzz fmt
+.PHONY: setup run run-quick reproduce test lint check-cuda firmware firmware-test firmware-bench firmware-check bench fuzz fuzz-ci fmt
 
 # Idempotent: checks each piece and installs only what is missing.
 setup:
 	@rustup target list --installed | grep -qx $(THUMB) || rustup target add $(THUMB)
 	@rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy rustfmt
-	@# Debian packages: QEMU for the Cortex-M4F tests, gcc for the C-ABI test, a font for the plots.
+	@# Debian packages: QEMU for the Cortex-M4F tests, gcc for the C-ABI test, g++ for
+	@# libFuzzer (the fuzz targets), a font for the plots.
 	@missing=""; command -v qemu-system-arm >/dev/null || missing="$$missing qemu-system-arm"; \
 	command -v gcc >/dev/null || missing="$$missing gcc"; \
+	command -v g++ >/dev/null || missing="$$missing g++"; \
 	test -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf || missing="$$missing fonts-dejavu-core"; \
 	if [ -n "$$missing" ]; then \
 		if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
@@ -126,9 +128,12 @@ fmt:
 # Every fuzz target (blob loader and executor, wire decoder, 100DOH pickle,
 # the firmware's receive path with its controller, candump lines, the CAN
 # frame decoders) for FUZZ_SECONDS each, from the committed seeds
-# (scripts/fuzz.sh); `.ci/run` runs them for FUZZ_SECONDS=$(CI_FUZZ_SECONDS).
+# (scripts/fuzz.sh; stable cargo, no cargo-fuzz needed). `fuzz-ci`, which
+# .ci/run calls, runs each for CI_FUZZ_SECONDS with the quicker build profile.
 FUZZ_SECONDS ?= 60
-CI_FUZZ_SECONDS := 10
+CI_FUZZ_SECONDS := 8
 fuzz: setup
-	@command -v cargo-fuzz >/dev/null || $(CARGO) install cargo-fuzz --locked
 	FUZZ_SECONDS=$(FUZZ_SECONDS) ./scripts/fuzz.sh
+
+fuzz-ci: setup
+	FUZZ_PROFILE=fuzz-ci FUZZ_SECONDS=$(CI_FUZZ_SECONDS) ./scripts/fuzz.sh

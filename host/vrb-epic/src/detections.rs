@@ -10,6 +10,11 @@ use serde_pickle::{DeOptions, SerOptions, Value};
 
 use crate::{EpicError, FRAME_HEIGHT, FRAME_WIDTH, write_atomic};
 
+/// The deepest container nesting a detections pickle may have: it is one
+/// list of bytes (protocol 2 wraps each bytes object in a tuple, one more
+/// level). Deeper files are refused before serde-pickle, which recurses.
+pub const MAX_NESTING: usize = 8;
+
 /// A box, normalised by the frame size (x by 456, y by 256).
 #[derive(Clone, Copy, PartialEq, Message)]
 pub struct BBox {
@@ -208,6 +213,15 @@ pub fn read_pickle(path: &Path) -> Result<Vec<Detections>, EpicError> {
 
 /// [`read_pickle`] on bytes already read; `path` names them in errors.
 pub fn parse_pickle(path: &Path, bytes: &[u8]) -> Result<Vec<Detections>, EpicError> {
+    let depth = crate::nesting::max_depth(bytes);
+    if depth > MAX_NESTING {
+        return Err(EpicError::format(
+            path,
+            format!(
+                "containers nested {depth} deep (at most {MAX_NESTING}: a detections pickle is a list of bytes)"
+            ),
+        ));
+    }
     let value = serde_pickle::value_from_slice(bytes, DeOptions::new())
         .map_err(|e| EpicError::format(path, format!("not a pickle: {e}")))?;
     let items = match value {
@@ -327,6 +341,17 @@ mod tests {
         );
         assert!(write_pickle(&p, &[sample(3)]).is_err());
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn deeply_nested_pickles_are_refused_not_a_stack_overflow() {
+        let mut b = vec![0x80, 2, b']'];
+        b.extend(std::iter::repeat_n(0x85u8, 200_000));
+        b.push(b'.');
+        let e = parse_pickle(Path::new("deep.pkl"), &b)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("deep.pkl") && e.contains("200001 deep"), "{e}");
     }
 
     proptest::proptest! {

@@ -5,11 +5,13 @@
 //! - [`detections`]: the 100DOH hand-object detections (`proto/detections.proto`
 //!   as prost messages) and the pickle of serialized messages around them.
 //! - [`annotations`]: the `EPIC_100_train.csv` action segments.
+//! - [`nesting`]: how deep a pickle nests, before it is parsed.
 //! - [`truth`]: the ground truth the synthetic generator writes beside its videos.
 
 pub mod annotations;
 pub mod detections;
 pub mod layout;
+pub mod nesting;
 pub mod truth;
 
 /// The frame size of EPIC-KITCHENS-100's `rgb_frames` (and the detections' normaliser).
