@@ -9,7 +9,8 @@ use vrb_model::predict::{Engine, PixelBox, predict, read_image};
 /// Run a model on one image.
 #[derive(Args)]
 pub struct InferArgs {
-    /// `.vrbq` (int8, the core) or `.safetensors` (f32, burn).
+    /// `.vrbq` (int8, the core), `.safetensors` (f32, burn) or the released
+    /// VRB checkpoint `model_checkpoint_1249.pth.tar` (f32, burn).
     #[arg(long)]
     model: PathBuf,
     /// Image (PNG or JPEG).

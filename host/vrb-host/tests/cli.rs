@@ -485,9 +485,31 @@ fn infer_names_bad_input() {
         .unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
-        !o.status.success() && e.contains("expected a .vrbq or .safetensors"),
+        !o.status.success() && e.contains("expected a .vrbq, .safetensors or .pth(.tar)"),
         "{e}"
     );
+}
+
+#[test]
+fn infer_runs_the_released_network_from_its_pytorch_checkpoint() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/official");
+    let tmp = tempfile::tempdir().unwrap();
+    let overlay = tmp.path().join("o.png");
+    let o = ok(vrb_host()
+        .args(["infer", "--json", "--model"])
+        .arg(dir.join("model.pth.tar"))
+        .arg("--image")
+        .arg(fixture_frame())
+        .arg("--overlay")
+        .arg(&overlay)
+        .output()
+        .unwrap());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["contacts"].as_array().unwrap().len(), 5, "{v}");
+    assert_eq!(v["waypoints"].as_array().unwrap().len(), 5, "{v}");
+    assert_eq!(v["image_size"], serde_json::json!([456, 256]));
+    assert_eq!(v["engine"], "f32-official");
+    assert!(image::open(&overlay).is_ok());
 }
 
 fn tiny_model() -> std::path::PathBuf {

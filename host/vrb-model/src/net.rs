@@ -38,7 +38,14 @@ pub struct ConvBn {
 }
 
 impl ConvBn {
-    fn new(cin: usize, cout: usize, k: usize, stride: usize, relu: bool, device: &Device) -> Self {
+    pub(crate) fn new(
+        cin: usize,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        relu: bool,
+        device: &Device,
+    ) -> Self {
         let p = k / 2;
         let conv = Conv2dConfig::new([cin, cout], [k, k])
             .with_stride([stride, stride])
@@ -52,7 +59,7 @@ impl ConvBn {
         }
     }
 
-    fn forward(&self, x: Tensor<4>, name: &str, t: &mut Tap) -> Tensor<4> {
+    pub(crate) fn forward(&self, x: Tensor<4>, name: &str, t: &mut Tap) -> Tensor<4> {
         let y = self.bn.forward(self.conv.forward(x));
         let y = if self.relu { relu(y) } else { y };
         tap(t, name, &y);
@@ -104,6 +111,42 @@ pub struct Encoder {
     pub pool: MaxPool2d,
     /// Four stages of two blocks.
     pub blocks: Vec<BasicBlock>,
+}
+
+impl Encoder {
+    /// ResNet18 with stage widths `w`: two basic blocks per stage, stride 2
+    /// from the second stage on.
+    pub fn new(w: [usize; 4], device: &Device) -> Self {
+        let mut blocks = Vec::new();
+        let mut cin = w[0];
+        for (i, &c) in w.iter().enumerate() {
+            blocks.push(BasicBlock::new(cin, c, if i == 0 { 1 } else { 2 }, device));
+            blocks.push(BasicBlock::new(c, c, 1, device));
+            cin = c;
+        }
+        Self {
+            stem: ConvBn::new(3, w[0], 7, 2, true, device),
+            pool: MaxPool2dConfig::new([3, 3])
+                .with_strides([2, 2])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(),
+            blocks,
+        }
+    }
+
+    /// The four stages' outputs (strides 4, 8, 16, 32).
+    pub fn stages(&self, x: Tensor<4>) -> [Tensor<4>; 4] {
+        let t = &mut None;
+        let mut h = self.pool.forward(self.stem.forward(x, "enc.stem", t));
+        let mut out = Vec::with_capacity(4);
+        for (i, b) in self.blocks.iter().enumerate() {
+            h = b.forward(h, &format!("enc.b{i}"), t);
+            if i % 2 == 1 {
+                out.push(h.clone());
+            }
+        }
+        out.try_into().expect("four stages of two blocks")
+    }
 }
 
 /// One pre-LN transformer layer with fused QKV.
@@ -171,21 +214,7 @@ impl AffordanceNet {
     /// A network with freshly initialised weights.
     pub fn new(cfg: &NetConfig, device: &Device) -> Self {
         let w = cfg.widths;
-        let mut blocks = Vec::new();
-        let mut cin = w[0];
-        for (i, &c) in w.iter().enumerate() {
-            blocks.push(BasicBlock::new(cin, c, if i == 0 { 1 } else { 2 }, device));
-            blocks.push(BasicBlock::new(c, c, 1, device));
-            cin = c;
-        }
-        let encoder = Encoder {
-            stem: ConvBn::new(3, w[0], 7, 2, true, device),
-            pool: MaxPool2dConfig::new([3, 3])
-                .with_strides([2, 2])
-                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-                .init(),
-            blocks,
-        };
+        let encoder = Encoder::new(w, device);
         let mut up = Vec::new();
         let mut c = w[3];
         for &d in &cfg.decoder {

@@ -19,6 +19,7 @@ use vrb_core::nn::Isa;
 use crate::TrainError;
 use crate::config::NetConfig;
 use crate::net::{AffordanceNet, image_tensor};
+use crate::official::{CROP as OFFICIAL_CROP, OfficialNet};
 use crate::quantize::values;
 
 /// Smallest box side accepted, pixels.
@@ -127,6 +128,21 @@ pub enum Engine {
         /// Where it runs.
         device: Device,
     },
+    /// The released VRB network from its PyTorch checkpoint, run by burn.
+    Official {
+        /// The network.
+        net: Box<OfficialNet>,
+        /// Where it runs.
+        device: Device,
+    },
+}
+
+/// Whether `path` names a PyTorch checkpoint (`.pth`, `.pt`, `.pth.tar`).
+fn is_pytorch(path: &Path) -> bool {
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+    [".pth", ".pt", ".pth.tar"]
+        .iter()
+        .any(|e| name.ends_with(e))
 }
 
 fn model_err(path: &Path, what: String) -> TrainError {
@@ -134,8 +150,17 @@ fn model_err(path: &Path, what: String) -> TrainError {
 }
 
 impl Engine {
-    /// Opens a model by its extension: `.vrbq` (int8) or `.safetensors` (f32).
+    /// Opens a model by its extension: `.vrbq` (int8), `.safetensors` (f32)
+    /// or a released VRB PyTorch checkpoint (`.pth`, `.pth.tar`).
     pub fn open(path: &Path) -> Result<Self, TrainError> {
+        if is_pytorch(path) {
+            let device = Device::flex();
+            let (net, _) = crate::official::load_checkpoint(path, &device)?;
+            return Ok(Engine::Official {
+                net: Box::new(net),
+                device,
+            });
+        }
         match path.extension().and_then(|e| e.to_str()) {
             Some("vrbq") => {
                 let blob = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
@@ -155,7 +180,7 @@ impl Engine {
             }
             _ => Err(model_err(
                 path,
-                "unknown model kind: expected a .vrbq or .safetensors file".into(),
+                "unknown model kind: expected a .vrbq, .safetensors or .pth(.tar) file".into(),
             )),
         }
     }
@@ -165,6 +190,7 @@ impl Engine {
         match self {
             Engine::Int8 { input, .. } => *input,
             Engine::F32 { cfg, .. } => (cfg.crop, cfg.crop),
+            Engine::Official { .. } => (OFFICIAL_CROP, OFFICIAL_CROP),
         }
     }
 
@@ -173,6 +199,7 @@ impl Engine {
         match self {
             Engine::Int8 { .. } => "int8",
             Engine::F32 { .. } => "f32",
+            Engine::Official { .. } => "f32-official",
         }
     }
 
@@ -214,6 +241,21 @@ impl Engine {
                     waypoints: px(values(o.waypoints)),
                 })
             }
+            Engine::Official { net, device } => {
+                let o = net.forward(image_tensor(rgb, w, h, device))?;
+                let s = OFFICIAL_CROP as f32;
+                let pairs = |v: Vec<f32>, flip: f32| -> Vec<[f32; 2]> {
+                    v.chunks_exact(2)
+                        .map(|c| [c[0] * s, flip * c[1] * s])
+                        .collect()
+                };
+                // The released demo draws a waypoint as a displacement from the
+                // contacts with its y pointing up; ours point down.
+                Ok(CropAffordance {
+                    contacts: pairs(values(o.contacts), 1.0),
+                    waypoints: pairs(values(o.waypoints), -1.0),
+                })
+            }
         }
     }
 }
@@ -230,6 +272,10 @@ impl Engine {
             )),
             Engine::F32 { net, device, .. } => {
                 Ok(values(net.pooled(image_tensor(rgb, w, h, device))))
+            }
+            Engine::Official { net, device } => {
+                let [.., c4] = net.backbone.stages(image_tensor(rgb, w, h, device));
+                Ok(values(c4.mean_dim(3).mean_dim(2)))
             }
         }
     }

@@ -1,0 +1,82 @@
+//! The released network's loader against PyTorch: the committed fixture
+//! (scripts/official_fixture.py: the released module layout at reduced widths,
+//! random weights, saved by torch.save) and PyTorch's outputs on its images.
+
+use std::path::PathBuf;
+
+use burn::tensor::Device;
+use vrb_model::net::image_tensor;
+use vrb_model::official::{CROP, load_checkpoint};
+use vrb_model::quantize::values;
+
+fn fixture(rel: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fixtures/official")
+        .join(rel)
+}
+
+#[derive(serde::Deserialize)]
+struct Case {
+    image: String,
+    contacts: Vec<[f32; 2]>,
+    waypoints: Vec<[f32; 2]>,
+}
+
+#[derive(serde::Deserialize)]
+struct Expected {
+    cases: Vec<Case>,
+}
+
+#[test]
+fn the_fixture_matches_pytorch_to_1e_4() {
+    let device = Device::flex();
+    let (net, cfg) = load_checkpoint(&fixture("model.pth.tar"), &device).unwrap();
+    assert_eq!(cfg.widths, [8, 16, 32, 64]);
+    assert_eq!((cfg.embed, cfg.depth, cfg.latent), (16, 2, 4));
+    let expected: Expected =
+        serde_json::from_slice(&std::fs::read(fixture("expected.json")).unwrap()).unwrap();
+    assert_eq!(expected.cases.len(), 3);
+    for case in &expected.cases {
+        let img = image::open(fixture(&case.image)).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (CROP as u32, CROP as u32));
+        let out = net
+            .forward(image_tensor(img.as_raw(), CROP, CROP, &device))
+            .unwrap();
+        let got = [values(out.contacts), values(out.waypoints)];
+        let want = [case.contacts.concat(), case.waypoints.concat()];
+        for (g, w) in got.iter().zip(&want) {
+            assert_eq!(g.len(), w.len());
+            let worst = g
+                .iter()
+                .zip(w)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f32::max);
+            assert!(
+                worst < 1e-4,
+                "{}: max |rust - torch| = {worst:e}",
+                case.image
+            );
+        }
+    }
+}
+
+#[test]
+fn a_damaged_checkpoint_names_its_missing_and_misshapen_tensors() {
+    let device = Device::flex();
+    let path = fixture("partial.pth.tar");
+    let e = load_checkpoint(&path, &device).unwrap_err().to_string();
+    assert!(e.contains("partial.pth.tar"), "{e}");
+    assert!(
+        e.contains("fc_mu.weight"),
+        "misshapen tensor not named: {e}"
+    );
+    assert!(e.contains("deconv.0.bias"), "missing tensor not named: {e}");
+    // Not a checkpoint at all.
+    let e = load_checkpoint(&fixture("expected.json"), &device)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("expected.json") && e.contains("not a PyTorch checkpoint"),
+        "{e}"
+    );
+}
