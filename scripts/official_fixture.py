@@ -260,8 +260,8 @@ def write_partial(model, path):
     (the big ones missing), short position tables, `fc_mu.weight` misshapen
     and `deconv1.bias` dropped."""
     sd = {k: v for k, v in model.state_dict().items() if v.numel() <= 20000}
-    sd["pos_encoding"] = sinusoid(64, sd["fc_mu.weight"].shape[1], (64, 1, -1))
-    sd["encoder.time_embed.pe"] = sinusoid(8, sd["downproject.weight"].shape[0], (1, 8, -1))
+    sd["pos_encoding"] = sinusoid(64, model.fc_mu.weight.shape[1], (64, 1, -1))
+    sd["encoder.time_embed.pe"] = sinusoid(8, model.downproject.weight.shape[0], (1, 8, -1))
     w = sd["fc_mu.weight"]
     sd["fc_mu.weight"] = torch.zeros(w.shape[0], w.shape[1] + 1)
     del sd["deconv1.bias"]
@@ -291,7 +291,8 @@ def main():
         with torch.no_grad():
             mu, traj = model(normalise(rgb))
         cases.append({"image": name, "contacts": mu[0].tolist(), "waypoints": traj[0].tolist()})
-    write_partial(model, os.path.join(args.out, "partial.pth.tar"))
+    if not args.full:
+        write_partial(model, os.path.join(args.out, "partial.pth.tar"))
     meta = {"torch": torch.__version__, "sizes": sizes, "crop": 224, "cases": cases}
     with open(os.path.join(args.out, "expected.json"), "w") as f:
         json.dump(meta, f, indent=1)

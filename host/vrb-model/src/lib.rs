@@ -3,6 +3,7 @@
 //! - [`config`]: the `paper` and `tiny` sizes.
 //! - [`net`]: the f32 network (burn), the twin of the core's int8 graph.
 //! - [`official`]: the released VRB network and its PyTorch checkpoint loader.
+//! - [`official_quant`]: the released network to an int8 blob.
 //! - [`calib`]: activation ranges recorded on calibration images.
 //! - [`quantize`]: batch-norm folding, per-channel int8 weights and the `.vrbq` blob.
 //! - [`export`]: f32 weights as SafeTensors, with the configuration in the metadata.
@@ -16,6 +17,7 @@ pub mod config;
 pub mod export;
 pub mod net;
 pub mod official;
+pub mod official_quant;
 pub mod overlay;
 pub mod predict;
 pub mod quantize;

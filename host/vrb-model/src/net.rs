@@ -134,18 +134,17 @@ impl Encoder {
         }
     }
 
-    /// The four stages' outputs (strides 4, 8, 16, 32).
-    pub fn stages(&self, x: Tensor<4>) -> [Tensor<4>; 4] {
-        let t = &mut None;
+    /// The four stages' outputs (strides 4, 8, 16, 32), recording named
+    /// activation ranges (`enc.stem`, `enc.b{i}.conv1`, ...) when `t` is set.
+    pub fn stages(&self, x: Tensor<4>, t: &mut Tap) -> [Tensor<4>; 4] {
         let mut h = self.pool.forward(self.stem.forward(x, "enc.stem", t));
-        let mut out = Vec::with_capacity(4);
-        for (i, b) in self.blocks.iter().enumerate() {
-            h = b.forward(h, &format!("enc.b{i}"), t);
-            if i % 2 == 1 {
-                out.push(h.clone());
+        // `new` builds two blocks per stage; a loaded network keeps its shape.
+        std::array::from_fn(|stage| {
+            for i in 2 * stage..2 * stage + 2 {
+                h = self.blocks[i].forward(h.clone(), &format!("enc.b{i}"), t);
             }
-        }
-        out.try_into().expect("four stages of two blocks")
+            h.clone()
+        })
     }
 }
 
@@ -267,12 +266,7 @@ impl AffordanceNet {
     /// The encoder's output averaged over its spatial grid: `[batch, channels]`
     /// (the image feature k-NN and behaviour cloning can rank by).
     pub fn pooled(&self, x: Tensor<4>) -> Tensor<2> {
-        let e = &self.encoder;
-        let t = &mut None;
-        let mut h = e.pool.forward(e.stem.forward(x, "enc.stem", t));
-        for (i, b) in e.blocks.iter().enumerate() {
-            h = b.forward(h, &format!("enc.b{i}"), t);
-        }
+        let [.., h] = self.encoder.stages(x, &mut None);
         let [b, c, _, _] = h.dims();
         h.mean_dim(3).mean_dim(2).reshape([b, c])
     }
@@ -280,11 +274,7 @@ impl AffordanceNet {
     /// Forward pass, recording named activation ranges when `t` is set.
     pub fn forward_tapped(&self, x: Tensor<4>, t: &mut Tap) -> NetOutput {
         tap(t, "input", &x);
-        let e = &self.encoder;
-        let mut h = e.pool.forward(e.stem.forward(x, "enc.stem", t));
-        for (i, b) in e.blocks.iter().enumerate() {
-            h = b.forward(h, &format!("enc.b{i}"), t);
-        }
+        let [.., h] = self.encoder.stages(x, t);
         let contacts = self.contact_head(h.clone(), t);
         let waypoints = self.trajectory_head(h, t);
         NetOutput {

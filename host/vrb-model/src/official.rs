@@ -32,6 +32,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::TrainError;
+use crate::calib::{Tap, tap};
 use crate::net::{ConvBn, Encoder, NetOutput};
 
 /// The released network's input: a 224 x 224 crop, ImageNet-normalised.
@@ -280,12 +281,20 @@ impl OfficialNet {
     /// Forward pass on ImageNet-normalised crops `[batch, 3, 224, 224]`: contacts
     /// `[batch, K, 2]` and waypoints `[batch, 2N]`, both as crop fractions `(x, y)`.
     pub fn forward(&self, x: Tensor<4>) -> Result<NetOutput, TrainError> {
-        let [_, c2, c3, c4] = self.backbone.stages(x);
+        self.forward_tapped(x, &mut None)
+    }
+
+    /// Forward pass, recording named activation ranges when `t` is set (the
+    /// names the int8 builder, [`crate::official_quant`], calibrates with).
+    pub fn forward_tapped(&self, x: Tensor<4>, t: &mut Tap) -> Result<NetOutput, TrainError> {
+        tap(t, "input", &x);
+        let [_, c2, c3, c4] = self.backbone.stages(x, t);
         let [b, c, _, _] = c4.dims();
         let feat = c4.clone().mean_dim(3).mean_dim(2).reshape([b, c]);
+        tap(t, "off.feat", &feat);
         Ok(NetOutput {
-            contacts: self.contact_head(c2, c3, c4)?,
-            waypoints: self.trajectory_head(feat),
+            contacts: self.contact_head(c2, c3, c4, t)?,
+            waypoints: self.trajectory_head(feat, t),
         })
     }
 
@@ -294,14 +303,18 @@ impl OfficialNet {
         c2: Tensor<4>,
         c3: Tensor<4>,
         c4: Tensor<4>,
+        t: &mut Tap,
     ) -> Result<Tensor<3>, TrainError> {
-        let up =
-            |i: usize, h: Tensor<4>| relu(self.deconv_bn[i].forward(self.deconv[i].forward(h)));
-        let h = up(0, c4);
-        let h = up(1, add_same(h, c3)?);
-        let h = up(2, add_same(h, c2)?);
-        let t = &mut None;
-        let h = self.cb[1].forward(self.cb[0].forward(h, "cb1", t), "cb2", t);
+        let mut h = c4;
+        for (i, skip) in [None, Some(c3), Some(c2)].into_iter().enumerate() {
+            if let Some(s) = skip {
+                h = add_same(h, s)?;
+                tap(t, &format!("off.skip{i}"), &h);
+            }
+            h = relu(self.deconv_bn[i].forward(self.deconv[i].forward(h)));
+            tap(t, &format!("off.up{i}"), &h);
+        }
+        let h = self.cb[1].forward(self.cb[0].forward(h, "off.cb1", t), "off.cb2", t);
         let [b, c, hh, ww] = h.dims();
         let rows = self.pos_encoding.dims()[0];
         if hh * ww > rows {
@@ -316,29 +329,54 @@ impl OfficialNet {
             .narrow(0, 0, hh * ww)
             .reshape([1, hh * ww, c]);
         let flat = h.reshape([b, c, hh * ww]).swap_dims(1, 2) + pos;
-        let pooled = self.attn.forward(flat).mean_dim(1).reshape([b, c]);
+        tap(t, "off.tok", &flat);
+        let a = self.attn.forward(flat);
+        tap(t, "off.attn", &a);
+        let pooled = a.mean_dim(1).reshape([b, c]);
+        tap(t, "off.pool", &pooled);
         let k = self.fc_mu.weight.dims()[1] / 2;
         Ok(self.fc_mu.forward(pooled).reshape([b, k, 2]))
     }
 
-    fn trajectory_head(&self, feat: Tensor<2>) -> Tensor<2> {
+    fn trajectory_head(&self, feat: Tensor<2>, t: &mut Tap) -> Tensor<2> {
         let tk = &self.tokens;
-        let [b, _] = feat.dims();
-        let e = tk.pos_embed.dims()[2];
-        let offset =
-            tk.pos_embed.val().reshape([1, e]) + tk.time_pe.val().narrow(1, 0, 1).reshape([1, e]);
-        let mut t = self.downproject.forward(feat) + offset;
-        for blk in &tk.blocks {
-            t = t.clone()
-                + blk
-                    .proj
-                    .forward(blk.v.forward(blk.norm1.forward(t.clone())));
-            t = t.clone() + blk.fc2.forward(gelu(blk.fc1.forward(blk.norm2.forward(t))));
+        let mut x = self.downproject.forward(feat) + self.token_offset();
+        tap(t, "off.t0", &x);
+        for (i, blk) in tk.blocks.iter().enumerate() {
+            let n = format!("off.b{i}");
+            let h = blk.norm1.forward(x.clone());
+            tap(t, &format!("{n}.ln1"), &h);
+            let p = blk.proj.forward(blk.v.forward(h));
+            tap(t, &format!("{n}.proj"), &p);
+            x = x + p;
+            tap(t, &format!("{n}.res1"), &x);
+            let h = blk.norm2.forward(x.clone());
+            tap(t, &format!("{n}.ln2"), &h);
+            let h = blk.fc1.forward(h);
+            tap(t, &format!("{n}.fc1"), &h);
+            let h = gelu(h);
+            tap(t, &format!("{n}.gelu"), &h);
+            let h = blk.fc2.forward(h);
+            tap(t, &format!("{n}.fc2"), &h);
+            x = x + h;
+            tap(t, &format!("{n}.res2"), &x);
         }
-        let memory = tk.norm.forward(t);
+        let memory = tk.norm.forward(x);
+        tap(t, "off.norm", &memory);
+        let [b, _] = memory.dims();
         let z = Tensor::zeros([b, self.latent], &memory.device());
-        let h = elu(self.dec[0].forward(Tensor::cat(vec![z, memory], 1)), 1.0);
+        let h = self.dec[0].forward(Tensor::cat(vec![z, memory], 1));
+        tap(t, "off.dec0", &h);
+        let h = elu(h, 1.0);
+        tap(t, "off.elu", &h);
         self.dec[1].forward(h)
+    }
+
+    /// `pos_embed + time_pe[0]`, `[1, E]`: what the transformer adds to its one token.
+    pub fn token_offset(&self) -> Tensor<2> {
+        let tk = &self.tokens;
+        let e = tk.pos_embed.dims()[2];
+        tk.pos_embed.val().reshape([1, e]) + tk.time_pe.val().narrow(1, 0, 1).reshape([1, e])
     }
 }
 

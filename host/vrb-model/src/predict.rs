@@ -274,7 +274,9 @@ impl Engine {
                 Ok(values(net.pooled(image_tensor(rgb, w, h, device))))
             }
             Engine::Official { net, device } => {
-                let [.., c4] = net.backbone.stages(image_tensor(rgb, w, h, device));
+                let [.., c4] = net
+                    .backbone
+                    .stages(image_tensor(rgb, w, h, device), &mut None);
                 Ok(values(c4.mean_dim(3).mean_dim(2)))
             }
         }

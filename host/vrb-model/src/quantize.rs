@@ -9,13 +9,13 @@
 
 use crate::calib::Ranges;
 use crate::config::NetConfig;
-use crate::net::{AffordanceNet, ConvBn, IMAGENET_MEAN, IMAGENET_STD};
+use crate::net::{AffordanceNet, ConvBn, Encoder, IMAGENET_MEAN, IMAGENET_STD};
 use burn::nn::conv::{Conv2d, ConvTranspose2d};
-use burn::nn::{LayerNorm, Linear};
+use burn::nn::{BatchNorm, LayerNorm, Linear};
 use burn::tensor::activation::gelu;
 use burn::tensor::{Device, Tensor, TensorData};
 use vrb_core::fixed::Multiplier;
-use vrb_core::model::format::{ConvOp, DType, InputSpec, Op, TensorId};
+use vrb_core::model::format::{ConvOp, DType, InputSpec, Op, Section, TensorId};
 use vrb_core::model::write::{GraphBuilder, WriteError};
 use vrb_core::nn::add::AddArgs;
 use vrb_core::nn::layer_norm::layer_norm_eps;
@@ -72,15 +72,87 @@ fn quantize_per_channel(w: &[f32], per: usize) -> (Vec<i8>, Vec<f32>) {
 }
 
 /// The emitter: a graph under construction plus the ranges to quantize it with.
-struct Emitter<'r> {
-    g: GraphBuilder,
+pub(crate) struct Emitter<'r> {
+    pub(crate) g: GraphBuilder,
     ranges: &'r Ranges,
-    exp_table: vrb_core::model::format::Section,
+    exp_table: Section,
     step: f64,
 }
 
 impl<'r> Emitter<'r> {
-    fn q(&self, name: &str) -> Result<QParams, QuantError> {
+    pub(crate) fn new(name: &str, ranges: &'r Ranges) -> Self {
+        let mut g = GraphBuilder::new(name);
+        let step = DEFAULT_EXP_RANGE / 255.0;
+        let exp_table = g.section(&exp_table_bytes(step));
+        Self {
+            g,
+            ranges,
+            exp_table,
+            step,
+        }
+    }
+
+    /// The `crop x crop` RGB input over the full range of ImageNet-normalised
+    /// pixels (whatever the calibration saw), and its table from bytes.
+    pub(crate) fn input(&mut self, crop: usize) -> (TensorId, Section) {
+        let lo = (0..3)
+            .map(|c| -IMAGENET_MEAN[c] / IMAGENET_STD[c])
+            .fold(f32::MAX, f32::min);
+        let hi = (0..3)
+            .map(|c| (1.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c])
+            .fold(f32::MIN, f32::max);
+        let in_q = QParams::from_range(lo, hi);
+        let side = crop as u16;
+        let input = self.g.tensor(Dims::new(side, side, 3), DType::I8, in_q);
+        let mut lut = Vec::with_capacity(768);
+        for c in 0..3 {
+            for u in 0..256 {
+                lut.push(
+                    in_q.quantize((u as f32 / 255.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c]) as u8,
+                );
+            }
+        }
+        (input, self.g.section(&lut))
+    }
+
+    /// ResNet18: the four stages' outputs.
+    pub(crate) fn encoder(
+        &mut self,
+        enc: &Encoder,
+        input: TensorId,
+    ) -> Result<[TensorId; 4], QuantError> {
+        let stem = self.conv_bn(&enc.stem, input, "enc.stem")?;
+        let sd = self.dims(stem);
+        let pw = Window::square(3, 2, 1);
+        let (ph, pwid) = pw
+            .forward_out(sd.h, sd.w)
+            .map_err(|_| QuantError::Multiplier("enc.pool".into()))?;
+        let mut h = self.g.tensor(
+            Dims::new(ph as u16, pwid as u16, sd.c),
+            DType::I8,
+            self.qp(stem),
+        );
+        self.g.push(Op::MaxPool {
+            input: stem,
+            output: h,
+            window: pw,
+            act: Act::NONE,
+        });
+        let mut stages = [h; 4];
+        for (i, b) in enc.blocks.iter().enumerate() {
+            let name = format!("enc.b{i}");
+            let c1 = self.conv_bn(&b.conv1, h, &format!("{name}.conv1"))?;
+            let c2 = self.conv_bn(&b.conv2, c1, &format!("{name}.conv2"))?;
+            let s = match &b.down {
+                Some(d) => self.conv_bn(d, h, &format!("{name}.down"))?,
+                None => h,
+            };
+            h = self.add(c2, s, true, &format!("{name}.out"))?;
+            stages[(i / 2).min(3)] = h;
+        }
+        Ok(stages)
+    }
+    pub(crate) fn q(&self, name: &str) -> Result<QParams, QuantError> {
         let (lo, hi) = self
             .ranges
             .get(name)
@@ -88,7 +160,7 @@ impl<'r> Emitter<'r> {
         Ok(QParams::from_range(lo, hi))
     }
 
-    fn qp(&self, t: TensorId) -> QParams {
+    pub(crate) fn qp(&self, t: TensorId) -> QParams {
         let d = self.g.desc(t);
         QParams {
             scale: d.scale,
@@ -96,7 +168,7 @@ impl<'r> Emitter<'r> {
         }
     }
 
-    fn dims(&self, t: TensorId) -> Dims {
+    pub(crate) fn dims(&self, t: TensorId) -> Dims {
         self.g.desc(t).dims
     }
 
@@ -170,13 +242,24 @@ impl<'r> Emitter<'r> {
         Ok(out)
     }
 
-    fn conv_bn(&mut self, m: &ConvBn, x: TensorId, name: &str) -> Result<TensorId, QuantError> {
+    pub(crate) fn conv_bn(
+        &mut self,
+        m: &ConvBn,
+        x: TensorId,
+        name: &str,
+    ) -> Result<TensorId, QuantError> {
         let w = values(m.conv.weight.val());
         let [cout, _, k, _] = m.conv.weight.val().dims();
         let gamma = values(m.bn.gamma.val());
         let beta = values(m.bn.beta.val());
         let mean = values(m.bn.running_mean.value());
         let var = values(m.bn.running_var.value());
+        let conv_bias = m
+            .conv
+            .bias
+            .as_ref()
+            .map(|b| values(b.val()))
+            .unwrap_or(vec![0.0; cout]);
         let per = w.len() / cout;
         let mut wf = w.clone();
         let mut bias = vec![0f32; cout];
@@ -185,7 +268,7 @@ impl<'r> Emitter<'r> {
             for v in &mut wf[c * per..(c + 1) * per] {
                 *v *= s;
             }
-            bias[c] = beta[c] - mean[c] * s;
+            bias[c] = beta[c] + (conv_bias[c] - mean[c]) * s;
         }
         self.conv(
             x,
@@ -200,7 +283,7 @@ impl<'r> Emitter<'r> {
         )
     }
 
-    fn conv_plain(
+    pub(crate) fn conv_plain(
         &mut self,
         m: &Conv2d,
         x: TensorId,
@@ -226,14 +309,25 @@ impl<'r> Emitter<'r> {
         )
     }
 
-    fn conv_transpose(
+    /// A transposed convolution, ReLU after it; a batch norm between the two
+    /// (the released network's) is folded into its weights and bias.
+    pub(crate) fn conv_transpose(
         &mut self,
         m: &ConvTranspose2d,
+        bn: Option<&BatchNorm>,
         x: TensorId,
         name: &str,
     ) -> Result<TensorId, QuantError> {
         let [cin, cout, k, _] = m.weight.val().dims();
-        let w = values(m.weight.val());
+        let mut w = values(m.weight.val());
+        let mut bias = m
+            .bias
+            .as_ref()
+            .map(|b| values(b.val()))
+            .unwrap_or(vec![0.0; cout]);
+        if let Some(bn) = bn {
+            fold_bn_transposed(bn, &mut w, &mut bias, cin, cout, k * k);
+        }
         // [cin][cout][kh][kw] -> per output channel c: element (tap, ci) for scales,
         // then the tap-major layout [tap][cout][cin].
         let taps = k * k;
@@ -264,11 +358,6 @@ impl<'r> Emitter<'r> {
         let out = self
             .g
             .tensor(Dims::new(oh as u16, ow as u16, cout as u16), DType::I8, oq);
-        let bias = m
-            .bias
-            .as_ref()
-            .map(|b| values(b.val()))
-            .unwrap_or(vec![0.0; cout]);
         let params = self.channel_params(&sw, &bias, self.qp(x).scale, oq.scale, name)?;
         let weights = self.g.section_i8(&wq);
         // Every decoder upsampling is followed by ReLU.
@@ -285,7 +374,7 @@ impl<'r> Emitter<'r> {
     }
 
     /// A linear layer; `out_q` None means "from the range of `name`".
-    fn linear(
+    pub(crate) fn linear(
         &mut self,
         m: &Linear,
         x: TensorId,
@@ -337,7 +426,7 @@ impl<'r> Emitter<'r> {
         Ok(out)
     }
 
-    fn add(
+    pub(crate) fn add(
         &mut self,
         a: TensorId,
         b: TensorId,
@@ -370,7 +459,7 @@ impl<'r> Emitter<'r> {
         Ok(out)
     }
 
-    fn layer_norm(
+    pub(crate) fn layer_norm(
         &mut self,
         m: &LayerNorm,
         x: TensorId,
@@ -405,14 +494,59 @@ impl<'r> Emitter<'r> {
         Ok(out)
     }
 
-    fn gelu(&mut self, x: TensorId, name: &str, device: &Device) -> Result<TensorId, QuantError> {
+    pub(crate) fn gelu(
+        &mut self,
+        x: TensorId,
+        name: &str,
+        device: &Device,
+    ) -> Result<TensorId, QuantError> {
+        self.lut(x, name, |xs| {
+            values(gelu(Tensor::<1>::from_data(
+                TensorData::new(xs, [256]),
+                device,
+            )))
+        })
+    }
+
+    /// The mean over all pixels, `[1, 1, C]`.
+    pub(crate) fn global_avg_pool(
+        &mut self,
+        x: TensorId,
+        name: &str,
+    ) -> Result<TensorId, QuantError> {
+        let pq = self.q(name)?;
+        let pooled = self
+            .g
+            .tensor(Dims::new(1, 1, self.dims(x).c), DType::I8, pq);
+        let pix = self.dims(x).pixels() as f64;
+        self.g.push(Op::GlobalAvgPool {
+            input: x,
+            output: pooled,
+            mult: mult(self.qp(x).scale as f64 / (pq.scale as f64 * pix), name)?,
+            scratch: 0,
+        });
+        Ok(pooled)
+    }
+
+    /// ELU (alpha 1) as a lookup table.
+    pub(crate) fn elu(&mut self, x: TensorId, name: &str) -> Result<TensorId, QuantError> {
+        self.lut(x, name, |xs| {
+            xs.iter()
+                .map(|&v| if v > 0.0 { v } else { v.exp_m1() })
+                .collect()
+        })
+    }
+
+    /// An element-wise function as a 256-entry table over `x`'s int8 values.
+    fn lut(
+        &mut self,
+        x: TensorId,
+        name: &str,
+        f: impl FnOnce(Vec<f32>) -> Vec<f32>,
+    ) -> Result<TensorId, QuantError> {
         let (qi, oq) = (self.qp(x), self.q(name)?);
         let xs: Vec<f32> = (0..256).map(|i| qi.dequantize((i - 128) as i8)).collect();
-        let ys = values(gelu(Tensor::<1>::from_data(
-            TensorData::new(xs, [256]),
-            device,
-        )));
-        let table: Vec<i8> = ys.iter().map(|&y| oq.quantize(y)).collect();
+        let table: Vec<i8> = f(xs).iter().map(|&y| oq.quantize(y)).collect();
         let table = self.g.section_i8(&table);
         let out = self.g.tensor(self.dims(x), DType::I8, oq);
         self.g.push(Op::Lut {
@@ -423,7 +557,7 @@ impl<'r> Emitter<'r> {
         Ok(out)
     }
 
-    fn attention(
+    pub(crate) fn attention(
         &mut self,
         qkv: TensorId,
         heads: usize,
@@ -450,6 +584,30 @@ impl<'r> Emitter<'r> {
     }
 }
 
+/// Folds `bn` into a transposed convolution's `[cin][cout][taps]` weights and bias.
+fn fold_bn_transposed(
+    bn: &BatchNorm,
+    w: &mut [f32],
+    bias: &mut [f32],
+    cin: usize,
+    cout: usize,
+    taps: usize,
+) {
+    let gamma = values(bn.gamma.val());
+    let beta = values(bn.beta.val());
+    let mean = values(bn.running_mean.value());
+    let var = values(bn.running_var.value());
+    for co in 0..cout {
+        let s = gamma[co] / (var[co] as f64 + BATCH_NORM_EPS).sqrt() as f32;
+        for ci in 0..cin {
+            for v in &mut w[(ci * cout + co) * taps..(ci * cout + co + 1) * taps] {
+                *v *= s;
+            }
+        }
+        bias[co] = beta[co] + (bias[co] - mean[co]) * s;
+    }
+}
+
 /// Quantize `net` with `ranges` (from [`AffordanceNet::forward_tapped`] on
 /// calibration crops) into a blob.
 pub fn build_blob(
@@ -458,69 +616,14 @@ pub fn build_blob(
     ranges: &Ranges,
     device: &Device,
 ) -> Result<Vec<u8>, QuantError> {
-    let mut g = GraphBuilder::new(&cfg.name);
-    let step = DEFAULT_EXP_RANGE / 255.0;
-    let exp_table = g.section(&exp_table_bytes(step));
-    let mut e = Emitter {
-        g,
-        ranges,
-        exp_table,
-        step,
-    };
-
-    // Input: the full range of ImageNet-normalised pixels, whatever the calibration saw.
-    let lo = (0..3)
-        .map(|c| -IMAGENET_MEAN[c] / IMAGENET_STD[c])
-        .fold(f32::MAX, f32::min);
-    let hi = (0..3)
-        .map(|c| (1.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c])
-        .fold(f32::MIN, f32::max);
-    let in_q = QParams::from_range(lo, hi);
-    let crop = cfg.crop as u16;
-    let input = e.g.tensor(Dims::new(crop, crop, 3), DType::I8, in_q);
-    let mut lut = Vec::with_capacity(768);
-    for c in 0..3 {
-        for u in 0..256 {
-            lut.push(in_q.quantize((u as f32 / 255.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c]) as u8);
-        }
-    }
-    let lut = e.g.section(&lut);
-
-    // Encoder.
-    let enc = &net.encoder;
-    let stem = e.conv_bn(&enc.stem, input, "enc.stem")?;
-    let sd = e.dims(stem);
-    let pw = Window::square(3, 2, 1);
-    let (ph, pwid) = pw
-        .forward_out(sd.h, sd.w)
-        .map_err(|_| QuantError::Multiplier("enc.pool".into()))?;
-    let mut h = e.g.tensor(
-        Dims::new(ph as u16, pwid as u16, sd.c),
-        DType::I8,
-        e.qp(stem),
-    );
-    e.g.push(Op::MaxPool {
-        input: stem,
-        output: h,
-        window: pw,
-        act: Act::NONE,
-    });
-    for (i, b) in enc.blocks.iter().enumerate() {
-        let name = format!("enc.b{i}");
-        let c1 = e.conv_bn(&b.conv1, h, &format!("{name}.conv1"))?;
-        let c2 = e.conv_bn(&b.conv2, c1, &format!("{name}.conv2"))?;
-        let s = match &b.down {
-            Some(d) => e.conv_bn(d, h, &format!("{name}.down"))?,
-            None => h,
-        };
-        h = e.add(c2, s, true, &format!("{name}.out"))?;
-    }
-    let features = h;
+    let mut e = Emitter::new(&cfg.name, ranges);
+    let (input, lut) = e.input(cfg.crop);
+    let [.., features] = e.encoder(&net.encoder, input)?;
 
     // Contact head.
     let mut x = features;
     for (i, u) in net.up.iter().enumerate() {
-        x = e.conv_transpose(u, x, &format!("dec.up{i}"))?;
+        x = e.conv_transpose(u, None, x, &format!("dec.up{i}"))?;
     }
     let x = e.conv_plain(&net.mid, x, true, "dec.mid")?;
     let heat = e.conv_plain(&net.heat, x, false, "dec.heat")?;
@@ -537,8 +640,8 @@ pub fn build_blob(
     e.g.push(Op::SoftArgmax {
         input: heat,
         output: contacts,
-        mult: mult(heat_scale * net.heat_beta as f64 / step, "soft_argmax")?,
-        table: exp_table,
+        mult: mult(heat_scale * net.heat_beta as f64 / e.step, "soft_argmax")?,
+        table: e.exp_table,
     });
 
     // Trajectory head: tokens are the encoder's pixels (NHWC rows).
@@ -565,15 +668,7 @@ pub fn build_blob(
         x = e.add(x, h, false, &format!("{n}.res2"))?;
     }
     let x = e.layer_norm(&net.ln, x, "traj.ln")?;
-    let pq = e.q("traj.pool")?;
-    let pooled = e.g.tensor(Dims::new(1, 1, e.dims(x).c), DType::I8, pq);
-    let pix = e.dims(x).pixels() as f64;
-    e.g.push(Op::GlobalAvgPool {
-        input: x,
-        output: pooled,
-        mult: mult(e.qp(x).scale as f64 / (pq.scale as f64 * pix), "traj.pool")?,
-        scratch: 0,
-    });
+    let pooled = e.global_avg_pool(x, "traj.pool")?;
     let a = e.linear(&net.fc_a, pooled, true, "traj.fc_a", None)?;
     // Waypoints: Q16 fractions of the crop, stored with the scale that turns them into pixels.
     let px = QParams {

@@ -9,10 +9,15 @@ use vrb_model::net::image_tensor;
 use vrb_model::official::{CROP, load_checkpoint};
 use vrb_model::quantize::values;
 
+/// The committed fixture, or the folder in `VRB_OFFICIAL_FIXTURE` (e.g. one
+/// written by `scripts/official_fixture.py --full`, the released sizes).
 fn fixture(rel: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../fixtures/official")
-        .join(rel)
+    match std::env::var_os("VRB_OFFICIAL_FIXTURE") {
+        Some(dir) => PathBuf::from(dir).join(rel),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../../fixtures/official")
+            .join(rel),
+    }
 }
 
 #[derive(serde::Deserialize)]
@@ -31,8 +36,10 @@ struct Expected {
 fn the_fixture_matches_pytorch_to_1e_4() {
     let device = Device::flex();
     let (net, cfg) = load_checkpoint(&fixture("model.pth.tar"), &device).unwrap();
-    assert_eq!(cfg.widths, [8, 16, 32, 64]);
-    assert_eq!((cfg.embed, cfg.depth, cfg.latent), (16, 2, 4));
+    if std::env::var_os("VRB_OFFICIAL_FIXTURE").is_none() {
+        assert_eq!(cfg.widths, [8, 16, 32, 64]);
+        assert_eq!((cfg.embed, cfg.depth, cfg.latent), (16, 2, 4));
+    }
     let expected: Expected =
         serde_json::from_slice(&std::fs::read(fixture("expected.json")).unwrap()).unwrap();
     assert_eq!(expected.cases.len(), 3);
@@ -79,4 +86,50 @@ fn a_damaged_checkpoint_names_its_missing_and_misshapen_tensors() {
         e.contains("expected.json") && e.contains("not a PyTorch checkpoint"),
         "{e}"
     );
+}
+
+#[test]
+fn the_int8_blob_of_the_fixture_runs_in_the_core_near_the_f32_network() {
+    use vrb_model::predict::Engine;
+    let device = Device::flex();
+    let (net, _) = load_checkpoint(&fixture("model.pth.tar"), &device).unwrap();
+    let images: Vec<Vec<u8>> = (0..3)
+        .map(|i| {
+            image::open(fixture(&format!("images/{i}.png")))
+                .unwrap()
+                .to_rgb8()
+                .into_raw()
+        })
+        .collect();
+    let blob =
+        vrb_model::official_quant::calibrate_and_build_official(&net, &images, &device).unwrap();
+    let model = vrb_core::model::Model::load(&blob).expect("the blob loads in the core");
+    assert_eq!(model.input_size(), (CROP, CROP));
+    let int8 = Engine::Int8 {
+        blob,
+        input: (CROP, CROP),
+    };
+    let f32 = Engine::Official {
+        net: Box::new(net),
+        device,
+    };
+    for img in &images {
+        let (a, b) = (int8.run(img).unwrap(), f32.run(img).unwrap());
+        assert_eq!((a.contacts.len(), a.waypoints.len()), (5, 5));
+        let dist = |p: &[[f32; 2]], q: &[[f32; 2]]| {
+            p.iter()
+                .zip(q)
+                .map(|(u, v)| (u[0] - v[0]).hypot(u[1] - v[1]))
+                .fold(0.0, f32::max)
+        };
+        // Random weights put the outputs far outside the crop (thousands of
+        // pixels): bound the error relative to their size.
+        let size = |p: &[[f32; 2]]| p.iter().map(|u| u[0].hypot(u[1])).fold(0.0, f32::max);
+        let rc = dist(&a.contacts, &b.contacts) / size(&b.contacts);
+        let rw = dist(&a.waypoints, &b.waypoints) / size(&b.waypoints);
+        assert!(
+            rc < 0.05 && rw < 0.05,
+            "int8 vs f32 relative: contacts {rc}, waypoints {rw}"
+        );
+    }
 }
