@@ -195,8 +195,9 @@ enum BenchCmd {
         /// Weight seed (random weights).
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Trained f32 weights (`vrb-host export`) instead of random ones;
-        /// the configuration comes from the file.
+        /// Trained f32 weights (`vrb-host export`) instead of random ones,
+        /// the configuration from the file; or the released VRB checkpoint
+        /// (`.pth`, `.pth.tar`).
         #[arg(long)]
         weights: Option<PathBuf>,
         /// The int8 blob made from `--weights` (default: calibrate one on test cards).
@@ -261,6 +262,39 @@ enum BenchCmd {
 fn config(name: &str) -> Result<vrb_model::config::NetConfig, String> {
     vrb_model::config::NetConfig::by_name(name)
         .ok_or_else(|| format!("unknown --config `{name}` (expected `paper` or `tiny`)"))
+}
+
+/// `bench infer --weights`: exported SafeTensors (with `--blob`, its int8
+/// blob) or the released checkpoint.
+fn bench_weights(
+    path: &std::path::Path,
+    blob: Option<&std::path::Path>,
+) -> Result<vrb_model::bench::Weights, String> {
+    use vrb_model::bench::Weights;
+    let device = burn::tensor::Device::flex();
+    match vrb_model::predict::is_pytorch(path) {
+        true if blob.is_some() => {
+            Err("--blob: the released checkpoint is calibrated here, on test cards".into())
+        }
+        true => {
+            let (net, _) =
+                vrb_model::official::load_checkpoint(path, &device).map_err(|e| e.to_string())?;
+            Ok(Weights::Official(Box::new(net)))
+        }
+        false => {
+            let (net, cfg) =
+                vrb_model::export::load_safetensors(path, &device).map_err(|e| e.to_string())?;
+            let blob = match blob {
+                Some(b) => Some(std::fs::read(b).map_err(|e| format!("{}: {e}", b.display()))?),
+                None => None,
+            };
+            Ok(Weights::Trained {
+                cfg,
+                net: Box::new(net),
+                blob,
+            })
+        }
+    }
 }
 
 fn parse_isa(s: &str) -> Result<vrb_core::nn::Isa, String> {
@@ -329,28 +363,13 @@ fn run(cli: Cli) -> Result<(), String> {
                 return Err("--runs must be at least 1".into());
             }
             let isa = parse_isa(&isa)?;
-            let (cfg, w) = match weights {
-                None => (config(&name)?, vrb_model::bench::Weights::Random(seed)),
-                Some(path) => {
-                    let device = burn::tensor::Device::flex();
-                    let (net, cfg) = vrb_model::export::load_safetensors(&path, &device)
-                        .map_err(|e| e.to_string())?;
-                    let blob = match blob {
-                        Some(b) => {
-                            Some(std::fs::read(&b).map_err(|e| format!("{}: {e}", b.display()))?)
-                        }
-                        None => None,
-                    };
-                    let w = vrb_model::bench::Weights::Trained {
-                        net: Box::new(net),
-                        blob,
-                    };
-                    (cfg, w)
-                }
+            let w = match weights {
+                None => vrb_model::bench::Weights::Random(config(&name)?, seed),
+                Some(path) => bench_weights(&path, blob.as_deref())?,
             };
             let probe = || THREAD_ALLOCATED.with(|c| c.get());
-            let progress = |s: &str| eprintln!("[bench infer {}] {s}", cfg.name);
-            let b = vrb_model::bench::bench_infer(&cfg, w, isa, runs, &probe, &progress)
+            let progress = |s: &str| eprintln!("[bench infer] {s}");
+            let b = vrb_model::bench::bench_infer(w, isa, runs, &probe, &progress)
                 .map_err(|e| e.to_string())?;
             if json {
                 println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);

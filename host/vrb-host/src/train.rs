@@ -116,9 +116,18 @@ pub fn run(a: TrainArgs) -> Result<(), String> {
 #[derive(Args)]
 pub struct QuantizeArgs {
     /// Run folder (its checkpoint/ is read; the configuration comes from it).
+    #[arg(
+        long,
+        required_unless_present = "checkpoint",
+        conflicts_with = "checkpoint"
+    )]
+    run: Option<PathBuf>,
+    /// The released VRB checkpoint (`model_checkpoint_1249.pth.tar`) instead of a run.
     #[arg(long)]
-    run: PathBuf,
-    /// Labels folder whose training crops calibrate and whose held-out crops are compared.
+    checkpoint: Option<PathBuf>,
+    /// With `--run`: the labels folder whose training crops calibrate and whose
+    /// held-out crops are compared. With `--checkpoint`: a folder of images
+    /// (their centred squares calibrate and are compared).
     #[arg(long)]
     calib: PathBuf,
     /// Output `.vrbq`.
@@ -133,6 +142,19 @@ pub struct QuantizeArgs {
     json: bool,
 }
 
+/// `quantize --checkpoint`: the released network, calibrated on a folder of images.
+fn quantize_checkpoint(ck: &std::path::Path, a: &QuantizeArgs) -> Result<(), String> {
+    let (blob, r) =
+        vrb_model::official_quant::quantize_checkpoint(ck, &a.calib).map_err(|e| e.to_string())?;
+    vrb_epic::write_atomic(&a.out, &blob).map_err(|e| e.to_string())?;
+    if a.json {
+        println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?);
+    } else {
+        println!("{r}\n  wrote {}", a.out.display());
+    }
+    Ok(())
+}
+
 /// Runs `quantize`.
 pub fn quantize(a: QuantizeArgs) -> Result<(), String> {
     if !(a.heldout_fraction > 0.0 && a.heldout_fraction <= 1.0) {
@@ -141,7 +163,12 @@ pub fn quantize(a: QuantizeArgs) -> Result<(), String> {
             a.heldout_fraction
         ));
     }
-    let (blob, p) = vrb_model::train::parity::quantize_run(&a.run, &a.calib, a.heldout_fraction)
+    let run = match (&a.run, &a.checkpoint) {
+        (Some(run), _) => run,
+        (None, Some(ck)) => return quantize_checkpoint(ck, &a),
+        (None, None) => return Err("give --run or --checkpoint".into()),
+    };
+    let (blob, p) = vrb_model::train::parity::quantize_run(run, &a.calib, a.heldout_fraction)
         .map_err(|e| e.to_string())?;
     vrb_epic::write_atomic(&a.out, &blob).map_err(|e| e.to_string())?;
     if a.json {

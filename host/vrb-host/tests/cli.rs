@@ -510,6 +510,31 @@ fn infer_runs_the_released_network_from_its_pytorch_checkpoint() {
     assert_eq!(v["image_size"], serde_json::json!([456, 256]));
     assert_eq!(v["engine"], "f32-official");
     assert!(image::open(&overlay).is_ok());
+
+    // Quantized on its images, the blob runs in the core.
+    let blob = tmp.path().join("official.vrbq");
+    let o = ok(vrb_host()
+        .args(["quantize", "--json", "--checkpoint"])
+        .arg(dir.join("model.pth.tar"))
+        .arg("--calib")
+        .arg(dir.join("images"))
+        .arg("--out")
+        .arg(&blob)
+        .output()
+        .unwrap());
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(r["images"], 3, "{r}");
+    assert!(r["contact_px_int8_vs_f32"].as_f64().unwrap() >= 0.0, "{r}");
+    let o = ok(vrb_host()
+        .args(["infer", "--json", "--model"])
+        .arg(&blob)
+        .arg("--image")
+        .arg(dir.join("images/0.png"))
+        .output()
+        .unwrap());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["engine"], "int8");
+    assert_eq!(v["contacts"].as_array().unwrap().len(), 5, "{v}");
 }
 
 fn tiny_model() -> std::path::PathBuf {

@@ -2,8 +2,10 @@
 
 use crate::config::NetConfig;
 use crate::net::{AffordanceNet, image_tensor};
+use crate::official::{CROP as OFFICIAL_CROP, OfficialNet};
+use crate::official_quant::calibrate_and_build_official;
 use crate::quantize::{QuantError, calibrate_and_build, values};
-use burn::tensor::Device;
+use burn::tensor::{Device, Tensor};
 use std::time::Instant;
 use vrb_core::affordance::Affordance;
 use vrb_core::model::Model;
@@ -15,7 +17,7 @@ use vrb_core::nn::Isa;
 pub struct InferBench {
     /// Configuration name.
     pub config: String,
-    /// `random` or `trained`.
+    /// `random`, `trained` or `checkpoint` (the released network).
     pub weights: &'static str,
     /// Kernel path of the int8 engine.
     pub isa: String,
@@ -103,24 +105,101 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// Which weights `bench infer` times.
 pub enum Weights {
-    /// A random-weight network drawn from this seed, calibrated on test cards.
-    Random(u64),
+    /// A random-weight network of this configuration drawn from this seed,
+    /// calibrated on test cards.
+    Random(NetConfig, u64),
     /// Trained f32 weights and, when given, the int8 blob made from them
     /// (otherwise one is calibrated on test cards).
     Trained {
+        /// Their configuration.
+        cfg: NetConfig,
         /// The f32 network.
         net: Box<AffordanceNet>,
         /// Its `.vrbq`, if any.
         blob: Option<Vec<u8>>,
     },
+    /// The released VRB network from its checkpoint, calibrated on test cards.
+    Official(Box<OfficialNet>),
 }
 
-/// Time both engines on `cfg` with `weights`.
+/// The f32 twin `bench infer` times beside the blob.
+enum F32Net {
+    Ours(Box<AffordanceNet>),
+    Official(Box<OfficialNet>),
+}
+
+impl F32Net {
+    /// Contacts and waypoints as crop fractions, waypoint y down.
+    fn run(&self, x: Tensor<4>) -> Result<(Vec<f32>, Vec<f32>), QuantError> {
+        match self {
+            F32Net::Ours(net) => {
+                let o = net.forward(x);
+                Ok((values(o.contacts), values(o.waypoints)))
+            }
+            F32Net::Official(net) => {
+                let o = net
+                    .forward(x)
+                    .map_err(|e| QuantError::Multiplier(e.to_string()))?;
+                let mut w = values(o.waypoints);
+                w.iter_mut().skip(1).step_by(2).for_each(|v| *v = -*v);
+                Ok((values(o.contacts), w))
+            }
+        }
+    }
+}
+
+/// Name, crop, kind, the f32 network and its blob.
+fn prepare(
+    weights: Weights,
+    device: &Device,
+    progress: &dyn Fn(&str),
+) -> Result<(String, usize, &'static str, F32Net, Vec<u8>), QuantError> {
+    let calib = |crop| -> Vec<Vec<u8>> { (0..4).map(|s| demo_image(crop, s)).collect() };
+    Ok(match weights {
+        Weights::Random(cfg, seed) => {
+            progress("building the network and calibrating");
+            device.seed(seed);
+            let net = AffordanceNet::new(&cfg, device);
+            let blob = calibrate_and_build(&net, &cfg, &calib(cfg.crop), device)?;
+            (
+                cfg.name,
+                cfg.crop,
+                "random",
+                F32Net::Ours(Box::new(net)),
+                blob,
+            )
+        }
+        Weights::Trained { cfg, net, blob } => {
+            let blob = match blob {
+                Some(b) => b,
+                None => {
+                    progress("calibrating the trained network on test cards");
+                    calibrate_and_build(&net, &cfg, &calib(cfg.crop), device)?
+                }
+            };
+            (cfg.name, cfg.crop, "trained", F32Net::Ours(net), blob)
+        }
+        Weights::Official(net) => {
+            progress("calibrating the released network on test cards");
+            let blob = calibrate_and_build_official(&net, &calib(OFFICIAL_CROP), device)
+                .map_err(|e| QuantError::Multiplier(e.to_string()))?;
+            let name = "official".to_string();
+            (
+                name,
+                OFFICIAL_CROP,
+                "checkpoint",
+                F32Net::Official(net),
+                blob,
+            )
+        }
+    })
+}
+
+/// Time both engines on `weights`.
 ///
 /// `heap_probe` returns the process's allocated-bytes counter (a counting
 /// global allocator in the binary); it brackets the int8 runs.
 pub fn bench_infer(
-    cfg: &NetConfig,
     weights: Weights,
     isa: Isa,
     runs: usize,
@@ -128,45 +207,25 @@ pub fn bench_infer(
     progress: &dyn Fn(&str),
 ) -> Result<InferBench, QuantError> {
     let device = Device::flex();
-    let weights_kind = match weights {
-        Weights::Random(_) => "random",
-        Weights::Trained { .. } => "trained",
-    };
-    let calib: Vec<Vec<u8>> = (0..4).map(|s| demo_image(cfg.crop, s)).collect();
-    let (net, blob) = match weights {
-        Weights::Random(seed) => {
-            progress("building the network and calibrating");
-            device.seed(seed);
-            let net = AffordanceNet::new(cfg, &device);
-            let blob = calibrate_and_build(&net, cfg, &calib, &device)?;
-            (net, blob)
-        }
-        Weights::Trained { net, blob: Some(b) } => (*net, b),
-        Weights::Trained { net, blob: None } => {
-            progress("calibrating the trained network on test cards");
-            let blob = calibrate_and_build(&net, cfg, &calib, &device)?;
-            (*net, blob)
-        }
-    };
+    let (name, crop, weights_kind, net, blob) = prepare(weights, &device, progress)?;
     let model =
         Model::load(&blob).map_err(|e| QuantError::Multiplier(format!("blob rejected: {e:?}")))?;
-    if model.input_size() != (cfg.crop, cfg.crop) {
+    if model.input_size() != (crop, crop) {
         return Err(QuantError::Multiplier(format!(
-            "the blob takes {:?} crops, the weights {} px: not made from them",
+            "the blob takes {:?} crops, the weights {crop} px: not made from them",
             model.input_size(),
-            cfg.crop
         )));
     }
     let mut arena = vec![0u32; model.arena_bytes().div_ceil(4)];
     let arena: &mut [u8] = bytemuck::cast_slice_mut(&mut arena);
-    let img = demo_image(cfg.crop, 11);
+    let img = demo_image(crop, 11);
 
     progress("timing int8 and burn f32, interleaved");
     // Interleave the two engines so both see the same machine conditions
     // (frequency, neighbours); the heap counter brackets the int8 runs only.
-    let x = image_tensor(&img, cfg.crop, cfg.crop, &device);
+    let x = image_tensor(&img, crop, crop, &device);
     let _ = model.run(isa, &img, arena);
-    let _ = values(net.forward(x.clone()).contacts);
+    let _ = net.run(x.clone())?;
     let trace = std::env::var_os("VRB_BENCH_TRACE").is_some();
     let (mut t8, mut t32) = (Vec::with_capacity(runs), Vec::with_capacity(runs));
     let mut heap_bytes = 0;
@@ -180,12 +239,10 @@ pub fn bench_infer(
         heap_bytes += heap_probe() - heap0;
         raw = Some(r);
         let t = Instant::now();
-        let o = net.forward(x.clone());
-        // Force the computation: read both outputs back.
-        let c = values(o.contacts);
-        let w = values(o.waypoints);
+        // Reads both outputs back, which forces the computation.
+        let o = net.run(x.clone())?;
         let dt32 = t.elapsed().as_secs_f64() * 1e3;
-        out = Some((c, w));
+        out = Some(o);
         if trace {
             eprintln!("int8 {dt:.2} ms, f32 {dt32:.2} ms");
         }
@@ -209,19 +266,19 @@ pub fn bench_infer(
     }
     let (c32, w32) = out.unwrap_or_default();
 
-    let crop = cfg.crop as f32;
-    let aff = Affordance::decode(&raw, crop, crop);
+    let side = crop as f32;
+    let aff = Affordance::decode(&raw, side, side);
     let mut dc = 0f32;
     for (k, p) in aff.contacts.iter().enumerate() {
         dc = dc
-            .max((p.x - c32[2 * k] * crop).abs())
-            .max((p.y - c32[2 * k + 1] * crop).abs());
+            .max((p.x - c32[2 * k] * side).abs())
+            .max((p.y - c32[2 * k + 1] * side).abs());
     }
     let mut dw = 0f32;
     for (k, p) in aff.waypoints.iter().enumerate() {
         dw = dw
-            .max((p.dx - w32[2 * k] * crop).abs())
-            .max((p.dy - w32[2 * k + 1] * crop).abs());
+            .max((p.dx - w32[2 * k] * side).abs())
+            .max((p.dy - w32[2 * k + 1] * side).abs());
     }
     let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
     let (int8_min_ms, f32_min_ms) = (min(&t8), min(&t32));
@@ -242,7 +299,7 @@ pub fn bench_infer(
         .max()
         .unwrap_or(0);
     Ok(InferBench {
-        config: cfg.name.clone(),
+        config: name,
         weights: weights_kind,
         isa: format!("{isa:?}"),
         runs,

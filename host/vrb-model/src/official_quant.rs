@@ -203,3 +203,109 @@ pub fn calibrate_and_build_official(
     build_official_blob(net, &ranges, device)
         .map_err(|e| crate::TrainError::Checkpoint(e.to_string()))
 }
+
+/// `vrb-host quantize --checkpoint`: the blob beside the f32 network on the
+/// calibration images (centre squares at 224 px).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct OfficialQuantReport {
+    /// The checkpoint.
+    pub checkpoint: String,
+    /// Blob size.
+    pub blob_bytes: usize,
+    /// Images calibrated on and compared.
+    pub images: usize,
+    /// Median over images of the worst contact distance, int8 vs f32, crop pixels.
+    pub contact_px_int8_vs_f32: f32,
+    /// The same for waypoints.
+    pub waypoint_px_int8_vs_f32: f32,
+}
+
+impl std::fmt::Display for OfficialQuantReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "{} to int8 ({} bytes), calibrated on {} images",
+            self.checkpoint, self.blob_bytes, self.images
+        )?;
+        write!(
+            f,
+            "  int8 vs f32 (median of the worst point per image, crop pixels): contacts {:.2} px, waypoints {:.2} px",
+            self.contact_px_int8_vs_f32, self.waypoint_px_int8_vs_f32
+        )
+    }
+}
+
+/// The image files of `dir` (PNG, JPEG), sorted.
+pub fn image_files(dir: &std::path::Path) -> Result<Vec<std::path::PathBuf>, crate::TrainError> {
+    let entries = std::fs::read_dir(dir).map_err(|e| crate::TrainError::io(dir, e))?;
+    let mut files: Vec<_> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("");
+            ["png", "jpg", "jpeg"].contains(&ext.to_ascii_lowercase().as_str())
+        })
+        .collect();
+    files.sort();
+    Ok(files)
+}
+
+/// Loads the checkpoint, calibrates on every image of `images` and compares.
+pub fn quantize_checkpoint(
+    path: &std::path::Path,
+    images: &std::path::Path,
+) -> Result<(Vec<u8>, OfficialQuantReport), crate::TrainError> {
+    use crate::predict::{Engine, PixelBox, crop_resized, read_image};
+    let device = Device::flex();
+    let (net, _) = crate::official::load_checkpoint(path, &device)?;
+    let files = image_files(images)?;
+    if files.is_empty() {
+        return Err(crate::TrainError::Data(format!(
+            "{}: no PNG or JPEG images to calibrate on",
+            images.display()
+        )));
+    }
+    let mut crops = Vec::with_capacity(files.len());
+    for f in &files {
+        let img = read_image(f)?;
+        let (w, h) = img.dimensions();
+        let side = CROP as u32;
+        let crop = crop_resized(&img, PixelBox::centre_square(w, h), side, side)
+            .map_err(|e| crate::TrainError::Data(format!("{}: {e}", f.display())))?;
+        crops.push(crop.into_raw());
+    }
+    let blob = calibrate_and_build_official(&net, &crops, &device)?;
+    let engine = Engine::Official {
+        net: Box::new(net),
+        device,
+    };
+    let int8 = Engine::Int8 {
+        blob: blob.clone(),
+        input: (CROP, CROP),
+    };
+    let (mut dc, mut dw) = (Vec::new(), Vec::new());
+    for c in &crops {
+        let (a, b) = (int8.run(c)?, engine.run(c)?);
+        dc.push(worst(&a.contacts, &b.contacts));
+        dw.push(worst(&a.waypoints, &b.waypoints));
+    }
+    let report = OfficialQuantReport {
+        checkpoint: path.display().to_string(),
+        blob_bytes: blob.len(),
+        images: crops.len(),
+        contact_px_int8_vs_f32: median(dc),
+        waypoint_px_int8_vs_f32: median(dw),
+    };
+    Ok((blob, report))
+}
+
+fn worst(p: &[[f32; 2]], q: &[[f32; 2]]) -> f32 {
+    p.iter()
+        .zip(q)
+        .map(|(u, v)| (u[0] - v[0]).hypot(u[1] - v[1]))
+        .fold(0.0, f32::max)
+}
+
+fn median(mut v: Vec<f32>) -> f32 {
+    v.sort_by(f32::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(0.0)
+}

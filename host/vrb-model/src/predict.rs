@@ -138,7 +138,7 @@ pub enum Engine {
 }
 
 /// Whether `path` names a PyTorch checkpoint (`.pth`, `.pt`, `.pth.tar`).
-fn is_pytorch(path: &Path) -> bool {
+pub fn is_pytorch(path: &Path) -> bool {
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
     [".pth", ".pt", ".pth.tar"]
         .iter()
@@ -289,17 +289,22 @@ impl Engine {
 
     /// `bbox` of `image` (checked) resized to the model's input.
     fn input_crop(&self, image: &RgbImage, bbox: PixelBox) -> Result<RgbImage, TrainError> {
-        let (iw, ih) = image.dimensions();
-        bbox.check(iw, ih).map_err(TrainError::Data)?;
         let (w, h) = self.input_size();
-        let sub = image::imageops::crop_imm(image, bbox.x, bbox.y, bbox.w, bbox.h).to_image();
-        Ok(image::imageops::resize(
-            &sub,
-            w as u32,
-            h as u32,
-            FilterType::Triangle,
-        ))
+        crop_resized(image, bbox, w as u32, h as u32)
     }
+}
+
+/// `bbox` of `image` (checked) resized to `w x h` (triangle filter).
+pub fn crop_resized(
+    image: &RgbImage,
+    bbox: PixelBox,
+    w: u32,
+    h: u32,
+) -> Result<RgbImage, TrainError> {
+    let (iw, ih) = image.dimensions();
+    bbox.check(iw, ih).map_err(TrainError::Data)?;
+    let sub = image::imageops::crop_imm(image, bbox.x, bbox.y, bbox.w, bbox.h).to_image();
+    Ok(image::imageops::resize(&sub, w, h, FilterType::Triangle))
 }
 
 /// Decodes an image file to RGB8; the error names the file.
