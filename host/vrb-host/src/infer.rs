@@ -14,10 +14,21 @@ pub struct InferArgs {
     #[arg(long)]
     model: PathBuf,
     /// Image (PNG or JPEG).
-    #[arg(long)]
-    image: PathBuf,
+    #[arg(long, required_unless_present = "images", conflicts_with = "images")]
+    image: Option<PathBuf>,
+    /// A folder of images instead (with --out): results to OUT/predictions.jsonl
+    /// and OUT/overlays/; a re-run resumes where the last one stopped.
+    #[arg(long, requires = "out")]
+    images: Option<PathBuf>,
+    /// With --images: JSON object of file name -> COCO-style `[x, y, w, h]`
+    /// (missing or null: the centred square).
+    #[arg(long, requires = "images")]
+    boxes: Option<PathBuf>,
+    /// With --images: the output folder.
+    #[arg(long, requires = "images")]
+    out: Option<PathBuf>,
     /// Crop box `x,y,w,h` in image pixels (default: the centred square).
-    #[arg(long, value_parser = PixelBox::parse)]
+    #[arg(long, value_parser = PixelBox::parse, conflicts_with = "images")]
     r#box: Option<PixelBox>,
     /// Draw the contact heatmap and the trajectory arrow over the image (PNG).
     #[arg(long)]
@@ -30,8 +41,11 @@ pub struct InferArgs {
 /// Runs `infer`.
 pub fn infer(a: InferArgs) -> Result<(), String> {
     let engine = Engine::open(&a.model).map_err(|e| e.to_string())?;
-    let img = read_image(&a.image).map_err(|e| e.to_string())?;
-    let p = predict(&engine, &img, a.r#box).map_err(|e| format!("{}: {e}", a.image.display()))?;
+    let (Some(image), None) = (&a.image, &a.images) else {
+        return infer_folder(&engine, &a);
+    };
+    let img = read_image(image).map_err(|e| e.to_string())?;
+    let p = predict(&engine, &img, a.r#box).map_err(|e| format!("{}: {e}", image.display()))?;
     if let Some(out) = &a.overlay {
         let drawn = vrb_model::overlay::draw(&img, &p);
         let tmp = out.with_extension("png.partial");
@@ -47,7 +61,7 @@ pub fn infer(a: InferArgs) -> Result<(), String> {
         let b = p.crop_box;
         println!(
             "{} ({}x{}), box {},{},{},{}, {} model {}",
-            a.image.display(),
+            image.display(),
             p.image_size[0],
             p.image_size[1],
             b.x,
@@ -65,6 +79,31 @@ pub fn infer(a: InferArgs) -> Result<(), String> {
         };
         println!("  contacts   {}", fmt(&p.contacts));
         println!("  waypoints  {}", fmt(&p.waypoints));
+    }
+    Ok(())
+}
+
+/// `infer --images DIR --out DIR [--boxes boxes.json]`.
+fn infer_folder(engine: &Engine, a: &InferArgs) -> Result<(), String> {
+    let (Some(dir), Some(out)) = (&a.images, &a.out) else {
+        return Err("--images needs --out".into());
+    };
+    let boxes = match &a.boxes {
+        Some(b) => vrb_model::batch::read_boxes(b).map_err(|e| e.to_string())?,
+        None => Default::default(),
+    };
+    let bar = indicatif::ProgressBar::new(0);
+    let progress = |done: usize, total: usize| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    };
+    let r = vrb_model::batch::run_folder(engine, dir, &boxes, out, &progress)
+        .map_err(|e| e.to_string())?;
+    bar.finish_and_clear();
+    if a.json {
+        println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?);
+    } else {
+        println!("{r}");
     }
     Ok(())
 }

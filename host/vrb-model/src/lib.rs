@@ -8,9 +8,11 @@
 //! - [`quantize`]: batch-norm folding, per-channel int8 weights and the `.vrbq` blob.
 //! - [`export`]: f32 weights as SafeTensors, with the configuration in the metadata.
 //! - [`predict`]: a model (int8 or f32) on a whole image, mapped back to its pixels.
+//! - [`batch`]: a model over a folder of images, resumable.
 //! - [`overlay`]: a prediction drawn over its image.
 //! - [`train`]: training on extracted labels (Adam, cosine, matched loss, checkpoints).
 
+pub mod batch;
 pub mod bench;
 pub mod calib;
 pub mod config;
@@ -29,6 +31,10 @@ pub enum TrainError {
     /// Labels or crops that cannot be used.
     #[error("training data: {0}")]
     Data(String),
+    /// An input image, box or file a user gave that cannot be used (the
+    /// message names it).
+    #[error("{0}")]
+    Input(String),
     /// A checkpoint that cannot be written or read, or is of another configuration.
     #[error("checkpoint: {0}")]
     Checkpoint(String),

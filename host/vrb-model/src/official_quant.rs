@@ -235,20 +235,6 @@ impl std::fmt::Display for OfficialQuantReport {
     }
 }
 
-/// The image files of `dir` (PNG, JPEG), sorted.
-pub fn image_files(dir: &std::path::Path) -> Result<Vec<std::path::PathBuf>, crate::TrainError> {
-    let entries = std::fs::read_dir(dir).map_err(|e| crate::TrainError::io(dir, e))?;
-    let mut files: Vec<_> = entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("");
-            ["png", "jpg", "jpeg"].contains(&ext.to_ascii_lowercase().as_str())
-        })
-        .collect();
-    files.sort();
-    Ok(files)
-}
-
 /// Loads the checkpoint, calibrates on every image of `images` and compares.
 pub fn quantize_checkpoint(
     path: &std::path::Path,
@@ -257,7 +243,7 @@ pub fn quantize_checkpoint(
     use crate::predict::{Engine, PixelBox, crop_resized, read_image};
     let device = Device::flex();
     let (net, _) = crate::official::load_checkpoint(path, &device)?;
-    let files = image_files(images)?;
+    let files = crate::predict::image_files(images)?;
     if files.is_empty() {
         return Err(crate::TrainError::Data(format!(
             "{}: no PNG or JPEG images to calibrate on",

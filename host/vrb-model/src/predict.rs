@@ -302,15 +302,29 @@ pub fn crop_resized(
     h: u32,
 ) -> Result<RgbImage, TrainError> {
     let (iw, ih) = image.dimensions();
-    bbox.check(iw, ih).map_err(TrainError::Data)?;
+    bbox.check(iw, ih).map_err(TrainError::Input)?;
     let sub = image::imageops::crop_imm(image, bbox.x, bbox.y, bbox.w, bbox.h).to_image();
     Ok(image::imageops::resize(&sub, w, h, FilterType::Triangle))
+}
+
+/// The image files of `dir` (PNG, JPEG), sorted.
+pub fn image_files(dir: &Path) -> Result<Vec<std::path::PathBuf>, TrainError> {
+    let entries = std::fs::read_dir(dir).map_err(|e| TrainError::io(dir, e))?;
+    let mut files: Vec<_> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("");
+            ["png", "jpg", "jpeg"].contains(&ext.to_ascii_lowercase().as_str())
+        })
+        .collect();
+    files.sort();
+    Ok(files)
 }
 
 /// Decodes an image file to RGB8; the error names the file.
 pub fn read_image(path: &Path) -> Result<RgbImage, TrainError> {
     let img = image::open(path)
-        .map_err(|e| TrainError::Data(format!("{}: cannot decode image: {e}", path.display())))?;
+        .map_err(|e| TrainError::Input(format!("{}: cannot decode image: {e}", path.display())))?;
     Ok(img.to_rgb8())
 }
 
