@@ -12,7 +12,7 @@ use vrb_can::bus::SocketBus;
 use vrb_can::link::CanLink;
 use vrb_learn::episode::{EpisodeSpec, SimWorld, run_episode};
 use vrb_learn::prior::PriorKind;
-use vrb_model::predict::{Engine, PixelBox, Prediction, predict, read_image};
+use vrb_model::predict::{Engine, PixelBox, Prediction, predict};
 use vrb_robot::act::{Choice, Chosen, Grasps, ImageAffordance, choose_plan};
 use vrb_robot::camera::{Calibration, DepthImage, DepthRule, Pixel, TrajectoryPlane};
 use vrb_robot::link::{ArmLink, Guarded, execute};
@@ -91,6 +91,94 @@ pub struct RunArgs {
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
+}
+
+/// How `lift` reads a contact's depth (see `run --lift`).
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum LiftDepth {
+    /// The nearest surface near the contact (the handle, not the door behind).
+    Nearest,
+    /// The median of valid depth in 7x7.
+    Median,
+}
+
+/// The frame `lift` reports in.
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum LiftFrame {
+    /// The camera's optical frame.
+    Camera,
+    /// The robot base, through the calibration's base_from_camera.
+    Base,
+}
+
+/// The trajectory plane `lift` uses.
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum LiftPlane {
+    /// Through the first waypoint, parallel to the image plane.
+    Image,
+    /// The horizontal plane (base frame) through it.
+    Horizontal,
+}
+
+/// The affordance of one RGB-D image in 3D, for your own robot stack.
+#[derive(Args)]
+pub struct LiftArgs {
+    /// The model: `.vrbq`, `.safetensors` or the released `.pth.tar`.
+    #[arg(long)]
+    model: PathBuf,
+    /// RGB image.
+    #[arg(long)]
+    image: PathBuf,
+    /// 16-bit depth PNG (counts of the calibration's depth_unit_m).
+    #[arg(long)]
+    depth: PathBuf,
+    /// Calibration JSON (intrinsics, base_from_camera, depth_unit_m).
+    #[arg(long)]
+    camera: PathBuf,
+    /// Crop box `x,y,w,h` (default: the centred square).
+    #[arg(long, value_parser = PixelBox::parse)]
+    r#box: Option<PixelBox>,
+    /// Frame of the positions.
+    #[arg(long, value_enum, default_value = "base")]
+    frame: LiftFrame,
+    /// How a contact's depth is read.
+    #[arg(long, value_enum, default_value = "nearest")]
+    lift: LiftDepth,
+    /// The plane the trajectory is lifted onto.
+    #[arg(long, value_enum, default_value = "image")]
+    plane: LiftPlane,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `lift`.
+pub fn lift(a: LiftArgs) -> Result<(), String> {
+    use vrb_robot::lift::{OutputFrame, Rgbd};
+    let engine = Engine::open(&a.model).map_err(|e| e.to_string())?;
+    let rgbd = Rgbd::load(&a.image, &a.depth, &a.camera).map_err(|e| e.to_string())?;
+    let pred = predict(&engine, &rgbd.rgb, a.r#box).map_err(|e| e.to_string())?;
+    let rule = match a.lift {
+        LiftDepth::Nearest => Choice::handles().depth,
+        LiftDepth::Median => DepthRule::default(),
+    };
+    let plane = match a.plane {
+        LiftPlane::Image => TrajectoryPlane::Image,
+        LiftPlane::Horizontal => TrajectoryPlane::Horizontal,
+    };
+    let frame = match a.frame {
+        LiftFrame::Camera => OutputFrame::Camera,
+        LiftFrame::Base => OutputFrame::Base,
+    };
+    let r = vrb_robot::lift::lift(&rgbd, &image_affordance(&pred), rule, plane, frame)
+        .map_err(|e| e.to_string())?;
+    if a.json {
+        let v = json!({"prediction": pred, "lifted": r});
+        println!("{v}");
+    } else {
+        println!("{r}");
+    }
+    Ok(())
 }
 
 fn image_affordance(p: &Prediction) -> ImageAffordance {
@@ -380,24 +468,9 @@ fn run_on_image(
         );
     }
     let calib_path = a.camera.as_ref().ok_or("--image needs --camera")?;
-    let calib = Calibration::load(calib_path).map_err(|e| e.to_string())?;
     let depth_path = a.depth.as_ref().ok_or("--image needs --depth")?;
-    let depth = DepthImage::load_png(depth_path, calib.depth_unit_m).map_err(|e| e.to_string())?;
-    let rgb = read_image(image).map_err(|e| e.to_string())?;
-    let k = calib.intrinsics;
-    if rgb.dimensions() != (k.width, k.height) || (depth.width, depth.height) != (k.width, k.height)
-    {
-        return Err(format!(
-            "{}: image {}x{}, depth {}x{}, calibration {}x{}: they must agree",
-            calib_path.display(),
-            rgb.width(),
-            rgb.height(),
-            depth.width,
-            depth.height,
-            k.width,
-            k.height
-        ));
-    }
+    let vrb_robot::lift::Rgbd { rgb, depth, calib } =
+        vrb_robot::lift::Rgbd::load(image, depth_path, calib_path).map_err(|e| e.to_string())?;
     let pred = predict(engine, &rgb, a.r#box).map_err(|e| e.to_string())?;
     if let (false, LinkSpec::Serial(ep)) = (a.dry_run, &spec) {
         if a.robot != "panda" {

@@ -91,6 +91,9 @@ enum Cmd {
     Infer(infer::InferArgs),
     /// One image -> affordance -> plan -> execution on a link (default: the simulator).
     Run(act::RunArgs),
+    /// One RGB-D image -> the affordance in 3D (camera or base frame), for
+    /// your own robot stack.
+    Lift(act::LiftArgs),
     /// Hardware in the loop: the firmware under QEMU drives the MuJoCo Panda over its UART.
     Hil(act::HilArgs),
     /// Synthetic data: egocentric human videos in the EPIC-KITCHENS layout.
@@ -333,6 +336,7 @@ fn run(cli: Cli) -> Result<(), String> {
         Cmd::Export(args) => infer::export(args),
         Cmd::Infer(args) => infer::infer(args),
         Cmd::Run(args) => act::run(args),
+        Cmd::Lift(args) => act::lift(args),
         Cmd::Learn { what } => learn::run(what),
         Cmd::Hil(args) => act::hil(args),
         Cmd::Bench {

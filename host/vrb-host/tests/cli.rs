@@ -614,6 +614,49 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
         serde_json::from_str(&std::fs::read_to_string(&calib).unwrap()).unwrap();
     assert_eq!(c["version"], 1);
     assert_eq!(c["depth_unit_m"], 0.001);
+    // `lift`: the same affordance in 3D, camera frame then base frame.
+    let lifted = |frame: &str| -> serde_json::Value {
+        let o = ok(vrb_host()
+            .args([
+                "lift", "--json", "--frame", frame, "--box", &task_box, "--model",
+            ])
+            .arg(tiny_model())
+            .arg("--image")
+            .arg(&rgb)
+            .arg("--depth")
+            .arg(&depth)
+            .arg("--camera")
+            .arg(&calib)
+            .output()
+            .unwrap());
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let cam = lifted("camera");
+    let base = lifted("base");
+    assert_eq!(
+        cam["lifted"]["waypoints_m"].as_array().unwrap().len(),
+        5,
+        "{cam}"
+    );
+    let mut seen = 0;
+    for (c, b) in cam["lifted"]["contacts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(base["lifted"]["contacts"].as_array().unwrap())
+    {
+        let (Some(pc), Some(pb)) = (c["position_m"].as_array(), b["position_m"].as_array()) else {
+            continue;
+        };
+        // In the camera frame z is the depth read; the base frame moves the point.
+        assert!(
+            (pc[2].as_f64().unwrap() - c["depth_m"].as_f64().unwrap()).abs() < 1e-6,
+            "{c}"
+        );
+        assert_ne!(pc, pb);
+        seen += 1;
+    }
+    assert!(seen > 0, "no contact had depth: {cam}");
     let files = (rgb.as_path(), depth.as_path(), calib.as_path());
     for robot in ["panda", "stretch"] {
         let o = run_on_files(

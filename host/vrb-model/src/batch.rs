@@ -36,13 +36,16 @@ pub fn read_boxes(path: &Path) -> Result<Boxes, TrainError> {
             .as_array()
             .map(|a| a.iter().map(serde_json::Value::as_f64).collect())
             .and_then(|v: Option<Vec<f64>>| v);
-        let px = |x: f64| (x.is_finite() && x >= 0.0 && x < u32::MAX as f64).then(|| x.round() as u32);
+        let px =
+            |x: f64| (x.is_finite() && x >= 0.0 && x < u32::MAX as f64).then(|| x.round() as u32);
         let parsed = match nums.as_deref() {
             Some(&[x, y, w, h]) => px(x).zip(px(y)).zip(px(w).zip(px(h))),
             _ => None,
         };
         let ((x, y), (w, h)) = parsed.ok_or_else(|| {
-            bad(format!("`{name}`: {b} is not [x, y, w, h] in non-negative pixels"))
+            bad(format!(
+                "`{name}`: {b} is not [x, y, w, h] in non-negative pixels"
+            ))
         })?;
         boxes.insert(name.clone(), PixelBox { x, y, w, h });
     }
@@ -139,7 +142,11 @@ pub fn run_folder(
         predictions: jsonl.clone(),
     };
     for (i, f) in files.iter().enumerate() {
-        let name = f.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+        let name = f
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or_default()
+            .to_string();
         if already.contains(&name) {
             report.resumed += 1;
         } else {
@@ -150,8 +157,10 @@ pub fn run_folder(
                         prediction: serde_json::to_value(&p)
                             .map_err(|e| TrainError::Data(e.to_string()))?,
                     };
-                    let text = serde_json::to_string(&line).map_err(|e| TrainError::Data(e.to_string()))?;
-                    vrb_durable::append_line(&jsonl, &text).map_err(|e| TrainError::io(&jsonl, e))?;
+                    let text = serde_json::to_string(&line)
+                        .map_err(|e| TrainError::Data(e.to_string()))?;
+                    vrb_durable::append_line(&jsonl, &text)
+                        .map_err(|e| TrainError::io(&jsonl, e))?;
                     report.done += 1;
                 }
                 Err(e) => report.skipped.push(Skipped {
@@ -206,13 +215,26 @@ mod tests {
         let p = dir.path().join("boxes.json");
         std::fs::write(&p, r#"{"a.png": [1, 2.4, 30, 40], "b.png": null}"#).unwrap();
         let b = read_boxes(&p).unwrap();
-        assert_eq!(b["a.png"], PixelBox { x: 1, y: 2, w: 30, h: 40 });
+        assert_eq!(
+            b["a.png"],
+            PixelBox {
+                x: 1,
+                y: 2,
+                w: 30,
+                h: 40
+            }
+        );
         assert!(!b.contains_key("b.png"));
         std::fs::write(&p, r#"{"c.png": [1, -2, 30, 40]}"#).unwrap();
         let e = read_boxes(&p).unwrap_err().to_string();
         assert!(e.contains("boxes.json") && e.contains("`c.png`"), "{e}");
         std::fs::write(&p, r#"[1, 2]"#).unwrap();
-        assert!(read_boxes(&p).unwrap_err().to_string().contains("expected an object"));
+        assert!(
+            read_boxes(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("expected an object")
+        );
     }
 
     #[test]
@@ -226,7 +248,15 @@ mod tests {
                 .unwrap();
         }
         std::fs::write(imgs.join("bad.jpg"), b"not a jpeg").unwrap();
-        let boxes = Boxes::from([("1.png".to_string(), PixelBox { x: 10, y: 5, w: 60, h: 60 })]);
+        let boxes = Boxes::from([(
+            "1.png".to_string(),
+            PixelBox {
+                x: 10,
+                y: 5,
+                w: 60,
+                h: 60,
+            },
+        )]);
         let e = engine();
         let r = run_folder(&e, &imgs, &boxes, &out, &|_, _| {}).unwrap();
         assert_eq!((r.images, r.done, r.resumed), (4, 3, 0));
@@ -234,7 +264,10 @@ mod tests {
         assert!(r.skipped[0].file.ends_with("bad.jpg"), "{:?}", r.skipped);
         let text = std::fs::read_to_string(&r.predictions).unwrap();
         assert_eq!(text.lines().count(), 3);
-        assert!(text.contains(r#""crop_box":{"h":60,"w":60,"x":10,"y":5}"#), "{text}");
+        assert!(
+            text.contains(r#""crop_box":{"h":60,"w":60,"x":10,"y":5}"#),
+            "{text}"
+        );
         assert!(out.join("overlays/2.png").exists());
         // A torn last line (a kill mid-write) is dropped and that image redone.
         let cut = text.len() - 10;

@@ -1,6 +1,7 @@
 //! vrb-robot: from an affordance in pixels to robot motion. URDF to the
 //! core's chain table ([`urdf`]), forward-kinematics reports ([`fk`]),
-//! cameras, calibration and lifting ([`camera`]), handle bars seen in depth
+//! cameras, calibration and lifting ([`camera`]; a whole affordance to 3D:
+//! [`lift`]), handle bars seen in depth
 //! ([`handle`]), the execution primitive with IK and plan checks
 //! ([`primitive`]) and the choice of contact, rotation and plane ([`act`]), the control-cycle benchmark
 //! ([`bench`]), the link to the controller firmware under QEMU ([`firmware`]), and
@@ -13,6 +14,7 @@ pub mod camera;
 pub mod firmware;
 pub mod fk;
 pub mod handle;
+pub mod lift;
 pub mod link;
 pub mod primitive;
 pub mod serial;
