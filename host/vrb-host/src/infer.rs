@@ -108,12 +108,19 @@ fn infer_folder(engine: &Engine, a: &InferArgs) -> Result<(), String> {
     Ok(())
 }
 
-/// Export a run's f32 weights as SafeTensors.
+/// Export a run's f32 weights (or the released checkpoint's) as SafeTensors.
 #[derive(Args)]
 pub struct ExportArgs {
     /// Run folder (its checkpoint/ is read).
+    #[arg(
+        long,
+        required_unless_present = "checkpoint",
+        conflicts_with = "checkpoint"
+    )]
+    run: Option<PathBuf>,
+    /// The released VRB checkpoint (`.pth.tar`) instead of a run.
     #[arg(long)]
-    run: PathBuf,
+    checkpoint: Option<PathBuf>,
     /// Output `.safetensors`.
     #[arg(long)]
     out: PathBuf,
@@ -122,14 +129,22 @@ pub struct ExportArgs {
 /// Runs `export`.
 pub fn export(a: ExportArgs) -> Result<(), String> {
     let device = burn::tensor::Device::flex();
-    let (net, cfg) = vrb_model::train::load_run(&a.run, &device).map_err(|e| e.to_string())?;
-    let bytes = vrb_model::export::to_safetensors(&net, &cfg).map_err(|e| e.to_string())?;
+    let (bytes, what) = match (&a.run, &a.checkpoint) {
+        (Some(run), _) => {
+            let (net, cfg) = vrb_model::train::load_run(run, &device).map_err(|e| e.to_string())?;
+            let bytes = vrb_model::export::to_safetensors(&net, &cfg).map_err(|e| e.to_string())?;
+            (bytes, format!("{} config", cfg.name))
+        }
+        (None, Some(ck)) => {
+            let (net, cfg) =
+                vrb_model::official::load_checkpoint(ck, &device).map_err(|e| e.to_string())?;
+            let bytes = vrb_model::export::official_to_safetensors(&net, &cfg)
+                .map_err(|e| e.to_string())?;
+            (bytes, "the released network".to_string())
+        }
+        (None, None) => return Err("give --run or --checkpoint".into()),
+    };
     vrb_epic::write_atomic(&a.out, &bytes).map_err(|e| e.to_string())?;
-    eprintln!(
-        "wrote {} ({} config, {} bytes)",
-        a.out.display(),
-        cfg.name,
-        bytes.len()
-    );
+    eprintln!("wrote {} ({what}, {} bytes)", a.out.display(), bytes.len());
     Ok(())
 }

@@ -511,6 +511,25 @@ fn infer_runs_the_released_network_from_its_pytorch_checkpoint() {
     assert_eq!(v["engine"], "f32-official");
     assert!(image::open(&overlay).is_ok());
 
+    // Exported to SafeTensors, it gives the same answer.
+    let st = tmp.path().join("official.safetensors");
+    ok(vrb_host()
+        .args(["export", "--checkpoint"])
+        .arg(dir.join("model.pth.tar"))
+        .arg("--out")
+        .arg(&st)
+        .output()
+        .unwrap());
+    let o = ok(vrb_host()
+        .args(["infer", "--json", "--model"])
+        .arg(&st)
+        .arg("--image")
+        .arg(fixture_frame())
+        .output()
+        .unwrap());
+    let w: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(w["contacts"], v["contacts"]);
+
     // Quantized on its images, the blob runs in the core.
     let blob = tmp.path().join("official.vrbq");
     let o = ok(vrb_host()

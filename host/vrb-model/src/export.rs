@@ -10,6 +10,7 @@ use burn::tensor::Device;
 use crate::TrainError;
 use crate::config::NetConfig;
 use crate::net::AffordanceNet;
+use crate::official::{OfficialConfig, OfficialNet};
 
 /// Metadata key holding the [`NetConfig`] as JSON.
 pub const CONFIG_KEY: &str = "vrb.net_config";
@@ -17,6 +18,81 @@ pub const CONFIG_KEY: &str = "vrb.net_config";
 pub const VERSION_KEY: &str = "vrb.format";
 /// The export format version this build writes and reads.
 pub const FORMAT_VERSION: &str = "1";
+/// Metadata key naming the network: `affordance` (ours; the default when
+/// absent) or `official` (the released VRB network, its
+/// [`OfficialConfig`] under [`CONFIG_KEY`]).
+pub const NET_KEY: &str = "vrb.net";
+
+/// A network read back from an export.
+pub enum Exported {
+    /// Ours, with its configuration.
+    Affordance(Box<AffordanceNet>, NetConfig),
+    /// The released VRB network, with its sizes.
+    Official(Box<OfficialNet>, OfficialConfig),
+}
+
+/// The released network's weights and sizes as SafeTensors bytes.
+pub fn official_to_safetensors(
+    net: &OfficialNet,
+    cfg: &OfficialConfig,
+) -> Result<Vec<u8>, TrainError> {
+    let json = serde_json::to_string(cfg).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+    let mut store = SafetensorsStore::from_bytes(None)
+        .metadata(CONFIG_KEY, json)
+        .metadata(VERSION_KEY, FORMAT_VERSION)
+        .metadata(NET_KEY, "official");
+    net.save_into(&mut store)
+        .map_err(|e| TrainError::Checkpoint(format!("safetensors export: {e}")))?;
+    store
+        .get_bytes()
+        .map_err(|e| TrainError::Checkpoint(format!("safetensors export: {e}")))
+}
+
+/// Loads an export of either network; every tensor must be present with its shape.
+pub fn load_exported(path: &Path, device: &Device) -> Result<Exported, TrainError> {
+    let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
+    let meta = metadata(path, &bytes)?;
+    let bad = |what: String| TrainError::Checkpoint(format!("{}: {what}", path.display()));
+    let json = meta
+        .get(CONFIG_KEY)
+        .ok_or_else(|| bad(format!("no `{CONFIG_KEY}` in the metadata")))?;
+    match meta.get(NET_KEY).map(String::as_str) {
+        None | Some("affordance") => {
+            let cfg: NetConfig =
+                serde_json::from_str(json).map_err(|e| bad(format!("`{CONFIG_KEY}`: {e}")))?;
+            let mut net = AffordanceNet::new(&cfg, device);
+            apply(path, &mut net, bytes)?;
+            Ok(Exported::Affordance(Box::new(net), cfg))
+        }
+        Some("official") => {
+            let cfg: OfficialConfig =
+                serde_json::from_str(json).map_err(|e| bad(format!("`{CONFIG_KEY}`: {e}")))?;
+            let mut net = OfficialNet::new(&cfg, device);
+            apply(path, &mut net, bytes)?;
+            Ok(Exported::Official(Box::new(net), cfg))
+        }
+        Some(other) => Err(bad(format!(
+            "`{NET_KEY}` is `{other}`: expected affordance or official"
+        ))),
+    }
+}
+
+/// Loads every tensor of `bytes` into `net`, refusing missing or misshapen ones.
+fn apply<M: ModuleSnapshot>(path: &Path, net: &mut M, bytes: Vec<u8>) -> Result<(), TrainError> {
+    let mut store = SafetensorsStore::from_bytes(Some(bytes)).allow_partial(false);
+    let result = net
+        .load_from(&mut store)
+        .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", path.display())))?;
+    if !result.errors.is_empty() || !result.missing.is_empty() {
+        return Err(TrainError::Checkpoint(format!(
+            "{}: tensors missing {:?}, errors {:?}",
+            path.display(),
+            result.missing,
+            result.errors
+        )));
+    }
+    Ok(())
+}
 
 /// The network's weights and configuration as SafeTensors bytes.
 pub fn to_safetensors(net: &AffordanceNet, cfg: &NetConfig) -> Result<Vec<u8>, TrainError> {
@@ -31,51 +107,39 @@ pub fn to_safetensors(net: &AffordanceNet, cfg: &NetConfig) -> Result<Vec<u8>, T
         .map_err(|e| TrainError::Checkpoint(format!("safetensors export: {e}")))
 }
 
-/// Reads the configuration a SafeTensors file was exported with.
-pub fn config_of(path: &Path, bytes: &[u8]) -> Result<NetConfig, TrainError> {
+/// The metadata of an export, its format version checked.
+fn metadata(
+    path: &Path,
+    bytes: &[u8],
+) -> Result<std::collections::HashMap<String, String>, TrainError> {
     let bad = |what: String| TrainError::Checkpoint(format!("{}: {what}", path.display()));
     let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
         .map_err(|e| bad(format!("not a SafeTensors file ({e})")))?;
     let map = meta
         .metadata()
-        .as_ref()
+        .clone()
         .ok_or_else(|| bad("no metadata: not exported by `vrb-host export`".into()))?;
     match map.get(VERSION_KEY).map(String::as_str) {
-        Some(FORMAT_VERSION) => {}
-        Some(v) => {
-            return Err(bad(format!(
-                "export format `{v}`, this build reads `{FORMAT_VERSION}`"
-            )));
-        }
-        None => return Err(bad(format!("no `{VERSION_KEY}` in the metadata"))),
+        Some(FORMAT_VERSION) => Ok(map),
+        Some(v) => Err(bad(format!(
+            "export format `{v}`, this build reads `{FORMAT_VERSION}`"
+        ))),
+        None => Err(bad(format!("no `{VERSION_KEY}` in the metadata"))),
     }
-    let json = map
-        .get(CONFIG_KEY)
-        .ok_or_else(|| bad(format!("no `{CONFIG_KEY}` in the metadata")))?;
-    serde_json::from_str(json).map_err(|e| bad(format!("`{CONFIG_KEY}`: {e}")))
 }
 
-/// Loads an exported network; every tensor must be present with its shape.
+/// Loads an export of our network (not the released one).
 pub fn load_safetensors(
     path: &Path,
     device: &Device,
 ) -> Result<(AffordanceNet, NetConfig), TrainError> {
-    let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
-    let cfg = config_of(path, &bytes)?;
-    let mut net = AffordanceNet::new(&cfg, device);
-    let mut store = SafetensorsStore::from_bytes(Some(bytes)).allow_partial(false);
-    let result = net
-        .load_from(&mut store)
-        .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", path.display())))?;
-    if !result.errors.is_empty() || !result.missing.is_empty() {
-        return Err(TrainError::Checkpoint(format!(
-            "{}: tensors missing {:?}, errors {:?}",
-            path.display(),
-            result.missing,
-            result.errors
-        )));
+    match load_exported(path, device)? {
+        Exported::Affordance(net, cfg) => Ok((*net, cfg)),
+        Exported::Official(..) => Err(TrainError::Checkpoint(format!(
+            "{}: the released VRB network, not one of ours (train, k-NN and behaviour cloning take ours)",
+            path.display()
+        ))),
     }
-    Ok((net, cfg))
 }
 
 #[cfg(test)]

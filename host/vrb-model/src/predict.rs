@@ -18,6 +18,7 @@ use vrb_core::nn::Isa;
 
 use crate::TrainError;
 use crate::config::NetConfig;
+use crate::export::Exported;
 use crate::net::{AffordanceNet, image_tensor};
 use crate::official::{CROP as OFFICIAL_CROP, OfficialNet};
 use crate::quantize::values;
@@ -171,11 +172,9 @@ impl Engine {
             }
             Some("safetensors") => {
                 let device = Device::flex();
-                let (net, cfg) = crate::export::load_safetensors(path, &device)?;
-                Ok(Engine::F32 {
-                    net: Box::new(net),
-                    cfg,
-                    device,
+                Ok(match crate::export::load_exported(path, &device)? {
+                    Exported::Affordance(net, cfg) => Engine::F32 { net, cfg, device },
+                    Exported::Official(net, _) => Engine::Official { net, device },
                 })
             }
             _ => Err(model_err(

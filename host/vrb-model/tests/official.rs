@@ -133,3 +133,29 @@ fn the_int8_blob_of_the_fixture_runs_in_the_core_near_the_f32_network() {
         );
     }
 }
+
+#[test]
+fn the_safetensors_export_runs_like_the_checkpoint() {
+    use vrb_model::predict::Engine;
+    let device = Device::flex();
+    let (net, cfg) = load_checkpoint(&fixture("model.pth.tar"), &device).unwrap();
+    let bytes = vrb_model::export::official_to_safetensors(&net, &cfg).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("official.safetensors");
+    std::fs::write(&path, bytes).unwrap();
+    let (a, b) = (
+        Engine::open(&fixture("model.pth.tar")).unwrap(),
+        Engine::open(&path).unwrap(),
+    );
+    assert_eq!(b.kind(), "f32-official");
+    let img = image::open(fixture("images/1.png")).unwrap().to_rgb8();
+    assert_eq!(a.run(img.as_raw()).unwrap(), b.run(img.as_raw()).unwrap());
+    // Ours-only paths refuse it by name.
+    let e = vrb_model::export::load_safetensors(&path, &device)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("official.safetensors") && e.contains("released"),
+        "{e}"
+    );
+}
