@@ -110,7 +110,7 @@ pub struct CollectArgs {
 /// The model, scene and seed every simulated-learning command takes.
 #[derive(Args)]
 pub struct SimOpts {
-    /// The model (`.vrbq` or `.safetensors`; every prior but random).
+    /// The model (`.vrbq`, `.safetensors` or the released `.pth.tar`; every prior but random).
     #[arg(long)]
     model: Option<PathBuf>,
     /// Scene: `default`, `heldout` or a training seed.
@@ -477,9 +477,11 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
     let engine = open_engine(a.sim.model.as_deref(), &priors)?;
     let features = match (a.features.as_str(), engine.as_ref()) {
         ("pixels", _) => Features::Pixels,
-        ("vrb", Some(e)) if e.kind() == "f32" => Features::Encoder(e),
+        ("vrb", Some(e)) if e.has_features() => Features::Encoder(e),
         ("vrb", _) => {
-            return Err("--features vrb: needs an f32 model (--model MODEL.safetensors)".into());
+            return Err(
+                "--features vrb: needs an f32 model (--model MODEL.safetensors or .pth.tar)".into(),
+            );
         }
         (other, _) => return Err(format!("--features {other}: expected pixels or vrb")),
     };

@@ -202,6 +202,11 @@ impl Engine {
         }
     }
 
+    /// Whether [`Engine::pooled_features`] works (the f32 networks).
+    pub fn has_features(&self) -> bool {
+        !matches!(self, Engine::Int8 { .. })
+    }
+
     /// The input size, when `rgb` is an RGB8 crop of it.
     fn checked_input(&self, rgb: &[u8]) -> Result<(usize, usize), TrainError> {
         let (w, h) = self.input_size();
