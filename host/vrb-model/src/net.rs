@@ -346,13 +346,26 @@ fn block_forward(blk: &Block, x: Tensor<3>, heads: usize, name: &str, t: &mut Ta
     tap(t, &format!("{name}.proj"), &p);
     let x = x + p;
     tap(t, &format!("{name}.res1"), &x);
-    let h = blk.ln2.forward(x.clone());
+    mlp_residual(x, &blk.ln2, &blk.fc1, &blk.fc2, name, t)
+}
+
+/// A pre-LN block's second half, `x + fc2(gelu(fc1(ln(x))))`, tapping
+/// `{name}.ln2`, `.fc1`, `.gelu`, `.fc2`, `.res2`.
+pub(crate) fn mlp_residual<const D: usize>(
+    x: Tensor<D>,
+    ln: &LayerNorm,
+    fc1: &Linear,
+    fc2: &Linear,
+    name: &str,
+    t: &mut Tap,
+) -> Tensor<D> {
+    let h = ln.forward(x.clone());
     tap(t, &format!("{name}.ln2"), &h);
-    let h = blk.fc1.forward(h);
+    let h = fc1.forward(h);
     tap(t, &format!("{name}.fc1"), &h);
     let h = gelu(h);
     tap(t, &format!("{name}.gelu"), &h);
-    let h = blk.fc2.forward(h);
+    let h = fc2.forward(h);
     tap(t, &format!("{name}.fc2"), &h);
     let x = x + h;
     tap(t, &format!("{name}.res2"), &x);

@@ -27,13 +27,13 @@ use burn::nn::conv::{Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::store::pytorch_reader::PytorchReader;
 use burn::store::{KeyRemapper, ModuleSnapshot, PytorchStore};
-use burn::tensor::activation::{elu, gelu, relu};
+use burn::tensor::activation::{elu, relu};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::TrainError;
 use crate::calib::{Tap, tap};
-use crate::net::{ConvBn, Encoder, NetOutput};
+use crate::net::{ConvBn, Encoder, NetOutput, mlp_residual};
 
 /// The released network's input: a 224 x 224 crop, ImageNet-normalised.
 pub const CROP: usize = 224;
@@ -350,16 +350,7 @@ impl OfficialNet {
             tap(t, &format!("{n}.proj"), &p);
             x = x + p;
             tap(t, &format!("{n}.res1"), &x);
-            let h = blk.norm2.forward(x.clone());
-            tap(t, &format!("{n}.ln2"), &h);
-            let h = blk.fc1.forward(h);
-            tap(t, &format!("{n}.fc1"), &h);
-            let h = gelu(h);
-            tap(t, &format!("{n}.gelu"), &h);
-            let h = blk.fc2.forward(h);
-            tap(t, &format!("{n}.fc2"), &h);
-            x = x + h;
-            tap(t, &format!("{n}.res2"), &x);
+            x = mlp_residual(x, &blk.norm2, &blk.fc1, &blk.fc2, &n, t);
         }
         let memory = tk.norm.forward(x);
         tap(t, "off.norm", &memory);

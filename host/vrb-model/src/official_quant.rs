@@ -171,11 +171,7 @@ pub fn build_official_blob(
         let h = e.layer_norm(&blk.norm1, x, &format!("{n}.ln1"))?;
         let p = e.linear(vp, h, false, &format!("{n}.proj"), None)?;
         x = e.add(x, p, false, &format!("{n}.res1"))?;
-        let h = e.layer_norm(&blk.norm2, x, &format!("{n}.ln2"))?;
-        let h = e.linear(&blk.fc1, h, false, &format!("{n}.fc1"), None)?;
-        let h = e.gelu(h, &format!("{n}.gelu"), device)?;
-        let h = e.linear(&blk.fc2, h, false, &format!("{n}.fc2"), None)?;
-        x = e.add(x, h, false, &format!("{n}.res2"))?;
+        x = e.mlp_residual(x, &blk.norm2, &blk.fc1, &blk.fc2, &n, device)?;
     }
     let m = e.layer_norm(&net.tokens.norm, x, "off.norm")?;
     let h = e.linear(&f.dec0, m, false, "off.dec0", None)?;

@@ -508,6 +508,23 @@ impl<'r> Emitter<'r> {
         })
     }
 
+    /// The twin of [`crate::net::mlp_residual`].
+    pub(crate) fn mlp_residual(
+        &mut self,
+        x: TensorId,
+        ln: &LayerNorm,
+        fc1: &Linear,
+        fc2: &Linear,
+        n: &str,
+        device: &Device,
+    ) -> Result<TensorId, QuantError> {
+        let h = self.layer_norm(ln, x, &format!("{n}.ln2"))?;
+        let h = self.linear(fc1, h, false, &format!("{n}.fc1"), None)?;
+        let h = self.gelu(h, &format!("{n}.gelu"), device)?;
+        let h = self.linear(fc2, h, false, &format!("{n}.fc2"), None)?;
+        self.add(x, h, false, &format!("{n}.res2"))
+    }
+
     /// The mean over all pixels, `[1, 1, C]`.
     pub(crate) fn global_avg_pool(
         &mut self,
@@ -661,11 +678,7 @@ pub fn build_blob(
         let a = e.attention(qkv, net.heads, &format!("{n}.attn"))?;
         let p = e.linear(&blk.proj, a, false, &format!("{n}.proj"), None)?;
         x = e.add(x, p, false, &format!("{n}.res1"))?;
-        let h = e.layer_norm(&blk.ln2, x, &format!("{n}.ln2"))?;
-        let h = e.linear(&blk.fc1, h, false, &format!("{n}.fc1"), None)?;
-        let h = e.gelu(h, &format!("{n}.gelu"), device)?;
-        let h = e.linear(&blk.fc2, h, false, &format!("{n}.fc2"), None)?;
-        x = e.add(x, h, false, &format!("{n}.res2"))?;
+        x = e.mlp_residual(x, &blk.ln2, &blk.fc1, &blk.fc2, &n, device)?;
     }
     let x = e.layer_norm(&net.ln, x, "traj.ln")?;
     let pooled = e.global_avg_pool(x, "traj.pool")?;
