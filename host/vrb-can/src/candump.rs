@@ -189,13 +189,12 @@ mod tests {
 
     #[test]
     fn a_bad_line_is_named_by_file_and_number() {
-        let dir = std::env::temp_dir().join(format!("vrb-candump-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir_guard = tempfile::tempdir().unwrap();
+        let dir = dir_guard.path().to_path_buf();
         let p = dir.join("x.log");
         std::fs::write(&p, "(1.0) can0 080#\n\n(2.0) can0 zz#\n").unwrap();
         let e = read(&p).unwrap_err().to_string();
         assert!(e.contains("x.log:3"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     proptest! {

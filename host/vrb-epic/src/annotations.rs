@@ -197,7 +197,8 @@ mod tests {
     #[test]
     fn the_header_is_epics_and_rows_round_trip() {
         let row = sample();
-        let dir = std::env::temp_dir().join(format!("vrb-epic-csv-{}", std::process::id()));
+        let dir_guard = tempfile::tempdir().unwrap();
+        let dir = dir_guard.path().join("dir");
         let p = dir.join("EPIC_100_train.csv");
         write_csv(&p, std::slice::from_ref(&row)).unwrap();
         let text = std::fs::read_to_string(&p).unwrap();
@@ -206,6 +207,5 @@ mod tests {
         let bad = text.replace("100,open", "5,open");
         std::fs::write(&p, bad).unwrap();
         assert!(read_csv(&p).unwrap_err().to_string().contains("P01_01_0"));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

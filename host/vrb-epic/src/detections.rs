@@ -300,18 +300,18 @@ mod tests {
 
     #[test]
     fn a_pickle_round_trips() {
-        let dir = std::env::temp_dir().join(format!("vrb-epic-{}", std::process::id()));
+        let dir_guard = tempfile::tempdir().unwrap();
+        let dir = dir_guard.path().join("dir");
         let p = dir.join("P01/P01_01.pkl");
         let frames: Vec<_> = (1..=4).map(sample).collect();
         write_pickle(&p, &frames).unwrap();
         assert_eq!(read_pickle(&p).unwrap(), frames);
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn bad_pickles_name_the_file_and_the_entry() {
-        let dir = std::env::temp_dir().join(format!("vrb-epic-bad-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir_guard = tempfile::tempdir().unwrap();
+        let dir = dir_guard.path().to_path_buf();
         let p = dir.join("x.pkl");
         std::fs::write(&p, b"not a pickle").unwrap();
         assert!(read_pickle(&p).unwrap_err().to_string().contains("x.pkl"));
@@ -340,7 +340,6 @@ mod tests {
                 .contains("frame_number 2")
         );
         assert!(write_pickle(&p, &[sample(3)]).is_err());
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -10,10 +10,12 @@ fn sample() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/human-videos")
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("vrb-extract-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+/// A fresh folder `name` (not yet created) inside a temporary directory
+/// that is removed when the guard drops.
+fn tmp(name: &str) -> (tempfile::TempDir, PathBuf) {
+    let guard = tempfile::tempdir().unwrap();
+    let d = guard.path().join(name);
+    (guard, d)
 }
 
 fn copy_dir(from: &Path, to: &Path) {
@@ -42,7 +44,7 @@ fn config(root: &Path, out: &Path) -> Config {
 
 #[test]
 fn extracts_the_committed_sample_and_resumes() {
-    let out = tmp("sample");
+    let (_out_guard, out) = tmp("sample");
     let s = run(&config(&sample(), &out), &|_| {}).unwrap();
     assert_eq!((s.videos, s.segments, s.videos_failed), (2, 2, 0));
     assert!(s.kept >= 1, "{s:?}");
@@ -73,14 +75,13 @@ fn extracts_the_committed_sample_and_resumes() {
     let again = run(&config(&sample(), &out), &|_| {}).unwrap();
     assert_eq!(again.kept, s.kept);
     assert_eq!(Labels::read(&out).unwrap().samples, labels.samples);
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
 fn shards_merge_into_the_whole() {
-    let whole = tmp("whole");
+    let (_whole_guard, whole) = tmp("whole");
     run(&config(&sample(), &whole), &|_| {}).unwrap();
-    let out = tmp("shards");
+    let (_out_guard, out) = tmp("shards");
     for i in 0..2 {
         let mut c = config(&sample(), &out);
         c.shard = Shard { index: i, count: 2 };
@@ -97,15 +98,13 @@ fn shards_merge_into_the_whole() {
     a.sort_by(|x, y| x.segment_id.cmp(&y.segment_id));
     b.sort_by(|x, y| x.segment_id.cmp(&y.segment_id));
     assert_eq!(a, b);
-    std::fs::remove_dir_all(&whole).unwrap();
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
 fn bad_inputs_are_reported_with_their_file_and_the_rest_goes_on() {
-    let root = tmp("bad-in");
+    let (_root_guard, root) = tmp("bad-in");
     copy_dir(&sample(), &root);
-    let out = tmp("bad-out");
+    let (_out_guard, out) = tmp("bad-out");
     // A good first run, then damage: its output must survive.
     run(&config(&root, &out), &|_| {}).unwrap();
     let before = std::fs::read_to_string(out.join("videos/P01_01.jsonl")).unwrap();
@@ -128,7 +127,7 @@ fn bad_inputs_are_reported_with_their_file_and_the_rest_goes_on() {
         fields[8..].join(",")
     );
     std::fs::write(&csv, format!("{text}{past}\n")).unwrap();
-    let out2 = tmp("bad-out2");
+    let (_out2_guard, out2) = tmp("bad-out2");
     let s = run(&config(&root, &out2), &|_| {}).unwrap();
     let f2 = s
         .failures
@@ -163,7 +162,7 @@ fn bad_inputs_are_reported_with_their_file_and_the_rest_goes_on() {
     // A missing frame: the frame count disagrees with the detections.
     std::fs::remove_file(root.join("EPIC-KITCHENS/P01/rgb_frames/P01_01/frame_0000000003.jpg"))
         .unwrap();
-    let out3 = tmp("bad-out3");
+    let (_out3_guard, out3) = tmp("bad-out3");
     let s = run(&config(&root, &out3), &|_| {}).unwrap();
     let f = s.failures.iter().find(|f| f.video_id == "P01_01").unwrap();
     assert!(f.reason.contains("frames but"), "{f:?}");
@@ -172,15 +171,12 @@ fn bad_inputs_are_reported_with_their_file_and_the_rest_goes_on() {
         std::fs::read_to_string(out.join("videos/P01_01.jsonl")).unwrap(),
         before
     );
-    for d in [root, out, out2, out3] {
-        std::fs::remove_dir_all(d).unwrap();
-    }
 }
 
 #[test]
 fn nan_and_inverted_boxes_drop_segments_without_panicking() {
     use vrb_epic::detections::{read_pickle, write_pickle};
-    let root = tmp("nan-in");
+    let (_root_guard, root) = tmp("nan-in");
     copy_dir(&sample(), &root);
     let pkl = root.join("hand-objects/P01/P01_01.pkl");
     let mut dets = read_pickle(&pkl).unwrap();
@@ -196,13 +192,11 @@ fn nan_and_inverted_boxes_drop_segments_without_panicking() {
         }
     }
     write_pickle(&pkl, &dets).unwrap();
-    let out = tmp("nan-out");
+    let (_out_guard, out) = tmp("nan-out");
     let s = run(&config(&root, &out), &|_| {}).unwrap();
     assert_eq!(s.videos_failed, 0);
     assert!(
         s.dropped.get("no_contact").copied().unwrap_or(0) >= 1,
         "{s:?}"
     );
-    std::fs::remove_dir_all(&root).unwrap();
-    std::fs::remove_dir_all(&out).unwrap();
 }

@@ -194,13 +194,15 @@ pub fn run(cmd: ExtractCmd) -> Result<(), String> {
 
 /// `bench extract`: the whole pipeline's frames/s and the homography stage's pairs/s per core.
 pub fn bench(a: RunArgs) -> Result<(), String> {
-    let dir = std::env::temp_dir().join(format!("vrb-bench-extract-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let cfg = config(&a, dir.clone())?;
+    // Removed when the guard drops, whatever happens.
+    let guard = tempfile::Builder::new()
+        .prefix("vrb-bench-extract-")
+        .tempdir()
+        .map_err(|e| format!("{}: {e}", std::env::temp_dir().display()))?;
+    let cfg = config(&a, guard.path().join("out"))?;
     let t = std::time::Instant::now();
     let s = vrb_extract::pipeline::run(&cfg, &|_| {});
     let wall = t.elapsed().as_secs_f64();
-    let _ = std::fs::remove_dir_all(&dir);
     let s = s.map_err(|e| e.to_string())?;
     let stage = |k: &str| s.stage_s.get(k).copied().unwrap_or(0.0);
     let h_s = stage("features") + stage("homography");

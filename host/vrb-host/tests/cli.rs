@@ -61,8 +61,8 @@ fn bad_arguments_are_named() {
 
 #[test]
 fn demo_blob_writes_a_loadable_model() {
-    let dir = std::env::temp_dir().join(format!("vrb-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir_guard = tempfile::tempdir().unwrap();
+    let dir = dir_guard.path().to_path_buf();
     let path = dir.join("tiny.vrbq");
     let out = vrb_host()
         .args(["demo-blob", "--config", "tiny", "--out"])
@@ -77,7 +77,6 @@ fn demo_blob_writes_a_loadable_model() {
     let blob = std::fs::read(&path).unwrap();
     let model = vrb_core::model::Model::load(&blob).unwrap();
     assert_eq!(model.input_size(), (96, 96));
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 fn panda_urdf() -> String {
@@ -158,8 +157,8 @@ fn bench_control_json_has_host_us_per_cycle() {
 
 #[test]
 fn sim_render_writes_the_images_and_reports_the_task() {
-    let dir = std::env::temp_dir().join(format!("vrb-cli-sim-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir_guard = tempfile::tempdir().unwrap();
+    let dir = dir_guard.path().to_path_buf();
     let (rgb, depth, mask) = (
         dir.join("rgb.png"),
         dir.join("depth.png"),
@@ -210,7 +209,6 @@ fn sim_render_writes_the_images_and_reports_the_task() {
     assert!(!bad.status.success());
     let e = String::from_utf8_lossy(&bad.stderr);
     assert!(e.contains("oven") && e.contains("microwave"), "{e}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -246,8 +244,8 @@ fn sample_args() -> Vec<String> {
 
 #[test]
 fn extract_then_score_and_bench_print_the_documented_keys() {
-    let out = std::env::temp_dir().join(format!("vrb-cli-extract-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
+    let out_guard = tempfile::tempdir().unwrap();
+    let out = out_guard.path().join("out");
     let run = vrb_host()
         .arg("extract")
         .args(sample_args())
@@ -310,13 +308,12 @@ fn extract_then_score_and_bench_print_the_documented_keys() {
         .unwrap();
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("4/4"));
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
 fn train_then_quantize_a_tiny_model_on_the_sample_labels() {
-    let base = std::env::temp_dir().join(format!("vrb-cli-train-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base_guard = tempfile::tempdir().unwrap();
+    let base = base_guard.path().join("base");
     let labels = base.join("labels");
     ok(vrb_host()
         .arg("extract")
@@ -411,7 +408,6 @@ fn train_then_quantize_a_tiny_model_on_the_sample_labels() {
     assert!(!bad.status.success());
     let e = String::from_utf8_lossy(&bad.stderr);
     assert!(e.contains("tiny") && e.contains("paper"), "{e}");
-    std::fs::remove_dir_all(&base).unwrap();
 }
 
 #[test]
@@ -601,8 +597,8 @@ fn run_on_files(
 
 #[test]
 fn run_plans_from_a_saved_image_depth_and_calibration() {
-    let dir = std::env::temp_dir().join(format!("vrb-cli-run-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir_guard = tempfile::tempdir().unwrap();
+    let dir = dir_guard.path().to_path_buf();
     let (rgb, depth, calib) = (
         dir.join("rgb.png"),
         dir.join("depth.png"),
@@ -740,7 +736,6 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
         !o.status.success() && e.contains("intrinsics.fx") && e.contains("calib.json"),
         "{e}"
     );
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -776,7 +771,8 @@ fn bench_link_json_has_the_documented_keys() {
 
 #[test]
 fn bench_sim_prints_the_table_with_counts_and_intervals() {
-    let dir = std::env::temp_dir().join(format!("vrb-cli-bench-sim-{}", std::process::id()));
+    let dir_guard = tempfile::tempdir().unwrap();
+    let dir = dir_guard.path().join("dir");
     let o = ok(vrb_host()
         .args([
             "bench",
@@ -851,13 +847,12 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
     assert!(
         !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("paper, facing or all")
     );
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn learn_explore_and_dqn_run_report_and_draw_their_curves() {
-    let dir = std::env::temp_dir().join(format!("vrb-cli-learn-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir_guard = tempfile::tempdir().unwrap();
+    let dir = dir_guard.path().join("dir");
     let common = |cmd: &str, out: &std::path::Path| {
         let mut c = vrb_host();
         c.args([
@@ -895,5 +890,4 @@ fn learn_explore_and_dqn_run_report_and_draw_their_curves() {
         .output()
         .unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--p 2"));
-    std::fs::remove_dir_all(&dir).unwrap();
 }

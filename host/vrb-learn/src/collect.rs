@@ -536,8 +536,8 @@ mod tests {
 
     #[test]
     fn a_partial_line_is_cut_and_other_settings_are_refused() {
-        let dir = std::env::temp_dir().join(format!("vrb-collect-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let dir_guard = tempfile::tempdir().unwrap();
+        let dir = dir_guard.path().join("dir");
         assert!(open(&dir, &header()).unwrap().is_empty());
         append(&dir, &record(0)).unwrap();
         append(&dir, &record(1)).unwrap();
@@ -562,7 +562,6 @@ mod tests {
         append(&dir, &record(5)).unwrap();
         let e = open(&dir, &header()).unwrap_err().to_string();
         assert!(e.contains("line 3") && e.contains("episode 5"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -10,8 +10,8 @@ use vrb_sim::{SceneId, Task};
 
 #[test]
 fn a_collection_resumes_where_it_stopped() {
-    let base = std::env::temp_dir().join(format!("vrb-learn-collect-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base_guard = tempfile::tempdir().unwrap();
+    let base = base_guard.path().join("base");
     let mut world = SimWorld::new(None).unwrap();
     let plan = |n| Plan {
         target: Target {
@@ -72,5 +72,4 @@ fn a_collection_resumes_where_it_stopped() {
         );
         assert!(c.join(&y.first).is_file());
     }
-    std::fs::remove_dir_all(&base).unwrap();
 }

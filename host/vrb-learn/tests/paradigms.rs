@@ -52,8 +52,8 @@ fn plan<'a>(engine: &'a Engine, ranking: Ranking, iterations: u32) -> LoopPlan<'
 
 #[test]
 fn exploration_and_goal_reaching_fit_their_elites_and_resume() {
-    let base = std::env::temp_dir().join(format!("vrb-learn-loops-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base_guard = tempfile::tempdir().unwrap();
+    let base = base_guard.path().join("base");
     let engine = model();
     let mut world = SimWorld::new(None).unwrap();
     let goal = goal(&mut world);
@@ -173,13 +173,12 @@ fn exploration_and_goal_reaching_fit_their_elites_and_resume() {
         )
         .is_err()
     );
-    std::fs::remove_dir_all(&base).unwrap();
 }
 
 #[test]
 fn the_action_space_loop_runs_dqn_and_resumes() {
-    let base = std::env::temp_dir().join(format!("vrb-learn-dqn-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base_guard = tempfile::tempdir().unwrap();
+    let base = base_guard.path().join("base");
     let engine = model();
     let mut world = SimWorld::new(None).unwrap();
     let goal = goal(&mut world);
@@ -208,13 +207,12 @@ fn the_action_space_loop_runs_dqn_and_resumes() {
         assert!((-1.0..=1.0).contains(&rew), "{rew}");
     }
     assert_eq!(two.q_values.len(), 16);
-    std::fs::remove_dir_all(&base).unwrap();
 }
 
 #[test]
 fn behaviour_cloning_trains_on_a_collection_and_runs_its_samples() {
-    let base = std::env::temp_dir().join(format!("vrb-learn-bc-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
+    let base_guard = tempfile::tempdir().unwrap();
+    let base = base_guard.path().join("base");
     let engine = model();
     let mut world = SimWorld::new(None).unwrap();
     let plan = vrb_learn::collect::Plan {
@@ -255,5 +253,4 @@ fn behaviour_cloning_trains_on_a_collection_and_runs_its_samples() {
     assert_eq!(run.success.len(), 2);
     assert!(!run.trained_on.is_empty() && run.trained_on.len() <= 3);
     assert!(run.loss.is_finite());
-    std::fs::remove_dir_all(&base).unwrap();
 }

@@ -157,8 +157,8 @@ mod tests {
         let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
         let names = st.names();
         assert!(names.contains(&"encoder.stem.conv.weight"), "{names:?}");
-        let dir = std::env::temp_dir().join(format!("vrb-export-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir_guard = tempfile::tempdir().unwrap();
+        let dir = dir_guard.path().to_path_buf();
         let path = dir.join("m.safetensors");
         std::fs::write(&path, &bytes).unwrap();
         let (back, cfg2) = load_safetensors(&path, &device).unwrap();
@@ -177,6 +177,5 @@ mod tests {
         std::fs::write(&path, b"not safetensors").unwrap();
         let e = load_safetensors(&path, &device).unwrap_err().to_string();
         assert!(e.contains("m.safetensors"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

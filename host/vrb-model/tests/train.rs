@@ -57,8 +57,8 @@ fn cfg(epochs: usize) -> TrainConfig {
 #[test]
 fn a_tiny_model_overfits_a_handful_of_samples() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let run = std::env::temp_dir().join(format!("vrb-train-overfit-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&run);
+    let run_guard = tempfile::tempdir().unwrap();
+    let run = run_guard.path().join("run");
     let ex = examples(4, NetConfig::tiny().crop);
     let m = train(ex, &run, &cfg(40), false, &mut |_| {}).unwrap();
     let (first, last) = (m[0].train_loss, m[m.len() - 1].train_loss);
@@ -72,15 +72,16 @@ fn a_tiny_model_overfits_a_handful_of_samples() {
     assert_eq!(lines, 40);
     let plot = image::open(run.join("loss.png")).unwrap();
     assert_eq!((plot.width(), plot.height()), (800, 500));
-    std::fs::remove_dir_all(&run).unwrap();
 }
 
 #[test]
 fn a_run_resumed_after_a_kill_mid_save_takes_the_same_steps_as_an_uninterrupted_one() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let ex = examples(4, NetConfig::tiny().crop);
-    let a = std::env::temp_dir().join(format!("vrb-train-a-{}", std::process::id()));
-    let b = std::env::temp_dir().join(format!("vrb-train-b-{}", std::process::id()));
+    let a_guard = tempfile::tempdir().unwrap();
+    let a = a_guard.path().join("a");
+    let b_guard = tempfile::tempdir().unwrap();
+    let b = b_guard.path().join("b");
     for d in [&a, &b] {
         let _ = std::fs::remove_dir_all(d);
     }
@@ -169,13 +170,12 @@ fn data_parallel_steps_average_the_shards() {
         .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
     assert!(worst <= 1e-3 * scale, "stem: worst {worst}, scale {scale}");
 
-    let run = std::env::temp_dir().join(format!("vrb-train-ddp-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&run);
+    let run_guard = tempfile::tempdir().unwrap();
+    let run = run_guard.path().join("run");
     let mut c = cfg(20);
     c.devices = vec![Device::flex(), Device::flex()];
     let m = train(examples(4, crop), &run, &c, false, &mut |_| {}).unwrap();
     let (first, last) = (m[0].train_loss, m[m.len() - 1].train_loss);
     eprintln!("two workers: loss {first:.4} -> {last:.4}");
     assert!(last * 2.0 < first, "loss {first} -> {last}");
-    std::fs::remove_dir_all(&run).unwrap();
 }

@@ -265,8 +265,8 @@ mod tests {
 
     #[test]
     fn draws_lines_and_refuses_empty_charts() {
-        let dir = std::env::temp_dir().join(format!("vrb-plot-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir_guard = tempfile::tempdir().unwrap();
+        let dir = dir_guard.path().to_path_buf();
         let path = dir.join("loss.png");
         let mut c = Chart::new("loss", "epoch", "loss");
         c.log_y = true;
@@ -289,6 +289,5 @@ mod tests {
             empty.save(&dir.join("e.png")),
             Err(PlotError::Empty { .. })
         ));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
