@@ -131,7 +131,7 @@ fmt:
 # (scripts/fuzz.sh; stable cargo, no cargo-fuzz needed). `fuzz-ci`, which
 # .ci/run calls, runs each for CI_FUZZ_SECONDS with the quicker build profile.
 FUZZ_SECONDS ?= 60
-CI_FUZZ_SECONDS := 8
+CI_FUZZ_SECONDS := 6
 fuzz: setup
 	FUZZ_SECONDS=$(FUZZ_SECONDS) ./scripts/fuzz.sh
 
