@@ -267,36 +267,29 @@ fn config(name: &str) -> Result<vrb_model::config::NetConfig, String> {
         .ok_or_else(|| format!("unknown --config `{name}` (expected `paper` or `tiny`)"))
 }
 
-/// `bench infer --weights`: exported SafeTensors (with `--blob`, its int8
-/// blob) or the released checkpoint.
+/// `bench infer --weights`: exported SafeTensors of either network or the
+/// released checkpoint; `--blob` only with our network's weights.
 fn bench_weights(
     path: &std::path::Path,
     blob: Option<&std::path::Path>,
 ) -> Result<vrb_model::bench::Weights, String> {
     use vrb_model::bench::Weights;
-    let device = burn::tensor::Device::flex();
-    match vrb_model::predict::is_pytorch(path) {
-        true if blob.is_some() => {
-            Err("--blob: the released checkpoint is calibrated here, on test cards".into())
+    use vrb_model::predict::Engine;
+    let read = |b: &std::path::Path| std::fs::read(b).map_err(|e| format!("{}: {e}", b.display()));
+    match Engine::open(path).map_err(|e| e.to_string())? {
+        Engine::Official { .. } if blob.is_some() => {
+            Err("--blob: the released network is calibrated here, on test cards".into())
         }
-        true => {
-            let (net, _) =
-                vrb_model::official::load_checkpoint(path, &device).map_err(|e| e.to_string())?;
-            Ok(Weights::Official(Box::new(net)))
-        }
-        false => {
-            let (net, cfg) =
-                vrb_model::export::load_safetensors(path, &device).map_err(|e| e.to_string())?;
-            let blob = match blob {
-                Some(b) => Some(std::fs::read(b).map_err(|e| format!("{}: {e}", b.display()))?),
-                None => None,
-            };
-            Ok(Weights::Trained {
-                cfg,
-                net: Box::new(net),
-                blob,
-            })
-        }
+        Engine::Official { net, .. } => Ok(Weights::Official(net)),
+        Engine::F32 { net, cfg, .. } => Ok(Weights::Trained {
+            cfg,
+            net,
+            blob: blob.map(read).transpose()?,
+        }),
+        Engine::Int8 { .. } => Err(format!(
+            "--weights {}: f32 weights (.safetensors or .pth.tar), not an int8 blob (give it as --blob)",
+            path.display()
+        )),
     }
 }
 
