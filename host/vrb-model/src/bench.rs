@@ -136,14 +136,9 @@ impl F32Net {
                 let o = net.forward(x);
                 Ok((values(o.contacts), values(o.waypoints)))
             }
-            F32Net::Official(net) => {
-                let o = net
-                    .forward(x)
-                    .map_err(|e| QuantError::Multiplier(e.to_string()))?;
-                let mut w = values(o.waypoints);
-                w.iter_mut().skip(1).step_by(2).for_each(|v| *v = -*v);
-                Ok((values(o.contacts), w))
-            }
+            F32Net::Official(net) => net
+                .fractions(x)
+                .map_err(|e| QuantError::Multiplier(e.to_string())),
         }
     }
 }

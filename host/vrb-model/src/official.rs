@@ -34,6 +34,7 @@ use serde::{Deserialize, Serialize};
 use crate::TrainError;
 use crate::calib::{Tap, tap};
 use crate::net::{ConvBn, Encoder, NetOutput, mlp_residual};
+use crate::quantize::values;
 
 /// The released network's input: a 224 x 224 crop, ImageNet-normalised.
 pub const CROP: usize = 224;
@@ -282,6 +283,16 @@ impl OfficialNet {
     /// `[batch, K, 2]` and waypoints `[batch, 2N]`, both as crop fractions `(x, y)`.
     pub fn forward(&self, x: Tensor<4>) -> Result<NetOutput, TrainError> {
         self.forward_tapped(x, &mut None)
+    }
+
+    /// Contacts and waypoints as flat crop fractions `[x0, y0, x1, ...]`, the
+    /// waypoints' y pointing down as ours do (the released demo draws them
+    /// as displacements with y up).
+    pub fn fractions(&self, x: Tensor<4>) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
+        let o = self.forward(x)?;
+        let mut w = values(o.waypoints);
+        w.iter_mut().skip(1).step_by(2).for_each(|v| *v = -*v);
+        Ok((values(o.contacts), w))
     }
 
     /// Forward pass, recording named activation ranges when `t` is set (the

@@ -246,18 +246,12 @@ impl Engine {
                 })
             }
             Engine::Official { net, device } => {
-                let o = net.forward(image_tensor(rgb, w, h, device))?;
+                let (c, wp) = net.fractions(image_tensor(rgb, w, h, device))?;
                 let s = OFFICIAL_CROP as f32;
-                let pairs = |v: Vec<f32>, flip: f32| -> Vec<[f32; 2]> {
-                    v.chunks_exact(2)
-                        .map(|c| [c[0] * s, flip * c[1] * s])
-                        .collect()
-                };
-                // The released demo draws a waypoint as a displacement from the
-                // contacts with its y pointing up; ours point down.
+                let px = |v: Vec<f32>| v.chunks_exact(2).map(|c| [c[0] * s, c[1] * s]).collect();
                 Ok(CropAffordance {
-                    contacts: pairs(values(o.contacts), 1.0),
-                    waypoints: pairs(values(o.waypoints), -1.0),
+                    contacts: px(c),
+                    waypoints: px(wp),
                 })
             }
         }
