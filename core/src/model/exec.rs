@@ -3,6 +3,7 @@
 use super::bind::{Binder, Kernel, Loc};
 use super::format::ARENA_BASE_ALIGN;
 use super::load::Model;
+use super::workers::{Rows, Sequential, Share, Workers, run_shares};
 use crate::nn::{self, Isa, NnError};
 use core::ops::Range;
 
@@ -121,6 +122,77 @@ fn words(b: &mut [u8]) -> &mut [i32] {
     bytemuck::try_cast_slice_mut(b).unwrap_or(&mut [])
 }
 
+/// The output rows of a kernel that can be split into shares.
+fn split_rows(kernel: &Kernel<'_>) -> Option<Rows> {
+    let (count, bytes) = match kernel {
+        Kernel::Conv2d(a, _) => (a.output.pixels(), a.output.c as usize),
+        Kernel::ConvTranspose(a, _) => (
+            a.output.h as usize,
+            a.output.w as usize * a.output.c as usize,
+        ),
+        Kernel::Linear(a, _) => (a.rows, a.cout),
+        Kernel::LinearI32(a, _) => (a.rows, a.cout * 4),
+        _ => return None,
+    };
+    Some(Rows { count, bytes })
+}
+
+/// One share of a splittable kernel ([`split_rows`]).
+fn share_job(isa: Isa, kernel: &Kernel<'_>, x: &[i8], s: &mut Share<'_>) -> Result<(), NnError> {
+    let (rows, scratch) = (s.rows.clone(), &mut *s.scratch);
+    let out: &mut [i8] = bytemuck::cast_slice_mut(&mut *s.out);
+    match kernel {
+        Kernel::Conv2d(a, w) => nn::conv2d::conv2d_s8_rows(isa, a, x, w, rows, out, scratch),
+        Kernel::ConvTranspose(a, w) => {
+            nn::conv_transpose2d::conv_transpose2d_s8_rows(isa, a, x, w, rows, out, scratch)
+        }
+        Kernel::Linear(a, w) => nn::linear::linear_s8_rows(isa, a, x, w, rows, out, scratch),
+        Kernel::LinearI32(a, w) => {
+            let out = words(bytemuck::cast_slice_mut(out));
+            nn::linear::linear_s8_s32_rows(isa, a, x, w, rows, out, scratch)
+        }
+        _ => Err(NnError::Param),
+    }
+}
+
+/// Runs one operator whole: `x` and `y` its inputs, `output` its bytes.
+fn run_kernel(
+    isa: Isa,
+    kernel: &Kernel<'_>,
+    x: &[i8],
+    y: &[i8],
+    output: &mut [u8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
+    let out: &mut [i8] = bytemuck::cast_slice_mut(output);
+    match kernel {
+        Kernel::Conv2d(a, w) => nn::conv2d::conv2d_s8(isa, a, x, w, out, scratch),
+        Kernel::Depthwise(a, w) => nn::depthwise_conv2d::depthwise_conv2d_s8(a, x, w, out, scratch),
+        Kernel::ConvTranspose(a, w) => {
+            nn::conv_transpose2d::conv_transpose2d_s8(isa, a, x, w, out, scratch)
+        }
+        Kernel::Linear(a, w) => nn::linear::linear_s8(isa, a, x, w, out, scratch),
+        Kernel::LinearI32(a, w) => {
+            let out = words(bytemuck::cast_slice_mut(out));
+            nn::linear::linear_s8_s32(isa, a, x, w, out, scratch)
+        }
+        Kernel::Add(a) => nn::add::add_s8(a, x, y, out),
+        Kernel::MaxPool(di, dout, w, act) => nn::pool::max_pool_s8(*di, *dout, w, *act, x, out),
+        Kernel::GlobalAvgPool(d, zi, zo, m) => {
+            nn::pool::global_avg_pool_s8(*d, *zi, *zo, *m, x, out, scratch)
+        }
+        Kernel::LayerNorm(a) => nn::layer_norm::layer_norm_s8(a, x, out),
+        Kernel::Lut(t) => nn::lut::lut_s8(t, x, out),
+        Kernel::Softmax(rows, cols, m, t) => {
+            nn::softmax::softmax_s8(*rows, *cols, *m, t, x, out, scratch)
+        }
+        Kernel::Attention(a) => nn::attention::attention_s8(a, x, out, scratch),
+        Kernel::SoftArgmax(d, m, t) => {
+            nn::soft_argmax::soft_argmax_s8(*d, *m, t, x, words(bytemuck::cast_slice_mut(out)))
+        }
+    }
+}
+
 impl<'a> Model<'a> {
     /// Run on an RGB image (`width * height * 3` bytes, row-major) using `arena`.
     pub fn run(&self, isa: Isa, image: &[u8], arena: &mut [u8]) -> Result<RawOutputs, RunError> {
@@ -134,6 +206,39 @@ impl<'a> Model<'a> {
         isa: Isa,
         image: &[u8],
         arena: &mut [u8],
+        after_op: &mut dyn FnMut(usize),
+    ) -> Result<RawOutputs, RunError> {
+        self.run_split(isa, image, arena, &Sequential, &mut [], after_op)
+    }
+
+    /// Working memory (i32 words) each share past the first needs when an
+    /// operator is split ([`Model::run_split`]): the largest scratch of a
+    /// splittable operator.
+    pub fn share_scratch_words(&self) -> usize {
+        let b = self.binder();
+        self.graph
+            .ops
+            .iter()
+            .filter_map(|op| b.bind(op).ok())
+            .filter(|bound| split_rows(&bound.kernel).is_some())
+            .map(|bound| bound.scratch.len() / 4)
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// [`Model::run_observed`] with the convolutions and linear layers cut
+    /// into output-row shares that `workers` runs (the host's threads).
+    /// `spare` is the extra shares' working memory, in chunks of
+    /// [`Model::share_scratch_words`]; an operator gets as many shares as
+    /// `workers` asks and `spare` holds. The outputs are bit-identical to
+    /// [`Model::run`]'s.
+    pub fn run_split(
+        &self,
+        isa: Isa,
+        image: &[u8],
+        arena: &mut [u8],
+        workers: &dyn Workers,
+        spare: &mut [i32],
         after_op: &mut dyn FnMut(usize),
     ) -> Result<RawOutputs, RunError> {
         let needed = self.arena_bytes();
@@ -150,6 +255,7 @@ impl<'a> Model<'a> {
             arena: needed,
         };
         self.write_input(&b, image, arena)?;
+        let chunk = self.share_chunk(workers, spare.len());
         for (i, op) in self.graph.ops.iter().enumerate() {
             let kerr = |error| RunError::Kernel {
                 op: i as u16,
@@ -162,50 +268,34 @@ impl<'a> Model<'a> {
                 gaps,
             } = Views::split(arena, bound.output.clone(), bound.scratch.clone());
             let x = read(&gaps, &bound.inputs[0]);
-            let out: &mut [i8] = bytemuck::cast_slice_mut(output);
             let scratch = words(scratch);
-            let r = match &bound.kernel {
-                Kernel::Conv2d(a, w) => nn::conv2d::conv2d_s8(isa, a, x, w, out, scratch),
-                Kernel::Depthwise(a, w) => {
-                    nn::depthwise_conv2d::depthwise_conv2d_s8(a, x, w, out, scratch)
+            let r = match split_rows(&bound.kernel) {
+                Some(rows) if chunk > 0 => {
+                    let job = |s: &mut Share<'_>| share_job(isa, &bound.kernel, x, s);
+                    run_shares(workers, rows, output, scratch, spare, chunk, &job)
                 }
-                Kernel::ConvTranspose(a, w) => {
-                    nn::conv_transpose2d::conv_transpose2d_s8(isa, a, x, w, out, scratch)
-                }
-                Kernel::Linear(a, w) => nn::linear::linear_s8(isa, a, x, w, out, scratch),
-                Kernel::LinearI32(a, w) => nn::linear::linear_s8_s32(
+                _ => run_kernel(
                     isa,
-                    a,
+                    &bound.kernel,
                     x,
-                    w,
-                    words(bytemuck::cast_slice_mut(out)),
+                    read(&gaps, &bound.inputs[1]),
+                    output,
                     scratch,
-                ),
-                Kernel::Add(a) => nn::add::add_s8(a, x, read(&gaps, &bound.inputs[1]), out),
-                Kernel::MaxPool(di, dout, w, act) => {
-                    nn::pool::max_pool_s8(*di, *dout, w, *act, x, out)
-                }
-                Kernel::GlobalAvgPool(d, zi, zo, m) => {
-                    nn::pool::global_avg_pool_s8(*d, *zi, *zo, *m, x, out, scratch)
-                }
-                Kernel::LayerNorm(a) => nn::layer_norm::layer_norm_s8(a, x, out),
-                Kernel::Lut(t) => nn::lut::lut_s8(t, x, out),
-                Kernel::Softmax(rows, cols, m, t) => {
-                    nn::softmax::softmax_s8(*rows, *cols, *m, t, x, out, scratch)
-                }
-                Kernel::Attention(a) => nn::attention::attention_s8(a, x, out, scratch),
-                Kernel::SoftArgmax(d, m, t) => nn::soft_argmax::soft_argmax_s8(
-                    *d,
-                    *m,
-                    t,
-                    x,
-                    words(bytemuck::cast_slice_mut(out)),
                 ),
             };
             r.map_err(kerr)?;
             after_op(i);
         }
         Ok(self.read_outputs(&b, arena))
+    }
+
+    /// Words per spare share, or 0 when operators run whole (one worker).
+    fn share_chunk(&self, workers: &dyn Workers, spare: usize) -> usize {
+        if workers.count() < 2 {
+            return 0;
+        }
+        let words = self.share_scratch_words().max(1);
+        if spare >= words { words } else { 0 }
     }
 
     fn write_input(&self, b: &Binder, image: &[u8], arena: &mut [u8]) -> Result<(), RunError> {

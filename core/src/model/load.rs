@@ -136,7 +136,7 @@ impl<'a> Model<'a> {
         Ok(model)
     }
 
-    fn binder(&self) -> Binder<'_, 'a> {
+    pub(super) fn binder(&self) -> Binder<'_, 'a> {
         Binder {
             tensors: &self.graph.tensors,
             data: self.data,

@@ -5,6 +5,7 @@ pub mod bind;
 pub mod exec;
 pub mod format;
 pub mod load;
+pub mod workers;
 #[cfg(feature = "alloc")]
 pub mod write;
 

@@ -10,8 +10,9 @@ use super::dot::{
 };
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
-use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
+use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len, check_rows};
 use crate::fixed::requantize_to_i8;
+use core::ops::Range;
 
 /// Everything but the tensors, for the whole convolution family
 /// (conv2d, depthwise, transposed).
@@ -137,8 +138,34 @@ pub fn conv2d_s8(
     scratch: &mut [i32],
 ) -> Result<(), NnError> {
     conv2d_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
-    let len = patch_len(a.input, &a.window);
+    conv2d_s8_rows(
+        isa,
+        a,
+        input,
+        weights,
+        0..a.output.pixels(),
+        output,
+        scratch,
+    )
+}
+
+/// Output pixels `pixels` (row-major) of the convolution into `output`
+/// (`pixels.len() * cout` values): one worker's share when the host splits
+/// an operator across threads. Bit-identical to [`conv2d_s8`]'s.
+pub fn conv2d_s8_rows(
+    isa: Isa,
+    a: &ConvArgs,
+    input: &[i8],
+    weights: &[i8],
+    pixels: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
+    let full = a.output.elems()?;
+    conv2d_check(a, input.len(), weights.len(), full, scratch.len())?;
     let cout = a.output.c as usize;
+    check_rows(&pixels, a.output.pixels(), cout, output.len())?;
+    let len = patch_len(a.input, &a.window);
     let block = block_rows(len);
     let (patch_words, rest) = scratch.split_at_mut((block * len).div_ceil(2));
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
@@ -146,14 +173,14 @@ pub fn conv2d_s8(
     weight_sums(weights, len, wsum);
     let (table, acc) = rest.split_at_mut(requant_table_len(cout));
     let table = RequantTable::decode(&a.params, table);
-    let (ow, pixels) = (a.output.w as usize, a.output.pixels());
+    let ow = a.output.w as usize;
     // Each tap's run of `cin` values starts on a multiple of `cin`: when the
     // kernel's layout can be written run by run, gather straight into it.
     let in_layout = gathers_in_layout(isa, a.input.c as usize);
     let gather_isa = if in_layout { isa } else { Isa::Scalar };
-    let mut n = 0;
-    while n < pixels {
-        let np = block.min(pixels - n);
+    let mut n = pixels.start;
+    while n < pixels.end {
+        let np = block.min(pixels.end - n);
         for p in 0..np {
             let (oy, ox) = ((n + p) / ow, (n + p) % ow);
             fill_patch(
@@ -170,6 +197,7 @@ pub fn conv2d_s8(
         } else {
             mac_rows(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc)?;
         }
+        let o = n - pixels.start;
         requant_rows(
             isa,
             &acc[..np * cout],
@@ -177,7 +205,7 @@ pub fn conv2d_s8(
             &table,
             a.out_zp,
             a.act,
-            &mut output[n * cout..(n + np) * cout],
+            &mut output[o * cout..(o + np) * cout],
         );
         n += np;
     }

@@ -12,7 +12,8 @@
 use super::dot::{Isa, block_rows, mac_rows, weight_sums};
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
-use super::{MAX_DOT_LEN, NnError, check_len};
+use super::{MAX_DOT_LEN, NnError, check_len, check_rows};
+use core::ops::Range;
 
 /// Arguments of the kernel (the convolution family's shared set).
 pub type ConvTransposeArgs<'a> = super::conv2d::ConvArgs<'a>;
@@ -77,7 +78,34 @@ pub fn conv_transpose2d_s8(
     scratch: &mut [i32],
 ) -> Result<(), NnError> {
     conv_transpose_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
+    conv_transpose2d_s8_rows(
+        isa,
+        a,
+        input,
+        weights,
+        0..a.output.h as usize,
+        output,
+        scratch,
+    )
+}
+
+/// Output rows `rows` of the transposed convolution into `output`
+/// (`rows.len() * width * cout` values): one worker's share when the host
+/// splits an operator across threads; bit-identical to the whole kernel's.
+pub fn conv_transpose2d_s8_rows(
+    isa: Isa,
+    a: &ConvTransposeArgs,
+    input: &[i8],
+    weights: &[i8],
+    rows: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
+    let full = a.output.elems()?;
+    conv_transpose_check(a, input.len(), weights.len(), full, scratch.len())?;
     let (cin, cout) = (a.input.c as usize, a.output.c as usize);
+    let row_len = a.output.w as usize * cout;
+    check_rows(&rows, a.output.h as usize, row_len, output.len())?;
     let block = block_rows(cin);
     let (patch_words, rest) = scratch.split_at_mut((block * cin).div_ceil(2));
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
@@ -95,7 +123,7 @@ pub fn conv_transpose2d_s8(
         w.dilation as usize,
         w.pad_left as usize,
     );
-    for oy in 0..a.output.h as usize {
+    for oy in rows.clone() {
         row_acc.fill(0);
         for ky in 0..w.k_h as usize {
             let Some(iy) = source(
@@ -147,7 +175,8 @@ pub fn conv_transpose2d_s8(
                 }
             }
         }
-        let out = &mut output[oy * ow * cout..(oy + 1) * ow * cout];
+        let o = oy - rows.start;
+        let out = &mut output[o * row_len..(o + 1) * row_len];
         requant_rows(isa, row_acc, cout, &table, a.out_zp, a.act, out);
     }
     Ok(())

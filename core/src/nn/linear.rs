@@ -6,8 +6,9 @@
 
 use super::dot::{Isa, block_rows, mac_rows, weight_sums};
 use super::requant::{RequantTable, requant_rows, requant_table_len};
-use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len};
+use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len, check_rows};
 use crate::fixed::requantize;
+use core::ops::Range;
 
 /// Everything but the tensors.
 #[derive(Clone, Copy, Debug)]
@@ -58,13 +59,14 @@ pub fn linear_check(
     Ok(())
 }
 
-/// Shared loop: accumulate a block of rows at a time and hand the block's
-/// accumulators to `emit(first_row, acc, table)`.
+/// Shared loop over `rows`: accumulate a block of rows at a time and hand
+/// the block's accumulators to `emit(row - rows.start, acc, table)`.
 fn run(
     isa: Isa,
     a: &LinearArgs,
     input: &[i8],
     weights: &[i8],
+    rows: Range<usize>,
     scratch: &mut [i32],
     mut emit: impl FnMut(usize, &[i32], &RequantTable),
 ) -> Result<(), NnError> {
@@ -75,9 +77,9 @@ fn run(
     weight_sums(weights, a.cin, wsum);
     let (table, acc) = rest.split_at_mut(requant_table_len(a.cout));
     let table = RequantTable::decode(&a.params, table);
-    let mut r = 0;
-    while r < a.rows {
-        let np = block.min(a.rows - r);
+    let mut r = rows.start;
+    while r < rows.end {
+        let np = block.min(rows.end - r);
         for p in 0..np {
             let row = &input[(r + p) * a.cin..][..a.cin];
             for (d, &x) in patches[p * a.cin..(p + 1) * a.cin].iter_mut().zip(row) {
@@ -85,10 +87,24 @@ fn run(
             }
         }
         mac_rows(isa, patches, np, a.cin, a.in_zp, weights, wsum, a.cout, acc)?;
-        emit(r, &acc[..np * a.cout], &table);
+        emit(r - rows.start, &acc[..np * a.cout], &table);
         r += np;
     }
     Ok(())
+}
+
+/// Checks a share `rows` of the layer whose output holds `out_len` values.
+fn check_share(
+    a: &LinearArgs,
+    input: usize,
+    weights: usize,
+    rows: &Range<usize>,
+    out_len: usize,
+    scratch: usize,
+) -> Result<(), NnError> {
+    let full = a.rows.checked_mul(a.cout).ok_or(NnError::Shape)?;
+    linear_check(a, input, weights, full, scratch)?;
+    check_rows(rows, a.rows, a.cout, out_len)
 }
 
 /// Linear layer with int8 output.
@@ -101,7 +117,29 @@ pub fn linear_s8(
     scratch: &mut [i32],
 ) -> Result<(), NnError> {
     linear_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
-    run(isa, a, input, weights, scratch, |r, acc, table| {
+    linear_s8_rows(isa, a, input, weights, 0..a.rows, output, scratch)
+}
+
+/// Rows `rows` of [`linear_s8`] into `output` (`rows.len() * cout` values):
+/// one worker's share; bit-identical to the whole layer's.
+pub fn linear_s8_rows(
+    isa: Isa,
+    a: &LinearArgs,
+    input: &[i8],
+    weights: &[i8],
+    rows: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
+    check_share(
+        a,
+        input.len(),
+        weights.len(),
+        &rows,
+        output.len(),
+        scratch.len(),
+    )?;
+    run(isa, a, input, weights, rows, scratch, |r, acc, table| {
         let out = &mut output[r * a.cout..r * a.cout + acc.len()];
         requant_rows(isa, acc, a.cout, table, a.out_zp, a.act, out);
     })
@@ -117,7 +155,28 @@ pub fn linear_s8_s32(
     scratch: &mut [i32],
 ) -> Result<(), NnError> {
     linear_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
-    run(isa, a, input, weights, scratch, |r, acc, _| {
+    linear_s8_s32_rows(isa, a, input, weights, 0..a.rows, output, scratch)
+}
+
+/// Rows `rows` of [`linear_s8_s32`] into `output` (`rows.len() * cout` values).
+pub fn linear_s8_s32_rows(
+    isa: Isa,
+    a: &LinearArgs,
+    input: &[i8],
+    weights: &[i8],
+    rows: Range<usize>,
+    output: &mut [i32],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
+    check_share(
+        a,
+        input.len(),
+        weights.len(),
+        &rows,
+        output.len(),
+        scratch.len(),
+    )?;
+    run(isa, a, input, weights, rows, scratch, |r, acc, _| {
         let out = &mut output[r * a.cout..r * a.cout + acc.len()];
         for (j, (o, &v)) in out.iter_mut().zip(acc).enumerate() {
             let (bias, m) = a.params.get(j % a.cout);

@@ -162,6 +162,23 @@ pub(crate) fn check_len(len: usize, want: usize) -> Result<(), NnError> {
     }
 }
 
+/// `Ok` when `rows` lies in `0..total` and `out_len` holds exactly its rows
+/// of `row_len` values: the output share of a kernel's `*_rows` form.
+pub(crate) fn check_rows(
+    rows: &core::ops::Range<usize>,
+    total: usize,
+    row_len: usize,
+    out_len: usize,
+) -> Result<(), NnError> {
+    if rows.start > rows.end || rows.end > total {
+        return Err(NnError::Shape);
+    }
+    check_len(
+        out_len,
+        rows.len().checked_mul(row_len).ok_or(NnError::Shape)?,
+    )
+}
+
 /// Largest dot-product length whose i16 x i8 products cannot overflow i32
 /// (255 * 128 per term, plus a bias).
 pub const MAX_DOT_LEN: usize = 1 << 16;

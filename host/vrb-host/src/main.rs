@@ -184,7 +184,7 @@ enum RobotCmd {
 
 #[derive(Subcommand)]
 enum BenchCmd {
-    /// int8 engine vs burn f32 on one thread: latency, MACs, bytes.
+    /// int8 engine vs burn f32: latency, MACs, bytes (one thread unless --threads).
     Infer {
         /// `paper` or `tiny`.
         #[arg(long, default_value = "paper")]
@@ -192,6 +192,10 @@ enum BenchCmd {
         /// int8 kernel path: auto, scalar, avx2, avx-vnni, avx512-vnni, dsp.
         #[arg(long, default_value = "auto")]
         isa: String,
+        /// Threads each int8 convolution and linear layer is split over
+        /// (burn's f32 stays on one).
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
         /// Timed runs of each engine (the median is reported).
         #[arg(long, default_value_t = 15)]
         runs: usize,
@@ -286,7 +290,7 @@ fn bench_weights(
             net,
             blob: blob.map(read).transpose()?,
         }),
-        Engine::Int8 { .. } => Err(format!(
+        Engine::Int8(_) => Err(format!(
             "--weights {}: f32 weights (.safetensors or .pth.tar), not an int8 blob (give it as --blob)",
             path.display()
         )),
@@ -349,6 +353,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 BenchCmd::Infer {
                     config: name,
                     isa,
+                    threads,
                     runs,
                     seed,
                     weights,
@@ -366,55 +371,12 @@ fn run(cli: Cli) -> Result<(), String> {
             };
             let probe = || THREAD_ALLOCATED.with(|c| c.get());
             let progress = |s: &str| eprintln!("[bench infer] {s}");
-            let b = vrb_model::bench::bench_infer(w, isa, runs, &probe, &progress)
+            let b = vrb_model::bench::bench_infer(w, isa, threads, runs, &probe, &progress)
                 .map_err(|e| e.to_string())?;
             if json {
                 println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);
             } else {
-                println!(
-                    "bench infer --config {} ({} weights, {} runs, int8 path {}, one thread)",
-                    b.config, b.weights, b.runs, b.isa
-                );
-                println!(
-                    "  int8 (vrb-core)   {:9.2} ms median, {:.2} min   {:.2} GMAC/s",
-                    b.int8_ms, b.int8_min_ms, b.int8_gmacs
-                );
-                println!(
-                    "  f32  (burn flex)  {:9.2} ms median, {:.2} min",
-                    b.f32_ms, b.f32_min_ms
-                );
-                println!("  speedup           {:9.2} x", b.speedup);
-                println!("  MACs              {:9.1} M", b.macs as f64 / 1e6);
-                println!(
-                    "  weights           {:9.1} KiB (blob {:.1} KiB)",
-                    b.weight_bytes as f64 / 1024.0,
-                    b.blob_bytes as f64 / 1024.0
-                );
-                println!(
-                    "  arena             {:9.1} KiB ({:.2} x the largest op's in+out, {:.1} KiB)",
-                    b.arena_bytes as f64 / 1024.0,
-                    b.arena_ratio,
-                    b.peak_pair_bytes as f64 / 1024.0
-                );
-                println!("  heap in int8 runs {:9} B", b.heap_bytes);
-                println!(
-                    "  int8 vs f32       contacts {:.3} px, waypoints {:.3} px (worst coordinate)",
-                    b.contact_px_int8_vs_f32, b.waypoint_px_int8_vs_f32
-                );
-                let ops: Vec<String> = b
-                    .int8_ms_by_op
-                    .iter()
-                    .map(|(k, v)| format!("{k} {v:.2}"))
-                    .collect();
-                println!("  int8 ms by op     {}", ops.join(", "));
-                let pts = |v: &[[f32; 2]]| {
-                    v.iter()
-                        .map(|p| format!("({:.1}, {:.1})", p[0], p[1]))
-                        .collect::<Vec<_>>()
-                        .join(" ")
-                };
-                println!("  contacts (px)     {}", pts(&b.contacts));
-                println!("  waypoints (px)    {}", pts(&b.waypoints));
+                print!("{b}");
             }
             Ok(())
         }

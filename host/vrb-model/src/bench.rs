@@ -1,6 +1,7 @@
 //! `bench infer`: int8 engine vs the same network in burn f32, one thread.
 
 use crate::config::NetConfig;
+use crate::int8::Int8Engine;
 use crate::net::{AffordanceNet, image_tensor};
 use crate::official::{CROP as OFFICIAL_CROP, OfficialNet};
 use crate::official_quant::calibrate_and_build_official;
@@ -21,6 +22,8 @@ pub struct InferBench {
     pub weights: &'static str,
     /// Kernel path of the int8 engine.
     pub isa: String,
+    /// Threads each int8 convolution and linear layer is split over.
+    pub threads: usize,
     /// Timed runs of each engine.
     pub runs: usize,
     /// Median int8 latency, ms.
@@ -59,6 +62,66 @@ pub struct InferBench {
     pub contacts: Vec<[f32; 2]>,
     /// The int8 waypoints, crop pixels.
     pub waypoints: Vec<[f32; 2]>,
+}
+
+impl std::fmt::Display for InferBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let b = self;
+        let threads = match b.threads {
+            1 => "one thread".to_string(),
+            n => format!("int8 on {n} threads, f32 on one"),
+        };
+        writeln!(
+            f,
+            "bench infer --config {} ({} weights, {} runs, int8 path {}, {threads})",
+            b.config, b.weights, b.runs, b.isa
+        )?;
+        writeln!(
+            f,
+            "  int8 (vrb-core)   {:9.2} ms median, {:.2} min   {:.2} GMAC/s",
+            b.int8_ms, b.int8_min_ms, b.int8_gmacs
+        )?;
+        writeln!(
+            f,
+            "  f32  (burn flex)  {:9.2} ms median, {:.2} min",
+            b.f32_ms, b.f32_min_ms
+        )?;
+        writeln!(f, "  speedup           {:9.2} x", b.speedup)?;
+        writeln!(f, "  MACs              {:9.1} M", b.macs as f64 / 1e6)?;
+        writeln!(
+            f,
+            "  weights           {:9.1} KiB (blob {:.1} KiB)",
+            b.weight_bytes as f64 / 1024.0,
+            b.blob_bytes as f64 / 1024.0
+        )?;
+        writeln!(
+            f,
+            "  arena             {:9.1} KiB ({:.2} x the largest op's in+out, {:.1} KiB)",
+            b.arena_bytes as f64 / 1024.0,
+            b.arena_ratio,
+            b.peak_pair_bytes as f64 / 1024.0
+        )?;
+        writeln!(f, "  heap in int8 runs {:9} B", b.heap_bytes)?;
+        writeln!(
+            f,
+            "  int8 vs f32       contacts {:.3} px, waypoints {:.3} px (worst coordinate)",
+            b.contact_px_int8_vs_f32, b.waypoint_px_int8_vs_f32
+        )?;
+        let ops: Vec<String> = b
+            .int8_ms_by_op
+            .iter()
+            .map(|(k, v)| format!("{k} {v:.2}"))
+            .collect();
+        writeln!(f, "  int8 ms by op     {}", ops.join(", "))?;
+        let pts = |v: &[[f32; 2]]| {
+            v.iter()
+                .map(|p| format!("({:.1}, {:.1})", p[0], p[1]))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        writeln!(f, "  contacts (px)     {}", pts(&b.contacts))?;
+        writeln!(f, "  waypoints (px)    {}", pts(&b.waypoints))
+    }
 }
 
 /// The int8 engine's output digest ([`vrb_core::model::RawOutputs::digest`])
@@ -197,29 +260,32 @@ fn prepare(
 pub fn bench_infer(
     weights: Weights,
     isa: Isa,
+    threads: usize,
     runs: usize,
     heap_probe: &dyn Fn() -> u64,
     progress: &dyn Fn(&str),
 ) -> Result<InferBench, QuantError> {
     let device = Device::flex();
     let (name, crop, weights_kind, net, blob) = prepare(weights, &device, progress)?;
-    let model =
-        Model::load(&blob).map_err(|e| QuantError::Multiplier(format!("blob rejected: {e:?}")))?;
+    let engine = Int8Engine::new(blob)
+        .map_err(|e| QuantError::Multiplier(format!("blob rejected: {e:?}")))?
+        .with_isa(isa)
+        .with_threads(threads)
+        .map_err(QuantError::Multiplier)?;
+    let model = engine.model();
     if model.input_size() != (crop, crop) {
         return Err(QuantError::Multiplier(format!(
             "the blob takes {:?} crops, the weights {crop} px: not made from them",
             model.input_size(),
         )));
     }
-    let mut arena = vec![0u32; model.arena_bytes().div_ceil(4)];
-    let arena: &mut [u8] = bytemuck::cast_slice_mut(&mut arena);
     let img = demo_image(crop, 11);
 
     progress("timing int8 and burn f32, interleaved");
     // Interleave the two engines so both see the same machine conditions
     // (frequency, neighbours); the heap counter brackets the int8 runs only.
     let x = image_tensor(&img, crop, crop, &device);
-    let _ = model.run(isa, &img, arena);
+    let _ = engine.run(&img);
     let _ = net.run(x.clone())?;
     let trace = std::env::var_os("VRB_BENCH_TRACE").is_some();
     let (mut t8, mut t32) = (Vec::with_capacity(runs), Vec::with_capacity(runs));
@@ -229,7 +295,7 @@ pub fn bench_infer(
     for _ in 0..runs {
         let heap0 = heap_probe();
         let t = Instant::now();
-        let r = model.run(isa, &img, arena);
+        let r = engine.run(&img);
         let dt = t.elapsed().as_secs_f64() * 1e3;
         heap_bytes += heap_probe() - heap0;
         raw = Some(r);
@@ -257,7 +323,7 @@ pub fn bench_infer(
                 (now - last).as_secs_f64() * 1e3;
             last = now;
         };
-        let _ = model.run_observed(isa, &img, arena, &mut observe);
+        let _ = engine.run_observed(&img, &mut observe);
     }
     let (c32, w32) = out.unwrap_or_default();
 
@@ -297,6 +363,7 @@ pub fn bench_infer(
         config: name,
         weights: weights_kind,
         isa: format!("{isa:?}"),
+        threads: engine.threads(),
         runs,
         int8_ms,
         f32_ms,
@@ -306,7 +373,7 @@ pub fn bench_infer(
         macs,
         int8_gmacs: macs as f64 / (int8_ms * 1e6),
         weight_bytes: model.data_bytes(),
-        blob_bytes: blob.len(),
+        blob_bytes: engine.blob().len(),
         arena_bytes: model.arena_bytes(),
         peak_pair_bytes,
         arena_ratio: model.arena_bytes() as f64 / peak_pair_bytes.max(1) as f64,

@@ -17,6 +17,7 @@ pub mod bench;
 pub mod calib;
 pub mod config;
 pub mod export;
+pub mod int8;
 pub mod net;
 pub mod official;
 pub mod official_quant;

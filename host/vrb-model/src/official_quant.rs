@@ -260,10 +260,7 @@ pub fn quantize_checkpoint(
         net: Box::new(net),
         device,
     };
-    let int8 = Engine::Int8 {
-        blob: blob.clone(),
-        input: (CROP, CROP),
-    };
+    let int8 = Engine::int8(blob.clone())?;
     let (mut dc, mut dw) = (Vec::new(), Vec::new());
     for c in &crops {
         let (a, b) = (int8.run(c)?, engine.run(c)?);

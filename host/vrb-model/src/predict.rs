@@ -13,12 +13,11 @@ use image::RgbImage;
 use image::imageops::FilterType;
 use serde::Serialize;
 use vrb_core::affordance::Affordance;
-use vrb_core::model::Model;
-use vrb_core::nn::Isa;
 
 use crate::TrainError;
 use crate::config::NetConfig;
 use crate::export::Exported;
+use crate::int8::Int8Engine;
 use crate::net::{AffordanceNet, image_tensor};
 use crate::official::{CROP as OFFICIAL_CROP, OfficialNet};
 use crate::quantize::values;
@@ -113,13 +112,8 @@ pub struct Prediction {
 
 /// A loaded model: the int8 blob the core runs, or exported f32 weights.
 pub enum Engine {
-    /// A `.vrbq` blob (checked on load), run by vrb-core.
-    Int8 {
-        /// The blob.
-        blob: Vec<u8>,
-        /// Input `(width, height)`.
-        input: (usize, usize),
-    },
+    /// A `.vrbq` blob, checked and loaded once, run by vrb-core.
+    Int8(Box<Int8Engine>),
     /// Exported SafeTensors weights, run by burn.
     F32 {
         /// The network.
@@ -165,10 +159,9 @@ impl Engine {
         match path.extension().and_then(|e| e.to_str()) {
             Some("vrbq") => {
                 let blob = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
-                let input = Model::load(&blob)
-                    .map_err(|e| model_err(path, format!("not a loadable .vrbq blob: {e:?}")))?
-                    .input_size();
-                Ok(Engine::Int8 { blob, input })
+                let e = Int8Engine::new(blob)
+                    .map_err(|e| model_err(path, format!("not a loadable .vrbq blob: {e:?}")))?;
+                Ok(Engine::Int8(Box::new(e)))
             }
             Some("safetensors") => {
                 let device = Device::flex();
@@ -184,10 +177,16 @@ impl Engine {
         }
     }
 
+    /// The int8 engine of a blob in memory (checked and loaded here).
+    pub fn int8(blob: Vec<u8>) -> Result<Self, TrainError> {
+        let e = Int8Engine::new(blob).map_err(|e| TrainError::Checkpoint(format!("{e:?}")))?;
+        Ok(Engine::Int8(Box::new(e)))
+    }
+
     /// Input `(width, height)` in pixels.
     pub fn input_size(&self) -> (usize, usize) {
         match self {
-            Engine::Int8 { input, .. } => *input,
+            Engine::Int8(e) => e.input_size(),
             Engine::F32 { cfg, .. } => (cfg.crop, cfg.crop),
             Engine::Official { .. } => (OFFICIAL_CROP, OFFICIAL_CROP),
         }
@@ -196,7 +195,7 @@ impl Engine {
     /// `int8` or `f32`.
     pub fn kind(&self) -> &'static str {
         match self {
-            Engine::Int8 { .. } => "int8",
+            Engine::Int8(_) => "int8",
             Engine::F32 { .. } => "f32",
             Engine::Official { .. } => "f32-official",
         }
@@ -204,7 +203,7 @@ impl Engine {
 
     /// Whether [`Engine::pooled_features`] works (the f32 networks).
     pub fn has_features(&self) -> bool {
-        !matches!(self, Engine::Int8 { .. })
+        !matches!(self, Engine::Int8(_))
     }
 
     /// The input size, when `rgb` is an RGB8 crop of it.
@@ -223,12 +222,9 @@ impl Engine {
     pub fn run(&self, rgb: &[u8]) -> Result<CropAffordance, TrainError> {
         let (w, h) = self.checked_input(rgb)?;
         match self {
-            Engine::Int8 { blob, .. } => {
-                let model = Model::load(blob)
-                    .map_err(|e| TrainError::Checkpoint(format!("blob: {e:?}")))?;
-                let mut arena = vec![0u32; model.arena_bytes().div_ceil(4)];
-                let raw = model
-                    .run(Isa::detect(), rgb, bytemuck::cast_slice_mut(&mut arena))
+            Engine::Int8(e) => {
+                let raw = e
+                    .run(rgb)
                     .map_err(|e| TrainError::Checkpoint(format!("int8 run: {e:?}")))?;
                 let a = Affordance::decode(&raw, w as f32, h as f32);
                 Ok(CropAffordance {
@@ -265,7 +261,7 @@ impl Engine {
     pub fn pooled_features(&self, rgb: &[u8]) -> Result<Vec<f32>, TrainError> {
         let (w, h) = self.checked_input(rgb)?;
         match self {
-            Engine::Int8 { .. } => Err(TrainError::Data(
+            Engine::Int8(_) => Err(TrainError::Data(
                 "encoder features need the f32 model (.safetensors), not the int8 blob".into(),
             )),
             Engine::F32 { net, device, .. } => {

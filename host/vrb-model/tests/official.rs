@@ -105,10 +105,7 @@ fn the_int8_blob_of_the_fixture_runs_in_the_core_near_the_f32_network() {
         vrb_model::official_quant::calibrate_and_build_official(&net, &images, &device).unwrap();
     let model = vrb_core::model::Model::load(&blob).expect("the blob loads in the core");
     assert_eq!(model.input_size(), (CROP, CROP));
-    let int8 = Engine::Int8 {
-        blob,
-        input: (CROP, CROP),
-    };
+    let int8 = Engine::int8(blob).unwrap();
     let f32 = Engine::Official {
         net: Box::new(net),
         device,

@@ -1,0 +1,209 @@
+//! The int8 engine on the host: a `.vrbq` blob checked and loaded once, its
+//! arena allocated once, and optionally each convolution and linear layer
+//! cut into output-row shares run on a pool of threads (the core's kernels
+//! stay single-threaded and allocation-free; see `vrb_core::model::workers`).
+
+use std::sync::Mutex;
+
+use rayon::prelude::*;
+use vrb_core::model::workers::{Job, MAX_SHARES, Share, Workers};
+use vrb_core::model::{LoadError, Model, RawOutputs, RunError};
+use vrb_core::nn::{Isa, NnError};
+
+self_cell::self_cell!(
+    /// A blob and the model that borrows it.
+    struct Loaded {
+        owner: Vec<u8>,
+        #[covariant]
+        dependent: Model,
+    }
+);
+
+/// A pool of threads that runs the shares of one operator at once.
+pub struct Threads {
+    pool: rayon::ThreadPool,
+    n: usize,
+}
+
+impl Threads {
+    /// A pool of `n` threads (2 ..= [`MAX_SHARES`]).
+    pub fn new(n: usize) -> Result<Self, String> {
+        if !(2..=MAX_SHARES).contains(&n) {
+            return Err(format!("--threads {n}: expected 1 to {MAX_SHARES}"));
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .thread_name(|i| format!("vrb-int8-{i}"))
+            .build()
+            .map_err(|e| format!("cannot start {n} threads: {e}"))?;
+        Ok(Self { pool, n })
+    }
+}
+
+impl Workers for Threads {
+    fn count(&self) -> usize {
+        self.n
+    }
+
+    fn run(&self, shares: &mut [Share<'_>], job: &Job<'_>) -> Result<(), NnError> {
+        self.pool
+            .install(|| shares.par_iter_mut().try_for_each(job))
+    }
+}
+
+/// The memory one run writes: the arena and the extra shares' scratch.
+struct Buffers {
+    arena: Vec<u32>,
+    spare: Vec<i32>,
+}
+
+/// A loaded blob, ready to run many times.
+pub struct Int8Engine {
+    loaded: Loaded,
+    isa: Isa,
+    threads: Option<Threads>,
+    buffers: Mutex<Buffers>,
+}
+
+impl Int8Engine {
+    /// Checks and loads `blob` (CRC, graph, every operator's binding) once,
+    /// with the fastest kernels this CPU has, on one thread.
+    pub fn new(blob: Vec<u8>) -> Result<Self, LoadError> {
+        let loaded = Loaded::try_new(blob, |b| Model::load(b))?;
+        let arena = vec![0u32; loaded.borrow_dependent().arena_bytes().div_ceil(4)];
+        Ok(Self {
+            loaded,
+            isa: Isa::detect(),
+            threads: None,
+            buffers: Mutex::new(Buffers {
+                arena,
+                spare: Vec::new(),
+            }),
+        })
+    }
+
+    /// Runs on `n` threads (1: the calling thread alone).
+    pub fn with_threads(mut self, n: usize) -> Result<Self, String> {
+        self.threads = match n {
+            0 => return Err("--threads 0: expected at least 1".into()),
+            1 => None,
+            n => Some(Threads::new(n)?),
+        };
+        let words = (n - 1) * self.model().share_scratch_words();
+        self.buffers_mut().spare = vec![0; words];
+        Ok(self)
+    }
+
+    /// With this kernel path instead of the detected one.
+    pub fn with_isa(mut self, isa: Isa) -> Self {
+        self.isa = isa;
+        self
+    }
+
+    fn buffers_mut(&mut self) -> &mut Buffers {
+        self.buffers.get_mut().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The loaded model.
+    pub fn model(&self) -> &Model<'_> {
+        self.loaded.borrow_dependent()
+    }
+
+    /// The blob's bytes.
+    pub fn blob(&self) -> &[u8] {
+        self.loaded.borrow_owner()
+    }
+
+    /// The kernel path.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    /// Threads an operator is split over.
+    pub fn threads(&self) -> usize {
+        self.threads.as_ref().map_or(1, |t| t.n)
+    }
+
+    /// Input `(width, height)` in pixels.
+    pub fn input_size(&self) -> (usize, usize) {
+        self.model().input_size()
+    }
+
+    /// Runs on an RGB8 image of [`Int8Engine::input_size`].
+    pub fn run(&self, rgb: &[u8]) -> Result<RawOutputs, RunError> {
+        self.run_observed(rgb, &mut |_| {})
+    }
+
+    /// [`Int8Engine::run`], calling `after_op(i)` when operator `i` is done.
+    pub fn run_observed(
+        &self,
+        rgb: &[u8],
+        after_op: &mut dyn FnMut(usize),
+    ) -> Result<RawOutputs, RunError> {
+        // A run that panicked left nothing the next one reads: the arena is
+        // rewritten from the input on.
+        let mut guard = self.buffers.lock().unwrap_or_else(|p| p.into_inner());
+        let Buffers { arena, spare } = &mut *guard;
+        let arena: &mut [u8] = bytemuck::cast_slice_mut(arena);
+        match &self.threads {
+            Some(t) => self
+                .model()
+                .run_split(self.isa, rgb, arena, t, spare, after_op),
+            None => self.model().run_observed(self.isa, rgb, arena, after_op),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny_blob() -> Vec<u8> {
+        let p = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../fixtures/models/tiny/model.vrbq"
+        );
+        std::fs::read(p).unwrap()
+    }
+
+    #[test]
+    fn threads_give_bit_identical_outputs_on_every_isa() {
+        let blob = tiny_blob();
+        let one = Int8Engine::new(blob.clone()).unwrap().with_isa(Isa::Scalar);
+        let (w, h) = one.input_size();
+        for seed in 0..3 {
+            let img = crate::bench::demo_image(w.max(h), seed);
+            let want = one.run(&img).unwrap();
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                for n in [2, 3, 5] {
+                    let e = Int8Engine::new(blob.clone())
+                        .unwrap()
+                        .with_isa(isa)
+                        .with_threads(n)
+                        .unwrap();
+                    assert_eq!(e.run(&img).unwrap(), want, "{isa:?}, {n} threads");
+                    assert_eq!(e.run(&img).unwrap(), want, "{isa:?}, {n} threads, again");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_damaged_blob_is_refused_at_load() {
+        let mut blob = tiny_blob();
+        let last = blob.len() - 1;
+        blob[last] ^= 1;
+        assert!(matches!(
+            Int8Engine::new(blob),
+            Err(LoadError::CrcMismatch { .. })
+        ));
+    }
+
+    #[test]
+    fn thread_counts_out_of_range_are_refused() {
+        let e = || Int8Engine::new(tiny_blob()).unwrap();
+        assert!(e().with_threads(0).is_err());
+        assert!(e().with_threads(MAX_SHARES + 1).is_err());
+        assert_eq!(e().with_threads(1).unwrap().threads(), 1);
+    }
+}
