@@ -3,6 +3,7 @@
 use vrb_core::fixed::Multiplier;
 use vrb_core::model::bind::Fault;
 use vrb_core::model::format::*;
+use vrb_core::model::workers::{Job, Share, Workers};
 use vrb_core::model::write::{GraphBuilder, decode_parts, encode_blob};
 use vrb_core::model::{LoadError, Model, RunError};
 use vrb_core::nn::add::AddArgs;
@@ -133,6 +134,78 @@ fn round_trip_and_paths_agree() {
     }
     // Deterministic: the same blob written twice is byte-identical.
     assert_eq!(blob, tiny_blob());
+}
+
+/// Runs the shares of an operator last to first on this thread, counting them.
+struct Backwards {
+    n: usize,
+    shares: std::cell::Cell<usize>,
+}
+
+impl Workers for Backwards {
+    fn count(&self, _: u64) -> usize {
+        self.n
+    }
+
+    fn run(&self, shares: &mut [Share<'_>], job: &Job<'_>) -> Result<(), vrb_core::nn::NnError> {
+        self.shares.set(self.shares.get() + shares.len());
+        shares.iter_mut().rev().try_for_each(job)
+    }
+}
+
+#[test]
+fn operators_cut_into_shares_give_bit_identical_outputs() {
+    let trained = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../fixtures/models/tiny/model.vrbq"
+    );
+    let trained = std::fs::read(trained).unwrap();
+    for blob in [tiny_blob(), trained] {
+        let m = Model::load(&blob).unwrap();
+        let (w, h) = m.input_size();
+        let img: Vec<u8> = (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect();
+        let mut arena = vec![0u32; m.arena_bytes().div_ceil(4)];
+        let arena: &mut [u8] = bytemuck::cast_slice_mut(&mut arena);
+        let whole = m.run(Isa::Scalar, &img, arena).unwrap();
+        for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+            for n in [2, 3, 7] {
+                let workers = Backwards {
+                    n,
+                    shares: Default::default(),
+                };
+                let mut spare = vec![0i32; (n - 1) * m.share_scratch_words()];
+                arena.fill(0x5a);
+                let cut = m
+                    .run_split(isa, &img, arena, &workers, &mut spare, &mut |_| {})
+                    .unwrap();
+                assert_eq!(cut, whole, "{isa:?}, {n} shares");
+                assert!(workers.shares.get() >= 2 * n, "{isa:?}: operators were cut");
+            }
+        }
+    }
+}
+
+#[test]
+fn without_spare_scratch_operators_run_whole() {
+    let blob = tiny_blob();
+    let m = Model::load(&blob).unwrap();
+    let mut arena = vec![0u32; m.arena_bytes().div_ceil(4)];
+    let workers = Backwards {
+        n: 4,
+        shares: Default::default(),
+    };
+    let out = m
+        .run_split(
+            Isa::Scalar,
+            &image(),
+            bytemuck::cast_slice_mut(&mut arena),
+            &workers,
+            &mut [],
+            &mut |_| {},
+        )
+        .unwrap();
+    assert_eq!(out, run(&blob, Isa::Scalar));
+    assert_eq!(workers.shares.get(), 0);
 }
 
 #[test]

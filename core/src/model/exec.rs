@@ -4,6 +4,7 @@ use super::bind::{Binder, Kernel, Loc};
 use super::format::ARENA_BASE_ALIGN;
 use super::load::Model;
 use super::workers::{Rows, Sequential, Share, Workers, run_shares};
+use crate::nn::layer_norm::LayerNormArgs;
 use crate::nn::{self, Isa, NnError};
 use core::ops::Range;
 
@@ -122,23 +123,35 @@ fn words(b: &mut [u8]) -> &mut [i32] {
     bytemuck::try_cast_slice_mut(b).unwrap_or(&mut [])
 }
 
-/// The output rows of a kernel that can be split into shares.
-fn split_rows(kernel: &Kernel<'_>) -> Option<Rows> {
-    let (count, bytes) = match kernel {
-        Kernel::Conv2d(a, _) => (a.output.pixels(), a.output.c as usize),
-        Kernel::ConvTranspose(a, _) => (
-            a.output.h as usize,
-            a.output.w as usize * a.output.c as usize,
-        ),
-        Kernel::Linear(a, _) => (a.rows, a.cout),
-        Kernel::LinearI32(a, _) => (a.rows, a.cout * 4),
+/// The output rows of a kernel that can be split into shares, for an
+/// operator of `work` multiply-accumulates whose output is `out_len` bytes.
+fn split_rows(kernel: &Kernel<'_>, work: u64, out_len: usize) -> Option<Rows> {
+    let (count, bytes, work) = match kernel {
+        Kernel::Conv2d(a, _) => (a.output.pixels(), a.output.c as usize, work),
+        Kernel::ConvTranspose(a, _) => {
+            let row = a.output.w as usize * a.output.c as usize;
+            (a.output.h as usize, row, work)
+        }
+        Kernel::Linear(a, _) => (a.rows, a.cout, work),
+        Kernel::LinearI32(a, _) => (a.rows, a.cout * 4, work),
+        // Element-wise: cut anywhere; the work is the element count.
+        Kernel::Attention(a) => (a.tokens, a.width, work),
+        // Per element, about 30 multiply-accumulates' time (requantizations).
+        Kernel::LayerNorm(a) => (a.rows, a.channels, out_len as u64 * 30),
+        Kernel::Add(_) => (out_len, 1, out_len as u64 * 30),
         _ => return None,
     };
-    Some(Rows { count, bytes })
+    Some(Rows { count, bytes, work })
 }
 
-/// One share of a splittable kernel ([`split_rows`]).
-fn share_job(isa: Isa, kernel: &Kernel<'_>, x: &[i8], s: &mut Share<'_>) -> Result<(), NnError> {
+/// One share of a splittable kernel ([`split_rows`]); `x`, `y` its inputs.
+fn share_job(
+    isa: Isa,
+    kernel: &Kernel<'_>,
+    x: &[i8],
+    y: &[i8],
+    s: &mut Share<'_>,
+) -> Result<(), NnError> {
     let (rows, scratch) = (s.rows.clone(), &mut *s.scratch);
     let out: &mut [i8] = bytemuck::cast_slice_mut(&mut *s.out);
     match kernel {
@@ -150,6 +163,20 @@ fn share_job(isa: Isa, kernel: &Kernel<'_>, x: &[i8], s: &mut Share<'_>) -> Resu
         Kernel::LinearI32(a, w) => {
             let out = words(bytemuck::cast_slice_mut(out));
             nn::linear::linear_s8_s32_rows(isa, a, x, w, rows, out, scratch)
+        }
+        Kernel::Attention(a) => nn::attention::attention_s8_rows(a, x, rows, out, scratch),
+        Kernel::LayerNorm(a) => {
+            let x = x.get(rows.start * a.channels..rows.end * a.channels);
+            let share = LayerNormArgs {
+                rows: rows.len(),
+                ..*a
+            };
+            nn::layer_norm::layer_norm_s8(&share, x.ok_or(NnError::BufferSize)?, out)
+        }
+        Kernel::Add(a) => {
+            let (x, y) = (x.get(rows.clone()), y.get(rows));
+            let (x, y) = x.zip(y).ok_or(NnError::BufferSize)?;
+            nn::add::add_s8(a, x, y, out)
         }
         _ => Err(NnError::Param),
     }
@@ -220,7 +247,7 @@ impl<'a> Model<'a> {
             .ops
             .iter()
             .filter_map(|op| b.bind(op).ok())
-            .filter(|bound| split_rows(&bound.kernel).is_some())
+            .filter(|bound| split_rows(&bound.kernel, 0, 0).is_some())
             .map(|bound| bound.scratch.len() / 4)
             .max()
             .unwrap_or(0)
@@ -269,9 +296,11 @@ impl<'a> Model<'a> {
             } = Views::split(arena, bound.output.clone(), bound.scratch.clone());
             let x = read(&gaps, &bound.inputs[0]);
             let scratch = words(scratch);
-            let r = match split_rows(&bound.kernel) {
+            let work = op.macs(&self.graph.tensors);
+            let r = match split_rows(&bound.kernel, work, output.len()) {
                 Some(rows) if chunk > 0 => {
-                    let job = |s: &mut Share<'_>| share_job(isa, &bound.kernel, x, s);
+                    let y = read(&gaps, &bound.inputs[1]);
+                    let job = |s: &mut Share<'_>| share_job(isa, &bound.kernel, x, y, s);
                     run_shares(workers, rows, output, scratch, spare, chunk, &job)
                 }
                 _ => run_kernel(
@@ -291,7 +320,7 @@ impl<'a> Model<'a> {
 
     /// Words per spare share, or 0 when operators run whole (one worker).
     fn share_chunk(&self, workers: &dyn Workers, spare: usize) -> usize {
-        if workers.count() < 2 {
+        if workers.count(u64::MAX) < 2 {
             return 0;
         }
         let words = self.share_scratch_words().max(1);

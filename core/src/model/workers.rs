@@ -31,9 +31,11 @@ pub type Job<'j> = dyn Fn(&mut Share<'_>) -> Result<(), NnError> + Sync + 'j;
 
 /// Runs the shares of an operator, possibly at once.
 pub trait Workers {
-    /// How many shares to cut a splittable operator into, at most
-    /// [`MAX_SHARES`] (fewer when it has fewer rows or spare scratch).
-    fn count(&self) -> usize;
+    /// How many shares to cut an operator of `work` multiply-accumulates
+    /// (element operations for an addition) into, at most [`MAX_SHARES`]
+    /// (fewer when it has fewer rows or spare scratch). `u64::MAX` asks how
+    /// many an operator could get at most.
+    fn count(&self, work: u64) -> usize;
     /// Calls `job` once on every share and returns the first error.
     fn run(&self, shares: &mut [Share<'_>], job: &Job<'_>) -> Result<(), NnError>;
 }
@@ -43,7 +45,7 @@ pub trait Workers {
 pub struct Sequential;
 
 impl Workers for Sequential {
-    fn count(&self) -> usize {
+    fn count(&self, _: u64) -> usize {
         1
     }
 
@@ -52,11 +54,13 @@ impl Workers for Sequential {
     }
 }
 
-/// An operator's output as rows: how many, and bytes per row.
+/// An operator's output as rows: how many, bytes per row, and the work of
+/// the whole operator.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct Rows {
     pub(crate) count: usize,
     pub(crate) bytes: usize,
+    pub(crate) work: u64,
 }
 
 /// Cuts the `rows` of `output` into at most `workers.count()` shares of
@@ -75,9 +79,15 @@ pub(crate) fn run_shares(
     let Rows {
         count: rows,
         bytes: row_bytes,
+        work,
     } = rows;
     let fit = 1 + spare.len().checked_div(chunk_words).unwrap_or(MAX_SHARES);
-    let n = workers.count().min(MAX_SHARES).min(rows).min(fit).max(1);
+    let n = workers
+        .count(work)
+        .min(MAX_SHARES)
+        .min(rows)
+        .min(fit)
+        .max(1);
     let mut shares: heapless::Vec<Share<'_>, MAX_SHARES> = heapless::Vec::new();
     let (mut out, mut spare, mut own) = (output, spare, Some(scratch));
     for i in 0..n {
@@ -115,7 +125,7 @@ mod tests {
     fn shares_cover_every_row_once_in_order() {
         struct Four;
         impl Workers for Four {
-            fn count(&self) -> usize {
+            fn count(&self, _: u64) -> usize {
                 4
             }
             fn run(&self, shares: &mut [Share<'_>], job: &Job<'_>) -> Result<(), NnError> {
@@ -136,6 +146,7 @@ mod tests {
             Rows {
                 count: 10,
                 bytes: 3,
+                work: 30,
             },
             &mut out,
             &mut own,
@@ -152,7 +163,7 @@ mod tests {
     fn shares_are_limited_by_rows_and_spare_scratch() {
         struct Many;
         impl Workers for Many {
-            fn count(&self) -> usize {
+            fn count(&self, _: u64) -> usize {
                 64
             }
             fn run(&self, shares: &mut [Share<'_>], _: &Job<'_>) -> Result<(), NnError> {
@@ -166,7 +177,11 @@ mod tests {
         // 6 rows, but room in `spare` for one more share of 4 words: 2 shares.
         let r = run_shares(
             &Many,
-            Rows { count: 6, bytes: 1 },
+            Rows {
+                count: 6,
+                bytes: 1,
+                work: 6,
+            },
             &mut out,
             &mut own,
             &mut spare,
@@ -178,7 +193,11 @@ mod tests {
         // One row: one share, whatever the workers and the spare scratch.
         let r = run_shares(
             &Many,
-            Rows { count: 1, bytes: 1 },
+            Rows {
+                count: 1,
+                bytes: 1,
+                work: 1,
+            },
             &mut one,
             &mut own,
             &mut none,

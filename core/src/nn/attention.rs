@@ -9,8 +9,9 @@
 //! The output projection is a separate linear layer.
 
 use super::softmax::{ExpTable, MAX_SOFTMAX_LEN, softmax_row_q15};
-use super::{NnError, check_len};
+use super::{NnError, check_len, check_rows};
 use crate::fixed::{Multiplier, requantize};
+use core::ops::Range;
 
 /// Largest head width accepted (keeps scores and their gaps in i32).
 pub const MAX_HEAD_DIM: usize = 4096;
@@ -76,6 +77,21 @@ pub fn attention_s8(
     scratch: &mut [i32],
 ) -> Result<(), NnError> {
     attention_check(a, qkv.len(), output.len(), scratch.len())?;
+    attention_s8_rows(a, qkv, 0..a.tokens, output, scratch)
+}
+
+/// The output rows of queries `rows` into `output` (`rows.len() * width`
+/// values): one worker's share; bit-identical to the whole operator's.
+pub fn attention_s8_rows(
+    a: &AttentionArgs,
+    qkv: &[i8],
+    rows: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
+    let full = a.tokens.checked_mul(a.width).ok_or(NnError::Shape)?;
+    attention_check(a, qkv.len(), full, scratch.len())?;
+    check_rows(&rows, a.tokens, a.width, output.len())?;
     let (t, c) = (a.tokens, a.width);
     let d = c / a.heads;
     let stride = 3 * c;
@@ -85,7 +101,7 @@ pub fn attention_s8(
     let acc = &mut acc[..d];
     let z = a.qkv_zp;
     for h in 0..a.heads {
-        for i in 0..t {
+        for i in rows.clone() {
             let q = &qkv[i * stride + h * d..][..d];
             for (j, s) in scores.iter_mut().enumerate() {
                 let k = &qkv[j * stride + c + h * d..][..d];
@@ -103,7 +119,7 @@ pub fn attention_s8(
                     *s += p as i32 * (x as i32 - z);
                 }
             }
-            let out = &mut output[i * c + h * d..][..d];
+            let out = &mut output[(i - rows.start) * c + h * d..][..d];
             for (o, &s) in out.iter_mut().zip(acc.iter()) {
                 *o = requantize(s, a.out_mult)
                     .saturating_add(a.out_zp)

@@ -1,14 +1,16 @@
 //! The int8 engine on the host: a `.vrbq` blob checked and loaded once, its
-//! arena allocated once, and optionally each convolution and linear layer
-//! cut into output-row shares run on a pool of threads (the core's kernels
-//! stay single-threaded and allocation-free; see `vrb_core::model::workers`).
+//! arena allocated once, and optionally each convolution, linear layer and
+//! addition cut into output-row shares run on a pool of threads (the core's
+//! kernels stay single-threaded and allocation-free; see
+//! `vrb_core::model::workers`).
 
 use std::sync::Mutex;
 
-use rayon::prelude::*;
 use vrb_core::model::workers::{Job, MAX_SHARES, Share, Workers};
 use vrb_core::model::{LoadError, Model, RawOutputs, RunError};
 use vrb_core::nn::{Isa, NnError};
+
+use crate::spin_pool::SpinPool;
 
 self_cell::self_cell!(
     /// A blob and the model that borrows it.
@@ -19,9 +21,10 @@ self_cell::self_cell!(
     }
 );
 
-/// A pool of threads that runs the shares of one operator at once.
+/// Threads that run the shares of one operator at once: the caller's and
+/// `n - 1` helpers.
 pub struct Threads {
-    pool: rayon::ThreadPool,
+    pool: SpinPool,
     n: usize,
 }
 
@@ -31,23 +34,24 @@ impl Threads {
         if !(2..=MAX_SHARES).contains(&n) {
             return Err(format!("--threads {n}: expected 1 to {MAX_SHARES}"));
         }
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .thread_name(|i| format!("vrb-int8-{i}"))
-            .build()
-            .map_err(|e| format!("cannot start {n} threads: {e}"))?;
+        let pool = SpinPool::new(n).map_err(|e| format!("cannot start {n} threads: {e}"))?;
         Ok(Self { pool, n })
     }
 }
 
+/// Least work (multiply-accumulates, or their time's worth for element-wise
+/// operators) worth a share of its own: handing a share to an awake helper
+/// costs about a microsecond, some 10 k multiply-accumulates.
+pub const MIN_SHARE_WORK: u64 = 100_000;
+
 impl Workers for Threads {
-    fn count(&self) -> usize {
-        self.n
+    fn count(&self, work: u64) -> usize {
+        let fit = (work / MIN_SHARE_WORK).max(1);
+        self.n.min(usize::try_from(fit).unwrap_or(usize::MAX))
     }
 
     fn run(&self, shares: &mut [Share<'_>], job: &Job<'_>) -> Result<(), NnError> {
-        self.pool
-            .install(|| shares.par_iter_mut().try_for_each(job))
+        self.pool.run(shares, job)
     }
 }
 
@@ -145,11 +149,10 @@ impl Int8Engine {
         let mut guard = self.buffers.lock().unwrap_or_else(|p| p.into_inner());
         let Buffers { arena, spare } = &mut *guard;
         let arena: &mut [u8] = bytemuck::cast_slice_mut(arena);
+        let model = self.model();
         match &self.threads {
-            Some(t) => self
-                .model()
-                .run_split(self.isa, rgb, arena, t, spare, after_op),
-            None => self.model().run_observed(self.isa, rgb, arena, after_op),
+            Some(t) => model.run_split(self.isa, rgb, arena, t, spare, after_op),
+            None => model.run_observed(self.isa, rgb, arena, after_op),
         }
     }
 }

@@ -24,6 +24,7 @@ pub mod official_quant;
 pub mod overlay;
 pub mod predict;
 pub mod quantize;
+pub mod spin_pool;
 pub mod train;
 
 /// What can go wrong in training; each error names its file or value.
