@@ -33,6 +33,9 @@ pub struct InferArgs {
     /// Draw the contact heatmap and the trajectory arrow over the image (PNG).
     #[arg(long)]
     overlay: Option<PathBuf>,
+    /// Threads the int8 engine splits each operator over.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -40,7 +43,9 @@ pub struct InferArgs {
 
 /// Runs `infer`.
 pub fn infer(a: InferArgs) -> Result<(), String> {
-    let engine = Engine::open(&a.model).map_err(|e| e.to_string())?;
+    let engine = Engine::open(&a.model)
+        .and_then(|e| e.with_threads(a.threads))
+        .map_err(|e| e.to_string())?;
     let (Some(image), None) = (&a.image, &a.images) else {
         return infer_folder(&engine, &a);
     };

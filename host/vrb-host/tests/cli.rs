@@ -35,6 +35,7 @@ fn bench_infer_json_has_the_documented_keys() {
         "weight_bytes",
         "arena_bytes",
         "heap_bytes",
+        "threads",
     ] {
         assert!(v.get(key).is_some(), "missing {key} in {v}");
     }
@@ -550,6 +551,32 @@ fn infer_runs_the_released_network_from_its_pytorch_checkpoint() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["engine"], "int8");
     assert_eq!(v["contacts"].as_array().unwrap().len(), 5, "{v}");
+}
+
+#[test]
+fn infer_on_two_threads_gives_the_same_answer_and_f32_refuses_threads() {
+    let run = |model: &std::path::Path, threads: &str| {
+        vrb_host()
+            .args(["infer", "--json", "--threads", threads, "--model"])
+            .arg(model)
+            .arg("--image")
+            .arg(fixture_frame())
+            .output()
+            .unwrap()
+    };
+    let one = ok(run(&tiny_model(), "1")).stdout;
+    let two = ok(run(&tiny_model(), "2")).stdout;
+    assert_eq!(String::from_utf8_lossy(&one), String::from_utf8_lossy(&two));
+    let zero = run(&tiny_model(), "0");
+    assert!(String::from_utf8_lossy(&zero.stderr).contains("--threads 0"));
+    let f32 = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fixtures/official/model.pth.tar");
+    let o = run(&f32, "2");
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("only the int8 engine"),
+        "{e}"
+    );
 }
 
 fn tiny_model() -> std::path::PathBuf {

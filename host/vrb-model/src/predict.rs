@@ -183,6 +183,20 @@ impl Engine {
         Ok(Engine::Int8(Box::new(e)))
     }
 
+    /// The int8 engine split over `n` threads; the f32 engines run on
+    /// burn's one thread and refuse `n > 1`.
+    pub fn with_threads(self, n: usize) -> Result<Self, TrainError> {
+        match self {
+            Engine::Int8(e) => Ok(Engine::Int8(Box::new(
+                e.with_threads(n).map_err(TrainError::Input)?,
+            ))),
+            other if n == 1 => Ok(other),
+            _ => Err(TrainError::Input(format!(
+                "--threads {n}: only the int8 engine (a .vrbq blob) runs on several threads"
+            ))),
+        }
+    }
+
     /// Input `(width, height)` in pixels.
     pub fn input_size(&self) -> (usize, usize) {
         match self {
