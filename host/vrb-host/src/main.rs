@@ -171,7 +171,9 @@ enum RobotCmd {
         #[arg(long)]
         urdf: PathBuf,
         /// Joint positions, comma-separated, one per moving joint (rad or m).
-        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+        // Hyphen values: `allow_negative_numbers` tests the whole
+        // `-1.0,0.3,...` token as one number and so calls it a flag.
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
         q: Vec<f32>,
         /// Tip link (default: the one leaf of the tree).
         #[arg(long)]

@@ -122,6 +122,15 @@ fn robot_fk_json_gives_pose_and_jacobian() {
     let j = v["jacobian"].as_array().unwrap();
     assert_eq!(j.len(), 6);
     assert!(j.iter().all(|r| r.as_array().unwrap().len() == 7));
+
+    // A list that starts with a negative number is a value, not a flag.
+    let neg = ok(vrb_host()
+        .args(["robot", "fk", "--urdf", &panda_urdf(), "--json", "--q"])
+        .arg("-1.0,0.3,0,-1.5,0,1.8,0.7")
+        .output()
+        .unwrap());
+    let w: serde_json::Value = serde_json::from_slice(&neg.stdout).unwrap();
+    assert_ne!(w["position"], v["position"]);
 }
 
 #[test]
