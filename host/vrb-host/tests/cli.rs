@@ -36,6 +36,8 @@ fn bench_infer_json_has_the_documented_keys() {
         "arena_bytes",
         "heap_bytes",
         "threads",
+        "peak_fraction",
+        "isa_macs_per_cycle",
     ] {
         assert!(v.get(key).is_some(), "missing {key} in {v}");
     }

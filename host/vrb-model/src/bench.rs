@@ -40,6 +40,13 @@ pub struct InferBench {
     pub macs: u64,
     /// Achieved int8 GMAC/s.
     pub int8_gmacs: f64,
+    /// Multiply-accumulates per cycle and core the int8 path's instructions
+    /// can issue at best ([`macs_per_cycle`]).
+    pub isa_macs_per_cycle: u32,
+    /// Core clock, GHz, as the OS reports it (`/proc/cpuinfo`; none elsewhere).
+    pub clock_ghz: Option<f64>,
+    /// `int8_gmacs` over the ceiling `isa_macs_per_cycle * clock_ghz * threads`.
+    pub peak_fraction: Option<f64>,
     /// Weight, parameter and table bytes in the blob.
     pub weight_bytes: usize,
     /// Blob size.
@@ -87,6 +94,15 @@ impl std::fmt::Display for InferBench {
             b.f32_ms, b.f32_min_ms
         )?;
         writeln!(f, "  speedup           {:9.2} x", b.speedup)?;
+        if let (Some(p), Some(ghz)) = (b.peak_fraction, b.clock_ghz) {
+            writeln!(
+                f,
+                "  of the ISA's peak {:9.1} % ({} MACs/cycle x {ghz:.2} GHz x {})",
+                p * 100.0,
+                b.isa_macs_per_cycle,
+                b.threads
+            )?;
+        }
         writeln!(f, "  MACs              {:9.1} M", b.macs as f64 / 1e6)?;
         writeln!(
             f,
@@ -122,6 +138,27 @@ impl std::fmt::Display for InferBench {
         writeln!(f, "  contacts (px)     {}", pts(&b.contacts))?;
         writeln!(f, "  waypoints (px)    {}", pts(&b.waypoints))
     }
+}
+
+/// The most int8 multiply-accumulates per cycle and core an ISA's
+/// instructions issue: AVX2 32 (a `vpmaddubsw` + `vpmaddwd` pair, 32 MACs,
+/// at one pair per cycle), 256-bit VNNI 64 (`vpdpbusd`, 32 MACs, two per
+/// cycle), the M4's DSP 2 (`SMLAD`), scalar 1.
+pub fn macs_per_cycle(isa: Isa) -> u32 {
+    match isa {
+        Isa::Scalar => 1,
+        Isa::Avx2 => 32,
+        Isa::AvxVnni | Isa::Avx512Vnni => 64,
+        Isa::Dsp => 2,
+    }
+}
+
+/// The first core's clock in GHz from `/proc/cpuinfo` (Linux), if any.
+pub fn clock_ghz() -> Option<f64> {
+    let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("cpu MHz"))?;
+    let mhz: f64 = line.split(':').nth(1)?.trim().parse().ok()?;
+    (mhz > 0.0).then_some(mhz / 1e3)
 }
 
 /// The int8 engine's output digest ([`vrb_core::model::RawOutputs::digest`])
@@ -345,6 +382,7 @@ pub fn bench_infer(
     let (int8_min_ms, f32_min_ms) = (min(&t8), min(&t32));
     let (int8_ms, f32_ms) = (median(t8), median(t32));
     let macs = model.macs();
+    let clock_ghz = clock_ghz();
     let g = model.graph();
     let bytes = |id: u16| match g.tensors[id as usize].place {
         Place::Arena(_) => g.tensors[id as usize].bytes().unwrap_or(0),
@@ -372,6 +410,12 @@ pub fn bench_infer(
         speedup: f32_ms / int8_ms,
         macs,
         int8_gmacs: macs as f64 / (int8_ms * 1e6),
+        isa_macs_per_cycle: macs_per_cycle(isa),
+        clock_ghz,
+        peak_fraction: clock_ghz.map(|ghz| {
+            let ceiling = macs_per_cycle(isa) as f64 * ghz * engine.threads() as f64;
+            macs as f64 / (int8_ms * 1e6) / ceiling
+        }),
         weight_bytes: model.data_bytes(),
         blob_bytes: engine.blob().len(),
         arena_bytes: model.arena_bytes(),
