@@ -268,7 +268,9 @@ mod tests {
         ) {
             let win = Window { dilation: dil, ..Window::square(k, s, p) };
             let d = Dims::new(h, w, cin);
-            let Ok((oh, ow)) = win.forward_out(h, w) else { return Ok(()); };
+            let out = win.forward_out(h, w);
+            prop_assume!(out.is_ok(), "the window does not fit the input");
+            let (oh, ow) = out.unwrap();
             let o = Dims::new(oh as u16, ow as u16, cout);
             let mut rng = Lcg(seed);
             let qin = QTensor::random(&mut rng, d.elems().unwrap());

@@ -102,7 +102,9 @@ mod tests {
             k in 1u8..4, s in 1u8..3, p in 0u8..2, seed in any::<u64>()) {
             let win = Window::square(k, s, p);
             let d = Dims::new(h, w, cin);
-            let Ok((oh, ow)) = win.forward_out(h, w) else { return Ok(()); };
+            let out = win.forward_out(h, w);
+            prop_assume!(out.is_ok(), "the window does not fit the input");
+            let (oh, ow) = out.unwrap();
             let cout = cin * mult;
             let o = Dims::new(oh as u16, ow as u16, cout);
             let mut rng = Lcg(seed);

@@ -110,7 +110,9 @@ mod tests {
         fn max_pool_matches_reference(h in 1u16..10, w in 1u16..10, c in 1u16..5, k in 1u8..4, s in 1u8..3, p in 0u8..2, seed in any::<u64>()) {
             let win = Window::square(k, s, p);
             let d = Dims::new(h, w, c);
-            let Ok((oh, ow)) = win.forward_out(h, w) else { return Ok(()); };
+            let out = win.forward_out(h, w);
+            prop_assume!(out.is_ok(), "the window does not fit the input");
+            let (oh, ow) = out.unwrap();
             prop_assume!(p < k);
             let o = Dims::new(oh as u16, ow as u16, c);
             let mut rng = Lcg(seed);

@@ -204,12 +204,15 @@ mod tests {
 
     #[test]
     fn a_missing_device_is_an_error_naming_it() {
-        let e = Endpoint::parse("/dev/vrb-no-such-port")
-            .unwrap()
-            .open()
+        let path = "/dev/vrb-no-such-port";
+        assert!(Endpoint::parse(path).unwrap().open().is_err());
+        // serialport's message lacks the path; the link names it.
+        let opts = crate::serial::SerialOpts::default();
+        let e = crate::serial::SerialLink::open(Endpoint::parse(path).unwrap(), opts)
             .err()
-            .unwrap();
-        let _ = e.to_string(); // serialport's message; the link adds the path
+            .unwrap()
+            .to_string();
+        assert!(e.contains(path), "{e}");
     }
 
     #[test]
