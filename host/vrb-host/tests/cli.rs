@@ -14,17 +14,12 @@ fn vrb_host() -> Command {
 
 #[test]
 fn bench_infer_json_has_the_documented_keys() {
-    let out = vrb_host()
+    let out = ok(vrb_host()
         .args([
             "bench", "infer", "--config", "tiny", "--runs", "2", "--json",
         ])
         .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+        .unwrap());
     let v: serde_json::Value =
         serde_json::from_slice(&out.stdout).expect("stdout is one JSON object");
     for key in [
@@ -67,16 +62,11 @@ fn demo_blob_writes_a_loadable_model() {
     let dir_guard = tempfile::tempdir().unwrap();
     let dir = dir_guard.path().to_path_buf();
     let path = dir.join("tiny.vrbq");
-    let out = vrb_host()
+    let out = ok(vrb_host()
         .args(["demo-blob", "--config", "tiny", "--out"])
         .arg(&path)
         .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+        .unwrap());
     let blob = std::fs::read(&path).unwrap();
     let model = vrb_core::model::Model::load(&blob).unwrap();
     assert_eq!(model.input_size(), (96, 96));
@@ -91,7 +81,7 @@ fn panda_urdf() -> String {
 
 #[test]
 fn robot_fk_json_gives_pose_and_jacobian() {
-    let out = vrb_host()
+    let out = ok(vrb_host()
         .args([
             "robot",
             "fk",
@@ -102,12 +92,7 @@ fn robot_fk_json_gives_pose_and_jacobian() {
             "--json",
         ])
         .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+        .unwrap());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let p: Vec<f64> = v["position"]
         .as_array()
@@ -153,15 +138,10 @@ fn robot_fk_names_bad_input() {
 
 #[test]
 fn bench_control_json_has_host_us_per_cycle() {
-    let out = vrb_host()
+    let out = ok(vrb_host()
         .args(["bench", "control", "--cycles", "2000", "--json"])
         .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+        .unwrap());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(v["host_us_per_cycle"].as_f64().unwrap() > 0.0);
     assert_eq!(v["dof"], 7);
@@ -176,7 +156,7 @@ fn sim_render_writes_the_images_and_reports_the_task() {
         dir.join("depth.png"),
         dir.join("mask.png"),
     );
-    let out = vrb_host()
+    let out = ok(vrb_host()
         .args([
             "sim",
             "render",
@@ -198,12 +178,7 @@ fn sim_render_writes_the_images_and_reports_the_task() {
         .arg(&mask)
         .arg("--json")
         .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+        .unwrap());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     assert_eq!(v["task"], "microwave");
     assert_eq!(v["task_success"], true, "{v}");
@@ -225,15 +200,10 @@ fn sim_render_writes_the_images_and_reports_the_task() {
 
 #[test]
 fn bench_sim_speed_json_has_the_documented_keys() {
-    let out = vrb_host()
+    let out = ok(vrb_host()
         .args(["bench", "sim-speed", "--scale", "0.05", "--json"])
         .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+        .unwrap());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     for key in ["physics_steps_per_s", "env_steps_per_s", "generator_fps"] {
         assert!(v[key].as_f64().unwrap() > 0.0, "missing {key} in {v}");
@@ -258,36 +228,26 @@ fn sample_args() -> Vec<String> {
 fn extract_then_score_and_bench_print_the_documented_keys() {
     let out_guard = tempfile::tempdir().unwrap();
     let out = out_guard.path().join("out");
-    let run = vrb_host()
+    let run = ok(vrb_host()
         .arg("extract")
         .args(sample_args())
         .arg("--out")
         .arg(&out)
         .arg("--json")
         .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+        .unwrap());
     let s: serde_json::Value = serde_json::from_slice(&run.stdout).expect("one JSON object");
     assert_eq!(s["segments"], 2);
     let truth = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../fixtures/human-videos/ground_truth.jsonl");
-    let score = vrb_host()
+    let score = ok(vrb_host()
         .args(["extract", "score", "--labels"])
         .arg(&out)
         .arg("--truth")
         .arg(&truth)
         .arg("--json")
         .output()
-        .unwrap();
-    assert!(
-        score.status.success(),
-        "{}",
-        String::from_utf8_lossy(&score.stderr)
-    );
+        .unwrap());
     let v: serde_json::Value = serde_json::from_slice(&score.stdout).unwrap();
     for key in [
         "contact_px_median",
@@ -297,17 +257,12 @@ fn extract_then_score_and_bench_print_the_documented_keys() {
     ] {
         assert!(v.get(key).is_some(), "missing {key} in {v}");
     }
-    let bench = vrb_host()
+    let bench = ok(vrb_host()
         .args(["bench", "extract"])
         .args(sample_args())
         .arg("--json")
         .output()
-        .unwrap();
-    assert!(
-        bench.status.success(),
-        "{}",
-        String::from_utf8_lossy(&bench.stderr)
-    );
+        .unwrap());
     let b: serde_json::Value = serde_json::from_slice(&bench.stdout).unwrap();
     assert!(b["frames_per_s"].as_f64().unwrap() > 0.0);
     assert!(b["homography_pairs_per_s_per_core"].as_f64().unwrap() > 0.0);
