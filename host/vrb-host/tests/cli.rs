@@ -62,7 +62,7 @@ fn demo_blob_writes_a_loadable_model() {
     let dir_guard = tempfile::tempdir().unwrap();
     let dir = dir_guard.path().to_path_buf();
     let path = dir.join("tiny.vrbq");
-    let out = ok(vrb_host()
+    ok(vrb_host()
         .args(["demo-blob", "--config", "tiny", "--out"])
         .arg(&path)
         .output()
