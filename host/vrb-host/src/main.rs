@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 mod act;
+mod bench;
 mod extract;
 mod infer;
 mod learn;
@@ -187,35 +188,7 @@ enum RobotCmd {
 #[derive(Subcommand)]
 enum BenchCmd {
     /// int8 engine vs burn f32: latency, MACs, bytes (one thread unless --threads).
-    Infer {
-        /// `paper` or `tiny`.
-        #[arg(long, default_value = "paper")]
-        config: String,
-        /// int8 kernel path: auto, scalar, avx2, avx-vnni, avx512-vnni, dsp.
-        #[arg(long, default_value = "auto")]
-        isa: String,
-        /// Threads each int8 convolution and linear layer is split over
-        /// (burn's f32 stays on one).
-        #[arg(long, default_value_t = 1)]
-        threads: usize,
-        /// Timed runs of each engine (the median is reported).
-        #[arg(long, default_value_t = 15)]
-        runs: usize,
-        /// Weight seed (random weights).
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Trained f32 weights (`vrb-host export`) instead of random ones,
-        /// the configuration from the file; or the released VRB checkpoint
-        /// (`.pth`, `.pth.tar`).
-        #[arg(long)]
-        weights: Option<PathBuf>,
-        /// The int8 blob made from `--weights` (default: calibrate one on test cards).
-        #[arg(long, requires = "weights")]
-        blob: Option<PathBuf>,
-        /// Print one JSON object on stdout.
-        #[arg(long)]
-        json: bool,
-    },
+    Infer(bench::InferArgs),
     /// Simulator speed: physics steps/s, environment steps/s with a 128x128
     /// RGB-D render, human-video generator frames/s.
     SimSpeed {
@@ -268,56 +241,9 @@ enum BenchCmd {
     },
 }
 
-fn config(name: &str) -> Result<vrb_model::config::NetConfig, String> {
+pub(crate) fn config(name: &str) -> Result<vrb_model::config::NetConfig, String> {
     vrb_model::config::NetConfig::by_name(name)
         .ok_or_else(|| format!("unknown --config `{name}` (expected `paper` or `tiny`)"))
-}
-
-/// `bench infer --weights`: exported SafeTensors of either network or the
-/// released checkpoint; `--blob` only with our network's weights.
-fn bench_weights(
-    path: &std::path::Path,
-    blob: Option<&std::path::Path>,
-) -> Result<vrb_model::bench::Weights, String> {
-    use vrb_model::bench::Weights;
-    use vrb_model::predict::Engine;
-    let read = |b: &std::path::Path| std::fs::read(b).map_err(|e| format!("{}: {e}", b.display()));
-    match Engine::open(path).map_err(|e| e.to_string())? {
-        Engine::Official { .. } if blob.is_some() => {
-            Err("--blob: the released network is calibrated here, on test cards".into())
-        }
-        Engine::Official { net, .. } => Ok(Weights::Official(net)),
-        Engine::F32 { net, cfg, .. } => Ok(Weights::Trained {
-            cfg,
-            net,
-            blob: blob.map(read).transpose()?,
-        }),
-        Engine::Int8(_) => Err(format!(
-            "--weights {}: f32 weights (.safetensors or .pth.tar), not an int8 blob (give it as --blob)",
-            path.display()
-        )),
-    }
-}
-
-fn parse_isa(s: &str) -> Result<vrb_core::nn::Isa, String> {
-    use vrb_core::nn::Isa;
-    let isa = match s {
-        "auto" => return Ok(Isa::detect()),
-        "scalar" => Isa::Scalar,
-        "avx2" => Isa::Avx2,
-        "avx-vnni" => Isa::AvxVnni,
-        "avx512-vnni" => Isa::Avx512Vnni,
-        "dsp" => Isa::Dsp,
-        _ => {
-            return Err(format!(
-                "unknown --isa `{s}` (expected auto, scalar, avx2, avx-vnni, avx512-vnni or dsp)"
-            ));
-        }
-    };
-    if !isa.available() {
-        return Err(format!("--isa {s} is not available on this CPU"));
-    }
-    Ok(isa)
 }
 
 /// Write `bytes` to `path` through a temporary file in the same folder and a rename.
@@ -351,37 +277,8 @@ fn run(cli: Cli) -> Result<(), String> {
             what: BenchCmd::SimSpeed { scale, json },
         } => sim::bench_sim_speed(scale, json),
         Cmd::Bench {
-            what:
-                BenchCmd::Infer {
-                    config: name,
-                    isa,
-                    threads,
-                    runs,
-                    seed,
-                    weights,
-                    blob,
-                    json,
-                },
-        } => {
-            if runs == 0 {
-                return Err("--runs must be at least 1".into());
-            }
-            let isa = parse_isa(&isa)?;
-            let w = match weights {
-                None => vrb_model::bench::Weights::Random(config(&name)?, seed),
-                Some(path) => bench_weights(&path, blob.as_deref())?,
-            };
-            let probe = || THREAD_ALLOCATED.with(|c| c.get());
-            let progress = |s: &str| eprintln!("[bench infer] {s}");
-            let b = vrb_model::bench::bench_infer(w, isa, threads, runs, &probe, &progress)
-                .map_err(|e| e.to_string())?;
-            if json {
-                println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);
-            } else {
-                print!("{b}");
-            }
-            Ok(())
-        }
+            what: BenchCmd::Infer(args),
+        } => bench::infer(args, &|| THREAD_ALLOCATED.with(|c| c.get())),
         Cmd::Robot {
             what: RobotCmd::Fk { urdf, q, tip, json },
         } => {

@@ -1,0 +1,121 @@
+//! `vrb-host bench infer`: wiring around `vrb_model::bench`.
+
+use std::path::{Path, PathBuf};
+
+use clap::{Args, ValueEnum};
+use vrb_core::nn::Isa;
+use vrb_model::bench::Weights;
+use vrb_model::predict::Engine;
+
+/// The int8 kernel path to time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum IsaChoice {
+    /// The fastest this CPU has.
+    Auto,
+    /// Portable Rust, the reference.
+    Scalar,
+    /// x86-64 AVX2.
+    Avx2,
+    /// x86-64 AVX-VNNI.
+    AvxVnni,
+    /// x86-64 AVX512-VNNI on 256-bit vectors.
+    Avx512Vnni,
+    /// Armv7E-M DSP.
+    Dsp,
+}
+
+impl IsaChoice {
+    /// The path, if this CPU has it.
+    fn isa(self) -> Result<Isa, String> {
+        let isa = match self {
+            IsaChoice::Auto => return Ok(Isa::detect()),
+            IsaChoice::Scalar => Isa::Scalar,
+            IsaChoice::Avx2 => Isa::Avx2,
+            IsaChoice::AvxVnni => Isa::AvxVnni,
+            IsaChoice::Avx512Vnni => Isa::Avx512Vnni,
+            IsaChoice::Dsp => Isa::Dsp,
+        };
+        if !isa.available() {
+            let name = self.to_possible_value().map(|v| v.get_name().to_string());
+            return Err(format!(
+                "--isa {} is not available on this CPU",
+                name.unwrap_or_default()
+            ));
+        }
+        Ok(isa)
+    }
+}
+
+/// `bench infer`'s arguments.
+#[derive(Args)]
+pub struct InferArgs {
+    /// `paper` or `tiny`.
+    #[arg(long, default_value = "paper")]
+    config: String,
+    /// int8 kernel path.
+    #[arg(long, value_enum, default_value = "auto")]
+    isa: IsaChoice,
+    /// Threads each int8 convolution and linear layer is split over
+    /// (burn's f32 stays on one).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Timed runs of each engine (the median is reported).
+    #[arg(long, default_value_t = 15)]
+    runs: usize,
+    /// Weight seed (random weights).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Trained f32 weights (`vrb-host export`) instead of random ones,
+    /// the configuration from the file; or the released VRB checkpoint
+    /// (`.pth`, `.pth.tar`).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// The int8 blob made from `--weights` (default: calibrate one on test cards).
+    #[arg(long, requires = "weights")]
+    blob: Option<PathBuf>,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `bench infer`; `heap_probe` reads the calling thread's allocation counter.
+pub fn infer(a: InferArgs, heap_probe: &dyn Fn() -> u64) -> Result<(), String> {
+    if a.runs == 0 {
+        return Err("--runs must be at least 1".into());
+    }
+    let isa = a.isa.isa()?;
+    let w = match &a.weights {
+        None => Weights::Random(crate::config(&a.config)?, a.seed),
+        Some(path) => weights(path, a.blob.as_deref())?,
+    };
+    let progress = |s: &str| eprintln!("[bench infer] {s}");
+    let b = vrb_model::bench::bench_infer(w, isa, a.threads, a.runs, heap_probe, &progress)
+        .map_err(|e| e.to_string())?;
+    if a.json {
+        println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);
+    } else {
+        print!("{b}");
+    }
+    Ok(())
+}
+
+/// `--weights`: exported SafeTensors of either network or the released
+/// checkpoint; `--blob` only with our network's weights.
+fn weights(path: &Path, blob: Option<&Path>) -> Result<Weights, String> {
+    let read = |b: &Path| std::fs::read(b).map_err(|e| format!("{}: {e}", b.display()));
+    match Engine::open(path).map_err(|e| e.to_string())? {
+        Engine::Official { .. } if blob.is_some() => {
+            Err("--blob: the released network is calibrated here, on test cards".into())
+        }
+        Engine::Official { net, .. } => Ok(Weights::Official(net)),
+        Engine::F32 { net, cfg, .. } => Ok(Weights::Trained {
+            cfg,
+            net,
+            blob: blob.map(read).transpose()?,
+        }),
+        Engine::Int8(_) => Err(format!(
+            "--weights {}: f32 weights (.safetensors or .pth.tar), not an int8 blob (give it as --blob)",
+            path.display()
+        )),
+    }
+}
