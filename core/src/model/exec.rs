@@ -134,10 +134,10 @@ fn split_rows(kernel: &Kernel<'_>, work: u64, out_len: usize) -> Option<Rows> {
         }
         Kernel::Linear(a, _) => (a.rows, a.cout, work),
         Kernel::LinearI32(a, _) => (a.rows, a.cout * 4, work),
-        // Element-wise: cut anywhere; the work is the element count.
         Kernel::Attention(a) => (a.tokens, a.width, work),
-        // Per element, about 30 multiply-accumulates' time (requantizations).
+        // No MACs: an element costs about 30 MACs' time (requantizations).
         Kernel::LayerNorm(a) => (a.rows, a.channels, out_len as u64 * 30),
+        // Element-wise: cut anywhere.
         Kernel::Add(_) => (out_len, 1, out_len as u64 * 30),
         _ => return None,
     };
@@ -253,8 +253,9 @@ impl<'a> Model<'a> {
             .unwrap_or(0)
     }
 
-    /// [`Model::run_observed`] with the convolutions and linear layers cut
-    /// into output-row shares that `workers` runs (the host's threads).
+    /// [`Model::run_observed`] with the convolutions, transposed
+    /// convolutions, linear layers, attention, layer norms and additions
+    /// cut into output-row shares that `workers` runs (the host's threads).
     /// `spare` is the extra shares' working memory, in chunks of
     /// [`Model::share_scratch_words`]; an operator gets as many shares as
     /// `workers` asks and `spare` holds. The outputs are bit-identical to

@@ -1,8 +1,7 @@
 //! The int8 engine on the host: a `.vrbq` blob checked and loaded once, its
-//! arena allocated once, and optionally each convolution, linear layer and
-//! addition cut into output-row shares run on a pool of threads (the core's
-//! kernels stay single-threaded and allocation-free; see
-//! `vrb_core::model::workers`).
+//! arena allocated once, and optionally each operator with enough work cut
+//! into output-row shares run on a pool of threads (the core's kernels stay
+//! single-threaded and allocation-free; see `vrb_core::model::workers`).
 
 use std::sync::Mutex;
 
