@@ -151,6 +151,35 @@ pub fn requantize_to_i8(acc: i32, m: Multiplier, zero_point: i32, lo: i8, hi: i8
     v.clamp(lo as i32, hi as i32) as i8
 }
 
+/// Exact `n / d` (floor) for many `n` and one `d`, by a 64-bit reciprocal:
+/// a multiply and a correction instead of a 64-bit division per element
+/// (tens of cycles on x86, a library call on the Cortex-M4).
+#[derive(Clone, Copy, Debug)]
+pub struct DivU64 {
+    d: u64,
+    inv: u64,
+}
+
+impl DivU64 {
+    /// Divisor `d`, taken as at least 1.
+    pub const fn new(d: u64) -> Self {
+        let d = if d == 0 { 1 } else { d };
+        Self {
+            d,
+            inv: u64::MAX / d,
+        }
+    }
+
+    /// `floor(n / d)` for `n < 2^63`.
+    #[inline(always)]
+    pub fn quotient(self, n: u64) -> u64 {
+        // inv <= 2^64 / d < inv + 2, so the estimate is floor(n / d) or one
+        // less while n < 2^63.
+        let q = ((n as u128 * self.inv as u128) >> 64) as u64;
+        q + u64::from(n - q * self.d >= self.d)
+    }
+}
+
 /// Integer square root: the largest `r` with `r * r <= n`.
 pub fn isqrt_u64(n: u64) -> u64 {
     if n < 2 {
@@ -254,7 +283,13 @@ mod tests {
         }
 
         #[test]
-        fn isqrt_is_floor_sqrt(n in any::<u64>()) {
+        fn reciprocal_division_is_exact(n in 0u64..(1 << 63), d in 1u64..u64::MAX, small in 1u64..1000) {
+            prop_assert_eq!(DivU64::new(d).quotient(n), n / d);
+            prop_assert_eq!(DivU64::new(small).quotient(n), n / small);
+        }
+
+        #[test]
+                fn isqrt_is_floor_sqrt(n in any::<u64>()) {
             let r = isqrt_u64(n) as u128;
             prop_assert!(r * r <= n as u128);
             prop_assert!((r + 1) * (r + 1) > n as u128);

@@ -164,7 +164,7 @@ fn share_job(
             let out = words(bytemuck::cast_slice_mut(out));
             nn::linear::linear_s8_s32_rows(isa, a, x, w, rows, out, scratch)
         }
-        Kernel::Attention(a) => nn::attention::attention_s8_rows(a, x, rows, out, scratch),
+        Kernel::Attention(a) => nn::attention::attention_s8_rows(isa, a, x, rows, out, scratch),
         Kernel::LayerNorm(a) => {
             let x = x.get(rows.start * a.channels..rows.end * a.channels);
             let share = LayerNormArgs {
@@ -176,7 +176,7 @@ fn share_job(
         Kernel::Add(a) => {
             let (x, y) = (x.get(rows.clone()), y.get(rows));
             let (x, y) = x.zip(y).ok_or(NnError::BufferSize)?;
-            nn::add::add_s8(a, x, y, out)
+            nn::add::add_s8(isa, a, x, y, out)
         }
         _ => Err(NnError::Param),
     }
@@ -203,7 +203,7 @@ fn run_kernel(
             let out = words(bytemuck::cast_slice_mut(out));
             nn::linear::linear_s8_s32(isa, a, x, w, out, scratch)
         }
-        Kernel::Add(a) => nn::add::add_s8(a, x, y, out),
+        Kernel::Add(a) => nn::add::add_s8(isa, a, x, y, out),
         Kernel::MaxPool(di, dout, w, act) => nn::pool::max_pool_s8(*di, *dout, w, *act, x, out),
         Kernel::GlobalAvgPool(d, zi, zo, m) => {
             nn::pool::global_avg_pool_s8(*d, *zi, *zo, *m, x, out, scratch)
@@ -213,7 +213,7 @@ fn run_kernel(
         Kernel::Softmax(rows, cols, m, t) => {
             nn::softmax::softmax_s8(*rows, *cols, *m, t, x, out, scratch)
         }
-        Kernel::Attention(a) => nn::attention::attention_s8(a, x, out, scratch),
+        Kernel::Attention(a) => nn::attention::attention_s8(isa, a, x, out, scratch),
         Kernel::SoftArgmax(d, m, t) => {
             nn::soft_argmax::soft_argmax_s8(*d, *m, t, x, words(bytemuck::cast_slice_mut(out)))
         }

@@ -3,6 +3,7 @@
 //! shifted left by `left_shift` bits, rescaled to a common scale, added, and
 //! the sum rescaled to the output.
 
+use super::dot::Isa;
 use super::{Act, NnError, check_len};
 use crate::fixed::{Multiplier, requantize};
 
@@ -68,12 +69,34 @@ impl AddArgs {
 }
 
 /// `out = a + b` element-wise.
-pub fn add_s8(p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), NnError> {
+/// `isa` picks the vector path (exact: the same bytes as [`Isa::Scalar`]).
+pub fn add_s8(isa: Isa, p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), NnError> {
     if !p.is_valid() {
         return Err(NnError::Param);
     }
     check_len(b.len(), a.len())?;
     check_len(out.len(), a.len())?;
+    #[cfg(target_arch = "x86_64")]
+    {
+        let lanes_ok = |m: Multiplier| m.shift <= 0 && m.m0 != i32::MIN;
+        if lanes_ok(p.a_mult)
+            && lanes_ok(p.b_mult)
+            && lanes_ok(p.out_mult)
+            && matches!(isa, Isa::Avx2 | Isa::AvxVnni | Isa::Avx512Vnni)
+            && isa.available()
+        {
+            // SAFETY: AVX2 is available; lengths checked above.
+            let done = unsafe { avx2::add_s8(p, a, b, out) };
+            scalar_add(p, &a[done..], &b[done..], &mut out[done..]);
+            return Ok(());
+        }
+    }
+    scalar_add(p, a, b, out);
+    Ok(())
+}
+
+/// The reference rule, for every element.
+fn scalar_add(p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) {
     // Each input's rescaled term depends on its int8 value alone: tabulate
     // both (exactly the values the formula gives) and pay one requantization
     // per element instead of three.
@@ -89,7 +112,48 @@ pub fn add_s8(p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), NnE
         let v = requantize(sum, p.out_mult).saturating_add(p.out_zp);
         *o = v.clamp(p.act.min as i32, p.act.max as i32) as i8;
     }
-    Ok(())
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::AddArgs;
+    use crate::nn::requant::avx2::{
+        add_zp_clamp_lanes, requantize_lanes, saturating_add_lanes, store_i8x8,
+    };
+    use core::arch::x86_64::*;
+
+    /// The scalar rule eight elements at a time (each input's term computed,
+    /// not tabulated: the same values); returns how many it wrote, a
+    /// multiple of 8.
+    ///
+    /// # Safety
+    /// AVX2 available; every multiplier has `shift <= 0` and `m0 != i32::MIN`;
+    /// `a`, `b` and `out` have the same length.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn add_s8(p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) -> usize {
+        let set = _mm256_set1_epi32;
+        let (a_zp, b_zp) = (set(p.a_zp), set(p.b_zp));
+        let (am, ash) = (set(p.a_mult.m0), set(p.a_mult.shift));
+        let (bm, bsh) = (set(p.b_mult.m0), set(p.b_mult.shift));
+        let (om, osh) = (set(p.out_mult.m0), set(p.out_mult.shift));
+        let (zp, lo, hi) = (set(p.out_zp), set(p.act.min as i32), set(p.act.max as i32));
+        let ls = _mm_cvtsi32_si128(p.left_shift as i32);
+        let body = a.len() & !7;
+        let mut i = 0;
+        while i < body {
+            // SAFETY: i + 8 <= body <= each slice's length.
+            unsafe {
+                let x = _mm256_cvtepi8_epi32(_mm_loadl_epi64(a.as_ptr().add(i) as *const __m128i));
+                let y = _mm256_cvtepi8_epi32(_mm_loadl_epi64(b.as_ptr().add(i) as *const __m128i));
+                let ta = requantize_lanes(_mm256_sll_epi32(_mm256_sub_epi32(x, a_zp), ls), am, ash);
+                let tb = requantize_lanes(_mm256_sll_epi32(_mm256_sub_epi32(y, b_zp), ls), bm, bsh);
+                let v = requantize_lanes(saturating_add_lanes(ta, tb), om, osh);
+                store_i8x8(add_zp_clamp_lanes(v, zp, lo, hi), out.as_mut_ptr().add(i));
+            }
+            i += 8;
+        }
+        body
+    }
 }
 
 #[cfg(test)]
@@ -123,11 +187,30 @@ mod tests {
         };
         assert!(p.is_valid());
         let mut out = [0i8; 2];
-        add_s8(&p, &[127, 127], &[127, 127], &mut out).unwrap();
+        add_s8(Isa::detect(), &p, &[127, 127], &[127, 127], &mut out).unwrap();
         assert_eq!(out, [127, 127]);
     }
 
     proptest! {
+        #[test]
+        fn vector_path_equals_the_scalar_rule(n in 0usize..80, seed in any::<u64>(), relu in any::<bool>()) {
+            let mut rng = Lcg(seed);
+            let a = QTensor::random(&mut rng, n.max(1));
+            let b = QTensor::random(&mut rng, n.max(1));
+            let out_zp = rng.range(-128, 127) as i32;
+            let act = if relu { Act::relu(out_zp) } else { Act::NONE };
+            let s_out = rng.range(1, 400) as f32 / 100.0 * a.scale.max(b.scale);
+            let p = AddArgs::from_scales(a.scale, a.zp, b.scale, b.zp, s_out, out_zp, act).unwrap();
+            let (x, y) = (&a.q[..n], &b.q[..n]);
+            let mut want = std::vec![0; n];
+            add_s8(Isa::Scalar, &p, x, y, &mut want).unwrap();
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let mut got = std::vec![0; n];
+                add_s8(isa, &p, x, y, &mut got).unwrap();
+                prop_assert_eq!(&got, &want, "{:?}", isa);
+            }
+        }
+
         #[test]
         fn matches_float_reference(n in 1usize..200, relu in any::<bool>(), seed in any::<u64>()) {
             let mut rng = Lcg(seed);
@@ -138,7 +221,7 @@ mod tests {
             let act = if relu { Act::relu(oq.zp) } else { Act::NONE };
             let p = AddArgs::from_scales(a.scale, a.zp, b.scale, b.zp, oq.scale, oq.zp, act).unwrap();
             let mut got = std::vec![0; n];
-            add_s8(&p, &a.q, &b.q, &mut got).unwrap();
+            add_s8(Isa::detect(), &p, &a.q, &b.q, &mut got).unwrap();
             assert_within_one(&got, &oq.quantize(&real, act))?;
         }
     }

@@ -8,6 +8,7 @@
 //! values is accumulated in i32 and requantized to the int8 output `[tokens, C]`.
 //! The output projection is a separate linear layer.
 
+use super::dot::Isa;
 use super::softmax::{ExpTable, MAX_SOFTMAX_LEN, softmax_row_q15};
 use super::{NnError, check_len, check_rows};
 use crate::fixed::{Multiplier, requantize};
@@ -71,18 +72,21 @@ pub fn attention_check(
 
 /// Run attention.
 pub fn attention_s8(
+    isa: Isa,
     a: &AttentionArgs,
     qkv: &[i8],
     output: &mut [i8],
     scratch: &mut [i32],
 ) -> Result<(), NnError> {
     attention_check(a, qkv.len(), output.len(), scratch.len())?;
-    attention_s8_rows(a, qkv, 0..a.tokens, output, scratch)
+    attention_s8_rows(isa, a, qkv, 0..a.tokens, output, scratch)
 }
 
 /// The output rows of queries `rows` into `output` (`rows.len() * width`
 /// values): one worker's share; bit-identical to the whole operator's.
+/// `isa` picks the build of the loops (exact integers: the same bytes).
 pub fn attention_s8_rows(
+    isa: Isa,
     a: &AttentionArgs,
     qkv: &[i8],
     rows: Range<usize>,
@@ -92,6 +96,43 @@ pub fn attention_s8_rows(
     let full = a.tokens.checked_mul(a.width).ok_or(NnError::Shape)?;
     attention_check(a, qkv.len(), full, scratch.len())?;
     check_rows(&rows, a.tokens, a.width, output.len())?;
+    #[cfg(target_arch = "x86_64")]
+    {
+        if matches!(isa, Isa::Avx2 | Isa::AvxVnni | Isa::Avx512Vnni) && isa.available() {
+            // SAFETY: AVX2 is available.
+            return unsafe { rows_avx2(a, qkv, rows, output, scratch) };
+        }
+    }
+    let _ = isa;
+    rows_checked(a, qkv, rows, output, scratch)
+}
+
+/// [`rows_checked`] compiled for AVX2: the dot products and the weighted
+/// sum of values vectorise.
+///
+/// # Safety
+/// AVX2 available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn rows_avx2(
+    a: &AttentionArgs,
+    qkv: &[i8],
+    rows: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
+    rows_checked(a, qkv, rows, output, scratch)
+}
+
+/// The loops, on arguments [`attention_s8_rows`] has checked.
+#[inline(always)]
+fn rows_checked(
+    a: &AttentionArgs,
+    qkv: &[i8],
+    rows: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
     let (t, c) = (a.tokens, a.width);
     let d = c / a.heads;
     let stride = 3 * c;
@@ -164,7 +205,12 @@ mod tests {
                 out_mult: Multiplier::from_f64(x.scale as f64 / (32768.0 * oq.scale as f64)).unwrap() };
             let mut out = std::vec![0; t * c];
             let mut scratch = std::vec![0; attention_scratch_len(t, c, heads)];
-            attention_s8(&args, &x.q, &mut out, &mut scratch).unwrap();
+            attention_s8(Isa::Scalar, &args, &x.q, &mut out, &mut scratch).unwrap();
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let mut got = std::vec![0; t * c];
+                attention_s8(isa, &args, &x.q, &mut got, &mut scratch).unwrap();
+                prop_assert_eq!(&got, &out, "{:?}", isa);
+            }
             // The exp table's index rounding perturbs each weight by up to ~2.4 %.
             let vmax = xf.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             let tol = 1 + (0.05 * vmax / oq.scale as f64).ceil() as i32;

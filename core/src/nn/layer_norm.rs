@@ -11,7 +11,7 @@
 //! `gamma_c = gamma / (s_out 2^12)`.
 
 use super::{ChannelParams, NnError, check_len};
-use crate::fixed::{isqrt_u64, requantize};
+use crate::fixed::{DivU64, isqrt_u64, requantize};
 
 /// Fraction bits of `t` (and of `eps_c2`).
 const T_FRAC_BITS: u32 = 8;
@@ -74,15 +74,14 @@ pub fn layer_norm_s8(a: &LayerNormArgs, input: &[i8], output: &mut [i8]) -> Resu
         let t = (ss.saturating_mul(1 << T_FRAC_BITS) / c as u64).saturating_add(a.eps_c2);
         // 256 sqrt(t / 2^8), at least 1 so the division below is defined.
         let root = isqrt_u64(t.saturating_mul(1 << (16 - T_FRAC_BITS))).max(1) as i64;
+        let (by_root, half) = (DivU64::new(root as u64), root as u64 / 2);
         for (ch, (o, &x)) in out.iter_mut().zip(row).enumerate() {
             let d = x as i64 * cc - sum;
-            // n in Q12: d * 2^12 * 256 / root, rounded half away from zero.
+            // n in Q12: d * 2^12 * 256 / root, rounded half away from zero
+            // (|num| < 2^41: |d| <= 255 * 4096).
             let num = d << (NORM_FRAC_BITS + 8);
-            let nq = if num >= 0 {
-                (num + root / 2) / root
-            } else {
-                -((-num + root / 2) / root)
-            };
+            let q = by_root.quotient(num.unsigned_abs() + half) as i64;
+            let nq = if num >= 0 { q } else { -q };
             let nq = nq.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
             let (beta, gamma) = a.params.get(ch);
             let v = requantize(nq, gamma)

@@ -91,27 +91,15 @@ pub fn requant_rows(
 }
 
 #[cfg(target_arch = "x86_64")]
-mod avx2 {
+pub(crate) mod avx2 {
     use super::{Act, RequantTable};
     use core::arch::x86_64::*;
 
-    /// Eight lanes of the scalar rule.
+    /// Eight lanes of [`crate::fixed::requantize`] for multipliers with
+    /// `shift <= 0` and `m0 != i32::MIN`: SRDHM by `m0`, then RDBPOT by `-shift`.
     #[inline]
     #[target_feature(enable = "avx2")]
-    fn lanes(
-        acc: __m256i,
-        bias: __m256i,
-        m0: __m256i,
-        shift: __m256i,
-        zp: __m256i,
-        lo: __m256i,
-        hi: __m256i,
-    ) -> __m256i {
-        // Saturating acc + bias.
-        let sum = _mm256_add_epi32(acc, bias);
-        let ovf = _mm256_and_si256(_mm256_xor_si256(acc, sum), _mm256_xor_si256(bias, sum));
-        let sat = _mm256_xor_si256(_mm256_srai_epi32(acc, 31), _mm256_set1_epi32(i32::MAX));
-        let x = _mm256_blendv_epi8(sum, sat, _mm256_srai_epi32(ovf, 31));
+    pub(crate) fn requantize_lanes(x: __m256i, m0: __m256i, shift: __m256i) -> __m256i {
         // SRDHM: floor((x m0 + 2^30) / 2^31); the low 32 bits of a logical
         // 64-bit shift equal those of the arithmetic one.
         let nudge = _mm256_set1_epi64x(1 << 30);
@@ -128,17 +116,65 @@ mod avx2 {
             _mm256_srli_epi32(mask, 1),
             _mm256_and_si256(_mm256_srai_epi32(r, 31), one),
         );
-        let q = _mm256_add_epi32(
+        _mm256_add_epi32(
             _mm256_srav_epi32(r, e),
             _mm256_and_si256(_mm256_cmpgt_epi32(rem, thr), one),
-        );
-        // Bound q so adding the zero point cannot wrap; the int8 clamp gives
-        // the same result as the scalar saturating add.
+        )
+    }
+
+    /// Eight lanes of `i32::saturating_add`.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    pub(crate) fn saturating_add_lanes(a: __m256i, b: __m256i) -> __m256i {
+        let sum = _mm256_add_epi32(a, b);
+        let ovf = _mm256_and_si256(_mm256_xor_si256(a, sum), _mm256_xor_si256(b, sum));
+        let sat = _mm256_xor_si256(_mm256_srai_epi32(a, 31), _mm256_set1_epi32(i32::MAX));
+        _mm256_blendv_epi8(sum, sat, _mm256_srai_epi32(ovf, 31))
+    }
+
+    /// `clamp(q + zp, lo, hi)` with the scalar rule's saturating add: `q` is
+    /// bounded first so adding the zero point cannot wrap, and the int8
+    /// clamp then gives the same result.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    pub(crate) fn add_zp_clamp_lanes(q: __m256i, zp: __m256i, lo: __m256i, hi: __m256i) -> __m256i {
         let q = _mm256_max_epi32(
             _mm256_min_epi32(q, _mm256_set1_epi32(1 << 30)),
             _mm256_set1_epi32(-(1 << 30)),
         );
         _mm256_min_epi32(_mm256_max_epi32(_mm256_add_epi32(q, zp), lo), hi)
+    }
+
+    /// Store eight lanes already in `-128..=127` as bytes at `out`.
+    ///
+    /// # Safety
+    /// `out` points at 8 writable bytes.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    pub(crate) unsafe fn store_i8x8(v: __m256i, out: *mut i8) {
+        // packs work per 128-bit lane: lane 0 ends with v0..v3 in its low
+        // dword, lane 1 with v4..v7.
+        let p = _mm256_packs_epi16(_mm256_packs_epi32(v, v), _mm256_setzero_si256());
+        let lo = _mm256_cvtsi256_si32(p) as u32 as u64;
+        let hi = _mm256_extract_epi32(p, 4) as u32 as u64;
+        // SAFETY: the caller guarantees 8 bytes.
+        unsafe { core::ptr::write_unaligned(out as *mut u64, lo | (hi << 32)) };
+    }
+
+    /// Eight lanes of the scalar rule.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn lanes(
+        acc: __m256i,
+        bias: __m256i,
+        m0: __m256i,
+        shift: __m256i,
+        zp: __m256i,
+        lo: __m256i,
+        hi: __m256i,
+    ) -> __m256i {
+        let x = saturating_add_lanes(acc, bias);
+        add_zp_clamp_lanes(requantize_lanes(x, m0, shift), zp, lo, hi)
     }
 
     /// # Safety

@@ -7,7 +7,7 @@
 //! zero point -128 (TFLite's softmax output) from [`softmax_s8`].
 
 use super::{NnError, check_len};
-use crate::fixed::{Multiplier, requantize};
+use crate::fixed::{DivU64, Multiplier, requantize};
 
 /// Entries of an exponential table.
 pub const EXP_TABLE_LEN: usize = 256;
@@ -85,9 +85,9 @@ pub fn softmax_row_q15(
         sum += e;
     }
     // sum >= table[0] > 0: the maximum itself contributes entry 0.
-    let half = sum / 2;
+    let (half, by_sum) = (sum as u64 / 2, DivU64::new(sum as u64));
     for p in probs.iter_mut() {
-        *p = (((*p as u64 * Q15_ONE as u64) + half as u64) / sum as u64) as u16;
+        *p = by_sum.quotient(*p as u64 * Q15_ONE as u64 + half) as u16;
     }
     Ok(())
 }
