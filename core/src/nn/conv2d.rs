@@ -6,7 +6,8 @@
 //! neighbouring pixels against every weight row.
 
 use super::dot::{
-    Isa, block_rows, gather, gathers_in_layout, mac_rows, mac_rows_in_layout, weight_sums,
+    Isa, block_rows, byte_patch_stride, gather, gathers_in_layout, mac_rows, mac_rows_bytes,
+    mac_rows_in_layout, takes_byte_patches, weight_sums,
 };
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
@@ -74,10 +75,18 @@ pub fn conv2d_check(
     Ok(())
 }
 
-/// Gather the receptive field of output pixel `(oy, ox)` into `patch`, in
-/// `isa`'s layout (pass `Isa::Scalar` for the natural order).
-fn fill_patch(isa: Isa, a: &ConvArgs, input: &[i8], oy: usize, ox: usize, patch: &mut [i16]) {
-    let (dims, w, zp) = (a.input, &a.window, a.in_zp);
+/// Gather the receptive field of output pixel `(oy, ox)` into `patch`:
+/// `copy` converts each contiguous run of input values, `pad` stands for
+/// the taps outside the image.
+fn fill_patch<T: Copy>(
+    a: &ConvArgs,
+    input: &[i8],
+    (oy, ox): (usize, usize),
+    patch: &mut [T],
+    pad: T,
+    copy: impl Fn(&[i8], &mut [T]),
+) {
+    let (dims, w) = (a.input, &a.window);
     let (ih, iw, c) = (dims.h as isize, dims.w as isize, dims.c as usize);
     let row = w.k_w as usize * c;
     let ix0 = (ox * w.stride_w as usize) as isize - w.pad_left as isize;
@@ -89,13 +98,13 @@ fn fill_patch(isa: Isa, a: &ConvArgs, input: &[i8], oy: usize, ox: usize, patch:
         let iy =
             (oy * w.stride_h as usize) as isize - w.pad_top as isize + ky * w.dilation as isize;
         if iy < 0 || iy >= ih {
-            patch[o..o + row].fill(0);
+            patch[o..o + row].fill(pad);
             o += row;
             continue;
         }
         if row_inside {
             let s = ((iy * iw + ix0) as usize) * c;
-            gather(isa, &input[s..s + row], zp, &mut patch[o..o + row]);
+            copy(&input[s..s + row], &mut patch[o..o + row]);
             o += row;
             continue;
         }
@@ -104,13 +113,19 @@ fn fill_patch(isa: Isa, a: &ConvArgs, input: &[i8], oy: usize, ox: usize, patch:
             let dst = &mut patch[o..o + c];
             if ix >= 0 && ix < iw {
                 let s = ((iy * iw + ix) as usize) * c;
-                gather(isa, &input[s..s + c], zp, dst);
+                copy(&input[s..s + c], dst);
             } else {
-                dst.fill(0);
+                dst.fill(pad);
             }
             o += c;
         }
     }
+}
+
+/// Patch `p`'s output pixel, row-major from `first`.
+fn pixel(a: &ConvArgs, first: usize, p: usize) -> (usize, usize) {
+    let ow = a.output.w as usize;
+    ((first + p) / ow, (first + p) % ow)
 }
 
 /// Requantize `acc` (one pixel's accumulators) into `out`.
@@ -168,29 +183,28 @@ pub fn conv2d_s8_rows(
     let len = patch_len(a.input, &a.window);
     let block = block_rows(len);
     let (patch_words, rest) = scratch.split_at_mut((block * len).div_ceil(2));
-    let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
     let (wsum, rest) = rest.split_at_mut(cout);
     weight_sums(weights, len, wsum);
     let (table, acc) = rest.split_at_mut(requant_table_len(cout));
     let table = RequantTable::decode(&a.params, table);
-    let ow = a.output.w as usize;
+    let stride = byte_patch_stride(len);
+    if takes_byte_patches(isa) && block * stride <= 4 * patch_words.len() {
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(patch_words);
+        return conv_bytes(
+            isa, a, input, weights, pixels, output, bytes, wsum, &table, acc,
+        );
+    }
+    let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
     // Each tap's run of `cin` values starts on a multiple of `cin`: when the
     // kernel's layout can be written run by run, gather straight into it.
     let in_layout = gathers_in_layout(isa, a.input.c as usize);
     let gather_isa = if in_layout { isa } else { Isa::Scalar };
+    let copy = |s: &[i8], d: &mut [i16]| gather(gather_isa, s, a.in_zp, d);
     let mut n = pixels.start;
     while n < pixels.end {
         let np = block.min(pixels.end - n);
-        for p in 0..np {
-            let (oy, ox) = ((n + p) / ow, (n + p) % ow);
-            fill_patch(
-                gather_isa,
-                a,
-                input,
-                oy,
-                ox,
-                &mut patches[p * len..(p + 1) * len],
-            );
+        for (p, patch) in patches.chunks_exact_mut(len).take(np).enumerate() {
+            fill_patch(a, input, pixel(a, n, p), patch, 0, copy);
         }
         if in_layout {
             mac_rows_in_layout(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc)?;
@@ -203,6 +217,55 @@ pub fn conv2d_s8_rows(
             &acc[..np * cout],
             cout,
             &table,
+            a.out_zp,
+            a.act,
+            &mut output[o * cout..(o + np) * cout],
+        );
+        n += np;
+    }
+    Ok(())
+}
+
+/// [`conv2d_s8_rows`]'s loop on u8 patches for the VNNI paths, each padded
+/// with zeros to [`byte_patch_stride`].
+#[allow(clippy::too_many_arguments)]
+fn conv_bytes(
+    isa: Isa,
+    a: &ConvArgs,
+    input: &[i8],
+    weights: &[i8],
+    pixels: Range<usize>,
+    output: &mut [i8],
+    patches: &mut [u8],
+    wsum: &[i32],
+    table: &RequantTable,
+    acc: &mut [i32],
+) -> Result<(), NnError> {
+    let (cout, len) = (a.output.c as usize, patch_len(a.input, &a.window));
+    let (block, stride) = (block_rows(len), byte_patch_stride(len));
+    let pad = (a.in_zp + 128) as u8;
+    let copy = |s: &[i8], d: &mut [u8]| {
+        for (d, &x) in d.iter_mut().zip(s) {
+            *d = x as u8 ^ 0x80;
+        }
+    };
+    let mut n = pixels.start;
+    while n < pixels.end {
+        let np = block.min(pixels.end - n);
+        for (p, patch) in patches.chunks_exact_mut(stride).take(np).enumerate() {
+            let (body, zeros) = patch.split_at_mut(len);
+            fill_patch(a, input, pixel(a, n, p), body, pad, copy);
+            zeros.fill(0);
+        }
+        mac_rows_bytes(
+            isa, patches, np, len, stride, a.in_zp, weights, wsum, cout, acc,
+        )?;
+        let o = n - pixels.start;
+        requant_rows(
+            isa,
+            &acc[..np * cout],
+            cout,
+            table,
             a.out_zp,
             a.act,
             &mut output[o * cout..(o + np) * cout],

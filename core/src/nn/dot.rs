@@ -219,6 +219,68 @@ fn mac_rows_impl(
     Ok(())
 }
 
+/// Bytes per patch that [`mac_rows_bytes`] runs without a scalar tail:
+/// `len` rounded up to 32.
+pub const fn byte_patch_stride(len: usize) -> usize {
+    len.div_ceil(32) * 32
+}
+
+/// Whether `isa` has a kernel on u8 patches ([`mac_rows_bytes`]).
+pub fn takes_byte_patches(isa: Isa) -> bool {
+    matches!(isa, Isa::AvxVnni | Isa::Avx512Vnni) && isa.available()
+}
+
+/// [`mac_rows`] on patches gathered as u8 `x + 128` (padding `in_zp + 128`),
+/// patch `p` at `patches[p * stride..]`: the VNNI paths' own layout, which
+/// saves the i16 gather and the narrowing pass. With `stride` from
+/// [`byte_patch_stride`] and the bytes from `len` to `stride` zero, no patch
+/// has a scalar tail. Only where [`takes_byte_patches`] holds.
+#[allow(clippy::too_many_arguments)]
+pub fn mac_rows_bytes(
+    isa: Isa,
+    patches: &[u8],
+    np: usize,
+    len: usize,
+    stride: usize,
+    in_zp: i32,
+    weights: &[i8],
+    wsum: &[i32],
+    cout: usize,
+    acc: &mut [i32],
+) -> Result<(), NnError> {
+    if np == 0 || len == 0 || len > super::MAX_DOT_LEN || !(-128..=127).contains(&in_zp) {
+        return Err(NnError::Param);
+    }
+    let wlen = cout.checked_mul(len).ok_or(NnError::Shape)?;
+    let need = np.checked_mul(stride).ok_or(NnError::Shape)?;
+    if stride < len
+        || patches.len() < need
+        || weights.len() != wlen
+        || acc.len() < np * cout
+        || wsum.len() < cout
+    {
+        return Err(NnError::BufferSize);
+    }
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        Isa::AvxVnni if isa.available() => {
+            // SAFETY: AVX2 and AVX-VNNI available; lengths checked above.
+            unsafe {
+                vnni::mac_rows_bytes(patches, np, len, stride, in_zp, weights, wsum, cout, acc)
+            }
+        }
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512Vnni if isa.available() => {
+            // SAFETY: AVX2, AVX512-VNNI and VL available; lengths checked above.
+            unsafe {
+                vnni512::mac_rows_bytes(patches, np, len, stride, in_zp, weights, wsum, cout, acc)
+            }
+        }
+        _ => return Err(NnError::Param),
+    }
+    Ok(())
+}
+
 /// Whether a gather can write `isa`'s patch layout directly for runs of
 /// `run` elements that start on multiples of `run` (see [`gather`]).
 pub fn gathers_in_layout(isa: Isa, run: usize) -> bool {
@@ -456,7 +518,8 @@ macro_rules! vnni_module {
             use core::arch::x86_64::*;
 
             /// # Safety
-            /// AVX2 and AVX-VNNI available; `pa`, `pb` at `len` bytes, `w` at `4 * len`.
+            /// AVX2 and AVX-VNNI available; `pa`, `pb` at `vlen` bytes; `w` at four
+            /// rows `len` apart, each readable to `vlen`.
             #[inline]
             #[target_feature(enable = $feat)]
             unsafe fn block_2x4(
@@ -464,8 +527,9 @@ macro_rules! vnni_module {
                 pb: *const u8,
                 w: *const i8,
                 len: usize,
+                vlen: usize,
             ) -> ([__m256i; 4], [__m256i; 4]) {
-                let body = len & !31;
+                let body = vlen & !31;
                 let mut a = [_mm256_setzero_si256(); 4];
                 let mut b = [_mm256_setzero_si256(); 4];
                 let mut l = 0;
@@ -493,9 +557,9 @@ macro_rules! vnni_module {
                 pa: *const u8,
                 pb: *const u8,
                 w: *const i8,
-                len: usize,
+                vlen: usize,
             ) -> (__m256i, __m256i) {
-                let body = len & !31;
+                let body = vlen & !31;
                 let mut a = _mm256_setzero_si256();
                 let mut b = _mm256_setzero_si256();
                 let mut l = 0;
@@ -567,46 +631,106 @@ macro_rules! vnni_module {
                     let v = i16::from_le_bytes([bytes[2 * j], bytes[2 * j + 1]]) as i32;
                     bytes[j] = (v + off) as u8;
                 }
-                let u: &[u8] = &bytes[..np * len];
-                let body = len & !31;
-                let tail = |p: usize, c: usize| -> i32 {
-                    u[p * len + body..(p + 1) * len]
-                        .iter()
-                        .zip(&weights[c * len + body..(c + 1) * len])
-                        .fold(0i32, |s, (&x, &w)| s.wrapping_add(x as i32 * w as i32))
-                };
+                // SAFETY: as this function's.
+                unsafe {
+                    mac_rows_bytes(&bytes[..n], np, len, len, in_zp, weights, wsum, cout, acc)
+                }
+            }
+
+            /// Four accumulators' horizontal sums in one vector.
+            #[inline]
+            #[target_feature(enable = "avx2")]
+            fn hsum4(a: &[__m256i; 4]) -> __m128i {
+                let s =
+                    _mm256_hadd_epi32(_mm256_hadd_epi32(a[0], a[1]), _mm256_hadd_epi32(a[2], a[3]));
+                _mm_add_epi32(_mm256_castsi256_si128(s), _mm256_extracti128_si256(s, 1))
+            }
+
+            /// The kernel on u8 patches `x + 128` at `u[p * stride..]`. Where
+            /// `stride` is a multiple of 32 of at least `len` and each patch's
+            /// bytes from `len` to `stride` are 0, the vector loop runs over the
+            /// padding (zero bytes add nothing, whatever weights they meet) and
+            /// the scalar tail only for the last weight rows, which must not be
+            /// read past the end.
+            ///
+            /// # Safety
+            /// AVX2 and the VNNI encoding available; `u` holds `np` patches of
+            /// `stride >= len`, `weights` `cout * len`, `wsum` and `acc` as `mac_rows`.
+            #[target_feature(enable = $feat)]
+            #[allow(clippy::too_many_arguments)]
+            pub(super) unsafe fn mac_rows_bytes(
+                u: &[u8],
+                np: usize,
+                len: usize,
+                stride: usize,
+                in_zp: i32,
+                weights: &[i8],
+                wsum: &[i32],
+                cout: usize,
+                acc: &mut [i32],
+            ) {
+                let off = in_zp + 128;
+                let padded = stride.is_multiple_of(32) && stride >= len;
                 let mut c = 0;
                 while c < cout {
                     let four = c + 4 <= cout;
                     let n = if four { 4 } else { 1 };
+                    // Over-reading the weights by the padding stays inside them?
+                    let vlen = if padded && (c + n - 1) * len + stride <= weights.len() {
+                        stride
+                    } else {
+                        len & !31
+                    };
+                    let tail = |p: usize, c: usize| -> i32 {
+                        if vlen >= len {
+                            return 0;
+                        }
+                        u[p * stride + vlen..p * stride + len]
+                            .iter()
+                            .zip(&weights[c * len + vlen..(c + 1) * len])
+                            .fold(0i32, |s, (&x, &w)| s.wrapping_add(x as i32 * w as i32))
+                    };
                     let mut corr = [0i32; 4];
                     for (j, k) in corr.iter_mut().enumerate().take(n) {
                         *k = off.wrapping_mul(wsum[c + j]);
                     }
+                    // SAFETY: corr holds four i32.
+                    let corrv = unsafe { _mm_loadu_si128(corr.as_ptr() as *const __m128i) };
                     let w = weights[c * len..].as_ptr();
                     let mut p = 0;
                     while p < np {
                         let two = p + 1 < np;
-                        let pa = u[p * len..].as_ptr();
-                        let pb = if two { u[(p + 1) * len..].as_ptr() } else { pa };
-                        let fix = |v: __m256i, p: usize, j: usize| {
-                            hsum(v).wrapping_add(tail(p, c + j)).wrapping_sub(corr[j])
+                        let pa = u[p * stride..].as_ptr();
+                        let pb = if two {
+                            u[(p + 1) * stride..].as_ptr()
+                        } else {
+                            pa
                         };
                         if four {
-                            // SAFETY: four weight rows from c and patches p (+1) are in range.
-                            let (a, b) = unsafe { block_2x4(pa, pb, w, len) };
-                            for j in 0..4 {
-                                acc[p * cout + c + j] = fix(a[j], p, j);
-                                if two {
-                                    acc[(p + 1) * cout + c + j] = fix(b[j], p + 1, j);
+                            // SAFETY: four weight rows from c (read to vlen) and patches p (+1) in range.
+                            let (a, b) = unsafe { block_2x4(pa, pb, w, len, vlen) };
+                            let mut put = |v: &[__m256i; 4], p: usize| {
+                                let mut r = [0i32; 4];
+                                let s = _mm_sub_epi32(hsum4(v), corrv);
+                                // SAFETY: r holds four i32.
+                                unsafe { _mm_storeu_si128(r.as_mut_ptr() as *mut __m128i, s) };
+                                for (j, &x) in r.iter().enumerate() {
+                                    acc[p * cout + c + j] = x.wrapping_add(tail(p, c + j));
                                 }
+                            };
+                            put(&a, p);
+                            if two {
+                                put(&b, p + 1);
                             }
                         } else {
-                            // SAFETY: weight row c and patches in range.
-                            let (a, b) = unsafe { block_2x1(pa, pb, w, len) };
-                            acc[p * cout + c] = fix(a, p, 0);
+                            // SAFETY: weight row c (read to vlen) and patches in range.
+                            let (a, b) = unsafe { block_2x1(pa, pb, w, vlen) };
+                            let fix = |v: __m256i, p: usize| {
+                                hsum(v).wrapping_add(tail(p, c)).wrapping_sub(corr[0])
+                            };
+                            acc[p * cout + c] = fix(a, p);
                             if two {
-                                acc[(p + 1) * cout + c] = fix(b, p + 1, 0);
+                                acc[(p + 1) * cout + c] = fix(b, p + 1);
                             }
                         }
                         p += 2;
@@ -874,6 +998,38 @@ mod tests {
                 mac_rows(isa, &mut patches.clone(), np, len, zp, &w, &ws, cout, &mut got).unwrap();
                 prop_assert_eq!(&got, &want, "{:?}", isa);
             }
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn byte_patches_equal_scalar(len in 1usize..140, cout in 1usize..11, np in 1usize..8, padded in any::<bool>(), seed in any::<u64>()) {
+            let mut rng = crate::nn::testutil::Lcg(seed);
+            let zp = rng.range(-128, 127) as i32;
+            let x: Vec<i8> = (0..np * len).map(|_| rng.range(-128, 127) as i8).collect();
+            let w: Vec<i8> = (0..cout * len).map(|_| rng.range(-127, 127) as i8).collect();
+            let mut ws = std::vec![0; cout];
+            weight_sums(&w, len, &mut ws);
+            let mut patches: Vec<i16> = x.iter().map(|&v| (v as i32 - zp) as i16).collect();
+            let mut want = std::vec![0; np * cout];
+            mac_rows(Isa::Scalar, &mut patches, np, len, zp, &w, &ws, cout, &mut want).unwrap();
+            let stride = if padded { byte_patch_stride(len) } else { len };
+            let mut bytes = std::vec![0u8; np * stride];
+            for (p, row) in x.chunks_exact(len).enumerate() {
+                for (d, &v) in bytes[p * stride..].iter_mut().zip(row) {
+                    *d = v as u8 ^ 0x80;
+                }
+            }
+            for isa in Isa::ALL.into_iter().filter(|&i| takes_byte_patches(i)) {
+                let mut got = std::vec![0; np * cout];
+                mac_rows_bytes(isa, &bytes, np, len, stride, zp, &w, &ws, cout, &mut got).unwrap();
+                prop_assert_eq!(&got, &want, "{:?}", isa);
+            }
+            let mut acc = std::vec![0; np * cout];
+            prop_assert_eq!(
+                mac_rows_bytes(Isa::Scalar, &bytes, np, len, stride, zp, &w, &ws, cout, &mut acc),
+                Err(NnError::Param)
+            );
         }
     }
 
