@@ -9,7 +9,7 @@
 //! gathered as a block and multiplied by the tap's matrix at once, so each
 //! weight block is fetched once per output row rather than once per pixel.
 
-use super::dot::{Isa, block_rows, mac_rows, weight_sums};
+use super::dot::{Isa, block_rows, mac_gathered, weight_sums};
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
 use super::{MAX_DOT_LEN, NnError, check_len, check_rows};
@@ -108,7 +108,6 @@ pub fn conv_transpose2d_s8_rows(
     check_rows(&rows, a.output.h as usize, row_len, output.len())?;
     let block = block_rows(cin);
     let (patch_words, rest) = scratch.split_at_mut((block * cin).div_ceil(2));
-    let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
     let (tap_acc, rest) = rest.split_at_mut(block * cout);
     let (ow, iw) = (a.output.w as usize, a.input.w as usize);
     let (row_acc, wsum) = rest.split_at_mut(ow * cout);
@@ -144,22 +143,20 @@ pub fn conv_transpose2d_s8_rows(
                 let target = |ix: usize| (ix * sw + kx * dil).checked_sub(pl).filter(|&ox| ox < ow);
                 let mut ix = 0;
                 while ix < iw {
-                    let mut np = 0;
+                    // The next `block` input columns that land in the output.
                     let first = ix;
-                    while ix < iw && np < block {
-                        if target(ix).is_some() {
-                            let px = &input[(iy * iw + ix) * cin..][..cin];
-                            for (d, &x) in patches[np * cin..(np + 1) * cin].iter_mut().zip(px) {
-                                *d = (x as i32 - a.in_zp) as i16;
-                            }
-                            np += 1;
-                        }
+                    let mut taken = 0;
+                    while ix < iw && taken < block {
+                        taken += usize::from(target(ix).is_some());
                         ix += 1;
                     }
-                    if np == 0 {
+                    let px = (first..ix)
+                        .filter(|&jx| target(jx).is_some())
+                        .map(|jx| &input[(iy * iw + jx) * cin..][..cin]);
+                    let zp = a.in_zp;
+                    if mac_gathered(isa, patch_words, px, cin, zp, wt, ws, cout, tap_acc)? == 0 {
                         continue;
                     }
-                    mac_rows(isa, patches, np, cin, a.in_zp, wt, ws, cout, tap_acc)?;
                     let mut p = 0;
                     for jx in first..ix {
                         if let Some(ox) = target(jx) {

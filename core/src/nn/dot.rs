@@ -281,6 +281,61 @@ pub fn mac_rows_bytes(
     Ok(())
 }
 
+/// Gather whole patches from `rows` (each `len` int8 values; the caller
+/// bounds how many, up to what `words` holds as i16) into `words` in the
+/// layout `isa`'s kernel reads, then run it: [`mac_rows_bytes`] on the VNNI
+/// paths, [`mac_rows`] on the others. Returns how many patches ran (0: none
+/// and no call).
+#[allow(clippy::too_many_arguments)]
+pub fn mac_gathered<'r>(
+    isa: Isa,
+    words: &mut [i32],
+    mut rows: impl Iterator<Item = &'r [i8]>,
+    len: usize,
+    in_zp: i32,
+    weights: &[i8],
+    wsum: &[i32],
+    cout: usize,
+    acc: &mut [i32],
+) -> Result<usize, NnError> {
+    let cap = (2 * words.len()).checked_div(len).unwrap_or(0);
+    let stride = byte_patch_stride(len);
+    if takes_byte_patches(isa) && cap * stride <= 4 * words.len() {
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(words);
+        let mut np = 0;
+        for (patch, row) in bytes.chunks_exact_mut(stride).take(cap).zip(rows.by_ref()) {
+            let (body, zeros) = patch.split_at_mut(len);
+            for (d, &x) in body.iter_mut().zip(row) {
+                *d = x as u8 ^ 0x80;
+            }
+            zeros.fill(0);
+            np += 1;
+        }
+        if rows.next().is_some() {
+            return Err(NnError::BufferSize);
+        }
+        if np > 0 {
+            mac_rows_bytes(isa, bytes, np, len, stride, in_zp, weights, wsum, cout, acc)?;
+        }
+        return Ok(np);
+    }
+    let patches: &mut [i16] = bytemuck::cast_slice_mut(words);
+    let mut np = 0;
+    for (patch, row) in patches.chunks_exact_mut(len.max(1)).take(cap).zip(rows.by_ref()) {
+        for (d, &x) in patch.iter_mut().zip(row) {
+            *d = (x as i32 - in_zp) as i16;
+        }
+        np += 1;
+    }
+    if rows.next().is_some() {
+        return Err(NnError::BufferSize);
+    }
+    if np > 0 {
+        mac_rows(isa, patches, np, len, in_zp, weights, wsum, cout, acc)?;
+    }
+    Ok(np)
+}
+
 /// Whether a gather can write `isa`'s patch layout directly for runs of
 /// `run` elements that start on multiples of `run` (see [`gather`]).
 pub fn gathers_in_layout(isa: Isa, run: usize) -> bool {

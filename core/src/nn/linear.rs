@@ -4,7 +4,7 @@
 //! with its own fine scale, for heads whose outputs are coordinates and need
 //! more than 256 levels.
 
-use super::dot::{Isa, block_rows, mac_rows, weight_sums};
+use super::dot::{Isa, block_rows, mac_gathered, weight_sums};
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len, check_rows};
 use crate::fixed::requantize;
@@ -72,7 +72,6 @@ fn run(
 ) -> Result<(), NnError> {
     let block = block_rows(a.cin);
     let (patch_words, rest) = scratch.split_at_mut((block * a.cin).div_ceil(2));
-    let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
     let (wsum, rest) = rest.split_at_mut(a.cout);
     weight_sums(weights, a.cin, wsum);
     let (table, acc) = rest.split_at_mut(requant_table_len(a.cout));
@@ -80,13 +79,9 @@ fn run(
     let mut r = rows.start;
     while r < rows.end {
         let np = block.min(rows.end - r);
-        for p in 0..np {
-            let row = &input[(r + p) * a.cin..][..a.cin];
-            for (d, &x) in patches[p * a.cin..(p + 1) * a.cin].iter_mut().zip(row) {
-                *d = (x as i32 - a.in_zp) as i16;
-            }
-        }
-        mac_rows(isa, patches, np, a.cin, a.in_zp, weights, wsum, a.cout, acc)?;
+        let block_rows = input[r * a.cin..(r + np) * a.cin].chunks_exact(a.cin);
+        let (cin, zp) = (a.cin, a.in_zp);
+        mac_gathered(isa, patch_words, block_rows, cin, zp, weights, wsum, a.cout, acc)?;
         emit(r - rows.start, &acc[..np * a.cout], &table);
         r += np;
     }

@@ -7,6 +7,7 @@ use crate::official::{CROP as OFFICIAL_CROP, OfficialNet};
 use crate::official_quant::calibrate_and_build_official;
 use crate::quantize::{QuantError, calibrate_and_build, values};
 use burn::tensor::{Device, Tensor};
+use std::collections::BTreeMap;
 use std::time::Instant;
 use vrb_core::affordance::Affordance;
 use vrb_core::model::Model;
@@ -63,8 +64,15 @@ pub struct InferBench {
     pub contact_px_int8_vs_f32: f32,
     /// Worst |int8 - f32| over waypoint coordinates, crop pixels.
     pub waypoint_px_int8_vs_f32: f32,
-    /// int8 time per operator kind, ms (one profiled run).
+    /// int8 time per operator kind, ms: the median over up to seven profiled runs.
     pub int8_ms_by_op: std::collections::BTreeMap<String, f64>,
+    /// GMAC/s per operator kind that multiplies (convolutions, linear, attention).
+    pub int8_gmacs_by_op: std::collections::BTreeMap<String, f64>,
+    /// Time in the operators without multiply-accumulates (add, layer norm,
+    /// pooling, look-up tables, soft-argmax), ms: the glue between the
+    /// matrix kernels. The gathers and requantization inside those are
+    /// part of their time.
+    pub int8_ms_outside_mac_ops: f64,
     /// The int8 contact points, crop pixels.
     pub contacts: Vec<[f32; 2]>,
     /// The int8 waypoints, crop pixels.
@@ -129,6 +137,17 @@ impl std::fmt::Display for InferBench {
             .map(|(k, v)| format!("{k} {v:.2}"))
             .collect();
         writeln!(f, "  int8 ms by op     {}", ops.join(", "))?;
+        let rates: Vec<String> = b
+            .int8_gmacs_by_op
+            .iter()
+            .map(|(k, v)| format!("{k} {v:.1}"))
+            .collect();
+        writeln!(f, "  GMAC/s by op      {}", rates.join(", "))?;
+        writeln!(
+            f,
+            "  outside MAC ops   {:9.2} ms (add, norms, pools, tables)",
+            b.int8_ms_outside_mac_ops
+        )?;
         let pts = |v: &[[f32; 2]]| {
             v.iter()
                 .map(|p| format!("({:.1}, {:.1})", p[0], p[1]))
@@ -350,18 +369,7 @@ pub fn bench_infer(
     let raw = raw
         .and_then(Result::ok)
         .ok_or_else(|| QuantError::Multiplier("int8 run failed".into()))?;
-    let mut by_op = std::collections::BTreeMap::<String, f64>::new();
-    {
-        let ops = &model.graph().ops;
-        let mut last = Instant::now();
-        let mut observe = |i: usize| {
-            let now = Instant::now();
-            *by_op.entry(ops[i].name().to_string()).or_default() +=
-                (now - last).as_secs_f64() * 1e3;
-            last = now;
-        };
-        let _ = engine.run_observed(&img, &mut observe);
-    }
+    let (by_op, gmacs_by_op) = profile_ops(&engine, &model, &img, runs.clamp(1, 7));
     let (c32, w32) = out.unwrap_or_default();
 
     let side = crop as f32;
@@ -424,8 +432,53 @@ pub fn bench_infer(
         heap_bytes,
         contact_px_int8_vs_f32: dc,
         waypoint_px_int8_vs_f32: dw,
+        int8_ms_outside_mac_ops: by_op
+            .iter()
+            .filter(|(k, _)| !gmacs_by_op.contains_key(*k))
+            .map(|(_, v)| v)
+            .sum(),
         int8_ms_by_op: by_op,
+        int8_gmacs_by_op: gmacs_by_op,
         contacts: aff.contacts.iter().map(|p| [p.x, p.y]).collect(),
         waypoints: aff.waypoints.iter().map(|p| [p.dx, p.dy]).collect(),
     })
+}
+
+/// Per operator kind: the median over `runs` profiled runs of its time (ms),
+/// and the GMAC/s of those that multiply.
+fn profile_ops(
+    engine: &Int8Engine,
+    model: &Model<'_>,
+    img: &[u8],
+    runs: usize,
+) -> (BTreeMap<String, f64>, BTreeMap<String, f64>) {
+    let g = model.graph();
+    let mut samples = BTreeMap::<String, Vec<f64>>::new();
+    for _ in 0..runs {
+        let mut run = BTreeMap::<String, f64>::new();
+        let mut last = Instant::now();
+        let mut observe = |i: usize| {
+            let now = Instant::now();
+            *run.entry(g.ops[i].name().to_string()).or_default() +=
+                (now - last).as_secs_f64() * 1e3;
+            last = now;
+        };
+        let _ = engine.run_observed(img, &mut observe);
+        for (k, v) in run {
+            samples.entry(k).or_default().push(v);
+        }
+    }
+    let mut macs = BTreeMap::<String, u64>::new();
+    for op in &g.ops {
+        *macs.entry(op.name().to_string()).or_default() += op.macs(&g.tensors);
+    }
+    let ms: BTreeMap<String, f64> = samples.into_iter().map(|(k, v)| (k, median(v))).collect();
+    let gmacs = ms
+        .iter()
+        .filter_map(|(k, &t)| {
+            let m = *macs.get(k)?;
+            (m > 0 && t > 0.0).then(|| (k.clone(), m as f64 / (t * 1e6)))
+        })
+        .collect();
+    (ms, gmacs)
 }
