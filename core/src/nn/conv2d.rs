@@ -1,13 +1,15 @@
 //! 2-D convolution, groups = 1, int8 in / int8 out, per-channel weights.
 //!
 //! Weights are OHWI (`[cout][k_h][k_w][cin]`). For each output pixel the
-//! receptive field is gathered into an i16 patch (input minus its zero point,
-//! padding as 0), then [`mac_rows`](super::dot::mac_rows) runs the patch of two
-//! neighbouring pixels against every weight row.
+//! receptive field is gathered into a patch, a block of patches at a time,
+//! and the block runs against every weight row: i16 patches (input minus its
+//! zero point, padding as 0) through [`mac_rows`](super::dot::mac_rows), or on
+//! the VNNI paths u8 patches (input + 128, padding `in_zp + 128`) through
+//! [`mac_rows_bytes`](super::dot::mac_rows_bytes).
 
 use super::dot::{
-    Isa, block_rows, byte_patch_stride, gather, gathers_in_layout, mac_rows, mac_rows_bytes,
-    mac_rows_in_layout, takes_byte_patches, weight_sums,
+    Isa, block_rows, byte_patch_stride, gather, gather_bytes, gathers_in_layout, mac_rows,
+    mac_rows_bytes, mac_rows_in_layout, takes_byte_patches, weight_sums,
 };
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
@@ -188,91 +190,78 @@ pub fn conv2d_s8_rows(
     let (table, acc) = rest.split_at_mut(requant_table_len(cout));
     let table = RequantTable::decode(&a.params, table);
     let stride = byte_patch_stride(len);
-    if takes_byte_patches(isa) && block * stride <= 4 * patch_words.len() {
-        let bytes: &mut [u8] = bytemuck::cast_slice_mut(patch_words);
-        return conv_bytes(
-            isa, a, input, weights, pixels, output, bytes, wsum, &table, acc,
-        );
-    }
-    let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
-    // Each tap's run of `cin` values starts on a multiple of `cin`: when the
-    // kernel's layout can be written run by run, gather straight into it.
-    let in_layout = gathers_in_layout(isa, a.input.c as usize);
-    let gather_isa = if in_layout { isa } else { Isa::Scalar };
-    let copy = |s: &[i8], d: &mut [i16]| gather(gather_isa, s, a.in_zp, d);
+    let bytes = takes_byte_patches(isa) && block * stride <= 4 * patch_words.len();
     let mut n = pixels.start;
     while n < pixels.end {
         let np = block.min(pixels.end - n);
-        for (p, patch) in patches.chunks_exact_mut(len).take(np).enumerate() {
-            fill_patch(a, input, pixel(a, n, p), patch, 0, copy);
-        }
-        if in_layout {
-            mac_rows_in_layout(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc)?;
+        if bytes {
+            mac_bytes(isa, a, input, weights, (n, np), patch_words, wsum, acc)?;
         } else {
-            mac_rows(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc)?;
+            mac_wide(isa, a, input, weights, (n, np), patch_words, wsum, acc)?;
         }
         let o = n - pixels.start;
-        requant_rows(
-            isa,
-            &acc[..np * cout],
-            cout,
-            &table,
-            a.out_zp,
-            a.act,
-            &mut output[o * cout..(o + np) * cout],
-        );
+        let out = &mut output[o * cout..(o + np) * cout];
+        requant_rows(isa, &acc[..np * cout], cout, &table, a.out_zp, a.act, out);
         n += np;
     }
     Ok(())
 }
 
-/// [`conv2d_s8_rows`]'s loop on u8 patches for the VNNI paths, each padded
-/// with zeros to [`byte_patch_stride`].
+/// Accumulators of the `np` pixels from `first` on i16 patches `x - in_zp`
+/// (the DSP path's own order where it can gather straight into it).
 #[allow(clippy::too_many_arguments)]
-fn conv_bytes(
+fn mac_wide(
     isa: Isa,
     a: &ConvArgs,
     input: &[i8],
     weights: &[i8],
-    pixels: Range<usize>,
-    output: &mut [i8],
-    patches: &mut [u8],
+    (first, np): (usize, usize),
+    words: &mut [i32],
     wsum: &[i32],
-    table: &RequantTable,
     acc: &mut [i32],
 ) -> Result<(), NnError> {
     let (cout, len) = (a.output.c as usize, patch_len(a.input, &a.window));
-    let (block, stride) = (block_rows(len), byte_patch_stride(len));
-    let pad = (a.in_zp + 128) as u8;
-    let copy = |s: &[i8], d: &mut [u8]| {
-        for (d, &x) in d.iter_mut().zip(s) {
-            *d = x as u8 ^ 0x80;
-        }
-    };
-    let mut n = pixels.start;
-    while n < pixels.end {
-        let np = block.min(pixels.end - n);
-        for (p, patch) in patches.chunks_exact_mut(stride).take(np).enumerate() {
-            let (body, zeros) = patch.split_at_mut(len);
-            fill_patch(a, input, pixel(a, n, p), body, pad, copy);
-            zeros.fill(0);
-        }
-        mac_rows_bytes(
-            isa, patches, np, len, stride, a.in_zp, weights, wsum, cout, acc,
-        )?;
-        let o = n - pixels.start;
-        requant_rows(
-            isa,
-            &acc[..np * cout],
-            cout,
-            table,
-            a.out_zp,
-            a.act,
-            &mut output[o * cout..(o + np) * cout],
-        );
-        n += np;
+    let patches: &mut [i16] = bytemuck::cast_slice_mut(words);
+    // Each tap's run of `cin` values starts on a multiple of `cin`: when the
+    // kernel's layout can be written run by run, gather straight into it.
+    let in_layout = gathers_in_layout(isa, a.input.c as usize);
+    let gather_isa = if in_layout { isa } else { Isa::Scalar };
+    let copy = |s: &[i8], d: &mut [i16]| gather(gather_isa, s, a.in_zp, d);
+    for (p, patch) in patches.chunks_exact_mut(len).take(np).enumerate() {
+        fill_patch(a, input, pixel(a, first, p), patch, 0, copy);
     }
-    Ok(())
+    if in_layout {
+        mac_rows_in_layout(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc)
+    } else {
+        mac_rows(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc)
+    }
+}
+
+/// [`mac_wide`] on u8 patches `x + 128` for the VNNI paths, each padded
+/// with zeros to [`byte_patch_stride`] so no pixel has a scalar tail.
+#[allow(clippy::too_many_arguments)]
+fn mac_bytes(
+    isa: Isa,
+    a: &ConvArgs,
+    input: &[i8],
+    weights: &[i8],
+    (first, np): (usize, usize),
+    words: &mut [i32],
+    wsum: &[i32],
+    acc: &mut [i32],
+) -> Result<(), NnError> {
+    let (cout, len) = (a.output.c as usize, patch_len(a.input, &a.window));
+    let stride = byte_patch_stride(len);
+    let patches: &mut [u8] = bytemuck::cast_slice_mut(words);
+    let pad = (a.in_zp + 128) as u8;
+    for (p, patch) in patches.chunks_exact_mut(stride).take(np).enumerate() {
+        let (body, zeros) = patch.split_at_mut(len);
+        fill_patch(a, input, pixel(a, first, p), body, pad, gather_bytes);
+        zeros.fill(0);
+    }
+    mac_rows_bytes(
+        isa, patches, np, len, stride, a.in_zp, weights, wsum, cout, acc,
+    )
 }
 
 #[cfg(test)]

@@ -281,6 +281,14 @@ pub fn mac_rows_bytes(
     Ok(())
 }
 
+/// `dst[i] = src[i] + 128` as u8: the byte patches' values.
+#[inline]
+pub fn gather_bytes(src: &[i8], dst: &mut [u8]) {
+    for (d, &x) in dst.iter_mut().zip(src) {
+        *d = x as u8 ^ 0x80;
+    }
+}
+
 /// Gather whole patches from `rows` (each `len` int8 values; the caller
 /// bounds how many, up to what `words` holds as i16) into `words` in the
 /// layout `isa`'s kernel reads, then run it: [`mac_rows_bytes`] on the VNNI
@@ -305,9 +313,7 @@ pub fn mac_gathered<'r>(
         let mut np = 0;
         for (patch, row) in bytes.chunks_exact_mut(stride).take(cap).zip(rows.by_ref()) {
             let (body, zeros) = patch.split_at_mut(len);
-            for (d, &x) in body.iter_mut().zip(row) {
-                *d = x as u8 ^ 0x80;
-            }
+            gather_bytes(row, body);
             zeros.fill(0);
             np += 1;
         }
@@ -321,7 +327,11 @@ pub fn mac_gathered<'r>(
     }
     let patches: &mut [i16] = bytemuck::cast_slice_mut(words);
     let mut np = 0;
-    for (patch, row) in patches.chunks_exact_mut(len.max(1)).take(cap).zip(rows.by_ref()) {
+    for (patch, row) in patches
+        .chunks_exact_mut(len.max(1))
+        .take(cap)
+        .zip(rows.by_ref())
+    {
         for (d, &x) in patch.iter_mut().zip(row) {
             *d = (x as i32 - in_zp) as i16;
         }
@@ -386,6 +396,19 @@ pub const fn block_rows(len: usize) -> usize {
 
 /// Sum of each of the `rows` weight rows of `len` (`out[r]`).
 pub fn weight_sums(weights: &[i8], len: usize, out: &mut [i32]) {
+    #[cfg(all(target_arch = "x86_64", feature = "std"))]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is available.
+            unsafe { avx2::weight_sums(weights, len, out) };
+            return;
+        }
+    }
+    weight_sums_scalar(weights, len, out);
+}
+
+/// [`weight_sums`]' reference.
+fn weight_sums_scalar(weights: &[i8], len: usize, out: &mut [i32]) {
     for (o, row) in out.iter_mut().zip(weights.chunks_exact(len.max(1))) {
         *o = row.iter().map(|&w| w as i32).sum();
     }
@@ -502,6 +525,30 @@ mod avx2 {
             l += 16;
         }
         (a, b)
+    }
+
+    /// [`super::weight_sums`]: `sum (w ^ 0x80)` as bytes by `vpsadbw`, 32 at
+    /// a time, less `128 len`; exact.
+    ///
+    /// # Safety
+    /// AVX2 available.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn weight_sums(weights: &[i8], len: usize, out: &mut [i32]) {
+        let body = len & !31;
+        let flip = _mm256_set1_epi8(-128);
+        for (o, row) in out.iter_mut().zip(weights.chunks_exact(len.max(1))) {
+            let mut s = _mm256_setzero_si256();
+            for chunk in row[..body].chunks_exact(32) {
+                // SAFETY: the chunk holds 32 bytes.
+                let v = unsafe { _mm256_loadu_si256(chunk.as_ptr() as *const __m256i) };
+                let u = _mm256_xor_si256(v, flip);
+                s = _mm256_add_epi64(s, _mm256_sad_epu8(u, _mm256_setzero_si256()));
+            }
+            let s = _mm_add_epi64(_mm256_castsi256_si128(s), _mm256_extracti128_si256(s, 1));
+            let total = _mm_cvtsi128_si64(s) + _mm_extract_epi64(s, 1);
+            let tail: i32 = row[body..].iter().map(|&w| w as i32).sum();
+            *o = (total - 128 * body as i64) as i32 + tail;
+        }
     }
 
     /// Channel blocks of four outermost so their weights stay in L1 while
@@ -1085,6 +1132,18 @@ mod tests {
                 mac_rows_bytes(Isa::Scalar, &bytes, np, len, stride, zp, &w, &ws, cout, &mut acc),
                 Err(NnError::Param)
             );
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn weight_sums_equal_the_reference(len in 1usize..200, rows in 1usize..6, seed in any::<u64>()) {
+            let mut rng = crate::nn::testutil::Lcg(seed);
+            let w: Vec<i8> = (0..rows * len).map(|_| rng.range(-128, 127) as i8).collect();
+            let (mut got, mut want) = (std::vec![0; rows], std::vec![0; rows]);
+            weight_sums(&w, len, &mut got);
+            weight_sums_scalar(&w, len, &mut want);
+            prop_assert_eq!(got, want);
         }
     }
 

@@ -81,7 +81,17 @@ fn run(
         let np = block.min(rows.end - r);
         let block_rows = input[r * a.cin..(r + np) * a.cin].chunks_exact(a.cin);
         let (cin, zp) = (a.cin, a.in_zp);
-        mac_gathered(isa, patch_words, block_rows, cin, zp, weights, wsum, a.cout, acc)?;
+        mac_gathered(
+            isa,
+            patch_words,
+            block_rows,
+            cin,
+            zp,
+            weights,
+            wsum,
+            a.cout,
+            acc,
+        )?;
         emit(r - rows.start, &acc[..np * a.cout], &table);
         r += np;
     }

@@ -210,12 +210,8 @@ pub(crate) mod avx2 {
                     lo,
                     hi,
                 );
-                let mut tmp = [0i32; 8];
-                // SAFETY: tmp holds 8 i32.
-                unsafe { _mm256_storeu_si256(tmp.as_mut_ptr() as *mut __m256i, v) };
-                for (o, &x) in row_out[c..c + 8].iter_mut().zip(&tmp) {
-                    *o = x as i8;
-                }
+                // SAFETY: c + 8 <= body <= row_out.len().
+                unsafe { store_i8x8(v, row_out[c..c + 8].as_mut_ptr()) };
                 c += 8;
             }
             for (k, (o, &a)) in row_out.iter_mut().zip(row_acc).enumerate().skip(c) {
