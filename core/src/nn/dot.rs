@@ -527,6 +527,14 @@ mod avx2 {
         (a, b)
     }
 
+    /// Four accumulators' horizontal sums in one vector.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    pub(super) fn hsum4(a: &[__m256i; 4]) -> __m128i {
+        let s = _mm256_hadd_epi32(_mm256_hadd_epi32(a[0], a[1]), _mm256_hadd_epi32(a[2], a[3]));
+        _mm_add_epi32(_mm256_castsi256_si128(s), _mm256_extracti128_si256(s, 1))
+    }
+
     /// [`super::weight_sums`]: `sum (w ^ 0x80)` as bytes by `vpsadbw`, 32 at
     /// a time, less `128 len`; exact.
     ///
@@ -589,12 +597,17 @@ mod avx2 {
                 if four {
                     // SAFETY: 4 weight rows from c, patches p and p (+1) in range.
                     let (a, b) = unsafe { block_2x4(pa, pb, w, len) };
-                    for j in 0..4 {
-                        acc[p * cout + c + j] = hsum(a[j]).wrapping_add(tail(p, c + j));
-                        if two {
-                            acc[(p + 1) * cout + c + j] =
-                                hsum(b[j]).wrapping_add(tail(p + 1, c + j));
+                    let mut put = |v: &[__m256i; 4], p: usize| {
+                        let mut r = [0i32; 4];
+                        // SAFETY: r holds four i32.
+                        unsafe { _mm_storeu_si128(r.as_mut_ptr() as *mut __m128i, hsum4(v)) };
+                        for (j, &x) in r.iter().enumerate() {
+                            acc[p * cout + c + j] = x.wrapping_add(tail(p, c + j));
                         }
+                    };
+                    put(&a, p);
+                    if two {
+                        put(&b, p + 1);
                     }
                 } else {
                     // SAFETY: weight row c, patches in range.
@@ -613,10 +626,13 @@ mod avx2 {
 
 /// The VNNI kernels, instantiated for the VEX (AVX-VNNI) and EVEX
 /// (AVX512-VNNI + VL, 256-bit) encodings of the same `vpdpbusd`.
+/// `$wide`: the encoding has 32 vector registers (EVEX), enough for a tile
+/// of four patches by four weight rows (16 accumulators).
 macro_rules! vnni_module {
-    ($name:ident, $feat:literal, $dp:ident) => {
+    ($name:ident, $feat:literal, $dp:ident, $wide:literal) => {
         #[cfg(target_arch = "x86_64")]
         mod $name {
+            use super::avx2::hsum4;
             use core::arch::x86_64::*;
 
             /// # Safety
@@ -649,6 +665,41 @@ macro_rules! vnni_module {
                     l += 32;
                 }
                 (a, b)
+            }
+
+            /// Four patches against four weight rows: each weight load
+            /// feeds four dot products instead of two.
+            ///
+            /// # Safety
+            /// As [`block_2x4`] with four patches.
+            #[inline]
+            #[target_feature(enable = $feat)]
+            unsafe fn block_4x4(
+                ps: [*const u8; 4],
+                w: *const i8,
+                len: usize,
+                vlen: usize,
+            ) -> [[__m256i; 4]; 4] {
+                let body = vlen & !31;
+                let mut acc = [[_mm256_setzero_si256(); 4]; 4];
+                let mut l = 0;
+                while l < body {
+                    // SAFETY: l + 32 <= vlen for every offset below.
+                    unsafe {
+                        let mut x = [_mm256_setzero_si256(); 4];
+                        for i in 0..4 {
+                            x[i] = _mm256_loadu_si256(ps[i].add(l) as *const __m256i);
+                        }
+                        for j in 0..4 {
+                            let wv = _mm256_loadu_si256(w.add(j * len + l) as *const __m256i);
+                            for i in 0..4 {
+                                acc[i][j] = $dp(acc[i][j], x[i], wv);
+                            }
+                        }
+                    }
+                    l += 32;
+                }
+                acc
             }
 
             /// # Safety
@@ -739,15 +790,6 @@ macro_rules! vnni_module {
                 }
             }
 
-            /// Four accumulators' horizontal sums in one vector.
-            #[inline]
-            #[target_feature(enable = "avx2")]
-            fn hsum4(a: &[__m256i; 4]) -> __m128i {
-                let s =
-                    _mm256_hadd_epi32(_mm256_hadd_epi32(a[0], a[1]), _mm256_hadd_epi32(a[2], a[3]));
-                _mm_add_epi32(_mm256_castsi256_si128(s), _mm256_extracti128_si256(s, 1))
-            }
-
             /// The kernel on u8 patches `x + 128` at `u[p * stride..]`. Where
             /// `stride` is a multiple of 32 of at least `len` and each patch's
             /// bytes from `len` to `stride` are 0, the vector loop runs over the
@@ -800,6 +842,21 @@ macro_rules! vnni_module {
                     let corrv = unsafe { _mm_loadu_si128(corr.as_ptr() as *const __m128i) };
                     let w = weights[c * len..].as_ptr();
                     let mut p = 0;
+                    while $wide && four && p + 4 <= np {
+                        let ps = [0, 1, 2, 3].map(|i| u[(p + i) * stride..].as_ptr());
+                        // SAFETY: four weight rows from c (read to vlen) and patches p..p + 4 in range.
+                        let tile = unsafe { block_4x4(ps, w, len, vlen) };
+                        for (i, v) in tile.iter().enumerate() {
+                            let mut r = [0i32; 4];
+                            let s = _mm_sub_epi32(hsum4(v), corrv);
+                            // SAFETY: r holds four i32.
+                            unsafe { _mm_storeu_si128(r.as_mut_ptr() as *mut __m128i, s) };
+                            for (j, &x) in r.iter().enumerate() {
+                                acc[(p + i) * cout + c + j] = x.wrapping_add(tail(p + i, c + j));
+                            }
+                        }
+                        p += 4;
+                    }
                     while p < np {
                         let two = p + 1 < np;
                         let pa = u[p * stride..].as_ptr();
@@ -844,8 +901,13 @@ macro_rules! vnni_module {
     };
 }
 
-vnni_module!(vnni, "avx2,avxvnni", _mm256_dpbusd_avx_epi32);
-vnni_module!(vnni512, "avx2,avx512vnni,avx512vl", _mm256_dpbusd_epi32);
+vnni_module!(vnni, "avx2,avxvnni", _mm256_dpbusd_avx_epi32, false);
+vnni_module!(
+    vnni512,
+    "avx2,avx512vnni,avx512vl",
+    _mm256_dpbusd_epi32,
+    true
+);
 
 #[cfg(all(target_arch = "arm", feature = "dsp"))]
 mod dsp {
