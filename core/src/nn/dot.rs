@@ -178,17 +178,8 @@ fn mac_rows_impl(
     cout: usize,
     acc: &mut [i32],
 ) -> Result<(), NnError> {
-    if np == 0 || len == 0 || len > super::MAX_DOT_LEN || !(-128..=127).contains(&in_zp) {
-        return Err(NnError::Param);
-    }
-    let wlen = cout.checked_mul(len).ok_or(NnError::Shape)?;
-    if patches.len() < np * len
-        || weights.len() != wlen
-        || acc.len() < np * cout
-        || wsum.len() < cout
-    {
-        return Err(NnError::BufferSize);
-    }
+    let sizes = (patches.len(), weights.len(), wsum.len(), acc.len());
+    check_mac(np, len, len, in_zp, cout, sizes)?;
     let isa = if isa.available() { isa } else { Isa::Scalar };
     let _ = in_layout;
     match isa {
@@ -215,6 +206,29 @@ fn mac_rows_impl(
             dsp::mac_rows(patches, np, len, weights, cout, acc)
         }
         _ => scalar_mac_rows(patches, np, len, weights, cout, acc),
+    }
+    Ok(())
+}
+
+/// The kernels' argument checks: `np` patches of `len` values, `stride`
+/// apart, against `cout` weight rows; `sizes` = the lengths of the patches,
+/// weights, weight sums and accumulators.
+fn check_mac(
+    np: usize,
+    len: usize,
+    stride: usize,
+    in_zp: i32,
+    cout: usize,
+    (patches, weights, wsum, acc): (usize, usize, usize, usize),
+) -> Result<(), NnError> {
+    if np == 0 || len == 0 || len > super::MAX_DOT_LEN || !(-128..=127).contains(&in_zp) {
+        return Err(NnError::Param);
+    }
+    let wlen = cout.checked_mul(len).ok_or(NnError::Shape)?;
+    let need = np.checked_mul(stride).ok_or(NnError::Shape)?;
+    let outs = np.checked_mul(cout).ok_or(NnError::Shape)?;
+    if stride < len || patches < need || weights != wlen || acc < outs || wsum < cout {
+        return Err(NnError::BufferSize);
     }
     Ok(())
 }
@@ -248,19 +262,8 @@ pub fn mac_rows_bytes(
     cout: usize,
     acc: &mut [i32],
 ) -> Result<(), NnError> {
-    if np == 0 || len == 0 || len > super::MAX_DOT_LEN || !(-128..=127).contains(&in_zp) {
-        return Err(NnError::Param);
-    }
-    let wlen = cout.checked_mul(len).ok_or(NnError::Shape)?;
-    let need = np.checked_mul(stride).ok_or(NnError::Shape)?;
-    if stride < len
-        || patches.len() < need
-        || weights.len() != wlen
-        || acc.len() < np * cout
-        || wsum.len() < cout
-    {
-        return Err(NnError::BufferSize);
-    }
+    let sizes = (patches.len(), weights.len(), wsum.len(), acc.len());
+    check_mac(np, len, stride, in_zp, cout, sizes)?;
     match isa {
         #[cfg(target_arch = "x86_64")]
         Isa::AvxVnni if isa.available() => {
