@@ -11,6 +11,7 @@
 //! - [`control`]: joint and Cartesian impedance, limits, safe stop.
 //! - [`wire`]: host <-> controller messages, COBS + CRC-32 framing.
 //! - [`plant`]: a simple simulated arm to close the loop in tests.
+//! - [`stats`]: median and percentile of benchmark samples.
 //!
 //! Nothing here allocates; the optional `alloc` feature adds the blob writer
 //! for host tools, and `std` adds run-time CPU feature detection.
@@ -32,5 +33,6 @@ pub mod model;
 pub mod nn;
 pub mod plant;
 pub mod quant;
+pub mod stats;
 pub mod traj;
 pub mod wire;

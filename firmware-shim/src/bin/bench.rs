@@ -8,6 +8,7 @@
 use core::sync::atomic::Ordering;
 use cortex_m_rt::{entry, exception};
 use cortex_m_semihosting::hprintln;
+use vrb_core::stats::median;
 use vrb_core::kin::{panda, panda_ready};
 use vrb_core::model::Model;
 use vrb_core::model::format::Op;
@@ -72,11 +73,6 @@ fn calibrate() -> f32 {
     (2 * n) as f32 / (t1 - t0).max(1) as f32
 }
 
-fn median(v: &mut [u32]) -> u32 {
-    v.sort_unstable();
-    v[v.len() / 2]
-}
-
 /// Median and largest instructions of a full Cartesian control cycle (FK,
 /// Jacobian, interpolation, impedance with nullspace, limits) on the simulated
 /// arm, a waypoint always running.
@@ -94,7 +90,7 @@ fn bench_control(ipc: f32, overhead: u64) -> (f32, f32) {
         sh.finish(&out);
     }
     let max = samples.iter().copied().max().unwrap_or(0);
-    (median(samples) as f32 * ipc, max as f32 * ipc)
+    (median(samples).unwrap_or(0) as f32 * ipc, max as f32 * ipc)
 }
 
 /// Instructions per MAC of the DSP multiply-accumulate alone (with its

@@ -76,3 +76,71 @@ pub fn bench_can(frames: usize, cycles: usize) -> CanBench {
         bus_load_1mbit: bits / period.as_secs_f64() / 1e6,
     }
 }
+
+/// `vrb-host bench link`: the UART round trip to the firmware under QEMU,
+/// CAN frame and master-cycle rates, and primitive planning.
+#[derive(Clone, Debug, Serialize)]
+pub struct LinkBench {
+    /// UART round trip, ms (median).
+    pub uart_roundtrip_ms: f64,
+    /// State reports per second over the UART.
+    pub state_rate_hz: f64,
+    /// PDO frames encoded and decoded per second.
+    pub can_frames_per_s: f64,
+    /// Primitive planning, ms (median).
+    pub plan_ms: f64,
+    /// The UART figures.
+    pub uart: vrb_robot::bench::UartBench,
+    /// The CAN figures.
+    pub can: CanBench,
+    /// The planning figures.
+    pub plan: vrb_robot::bench::PlanBench,
+}
+
+impl LinkBench {
+    /// The report of the three parts.
+    pub fn new(
+        uart: vrb_robot::bench::UartBench,
+        can: CanBench,
+        plan: vrb_robot::bench::PlanBench,
+    ) -> Self {
+        Self {
+            uart_roundtrip_ms: uart.uart_roundtrip_ms,
+            state_rate_hz: uart.state_rate_hz,
+            can_frames_per_s: can.can_frames_per_s,
+            plan_ms: plan.plan_ms,
+            uart,
+            can,
+            plan,
+        }
+    }
+}
+
+impl std::fmt::Display for LinkBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (uart, can, plan) = (&self.uart, &self.can, &self.plan);
+        writeln!(f, "bench link")?;
+        writeln!(
+            f,
+            "  UART (QEMU)   round trip {:.1} ms median, {:.1} ms p99 over {} requests; {:.0} state reports/s (asked {:.0})",
+            uart.uart_roundtrip_ms,
+            uart.uart_roundtrip_p99_ms,
+            uart.requests,
+            uart.state_rate_hz,
+            uart.state_rate_asked_hz
+        )?;
+        writeln!(
+            f,
+            "  CAN           {:.2e} PDO frames encoded+decoded/s; master {:.0} cycles/s on 7 simulated drives; {:.0} frames/cycle, {:.0} % of 1 Mbit/s at 250 Hz",
+            can.can_frames_per_s,
+            can.master_cycles_per_s,
+            can.frames_per_cycle,
+            can.bus_load_1mbit * 100.0
+        )?;
+        writeln!(
+            f,
+            "  plan          {:.2} ms median, {:.2} ms p99 per primitive ({} plans, {} refused)",
+            plan.plan_ms, plan.plan_p99_ms, plan.plans, plan.refused
+        )
+    }
+}

@@ -161,6 +161,12 @@ pub fn apply(h: &H, p: [f64; 2]) -> [f64; 2] {
     [v.x / v.z, v.y / v.z]
 }
 
+/// [`apply`] for a homography stored as nine row-major values (as the
+/// label and truth files hold it).
+pub fn apply_rows(h: &[f64; 9], p: [f64; 2]) -> [f64; 2] {
+    apply(&H::from_row_slice(h), p)
+}
+
 /// Hartley normalisation: centroid to the origin, mean distance sqrt(2).
 fn normaliser(pts: &[[f64; 2]]) -> Matrix3<f64> {
     let n = pts.len() as f64;

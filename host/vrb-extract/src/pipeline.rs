@@ -223,7 +223,8 @@ fn overlaps(a: &[f64; 4], b: &[f64; 4]) -> bool {
     a[0] < b[2] && b[0] < a[2] && a[1] < b[3] && b[1] < a[3]
 }
 
-fn grow(b: [f64; 4], m: f64) -> [f64; 4] {
+/// A box `[x0, y0, x1, y1]` grown by `m` on every side (not clipped).
+pub fn grow(b: [f64; 4], m: f64) -> [f64; 4] {
     [b[0] - m, b[1] - m, b[2] + m, b[3] + m]
 }
 

@@ -15,9 +15,11 @@ use std::path::Path;
 
 use nalgebra::Matrix3;
 use serde::Serialize;
+use vrb_core::stats::percentile;
 use vrb_epic::truth::SegmentTruth;
 
 use crate::ExtractError;
+use crate::homography::apply;
 use crate::labels::Labels;
 
 /// The figures.
@@ -47,20 +49,8 @@ fn mat(h: &[f64; 9]) -> Matrix3<f64> {
     Matrix3::from_row_slice(h)
 }
 
-fn apply(h: &Matrix3<f64>, p: [f64; 2]) -> [f64; 2] {
-    crate::homography::apply(h, p)
-}
-
 fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
-}
-
-fn quantile(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 /// The true hand centre at a fractional frame, by linear interpolation.
@@ -148,11 +138,11 @@ pub fn score(labels_dir: &Path, truth_path: &Path) -> Result<Score, ExtractError
         } else {
             samples as f64 / segments as f64
         },
-        contact_px_median: quantile(&mut ce, 0.5),
-        contact_tip_px_median: quantile(&mut te, 0.5),
-        waypoint_px_median: quantile(&mut we, 0.5),
-        homography_px_median: quantile(&mut he, 0.5),
-        contact_px_p90: quantile(&mut ce, 0.9),
-        waypoint_px_p90: quantile(&mut we, 0.9),
+        contact_px_median: percentile(&mut ce, 0.5).unwrap_or(f64::NAN),
+        contact_tip_px_median: percentile(&mut te, 0.5).unwrap_or(f64::NAN),
+        waypoint_px_median: percentile(&mut we, 0.5).unwrap_or(f64::NAN),
+        homography_px_median: percentile(&mut he, 0.5).unwrap_or(f64::NAN),
+        contact_px_p90: percentile(&mut ce, 0.9).unwrap_or(f64::NAN),
+        waypoint_px_p90: percentile(&mut we, 0.9).unwrap_or(f64::NAN),
     })
 }

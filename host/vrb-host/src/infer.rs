@@ -149,7 +149,7 @@ pub fn export(a: ExportArgs) -> Result<(), String> {
         }
         (None, None) => return Err("give --run or --checkpoint".into()),
     };
-    vrb_epic::write_atomic(&a.out, &bytes).map_err(|e| e.to_string())?;
+    crate::write_atomic(&a.out, &bytes)?;
     eprintln!("wrote {} ({what}, {} bytes)", a.out.display(), bytes.len());
     Ok(())
 }

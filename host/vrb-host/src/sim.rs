@@ -181,7 +181,7 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
     if let Some(path) = &calib {
         let c = f.camera.calibration(&k.world_from_base()).to_file();
         let text = serde_json::to_string_pretty(&c).map_err(|e| e.to_string())?;
-        vrb_epic::write_atomic(path, text.as_bytes()).map_err(|e| e.to_string())?;
+        crate::write_atomic(path, text.as_bytes())?;
     }
     vrb_sim::images::save_rgb(&out, &f).map_err(|e| e.to_string())?;
     let mut files = vec![out.display().to_string()];

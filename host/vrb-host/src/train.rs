@@ -146,7 +146,7 @@ pub struct QuantizeArgs {
 fn quantize_checkpoint(ck: &std::path::Path, a: &QuantizeArgs) -> Result<(), String> {
     let (blob, r) =
         vrb_model::official_quant::quantize_checkpoint(ck, &a.calib).map_err(|e| e.to_string())?;
-    vrb_epic::write_atomic(&a.out, &blob).map_err(|e| e.to_string())?;
+    crate::write_atomic(&a.out, &blob)?;
     if a.json {
         println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?);
     } else {
@@ -170,7 +170,7 @@ pub fn quantize(a: QuantizeArgs) -> Result<(), String> {
     };
     let (blob, p) = vrb_model::train::parity::quantize_run(run, &a.calib, a.heldout_fraction)
         .map_err(|e| e.to_string())?;
-    vrb_epic::write_atomic(&a.out, &blob).map_err(|e| e.to_string())?;
+    crate::write_atomic(&a.out, &blob)?;
     if a.json {
         println!("{}", serde_json::to_string(&p).map_err(|e| e.to_string())?);
     } else {

@@ -214,7 +214,7 @@ pub fn open_shard(dir: &Path, header: &Header, shard: Shard) -> Result<Vec<Recor
         }
     } else {
         let text = serde_json::to_string_pretty(header).map_err(|e| io(&hp, e))?;
-        vrb_epic::write_atomic(&hp, text.as_bytes()).map_err(|e| io(&hp, e))?;
+        vrb_durable::write_atomic(&hp, text.as_bytes()).map_err(|e| io(&hp, e))?;
     }
     let ep = dir.join("episodes.jsonl");
     if !ep.exists() {
@@ -256,7 +256,7 @@ fn save_png(dir: &Path, rel: &str, img: &image::RgbImage) -> Result<(), CollectE
         image::ImageFormat::Png,
     )
     .map_err(|e| io(&p, e))?;
-    vrb_epic::write_atomic(&p, &bytes).map_err(|e| io(&p, e))
+    vrb_durable::write_atomic(&p, &bytes).map_err(|e| io(&p, e))
 }
 
 /// Runs episode `index` (seed `seed`) from `source`, writes its frames and
@@ -421,7 +421,7 @@ fn merge_shards(
         for rel in std::iter::once(&r.first).chain(r.last.as_ref()) {
             let (src, dst) = (from.join(rel), dir.join(rel));
             let bytes = std::fs::read(&src).map_err(|e| io(&src, e))?;
-            vrb_epic::write_atomic(&dst, &bytes).map_err(|e| io(&dst, e))?;
+            vrb_durable::write_atomic(&dst, &bytes).map_err(|e| io(&dst, e))?;
         }
         append(dir, &r)?;
         records.push(r);

@@ -7,6 +7,7 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
+use vrb_core::stats::median;
 use vrb_model::predict::Engine;
 use vrb_sim::{SceneId, Task};
 
@@ -106,14 +107,6 @@ impl std::fmt::Display for AffordanceRun {
     }
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 /// Scores `kind` (with `engine` for the model's priors) on `trials` fresh
 /// trials of each task; trial seeds derive from `seed`.
 pub fn affordance_quality(
@@ -164,7 +157,7 @@ pub fn affordance_quality(
         }
         q.hit_rate = q.hits as f64 / q.contacts.max(1) as f64;
         q.first_contact = Rate::new(first_hits, q.in_view as u32);
-        q.median_px = median(dists);
+        q.median_px = median(&mut dists).unwrap_or(f64::NAN);
         out.push(q);
     }
     Ok(out)

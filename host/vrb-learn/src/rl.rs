@@ -122,7 +122,7 @@ fn action_space(
         })?;
     space.crop = [base.x, base.y, base.w, base.h];
     let text = serde_json::to_string_pretty(&space).map_err(|e| io(&p, e))?;
-    vrb_epic::write_atomic(&p, text.as_bytes()).map_err(|e| io(&p, e))?;
+    vrb_durable::write_atomic(&p, text.as_bytes()).map_err(|e| io(&p, e))?;
     // What was written, read back: a resumed run then acts exactly as this one
     // (a float's last digit can change through JSON).
     serde_json::from_str(&text).map_err(|e| CollectError::Bad {

@@ -13,6 +13,7 @@ use vrb_core::affordance::Affordance;
 use vrb_core::model::Model;
 use vrb_core::model::format::Place;
 use vrb_core::nn::Isa;
+use vrb_core::stats::median;
 
 /// Figures of one `bench infer` run.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -217,11 +218,6 @@ pub fn demo_image(crop: usize, seed: u32) -> Vec<u8> {
     v
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 /// Which weights `bench infer` times.
 pub enum Weights {
     /// A random-weight network of this configuration drawn from this seed,
@@ -369,7 +365,7 @@ pub fn bench_infer(
     let raw = raw
         .and_then(Result::ok)
         .ok_or_else(|| QuantError::Multiplier("int8 run failed".into()))?;
-    let (by_op, gmacs_by_op) = profile_ops(&engine, &model, &img, runs.clamp(1, 7));
+    let (by_op, gmacs_by_op) = profile_ops(&engine, model, &img, runs.clamp(1, 7));
     let (c32, w32) = out.unwrap_or_default();
 
     let side = crop as f32;
@@ -388,7 +384,8 @@ pub fn bench_infer(
     }
     let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
     let (int8_min_ms, f32_min_ms) = (min(&t8), min(&t32));
-    let (int8_ms, f32_ms) = (median(t8), median(t32));
+    let med = |mut v: Vec<f64>| median(&mut v).unwrap_or(f64::NAN);
+    let (int8_ms, f32_ms) = (med(t8), med(t32));
     let macs = model.macs();
     let clock_ghz = clock_ghz();
     let g = model.graph();
@@ -472,7 +469,10 @@ fn profile_ops(
     for op in &g.ops {
         *macs.entry(op.name().to_string()).or_default() += op.macs(&g.tensors);
     }
-    let ms: BTreeMap<String, f64> = samples.into_iter().map(|(k, v)| (k, median(v))).collect();
+    let ms: BTreeMap<String, f64> = samples
+        .into_iter()
+        .map(|(k, mut v)| (k, median(&mut v).unwrap_or(f64::NAN)))
+        .collect();
     let gmacs = ms
         .iter()
         .filter_map(|(k, &t)| {

@@ -18,6 +18,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor, TensorData};
 use vrb_core::model::format::InputSpec;
 use vrb_core::quant::QParams;
+use vrb_core::stats::median;
 
 use crate::calib::Ranges;
 use crate::official::{CROP, OfficialNet};
@@ -271,8 +272,8 @@ pub fn quantize_checkpoint(
         checkpoint: path.display().to_string(),
         blob_bytes: blob.len(),
         images: crops.len(),
-        contact_px_int8_vs_f32: median(dc),
-        waypoint_px_int8_vs_f32: median(dw),
+        contact_px_int8_vs_f32: median(&mut dc).unwrap_or(0.0),
+        waypoint_px_int8_vs_f32: median(&mut dw).unwrap_or(0.0),
     };
     Ok((blob, report))
 }
@@ -282,9 +283,4 @@ fn worst(p: &[[f32; 2]], q: &[[f32; 2]]) -> f32 {
         .zip(q)
         .map(|(u, v)| (u[0] - v[0]).hypot(u[1] - v[1]))
         .fold(0.0, f32::max)
-}
-
-fn median(mut v: Vec<f32>) -> f32 {
-    v.sort_by(f32::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(0.0)
 }

@@ -4,6 +4,7 @@ use serde::Serialize;
 use std::time::Instant;
 use vrb_core::kin::{Chain, JointVec, panda_ready};
 use vrb_core::plant::Shuttle;
+use vrb_core::stats::percentile;
 
 /// Figures of `vrb-host bench control`.
 #[derive(Clone, Debug, Serialize)]
@@ -19,6 +20,22 @@ pub struct ControlBench {
     pub host_us_p99: f64,
     /// Slowest cycle, microseconds.
     pub host_us_max: f64,
+}
+
+impl std::fmt::Display for ControlBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let b = self;
+        writeln!(
+            f,
+            "bench control ({} joints, {} cycles, Cartesian impedance + nullspace)",
+            b.dof, b.cycles
+        )?;
+        writeln!(
+            f,
+            "  per cycle  {:.3} us median, {:.3} us p99, {:.3} us max",
+            b.host_us_per_cycle, b.host_us_p99, b.host_us_max
+        )
+    }
 }
 
 /// Runs `cycles` Cartesian cycles of `chain` (from the Panda's ready pose,
@@ -73,14 +90,6 @@ pub struct UartBench {
     pub state_rate_asked_hz: f64,
 }
 
-fn percentile(v: &mut [f64], p: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * p).round() as usize]
-}
-
 /// Runs the firmware `elf` under QEMU, connects a [`crate::serial::SerialLink`]
 /// over its emulated UART, times `requests` acknowledged requests, then
 /// counts state reports for `seconds` with one asked for every cycle.
@@ -113,8 +122,8 @@ pub fn bench_uart(
     let n = rtt.len();
     Ok(UartBench {
         requests: n,
-        uart_roundtrip_p99_ms: percentile(&mut rtt, 0.99),
-        uart_roundtrip_ms: percentile(&mut rtt, 0.5),
+        uart_roundtrip_p99_ms: percentile(&mut rtt, 0.99).unwrap_or(f64::NAN),
+        uart_roundtrip_ms: percentile(&mut rtt, 0.5).unwrap_or(f64::NAN),
         state_rate_hz: rate,
         state_rate_asked_hz: 1000.0,
     })
@@ -159,7 +168,7 @@ pub fn bench_plan() -> PlanBench {
     PlanBench {
         plans: times.len(),
         refused,
-        plan_p99_ms: percentile(&mut times, 0.99),
-        plan_ms: percentile(&mut times, 0.5),
+        plan_p99_ms: percentile(&mut times, 0.99).unwrap_or(f64::NAN),
+        plan_ms: percentile(&mut times, 0.5).unwrap_or(f64::NAN),
     }
 }

@@ -585,6 +585,48 @@ pub fn host_digest(blob: &[u8], image: &[u8]) -> Result<u32, String> {
     Ok(out.digest())
 }
 
+impl std::fmt::Display for SessionReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let r = self;
+        writeln!(f, "firmware run")?;
+        writeln!(
+            f,
+            "  states {} (missing {}), acks {}, errors {:?}",
+            r.states, r.states_missing, r.acks, r.errors
+        )?;
+        writeln!(
+            f,
+            "  target {:?} m, final {:?} m, error {:.2} mm",
+            r.target, r.final_position, r.final_error_mm
+        )?;
+        match r.safe_stop_after_ms {
+            Some(ms) => writeln!(
+                f,
+                "  silent host -> safe stop after {ms} ms (faults {:#x})",
+                r.faults
+            )?,
+            None => writeln!(
+                f,
+                "  silent host -> NO safe stop (mode {}, faults {:#x})",
+                r.final_mode, r.faults
+            )?,
+        }
+        writeln!(
+            f,
+            "  cycle max {:.1} us, overruns {}, bad frames fw {} host {}",
+            r.max_cycle_us, r.overruns, r.firmware_bad_frames, r.host_bad_frames
+        )?;
+        if let Some(m) = r.inference_matches {
+            writeln!(
+                f,
+                "  inference over the wire: {} us, equals host engine: {m}",
+                r.inference_us.unwrap_or(0)
+            )?;
+        }
+        Ok(())
+    }
+}
+
 /// Figures printed by the firmware benchmark.
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct FirmwareBench {
@@ -618,6 +660,42 @@ pub struct FirmwareBench {
     pub stack_inference_bytes: u64,
     /// Instructions per MAC of the DSP multiply-accumulate alone (3x3x64 -> 64 shape).
     pub kernel_insns_per_mac: f64,
+}
+
+impl std::fmt::Display for FirmwareBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let b = self;
+        writeln!(
+            f,
+            "firmware bench (QEMU mps2-an386 Cortex-M4F, -icount shift=0)"
+        )?;
+        writeln!(
+            f,
+            "  control cycle   {:8.0} instructions median, {:.0} max (7-DoF Cartesian + nullspace)",
+            b.insns_per_cycle, b.insns_per_cycle_max
+        )?;
+        writeln!(
+            f,
+            "  tiny inference  {:8.1} M instructions, {:.2} per MAC ({:.2} per MAC in conv layers)",
+            b.insns_per_inference / 1e6,
+            b.insns_per_mac,
+            b.conv_insns_per_mac
+        )?;
+        writeln!(
+            f,
+            "  MAC kernel      {:8.2} instructions per MAC (DSP, 3x3x64 -> 64 shape)",
+            b.kernel_insns_per_mac
+        )?;
+        writeln!(
+            f,
+            "  flash {} B, static RAM {} B, peak stack {} B (control {} B, inference {} B)",
+            b.flash_bytes,
+            b.ram_bytes,
+            b.stack_bytes,
+            b.stack_control_bytes,
+            b.stack_inference_bytes
+        )
+    }
 }
 
 /// Runs the benchmark ELF under QEMU with `-icount shift=0` and parses its figures.

@@ -37,6 +37,61 @@ pub struct FkReport {
     pub within_limits: bool,
 }
 
+impl std::fmt::Display for FkReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "  position (m)      {:?}", self.position)?;
+        writeln!(f, "  quaternion wxyz   {:?}", self.quaternion_wxyz)?;
+        writeln!(f, "  within limits     {}", self.within_limits)?;
+        writeln!(f, "  jacobian (vx vy vz wx wy wz rows)")?;
+        for row in &self.jacobian {
+            let cells: Vec<String> = row.iter().map(|x| format!("{x:8.4}")).collect();
+            writeln!(f, "    {}", cells.join(" "))?;
+        }
+        Ok(())
+    }
+}
+
+/// [`FkReport`] of a chain loaded from a URDF, with where it came from.
+#[derive(Clone, Debug, Serialize)]
+pub struct UrdfFk {
+    /// The robot's name in the URDF.
+    pub robot: String,
+    /// Joints of the chain.
+    pub dof: usize,
+    /// First link of the chain.
+    pub base_link: String,
+    /// Tool link.
+    pub tip_link: String,
+    /// Pose and Jacobian.
+    #[serde(flatten)]
+    pub fk: FkReport,
+}
+
+impl UrdfFk {
+    /// [`fk_report`] of `r`'s chain at `q`.
+    pub fn new(r: &crate::urdf::RobotChain, q: &[f32]) -> Result<Self, FkError> {
+        Ok(Self {
+            robot: r.name.clone(),
+            dof: r.chain.dof(),
+            base_link: r.base_link.clone(),
+            tip_link: r.tip_link.clone(),
+            fk: fk_report(&r.chain, q)?,
+        })
+    }
+}
+
+impl std::fmt::Display for UrdfFk {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = self;
+        writeln!(
+            f,
+            "{} ({} joints, {} -> {})",
+            s.robot, s.dof, s.base_link, s.tip_link
+        )?;
+        write!(f, "{}", s.fk)
+    }
+}
+
 /// Forward kinematics and Jacobian of `chain` at `q` (one value per joint).
 pub fn fk_report(chain: &Chain, q: &[f32]) -> Result<FkReport, FkError> {
     if q.len() != chain.dof() {

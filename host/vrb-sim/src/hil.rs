@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use vrb_core::control::{Faults, Mode};
 use vrb_core::kin::{self, MAX_JOINTS};
+use vrb_core::stats::percentile;
 use vrb_core::wire::{CtrlMsg, HostMsg, Joints};
 use vrb_robot::firmware::{FirmwareLink, LinkError};
 
@@ -93,14 +94,6 @@ fn joints(v: &kin::JointVec) -> Joints {
     let mut j = [0.0; MAX_JOINTS];
     j.copy_from_slice(v.as_slice());
     j
-}
-
-fn percentile(v: &mut [f64], p: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * p).round() as usize]
 }
 
 /// Runs the loop on a connected firmware; the kitchen should be freshly reset.
@@ -205,8 +198,8 @@ pub fn run_hil(
     let e = chain.fk(&q_end).tool.translation.vector;
     r.final_error_m =
         ((e.x - target[0]).powi(2) + (e.y - target[1]).powi(2) + (e.z - target[2]).powi(2)).sqrt();
-    r.roundtrip_ms_median = percentile(&mut rtt, 0.5);
-    r.roundtrip_ms_p99 = percentile(&mut rtt, 0.99);
+    r.roundtrip_ms_median = percentile(&mut rtt, 0.5).unwrap_or(f64::NAN);
+    r.roundtrip_ms_p99 = percentile(&mut rtt, 0.99).unwrap_or(f64::NAN);
     // The cut: no more states (no heartbeats). The firmware keeps cycling on
     // the last state; its watchdog must trip and its reports say so.
     let cut = Instant::now();

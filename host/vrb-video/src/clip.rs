@@ -20,7 +20,8 @@ use crate::detector::{TrueHand, detect, gauss};
 use crate::hand::{Grip, Hand, hand_rotation, rgba};
 use crate::motion::{Look, Plan, head_pose, in_view, min_jerk, shoulder, stance};
 use crate::scene::Scene;
-use crate::truth::{OBJECT_MARGIN_PX, apply_h, boundary_in_box, grow, homography, pose7};
+use crate::truth::{OBJECT_MARGIN_PX, boundary_in_box, grow, homography, pose7};
+use vrb_extract::homography::apply_rows;
 
 /// The geometry of a clip, fixed at its start.
 struct Staging {
@@ -390,14 +391,14 @@ fn truth(
     let contact_region = fr
         .region_at_contact
         .iter()
-        .map(|p| apply_h(h_contact, *p))
+        .map(|p| apply_rows(h_contact, *p))
         .filter(|p| finite(*p))
         .collect();
     let from = (contact_frame - 1) as usize;
     let hand_trajectory = fr.hand_centres[from..]
         .iter()
         .zip(&homographies[from..])
-        .map(|(c, h)| c.map(|c| apply_h(h, c)).filter(|p| finite(*p)))
+        .map(|(c, h)| c.map(|c| apply_rows(h, c)).filter(|p| finite(*p)))
         .collect();
     let k = ref_cam.intrinsics;
     SegmentTruth {

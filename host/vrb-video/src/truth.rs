@@ -42,22 +42,9 @@ pub fn homography(
 
 /// A box grown by `m` pixels, clipped to the frame.
 pub fn grow(b: [f64; 4], m: f64) -> [f64; 4] {
+    let g = vrb_extract::pipeline::grow(b, m);
     let (w, h) = (FRAME_WIDTH as f64, FRAME_HEIGHT as f64);
-    [
-        (b[0] - m).max(0.0),
-        (b[1] - m).max(0.0),
-        (b[2] + m).min(w),
-        (b[3] + m).min(h),
-    ]
-}
-
-/// A pixel through a row-major homography.
-pub fn apply_h(h: &[f64; 9], p: [f64; 2]) -> [f64; 2] {
-    let w = h[6] * p[0] + h[7] * p[1] + h[8];
-    [
-        (h[0] * p[0] + h[1] * p[1] + h[2]) / w,
-        (h[3] * p[0] + h[4] * p[1] + h[5]) / w,
-    ]
+    [g[0].max(0.0), g[1].max(0.0), g[2].min(w), g[3].min(h)]
 }
 
 /// The hand silhouette's boundary pixels (centres) inside a box: where the
@@ -109,6 +96,7 @@ pub fn pose7(p: &Isometry3<f64>) -> [f64; 7] {
 mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion};
+    use vrb_extract::homography::apply_rows;
 
     #[test]
     fn the_homography_of_a_camera_to_itself_is_the_identity() {
@@ -118,7 +106,7 @@ mod tests {
             UnitQuaternion::from_euler_angles(0.3, 0.1, -0.2),
         );
         let h = homography(&k, &c, &c, &Vector3::y(), &Point3::new(0.0, 0.5, 1.0));
-        let p = apply_h(&h, [100.0, 50.0]);
+        let p = apply_rows(&h, [100.0, 50.0]);
         assert!((p[0] - 100.0).abs() < 1e-9 && (p[1] - 50.0).abs() < 1e-9);
     }
 

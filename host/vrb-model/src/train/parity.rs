@@ -9,6 +9,7 @@ use serde::Serialize;
 use vrb_core::affordance::Affordance;
 use vrb_core::model::Model;
 use vrb_core::nn::Isa;
+use vrb_core::stats::median;
 
 use super::data::{self, Example};
 use super::loss::best_assignment;
@@ -42,14 +43,6 @@ pub struct Parity {
     pub waypoint_px_heldout_int8: f64,
     /// Blob size, bytes.
     pub blob_bytes: usize,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 fn d(a: [f32; 2], b: [f32; 2]) -> f64 {
@@ -146,12 +139,12 @@ pub fn quantize_run(
             config: cfg.name.clone(),
             calib_crops: calib.len(),
             heldout_crops: compare.len(),
-            contact_px_int8_vs_f32: median(c8f),
-            waypoint_px_int8_vs_f32: median(w8f),
-            contact_px_heldout_f32: median(cf),
-            contact_px_heldout_int8: median(c8),
-            waypoint_px_heldout_f32: median(wf),
-            waypoint_px_heldout_int8: median(w8),
+            contact_px_int8_vs_f32: median(&mut c8f).unwrap_or(f64::NAN),
+            waypoint_px_int8_vs_f32: median(&mut w8f).unwrap_or(f64::NAN),
+            contact_px_heldout_f32: median(&mut cf).unwrap_or(f64::NAN),
+            contact_px_heldout_int8: median(&mut c8).unwrap_or(f64::NAN),
+            waypoint_px_heldout_f32: median(&mut wf).unwrap_or(f64::NAN),
+            waypoint_px_heldout_int8: median(&mut w8).unwrap_or(f64::NAN),
             blob_bytes,
         },
     ))

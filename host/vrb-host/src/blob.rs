@@ -1,0 +1,78 @@
+//! `vrb-host demo-blob` and `expect`: random-weight blobs and the firmware
+//! self-test's expectation.
+
+use crate::{config, write_atomic};
+use clap::Args;
+use std::path::PathBuf;
+
+/// Arguments of `demo-blob`.
+#[derive(Args)]
+pub(crate) struct DemoBlobArgs {
+    /// `paper` or `tiny`.
+    #[arg(long, default_value = "tiny")]
+    config: String,
+    /// Output `.vrbq` file.
+    #[arg(long)]
+    out: PathBuf,
+    /// Weight seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Also write a demo input crop and the int8 engine's output digest
+    /// for it (what the firmware self-test compares against).
+    #[arg(long)]
+    expect: Option<PathBuf>,
+}
+
+/// Arguments of `expect`.
+#[derive(Args)]
+pub(crate) struct ExpectArgs {
+    /// The `.vrbq` the firmware embeds.
+    #[arg(long)]
+    blob: PathBuf,
+    /// Output file (crop bytes, then the digest, little-endian).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub(crate) fn demo_blob(a: DemoBlobArgs) -> Result<(), String> {
+    let cfg = config(&a.config)?;
+    let device = burn::tensor::Device::flex();
+    device.seed(a.seed);
+    let net = vrb_model::net::AffordanceNet::new(&cfg, &device);
+    let calib: Vec<Vec<u8>> = (0..4)
+        .map(|s| vrb_model::bench::demo_image(cfg.crop, s))
+        .collect();
+    let blob = vrb_model::quantize::calibrate_and_build(&net, &cfg, &calib, &device)
+        .map_err(|e| e.to_string())?;
+    write_atomic(&a.out, &blob)?;
+    eprintln!("wrote {} ({} bytes)", a.out.display(), blob.len());
+    match a.expect {
+        Some(path) => write_expect(&blob, &path),
+        None => Ok(()),
+    }
+}
+
+pub(crate) fn expect(a: ExpectArgs) -> Result<(), String> {
+    let bytes = std::fs::read(&a.blob).map_err(|e| format!("{}: {e}", a.blob.display()))?;
+    write_expect(&bytes, &a.out).map_err(|e| format!("{}: {e}", a.blob.display()))
+}
+
+/// The firmware self-test's expectation for a blob: a demo input crop of
+/// the blob's size followed by the int8 engine's output digest for it.
+fn write_expect(blob: &[u8], path: &std::path::Path) -> Result<(), String> {
+    let model = vrb_core::model::Model::load(blob).map_err(|e| format!("blob: {e:?}"))?;
+    let (w, h) = model.input_size();
+    if w != h {
+        return Err(format!("a {w}x{h} input: the demo crop is square"));
+    }
+    let image = vrb_model::bench::demo_image(w, 99);
+    let digest = vrb_model::bench::int8_digest(blob, &image)?;
+    let mut bytes = image;
+    bytes.extend_from_slice(&digest.to_le_bytes());
+    write_atomic(path, &bytes)?;
+    eprintln!(
+        "wrote {} (input crop + output digest {digest:08x})",
+        path.display()
+    );
+    Ok(())
+}
