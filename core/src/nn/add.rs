@@ -91,6 +91,7 @@ pub fn add_s8(isa: Isa, p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) -> Resu
             return Ok(());
         }
     }
+    let _ = isa;
     scalar_add(p, a, b, out);
     Ok(())
 }

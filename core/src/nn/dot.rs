@@ -270,18 +270,19 @@ pub fn mac_rows_bytes(
             // SAFETY: AVX2 and AVX-VNNI available; lengths checked above.
             unsafe {
                 vnni::mac_rows_bytes(patches, np, len, stride, in_zp, weights, wsum, cout, acc)
-            }
+            };
+            Ok(())
         }
         #[cfg(target_arch = "x86_64")]
         Isa::Avx512Vnni if isa.available() => {
             // SAFETY: AVX2, AVX512-VNNI and VL available; lengths checked above.
             unsafe {
                 vnni512::mac_rows_bytes(patches, np, len, stride, in_zp, weights, wsum, cout, acc)
-            }
+            };
+            Ok(())
         }
-        _ => return Err(NnError::Param),
+        _ => Err(NnError::Param),
     }
-    Ok(())
 }
 
 /// `dst[i] = src[i] + 128` as u8: the byte patches' values.
@@ -399,9 +400,9 @@ pub const fn block_rows(len: usize) -> usize {
 
 /// Sum of each of the `rows` weight rows of `len` (`out[r]`).
 pub fn weight_sums(weights: &[i8], len: usize, out: &mut [i32]) {
-    #[cfg(all(target_arch = "x86_64", feature = "std"))]
+    #[cfg(target_arch = "x86_64")]
     {
-        if std::is_x86_feature_detected!("avx2") {
+        if Isa::Avx2.available() {
             // SAFETY: AVX2 is available.
             unsafe { avx2::weight_sums(weights, len, out) };
             return;

@@ -8,12 +8,12 @@
 use core::sync::atomic::Ordering;
 use cortex_m_rt::{entry, exception};
 use cortex_m_semihosting::hprintln;
-use vrb_core::stats::median;
 use vrb_core::kin::{panda, panda_ready};
 use vrb_core::model::Model;
 use vrb_core::model::format::Op;
 use vrb_core::nn::Isa;
 use vrb_core::plant::Shuttle;
+use vrb_core::stats::median;
 use vrb_firmware::app::{self, Arena};
 use vrb_firmware::clock::{self, WRAPS};
 

@@ -49,9 +49,9 @@ impl IsaChoice {
 /// `bench infer`'s arguments.
 #[derive(Args)]
 pub struct InferArgs {
-    /// `paper` or `tiny`.
-    #[arg(long, default_value = "paper")]
-    config: String,
+    /// Network configuration.
+    #[arg(long, value_enum, default_value = "paper")]
+    config: crate::ConfigChoice,
     /// int8 kernel path.
     #[arg(long, value_enum, default_value = "auto")]
     isa: IsaChoice,
@@ -85,7 +85,7 @@ pub fn infer(a: InferArgs, heap_probe: &dyn Fn() -> u64) -> Result<(), String> {
     }
     let isa = a.isa.isa()?;
     let w = match &a.weights {
-        None => Weights::Random(crate::config(&a.config)?, a.seed),
+        None => Weights::Random(a.config.net(), a.seed),
         Some(path) => weights(path, a.blob.as_deref())?,
     };
     let progress = |s: &str| eprintln!("[bench infer] {s}");

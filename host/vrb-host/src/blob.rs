@@ -1,16 +1,16 @@
 //! `vrb-host demo-blob` and `expect`: random-weight blobs and the firmware
 //! self-test's expectation.
 
-use crate::{config, write_atomic};
+use crate::write_atomic;
 use clap::Args;
 use std::path::PathBuf;
 
 /// Arguments of `demo-blob`.
 #[derive(Args)]
 pub(crate) struct DemoBlobArgs {
-    /// `paper` or `tiny`.
-    #[arg(long, default_value = "tiny")]
-    config: String,
+    /// Network configuration.
+    #[arg(long, value_enum, default_value = "tiny")]
+    config: crate::ConfigChoice,
     /// Output `.vrbq` file.
     #[arg(long)]
     out: PathBuf,
@@ -35,7 +35,7 @@ pub(crate) struct ExpectArgs {
 }
 
 pub(crate) fn demo_blob(a: DemoBlobArgs) -> Result<(), String> {
-    let cfg = config(&a.config)?;
+    let cfg = a.config.net();
     let device = burn::tensor::Device::flex();
     device.seed(a.seed);
     let net = vrb_model::net::AffordanceNet::new(&cfg, &device);

@@ -112,9 +112,22 @@ enum BenchCmd {
     Control(robot::ControlArgs),
 }
 
-pub(crate) fn config(name: &str) -> Result<vrb_model::config::NetConfig, String> {
-    vrb_model::config::NetConfig::by_name(name)
-        .ok_or_else(|| format!("unknown --config `{name}` (expected `paper` or `tiny`)"))
+/// `--config`: the network configurations.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub(crate) enum ConfigChoice {
+    /// The paper's sizes (ResNet18 at 150 px, 6 transformer layers).
+    Paper,
+    /// A quarter of the widths at 96 px: weights under 1 MB (tests, firmware).
+    Tiny,
+}
+
+impl ConfigChoice {
+    pub(crate) fn net(self) -> vrb_model::config::NetConfig {
+        match self {
+            ConfigChoice::Paper => vrb_model::config::NetConfig::paper(),
+            ConfigChoice::Tiny => vrb_model::config::NetConfig::tiny(),
+        }
+    }
 }
 
 /// Print `report` as one JSON object (`json`) or as its text.

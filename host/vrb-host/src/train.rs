@@ -12,9 +12,9 @@ pub struct TrainArgs {
     /// Labels folder (an extraction's output: labels.jsonl and crops/).
     #[arg(long)]
     data: PathBuf,
-    /// `tiny` or `paper`.
-    #[arg(long, default_value = "tiny")]
-    config: String,
+    /// Network configuration.
+    #[arg(long, value_enum, default_value = "tiny")]
+    config: crate::ConfigChoice,
     /// Run folder: checkpoint/, metrics.jsonl.
     #[arg(long)]
     out: PathBuf,
@@ -44,8 +44,7 @@ pub struct TrainArgs {
 
 /// Runs `train`.
 pub fn run(a: TrainArgs) -> Result<(), String> {
-    let net = vrb_model::config::NetConfig::by_name(&a.config)
-        .ok_or_else(|| format!("--config `{}`: expected `tiny` or `paper`", a.config))?;
+    let net = a.config.net();
     let devices = vrb_model::train::parallel::parse_devices(&a.device)?;
     if a.batch == 0 || a.epochs == 0 {
         return Err("--batch and --epochs must be at least 1".into());
