@@ -27,9 +27,9 @@ pub struct RunArgs {
     /// `sim` (the MuJoCo kitchen in this process), `serial:PORT` or `can:IFACE`.
     #[arg(long, default_value = "sim")]
     link: String,
-    /// `panda` or `stretch`.
-    #[arg(long, default_value = "panda")]
-    robot: String,
+    /// The arm the plan is for.
+    #[arg(long, value_enum, default_value = "panda")]
+    robot: RobotChoice,
     /// Calibration JSON (intrinsics, base_from_camera, depth_unit_m). With
     /// the simulator it defaults to the simulated camera's.
     #[arg(long)]
@@ -65,8 +65,8 @@ pub struct RunArgs {
     /// How a contact's depth is read: `nearest` (the nearest surface near
     /// the contact, the 20 % depth quantile in a 9x9 window: the handle bar,
     /// not the door behind it) or `median` (median of valid depth in 7x7).
-    #[arg(long, default_value = "nearest")]
-    lift: String,
+    #[arg(long, value_enum, default_value = "nearest")]
+    lift: LiftDepth,
     /// Fractions of the predicted trajectory to try in turn when the whole
     /// of it leaves the arm's reach (`1` alone: all or nothing).
     #[arg(long, default_value = "1,0.6,0.35", value_delimiter = ',')]
@@ -93,13 +93,48 @@ pub struct RunArgs {
     json: bool,
 }
 
-/// How `lift` reads a contact's depth (see `run --lift`).
+/// `run --robot`.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RobotChoice {
+    /// Franka Panda (7-DoF): the simulator's, the firmware's and the CAN link's arm.
+    Panda,
+    /// Hello Robot Stretch (plans only, with --image/--depth --dry-run).
+    Stretch,
+}
+
+impl RobotChoice {
+    fn name(self) -> &'static str {
+        match self {
+            RobotChoice::Panda => "panda",
+            RobotChoice::Stretch => "stretch",
+        }
+    }
+}
+
+/// Refuses `--robot` other than the Panda where `what` drives one.
+fn needs_panda(a: &RunArgs, what: &str) -> Result<(), String> {
+    match a.robot {
+        RobotChoice::Panda => Ok(()),
+        r => Err(format!("--robot {}: {what}", r.name())),
+    }
+}
+
+/// How `run` and `lift` read a contact's depth.
 #[derive(Clone, Copy, clap::ValueEnum)]
 pub enum LiftDepth {
     /// The nearest surface near the contact (the handle, not the door behind).
     Nearest,
     /// The median of valid depth in 7x7.
     Median,
+}
+
+impl LiftDepth {
+    fn rule(self) -> DepthRule {
+        match self {
+            LiftDepth::Nearest => Choice::handles().depth,
+            LiftDepth::Median => DepthRule::default(),
+        }
+    }
 }
 
 /// The frame `lift` reports in.
@@ -158,10 +193,7 @@ pub fn lift(a: LiftArgs) -> Result<(), String> {
     let engine = Engine::open(&a.model).map_err(|e| e.to_string())?;
     let rgbd = Rgbd::load(&a.image, &a.depth, &a.camera).map_err(|e| e.to_string())?;
     let pred = predict(&engine, &rgbd.rgb, a.r#box).map_err(|e| e.to_string())?;
-    let rule = match a.lift {
-        LiftDepth::Nearest => Choice::handles().depth,
-        LiftDepth::Median => DepthRule::default(),
-    };
+    let rule = a.lift.rule();
     let plane = match a.plane {
         LiftPlane::Image => TrajectoryPlane::Image,
         LiftPlane::Horizontal => TrajectoryPlane::Horizontal,
@@ -262,12 +294,10 @@ pub fn run(a: RunArgs) -> Result<(), String> {
             ));
         }
     }
-    if a.robot != "panda" {
-        return Err(format!(
-            "--robot {}: the simulator's arm is a Panda (plan for a {} with --image/--depth --dry-run)",
-            a.robot, a.robot
-        ));
-    }
+    needs_panda(
+        &a,
+        "the simulator's arm is a Panda (plan for another arm with --image/--depth --dry-run)",
+    )?;
     let task: Task = a.task.parse().map_err(|e: String| e)?;
     let choice = choice(&a)?;
     let scene = SceneId::parse(&a.scene)?;
@@ -364,7 +394,7 @@ pub fn run(a: RunArgs) -> Result<(), String> {
     if a.json {
         let out = json!({
             "link": a.link,
-            "robot": a.robot,
+            "robot": a.robot.name(),
             "task": task.name(),
             "model": a.model.display().to_string(),
             "engine": engine.kind(),
@@ -400,11 +430,7 @@ fn stiffness(v: &[f64]) -> Result<Stiffness, String> {
 
 /// The contact/trajectory choice from `--lift`, `--travel-scales` and `--planes`.
 fn choice(a: &RunArgs) -> Result<Choice, String> {
-    let depth = match a.lift.as_str() {
-        "nearest" => Choice::handles().depth,
-        "median" => DepthRule::default(),
-        other => return Err(format!("--lift {other}: expected nearest or median")),
-    };
+    let depth = a.lift.rule();
     if a.travel_scales.is_empty() || a.travel_scales.iter().any(|&s| !(s > 0.0 && s <= 1.0)) {
         return Err(format!(
             "--travel-scales {:?}: each must be in (0, 1]",
@@ -473,12 +499,7 @@ fn run_on_image(
         vrb_robot::lift::Rgbd::load(image, depth_path, calib_path).map_err(|e| e.to_string())?;
     let pred = predict(engine, &rgb, a.r#box).map_err(|e| e.to_string())?;
     if let (false, LinkSpec::Serial(ep)) = (a.dry_run, &spec) {
-        if a.robot != "panda" {
-            return Err(format!(
-                "--robot {}: the firmware drives a Panda (vrb_core::kin::panda)",
-                a.robot
-            ));
-        }
+        needs_panda(a, "the firmware drives a Panda (vrb_core::kin::panda)")?;
         // TCP endpoints are taken for QEMU's emulated UART (slow: longer watchdog).
         let opts = match ep {
             Endpoint::Tcp(_) => SerialOpts::qemu(),
@@ -488,17 +509,12 @@ fn run_on_image(
         return act_on_link(a, Guarded::new(link), &calib, &depth, &pred, cfg);
     }
     if let (false, LinkSpec::Can(iface)) = (a.dry_run, &spec) {
-        if a.robot != "panda" {
-            return Err(format!(
-                "--robot {}: the CAN link drives seven CiA 402 joints as a Panda",
-                a.robot
-            ));
-        }
+        needs_panda(a, "the CAN link drives seven CiA 402 joints as a Panda")?;
         let bus = SocketBus::open(iface).map_err(|e| e.to_string())?;
         let link = CanLink::open(bus, vrb_core::kin::panda()).map_err(|e| e.to_string())?;
         return act_on_link(a, Guarded::new(link), &calib, &depth, &pred, cfg);
     }
-    let robot = Robot::by_name(&a.robot)?;
+    let robot = Robot::by_name(a.robot.name())?;
     let home = robot.home.clone();
     let chosen = choose_plan(
         &robot,
@@ -514,7 +530,7 @@ fn run_on_image(
     if a.json {
         println!(
             "{}",
-            json!({"robot": a.robot, "contacts": pred.contacts, "waypoints": pred.waypoints,
+            json!({"robot": a.robot.name(), "contacts": pred.contacts, "waypoints": pred.waypoints,
                    "plan": plan_json(&chosen), "dry_run": true})
         );
     } else {
@@ -523,7 +539,7 @@ fn run_on_image(
             image.display(),
             engine.kind(),
             pred.contacts.len(),
-            a.robot
+            a.robot.name()
         );
         print_plan(&chosen);
     }
@@ -575,7 +591,7 @@ fn act_on_link<L: ArmLink>(
     if a.json {
         println!(
             "{}",
-            json!({"link": link.inner_mut().name(), "robot": a.robot,
+            json!({"link": link.inner_mut().name(), "robot": a.robot.name(),
                    "model": a.model.display().to_string(), "contacts": pred.contacts,
                    "waypoints": pred.waypoints, "plan": plan_json(&chosen), "dry_run": false,
                    "execution": report, "seconds": t0.elapsed().as_secs_f64()})
