@@ -95,7 +95,7 @@ impl SpinPool {
             let inner = Arc::clone(&pool.inner);
             let h = std::thread::Builder::new()
                 .name(format!("vrb-int8-{}", k + 1))
-                .spawn(move || helper(&inner, k))?;
+                .spawn(move || helper(&inner, k, 0))?;
             pool.helpers.push((h.thread().clone(), h));
         }
         Ok(pool)
@@ -159,9 +159,11 @@ impl Drop for SpinPool {
     }
 }
 
-/// A helper's life: wait for a new epoch (spinning, then parked), help.
-fn helper(inner: &Inner, k: usize) {
-    let mut seen = inner.epoch.load(SeqCst);
+/// A helper's life: wait for an epoch after `seen` (spinning, then
+/// parked), help. `seen` is the epoch when the pool was made, not when this
+/// thread first runs: a thread scheduled late must still see the posts and
+/// the shutdown that came before it ran (reading it here once hung `Drop`).
+fn helper(inner: &Inner, k: usize, mut seen: usize) {
     loop {
         let mut idle_since = Instant::now();
         let mut spins = 0u32;
@@ -258,6 +260,38 @@ mod tests {
         };
         assert_eq!(pool.run(&mut s, &boom), Err(NnError::Param));
         assert_eq!(pool.run(&mut s, &|_| Ok(())), Ok(()));
+    }
+
+    #[test]
+    fn a_helper_that_starts_after_shutdown_returns() {
+        let inner = Arc::new(Inner {
+            task: AtomicPtr::new(std::ptr::null_mut()),
+            epoch: AtomicUsize::new(0),
+            inside: AtomicUsize::new(0),
+            sleeping: vec![AtomicBool::new(false)],
+            stop: AtomicBool::new(false),
+        });
+        // What Drop does before the helper thread is first scheduled.
+        inner.stop.store(true, SeqCst);
+        inner.epoch.fetch_add(1, SeqCst);
+        let (tx, rx) = std::sync::mpsc::channel();
+        let i = Arc::clone(&inner);
+        std::thread::spawn(move || {
+            helper(&i, 0, 0);
+            tx.send(()).unwrap();
+        });
+        let waited = rx.recv_timeout(Duration::from_secs(20));
+        assert!(
+            waited.is_ok(),
+            "the helper waits for a post that came before it ran"
+        );
+    }
+
+    #[test]
+    fn pools_dropped_at_once_shut_down() {
+        for _ in 0..200 {
+            drop(SpinPool::new(4).unwrap());
+        }
     }
 
     #[test]
