@@ -1,6 +1,6 @@
 //! Puts `memory.x` on the linker path and embeds the model blob named by
-//! `VRB_BLOB` (written by `vrb-host demo-blob`; `make firmware-check` does it),
-//! and the self-test's expectation named by `VRB_EXPECT` (`demo-blob --expect`).
+//! `VRB_BLOB` (`make firmware` copies the committed trained tiny blob there),
+//! and the self-test's expectation named by `VRB_EXPECT` (`vrb-host expect`).
 
 use std::path::PathBuf;
 

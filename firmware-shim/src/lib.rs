@@ -18,8 +18,9 @@ pub mod semihost;
 pub mod uart;
 pub mod watchdog;
 
-/// The model blob the firmware was built with (`VRB_BLOB`; empty if none).
+/// The model blob the firmware was built with (`VRB_BLOB`: `make firmware`
+/// passes the committed trained tiny model; empty if none).
 pub static BLOB: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/model.vrbq"));
 /// The self-test's input crop followed by the host engine's output digest
-/// (`VRB_EXPECT`, written by `vrb-host demo-blob --expect`; empty if none).
+/// (`VRB_EXPECT`, written by `vrb-host expect`; empty if none).
 pub static EXPECT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/expect.bin"));
