@@ -195,257 +195,304 @@ impl<'g, 'd> Binder<'g, 'd> {
             *slot = Some(self.loc(id)?);
         }
         let output = self.out(op.output())?;
-        let (kernel, scratch_off, words) = match *op {
-            Op::Conv2d(c) => {
-                let (args, w, words) = self.conv(
-                    &c,
-                    |a| conv2d_scratch_len(a.input, &a.window, a.output),
-                    conv2d_check,
-                )?;
-                (Kernel::Conv2d(args, w), c.scratch, words)
-            }
-            Op::DepthwiseConv2d(c) => {
-                let (args, w, words) =
-                    self.conv(&c, |a| depthwise_scratch_len(a.output), depthwise_check)?;
-                (Kernel::Depthwise(args, w), c.scratch, words)
-            }
-            Op::ConvTranspose2d(c) => {
-                let (args, w, words) = self.conv(
-                    &c,
-                    |a| conv_transpose_scratch_len(a.input, &a.window, a.output),
-                    conv_transpose_check,
-                )?;
-                (Kernel::ConvTranspose(args, w), c.scratch, words)
-            }
-            Op::Linear {
-                input,
-                output: out,
-                weights,
-                params,
-                act,
-                scratch,
-            } => {
-                let (ti, di) = self.int8(input)?;
-                let to = self.tensor(out)?;
-                if (to.dims.h, to.dims.w) != (di.h, di.w) {
-                    return Err(Fault::Shape);
-                }
-                let args = LinearArgs {
-                    rows: di.pixels(),
-                    cin: di.c as usize,
-                    cout: to.dims.c as usize,
-                    in_zp: ti.zero_point,
-                    out_zp: to.zero_point,
-                    params: ChannelParams::new(self.section(params)?)?,
-                    act,
-                };
-                let w = self.i8s(weights)?;
-                let words = linear_scratch_len(args.cin, args.cout);
-                linear_check(&args, di.elems()?, w.len(), to.dims.elems()?, words)?;
-                let k = match to.dtype {
-                    DType::I8 => {
-                        self.int8(out)?;
-                        Kernel::Linear(args, w)
-                    }
-                    DType::I32 => Kernel::LinearI32(args, w),
-                };
-                (k, scratch, words)
-            }
-            Op::Add {
-                a,
-                b,
-                output: out,
-                args,
-            } => {
-                let (ta, da) = self.int8(a)?;
-                let (tb, db) = self.int8(b)?;
-                let (to, dout) = self.int8(out)?;
-                if da != db || da != dout {
-                    return Err(Fault::Shape);
-                }
-                if args.a_zp != ta.zero_point
-                    || args.b_zp != tb.zero_point
-                    || args.out_zp != to.zero_point
-                    || !args.is_valid()
-                {
-                    return Err(Fault::Quant);
-                }
-                (Kernel::Add(args), 0, 0)
-            }
-            Op::MaxPool {
-                input,
-                output: out,
-                window,
-                act,
-            } => {
-                let (ti, di) = self.int8(input)?;
-                let (to, dout) = self.int8(out)?;
-                if ti.zero_point != to.zero_point || ti.scale != to.scale {
-                    return Err(Fault::Quant);
-                }
-                window.check_forward(di, dout)?;
-                if di.c != dout.c || !act.is_valid() {
-                    return Err(Fault::Shape);
-                }
-                (Kernel::MaxPool(di, dout, window, act), 0, 0)
-            }
-            Op::GlobalAvgPool {
-                input,
-                output: out,
-                mult,
-                scratch,
-            } => {
-                let (ti, di) = self.int8(input)?;
-                let (to, dout) = self.int8(out)?;
-                if dout != Dims::new(1, 1, di.c) {
-                    return Err(Fault::Shape);
-                }
-                if !mult.is_valid() || di.pixels() > crate::nn::pool::MAX_POOL_PIXELS {
-                    return Err(Fault::Quant);
-                }
-                (
-                    Kernel::GlobalAvgPool(di, ti.zero_point, to.zero_point, mult),
-                    scratch,
-                    di.c as usize,
-                )
-            }
-            Op::LayerNorm {
-                input,
-                output: out,
-                params,
-                eps_c2,
-            } => {
-                let (ti, di) = self.int8(input)?;
-                let (to, dout) = self.int8(out)?;
-                if di != dout {
-                    return Err(Fault::Shape);
-                }
-                let args = LayerNormArgs {
-                    rows: di.pixels(),
-                    channels: di.c as usize,
-                    in_zp: ti.zero_point,
-                    out_zp: to.zero_point,
-                    eps_c2,
-                    params: ChannelParams::new(self.section(params)?)?,
-                };
-                if args.channels > crate::nn::layer_norm::MAX_LAYER_NORM_CHANNELS
-                    || args.params.len() != args.channels
-                {
-                    return Err(Fault::Kernel(NnError::Param));
-                }
-                (Kernel::LayerNorm(args), 0, 0)
-            }
-            Op::Lut {
-                input,
-                output: out,
-                table,
-            } => {
-                let (_, di) = self.int8(input)?;
-                let (_, dout) = self.int8(out)?;
-                if di != dout {
-                    return Err(Fault::Shape);
-                }
-                let t = self.i8s(table)?;
-                if t.len() != LUT_LEN {
-                    return Err(Fault::SectionLength);
-                }
-                (Kernel::Lut(t), 0, 0)
-            }
-            Op::Softmax {
-                input,
-                output: out,
-                mult,
-                table,
-                scratch,
-            } => {
-                let (_, di) = self.int8(input)?;
-                let (to, dout) = self.int8(out)?;
-                if di != dout || to.zero_point != -128 {
-                    return Err(Fault::Shape);
-                }
-                let cols = di.c as usize;
-                if !mult.is_valid() || cols > crate::nn::softmax::MAX_SOFTMAX_LEN {
-                    return Err(Fault::Quant);
-                }
-                let t = ExpTable::new(self.section(table)?)?;
-                (
-                    Kernel::Softmax(di.pixels(), cols, mult, t),
-                    scratch,
-                    cols + cols.div_ceil(2),
-                )
-            }
-            Op::Attention {
-                input,
-                output: out,
-                heads,
-                score_mult,
-                out_mult,
-                table,
-                scratch,
-            } => {
-                let (ti, di) = self.int8(input)?;
-                let (to, dout) = self.int8(out)?;
-                if (di.h, di.w) != (dout.h, dout.w) || di.c as usize != 3 * dout.c as usize {
-                    return Err(Fault::Shape);
-                }
-                let args = AttentionArgs {
-                    tokens: di.pixels(),
-                    width: dout.c as usize,
-                    heads: heads as usize,
-                    qkv_zp: ti.zero_point,
-                    out_zp: to.zero_point,
-                    score_mult,
-                    table: ExpTable::new(self.section(table)?)?,
-                    out_mult,
-                };
-                let words = attention_scratch_len(args.tokens, args.width, args.heads);
-                attention_check(&args, di.elems()?, dout.elems()?, words)?;
-                (Kernel::Attention(args), scratch, words)
-            }
-            Op::SoftArgmax {
-                input,
-                output: out,
-                mult,
-                table,
-            } => {
-                let (_, di) = self.int8(input)?;
-                let to = self.tensor(out)?;
-                if to.dtype != DType::I32 || to.dims != Dims::new(1, di.c, 2) {
-                    return Err(Fault::Shape);
-                }
-                if !mult.is_valid() || di.pixels() > crate::nn::soft_argmax::MAX_HEATMAP_PIXELS {
-                    return Err(Fault::Quant);
-                }
-                (
-                    Kernel::SoftArgmax(di, mult, ExpTable::new(self.section(table)?)?),
-                    0,
-                    0,
-                )
-            }
-        };
+        let (kernel, words) = self.kernel(op)?;
+        let scratch_off = op.scratch();
         let scratch = if words == 0 {
             0..0
         } else {
             self.scratch(scratch_off, words)?
         };
-        // The output must not alias anything else the kernel touches.
-        let overlaps = |a: &Range<usize>, b: &Range<usize>| a.start < b.end && b.start < a.end;
-        for loc in inputs.iter().flatten() {
-            if let Loc::Arena(r) = loc
-                && (overlaps(r, &output) || overlaps(r, &scratch))
-            {
-                return Err(Fault::Overlap);
-            }
-        }
-        if overlaps(&output, &scratch) {
-            return Err(Fault::Overlap);
-        }
+        check_aliasing(&inputs, &output, &scratch)?;
         Ok(Bound {
             kernel,
             inputs,
             output,
             scratch,
         })
+    }
+
+    /// The operator's kernel with its arguments checked, and the words of
+    /// working memory it needs (at `op.scratch()`).
+    fn kernel(&self, op: &Op) -> Result<(Kernel<'d>, usize), Fault> {
+        let none = |k: Kernel<'d>| (k, 0);
+        Ok(match *op {
+            Op::Conv2d(c) => {
+                let (args, w, words) = self.conv(&c, conv2d_words, conv2d_check)?;
+                (Kernel::Conv2d(args, w), words)
+            }
+            Op::DepthwiseConv2d(c) => {
+                let (args, w, words) = self.conv(&c, depthwise_words, depthwise_check)?;
+                (Kernel::Depthwise(args, w), words)
+            }
+            Op::ConvTranspose2d(c) => {
+                let (args, w, words) = self.conv(&c, conv_transpose_words, conv_transpose_check)?;
+                (Kernel::ConvTranspose(args, w), words)
+            }
+            Op::Linear {
+                input,
+                output,
+                weights,
+                params,
+                act,
+                ..
+            } => self.linear(input, output, weights, params, act)?,
+            Op::Add { a, b, output, args } => none(self.add(a, b, output, args)?),
+            Op::MaxPool {
+                input,
+                output,
+                window,
+                act,
+            } => none(self.max_pool(input, output, window, act)?),
+            Op::GlobalAvgPool {
+                input,
+                output,
+                mult,
+                ..
+            } => self.global_avg_pool(input, output, mult)?,
+            Op::LayerNorm {
+                input,
+                output,
+                params,
+                eps_c2,
+            } => none(self.layer_norm(input, output, params, eps_c2)?),
+            Op::Lut {
+                input,
+                output,
+                table,
+            } => none(self.lut(input, output, table)?),
+            Op::Softmax {
+                input,
+                output,
+                mult,
+                table,
+                ..
+            } => self.softmax(input, output, mult, table)?,
+            Op::Attention {
+                input,
+                output,
+                heads,
+                score_mult,
+                out_mult,
+                table,
+                ..
+            } => self.attention(input, output, heads, (score_mult, out_mult), table)?,
+            Op::SoftArgmax {
+                input,
+                output,
+                mult,
+                table,
+            } => none(self.soft_argmax(input, output, mult, table)?),
+        })
+    }
+
+    fn linear(
+        &self,
+        input: TensorId,
+        out: TensorId,
+        weights: Section,
+        params: Section,
+        act: Act,
+    ) -> Result<(Kernel<'d>, usize), Fault> {
+        let (ti, di) = self.int8(input)?;
+        let to = self.tensor(out)?;
+        if (to.dims.h, to.dims.w) != (di.h, di.w) {
+            return Err(Fault::Shape);
+        }
+        let args = LinearArgs {
+            rows: di.pixels(),
+            cin: di.c as usize,
+            cout: to.dims.c as usize,
+            in_zp: ti.zero_point,
+            out_zp: to.zero_point,
+            params: ChannelParams::new(self.section(params)?)?,
+            act,
+        };
+        let w = self.i8s(weights)?;
+        let words = linear_scratch_len(args.cin, args.cout);
+        linear_check(&args, di.elems()?, w.len(), to.dims.elems()?, words)?;
+        let k = match to.dtype {
+            DType::I8 => {
+                self.int8(out)?;
+                Kernel::Linear(args, w)
+            }
+            DType::I32 => Kernel::LinearI32(args, w),
+        };
+        Ok((k, words))
+    }
+
+    fn add(
+        &self,
+        a: TensorId,
+        b: TensorId,
+        out: TensorId,
+        args: AddArgs,
+    ) -> Result<Kernel<'d>, Fault> {
+        let (ta, da) = self.int8(a)?;
+        let (tb, db) = self.int8(b)?;
+        let (to, dout) = self.int8(out)?;
+        if da != db || da != dout {
+            return Err(Fault::Shape);
+        }
+        if args.a_zp != ta.zero_point
+            || args.b_zp != tb.zero_point
+            || args.out_zp != to.zero_point
+            || !args.is_valid()
+        {
+            return Err(Fault::Quant);
+        }
+        Ok(Kernel::Add(args))
+    }
+
+    fn max_pool(
+        &self,
+        input: TensorId,
+        out: TensorId,
+        window: Window,
+        act: Act,
+    ) -> Result<Kernel<'d>, Fault> {
+        let (ti, di) = self.int8(input)?;
+        let (to, dout) = self.int8(out)?;
+        if ti.zero_point != to.zero_point || ti.scale != to.scale {
+            return Err(Fault::Quant);
+        }
+        window.check_forward(di, dout)?;
+        if di.c != dout.c || !act.is_valid() {
+            return Err(Fault::Shape);
+        }
+        Ok(Kernel::MaxPool(di, dout, window, act))
+    }
+
+    fn global_avg_pool(
+        &self,
+        input: TensorId,
+        out: TensorId,
+        mult: Multiplier,
+    ) -> Result<(Kernel<'d>, usize), Fault> {
+        let (ti, di) = self.int8(input)?;
+        let (to, dout) = self.int8(out)?;
+        if dout != Dims::new(1, 1, di.c) {
+            return Err(Fault::Shape);
+        }
+        if !mult.is_valid() || di.pixels() > crate::nn::pool::MAX_POOL_PIXELS {
+            return Err(Fault::Quant);
+        }
+        let k = Kernel::GlobalAvgPool(di, ti.zero_point, to.zero_point, mult);
+        Ok((k, di.c as usize))
+    }
+
+    fn layer_norm(
+        &self,
+        input: TensorId,
+        out: TensorId,
+        params: Section,
+        eps_c2: u64,
+    ) -> Result<Kernel<'d>, Fault> {
+        let (ti, di) = self.int8(input)?;
+        let (to, dout) = self.int8(out)?;
+        if di != dout {
+            return Err(Fault::Shape);
+        }
+        let args = LayerNormArgs {
+            rows: di.pixels(),
+            channels: di.c as usize,
+            in_zp: ti.zero_point,
+            out_zp: to.zero_point,
+            eps_c2,
+            params: ChannelParams::new(self.section(params)?)?,
+        };
+        if args.channels > crate::nn::layer_norm::MAX_LAYER_NORM_CHANNELS
+            || args.params.len() != args.channels
+        {
+            return Err(Fault::Kernel(NnError::Param));
+        }
+        Ok(Kernel::LayerNorm(args))
+    }
+
+    fn lut(&self, input: TensorId, out: TensorId, table: Section) -> Result<Kernel<'d>, Fault> {
+        let (_, di) = self.int8(input)?;
+        let (_, dout) = self.int8(out)?;
+        if di != dout {
+            return Err(Fault::Shape);
+        }
+        let t = self.i8s(table)?;
+        if t.len() != LUT_LEN {
+            return Err(Fault::SectionLength);
+        }
+        Ok(Kernel::Lut(t))
+    }
+
+    fn softmax(
+        &self,
+        input: TensorId,
+        out: TensorId,
+        mult: Multiplier,
+        table: Section,
+    ) -> Result<(Kernel<'d>, usize), Fault> {
+        let (_, di) = self.int8(input)?;
+        let (to, dout) = self.int8(out)?;
+        if di != dout || to.zero_point != -128 {
+            return Err(Fault::Shape);
+        }
+        let cols = di.c as usize;
+        if !mult.is_valid() || cols > crate::nn::softmax::MAX_SOFTMAX_LEN {
+            return Err(Fault::Quant);
+        }
+        let t = ExpTable::new(self.section(table)?)?;
+        Ok((
+            Kernel::Softmax(di.pixels(), cols, mult, t),
+            cols + cols.div_ceil(2),
+        ))
+    }
+
+    /// `mults`: the scores' and the output's multipliers.
+    fn attention(
+        &self,
+        input: TensorId,
+        out: TensorId,
+        heads: u16,
+        (score_mult, out_mult): (Multiplier, Multiplier),
+        table: Section,
+    ) -> Result<(Kernel<'d>, usize), Fault> {
+        let (ti, di) = self.int8(input)?;
+        let (to, dout) = self.int8(out)?;
+        if (di.h, di.w) != (dout.h, dout.w) || di.c as usize != 3 * dout.c as usize {
+            return Err(Fault::Shape);
+        }
+        let args = AttentionArgs {
+            tokens: di.pixels(),
+            width: dout.c as usize,
+            heads: heads as usize,
+            qkv_zp: ti.zero_point,
+            out_zp: to.zero_point,
+            score_mult,
+            table: ExpTable::new(self.section(table)?)?,
+            out_mult,
+        };
+        let words = attention_scratch_len(args.tokens, args.width, args.heads);
+        attention_check(&args, di.elems()?, dout.elems()?, words)?;
+        Ok((Kernel::Attention(args), words))
+    }
+
+    fn soft_argmax(
+        &self,
+        input: TensorId,
+        out: TensorId,
+        mult: Multiplier,
+        table: Section,
+    ) -> Result<Kernel<'d>, Fault> {
+        let (_, di) = self.int8(input)?;
+        let to = self.tensor(out)?;
+        if to.dtype != DType::I32 || to.dims != Dims::new(1, di.c, 2) {
+            return Err(Fault::Shape);
+        }
+        if !mult.is_valid() || di.pixels() > crate::nn::soft_argmax::MAX_HEATMAP_PIXELS {
+            return Err(Fault::Quant);
+        }
+        Ok(Kernel::SoftArgmax(
+            di,
+            mult,
+            ExpTable::new(self.section(table)?)?,
+        ))
     }
 
     /// Shared part of the convolution family: dims, zero points, parameters,
@@ -501,4 +548,37 @@ pub fn scratch_words(op: &Op, tensors: &[TensorDesc]) -> usize {
         } => attention_scratch_len(d(input).pixels(), d(output).c as usize, heads as usize),
         _ => 0,
     }
+}
+
+fn conv2d_words(a: &ConvArgs) -> usize {
+    conv2d_scratch_len(a.input, &a.window, a.output)
+}
+
+fn depthwise_words(a: &ConvArgs) -> usize {
+    depthwise_scratch_len(a.output)
+}
+
+fn conv_transpose_words(a: &ConvArgs) -> usize {
+    conv_transpose_scratch_len(a.input, &a.window, a.output)
+}
+
+/// The output must not alias an arena input or the working memory, nor the
+/// working memory an input.
+fn check_aliasing(
+    inputs: &[Option<Loc<'_>>; 2],
+    output: &Range<usize>,
+    scratch: &Range<usize>,
+) -> Result<(), Fault> {
+    let overlaps = |a: &Range<usize>, b: &Range<usize>| a.start < b.end && b.start < a.end;
+    for loc in inputs.iter().flatten() {
+        if let Loc::Arena(r) = loc
+            && (overlaps(r, output) || overlaps(r, scratch))
+        {
+            return Err(Fault::Overlap);
+        }
+    }
+    if overlaps(output, scratch) {
+        return Err(Fault::Overlap);
+    }
+    Ok(())
 }

@@ -321,6 +321,12 @@ impl Op {
         }
     }
 
+    /// The arena offset of the working memory (0 if the op has none).
+    pub fn scratch(&self) -> u32 {
+        let mut op = *self;
+        op.scratch_mut().map_or(0, |s| *s)
+    }
+
     /// Multiply-accumulates of one run, given the graph's tensors.
     pub fn macs(&self, tensors: &[TensorDesc]) -> u64 {
         let d = |t: TensorId| {
