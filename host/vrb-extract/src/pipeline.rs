@@ -347,15 +347,124 @@ fn resample(track: &[(f64, [f64; 2])], times: &[f64]) -> Vec<[f64; 2]> {
         .collect()
 }
 
+/// The contact of one segment: its frame, the active hand and the contacted
+/// object's box, both in pixels.
+struct Contact {
+    frame: u32,
+    side: HandSide,
+    hand_box: [f64; 4],
+    object_box: [f64; 4],
+}
+
+/// The homography chain from every frame of `reference..=end` to the
+/// labelled frame, its fit quality, and the two frames the labels need.
+struct Chain {
+    reference: u32,
+    to_reference: Vec<Matrix3<f64>>,
+    min_inliers: u32,
+    rms_sum: f64,
+    reference_img: RgbImage,
+    contact_img: RgbImage,
+}
+
+impl Chain {
+    fn at(&self, f: u32) -> Matrix3<f64> {
+        self.to_reference[(f - self.reference) as usize]
+    }
+
+    fn quality(&self, contact: u32) -> ChainQuality {
+        let pairs = self.to_reference.len() as u32 - 1;
+        let m = self.at(contact);
+        ChainQuality {
+            pairs,
+            min_inliers: if pairs == 0 { 0 } else { self.min_inliers },
+            mean_rms_px: if pairs == 0 {
+                0.0
+            } else {
+                self.rms_sum / pairs as f64
+            },
+            contact_to_frame: [
+                m[(0, 0)],
+                m[(0, 1)],
+                m[(0, 2)],
+                m[(1, 0)],
+                m[(1, 1)],
+                m[(1, 2)],
+                m[(2, 0)],
+                m[(2, 1)],
+                m[(2, 2)],
+            ],
+        }
+    }
+}
+
 fn segment(ctx: &Ctx, v: &Video, row: &Annotation, sum: &mut Summary) -> Result<Sample, Dropped> {
     let cfg = ctx.cfg;
-    let p = &cfg.contact;
     let (w, h) = (vrb_epic::FRAME_WIDTH, vrb_epic::FRAME_HEIGHT);
     if row.stop_frame > v.frames || row.stop_frame as usize > v.dets.len() {
         return Err((DropReason::PastVideoEnd, Some(cfg.annotations.clone())));
     }
-    let t = Instant::now();
     let fps = fps_of(row, cfg.default_fps);
+    let t = Instant::now();
+    let found = find_contact(&cfg.contact, v, row);
+    sum.time("contact", t);
+    let c = found?;
+    let (reference, hand_free, ref_hand) = labelled_frame(cfg, v, &c, fps)?;
+    let hframes = (cfg.horizon_s * fps).round().max(1.0) as u32;
+    // The contact frame may sit up to 2 frames past the segment (see find_contact): keep it.
+    let end = (c.frame + hframes)
+        .min(row.stop_frame.max(c.frame))
+        .min(v.frames);
+    let chain = homography_chain(ctx, v, (reference, c.frame, end), sum)?;
+    let contacts = contact_points(cfg, &chain, &c, sum)?;
+    let (waypoints, times) = waypoints(&cfg.contact, v, &chain, &c, (end, fps))?;
+    let inside_img = |q: &[f64; 2]| {
+        q.iter().all(|x| x.is_finite())
+            && q[0] >= 0.0
+            && q[1] >= 0.0
+            && q[0] < w as f64
+            && q[1] < h as f64
+    };
+    if !contacts.iter().chain(&waypoints).all(inside_img) {
+        return Err((DropReason::LeftTheFrame, None));
+    }
+    // Crops around the contacts, avoiding the hand when the frame has one.
+    let t = Instant::now();
+    let rimg = &chain.reference_img;
+    let crops = make_crops(cfg, row, rimg, &contacts, &waypoints, ref_hand.as_ref())
+        .map_err(|e| (DropReason::FrameUnreadable, Some(e)))?;
+    sum.time("crops", t);
+    Ok(Sample {
+        version: LABELS_VERSION,
+        video_id: v.id.to_string(),
+        segment_id: row.narration_id.clone(),
+        frame: reference,
+        image: v
+            .id
+            .frame_path(Path::new(""), reference)
+            .to_string_lossy()
+            .into_owned(),
+        image_size: [w, h],
+        hand_free,
+        hand_box: ref_hand,
+        contact_frame: c.frame,
+        hand_side: if c.side == HandSide::Left {
+            "left"
+        } else {
+            "right"
+        }
+        .into(),
+        contacts,
+        waypoints,
+        waypoint_frames: times.iter().map(|t| c.frame as f64 + t * fps).collect(),
+        chain: chain.quality(c.frame),
+        crops,
+    })
+}
+
+/// The first contact of the segment and the object the active hand holds.
+fn find_contact(p: &ContactParams, v: &Video, row: &Annotation) -> Result<Contact, Dropped> {
+    let (w, h) = (vrb_epic::FRAME_WIDTH, vrb_epic::FRAME_HEIGHT);
     let found = first_contact(&v.dets, row.start_frame, row.stop_frame, p);
     // The contact frame must hold the active hand itself; the nearest such frame within 2.
     let found = found.and_then(|(f, side)| {
@@ -366,9 +475,8 @@ fn segment(ctx: &Ctx, v: &Video, row: &Annotation, sum: &mut Summary) -> Result<
                 best_hand(d, side, p.hand_score).map(|hd| (g, side, hd.clone()))
             })
     });
-    sum.time("contact", t);
-    let (contact, side, hand) = found.ok_or((DropReason::NoContact, None))?;
-    let cd = &v.dets[contact as usize - 1];
+    let (frame, side, hand) = found.ok_or((DropReason::NoContact, None))?;
+    let cd = &v.dets[frame as usize - 1];
     let objects: Vec<_> = cd
         .objects
         .iter()
@@ -378,61 +486,77 @@ fn segment(ctx: &Ctx, v: &Video, row: &Annotation, sum: &mut Summary) -> Result<
     let obj = hand
         .matched_object(&objects, p.object_score)
         .ok_or((DropReason::NoContactedObject, None))?;
-    let (hb, ob) = (
-        px(&hand.bbox.unwrap_or_default(), w, h),
-        px(&obj.bbox.unwrap_or_default(), w, h),
-    );
+    Ok(Contact {
+        frame,
+        side,
+        hand_box: px(&hand.bbox.unwrap_or_default(), w, h),
+        object_box: px(&obj.bbox.unwrap_or_default(), w, h),
+    })
+}
 
-    // The labelled frame: the latest with no hand in it or its neighbours
-    // (one missed detection does not make a frame hand-free); else the
-    // latest whose hands are clear of the object (the crops avoid them).
+/// The labelled frame: the latest with no hand in it or its neighbours (one
+/// missed detection does not make a frame hand-free); else the latest whose
+/// hands are clear of the object, with their union box (the crops avoid it).
+fn labelled_frame(
+    cfg: &Config,
+    v: &Video,
+    c: &Contact,
+    fps: f64,
+) -> Result<(u32, bool, Option<[f64; 4]>), Dropped> {
+    let (w, h) = (vrb_epic::FRAME_WIDTH, vrb_epic::FRAME_HEIGHT);
+    let score = cfg.contact.hand_score;
+    let contact = c.frame;
     let no_hand = |f: u32| {
         (f.saturating_sub(1).max(1)..=(f + 1).min(contact - 1))
-            .all(|g| !any_hand(&v.dets[g as usize - 1], p.hand_score))
+            .all(|g| !any_hand(&v.dets[g as usize - 1], score))
     };
     let earliest = contact
         .saturating_sub((cfg.lookback_s * fps).round() as u32)
         .max(1);
-    let (reference, hand_free, ref_hand) = match (earliest..contact).rev().find(|f| no_hand(*f)) {
-        Some(f) => (f, true, None),
-        None => {
-            let clear = (earliest..contact).rev().find_map(|f| {
-                let d = &v.dets[f as usize - 1];
-                let boxes: Vec<[f64; 4]> = d
-                    .hands
-                    .iter()
-                    .filter_map(|x| x.bbox.filter(|b| valid_box(*b)))
-                    .map(|b| px(&b, w, h))
-                    .collect();
-                if boxes.iter().any(|b| overlaps(&grow(*b, 10.0), &ob)) {
-                    return None;
-                }
-                let u = boxes.iter().copied().reduce(|a, b| {
-                    [
-                        a[0].min(b[0]),
-                        a[1].min(b[1]),
-                        a[2].max(b[2]),
-                        a[3].max(b[3]),
-                    ]
-                });
-                Some((f, false, u))
-            });
-            clear.ok_or((DropReason::NoHumanFreeFrame, None))?
+    if let Some(f) = (earliest..contact).rev().find(|f| no_hand(*f)) {
+        return Ok((f, true, None));
+    }
+    let clear = (earliest..contact).rev().find_map(|f| {
+        let d = &v.dets[f as usize - 1];
+        let boxes: Vec<[f64; 4]> = d
+            .hands
+            .iter()
+            .filter_map(|x| x.bbox.filter(|b| valid_box(*b)))
+            .map(|b| px(&b, w, h))
+            .collect();
+        if boxes
+            .iter()
+            .any(|b| overlaps(&grow(*b, 10.0), &c.object_box))
+        {
+            return None;
         }
-    };
-    let hframes = (cfg.horizon_s * fps).round().max(1.0) as u32;
-    // The contact frame may sit up to 2 frames past the segment (see above): keep it.
-    let end = (contact + hframes)
-        .min(row.stop_frame.max(contact))
-        .min(v.frames);
+        let u = boxes.iter().copied().reduce(|a, b| {
+            [
+                a[0].min(b[0]),
+                a[1].min(b[1]),
+                a[2].max(b[2]),
+                a[3].max(b[3]),
+            ]
+        });
+        Some((f, false, u))
+    });
+    clear.ok_or((DropReason::NoHumanFreeFrame, None))
+}
 
-    // The homography chain back to the labelled frame, one frame decoded at a time.
+/// The homography chain back to the labelled frame over `(reference,
+/// contact, end)`, one frame decoded at a time.
+fn homography_chain(
+    ctx: &Ctx,
+    v: &Video,
+    (reference, contact, end): (u32, u32, u32),
+    sum: &mut Summary,
+) -> Result<Chain, Dropped> {
+    let cfg = ctx.cfg;
+    let (w, h) = (vrb_epic::FRAME_WIDTH, vrb_epic::FRAME_HEIGHT);
     let mut chain: Vec<Matrix3<f64>> = Vec::with_capacity((end - reference + 1) as usize);
-    let mut prev: Option<Features> = None;
-    let mut ref_feats: Option<Features> = None;
-    let mut ref_img: Option<RgbImage> = None;
-    let mut contact_img: Option<RgbImage> = None;
-    let (mut min_inl, mut rms_sum) = (u32::MAX, 0.0);
+    let (mut prev, mut ref_feats): (Option<Features>, Option<Features>) = (None, None);
+    let (mut ref_img, mut contact_img) = (None, None);
+    let (mut min_inliers, mut rms_sum) = (u32::MAX, 0.0);
     for f in reference..=end {
         let path = v.id.frame_path(&cfg.frames_root, f);
         let t = Instant::now();
@@ -443,13 +567,8 @@ fn segment(ctx: &Ctx, v: &Video, row: &Annotation, sum: &mut Summary) -> Result<
             return Err((DropReason::FrameUnreadable, Some(path)));
         }
         let t = Instant::now();
-        let g = gray(&img);
-        let feats = homography::features(
-            &g,
-            &masks(&v.dets[f as usize - 1], f >= contact, w, h),
-            &ctx.pairs,
-            &cfg.homography,
-        );
+        let mask = masks(&v.dets[f as usize - 1], f >= contact, w, h);
+        let feats = homography::features(&gray(&img), &mask, &ctx.pairs, &cfg.homography);
         sum.time("features", t);
         let t = Instant::now();
         let hf = match &prev {
@@ -458,7 +577,7 @@ fn segment(ctx: &Ctx, v: &Video, row: &Annotation, sum: &mut Summary) -> Result<
                 let fit = homography::estimate(&feats, pf, &cfg.homography, cfg.seed ^ f as u64)
                     .ok_or((DropReason::HomographyFailed, Some(path.clone())))?;
                 sum.homography_pairs += 1;
-                min_inl = min_inl.min(fit.inliers as u32);
+                min_inliers = min_inliers.min(fit.inliers as u32);
                 rms_sum += fit.rms_px;
                 let prior = chain[chain.len() - 1] * fit.h;
                 // Straight to the labelled frame, with the chain as the prior.
@@ -474,21 +593,35 @@ fn segment(ctx: &Ctx, v: &Video, row: &Annotation, sum: &mut Summary) -> Result<
         chain.push(hf);
         if f == reference {
             ref_feats = Some(feats.clone());
-        }
-        prev = Some(feats);
-        if f == reference {
             ref_img = Some(img.clone());
         }
+        prev = Some(feats);
         if f == contact {
             contact_img = Some(img);
         }
     }
-    let at = |f: u32| chain[(f - reference) as usize];
+    let missing = || (DropReason::FrameUnreadable, None);
+    Ok(Chain {
+        reference,
+        to_reference: chain,
+        min_inliers,
+        rms_sum,
+        reference_img: ref_img.ok_or_else(missing)?,
+        contact_img: contact_img.ok_or_else(missing)?,
+    })
+}
 
-    // Contact points: the skin boundary inside the object box, 5 GMM means.
+/// Contact points: the skin boundary inside the object box, 5 GMM means,
+/// in the labelled frame.
+fn contact_points(
+    cfg: &Config,
+    chain: &Chain,
+    c: &Contact,
+    sum: &mut Summary,
+) -> Result<Vec<[f64; 2]>, Dropped> {
     let t = Instant::now();
-    let cimg = contact_img.ok_or((DropReason::FrameUnreadable, None))?;
-    let (boundary, _) = skin::hand_boundary(&cimg, hb);
+    let ob = c.object_box;
+    let (boundary, _) = skin::hand_boundary(&chain.contact_img, c.hand_box);
     let inside: Vec<[f64; 2]> = boundary
         .into_iter()
         .filter(|q| q[0] >= ob[0] && q[0] <= ob[2] && q[1] >= ob[1] && q[1] <= ob[3])
@@ -500,16 +633,27 @@ fn segment(ctx: &Ctx, v: &Video, row: &Annotation, sum: &mut Summary) -> Result<
     let t = Instant::now();
     let g = gmm::fit(&inside, CONTACTS, cfg.seed).ok_or((DropReason::TooFewSkinPoints, None))?;
     sum.time("gmm", t);
-    let hc = at(contact);
-    let contacts: Vec<[f64; 2]> = g.means.iter().map(|m| homography::apply(&hc, *m)).collect();
+    let hc = chain.at(c.frame);
+    Ok(g.means.iter().map(|m| homography::apply(&hc, *m)).collect())
+}
 
-    // Waypoints: the hand's box centre after contact, in the labelled frame.
+/// Waypoints: the hand's box centre after contact, in the labelled frame,
+/// resampled at `WAYPOINTS` times over `(end, fps)`; with those times (s).
+fn waypoints(
+    p: &ContactParams,
+    v: &Video,
+    chain: &Chain,
+    c: &Contact,
+    (end, fps): (u32, f64),
+) -> Result<(Vec<[f64; 2]>, Vec<f64>), Dropped> {
+    let (w, h) = (vrb_epic::FRAME_WIDTH as f64, vrb_epic::FRAME_HEIGHT as f64);
+    let contact = c.frame;
     let track: Vec<(f64, [f64; 2])> = (contact..=end)
         .filter_map(|f| {
-            let hd = best_hand(&v.dets[f as usize - 1], side, p.hand_score)?;
+            let hd = best_hand(&v.dets[f as usize - 1], c.side, p.hand_score)?;
             let (cx, cy) = hd.bbox?.centre();
-            let c = homography::apply(&at(f), [cx as f64 * w as f64, cy as f64 * h as f64]);
-            Some(((f - contact) as f64 / fps, c))
+            let q = homography::apply(&chain.at(f), [cx as f64 * w, cy as f64 * h]);
+            Some(((f - contact) as f64 / fps, q))
         })
         .collect();
     if track.is_empty() || track.len() * 2 < (end - contact + 1) as usize {
@@ -520,71 +664,7 @@ fn segment(ctx: &Ctx, v: &Video, row: &Annotation, sum: &mut Summary) -> Result<
     let times: Vec<f64> = (0..WAYPOINTS)
         .map(|k| span * k as f64 / (WAYPOINTS - 1) as f64)
         .collect();
-    let waypoints = resample(&track, &times);
-    let inside_img = |q: &[f64; 2]| {
-        q.iter().all(|x| x.is_finite())
-            && q[0] >= 0.0
-            && q[1] >= 0.0
-            && q[0] < w as f64
-            && q[1] < h as f64
-    };
-    if !contacts.iter().chain(&waypoints).all(inside_img) {
-        return Err((DropReason::LeftTheFrame, None));
-    }
-
-    // Crops around the contacts, avoiding the hand when the frame has one.
-    let t = Instant::now();
-    let rimg = ref_img.ok_or((DropReason::FrameUnreadable, None))?;
-    let crops = make_crops(cfg, row, &rimg, &contacts, &waypoints, ref_hand.as_ref())
-        .map_err(|e| (DropReason::FrameUnreadable, Some(e)))?;
-    sum.time("crops", t);
-    let pairs = end - reference;
-    let m = at(contact);
-    Ok(Sample {
-        version: LABELS_VERSION,
-        video_id: v.id.to_string(),
-        segment_id: row.narration_id.clone(),
-        frame: reference,
-        image: v
-            .id
-            .frame_path(Path::new(""), reference)
-            .to_string_lossy()
-            .into_owned(),
-        image_size: [w, h],
-        hand_free,
-        hand_box: ref_hand,
-        contact_frame: contact,
-        hand_side: if side == HandSide::Left {
-            "left"
-        } else {
-            "right"
-        }
-        .into(),
-        contacts,
-        waypoints,
-        waypoint_frames: times.iter().map(|t| contact as f64 + t * fps).collect(),
-        chain: ChainQuality {
-            pairs,
-            min_inliers: if pairs == 0 { 0 } else { min_inl },
-            mean_rms_px: if pairs == 0 {
-                0.0
-            } else {
-                rms_sum / pairs as f64
-            },
-            contact_to_frame: [
-                m[(0, 0)],
-                m[(0, 1)],
-                m[(0, 2)],
-                m[(1, 0)],
-                m[(1, 1)],
-                m[(1, 2)],
-                m[(2, 0)],
-                m[(2, 1)],
-                m[(2, 2)],
-            ],
-        },
-        crops,
-    })
+    Ok((resample(&track, &times), times))
 }
 
 /// Crop origins: random, all contacts inside with an 8 px margin when they
@@ -752,13 +832,16 @@ fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<(), ExtractError> {
     vrb_epic::write_atomic(path, text.as_bytes()).map_err(ExtractError::Epic)
 }
 
-/// Runs the extraction over the shard's videos (skipping finished ones) and
-/// writes the shard's labels and summary.
-pub fn run(cfg: &Config, progress: &(dyn Fn(Progress) + Sync)) -> Result<Summary, ExtractError> {
-    let rows = vrb_epic::annotations::read_csv(&cfg.annotations).map_err(ExtractError::Epic)?;
+/// The shard's videos with their segments, in id order, and the rows whose
+/// video id does not parse.
+#[allow(clippy::type_complexity)]
+fn shard_videos<'a>(
+    cfg: &Config,
+    rows: &'a [Annotation],
+) -> (Vec<(VideoId, Vec<&'a Annotation>)>, Vec<Failure>) {
     let mut by_video: BTreeMap<VideoId, Vec<&Annotation>> = BTreeMap::new();
     let mut bad_ids = Vec::new();
-    for r in &rows {
+    for r in rows {
         match r.video_id.parse::<VideoId>() {
             Ok(v) if cfg.shard.contains(&v.to_string()) => by_video.entry(v).or_default().push(r),
             Ok(_) => {}
@@ -770,9 +853,36 @@ pub fn run(cfg: &Config, progress: &(dyn Fn(Progress) + Sync)) -> Result<Summary
             }),
         }
     }
+    (by_video.into_iter().collect(), bad_ids)
+}
+
+/// One video's summary: read back when a previous run finished it cleanly,
+/// else extracted and written (labels, then the summary that marks it done).
+fn video_summary(ctx: &Ctx, id: &VideoId, rows: &[&Annotation]) -> Result<Summary, ExtractError> {
+    let (lpath, spath) = video_files(&ctx.cfg.out, &id.to_string());
+    let finished = std::fs::read_to_string(&spath)
+        .ok()
+        .and_then(|t| serde_json::from_str::<Summary>(&t).ok());
+    match finished {
+        // A video that met bad input is tried again (the input may be fixed).
+        Some(s) if lpath.exists() && s.failures.is_empty() => Ok(s),
+        _ => {
+            let (samples, sum) = process_video(ctx, id, rows);
+            vrb_epic::write_atomic(&lpath, crate::labels::to_jsonl(&samples).as_bytes())
+                .map_err(ExtractError::Epic)?;
+            write_json(&spath, &sum)?;
+            Ok(sum)
+        }
+    }
+}
+
+/// Runs the extraction over the shard's videos (skipping finished ones) and
+/// writes the shard's labels and summary.
+pub fn run(cfg: &Config, progress: &(dyn Fn(Progress) + Sync)) -> Result<Summary, ExtractError> {
+    let rows = vrb_epic::annotations::read_csv(&cfg.annotations).map_err(ExtractError::Epic)?;
+    let (videos, bad_ids) = shard_videos(cfg, &rows);
     std::fs::create_dir_all(cfg.out.join("videos"))
         .map_err(|e| ExtractError::io(&cfg.out.join("videos"), e))?;
-    let videos: Vec<(VideoId, Vec<&Annotation>)> = by_video.into_iter().collect();
     let ctx = Ctx {
         cfg,
         pairs: homography::test_pairs(),
@@ -785,31 +895,12 @@ pub fn run(cfg: &Config, progress: &(dyn Fn(Progress) + Sync)) -> Result<Summary
     std::thread::scope(|s| {
         for _ in 0..cfg.workers.max(1) {
             s.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some((id, rows)) = videos.get(i) else {
-                        break;
-                    };
-                    let (lpath, spath) = video_files(&cfg.out, &id.to_string());
-                    let finished = std::fs::read_to_string(&spath)
-                        .ok()
-                        .and_then(|t| serde_json::from_str::<Summary>(&t).ok());
-                    let sum = match finished {
-                        // A video that met bad input is tried again (the input may be fixed).
-                        Some(s) if lpath.exists() && s.failures.is_empty() => s,
-                        _ => {
-                            let (samples, sum) = process_video(&ctx, id, rows);
-                            let r = vrb_epic::write_atomic(
-                                &lpath,
-                                crate::labels::to_jsonl(&samples).as_bytes(),
-                            )
-                            .map_err(ExtractError::Epic)
-                            .and_then(|_| write_json(&spath, &sum));
-                            if let Err(e) = r {
-                                *error.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
-                                break;
-                            }
-                            sum
+                while let Some((id, rows)) = videos.get(next.fetch_add(1, Ordering::Relaxed)) {
+                    let sum = match video_summary(&ctx, id, rows) {
+                        Ok(sum) => sum,
+                        Err(e) => {
+                            *error.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+                            break;
                         }
                     };
                     let kept = {
