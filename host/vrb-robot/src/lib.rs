@@ -14,6 +14,7 @@ pub mod camera;
 pub mod firmware;
 pub mod fk;
 pub mod handle;
+pub mod ik;
 pub mod lift;
 pub mod link;
 pub mod primitive;

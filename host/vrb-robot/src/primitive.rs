@@ -13,13 +13,14 @@
 
 use std::path::Path;
 
-use nalgebra::{DMatrix, DVector, Isometry3, Point3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use serde::Serialize;
-use vrb_core::control::orientation_error;
-use vrb_core::kin::{Chain, JointKind, JointVec, MAX_JOINTS, Pose};
+use vrb_core::kin::Chain;
 
 use crate::camera::LiftedAffordance;
 use crate::handle::Bar;
+pub use crate::ik::ik;
+use crate::ik::{best_ik, jv, limit_margin};
 
 /// The robots the primitive knows.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -302,14 +303,6 @@ fn facing_rolled(c: &Point3<f64>, tilt: f64, roll: f64) -> UnitQuaternion<f64> {
         * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), roll)
 }
 
-fn jv(q: &[f64]) -> JointVec {
-    let mut v = JointVec::zeros();
-    for (i, x) in q.iter().take(MAX_JOINTS).enumerate() {
-        v[i] = *x as f32;
-    }
-    v
-}
-
 /// Settings of the primitive.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct PrimitiveConfig {
@@ -527,146 +520,6 @@ impl PlanError {
 
 /// Peak speed of a min-jerk segment relative to its mean speed.
 const MIN_JERK_PEAK: f64 = 1.875;
-/// Weight of orientation against position in IK (metres per radian).
-const IK_ORIENTATION_WEIGHT: f64 = 0.3;
-/// IK damping.
-const IK_LAMBDA: f64 = 0.05;
-/// IK iterations at most.
-const IK_ITERATIONS: usize = 300;
-
-/// The smallest distance of any joint to its nearer limit, as a fraction of its range.
-/// The IK solution for `pose` from `starts`: the chosen orientation where
-/// it can be had, position only where not (the paper lets the orientation
-/// go rather than miss the point; the controller then gets the orientation
-/// the solution has). The solution continued from `reference` (the step
-/// before) wins when it reaches; otherwise, of the solutions within `tol`,
-/// the one farthest from its joint limits (relative to each range: the
-/// compliant arm wanders a little around any solution, and a limit trips
-/// the controller's fault), less [`JUMP_WEIGHT`] per radian away from
-/// `reference`. Returns the solution and its position residual.
-fn best_ik(
-    robot: &Robot,
-    pose: &Isometry3<f64>,
-    starts: &[&Vec<f64>],
-    reference: Option<&Vec<f64>>,
-    tol: f64,
-) -> (Vec<f64>, f64) {
-    // Continuing from the step before wins when it reaches at all.
-    if let Some(q0) = reference {
-        for w in [IK_ORIENTATION_WEIGHT, 0.0] {
-            let (qs, r) = ik(&robot.chain, pose, q0, w);
-            if r <= tol {
-                return (qs, r);
-            }
-        }
-    }
-    let (mut q, mut residual) = (starts[0].clone(), f64::INFINITY);
-    let mut best = f64::NEG_INFINITY;
-    for w in [IK_ORIENTATION_WEIGHT, 0.0] {
-        for s in starts {
-            let (qs, r) = ik(&robot.chain, pose, s, w);
-            let jump = reference.map_or(0.0, |q0| {
-                qs.iter()
-                    .zip(q0)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0, f64::max)
-            });
-            let m = relative_margin(&robot.chain, &qs) - JUMP_WEIGHT * jump;
-            let better = match (r <= tol, residual <= tol) {
-                (true, true) => m > best,
-                (true, false) => true,
-                (false, true) => false,
-                (false, false) => r < residual,
-            };
-            if better {
-                (q, residual, best) = (qs, r, m);
-            }
-        }
-        if residual <= tol {
-            break;
-        }
-    }
-    (q, residual)
-}
-
-/// Relative joint margin a radian (or metre) of jump from the previous
-/// step's solution is worth when choosing among IK solutions.
-const JUMP_WEIGHT: f64 = 0.05;
-
-fn relative_margin(chain: &Chain, q: &[f64]) -> f64 {
-    chain
-        .limits()
-        .iter()
-        .zip(q)
-        .map(|(l, v)| {
-            let (lo, hi) = (l.lower as f64, l.upper as f64);
-            if hi - lo > 1e-9 && hi.is_finite() && lo.is_finite() {
-                (v - lo).min(hi - v) / (hi - lo)
-            } else {
-                0.5
-            }
-        })
-        .fold(f64::INFINITY, f64::min)
-}
-
-/// How far inside a joint's limits IK stays (rad or m).
-fn limit_margin(kind: JointKind) -> f64 {
-    match kind {
-        JointKind::Revolute => 0.08,
-        JointKind::Prismatic => 0.005,
-    }
-}
-
-/// Damped-least-squares IK toward `target` from `q0`, joints clamped to
-/// their limits, orientation weighted by `w_orient` metres per radian (0:
-/// position only); returns the solution and its remaining position error.
-pub fn ik(chain: &Chain, target: &Isometry3<f64>, q0: &[f64], w_orient: f64) -> (Vec<f64>, f64) {
-    let n = chain.dof();
-    let mut q: Vec<f64> = q0.to_vec();
-    let lim = chain.limits();
-    let target32: Pose = target.cast::<f32>();
-    let mut best = (q.clone(), f64::INFINITY);
-    for _ in 0..IK_ITERATIONS {
-        let k = chain.fk(&jv(&q));
-        let p = k.tool.translation.vector.cast::<f64>();
-        let ep = target.translation.vector - p;
-        let eo = orientation_error(&target32.rotation, &k.tool.rotation).cast::<f64>();
-        let res = ep.norm();
-        if res < best.1 {
-            best = (q.clone(), res);
-        }
-        if res < 1e-4 && (w_orient == 0.0 || eo.norm() < 1e-3) {
-            break;
-        }
-        let j = chain.jacobian(&k);
-        let e = Vector6::new(
-            ep.x,
-            ep.y,
-            ep.z,
-            w_orient * eo.x,
-            w_orient * eo.y,
-            w_orient * eo.z,
-        );
-        let mut jm = DMatrix::<f64>::zeros(6, n);
-        for c in 0..n {
-            for r in 0..6 {
-                let w = if r < 3 { 1.0 } else { w_orient };
-                jm[(r, c)] = j[(r, c)] as f64 * w;
-            }
-        }
-        let jjt = &jm * jm.transpose() + DMatrix::<f64>::identity(6, 6) * IK_LAMBDA.powi(2);
-        let Some(inv) = jjt.try_inverse() else { break };
-        let dq: DVector<f64> = jm.transpose() * inv * DVector::from_column_slice(e.as_slice());
-        for i in 0..n {
-            // Small steps keep DLS in its linear range.
-            let step = dq[i].clamp(-0.2, 0.2);
-            let m = limit_margin(chain.kinds()[i]);
-            q[i] = (q[i] + step).clamp(lim[i].lower as f64 + m, lim[i].upper as f64 - m);
-        }
-    }
-    best
-}
-
 /// Plans the primitive for `aff` from the configuration `q_now` with `rotation`.
 pub fn plan(
     robot: &Robot,
@@ -686,31 +539,92 @@ pub fn plan(
     if aff.waypoints.is_empty() {
         return Err(PlanError::Input("the affordance has no waypoints".into()));
     }
+    let (q_rot, seeds) = start_postures(robot, aff, rotation);
+    let orient: UnitQuaternion<f64> = rotation
+        .aim
+        .facing(&aff.contact)
+        .unwrap_or_else(|| robot.fk(&q_rot).rotation);
+    let targets = targets(robot, aff, rotation, orient, cfg);
+    let solved = solve_targets(robot, &targets, &q_rot, &seeds, cfg);
+    let mut steps: Vec<Step> = Vec::with_capacity(targets.len());
+    let mut q_prev = q_now.to_vec();
+    let mut p_prev = robot.fk(q_now).translation.vector;
+    for (i, ((kind, pose), sol)) in targets.into_iter().zip(solved).enumerate() {
+        let p = Point3::from(pose.translation.vector);
+        if !robot.workspace.contains(&p) {
+            return Err(PlanError::Workspace {
+                step: i,
+                kind,
+                point: [p.x, p.y, p.z],
+                min: robot.workspace.min,
+                max: robot.workspace.max,
+            });
+        }
+        let (q, residual) = sol.unwrap_or((q_prev.clone(), f64::INFINITY));
+        if residual > cfg.ik_tolerance_m {
+            return Err(PlanError::Unreachable {
+                step: i,
+                kind,
+                residual_m: residual,
+            });
+        }
+        check_limits(robot, i, kind, &q)?;
+        let pose = Isometry3::from_parts(pose.translation, robot.fk(&q).rotation);
+        let dist = (pose.translation.vector - p_prev).norm();
+        let duration_s = segment_duration(robot, cfg, (i, kind), dist, (&q_prev, &q))?;
+        p_prev = pose.translation.vector;
+        q_prev = q.clone();
+        steps.push(Step {
+            kind,
+            pose,
+            q,
+            duration_s,
+        });
+    }
+    Ok(Plan {
+        rotation: rotation.clone(),
+        steps,
+        stiffness: cfg.stiffness,
+    })
+}
+
+/// The rotation's posture (home plus its offsets) turned about the vertical
+/// to face the contact, and the IK seeds turned the same way.
+fn start_postures(
+    robot: &Robot,
+    aff: &LiftedAffordance,
+    rotation: &Rotation,
+) -> (Vec<f64>, Vec<Vec<f64>>) {
     let mut q_rot: Vec<f64> = robot
         .home
         .iter()
         .zip(&rotation.offsets)
         .map(|(h, o)| h + o)
         .collect();
-    // Turn the home posture about the vertical until it faces the contact.
     let mut seeds = robot.seeds.clone();
     if let Some(j) = robot.azimuth_joint {
         let lim = robot.chain.limits()[j];
+        let (lo, hi) = (lim.lower as f64, lim.upper as f64);
         let home_tool = robot.fk(&robot.home).translation.vector;
-        let turn = aff.contact.y.atan2(aff.contact.x) - home_tool.y.atan2(home_tool.x);
-        q_rot[j] = (q_rot[j] + turn).clamp(lim.lower as f64, lim.upper as f64);
+        let azimuth = aff.contact.y.atan2(aff.contact.x);
+        let turn = azimuth - home_tool.y.atan2(home_tool.x);
+        q_rot[j] = (q_rot[j] + turn).clamp(lo, hi);
         for s in &mut seeds {
-            s[j] = aff
-                .contact
-                .y
-                .atan2(aff.contact.x)
-                .clamp(lim.lower as f64, lim.upper as f64);
+            s[j] = azimuth.clamp(lo, hi);
         }
     }
-    let orient: UnitQuaternion<f64> = rotation
-        .aim
-        .facing(&aff.contact)
-        .unwrap_or_else(|| robot.fk(&q_rot).rotation);
+    (q_rot, seeds)
+}
+
+/// The poses of the primitive's steps: pre-grasp, contact, close, the
+/// trajectory's waypoints (scaled to `max_travel_m`), open, retreat.
+fn targets(
+    robot: &Robot,
+    aff: &LiftedAffordance,
+    rotation: &Rotation,
+    orient: UnitQuaternion<f64>,
+    cfg: &PrimitiveConfig,
+) -> Vec<(StepKind, Isometry3<f64>)> {
     let approach = match robot.approach {
         Approach::FromBase => Vector3::new(aff.contact.x, aff.contact.y, 0.0)
             .try_normalize(1e-9)
@@ -732,10 +646,8 @@ pub fn plan(
     };
     // Across a bar: on its axis, coming in along the fingers square to the
     // bar (a finger sweeping sideways onto a bar nearly as thick as the
-    // opening pushes it away: from above, the kettle's handle; the part of
-    // the fingers' direction along a vertical bar is left out: on the
-    // microwave's handle, 21 of 24 grasps opened the door approaching
-    // horizontally, 1 of 24 approaching along the fingers).
+    // opening pushes it away; along a vertical bar, the approach stays
+    // horizontal).
     let (grasp, approach) = match &rotation.aim {
         Aim::Across { bar, .. } => {
             let z = orient * Vector3::z();
@@ -757,30 +669,34 @@ pub fn plan(
     }
     let last = targets[targets.len() - 1].1;
     targets.push((StepKind::Open, last));
-    targets.push((
-        StepKind::Retreat,
-        at(Point3::from(last.translation.vector) - approach * cfg.retreat_m),
-    ));
+    let back = Point3::from(last.translation.vector) - approach * cfg.retreat_m;
+    targets.push((StepKind::Retreat, at(back)));
+    targets
+}
 
-    let lim = robot.chain.limits();
-    // IK order: the contact first (the hardest pose, free to pick its branch
-    // among the seeds), then the pre-grasp from the contact's solution, then
-    // the rest in order from the step before, so the arm stays on one branch
-    // rather than swinging through the scene between steps.
+/// IK for every target with its position residual. Order: the contact first
+/// (the hardest pose, free to pick its branch among the seeds), then the
+/// pre-grasp from the contact's solution, then the rest in order from the
+/// step before, so the arm stays on one branch rather than swinging through
+/// the scene between steps.
+fn solve_targets(
+    robot: &Robot,
+    targets: &[(StepKind, Isometry3<f64>)],
+    q_rot: &Vec<f64>,
+    seeds: &[Vec<f64>],
+    cfg: &PrimitiveConfig,
+) -> Vec<Option<(Vec<f64>, f64)>> {
     let n_targets = targets.len();
-    let order: Vec<usize> = std::iter::once(1)
-        .chain(std::iter::once(0))
-        .chain(2..n_targets)
-        .collect();
+    let order = [1, 0].into_iter().chain(2..n_targets);
     let mut solved: Vec<Option<(Vec<f64>, f64)>> = vec![None; n_targets];
-    for &i in &order {
+    for i in order {
         let pose = &targets[i].1;
         let reference: Option<&Vec<f64>> = match i {
             1 => None,
             0 => solved[1].as_ref().map(|s| &s.0),
             _ => solved[i - 1].as_ref().map(|s| &s.0),
         };
-        let first = reference.unwrap_or(&q_rot);
+        let first = reference.unwrap_or(q_rot);
         // The gripper keeps the orientation the contact was reached with
         // (it holds the handle through the motion); only the contact itself
         // aims for the sampled rotation.
@@ -788,94 +704,71 @@ pub fn plan(
             Some(r) => Isometry3::from_parts(pose.translation, robot.fk(r).rotation),
             None => *pose,
         };
-        let starts: Vec<&Vec<f64>> = std::iter::once(first).chain(&seeds).collect();
-        solved[i] = Some(best_ik(
-            robot,
-            &pose,
-            &starts,
-            reference,
-            cfg.ik_tolerance_m,
-        ));
+        let starts: Vec<&Vec<f64>> = std::iter::once(first).chain(seeds).collect();
+        let tol = cfg.ik_tolerance_m;
+        solved[i] = Some(best_ik(&robot.chain, &pose, &starts, reference, tol));
     }
-    let mut steps: Vec<Step> = Vec::with_capacity(targets.len());
-    let mut q_prev = q_now.to_vec();
-    let mut p_prev = robot.fk(q_now).translation.vector;
-    for (i, ((kind, pose), sol)) in targets.into_iter().zip(solved).enumerate() {
-        let p = Point3::from(pose.translation.vector);
-        if !robot.workspace.contains(&p) {
-            return Err(PlanError::Workspace {
-                step: i,
-                kind,
-                point: [p.x, p.y, p.z],
-                min: robot.workspace.min,
-                max: robot.workspace.max,
-            });
-        }
-        let (q, residual) = sol.unwrap_or((q_prev.clone(), f64::INFINITY));
-        let pose = Isometry3::from_parts(pose.translation, robot.fk(&q).rotation);
-        if residual > cfg.ik_tolerance_m {
-            return Err(PlanError::Unreachable {
-                step: i,
-                kind,
-                residual_m: residual,
-            });
-        }
-        for (j, v) in q.iter().enumerate() {
-            let (lo, hi) = (lim[j].lower as f64, lim[j].upper as f64);
-            // IK keeps a margin inside the limits (the impedance law overshoots
-            // a little); anything closer is refused.
-            let margin = 0.5 * limit_margin(robot.chain.kinds()[j]);
-            if *v < lo + margin || *v > hi - margin {
-                return Err(PlanError::JointLimit {
-                    step: i,
-                    kind,
-                    joint: j,
-                    value: *v,
-                    lower: lo,
-                    upper: hi,
-                });
-            }
-        }
-        let dist = (pose.translation.vector - p_prev).norm();
-        let mut duration = (dist / cfg.speed_m_s).max(cfg.min_segment_s);
-        if matches!(kind, StepKind::Close | StepKind::Open) {
-            duration = duration.max(0.5);
-        }
-        // Stretch the segment until every joint's min-jerk peak is within its limit.
-        for (j, (a, b)) in q_prev.iter().zip(&q).enumerate() {
-            let vmax = lim[j].velocity as f64 * cfg.joint_speed_fraction;
-            duration = duration.max(MIN_JERK_PEAK * (b - a).abs() / vmax);
-        }
-        if duration > cfg.max_segment_s {
-            let (j, d) = q_prev
-                .iter()
-                .zip(&q)
-                .map(|(a, b)| (b - a).abs())
-                .enumerate()
-                .max_by(|x, y| x.1.total_cmp(&y.1))
-                .unwrap_or((0, 0.0));
-            return Err(PlanError::Speed {
-                step: i,
+    solved
+}
+
+/// IK keeps a margin inside the limits (the impedance law overshoots a
+/// little); a solution closer than half of it is refused.
+fn check_limits(robot: &Robot, step: usize, kind: StepKind, q: &[f64]) -> Result<(), PlanError> {
+    let lim = robot.chain.limits();
+    for (j, v) in q.iter().enumerate() {
+        let (lo, hi) = (lim[j].lower as f64, lim[j].upper as f64);
+        let margin = 0.5 * limit_margin(robot.chain.kinds()[j]);
+        if *v < lo + margin || *v > hi - margin {
+            return Err(PlanError::JointLimit {
+                step,
                 kind,
                 joint: j,
-                speed: MIN_JERK_PEAK * d / cfg.max_segment_s,
-                limit: lim[j].velocity as f64 * cfg.joint_speed_fraction,
+                value: *v,
+                lower: lo,
+                upper: hi,
             });
         }
-        p_prev = pose.translation.vector;
-        q_prev = q.clone();
-        steps.push(Step {
+    }
+    Ok(())
+}
+
+/// A segment's duration: `dist` at the Cartesian speed (at least the
+/// minimum; 0.5 s for the gripper), stretched until every joint's min-jerk
+/// peak between `(from, to)` is within its share of the speed limit;
+/// refused when that takes longer than `max_segment_s`.
+fn segment_duration(
+    robot: &Robot,
+    cfg: &PrimitiveConfig,
+    (step, kind): (usize, StepKind),
+    dist: f64,
+    (from, to): (&[f64], &[f64]),
+) -> Result<f64, PlanError> {
+    let lim = robot.chain.limits();
+    let mut duration = (dist / cfg.speed_m_s).max(cfg.min_segment_s);
+    if matches!(kind, StepKind::Close | StepKind::Open) {
+        duration = duration.max(0.5);
+    }
+    for (j, (a, b)) in from.iter().zip(to).enumerate() {
+        let vmax = lim[j].velocity as f64 * cfg.joint_speed_fraction;
+        duration = duration.max(MIN_JERK_PEAK * (b - a).abs() / vmax);
+    }
+    if duration > cfg.max_segment_s {
+        let (j, d) = from
+            .iter()
+            .zip(to)
+            .map(|(a, b)| (b - a).abs())
+            .enumerate()
+            .max_by(|x, y| x.1.total_cmp(&y.1))
+            .unwrap_or((0, 0.0));
+        return Err(PlanError::Speed {
+            step,
             kind,
-            pose,
-            q,
-            duration_s: duration,
+            joint: j,
+            speed: MIN_JERK_PEAK * d / cfg.max_segment_s,
+            limit: lim[j].velocity as f64 * cfg.joint_speed_fraction,
         });
     }
-    Ok(Plan {
-        rotation: rotation.clone(),
-        steps,
-        stiffness: cfg.stiffness,
-    })
+    Ok(duration)
 }
 
 #[cfg(test)]
