@@ -209,55 +209,25 @@ pub fn choose_plan(
     choice: &Choice,
     seed: u64,
 ) -> Result<Chosen, NoPlan> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let rotations: Vec<Vec<Rotation>> = aff
         .contacts
         .iter()
         .map(|&px| rotations_at(robot, calib, depth, px, choice))
         .collect();
-    let mut tries: Vec<(usize, usize, TrajectoryPlane)> = rotations
-        .iter()
-        .enumerate()
-        .flat_map(|(c, rs)| {
-            (0..rs.len()).flat_map(move |r| choice.planes.iter().map(move |&p| (c, r, p)))
-        })
-        .collect();
-    tries.shuffle(&mut rng);
     let mut rejected = Vec::new();
-    if let Some(only) = &choice.only {
-        tries.retain(|&(c, r, p)| {
-            c == only.contact && rotations[c][r].label == only.rotation && p == only.plane
-        });
-    }
-    if let Some(m) = choice.max_tries {
-        tries.truncate(m);
-    }
-    for (c, r, plane) in tries {
-        let rotations = &rotations[c];
+    for (c, r, plane) in try_order(&rotations, choice, seed) {
+        let rotation = &rotations[c][r];
         let contact = aff.contacts[c];
-        // The trajectory starts at the chosen contact: shift it there.
-        let (du, dv) = match aff.waypoints.first() {
-            Some(w0) => (contact.u - w0.u, contact.v - w0.v),
-            None => (0.0, 0.0),
-        };
         for &scale in &choice.travel_scales {
-            // Waypoints shifted to the contact, their offsets scaled.
-            let wps: Vec<Pixel> = aff
-                .waypoints
-                .iter()
-                .map(|w| Pixel {
-                    u: contact.u + scale * (w.u + du - contact.u),
-                    v: contact.v + scale * (w.v + dv - contact.v),
-                })
-                .collect();
             let refuse = |why: String, at: Option<&LiftedAffordance>| Rejected {
                 contact: c,
-                rotation: rotations[r].label.clone(),
+                rotation: rotation.label.clone(),
                 plane,
                 travel_scale: scale,
                 contact_m: at.map(|l| [l.contact.x, l.contact.y, l.contact.z]),
                 why,
             };
+            let wps = waypoints_from(aff, contact, scale);
             let lifted = match lift_affordance_by(calib, depth, contact, &wps, choice.depth, plane)
             {
                 Ok(l) => l,
@@ -266,14 +236,15 @@ pub fn choose_plan(
                     break;
                 }
             };
-            match plan(robot, q_now, &lifted, &rotations[r], cfg) {
+            match plan(robot, q_now, &lifted, rotation, cfg) {
                 Ok(p) => {
+                    let (contact, travel_scale, plan) = (c, scale, p);
                     return Ok(Chosen {
-                        contact: c,
+                        contact,
                         plane,
-                        travel_scale: scale,
+                        travel_scale,
                         lifted,
-                        plan: p,
+                        plan,
                         rejected,
                     });
                 }
@@ -289,6 +260,48 @@ pub fn choose_plan(
         }
     }
     Err(NoPlan { rejected })
+}
+
+/// Every (contact, rotation, plane) in a seeded order, narrowed to
+/// `choice.only` and cut to `choice.max_tries`.
+fn try_order(
+    rotations: &[Vec<Rotation>],
+    choice: &Choice,
+    seed: u64,
+) -> Vec<(usize, usize, TrajectoryPlane)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut tries: Vec<(usize, usize, TrajectoryPlane)> = rotations
+        .iter()
+        .enumerate()
+        .flat_map(|(c, rs)| {
+            (0..rs.len()).flat_map(move |r| choice.planes.iter().map(move |&p| (c, r, p)))
+        })
+        .collect();
+    tries.shuffle(&mut rng);
+    if let Some(only) = &choice.only {
+        tries.retain(|&(c, r, p)| {
+            c == only.contact && rotations[c][r].label == only.rotation && p == only.plane
+        });
+    }
+    if let Some(m) = choice.max_tries {
+        tries.truncate(m);
+    }
+    tries
+}
+
+/// The trajectory shifted to start at `contact`, its offsets scaled by `scale`.
+fn waypoints_from(aff: &ImageAffordance, contact: Pixel, scale: f64) -> Vec<Pixel> {
+    let (du, dv) = match aff.waypoints.first() {
+        Some(w0) => (contact.u - w0.u, contact.v - w0.v),
+        None => (0.0, 0.0),
+    };
+    aff.waypoints
+        .iter()
+        .map(|w| Pixel {
+            u: contact.u + scale * (w.u + du - contact.u),
+            v: contact.v + scale * (w.v + dv - contact.v),
+        })
+        .collect()
 }
 
 /// The rotations to try at a contact: across the bar when `choice` looks

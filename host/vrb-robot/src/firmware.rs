@@ -296,7 +296,7 @@ impl Default for SessionOpts {
 }
 
 /// What a session saw.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Default, Serialize)]
 pub struct SessionReport {
     /// State reports received.
     pub states: usize,
@@ -425,87 +425,98 @@ pub fn run_session(
         link,
         opts,
         report: SessionReport {
-            states: 0,
-            states_missing: 0,
-            acks: 0,
-            errors: Vec::new(),
-            target: [0.0; 3],
-            final_position: [0.0; 3],
             final_error_mm: f32::NAN,
-            safe_stop_after_ms: None,
-            faults: 0,
-            final_mode: String::new(),
-            max_cycle_us: 0.0,
-            overruns: 0,
-            firmware_bad_frames: 0,
-            host_bad_frames: 0,
-            inference_matches: None,
-            inference_us: None,
+            ..SessionReport::default()
         },
         last: None,
         next_heartbeat: Instant::now(),
         heartbeats: true,
         awaiting: None,
     };
-    s.link.send(&HostMsg::SetStateRate {
-        every_cycles: opts.state_every,
-    })?;
-    s.link.send(&HostMsg::Start)?;
-    let t0 = Instant::now();
-    while s.last.is_none() && t0.elapsed() < Duration::from_secs(10) {
-        s.pump(Duration::from_millis(10))?;
-    }
-    let s0 = s.last.clone().ok_or(LinkError::Timeout {
-        what: "state report",
-        ms: 10_000,
-    })?;
-    let p = s0.tool_position;
-    let target = [
-        p[0] + opts.offset[0],
-        p[1] + opts.offset[1],
-        p[2] + opts.offset[2],
-    ];
-    s.report.target = target;
-    s.link.send(&HostMsg::PushCartesian {
-        position: target,
-        quaternion_wxyz: s0.tool_quaternion_wxyz,
-        min_duration: 1.0,
-    })?;
-    s.pump(Duration::from_secs_f64(opts.track_s))?;
+    s.track()?;
     progress("tracked");
-    let last = s.last.clone().unwrap_or(s0);
-    s.report.final_position = last.tool_position;
-    let d: f32 = (0..3)
-        .map(|i| (last.tool_position[i] - target[i]).powi(2))
-        .sum::<f32>()
-        .sqrt();
-    s.report.final_error_mm = d * 1e3;
-
     if let Some((blob, image)) = &opts.infer {
+        s.infer(blob, image)?;
+        progress("inference done");
+    }
+    s.fall_silent()?;
+    Ok(s.finish())
+}
+
+impl Session<'_> {
+    /// Starts the firmware, pushes the waypoint and tracks it for `track_s`.
+    fn track(&mut self) -> Result<(), LinkError> {
+        let opts = self.opts;
+        self.link.send(&HostMsg::SetStateRate {
+            every_cycles: opts.state_every,
+        })?;
+        self.link.send(&HostMsg::Start)?;
+        let t0 = Instant::now();
+        while self.last.is_none() && t0.elapsed() < Duration::from_secs(10) {
+            self.pump(Duration::from_millis(10))?;
+        }
+        let s0 = self.last.clone().ok_or(LinkError::Timeout {
+            what: "state report",
+            ms: 10_000,
+        })?;
+        let p = s0.tool_position;
+        let target = [0, 1, 2].map(|i| p[i] + opts.offset[i]);
+        self.report.target = target;
+        self.link.send(&HostMsg::PushCartesian {
+            position: target,
+            quaternion_wxyz: s0.tool_quaternion_wxyz,
+            min_duration: 1.0,
+        })?;
+        self.pump(Duration::from_secs_f64(opts.track_s))?;
+        let last = self.last.clone().unwrap_or(s0);
+        self.report.final_position = last.tool_position;
+        let d: f32 = (0..3)
+            .map(|i| (last.tool_position[i] - target[i]).powi(2))
+            .sum::<f32>()
+            .sqrt();
+        self.report.final_error_mm = d * 1e3;
+        Ok(())
+    }
+
+    /// Sets the firmware's watchdog and waits for the acknowledgement.
+    fn set_watchdog(&mut self, timeout_ms: u16) -> Result<(), LinkError> {
+        let seq = self.link.send(&HostMsg::SetWatchdog { timeout_ms })?;
+        self.await_reply(seq, Duration::from_secs(5))
+    }
+
+    /// Uploads `image`, runs the firmware's inference and compares its
+    /// output digest with this host's engine on `blob`.
+    fn infer(&mut self, blob: &[u8], image: &[u8]) -> Result<(), LinkError> {
         // The upload and the inference run under a longer watchdog: under
         // QEMU (TCG, SysTick on the wall clock) the 50 ms one tripped during
-        // them in about 1 run of 5, with the host's heartbeats on schedule
-        // (most likely the busy guest falling behind and catching up ticks
-        // faster than the emulated UART delivers). The firmware's own
-        // watchdog is restored before the silence below.
-        let seq = s.link.send(&HostMsg::SetWatchdog {
-            timeout_ms: QEMU_INFER_WATCHDOG_MS,
-        })?;
-        s.await_reply(seq, Duration::from_secs(5))?;
+        // them, the busy guest falling behind and catching up ticks faster
+        // than the emulated UART delivers. Restored afterwards.
+        self.set_watchdog(QEMU_INFER_WATCHDOG_MS)?;
         let want = host_digest(blob, image);
         for (i, chunk) in image.chunks(IMAGE_CHUNK).enumerate() {
             let data =
                 heapless::Vec::from_slice(chunk).map_err(|_| LinkError::Qemu("chunk".into()))?;
-            let seq = s.link.send(&HostMsg::ImageChunk {
+            let seq = self.link.send(&HostMsg::ImageChunk {
                 offset: (i * IMAGE_CHUNK) as u32,
                 data,
             })?;
-            s.await_reply(seq, Duration::from_secs(5))?;
+            self.await_reply(seq, Duration::from_secs(5))?;
         }
-        s.link.send(&HostMsg::Infer)?;
+        self.link.send(&HostMsg::Infer)?;
+        let (digest, us) = self.await_affordance(Duration::from_secs(60))?;
+        self.report.inference_matches = Some(want.ok() == Some(digest));
+        self.report.inference_us = Some(us);
+        // The firmware boots with the Panda's (cycles at its 1 kHz = ms).
+        let boot_ms = Config::panda().watchdog_cycles;
+        self.set_watchdog(u16::try_from(boot_ms).unwrap_or(u16::MAX))?;
+        self.pump(Duration::from_millis(200))?;
+        Ok(())
+    }
+
+    /// The next `Affordance` message's output digest and inference time.
+    fn await_affordance(&mut self, wait: Duration) -> Result<(u32, u32), LinkError> {
         let t1 = Instant::now();
-        let mut got = None;
-        while got.is_none() && t1.elapsed() < Duration::from_secs(60) {
+        while t1.elapsed() < wait {
             if let Some(Envelope {
                 msg:
                     CtrlMsg::Affordance {
@@ -516,7 +527,7 @@ pub fn run_session(
                         elapsed_us,
                     },
                 ..
-            }) = s.pump(Duration::from_millis(5))?
+            }) = self.pump(Duration::from_millis(5))?
             {
                 let raw = vrb_core::model::RawOutputs {
                     contacts,
@@ -524,54 +535,51 @@ pub fn run_session(
                     waypoint_scale,
                     waypoint_zero_point,
                 };
-                got = Some((raw.digest(), elapsed_us));
+                return Ok((raw.digest(), elapsed_us));
             }
         }
-        let (digest, us) = got.ok_or(LinkError::Timeout {
+        Err(LinkError::Timeout {
             what: "inference result",
-            ms: 60_000,
-        })?;
-        s.report.inference_matches = Some(want.ok() == Some(digest));
-        s.report.inference_us = Some(us);
-        progress("inference done");
-        // The firmware boots with the Panda's (cycles at its 1 kHz = ms).
-        let boot_ms = Config::panda().watchdog_cycles;
-        let seq = s.link.send(&HostMsg::SetWatchdog {
-            timeout_ms: u16::try_from(boot_ms).unwrap_or(u16::MAX),
-        })?;
-        s.await_reply(seq, Duration::from_secs(5))?;
-        s.pump(Duration::from_millis(200))?;
+            ms: wait.as_millis() as u64,
+        })
     }
 
-    // Silence: the watchdog must stop the arm.
-    let before = s.last.clone().map(|l| (l.mode, l.faults));
-    if before.is_some_and(|(m, _)| m == Mode::SafeStop) {
-        s.report
-            .errors
-            .push("safe stop before the host went silent".into());
-    }
-    s.heartbeats = false;
-    let silent_from = s.last.as_ref().map(|l| l.tick).unwrap_or(0);
-    let t2 = Instant::now();
-    while t2.elapsed() < Duration::from_secs(5) {
-        s.pump(Duration::from_millis(5))?;
-        if let Some(l) = &s.last
-            && l.mode == Mode::SafeStop
-            && l.faults.has(Faults::WATCHDOG)
-        {
-            s.report.safe_stop_after_ms = Some(l.tick.wrapping_sub(silent_from));
-            break;
+    /// Stops the heartbeats: the watchdog must stop the arm (within 5 s).
+    fn fall_silent(&mut self) -> Result<(), LinkError> {
+        let before = self.last.clone().map(|l| (l.mode, l.faults));
+        if before.is_some_and(|(m, _)| m == Mode::SafeStop) {
+            self.report
+                .errors
+                .push("safe stop before the host went silent".into());
         }
+        self.heartbeats = false;
+        let silent_from = self.last.as_ref().map(|l| l.tick).unwrap_or(0);
+        let t2 = Instant::now();
+        while t2.elapsed() < Duration::from_secs(5) {
+            self.pump(Duration::from_millis(5))?;
+            if let Some(l) = &self.last
+                && l.mode == Mode::SafeStop
+                && l.faults.has(Faults::WATCHDOG)
+            {
+                self.report.safe_stop_after_ms = Some(l.tick.wrapping_sub(silent_from));
+                break;
+            }
+        }
+        Ok(())
     }
-    if let Some(l) = &s.last {
-        s.report.faults = l.faults.0;
-        s.report.final_mode = format!("{:?}", l.mode);
-        s.report.max_cycle_us = l.cycle.max_us;
-        s.report.overruns = l.cycle.overruns;
-        s.report.firmware_bad_frames = l.bad_frames;
+
+    /// The report, with the last state's figures.
+    fn finish(mut self) -> SessionReport {
+        if let Some(l) = &self.last {
+            self.report.faults = l.faults.0;
+            self.report.final_mode = format!("{:?}", l.mode);
+            self.report.max_cycle_us = l.cycle.max_us;
+            self.report.overruns = l.cycle.overruns;
+            self.report.firmware_bad_frames = l.bad_frames;
+        }
+        self.report.host_bad_frames = self.link.dropped();
+        self.report
     }
-    s.report.host_bad_frames = s.link.dropped();
-    Ok(s.report)
 }
 
 /// The host engine's output digest for `image` on `blob` (scalar path).

@@ -135,8 +135,6 @@ pub fn find_bar(
     let span = |c: u32, r: u32, n: u32| (c.saturating_sub(r), c.saturating_add(r).min(n - 1));
     let (x0, x1) = span(cx, rule.radius, depth.width);
     let (y0, y1) = span(cy, rule.radius, depth.height);
-    let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
-    let at = |x: usize, y: usize| depth.at(x0 + x as u32, y0 + y as u32);
     // The seed: the pixel near the contact whose depth is nearest the contact's.
     let (sx0, sx1) = span(cx, rule.seed_radius, depth.width);
     let (sy0, sy1) = span(cy, rule.seed_radius, depth.height);
@@ -147,22 +145,76 @@ pub fn find_bar(
         .filter_map(|(x, y)| depth.at(x, y).map(|d| ((x - x0, y - y0), (d - z_m).abs())))
         .min_by(|a, b| a.1.total_cmp(&b.1))?
         .0;
-    let mut part = vec![false; w * h];
-    let mut stack = vec![(seed.0 as usize, seed.1 as usize)];
-    part[seed.1 as usize * w + seed.0 as usize] = true;
-    let mut outline = 0usize;
-    // Pixels of the part whose neighbour steps away from the camera.
-    let mut behind_at: Vec<(f64, f64)> = Vec::new();
-    let mut pix: Vec<(f64, f64)> = Vec::new();
-    let mut pts = Vec::new();
+    let window = Window {
+        x0,
+        y0,
+        w: (x1 - x0 + 1) as usize,
+        h: (y1 - y0 + 1) as usize,
+    };
+    let part = grow_part(
+        cal,
+        depth,
+        &window,
+        (seed.0 as usize, seed.1 as usize),
+        rule,
+    );
+    if part.pts.len() < rule.min_points
+        || part.pts.len() as f64 > rule.max_share * (window.w * window.h) as f64
+        || (part.behind_at.len() as f64) < rule.min_behind * part.outline as f64
+        || !steps_away_on_both_sides(&part.pix, &part.behind_at, rule.min_side)
+    {
+        return None;
+    }
+    fit_bar(cal, &part.pts, rule)
+}
+
+/// The depth window around the contact: its corner and size in pixels.
+struct Window {
+    x0: u32,
+    y0: u32,
+    w: usize,
+    h: usize,
+}
+
+/// The part grown from the seed: its 3D points (base frame), their pixels,
+/// the pixels whose neighbour steps away from the camera, and how many
+/// outline steps there are in all.
+struct Part {
+    pts: Vec<Point3<f64>>,
+    pix: Vec<(f64, f64)>,
+    behind_at: Vec<(f64, f64)>,
+    outline: usize,
+}
+
+/// Flood fill from `seed` (window coordinates) over depth steps of at most
+/// `max_step_m`.
+fn grow_part(
+    cal: &Calibration,
+    depth: &DepthImage,
+    win: &Window,
+    seed: (usize, usize),
+    rule: &BarRule,
+) -> Part {
+    let (w, h) = (win.w, win.h);
+    let at = |x: usize, y: usize| depth.at(win.x0 + x as u32, win.y0 + y as u32);
+    let mut inside = vec![false; w * h];
+    let mut stack = vec![seed];
+    inside[seed.1 * w + seed.0] = true;
+    let mut part = Part {
+        pts: Vec::new(),
+        pix: Vec::new(),
+        behind_at: Vec::new(),
+        outline: 0,
+    };
     while let Some((x, y)) = stack.pop() {
         let Some(d) = at(x, y) else { continue };
         let px = Pixel {
-            u: (x0 as usize + x) as f64 + 0.5,
-            v: (y0 as usize + y) as f64 + 0.5,
+            u: (win.x0 as usize + x) as f64 + 0.5,
+            v: (win.y0 as usize + y) as f64 + 0.5,
         };
-        pts.push(cal.base_from_camera * cal.intrinsics.lift(px, d));
-        pix.push((px.u, px.v));
+        part.pts
+            .push(cal.base_from_camera * cal.intrinsics.lift(px, d));
+        part.pix.push((px.u, px.v));
         let n = [
             (x.wrapping_sub(1), y),
             (x + 1, y),
@@ -170,34 +222,32 @@ pub fn find_bar(
             (x, y + 1),
         ];
         for (nx, ny) in n {
-            if nx >= w || ny >= h || part[ny * w + nx] {
+            if nx >= w || ny >= h || inside[ny * w + nx] {
                 continue;
             }
             match at(nx, ny) {
                 Some(nd) if (nd - d).abs() <= rule.max_step_m => {
-                    part[ny * w + nx] = true;
+                    inside[ny * w + nx] = true;
                     stack.push((nx, ny));
                 }
                 Some(nd) => {
-                    outline += 1;
+                    part.outline += 1;
                     if nd > d {
-                        behind_at.push((px.u, px.v));
+                        part.behind_at.push((px.u, px.v));
                     }
                 }
                 None => {}
             }
         }
     }
-    if pts.len() < rule.min_points
-        || pts.len() as f64 > rule.max_share * (w * h) as f64
-        || (behind_at.len() as f64) < rule.min_behind * outline as f64
-        || !steps_away_on_both_sides(&pix, &behind_at, rule.min_side)
-    {
-        return None;
-    }
-    // Posts or a door edge joined to the bar stick out across it: fit, drop
-    // the points farther from the fitted line than twice the median, refit.
-    let (centre, axis, l1, l2) = principal(&pts)?;
+    part
+}
+
+/// The bar through `pts`, if they are thin and long enough. Posts or a
+/// door edge joined to the bar stick out across it: fit, drop the points
+/// farther from the fitted line than twice the median, refit.
+fn fit_bar(cal: &Calibration, pts: &[Point3<f64>], rule: &BarRule) -> Option<Bar> {
+    let (centre, axis, l1, l2) = principal(pts)?;
     let off: Vec<f64> = pts.iter().map(|p| off_line(p, &centre, &axis)).collect();
     let mut sorted = off.clone();
     sorted.sort_by(f64::total_cmp);

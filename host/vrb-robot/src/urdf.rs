@@ -129,110 +129,8 @@ pub fn from_str(text: &str, tip: Option<&str>, label: &str) -> Result<RobotChain
         path: path.clone(),
         msg: e.to_string(),
     })?;
-    let by_child: HashMap<&str, &urdf_rs::Joint> = robot
-        .joints
-        .iter()
-        .map(|j| (j.child.link.as_str(), j))
-        .collect();
-    let parents: std::collections::HashSet<&str> = robot
-        .joints
-        .iter()
-        .map(|j| j.parent.link.as_str())
-        .collect();
-    let roots: Vec<String> = robot
-        .links
-        .iter()
-        .filter(|l| !by_child.contains_key(l.name.as_str()))
-        .map(|l| l.name.clone())
-        .collect();
-    if roots.len() != 1 {
-        return Err(UrdfError::Root { path, found: roots });
-    }
-    let tip = match tip {
-        Some(t) => {
-            if !robot.links.iter().any(|l| l.name == t) {
-                return Err(UrdfError::UnknownTip {
-                    path,
-                    tip: t.to_string(),
-                });
-            }
-            t.to_string()
-        }
-        None => {
-            let leaves: Vec<String> = robot
-                .links
-                .iter()
-                .filter(|l| !parents.contains(l.name.as_str()))
-                .map(|l| l.name.clone())
-                .collect();
-            if leaves.len() != 1 {
-                return Err(UrdfError::Branching { path, leaves });
-            }
-            leaves[0].clone()
-        }
-    };
-    // Walk up from the tip; the map has one parent joint per child link, so
-    // this ends at the root (a cycle would revisit a link: bounded by the count).
-    let mut joints = Vec::new();
-    let mut link = tip.as_str();
-    while let Some(j) = by_child.get(link) {
-        joints.push(*j);
-        link = j.parent.link.as_str();
-        if joints.len() > robot.joints.len() {
-            return Err(UrdfError::Root {
-                path,
-                found: vec![link.to_string()],
-            });
-        }
-    }
-    joints.reverse();
-
-    let mut specs = Vec::new();
-    let mut names = Vec::new();
-    let mut accum = Isometry3::<f64>::identity();
-    for j in joints {
-        let kind = match j.joint_type {
-            JointType::Fixed => {
-                accum *= iso(&j.origin);
-                continue;
-            }
-            JointType::Revolute | JointType::Continuous => JointKind::Revolute,
-            JointType::Prismatic => JointKind::Prismatic,
-            ref other => {
-                return Err(UrdfError::Unsupported {
-                    path,
-                    joint: j.name.clone(),
-                    kind: format!("{other:?}").to_lowercase(),
-                });
-            }
-        };
-        let l = &j.limit;
-        let (lower, upper) = if j.joint_type == JointType::Continuous {
-            (f32::NEG_INFINITY, f32::INFINITY)
-        } else {
-            (l.lower as f32, l.upper as f32)
-        };
-        let origin = accum * iso(&j.origin);
-        accum = Isometry3::identity();
-        let (xyz, rpy) = xyz_rpy(&origin);
-        specs.push(JointSpec {
-            kind,
-            axis: [
-                j.axis.xyz[0] as f32,
-                j.axis.xyz[1] as f32,
-                j.axis.xyz[2] as f32,
-            ],
-            xyz,
-            rpy,
-            limits: Limits {
-                lower,
-                upper,
-                velocity: l.velocity as f32,
-                effort: l.effort as f32,
-            },
-        });
-        names.push(j.name.clone());
-    }
+    let (root, tip, joints) = root_to_tip(&robot, tip, &path)?;
+    let (specs, names, tool) = joint_specs(&joints, &path)?;
     if specs.is_empty() || specs.len() > MAX_JOINTS {
         return Err(UrdfError::JointCount {
             path,
@@ -240,7 +138,7 @@ pub fn from_str(text: &str, tip: Option<&str>, label: &str) -> Result<RobotChain
             max: MAX_JOINTS,
         });
     }
-    let (txyz, trpy) = xyz_rpy(&accum);
+    let (txyz, trpy) = xyz_rpy(&tool);
     let chain = Chain::new(&specs, txyz, trpy).map_err(|e| {
         let (i, why) = match e {
             KinError::BadJoint(i) => (i, "zero axis or a non-finite origin".to_string()),
@@ -263,8 +161,122 @@ pub fn from_str(text: &str, tip: Option<&str>, label: &str) -> Result<RobotChain
     Ok(RobotChain {
         name: robot.name,
         joint_names: names,
-        base_link: roots[0].clone(),
+        base_link: root,
         tip_link: tip,
         chain,
     })
+}
+
+/// The root link, the tip (`tip` or the single leaf) and the joints from
+/// the root to the tip in order.
+fn root_to_tip<'r>(
+    robot: &'r urdf_rs::Robot,
+    tip: Option<&str>,
+    path: &str,
+) -> Result<(String, String, Vec<&'r urdf_rs::Joint>), UrdfError> {
+    let path = path.to_string();
+    let by_child: HashMap<&str, &urdf_rs::Joint> = robot
+        .joints
+        .iter()
+        .map(|j| (j.child.link.as_str(), j))
+        .collect();
+    let parents: std::collections::HashSet<&str> = robot
+        .joints
+        .iter()
+        .map(|j| j.parent.link.as_str())
+        .collect();
+    let mut roots: Vec<String> = robot
+        .links
+        .iter()
+        .filter(|l| !by_child.contains_key(l.name.as_str()))
+        .map(|l| l.name.clone())
+        .collect();
+    if roots.len() != 1 {
+        return Err(UrdfError::Root { path, found: roots });
+    }
+    let tip = match tip {
+        Some(t) if robot.links.iter().any(|l| l.name == t) => t.to_string(),
+        Some(t) => {
+            let tip = t.to_string();
+            return Err(UrdfError::UnknownTip { path, tip });
+        }
+        None => {
+            let mut leaves: Vec<String> = robot
+                .links
+                .iter()
+                .filter(|l| !parents.contains(l.name.as_str()))
+                .map(|l| l.name.clone())
+                .collect();
+            if leaves.len() != 1 {
+                return Err(UrdfError::Branching { path, leaves });
+            }
+            leaves.remove(0)
+        }
+    };
+    // Walk up from the tip; the map has one parent joint per child link, so
+    // this ends at the root (a cycle would revisit a link: bounded by the count).
+    let mut joints = Vec::new();
+    let mut link = tip.as_str();
+    while let Some(j) = by_child.get(link) {
+        joints.push(*j);
+        link = j.parent.link.as_str();
+        if joints.len() > robot.joints.len() {
+            let found = vec![link.to_string()];
+            return Err(UrdfError::Root { path, found });
+        }
+    }
+    joints.reverse();
+    Ok((roots.remove(0), tip, joints))
+}
+
+/// The moving joints as the core's specs (fixed joints folded into the next
+/// origin), their names, and the fixed transform left after the last one.
+#[allow(clippy::type_complexity)]
+fn joint_specs(
+    joints: &[&urdf_rs::Joint],
+    path: &str,
+) -> Result<(Vec<JointSpec>, Vec<String>, Isometry3<f64>), UrdfError> {
+    let mut specs = Vec::new();
+    let mut names = Vec::new();
+    let mut accum = Isometry3::<f64>::identity();
+    for j in joints {
+        let kind = match j.joint_type {
+            JointType::Fixed => {
+                accum *= iso(&j.origin);
+                continue;
+            }
+            JointType::Revolute | JointType::Continuous => JointKind::Revolute,
+            JointType::Prismatic => JointKind::Prismatic,
+            ref other => {
+                return Err(UrdfError::Unsupported {
+                    path: path.to_string(),
+                    joint: j.name.clone(),
+                    kind: format!("{other:?}").to_lowercase(),
+                });
+            }
+        };
+        let l = &j.limit;
+        let (lower, upper) = if j.joint_type == JointType::Continuous {
+            (f32::NEG_INFINITY, f32::INFINITY)
+        } else {
+            (l.lower as f32, l.upper as f32)
+        };
+        let origin = accum * iso(&j.origin);
+        accum = Isometry3::identity();
+        let (xyz, rpy) = xyz_rpy(&origin);
+        specs.push(JointSpec {
+            kind,
+            axis: j.axis.xyz.0.map(|a| a as f32),
+            xyz,
+            rpy,
+            limits: Limits {
+                lower,
+                upper,
+                velocity: l.velocity as f32,
+                effort: l.effort as f32,
+            },
+        });
+        names.push(j.name.clone());
+    }
+    Ok((specs, names, accum))
 }
