@@ -470,6 +470,20 @@ impl ArmLink for SerialLink {
 /// Heartbeats use sequence numbers from here up (the caller's stay below).
 const HEARTBEAT_SEQ: u16 = 0x8000;
 
+/// The I/O thread's state: the port (none while down) and its schedule.
+struct Io {
+    transport: Option<Box<dyn Transport>>,
+    endpoint: Endpoint,
+    opts: SerialOpts,
+    inner: Arc<Inner>,
+    rx: Receiver<(u16, HostMsg)>,
+    decoder: Decoder,
+    hb_seq: u16,
+    next_hb: Instant,
+    backoff: Duration,
+    retry_at: Instant,
+}
+
 fn io_loop(
     first: Box<dyn Transport>,
     endpoint: Endpoint,
@@ -477,112 +491,140 @@ fn io_loop(
     inner: Arc<Inner>,
     rx: Receiver<(u16, HostMsg)>,
 ) {
-    let mut transport = Some(first);
-    let mut decoder = Decoder::new();
-    let mut hb_seq = HEARTBEAT_SEQ;
-    let mut next_hb = Instant::now();
-    let mut backoff = opts.reconnect_backoff;
-    let mut retry_at = Instant::now();
-    let mut buf = [0u8; 1024];
-    let lock = || inner.shared.lock().unwrap_or_else(|p| p.into_inner());
-    while !inner.stop.load(Ordering::SeqCst) {
-        let cut = inner.cut.lock().unwrap_or_else(|p| p.into_inner()).take();
+    let mut io = Io {
+        transport: Some(first),
+        endpoint,
+        backoff: opts.reconnect_backoff,
+        opts,
+        inner,
+        rx,
+        decoder: Decoder::new(),
+        hb_seq: HEARTBEAT_SEQ,
+        next_hb: Instant::now(),
+        retry_at: Instant::now(),
+    };
+    while !io.inner.stop.load(Ordering::SeqCst) {
+        let cut = io
+            .inner
+            .cut
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .take();
         if let Some(off) = cut {
-            transport = None;
-            let mut g = lock();
-            g.down = Some("connection cut".into());
-            g.stats.losses += 1;
-            drop(g);
-            inner.changed.notify_all();
-            retry_at = Instant::now() + off;
+            io.mark_down("connection cut".into(), off);
         }
-        let Some(t) = transport.as_mut() else {
-            // Down: drop what callers queued (they see `down`), retry with back-off.
-            while rx.try_recv().is_ok() {}
-            if Instant::now() >= retry_at {
-                match endpoint.open() {
-                    Ok(t) => {
-                        transport = Some(t);
-                        decoder = Decoder::new();
-                        backoff = opts.reconnect_backoff;
-                        let mut g = lock();
-                        g.down = None;
-                        g.last = None;
-                        g.stats.reconnects += 1;
-                    }
-                    Err(_) => {
-                        backoff = (backoff * 2).min(Duration::from_secs(1));
-                        retry_at = Instant::now() + backoff;
-                    }
-                }
-                inner.changed.notify_all();
-            }
-            std::thread::sleep(Duration::from_millis(2));
+        if io.transport.is_none() {
+            io.reconnect();
             continue;
-        };
-        let mut frame = [0u8; MAX_FRAME];
-        let mut failed: Option<String> = None;
-        let mut send = |t: &mut Box<dyn Transport>, seq: u16, msg: &HostMsg| {
-            match wire::encode(seq, msg, &mut frame) {
-                Ok(n) => t.write_all(&frame[..n]).map_err(|e| format!("write: {e}")),
-                // Every HostMsg fits a frame; a failure here is a bug, not input.
-                Err(e) => Err(format!("encode: {e:?}")),
-            }
-        };
-        if Instant::now() >= next_hb {
-            hb_seq = hb_seq.wrapping_add(1).max(HEARTBEAT_SEQ);
-            if let Err(e) = send(t, hb_seq, &HostMsg::Heartbeat) {
-                failed = Some(e);
-            }
-            lock().stats.sent += 1;
-            next_hb += opts.heartbeat;
-            if next_hb < Instant::now() {
-                next_hb = Instant::now() + opts.heartbeat;
-            }
         }
-        while failed.is_none() {
-            let Ok((seq, msg)) = rx.try_recv() else { break };
-            let r = send(t, seq, &msg);
-            let mut g = lock();
+        if let Err(why) = io.exchange() {
+            let retry = io.backoff;
+            io.mark_down(why, retry);
+        }
+    }
+}
+
+impl Io {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Shared> {
+        self.inner.shared.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The link is lost (`why`); the next try to reopen is `retry` from now.
+    fn mark_down(&mut self, why: String, retry: Duration) {
+        self.transport = None;
+        let mut g = self.lock();
+        g.down = Some(why);
+        g.stats.losses += 1;
+        drop(g);
+        self.inner.changed.notify_all();
+        self.retry_at = Instant::now() + retry;
+    }
+
+    /// Down: drop what callers queued (they see `down`), retry with back-off
+    /// (doubling to 1 s).
+    fn reconnect(&mut self) {
+        while self.rx.try_recv().is_ok() {}
+        if Instant::now() >= self.retry_at {
+            match self.endpoint.open() {
+                Ok(t) => {
+                    self.transport = Some(t);
+                    self.decoder = Decoder::new();
+                    self.backoff = self.opts.reconnect_backoff;
+                    let mut g = self.lock();
+                    g.down = None;
+                    g.last = None;
+                    g.stats.reconnects += 1;
+                }
+                Err(_) => {
+                    self.backoff = (self.backoff * 2).min(Duration::from_secs(1));
+                    self.retry_at = Instant::now() + self.backoff;
+                }
+            }
+            self.inner.changed.notify_all();
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+
+    fn send(&mut self, seq: u16, msg: &HostMsg) -> Result<(), String> {
+        let mut frame = [0u8; MAX_FRAME];
+        let t = self.transport.as_mut().ok_or("no port")?;
+        match wire::encode(seq, msg, &mut frame) {
+            Ok(n) => t.write_all(&frame[..n]).map_err(|e| format!("write: {e}")),
+            // Every HostMsg fits a frame; a failure here is a bug, not input.
+            Err(e) => Err(format!("encode: {e:?}")),
+        }
+    }
+
+    /// One round on an open port: the heartbeat when due, the callers'
+    /// messages, then what arrives until the next heartbeat (2 ms at most).
+    fn exchange(&mut self) -> Result<(), String> {
+        if Instant::now() >= self.next_hb {
+            self.hb_seq = self.hb_seq.wrapping_add(1).max(HEARTBEAT_SEQ);
+            let r = self.send(self.hb_seq, &HostMsg::Heartbeat);
+            self.lock().stats.sent += 1;
+            self.next_hb += self.opts.heartbeat;
+            if self.next_hb < Instant::now() {
+                self.next_hb = Instant::now() + self.opts.heartbeat;
+            }
+            r?;
+        }
+        while let Ok((seq, msg)) = self.rx.try_recv() {
+            let r = self.send(seq, &msg);
+            let mut g = self.lock();
             g.stats.sent += 1;
             g.sent_at.insert(seq, Instant::now());
             drop(g);
-            if let Err(e) = r {
-                failed = Some(e);
-            }
+            r?;
         }
-        if failed.is_none() {
-            let wait = next_hb.saturating_duration_since(Instant::now());
-            match t.read(&mut buf, wait.min(Duration::from_millis(2))) {
-                Ok(n) if n > 0 => {
-                    let mut g = lock();
-                    let now = Instant::now();
-                    decoder.feed_all::<CtrlMsg>(&buf[..n], |f| match f.msg {
-                        CtrlMsg::State(s) => {
-                            g.stats.states += 1;
-                            g.last = Some((now, s));
-                        }
-                        CtrlMsg::Ack { seq } => reply(&mut g, seq, Ok(()), now),
-                        CtrlMsg::Error { seq, code } => reply(&mut g, seq, Err(code), now),
-                        _ => {}
-                    });
-                    g.stats.bad_frames = decoder.stats().dropped();
-                    drop(g);
-                    inner.changed.notify_all();
+        self.receive()
+    }
+
+    fn receive(&mut self) -> Result<(), String> {
+        let mut buf = [0u8; 1024];
+        let wait = self.next_hb.saturating_duration_since(Instant::now());
+        let t = self.transport.as_mut().ok_or("no port")?;
+        let n = t
+            .read(&mut buf, wait.min(Duration::from_millis(2)))
+            .map_err(|e| format!("read: {e}"))?;
+        if n == 0 {
+            return Ok(());
+        }
+        let mut g = self.inner.shared.lock().unwrap_or_else(|p| p.into_inner());
+        let now = Instant::now();
+        self.decoder
+            .feed_all::<CtrlMsg>(&buf[..n], |f| match f.msg {
+                CtrlMsg::State(s) => {
+                    g.stats.states += 1;
+                    g.last = Some((now, s));
                 }
-                Ok(_) => {}
-                Err(e) => failed = Some(format!("read: {e}")),
-            }
-        }
-        if let Some(why) = failed {
-            transport = None;
-            let mut g = lock();
-            g.down = Some(why);
-            g.stats.losses += 1;
-            drop(g);
-            inner.changed.notify_all();
-            retry_at = Instant::now() + backoff;
-        }
+                CtrlMsg::Ack { seq } => reply(&mut g, seq, Ok(()), now),
+                CtrlMsg::Error { seq, code } => reply(&mut g, seq, Err(code), now),
+                _ => {}
+            });
+        g.stats.bad_frames = self.decoder.stats().dropped();
+        drop(g);
+        self.inner.changed.notify_all();
+        Ok(())
     }
 }
 
