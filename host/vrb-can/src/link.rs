@@ -296,166 +296,210 @@ impl ArmLink for CanLink {
     }
 }
 
+/// The control thread's state.
+struct Control<B: Bus> {
+    master: Master<B>,
+    chain: Chain,
+    ctrl: Controller,
+    shared: Arc<(Mutex<Shared>, Condvar)>,
+    enable: bool,
+    needs_boot: bool,
+    /// A start waiting for every drive to be enabled, with its deadline.
+    pending_start: Option<(Sender<Result<(), String>>, Duration)>,
+    stamp: u32,
+}
+
 fn control_loop<B: Bus>(
-    mut master: Master<B>,
+    master: Master<B>,
     chain: Chain,
     shared: Arc<(Mutex<Shared>, Condvar)>,
     rx: Receiver<Cmd>,
 ) {
-    let n = chain.dof();
-    let mut ctrl = Controller::new(chain.clone(), controller_config(master.config().period));
-    let mut enable = false;
-    let mut needs_boot = false;
-    let mut pending_start: Option<(Sender<Result<(), String>>, Duration)> = None;
-    let mut stamp = 0u32;
-    let lock = || shared.0.lock().unwrap_or_else(|p| p.into_inner());
-    // A lost bus stops the arm as a lost host does (a watchdog fault, which
-    // `start` clears after the reboot); only an asked-for e-stop latches ESTOP.
-    let stop = |master: &mut Master<B>, ctrl: &mut Controller, why: String, enable: &mut bool| {
-        if ctrl.mode() != Mode::SafeStop {
-            ctrl.trip_watchdog();
-        }
-        *enable = false;
-        let _ = master.quick_stop_all();
-        lock().stats.stops.push(why);
+    let ctrl = Controller::new(chain.clone(), controller_config(master.config().period));
+    let mut c = Control {
+        master,
+        chain,
+        ctrl,
+        shared,
+        enable: false,
+        needs_boot: false,
+        pending_start: None,
+        stamp: 0,
     };
-    loop {
-        // Commands.
-        loop {
-            match rx.try_recv() {
-                Ok(Cmd::Start(reply)) if ctrl.faults().has(Faults::ESTOP) => {
-                    let _ = reply.send(Err("the e-stop is latched: reset it first".into()));
-                }
-                Ok(Cmd::Start(reply)) => {
-                    if needs_boot {
-                        match master.boot() {
-                            Ok(()) => {
-                                needs_boot = false;
-                                lock().stats.boots += 1;
-                            }
-                            Err(e) => {
-                                let _ = reply.send(Err(format!("booting the drives: {e}")));
-                                continue;
-                            }
-                        }
-                    }
-                    enable = true;
-                    pending_start = Some((reply, master.bus_mut().now() + Duration::from_secs(1)));
-                }
-                Ok(Cmd::Push(w, reply)) => {
-                    let r = ctrl.push(w).map_err(|e| format!("{e:?}"));
-                    let _ = reply.send(r);
-                }
-                Ok(Cmd::Gains(g, reply)) => {
-                    let r = ctrl.set_cartesian_gains(g).map_err(|e| format!("{e:?}"));
-                    let _ = reply.send(r);
-                }
-                Ok(Cmd::EStop(reply)) => {
-                    ctrl.estop();
-                    stop(
-                        &mut master,
-                        &mut ctrl,
-                        "e-stop asked for".into(),
-                        &mut enable,
-                    );
-                    let _ = reply.send(Ok(()));
-                }
-                Ok(Cmd::ResetEStop(reply)) => {
-                    ctrl.reset_estop();
-                    let _ = reply.send(Ok(()));
-                }
-                Err(mpsc::TryRecvError::Empty) => break,
-                Err(mpsc::TryRecvError::Disconnected) => {
-                    let _ = master.disable();
-                    lock().stopped = true;
-                    shared.1.notify_all();
-                    return;
-                }
-            }
-        }
-        // The law on the latest feedback.
-        let mut q = JointVec::zeros();
-        let mut dq = JointVec::zeros();
-        for (i, d) in master.drives.iter().enumerate().take(n) {
-            q[i] = d.q as f32;
-            dq[i] = d.dq as f32;
-        }
-        // A repeated stamp tells the law the feedback is old (its stale
-        // check stops the arm); only a complete TPDO set is a new state.
-        if master.feedback_complete() {
-            stamp = stamp.wrapping_add(1);
-        }
-        let s = ArmState {
-            q,
-            dq,
-            coriolis: JointVec::zeros(),
-            stamp,
-        };
-        // No law before every drive has reported a position.
-        let measured = master.drives.iter().all(|d| d.q.is_finite());
-        let tau: Vec<f64> = if measured {
-            ctrl.heartbeat();
-            let out = ctrl.step(&s);
-            (0..n).map(|i| out.tau[i] as f64).collect()
-        } else {
-            vec![0.0; n]
-        };
-        if let Err(e) = master.cycle(&tau, enable, pending_start.is_some()) {
-            stop(&mut master, &mut ctrl, e.to_string(), &mut enable);
-            needs_boot = true;
-            if let Some((reply, _)) = pending_start.take() {
+    while c.commands(&rx) {
+        let (tau, measured) = c.law();
+        if let Err(e) = c.master.cycle(&tau, c.enable, c.pending_start.is_some()) {
+            c.stop(e.to_string());
+            c.needs_boot = true;
+            if let Some((reply, _)) = c.pending_start.take() {
                 let _ = reply.send(Err(e.to_string()));
             }
         }
         // A start completes when every drive is enabled; it is answered once
         // the state that shows it is published (else the host can read the
         // safe stop from before and latch again).
-        let mut started = None;
-        if let Some((_, deadline)) = &pending_start {
-            let all = master
-                .drives
-                .iter()
-                .all(|d| d.state == crate::cia402::State::OperationEnabled);
-            if all {
-                // Cannot fail: a latched e-stop refused the request above.
-                let _ = ctrl.start();
-                started = pending_start.take().map(|(reply, _)| reply);
-            } else if master.bus_mut().now() > *deadline {
-                let d = master
-                    .drives
-                    .iter()
-                    .find(|d| d.state != crate::cia402::State::OperationEnabled)
-                    .expect("one is not enabled");
-                let why = format!("node {} stays in {:?}", d.node, d.state);
-                let (reply, _) = pending_start.take().expect("checked");
-                let _ = reply.send(Err(why));
-                enable = false;
-            }
+        let started = c.check_start();
+        if measured {
+            c.publish();
         }
-        if !measured {
-            if let Some(reply) = started {
-                let _ = reply.send(Ok(()));
-            }
-            continue;
-        }
-        let k = chain.fk(&q);
-        let state = LinkState {
-            q: (0..n).map(|i| master.drives[i].q).collect(),
-            dq: (0..n).map(|i| master.drives[i].dq).collect(),
-            tool: k.tool.cast::<f64>(),
-            mode: ctrl.mode(),
-            faults: ctrl.faults(),
-            queue_depth: ctrl.queue_depth(),
-            gripper_m: f64::NAN,
-        };
-        let mut g = lock();
-        g.state = Some(state);
-        g.cycles += 1;
-        g.stats.master = master.stats.clone();
-        drop(g);
-        shared.1.notify_all();
         if let Some(reply) = started {
             let _ = reply.send(Ok(()));
         }
+    }
+}
+
+impl<B: Bus> Control<B> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Shared> {
+        self.shared.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// A lost bus stops the arm as a lost host does (a watchdog fault, which
+    /// `start` clears after the reboot); only an asked-for e-stop latches ESTOP.
+    fn stop(&mut self, why: String) {
+        if self.ctrl.mode() != Mode::SafeStop {
+            self.ctrl.trip_watchdog();
+        }
+        self.enable = false;
+        let _ = self.master.quick_stop_all();
+        self.lock().stats.stops.push(why);
+    }
+
+    /// Handles the queued commands; false when the link is gone (the drives
+    /// are then disabled).
+    fn commands(&mut self, rx: &Receiver<Cmd>) -> bool {
+        loop {
+            match rx.try_recv() {
+                Ok(Cmd::Start(reply)) => self.start(reply),
+                Ok(Cmd::Push(w, reply)) => {
+                    let _ = reply.send(self.ctrl.push(w).map_err(|e| format!("{e:?}")));
+                }
+                Ok(Cmd::Gains(g, reply)) => {
+                    let r = self
+                        .ctrl
+                        .set_cartesian_gains(g)
+                        .map_err(|e| format!("{e:?}"));
+                    let _ = reply.send(r);
+                }
+                Ok(Cmd::EStop(reply)) => {
+                    self.ctrl.estop();
+                    self.stop("e-stop asked for".into());
+                    let _ = reply.send(Ok(()));
+                }
+                Ok(Cmd::ResetEStop(reply)) => {
+                    self.ctrl.reset_estop();
+                    let _ = reply.send(Ok(()));
+                }
+                Err(mpsc::TryRecvError::Empty) => return true,
+                Err(mpsc::TryRecvError::Disconnected) => {
+                    let _ = self.master.disable();
+                    self.lock().stopped = true;
+                    self.shared.1.notify_all();
+                    return false;
+                }
+            }
+        }
+    }
+
+    /// Boots the drives again if a loss needs it, then waits (1 s) for them
+    /// to be enabled; refused while the e-stop is latched.
+    fn start(&mut self, reply: Sender<Result<(), String>>) {
+        if self.ctrl.faults().has(Faults::ESTOP) {
+            let _ = reply.send(Err("the e-stop is latched: reset it first".into()));
+            return;
+        }
+        if self.needs_boot {
+            if let Err(e) = self.master.boot() {
+                let _ = reply.send(Err(format!("booting the drives: {e}")));
+                return;
+            }
+            self.needs_boot = false;
+            self.lock().stats.boots += 1;
+        }
+        self.enable = true;
+        let deadline = self.master.bus_mut().now() + Duration::from_secs(1);
+        self.pending_start = Some((reply, deadline));
+    }
+
+    /// The law's torques on the latest feedback (zeros before every drive
+    /// has reported a position), and whether it ran.
+    fn law(&mut self) -> (Vec<f64>, bool) {
+        let n = self.chain.dof();
+        let mut q = JointVec::zeros();
+        let mut dq = JointVec::zeros();
+        for (i, d) in self.master.drives.iter().enumerate().take(n) {
+            q[i] = d.q as f32;
+            dq[i] = d.dq as f32;
+        }
+        // A repeated stamp tells the law the feedback is old (its stale
+        // check stops the arm); only a complete TPDO set is a new state.
+        if self.master.feedback_complete() {
+            self.stamp = self.stamp.wrapping_add(1);
+        }
+        let s = ArmState {
+            q,
+            dq,
+            coriolis: JointVec::zeros(),
+            stamp: self.stamp,
+        };
+        if !self.master.drives.iter().all(|d| d.q.is_finite()) {
+            return (vec![0.0; n], false);
+        }
+        self.ctrl.heartbeat();
+        let out = self.ctrl.step(&s);
+        ((0..n).map(|i| out.tau[i] as f64).collect(), true)
+    }
+
+    /// The pending start's reply once every drive is enabled; a start past
+    /// its deadline is refused naming the drive that is not.
+    fn check_start(&mut self) -> Option<Sender<Result<(), String>>> {
+        let deadline = self.pending_start.as_ref()?.1;
+        let off = self
+            .master
+            .drives
+            .iter()
+            .find(|d| d.state != crate::cia402::State::OperationEnabled)
+            .map(|d| format!("node {} stays in {:?}", d.node, d.state));
+        match off {
+            None => {
+                // Cannot fail: a latched e-stop refused the request.
+                let _ = self.ctrl.start();
+                self.pending_start.take().map(|(reply, _)| reply)
+            }
+            Some(why) if self.master.bus_mut().now() > deadline => {
+                if let Some((reply, _)) = self.pending_start.take() {
+                    let _ = reply.send(Err(why));
+                }
+                self.enable = false;
+                None
+            }
+            Some(_) => None,
+        }
+    }
+
+    /// Publishes the state for the link's callers.
+    fn publish(&mut self) {
+        let n = self.chain.dof();
+        let drives = &self.master.drives;
+        let mut q = JointVec::zeros();
+        for (i, d) in drives.iter().enumerate().take(n) {
+            q[i] = d.q as f32;
+        }
+        let k = self.chain.fk(&q);
+        let state = LinkState {
+            q: (0..n).map(|i| drives[i].q).collect(),
+            dq: (0..n).map(|i| drives[i].dq).collect(),
+            tool: k.tool.cast::<f64>(),
+            mode: self.ctrl.mode(),
+            faults: self.ctrl.faults(),
+            queue_depth: self.ctrl.queue_depth(),
+            gripper_m: f64::NAN,
+        };
+        let stats = self.master.stats.clone();
+        let mut g = self.lock();
+        g.state = Some(state);
+        g.cycles += 1;
+        g.stats.master = stats;
+        drop(g);
+        self.shared.1.notify_all();
     }
 }
