@@ -12,8 +12,9 @@ use vrb_can::bus::SocketBus;
 use vrb_can::link::CanLink;
 use vrb_learn::episode::{EpisodeSpec, SimWorld, run_episode};
 use vrb_learn::prior::PriorKind;
+use vrb_learn::report::{AttemptReport, RunReport};
 use vrb_model::predict::{Engine, PixelBox, Prediction, predict};
-use vrb_robot::act::{Choice, Chosen, Grasps, ImageAffordance, choose_plan};
+use vrb_robot::act::{Choice, Chosen, Grasps, ImageAffordance, PlanSummary, choose_plan};
 use vrb_robot::camera::{Calibration, DepthImage, DepthRule, Pixel, TrajectoryPlane};
 use vrb_robot::link::{ArmLink, Guarded, execute};
 use vrb_robot::primitive::{PrimitiveConfig, Robot, Stiffness};
@@ -229,47 +230,11 @@ fn image_affordance(p: &Prediction) -> ImageAffordance {
 }
 
 fn plan_json(c: &Chosen) -> serde_json::Value {
-    json!({
-        "contact_index": c.contact,
-        "rotation": c.plan.rotation.label,
-        "plane": c.plane,
-        "contact_base_m": [c.lifted.contact.x, c.lifted.contact.y, c.lifted.contact.z],
-        "depth_m": c.lifted.depth_m,
-        "rejected": c.rejected.len(),
-        "travel_scale": c.travel_scale,
-        "duration_s": c.plan.duration_s(),
-        "steps": c.plan.steps.iter().map(|s| {
-            let t = s.pose.translation.vector;
-            json!({"kind": format!("{:?}", s.kind), "position_m": [t.x, t.y, t.z], "duration_s": s.duration_s})
-        }).collect::<Vec<_>>(),
-    })
+    json!(PlanSummary::from(c))
 }
 
 fn print_plan(c: &Chosen) {
-    println!(
-        "  plan: contact {} at ({:.3}, {:.3}, {:.3}) m (depth {:.3} m), {}, {:.0} % of the trajectory on the {:?} plane, {:.1} s; {} tries refused",
-        c.contact,
-        c.lifted.contact.x,
-        c.lifted.contact.y,
-        c.lifted.contact.z,
-        c.lifted.depth_m,
-        c.plan.rotation.label,
-        c.travel_scale * 100.0,
-        c.plane,
-        c.plan.duration_s(),
-        c.rejected.len()
-    );
-    for s in &c.plan.steps {
-        let t = s.pose.translation.vector;
-        println!(
-            "    {:<10} ({:+.3}, {:+.3}, {:+.3}) m  {:.2} s",
-            format!("{:?}", s.kind),
-            t.x,
-            t.y,
-            t.z,
-            s.duration_s
-        );
-    }
+    print!("{}", PlanSummary::from(c));
 }
 
 /// Runs `run`.
@@ -298,16 +263,27 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         &a,
         "the simulator's arm is a Panda (plan for another arm with --image/--depth --dry-run)",
     )?;
+    let report = run_in_sim(&a, &engine, &cfg)?;
+    if a.json {
+        println!("{}", json!(report));
+    } else {
+        print!("{report}");
+    }
+    Ok(())
+}
+
+/// `run`'s attempts in the simulated kitchen (each printed as it ends,
+/// unless `--json`).
+fn run_in_sim(a: &RunArgs, engine: &Engine, cfg: &PrimitiveConfig) -> Result<RunReport, String> {
     let task: Task = a.task.parse().map_err(|e: String| e)?;
-    let choice = choice(&a)?;
+    let choice = choice(a)?;
     let scene = SceneId::parse(&a.scene)?;
     let given = match &a.camera {
         Some(p) => Some(Calibration::load(p).map_err(|e| e.to_string())?),
         None => None,
     };
     let mut world = SimWorld::new(a.sim_camera.as_deref()).map_err(|e| e.to_string())?;
-    let mut reports = Vec::new();
-    let mut successes = 0;
+    let mut attempts = Vec::new();
     let t0 = Instant::now();
     for i in 0..a.attempts.max(1) {
         let spec = EpisodeSpec {
@@ -319,100 +295,30 @@ pub fn run(a: RunArgs) -> Result<(), String> {
             contact_sigma: 0.0,
             calibration: given,
         };
-        let ep = run_episode(
-            &mut world,
-            PriorKind::Vrb,
-            Some(&engine),
-            &spec,
-            &cfg,
-            &choice,
-            !a.dry_run,
-        )
-        .map_err(|e| e.to_string())?;
-        let crop = ep.crop;
-        let pts = |v: &[Pixel]| v.iter().map(|p| [p.u, p.v]).collect::<Vec<_>>();
-        let mut report = json!({
-            "attempt": i,
-            "crop_box": [crop.x, crop.y, crop.w, crop.h],
-            "contacts": pts(&ep.affordance.contacts),
-            "waypoints": pts(&ep.affordance.waypoints),
-            "task_distance_before": ep.distance_before,
-            "handle_base_m": ep.handle_base_m,
-            "rejected": ep.rejected,
-        });
-        let Some(chosen) = &ep.chosen else {
-            let why = ep.failure.clone().unwrap_or_default();
-            if !a.json {
-                println!("attempt {i}: {why}");
-            }
-            report["error"] = json!(why);
-            reports.push(report);
-            continue;
-        };
-        report["plan"] = plan_json(chosen);
+        let executed = !a.dry_run;
+        let vrb = PriorKind::Vrb;
+        let ep = run_episode(&mut world, vrb, Some(engine), &spec, cfg, &choice, executed)
+            .map_err(|e| e.to_string())?;
+        let report = AttemptReport::new(i, &ep, task.name(), executed);
         if !a.json {
-            let c = ep.affordance.contacts[chosen.contact];
-            println!(
-                "attempt {i}: crop {},{},{},{}; contact ({:.1}, {:.1}) px",
-                crop.x, crop.y, crop.w, crop.h, c.u, c.v
-            );
-            print_plan(chosen);
+            print!("{report}");
         }
-        if a.dry_run {
-            reports.push(report);
-            continue;
-        }
-        successes += usize::from(ep.success);
-        match &ep.failure {
-            None => report["tracking_error_m"] = json!(ep.tracking_error_m),
-            Some(e) => report["error"] = json!(e),
-        }
-        report["task_distance_after"] = json!(ep.distance_after);
-        report["success"] = json!(ep.success);
-        if !a.json {
-            match &ep.failure {
-                None => println!(
-                    "  executed: tracking error at each stop {:?} mm",
-                    ep.tracking_error_m
-                        .iter()
-                        .map(|e| (e * 1000.0).round() as i64)
-                        .collect::<Vec<_>>()
-                ),
-                Some(e) => println!("  execution stopped: {e}"),
-            }
-            println!(
-                "  {}: distance to goal {:.3} -> {:.3}: {}",
-                task.name(),
-                ep.distance_before,
-                ep.distance_after,
-                if ep.success { "success" } else { "not reached" }
-            );
-        }
-        reports.push(report);
+        attempts.push(report);
     }
-    let n = reports.len();
-    if a.json {
-        let out = json!({
-            "link": a.link,
-            "robot": a.robot.name(),
-            "task": task.name(),
-            "model": a.model.display().to_string(),
-            "engine": engine.kind(),
-            "dry_run": a.dry_run,
-            "attempts": reports,
-            "successes": successes,
-            "success_rate": if a.dry_run { serde_json::Value::Null } else { json!(successes as f64 / n as f64) },
-            "seconds": t0.elapsed().as_secs_f64(),
-        });
-        println!("{out}");
-    } else if !a.dry_run {
-        println!(
-            "{}: {successes}/{n} attempts succeeded ({:.0} s)",
-            task.name(),
-            t0.elapsed().as_secs_f64()
-        );
-    }
-    Ok(())
+    let successes = attempts.iter().filter(|r| r.success == Some(true)).count();
+    let n = attempts.len();
+    Ok(RunReport {
+        link: a.link.clone(),
+        robot: a.robot.name(),
+        task: task.name(),
+        model: a.model.display().to_string(),
+        engine: engine.kind().to_string(),
+        dry_run: a.dry_run,
+        attempts,
+        successes,
+        success_rate: (!a.dry_run).then(|| successes as f64 / n as f64),
+        seconds: t0.elapsed().as_secs_f64(),
+    })
 }
 
 /// `--stiffness`: two finite, non-negative numbers.

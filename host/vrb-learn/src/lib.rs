@@ -25,5 +25,6 @@ pub mod explore;
 pub mod knn;
 pub mod prior;
 pub mod quality;
+pub mod report;
 pub mod rl;
 pub mod table;

@@ -196,6 +196,93 @@ impl Choice {
     }
 }
 
+/// A chosen plan as reported (`run`'s `plan` object and its text).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PlanSummary {
+    /// Contact index used.
+    pub contact_index: usize,
+    /// Rotation label.
+    pub rotation: String,
+    /// The plane the trajectory was lifted onto.
+    pub plane: TrajectoryPlane,
+    /// The lifted contact (base frame, metres).
+    pub contact_base_m: [f64; 3],
+    /// The contact's depth, metres.
+    pub depth_m: f64,
+    /// How many tries were refused before it.
+    pub rejected: usize,
+    /// Fraction of the predicted trajectory planned.
+    pub travel_scale: f64,
+    /// Total duration, seconds.
+    pub duration_s: f64,
+    /// The steps.
+    pub steps: Vec<StepSummary>,
+}
+
+/// One step of a [`PlanSummary`].
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct StepSummary {
+    /// The step's kind (`PreGrasp`, `Contact`, `Follow(2)`, ...).
+    pub kind: String,
+    /// Target position (base frame, metres).
+    pub position_m: [f64; 3],
+    /// Segment duration, seconds.
+    pub duration_s: f64,
+}
+
+impl From<&Chosen> for PlanSummary {
+    fn from(c: &Chosen) -> Self {
+        let p = c.lifted.contact;
+        let steps = c.plan.steps.iter().map(|s| {
+            let t = s.pose.translation.vector;
+            let (kind, position_m, duration_s) =
+                (format!("{:?}", s.kind), [t.x, t.y, t.z], s.duration_s);
+            StepSummary {
+                kind,
+                position_m,
+                duration_s,
+            }
+        });
+        PlanSummary {
+            contact_index: c.contact,
+            rotation: c.plan.rotation.label.clone(),
+            plane: c.plane,
+            contact_base_m: [p.x, p.y, p.z],
+            depth_m: c.lifted.depth_m,
+            rejected: c.rejected.len(),
+            travel_scale: c.travel_scale,
+            duration_s: c.plan.duration_s(),
+            steps: steps.collect(),
+        }
+    }
+}
+
+impl std::fmt::Display for PlanSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [x, y, z] = self.contact_base_m;
+        writeln!(
+            f,
+            "  plan: contact {} at ({x:.3}, {y:.3}, {z:.3}) m (depth {:.3} m), {}, {:.0} % of the trajectory on the {:?} plane, {:.1} s; {} tries refused",
+            self.contact_index,
+            self.depth_m,
+            self.rotation,
+            self.travel_scale * 100.0,
+            self.plane,
+            self.duration_s,
+            self.rejected
+        )?;
+        for s in &self.steps {
+            let [x, y, z] = s.position_m;
+            writeln!(
+                f,
+                "    {:<10} ({x:+.3}, {y:+.3}, {z:+.3}) m  {:.2} s",
+                s.kind, s.duration_s
+            )?;
+        }
+        Ok(())
+    }
+}
+
 /// Tries contacts x rotations x planes in a seeded order (and, for each,
 /// the trajectory fractions of `choice`); the first valid plan.
 #[allow(clippy::too_many_arguments)]
