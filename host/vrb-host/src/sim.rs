@@ -5,7 +5,8 @@ use std::path::PathBuf;
 
 use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
-use vrb_sim::{Kitchen, Layers, Renderer, SceneId, Task, TrainSeed, Visual};
+use vrb_sim::snapshot::SnapshotSpec;
+use vrb_sim::{SceneId, TrainSeed};
 
 /// The simulator's commands.
 #[derive(Subcommand)]
@@ -137,109 +138,27 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
         calib,
         json,
     } = cmd;
-    let task: Task = task.parse()?;
-    let scene = scene_of(seed, scene.as_deref())?;
-    if !(0.0..=600.0).contains(&settle) {
-        return Err(format!("--settle {settle}: must be 0..=600 s"));
-    }
-    let mut k = Kitchen::new().map_err(|e| e.to_string())?;
-    if full_quality {
-        k.set_visual(Visual::Full);
-    }
-    let rig = vrb_sim::rig::Rig::kitchen().map_err(|e| e.to_string())?;
-    let rig_cam = rig.cameras.iter().find(|c| c.name == camera);
-    if let Some(c) = rig_cam {
-        c.place(&mut k);
-    }
-    k.reset(scene);
-    let (cam_name, width, height) = match rig_cam {
-        Some(c) => {
-            k.set_arm(&c.observe_q);
-            (vrb_sim::rig::RIG_CAMERA, c.size().0, c.size().1)
-        }
-        None => (camera.as_str(), width, height),
-    };
-    if goal {
-        k.set_task_joints(task, task.goal())
-            .map_err(|e| e.to_string())?;
-    }
-    k.run_for(settle);
-    let mut r = Renderer::new(&k, width, height).map_err(|e| e.to_string())?;
-    let layers = Layers {
-        depth: depth.is_some(),
-        robot_mask: mask.is_some(),
+    let spec = SnapshotSpec {
+        task: task.parse()?,
+        scene: scene_of(seed, scene.as_deref())?,
+        camera,
+        size: (width, height),
+        goal,
+        settle_s: settle,
+        full_quality,
         robot: !no_robot,
-        ..Layers::RGB
+        depth: depth.is_some(),
+        mask: mask.is_some(),
     };
-    let f = r
-        .render(&mut k, cam_name, layers)
+    let shot = vrb_sim::snapshot::take(&spec).map_err(|e| e.to_string())?;
+    let files = shot
+        .save(&out, depth.as_deref(), mask.as_deref(), calib.as_deref())
         .map_err(|e| e.to_string())?;
-    let object_box = vrb_sim::detect::object_box(&k, &f.camera, task)
-        .map_err(|e| e.to_string())?
-        .map(|b| b.map(|v| v.round() as u32))
-        .map(|[x0, y0, x1, y1]| [x0, y0, x1 - x0, y1 - y0]);
-    if let Some(path) = &calib {
-        let c = f.camera.calibration(&k.world_from_base()).to_file();
-        let text = serde_json::to_string_pretty(&c).map_err(|e| e.to_string())?;
-        crate::write_atomic(path, text.as_bytes())?;
-    }
-    vrb_sim::images::save_rgb(&out, &f).map_err(|e| e.to_string())?;
-    let mut files = vec![out.display().to_string()];
-    if let Some(p) = &depth {
-        vrb_sim::images::save_depth_mm(p, &f).map_err(|e| e.to_string())?;
-        files.push(p.display().to_string());
-    }
-    if let Some(p) = &mask {
-        vrb_sim::images::save_mask(p, &f).map_err(|e| e.to_string())?;
-        files.push(p.display().to_string());
-    }
-    let c = &f.camera;
-    let t = c.world_from_camera.translation.vector;
-    let q = c.world_from_camera.rotation.into_inner();
-    let robot_px = f
-        .robot_mask
-        .as_ref()
-        .map(|m| m.iter().filter(|b| **b).count());
-    let report = serde_json::json!({
-        "task": task.name(),
-        "scene": format!("{scene:?}"),
-        "task_distance": k.task_distance(task),
-        "task_success": k.task_success(task),
-        "camera": camera,
-        "image_size": [f.width, f.height],
-        "intrinsics": {"fx": c.intrinsics.fx, "fy": c.intrinsics.fy, "cx": c.intrinsics.cx, "cy": c.intrinsics.cy},
-        "world_from_camera_opencv": {"position": [t.x, t.y, t.z], "quaternion_wxyz": [q.w, q.i, q.j, q.k]},
-        "robot_pixels": robot_px,
-        "object_box": object_box,
-        "files": files,
-    });
+    let report = shot.report(&spec, files);
     if json {
-        println!("{report}");
+        println!("{}", serde_json::json!(report));
     } else {
-        println!(
-            "{} ({}x{}, camera {camera}, scene {scene:?})",
-            files.join(", "),
-            f.width,
-            f.height
-        );
-        println!(
-            "  task {}: distance to goal {:.3} (success below {}): {}",
-            task,
-            k.task_distance(task),
-            vrb_sim::tasks::SUCCESS_DISTANCE,
-            if k.task_success(task) {
-                "done"
-            } else {
-                "not done"
-            }
-        );
-        println!(
-            "  intrinsics fx {:.1} fy {:.1} cx {:.1} cy {:.1}",
-            c.intrinsics.fx, c.intrinsics.fy, c.intrinsics.cx, c.intrinsics.cy
-        );
-        if let Some(n) = robot_px {
-            println!("  robot pixels {n}");
-        }
+        print!("{report}");
     }
     Ok(())
 }

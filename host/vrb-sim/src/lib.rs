@@ -18,6 +18,7 @@ pub mod observe;
 pub mod render;
 pub mod rig;
 pub mod sensor;
+pub mod snapshot;
 pub mod tasks;
 pub mod variation;
 
