@@ -153,170 +153,191 @@ fn tx_buffer_and_panic_frame(ok: &mut bool) {
 }
 static LIVE: Mutex<RefCell<Option<Control>>> = Mutex::new(RefCell::new(None));
 
+/// The controller under test, the host that reads its replies, and the
+/// host's sequence numbers.
+struct Rig {
+    c: Control,
+    host: Host,
+    seq: u16,
+}
+
+impl Rig {
+    /// Sends `msg` with the next sequence number.
+    fn send(&mut self, msg: &HostMsg) {
+        self.seq = self.seq.wrapping_add(1);
+        deliver(&mut self.c, &mut self.host, self.seq, msg);
+    }
+
+    /// Runs `cycles` control cycles with a heartbeat every 10.
+    fn run_with_heartbeats(&mut self, cycles: u32) {
+        for t in 0..cycles {
+            if t % 10 == 0 {
+                self.send(&HostMsg::Heartbeat);
+            }
+            self.c.cycle(&mut self.host);
+        }
+    }
+}
+
 #[entry]
 fn main() -> ! {
     let mut ok = true;
     watchdog_resets_a_hang(&mut ok);
-    let mut c = Control::new();
-    let mut host = Host::default();
-    let mut seq = 0u16;
-    let mut next = || {
-        seq = seq.wrapping_add(1);
-        seq
+    let mut r = Rig {
+        c: Control::new(),
+        host: Host::default(),
+        seq: 0,
     };
+    let q = waypoints(&mut r, &mut ok);
+    malformed_frames(&mut r, &mut ok);
+    full_queue(&mut r, q, &mut ok);
+    watchdog_and_estop(&mut r, &mut ok);
+    network(&mut r, &mut ok);
+    systick(&mut ok);
+    tx_buffer_and_panic_frame(&mut ok);
+    hprintln!("self-test {}", if ok { "passed" } else { "FAILED" });
+    vrb_firmware::semihost::exit(ok)
+}
 
+/// Step 1: a Cartesian then a joint waypoint converge; returns the joint target.
+fn waypoints(r: &mut Rig, ok: &mut bool) -> [f32; 8] {
     hprintln!("1. waypoints on the simulated arm");
-    deliver(&mut c, &mut host, next(), &HostMsg::Start);
-    let start = c.ctrl.chain().fk(&app::ready_pose()).tool;
+    r.send(&HostMsg::Start);
+    let start = r.c.ctrl.chain().fk(&app::ready_pose()).tool;
     let p = start.translation.vector;
     let target = [p.x + 0.05, p.y - 0.04, p.z + 0.03];
-    let r = start.rotation.into_inner();
-    let quat = [r.w, r.i, r.j, r.k];
-    let push = HostMsg::PushCartesian {
+    let rot = start.rotation.into_inner();
+    r.send(&HostMsg::PushCartesian {
         position: target,
-        quaternion_wxyz: quat,
+        quaternion_wxyz: [rot.w, rot.i, rot.j, rot.k],
         min_duration: 0.5,
-    };
-    deliver(&mut c, &mut host, next(), &push);
-    for t in 0..3000 {
-        if t % 10 == 0 {
-            deliver(&mut c, &mut host, next(), &HostMsg::Heartbeat);
-        }
-        c.cycle(&mut host);
-    }
-    let out = c.last.unwrap_or_else(|| c.cycle(&mut host));
+    });
+    r.run_with_heartbeats(3000);
+    let out = r.c.last.unwrap_or_else(|| r.c.cycle(&mut r.host));
     let e = out.tool.translation.vector - nalgebra::Vector3::new(target[0], target[1], target[2]);
     hprintln!("  tool error {} mm after 3 s", e.norm() * 1e3);
+    check(ok, e.norm() < 5e-3, "Cartesian target reached within 5 mm");
     check(
-        &mut ok,
-        e.norm() < 5e-3,
-        "Cartesian target reached within 5 mm",
-    );
-    check(
-        &mut ok,
+        ok,
         out.faults.is_empty() && out.mode == Mode::Cartesian,
         "no fault, Cartesian law",
     );
     let mut q = [0.0f32; 8];
     q.copy_from_slice(app::ready_pose().as_slice());
     q[0] += 0.3;
-    deliver(
-        &mut c,
-        &mut host,
-        next(),
-        &HostMsg::PushJoint {
-            q,
-            min_duration: 0.2,
-        },
-    );
-    for t in 0..2500 {
-        if t % 10 == 0 {
-            deliver(&mut c, &mut host, next(), &HostMsg::Heartbeat);
-        }
-        c.cycle(&mut host);
-    }
-    let err = (c.plant.q[0] - q[0]).abs();
+    r.send(&HostMsg::PushJoint {
+        q,
+        min_duration: 0.2,
+    });
+    r.run_with_heartbeats(2500);
+    let err = (r.c.plant.q[0] - q[0]).abs();
     hprintln!("  joint 1 error {} mrad", err * 1e3);
     check(
-        &mut ok,
-        err < 2e-3 && c.ctrl.mode() == Mode::Joint,
+        ok,
+        err < 2e-3 && r.c.ctrl.mode() == Mode::Joint,
         "joint waypoint reached within 2 mrad",
     );
     check(
-        &mut ok,
-        host.states >= 250,
+        ok,
+        r.host.states >= 250,
         "state reports streamed (every 20 cycles)",
     );
+    q
+}
 
+/// Step 2: malformed frames are counted and dropped, the next one works.
+fn malformed_frames(r: &mut Rig, ok: &mut bool) {
     hprintln!("2. malformed frame");
     let mut buf = [0u8; MAX_FRAME];
-    let n = wire::encode(next(), &HostMsg::Heartbeat, &mut buf).unwrap_or(0);
+    r.seq = r.seq.wrapping_add(1);
+    let n = wire::encode(r.seq, &HostMsg::Heartbeat, &mut buf).unwrap_or(0);
     if n > 2 {
         buf[1] ^= 0x5a;
     }
-    let acks = host.acks;
-    feed(&mut c, &mut host, &buf[..n]);
-    feed(&mut c, &mut host, &[0x13, 0x37, 0x00]);
-    deliver(&mut c, &mut host, next(), &HostMsg::Heartbeat);
+    let acks = r.host.acks;
+    feed(&mut r.c, &mut r.host, &buf[..n]);
+    feed(&mut r.c, &mut r.host, &[0x13, 0x37, 0x00]);
+    r.send(&HostMsg::Heartbeat);
     check(
-        &mut ok,
-        c.decode_stats().malformed == 2,
+        ok,
+        r.c.decode_stats().malformed == 2,
         "two malformed frames counted",
     );
     check(
-        &mut ok,
-        host.acks == acks + 1,
+        ok,
+        r.host.acks == acks + 1,
         "the next good frame is acknowledged",
     );
+}
 
+/// Step 3: one waypoint past the queue's capacity is refused by name.
+fn full_queue(r: &mut Rig, q: [f32; 8], ok: &mut bool) {
     hprintln!("3. full queue");
     for _ in 0..=vrb_core::traj::QUEUE_CAPACITY {
-        deliver(
-            &mut c,
-            &mut host,
-            next(),
-            &HostMsg::PushJoint {
-                q,
-                min_duration: 0.1,
-            },
-        );
+        r.send(&HostMsg::PushJoint {
+            q,
+            min_duration: 0.1,
+        });
     }
     check(
-        &mut ok,
-        host.errors.contains(&ErrorCode::QueueFull),
+        ok,
+        r.host.errors.contains(&ErrorCode::QueueFull),
         "QueueFull reported, nothing dropped silently",
     );
-    deliver(&mut c, &mut host, next(), &HostMsg::Stop);
+    r.send(&HostMsg::Stop);
+}
 
+/// Step 4: the watchdog trips at 50 ms and safe stop rests the arm; the
+/// watchdog cannot be turned off; only `ResetEStop` clears an e-stop.
+fn watchdog_and_estop(r: &mut Rig, ok: &mut bool) {
     hprintln!("4. watchdog");
     for _ in 0..49 {
-        c.cycle(&mut host);
+        r.c.cycle(&mut r.host);
     }
-    check(&mut ok, c.ctrl.faults().is_empty(), "no trip within 49 ms");
+    check(ok, r.c.ctrl.faults().is_empty(), "no trip within 49 ms");
     for _ in 0..2 {
-        c.cycle(&mut host);
+        r.c.cycle(&mut r.host);
     }
     check(
-        &mut ok,
-        c.ctrl.faults().has(Faults::WATCHDOG),
+        ok,
+        r.c.ctrl.faults().has(Faults::WATCHDOG),
         "watchdog trips after 50 ms",
     );
-    check(&mut ok, c.ctrl.mode() == Mode::SafeStop, "safe stop");
+    check(ok, r.c.ctrl.mode() == Mode::SafeStop, "safe stop");
     for _ in 0..500 {
-        c.cycle(&mut host);
+        r.c.cycle(&mut r.host);
     }
-    let speed = c.plant.dq.norm();
-    check(&mut ok, speed < 1e-3, "arm at rest under safe-stop damping");
+    let speed = r.c.plant.dq.norm();
+    check(ok, speed < 1e-3, "arm at rest under safe-stop damping");
     let refused = |host: &Host, code| host.errors.last() == Some(&code);
-    deliver(
-        &mut c,
-        &mut host,
-        next(),
-        &HostMsg::SetWatchdog { timeout_ms: 0 },
-    );
+    r.send(&HostMsg::SetWatchdog { timeout_ms: 0 });
     check(
-        &mut ok,
-        refused(&host, ErrorCode::BadWatchdog) && c.ctrl.config().watchdog_cycles == 50,
+        ok,
+        refused(&r.host, ErrorCode::BadWatchdog) && r.c.ctrl.config().watchdog_cycles == 50,
         "SetWatchdog 0 refused (BadWatchdog), 50 ms kept",
     );
-    deliver(&mut c, &mut host, next(), &HostMsg::EStop);
-    deliver(&mut c, &mut host, next(), &HostMsg::Start);
+    r.send(&HostMsg::EStop);
+    r.send(&HostMsg::Start);
     check(
-        &mut ok,
-        refused(&host, ErrorCode::EStopLatched) && c.ctrl.faults().has(Faults::ESTOP),
+        ok,
+        refused(&r.host, ErrorCode::EStopLatched) && r.c.ctrl.faults().has(Faults::ESTOP),
         "Start after an e-stop refused (EStopLatched), ESTOP still reported",
     );
-    let acks = host.acks;
-    deliver(&mut c, &mut host, next(), &HostMsg::ResetEStop);
-    deliver(&mut c, &mut host, next(), &HostMsg::Start);
+    let acks = r.host.acks;
+    r.send(&HostMsg::ResetEStop);
+    r.send(&HostMsg::Start);
     check(
-        &mut ok,
-        host.acks == acks + 2 && c.ctrl.faults().is_empty(),
+        ok,
+        r.host.acks == acks + 2 && r.c.ctrl.faults().is_empty(),
         "ResetEStop, then Start, clears it",
     );
-    deliver(&mut c, &mut host, next(), &HostMsg::EStop);
-    deliver(&mut c, &mut host, next(), &HostMsg::ResetEStop);
+    r.send(&HostMsg::EStop);
+    r.send(&HostMsg::ResetEStop);
+}
 
+/// Step 5: the network in flash gives the host engine's digest, directly
+/// and through uploaded chunks; chunks are refused while busy or past the crop.
+fn network(r: &mut Rig, ok: &mut bool) {
     hprintln!("5. affordance network");
     // SAFETY: the only reference to ARENA, taken once here.
     let arena = unsafe { &mut *core::ptr::addr_of_mut!(ARENA) };
@@ -325,79 +346,67 @@ fn main() -> ! {
     CROP.store(n, Ordering::Relaxed);
     let ex = vrb_firmware::EXPECT;
     if inf.model().is_none() || ex.len() != n + 4 {
-        check(
-            &mut ok,
-            false,
-            "model in flash loads and the expectation matches its input size",
-        );
-    } else {
-        let want = u32::from_le_bytes([ex[n], ex[n + 1], ex[n + 2], ex[n + 3]]);
-        let direct = inf.run(&ex[..n]);
-        let got = direct.as_ref().map(|o| o.digest()).unwrap_or(0);
-        hprintln!("  digest firmware {:08x}, host {:08x}", got, want);
-        check(
-            &mut ok,
-            got == want,
-            "firmware output == host engine output, bit for bit",
-        );
-        // The same through the wire: chunks, Infer, then the main loop serves it.
-        let acks = host.acks;
-        let mut at = 0;
-        while at < n {
-            let end = (at + IMAGE_CHUNK).min(n);
-            let data = heapless::Vec::from_slice(&ex[at..end]).unwrap_or_default();
-            deliver(
-                &mut c,
-                &mut host,
-                next(),
-                &HostMsg::ImageChunk {
-                    offset: at as u32,
-                    data,
-                },
-            );
-            at = end;
-        }
-        let chunks = n.div_ceil(IMAGE_CHUNK) as u32;
-        deliver(&mut c, &mut host, next(), &HostMsg::Infer);
-        let busy = HostMsg::ImageChunk {
-            offset: 0,
-            data: heapless::Vec::from_slice(&[1]).unwrap_or_default(),
-        };
-        deliver(&mut c, &mut host, next(), &busy);
-        check(
-            &mut ok,
-            host.errors.contains(&ErrorCode::Busy),
-            "chunk refused while an inference is pending",
-        );
-        let reply = IMAGE.serve(|seq, img| inf.reply(seq, img, &|| 0));
-        let same = match (reply, direct) {
-            (
-                Some(CtrlMsg::Affordance {
-                    contacts,
-                    waypoints,
-                    ..
-                }),
-                Ok(d),
-            ) => contacts == d.contacts && waypoints == d.waypoints,
-            _ => false,
-        };
-        check(
-            &mut ok,
-            host.acks == acks + chunks && same,
-            "uploaded crop gives the same output",
-        );
-        let past = HostMsg::ImageChunk {
-            offset: n as u32,
-            data: heapless::Vec::from_slice(&[1]).unwrap_or_default(),
-        };
-        deliver(&mut c, &mut host, next(), &past);
-        check(
-            &mut ok,
-            host.errors.contains(&ErrorCode::ImageBounds),
-            "chunk past the crop refused",
-        );
+        let what = "model in flash loads and the expectation matches its input size";
+        return check(ok, false, what);
     }
+    let want = u32::from_le_bytes([ex[n], ex[n + 1], ex[n + 2], ex[n + 3]]);
+    let direct = inf.run(&ex[..n]);
+    let got = direct.as_ref().map(|o| o.digest()).unwrap_or(0);
+    hprintln!("  digest firmware {:08x}, host {:08x}", got, want);
+    check(
+        ok,
+        got == want,
+        "firmware output == host engine output, bit for bit",
+    );
+    // The same through the wire: chunks, Infer, then the main loop serves it.
+    let acks = r.host.acks;
+    for (i, chunk) in ex[..n].chunks(IMAGE_CHUNK).enumerate() {
+        let data = heapless::Vec::from_slice(chunk).unwrap_or_default();
+        let offset = (i * IMAGE_CHUNK) as u32;
+        r.send(&HostMsg::ImageChunk { offset, data });
+    }
+    let chunks = n.div_ceil(IMAGE_CHUNK) as u32;
+    r.send(&HostMsg::Infer);
+    let one = || heapless::Vec::from_slice(&[1]).unwrap_or_default();
+    r.send(&HostMsg::ImageChunk {
+        offset: 0,
+        data: one(),
+    });
+    check(
+        ok,
+        r.host.errors.contains(&ErrorCode::Busy),
+        "chunk refused while an inference is pending",
+    );
+    let reply = IMAGE.serve(|seq, img| inf.reply(seq, img, &|| 0));
+    let same = match (reply, direct) {
+        (
+            Some(CtrlMsg::Affordance {
+                contacts,
+                waypoints,
+                ..
+            }),
+            Ok(d),
+        ) => contacts == d.contacts && waypoints == d.waypoints,
+        _ => false,
+    };
+    check(
+        ok,
+        r.host.acks == acks + chunks && same,
+        "uploaded crop gives the same output",
+    );
+    r.send(&HostMsg::ImageChunk {
+        offset: n as u32,
+        data: one(),
+    });
+    check(
+        ok,
+        r.host.errors.contains(&ErrorCode::ImageBounds),
+        "chunk past the crop refused",
+    );
+}
 
+/// Step 6: the control cycle runs from the real SysTick interrupt.
+fn systick(ok: &mut bool) {
     hprintln!("6. SysTick at 1 kHz");
     let mut live = Control::new();
     let mut h2 = Host::default();
@@ -420,14 +429,10 @@ fn main() -> ! {
             .unwrap_or(0)
     });
     check(
-        &mut ok,
+        ok,
         ticks >= 200,
         "200 control cycles ran from the SysTick handler",
     );
-
-    tx_buffer_and_panic_frame(&mut ok);
-    hprintln!("self-test {}", if ok { "passed" } else { "FAILED" });
-    vrb_firmware::semihost::exit(ok)
 }
 
 struct Discard;
