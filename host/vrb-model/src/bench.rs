@@ -334,74 +334,20 @@ pub fn bench_infer(
     let img = demo_image(crop, 11);
 
     progress("timing int8 and burn f32, interleaved");
-    // Interleave the two engines so both see the same machine conditions
-    // (frequency, neighbours); the heap counter brackets the int8 runs only.
     let x = image_tensor(&img, crop, crop, &device);
-    let _ = engine.run(&img);
-    let _ = net.run(x.clone())?;
-    let trace = std::env::var_os("VRB_BENCH_TRACE").is_some();
-    let (mut t8, mut t32) = (Vec::with_capacity(runs), Vec::with_capacity(runs));
-    let mut heap_bytes = 0;
-    let mut raw = None;
-    let mut out = None;
-    for _ in 0..runs {
-        let heap0 = heap_probe();
-        let t = Instant::now();
-        let r = engine.run(&img);
-        let dt = t.elapsed().as_secs_f64() * 1e3;
-        heap_bytes += heap_probe() - heap0;
-        raw = Some(r);
-        let t = Instant::now();
-        // Reads both outputs back, which forces the computation.
-        let o = net.run(x.clone())?;
-        let dt32 = t.elapsed().as_secs_f64() * 1e3;
-        out = Some(o);
-        if trace {
-            eprintln!("int8 {dt:.2} ms, f32 {dt32:.2} ms");
-        }
-        t8.push(dt);
-        t32.push(dt32);
-    }
-    let raw = raw
-        .and_then(Result::ok)
-        .ok_or_else(|| QuantError::Multiplier("int8 run failed".into()))?;
+    let timed = time_interleaved(&engine, &net, &img, x, runs, heap_probe)?;
+    let (t8, t32, heap_bytes) = (timed.int8_ms, timed.f32_ms, timed.heap_bytes);
     let (by_op, gmacs_by_op) = profile_ops(&engine, model, &img, runs.clamp(1, 7));
-    let (c32, w32) = out.unwrap_or_default();
-
     let side = crop as f32;
-    let aff = Affordance::decode(&raw, side, side);
-    let mut dc = 0f32;
-    for (k, p) in aff.contacts.iter().enumerate() {
-        dc = dc
-            .max((p.x - c32[2 * k] * side).abs())
-            .max((p.y - c32[2 * k + 1] * side).abs());
-    }
-    let mut dw = 0f32;
-    for (k, p) in aff.waypoints.iter().enumerate() {
-        dw = dw
-            .max((p.dx - w32[2 * k] * side).abs())
-            .max((p.dy - w32[2 * k + 1] * side).abs());
-    }
+    let aff = Affordance::decode(&timed.raw, side, side);
+    let (dc, dw) = int8_vs_f32_px(&aff, &timed.f32_out, side);
     let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
     let (int8_min_ms, f32_min_ms) = (min(&t8), min(&t32));
     let med = |mut v: Vec<f64>| median(&mut v).unwrap_or(f64::NAN);
     let (int8_ms, f32_ms) = (med(t8), med(t32));
     let macs = model.macs();
     let clock_ghz = clock_ghz();
-    let g = model.graph();
-    let bytes = |id: u16| match g.tensors[id as usize].place {
-        Place::Arena(_) => g.tensors[id as usize].bytes().unwrap_or(0),
-        Place::Const(_) => 0,
-    };
-    let peak_pair_bytes = g
-        .ops
-        .iter()
-        .map(|op| {
-            let (ins, n) = op.inputs();
-            ins[..n].iter().map(|&i| bytes(i)).sum::<usize>() + bytes(op.output())
-        })
-        .max()
-        .unwrap_or(0);
+    let peak_pair_bytes = peak_pair_bytes(model);
     Ok(InferBench {
         config: name,
         weights: weights_kind,
@@ -439,6 +385,97 @@ pub fn bench_infer(
         contacts: aff.contacts.iter().map(|p| [p.x, p.y]).collect(),
         waypoints: aff.waypoints.iter().map(|p| [p.dx, p.dy]).collect(),
     })
+}
+
+/// The interleaved runs' times (ms), heap bytes the int8 runs allocated,
+/// and each engine's last output.
+struct Timed {
+    int8_ms: Vec<f64>,
+    f32_ms: Vec<f64>,
+    heap_bytes: u64,
+    raw: vrb_core::model::RawOutputs,
+    f32_out: (Vec<f32>, Vec<f32>),
+}
+
+/// Interleaves the two engines so both see the same machine conditions
+/// (frequency, neighbours); the heap counter brackets the int8 runs only.
+fn time_interleaved(
+    engine: &Int8Engine,
+    net: &F32Net,
+    img: &[u8],
+    x: Tensor<4>,
+    runs: usize,
+    heap_probe: &dyn Fn() -> u64,
+) -> Result<Timed, QuantError> {
+    let _ = engine.run(img);
+    let _ = net.run(x.clone())?;
+    let trace = std::env::var_os("VRB_BENCH_TRACE").is_some();
+    let (mut t8, mut t32) = (Vec::with_capacity(runs), Vec::with_capacity(runs));
+    let mut heap_bytes = 0;
+    let (mut raw, mut out) = (None, None);
+    for _ in 0..runs {
+        let heap0 = heap_probe();
+        let t = Instant::now();
+        let r = engine.run(img);
+        let dt = t.elapsed().as_secs_f64() * 1e3;
+        heap_bytes += heap_probe() - heap0;
+        raw = Some(r);
+        let t = Instant::now();
+        // Reads both outputs back, which forces the computation.
+        let o = net.run(x.clone())?;
+        let dt32 = t.elapsed().as_secs_f64() * 1e3;
+        out = Some(o);
+        if trace {
+            eprintln!("int8 {dt:.2} ms, f32 {dt32:.2} ms");
+        }
+        t8.push(dt);
+        t32.push(dt32);
+    }
+    let raw = raw
+        .and_then(Result::ok)
+        .ok_or_else(|| QuantError::Multiplier("int8 run failed".into()))?;
+    Ok(Timed {
+        int8_ms: t8,
+        f32_ms: t32,
+        heap_bytes,
+        raw,
+        f32_out: out.unwrap_or_default(),
+    })
+}
+
+/// The largest distance (crop pixels) between the int8 engine's contacts
+/// and waypoints and the f32 network's `(contacts, waypoints)` fractions.
+fn int8_vs_f32_px(aff: &Affordance, (c32, w32): &(Vec<f32>, Vec<f32>), side: f32) -> (f32, f32) {
+    let mut dc = 0f32;
+    for (k, p) in aff.contacts.iter().enumerate() {
+        dc = dc
+            .max((p.x - c32[2 * k] * side).abs())
+            .max((p.y - c32[2 * k + 1] * side).abs());
+    }
+    let mut dw = 0f32;
+    for (k, p) in aff.waypoints.iter().enumerate() {
+        dw = dw
+            .max((p.dx - w32[2 * k] * side).abs())
+            .max((p.dy - w32[2 * k + 1] * side).abs());
+    }
+    (dc, dw)
+}
+
+/// The most arena bytes one operator's inputs and output take together.
+fn peak_pair_bytes(model: &Model<'_>) -> usize {
+    let g = model.graph();
+    let bytes = |id: u16| match g.tensors[id as usize].place {
+        Place::Arena(_) => g.tensors[id as usize].bytes().unwrap_or(0),
+        Place::Const(_) => 0,
+    };
+    g.ops
+        .iter()
+        .map(|op| {
+            let (ins, n) = op.inputs();
+            ins[..n].iter().map(|&i| bytes(i)).sum::<usize>() + bytes(op.output())
+        })
+        .max()
+        .unwrap_or(0)
 }
 
 /// Per operator kind: the median over `runs` profiled runs of its time (ms),
