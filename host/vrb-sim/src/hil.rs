@@ -56,7 +56,7 @@ impl Default for HilConfig {
 }
 
 /// What a run measured.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Default, Serialize)]
 pub struct HilReport {
     /// Cycles exchanged.
     pub cycles: u32,
@@ -106,14 +106,6 @@ pub fn run_hil(
     // The first state switches the firmware to the external arm; Start then
     // snaps its filters to this state.
     let s0 = kitchen.begin_cycle();
-    let send_state = |fw: &mut FirmwareLink, s: &vrb_core::control::ArmState| {
-        fw.send(&HostMsg::ArmState {
-            q: joints(&s.q),
-            dq: joints(&s.dq),
-            coriolis: joints(&s.coriolis),
-            stamp: s.stamp,
-        })
-    };
     fw.send(&HostMsg::SetWatchdog {
         timeout_ms: cfg.watchdog_ms,
     })?;
@@ -122,46 +114,69 @@ pub fn run_hil(
     fw.send(&HostMsg::Start)?;
     let start = chain.fk(&s0.q).tool;
     let p = start.translation.vector;
-    let target = [
-        p.x + cfg.offset[0],
-        p.y + cfg.offset[1],
-        p.z + cfg.offset[2],
-    ];
-    let q = start.rotation.into_inner();
+    let target = [0, 1, 2].map(|i| p[i] + cfg.offset[i]);
+    let mut r = HilReport {
+        target,
+        final_error_m: f32::NAN,
+        roundtrip_ms_median: f64::NAN,
+        roundtrip_ms_p99: f64::NAN,
+        ..HilReport::default()
+    };
+    let t0 = Instant::now();
+    let mut rtt = lock_step(kitchen, fw, cfg, s0, &mut r)?;
+    let wall = t0.elapsed().as_secs_f64();
+    r.state_rate_hz = r.cycles as f64 / wall.max(1e-9);
+    let q_end = kitchen.arm_state().q;
+    r.final_q = q_end.iter().take(7).copied().collect();
+    let e = chain.fk(&q_end).tool.translation.vector;
+    r.final_error_m =
+        ((e.x - target[0]).powi(2) + (e.y - target[1]).powi(2) + (e.z - target[2]).powi(2)).sqrt();
+    r.roundtrip_ms_median = percentile(&mut rtt, 0.5).unwrap_or(f64::NAN);
+    r.roundtrip_ms_p99 = percentile(&mut rtt, 0.99).unwrap_or(f64::NAN);
+    let last = after_the_cut(fw, cfg)?;
+    r.host_bad_frames = fw.dropped();
+    if let Some((mode, faults)) = last {
+        r.mode_after_cut = format!("{mode:?}");
+        r.faults_after_cut = faults.0;
+        r.stopped_safely = mode == Mode::SafeStop && faults.has(Faults::WATCHDOG);
+    }
+    Ok(r)
+}
+
+fn send_state(fw: &mut FirmwareLink, s: &vrb_core::control::ArmState) -> Result<u16, LinkError> {
+    fw.send(&HostMsg::ArmState {
+        q: joints(&s.q),
+        dq: joints(&s.dq),
+        coriolis: joints(&s.coriolis),
+        stamp: s.stamp,
+    })
+}
+
+/// Up to `cfg.cycles` lock-step cycles from the first state `s0`: a state
+/// out, the firmware's torques for its stamp back, 1 ms integrated; the
+/// waypoint is pushed after the first. Returns the round trips (ms).
+fn lock_step(
+    kitchen: &mut Kitchen,
+    fw: &mut FirmwareLink,
+    cfg: &HilConfig,
+    s0: vrb_core::control::ArmState,
+    r: &mut HilReport,
+) -> Result<Vec<f64>, LinkError> {
+    let q = kin::panda().fk(&s0.q).tool.rotation.into_inner();
     // Queued after the first cycle: `Start` drops what is queued and the
     // first cycle after it snaps the law to the measured state.
     let push = HostMsg::PushCartesian {
-        position: target,
+        position: r.target,
         quaternion_wxyz: [q.w, q.i, q.j, q.k],
         min_duration: cfg.move_s,
     };
-    let mut r = HilReport {
-        cycles: 0,
-        lost: 0,
-        repeats: 0,
-        host_bad_frames: 0,
-        errors: Vec::new(),
-        mode_at_end: String::new(),
-        target,
-        final_error_m: f32::NAN,
-        final_q: Vec::new(),
-        roundtrip_ms_median: f64::NAN,
-        roundtrip_ms_p99: f64::NAN,
-        state_rate_hz: 0.0,
-        mode_after_cut: String::new(),
-        faults_after_cut: 0,
-        stopped_safely: false,
-    };
     let mut rtt = Vec::with_capacity(cfg.cycles as usize);
     let mut s = s0;
-    let t0 = Instant::now();
-    let mut pending_first = true;
-    'cycles: for _ in 0..cfg.cycles {
-        if !pending_first {
+    'cycles: for c in 0..cfg.cycles {
+        if c > 0 {
             s = kitchen.begin_cycle();
             send_state(fw, &s)?;
         }
-        pending_first = false;
         let sent = Instant::now();
         loop {
             let left = cfg.reply_timeout.saturating_sub(sent.elapsed());
@@ -191,19 +206,18 @@ pub fn run_hil(
             }
         }
     }
-    let wall = t0.elapsed().as_secs_f64();
-    r.state_rate_hz = r.cycles as f64 / wall.max(1e-9);
-    let q_end = kitchen.arm_state().q;
-    r.final_q = q_end.iter().take(7).copied().collect();
-    let e = chain.fk(&q_end).tool.translation.vector;
-    r.final_error_m =
-        ((e.x - target[0]).powi(2) + (e.y - target[1]).powi(2) + (e.z - target[2]).powi(2)).sqrt();
-    r.roundtrip_ms_median = percentile(&mut rtt, 0.5).unwrap_or(f64::NAN);
-    r.roundtrip_ms_p99 = percentile(&mut rtt, 0.99).unwrap_or(f64::NAN);
-    // The cut: no more states (no heartbeats). The firmware keeps cycling on
-    // the last state; its watchdog must trip and its reports say so.
+    Ok(rtt)
+}
+
+/// The cut: no more states (no heartbeats). The firmware keeps cycling on
+/// the last state; its watchdog must trip and its reports say so. Returns
+/// the last mode and faults it reported within `cfg.silence_ms`.
+fn after_the_cut(
+    fw: &mut FirmwareLink,
+    cfg: &HilConfig,
+) -> Result<Option<(Mode, Faults)>, LinkError> {
     let cut = Instant::now();
-    let mut last: Option<(Mode, Faults)> = None;
+    let mut last = None;
     while cut.elapsed() < Duration::from_millis(cfg.silence_ms) {
         if let Some(f) = fw.recv(Duration::from_millis(5))? {
             match f.msg {
@@ -213,11 +227,5 @@ pub fn run_hil(
             }
         }
     }
-    r.host_bad_frames = fw.dropped();
-    if let Some((mode, faults)) = last {
-        r.mode_after_cut = format!("{mode:?}");
-        r.faults_after_cut = faults.0;
-        r.stopped_safely = mode == Mode::SafeStop && faults.has(Faults::WATCHDOG);
-    }
-    Ok(r)
+    Ok(last)
 }
