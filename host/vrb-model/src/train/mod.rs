@@ -378,25 +378,7 @@ pub fn train(
         (train_set, heldout)
     };
     std::fs::create_dir_all(run).map_err(|e| TrainError::io(run, e))?;
-    let mut optim = AdamConfig::new().init();
-    let (mut model, mut state) = if resume && complete_checkpoint(run).is_some() {
-        let (m, s, ob) = load_checkpoint(run, &cfg.net, &device)?;
-        optim = optim
-            .from_bytes(burn::tensor::Bytes::from_bytes_vec(ob))
-            .map_err(|e| TrainError::Checkpoint(format!("optimizer: {e:?}")))?;
-        (m, s)
-    } else {
-        (
-            seeded_init(&cfg.net, cfg.seed, &device),
-            RunState {
-                config: cfg.net.name.clone(),
-                epoch: 0,
-                step: 0,
-                seed: cfg.seed,
-                batch: cfg.batch,
-            },
-        )
-    };
+    let (mut model, mut optim, mut state) = start_or_resume(run, cfg, resume, &device)?;
     let steps_per_epoch = train_set.len().div_ceil(cfg.batch.max(1));
     let total = steps_per_epoch * cfg.epochs;
     let mut metrics = Vec::new();
@@ -405,49 +387,18 @@ pub fn train(
         .map_or(cfg.epochs, |n| (state.epoch + n).min(cfg.epochs));
     while state.epoch < last {
         let epoch = state.epoch + 1;
-        let mut order: Vec<usize> = (0..train_set.len()).collect();
-        order.shuffle(&mut ChaCha8Rng::seed_from_u64(
-            cfg.seed ^ ((epoch as u64) << 32),
-        ));
         let t0 = Instant::now();
-        let (mut sum, mut sc, mut sw, mut seen) = (0.0, 0.0, 0.0, 0usize);
-        for (bi, idx) in order.chunks(cfg.batch.max(1)).enumerate() {
-            let mut rng = ChaCha8Rng::seed_from_u64(
-                cfg.seed ^ ((epoch as u64) << 32) ^ ((bi as u64) << 8) ^ 0xa5,
-            );
-            let batch: Vec<Example> = idx
-                .iter()
-                .map(|i| {
-                    if cfg.augment {
-                        data::augment(&train_set[*i], cfg.net.crop, &mut rng)
-                    } else {
-                        train_set[*i].clone()
-                    }
-                })
-                .collect();
-            let g = parallel::step_grads(&model, &batch, cfg.net.crop, &devices)?;
-            let lv = g.loss;
-            if !lv.is_finite() {
-                return Err(TrainError::Diverged {
-                    epoch,
-                    step: state.step,
-                });
-            }
-            let lr = lr_at(cfg, state.step, total);
-            model = optim.step(lr, model, g.grads);
-            state.step += 1;
-            sum += lv * batch.len() as f64;
-            sc += g.contact * batch.len() as f64;
-            sw += g.waypoint * batch.len() as f64;
-            seen += batch.len();
-            progress(StepProgress {
-                epoch,
-                step_in_epoch: bi + 1,
-                steps_per_epoch,
-                loss: lv,
-                samples_per_s: seen as f64 / t0.elapsed().as_secs_f64().max(1e-9),
-            });
-        }
+        let pass = Epoch {
+            epoch,
+            steps_per_epoch,
+            total,
+            devices: &devices,
+        };
+        let (m, sums) = run_epoch(
+            model, &mut optim, &mut state, &train_set, cfg, &pass, progress,
+        )?;
+        model = m;
+        let (sum, sc, sw, seen) = sums;
         let sps = seen as f64 / t0.elapsed().as_secs_f64().max(1e-9);
         let (hl, hc, hw) = evaluate(&model, &heldout, cfg, &device);
         state.epoch = epoch;
@@ -472,6 +423,97 @@ pub fn train(
         metrics.push(m);
     }
     Ok(metrics)
+}
+
+/// The model, optimizer and state of a new run, or of the last complete
+/// checkpoint when resuming.
+fn start_or_resume(
+    run: &Path,
+    cfg: &TrainConfig,
+    resume: bool,
+    device: &Device,
+) -> Result<(AffordanceNet, burn::optim::ModuleOptimizer, RunState), TrainError> {
+    let optim = AdamConfig::new().init();
+    if resume && complete_checkpoint(run).is_some() {
+        let (m, s, ob) = load_checkpoint(run, &cfg.net, device)?;
+        let optim = optim
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(ob))
+            .map_err(|e| TrainError::Checkpoint(format!("optimizer: {e:?}")))?;
+        return Ok((m, optim, s));
+    }
+    let state = RunState {
+        config: cfg.net.name.clone(),
+        epoch: 0,
+        step: 0,
+        seed: cfg.seed,
+        batch: cfg.batch,
+    };
+    Ok((seeded_init(&cfg.net, cfg.seed, device), optim, state))
+}
+
+/// Where an epoch sits in the run.
+struct Epoch<'d> {
+    /// 1-based.
+    epoch: usize,
+    steps_per_epoch: usize,
+    /// Steps in the whole run (the learning-rate schedule's length).
+    total: usize,
+    devices: &'d [Device],
+}
+
+/// One pass over `train_set` in the epoch's seeded order; returns the model
+/// and the sums of (loss, contact term, waypoint term) over samples, with
+/// the samples seen.
+fn run_epoch(
+    mut model: AffordanceNet,
+    optim: &mut burn::optim::ModuleOptimizer,
+    state: &mut RunState,
+    train_set: &[Example],
+    cfg: &TrainConfig,
+    pass: &Epoch<'_>,
+    progress: &mut dyn FnMut(StepProgress),
+) -> Result<(AffordanceNet, (f64, f64, f64, usize)), TrainError> {
+    let epoch = pass.epoch;
+    let mut order: Vec<usize> = (0..train_set.len()).collect();
+    order.shuffle(&mut ChaCha8Rng::seed_from_u64(
+        cfg.seed ^ ((epoch as u64) << 32),
+    ));
+    let t0 = Instant::now();
+    let (mut sum, mut sc, mut sw, mut seen) = (0.0, 0.0, 0.0, 0usize);
+    for (bi, idx) in order.chunks(cfg.batch.max(1)).enumerate() {
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            cfg.seed ^ ((epoch as u64) << 32) ^ ((bi as u64) << 8) ^ 0xa5,
+        );
+        let batch: Vec<Example> = idx
+            .iter()
+            .map(|i| match cfg.augment {
+                true => data::augment(&train_set[*i], cfg.net.crop, &mut rng),
+                false => train_set[*i].clone(),
+            })
+            .collect();
+        let g = parallel::step_grads(&model, &batch, cfg.net.crop, pass.devices)?;
+        let lv = g.loss;
+        if !lv.is_finite() {
+            return Err(TrainError::Diverged {
+                epoch,
+                step: state.step,
+            });
+        }
+        let lr = lr_at(cfg, state.step, pass.total);
+        model = optim.step(lr, model, g.grads);
+        state.step += 1;
+        let n = batch.len() as f64;
+        (sum, sc, sw) = (sum + lv * n, sc + g.contact * n, sw + g.waypoint * n);
+        seen += batch.len();
+        progress(StepProgress {
+            epoch,
+            step_in_epoch: bi + 1,
+            steps_per_epoch: pass.steps_per_epoch,
+            loss: lv,
+            samples_per_s: seen as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+        });
+    }
+    Ok((model, (sum, sc, sw, seen)))
 }
 
 fn append_metrics(run: &Path, m: &EpochMetrics) -> Result<(), TrainError> {
