@@ -137,6 +137,70 @@ fn features_of(dir: &Path, rel: &str) -> Result<Vec<f32>, CollectError> {
     Ok(pixel_features(&img))
 }
 
+/// One terminal transition from `state` by action `a`, then the updates.
+fn learn(agent: &mut Dqn, state: &[f32], a: usize, reward: f64, next: Vec<f32>) {
+    agent.remember(Transition {
+        state: state.to_vec(),
+        action: a,
+        reward: reward as f32,
+        next,
+        done: true,
+    });
+    for _ in 0..UPDATES_PER_EPISODE {
+        agent.update();
+    }
+}
+
+/// Episode `index` with action `a` of `space` from `(state, goal)`: its
+/// record (action, reward, goal distance filled in) and the last frame's
+/// features.
+fn rl_episode(
+    dir: &Path,
+    world: &mut SimWorld,
+    plan: &RlPlan,
+    space: &ActionSpace,
+    index: u64,
+    a: usize,
+    (state, goal): (&[f32], &[f32]),
+) -> Result<(Record, Vec<f32>), CollectError> {
+    let [x, y, w, h] = space.crop;
+    let affordance = space.action(a).ok_or_else(|| CollectError::Bad {
+        path: dir.to_path_buf(),
+        why: format!("action {a} is outside the {}-action space", space.len()),
+    })?;
+    let source = Source::Fixed {
+        crop: vrb_model::predict::PixelBox { x, y, w, h },
+        affordance,
+    };
+    let t = &plan.target;
+    let seed = episode_seed(t.seed, index);
+    let (mut r, ep) = run_recorded(
+        dir,
+        world,
+        index,
+        seed,
+        t.task,
+        t.scene,
+        &source,
+        &t.choice(),
+    )?;
+    let first = ep
+        .first
+        .as_ref()
+        .map(pixel_features)
+        .unwrap_or(state.to_vec());
+    let last = ep
+        .last
+        .as_ref()
+        .map(pixel_features)
+        .unwrap_or(first.clone());
+    let rew = reward(&first, &last, goal);
+    r.action = Some(a);
+    r.reward = Some(rew);
+    r.goal_distance = Some(distance(&last, goal));
+    Ok((r, last))
+}
+
 /// Runs (or resumes) the loop in `dir` toward the goal image's pixel
 /// features `goal`.
 pub fn run_rl(
@@ -178,65 +242,21 @@ pub fn run_rl(
             Some(rel) => features_of(dir, rel)?,
             None => state.clone(),
         };
-        agent.remember(Transition {
-            state: state.clone(),
-            action: a,
-            reward: rew as f32,
-            next,
-            done: true,
-        });
-        for _ in 0..UPDATES_PER_EPISODE {
-            agent.update();
-        }
+        learn(&mut agent, &state, a, rew, next);
     }
-    let [x, y, w, h] = space.crop;
     progress(records.len() as u64, plan.episodes);
     while (records.len() as u64) < plan.episodes {
-        let index = records.len() as u64;
-        let seed = episode_seed(plan.target.seed, index);
         let a = agent.act(&state);
-        let affordance = space.action(a).ok_or_else(|| CollectError::Bad {
-            path: dir.to_path_buf(),
-            why: format!("action {a} is outside the {}-action space", space.len()),
-        })?;
-        let source = Source::Fixed {
-            crop: vrb_model::predict::PixelBox { x, y, w, h },
-            affordance,
-        };
-        let (mut r, ep) = run_recorded(
+        let (r, last) = rl_episode(
             dir,
             world,
-            index,
-            seed,
-            plan.target.task,
-            plan.target.scene,
-            &source,
-            &plan.target.choice(),
+            plan,
+            &space,
+            records.len() as u64,
+            a,
+            (&state, goal),
         )?;
-        let first = ep
-            .first
-            .as_ref()
-            .map(pixel_features)
-            .unwrap_or(state.clone());
-        let last = ep
-            .last
-            .as_ref()
-            .map(pixel_features)
-            .unwrap_or(first.clone());
-        let rew = reward(&first, &last, goal);
-        r.action = Some(a);
-        r.reward = Some(rew);
-        r.goal_distance = Some(distance(&last, goal));
-        agent.remember(Transition {
-            state: state.clone(),
-            action: a,
-            reward: rew as f32,
-            next: last,
-            done: true,
-        });
-        for _ in 0..UPDATES_PER_EPISODE {
-            agent.update();
-        }
+        learn(&mut agent, &state, a, r.reward.unwrap_or(0.0), last);
         append(dir, &r)?;
         records.push(r);
         progress(records.len() as u64, plan.episodes);
