@@ -402,33 +402,7 @@ fn episode_in(
             cam.name
         )));
     };
-    let distance_before = kitchen.task_distance(spec.task);
-    let handle_base_m = kitchen
-        .site_position(spec.task.handle_site())
-        .ok()
-        .map(|p| {
-            let b = kitchen.world_from_base().inverse() * p;
-            [b.x, b.y, b.z]
-        });
-    let mut ep = Episode {
-        crop,
-        affordance: ImageAffordance {
-            contacts: vec![],
-            waypoints: vec![],
-        },
-        distance_before,
-        distance_after: distance_before,
-        success: false,
-        chosen: None,
-        rejected: vec![],
-        tracking_error_m: vec![],
-        failure: None,
-        handle_base_m,
-        first: Some(obs.rgb.clone()),
-        last: None,
-        change: None,
-        camera: cam.name.clone(),
-    };
+    let mut ep = Episode::begun(kitchen, spec.task, crop, &obs, &cam.name);
     let proposal = match source {
         Source::Prior { kind, engine } => {
             propose(*kind, *engine, &obs.rgb, crop, spec.contact_sigma, &mut rng)
@@ -445,31 +419,19 @@ fn episode_in(
             return Ok(ep);
         }
     }
-    // From the observation posture to home (the rotations are offsets
-    // from it: the kitchen's keyframe faces the appliances).
-    let home = kitchen.home_q();
-    if let Err(e) = kitchen.move_arm(&home, MOVE_S) {
-        ep.failure = Some(format!("moving home: {e}"));
-        return Ok(ep);
-    }
-    let q_now: Vec<f64> = kitchen.qpos()[..7].to_vec();
-    let mut robot = Robot::panda(kitchen.chain().clone());
-    robot.home = home.to_vec();
     let calib = spec.calibration.as_ref().unwrap_or(&obs.calibration);
-    let chosen = match choose_plan(
-        &robot,
-        &q_now,
+    let chosen = match plan_from_home(
+        kitchen,
         calib,
-        &obs.depth,
+        &obs,
         &ep.affordance,
-        cfg,
-        choice,
-        rng.random(),
+        (cfg, choice),
+        &mut rng,
     ) {
         Ok(c) => c,
-        Err(e) => {
-            ep.failure = Some(e.to_string());
-            ep.rejected = e.rejected;
+        Err((why, rejected)) => {
+            ep.failure = Some(why);
+            ep.rejected = rejected;
             return Ok(ep);
         }
     };
@@ -479,6 +441,69 @@ fn episode_in(
     }
     ep.chosen = Some(chosen);
     Ok(ep)
+}
+
+impl Episode {
+    /// An episode observed but not yet acted on: the crop, the task's
+    /// distance to its goal, the first frame.
+    fn begun(
+        kitchen: &Kitchen,
+        task: Task,
+        crop: PixelBox,
+        obs: &Observation,
+        camera: &str,
+    ) -> Self {
+        let distance_before = kitchen.task_distance(task);
+        // Diagnostics only: never read by the policy.
+        let handle_base_m = kitchen.site_position(task.handle_site()).ok().map(|p| {
+            let b = kitchen.world_from_base().inverse() * p;
+            [b.x, b.y, b.z]
+        });
+        Episode {
+            crop,
+            affordance: ImageAffordance {
+                contacts: vec![],
+                waypoints: vec![],
+            },
+            distance_before,
+            distance_after: distance_before,
+            success: false,
+            chosen: None,
+            rejected: vec![],
+            tracking_error_m: vec![],
+            failure: None,
+            handle_base_m,
+            first: Some(obs.rgb.clone()),
+            last: None,
+            change: None,
+            camera: camera.to_string(),
+        }
+    }
+}
+
+/// Moves the arm from the observation posture to home (the rotations are
+/// offsets from it: the kitchen's keyframe faces the appliances) and
+/// chooses a plan from there; on failure, why and the refused tries.
+fn plan_from_home(
+    kitchen: &mut Kitchen,
+    calib: &vrb_robot::camera::Calibration,
+    obs: &Observation,
+    affordance: &ImageAffordance,
+    (cfg, choice): (&PrimitiveConfig, &Choice),
+    rng: &mut ChaCha8Rng,
+) -> Result<Chosen, (String, Vec<Rejected>)> {
+    let home = kitchen.home_q();
+    if let Err(e) = kitchen.move_arm(&home, MOVE_S) {
+        return Err((format!("moving home: {e}"), vec![]));
+    }
+    let q_now: Vec<f64> = kitchen.qpos()[..7].to_vec();
+    let mut robot = Robot::panda(kitchen.chain().clone());
+    robot.home = home.to_vec();
+    let seed = rng.random();
+    choose_plan(
+        &robot, &q_now, calib, &obs.depth, affordance, cfg, choice, seed,
+    )
+    .map_err(|e| (e.to_string(), e.rejected))
 }
 
 /// Executes `chosen`, scores it, moves the arm back to the observation
