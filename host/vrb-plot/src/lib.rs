@@ -120,12 +120,9 @@ impl Chart {
             .collect()
     }
 
-    /// Draws into an RGB8 buffer; returns whether labels were drawn.
-    pub fn render(&self, path: &Path) -> Result<(image::RgbImage, bool), PlotError> {
-        let pts: Vec<(f64, f64)> = self.series.iter().flat_map(|s| self.finite(s)).collect();
-        if pts.is_empty() {
-            return Err(PlotError::Empty { path: path.into() });
-        }
+    /// The axes' ranges over `pts`: x widened to 1 when flat, y padded by
+    /// 5 % (by a factor 1.2 on a log axis).
+    fn ranges(&self, pts: &[(f64, f64)]) -> ((f64, f64), (f64, f64)) {
         let (mut x0, mut x1, mut y0, mut y1) = pts.iter().fold(
             (
                 f64::INFINITY,
@@ -145,6 +142,16 @@ impl Chart {
             let pad = ((y1 - y0) * 0.05).max(1e-9);
             (y0, y1) = (y0 - pad, y1 + pad);
         }
+        ((x0, x1), (y0, y1))
+    }
+
+    /// Draws into an RGB8 buffer; returns whether labels were drawn.
+    pub fn render(&self, path: &Path) -> Result<(image::RgbImage, bool), PlotError> {
+        let pts: Vec<(f64, f64)> = self.series.iter().flat_map(|s| self.finite(s)).collect();
+        if pts.is_empty() {
+            return Err(PlotError::Empty { path: path.into() });
+        }
+        let ((x0, x1), (y0, y1)) = self.ranges(&pts);
         let text = font_ready();
         let (w, h) = self.size;
         let mut buf = vec![255u8; (w * h * 3) as usize];

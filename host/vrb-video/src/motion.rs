@@ -106,6 +106,34 @@ fn sym(r: &mut ChaCha8Rng, a: f64) -> f64 {
     r.random_range(-a..=a)
 }
 
+fn wave(r: &mut ChaCha8Rng, amp: std::ops::Range<f64>, hz: std::ops::Range<f64>) -> [f64; 3] {
+    let (a, f) = (r.random_range(amp), r.random_range(hz));
+    [a, f, r.random_range(0.0..std::f64::consts::TAU)]
+}
+
+/// A skin tone between two neighbours of [`SKIN_TONES`].
+fn skin_tone(r: &mut ChaCha8Rng) -> [u8; 3] {
+    let i = r.random_range(0..SKIN_TONES.len() - 1);
+    let f = r.random_range(0.0..1.0);
+    let (a, b) = (SKIN_TONES[i], SKIN_TONES[i + 1]);
+    [0, 1, 2].map(|k| (a[k] as f64 + (b[k] as f64 - a[k] as f64) * f).round() as u8)
+}
+
+/// The camera's look: exposure, tone curve, blur (35 % of clips), noise, JPEG.
+fn look(r: &mut ChaCha8Rng) -> Look {
+    Look {
+        exposure: r.random_range(0.8..1.25),
+        gamma: r.random_range(0.85..1.15),
+        blur: if r.random_bool(0.35) {
+            r.random_range(0.5..1.4)
+        } else {
+            0.0
+        },
+        noise: r.random_range(0.5..4.0),
+        jpeg_quality: r.random_range(60..=95),
+    }
+}
+
 /// Draws a plan.
 pub fn draw(r: &mut ChaCha8Rng) -> Plan {
     let side = if r.random_bool(0.8) {
@@ -133,28 +161,10 @@ pub fn draw(r: &mut ChaCha8Rng) -> Plan {
     } else {
         [0.0; 3]
     };
-    let mut sway = [[0.0; 3]; 3];
-    for w in &mut sway {
-        *w = [
-            r.random_range(0.003..0.012),
-            r.random_range(0.2..0.9),
-            r.random_range(0.0..std::f64::consts::TAU),
-        ];
-    }
-    let mut wander = [[0.0; 3]; 2];
-    for w in &mut wander {
-        *w = [
-            r.random_range(0.02..0.07),
-            r.random_range(0.15..0.5),
-            r.random_range(0.0..std::f64::consts::TAU),
-        ];
-    }
-    let skin = {
-        let i = r.random_range(0..SKIN_TONES.len() - 1);
-        let f = r.random_range(0.0..1.0);
-        let (a, b) = (SKIN_TONES[i], SKIN_TONES[i + 1]);
-        [0, 1, 2].map(|k| (a[k] as f64 + (b[k] as f64 - a[k] as f64) * f).round() as u8)
-    };
+    // Amplitude, frequency (Hz) and phase of each sinusoid.
+    let sway = [(); 3].map(|_| wave(r, 0.003..0.012, 0.2..0.9));
+    let wander = [(); 2].map(|_| wave(r, 0.02..0.07, 0.15..0.5));
+    let skin = skin_tone(r);
     let sleeve = [0, 1, 2].map(|_| r.random_range(20..230u8));
     Plan {
         side,
@@ -182,17 +192,7 @@ pub fn draw(r: &mut ChaCha8Rng) -> Plan {
         skin,
         sleeve,
         light_gain: r.random_range(0.75..1.25),
-        look: Look {
-            exposure: r.random_range(0.8..1.25),
-            gamma: r.random_range(0.85..1.15),
-            blur: if r.random_bool(0.35) {
-                r.random_range(0.5..1.4)
-            } else {
-                0.0
-            },
-            noise: r.random_range(0.5..4.0),
-            jpeg_quality: r.random_range(60..=95),
-        },
+        look: look(r),
         noise_seed: r.random(),
     }
 }
