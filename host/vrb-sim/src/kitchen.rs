@@ -158,55 +158,38 @@ pub struct Kitchen {
     home: [f64; 7],
 }
 
-impl Kitchen {
-    /// Loads the kitchen from the assets `make setup` installed.
-    pub fn new() -> Result<Self, SimError> {
-        Self::load(&assets::assets_dir())
-    }
-
-    /// Loads the kitchen from an assets folder (the extracted `kitchen_franka`).
-    pub fn load(dir: &Path) -> Result<Self, SimError> {
-        let xml = assets::scene_xml(dir)?;
-        let mut m = MjModel::from_xml_string(&xml).map_err(|e| {
-            SimError::Model(format!("{}: {e}", dir.join(assets::SCENE_FILE).display()))
-        })?;
-        m.opt_mut().timestep = TIMESTEP;
-        // The kitchen damps the arm's joints (100 / 10 Nm s/rad) to steady its
-        // position servos; under torque control the controller damps, and the
-        // joints keep only a real Panda's order of viscous friction.
-        for d in &mut m.dof_damping_mut()[..7] {
-            *d = ARM_JOINT_DAMPING;
-        }
-        let ids = Ids {
-            link0: body_id(&m, "panda0_link0")?,
-            robot_root: 0,
-            hand_mocap: mocap_id(&m, "vrb_hand")?,
-            forearm_mocap: mocap_id(&m, "vrb_forearm")?,
-            head_mocap: mocap_id(&m, "vrb_head")?,
-            rig_mocap: mocap_id(&m, "vrb_rig")?,
-            rig_camera: object_id(&m, MjtObjBase::mjOBJ_CAMERA, crate::rig::RIG_CAMERA)?,
+impl Ids {
+    /// The ids the kitchen uses, with the visible geoms sorted into three
+    /// groups (robot, hand, kitchen) in `m`.
+    fn find(m: &mut MjModel) -> Result<Self, SimError> {
+        let link0 = body_id(m, "panda0_link0")?;
+        let mut ids = Ids {
+            link0,
+            robot_root: m.body_rootid()[link0] as usize,
+            hand_mocap: mocap_id(m, "vrb_hand")?,
+            forearm_mocap: mocap_id(m, "vrb_forearm")?,
+            head_mocap: mocap_id(m, "vrb_head")?,
+            rig_mocap: mocap_id(m, "vrb_rig")?,
+            rig_camera: object_id(m, MjtObjBase::mjOBJ_CAMERA, crate::rig::RIG_CAMERA)?,
             kettle_qpos: {
-                let j = object_id(&m, MjtObjBase::mjOBJ_JOINT, "kettle")?;
+                let j = object_id(m, MjtObjBase::mjOBJ_JOINT, "kettle")?;
                 m.jnt_qposadr()[j] as usize
             },
             movable: [
-                body_id(&m, MOVABLE_BODIES[0])?,
-                body_id(&m, MOVABLE_BODIES[1])?,
-                body_id(&m, MOVABLE_BODIES[2])?,
+                body_id(m, MOVABLE_BODIES[0])?,
+                body_id(m, MOVABLE_BODIES[1])?,
+                body_id(m, MOVABLE_BODIES[2])?,
             ],
             cameras: [
-                object_id(&m, MjtObjBase::mjOBJ_CAMERA, VARIED_CAMERAS[0])?,
-                object_id(&m, MjtObjBase::mjOBJ_CAMERA, VARIED_CAMERAS[1])?,
-                object_id(&m, MjtObjBase::mjOBJ_CAMERA, VARIED_CAMERAS[2])?,
+                object_id(m, MjtObjBase::mjOBJ_CAMERA, VARIED_CAMERAS[0])?,
+                object_id(m, MjtObjBase::mjOBJ_CAMERA, VARIED_CAMERAS[1])?,
+                object_id(m, MjtObjBase::mjOBJ_CAMERA, VARIED_CAMERAS[2])?,
             ],
             robot_visual: Vec::new(),
             robot_collision: Vec::new(),
         };
-        let robot_root = m.body_rootid()[ids.link0] as usize;
-        let mut ids = Ids { robot_root, ..ids };
-        // Visible geoms into three groups: robot, hand, kitchen.
-        let hand = body_id(&m, "vrb_hand")?;
-        let forearm = body_id(&m, "vrb_forearm")?;
+        let hand = body_id(m, "vrb_hand")?;
+        let forearm = body_id(m, "vrb_forearm")?;
         let nbody = m.ffi().nbody as usize;
         let roots: Vec<usize> = m.body_rootid().iter().map(|&r| r as usize).collect();
         let bodies: Vec<usize> = m.geom_bodyid().iter().map(|&b| b as usize).collect();
@@ -232,6 +215,30 @@ impl Kitchen {
                 group::SCENE
             } as i32;
         }
+        Ok(ids)
+    }
+}
+
+impl Kitchen {
+    /// Loads the kitchen from the assets `make setup` installed.
+    pub fn new() -> Result<Self, SimError> {
+        Self::load(&assets::assets_dir())
+    }
+
+    /// Loads the kitchen from an assets folder (the extracted `kitchen_franka`).
+    pub fn load(dir: &Path) -> Result<Self, SimError> {
+        let xml = assets::scene_xml(dir)?;
+        let mut m = MjModel::from_xml_string(&xml).map_err(|e| {
+            SimError::Model(format!("{}: {e}", dir.join(assets::SCENE_FILE).display()))
+        })?;
+        m.opt_mut().timestep = TIMESTEP;
+        // The kitchen damps the arm's joints (100 / 10 Nm s/rad) to steady its
+        // position servos; under torque control the controller damps, and the
+        // joints keep only a real Panda's order of viscous friction.
+        for d in &mut m.dof_damping_mut()[..7] {
+            *d = ARM_JOINT_DAMPING;
+        }
+        let ids = Ids::find(&mut m)?;
         let chain = arm_chain(&m)?;
         let data = MjData::new(Box::new(m.clone()));
         let controller = Controller::new(chain.clone(), Config::panda());
