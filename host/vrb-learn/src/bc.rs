@@ -252,6 +252,42 @@ pub struct BcRun {
     pub success: Vec<bool>,
 }
 
+/// Executes a sampled `action` in a new trial `(task, scene, seed)` with
+/// the crop, rotation and plane of the training episode `member`; whether
+/// it succeeded.
+fn run_sample(
+    world: &mut SimWorld,
+    action: &[f32],
+    member: &Record,
+    (task, scene, seed): (Task, SceneId, u64),
+    grasps: vrb_robot::act::Grasps,
+) -> Result<bool, CollectError> {
+    let [x, y, w, h] = member.crop;
+    let source = Source::Fixed {
+        crop: PixelBox { x, y, w, h },
+        affordance: affordance_in(action, member.crop),
+    };
+    let choice = Choice {
+        only: member.rotation.clone().map(|rotation| Replay {
+            contact: 0,
+            rotation,
+            plane: member.plane,
+        }),
+        ..Choice::handles_with(grasps)
+    };
+    let spec = EpisodeSpec {
+        task,
+        scene,
+        seed,
+        jitter: true,
+        crop: None,
+        contact_sigma: 0.0,
+        calibration: None,
+    };
+    let cfg = PrimitiveConfig::default();
+    Ok(run_source(world, &source, &spec, &cfg, &choice, true)?.success)
+}
+
 /// Trains on the top [`TOP`] of `records` (ranked against the goal image)
 /// and executes `samples` samples on the scene (the paper: [`SAMPLES`]).
 #[allow(clippy::too_many_arguments)]
@@ -306,37 +342,8 @@ pub fn behaviour_cloning(
         let member = top
             .choose(&mut rng)
             .ok_or_else(|| bad("behaviour cloning: nothing to sample a grasp from".into()))?;
-        let [x, y, w, h] = member.crop;
-        let source = Source::Fixed {
-            crop: PixelBox { x, y, w, h },
-            affordance: affordance_in(&action, member.crop),
-        };
-        let choice = Choice {
-            only: member.rotation.clone().map(|rotation| Replay {
-                contact: 0,
-                rotation,
-                plane: member.plane,
-            }),
-            ..Choice::handles_with(reruns.grasps)
-        };
-        let spec = EpisodeSpec {
-            task,
-            scene,
-            seed: reruns.trial_seed(member.index, 1 + s as u64),
-            jitter: true,
-            crop: None,
-            contact_sigma: 0.0,
-            calibration: None,
-        };
-        let ep = run_source(
-            world,
-            &source,
-            &spec,
-            &PrimitiveConfig::default(),
-            &choice,
-            true,
-        )?;
-        success.push(ep.success);
+        let trial = (task, scene, reruns.trial_seed(member.index, 1 + s as u64));
+        success.push(run_sample(world, &action, member, trial, reruns.grasps)?);
     }
     Ok(BcRun {
         trained_on: top.iter().map(|r| r.index).collect(),
