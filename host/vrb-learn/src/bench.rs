@@ -229,31 +229,13 @@ fn run_cell(
     let label = format!("{} {} {}", b.paradigm.name(), prior.name(), task.name());
     let mut tell = |d: u64, n: u64| progress(&format!("{label}: {d}/{n}"));
     let target = target(b, prior, task);
-    let reruns = ReRuns {
-        grasps: b.grasps,
-        seed: b.seed,
-    };
     match b.paradigm {
         Paradigm::Knn | Paradigm::Bc => {
             let plan = Plan {
                 target,
                 episodes: b.episodes,
             };
-            let dir = collection_dir(b, prior, task);
-            let records = collect(&dir, world, &plan, &mut tell)?;
-            let (success, distances) = if b.paradigm == Paradigm::Knn {
-                let run = knn(
-                    &dir, world, &records, task, b.scene, b.k, b.features, &reruns,
-                )?;
-                (run.success, run.all.iter().map(|r| r.distance).collect())
-            } else {
-                let run = behaviour_cloning(
-                    &dir, world, &records, task, b.scene, SAMPLES, b.features, &reruns,
-                )?;
-                (run.success, Vec::new())
-            };
-            let wins = success.iter().filter(|&&s| s).count() as u32;
-            Ok((Rate::new(wins, success.len() as u32), records, distances))
+            paradigm_a(world, b, &plan, collection_dir(b, prior, task), &mut tell)
         }
         Paradigm::Explore | Paradigm::Goal => {
             let ranking = if b.paradigm == Paradigm::Explore {
@@ -292,6 +274,36 @@ fn run_cell(
             Ok((rate_of(&tail), run.records, Vec::new()))
         }
     }
+}
+
+/// Paradigm A (k-NN or behaviour cloning) on the collection in `dir`: the
+/// re-runs' rate, the collected records and (k-NN) their distances.
+fn paradigm_a(
+    world: &mut SimWorld,
+    b: &SimBench,
+    plan: &Plan,
+    dir: PathBuf,
+    tell: &mut dyn FnMut(u64, u64),
+) -> Result<(Rate, Vec<Record>, Vec<f64>), CollectError> {
+    let task = plan.target.task;
+    let reruns = ReRuns {
+        grasps: b.grasps,
+        seed: b.seed,
+    };
+    let records = collect(&dir, world, plan, tell)?;
+    let (success, distances) = if b.paradigm == Paradigm::Knn {
+        let run = knn(
+            &dir, world, &records, task, b.scene, b.k, b.features, &reruns,
+        )?;
+        (run.success, run.all.iter().map(|r| r.distance).collect())
+    } else {
+        let run = behaviour_cloning(
+            &dir, world, &records, task, b.scene, SAMPLES, b.features, &reruns,
+        )?;
+        (run.success, Vec::new())
+    };
+    let wins = success.iter().filter(|&&s| s).count() as u32;
+    Ok((Rate::new(wins, success.len() as u32), records, distances))
 }
 
 /// One cell's shard.
@@ -386,6 +398,31 @@ fn collection_dir(b: &SimBench, prior: PriorKind, task: Task) -> PathBuf {
     ))
 }
 
+/// A task's two charts: cumulative successes per episode, and the
+/// collected episodes' distance to the goal image (k-NN), one line per prior.
+fn task_charts(b: &SimBench, task: Task) -> (Chart, Chart) {
+    let chart = Chart::new(
+        &format!(
+            "{} ({}), {} scene: cumulative successes",
+            task.name(),
+            b.paradigm.name(),
+            b.scene_name
+        ),
+        "episode",
+        "successes so far",
+    );
+    let near = Chart::new(
+        &format!(
+            "{}, {} scene: collected episodes' distance to the goal image",
+            task.name(),
+            b.scene_name
+        ),
+        "episodes, nearest first",
+        "feature distance to the goal",
+    );
+    (chart, near)
+}
+
 /// Runs the table; `progress(message)` as episodes finish.
 pub fn bench_sim(
     world: &mut SimWorld,
@@ -397,25 +434,7 @@ pub fn bench_sim(
     let mut curves = Vec::new();
     for &task in &b.tasks {
         let goal = pixel_features(&world.goal_image(task, b.scene)?);
-        let mut chart = Chart::new(
-            &format!(
-                "{} ({}), {} scene: cumulative successes",
-                task.name(),
-                b.paradigm.name(),
-                b.scene_name
-            ),
-            "episode",
-            "successes so far",
-        );
-        let mut near = Chart::new(
-            &format!(
-                "{}, {} scene: collected episodes' distance to the goal image",
-                task.name(),
-                b.scene_name
-            ),
-            "episodes, nearest first",
-            "feature distance to the goal",
-        );
+        let (mut chart, mut near) = task_charts(b, task);
         for &prior in &b.priors {
             let (rate, records, distances) = run_cell(world, b, prior, task, &goal, progress)?;
             near.series.push(Series {

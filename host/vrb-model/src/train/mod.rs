@@ -398,7 +398,12 @@ pub fn train(
             model, &mut optim, &mut state, &train_set, cfg, &pass, progress,
         )?;
         model = m;
-        let (sum, sc, sw, seen) = sums;
+        let EpochSums {
+            loss: sum,
+            contact: sc,
+            waypoint: sw,
+            seen,
+        } = sums;
         let sps = seen as f64 / t0.elapsed().as_secs_f64().max(1e-9);
         let (hl, hc, hw) = evaluate(&model, &heldout, cfg, &device);
         state.epoch = epoch;
@@ -461,9 +466,16 @@ struct Epoch<'d> {
     devices: &'d [Device],
 }
 
+/// An epoch's loss terms summed over its samples.
+struct EpochSums {
+    loss: f64,
+    contact: f64,
+    waypoint: f64,
+    seen: usize,
+}
+
 /// One pass over `train_set` in the epoch's seeded order; returns the model
-/// and the sums of (loss, contact term, waypoint term) over samples, with
-/// the samples seen.
+/// and the epoch's sums.
 fn run_epoch(
     mut model: AffordanceNet,
     optim: &mut burn::optim::ModuleOptimizer,
@@ -472,7 +484,7 @@ fn run_epoch(
     cfg: &TrainConfig,
     pass: &Epoch<'_>,
     progress: &mut dyn FnMut(StepProgress),
-) -> Result<(AffordanceNet, (f64, f64, f64, usize)), TrainError> {
+) -> Result<(AffordanceNet, EpochSums), TrainError> {
     let epoch = pass.epoch;
     let mut order: Vec<usize> = (0..train_set.len()).collect();
     order.shuffle(&mut ChaCha8Rng::seed_from_u64(
@@ -513,7 +525,13 @@ fn run_epoch(
             samples_per_s: seen as f64 / t0.elapsed().as_secs_f64().max(1e-9),
         });
     }
-    Ok((model, (sum, sc, sw, seen)))
+    let sums = EpochSums {
+        loss: sum,
+        contact: sc,
+        waypoint: sw,
+        seen,
+    };
+    Ok((model, sums))
 }
 
 fn append_metrics(run: &Path, m: &EpochMetrics) -> Result<(), TrainError> {
