@@ -53,8 +53,36 @@ pub fn fit_diag(points: &[Vec<f64>], k: usize, seed: u64) -> Option<DiagGmm> {
     {
         return None;
     }
+    let means = kmeans_pp(points, k, seed)?;
+    let n = points.len() as f64;
+    let spread: Vec<f64> = (0..dim)
+        .map(|j| {
+            let m = points.iter().map(|p| p[j]).sum::<f64>() / n;
+            points.iter().map(|p| (p[j] - m).powi(2)).sum::<f64>() / n + VAR_FLOOR
+        })
+        .collect();
+    let mut g = DiagGmm {
+        weights: vec![1.0 / k as f64; k],
+        means,
+        vars: vec![spread; k],
+    };
+    let mut resp = vec![vec![0.0; k]; points.len()];
+    let mut prev = f64::NEG_INFINITY;
+    for _ in 0..EM_ITERS {
+        let ll = g.expectation(points, &mut resp) / n;
+        g.maximisation(points, &resp);
+        if (ll - prev).abs() < 1e-6 {
+            break;
+        }
+        prev = ll;
+    }
+    Some(g)
+}
+
+/// k-means++ seeds: the first uniform, each next drawn in proportion to
+/// its squared distance to the nearest seed so far.
+fn kmeans_pp(points: &[Vec<f64>], k: usize, seed: u64) -> Option<Vec<Vec<f64>>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    // k-means++ seeding.
     let mut means = vec![points[rng.random_range(0..points.len())].clone()];
     while means.len() < k {
         let dist: Vec<f64> = points
@@ -75,58 +103,49 @@ pub fn fit_diag(points: &[Vec<f64>], k: usize, seed: u64) -> Option<DiagGmm> {
             .unwrap_or(points.len() - 1);
         means.push(points[pick].clone());
     }
-    let n = points.len() as f64;
-    let spread: Vec<f64> = (0..dim)
-        .map(|j| {
-            let m = points.iter().map(|p| p[j]).sum::<f64>() / n;
-            points.iter().map(|p| (p[j] - m).powi(2)).sum::<f64>() / n + VAR_FLOOR
-        })
-        .collect();
-    let mut g = DiagGmm {
-        weights: vec![1.0 / k as f64; k],
-        means,
-        vars: vec![spread; k],
-    };
-    let mut resp = vec![vec![0.0; k]; points.len()];
-    let mut prev = f64::NEG_INFINITY;
-    for _ in 0..EM_ITERS {
+    Some(means)
+}
+
+impl DiagGmm {
+    /// The E step: each point's responsibilities into `resp`; returns the
+    /// total log-likelihood.
+    fn expectation(&self, points: &[Vec<f64>], resp: &mut [Vec<f64>]) -> f64 {
         let mut ll = 0.0;
         for (p, r) in points.iter().zip(resp.iter_mut()) {
             for (c, rc) in r.iter_mut().enumerate() {
-                *rc = g.weights[c].ln() + log_pdf(p, &g.means[c], &g.vars[c]);
+                *rc = self.weights[c].ln() + log_pdf(p, &self.means[c], &self.vars[c]);
             }
             let m = r.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             let s = m + r.iter().map(|x| (x - m).exp()).sum::<f64>().ln();
             r.iter_mut().for_each(|x| *x = (*x - s).exp());
             ll += s;
         }
-        for c in 0..k {
+        ll
+    }
+
+    /// The M step: weights, means and (floored) variances from `resp`.
+    fn maximisation(&mut self, points: &[Vec<f64>], resp: &[Vec<f64>]) {
+        let n = points.len() as f64;
+        let dim = self.means.first().map_or(0, Vec::len);
+        for c in 0..self.weights.len() {
             let nc: f64 = resp.iter().map(|r| r[c]).sum::<f64>().max(1e-12);
-            g.weights[c] = nc / n;
+            self.weights[c] = nc / n;
             for j in 0..dim {
-                let m = points
-                    .iter()
-                    .zip(&resp)
-                    .map(|(p, r)| r[c] * p[j])
-                    .sum::<f64>()
-                    / nc;
-                let v = points
-                    .iter()
-                    .zip(&resp)
-                    .map(|(p, r)| r[c] * (p[j] - m).powi(2))
-                    .sum::<f64>()
-                    / nc;
-                g.means[c][j] = m;
-                g.vars[c][j] = v + VAR_FLOOR;
+                let weighted = |f: &dyn Fn(f64) -> f64| {
+                    points
+                        .iter()
+                        .zip(resp)
+                        .map(|(p, r)| r[c] * f(p[j]))
+                        .sum::<f64>()
+                        / nc
+                };
+                let m = weighted(&|x| x);
+                let v = weighted(&|x| (x - m).powi(2));
+                self.means[c][j] = m;
+                self.vars[c][j] = v + VAR_FLOOR;
             }
         }
-        let ll = ll / n;
-        if (ll - prev).abs() < 1e-6 {
-            break;
-        }
-        prev = ll;
     }
-    Some(g)
 }
 
 /// The discrete action set: contact centres x trajectory centres.
