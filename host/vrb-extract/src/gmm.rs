@@ -74,6 +74,57 @@ fn seeds(points: &[[f64; 2]], k: usize, rng: &mut ChaCha8Rng) -> Vec<[f64; 2]> {
     c
 }
 
+/// The E step, in logs: responsibilities (`resp[i * k + j]`) under
+/// `(weights, means, covs)`; returns the total log-likelihood.
+fn e_step(
+    points: &[[f64; 2]],
+    (weights, means, covs): (&[f64], &[[f64; 2]], &[[f64; 3]]),
+    resp: &mut [f64],
+) -> f64 {
+    let k = weights.len();
+    let mut row = vec![0.0; k];
+    let mut total = 0.0;
+    for (i, p) in points.iter().enumerate() {
+        for j in 0..k {
+            row[j] = weights[j].ln() + log_pdf(p, &means[j], &covs[j]);
+        }
+        let lse = log_sum_exp(&row);
+        total += lse;
+        for j in 0..k {
+            resp[i * k + j] = (row[j] - lse).exp();
+        }
+    }
+    total
+}
+
+/// The M step for component `j`: its mean, covariance (floored) and
+/// responsibility mass; `None` when it has none left.
+fn m_step(
+    points: &[[f64; 2]],
+    resp: &[f64],
+    k: usize,
+    j: usize,
+) -> Option<([f64; 2], [f64; 3], f64)> {
+    let n = points.len();
+    let nj: f64 = (0..n).map(|i| resp[i * k + j]).sum();
+    if nj < 1e-9 {
+        return None;
+    }
+    let m = [
+        (0..n).map(|i| resp[i * k + j] * points[i][0]).sum::<f64>() / nj,
+        (0..n).map(|i| resp[i * k + j] * points[i][1]).sum::<f64>() / nj,
+    ];
+    let mut c = [COV_FLOOR, 0.0, COV_FLOOR];
+    for (i, p) in points.iter().enumerate() {
+        let r = resp[i * k + j] / nj;
+        let (dx, dy) = (p[0] - m[0], p[1] - m[1]);
+        c[0] += r * dx * dx;
+        c[1] += r * dx * dy;
+        c[2] += r * dy * dy;
+    }
+    Some((m, c, nj))
+}
+
 /// Fits `k` components; `None` when there are fewer points than components
 /// or a point is not finite.
 pub fn fit(points: &[[f64; 2]], k: usize, seed: u64) -> Option<Gmm> {
@@ -91,57 +142,28 @@ pub fn fit(points: &[[f64; 2]], k: usize, seed: u64) -> Option<Gmm> {
     let mut covs = vec![[vx, 0.0, vy]; k];
     let mut weights = vec![1.0 / k as f64; k];
     let mut resp = vec![0.0; n * k];
-    let mut row = vec![0.0; k];
     let mut prev = f64::NEG_INFINITY;
     let mut ll = prev;
     let mut iterations = 0;
     for it in 0..MAX_ITERS {
         iterations = it + 1;
-        // E step, in logs.
-        let mut total = 0.0;
-        for (i, p) in points.iter().enumerate() {
-            for j in 0..k {
-                row[j] = weights[j].ln() + log_pdf(p, &means[j], &covs[j]);
-            }
-            let lse = log_sum_exp(&row);
-            total += lse;
-            for j in 0..k {
-                resp[i * k + j] = (row[j] - lse).exp();
-            }
-        }
-        ll = total / n as f64;
-        // M step.
+        ll = e_step(points, (&weights, &means, &covs), &mut resp) / n as f64;
         for j in 0..k {
-            let nj: f64 = (0..n).map(|i| resp[i * k + j]).sum();
-            if nj < 1e-9 {
-                // An empty component restarts on the worst-explained point.
-                let worst = (0..n)
-                    .min_by(|a, b| {
-                        let fa = (0..k).map(|c| resp[a * k + c]).fold(0.0, f64::max);
-                        let fb = (0..k).map(|c| resp[b * k + c]).fold(0.0, f64::max);
-                        fa.total_cmp(&fb)
-                    })
-                    .unwrap_or(0);
-                means[j] = points[worst];
-                covs[j] = [vx, 0.0, vy];
-                weights[j] = 1.0 / n as f64;
-                continue;
+            match m_step(points, &resp, k, j) {
+                Some((m, c, nj)) => (means[j], covs[j], weights[j]) = (m, c, nj / n as f64),
+                None => {
+                    // An empty component restarts on the worst-explained point.
+                    let worst = (0..n)
+                        .min_by(|a, b| {
+                            let fa = (0..k).map(|c| resp[a * k + c]).fold(0.0, f64::max);
+                            let fb = (0..k).map(|c| resp[b * k + c]).fold(0.0, f64::max);
+                            fa.total_cmp(&fb)
+                        })
+                        .unwrap_or(0);
+                    (means[j], covs[j]) = (points[worst], [vx, 0.0, vy]);
+                    weights[j] = 1.0 / n as f64;
+                }
             }
-            let m = [
-                (0..n).map(|i| resp[i * k + j] * points[i][0]).sum::<f64>() / nj,
-                (0..n).map(|i| resp[i * k + j] * points[i][1]).sum::<f64>() / nj,
-            ];
-            let mut c = [COV_FLOOR, 0.0, COV_FLOOR];
-            for (i, p) in points.iter().enumerate() {
-                let r = resp[i * k + j] / nj;
-                let (dx, dy) = (p[0] - m[0], p[1] - m[1]);
-                c[0] += r * dx * dx;
-                c[1] += r * dx * dy;
-                c[2] += r * dy * dy;
-            }
-            means[j] = m;
-            covs[j] = c;
-            weights[j] = nj / n as f64;
         }
         let wsum: f64 = weights.iter().sum();
         for w in &mut weights {
