@@ -176,10 +176,11 @@ impl SimDrive {
 
     fn sdo(&mut self, f: &Frame) -> Frame {
         let d = f.data();
+        let node = self.node;
         let reply = |cmd: u8, o: Object, data: [u8; 4]| {
             let i = o.index.to_le_bytes();
             Frame::new(
-                canopen::cob::sdo_tx(self.node),
+                canopen::cob::sdo_tx(node),
                 &[cmd, i[0], i[1], o.sub, data[0], data[1], data[2], data[3]],
             )
             .expect("8 bytes fit")
@@ -198,64 +199,68 @@ impl SimDrive {
         let v = [d[4], d[5], d[6], d[7]];
         let abort = |code: u32| reply(0x80, o, code.to_le_bytes());
         match d[0] & 0xe0 {
-            0x20 => {
-                // Download (write).
-                let r = match o {
-                    od::HEARTBEAT_PRODUCER => {
-                        self.heartbeat_ms = u16::from_le_bytes([v[0], v[1]]);
-                        self.next_heartbeat = self.time;
-                        Ok(())
-                    }
-                    od::MODES_OF_OPERATION => {
-                        let m = v[0] as i8;
-                        if m == MODE_CST || m == 0 {
-                            self.mode = m;
-                            Ok(())
-                        } else {
-                            Err(0x0609_0030) // value range exceeded: only CST here
-                        }
-                    }
-                    od::CYCLE_PERIOD => {
-                        self.cycle_us = u32::from_le_bytes(v);
-                        Ok(())
-                    }
-                    od::ABORT_CONNECTION => {
-                        self.abort_option = i16::from_le_bytes([v[0], v[1]]);
-                        Ok(())
-                    }
-                    od::STATUSWORD
-                    | od::POSITION_ACTUAL
-                    | od::VELOCITY_ACTUAL
-                    | od::RATED_TORQUE => Err(0x0601_0002),
-                    _ => Err(0x0602_0000),
-                };
-                match r {
-                    Ok(()) => reply(0x60, o, [0; 4]),
-                    Err(c) => abort(c),
-                }
-            }
-            0x40 => {
-                // Upload (read), expedited.
-                let (n, data): (u8, [u8; 4]) = match o {
-                    od::STATUSWORD => {
-                        let w = self.statusword().to_le_bytes();
-                        (2, [w[0], w[1], 0, 0])
-                    }
-                    od::MODES_DISPLAY => (1, [self.mode as u8, 0, 0, 0]),
-                    od::RATED_TORQUE => {
-                        (4, ((self.rated_nm * 1000.0).round() as u32).to_le_bytes())
-                    }
-                    od::POSITION_ACTUAL => (4, counts(self.q).to_le_bytes()),
-                    od::HEARTBEAT_PRODUCER => {
-                        let h = self.heartbeat_ms.to_le_bytes();
-                        (2, [h[0], h[1], 0, 0])
-                    }
-                    _ => return abort(0x0602_0000),
-                };
-                reply(0x43 | ((4 - n) << 2), o, data)
-            }
+            0x20 => match self.sdo_write(o, v) {
+                Ok(()) => reply(0x60, o, [0; 4]),
+                Err(c) => abort(c),
+            },
+            0x40 => match self.sdo_read(o) {
+                // Upload (read), expedited: the size in the command byte.
+                Some((n, data)) => reply(0x43 | ((4 - n) << 2), o, data),
+                None => abort(0x0602_0000),
+            },
             _ => abort(0x0504_0001), // command specifier not valid
         }
+    }
+
+    /// An SDO download (write) of `v` to `o`; the abort code when refused.
+    fn sdo_write(&mut self, o: Object, v: [u8; 4]) -> Result<(), u32> {
+        match o {
+            od::HEARTBEAT_PRODUCER => {
+                self.heartbeat_ms = u16::from_le_bytes([v[0], v[1]]);
+                self.next_heartbeat = self.time;
+                Ok(())
+            }
+            od::MODES_OF_OPERATION => {
+                let m = v[0] as i8;
+                if m == MODE_CST || m == 0 {
+                    self.mode = m;
+                    Ok(())
+                } else {
+                    Err(0x0609_0030) // value range exceeded: only CST here
+                }
+            }
+            od::CYCLE_PERIOD => {
+                self.cycle_us = u32::from_le_bytes(v);
+                Ok(())
+            }
+            od::ABORT_CONNECTION => {
+                self.abort_option = i16::from_le_bytes([v[0], v[1]]);
+                Ok(())
+            }
+            od::STATUSWORD | od::POSITION_ACTUAL | od::VELOCITY_ACTUAL | od::RATED_TORQUE => {
+                Err(0x0601_0002) // read-only
+            }
+            _ => Err(0x0602_0000), // no such object
+        }
+    }
+
+    /// An SDO upload (read) of `o`: its size in bytes and value; `None` for
+    /// an object this drive does not have.
+    fn sdo_read(&self, o: Object) -> Option<(u8, [u8; 4])> {
+        Some(match o {
+            od::STATUSWORD => {
+                let w = self.statusword().to_le_bytes();
+                (2, [w[0], w[1], 0, 0])
+            }
+            od::MODES_DISPLAY => (1, [self.mode as u8, 0, 0, 0]),
+            od::RATED_TORQUE => (4, ((self.rated_nm * 1000.0).round() as u32).to_le_bytes()),
+            od::POSITION_ACTUAL => (4, counts(self.q).to_le_bytes()),
+            od::HEARTBEAT_PRODUCER => {
+                let h = self.heartbeat_ms.to_le_bytes();
+                (2, [h[0], h[1], 0, 0])
+            }
+            _ => return None,
+        })
     }
 
     /// Advances the drive by `dt`: boot-up, heartbeats, faults, the SYNC
