@@ -67,6 +67,61 @@ fn matched(pred: &[[f32; 2]], e: &Example, crop: f32) -> f64 {
         / pred.len() as f64
 }
 
+/// Per point, in crop pixels: int8 against f32, and each against the labels.
+#[derive(Default)]
+struct Distances {
+    contact_int8_vs_f32: Vec<f64>,
+    waypoint_int8_vs_f32: Vec<f64>,
+    contact_f32: Vec<f64>,
+    contact_int8: Vec<f64>,
+    waypoint_f32: Vec<f64>,
+    waypoint_int8: Vec<f64>,
+}
+
+/// Runs the f32 network and the int8 model on every crop of `examples`.
+fn distances(
+    net: &crate::net::AffordanceNet,
+    model: &Model<'_>,
+    examples: &[Example],
+    crop_px: usize,
+    device: &Device,
+) -> Result<Distances, TrainError> {
+    let mut arena = vec![0u32; model.arena_bytes().div_ceil(4)];
+    let arena: &mut [u8] = bytemuck::cast_slice_mut(&mut arena);
+    let crop = crop_px as f32;
+    let px = |v: &[f32]| -> Vec<[f32; 2]> {
+        v.chunks_exact(2)
+            .map(|c| [c[0] * crop, c[1] * crop])
+            .collect()
+    };
+    let mut out = Distances::default();
+    for e in examples {
+        let o = net.forward(image_tensor(&e.rgb, crop_px, crop_px, device));
+        let (p32, q32) = (px(&values(o.contacts)), px(&values(o.waypoints)));
+        let raw = model
+            .run(Isa::detect(), &e.rgb, arena)
+            .map_err(|x| TrainError::Checkpoint(format!("int8 run: {x:?}")))?;
+        let aff = Affordance::decode(&raw, crop, crop);
+        let p8: Vec<[f32; 2]> = aff.contacts.iter().map(|p| [p.x, p.y]).collect();
+        let q8: Vec<[f32; 2]> = aff.waypoints.iter().map(|p| [p.dx, p.dy]).collect();
+        let lw: Vec<[f32; 2]> = e
+            .waypoints
+            .iter()
+            .map(|w| [w[0] * crop, w[1] * crop])
+            .collect();
+        let pairs = |a: &[[f32; 2]], b: &[[f32; 2]]| {
+            a.iter().zip(b).map(|(a, b)| d(*a, *b)).collect::<Vec<_>>()
+        };
+        out.contact_int8_vs_f32.extend(pairs(&p32, &p8));
+        out.waypoint_int8_vs_f32.extend(pairs(&q32, &q8));
+        out.contact_f32.push(matched(&p32, e, crop));
+        out.contact_int8.push(matched(&p8, e, crop));
+        out.waypoint_f32.extend(pairs(&q32, &lw));
+        out.waypoint_int8.extend(pairs(&q8, &lw));
+    }
+    Ok(out)
+}
+
 /// Quantizes a run's checkpoint and reports parity; the blob is returned.
 pub fn quantize_run(
     run: &Path,
@@ -97,41 +152,8 @@ pub fn quantize_run(
     let model = Model::load(&blob).map_err(|e| {
         TrainError::Checkpoint(format!("the blob just written does not load: {e:?}"))
     })?;
-    let mut arena = vec![0u32; model.arena_bytes().div_ceil(4)];
-    let arena: &mut [u8] = bytemuck::cast_slice_mut(&mut arena);
-    let crop = cfg.crop as f32;
     let compare = if heldout.is_empty() { &train } else { &heldout };
-    let (mut c8f, mut w8f, mut cf, mut c8, mut wf, mut w8) =
-        (vec![], vec![], vec![], vec![], vec![], vec![]);
-    for e in compare {
-        let o = net.forward(image_tensor(&e.rgb, cfg.crop, cfg.crop, &device));
-        let (c32, w32) = (values(o.contacts), values(o.waypoints));
-        let raw = model
-            .run(Isa::detect(), &e.rgb, arena)
-            .map_err(|x| TrainError::Checkpoint(format!("int8 run: {x:?}")))?;
-        let aff = Affordance::decode(&raw, crop, crop);
-        let p32: Vec<[f32; 2]> = c32
-            .chunks_exact(2)
-            .map(|c| [c[0] * crop, c[1] * crop])
-            .collect();
-        let p8: Vec<[f32; 2]> = aff.contacts.iter().map(|p| [p.x, p.y]).collect();
-        let q32: Vec<[f32; 2]> = w32
-            .chunks_exact(2)
-            .map(|c| [c[0] * crop, c[1] * crop])
-            .collect();
-        let q8: Vec<[f32; 2]> = aff.waypoints.iter().map(|p| [p.dx, p.dy]).collect();
-        c8f.extend(p32.iter().zip(&p8).map(|(a, b)| d(*a, *b)));
-        w8f.extend(q32.iter().zip(&q8).map(|(a, b)| d(*a, *b)));
-        cf.push(matched(&p32, e, crop));
-        c8.push(matched(&p8, e, crop));
-        let lw: Vec<[f32; 2]> = e
-            .waypoints
-            .iter()
-            .map(|w| [w[0] * crop, w[1] * crop])
-            .collect();
-        wf.extend(q32.iter().zip(&lw).map(|(a, b)| d(*a, *b)));
-        w8.extend(q8.iter().zip(&lw).map(|(a, b)| d(*a, *b)));
-    }
+    let mut p = distances(&net, &model, compare, cfg.crop, &device)?;
     let blob_bytes = blob.len();
     Ok((
         blob,
@@ -139,12 +161,12 @@ pub fn quantize_run(
             config: cfg.name.clone(),
             calib_crops: calib.len(),
             heldout_crops: compare.len(),
-            contact_px_int8_vs_f32: median(&mut c8f).unwrap_or(f64::NAN),
-            waypoint_px_int8_vs_f32: median(&mut w8f).unwrap_or(f64::NAN),
-            contact_px_heldout_f32: median(&mut cf).unwrap_or(f64::NAN),
-            contact_px_heldout_int8: median(&mut c8).unwrap_or(f64::NAN),
-            waypoint_px_heldout_f32: median(&mut wf).unwrap_or(f64::NAN),
-            waypoint_px_heldout_int8: median(&mut w8).unwrap_or(f64::NAN),
+            contact_px_int8_vs_f32: median(&mut p.contact_int8_vs_f32).unwrap_or(f64::NAN),
+            waypoint_px_int8_vs_f32: median(&mut p.waypoint_int8_vs_f32).unwrap_or(f64::NAN),
+            contact_px_heldout_f32: median(&mut p.contact_f32).unwrap_or(f64::NAN),
+            contact_px_heldout_int8: median(&mut p.contact_int8).unwrap_or(f64::NAN),
+            waypoint_px_heldout_f32: median(&mut p.waypoint_f32).unwrap_or(f64::NAN),
+            waypoint_px_heldout_int8: median(&mut p.waypoint_int8).unwrap_or(f64::NAN),
             blob_bytes,
         },
     ))
