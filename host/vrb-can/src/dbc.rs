@@ -23,56 +23,7 @@ pub fn dbc(nodes: u8) -> String {
     writeln!(s, " SG_ Node : 8|8@1+ (1,0) [0|127] \"\" {all}\n").ok();
     writeln!(s, "BO_ 128 SYNC: 0 Master\n").ok();
     for n in 1..=nodes as u32 {
-        let d = format!("Drive{n}");
-        writeln!(s, "BO_ {} EMCY_{n}: 8 {d}", 0x80 + n).ok();
-        writeln!(s, " SG_ ErrorCode : 0|16@1+ (1,0) [0|65535] \"\" Master").ok();
-        writeln!(s, " SG_ ErrorRegister : 16|8@1+ (1,0) [0|255] \"\" Master").ok();
-        writeln!(
-            s,
-            " SG_ Vendor : 24|40@1+ (1,0) [0|1099511627775] \"\" Master\n"
-        )
-        .ok();
-        writeln!(s, "BO_ {} TPDO1_{n}: 6 {d}", 0x180 + n).ok();
-        writeln!(s, " SG_ Statusword : 0|16@1+ (1,0) [0|65535] \"\" Master").ok();
-        writeln!(
-            s,
-            " SG_ PositionActual : 16|32@1- ({rpc:e},0) [{:e}|{:e}] \"rad\" Master\n",
-            rpc * i32::MIN as f64,
-            rpc * i32::MAX as f64
-        )
-        .ok();
-        writeln!(s, "BO_ {} RPDO1_{n}: 4 Master", 0x200 + n).ok();
-        writeln!(s, " SG_ Controlword : 0|16@1+ (1,0) [0|65535] \"\" {d}").ok();
-        writeln!(
-            s,
-            " SG_ TargetTorque : 16|16@1- (0.1,0) [-3276.8|3276.7] \"%\" {d}\n"
-        )
-        .ok();
-        writeln!(s, "BO_ {} TPDO2_{n}: 6 {d}", 0x280 + n).ok();
-        writeln!(
-            s,
-            " SG_ VelocityActual : 0|32@1- ({rpc:e},0) [{:e}|{:e}] \"rad/s\" Master",
-            rpc * i32::MIN as f64,
-            rpc * i32::MAX as f64
-        )
-        .ok();
-        writeln!(
-            s,
-            " SG_ TorqueActual : 32|16@1- (0.1,0) [-3276.8|3276.7] \"%\" Master\n"
-        )
-        .ok();
-        for (name, base, from, to) in [
-            ("SDO_TX", 0x580, d.as_str(), "Master"),
-            ("SDO_RX", 0x600, "Master", d.as_str()),
-        ] {
-            writeln!(s, "BO_ {} {name}_{n}: 8 {from}", base + n).ok();
-            writeln!(s, " SG_ Command : 0|8@1+ (1,0) [0|255] \"\" {to}").ok();
-            writeln!(s, " SG_ Index : 8|16@1+ (1,0) [0|65535] \"\" {to}").ok();
-            writeln!(s, " SG_ SubIndex : 24|8@1+ (1,0) [0|255] \"\" {to}").ok();
-            writeln!(s, " SG_ Data : 32|32@1+ (1,0) [0|4294967295] \"\" {to}\n").ok();
-        }
-        writeln!(s, "BO_ {} HEARTBEAT_{n}: 1 {d}", 0x700 + n).ok();
-        writeln!(s, " SG_ NmtState : 0|7@1+ (1,0) [0|127] \"\" Master\n").ok();
+        drive_frames(&mut s, n, rpc);
     }
     writeln!(
         s,
@@ -117,4 +68,58 @@ mod tests {
             p.display()
         );
     }
+}
+
+/// The frames of drive `n`: EMCY, the PDOs, the SDO pair, the heartbeat.
+fn drive_frames(s: &mut String, n: u32, rpc: f64) {
+    let d = format!("Drive{n}");
+    writeln!(s, "BO_ {} EMCY_{n}: 8 {d}", 0x80 + n).ok();
+    writeln!(s, " SG_ ErrorCode : 0|16@1+ (1,0) [0|65535] \"\" Master").ok();
+    writeln!(s, " SG_ ErrorRegister : 16|8@1+ (1,0) [0|255] \"\" Master").ok();
+    writeln!(
+        s,
+        " SG_ Vendor : 24|40@1+ (1,0) [0|1099511627775] \"\" Master\n"
+    )
+    .ok();
+    writeln!(s, "BO_ {} TPDO1_{n}: 6 {d}", 0x180 + n).ok();
+    writeln!(s, " SG_ Statusword : 0|16@1+ (1,0) [0|65535] \"\" Master").ok();
+    writeln!(
+        s,
+        " SG_ PositionActual : 16|32@1- ({rpc:e},0) [{:e}|{:e}] \"rad\" Master\n",
+        rpc * i32::MIN as f64,
+        rpc * i32::MAX as f64
+    )
+    .ok();
+    writeln!(s, "BO_ {} RPDO1_{n}: 4 Master", 0x200 + n).ok();
+    writeln!(s, " SG_ Controlword : 0|16@1+ (1,0) [0|65535] \"\" {d}").ok();
+    writeln!(
+        s,
+        " SG_ TargetTorque : 16|16@1- (0.1,0) [-3276.8|3276.7] \"%\" {d}\n"
+    )
+    .ok();
+    writeln!(s, "BO_ {} TPDO2_{n}: 6 {d}", 0x280 + n).ok();
+    writeln!(
+        s,
+        " SG_ VelocityActual : 0|32@1- ({rpc:e},0) [{:e}|{:e}] \"rad/s\" Master",
+        rpc * i32::MIN as f64,
+        rpc * i32::MAX as f64
+    )
+    .ok();
+    writeln!(
+        s,
+        " SG_ TorqueActual : 32|16@1- (0.1,0) [-3276.8|3276.7] \"%\" Master\n"
+    )
+    .ok();
+    for (name, base, from, to) in [
+        ("SDO_TX", 0x580, d.as_str(), "Master"),
+        ("SDO_RX", 0x600, "Master", d.as_str()),
+    ] {
+        writeln!(s, "BO_ {} {name}_{n}: 8 {from}", base + n).ok();
+        writeln!(s, " SG_ Command : 0|8@1+ (1,0) [0|255] \"\" {to}").ok();
+        writeln!(s, " SG_ Index : 8|16@1+ (1,0) [0|65535] \"\" {to}").ok();
+        writeln!(s, " SG_ SubIndex : 24|8@1+ (1,0) [0|255] \"\" {to}").ok();
+        writeln!(s, " SG_ Data : 32|32@1+ (1,0) [0|4294967295] \"\" {to}\n").ok();
+    }
+    writeln!(s, "BO_ {} HEARTBEAT_{n}: 1 {d}", 0x700 + n).ok();
+    writeln!(s, " SG_ NmtState : 0|7@1+ (1,0) [0|127] \"\" Master\n").ok();
 }
