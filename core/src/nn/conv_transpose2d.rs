@@ -141,40 +141,61 @@ pub fn conv_transpose2d_s8_rows(
                 let ws = &wsum[tap * cout..(tap + 1) * cout];
                 // Input column ix feeds output column ix * s - pad + kx * d.
                 let target = |ix: usize| (ix * sw + kx * dil).checked_sub(pl).filter(|&ox| ox < ow);
-                let mut ix = 0;
-                while ix < iw {
-                    // The next `block` input columns that land in the output.
-                    let first = ix;
-                    let mut taken = 0;
-                    while ix < iw && taken < block {
-                        taken += usize::from(target(ix).is_some());
-                        ix += 1;
-                    }
-                    let px = (first..ix)
-                        .filter(|&jx| target(jx).is_some())
-                        .map(|jx| &input[(iy * iw + jx) * cin..][..cin]);
-                    let zp = a.in_zp;
-                    if mac_gathered(isa, patch_words, px, cin, zp, wt, ws, cout, tap_acc)? == 0 {
-                        continue;
-                    }
-                    let mut p = 0;
-                    for jx in first..ix {
-                        if let Some(ox) = target(jx) {
-                            for (s, &t) in row_acc[ox * cout..(ox + 1) * cout]
-                                .iter_mut()
-                                .zip(&tap_acc[p * cout..(p + 1) * cout])
-                            {
-                                *s = s.wrapping_add(t);
-                            }
-                            p += 1;
-                        }
-                    }
-                }
+                let in_row = &input[iy * iw * cin..][..iw * cin];
+                let work = (&mut *patch_words, &mut *tap_acc);
+                add_tap(isa, a, in_row, (wt, ws), &target, block, work, row_acc)?;
             }
         }
         let o = oy - rows.start;
         let out = &mut output[o * row_len..(o + 1) * row_len];
         requant_rows(isa, row_acc, cout, &table, a.out_zp, a.act, out);
+    }
+    Ok(())
+}
+
+/// Adds one tap's products from an input row to the output row's
+/// accumulators: the input columns that `target` maps into the output,
+/// `block` at a time through the multiply-accumulate (`work`: its patch
+/// words and per-patch accumulators).
+#[allow(clippy::too_many_arguments)]
+fn add_tap(
+    isa: Isa,
+    a: &ConvTransposeArgs,
+    in_row: &[i8],
+    (wt, ws): (&[i8], &[i32]),
+    target: &impl Fn(usize) -> Option<usize>,
+    block: usize,
+    (patch_words, tap_acc): (&mut [i32], &mut [i32]),
+    row_acc: &mut [i32],
+) -> Result<(), NnError> {
+    let (cin, cout, iw) = (a.input.c as usize, a.output.c as usize, a.input.w as usize);
+    let mut ix = 0;
+    while ix < iw {
+        // The next `block` input columns that land in the output.
+        let first = ix;
+        let mut taken = 0;
+        while ix < iw && taken < block {
+            taken += usize::from(target(ix).is_some());
+            ix += 1;
+        }
+        let px = (first..ix)
+            .filter(|&jx| target(jx).is_some())
+            .map(|jx| &in_row[jx * cin..][..cin]);
+        if mac_gathered(isa, patch_words, px, cin, a.in_zp, wt, ws, cout, tap_acc)? == 0 {
+            continue;
+        }
+        let mut p = 0;
+        for jx in first..ix {
+            if let Some(ox) = target(jx) {
+                for (s, &t) in row_acc[ox * cout..(ox + 1) * cout]
+                    .iter_mut()
+                    .zip(&tap_acc[p * cout..(p + 1) * cout])
+                {
+                    *s = s.wrapping_add(t);
+                }
+                p += 1;
+            }
+        }
     }
     Ok(())
 }
