@@ -24,10 +24,7 @@ static QEMU: std::sync::Mutex<()> = std::sync::Mutex::new(());
 #[test]
 fn firmware_tracks_waypoints_and_stops_when_the_host_falls_silent() {
     let _one = QEMU.lock().unwrap_or_else(|e| e.into_inner());
-    let elf = path(
-        "VRB_FIRMWARE_ELF",
-        "firmware-shim/target/thumbv7em-none-eabihf/release/vrb-firmware",
-    );
+    let elf = path("VRB_FIRMWARE_ELF", vrb_robot::firmware::FIRMWARE_ELF);
     let blob_path = path("VRB_BLOB", "target/firmware/tiny.vrbq");
     assert!(
         elf.is_file() && blob_path.is_file(),
@@ -70,7 +67,7 @@ fn firmware_bench_reports_its_figures() {
     let _one = QEMU.lock().unwrap_or_else(|e| e.into_inner());
     let elf = path(
         "VRB_FIRMWARE_BENCH_ELF",
-        "firmware-shim/target/thumbv7em-none-eabihf/release/bench",
+        &format!("{}/bench", vrb_robot::firmware::FIRMWARE_DIR),
     );
     assert!(elf.is_file(), "{} missing: run `make test`", elf.display());
     let b = vrb_robot::firmware::run_bench(&elf).unwrap();

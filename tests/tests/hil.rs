@@ -14,10 +14,7 @@ use vrb_sim::{Kitchen, SceneId};
 fn the_firmware_drives_the_simulated_panda_and_stops_when_the_link_is_cut() {
     let elf = std::env::var_os("VRB_FIRMWARE_ELF")
         .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-                .join("../firmware-shim/target/thumbv7em-none-eabihf/release/vrb-firmware")
-        });
+        .unwrap_or_else(|| vrb_robot::firmware::firmware_bin("vrb-firmware"));
     assert!(elf.is_file(), "{} missing: run `make test`", elf.display());
     let mut k = Kitchen::new().unwrap();
     k.reset(SceneId::Default);

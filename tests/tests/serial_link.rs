@@ -22,10 +22,7 @@ use vrb_robot::transport::Endpoint;
 fn elf() -> PathBuf {
     std::env::var_os("VRB_FIRMWARE_ELF")
         .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-                .join("../firmware-shim/target/thumbv7em-none-eabihf/release/vrb-firmware")
-        })
+        .unwrap_or_else(|| vrb_robot::firmware::firmware_bin("vrb-firmware"))
 }
 
 #[test]

@@ -49,27 +49,6 @@ pub fn dbc(nodes: u8) -> String {
     s
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_committed_dbc_is_the_generated_one() {
-        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../fixtures/can/vrb_cia402.dbc");
-        let want = dbc(FIXTURE_NODES);
-        if std::env::var_os("VRB_WRITE_FIXTURES").is_some() {
-            std::fs::write(&p, &want).unwrap();
-        }
-        let got = std::fs::read_to_string(&p).unwrap_or_default();
-        assert!(
-            got == want,
-            "{} differs from dbc({FIXTURE_NODES}): regenerate with VRB_WRITE_FIXTURES=1 cargo test -p vrb-can dbc",
-            p.display()
-        );
-    }
-}
-
 /// The frames of drive `n`: EMCY, the PDOs, the SDO pair, the heartbeat.
 fn drive_frames(s: &mut String, n: u32, rpc: f64) {
     let d = format!("Drive{n}");
@@ -122,4 +101,25 @@ fn drive_frames(s: &mut String, n: u32, rpc: f64) {
     }
     writeln!(s, "BO_ {} HEARTBEAT_{n}: 1 {d}", 0x700 + n).ok();
     writeln!(s, " SG_ NmtState : 0|7@1+ (1,0) [0|127] \"\" Master\n").ok();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_committed_dbc_is_the_generated_one() {
+        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../fixtures/can/vrb_cia402.dbc");
+        let want = dbc(FIXTURE_NODES);
+        if std::env::var_os("VRB_WRITE_FIXTURES").is_some() {
+            std::fs::write(&p, &want).unwrap();
+        }
+        let got = std::fs::read_to_string(&p).unwrap_or_default();
+        assert!(
+            got == want,
+            "{} differs from dbc({FIXTURE_NODES}): regenerate with VRB_WRITE_FIXTURES=1 cargo test -p vrb-can dbc",
+            p.display()
+        );
+    }
 }

@@ -524,7 +524,7 @@ pub struct HilArgs {
     /// Firmware ELF (built by `make firmware`).
     #[arg(
         long,
-        default_value = "firmware-shim/target/thumbv7em-none-eabihf/release/vrb-firmware"
+        default_value = vrb_robot::firmware::FIRMWARE_ELF
     )]
     elf: PathBuf,
     /// Move the tool toward this task's handle.

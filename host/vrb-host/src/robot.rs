@@ -5,7 +5,7 @@ use crate::emit;
 use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};
 
-const FW_DIR: &str = "firmware-shim/target/thumbv7em-none-eabihf/release";
+use vrb_robot::firmware::FIRMWARE_DIR as FW_DIR;
 
 #[derive(Subcommand)]
 pub(crate) enum FirmwareCmd {

@@ -685,8 +685,7 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
     }
     // Executed over the serial link on the firmware under QEMU (its built-in
     // simulated Panda): the same image, planned from the arm's pose, run.
-    let elf = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../firmware-shim/target/thumbv7em-none-eabihf/release/vrb-firmware");
+    let elf = vrb_robot::firmware::firmware_bin("vrb-firmware");
     assert!(elf.is_file(), "{} missing: run `make test`", elf.display());
     let qemu = vrb_robot::firmware::QemuServer::spawn(&elf).unwrap();
     let link = format!("serial:tcp:{}", qemu.addr);
@@ -733,8 +732,7 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
 
 #[test]
 fn bench_link_json_has_the_documented_keys() {
-    let elf = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../firmware-shim/target/thumbv7em-none-eabihf/release/vrb-firmware");
+    let elf = vrb_robot::firmware::firmware_bin("vrb-firmware");
     assert!(elf.is_file(), "{} missing: run `make test`", elf.display());
     let o = ok(vrb_host()
         .args([

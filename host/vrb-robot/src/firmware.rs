@@ -3,9 +3,7 @@
 //! scripted session (waypoints in, state out, then silence -> safe stop).
 
 use std::io::{Read, Write};
-use std::net::{TcpListener, TcpStream};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
@@ -14,8 +12,7 @@ use vrb_core::wire::{
     self, CtrlMsg, Decoder, Envelope, HostMsg, IMAGE_CHUNK, MAX_FRAME, StateReport,
 };
 
-mod peer;
-mod qmp;
+pub use vrb_qemu::{FIRMWARE_DIR, FIRMWARE_ELF, QemuServer, firmware_bin, qemu_command};
 
 /// The watchdog while a session uploads a crop and waits for an inference, ms.
 const QEMU_INFER_WATCHDOG_MS: u16 = 250;
@@ -23,21 +20,13 @@ const QEMU_INFER_WATCHDOG_MS: u16 = 250;
 /// What went wrong on the link.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
-    /// The firmware ELF is not there.
-    #[error("firmware ELF {0} not found (build it with `make firmware`)")]
-    NoElf(PathBuf),
-    /// QEMU could not be started.
-    #[error("starting {qemu}: {err} (install qemu-system-arm; `make setup` does)")]
-    Spawn {
-        /// The QEMU binary.
-        qemu: String,
-        /// The OS error.
-        err: std::io::Error,
-    },
+    /// QEMU could not be started or reached (the ELF named when missing).
+    #[error(transparent)]
+    Start(#[from] vrb_qemu::QemuError),
     /// Socket trouble.
     #[error("link: {0}")]
     Io(#[from] std::io::Error),
-    /// QEMU did not connect, or exited.
+    /// QEMU closed the connection, or a reply did not parse.
     #[error("QEMU: {0}")]
     Qemu(String),
     /// The firmware did not answer in time.
@@ -50,106 +39,9 @@ pub enum LinkError {
     },
 }
 
-/// The QEMU command line for an ELF on the MPS2 AN386 (Cortex-M4F).
-pub fn qemu_command(elf: &Path, icount: bool) -> Command {
-    let mut c =
-        Command::new(std::env::var("VRB_QEMU").unwrap_or_else(|_| "qemu-system-arm".into()));
-    c.args([
-        "-cpu",
-        "cortex-m4",
-        "-machine",
-        "mps2-an386",
-        "-display",
-        "none",
-        "-monitor",
-        "none",
-    ]);
-    c.args(["-semihosting-config", "enable=on,target=native"]);
-    if icount {
-        c.args(["-icount", "shift=0"]);
-    }
-    c.arg("-kernel").arg(elf);
-    c
-}
-
-/// The firmware under QEMU with its UART as a TCP server on loopback, for
-/// links that connect (and reconnect) as clients. Killed on drop.
-pub struct QemuServer {
-    child: Child,
-    /// The UART's `HOST:PORT`.
-    pub addr: String,
-    _qmp_dir: tempfile::TempDir,
-}
-
-impl QemuServer {
-    /// Starts QEMU on `elf` and waits until its UART port accepts connections.
-    /// QEMU binds the port itself (port 0, the kernel's choice) and says which
-    /// over QMP on a socket in a private folder: no port is released and
-    /// handed over, so no other process can take it in between.
-    pub fn spawn(elf: &Path) -> Result<Self, LinkError> {
-        if !elf.is_file() {
-            return Err(LinkError::NoElf(elf.to_path_buf()));
-        }
-        let qmp_dir = tempfile::Builder::new().prefix("vrb-qmp").tempdir()?;
-        let qmp = qmp_dir.path().join("qmp.sock");
-        let mut cmd = qemu_command(elf, false);
-        cmd.args(["-serial", "tcp:127.0.0.1:0,server=on,wait=off"]);
-        cmd.arg("-qmp")
-            .arg(format!("unix:{},server=on,wait=off", qmp.display()));
-        cmd.stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped());
-        let qemu = format!("{:?}", cmd.get_program());
-        let mut child = cmd.spawn().map_err(|err| LinkError::Spawn { qemu, err })?;
-        let addr = match qmp::serial_address(&qmp, &mut child) {
-            Ok(a) => a,
-            Err(e) => {
-                let _ = child.kill();
-                let _ = child.wait();
-                return Err(e);
-            }
-        };
-        let t0 = Instant::now();
-        loop {
-            // A probe connection; QEMU serves the next client after it closes.
-            if TcpStream::connect(&addr).is_ok() {
-                break;
-            }
-            if let Some(status) = child.try_wait()? {
-                let mut err = String::new();
-                if let Some(mut e) = child.stderr.take() {
-                    let _ = e.read_to_string(&mut err);
-                }
-                return Err(LinkError::Qemu(format!(
-                    "exited ({status}): {}",
-                    err.trim()
-                )));
-            }
-            if t0.elapsed() > Duration::from_secs(20) {
-                let _ = child.kill();
-                return Err(LinkError::Qemu(format!("{addr} not listening within 20 s")));
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        Ok(Self {
-            child,
-            addr,
-            _qmp_dir: qmp_dir,
-        })
-    }
-}
-
-impl Drop for QemuServer {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 /// A running firmware under QEMU, connected.
 pub struct FirmwareLink {
-    child: Child,
-    stream: TcpStream,
+    qemu: vrb_qemu::QemuConnected,
     decoder: Decoder,
     seq: u16,
     pending: std::collections::VecDeque<Envelope<CtrlMsg>>,
@@ -159,55 +51,11 @@ impl FirmwareLink {
     /// Starts QEMU on `elf` with UART0 connected to a socket this process
     /// listens on, and waits for the connection.
     pub fn spawn(elf: &Path) -> Result<Self, LinkError> {
-        if !elf.is_file() {
-            return Err(LinkError::NoElf(elf.to_path_buf()));
-        }
-        let listener = TcpListener::bind("127.0.0.1:0")?;
-        let port = listener.local_addr()?.port();
-        let mut cmd = qemu_command(elf, false);
-        cmd.args(["-serial", &format!("tcp:127.0.0.1:{port}")]);
-        cmd.stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped());
-        let qemu = format!("{:?}", cmd.get_program());
-        let mut child = cmd.spawn().map_err(|err| LinkError::Spawn { qemu, err })?;
-        listener.set_nonblocking(true)?;
-        let t0 = Instant::now();
-        let stream = loop {
-            match listener.accept() {
-                // Only QEMU's own connection: anyone else on this machine
-                // could connect to the port first.
-                Ok((s, peer)) if peer::owned_by(child.id(), &peer) => break s,
-                Ok((s, peer)) => {
-                    eprintln!("warning: refused a connection from {peer}: not the QEMU child's");
-                    drop(s);
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                    if let Some(status) = child.try_wait()? {
-                        let mut err = String::new();
-                        if let Some(mut e) = child.stderr.take() {
-                            let _ = e.read_to_string(&mut err);
-                        }
-                        return Err(LinkError::Qemu(format!(
-                            "exited ({status}) before connecting: {}",
-                            err.trim()
-                        )));
-                    }
-                    if t0.elapsed() > Duration::from_secs(20) {
-                        let _ = child.kill();
-                        return Err(LinkError::Qemu("did not connect within 20 s".into()));
-                    }
-                    std::thread::sleep(Duration::from_millis(5));
-                }
-                Err(e) => return Err(e.into()),
-            }
-        };
-        stream.set_nonblocking(false)?;
-        stream.set_nodelay(true)?;
-        stream.set_write_timeout(Some(crate::transport::WRITE_TIMEOUT))?;
+        let qemu = vrb_qemu::spawn_connected(elf)?;
+        qemu.stream
+            .set_write_timeout(Some(crate::transport::WRITE_TIMEOUT))?;
         Ok(Self {
-            child,
-            stream,
+            qemu,
             decoder: Decoder::new(),
             seq: 0,
             pending: Default::default(),
@@ -220,7 +68,7 @@ impl FirmwareLink {
         let mut buf = [0u8; MAX_FRAME];
         let n = wire::encode(self.seq, msg, &mut buf)
             .map_err(|e| LinkError::Qemu(format!("message does not fit a frame: {e:?}")))?;
-        self.stream.write_all(&buf[..n])?;
+        self.qemu.stream.write_all(&buf[..n])?;
         Ok(self.seq)
     }
 
@@ -241,9 +89,9 @@ impl FirmwareLink {
             if left.is_zero() {
                 return Ok(None);
             }
-            self.stream
-                .set_read_timeout(Some(left.max(Duration::from_millis(1))))?;
-            match self.stream.read(&mut buf) {
+            let stream = &mut self.qemu.stream;
+            stream.set_read_timeout(Some(left.max(Duration::from_millis(1))))?;
+            match stream.read(&mut buf) {
                 Ok(0) => return Err(LinkError::Qemu("closed the connection".into())),
                 Ok(n) => {
                     let pending = &mut self.pending;
@@ -258,13 +106,6 @@ impl FirmwareLink {
                 Err(e) => return Err(e.into()),
             }
         }
-    }
-}
-
-impl Drop for FirmwareLink {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
 
@@ -708,19 +549,10 @@ impl std::fmt::Display for FirmwareBench {
 
 /// Runs the benchmark ELF under QEMU with `-icount shift=0` and parses its figures.
 pub fn run_bench(elf: &Path) -> Result<FirmwareBench, LinkError> {
-    if !elf.is_file() {
-        return Err(LinkError::NoElf(elf.to_path_buf()));
-    }
-    let mut cmd = qemu_command(elf, true);
-    cmd.args(["-serial", "null"]);
-    let qemu = format!("{:?}", cmd.get_program());
-    let out = cmd.output().map_err(|err| LinkError::Spawn { qemu, err })?;
-    let text = String::from_utf8_lossy(&out.stdout);
+    let (status, text) = vrb_qemu::run_to_end(elf)?;
     let line = text
         .lines()
         .find_map(|l| l.strip_prefix("BENCH "))
-        .ok_or_else(|| {
-            LinkError::Qemu(format!("no BENCH line ({}): {}", out.status, text.trim()))
-        })?;
+        .ok_or_else(|| LinkError::Qemu(format!("no BENCH line ({status}): {}", text.trim())))?;
     serde_json::from_str(line).map_err(|e| LinkError::Qemu(format!("bad BENCH line {line:?}: {e}")))
 }

@@ -7,7 +7,7 @@ use std::path::Path;
 use std::process::Child;
 use std::time::{Duration, Instant};
 
-use super::LinkError;
+use super::QemuError as LinkError;
 
 /// Waits for QEMU's QMP socket at `sock` and returns `HOST:PORT` of its
 /// `serial0` TCP server.
