@@ -11,6 +11,8 @@
 pub mod act;
 pub mod bench;
 pub mod camera;
+#[cfg(feature = "conformance")]
+pub mod conformance;
 pub mod firmware;
 pub mod fk;
 pub mod handle;

@@ -1,11 +1,15 @@
-//! The simulator behind the link interface: a planned primitive runs in the
-//! kitchen and the arm ends where the plan says; the e-stop latch holds;
+//! The simulator behind the link interface, on the links' common scenario
+//! (`vrb_robot::conformance`): a planned primitive runs in the kitchen with
+//! each step within 1 cm of its target; the e-stop latch holds until
+//! re-armed, then the arm moves;
 //! each rig camera sees its tasks past the arm; the detector box is the object's.
 
+use std::time::Duration;
+
 use nalgebra::{Point3, Vector3};
-use vrb_robot::camera::{LiftedAffordance, lift_affordance};
-use vrb_robot::link::{ArmLink, Guarded, LinkError, execute};
-use vrb_robot::primitive::{PrimitiveConfig, Robot, StepKind, plan};
+use vrb_robot::camera::lift_affordance;
+use vrb_robot::conformance::{Scenario, primitive_runs, rearmed_arm_moves, stop_latches};
+use vrb_robot::link::Guarded;
 use vrb_sim::detect::object_box;
 use vrb_sim::link::SimLink;
 use vrb_sim::observe::{Capture, observe};
@@ -17,54 +21,20 @@ fn a_planned_primitive_runs_in_the_kitchen_and_the_latch_holds() {
     let mut k = Kitchen::new().unwrap();
     k.reset(SceneId::Default);
     k.run_for(0.2);
-    let q_now: Vec<f64> = k.qpos()[..7].to_vec();
-    let mut robot = Robot::panda(k.chain().clone());
-    robot.home = q_now.clone();
     // A "contact" 10 cm in front of the tool and a 10 cm push sideways: free space.
     let tool = k.tool_base().cast::<f64>().translation.vector;
-    let c = Point3::from(tool + Vector3::new(0.1, 0.0, -0.05));
-    let aff = LiftedAffordance {
-        contact: c,
-        waypoints: (0..5)
-            .map(|i| c + Vector3::new(0.0, -0.1 * i as f64 / 4.0, 0.0))
-            .collect(),
-        depth_m: 1.0,
+    let s = Scenario {
+        contact: Point3::from(tool + Vector3::new(0.1, 0.0, -0.05)),
+        push: Vector3::new(0.0, -0.1, 0.0),
+        step_tolerance_m: 0.01,
     };
-    let p = plan(
-        &robot,
-        &q_now,
-        &aff,
-        &robot.rotations()[0],
-        &PrimitiveConfig::default(),
-    )
-    .unwrap();
     let mut link = Guarded::new(SimLink::new(k));
-    let x = execute(&mut link, &p);
-    let x = x.unwrap();
-    assert_eq!(x.steps_done, p.steps.len());
-    // The retreat is the last target: the arm came to rest near it.
-    let last = p.steps.last().unwrap();
-    assert_eq!(last.kind, StepKind::Retreat);
-    let err = (x.last.tool.translation.vector - last.pose.translation.vector).norm();
-    assert!(
-        err < 0.02,
-        "ended {err} m from the retreat point; stops {:?}",
-        x.errors_m
-    );
+    let x = primitive_runs(&mut link, &s);
     assert!(x.last.gripper_m > 0.03, "the gripper opened again");
     // After an e-stop nothing reaches the controller until re-armed.
     link.estop().unwrap();
-    let w = vrb_core::traj::Waypoint::Cartesian {
-        pose: last.pose.cast::<f32>(),
-        min_duration: 1.0,
-    };
-    assert!(matches!(link.push(w), Err(LinkError::EStopped)));
-    assert_eq!(
-        link.inner_mut().state().unwrap().mode,
-        vrb_core::control::Mode::SafeStop
-    );
-    link.rearm().unwrap();
-    link.push(w).unwrap();
+    stop_latches(&mut link, Duration::from_secs(1));
+    rearmed_arm_moves(&mut link, &s, Duration::from_secs(5));
 }
 
 #[test]
