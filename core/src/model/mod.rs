@@ -2,6 +2,7 @@
 //! the writer and arena planner used by host tools).
 
 pub mod bind;
+pub mod card;
 pub mod exec;
 pub mod format;
 pub mod load;

@@ -57,18 +57,10 @@ pub(crate) fn expect(a: ExpectArgs) -> Result<(), String> {
     write_expect(&bytes, &a.out).map_err(|e| format!("{}: {e}", a.blob.display()))
 }
 
-/// The firmware self-test's expectation for a blob: a demo input crop of
-/// the blob's size followed by the int8 engine's output digest for it.
+/// Writes the firmware self-test's expectation for a blob
+/// ([`vrb_robot::firmware::expectation`]).
 fn write_expect(blob: &[u8], path: &std::path::Path) -> Result<(), String> {
-    let model = vrb_core::model::Model::load(blob).map_err(|e| format!("blob: {e:?}"))?;
-    let (w, h) = model.input_size();
-    if w != h {
-        return Err(format!("a {w}x{h} input: the demo crop is square"));
-    }
-    let image = vrb_model::bench::demo_image(w, 99);
-    let digest = vrb_model::bench::int8_digest(blob, &image)?;
-    let mut bytes = image;
-    bytes.extend_from_slice(&digest.to_le_bytes());
+    let (bytes, digest) = vrb_robot::firmware::expectation(blob)?;
     write_atomic(path, &bytes)?;
     eprintln!(
         "wrote {} (input crop + output digest {digest:08x})",

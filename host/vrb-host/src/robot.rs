@@ -126,10 +126,8 @@ pub(crate) fn run_firmware(what: FirmwareCmd) -> Result<(), String> {
 /// The blob at `p` and a demo crop of its input size, for an inference over the wire.
 fn blob_and_image(p: &Path) -> Result<(Vec<u8>, Vec<u8>), String> {
     let b = std::fs::read(p).map_err(|e| format!("{}: {e}", p.display()))?;
-    let m = vrb_core::model::Model::load(&b)
-        .map_err(|e| format!("{}: not a model blob: {e:?}", p.display()))?;
-    let crop = m.input_size().0;
-    Ok((b, vrb_model::bench::demo_image(crop, 99)))
+    let crop = vrb_robot::firmware::test_crop(&b).map_err(|e| format!("{}: {e}", p.display()))?;
+    Ok((b, crop))
 }
 
 pub(crate) fn bench_link(a: LinkArgs) -> Result<(), String> {

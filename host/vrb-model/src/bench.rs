@@ -181,40 +181,10 @@ pub fn clock_ghz() -> Option<f64> {
     (mhz > 0.0).then_some(mhz / 1e3)
 }
 
-/// The int8 engine's output digest ([`vrb_core::model::RawOutputs::digest`])
-/// for `image` on the blob, with the scalar reference path.
-pub fn int8_digest(blob: &[u8], image: &[u8]) -> Result<u32, String> {
-    let model = Model::load(blob).map_err(|e| format!("blob: {e:?}"))?;
-    let mut arena = vec![0u8; model.arena_bytes() + 16];
-    let off = arena.as_ptr().align_offset(16);
-    let out = model
-        .run(Isa::Scalar, image, &mut arena[off..])
-        .map_err(|e| format!("run: {e:?}"))?;
-    Ok(out.digest())
-}
-
-/// A deterministic test card: gradients, a bright disc and stripes.
+/// Test card `seed` ([`vrb_core::model::card::test_card`]) of `crop` px.
 pub fn demo_image(crop: usize, seed: u32) -> Vec<u8> {
-    let mut v = Vec::with_capacity(crop * crop * 3);
-    let c = crop as f32;
-    let (cx, cy) = (
-        c * (0.3 + 0.4 * ((seed * 7 % 10) as f32 / 10.0)),
-        c * (0.3 + 0.4 * ((seed * 3 % 10) as f32 / 10.0)),
-    );
-    for y in 0..crop {
-        for x in 0..crop {
-            let d = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)).sqrt();
-            let disc = if d < c / 6.0 { 200.0 } else { 0.0 };
-            let stripe = if (x / 6 + seed as usize).is_multiple_of(2) {
-                40.0
-            } else {
-                0.0
-            };
-            v.push((x as f32 / c * 150.0 + disc * 0.5).min(255.0) as u8);
-            v.push((y as f32 / c * 150.0 + stripe).min(255.0) as u8);
-            v.push((disc + stripe).min(255.0) as u8);
-        }
-    }
+    let mut v = vec![0; crop * crop * 3];
+    vrb_core::model::card::test_card(crop, seed, &mut v);
     v
 }
 

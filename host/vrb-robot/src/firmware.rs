@@ -434,6 +434,30 @@ pub fn host_digest(blob: &[u8], image: &[u8]) -> Result<u32, String> {
     Ok(out.digest())
 }
 
+/// The seed of the firmware's test crop ([`vrb_core::model::card`]).
+pub const CARD_SEED: u32 = 99;
+
+/// The test crop for `blob`'s (square) input: card [`CARD_SEED`].
+pub fn test_crop(blob: &[u8]) -> Result<Vec<u8>, String> {
+    let model = vrb_core::model::Model::load(blob).map_err(|e| format!("blob: {e:?}"))?;
+    let (w, h) = model.input_size();
+    if w != h {
+        return Err(format!("a {w}x{h} input: the test crop is square"));
+    }
+    let mut crop = vec![0; w * h * 3];
+    vrb_core::model::card::test_card(w, CARD_SEED, &mut crop);
+    Ok(crop)
+}
+
+/// The firmware self-test's expectation for `blob` (`VRB_EXPECT`): the test
+/// crop followed by the host engine's output digest for it (4 bytes LE).
+pub fn expectation(blob: &[u8]) -> Result<(Vec<u8>, u32), String> {
+    let mut bytes = test_crop(blob)?;
+    let digest = host_digest(blob, &bytes)?;
+    bytes.extend_from_slice(&digest.to_le_bytes());
+    Ok((bytes, digest))
+}
+
 impl std::fmt::Display for SessionReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let r = self;
