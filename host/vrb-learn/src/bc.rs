@@ -275,15 +275,7 @@ fn run_sample(
         }),
         ..Choice::handles_with(grasps)
     };
-    let spec = EpisodeSpec {
-        task,
-        scene,
-        seed,
-        jitter: true,
-        crop: None,
-        contact_sigma: 0.0,
-        calibration: None,
-    };
+    let spec = EpisodeSpec::trial(task, scene, seed, 0.0);
     let cfg = PrimitiveConfig::default();
     Ok(run_source(world, &source, &spec, &cfg, &choice, true)?.success)
 }

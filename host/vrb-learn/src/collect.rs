@@ -274,15 +274,7 @@ pub fn run_recorded(
     choice: &Choice,
 ) -> Result<(Record, Episode), CollectError> {
     let t0 = std::time::Instant::now();
-    let spec = EpisodeSpec {
-        task,
-        scene,
-        seed,
-        jitter: true,
-        crop: None,
-        contact_sigma: CONTACT_SIGMA,
-        calibration: None,
-    };
+    let spec = EpisodeSpec::trial(task, scene, seed, CONTACT_SIGMA);
     let ep = run_source(
         world,
         source,

@@ -215,6 +215,23 @@ pub struct EpisodeSpec {
     pub calibration: Option<vrb_robot::camera::Calibration>,
 }
 
+impl EpisodeSpec {
+    /// A trial as collections and re-runs make them: the detector's box
+    /// with a random sub-crop, the rig's calibration, contacts sampled with
+    /// `contact_sigma` (0 for a stored action re-run).
+    pub fn trial(task: Task, scene: SceneId, seed: u64, contact_sigma: f64) -> Self {
+        EpisodeSpec {
+            task,
+            scene,
+            seed,
+            jitter: true,
+            crop: None,
+            contact_sigma,
+            calibration: None,
+        }
+    }
+}
+
 /// What an episode did.
 #[derive(Clone, Debug, Serialize)]
 pub struct Episode {

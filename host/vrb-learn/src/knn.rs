@@ -253,15 +253,7 @@ pub fn knn(
                 waypoints: px(&rec.waypoints),
             },
         };
-        let spec = EpisodeSpec {
-            task,
-            scene,
-            seed: reruns.trial_seed(rec.index, 0),
-            jitter: true,
-            crop: None,
-            contact_sigma: 0.0,
-            calibration: None,
-        };
+        let spec = EpisodeSpec::trial(task, scene, reruns.trial_seed(rec.index, 0), 0.0);
         let ep = run_source(world, &source, &spec, &cfg, &choice, true)?;
         success.push(ep.success);
     }
