@@ -9,7 +9,48 @@
 
 use std::fs::{File, OpenOptions};
 use std::io::{self, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// A file that could not be read or written, or whose content is not what
+/// its format says; each names the file. The crates that read and write
+/// files wrap it in their own error.
+#[derive(Debug, thiserror::Error)]
+pub enum FileError {
+    /// The file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: io::Error,
+    },
+    /// The file's content is malformed.
+    #[error("{path}: {what}")]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, with the entry or field.
+        what: String,
+    },
+}
+
+impl FileError {
+    /// `path` could not be read or written.
+    pub fn io(path: &Path, source: io::Error) -> Self {
+        FileError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+
+    /// `path`'s content is malformed: `what`.
+    pub fn format(path: &Path, what: impl Into<String>) -> Self {
+        FileError::Format {
+            path: path.to_path_buf(),
+            what: what.into(),
+        }
+    }
+}
 
 fn parent(path: &Path) -> &Path {
     path.parent()

@@ -22,22 +22,9 @@ pub const FRAME_HEIGHT: u32 = 256;
 /// What can go wrong reading or writing EPIC files; each names its file.
 #[derive(Debug, thiserror::Error)]
 pub enum EpicError {
-    /// The file could not be read or written.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: std::path::PathBuf,
-        /// The cause.
-        source: std::io::Error,
-    },
-    /// The file's content is not what the format says.
-    #[error("{path}: {what}")]
-    Format {
-        /// The file.
-        path: std::path::PathBuf,
-        /// What is wrong, with the entry or field.
-        what: String,
-    },
+    /// A file could not be read or written, or is malformed.
+    #[error(transparent)]
+    File(#[from] vrb_durable::FileError),
     /// A video id or other name is malformed.
     #[error("{0}")]
     Name(String),
@@ -45,16 +32,10 @@ pub enum EpicError {
 
 impl EpicError {
     pub(crate) fn io(path: &std::path::Path, source: std::io::Error) -> Self {
-        EpicError::Io {
-            path: path.to_path_buf(),
-            source,
-        }
+        vrb_durable::FileError::io(path, source).into()
     }
     pub(crate) fn format(path: &std::path::Path, what: impl Into<String>) -> Self {
-        EpicError::Format {
-            path: path.to_path_buf(),
-            what: what.into(),
-        }
+        vrb_durable::FileError::format(path, what).into()
     }
 }
 

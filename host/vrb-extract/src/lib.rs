@@ -26,35 +26,16 @@ pub enum ExtractError {
     /// An EPIC input or an output could not be read or written.
     #[error(transparent)]
     Epic(#[from] vrb_epic::EpicError),
-    /// A file could not be read or written.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: std::path::PathBuf,
-        /// The cause.
-        source: std::io::Error,
-    },
-    /// A file's content is malformed.
-    #[error("{path}: {what}")]
-    Format {
-        /// The file.
-        path: std::path::PathBuf,
-        /// What is wrong.
-        what: String,
-    },
+    /// A file could not be read or written, or is malformed.
+    #[error(transparent)]
+    File(#[from] vrb_durable::FileError),
 }
 
 impl ExtractError {
     pub(crate) fn io(path: &std::path::Path, source: std::io::Error) -> Self {
-        ExtractError::Io {
-            path: path.to_path_buf(),
-            source,
-        }
+        vrb_durable::FileError::io(path, source).into()
     }
     pub(crate) fn format(path: &std::path::Path, what: impl Into<String>) -> Self {
-        ExtractError::Format {
-            path: path.to_path_buf(),
-            what: what.into(),
-        }
+        vrb_durable::FileError::format(path, what).into()
     }
 }

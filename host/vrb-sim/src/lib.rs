@@ -46,12 +46,14 @@ pub enum SimError {
     /// An EPIC-format file could not be written or read.
     #[error(transparent)]
     Epic(#[from] vrb_epic::EpicError),
-    /// Writing an output failed.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: std::path::PathBuf,
-        /// The cause.
-        source: std::io::Error,
-    },
+    /// A file could not be read or written.
+    #[error(transparent)]
+    File(#[from] vrb_durable::FileError),
+}
+
+impl SimError {
+    /// `path` could not be read or written.
+    pub fn io(path: &std::path::Path, source: std::io::Error) -> Self {
+        vrb_durable::FileError::io(path, source).into()
+    }
 }

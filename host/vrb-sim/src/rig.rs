@@ -142,10 +142,7 @@ impl Rig {
 
     /// Reads a rig file.
     pub fn load(path: &Path) -> Result<Self, SimError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SimError::Io {
-            path: path.into(),
-            source: e,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(|e| SimError::io(path, e))?;
         Self::parse(&text, &path.display().to_string())
     }
 

@@ -110,10 +110,8 @@ impl Snapshot {
                 .to_file();
             let text = serde_json::to_string_pretty(&c)
                 .map_err(|e| SimError::Input(format!("{}: {e}", path.display())))?;
-            vrb_durable::write_atomic(path, text.as_bytes()).map_err(|source| SimError::Io {
-                path: path.to_path_buf(),
-                source,
-            })?;
+            vrb_durable::write_atomic(path, text.as_bytes())
+                .map_err(|source| SimError::io(path, source))?;
         }
         crate::images::save_rgb(rgb, f)?;
         let mut files = vec![rgb.display().to_string()];

@@ -10,10 +10,7 @@ pub fn generator_fps(clips: usize) -> Result<f64, SimError> {
     let guard = tempfile::Builder::new()
         .prefix("vrb-video-bench-")
         .tempdir()
-        .map_err(|e| SimError::Io {
-            path: std::env::temp_dir(),
-            source: e,
-        })?;
+        .map_err(|e| SimError::io(&std::env::temp_dir(), e))?;
     let cfg = HumanVideoConfig {
         clips: clips.max(1),
         ..Default::default()

@@ -158,10 +158,7 @@ fn write_jpeg(path: &Path, rgb: &[u8], w: u32, h: u32, q: u8) -> Result<(), SimE
     JpegEncoder::new_with_quality(&mut buf, q)
         .encode(rgb, w, h, image::ExtendedColorType::Rgb8)
         .map_err(|e| SimError::Input(format!("{}: JPEG encoding: {e}", path.display())))?;
-    std::fs::write(path, &buf).map_err(|source| SimError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    std::fs::write(path, &buf).map_err(|source| SimError::io(path, source))
 }
 
 /// Everything a clip needs besides the scene: its plan, target and folders.

@@ -61,10 +61,7 @@ impl std::fmt::Display for DisjointReport {
 }
 
 fn files_under(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), SimError> {
-    let rd = std::fs::read_dir(dir).map_err(|source| SimError::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
+    let rd = std::fs::read_dir(dir).map_err(|source| SimError::io(dir, source))?;
     for e in rd.flatten() {
         let p = e.path();
         if p.is_dir() {
@@ -77,10 +74,7 @@ fn files_under(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), SimError> {
 }
 
 fn content_key(p: &Path) -> Result<(u64, u64), SimError> {
-    let bytes = std::fs::read(p).map_err(|source| SimError::Io {
-        path: p.to_path_buf(),
-        source,
-    })?;
+    let bytes = std::fs::read(p).map_err(|source| SimError::io(p, source))?;
     // FNV-1a 64 and the length: equal files collide by construction; a
     // false match would need both to agree.
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;

@@ -236,10 +236,7 @@ struct VideoRecord {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
-    move |source| SimError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
+    move |source| SimError::io(path, source)
 }
 
 fn rng(seed: u64, stream: u64, what: u64) -> ChaCha8Rng {
