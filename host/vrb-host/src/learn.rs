@@ -8,7 +8,7 @@ use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use vrb_extract::shard::Shard;
 use vrb_learn::bench::Paradigm;
-use vrb_learn::collect::{Plan, Target, collect, collect_shard};
+use vrb_learn::collect::{CollectPlan, Target, collect, collect_shard};
 use vrb_learn::dqn::DqnConfig;
 use vrb_learn::episode::SimWorld;
 use vrb_learn::explore::{LoopPlan, Ranking, cumulative_successes, run_loop};
@@ -361,7 +361,7 @@ fn run_collect(a: CollectArgs) -> Result<(), String> {
         format!("collect {} {}", task.name(), prior.name()),
     );
     let t0 = Instant::now();
-    let plan = Plan {
+    let plan = CollectPlan {
         target,
         episodes: a.episodes,
     };

@@ -14,7 +14,9 @@ use vrb_sim::{SceneId, Task};
 use vrb_plot::{Chart, Series};
 
 use crate::bc::{SAMPLES, TOP, behaviour_cloning};
-use crate::collect::{CollectError, Plan, Record, Target, collect, collect_shard, shard_dir};
+use crate::collect::{
+    CollectError, CollectPlan, Record, Target, collect, collect_shard, shard_dir,
+};
 use crate::dqn::DqnConfig;
 use crate::episode::SimWorld;
 use crate::explore::{ITERATIONS, LoopPlan, P_PRIOR, Ranking, cumulative_successes, run_loop};
@@ -231,7 +233,7 @@ fn run_cell(
     let target = target(b, prior, task);
     match b.paradigm {
         Paradigm::Knn | Paradigm::Bc => {
-            let plan = Plan {
+            let plan = CollectPlan {
                 target,
                 episodes: b.episodes,
             };
@@ -281,7 +283,7 @@ fn run_cell(
 fn paradigm_a(
     world: &mut SimWorld,
     b: &SimBench,
-    plan: &Plan,
+    plan: &CollectPlan,
     dir: PathBuf,
     tell: &mut dyn FnMut(u64, u64),
 ) -> Result<(Rate, Vec<Record>, Vec<f64>), CollectError> {
@@ -352,7 +354,7 @@ pub fn collect_shards(
     let mut cells = Vec::new();
     for &task in &b.tasks {
         for &prior in &b.priors {
-            let plan = Plan {
+            let plan = CollectPlan {
                 target: target(b, prior, task),
                 episodes: b.episodes,
             };

@@ -370,7 +370,7 @@ impl Target<'_> {
 }
 
 /// What to collect.
-pub struct Plan<'a> {
+pub struct CollectPlan<'a> {
     /// Task, prior, model, scene, seed.
     pub target: Target<'a>,
     /// Episodes wanted in total (those already there count).
@@ -451,7 +451,7 @@ fn collect_into(
 pub fn collect_shard(
     dir: &Path,
     world: &mut SimWorld,
-    plan: &Plan,
+    plan: &CollectPlan,
     shard: Shard,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<Vec<Record>, CollectError> {
@@ -472,7 +472,7 @@ pub fn collect_shard(
 pub fn collect(
     dir: &Path,
     world: &mut SimWorld,
-    plan: &Plan,
+    plan: &CollectPlan,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<Vec<Record>, CollectError> {
     let t = &plan.target;

@@ -3,7 +3,7 @@
 //! duplicating episodes (the resumed one equals an uninterrupted one), and
 //! shards merge into the collection one run makes.
 
-use vrb_learn::collect::{Plan, Target, collect, collect_shard};
+use vrb_learn::collect::{CollectPlan, Target, collect, collect_shard};
 use vrb_learn::episode::SimWorld;
 use vrb_learn::prior::PriorKind;
 use vrb_sim::{SceneId, Task};
@@ -13,7 +13,7 @@ fn a_collection_resumes_where_it_stopped() {
     let base_guard = tempfile::tempdir().unwrap();
     let base = base_guard.path().join("base");
     let mut world = SimWorld::new(None).unwrap();
-    let plan = |n| Plan {
+    let plan = |n| CollectPlan {
         target: Target {
             task: Task::Light,
             prior: PriorKind::Random,

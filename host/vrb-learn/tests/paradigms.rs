@@ -215,7 +215,7 @@ fn behaviour_cloning_trains_on_a_collection_and_runs_its_samples() {
     let base = base_guard.path().join("base");
     let engine = model();
     let mut world = SimWorld::new(None).unwrap();
-    let plan = vrb_learn::collect::Plan {
+    let plan = vrb_learn::collect::CollectPlan {
         target: target(&engine, 3),
         episodes: 3,
     };

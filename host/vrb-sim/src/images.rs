@@ -8,7 +8,7 @@ use std::path::Path;
 use image::{ExtendedColorType, ImageFormat};
 
 use crate::SimError;
-use crate::render::Frame;
+use crate::render::Rendering;
 
 fn encode(
     path: &Path,
@@ -32,12 +32,12 @@ fn encode(
 }
 
 /// The RGB image (PNG, or JPEG for `.jpg`).
-pub fn save_rgb(path: &Path, f: &Frame) -> Result<(), SimError> {
+pub fn save_rgb(path: &Path, f: &Rendering) -> Result<(), SimError> {
     encode(path, &f.rgb, f.width, f.height, ExtendedColorType::Rgb8)
 }
 
 /// Depth in millimetres as a 16-bit grey PNG; beyond 65.535 m or invalid: 0.
-pub fn save_depth_mm(path: &Path, f: &Frame) -> Result<(), SimError> {
+pub fn save_depth_mm(path: &Path, f: &Rendering) -> Result<(), SimError> {
     let d = f
         .depth
         .as_ref()
@@ -69,7 +69,7 @@ pub fn save_depth_mm(path: &Path, f: &Frame) -> Result<(), SimError> {
 }
 
 /// The robot mask, 255 where the robot is the visible surface.
-pub fn save_mask(path: &Path, f: &Frame) -> Result<(), SimError> {
+pub fn save_mask(path: &Path, f: &Rendering) -> Result<(), SimError> {
     let m = f
         .robot_mask
         .as_ref()

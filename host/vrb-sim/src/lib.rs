@@ -24,7 +24,7 @@ pub mod variation;
 
 pub use camera::{CameraInfo, Intrinsics};
 pub use kitchen::Kitchen;
-pub use render::{Frame, Layers, Renderer, Visual};
+pub use render::{Layers, Renderer, Rendering, Visual};
 pub use tasks::Task;
 pub use variation::{Perturbation, SceneId, TrainSeed, Variation};
 

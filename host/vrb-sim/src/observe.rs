@@ -16,7 +16,7 @@ use vrb_robot::camera::{Calibration, DepthImage};
 use crate::SimError;
 use crate::detect::{DetectorNoise, object_box};
 use crate::kitchen::Kitchen;
-use crate::render::{Frame, Layers, Renderer};
+use crate::render::{Layers, Renderer, Rendering};
 use crate::rig::{RIG_CAMERA, RigCamera};
 use crate::sensor::SensorNoise;
 use crate::tasks::Task;
@@ -58,7 +58,7 @@ pub struct Observation {
     pub robot_mask: Vec<bool>,
 }
 
-fn frame_rgb(f: &Frame) -> Result<RgbImage, SimError> {
+fn frame_rgb(f: &Rendering) -> Result<RgbImage, SimError> {
     RgbImage::from_raw(f.width, f.height, f.rgb.clone())
         .ok_or_else(|| SimError::Render("frame size does not match its pixels".into()))
 }

@@ -57,7 +57,7 @@ impl Layers {
 
 /// One rendered view.
 #[derive(Clone, Debug)]
-pub struct Frame {
+pub struct Rendering {
     /// Width, pixels.
     pub width: u32,
     /// Height, pixels.
@@ -74,7 +74,7 @@ pub struct Frame {
     pub camera: CameraInfo,
 }
 
-impl Frame {
+impl Rendering {
     /// Depth at a pixel (metres), if depth was rendered and the pixel is inside.
     pub fn depth_at(&self, u: u32, v: u32) -> Option<f32> {
         if u >= self.width || v >= self.height {
@@ -211,7 +211,7 @@ impl Renderer {
         kitchen: &mut Kitchen,
         camera: &str,
         layers: Layers,
-    ) -> Result<Frame, SimError> {
+    ) -> Result<Rendering, SimError> {
         self.render_data(kitchen.data_mut(), camera, layers)
     }
 
@@ -221,7 +221,7 @@ impl Renderer {
         data: &mut MjData<Box<MjModel>>,
         camera: &str,
         layers: Layers,
-    ) -> Result<Frame, SimError> {
+    ) -> Result<Rendering, SimError> {
         let cam = object_id(data.model(), MjtObjBase::mjOBJ_CAMERA, camera)?;
         let info = data_camera_info(data, camera, self.width, self.height)?;
         self.draw(data, cam, layers.robot, layers.hand, layers.hand)?;
@@ -255,7 +255,7 @@ impl Renderer {
             }
         };
         let depth = layers.depth.then_some(depth);
-        Ok(Frame {
+        Ok(Rendering {
             width: self.width,
             height: self.height,
             rgb,

@@ -8,7 +8,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::{Frame, Kitchen, Layers, Renderer, SceneId, SimError, Task, Visual};
+use crate::{Kitchen, Layers, Renderer, Rendering, SceneId, SimError, Task, Visual};
 
 /// What to render.
 #[derive(Clone, Debug)]
@@ -41,7 +41,7 @@ pub struct Snapshot {
     /// The kitchen after the render.
     pub kitchen: Kitchen,
     /// The images and the camera.
-    pub frame: Frame,
+    pub frame: Rendering,
     /// The task object's box `[x, y, w, h]` in pixels, if in view.
     pub object_box: Option<[u32; 4]>,
 }

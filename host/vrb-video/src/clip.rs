@@ -14,11 +14,11 @@ use vrb_epic::truth::{SegmentTruth, TRUTH_VERSION};
 use vrb_epic::{FRAME_HEIGHT, FRAME_WIDTH};
 use vrb_sim::detect::{body_points, pixel_box};
 use vrb_sim::render::data_camera_info;
-use vrb_sim::{CameraInfo, Frame, Layers, Renderer, SimError};
+use vrb_sim::{CameraInfo, Layers, Renderer, Rendering, SimError};
 
 use crate::detector::{TrueHand, detect, gauss};
 use crate::hand::{Grip, Hand, hand_rotation, rgba};
-use crate::motion::{Look, Plan, head_pose, in_view, min_jerk, shoulder, stance};
+use crate::motion::{Look, Script, head_pose, in_view, min_jerk, shoulder, stance};
 use crate::scene::Scene;
 use crate::truth::{OBJECT_MARGIN_PX, boundary_in_box, grow, homography, pose7};
 use vrb_extract::homography::apply_rows;
@@ -44,7 +44,7 @@ fn outward(scene: &Scene, target: usize) -> Vector3<f64> {
     r * -Vector3::y()
 }
 
-fn stage(scene: &Scene, target: usize, p: &Plan) -> Staging {
+fn stage(scene: &Scene, target: usize, p: &Script) -> Staging {
     let grip0 = scene.grip_point(target);
     let (eye, gaze) = stance(p, &grip0, &outward(scene, target), scene.stand_line);
     let mut approach = grip0 - eye;
@@ -77,7 +77,7 @@ fn stage(scene: &Scene, target: usize, p: &Plan) -> Staging {
 }
 
 /// The acting hand's pose and finger closure at `t`, and the part's motion fraction.
-fn hand_at(p: &Plan, s: &Staging, grip_now: &Point3<f64>, t: f64) -> (Isometry3<f64>, f64, f64) {
+fn hand_at(p: &Script, s: &Staging, grip_now: &Point3<f64>, t: f64) -> (Isometry3<f64>, f64, f64) {
     let tc = p.t_contact();
     if t >= tc {
         let pose = Isometry3::from_parts(
@@ -121,7 +121,7 @@ struct Frames {
 }
 
 /// The camera pipeline: exposure, tone curve, blur, noise.
-pub fn develop(frame: &Frame, look: &Look, r: &mut ChaCha8Rng) -> Vec<u8> {
+pub fn develop(frame: &Rendering, look: &Look, r: &mut ChaCha8Rng) -> Vec<u8> {
     let mut img = image::RgbImage::from_raw(frame.width, frame.height, frame.rgb.clone())
         .unwrap_or_else(|| image::RgbImage::new(frame.width, frame.height));
     if look.blur > 0.0 {
@@ -166,7 +166,7 @@ pub struct ClipJob<'a> {
     /// The clip's video id.
     pub video: VideoId,
     /// The plan.
-    pub plan: &'a Plan,
+    pub plan: &'a Script,
     /// Index of the target part in the scene.
     pub target: usize,
     /// Frames per second.
@@ -176,7 +176,7 @@ pub struct ClipJob<'a> {
 }
 
 /// Colours the hands and scales the lights for a clip.
-pub fn dress(scene: &mut Scene, p: &Plan) {
+pub fn dress(scene: &mut Scene, p: &Script) {
     let (skin, sleeve, gain) = (rgba(p.skin), rgba(p.sleeve), p.light_gain as f32);
     scene.start_clip(&|m, hands| {
         for h in hands {
@@ -194,7 +194,7 @@ pub fn dress(scene: &mut Scene, p: &Plan) {
 /// hand (pose, closure) and the other hand (resting in view, or hidden).
 fn pose_person(
     scene: &mut Scene,
-    p: &Plan,
+    p: &Script,
     s: &Staging,
     hand: &Hand,
     other: &Hand,
@@ -234,7 +234,7 @@ fn pose_person(
 /// The true hands of a frame for the detector: the acting one (in contact
 /// or not) and the other, when their boxes are in view.
 fn true_hands(
-    p: &Plan,
+    p: &Script,
     hb: Option<[f64; 4]>,
     contact: Option<HandState>,
     other: Option<[f64; 4]>,
@@ -423,7 +423,7 @@ fn truth(
     }
 }
 
-fn annotation(video: &VideoId, verb: &str, noun: &str, p: &Plan, fps: f64, n: u32) -> Annotation {
+fn annotation(video: &VideoId, verb: &str, noun: &str, p: &Script, fps: f64, n: u32) -> Annotation {
     let ts = |f: u32| timestamp((f - 1) as f64 / fps);
     let start_frame = ((p.t_idle * fps) as u32 + 1).min(n);
     let (vc, nc) = epic_classes(verb, noun);

@@ -44,9 +44,9 @@ pub struct Look {
     pub jpeg_quality: u8,
 }
 
-/// One clip's plan.
+/// One clip's script: what the person does and when, how the camera develops.
 #[derive(Clone, Debug)]
-pub struct Plan {
+pub struct Script {
     /// The acting hand.
     pub side: Side,
     /// Whether the other hand rests in view, and when (seconds).
@@ -91,7 +91,7 @@ pub struct Plan {
     pub noise_seed: u64,
 }
 
-impl Plan {
+impl Script {
     /// The clip's length, seconds.
     pub fn duration(&self) -> f64 {
         self.t_idle + self.t_reach + self.t_manip + self.t_hold
@@ -134,8 +134,8 @@ fn look(r: &mut ChaCha8Rng) -> Look {
     }
 }
 
-/// Draws a plan.
-pub fn draw(r: &mut ChaCha8Rng) -> Plan {
+/// Draws a script.
+pub fn draw(r: &mut ChaCha8Rng) -> Script {
     let side = if r.random_bool(0.8) {
         Side::Right
     } else {
@@ -166,7 +166,7 @@ pub fn draw(r: &mut ChaCha8Rng) -> Plan {
     let wander = [(); 2].map(|_| wave(r, 0.02..0.07, 0.15..0.5));
     let skin = skin_tone(r);
     let sleeve = [0, 1, 2].map(|_| r.random_range(20..230u8));
-    Plan {
+    Script {
         side,
         other_hand,
         t_idle,
@@ -200,7 +200,7 @@ pub fn draw(r: &mut ChaCha8Rng) -> Plan {
 /// Where the person stands for a grip point with an outward normal:
 /// (eye, the gaze's target at the part).
 pub fn stance(
-    p: &Plan,
+    p: &Script,
     grip: &Point3<f64>,
     outward: &Vector3<f64>,
     stand_line: f64,
@@ -222,7 +222,7 @@ pub fn stance(
 
 /// The head's pose at time `t`: a gaze that starts away from the part,
 /// turns to it, may drift off at the end, with sway, wander and roll.
-pub fn head_pose(p: &Plan, eye: &Point3<f64>, target: &Point3<f64>, t: f64) -> Isometry3<f64> {
+pub fn head_pose(p: &Script, eye: &Point3<f64>, target: &Point3<f64>, t: f64) -> Isometry3<f64> {
     let mut e = eye.coords;
     for (k, w) in p.sway.iter().enumerate() {
         e[k] += w[0] * (std::f64::consts::TAU * w[1] * t + w[2]).sin();
