@@ -3,10 +3,7 @@
 
 use crate::model::RawOutputs;
 
-/// Most contact points a model may output.
-pub const MAX_CONTACTS: usize = 16;
-/// Most waypoints a model may output.
-pub const MAX_WAYPOINTS: usize = 16;
+pub use crate::model::{MAX_CONTACTS, MAX_WAYPOINTS};
 
 /// A position in crop pixels (origin at the crop's top-left corner, x right, y down).
 #[derive(Clone, Copy, Debug, PartialEq)]

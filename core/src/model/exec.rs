@@ -32,13 +32,18 @@ pub enum RunError {
     },
 }
 
+/// Most contact points a model may output.
+pub const MAX_CONTACTS: usize = 16;
+/// Most waypoints a model may output.
+pub const MAX_WAYPOINTS: usize = 16;
+
 /// The raw outputs of one run.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RawOutputs {
     /// Contact points as normalised Q16 `(x, y)`.
-    pub contacts: heapless::Vec<[i32; 2], { crate::affordance::MAX_CONTACTS }>,
+    pub contacts: heapless::Vec<[i32; 2], MAX_CONTACTS>,
     /// Waypoint components `dx0, dy0, dx1, ...` as quantized integers.
-    pub waypoints: heapless::Vec<i32, { 2 * crate::affordance::MAX_WAYPOINTS }>,
+    pub waypoints: heapless::Vec<i32, { 2 * MAX_WAYPOINTS }>,
     /// Scale of the waypoint integers (crop pixels per step).
     pub waypoint_scale: f32,
     /// Zero point of the waypoint integers.

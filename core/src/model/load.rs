@@ -190,14 +190,14 @@ impl<'a> Model<'a> {
         }
         // Contacts: `[1, K, 2]` from a soft-argmax, or `[1, 1, 2K]` regressed
         // by a linear layer (the released VRB network); read as K pairs.
-        let (cd, max_k) = (contacts.dims, crate::affordance::MAX_CONTACTS);
+        let (cd, max_k) = (contacts.dims, super::MAX_CONTACTS);
         let contacts_ok = cd.h == 1
             && ((cd.c == 2 && cd.w as usize <= max_k)
                 || (cd.w == 1 && cd.c % 2 == 0 && cd.c as usize / 2 <= max_k));
         let shape_ok = contacts_ok
             && waypoints.dims.pixels() == 1
             && waypoints.dims.c % 2 == 0
-            && (waypoints.dims.c as usize / 2) <= crate::affordance::MAX_WAYPOINTS;
+            && (waypoints.dims.c as usize / 2) <= super::MAX_WAYPOINTS;
         if !shape_ok {
             return Err(LoadError::Output(Fault::Shape));
         }

@@ -10,5 +10,5 @@ pub mod workers;
 #[cfg(feature = "alloc")]
 pub mod write;
 
-pub use exec::{RawOutputs, RunError};
+pub use exec::{MAX_CONTACTS, MAX_WAYPOINTS, RawOutputs, RunError};
 pub use load::{LoadError, MAX_MACS, Model};

@@ -11,7 +11,6 @@ use vrb_core::kin::{self, Chain, JointKind, JointSpec, JointVec, Limits};
 
 use crate::SimError;
 use crate::assets::{self, ARM_TORQUE_LIMITS};
-use crate::render::Visual;
 use crate::tasks::Task;
 use crate::variation::{MOVABLE_BODIES, Perturbation, SceneId, VARIED_CAMERAS, Variation};
 
@@ -283,11 +282,7 @@ impl Kitchen {
             m.cam_fovy_mut()[self.ids.rig_camera] = f;
         }
         if self.visual == Visual::Fast {
-            crate::render::apply_fast_visual(
-                &mut m,
-                &self.ids.robot_visual,
-                &self.ids.robot_collision,
-            );
+            apply_fast_visual(&mut m, &self.ids.robot_visual, &self.ids.robot_collision);
         }
         self.data = MjData::new(Box::new(m));
         // The keyframe exists in every shipped version of the scene.
@@ -730,3 +725,41 @@ fn apply_variation(m: &mut MjModel, ids: &Ids, v: &Variation) {
         *q = [r.w, r.i, r.j, r.k];
     }
 }
+
+/// Visual quality of the renders.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Visual {
+    /// No shadows, reflections or multisampling: tens of frames per second on a CPU.
+    #[default]
+    Fast,
+    /// The kitchen's shipped settings (shadows, reflections, 8x multisampling): ~1 fps on a CPU.
+    Full,
+}
+
+/// Fast settings, in the model the renderer reads: no multisampling,
+/// shadows or reflections, and the robot drawn with its collision hulls
+/// (2.4k triangles instead of 134k; its visual meshes cost llvmpipe ~25 ms a
+/// frame).
+fn apply_fast_visual(m: &mut MjModel, robot_visual: &[usize], robot_collision: &[usize]) {
+    m.vis_mut().quality.offsamples = 0;
+    for s in m.light_castshadow_mut() {
+        *s = false;
+    }
+    for r in m.mat_reflectance_mut() {
+        *r = 0.0;
+    }
+    let colour = robot_visual
+        .first()
+        .map(|g| m.geom_rgba()[*g])
+        .unwrap_or([0.95, 0.99, 0.92, 1.0]);
+    for g in robot_visual {
+        m.geom_group_mut()[*g] = HIDDEN_GROUP;
+    }
+    for g in robot_collision {
+        m.geom_group_mut()[*g] = group::ROBOT as i32;
+        m.geom_rgba_mut()[*g] = [colour[0], colour[1], colour[2], 1.0];
+    }
+}
+
+/// A geom group no render shows.
+const HIDDEN_GROUP: i32 = 3;

@@ -23,8 +23,8 @@ pub mod tasks;
 pub mod variation;
 
 pub use camera::{CameraInfo, Intrinsics};
-pub use kitchen::Kitchen;
-pub use render::{Layers, Renderer, Rendering, Visual};
+pub use kitchen::{Kitchen, Visual};
+pub use render::{Layers, Renderer, Rendering};
 pub use tasks::Task;
 pub use variation::{Perturbation, SceneId, TrainSeed, Variation};
 

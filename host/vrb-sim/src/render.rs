@@ -8,16 +8,6 @@ use crate::SimError;
 use crate::camera::{CameraInfo, Intrinsics};
 use crate::kitchen::{Kitchen, group, object_id};
 
-/// Visual quality of the renders.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub enum Visual {
-    /// No shadows, reflections or multisampling: tens of frames per second on a CPU.
-    #[default]
-    Fast,
-    /// The kitchen's shipped settings (shadows, reflections, 8x multisampling): ~1 fps on a CPU.
-    Full,
-}
-
 /// What to render beside RGB, and what to show.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Layers {
@@ -92,38 +82,6 @@ pub struct Renderer {
     width: u32,
     height: u32,
 }
-
-/// Fast settings, in the model the renderer reads: no multisampling,
-/// shadows or reflections, and the robot drawn with its collision hulls
-/// (2.4k triangles instead of 134k; its visual meshes cost llvmpipe ~25 ms a
-/// frame).
-pub(crate) fn apply_fast_visual(
-    m: &mut MjModel,
-    robot_visual: &[usize],
-    robot_collision: &[usize],
-) {
-    m.vis_mut().quality.offsamples = 0;
-    for s in m.light_castshadow_mut() {
-        *s = false;
-    }
-    for r in m.mat_reflectance_mut() {
-        *r = 0.0;
-    }
-    let colour = robot_visual
-        .first()
-        .map(|g| m.geom_rgba()[*g])
-        .unwrap_or([0.95, 0.99, 0.92, 1.0]);
-    for g in robot_visual {
-        m.geom_group_mut()[*g] = HIDDEN_GROUP;
-    }
-    for g in robot_collision {
-        m.geom_group_mut()[*g] = group::ROBOT as i32;
-        m.geom_rgba_mut()[*g] = [colour[0], colour[1], colour[2], 1.0];
-    }
-}
-
-/// A geom group no render shows.
-const HIDDEN_GROUP: i32 = 3;
 
 fn render_err(e: RendererError) -> SimError {
     SimError::Render(format!(
