@@ -3,6 +3,7 @@
 //! vrb-model (prediction), vrb-robot (lifting, primitive, links) and vrb-sim
 //! (the simulator's camera and arm).
 
+use anyhow::Context;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -113,10 +114,10 @@ impl RobotChoice {
 }
 
 /// Refuses `--robot` other than the Panda where `what` drives one.
-fn needs_panda(a: &RunArgs, what: &str) -> Result<(), String> {
+fn needs_panda(a: &RunArgs, what: &str) -> anyhow::Result<()> {
     match a.robot {
         RobotChoice::Panda => Ok(()),
-        r => Err(format!("--robot {}: {what}", r.name())),
+        r => Err(anyhow::anyhow!("--robot {}: {what}", r.name())),
     }
 }
 
@@ -189,11 +190,11 @@ pub struct LiftArgs {
 }
 
 /// Runs `lift`.
-pub fn lift(a: LiftArgs) -> Result<(), String> {
+pub fn lift(a: LiftArgs) -> anyhow::Result<()> {
     use vrb_robot::lift::{OutputFrame, Rgbd};
-    let engine = Engine::open(&a.model).map_err(|e| e.to_string())?;
-    let rgbd = Rgbd::load(&a.image, &a.depth, &a.camera).map_err(|e| e.to_string())?;
-    let pred = predict(&engine, &rgbd.rgb, a.r#box).map_err(|e| e.to_string())?;
+    let engine = Engine::open(&a.model)?;
+    let rgbd = Rgbd::load(&a.image, &a.depth, &a.camera)?;
+    let pred = predict(&engine, &rgbd.rgb, a.r#box)?;
     let rule = a.lift.rule();
     let plane = match a.plane {
         LiftPlane::Image => TrajectoryPlane::Image,
@@ -203,8 +204,7 @@ pub fn lift(a: LiftArgs) -> Result<(), String> {
         LiftFrame::Camera => OutputFrame::Camera,
         LiftFrame::Base => OutputFrame::Base,
     };
-    let r = vrb_robot::lift::lift(&rgbd, &image_affordance(&pred), rule, plane, frame)
-        .map_err(|e| e.to_string())?;
+    let r = vrb_robot::lift::lift(&rgbd, &image_affordance(&pred), rule, plane, frame)?;
     if a.json {
         let v = json!({"prediction": pred, "lifted": r});
         println!("{v}");
@@ -238,8 +238,8 @@ fn print_plan(c: &Chosen) {
 }
 
 /// Runs `run`.
-pub fn run(a: RunArgs) -> Result<(), String> {
-    let engine = Engine::open(&a.model).map_err(|e| e.to_string())?;
+pub fn run(a: RunArgs) -> anyhow::Result<()> {
+    let engine = Engine::open(&a.model)?;
     let cfg = PrimitiveConfig {
         stiffness: match &a.stiffness {
             Some(v) => stiffness(v)?,
@@ -253,10 +253,10 @@ pub fn run(a: RunArgs) -> Result<(), String> {
     match LinkSpec::parse(&a.link)? {
         LinkSpec::Sim => {}
         _ => {
-            return Err(format!(
+            anyhow::bail!(
                 "--link {}: a live link needs its camera's image: give --image, --depth and --camera",
                 a.link
-            ));
+            );
         }
     }
     needs_panda(
@@ -274,15 +274,15 @@ pub fn run(a: RunArgs) -> Result<(), String> {
 
 /// `run`'s attempts in the simulated kitchen (each printed as it ends,
 /// unless `--json`).
-fn run_in_sim(a: &RunArgs, engine: &Engine, cfg: &PrimitiveConfig) -> Result<RunReport, String> {
-    let task: Task = a.task.parse().map_err(|e: String| e)?;
+fn run_in_sim(a: &RunArgs, engine: &Engine, cfg: &PrimitiveConfig) -> anyhow::Result<RunReport> {
+    let task: Task = a.task.parse().map_err(anyhow::Error::msg)?;
     let choice = choice(a)?;
-    let scene = SceneId::parse(&a.scene)?;
+    let scene = SceneId::parse(&a.scene).map_err(anyhow::Error::msg)?;
     let given = match &a.camera {
-        Some(p) => Some(Calibration::load(p).map_err(|e| e.to_string())?),
+        Some(p) => Some(Calibration::load(p)?),
         None => None,
     };
-    let mut world = SimWorld::new(a.sim_camera.as_deref()).map_err(|e| e.to_string())?;
+    let mut world = SimWorld::new(a.sim_camera.as_deref())?;
     let mut attempts = Vec::new();
     let t0 = Instant::now();
     for i in 0..a.attempts.max(1) {
@@ -297,8 +297,7 @@ fn run_in_sim(a: &RunArgs, engine: &Engine, cfg: &PrimitiveConfig) -> Result<Run
         };
         let executed = !a.dry_run;
         let vrb = PriorKind::Vrb;
-        let ep = run_episode(&mut world, vrb, Some(engine), &spec, cfg, &choice, executed)
-            .map_err(|e| e.to_string())?;
+        let ep = run_episode(&mut world, vrb, Some(engine), &spec, cfg, &choice, executed)?;
         let report = AttemptReport::new(i, &ep, task.name(), executed);
         if !a.json {
             print!("{report}");
@@ -322,26 +321,26 @@ fn run_in_sim(a: &RunArgs, engine: &Engine, cfg: &PrimitiveConfig) -> Result<Run
 }
 
 /// `--stiffness`: two finite, non-negative numbers.
-fn stiffness(v: &[f64]) -> Result<Stiffness, String> {
+fn stiffness(v: &[f64]) -> anyhow::Result<Stiffness> {
     match v {
         [t, r] if t.is_finite() && r.is_finite() && *t >= 0.0 && *r >= 0.0 => Ok(Stiffness {
             translational: *t,
             rotational: *r,
         }),
-        _ => Err(format!(
+        _ => Err(anyhow::anyhow!(
             "--stiffness {v:?}: expected N_PER_M,NM_PER_RAD, both finite and >= 0"
         )),
     }
 }
 
 /// The contact/trajectory choice from `--lift`, `--travel-scales` and `--planes`.
-fn choice(a: &RunArgs) -> Result<Choice, String> {
+fn choice(a: &RunArgs) -> anyhow::Result<Choice> {
     let depth = a.lift.rule();
     if a.travel_scales.is_empty() || a.travel_scales.iter().any(|&s| !(s > 0.0 && s <= 1.0)) {
-        return Err(format!(
+        anyhow::bail!(
             "--travel-scales {:?}: each must be in (0, 1]",
             a.travel_scales
-        ));
+        );
     }
     let planes = a
         .planes
@@ -349,11 +348,15 @@ fn choice(a: &RunArgs) -> Result<Choice, String> {
         .map(|p| match p.as_str() {
             "image" => Ok(TrajectoryPlane::Image),
             "horizontal" => Ok(TrajectoryPlane::Horizontal),
-            other => Err(format!("--planes {other}: expected image or horizontal")),
+            other => Err(anyhow::anyhow!(
+                "--planes {other}: expected image or horizontal"
+            )),
         })
         .collect::<Result<Vec<_>, _>>()?;
     if planes.is_empty() {
-        return Err("--planes: give at least one of image, horizontal".into());
+        return Err(anyhow::anyhow!(
+            "--planes: give at least one of image, horizontal"
+        ));
     }
     Ok(Choice {
         depth,
@@ -371,14 +374,14 @@ enum LinkSpec {
 }
 
 impl LinkSpec {
-    fn parse(s: &str) -> Result<Self, String> {
+    fn parse(s: &str) -> anyhow::Result<Self> {
         match s.split_once(':') {
             None if s == "sim" => Ok(Self::Sim),
             Some(("serial", rest)) => Ok(Self::Serial(
-                Endpoint::parse(rest).map_err(|e| format!("--link {s}: {e}"))?,
+                Endpoint::parse(rest).map_err(|e| anyhow::anyhow!("--link {s}: {e}"))?,
             )),
             Some(("can", iface)) if !iface.is_empty() => Ok(Self::Can(iface.to_string())),
-            _ => Err(format!(
+            _ => Err(anyhow::anyhow!(
                 "--link `{s}`: expected sim, serial:PORT or can:IFACE"
             )),
         }
@@ -390,20 +393,19 @@ fn run_on_image(
     engine: &Engine,
     image: &std::path::Path,
     cfg: &PrimitiveConfig,
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     let spec = LinkSpec::parse(&a.link)?;
     if !a.dry_run && matches!(spec, LinkSpec::Sim) {
-        return Err(
+        return Err(anyhow::anyhow!(
             "--image with --link sim: the simulator looks through its own camera; drop --image, \
              name a live link (serial:PORT) or use --dry-run to print the plan"
-                .into(),
-        );
+        ));
     }
-    let calib_path = a.camera.as_ref().ok_or("--image needs --camera")?;
-    let depth_path = a.depth.as_ref().ok_or("--image needs --depth")?;
+    let calib_path = a.camera.as_ref().context("--image needs --camera")?;
+    let depth_path = a.depth.as_ref().context("--image needs --depth")?;
     let vrb_robot::lift::Rgbd { rgb, depth, calib } =
-        vrb_robot::lift::Rgbd::load(image, depth_path, calib_path).map_err(|e| e.to_string())?;
-    let pred = predict(engine, &rgb, a.r#box).map_err(|e| e.to_string())?;
+        vrb_robot::lift::Rgbd::load(image, depth_path, calib_path)?;
+    let pred = predict(engine, &rgb, a.r#box)?;
     if let (false, LinkSpec::Serial(ep)) = (a.dry_run, &spec) {
         needs_panda(a, "the firmware drives a Panda (vrb_core::kin::panda)")?;
         // TCP endpoints are taken for QEMU's emulated UART (slow: longer watchdog).
@@ -411,16 +413,16 @@ fn run_on_image(
             Endpoint::Tcp(_) => SerialOpts::qemu(),
             Endpoint::Port { .. } => SerialOpts::default(),
         };
-        let link = SerialLink::open(ep.clone(), opts).map_err(|e| e.to_string())?;
+        let link = SerialLink::open(ep.clone(), opts)?;
         return act_on_link(a, Guarded::new(link), &calib, &depth, &pred, cfg);
     }
     if let (false, LinkSpec::Can(iface)) = (a.dry_run, &spec) {
         needs_panda(a, "the CAN link drives seven CiA 402 joints as a Panda")?;
-        let bus = SocketBus::open(iface).map_err(|e| e.to_string())?;
-        let link = CanLink::open(bus, vrb_core::kin::panda()).map_err(|e| e.to_string())?;
+        let bus = SocketBus::open(iface)?;
+        let link = CanLink::open(bus, vrb_core::kin::panda())?;
         return act_on_link(a, Guarded::new(link), &calib, &depth, &pred, cfg);
     }
-    let robot = Robot::by_name(a.robot.name())?;
+    let robot = Robot::by_name(a.robot.name()).map_err(anyhow::Error::msg)?;
     let home = robot.home.clone();
     let chosen = choose_plan(
         &robot,
@@ -431,8 +433,7 @@ fn run_on_image(
         cfg,
         &choice(a)?,
         a.seed,
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     if a.json {
         println!(
             "{}",
@@ -462,10 +463,10 @@ fn act_on_link<L: ArmLink>(
     depth: &DepthImage,
     pred: &Prediction,
     cfg: &PrimitiveConfig,
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     let t0 = Instant::now();
-    link.start().map_err(|e| e.to_string())?;
-    let now = link.state().map_err(|e| e.to_string())?;
+    link.start()?;
+    let now = link.state()?;
     let mut robot = Robot::panda(link.inner_mut().chain());
     robot.home = now.q.clone();
     let chosen = choose_plan(
@@ -477,8 +478,7 @@ fn act_on_link<L: ArmLink>(
         cfg,
         &choice(a)?,
         a.seed,
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     if !a.json {
         println!(
             "{}: contact ({:.1}, {:.1}) px",
@@ -515,7 +515,8 @@ fn act_on_link<L: ArmLink>(
             Err(e) => println!("  execution stopped (e-stop sent): {e}"),
         }
     }
-    exec.map(|_| ()).map_err(|e| e.to_string())
+    exec?;
+    Ok(())
 }
 
 /// Hardware in the loop: the firmware under QEMU controls the MuJoCo Panda.
@@ -543,21 +544,17 @@ pub struct HilArgs {
 }
 
 /// Runs `hil`.
-pub fn hil(a: HilArgs) -> Result<(), String> {
+pub fn hil(a: HilArgs) -> anyhow::Result<()> {
     if !(a.distance.is_finite() && (0.0..=0.3).contains(&a.distance)) {
-        return Err(format!("--distance {}: must be 0..=0.3 m", a.distance));
+        anyhow::bail!("--distance {}: must be 0..=0.3 m", a.distance);
     }
-    let task: Task = a.task.parse()?;
-    let mut kitchen = Kitchen::new().map_err(|e| e.to_string())?;
+    let task: Task = a.task.parse().map_err(anyhow::Error::msg)?;
+    let mut kitchen = Kitchen::new()?;
     kitchen.reset(SceneId::Default);
     // From the Panda's ready pose, far from every joint limit (the kitchen's
     // keyframe sits near joint 2's).
     kitchen.set_arm(&vrb_sim::hil::READY);
-    let handle = kitchen.to_base(
-        &kitchen
-            .site_position(task.handle_site())
-            .map_err(|e| e.to_string())?,
-    );
+    let handle = kitchen.to_base(&kitchen.site_position(task.handle_site())?);
     let tool = kitchen.tool_base().translation.vector.cast::<f64>();
     let dir = (handle.coords - tool)
         .try_normalize(1e-9)
@@ -569,10 +566,10 @@ pub fn hil(a: HilArgs) -> Result<(), String> {
         ..Default::default()
     };
     eprintln!("[hil] starting the firmware under QEMU");
-    let mut fw = vrb_robot::firmware::FirmwareLink::spawn(&a.elf).map_err(|e| e.to_string())?;
-    let r = vrb_sim::hil::run_hil(&mut kitchen, &mut fw, &cfg).map_err(|e| e.to_string())?;
+    let mut fw = vrb_robot::firmware::FirmwareLink::spawn(&a.elf)?;
+    let r = vrb_sim::hil::run_hil(&mut kitchen, &mut fw, &cfg)?;
     if a.json {
-        println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?);
+        println!("{}", serde_json::to_string(&r)?);
     } else {
         println!(
             "hil: {} cycles ({:.0} Hz), {} lost, {} repeated, {} bad frames",
@@ -617,7 +614,10 @@ mod tests {
             &[1.0, 2.0, 3.0],
         ] {
             assert!(
-                stiffness(bad).unwrap_err().contains("--stiffness"),
+                stiffness(bad)
+                    .unwrap_err()
+                    .to_string()
+                    .contains("--stiffness"),
                 "{bad:?}"
             );
         }

@@ -1,5 +1,6 @@
 //! `vrb-host bench infer`: wiring around `vrb_model::bench`.
 
+use anyhow::Context;
 use std::path::{Path, PathBuf};
 
 use clap::{Args, ValueEnum};
@@ -26,7 +27,7 @@ pub enum IsaChoice {
 
 impl IsaChoice {
     /// The path, if this CPU has it.
-    fn isa(self) -> Result<Isa, String> {
+    fn isa(self) -> anyhow::Result<Isa> {
         let isa = match self {
             IsaChoice::Auto => return Ok(Isa::detect()),
             IsaChoice::Scalar => Isa::Scalar,
@@ -37,10 +38,10 @@ impl IsaChoice {
         };
         if !isa.available() {
             let name = self.to_possible_value().map(|v| v.get_name().to_string());
-            return Err(format!(
+            anyhow::bail!(
                 "--isa {} is not available on this CPU",
                 name.unwrap_or_default()
-            ));
+            );
         }
         Ok(isa)
     }
@@ -79,9 +80,9 @@ pub struct InferArgs {
 }
 
 /// Runs `bench infer`; `heap_probe` reads the calling thread's allocation counter.
-pub fn infer(a: InferArgs, heap_probe: &dyn Fn() -> u64) -> Result<(), String> {
+pub fn infer(a: InferArgs, heap_probe: &dyn Fn() -> u64) -> anyhow::Result<()> {
     if a.runs == 0 {
-        return Err("--runs must be at least 1".into());
+        return Err(anyhow::anyhow!("--runs must be at least 1"));
     }
     let isa = a.isa.isa()?;
     let w = match &a.weights {
@@ -89,10 +90,9 @@ pub fn infer(a: InferArgs, heap_probe: &dyn Fn() -> u64) -> Result<(), String> {
         Some(path) => weights(path, a.blob.as_deref())?,
     };
     let progress = |s: &str| eprintln!("[bench infer] {s}");
-    let b = vrb_model::bench::bench_infer(w, isa, a.threads, a.runs, heap_probe, &progress)
-        .map_err(|e| e.to_string())?;
+    let b = vrb_model::bench::bench_infer(w, isa, a.threads, a.runs, heap_probe, &progress)?;
     if a.json {
-        println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);
+        println!("{}", serde_json::to_string(&b)?);
     } else {
         print!("{b}");
     }
@@ -101,19 +101,19 @@ pub fn infer(a: InferArgs, heap_probe: &dyn Fn() -> u64) -> Result<(), String> {
 
 /// `--weights`: exported SafeTensors of either network or the released
 /// checkpoint; `--blob` only with our network's weights.
-fn weights(path: &Path, blob: Option<&Path>) -> Result<Weights, String> {
-    let read = |b: &Path| std::fs::read(b).map_err(|e| format!("{}: {e}", b.display()));
-    match Engine::open(path).map_err(|e| e.to_string())? {
-        Engine::Official { .. } if blob.is_some() => {
-            Err("--blob: the released network is calibrated here, on test cards".into())
-        }
+fn weights(path: &Path, blob: Option<&Path>) -> anyhow::Result<Weights> {
+    let read = |b: &Path| std::fs::read(b).with_context(|| b.display().to_string());
+    match Engine::open(path)? {
+        Engine::Official { .. } if blob.is_some() => Err(anyhow::anyhow!(
+            "--blob: the released network is calibrated here, on test cards"
+        )),
         Engine::Official { net, .. } => Ok(Weights::Official(net)),
         Engine::F32 { net, cfg, .. } => Ok(Weights::Trained {
             cfg,
             net,
             blob: blob.map(read).transpose()?,
         }),
-        Engine::Int8(_) => Err(format!(
+        Engine::Int8(_) => Err(anyhow::anyhow!(
             "--weights {}: f32 weights (.safetensors or .pth.tar), not an int8 blob (give it as --blob)",
             path.display()
         )),

@@ -2,6 +2,7 @@
 //! self-test's expectation.
 
 use crate::write_atomic;
+use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
 
@@ -34,7 +35,7 @@ pub(crate) struct ExpectArgs {
     out: PathBuf,
 }
 
-pub(crate) fn demo_blob(a: DemoBlobArgs) -> Result<(), String> {
+pub(crate) fn demo_blob(a: DemoBlobArgs) -> anyhow::Result<()> {
     let cfg = a.config.net();
     let device = burn::tensor::Device::flex();
     device.seed(a.seed);
@@ -42,8 +43,7 @@ pub(crate) fn demo_blob(a: DemoBlobArgs) -> Result<(), String> {
     let calib: Vec<Vec<u8>> = (0..4)
         .map(|s| vrb_model::bench::demo_image(cfg.crop, s))
         .collect();
-    let blob = vrb_model::quantize::calibrate_and_build(&net, &cfg, &calib, &device)
-        .map_err(|e| e.to_string())?;
+    let blob = vrb_model::quantize::calibrate_and_build(&net, &cfg, &calib, &device)?;
     write_atomic(&a.out, &blob)?;
     eprintln!("wrote {} ({} bytes)", a.out.display(), blob.len());
     match a.expect {
@@ -52,15 +52,15 @@ pub(crate) fn demo_blob(a: DemoBlobArgs) -> Result<(), String> {
     }
 }
 
-pub(crate) fn expect(a: ExpectArgs) -> Result<(), String> {
-    let bytes = std::fs::read(&a.blob).map_err(|e| format!("{}: {e}", a.blob.display()))?;
-    write_expect(&bytes, &a.out).map_err(|e| format!("{}: {e}", a.blob.display()))
+pub(crate) fn expect(a: ExpectArgs) -> anyhow::Result<()> {
+    let bytes = std::fs::read(&a.blob).with_context(|| format!("{}", a.blob.display()))?;
+    write_expect(&bytes, &a.out).with_context(|| a.blob.display().to_string())
 }
 
 /// Writes the firmware self-test's expectation for a blob
 /// ([`vrb_robot::firmware::expectation`]).
-fn write_expect(blob: &[u8], path: &std::path::Path) -> Result<(), String> {
-    let (bytes, digest) = vrb_robot::firmware::expectation(blob)?;
+fn write_expect(blob: &[u8], path: &std::path::Path) -> anyhow::Result<()> {
+    let (bytes, digest) = vrb_robot::firmware::expectation(blob).map_err(anyhow::Error::msg)?;
     write_atomic(path, &bytes)?;
     eprintln!(
         "wrote {} (input crop + output digest {digest:08x})",

@@ -1,5 +1,6 @@
 //! `vrb-host extract ...` and `bench extract`: argument parsing and wiring around vrb-extract.
 
+use anyhow::Context;
 use std::path::PathBuf;
 
 use clap::{Args, Subcommand};
@@ -73,33 +74,33 @@ enum ExtractSub {
     },
 }
 
-fn need(v: Option<PathBuf>, flag: &str) -> Result<PathBuf, String> {
-    v.ok_or_else(|| format!("extract needs --{flag}"))
+fn need(v: Option<PathBuf>, flag: &str) -> anyhow::Result<PathBuf> {
+    v.ok_or_else(|| anyhow::anyhow!("extract needs --{flag}"))
 }
 
-fn config(a: &RunArgs, out: PathBuf) -> Result<Config, String> {
+fn config(a: &RunArgs, out: PathBuf) -> anyhow::Result<Config> {
     let mut c = Config::new(
         need(a.frames.clone(), "frames")?,
         need(a.detections.clone(), "detections")?,
         need(a.annotations.clone(), "annotations")?,
         out,
     );
-    c.shard = a.shard.parse()?;
+    c.shard = a.shard.parse().map_err(anyhow::Error::msg)?;
     if a.workers == 0 || a.workers > 256 {
-        return Err(format!("--workers {}: must be 1..=256", a.workers));
+        anyhow::bail!("--workers {}: must be 1..=256", a.workers);
     }
     c.workers = a.workers;
     if !(0.04..=30.0).contains(&a.horizon_s) {
-        return Err(format!("--horizon-s {}: must be 0.04..=30", a.horizon_s));
+        anyhow::bail!("--horizon-s {}: must be 0.04..=30", a.horizon_s);
     }
     c.horizon_s = a.horizon_s;
     c.crops = a.crops;
     Ok(c)
 }
 
-fn print_summary(s: &Summary, json: bool) -> Result<(), String> {
+fn print_summary(s: &Summary, json: bool) -> anyhow::Result<()> {
     if json {
-        println!("{}", serde_json::to_string(s).map_err(|e| e.to_string())?);
+        println!("{}", serde_json::to_string(s)?);
         return Ok(());
     }
     println!(
@@ -140,10 +141,10 @@ fn progress_bar(what: &str) -> ProgressBar {
 }
 
 /// Runs an `extract` command.
-pub fn run(cmd: ExtractCmd) -> Result<(), String> {
+pub fn run(cmd: ExtractCmd) -> anyhow::Result<()> {
     match cmd.sub {
         Some(ExtractSub::Merge { out, json }) => {
-            let s = vrb_extract::pipeline::merge(&out).map_err(|e| e.to_string())?;
+            let s = vrb_extract::pipeline::merge(&out)?;
             print_summary(&s, json)
         }
         Some(ExtractSub::Score {
@@ -151,9 +152,9 @@ pub fn run(cmd: ExtractCmd) -> Result<(), String> {
             truth,
             json,
         }) => {
-            let s = vrb_extract::score::score(&labels, &truth).map_err(|e| e.to_string())?;
+            let s = vrb_extract::score::score(&labels, &truth)?;
             if json {
-                println!("{}", serde_json::to_string(&s).map_err(|e| e.to_string())?);
+                println!("{}", serde_json::to_string(&s)?);
             } else {
                 println!(
                     "{} of {} segments kept ({:.1} %)",
@@ -184,8 +185,7 @@ pub fn run(cmd: ExtractCmd) -> Result<(), String> {
                 pb.set_length(p.total as u64);
                 pb.set_position(p.done as u64);
                 pb.set_message(format!("{} samples", p.kept));
-            })
-            .map_err(|e| e.to_string())?;
+            })?;
             pb.finish_and_clear();
             print_summary(&s, cmd.run.json)
         }
@@ -193,17 +193,17 @@ pub fn run(cmd: ExtractCmd) -> Result<(), String> {
 }
 
 /// `bench extract`: the whole pipeline's frames/s and the homography stage's pairs/s per core.
-pub fn bench(a: RunArgs) -> Result<(), String> {
+pub fn bench(a: RunArgs) -> anyhow::Result<()> {
     // Removed when the guard drops, whatever happens.
     let guard = tempfile::Builder::new()
         .prefix("vrb-bench-extract-")
         .tempdir()
-        .map_err(|e| format!("{}: {e}", std::env::temp_dir().display()))?;
+        .with_context(|| std::env::temp_dir().display().to_string())?;
     let cfg = config(&a, guard.path().join("out"))?;
     let t = std::time::Instant::now();
     let s = vrb_extract::pipeline::run(&cfg, &|_| {});
     let wall = t.elapsed().as_secs_f64();
-    let s = s.map_err(|e| e.to_string())?;
+    let s = s?;
     let stage = |k: &str| s.stage_s.get(k).copied().unwrap_or(0.0);
     let h_s = stage("features") + stage("homography");
     let report = serde_json::json!({

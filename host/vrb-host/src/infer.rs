@@ -1,6 +1,7 @@
 //! `vrb-host infer` and `vrb-host export`: wiring around vrb-model's
 //! predictor, overlay and SafeTensors export.
 
+use anyhow::Context;
 use std::path::PathBuf;
 
 use clap::Args;
@@ -42,26 +43,24 @@ pub struct InferArgs {
 }
 
 /// Runs `infer`.
-pub fn infer(a: InferArgs) -> Result<(), String> {
-    let engine = Engine::open(&a.model)
-        .and_then(|e| e.with_threads(a.threads))
-        .map_err(|e| e.to_string())?;
+pub fn infer(a: InferArgs) -> anyhow::Result<()> {
+    let engine = Engine::open(&a.model).and_then(|e| e.with_threads(a.threads))?;
     let (Some(image), None) = (&a.image, &a.images) else {
         return infer_folder(&engine, &a);
     };
-    let img = read_image(image).map_err(|e| e.to_string())?;
-    let p = predict(&engine, &img, a.r#box).map_err(|e| format!("{}: {e}", image.display()))?;
+    let img = read_image(image)?;
+    let p = predict(&engine, &img, a.r#box).with_context(|| format!("{}", image.display()))?;
     if let Some(out) = &a.overlay {
         let drawn = vrb_model::overlay::draw(&img, &p);
         let tmp = out.with_extension("png.partial");
         drawn
             .save_with_format(&tmp, image::ImageFormat::Png)
-            .map_err(|e| format!("{}: {e}", out.display()))?;
-        std::fs::rename(&tmp, out).map_err(|e| format!("{}: {e}", out.display()))?;
+            .with_context(|| format!("{}", out.display()))?;
+        std::fs::rename(&tmp, out).with_context(|| format!("{}", out.display()))?;
         eprintln!("wrote {}", out.display());
     }
     if a.json {
-        println!("{}", serde_json::to_string(&p).map_err(|e| e.to_string())?);
+        println!("{}", serde_json::to_string(&p)?);
     } else {
         let b = p.crop_box;
         println!(
@@ -89,12 +88,12 @@ pub fn infer(a: InferArgs) -> Result<(), String> {
 }
 
 /// `infer --images DIR --out DIR [--boxes boxes.json]`.
-fn infer_folder(engine: &Engine, a: &InferArgs) -> Result<(), String> {
+fn infer_folder(engine: &Engine, a: &InferArgs) -> anyhow::Result<()> {
     let (Some(dir), Some(out)) = (&a.images, &a.out) else {
-        return Err("--images needs --out".into());
+        return Err(anyhow::anyhow!("--images needs --out"));
     };
     let boxes = match &a.boxes {
-        Some(b) => vrb_model::batch::read_boxes(b).map_err(|e| e.to_string())?,
+        Some(b) => vrb_model::batch::read_boxes(b)?,
         None => Default::default(),
     };
     let bar = indicatif::ProgressBar::new(0);
@@ -102,11 +101,10 @@ fn infer_folder(engine: &Engine, a: &InferArgs) -> Result<(), String> {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     };
-    let r = vrb_model::batch::run_folder(engine, dir, &boxes, out, &progress)
-        .map_err(|e| e.to_string())?;
+    let r = vrb_model::batch::run_folder(engine, dir, &boxes, out, &progress)?;
     bar.finish_and_clear();
     if a.json {
-        println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?);
+        println!("{}", serde_json::to_string(&r)?);
     } else {
         println!("{r}");
     }
@@ -132,22 +130,20 @@ pub struct ExportArgs {
 }
 
 /// Runs `export`.
-pub fn export(a: ExportArgs) -> Result<(), String> {
+pub fn export(a: ExportArgs) -> anyhow::Result<()> {
     let device = burn::tensor::Device::flex();
     let (bytes, what) = match (&a.run, &a.checkpoint) {
         (Some(run), _) => {
-            let (net, cfg) = vrb_model::train::load_run(run, &device).map_err(|e| e.to_string())?;
-            let bytes = vrb_model::export::to_safetensors(&net, &cfg).map_err(|e| e.to_string())?;
+            let (net, cfg) = vrb_model::train::load_run(run, &device)?;
+            let bytes = vrb_model::export::to_safetensors(&net, &cfg)?;
             (bytes, format!("{} config", cfg.name))
         }
         (None, Some(ck)) => {
-            let (net, cfg) =
-                vrb_model::official::load_checkpoint(ck, &device).map_err(|e| e.to_string())?;
-            let bytes = vrb_model::export::official_to_safetensors(&net, &cfg)
-                .map_err(|e| e.to_string())?;
+            let (net, cfg) = vrb_model::official::load_checkpoint(ck, &device)?;
+            let bytes = vrb_model::export::official_to_safetensors(&net, &cfg)?;
             (bytes, "the released network".to_string())
         }
-        (None, None) => return Err("give --run or --checkpoint".into()),
+        (None, None) => return Err(anyhow::anyhow!("give --run or --checkpoint")),
     };
     crate::write_atomic(&a.out, &bytes)?;
     eprintln!("wrote {} ({what}, {} bytes)", a.out.display(), bytes.len());

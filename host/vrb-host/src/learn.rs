@@ -133,16 +133,16 @@ pub struct SimOpts {
 fn open_engine(
     model: Option<&std::path::Path>,
     priors: &[PriorKind],
-) -> Result<Option<Engine>, String> {
+) -> anyhow::Result<Option<Engine>> {
     match (model, priors.iter().find(|p| p.needs_model())) {
-        (Some(p), _) => Ok(Some(Engine::open(p).map_err(|e| e.to_string())?)),
-        (None, Some(p)) => Err(format!("--prior {}: needs --model", p.name())),
+        (Some(p), _) => Ok(Some(Engine::open(p)?)),
+        (None, Some(p)) => Err(anyhow::anyhow!("--prior {}: needs --model", p.name())),
         (None, None) => Ok(None),
     }
 }
 
 /// Runs a `learn` command.
-pub fn run(cmd: LearnCmd) -> Result<(), String> {
+pub fn run(cmd: LearnCmd) -> anyhow::Result<()> {
     match cmd {
         LearnCmd::Collect(a) => run_collect(a),
         LearnCmd::Explore(a) => run_elite_loop(a, Ranking::Change),
@@ -175,17 +175,17 @@ struct Setup {
     world: SimWorld,
 }
 
-fn setup(task: &str, prior: &str, sim: &SimOpts) -> Result<Setup, String> {
-    let prior: PriorKind = prior.parse()?;
+fn setup(task: &str, prior: &str, sim: &SimOpts) -> anyhow::Result<Setup> {
+    let prior: PriorKind = prior.parse().map_err(anyhow::Error::msg)?;
     Ok(Setup {
-        task: task.parse()?,
+        task: task.parse().map_err(anyhow::Error::msg)?,
         prior,
-        scene: SceneId::parse(&sim.scene)?,
+        scene: SceneId::parse(&sim.scene).map_err(anyhow::Error::msg)?,
         scene_name: sim.scene.clone(),
         seed: sim.seed,
         grasps: sim.grasps,
         engine: open_engine(sim.model.as_deref(), &[prior])?,
-        world: SimWorld::new(sim.camera.as_deref()).map_err(|e| e.to_string())?,
+        world: SimWorld::new(sim.camera.as_deref())?,
     })
 }
 
@@ -207,11 +207,8 @@ impl Setup {
     }
 
     /// The goal image's pixel features.
-    fn goal(&mut self) -> Result<Vec<f32>, String> {
-        let img = self
-            .world
-            .goal_image(self.task, self.scene)
-            .map_err(|e| e.to_string())?;
+    fn goal(&mut self) -> anyhow::Result<Vec<f32>> {
+        let img = self.world.goal_image(self.task, self.scene)?;
         Ok(pixel_features(&img))
     }
 }
@@ -233,13 +230,15 @@ fn curve(c: &LoopCommon, title: &str, records: &[vrb_learn::collect::Record]) ->
     }
 }
 
-fn run_elite_loop(a: LoopArgs, ranking: Ranking) -> Result<(), String> {
+fn run_elite_loop(a: LoopArgs, ranking: Ranking) -> anyhow::Result<()> {
     let c = &a.common;
     if a.n0 == 0 || a.k == 0 || !(0.0..=1.0).contains(&a.p) {
-        return Err(format!(
+        anyhow::bail!(
             "--n0 {} --k {} --p {}: N0 and K must be at least 1, p in [0, 1]",
-            a.n0, a.k, a.p
-        ));
+            a.n0,
+            a.k,
+            a.p
+        );
     }
     let mut s = setup(&c.task, &c.prior, &c.sim)?;
     let goal = s.goal()?;
@@ -261,8 +260,7 @@ fn run_elite_loop(a: LoopArgs, ranking: Ranking) -> Result<(), String> {
     let t0 = Instant::now();
     let run = run_loop(&c.out, world, &plan, Some(&goal), &mut |d, _| {
         pb.set_position(d)
-    })
-    .map_err(|e| e.to_string())?;
+    })?;
     pb.finish_and_clear();
     let chart = curve(
         c,
@@ -300,10 +298,12 @@ fn run_elite_loop(a: LoopArgs, ranking: Ranking) -> Result<(), String> {
     Ok(())
 }
 
-fn run_dqn(a: DqnArgs) -> Result<(), String> {
+fn run_dqn(a: DqnArgs) -> anyhow::Result<()> {
     let c = &a.common;
     if a.queries == 0 || a.episodes == 0 {
-        return Err("--queries and --episodes must be at least 1".into());
+        return Err(anyhow::anyhow!(
+            "--queries and --episodes must be at least 1"
+        ));
     }
     let mut s = setup(&c.task, &c.prior, &c.sim)?;
     let goal = s.goal()?;
@@ -318,8 +318,7 @@ fn run_dqn(a: DqnArgs) -> Result<(), String> {
     };
     let pb = bar(a.episodes, format!("dqn {} {}", task.name(), prior.name()));
     let t0 = Instant::now();
-    let run = run_rl(&c.out, world, &plan, &goal, &mut |d, _| pb.set_position(d))
-        .map_err(|e| e.to_string())?;
+    let run = run_rl(&c.out, world, &plan, &goal, &mut |d, _| pb.set_position(d))?;
     pb.finish_and_clear();
     let chart = curve(
         c,
@@ -351,7 +350,7 @@ fn run_dqn(a: DqnArgs) -> Result<(), String> {
     Ok(())
 }
 
-fn run_collect(a: CollectArgs) -> Result<(), String> {
+fn run_collect(a: CollectArgs) -> anyhow::Result<()> {
     let c = &a.common;
     let mut s = setup(&c.task, &c.prior, &c.sim)?;
     let (task, prior) = (s.task, s.prior);
@@ -371,8 +370,7 @@ fn run_collect(a: CollectArgs) -> Result<(), String> {
             pb.set_position(d)
         }),
         None => collect(&c.out, world, &plan, &mut |d, _| pb.set_position(d)),
-    }
-    .map_err(|e| e.to_string())?;
+    }?;
     pb.finish_and_clear();
     let n = records.len();
     let ok = records.iter().filter(|r| r.success).count();
@@ -441,9 +439,9 @@ pub struct BenchSimArgs {
 }
 
 /// Reports one shard's collection: JSON, or a line per cell.
-fn print_shard_run(r: &vrb_learn::bench::ShardRun, json: bool) -> Result<(), String> {
+fn print_shard_run(r: &vrb_learn::bench::ShardRun, json: bool) -> anyhow::Result<()> {
     if json {
-        println!("{}", serde_json::to_string(r).map_err(|e| e.to_string())?);
+        println!("{}", serde_json::to_string(r)?);
     } else {
         for c in &r.cells {
             println!(
@@ -459,34 +457,38 @@ fn print_shard_run(r: &vrb_learn::bench::ShardRun, json: bool) -> Result<(), Str
 }
 
 /// Runs `bench sim`.
-pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
-    let paradigm: Paradigm = a.paradigm.parse()?;
+pub fn bench_sim(a: BenchSimArgs) -> anyhow::Result<()> {
+    let paradigm: Paradigm = a.paradigm.parse().map_err(anyhow::Error::msg)?;
     if a.episodes == 0 || a.k == 0 || a.queries == 0 {
-        return Err("--episodes, --k and --queries must be at least 1".into());
+        return Err(anyhow::anyhow!(
+            "--episodes, --k and --queries must be at least 1"
+        ));
     }
     let tasks: Vec<Task> = a
         .tasks
         .iter()
         .map(|t| t.parse())
-        .collect::<Result<_, _>>()?;
+        .collect::<Result<_, _>>()
+        .map_err(anyhow::Error::msg)?;
     let priors: Vec<PriorKind> = a
         .priors
         .iter()
         .map(|p| p.parse())
-        .collect::<Result<_, _>>()?;
+        .collect::<Result<_, _>>()
+        .map_err(anyhow::Error::msg)?;
     let engine = open_engine(a.sim.model.as_deref(), &priors)?;
     let features = match (a.features.as_str(), engine.as_ref()) {
         ("pixels", _) => Features::Pixels,
         ("vrb", Some(e)) if e.has_features() => Features::Encoder(e),
         ("vrb", _) => {
-            return Err(
-                "--features vrb: needs an f32 model (--model MODEL.safetensors or .pth.tar)".into(),
-            );
+            return Err(anyhow::anyhow!(
+                "--features vrb: needs an f32 model (--model MODEL.safetensors or .pth.tar)"
+            ));
         }
-        (other, _) => return Err(format!("--features {other}: expected pixels or vrb")),
+        (other, _) => anyhow::bail!("--features {other}: expected pixels or vrb"),
     };
-    let scene = SceneId::parse(&a.sim.scene)?;
-    let mut world = SimWorld::new(a.sim.camera.as_deref()).map_err(|e| e.to_string())?;
+    let scene = SceneId::parse(&a.sim.scene).map_err(anyhow::Error::msg)?;
+    let mut world = SimWorld::new(a.sim.camera.as_deref())?;
     let b = vrb_learn::bench::SimBench {
         grasps: a.sim.grasps,
         features,
@@ -506,13 +508,11 @@ pub fn bench_sim(a: BenchSimArgs) -> Result<(), String> {
     if let Some(s) = a.shard {
         let r = vrb_learn::bench::collect_shards(&mut world, &b, s, &mut |m| {
             pb.set_message(m.to_string())
-        })
-        .map_err(|e| e.to_string())?;
+        })?;
         pb.finish_and_clear();
         return print_shard_run(&r, a.json);
     }
-    let t = vrb_learn::bench::bench_sim(&mut world, &b, &mut |m| pb.set_message(m.to_string()))
-        .map_err(|e| e.to_string())?;
+    let t = vrb_learn::bench::bench_sim(&mut world, &b, &mut |m| pb.set_message(m.to_string()))?;
     pb.finish_and_clear();
     if a.json {
         println!(
@@ -560,25 +560,26 @@ pub struct BenchAffordanceArgs {
 }
 
 /// `bench affordance`: contacts on the kitchen's handles, no robot.
-pub fn bench_affordance(a: BenchAffordanceArgs) -> Result<(), String> {
+pub fn bench_affordance(a: BenchAffordanceArgs) -> anyhow::Result<()> {
     let tasks: Vec<Task> = a
         .tasks
         .iter()
         .map(|t| t.parse::<Task>())
-        .collect::<Result<_, _>>()?;
+        .collect::<Result<_, _>>()
+        .map_err(anyhow::Error::msg)?;
     let priors: Vec<PriorKind> = a
         .priors
         .iter()
         .map(|p| p.parse::<PriorKind>())
-        .collect::<Result<_, _>>()?;
+        .collect::<Result<_, _>>()
+        .map_err(anyhow::Error::msg)?;
     let engine = open_engine(a.model.as_deref(), &priors)?;
-    let mut world = SimWorld::new(None).map_err(|e| e.to_string())?;
+    let mut world = SimWorld::new(None)?;
     let mut run = vrb_learn::quality::AffordanceRun::default();
     for kind in priors {
         let e = engine.as_ref().filter(|_| kind.needs_model());
         let tasks =
-            vrb_learn::quality::affordance_quality(&mut world, kind, e, &tasks, a.trials, a.seed)
-                .map_err(|e| e.to_string())?;
+            vrb_learn::quality::affordance_quality(&mut world, kind, e, &tasks, a.trials, a.seed)?;
         run.reports.push(vrb_learn::quality::QualityReport {
             prior: kind.name().into(),
             model: e.and(a.model.as_ref()).map(|p| p.display().to_string()),
@@ -587,10 +588,7 @@ pub fn bench_affordance(a: BenchAffordanceArgs) -> Result<(), String> {
         });
     }
     if a.json {
-        println!(
-            "{}",
-            serde_json::to_string(&run).map_err(|e| e.to_string())?
-        );
+        println!("{}", serde_json::to_string(&run)?);
     } else {
         print!("{run}");
     }

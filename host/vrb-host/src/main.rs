@@ -1,6 +1,7 @@
 //! `vrb-host`: the command-line tool. Parses arguments and wires the library
 //! crates together; the logic lives in those crates.
 
+use anyhow::Context;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -134,12 +135,9 @@ impl ConfigChoice {
 pub(crate) fn emit<T: serde::Serialize + std::fmt::Display>(
     report: &T,
     json: bool,
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(report).map_err(|e| e.to_string())?
-        );
+        println!("{}", serde_json::to_string(report)?);
     } else {
         print!("{report}");
     }
@@ -147,11 +145,11 @@ pub(crate) fn emit<T: serde::Serialize + std::fmt::Display>(
 }
 
 /// Write `bytes` to `path` through a temporary file in the same folder and a rename.
-fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), String> {
-    vrb_durable::write_atomic(path, bytes).map_err(|e| format!("writing {}: {e}", path.display()))
+fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
+    vrb_durable::write_atomic(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
 
-fn run(cli: Cli) -> Result<(), String> {
+fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Sim { what } => sim::run_sim(what),
         Cmd::Fixtures { what } => sim::run_fixtures(what),
@@ -196,7 +194,7 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
     }

@@ -2,6 +2,7 @@
 //! robot side's commands, each a report from `vrb-robot` or `vrb-can`.
 
 use crate::emit;
+use anyhow::Context;
 use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};
 
@@ -91,14 +92,14 @@ pub(crate) struct ControlArgs {
     json: bool,
 }
 
-pub(crate) fn run_robot(what: RobotCmd) -> Result<(), String> {
+pub(crate) fn run_robot(what: RobotCmd) -> anyhow::Result<()> {
     let RobotCmd::Fk { urdf, q, tip, json } = what;
-    let r = vrb_robot::urdf::load(&urdf, tip.as_deref()).map_err(|e| e.to_string())?;
-    let rep = vrb_robot::fk::UrdfFk::new(&r, &q).map_err(|e| e.to_string())?;
+    let r = vrb_robot::urdf::load(&urdf, tip.as_deref())?;
+    let rep = vrb_robot::fk::UrdfFk::new(&r, &q)?;
     emit(&rep, json)
 }
 
-pub(crate) fn run_firmware(what: FirmwareCmd) -> Result<(), String> {
+pub(crate) fn run_firmware(what: FirmwareCmd) -> anyhow::Result<()> {
     match what {
         FirmwareCmd::Run {
             elf,
@@ -112,47 +113,46 @@ pub(crate) fn run_firmware(what: FirmwareCmd) -> Result<(), String> {
                 ..Default::default()
             };
             let progress = |s: &str| eprintln!("[firmware run] {s}");
-            let r = vrb_robot::firmware::run_session(Path::new(&elf), &opts, &progress)
-                .map_err(|e| e.to_string())?;
+            let r = vrb_robot::firmware::run_session(Path::new(&elf), &opts, &progress)?;
             emit(&r, json)
         }
         FirmwareCmd::Bench { elf, json } => {
-            let b = vrb_robot::firmware::run_bench(Path::new(&elf)).map_err(|e| e.to_string())?;
+            let b = vrb_robot::firmware::run_bench(Path::new(&elf))?;
             emit(&b, json)
         }
     }
 }
 
 /// The blob at `p` and a demo crop of its input size, for an inference over the wire.
-fn blob_and_image(p: &Path) -> Result<(Vec<u8>, Vec<u8>), String> {
-    let b = std::fs::read(p).map_err(|e| format!("{}: {e}", p.display()))?;
-    let crop = vrb_robot::firmware::test_crop(&b).map_err(|e| format!("{}: {e}", p.display()))?;
+fn blob_and_image(p: &Path) -> anyhow::Result<(Vec<u8>, Vec<u8>)> {
+    let b = std::fs::read(p).with_context(|| p.display().to_string())?;
+    let crop =
+        vrb_robot::firmware::test_crop(&b).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
     Ok((b, crop))
 }
 
-pub(crate) fn bench_link(a: LinkArgs) -> Result<(), String> {
+pub(crate) fn bench_link(a: LinkArgs) -> anyhow::Result<()> {
     if a.requests == 0 || !(a.seconds > 0.0 && a.seconds <= 600.0) {
-        return Err("--requests must be at least 1 and --seconds in (0, 600]".into());
+        return Err(anyhow::anyhow!(
+            "--requests must be at least 1 and --seconds in (0, 600]"
+        ));
     }
     eprintln!("[bench link] planning");
     let plan = vrb_robot::bench::bench_plan();
     eprintln!("[bench link] CAN frames and master cycles");
     let can = vrb_can::bench::bench_can(300_000, 2_000);
     eprintln!("[bench link] UART to the firmware under QEMU ({})", a.elf);
-    let uart = vrb_robot::bench::bench_uart(Path::new(&a.elf), a.requests, a.seconds)?;
+    let uart = vrb_robot::bench::bench_uart(Path::new(&a.elf), a.requests, a.seconds)
+        .map_err(anyhow::Error::msg)?;
     emit(&vrb_can::bench::LinkBench::new(uart, can, plan), a.json)
 }
 
-pub(crate) fn bench_control(a: ControlArgs) -> Result<(), String> {
+pub(crate) fn bench_control(a: ControlArgs) -> anyhow::Result<()> {
     if a.cycles == 0 {
-        return Err("--cycles must be at least 1".into());
+        return Err(anyhow::anyhow!("--cycles must be at least 1"));
     }
     let chain = match a.urdf {
-        Some(p) => {
-            vrb_robot::urdf::load(&p, None)
-                .map_err(|e| e.to_string())?
-                .chain
-        }
+        Some(p) => vrb_robot::urdf::load(&p, None)?.chain,
         None => vrb_core::kin::panda(),
     };
     eprintln!("[bench control] timing {} cycles", a.cycles);

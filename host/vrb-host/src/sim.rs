@@ -1,6 +1,7 @@
 //! `vrb-host sim ...`, `fixtures human-videos`, `bench sim-speed`: argument
 //! parsing and wiring around vrb-sim.
 
+use anyhow::Context;
 use std::path::PathBuf;
 
 use clap::Subcommand;
@@ -111,16 +112,16 @@ pub enum FixturesCmd {
     },
 }
 
-fn scene_of(seed: Option<u64>, scene: Option<&str>) -> Result<SceneId, String> {
+fn scene_of(seed: Option<u64>, scene: Option<&str>) -> anyhow::Result<SceneId> {
     match (seed, scene) {
         (Some(s), _) => Ok(SceneId::Train(TrainSeed(s))),
-        (None, Some(s)) => SceneId::parse(s),
+        (None, Some(s)) => SceneId::parse(s).map_err(anyhow::Error::msg),
         (None, None) => Ok(SceneId::Default),
     }
 }
 
 /// Runs a `sim` command.
-pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
+pub fn run_sim(cmd: SimCmd) -> anyhow::Result<()> {
     let SimCmd::Render {
         task,
         out,
@@ -139,7 +140,7 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
         json,
     } = cmd;
     let spec = SnapshotSpec {
-        task: task.parse()?,
+        task: task.parse().map_err(anyhow::Error::msg)?,
         scene: scene_of(seed, scene.as_deref())?,
         camera,
         size: (width, height),
@@ -150,10 +151,8 @@ pub fn run_sim(cmd: SimCmd) -> Result<(), String> {
         depth: depth.is_some(),
         mask: mask.is_some(),
     };
-    let shot = vrb_sim::snapshot::take(&spec).map_err(|e| e.to_string())?;
-    let files = shot
-        .save(&out, depth.as_deref(), mask.as_deref(), calib.as_deref())
-        .map_err(|e| e.to_string())?;
+    let shot = vrb_sim::snapshot::take(&spec)?;
+    let files = shot.save(&out, depth.as_deref(), mask.as_deref(), calib.as_deref())?;
     let report = shot.report(&spec, files);
     if json {
         println!("{}", serde_json::json!(report));
@@ -176,7 +175,7 @@ fn bar(total: u64, what: &str) -> ProgressBar {
 }
 
 /// Runs a `fixtures` command.
-pub fn run_fixtures(cmd: FixturesCmd) -> Result<(), String> {
+pub fn run_fixtures(cmd: FixturesCmd) -> anyhow::Result<()> {
     let (out, clips, seed, fps, quality, split, shard, json) = match cmd {
         FixturesCmd::CheckDisjoint { run, json } => return check_disjoint(&run, json),
         FixturesCmd::HumanVideos {
@@ -203,11 +202,10 @@ pub fn run_fixtures(cmd: FixturesCmd) -> Result<(), String> {
         pb.set_length(p.total as u64);
         pb.set_position(p.done as u64);
         pb.set_message(format!("videos, {} frames rendered", p.frames));
-    })
-    .map_err(|e| e.to_string())?;
+    })?;
     pb.finish_and_clear();
     if json {
-        println!("{}", serde_json::to_string(&s).map_err(|e| e.to_string())?);
+        println!("{}", serde_json::to_string(&s)?);
     } else {
         let paths = vrb_video::RunPaths { root: out.clone() };
         println!("{}: {s}", out.display());
@@ -221,29 +219,28 @@ pub fn run_fixtures(cmd: FixturesCmd) -> Result<(), String> {
 }
 
 /// `fixtures check-disjoint`.
-fn check_disjoint(run: &std::path::Path, json: bool) -> Result<(), String> {
+fn check_disjoint(run: &std::path::Path, json: bool) -> anyhow::Result<()> {
     let paths = vrb_video::RunPaths {
         root: run.to_path_buf(),
     };
     let file = paths.assets();
-    let text = std::fs::read_to_string(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+    let text = std::fs::read_to_string(&file).with_context(|| format!("{}", file.display()))?;
     let assets: vrb_video::RunAssets =
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", file.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("{}", file.display()))?;
     let r = vrb_video::disjoint::check(
         &assets,
         &vrb_video::assets_dir(),
         &vrb_sim::assets::assets_dir(),
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     if json {
-        println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?);
+        println!("{}", serde_json::to_string(&r)?);
     } else {
         print!("{r}");
     }
     if r.disjoint() {
         Ok(())
     } else {
-        Err(format!(
+        Err(anyhow::anyhow!(
             "{}: the human videos share assets with the evaluation kitchen",
             run.display()
         ))
@@ -251,14 +248,13 @@ fn check_disjoint(run: &std::path::Path, json: bool) -> Result<(), String> {
 }
 
 /// `bench sim-speed`.
-pub fn bench_sim_speed(scale: f64, json: bool) -> Result<(), String> {
-    let b = vrb_sim::bench::sim_speed(scale, &|s| eprintln!("[bench sim-speed] {s}"))
-        .map_err(|e| e.to_string())?;
+pub fn bench_sim_speed(scale: f64, json: bool) -> anyhow::Result<()> {
+    let b = vrb_sim::bench::sim_speed(scale, &|s| eprintln!("[bench sim-speed] {s}"))?;
     eprintln!("[bench sim-speed] human-video generator");
     let clips = (2.0 * scale.clamp(0.05, 100.0)).ceil() as usize;
-    let generator_fps = vrb_video::bench::generator_fps(clips).map_err(|e| e.to_string())?;
+    let generator_fps = vrb_video::bench::generator_fps(clips)?;
     if json {
-        let mut v = serde_json::to_value(&b).map_err(|e| e.to_string())?;
+        let mut v = serde_json::to_value(&b)?;
         v["generator_fps"] = serde_json::json!(generator_fps);
         println!("{v}");
     } else {

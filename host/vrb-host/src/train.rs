@@ -1,5 +1,6 @@
 //! `vrb-host train`: argument parsing and wiring around vrb-model's trainer.
 
+use anyhow::Context;
 use std::path::PathBuf;
 
 use clap::Args;
@@ -43,14 +44,15 @@ pub struct TrainArgs {
 }
 
 /// Runs `train`.
-pub fn run(a: TrainArgs) -> Result<(), String> {
+pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     let net = a.config.net();
-    let devices = vrb_model::train::parallel::parse_devices(&a.device)?;
+    let devices =
+        vrb_model::train::parallel::parse_devices(&a.device).map_err(anyhow::Error::msg)?;
     if a.batch == 0 || a.epochs == 0 {
-        return Err("--batch and --epochs must be at least 1".into());
+        return Err(anyhow::anyhow!("--batch and --epochs must be at least 1"));
     }
     if !(a.lr.is_finite() && a.lr > 0.0) {
-        return Err(format!("--lr {}: must be a positive number", a.lr));
+        anyhow::bail!("--lr {}: must be a positive number", a.lr);
     }
     let mut cfg = TrainConfig::new(net);
     cfg.epochs = a.epochs;
@@ -59,7 +61,7 @@ pub fn run(a: TrainArgs) -> Result<(), String> {
     cfg.seed = a.seed;
     cfg.devices = devices;
     eprintln!("loading {} ...", a.data.display());
-    let examples = data::load(&a.data, cfg.net.crop).map_err(|e| e.to_string())?;
+    let examples = data::load(&a.data, cfg.net.crop)?;
     eprintln!(
         "{} examples (crops); {} config, crop {} px",
         examples.len(),
@@ -81,8 +83,7 @@ pub fn run(a: TrainArgs) -> Result<(), String> {
             "loss {:.4}, {:.1} samples/s",
             p.loss, p.samples_per_s
         ));
-    })
-    .map_err(|e| e.to_string())?;
+    })?;
     pb.finish_and_clear();
     for m in &metrics {
         if !a.json {
@@ -102,11 +103,8 @@ pub fn run(a: TrainArgs) -> Result<(), String> {
     if a.json {
         let last = metrics
             .last()
-            .ok_or("nothing to do: the run already reached --epochs")?;
-        println!(
-            "{}",
-            serde_json::to_string(last).map_err(|e| e.to_string())?
-        );
+            .context("nothing to do: the run already reached --epochs")?;
+        println!("{}", serde_json::to_string(last)?);
     }
     Ok(())
 }
@@ -142,12 +140,11 @@ pub struct QuantizeArgs {
 }
 
 /// `quantize --checkpoint`: the released network, calibrated on a folder of images.
-fn quantize_checkpoint(ck: &std::path::Path, a: &QuantizeArgs) -> Result<(), String> {
-    let (blob, r) =
-        vrb_model::official_quant::quantize_checkpoint(ck, &a.calib).map_err(|e| e.to_string())?;
+fn quantize_checkpoint(ck: &std::path::Path, a: &QuantizeArgs) -> anyhow::Result<()> {
+    let (blob, r) = vrb_model::official_quant::quantize_checkpoint(ck, &a.calib)?;
     crate::write_atomic(&a.out, &blob)?;
     if a.json {
-        println!("{}", serde_json::to_string(&r).map_err(|e| e.to_string())?);
+        println!("{}", serde_json::to_string(&r)?);
     } else {
         println!("{r}\n  wrote {}", a.out.display());
     }
@@ -155,23 +152,22 @@ fn quantize_checkpoint(ck: &std::path::Path, a: &QuantizeArgs) -> Result<(), Str
 }
 
 /// Runs `quantize`.
-pub fn quantize(a: QuantizeArgs) -> Result<(), String> {
+pub fn quantize(a: QuantizeArgs) -> anyhow::Result<()> {
     if !(a.heldout_fraction > 0.0 && a.heldout_fraction <= 1.0) {
-        return Err(format!(
+        anyhow::bail!(
             "--heldout-fraction {}: must be in (0, 1]",
             a.heldout_fraction
-        ));
+        );
     }
     let run = match (&a.run, &a.checkpoint) {
         (Some(run), _) => run,
         (None, Some(ck)) => return quantize_checkpoint(ck, &a),
-        (None, None) => return Err("give --run or --checkpoint".into()),
+        (None, None) => return Err(anyhow::anyhow!("give --run or --checkpoint")),
     };
-    let (blob, p) = vrb_model::train::parity::quantize_run(run, &a.calib, a.heldout_fraction)
-        .map_err(|e| e.to_string())?;
+    let (blob, p) = vrb_model::train::parity::quantize_run(run, &a.calib, a.heldout_fraction)?;
     crate::write_atomic(&a.out, &blob)?;
     if a.json {
-        println!("{}", serde_json::to_string(&p).map_err(|e| e.to_string())?);
+        println!("{}", serde_json::to_string(&p)?);
     } else {
         println!(
             "{} ({} config, {} bytes; calibrated on {} crops)",
