@@ -41,7 +41,7 @@ pub struct RunArgs {
     model: PathBuf,
     /// The task (simulator): light, slide-cabinet, hinge-cabinet, microwave, kettle.
     #[arg(long, default_value = "microwave")]
-    task: String,
+    task: Task,
     /// An RGB image instead of the simulator's camera (needs --depth and --camera).
     #[arg(long, requires_all = ["depth", "camera"])]
     image: Option<PathBuf>,
@@ -56,8 +56,8 @@ pub struct RunArgs {
     #[arg(long)]
     sim_camera: Option<String>,
     /// Simulator scene: `default`, `heldout` or a training seed.
-    #[arg(long, default_value = "default")]
-    scene: String,
+    #[arg(long, default_value = "default", value_parser = SceneId::parse)]
+    scene: SceneId,
     /// Seed of the contact/rotation choice (and of the crop jitter in later attempts).
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -275,9 +275,9 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
 /// `run`'s attempts in the simulated kitchen (each printed as it ends,
 /// unless `--json`).
 fn run_in_sim(a: &RunArgs, engine: &Engine, cfg: &PrimitiveConfig) -> anyhow::Result<RunReport> {
-    let task: Task = a.task.parse().map_err(anyhow::Error::msg)?;
+    let task = a.task;
     let choice = choice(a)?;
-    let scene = SceneId::parse(&a.scene).map_err(anyhow::Error::msg)?;
+    let scene = a.scene;
     let given = match &a.camera {
         Some(p) => Some(Calibration::load(p)?),
         None => None,
@@ -530,7 +530,7 @@ pub struct HilArgs {
     elf: PathBuf,
     /// Move the tool toward this task's handle.
     #[arg(long, default_value = "microwave")]
-    task: String,
+    task: Task,
     /// Distance to move, metres.
     #[arg(long, default_value_t = 0.08)]
     distance: f32,
@@ -548,7 +548,7 @@ pub fn hil(a: HilArgs) -> anyhow::Result<()> {
     if !(a.distance.is_finite() && (0.0..=0.3).contains(&a.distance)) {
         anyhow::bail!("--distance {}: must be 0..=0.3 m", a.distance);
     }
-    let task: Task = a.task.parse().map_err(anyhow::Error::msg)?;
+    let task = a.task;
     let mut kitchen = Kitchen::new()?;
     kitchen.reset(SceneId::Default);
     // From the Panda's ready pose, far from every joint limit (the kitchen's

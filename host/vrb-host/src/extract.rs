@@ -34,7 +34,7 @@ pub struct RunArgs {
     out: Option<PathBuf>,
     /// Process shard I of N (by video id), e.g. 3/16.
     #[arg(long, default_value = "0/1")]
-    shard: String,
+    shard: vrb_extract::Shard,
     /// Worker threads (videos in parallel).
     #[arg(long, default_value_t = 2)]
     workers: usize,
@@ -85,7 +85,7 @@ fn config(a: &RunArgs, out: PathBuf) -> anyhow::Result<Config> {
         need(a.annotations.clone(), "annotations")?,
         out,
     );
-    c.shard = a.shard.parse().map_err(anyhow::Error::msg)?;
+    c.shard = a.shard;
     if a.workers == 0 || a.workers > 256 {
         anyhow::bail!("--workers {}: must be 1..=256", a.workers);
     }

@@ -44,10 +44,10 @@ pub enum LearnCmd {
 pub struct LoopCommon {
     /// The task: light, slide-cabinet, hinge-cabinet, microwave, kettle.
     #[arg(long)]
-    task: String,
+    task: Task,
     /// vrb, random, contact-only or trajectory-only.
     #[arg(long, default_value = "vrb")]
-    prior: String,
+    prior: PriorKind,
     #[command(flatten)]
     sim: SimOpts,
     /// The run's folder (an interrupted run resumes there).
@@ -114,8 +114,8 @@ pub struct SimOpts {
     #[arg(long)]
     model: Option<PathBuf>,
     /// Scene: `default`, `heldout` or a training seed.
-    #[arg(long, default_value = "heldout")]
-    scene: String,
+    #[arg(long, default_value = "heldout", value_parser = SceneId::parse)]
+    scene: SceneId,
     /// Seed of the collections.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -175,13 +175,12 @@ struct Setup {
     world: SimWorld,
 }
 
-fn setup(task: &str, prior: &str, sim: &SimOpts) -> anyhow::Result<Setup> {
-    let prior: PriorKind = prior.parse().map_err(anyhow::Error::msg)?;
+fn setup(task: Task, prior: PriorKind, sim: &SimOpts) -> anyhow::Result<Setup> {
     Ok(Setup {
-        task: task.parse().map_err(anyhow::Error::msg)?,
+        task,
         prior,
-        scene: SceneId::parse(&sim.scene).map_err(anyhow::Error::msg)?,
-        scene_name: sim.scene.clone(),
+        scene: sim.scene,
+        scene_name: sim.scene.name(),
         seed: sim.seed,
         grasps: sim.grasps,
         engine: open_engine(sim.model.as_deref(), &[prior])?,
@@ -218,7 +217,7 @@ fn curve(c: &LoopCommon, title: &str, records: &[vrb_learn::collect::Record]) ->
     let p = c.out.join("curve.png");
     let mut chart = vrb_plot::Chart::new(title, "episode", "successes so far");
     chart.series.push(vrb_plot::Series {
-        label: c.prior.clone(),
+        label: c.prior.name().to_string(),
         points: cumulative_successes(records),
     });
     match chart.save(&p) {
@@ -240,7 +239,7 @@ fn run_elite_loop(a: LoopArgs, ranking: Ranking) -> anyhow::Result<()> {
             a.p
         );
     }
-    let mut s = setup(&c.task, &c.prior, &c.sim)?;
+    let mut s = setup(c.task, c.prior, &c.sim)?;
     let goal = s.goal()?;
     let (task, prior) = (s.task, s.prior);
     let (target, world) = s.split();
@@ -268,7 +267,7 @@ fn run_elite_loop(a: LoopArgs, ranking: Ranking) -> anyhow::Result<()> {
             "{} {} ({}): cumulative successes",
             ranking.name(),
             task.name(),
-            c.prior
+            c.prior.name()
         ),
         &run.records,
     );
@@ -305,7 +304,7 @@ fn run_dqn(a: DqnArgs) -> anyhow::Result<()> {
             "--queries and --episodes must be at least 1"
         ));
     }
-    let mut s = setup(&c.task, &c.prior, &c.sim)?;
+    let mut s = setup(c.task, c.prior, &c.sim)?;
     let goal = s.goal()?;
     let (task, prior) = (s.task, s.prior);
     let (target, world) = s.split();
@@ -322,7 +321,11 @@ fn run_dqn(a: DqnArgs) -> anyhow::Result<()> {
     pb.finish_and_clear();
     let chart = curve(
         c,
-        &format!("dqn {} ({}): cumulative successes", task.name(), c.prior),
+        &format!(
+            "dqn {} ({}): cumulative successes",
+            task.name(),
+            c.prior.name()
+        ),
         &run.records,
     );
     let ok = run.records.iter().filter(|r| r.success).count();
@@ -352,7 +355,7 @@ fn run_dqn(a: DqnArgs) -> anyhow::Result<()> {
 
 fn run_collect(a: CollectArgs) -> anyhow::Result<()> {
     let c = &a.common;
-    let mut s = setup(&c.task, &c.prior, &c.sim)?;
+    let mut s = setup(c.task, c.prior, &c.sim)?;
     let (task, prior) = (s.task, s.prior);
     let (target, world) = s.split();
     let pb = bar(
@@ -397,18 +400,18 @@ fn run_collect(a: CollectArgs) -> anyhow::Result<()> {
 pub struct BenchSimArgs {
     /// Tasks, comma-separated.
     #[arg(long, default_value = "light,microwave,kettle", value_delimiter = ',')]
-    tasks: Vec<String>,
+    tasks: Vec<Task>,
     /// The paradigm: knn or bc (A: k-NN or behaviour cloning), explore (B),
     /// goal (C) or dqn (D).
     #[arg(long, default_value = "knn")]
-    paradigm: String,
+    paradigm: Paradigm,
     /// Priors, comma-separated.
     #[arg(
         long,
         default_value = "vrb,random,contact-only,trajectory-only",
         value_delimiter = ','
     )]
-    priors: Vec<String>,
+    priors: Vec<PriorKind>,
     /// Episodes per task and prior: collected (knn), N0 with N0 / 2 per
     /// iteration (explore, goal), or DQN episodes (dqn).
     #[arg(long, default_value_t = 20)]
@@ -458,24 +461,13 @@ fn print_shard_run(r: &vrb_learn::bench::ShardRun, json: bool) -> anyhow::Result
 
 /// Runs `bench sim`.
 pub fn bench_sim(a: BenchSimArgs) -> anyhow::Result<()> {
-    let paradigm: Paradigm = a.paradigm.parse().map_err(anyhow::Error::msg)?;
+    let paradigm = a.paradigm;
     if a.episodes == 0 || a.k == 0 || a.queries == 0 {
         return Err(anyhow::anyhow!(
             "--episodes, --k and --queries must be at least 1"
         ));
     }
-    let tasks: Vec<Task> = a
-        .tasks
-        .iter()
-        .map(|t| t.parse())
-        .collect::<Result<_, _>>()
-        .map_err(anyhow::Error::msg)?;
-    let priors: Vec<PriorKind> = a
-        .priors
-        .iter()
-        .map(|p| p.parse())
-        .collect::<Result<_, _>>()
-        .map_err(anyhow::Error::msg)?;
+    let (tasks, priors) = (a.tasks.clone(), a.priors.clone());
     let engine = open_engine(a.sim.model.as_deref(), &priors)?;
     let features = match (a.features.as_str(), engine.as_ref()) {
         ("pixels", _) => Features::Pixels,
@@ -487,7 +479,7 @@ pub fn bench_sim(a: BenchSimArgs) -> anyhow::Result<()> {
         }
         (other, _) => anyhow::bail!("--features {other}: expected pixels or vrb"),
     };
-    let scene = SceneId::parse(&a.sim.scene).map_err(anyhow::Error::msg)?;
+    let scene = a.sim.scene;
     let mut world = SimWorld::new(a.sim.camera.as_deref())?;
     let b = vrb_learn::bench::SimBench {
         grasps: a.sim.grasps,
@@ -500,7 +492,7 @@ pub fn bench_sim(a: BenchSimArgs) -> anyhow::Result<()> {
         queries: a.queries,
         out: a.out.clone(),
         scene,
-        scene_name: a.sim.scene.clone(),
+        scene_name: a.sim.scene.name(),
         seed: a.sim.seed,
         engine: engine.as_ref(),
     };
@@ -541,10 +533,10 @@ pub struct BenchAffordanceArgs {
         default_value = "light,microwave,kettle,slide-cabinet,hinge-cabinet",
         value_delimiter = ','
     )]
-    tasks: Vec<String>,
+    tasks: Vec<Task>,
     /// Priors, comma-separated (`vrb`, `random`, ...).
     #[arg(long, default_value = "vrb,random", value_delimiter = ',')]
-    priors: Vec<String>,
+    priors: Vec<PriorKind>,
     /// The model (`.vrbq` or `.safetensors`).
     #[arg(long)]
     model: Option<PathBuf>,
@@ -561,18 +553,7 @@ pub struct BenchAffordanceArgs {
 
 /// `bench affordance`: contacts on the kitchen's handles, no robot.
 pub fn bench_affordance(a: BenchAffordanceArgs) -> anyhow::Result<()> {
-    let tasks: Vec<Task> = a
-        .tasks
-        .iter()
-        .map(|t| t.parse::<Task>())
-        .collect::<Result<_, _>>()
-        .map_err(anyhow::Error::msg)?;
-    let priors: Vec<PriorKind> = a
-        .priors
-        .iter()
-        .map(|p| p.parse::<PriorKind>())
-        .collect::<Result<_, _>>()
-        .map_err(anyhow::Error::msg)?;
+    let (tasks, priors) = (a.tasks.clone(), a.priors.clone());
     let engine = open_engine(a.model.as_deref(), &priors)?;
     let mut world = SimWorld::new(None)?;
     let mut run = vrb_learn::quality::AffordanceRun::default();

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
 use vrb_sim::snapshot::SnapshotSpec;
-use vrb_sim::{SceneId, TrainSeed};
+use vrb_sim::{SceneId, Task, TrainSeed};
 
 /// The simulator's commands.
 #[derive(Subcommand)]
@@ -17,7 +17,7 @@ pub enum SimCmd {
         /// The task whose state to show and report: light, slide-cabinet,
         /// hinge-cabinet, microwave, kettle.
         #[arg(long, default_value = "microwave")]
-        task: String,
+        task: Task,
         /// RGB output (.png or .jpg).
         #[arg(long)]
         out: PathBuf,
@@ -140,7 +140,7 @@ pub fn run_sim(cmd: SimCmd) -> anyhow::Result<()> {
         json,
     } = cmd;
     let spec = SnapshotSpec {
-        task: task.parse().map_err(anyhow::Error::msg)?,
+        task,
         scene: scene_of(seed, scene.as_deref())?,
         camera,
         size: (width, height),

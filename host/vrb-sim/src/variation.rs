@@ -45,6 +45,15 @@ impl SceneId {
                 }),
         }
     }
+
+    /// The name [`SceneId::parse`] reads back.
+    pub fn name(&self) -> String {
+        match self {
+            SceneId::Default => "default".into(),
+            SceneId::HeldOut => "heldout".into(),
+            SceneId::Train(TrainSeed(s)) => s.to_string(),
+        }
+    }
 }
 
 /// What changes in one scene, in the units the model uses.
