@@ -4,15 +4,11 @@
 //!
 //! Why: the paper's gripper rotations are offsets from a posture that
 //! points the fingers down and forward; they rarely close around the
-//! middle of a *vertical* bar (the microwave's handle, a cabinet's: 1
-//! success in 27 tries on the bar), and the two facing grasps that do (4 of
-//! 4 moved the door) were 2 of 13 random draws. On a horizontal bar they
-//! miss as well: the kitchen kettle's handle is 6.4 cm thick and the
-//! Panda's fingers open 8 cm, so a grasp more than 8 mm off the handle's
-//! axis lands a finger on it (in 24 logged kettle episodes the fingers
-//! closed on nothing every time; the 3 successes were pushes). When the
-//! depth shows a bar at the contact, [`crate::act::choose_plan`] grasps it
-//! with the fingers closing across it, centred on its estimated axis
+//! middle of a *vertical* bar, and on a thick horizontal one a grasp a few
+//! millimetres off the axis lands a finger on it (the measurements are in
+//! docs/results.md, "The grasp rules before the honest benchmark"). When
+//! the depth shows a bar at the contact, [`crate::act::choose_plan`] grasps
+//! it with the fingers closing across it, centred on its estimated axis
 //! ([`Bar::nearest_on_axis`]).
 //!
 //! The test, in a square window around the contact: the part is the pixels
