@@ -6,7 +6,7 @@
 //! points the fingers down and forward; they rarely close around the
 //! middle of a *vertical* bar, and on a thick horizontal one a grasp a few
 //! millimetres off the axis lands a finger on it (the measurements are in
-//! docs/results.md, "The grasp rules before the honest benchmark"). When
+//! docs/robot.md, *Primitive*). When
 //! the depth shows a bar at the contact, [`crate::act::choose_plan`] grasps
 //! it with the fingers closing across it, centred on its estimated axis
 //! ([`Bar::nearest_on_axis`]).
