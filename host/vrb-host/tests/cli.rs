@@ -8,6 +8,17 @@ fn ok(o: std::process::Output) -> std::process::Output {
     o
 }
 
+/// Asserts the command failed with an error naming every one of `names`
+/// (the file, field or value at fault); returns its stderr.
+fn refused(o: &std::process::Output, names: &[&str]) -> String {
+    let e = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success(), "succeeded; stderr: {e}");
+    for n in names {
+        assert!(e.contains(n), "the error does not name {n:?}: {e}");
+    }
+    e
+}
+
 fn vrb_host() -> Command {
     Command::new(env!("CARGO_BIN_EXE_vrb-host"))
 }
@@ -47,13 +58,13 @@ fn bad_arguments_are_named() {
         .args(["bench", "infer", "--config", "huge"])
         .output()
         .unwrap();
-    assert!(!out.status.success());
+    refused(&out, &["huge", "--config"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("huge"));
     let out = vrb_host()
         .args(["bench", "infer", "--isa", "neon"])
         .output()
         .unwrap();
-    assert!(!out.status.success());
+    refused(&out, &["neon", "--isa"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("neon"));
 }
 
@@ -126,13 +137,13 @@ fn robot_fk_names_bad_input() {
         .args(["robot", "fk", "--urdf", &panda_urdf(), "--q", "0,0,0"])
         .output()
         .unwrap();
-    assert!(!out.status.success());
+    refused(&out, &["--q", "3 values"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("3 values; the chain has 7"));
     let out = vrb_host()
         .args(["robot", "fk", "--urdf", "/nonexistent.urdf", "--q", "0"])
         .output()
         .unwrap();
-    assert!(!out.status.success());
+    refused(&out, &["/nonexistent.urdf"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent.urdf"));
 }
 
@@ -193,9 +204,7 @@ fn sim_render_writes_the_images_and_reports_the_task() {
         .arg(&rgb)
         .output()
         .unwrap();
-    assert!(!bad.status.success());
-    let e = String::from_utf8_lossy(&bad.stderr);
-    assert!(e.contains("oven") && e.contains("microwave"), "{e}");
+    refused(&bad, &["oven", "microwave"]);
 }
 
 #[test]
@@ -273,8 +282,7 @@ fn extract_then_score_and_bench_print_the_documented_keys() {
         .args(["--out", "/tmp/x", "--shard", "4/4"])
         .output()
         .unwrap();
-    assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("4/4"));
+    refused(&bad, &["4/4"]);
 }
 
 #[test]
@@ -372,9 +380,7 @@ fn train_then_quantize_a_tiny_model_on_the_sample_labels() {
         .arg(&run)
         .output()
         .unwrap();
-    assert!(!bad.status.success());
-    let e = String::from_utf8_lossy(&bad.stderr);
-    assert!(e.contains("tiny") && e.contains("paper"), "{e}");
+    refused(&bad, &["tiny", "paper"]);
 }
 
 #[test]
@@ -435,9 +441,7 @@ fn infer_names_bad_input() {
             .args(&args)
             .output()
             .unwrap();
-        assert!(!o.status.success());
-        let e = String::from_utf8_lossy(&o.stderr);
-        assert!(e.contains(want), "{args:?}: {e}");
+        refused(&o, &[want]);
     }
     let o = vrb_host()
         .args(["infer", "--model"])
@@ -446,11 +450,7 @@ fn infer_names_bad_input() {
         .arg(&frame)
         .output()
         .unwrap();
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && e.contains("expected a .vrbq, .safetensors or .pth(.tar)"),
-        "{e}"
-    );
+    refused(&o, &["expected a .vrbq, .safetensors or .pth(.tar)"]);
 }
 
 #[test]
@@ -538,11 +538,7 @@ fn infer_on_two_threads_gives_the_same_answer_and_f32_refuses_threads() {
     let f32 = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../fixtures/official/model.pth.tar");
     let o = run(&f32, "2");
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && e.contains("only the int8 engine"),
-        "{e}"
-    );
+    refused(&o, &["only the int8 engine"]);
 }
 
 fn tiny_model() -> std::path::PathBuf {
@@ -708,26 +704,17 @@ fn run_plans_from_a_saved_image_depth_and_calibration() {
     }
     // A serial device that is not there is named.
     let o = run_on_files(files, &["--link", "serial:/dev/vrb-no-such-port"]);
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && e.contains("/dev/vrb-no-such-port"),
-        "{e}"
-    );
+    refused(&o, &["/dev/vrb-no-such-port"]);
     // A CAN interface that is not there is named (this machine has no CAN sockets).
     let o = run_on_files(files, &["--link", "can:vrbcan9"]);
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && e.contains("vrbcan9"), "{e}");
+    refused(&o, &["vrbcan9"]);
     // A calibration with a bad field is named.
     let text = std::fs::read_to_string(&calib)
         .unwrap()
         .replace("\"fx\": ", "\"fx\": -");
     std::fs::write(&calib, text).unwrap();
     let o = run_on_files(files, &["--dry-run"]);
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && e.contains("intrinsics.fx") && e.contains("calib.json"),
-        "{e}"
-    );
+    refused(&o, &["intrinsics.fx", "calib.json"]);
 }
 
 #[test]
@@ -819,25 +806,23 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
         .args(["bench", "sim", "--priors", "hap"])
         .output()
         .unwrap();
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("hap"));
+    refused(&o, &["hap"]);
     let o = vrb_host()
         .args(["bench", "sim", "--features", "vrb", "--model"])
         .arg(tiny_model())
         .output()
         .unwrap();
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("safetensors"));
+    refused(&o, &["safetensors"]);
     let o = vrb_host()
         .args(["bench", "sim", "--paradigm", "ppo"])
         .output()
         .unwrap();
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("ppo"));
+    refused(&o, &["ppo"]);
     let o = vrb_host()
         .args(["bench", "sim", "--grasps", "some"])
         .output()
         .unwrap();
-    assert!(
-        !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("paper, facing or all")
-    );
+    refused(&o, &["paper, facing or all"]);
 }
 
 #[test]
@@ -880,5 +865,5 @@ fn learn_explore_and_dqn_run_report_and_draw_their_curves() {
         .args(["--p", "2"])
         .output()
         .unwrap();
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--p 2"));
+    refused(&o, &["--p 2"]);
 }
