@@ -2,15 +2,14 @@
 //! with its UART on a loopback TCP socket, the wire protocol over it, and a
 //! scripted session (waypoints in, state out, then silence -> safe stop).
 
-use std::io::{Read, Write};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
 use vrb_core::control::{Config, Faults, Mode};
-use vrb_core::wire::{
-    self, CtrlMsg, Decoder, Envelope, HostMsg, IMAGE_CHUNK, MAX_FRAME, StateReport,
-};
+use vrb_core::wire::{CtrlMsg, Envelope, HostMsg, IMAGE_CHUNK, StateReport};
+
+use crate::transport::{Framed, TcpTransport};
 
 pub use vrb_qemu::{FIRMWARE_DIR, FIRMWARE_ELF, QemuServer, firmware_bin, qemu_command};
 
@@ -39,10 +38,11 @@ pub enum LinkError {
     },
 }
 
-/// A running firmware under QEMU, connected.
+/// A running firmware under QEMU, connected: the wire protocol
+/// ([`Framed`]) over its UART's stream, for lock-step and scripted use.
 pub struct FirmwareLink {
-    qemu: vrb_qemu::QemuConnected,
-    decoder: Decoder,
+    _qemu: vrb_qemu::QemuConnected,
+    framed: Framed,
     seq: u16,
     pending: std::collections::VecDeque<Envelope<CtrlMsg>>,
 }
@@ -52,11 +52,10 @@ impl FirmwareLink {
     /// listens on, and waits for the connection.
     pub fn spawn(elf: &Path) -> Result<Self, LinkError> {
         let qemu = vrb_qemu::spawn_connected(elf)?;
-        qemu.stream
-            .set_write_timeout(Some(crate::transport::WRITE_TIMEOUT))?;
+        let stream = TcpTransport::from_stream(qemu.stream.try_clone()?)?;
         Ok(Self {
-            qemu,
-            decoder: Decoder::new(),
+            _qemu: qemu,
+            framed: Framed::new(Box::new(stream)),
             seq: 0,
             pending: Default::default(),
         })
@@ -65,22 +64,18 @@ impl FirmwareLink {
     /// Sends one message; returns its sequence number.
     pub fn send(&mut self, msg: &HostMsg) -> Result<u16, LinkError> {
         self.seq = self.seq.wrapping_add(1);
-        let mut buf = [0u8; MAX_FRAME];
-        let n = wire::encode(self.seq, msg, &mut buf)
-            .map_err(|e| LinkError::Qemu(format!("message does not fit a frame: {e:?}")))?;
-        self.qemu.stream.write_all(&buf[..n])?;
+        self.framed.send(self.seq, msg)?;
         Ok(self.seq)
     }
 
     /// Frames the host decoder dropped as malformed.
     pub fn dropped(&self) -> u32 {
-        self.decoder.stats().dropped()
+        self.framed.dropped()
     }
 
     /// The next frame from the firmware, waiting up to `timeout`.
     pub fn recv(&mut self, timeout: Duration) -> Result<Option<Envelope<CtrlMsg>>, LinkError> {
         let deadline = Instant::now() + timeout;
-        let mut buf = [0u8; 4096];
         loop {
             if let Some(f) = self.pending.pop_front() {
                 return Ok(Some(f));
@@ -89,20 +84,12 @@ impl FirmwareLink {
             if left.is_zero() {
                 return Ok(None);
             }
-            let stream = &mut self.qemu.stream;
-            stream.set_read_timeout(Some(left.max(Duration::from_millis(1))))?;
-            match stream.read(&mut buf) {
-                Ok(0) => return Err(LinkError::Qemu("closed the connection".into())),
-                Ok(n) => {
-                    let pending = &mut self.pending;
-                    self.decoder
-                        .feed_all::<CtrlMsg>(&buf[..n], |f| pending.push_back(f));
+            let pending = &mut self.pending;
+            match self.framed.receive(left, |f| pending.push_back(f)) {
+                Ok(_) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => {
+                    return Err(LinkError::Qemu("closed the connection".into()));
                 }
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                    ) => {}
                 Err(e) => return Err(e.into()),
             }
         }

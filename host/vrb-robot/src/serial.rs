@@ -21,10 +21,10 @@ use serde::Serialize;
 use vrb_core::control::{CartesianGains, Mode};
 use vrb_core::kin::Chain;
 use vrb_core::traj::Waypoint;
-use vrb_core::wire::{self, CtrlMsg, Decoder, ErrorCode, HostMsg, MAX_FRAME, StateReport};
+use vrb_core::wire::{self, CtrlMsg, ErrorCode, HostMsg, StateReport};
 
 use crate::link::{ArmLink, LinkError, LinkState};
-use crate::transport::{Endpoint, Transport};
+use crate::transport::{Endpoint, Framed, Transport};
 
 /// Timing of a serial link.
 #[derive(Clone, Debug)]
@@ -472,12 +472,11 @@ const HEARTBEAT_SEQ: u16 = 0x8000;
 
 /// The I/O thread's state: the port (none while down) and its schedule.
 struct Io {
-    transport: Option<Box<dyn Transport>>,
+    framed: Option<Framed>,
     endpoint: Endpoint,
     opts: SerialOpts,
     inner: Arc<Inner>,
     rx: Receiver<(u16, HostMsg)>,
-    decoder: Decoder,
     hb_seq: u16,
     next_hb: Instant,
     backoff: Duration,
@@ -492,13 +491,12 @@ fn io_loop(
     rx: Receiver<(u16, HostMsg)>,
 ) {
     let mut io = Io {
-        transport: Some(first),
+        framed: Some(Framed::new(first)),
         endpoint,
         backoff: opts.reconnect_backoff,
         opts,
         inner,
         rx,
-        decoder: Decoder::new(),
         hb_seq: HEARTBEAT_SEQ,
         next_hb: Instant::now(),
         retry_at: Instant::now(),
@@ -513,7 +511,7 @@ fn io_loop(
         if let Some(off) = cut {
             io.mark_down("connection cut".into(), off);
         }
-        if io.transport.is_none() {
+        if io.framed.is_none() {
             io.reconnect();
             continue;
         }
@@ -531,7 +529,7 @@ impl Io {
 
     /// The link is lost (`why`); the next try to reopen is `retry` from now.
     fn mark_down(&mut self, why: String, retry: Duration) {
-        self.transport = None;
+        self.framed = None;
         let mut g = self.lock();
         g.down = Some(why);
         g.stats.losses += 1;
@@ -547,8 +545,7 @@ impl Io {
         if Instant::now() >= self.retry_at {
             match self.endpoint.open() {
                 Ok(t) => {
-                    self.transport = Some(t);
-                    self.decoder = Decoder::new();
+                    self.framed = Some(Framed::new(t));
                     self.backoff = self.opts.reconnect_backoff;
                     let mut g = self.lock();
                     g.down = None;
@@ -566,13 +563,8 @@ impl Io {
     }
 
     fn send(&mut self, seq: u16, msg: &HostMsg) -> Result<(), String> {
-        let mut frame = [0u8; MAX_FRAME];
-        let t = self.transport.as_mut().ok_or("no port")?;
-        match wire::encode(seq, msg, &mut frame) {
-            Ok(n) => t.write_all(&frame[..n]).map_err(|e| format!("write: {e}")),
-            // Every HostMsg fits a frame; a failure here is a bug, not input.
-            Err(e) => Err(format!("encode: {e:?}")),
-        }
+        let f = self.framed.as_mut().ok_or("no port")?;
+        f.send(seq, msg).map_err(|e| format!("write: {e}"))
     }
 
     /// One round on an open port: the heartbeat when due, the callers'
@@ -600,19 +592,20 @@ impl Io {
     }
 
     fn receive(&mut self) -> Result<(), String> {
-        let mut buf = [0u8; 1024];
         let wait = self.next_hb.saturating_duration_since(Instant::now());
-        let t = self.transport.as_mut().ok_or("no port")?;
-        let n = t
-            .read(&mut buf, wait.min(Duration::from_millis(2)))
+        let f = self.framed.as_mut().ok_or("no port")?;
+        let mut frames = Vec::new();
+        let n = f
+            .receive(wait.min(Duration::from_millis(2)), |e| frames.push(e.msg))
             .map_err(|e| format!("read: {e}"))?;
         if n == 0 {
             return Ok(());
         }
+        let dropped = f.dropped();
         let mut g = self.inner.shared.lock().unwrap_or_else(|p| p.into_inner());
         let now = Instant::now();
-        self.decoder
-            .feed_all::<CtrlMsg>(&buf[..n], |f| match f.msg {
+        for msg in frames {
+            match msg {
                 CtrlMsg::State(s) => {
                     g.stats.states += 1;
                     g.last = Some((now, s));
@@ -620,8 +613,9 @@ impl Io {
                 CtrlMsg::Ack { seq } => reply(&mut g, seq, Ok(()), now),
                 CtrlMsg::Error { seq, code } => reply(&mut g, seq, Err(code), now),
                 _ => {}
-            });
-        g.stats.bad_frames = self.decoder.stats().dropped();
+            }
+        }
+        g.stats.bad_frames = dropped;
         drop(g);
         self.inner.changed.notify_all();
         Ok(())

@@ -1,11 +1,14 @@
 //! Byte transports under the wire protocol: a real serial port (the
 //! serialport crate) or a TCP socket (QEMU's emulated UART, a serial-to-TCP
 //! bridge). Each can be reopened after a loss, which is what the serial
-//! link's reconnect logic builds on.
+//! link's reconnect logic builds on. [`Framed`] is the protocol over any of
+//! them: the one client of the firmware's wire format on the host.
 
 use std::io::{self, Read, Write};
 use std::net::TcpStream;
 use std::time::Duration;
+
+use vrb_core::wire::{self, CtrlMsg, Decoder, Envelope, HostMsg, MAX_FRAME};
 
 /// Where a serial link goes, parsed from `serial:...` on the command line.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -132,6 +135,60 @@ impl Transport for TcpTransport {
             Err(e) if quiet(&e) => Ok(0),
             Err(e) => Err(e),
         }
+    }
+}
+
+impl TcpTransport {
+    /// A connected stream (no Nagle delay, writes bounded by [`WRITE_TIMEOUT`]).
+    pub fn from_stream(s: TcpStream) -> io::Result<Self> {
+        s.set_nodelay(true)?;
+        s.set_write_timeout(Some(WRITE_TIMEOUT))?;
+        Ok(Self(s))
+    }
+}
+
+/// The wire protocol over a byte transport: host messages framed out,
+/// controller frames decoded in (malformed ones counted and dropped).
+pub struct Framed {
+    transport: Box<dyn Transport>,
+    decoder: Decoder,
+}
+
+impl Framed {
+    /// The protocol over `transport`, with a fresh decoder.
+    pub fn new(transport: Box<dyn Transport>) -> Self {
+        Self {
+            transport,
+            decoder: Decoder::new(),
+        }
+    }
+
+    /// Sends `msg` as one frame with sequence number `seq`.
+    pub fn send(&mut self, seq: u16, msg: &HostMsg) -> io::Result<()> {
+        let mut frame = [0u8; MAX_FRAME];
+        // Every HostMsg fits a frame; a failure here is a bug, not input.
+        let n = wire::encode(seq, msg, &mut frame)
+            .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, format!("encode: {e:?}")))?;
+        self.transport.write_all(&frame[..n])
+    }
+
+    /// Reads what arrives within `timeout` and hands every decoded frame to
+    /// `each`; returns the bytes read (0: nothing came). A closed stream is
+    /// an error (`UnexpectedEof`).
+    pub fn receive(
+        &mut self,
+        timeout: Duration,
+        mut each: impl FnMut(Envelope<CtrlMsg>),
+    ) -> io::Result<usize> {
+        let mut buf = [0u8; 4096];
+        let n = self.transport.read(&mut buf, timeout)?;
+        self.decoder.feed_all::<CtrlMsg>(&buf[..n], &mut each);
+        Ok(n)
+    }
+
+    /// Frames dropped as malformed so far.
+    pub fn dropped(&self) -> u32 {
+        self.decoder.stats().dropped()
     }
 }
 
