@@ -59,6 +59,23 @@ pub struct JointSpec {
     pub limits: Limits,
 }
 
+impl JointSpec {
+    /// A revolute joint about z at the parent's origin, with placeholder
+    /// limits: the start of a table filled in row by row.
+    pub const REVOLUTE_Z: JointSpec = JointSpec {
+        kind: JointKind::Revolute,
+        axis: [0.0, 0.0, 1.0],
+        xyz: [0.0; 3],
+        rpy: [0.0; 3],
+        limits: Limits {
+            lower: 0.0,
+            upper: 0.0,
+            velocity: 1.0,
+            effort: 1.0,
+        },
+    };
+}
+
 /// Why a chain table was refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum KinError {
@@ -253,18 +270,7 @@ pub fn panda() -> Chain {
     const HI: [f32; 7] = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
     const VEL: [f32; 7] = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
     const EFF: [f32; 7] = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0];
-    let mut joints = [JointSpec {
-        kind: JointKind::Revolute,
-        axis: [0.0, 0.0, 1.0],
-        xyz: [0.0; 3],
-        rpy: [0.0; 3],
-        limits: Limits {
-            lower: 0.0,
-            upper: 0.0,
-            velocity: 1.0,
-            effort: 1.0,
-        },
-    }; 7];
+    let mut joints = [JointSpec::REVOLUTE_Z; 7];
     for (i, j) in joints.iter_mut().enumerate() {
         let (s, c) = crate::fmath::sin_cos(ALPHA[i]);
         // Exact zeros where the product should vanish, so the table reads cleanly.

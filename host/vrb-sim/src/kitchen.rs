@@ -89,18 +89,7 @@ fn quat(q: [f64; 4]) -> UnitQuaternion<f64> {
 /// pose in its parent, the joint axes, ranges and the datasheet's speed and
 /// torque limits; the tool is the model's `end_effector` site.
 fn arm_chain(m: &MjModel) -> Result<Chain, SimError> {
-    let mut specs = [JointSpec {
-        kind: JointKind::Revolute,
-        axis: [0.0, 0.0, 1.0],
-        xyz: [0.0; 3],
-        rpy: [0.0; 3],
-        limits: Limits {
-            lower: 0.0,
-            upper: 0.0,
-            velocity: 1.0,
-            effort: 1.0,
-        },
-    }; 7];
+    let mut specs = [JointSpec::REVOLUTE_Z; 7];
     for (i, spec) in specs.iter_mut().enumerate() {
         let b = body_id(m, &format!("panda0_link{}", i + 1))?;
         let j = object_id(
