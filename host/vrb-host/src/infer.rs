@@ -114,16 +114,8 @@ fn infer_folder(engine: &Engine, a: &InferArgs) -> anyhow::Result<()> {
 /// Export a run's f32 weights (or the released checkpoint's) as SafeTensors.
 #[derive(Args)]
 pub struct ExportArgs {
-    /// Run folder (its checkpoint/ is read).
-    #[arg(
-        long,
-        required_unless_present = "checkpoint",
-        conflicts_with = "checkpoint"
-    )]
-    run: Option<PathBuf>,
-    /// The released VRB checkpoint (`.pth.tar`) instead of a run.
-    #[arg(long)]
-    checkpoint: Option<PathBuf>,
+    #[command(flatten)]
+    weights: crate::train::RunOrCheckpoint,
     /// Output `.safetensors`.
     #[arg(long)]
     out: PathBuf,
@@ -132,7 +124,7 @@ pub struct ExportArgs {
 /// Runs `export`.
 pub fn export(a: ExportArgs) -> anyhow::Result<()> {
     let device = burn::tensor::Device::flex();
-    let (bytes, what) = match (&a.run, &a.checkpoint) {
+    let (bytes, what) = match (&a.weights.run, &a.weights.checkpoint) {
         (Some(run), _) => {
             let (net, cfg) = vrb_model::train::load_run(run, &device)?;
             let bytes = vrb_model::export::to_safetensors(&net, &cfg)?;

@@ -109,19 +109,27 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Quantize a trained run to the core's int8 blob and report parity.
+/// Which weights `quantize` and `export` read: a training run or the
+/// released checkpoint, exactly one.
 #[derive(Args)]
-pub struct QuantizeArgs {
+pub struct RunOrCheckpoint {
     /// Run folder (its checkpoint/ is read; the configuration comes from it).
     #[arg(
         long,
         required_unless_present = "checkpoint",
         conflicts_with = "checkpoint"
     )]
-    run: Option<PathBuf>,
+    pub run: Option<PathBuf>,
     /// The released VRB checkpoint (`model_checkpoint_1249.pth.tar`) instead of a run.
     #[arg(long)]
-    checkpoint: Option<PathBuf>,
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// Quantize a trained run to the core's int8 blob and report parity.
+#[derive(Args)]
+pub struct QuantizeArgs {
+    #[command(flatten)]
+    weights: RunOrCheckpoint,
     /// With `--run`: the labels folder whose training crops calibrate and whose
     /// held-out crops are compared. With `--checkpoint`: a folder of images
     /// (their centred squares calibrate and are compared).
@@ -159,7 +167,7 @@ pub fn quantize(a: QuantizeArgs) -> anyhow::Result<()> {
             a.heldout_fraction
         );
     }
-    let run = match (&a.run, &a.checkpoint) {
+    let run = match (&a.weights.run, &a.weights.checkpoint) {
         (Some(run), _) => run,
         (None, Some(ck)) => return quantize_checkpoint(ck, &a),
         (None, None) => return Err(anyhow::anyhow!("give --run or --checkpoint")),
