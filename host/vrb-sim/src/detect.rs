@@ -38,11 +38,17 @@ impl DetectorNoise {
 /// Corners of the bounding boxes of the visible geoms of `bodies`.
 pub fn body_points(d: &MjData<Box<MjModel>>, bodies: &[usize]) -> Vec<Point3<f64>> {
     let m = d.model();
-    let mut pts = Vec::new();
-    for (g, b) in m.geom_bodyid().iter().enumerate() {
-        if !bodies.contains(&(*b as usize)) || m.geom_group()[g] > 2 {
-            continue;
-        }
+    let geoms: Vec<usize> = (0..m.geom_bodyid().len())
+        .filter(|&g| bodies.contains(&(m.geom_bodyid()[g] as usize)) && m.geom_group()[g] <= 2)
+        .collect();
+    geom_corners(d, &geoms)
+}
+
+/// The eight corners of each of `geoms`' local bounding boxes, in the world.
+pub fn geom_corners(d: &MjData<Box<MjModel>>, geoms: &[usize]) -> Vec<Point3<f64>> {
+    let m = d.model();
+    let mut pts = Vec::with_capacity(8 * geoms.len());
+    for &g in geoms {
         let c = Vector3::from(d.geom_xpos()[g]);
         let r = Matrix3::from_row_slice(&d.geom_xmat()[g]);
         let a = m.geom_aabb()[g];

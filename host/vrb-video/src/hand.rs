@@ -290,7 +290,7 @@ impl Hand {
 
     /// Corners of the hand's geoms' boxes (palm, fingers; not the forearm).
     pub fn points(&self, d: &Data) -> Vec<Point3<f64>> {
-        geom_corners(d, &self.geoms)
+        vrb_sim::detect::geom_corners(d, &self.geoms)
     }
 
     /// The fingertips (index..little, thumb): where the hand touches.
@@ -318,26 +318,6 @@ fn geom_frame(d: &Data, g: usize) -> (Vector3<f64>, Matrix3<f64>) {
         Vector3::from(d.geom_xpos()[g]),
         Matrix3::from_row_slice(&d.geom_xmat()[g]),
     )
-}
-
-/// Corners of the local bounding boxes of `geoms`, in the world.
-pub fn geom_corners(d: &Data, geoms: &[usize]) -> Vec<Point3<f64>> {
-    let m = d.model();
-    let mut pts = Vec::with_capacity(8 * geoms.len());
-    for g in geoms {
-        let (c, r) = geom_frame(d, *g);
-        let a = m.geom_aabb()[*g];
-        for i in 0..8 {
-            let sgn = |k: usize| if i & (1 << k) != 0 { 1.0 } else { -1.0 };
-            let local = Vector3::new(
-                a[0] + sgn(0) * a[3],
-                a[1] + sgn(1) * a[4],
-                a[2] + sgn(2) * a[5],
-            );
-            pts.push(Point3::from(c + r * local));
-        }
-    }
-    pts
 }
 
 /// The hand's orientation for a grip: fingers along the approach; a
