@@ -227,13 +227,18 @@ impl SerialLink {
                     after: self.opts.reply_timeout,
                 });
             }
-            g = self
-                .inner
-                .changed
-                .wait_timeout(g, left)
-                .unwrap_or_else(|p| p.into_inner())
-                .0;
+            g = self.wait(g, left);
         }
+    }
+
+    /// Waits up to `left` for the I/O thread's next change.
+    fn wait<'a>(
+        &'a self,
+        g: std::sync::MutexGuard<'a, Shared>,
+        left: Duration,
+    ) -> std::sync::MutexGuard<'a, Shared> {
+        let woken = self.inner.changed.wait_timeout(g, left);
+        woken.unwrap_or_else(|p| p.into_inner()).0
     }
 
     /// Waits for a state report received after `since`.
@@ -259,12 +264,7 @@ impl SerialLink {
                     },
                 });
             }
-            g = self
-                .inner
-                .changed
-                .wait_timeout(g, left)
-                .unwrap_or_else(|p| p.into_inner())
-                .0;
+            g = self.wait(g, left);
         }
     }
 }
