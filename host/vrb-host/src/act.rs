@@ -76,8 +76,13 @@ pub struct RunArgs {
     /// Planes the trajectory may be lifted onto, picked at random per try:
     /// `image` (through the contact, parallel to the image plane) and
     /// `horizontal` (through the contact: doors and drawers seen from above).
-    #[arg(long, default_value = "image,horizontal", value_delimiter = ',')]
-    planes: Vec<String>,
+    #[arg(
+        long,
+        value_enum,
+        default_value = "image,horizontal",
+        value_delimiter = ','
+    )]
+    planes: Vec<LiftPlane>,
     /// Which grasps a plan may use: `paper` (the paper's rotations), `facing`
     /// (and the facing grasps) or `all` (and the bar rule: a bar found in
     /// depth is grasped across its axis).
@@ -148,13 +153,22 @@ pub enum LiftFrame {
     Base,
 }
 
-/// The trajectory plane `lift` uses.
+/// A trajectory plane (`lift --plane`, `run --planes`).
 #[derive(Clone, Copy, clap::ValueEnum)]
 pub enum LiftPlane {
     /// Through the first waypoint, parallel to the image plane.
     Image,
     /// The horizontal plane (base frame) through it.
     Horizontal,
+}
+
+impl LiftPlane {
+    fn plane(self) -> TrajectoryPlane {
+        match self {
+            LiftPlane::Image => TrajectoryPlane::Image,
+            LiftPlane::Horizontal => TrajectoryPlane::Horizontal,
+        }
+    }
 }
 
 /// The affordance of one RGB-D image in 3D, for your own robot stack.
@@ -196,10 +210,7 @@ pub fn lift(a: LiftArgs) -> anyhow::Result<()> {
     let rgbd = Rgbd::load(&a.image, &a.depth, &a.camera)?;
     let pred = predict(&engine, &rgbd.rgb, a.r#box)?;
     let rule = a.lift.rule();
-    let plane = match a.plane {
-        LiftPlane::Image => TrajectoryPlane::Image,
-        LiftPlane::Horizontal => TrajectoryPlane::Horizontal,
-    };
+    let plane = a.plane.plane();
     let frame = match a.frame {
         LiftFrame::Camera => OutputFrame::Camera,
         LiftFrame::Base => OutputFrame::Base,
@@ -342,17 +353,7 @@ fn choice(a: &RunArgs) -> anyhow::Result<Choice> {
             a.travel_scales
         );
     }
-    let planes = a
-        .planes
-        .iter()
-        .map(|p| match p.as_str() {
-            "image" => Ok(TrajectoryPlane::Image),
-            "horizontal" => Ok(TrajectoryPlane::Horizontal),
-            other => Err(anyhow::anyhow!(
-                "--planes {other}: expected image or horizontal"
-            )),
-        })
-        .collect::<Result<Vec<_>, _>>()?;
+    let planes: Vec<TrajectoryPlane> = a.planes.iter().map(|p| p.plane()).collect();
     if planes.is_empty() {
         return Err(anyhow::anyhow!(
             "--planes: give at least one of image, horizontal"

@@ -395,6 +395,15 @@ fn run_collect(a: CollectArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `bench sim --features`: what k-NN and behaviour cloning rank frames by.
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum FeatureChoice {
+    /// 32x18 RGB cell means of the frame.
+    Pixels,
+    /// The VRB encoder's pooled features of the task crop (an f32 model).
+    Vrb,
+}
+
 /// Arguments of `bench sim`.
 #[derive(Args)]
 pub struct BenchSimArgs {
@@ -425,8 +434,8 @@ pub struct BenchSimArgs {
     /// What knn and bc rank frames by: `pixels` (32x18 RGB means) or `vrb`
     /// (the VRB encoder's pooled features of the task crop; needs an f32
     /// `--model` `.safetensors`, which then is also the prior).
-    #[arg(long, default_value = "pixels")]
-    features: String,
+    #[arg(long, value_enum, default_value = "pixels")]
+    features: FeatureChoice,
     #[command(flatten)]
     sim: SimOpts,
     /// Where the collections go (a rerun reuses and extends them).
@@ -469,15 +478,14 @@ pub fn bench_sim(a: BenchSimArgs) -> anyhow::Result<()> {
     }
     let (tasks, priors) = (a.tasks.clone(), a.priors.clone());
     let engine = open_engine(a.sim.model.as_deref(), &priors)?;
-    let features = match (a.features.as_str(), engine.as_ref()) {
-        ("pixels", _) => Features::Pixels,
-        ("vrb", Some(e)) if e.has_features() => Features::Encoder(e),
-        ("vrb", _) => {
+    let features = match (a.features, engine.as_ref()) {
+        (FeatureChoice::Pixels, _) => Features::Pixels,
+        (FeatureChoice::Vrb, Some(e)) if e.has_features() => Features::Encoder(e),
+        (FeatureChoice::Vrb, _) => {
             return Err(anyhow::anyhow!(
                 "--features vrb: needs an f32 model (--model MODEL.safetensors or .pth.tar)"
             ));
         }
-        (other, _) => anyhow::bail!("--features {other}: expected pixels or vrb"),
     };
     let scene = a.sim.scene;
     let mut world = SimWorld::new(a.sim.camera.as_deref())?;
