@@ -46,6 +46,7 @@ pub struct Limits {
 
 /// One row of the chain table.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[allow(missing_docs)]
 pub struct JointSpec {
     /// Revolute or prismatic.
     pub kind: JointKind,
@@ -55,7 +56,6 @@ pub struct JointSpec {
     pub xyz: [f32; 3],
     /// Origin rotation, roll-pitch-yaw about fixed X, Y, Z, radians.
     pub rpy: [f32; 3],
-    /// Limits.
     pub limits: Limits,
 }
 

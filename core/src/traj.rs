@@ -158,6 +158,7 @@ pub enum TrajError {
 
 /// The reference at one control tick.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[allow(missing_docs)]
 pub enum Reference {
     /// Joint position, velocity and acceleration.
     Joint {
@@ -170,7 +171,6 @@ pub enum Reference {
     },
     /// Tool pose, twist and its derivative (linear first, base frame).
     Cartesian {
-        /// Pose.
         pose: Pose,
         /// Linear velocity, m/s.
         linear: Vector3<f32>,

@@ -64,6 +64,7 @@ pub enum Loc<'d> {
 
 /// A kernel with its arguments.
 #[derive(Clone, Debug)]
+#[allow(missing_docs)]
 pub enum Kernel<'d> {
     /// Convolution, groups = 1.
     Conv2d(ConvArgs<'d>, &'d [i8]),
@@ -81,15 +82,12 @@ pub enum Kernel<'d> {
     MaxPool(Dims, Dims, Window, Act),
     /// Global average pooling.
     GlobalAvgPool(Dims, i32, i32, Multiplier),
-    /// Layer norm.
     LayerNorm(LayerNormArgs<'d>),
     /// Lookup table.
     Lut(&'d [i8]),
     /// Softmax over channels.
     Softmax(usize, usize, Multiplier, ExpTable<'d>),
-    /// Attention.
     Attention(AttentionArgs<'d>),
-    /// Soft-argmax.
     SoftArgmax(Dims, Multiplier, ExpTable<'d>),
 }
 

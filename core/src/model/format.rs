@@ -140,6 +140,7 @@ pub struct ConvOp {
 
 /// One operator of the graph.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
 pub enum Op {
     /// Convolution, groups = 1.
     Conv2d(ConvOp),
@@ -175,20 +176,15 @@ pub enum Op {
     },
     /// Max pooling (same quantization in and out).
     MaxPool {
-        /// Input.
         input: TensorId,
-        /// Output.
         output: TensorId,
-        /// Window.
         window: Window,
         /// Fused activation.
         act: Act,
     },
     /// Mean over all pixels, to `[1, 1, C]`.
     GlobalAvgPool {
-        /// Input.
         input: TensorId,
-        /// Output.
         output: TensorId,
         /// `s_in / (s_out * pixels)`.
         mult: Multiplier,
@@ -197,9 +193,7 @@ pub enum Op {
     },
     /// Layer normalisation over channels.
     LayerNorm {
-        /// Input.
         input: TensorId,
-        /// Output.
         output: TensorId,
         /// Per-channel `(beta, gamma)`.
         params: Section,
@@ -208,18 +202,14 @@ pub enum Op {
     },
     /// Element-wise lookup table.
     Lut {
-        /// Input.
         input: TensorId,
-        /// Output.
         output: TensorId,
         /// 256 int8 entries.
         table: Section,
     },
     /// Softmax over channels, int8 out with scale 1/256, zero point -128.
     Softmax {
-        /// Input.
         input: TensorId,
-        /// Output.
         output: TensorId,
         /// Logit step to table index.
         mult: Multiplier,
@@ -379,6 +369,7 @@ pub struct InputSpec {
 
 /// The graph: everything but the data.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
 pub struct Graph<'a> {
     /// Configuration name (e.g. "paper", "tiny").
     pub name: &'a str,
@@ -386,7 +377,6 @@ pub struct Graph<'a> {
     pub arena_bytes: u32,
     /// Image input.
     pub input: InputSpec,
-    /// Tensors.
     pub tensors: heapless::Vec<TensorDesc, MAX_TENSORS>,
     /// Operators in execution order.
     pub ops: heapless::Vec<Op, MAX_OPS>,

@@ -16,7 +16,7 @@ pub struct Dims {
 }
 
 impl Dims {
-    /// Construct.
+    /// `h x w x c`.
     pub const fn new(h: u16, w: u16, c: u16) -> Self {
         Self { h, w, c }
     }

@@ -14,12 +14,12 @@ pub type Joints = [f32; MAX_JOINTS];
 
 /// A frame's header and body.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
 pub struct Envelope<M> {
     /// [`super::PROTOCOL_VERSION`] of the sender.
     pub version: u8,
     /// Sender's sequence number (wraps).
     pub seq: u16,
-    /// The message.
     pub msg: M,
 }
 
@@ -34,6 +34,7 @@ pub enum HoldMode {
 
 /// Host to controller.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
 pub enum HostMsg {
     /// Feeds the controller's watchdog.
     Heartbeat,
@@ -113,7 +114,6 @@ pub enum HostMsg {
     ImageChunk {
         /// Byte offset in the crop.
         offset: u32,
-        /// The bytes.
         data: heapless::Vec<u8, IMAGE_CHUNK>,
     },
     /// Runs the affordance network on the crop uploaded so far.
@@ -195,6 +195,7 @@ pub enum ErrorCode {
 
 /// Controller to host.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
 pub enum CtrlMsg {
     /// Periodic state.
     State(StateReport),
@@ -207,7 +208,6 @@ pub enum CtrlMsg {
     Error {
         /// Host sequence number.
         seq: u16,
-        /// Why.
         code: ErrorCode,
     },
     /// Torques for an external arm, answering [`HostMsg::ArmState`].

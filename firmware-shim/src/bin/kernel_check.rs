@@ -44,28 +44,11 @@ fn check_mac(rng: &mut Lcg) -> bool {
             }
             weight_sums(&weights[..cout * len], len, &mut wsum[..cout]);
             let w = &weights[..cout * len];
-            let ok1 = mac_rows(
-                Isa::Scalar,
-                &mut patches.clone(),
-                np,
-                len,
-                zp,
-                w,
-                &wsum,
-                cout,
-                &mut a,
-            );
-            let ok2 = mac_rows(
-                Isa::Dsp,
-                &mut patches.clone(),
-                np,
-                len,
-                zp,
-                w,
-                &wsum,
-                cout,
-                &mut b,
-            );
+            let run = |isa, out: &mut [i32]| {
+                let p = &mut patches.clone();
+                mac_rows(isa, p, np, len, zp, w, &wsum, cout, out)
+            };
+            let (ok1, ok2) = (run(Isa::Scalar, &mut a), run(Isa::Dsp, &mut b));
             if ok1.is_err() || ok2.is_err() || a[..np * cout] != b[..np * cout] {
                 hprintln!("mac_rows differs: len {} np {} cout {}", len, np, cout);
                 return false;

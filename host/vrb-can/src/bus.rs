@@ -13,6 +13,7 @@ use crate::frame::Frame;
 
 /// Bus trouble.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)]
 pub enum BusError {
     /// The interface could not be opened.
     #[error(
@@ -21,7 +22,6 @@ pub enum BusError {
     Open {
         /// Interface name.
         iface: String,
-        /// OS error.
         err: std::io::Error,
     },
     /// Reading or writing failed.
@@ -29,7 +29,6 @@ pub enum BusError {
     Io {
         /// Interface name.
         iface: String,
-        /// OS error.
         err: std::io::Error,
     },
 }

@@ -8,36 +8,30 @@ use crate::frame::Frame;
 
 /// One logged frame.
 #[derive(Clone, Debug, PartialEq)]
+#[allow(missing_docs)]
 pub struct Entry {
     /// Timestamp, seconds.
     pub t: f64,
     /// Interface name.
     pub iface: String,
-    /// The frame.
     pub frame: Frame,
 }
 
 /// A line that is not a candump record.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)]
 pub enum LogError {
     /// Reading or writing failed.
     #[error("{path}: {err}")]
-    Io {
-        /// The file.
-        path: String,
-        /// The OS error.
-        err: std::io::Error,
-    },
+    Io { path: String, err: std::io::Error },
     /// A malformed line.
     #[error("{path}:{line}: {why} in {text:?}")]
     Parse {
-        /// The file.
         path: String,
         /// 1-based line number.
         line: usize,
         /// What is wrong.
         why: String,
-        /// The line.
         text: String,
     },
 }

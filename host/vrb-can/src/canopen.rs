@@ -18,7 +18,7 @@ impl NodeId {
         }
     }
 
-    /// The number.
+    /// The id, 1 to 127.
     pub fn get(self) -> u8 {
         self.0
     }
@@ -105,6 +105,7 @@ pub fn service(id: u16) -> Service {
 
 /// NMT node-control commands.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[allow(missing_docs)]
 pub enum NmtCommand {
     /// To operational (PDOs run).
     Start = 0x01,
@@ -114,21 +115,16 @@ pub enum NmtCommand {
     PreOperational = 0x80,
     /// Reset the application.
     ResetNode = 0x81,
-    /// Reset communication.
     ResetCommunication = 0x82,
 }
 
 impl NmtCommand {
     /// From the command byte.
     pub fn from_byte(b: u8) -> Option<Self> {
-        Some(match b {
-            0x01 => Self::Start,
-            0x02 => Self::Stop,
-            0x80 => Self::PreOperational,
-            0x81 => Self::ResetNode,
-            0x82 => Self::ResetCommunication,
-            _ => return None,
-        })
+        use NmtCommand::*;
+        [Start, Stop, PreOperational, ResetNode, ResetCommunication]
+            .into_iter()
+            .find(|c| *c as u8 == b)
     }
 }
 
@@ -144,27 +140,22 @@ pub fn sync() -> Frame {
 
 /// A node's NMT state as its heartbeat reports it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[allow(missing_docs)]
 pub enum NmtState {
     /// Boot-up message (sent once after reset).
     BootUp = 0x00,
-    /// Stopped.
     Stopped = 0x04,
-    /// Operational.
     Operational = 0x05,
-    /// Pre-operational.
     PreOperational = 0x7f,
 }
 
 impl NmtState {
     /// From the heartbeat byte (the toggle bit ignored).
     pub fn from_byte(b: u8) -> Option<Self> {
-        Some(match b & 0x7f {
-            0x00 => Self::BootUp,
-            0x04 => Self::Stopped,
-            0x05 => Self::Operational,
-            0x7f => Self::PreOperational,
-            _ => return None,
-        })
+        use NmtState::*;
+        [BootUp, Stopped, Operational, PreOperational]
+            .into_iter()
+            .find(|s| *s as u8 == b & 0x7f)
     }
 }
 
@@ -175,8 +166,8 @@ pub fn heartbeat(n: NodeId, s: NmtState) -> Frame {
 
 /// An object dictionary entry.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[allow(missing_docs)]
 pub struct Object {
-    /// Index.
     pub index: u16,
     /// Sub-index.
     pub sub: u8,
@@ -324,8 +315,8 @@ pub fn abort_text(code: u32) -> &'static str {
 
 /// An emergency message.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[allow(missing_docs)]
 pub struct Emcy {
-    /// The node.
     pub node: NodeId,
     /// Error code (CiA 301 / 402; 0 = error reset).
     pub code: u16,

@@ -329,8 +329,8 @@ impl SimDrive {
 
 /// Drives on a simulated bus, stepped in simulated time (1 ms steps): what
 /// the master sends reaches every drive at once, their answers queue up.
+#[allow(missing_docs)]
 pub struct SimBus {
-    /// The drives.
     pub drives: Vec<SimDrive>,
     inbox: VecDeque<Frame>,
     now: Duration,

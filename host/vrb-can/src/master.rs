@@ -59,6 +59,7 @@ impl MasterConfig {
 
 /// What the master refuses to go on with.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)]
 pub enum MasterError {
     /// The bus failed.
     #[error(transparent)]
@@ -66,7 +67,6 @@ pub enum MasterError {
     /// A drive aborted an SDO transfer.
     #[error("node {node}: SDO {index:#06x}:{sub} aborted: {code:#010x} ({text})")]
     SdoAbort {
-        /// Node.
         node: u8,
         /// Object index.
         index: u16,
@@ -74,13 +74,11 @@ pub enum MasterError {
         sub: u8,
         /// Abort code.
         code: u32,
-        /// Its meaning.
         text: &'static str,
     },
     /// A drive did not answer in time.
     #[error("node {node}: no {what} within {after:?}")]
     Timeout {
-        /// Node.
         node: u8,
         /// What was awaited.
         what: String,
@@ -90,7 +88,6 @@ pub enum MasterError {
     /// A drive's heartbeat stopped.
     #[error("node {node}: heartbeat lost ({age:?} since the last one); all drives quick-stopped")]
     HeartbeatLost {
-        /// Node.
         node: u8,
         /// Age of its last heartbeat.
         age: Duration,
@@ -110,12 +107,7 @@ pub enum MasterError {
     },
     /// A drive reports a fault.
     #[error("node {node}: drive in {state:?}")]
-    Fault {
-        /// Node.
-        node: u8,
-        /// Its state.
-        state: State,
-    },
+    Fault { node: u8, state: State },
 }
 
 /// One drive as the master sees it.
@@ -168,13 +160,14 @@ pub struct MasterStats {
     pub malformed_pdos: u64,
 }
 
-/// The master.
+/// The CANopen master of the arm's drives: NMT, SYNC, PDO exchange and
+/// the heartbeat watch, one cycle at a time.
+#[allow(missing_docs)]
 pub struct Master<B: Bus> {
     bus: B,
     cfg: MasterConfig,
     /// The drives, in joint order.
     pub drives: Vec<DriveView>,
-    /// Counters.
     pub stats: MasterStats,
     next_cycle: Duration,
     /// Cycles in a row that ended without a complete TPDO set.
@@ -213,12 +206,12 @@ impl<B: Bus> Master<B> {
         }
     }
 
-    /// The bus.
+    /// The bus, for frames outside the cycle (SDO, tests).
     pub fn bus_mut(&mut self) -> &mut B {
         &mut self.bus
     }
 
-    /// The settings.
+    /// The settings it was made with.
     pub fn config(&self) -> &MasterConfig {
         &self.cfg
     }

@@ -41,8 +41,8 @@ pub fn permille(tau_nm: f64, rated_nm: f64) -> i16 {
 
 /// RPDO1: the master's command to a drive.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[allow(missing_docs)]
 pub struct Rpdo1 {
-    /// Controlword.
     pub controlword: u16,
     /// Target torque, ‰ of rated.
     pub target_torque: i16,
@@ -71,8 +71,8 @@ impl Rpdo1 {
 
 /// TPDO1: status and position.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[allow(missing_docs)]
 pub struct Tpdo1 {
-    /// Statusword.
     pub statusword: u16,
     /// Position actual, counts.
     pub position: i32,
@@ -86,7 +86,7 @@ impl Tpdo1 {
         Frame::new(cob::tpdo(1, n), &[s[0], s[1], p[0], p[1], p[2], p[3]]).expect("6 bytes fit")
     }
 
-    /// Decodes.
+    /// From its frame; the error names what is wrong with it.
     pub fn decode(f: &Frame) -> Result<Self, String> {
         let d = f.data();
         if d.len() != 6 {
@@ -116,7 +116,7 @@ impl Tpdo2 {
         Frame::new(cob::tpdo(2, n), &[v[0], v[1], v[2], v[3], t[0], t[1]]).expect("6 bytes fit")
     }
 
-    /// Decodes.
+    /// From its frame; the error names what is wrong with it.
     pub fn decode(f: &Frame) -> Result<Self, String> {
         let d = f.data();
         if d.len() != 6 {

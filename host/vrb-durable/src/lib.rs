@@ -15,19 +15,14 @@ use std::path::{Path, PathBuf};
 /// its format says; each names the file. The crates that read and write
 /// files wrap it in their own error.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)]
 pub enum FileError {
     /// The file could not be read or written.
     #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        source: io::Error,
-    },
+    Io { path: PathBuf, source: io::Error },
     /// The file's content is malformed.
     #[error("{path}: {what}")]
     Format {
-        /// The file.
         path: PathBuf,
         /// What is wrong, with the entry or field.
         what: String,

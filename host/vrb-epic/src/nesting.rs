@@ -10,36 +10,22 @@
 
 use std::collections::HashMap;
 
-/// The opcodes that matter here; the others are skipped by their argument.
+/// The opcodes that matter here, a line per role; the others are skipped
+/// by their argument.
+#[rustfmt::skip]
 mod op {
-    pub const MARK: u8 = b'(';
-    pub const STOP: u8 = b'.';
-    pub const POP: u8 = b'0';
-    pub const POP_MARK: u8 = b'1';
-    pub const DUP: u8 = b'2';
-    pub const EMPTY_LIST: u8 = b']';
-    pub const EMPTY_DICT: u8 = b'}';
-    pub const EMPTY_TUPLE: u8 = b')';
-    pub const EMPTY_SET: u8 = 0x8f;
-    pub const APPEND: u8 = b'a';
-    pub const APPENDS: u8 = b'e';
-    pub const LIST: u8 = b'l';
-    pub const TUPLE: u8 = b't';
-    pub const DICT: u8 = b'd';
-    pub const FROZENSET: u8 = 0x91;
-    pub const TUPLE1: u8 = 0x85;
-    pub const TUPLE2: u8 = 0x86;
-    pub const TUPLE3: u8 = 0x87;
-    pub const SETITEM: u8 = b's';
-    pub const SETITEMS: u8 = b'u';
-    pub const ADDITEMS: u8 = 0x90;
-    pub const PUT: u8 = b'p';
-    pub const BINPUT: u8 = b'q';
-    pub const LONG_BINPUT: u8 = b'r';
-    pub const MEMOIZE: u8 = 0x94;
-    pub const GET: u8 = b'g';
-    pub const BINGET: u8 = b'h';
-    pub const LONG_BINGET: u8 = b'j';
+    // The stack and its marks.
+    pub const MARK: u8 = b'('; pub const STOP: u8 = b'.'; pub const POP: u8 = b'0'; pub const POP_MARK: u8 = b'1'; pub const DUP: u8 = b'2';
+    // Empty containers.
+    pub const EMPTY_LIST: u8 = b']'; pub const EMPTY_DICT: u8 = b'}'; pub const EMPTY_TUPLE: u8 = b')'; pub const EMPTY_SET: u8 = 0x8f;
+    // Containers built from the items above a mark, or from the top one to three.
+    pub const LIST: u8 = b'l'; pub const TUPLE: u8 = b't'; pub const DICT: u8 = b'd'; pub const FROZENSET: u8 = 0x91;
+    pub const TUPLE1: u8 = 0x85; pub const TUPLE2: u8 = 0x86; pub const TUPLE3: u8 = 0x87;
+    // Items added to the container below them.
+    pub const APPEND: u8 = b'a'; pub const APPENDS: u8 = b'e'; pub const SETITEM: u8 = b's'; pub const SETITEMS: u8 = b'u'; pub const ADDITEMS: u8 = 0x90;
+    // The memo.
+    pub const PUT: u8 = b'p'; pub const BINPUT: u8 = b'q'; pub const LONG_BINPUT: u8 = b'r'; pub const MEMOIZE: u8 = 0x94;
+    pub const GET: u8 = b'g'; pub const BINGET: u8 = b'h'; pub const LONG_BINGET: u8 = b'j';
 }
 
 /// The depth of the deepest container (a flat list of bytes is 1), or a

@@ -143,14 +143,13 @@ impl DropReason {
 
 /// A video or segment that failed on bad input, with the file at fault.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
 pub struct Failure {
-    /// The video.
     pub video_id: String,
     /// The segment, when only it failed.
     pub segment_id: Option<String>,
     /// What was wrong.
     pub reason: String,
-    /// The file.
     pub file: String,
 }
 

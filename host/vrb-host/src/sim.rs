@@ -247,7 +247,7 @@ fn check_disjoint(run: &std::path::Path, json: bool) -> anyhow::Result<()> {
     }
 }
 
-/// `bench sim-speed`.
+/// `bench sim-speed`: the simulator's steps and renders per second.
 pub fn bench_sim_speed(scale: f64, json: bool) -> anyhow::Result<()> {
     let b = vrb_sim::bench::sim_speed(scale, &|s| eprintln!("[bench sim-speed] {s}"))?;
     eprintln!("[bench sim-speed] human-video generator");

@@ -87,12 +87,12 @@ impl Paradigm {
 }
 
 /// What to run.
+#[allow(missing_docs)]
 pub struct SimBench<'a> {
     /// Tasks (columns).
     pub tasks: Vec<Task>,
     /// Priors (rows).
     pub priors: Vec<PriorKind>,
-    /// The paradigm.
     pub paradigm: Paradigm,
     /// Episodes per cell: collected (A), N0 with N0 / 2 per iteration (B, C),
     /// or DQN episodes (D).
@@ -103,11 +103,8 @@ pub struct SimBench<'a> {
     pub queries: usize,
     /// Where the collections go (resumable: a rerun reuses them).
     pub out: PathBuf,
-    /// Scene.
     pub scene: SceneId,
-    /// Its name.
     pub scene_name: String,
-    /// Seed.
     pub seed: u64,
     /// The model.
     pub engine: Option<&'a Engine>,
@@ -119,13 +116,13 @@ pub struct SimBench<'a> {
 
 /// How the single-shot episodes ended.
 #[derive(Clone, Debug, Serialize)]
+#[allow(missing_docs)]
 pub struct FailureModes {
     /// The task's joints did not move toward the goal.
     pub fail: Rate,
     /// They moved toward it (by at least [`MOVED`]) but not within the
     /// success distance.
     pub partial: Rate,
-    /// Success.
     pub success: Rate,
 }
 
@@ -179,18 +176,16 @@ impl Cell {
 
 /// The table.
 #[derive(Clone, Debug, Serialize)]
+#[allow(missing_docs)]
 pub struct SimTable {
     /// Episodes per cell (see [`SimBench::episodes`]).
     pub episodes: u64,
-    /// K.
     pub k: usize,
-    /// Paradigm.
     pub paradigm: &'static str,
     /// The grasp set.
     pub grasps: &'static str,
     /// Features the ranking and rewards use.
     pub features: &'static str,
-    /// Scene.
     pub scene: String,
     /// The tasks in the order asked for (the Markdown's columns).
     pub tasks: Vec<String>,
@@ -310,10 +305,9 @@ fn paradigm_a(
 
 /// One cell's shard.
 #[derive(Clone, Debug, Serialize)]
+#[allow(missing_docs)]
 pub struct ShardCell {
-    /// Task.
     pub task: String,
-    /// Prior.
     pub prior: String,
     /// Where its episodes are.
     pub dir: PathBuf,

@@ -123,19 +123,14 @@ impl Record {
 
 /// Collection trouble.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)]
 pub enum CollectError {
     /// A file could not be read or written.
     #[error("{path}: {err}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        err: String,
-    },
+    Io { path: PathBuf, err: String },
     /// The folder holds another collection or a damaged one.
     #[error("{path}: {why}")]
     Bad {
-        /// The file.
         path: PathBuf,
         /// What is wrong.
         why: String,
@@ -324,14 +319,12 @@ pub fn run_recorded(
 
 /// What every collection runs with: task, prior, model, scene and seed.
 #[derive(Clone)]
+#[allow(missing_docs)]
 pub struct Target<'a> {
-    /// The task.
     pub task: Task,
-    /// The prior.
     pub prior: PriorKind,
     /// The model (every prior but random).
     pub engine: Option<&'a Engine>,
-    /// The scene.
     pub scene: SceneId,
     /// Its name for the header.
     pub scene_name: String,

@@ -105,12 +105,12 @@ impl DqnConfig {
 
 /// One stored step.
 #[derive(Clone, Debug, PartialEq)]
+#[allow(missing_docs)]
 pub struct Transition {
     /// State features.
     pub state: Vec<f32>,
     /// Action index.
     pub action: usize,
-    /// Reward.
     pub reward: f32,
     /// Next state's features.
     pub next: Vec<f32>,

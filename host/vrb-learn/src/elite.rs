@@ -37,12 +37,12 @@ pub struct Member {
 
 /// The fit.
 #[derive(Clone, Debug, PartialEq, Serialize)]
+#[allow(missing_docs)]
 pub struct EliteFit {
     /// Mean of `[cu, cv, du1, dv1, ..., du4, dv4]`, pixels.
     pub mean: Vec<f64>,
     /// The elites' standard deviation per dimension, pixels.
     pub std: Vec<f64>,
-    /// The members.
     pub members: Vec<Member>,
 }
 

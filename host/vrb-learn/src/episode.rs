@@ -196,8 +196,8 @@ pub const GOAL_SEED: u64 = 0x60a1;
 
 /// One episode's settings.
 #[derive(Clone, Debug)]
+#[allow(missing_docs)]
 pub struct EpisodeSpec {
-    /// The task.
     pub task: Task,
     /// The scene variation.
     pub scene: SceneId,
@@ -312,6 +312,7 @@ pub fn move_to_crop(aff: &ImageAffordance, from: PixelBox, to: PixelBox) -> Imag
 }
 
 /// Where an episode's affordance comes from.
+#[allow(missing_docs)]
 pub enum Source<'a> {
     /// A prior asked on the episode's image.
     Prior {
@@ -322,7 +323,6 @@ pub enum Source<'a> {
     },
     /// A stored proposal replayed (k-NN re-runs a collected episode).
     Fixed {
-        /// Its crop.
         crop: PixelBox,
         /// Its contacts and waypoints, image pixels.
         affordance: ImageAffordance,

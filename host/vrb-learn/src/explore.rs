@@ -60,6 +60,7 @@ impl Ranking {
 }
 
 /// The loop's settings.
+#[allow(missing_docs)]
 pub struct LoopPlan<'a> {
     /// Task, prior, model, scene, seed.
     pub target: Target<'a>,
@@ -73,7 +74,6 @@ pub struct LoopPlan<'a> {
     pub k: usize,
     /// Probability of the prior in the iterations.
     pub p_prior: f64,
-    /// Ranking.
     pub ranking: Ranking,
 }
 

@@ -21,8 +21,8 @@ pub const HANDLE_RADIUS_M: f64 = 0.05;
 
 /// One task's figures for one prior.
 #[derive(Clone, Debug, Serialize)]
+#[allow(missing_docs)]
 pub struct TaskQuality {
-    /// The task.
     pub task: String,
     /// Trials run.
     pub trials: usize,
@@ -43,8 +43,8 @@ pub struct TaskQuality {
 
 /// The figures of one prior over the tasks.
 #[derive(Clone, Debug, Serialize)]
+#[allow(missing_docs)]
 pub struct QualityReport {
-    /// The prior.
     pub prior: String,
     /// The model file, if the prior uses one.
     pub model: Option<String>,

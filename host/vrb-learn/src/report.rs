@@ -117,12 +117,12 @@ impl fmt::Display for AttemptReport {
 
 /// A run's attempts and totals.
 #[derive(Clone, Debug, Serialize)]
+#[allow(missing_docs)]
 pub struct RunReport {
     /// The link (`sim`).
     pub link: String,
     /// The arm.
     pub robot: &'static str,
-    /// The task.
     pub task: &'static str,
     /// The model's path.
     pub model: String,

@@ -35,6 +35,7 @@ pub const CENTRES: usize = 4;
 pub const UPDATES_PER_EPISODE: usize = 8;
 
 /// The loop's settings.
+#[allow(missing_docs)]
 pub struct RlPlan<'a> {
     /// Task, prior, model, scene, seed.
     pub target: Target<'a>,
@@ -42,7 +43,6 @@ pub struct RlPlan<'a> {
     pub queries: usize,
     /// Centres per mixture.
     pub centres: usize,
-    /// Episodes.
     pub episodes: u64,
     /// The learner.
     pub dqn: DqnConfig,

@@ -4,8 +4,8 @@ use serde::Serialize;
 
 /// A success rate from `successes` of `n` trials with its 95 % Wilson interval.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[allow(missing_docs)]
 pub struct Rate {
-    /// Successes.
     pub successes: u32,
     /// Trials.
     pub n: u32,

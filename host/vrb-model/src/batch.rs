@@ -62,10 +62,9 @@ struct Line {
 
 /// A file that was not run, and why.
 #[derive(Clone, Debug, Serialize)]
+#[allow(missing_docs)]
 pub struct Skipped {
-    /// The file.
     pub file: String,
-    /// Why.
     pub error: String,
 }
 

@@ -17,6 +17,7 @@ use vrb_core::stats::median;
 
 /// Figures of one `bench infer` run.
 #[derive(Clone, Debug, serde::Serialize)]
+#[allow(missing_docs)]
 pub struct InferBench {
     /// Configuration name.
     pub config: String,
@@ -53,7 +54,6 @@ pub struct InferBench {
     pub weight_bytes: usize,
     /// Blob size.
     pub blob_bytes: usize,
-    /// Arena bytes.
     pub arena_bytes: usize,
     /// Largest sum of one operator's arena inputs and output.
     pub peak_pair_bytes: usize,

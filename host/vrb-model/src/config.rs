@@ -3,6 +3,7 @@
 
 /// Sizes of every part of the affordance network.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[allow(missing_docs)]
 pub struct NetConfig {
     /// Name stored in the blob.
     pub name: String,
@@ -26,7 +27,6 @@ pub struct NetConfig {
     pub mlp: usize,
     /// Hidden width of the waypoint MLP.
     pub traj_hidden: usize,
-    /// Waypoints.
     pub waypoints: usize,
     /// Inverse temperature of the spatial soft-argmax.
     pub heat_beta: f32,
@@ -56,20 +56,19 @@ impl NetConfig {
     /// A quarter of the widths, 96 px, 2 layers of width 64: weights under 1 MB,
     /// arena under 256 KB.
     pub fn tiny() -> Self {
+        let paper = Self::paper();
+        let quarter = |w: usize| w / 4;
         Self {
             name: "tiny".into(),
             crop: 96,
-            widths: [16, 32, 64, 128],
-            decoder: [64, 32, 16],
-            head_mid: 10,
-            contacts: 5,
-            d_model: 64,
+            widths: paper.widths.map(quarter),
+            decoder: paper.decoder.map(quarter),
+            d_model: quarter(paper.d_model),
+            mlp: quarter(paper.mlp),
+            traj_hidden: quarter(paper.traj_hidden),
             layers: 2,
             heads: 4,
-            mlp: 256,
-            traj_hidden: 48,
-            waypoints: 5,
-            heat_beta: 1.0,
+            ..paper
         }
     }
 

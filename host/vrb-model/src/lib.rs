@@ -29,6 +29,7 @@ pub mod train;
 
 /// What can go wrong in training; each error names its file or value.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)]
 pub enum TrainError {
     /// Labels or crops that cannot be used.
     #[error("training data: {0}")]
@@ -42,18 +43,11 @@ pub enum TrainError {
     Checkpoint(String),
     /// The loss became NaN or infinite.
     #[error("training diverged at epoch {epoch}, step {step} (loss not finite)")]
-    Diverged {
-        /// Epoch.
-        epoch: usize,
-        /// Step.
-        step: usize,
-    },
+    Diverged { epoch: usize, step: usize },
     /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {
-        /// The file.
         path: std::path::PathBuf,
-        /// The cause.
         source: std::io::Error,
     },
 }

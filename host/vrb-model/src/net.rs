@@ -167,8 +167,8 @@ pub struct Block {
 
 /// The whole affordance network.
 #[derive(Module, Debug)]
+#[allow(missing_docs)]
 pub struct AffordanceNet {
-    /// Encoder.
     pub encoder: Encoder,
     /// Upsampling transposed convs (k4 s2 p1), each with ReLU.
     pub up: Vec<ConvTranspose2d>,

@@ -41,6 +41,7 @@ pub const CROP: usize = 224;
 
 /// The sizes of a released-layout network, read from its tensors.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
 pub struct OfficialConfig {
     /// ResNet18 stage widths (`r3m.convnet.layerN`).
     pub widths: [usize; 4],
@@ -64,7 +65,6 @@ pub struct OfficialConfig {
     pub latent: usize,
     /// Contact points.
     pub contacts: usize,
-    /// Waypoints.
     pub waypoints: usize,
 }
 
@@ -173,12 +173,12 @@ pub struct TokenBlock {
 
 /// The released `Encoder`: position and time embeddings, blocks, final norm.
 #[derive(Module, Debug)]
+#[allow(missing_docs)]
 pub struct TokenEncoder {
     /// `[1, 1, E]` learned position embedding.
     pub pos_embed: Param<Tensor<3>>,
     /// `[1, rows, E]` sinusoidal time table (row 0 is used).
     pub time_pe: Param<Tensor<3>>,
-    /// Blocks.
     pub blocks: Vec<TokenBlock>,
     /// Final norm.
     pub norm: LayerNorm,

@@ -204,8 +204,8 @@ pub fn calibrate_and_build_official(
 /// `vrb-host quantize --checkpoint`: the blob beside the f32 network on the
 /// calibration images (centre squares at 224 px).
 #[derive(Clone, Debug, serde::Serialize)]
+#[allow(missing_docs)]
 pub struct OfficialQuantReport {
-    /// The checkpoint.
     pub checkpoint: String,
     /// Blob size.
     pub blob_bytes: usize,

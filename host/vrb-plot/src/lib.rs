@@ -20,6 +20,7 @@ pub const FONT_CANDIDATES: [&str; 3] = [
 
 /// What can go wrong writing a chart.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)]
 pub enum PlotError {
     /// Nothing to draw.
     #[error("{path}: no finite points to plot")]
@@ -32,7 +33,6 @@ pub enum PlotError {
     Draw {
         /// The chart file.
         path: PathBuf,
-        /// The cause.
         what: String,
     },
     /// The file could not be written.
@@ -40,7 +40,6 @@ pub enum PlotError {
     Io {
         /// The chart file.
         path: PathBuf,
-        /// The cause.
         source: std::io::Error,
     },
 }
@@ -56,8 +55,8 @@ pub struct Series {
 
 /// A line chart.
 #[derive(Clone, Debug)]
+#[allow(missing_docs)]
 pub struct Chart {
-    /// Title.
     pub title: String,
     /// X axis label.
     pub x_label: String,
@@ -65,7 +64,6 @@ pub struct Chart {
     pub y_label: String,
     /// Logarithmic y axis (values must be positive; others are skipped).
     pub log_y: bool,
-    /// The lines.
     pub series: Vec<Series>,
     /// Size in pixels.
     pub size: (u32, u32),

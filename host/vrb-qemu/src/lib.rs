@@ -37,6 +37,7 @@ pub fn firmware_bin(bin: &str) -> PathBuf {
 
 /// What went wrong starting or reaching QEMU.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)]
 pub enum QemuError {
     /// The firmware ELF is not there.
     #[error("firmware ELF {0} not found (build it with `make firmware`)")]
@@ -46,7 +47,6 @@ pub enum QemuError {
     Spawn {
         /// The QEMU binary.
         qemu: String,
-        /// The OS error.
         err: std::io::Error,
     },
     /// Socket trouble.

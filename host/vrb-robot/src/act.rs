@@ -35,6 +35,7 @@ pub struct ImageAffordance {
 
 /// One rejected try.
 #[derive(Clone, Debug, PartialEq, Serialize)]
+#[allow(missing_docs)]
 pub struct Rejected {
     /// Contact index.
     pub contact: usize,
@@ -46,12 +47,12 @@ pub struct Rejected {
     pub travel_scale: f64,
     /// The lifted contact point (base frame, metres), when lifting worked.
     pub contact_m: Option<[f64; 3]>,
-    /// Why.
     pub why: String,
 }
 
 /// A plan and how it was chosen.
 #[derive(Clone, Debug, PartialEq, Serialize)]
+#[allow(missing_docs)]
 pub struct Chosen {
     /// Contact index used.
     pub contact: usize,
@@ -61,7 +62,6 @@ pub struct Chosen {
     pub travel_scale: f64,
     /// The lifted affordance (base frame).
     pub lifted: LiftedAffordance,
-    /// The plan.
     pub plan: Plan,
     /// The tries refused before it.
     pub rejected: Vec<Rejected>,
@@ -198,6 +198,7 @@ impl Choice {
 
 /// A chosen plan as reported (`run`'s `plan` object and its text).
 #[derive(Clone, Debug, PartialEq, Serialize)]
+#[allow(missing_docs)]
 pub struct PlanSummary {
     /// Contact index used.
     pub contact_index: usize,
@@ -215,7 +216,6 @@ pub struct PlanSummary {
     pub travel_scale: f64,
     /// Total duration, seconds.
     pub duration_s: f64,
-    /// The steps.
     pub steps: Vec<StepSummary>,
 }
 

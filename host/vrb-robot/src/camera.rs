@@ -112,19 +112,17 @@ impl Intrinsics {
 
 /// What can go wrong reading a calibration or lifting.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)]
 pub enum CameraError {
     /// A file could not be read.
     #[error("{path}: {source}")]
     Io {
-        /// The file.
         path: PathBuf,
-        /// The cause.
         source: std::io::Error,
     },
     /// A calibration or depth file that is not what it should be.
     #[error("{path}: {what}")]
     Format {
-        /// The file.
         path: PathBuf,
         /// What is wrong, naming the field.
         what: String,
@@ -202,10 +200,9 @@ pub struct CalibrationFile {
 
 /// A checked calibration.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[allow(missing_docs)]
 pub struct Calibration {
-    /// Intrinsics.
     pub intrinsics: Intrinsics,
-    /// Base from camera.
     pub base_from_camera: Isometry3<f64>,
     /// Metres per depth-image count.
     pub depth_unit_m: f64,

@@ -5,6 +5,7 @@ use vrb_core::kin::{Chain, joint_vec};
 
 /// Why a configuration was refused.
 #[derive(Debug, thiserror::Error, PartialEq)]
+#[allow(missing_docs)]
 pub enum FkError {
     /// Wrong number of joint values.
     #[error("--q has {got} values; the chain has {want} joints")]
@@ -19,7 +20,6 @@ pub enum FkError {
     NonFinite {
         /// Position in the list.
         index: usize,
-        /// The value.
         value: f32,
     },
 }

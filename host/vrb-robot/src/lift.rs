@@ -81,12 +81,12 @@ pub struct LiftedContact {
 
 /// An affordance in 3D.
 #[derive(Clone, Debug, PartialEq, Serialize)]
+#[allow(missing_docs)]
 pub struct LiftReport {
     /// The frame of every position.
     pub frame: OutputFrame,
     /// The plane the trajectory was lifted onto.
     pub plane: TrajectoryPlane,
-    /// The contacts.
     pub contacts: Vec<LiftedContact>,
     /// The trajectory's depth (read at its first waypoint), metres.
     pub trajectory_depth_m: f64,

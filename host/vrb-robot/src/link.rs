@@ -40,11 +40,11 @@ pub struct LinkState {
 
 /// What can go wrong on a link.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)]
 pub enum LinkError {
     /// No answer in time.
     #[error("{link}: timed out after {after:?} waiting for {what}")]
     Timeout {
-        /// The link.
         link: String,
         /// What was awaited.
         what: String,
@@ -53,27 +53,16 @@ pub enum LinkError {
     },
     /// The connection is gone.
     #[error("{link}: disconnected: {why}")]
-    Disconnected {
-        /// The link.
-        link: String,
-        /// Why.
-        why: String,
-    },
+    Disconnected { link: String, why: String },
     /// The controller refused a command.
     #[error("{link}: refused: {why}")]
-    Refused {
-        /// The link.
-        link: String,
-        /// Why.
-        why: String,
-    },
+    Refused { link: String, why: String },
     /// The host-side latch is set: nothing is sent until re-armed.
     #[error("e-stop latched: re-arm before sending commands")]
     EStopped,
     /// The arm stopped itself (faults latched on the controller).
     #[error("{link}: the controller is in safe stop (faults {faults:#06x})")]
     SafeStop {
-        /// The link.
         link: String,
         /// Fault bits.
         faults: u16,

@@ -440,6 +440,7 @@ impl Plan {
 
 /// Why a plan was refused; each names the step.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[allow(missing_docs)]
 pub enum PlanError {
     /// A target outside the workspace box.
     #[error(
@@ -449,7 +450,6 @@ pub enum PlanError {
     Workspace {
         /// Step index.
         step: usize,
-        /// Its kind.
         kind: StepKind,
         /// The target.
         point: [f64; 3],
@@ -463,7 +463,6 @@ pub enum PlanError {
     Unreachable {
         /// Step index.
         step: usize,
-        /// Its kind.
         kind: StepKind,
         /// Remaining position error, metres.
         residual_m: f64,
@@ -473,11 +472,9 @@ pub enum PlanError {
     JointLimit {
         /// Step index.
         step: usize,
-        /// Its kind.
         kind: StepKind,
         /// Joint index (0-based).
         joint: usize,
-        /// The value.
         value: f64,
         /// Lower limit.
         lower: f64,
@@ -491,7 +488,6 @@ pub enum PlanError {
     Speed {
         /// Step index.
         step: usize,
-        /// Its kind.
         kind: StepKind,
         /// Joint index.
         joint: usize,

@@ -14,11 +14,11 @@ use vrb_core::kin::{Chain, JointKind, JointSpec, KinError, Limits, MAX_JOINTS};
 
 /// Why a URDF could not become a chain.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)]
 pub enum UrdfError {
     /// The file could not be read or parsed.
     #[error("{path}: {msg}")]
     Parse {
-        /// The file.
         path: String,
         /// urdf-rs's message.
         msg: String,
@@ -26,7 +26,6 @@ pub enum UrdfError {
     /// No link is free of a parent, or more than one is.
     #[error("{path}: expected one root link, found {found:?}")]
     Root {
-        /// The file.
         path: String,
         /// The parentless links.
         found: Vec<String>,
@@ -34,7 +33,6 @@ pub enum UrdfError {
     /// The tip link is not in the file.
     #[error("{path}: no link named {tip:?}")]
     UnknownTip {
-        /// The file.
         path: String,
         /// The requested tip.
         tip: String,
@@ -42,7 +40,6 @@ pub enum UrdfError {
     /// The tree branches and no tip was given.
     #[error("{path}: the tree branches; choose a tip link among {leaves:?}")]
     Branching {
-        /// The file.
         path: String,
         /// Leaf links.
         leaves: Vec<String>,
@@ -52,9 +49,7 @@ pub enum UrdfError {
         "{path}: joint {joint:?} is {kind}; only revolute, continuous, prismatic and fixed are supported"
     )]
     Unsupported {
-        /// The file.
         path: String,
-        /// The joint.
         joint: String,
         /// Its type.
         kind: String,
@@ -62,7 +57,6 @@ pub enum UrdfError {
     /// More moving joints than the core holds, or none.
     #[error("{path}: {n} moving joints between root and tip; the core holds 1 to {max}")]
     JointCount {
-        /// The file.
         path: String,
         /// How many were found.
         n: usize,
@@ -72,9 +66,7 @@ pub enum UrdfError {
     /// A joint's numbers were refused by the core.
     #[error("{path}: joint {joint:?}: {why}")]
     Joint {
-        /// The file.
         path: String,
-        /// The joint.
         joint: String,
         /// What is wrong.
         why: String,

@@ -371,7 +371,7 @@ impl Kitchen {
         &mut self.controller
     }
 
-    /// The controller.
+    /// The controller, read-only (its state and counters).
     pub fn controller(&self) -> &Controller {
         &self.controller
     }

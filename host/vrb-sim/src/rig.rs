@@ -55,17 +55,17 @@ pub struct RigCameraFile {
 /// The file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
 pub struct RigFile {
     /// [`RIG_VERSION`].
     pub version: u32,
-    /// The cameras.
     pub cameras: Vec<RigCameraFile>,
 }
 
 /// One checked camera.
 #[derive(Clone, Debug, PartialEq)]
+#[allow(missing_docs)]
 pub struct RigCamera {
-    /// Its name.
     pub name: String,
     /// The tasks whose region it sees.
     pub tasks: Vec<Task>,

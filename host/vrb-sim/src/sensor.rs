@@ -91,8 +91,8 @@ impl RgbNoise {
 
 /// Both halves of an RGB-D sensor.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
 pub struct SensorNoise {
-    /// Depth.
     pub depth: DepthNoise,
     /// Colour.
     pub rgb: RgbNoise,

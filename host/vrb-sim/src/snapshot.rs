@@ -12,10 +12,10 @@ use crate::{Kitchen, Layers, Renderer, Rendering, SceneId, SimError, Task, Visua
 
 /// What to render.
 #[derive(Clone, Debug)]
+#[allow(missing_docs)]
 pub struct SnapshotSpec {
     /// The task whose state and object box are reported.
     pub task: Task,
-    /// The scene.
     pub scene: SceneId,
     /// A rig camera (`fixtures/kitchen/cameras.json`: its pose, size and
     /// the arm's observation posture) or a scene camera of the model.
@@ -162,8 +162,8 @@ impl Snapshot {
 
 /// `sim render`'s report.
 #[derive(Clone, Debug, Serialize)]
+#[allow(missing_docs)]
 pub struct SnapshotReport {
-    /// The task.
     pub task: &'static str,
     /// The scene, as `SceneId` prints.
     pub scene: String,

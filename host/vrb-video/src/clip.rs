@@ -162,10 +162,10 @@ fn write_jpeg(path: &Path, rgb: &[u8], w: u32, h: u32, q: u8) -> Result<(), SimE
 }
 
 /// Everything a clip needs besides the scene: its plan, target and folders.
+#[allow(missing_docs)]
 pub struct ClipJob<'a> {
     /// The clip's video id.
     pub video: VideoId,
-    /// The plan.
     pub plan: &'a Script,
     /// Index of the target part in the scene.
     pub target: usize,

@@ -101,12 +101,12 @@ pub struct Materials {
 
 /// One generated object.
 #[derive(Clone, Debug, Serialize)]
+#[allow(missing_docs)]
 pub struct Furniture {
     /// Root body name (`vw_<index>`).
     pub name: String,
     /// What it is.
     pub kind: Kind,
-    /// Its handle.
     pub handle: Handle,
     /// Width, depth, height, metres.
     pub size: [f64; 3],
@@ -118,7 +118,6 @@ pub struct Furniture {
     pub travel: f64,
     /// Carried things' horizontal shift, metres.
     pub shift: [f64; 2],
-    /// Materials.
     pub materials: Materials,
 }
 

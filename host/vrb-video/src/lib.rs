@@ -137,8 +137,8 @@ impl RunPaths {
 
 /// Which scene and target a clip used.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[allow(missing_docs)]
 pub struct ClipUse {
-    /// The video.
     pub video_id: String,
     /// The scene's index in the run.
     pub scene: usize,

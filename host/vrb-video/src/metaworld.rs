@@ -32,120 +32,53 @@ pub struct Entry {
     pub noun: &'static str,
 }
 
-/// The objects used, facing -y (toward the person) as in metaworld's scenes.
+/// The objects used, facing -y (toward the person) as in metaworld's scenes:
+/// kind, [dependency file, body file, moving body], grip point, grip,
+/// travel, narration.
+#[rustfmt::skip]
 pub const ENTRIES: [Entry; 9] = [
-    Entry {
-        kind: "drawer",
-        deps: "drawer_dependencies",
-        body_file: "drawer",
-        moving: "drawer_link",
-        grip_local: [0.0, -0.15, 0.0],
-        grip: Grip::HorizontalBar,
-        travel: (0.0, -0.13),
-        verb: "open",
-        noun: "drawer",
-    },
-    Entry {
-        kind: "faucet",
-        deps: "faucet_dependencies",
-        body_file: "faucet",
-        moving: "faucet_link2",
-        grip_local: [0.0, -0.17, 0.0],
-        grip: Grip::Knob,
-        travel: (0.0, 1.0),
-        verb: "turn-on",
-        noun: "tap",
-    },
-    Entry {
-        kind: "sliding-window",
-        deps: "window_dependencies",
-        body_file: "window_horiz",
-        moving: "windowb_a",
-        grip_local: [-0.014, -0.095, 0.0],
-        grip: Grip::VerticalBar,
-        travel: (0.0, 0.15),
-        verb: "open",
-        noun: "window",
-    },
-    Entry {
-        kind: "lever",
-        deps: "lever_dependencies",
-        body_file: "lever",
-        moving: "lever_link1",
-        grip_local: [0.0, -0.2, 0.0],
-        grip: Grip::Knob,
-        travel: (0.0, 1.1),
-        verb: "pull",
-        noun: "lever",
-    },
-    Entry {
-        kind: "handle-press",
-        deps: "handle_press_dependencies",
-        body_file: "handle_press",
-        moving: "handle_link",
-        grip_local: [0.0, -0.166, 0.01],
-        grip: Grip::HorizontalBar,
-        travel: (0.0, -0.08),
-        verb: "press",
-        noun: "handle",
-    },
-    Entry {
-        kind: "button-box",
-        deps: "buttonbox_dependencies",
-        body_file: "buttonbox",
-        moving: "button",
-        grip_local: [0.0, -0.19, 0.0],
-        grip: Grip::Press,
-        travel: (0.0, -0.04),
-        verb: "press",
-        noun: "button",
-    },
-    Entry {
-        kind: "coffee-machine",
-        deps: "coffeemachine_dependencies",
-        body_file: "coffeemachine",
-        moving: "cmbutton",
-        grip_local: [0.0, -0.22, 0.3],
-        grip: Grip::Press,
-        travel: (0.0, 0.025),
-        verb: "press",
-        noun: "coffee-machine",
-    },
-    Entry {
-        kind: "laptop",
-        deps: "laptop_dependencies",
-        body_file: "laptop",
-        moving: "laptoplid_link",
-        grip_local: [0.0, 0.0, 0.29],
-        grip: Grip::HorizontalBar,
-        travel: (0.0, 1.2),
-        verb: "close",
-        noun: "laptop",
-    },
-    Entry {
-        kind: "door-lock",
-        deps: "doorlock_dependencies",
-        body_file: "doorlockA",
-        moving: "lock_link",
-        grip_local: [0.09, -0.04, 0.0],
-        grip: Grip::Pinch,
-        travel: (0.0, 1.2),
-        verb: "turn",
-        noun: "lock",
-    },
+    entry("drawer", ["drawer_dependencies", "drawer", "drawer_link"], [0.0, -0.15, 0.0], Grip::HorizontalBar, (0.0, -0.13), ("open", "drawer")),
+    entry("faucet", ["faucet_dependencies", "faucet", "faucet_link2"], [0.0, -0.17, 0.0], Grip::Knob, (0.0, 1.0), ("turn-on", "tap")),
+    entry("sliding-window", ["window_dependencies", "window_horiz", "windowb_a"], [-0.014, -0.095, 0.0], Grip::VerticalBar, (0.0, 0.15), ("open", "window")),
+    entry("lever", ["lever_dependencies", "lever", "lever_link1"], [0.0, -0.2, 0.0], Grip::Knob, (0.0, 1.1), ("pull", "lever")),
+    entry("handle-press", ["handle_press_dependencies", "handle_press", "handle_link"], [0.0, -0.166, 0.01], Grip::HorizontalBar, (0.0, -0.08), ("press", "handle")),
+    entry("button-box", ["buttonbox_dependencies", "buttonbox", "button"], [0.0, -0.19, 0.0], Grip::Press, (0.0, -0.04), ("press", "button")),
+    entry("coffee-machine", ["coffeemachine_dependencies", "coffeemachine", "cmbutton"], [0.0, -0.22, 0.3], Grip::Press, (0.0, 0.025), ("press", "coffee-machine")),
+    entry("laptop", ["laptop_dependencies", "laptop", "laptoplid_link"], [0.0, 0.0, 0.29], Grip::HorizontalBar, (0.0, 1.2), ("close", "laptop")),
+    entry("door-lock", ["doorlock_dependencies", "doorlockA", "lock_link"], [0.09, -0.04, 0.0], Grip::Pinch, (0.0, 1.2), ("turn", "lock")),
 ];
+
+/// One row of [`ENTRIES`].
+const fn entry(
+    kind: &'static str,
+    [deps, body_file, moving]: [&'static str; 3],
+    grip_local: [f64; 3],
+    grip: Grip,
+    travel: (f64, f64),
+    (verb, noun): (&'static str, &'static str),
+) -> Entry {
+    Entry {
+        kind,
+        deps,
+        body_file,
+        moving,
+        grip_local,
+        grip,
+        travel,
+        verb,
+        noun,
+    }
+}
 
 impl Entry {
     /// The dependency file (meshes, materials, defaults).
     pub fn deps_path(&self, root: &Path) -> PathBuf {
-        root.join("objects/assets")
-            .join(format!("{}.xml", self.deps))
+        asset(root, self.deps)
     }
 
     /// The body file.
     pub fn body_path(&self, root: &Path) -> PathBuf {
-        root.join("objects/assets")
-            .join(format!("{}.xml", self.body_file))
+        asset(root, self.body_file)
     }
 
     /// The body of the object placed at `pos` with yaw `yaw` (rad), wrapped
@@ -189,31 +122,19 @@ impl Entry {
     /// (relative to `objects/`).
     pub fn files(&self, root: &Path) -> Result<Vec<PathBuf>, SimError> {
         let mut out = vec![self.deps_path(root), self.body_path(root)];
-        for f in [self.deps_path(root), self.body_path(root)] {
-            let text = std::fs::read_to_string(&f).map_err(|e| {
-                SimError::Assets(format!(
-                    "{}: {e} (run `make setup`, or set {})",
-                    f.display(),
-                    crate::ASSETS_ENV
-                ))
-            })?;
+        for text in self.texts(root)? {
             for rel in attribute_values(&text, "file") {
                 out.push(root.join("objects").join(rel));
             }
         }
         Ok(out)
     }
-}
 
-impl Entry {
     /// Every `name` its two files define: two objects can share a scene
     /// only when these are disjoint (MuJoCo names are global).
     pub fn names(&self, root: &Path) -> Result<Vec<String>, SimError> {
         let mut out = Vec::new();
-        for f in [self.deps_path(root), self.body_path(root)] {
-            let text = std::fs::read_to_string(&f).map_err(|e| {
-                SimError::Assets(format!("{}: {e} (run `make setup`)", f.display()))
-            })?;
+        for text in self.texts(root)? {
             out.extend(
                 attribute_values(&text, "name")
                     .into_iter()
@@ -222,6 +143,25 @@ impl Entry {
         }
         Ok(out)
     }
+
+    /// The texts of its two MJCF files.
+    fn texts(&self, root: &Path) -> Result<[String; 2], SimError> {
+        let read = |f: PathBuf| {
+            std::fs::read_to_string(&f).map_err(|e| {
+                SimError::Assets(format!(
+                    "{}: {e} (run `make setup`, or set {})",
+                    f.display(),
+                    crate::ASSETS_ENV
+                ))
+            })
+        };
+        Ok([read(self.deps_path(root))?, read(self.body_path(root))?])
+    }
+}
+
+/// `objects/assets/<name>.xml` under the metaworld root.
+fn asset(root: &Path, name: &str) -> PathBuf {
+    root.join("objects/assets").join(format!("{name}.xml"))
 }
 
 /// The values of every `name="..."` attribute in an XML text.

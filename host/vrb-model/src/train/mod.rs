@@ -71,6 +71,7 @@ impl TrainConfig {
 
 /// What a checkpoint records besides the weights.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
 pub struct RunState {
     /// Network configuration name.
     pub config: String,
@@ -78,7 +79,6 @@ pub struct RunState {
     pub epoch: usize,
     /// Optimiser steps taken.
     pub step: usize,
-    /// The seed.
     pub seed: u64,
     /// Batch size.
     pub batch: usize,
@@ -341,12 +341,12 @@ pub fn load_run(run: &Path, device: &Device) -> Result<(AffordanceNet, NetConfig
 
 /// Progress during an epoch.
 #[derive(Clone, Copy, Debug)]
+#[allow(missing_docs)]
 pub struct StepProgress {
     /// Epoch (1-based).
     pub epoch: usize,
     /// Steps done in the epoch.
     pub step_in_epoch: usize,
-    /// Steps per epoch.
     pub steps_per_epoch: usize,
     /// Last batch loss.
     pub loss: f64,
