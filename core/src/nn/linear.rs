@@ -61,15 +61,27 @@ pub fn linear_check(
 
 /// Shared loop over `rows`: accumulate a block of rows at a time and hand
 /// the block's accumulators to `emit(row - rows.start, acc, table)`.
-fn run(
+/// Checks the share, then hands each block's accumulators to `emit` with
+/// the block's part of `output`.
+#[allow(clippy::too_many_arguments)]
+fn run<T>(
     isa: Isa,
     a: &LinearArgs,
     input: &[i8],
     weights: &[i8],
     rows: Range<usize>,
+    output: &mut [T],
     scratch: &mut [i32],
-    mut emit: impl FnMut(usize, &[i32], &RequantTable),
+    mut emit: impl FnMut(&[i32], &RequantTable, &mut [T]),
 ) -> Result<(), NnError> {
+    check_share(
+        a,
+        input.len(),
+        weights.len(),
+        &rows,
+        output.len(),
+        scratch.len(),
+    )?;
     let block = block_rows(a.cin);
     let (patch_words, rest) = scratch.split_at_mut((block * a.cin).div_ceil(2));
     let (wsum, rest) = rest.split_at_mut(a.cout);
@@ -92,7 +104,9 @@ fn run(
             a.cout,
             acc,
         )?;
-        emit(r - rows.start, &acc[..np * a.cout], &table);
+        let at = (r - rows.start) * a.cout;
+        let acc = &acc[..np * a.cout];
+        emit(acc, &table, &mut output[at..at + acc.len()]);
         r += np;
     }
     Ok(())
@@ -136,18 +150,18 @@ pub fn linear_s8_rows(
     output: &mut [i8],
     scratch: &mut [i32],
 ) -> Result<(), NnError> {
-    check_share(
+    run(
+        isa,
         a,
-        input.len(),
-        weights.len(),
-        &rows,
-        output.len(),
-        scratch.len(),
-    )?;
-    run(isa, a, input, weights, rows, scratch, |r, acc, table| {
-        let out = &mut output[r * a.cout..r * a.cout + acc.len()];
-        requant_rows(isa, acc, a.cout, table, a.out_zp, a.act, out);
-    })
+        input,
+        weights,
+        rows,
+        output,
+        scratch,
+        |acc, table, out| {
+            requant_rows(isa, acc, a.cout, table, a.out_zp, a.act, out);
+        },
+    )
 }
 
 /// Linear layer with int32 output (`q = out_zp + requantize(acc + bias)`, saturating).
@@ -173,21 +187,21 @@ pub fn linear_s8_s32_rows(
     output: &mut [i32],
     scratch: &mut [i32],
 ) -> Result<(), NnError> {
-    check_share(
+    run(
+        isa,
         a,
-        input.len(),
-        weights.len(),
-        &rows,
-        output.len(),
-        scratch.len(),
-    )?;
-    run(isa, a, input, weights, rows, scratch, |r, acc, _| {
-        let out = &mut output[r * a.cout..r * a.cout + acc.len()];
-        for (j, (o, &v)) in out.iter_mut().zip(acc).enumerate() {
-            let (bias, m) = a.params.get(j % a.cout);
-            *o = requantize(v.saturating_add(bias), m).saturating_add(a.out_zp);
-        }
-    })
+        input,
+        weights,
+        rows,
+        output,
+        scratch,
+        |acc, _, out| {
+            for (j, (o, &v)) in out.iter_mut().zip(acc).enumerate() {
+                let (bias, m) = a.params.get(j % a.cout);
+                *o = requantize(v.saturating_add(bias), m).saturating_add(a.out_zp);
+            }
+        },
+    )
 }
 
 #[cfg(test)]

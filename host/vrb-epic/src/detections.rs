@@ -182,16 +182,7 @@ impl HandDetection {
 /// bytes), atomically. Entry i must be frame i + 1.
 pub fn write_pickle(path: &Path, frames: &[Detections]) -> Result<(), EpicError> {
     for (i, d) in frames.iter().enumerate() {
-        if d.frame_number != i as i32 + 1 {
-            return Err(EpicError::format(
-                path,
-                format!(
-                    "entry {i} holds frame {} (must be {})",
-                    d.frame_number,
-                    i + 1
-                ),
-            ));
-        }
+        check_frame_number(path, i, d)?;
     }
     let list = Value::List(
         frames
@@ -202,6 +193,21 @@ pub fn write_pickle(path: &Path, frames: &[Detections]) -> Result<(), EpicError>
     let bytes = serde_pickle::value_to_vec(&list, SerOptions::new())
         .map_err(|e| EpicError::format(path, format!("pickling: {e}")))?;
     write_atomic(path, &bytes)
+}
+
+/// Entry `i` of a detections pickle must be frame `i + 1`.
+fn check_frame_number(path: &Path, i: usize, d: &Detections) -> Result<(), EpicError> {
+    if d.frame_number == i as i32 + 1 {
+        return Ok(());
+    }
+    Err(EpicError::format(
+        path,
+        format!(
+            "entry {i}: frame_number {} (expected {})",
+            d.frame_number,
+            i + 1
+        ),
+    ))
 }
 
 /// Reads a video's detections pickle (any pickle protocol), checking that
@@ -246,16 +252,7 @@ pub fn parse_pickle(path: &Path, bytes: &[u8]) -> Result<Vec<Detections>, EpicEr
             let d = Detections::decode(b.as_slice()).map_err(|e| {
                 EpicError::format(path, format!("entry {i}: not a Detections message: {e}"))
             })?;
-            if d.frame_number != i as i32 + 1 {
-                return Err(EpicError::format(
-                    path,
-                    format!(
-                        "entry {i}: frame_number {} (expected {})",
-                        d.frame_number,
-                        i + 1
-                    ),
-                ));
-            }
+            check_frame_number(path, i, &d)?;
             Ok(d)
         })
         .collect()

@@ -334,6 +334,22 @@ pub struct Target<'a> {
     pub grasps: Grasps,
 }
 
+impl Target<'static> {
+    /// `prior` on `task` in the default scene with every grasp, no model
+    /// (set `engine` for the priors that need one).
+    pub fn new(task: Task, prior: PriorKind, seed: u64) -> Self {
+        Target {
+            task,
+            prior,
+            engine: None,
+            scene: SceneId::Default,
+            scene_name: SceneId::Default.name(),
+            seed,
+            grasps: Grasps::All,
+        }
+    }
+}
+
 impl Target<'_> {
     /// How plans are chosen: for handles, with this target's grasps.
     pub fn choice(&self) -> Choice {

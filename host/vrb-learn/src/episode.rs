@@ -146,19 +146,12 @@ impl SimWorld {
         radius_m: f64,
     ) -> Result<(RgbImage, Option<PixelBox>, HandleTruth), WorldError> {
         let cam = self.camera_for(task)?;
-        let mut k = self
-            .kitchen
-            .take()
-            .ok_or_else(|| WorldError("the kitchen was lost".into()))?;
-        let o = self
-            .capture(&mut k, &cam, task, scene, seed, false)
-            .and_then(|o| {
-                let r = self.renderer(&k, cam.size())?;
-                let t = handle_truth(&mut k, r, task, radius_m).map_err(werr)?;
-                Ok((o, t))
-            });
-        self.kitchen = Some(k);
-        let (o, t) = o?;
+        let (o, t) = self.with_kitchen(|w, k| {
+            let o = w.capture(k, &cam, task, scene, seed, false)?;
+            let r = w.renderer(k, cam.size())?;
+            let t = handle_truth(k, r, task, radius_m).map_err(werr)?;
+            Ok((o, t))
+        })?;
         let crop = o.object_box.map(|b| square_crop(b, cam.size()));
         Ok((o.rgb, crop, t))
     }
@@ -174,15 +167,24 @@ impl SimWorld {
         at_goal: bool,
     ) -> Result<(RgbImage, Option<PixelBox>), WorldError> {
         let cam = self.camera_for(task)?;
+        let o = self.with_kitchen(|w, k| w.capture(k, &cam, task, scene, seed, at_goal))?;
+        let crop = o.object_box.map(|b| square_crop(b, cam.size()));
+        Ok((o.rgb, crop))
+    }
+
+    /// `f` with the kitchen lent out of the world (the renderers and the
+    /// rig stay borrowable beside it); the kitchen is put back either way.
+    fn with_kitchen<T>(
+        &mut self,
+        f: impl FnOnce(&mut Self, &mut Kitchen) -> Result<T, WorldError>,
+    ) -> Result<T, WorldError> {
         let mut k = self
             .kitchen
             .take()
-            .ok_or_else(|| WorldError("the kitchen was lost".into()))?;
-        let o = self.capture(&mut k, &cam, task, scene, seed, at_goal);
+            .ok_or_else(|| WorldError("the kitchen was lost in an earlier episode".into()))?;
+        let r = f(self, &mut k);
         self.kitchen = Some(k);
-        let o = o?;
-        let crop = o.object_box.map(|b| square_crop(b, cam.size()));
-        Ok((o.rgb, crop))
+        r
     }
 
     /// The goal image alone.
@@ -365,22 +367,57 @@ pub fn run_source(
     execute_plan: bool,
 ) -> Result<Episode, WorldError> {
     let cam = world.camera_for(spec.task)?;
-    let mut kitchen = world
-        .kitchen
-        .take()
-        .ok_or_else(|| WorldError("the kitchen was lost in an earlier episode".into()))?;
-    let r = episode_in(
-        world,
-        &mut kitchen,
-        &cam,
-        source,
-        spec,
-        cfg,
-        choice,
-        execute_plan,
-    );
-    world.kitchen = Some(kitchen);
-    r
+    world.with_kitchen(|world, kitchen| {
+        let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
+        let obs = world.capture(kitchen, &cam, spec.task, spec.scene, spec.seed, false)?;
+        let Some(crop) = trial_crop(spec, &obs, cam.size(), &mut rng) else {
+            return Err(WorldError(format!(
+                "the {} is not in the `{}` camera's view: give a crop box",
+                spec.task.name(),
+                cam.name
+            )));
+        };
+        let mut ep = Episode::begun(kitchen, spec.task, crop, &obs, &cam.name);
+        let proposal = match source {
+            Source::Prior { kind, engine } => {
+                propose(*kind, *engine, &obs.rgb, crop, spec.contact_sigma, &mut rng)
+            }
+            Source::Fixed {
+                crop: from,
+                affordance,
+            } => Ok(move_to_crop(affordance, *from, crop)),
+        };
+        match proposal {
+            Ok(a) => ep.affordance = a,
+            Err(e) => {
+                ep.failure = Some(format!("prior: {e}"));
+                return Ok(ep);
+            }
+        }
+        let calib = spec.calibration.as_ref().unwrap_or(&obs.calibration);
+        let plan = plan_from_home(
+            kitchen,
+            calib,
+            &obs,
+            &ep.affordance,
+            (cfg, choice),
+            &mut rng,
+        );
+        let chosen = match plan {
+            Ok(c) => c,
+            Err((why, rejected)) => {
+                ep.failure = Some(why);
+                ep.rejected = rejected;
+                return Ok(ep);
+            }
+        };
+        ep.rejected = chosen.rejected.clone();
+        if execute_plan {
+            run_plan(world, kitchen, &cam, spec, &chosen, &obs, &mut ep)?;
+        }
+        ep.chosen = Some(chosen);
+        Ok(ep)
+    })
 }
 
 /// The crop of this trial: the given one, or the detector's box squared
@@ -397,67 +434,6 @@ fn trial_crop(
     } else {
         base
     })
-}
-
-#[allow(clippy::too_many_arguments)]
-fn episode_in(
-    world: &mut SimWorld,
-    kitchen: &mut Kitchen,
-    cam: &RigCamera,
-    source: &Source,
-    spec: &EpisodeSpec,
-    cfg: &PrimitiveConfig,
-    choice: &Choice,
-    execute_plan: bool,
-) -> Result<Episode, WorldError> {
-    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
-    let obs = world.capture(kitchen, cam, spec.task, spec.scene, spec.seed, false)?;
-    let Some(crop) = trial_crop(spec, &obs, cam.size(), &mut rng) else {
-        return Err(WorldError(format!(
-            "the {} is not in the `{}` camera's view: give a crop box",
-            spec.task.name(),
-            cam.name
-        )));
-    };
-    let mut ep = Episode::begun(kitchen, spec.task, crop, &obs, &cam.name);
-    let proposal = match source {
-        Source::Prior { kind, engine } => {
-            propose(*kind, *engine, &obs.rgb, crop, spec.contact_sigma, &mut rng)
-        }
-        Source::Fixed {
-            crop: from,
-            affordance,
-        } => Ok(move_to_crop(affordance, *from, crop)),
-    };
-    match proposal {
-        Ok(a) => ep.affordance = a,
-        Err(e) => {
-            ep.failure = Some(format!("prior: {e}"));
-            return Ok(ep);
-        }
-    }
-    let calib = spec.calibration.as_ref().unwrap_or(&obs.calibration);
-    let chosen = match plan_from_home(
-        kitchen,
-        calib,
-        &obs,
-        &ep.affordance,
-        (cfg, choice),
-        &mut rng,
-    ) {
-        Ok(c) => c,
-        Err((why, rejected)) => {
-            ep.failure = Some(why);
-            ep.rejected = rejected;
-            return Ok(ep);
-        }
-    };
-    ep.rejected = chosen.rejected.clone();
-    if execute_plan {
-        run_plan(world, kitchen, cam, spec, &chosen, &obs, &mut ep)?;
-    }
-    ep.chosen = Some(chosen);
-    Ok(ep)
 }
 
 impl Episode {

@@ -250,7 +250,7 @@ pub fn cumulative_successes(records: &[Record]) -> Vec<(f64, f64)> {
 mod tests {
     use super::*;
     use crate::prior::PriorKind;
-    use vrb_sim::{SceneId, Task};
+    use vrb_sim::Task;
 
     fn rec(index: u64, change: f64, goal: f64) -> Record {
         let mut r: Record = serde_json::from_str(&format!(
@@ -274,15 +274,7 @@ mod tests {
         let by_goal: Vec<u64> = rank(&rs, Ranking::Goal).iter().map(|r| r.index).collect();
         assert_eq!(by_goal, vec![2, 0, 1]);
         let plan = LoopPlan {
-            target: Target {
-                task: Task::Light,
-                prior: PriorKind::Random,
-                engine: None,
-                scene: SceneId::Default,
-                scene_name: "default".into(),
-                seed: 0,
-                grasps: vrb_robot::act::Grasps::All,
-            },
+            target: Target::new(Task::Light, PriorKind::Random, 0),
             n0: 4,
             ns: 3,
             iterations: 2,

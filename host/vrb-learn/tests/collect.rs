@@ -6,7 +6,7 @@
 use vrb_learn::collect::{CollectPlan, Target, collect, collect_shard};
 use vrb_learn::episode::SimWorld;
 use vrb_learn::prior::PriorKind;
-use vrb_sim::{SceneId, Task};
+use vrb_sim::Task;
 
 #[test]
 fn a_collection_resumes_where_it_stopped() {
@@ -14,15 +14,7 @@ fn a_collection_resumes_where_it_stopped() {
     let base = base_guard.path().join("base");
     let mut world = SimWorld::new(None).unwrap();
     let plan = |n| CollectPlan {
-        target: Target {
-            task: Task::Light,
-            prior: PriorKind::Random,
-            engine: None,
-            scene: SceneId::Default,
-            scene_name: "default".into(),
-            seed: 11,
-            grasps: vrb_robot::act::Grasps::All,
-        },
+        target: Target::new(Task::Light, PriorKind::Random, 11),
         episodes: n,
     };
     let (a, b) = (base.join("a"), base.join("b"));

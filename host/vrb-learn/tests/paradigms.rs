@@ -22,13 +22,8 @@ fn model() -> Engine {
 /// VRB with the tiny model on the light switch, default scene.
 fn target(engine: &Engine, seed: u64) -> Target<'_> {
     Target {
-        task: Task::Light,
-        prior: PriorKind::Vrb,
         engine: Some(engine),
-        scene: SceneId::Default,
-        scene_name: "default".into(),
-        seed,
-        grasps: vrb_robot::act::Grasps::All,
+        ..Target::new(Task::Light, PriorKind::Vrb, seed)
     }
 }
 
