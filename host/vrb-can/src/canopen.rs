@@ -277,10 +277,7 @@ pub enum SdoReply {
 
 /// Decodes an SDO server-to-client frame.
 pub fn sdo_reply(f: &Frame) -> Result<SdoReply, String> {
-    let d = f.data();
-    if d.len() != 8 {
-        return Err(format!("SDO answer {f:?}: {} bytes, expected 8", d.len()));
-    }
+    let d: [u8; 8] = f.payload("SDO answer")?;
     let o = Object {
         index: u16::from_le_bytes([d[1], d[2]]),
         sub: d[3],
@@ -329,10 +326,7 @@ pub struct Emcy {
 impl Emcy {
     /// Decodes an EMCY frame of `node`.
     pub fn decode(node: NodeId, f: &Frame) -> Result<Self, String> {
-        let d = f.data();
-        if d.len() != 8 {
-            return Err(format!("EMCY {f:?}: {} bytes, expected 8", d.len()));
-        }
+        let d: [u8; 8] = f.payload("EMCY")?;
         Ok(Self {
             node,
             code: u16::from_le_bytes([d[0], d[1]]),

@@ -49,6 +49,13 @@ impl Frame {
         &self.data[..self.len as usize]
     }
 
+    /// The data as exactly `N` bytes; the error names the frame as `what`.
+    pub fn payload<const N: usize>(&self, what: &str) -> Result<[u8; N], String> {
+        self.data()
+            .try_into()
+            .map_err(|_| format!("{what} {self:?}: {} bytes, expected {N}", self.len))
+    }
+
     /// Bits on the wire without stuffing (SOF, id, control, data, CRC, ACK, EOF, IFS).
     pub fn wire_bits(&self) -> u32 {
         47 + 8 * self.len as u32
@@ -68,6 +75,17 @@ impl fmt::Debug for Frame {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_payload_of_the_wrong_length_is_refused_naming_the_frame() {
+        let f = Frame::new(0x181, &[1, 2, 3]).unwrap();
+        assert_eq!(f.payload::<3>("TPDO1"), Ok([1, 2, 3]));
+        let e = f.payload::<6>("TPDO1").unwrap_err();
+        assert!(
+            e.starts_with("TPDO1 ") && e.ends_with(": 3 bytes, expected 6"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn ids_and_lengths_are_checked() {

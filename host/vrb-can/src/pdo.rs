@@ -58,10 +58,7 @@ impl Rpdo1 {
 
     /// Decodes (a drive's view).
     pub fn decode(f: &Frame) -> Result<Self, String> {
-        let d = f.data();
-        if d.len() != 4 {
-            return Err(format!("RPDO1 {f:?}: {} bytes, expected 4", d.len()));
-        }
+        let d: [u8; 4] = f.payload("RPDO1")?;
         Ok(Self {
             controlword: u16::from_le_bytes([d[0], d[1]]),
             target_torque: i16::from_le_bytes([d[2], d[3]]),
@@ -88,10 +85,7 @@ impl Tpdo1 {
 
     /// From its frame; the error names what is wrong with it.
     pub fn decode(f: &Frame) -> Result<Self, String> {
-        let d = f.data();
-        if d.len() != 6 {
-            return Err(format!("TPDO1 {f:?}: {} bytes, expected 6", d.len()));
-        }
+        let d: [u8; 6] = f.payload("TPDO1")?;
         Ok(Self {
             statusword: u16::from_le_bytes([d[0], d[1]]),
             position: i32::from_le_bytes([d[2], d[3], d[4], d[5]]),
@@ -118,10 +112,7 @@ impl Tpdo2 {
 
     /// From its frame; the error names what is wrong with it.
     pub fn decode(f: &Frame) -> Result<Self, String> {
-        let d = f.data();
-        if d.len() != 6 {
-            return Err(format!("TPDO2 {f:?}: {} bytes, expected 6", d.len()));
-        }
+        let d: [u8; 6] = f.payload("TPDO2")?;
         Ok(Self {
             velocity: i32::from_le_bytes([d[0], d[1], d[2], d[3]]),
             torque: i16::from_le_bytes([d[4], d[5]]),

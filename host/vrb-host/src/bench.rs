@@ -3,7 +3,7 @@
 use anyhow::Context;
 use std::path::{Path, PathBuf};
 
-use clap::{Args, ValueEnum};
+use clap::{Args, Subcommand, ValueEnum};
 use vrb_core::nn::Isa;
 use vrb_model::bench::Weights;
 use vrb_model::predict::Engine;
@@ -52,7 +52,7 @@ impl IsaChoice {
 pub struct InferArgs {
     /// Network configuration.
     #[arg(long, value_enum, default_value = "paper")]
-    config: crate::ConfigChoice,
+    config: crate::train::ConfigChoice,
     /// int8 kernel path.
     #[arg(long, value_enum, default_value = "auto")]
     isa: IsaChoice,
@@ -117,5 +117,50 @@ fn weights(path: &Path, blob: Option<&Path>) -> anyhow::Result<Weights> {
             "--weights {}: f32 weights (.safetensors or .pth.tar), not an int8 blob (give it as --blob)",
             path.display()
         )),
+    }
+}
+
+#[derive(Subcommand)]
+pub enum BenchCmd {
+    /// int8 engine vs burn f32: latency, MACs, bytes (one thread unless --threads).
+    Infer(InferArgs),
+    /// Simulator speed: physics steps/s, environment steps/s with a 128x128
+    /// RGB-D render, human-video generator frames/s.
+    SimSpeed {
+        /// Length of each measurement (1.0: a few seconds each).
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The extraction's speed: frames/s of the whole pipeline, homography pairs/s per core.
+    Extract(crate::extract::RunArgs),
+    /// The simulation table: per task and prior, collect episodes on the
+    /// held-out scene and re-run the k-NN top K (success rate, 95 % interval).
+    Sim(crate::learn::BenchSimArgs),
+    /// Affordance quality without a robot: a prior's contacts on the
+    /// kitchen's rig images against the handles' true regions.
+    Affordance(crate::learn::BenchAffordanceArgs),
+    /// The links: host<->firmware round trip and state rate over QEMU's
+    /// emulated UART, CAN frames encoded/decoded per second, the CANopen
+    /// master's cycle, planning time per primitive.
+    Link(crate::robot::LinkArgs),
+    /// Time per full 7-DoF Cartesian control cycle of vrb-core on this CPU.
+    Control(crate::robot::ControlArgs),
+}
+
+/// Runs a `bench` command.
+pub fn run(what: BenchCmd) -> anyhow::Result<()> {
+    match what {
+        BenchCmd::Extract(args) => crate::extract::bench(args),
+        BenchCmd::Sim(args) => crate::learn::bench_sim(args),
+        BenchCmd::Affordance(args) => crate::learn::bench_affordance(args),
+        BenchCmd::SimSpeed { scale, json } => crate::sim::bench_sim_speed(scale, json),
+        BenchCmd::Infer(args) => infer(args, &|| {
+            crate::alloc_count::THREAD_ALLOCATED.with(|c| c.get())
+        }),
+        BenchCmd::Link(args) => crate::robot::bench_link(args),
+        BenchCmd::Control(args) => crate::robot::bench_control(args),
     }
 }

@@ -1,7 +1,7 @@
 //! `vrb-host demo-blob` and `expect`: random-weight blobs and the firmware
 //! self-test's expectation.
 
-use crate::write_atomic;
+use crate::output::write_atomic;
 use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
@@ -11,7 +11,7 @@ use std::path::PathBuf;
 pub(crate) struct DemoBlobArgs {
     /// Network configuration.
     #[arg(long, value_enum, default_value = "tiny")]
-    config: crate::ConfigChoice,
+    config: crate::train::ConfigChoice,
     /// Output `.vrbq` file.
     #[arg(long)]
     out: PathBuf,

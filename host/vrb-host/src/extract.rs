@@ -4,7 +4,6 @@ use anyhow::Context;
 use std::path::PathBuf;
 
 use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
 use vrb_extract::pipeline::{Config, Summary};
 
 /// `extract`: the pipeline, or one of its helpers.
@@ -128,18 +127,6 @@ fn print_summary(s: &Summary, json: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn progress_bar(what: &str) -> ProgressBar {
-    let pb = ProgressBar::new(0);
-    pb.set_style(
-        ProgressStyle::with_template(
-            "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} videos {msg} (eta {eta})",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    pb.set_prefix(what.to_string());
-    pb
-}
-
 /// Runs an `extract` command.
 pub fn run(cmd: ExtractCmd) -> anyhow::Result<()> {
     match cmd.sub {
@@ -180,7 +167,7 @@ pub fn run(cmd: ExtractCmd) -> anyhow::Result<()> {
         None => {
             let out = need(cmd.run.out.clone(), "out")?;
             let cfg = config(&cmd.run, out)?;
-            let pb = progress_bar("extract");
+            let pb = crate::progress::bar(0, "extract", "videos");
             let s = vrb_extract::pipeline::run(&cfg, &|p| {
                 pb.set_length(p.total as u64);
                 pb.set_position(p.done as u64);

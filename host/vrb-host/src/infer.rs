@@ -137,7 +137,7 @@ pub fn export(a: ExportArgs) -> anyhow::Result<()> {
         }
         (None, None) => return Err(anyhow::anyhow!("give --run or --checkpoint")),
     };
-    crate::write_atomic(&a.out, &bytes)?;
+    crate::output::write_atomic(&a.out, &bytes)?;
     eprintln!("wrote {} ({what}, {} bytes)", a.out.display(), bytes.len());
     Ok(())
 }

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use vrb_extract::shard::Shard;
 use vrb_learn::bench::Paradigm;
 use vrb_learn::collect::{CollectPlan, Target, collect, collect_shard};
@@ -151,18 +151,6 @@ pub fn run(cmd: LearnCmd) -> anyhow::Result<()> {
     }
 }
 
-fn bar(total: u64, prefix: String) -> ProgressBar {
-    let pb = ProgressBar::new(total);
-    pb.set_style(
-        ProgressStyle::with_template(
-            "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} (eta {eta})",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    pb.set_prefix(prefix);
-    pb
-}
-
 /// The task, prior, scene and model of a run, and the kitchen.
 struct Setup {
     task: Task,
@@ -252,9 +240,10 @@ fn run_elite_loop(a: LoopArgs, ranking: Ranking) -> anyhow::Result<()> {
         p_prior: a.p,
         ranking,
     };
-    let pb = bar(
+    let pb = crate::progress::bar(
         plan.total(),
         format!("{} {} {}", ranking.name(), task.name(), prior.name()),
+        "episodes",
     );
     let t0 = Instant::now();
     let run = run_loop(&c.out, world, &plan, Some(&goal), &mut |d, _| {
@@ -315,7 +304,11 @@ fn run_dqn(a: DqnArgs) -> anyhow::Result<()> {
         episodes: a.episodes,
         dqn: DqnConfig::for_episodes(a.episodes),
     };
-    let pb = bar(a.episodes, format!("dqn {} {}", task.name(), prior.name()));
+    let pb = crate::progress::bar(
+        a.episodes,
+        format!("dqn {} {}", task.name(), prior.name()),
+        "episodes",
+    );
     let t0 = Instant::now();
     let run = run_rl(&c.out, world, &plan, &goal, &mut |d, _| pb.set_position(d))?;
     pb.finish_and_clear();
@@ -358,9 +351,10 @@ fn run_collect(a: CollectArgs) -> anyhow::Result<()> {
     let mut s = setup(c.task, c.prior, &c.sim)?;
     let (task, prior) = (s.task, s.prior);
     let (target, world) = s.split();
-    let pb = bar(
+    let pb = crate::progress::bar(
         a.episodes,
         format!("collect {} {}", task.name(), prior.name()),
+        "episodes",
     );
     let t0 = Instant::now();
     let plan = CollectPlan {

@@ -1,7 +1,6 @@
 //! `vrb-host`: the command-line tool. Parses arguments and wires the library
 //! crates together; the logic lives in those crates.
 
-use anyhow::Context;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -12,6 +11,8 @@ mod blob;
 mod extract;
 mod infer;
 mod learn;
+mod output;
+mod progress;
 mod robot;
 mod sim;
 mod train;
@@ -37,7 +38,7 @@ enum Cmd {
     /// Benchmarks that print figures.
     Bench {
         #[command(subcommand)]
-        what: BenchCmd,
+        what: bench::BenchCmd,
     },
     /// Robot descriptions: kinematics from a URDF.
     Robot {
@@ -83,72 +84,6 @@ enum Cmd {
     Expect(blob::ExpectArgs),
 }
 
-#[derive(Subcommand)]
-enum BenchCmd {
-    /// int8 engine vs burn f32: latency, MACs, bytes (one thread unless --threads).
-    Infer(bench::InferArgs),
-    /// Simulator speed: physics steps/s, environment steps/s with a 128x128
-    /// RGB-D render, human-video generator frames/s.
-    SimSpeed {
-        /// Length of each measurement (1.0: a few seconds each).
-        #[arg(long, default_value_t = 1.0)]
-        scale: f64,
-        /// Print one JSON object on stdout.
-        #[arg(long)]
-        json: bool,
-    },
-    /// The extraction's speed: frames/s of the whole pipeline, homography pairs/s per core.
-    Extract(extract::RunArgs),
-    /// The simulation table: per task and prior, collect episodes on the
-    /// held-out scene and re-run the k-NN top K (success rate, 95 % interval).
-    Sim(learn::BenchSimArgs),
-    /// Affordance quality without a robot: a prior's contacts on the
-    /// kitchen's rig images against the handles' true regions.
-    Affordance(learn::BenchAffordanceArgs),
-    /// The links: host<->firmware round trip and state rate over QEMU's
-    /// emulated UART, CAN frames encoded/decoded per second, the CANopen
-    /// master's cycle, planning time per primitive.
-    Link(robot::LinkArgs),
-    /// Time per full 7-DoF Cartesian control cycle of vrb-core on this CPU.
-    Control(robot::ControlArgs),
-}
-
-/// `--config`: the network configurations.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-pub(crate) enum ConfigChoice {
-    /// The paper's sizes (ResNet18 at 150 px, 6 transformer layers).
-    Paper,
-    /// A quarter of the widths at 96 px: weights under 1 MB (tests, firmware).
-    Tiny,
-}
-
-impl ConfigChoice {
-    pub(crate) fn net(self) -> vrb_model::config::NetConfig {
-        match self {
-            ConfigChoice::Paper => vrb_model::config::NetConfig::paper(),
-            ConfigChoice::Tiny => vrb_model::config::NetConfig::tiny(),
-        }
-    }
-}
-
-/// Print `report` as one JSON object (`json`) or as its text.
-pub(crate) fn emit<T: serde::Serialize + std::fmt::Display>(
-    report: &T,
-    json: bool,
-) -> anyhow::Result<()> {
-    if json {
-        println!("{}", serde_json::to_string(report)?);
-    } else {
-        print!("{report}");
-    }
-    Ok(())
-}
-
-/// Write `bytes` to `path` through a temporary file in the same folder and a rename.
-fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
-    vrb_durable::write_atomic(path, bytes).with_context(|| format!("writing {}", path.display()))
-}
-
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Sim { what } => sim::run_sim(what),
@@ -162,29 +97,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Cmd::Lift(args) => act::lift(args),
         Cmd::Learn { what } => learn::run(what),
         Cmd::Hil(args) => act::hil(args),
-        Cmd::Bench {
-            what: BenchCmd::Extract(args),
-        } => extract::bench(args),
-        Cmd::Bench {
-            what: BenchCmd::Sim(args),
-        } => learn::bench_sim(args),
-        Cmd::Bench {
-            what: BenchCmd::Affordance(args),
-        } => learn::bench_affordance(args),
-        Cmd::Bench {
-            what: BenchCmd::SimSpeed { scale, json },
-        } => sim::bench_sim_speed(scale, json),
-        Cmd::Bench {
-            what: BenchCmd::Infer(args),
-        } => bench::infer(args, &|| alloc_count::THREAD_ALLOCATED.with(|c| c.get())),
+        Cmd::Bench { what } => bench::run(what),
         Cmd::Robot { what } => robot::run_robot(what),
         Cmd::Firmware { what } => robot::run_firmware(what),
-        Cmd::Bench {
-            what: BenchCmd::Link(args),
-        } => robot::bench_link(args),
-        Cmd::Bench {
-            what: BenchCmd::Control(args),
-        } => robot::bench_control(args),
         Cmd::DemoBlob(args) => blob::demo_blob(args),
         Cmd::Expect(args) => blob::expect(args),
     }

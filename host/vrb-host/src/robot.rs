@@ -1,7 +1,7 @@
 //! `vrb-host robot`, `firmware`, `bench link` and `bench control`: the
 //! robot side's commands, each a report from `vrb-robot` or `vrb-can`.
 
-use crate::emit;
+use crate::output::emit;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};

@@ -5,7 +5,6 @@ use anyhow::Context;
 use std::path::PathBuf;
 
 use clap::Subcommand;
-use indicatif::{ProgressBar, ProgressStyle};
 use vrb_sim::snapshot::SnapshotSpec;
 use vrb_sim::{SceneId, Task, TrainSeed};
 
@@ -162,18 +161,6 @@ pub fn run_sim(cmd: SimCmd) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn bar(total: u64, what: &str) -> ProgressBar {
-    let pb = ProgressBar::new(total);
-    pb.set_style(
-        ProgressStyle::with_template(
-            "{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} {msg} (eta {eta})",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    pb.set_prefix(what.to_string());
-    pb
-}
-
 /// Runs a `fixtures` command.
 pub fn run_fixtures(cmd: FixturesCmd) -> anyhow::Result<()> {
     let (out, clips, seed, fps, quality, split, shard, json) = match cmd {
@@ -197,7 +184,7 @@ pub fn run_fixtures(cmd: FixturesCmd) -> anyhow::Result<()> {
         shard,
         jpeg_quality: quality,
     };
-    let pb = bar(clips as u64, "human-videos");
+    let pb = crate::progress::bar(clips as u64, "human-videos", "");
     let s = vrb_video::generate(&out, &cfg, &mut |p| {
         pb.set_length(p.total as u64);
         pb.set_position(p.done as u64);

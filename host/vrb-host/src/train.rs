@@ -4,7 +4,6 @@ use anyhow::Context;
 use std::path::PathBuf;
 
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use vrb_model::train::{TrainConfig, data, train};
 
 /// Train the affordance network on extracted labels.
@@ -15,7 +14,7 @@ pub struct TrainArgs {
     data: PathBuf,
     /// Network configuration.
     #[arg(long, value_enum, default_value = "tiny")]
-    config: crate::ConfigChoice,
+    config: ConfigChoice,
     /// Run folder: checkpoint/, metrics.jsonl.
     #[arg(long)]
     out: PathBuf,
@@ -68,15 +67,9 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         cfg.net.name,
         cfg.net.crop
     );
-    let pb = ProgressBar::new(0);
-    pb.set_style(
-        ProgressStyle::with_template(
-            "epoch {prefix} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let pb = crate::progress::bar(0, "epoch", "steps");
     let metrics = train(examples, &a.out, &cfg, a.resume, &mut |p| {
-        pb.set_prefix(format!("{}/{}", p.epoch, cfg.epochs));
+        pb.set_prefix(format!("epoch {}/{}", p.epoch, cfg.epochs));
         pb.set_length(p.steps_per_epoch as u64);
         pb.set_position(p.step_in_epoch as u64);
         pb.set_message(format!(
@@ -150,7 +143,7 @@ pub struct QuantizeArgs {
 /// `quantize --checkpoint`: the released network, calibrated on a folder of images.
 fn quantize_checkpoint(ck: &std::path::Path, a: &QuantizeArgs) -> anyhow::Result<()> {
     let (blob, r) = vrb_model::official_quant::quantize_checkpoint(ck, &a.calib)?;
-    crate::write_atomic(&a.out, &blob)?;
+    crate::output::write_atomic(&a.out, &blob)?;
     if a.json {
         println!("{}", serde_json::to_string(&r)?);
     } else {
@@ -173,7 +166,7 @@ pub fn quantize(a: QuantizeArgs) -> anyhow::Result<()> {
         (None, None) => return Err(anyhow::anyhow!("give --run or --checkpoint")),
     };
     let (blob, p) = vrb_model::train::parity::quantize_run(run, &a.calib, a.heldout_fraction)?;
-    crate::write_atomic(&a.out, &blob)?;
+    crate::output::write_atomic(&a.out, &blob)?;
     if a.json {
         println!("{}", serde_json::to_string(&p)?);
     } else {
@@ -202,4 +195,22 @@ pub fn quantize(a: QuantizeArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// `--config`: the network configurations.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub(crate) enum ConfigChoice {
+    /// The paper's sizes (ResNet18 at 150 px, 6 transformer layers).
+    Paper,
+    /// A quarter of the widths at 96 px: weights under 1 MB (tests, firmware).
+    Tiny,
+}
+
+impl ConfigChoice {
+    pub(crate) fn net(self) -> vrb_model::config::NetConfig {
+        match self {
+            ConfigChoice::Paper => vrb_model::config::NetConfig::paper(),
+            ConfigChoice::Tiny => vrb_model::config::NetConfig::tiny(),
+        }
+    }
 }
