@@ -164,10 +164,10 @@ fn share_job(
         Kernel::ConvTranspose(a, w) => {
             nn::conv_transpose2d::conv_transpose2d_s8_rows(isa, a, x, w, rows, out, scratch)
         }
-        Kernel::Linear(a, w) => nn::linear::linear_s8_rows(isa, a, x, w, rows, out, scratch),
+        Kernel::Linear(a, w) => nn::linear::linear_rows(isa, a, x, w, rows, out, scratch),
         Kernel::LinearI32(a, w) => {
             let out = words(bytemuck::cast_slice_mut(out));
-            nn::linear::linear_s8_s32_rows(isa, a, x, w, rows, out, scratch)
+            nn::linear::linear_rows(isa, a, x, w, rows, out, scratch)
         }
         Kernel::Attention(a) => nn::attention::attention_s8_rows(isa, a, x, rows, out, scratch),
         Kernel::LayerNorm(a) => {
@@ -203,10 +203,10 @@ fn run_kernel(
         Kernel::ConvTranspose(a, w) => {
             nn::conv_transpose2d::conv_transpose2d_s8(isa, a, x, w, out, scratch)
         }
-        Kernel::Linear(a, w) => nn::linear::linear_s8(isa, a, x, w, out, scratch),
+        Kernel::Linear(a, w) => nn::linear::linear(isa, a, x, w, out, scratch),
         Kernel::LinearI32(a, w) => {
             let out = words(bytemuck::cast_slice_mut(out));
-            nn::linear::linear_s8_s32(isa, a, x, w, out, scratch)
+            nn::linear::linear(isa, a, x, w, out, scratch)
         }
         Kernel::Add(a) => nn::add::add_s8(isa, a, x, y, out),
         Kernel::MaxPool(di, dout, w, act) => nn::pool::max_pool_s8(*di, *dout, w, *act, x, out),

@@ -59,20 +59,66 @@ pub fn linear_check(
     Ok(())
 }
 
-/// Shared loop over `rows`: accumulate a block of rows at a time and hand
-/// the block's accumulators to `emit(row - rows.start, acc, table)`.
-/// Checks the share, then hands each block's accumulators to `emit` with
-/// the block's part of `output`.
-#[allow(clippy::too_many_arguments)]
-fn run<T>(
+/// What the layer writes: int8 (requantized, with the fused activation) or
+/// int32 (`q = out_zp + requantize(acc + bias)`, saturating, no activation).
+pub trait LinearOut: Copy {
+    /// Writes a block's accumulators `acc` (whole rows of `cout`) to `out`.
+    fn emit(isa: Isa, a: &LinearArgs, acc: &[i32], table: &RequantTable, out: &mut [Self]);
+}
+
+impl LinearOut for i8 {
+    fn emit(isa: Isa, a: &LinearArgs, acc: &[i32], table: &RequantTable, out: &mut [i8]) {
+        requant_rows(isa, acc, a.cout, table, a.out_zp, a.act, out);
+    }
+}
+
+impl LinearOut for i32 {
+    fn emit(_: Isa, a: &LinearArgs, acc: &[i32], _: &RequantTable, out: &mut [i32]) {
+        for (j, (o, &v)) in out.iter_mut().zip(acc).enumerate() {
+            let (bias, m) = a.params.get(j % a.cout);
+            *o = requantize(v.saturating_add(bias), m).saturating_add(a.out_zp);
+        }
+    }
+}
+
+/// Checks a share `rows` of the layer whose output holds `out_len` values.
+fn check_share(
+    a: &LinearArgs,
+    input: usize,
+    weights: usize,
+    rows: &Range<usize>,
+    out_len: usize,
+    scratch: usize,
+) -> Result<(), NnError> {
+    let full = a.rows.checked_mul(a.cout).ok_or(NnError::Shape)?;
+    linear_check(a, input, weights, full, scratch)?;
+    check_rows(rows, a.rows, a.cout, out_len)
+}
+
+/// The linear layer, int8 or int32 output by `O`.
+pub fn linear<O: LinearOut>(
+    isa: Isa,
+    a: &LinearArgs,
+    input: &[i8],
+    weights: &[i8],
+    output: &mut [O],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
+    linear_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
+    linear_rows(isa, a, input, weights, 0..a.rows, output, scratch)
+}
+
+/// Rows `rows` of [`linear`] into `output` (`rows.len() * cout` values):
+/// one worker's share; bit-identical to the whole layer's. A block of rows
+/// at a time is widened and accumulated, then written.
+pub fn linear_rows<O: LinearOut>(
     isa: Isa,
     a: &LinearArgs,
     input: &[i8],
     weights: &[i8],
     rows: Range<usize>,
-    output: &mut [T],
+    output: &mut [O],
     scratch: &mut [i32],
-    mut emit: impl FnMut(&[i32], &RequantTable, &mut [T]),
 ) -> Result<(), NnError> {
     check_share(
         a,
@@ -106,102 +152,10 @@ fn run<T>(
         )?;
         let at = (r - rows.start) * a.cout;
         let acc = &acc[..np * a.cout];
-        emit(acc, &table, &mut output[at..at + acc.len()]);
+        O::emit(isa, a, acc, &table, &mut output[at..at + acc.len()]);
         r += np;
     }
     Ok(())
-}
-
-/// Checks a share `rows` of the layer whose output holds `out_len` values.
-fn check_share(
-    a: &LinearArgs,
-    input: usize,
-    weights: usize,
-    rows: &Range<usize>,
-    out_len: usize,
-    scratch: usize,
-) -> Result<(), NnError> {
-    let full = a.rows.checked_mul(a.cout).ok_or(NnError::Shape)?;
-    linear_check(a, input, weights, full, scratch)?;
-    check_rows(rows, a.rows, a.cout, out_len)
-}
-
-/// Linear layer with int8 output.
-pub fn linear_s8(
-    isa: Isa,
-    a: &LinearArgs,
-    input: &[i8],
-    weights: &[i8],
-    output: &mut [i8],
-    scratch: &mut [i32],
-) -> Result<(), NnError> {
-    linear_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
-    linear_s8_rows(isa, a, input, weights, 0..a.rows, output, scratch)
-}
-
-/// Rows `rows` of [`linear_s8`] into `output` (`rows.len() * cout` values):
-/// one worker's share; bit-identical to the whole layer's.
-pub fn linear_s8_rows(
-    isa: Isa,
-    a: &LinearArgs,
-    input: &[i8],
-    weights: &[i8],
-    rows: Range<usize>,
-    output: &mut [i8],
-    scratch: &mut [i32],
-) -> Result<(), NnError> {
-    run(
-        isa,
-        a,
-        input,
-        weights,
-        rows,
-        output,
-        scratch,
-        |acc, table, out| {
-            requant_rows(isa, acc, a.cout, table, a.out_zp, a.act, out);
-        },
-    )
-}
-
-/// Linear layer with int32 output (`q = out_zp + requantize(acc + bias)`, saturating).
-pub fn linear_s8_s32(
-    isa: Isa,
-    a: &LinearArgs,
-    input: &[i8],
-    weights: &[i8],
-    output: &mut [i32],
-    scratch: &mut [i32],
-) -> Result<(), NnError> {
-    linear_check(a, input.len(), weights.len(), output.len(), scratch.len())?;
-    linear_s8_s32_rows(isa, a, input, weights, 0..a.rows, output, scratch)
-}
-
-/// Rows `rows` of [`linear_s8_s32`] into `output` (`rows.len() * cout` values).
-pub fn linear_s8_s32_rows(
-    isa: Isa,
-    a: &LinearArgs,
-    input: &[i8],
-    weights: &[i8],
-    rows: Range<usize>,
-    output: &mut [i32],
-    scratch: &mut [i32],
-) -> Result<(), NnError> {
-    run(
-        isa,
-        a,
-        input,
-        weights,
-        rows,
-        output,
-        scratch,
-        |acc, _, out| {
-            for (j, (o, &v)) in out.iter_mut().zip(acc).enumerate() {
-                let (bias, m) = a.params.get(j % a.cout);
-                *o = requantize(v.saturating_add(bias), m).saturating_add(a.out_zp);
-            }
-        },
-    )
 }
 
 #[cfg(test)]
@@ -243,11 +197,11 @@ mod tests {
             let args = LinearArgs { rows, cin, cout, in_zp: x.zp, out_zp: oq.zp, params: ChannelParams::new(&params).unwrap(), act };
             let mut scratch = std::vec![0; linear_scratch_len(cin, cout)];
             let mut got = std::vec![0; rows * cout];
-            linear_s8(Isa::Scalar, &args, &x.q, &w.q, &mut got, &mut scratch).unwrap();
+            linear(Isa::Scalar, &args, &x.q, &w.q, &mut got, &mut scratch).unwrap();
             assert_within_one(&got, &oq.quantize(&real, act))?;
             for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
                 let mut fast = std::vec![0; rows * cout];
-                linear_s8(isa, &args, &x.q, &w.q, &mut fast, &mut scratch).unwrap();
+                linear(isa, &args, &x.q, &w.q, &mut fast, &mut scratch).unwrap();
                 prop_assert_eq!(&fast, &got, "{:?}", isa);
             }
         }
@@ -266,11 +220,11 @@ mod tests {
             let args = LinearArgs { rows, cin, cout, in_zp: x.zp, out_zp: oq.zp, params: ChannelParams::new(&params).unwrap(), act: Act::NONE };
             let mut scratch = std::vec![0; linear_scratch_len(cin, cout)];
             let mut got = std::vec![0; rows * cout];
-            linear_s8(Isa::Scalar, &args, &x.q, &w.q, &mut got, &mut scratch).unwrap();
+            linear(Isa::Scalar, &args, &x.q, &w.q, &mut got, &mut scratch).unwrap();
             assert_within_one(&got, &oq.quantize(&real, Act::NONE))?;
             for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
                 let mut fast = std::vec![0; rows * cout];
-                linear_s8(isa, &args, &x.q, &w.q, &mut fast, &mut scratch).unwrap();
+                linear(isa, &args, &x.q, &w.q, &mut fast, &mut scratch).unwrap();
                 prop_assert_eq!(&fast, &got, "{:?}", isa);
             }
         }
@@ -287,7 +241,7 @@ mod tests {
             let args = LinearArgs { rows, cin, cout, in_zp: x.zp, out_zp: 0, params: ChannelParams::new(&params).unwrap(), act: Act::NONE };
             let mut scratch = std::vec![0; linear_scratch_len(cin, cout)];
             let mut got = std::vec![0i32; rows * cout];
-            linear_s8_s32(Isa::detect(), &args, &x.q, &w.q, &mut got, &mut scratch).unwrap();
+            linear(Isa::detect(), &args, &x.q, &w.q, &mut got, &mut scratch).unwrap();
             for (g, r) in got.iter().zip(&real) {
                 // Bias rounding is below one accumulator step; allow that plus one output step.
                 let tol = 1.5 + (x.scale as f64 * 0.3 / 127.0) / s_out as f64;

@@ -49,9 +49,11 @@ impl Shard {
 }
 
 impl FromStr for Shard {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        let bad = || format!("--shard `{s}`: expected I/N with 0 <= I < N (e.g. 3/16)");
+    type Err = vrb_choice::InvalidValue;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let bad = || {
+            vrb_choice::InvalidValue::new("--shard", s, "expected I/N with 0 <= I < N (e.g. 3/16)")
+        };
         let (i, n) = s.split_once('/').ok_or_else(bad)?;
         let (index, count): (u32, u32) = (
             i.trim().parse().map_err(|_| bad())?,
@@ -97,7 +99,7 @@ mod tests {
     #[test]
     fn bad_shards_are_refused_by_value() {
         for s in ["3/3", "1", "a/4", "0/0", "-1/4"] {
-            assert!(s.parse::<Shard>().unwrap_err().contains(s));
+            assert!(s.parse::<Shard>().unwrap_err().to_string().contains(s));
         }
         assert_eq!(
             "3/16".parse::<Shard>().unwrap(),

@@ -28,7 +28,7 @@ use vrb_sim::{Kitchen, SceneId, Task};
 pub struct RunArgs {
     /// `sim` (the MuJoCo kitchen in this process), `serial:PORT` or `can:IFACE`.
     #[arg(long, default_value = "sim")]
-    link: String,
+    link: LinkSpec,
     /// The arm the plan is for.
     #[arg(long, value_enum, default_value = "panda")]
     robot: RobotChoice,
@@ -261,7 +261,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
     if let Some(image) = &a.image {
         return run_on_image(&a, &engine, image, &cfg);
     }
-    match LinkSpec::parse(&a.link)? {
+    match a.link {
         LinkSpec::Sim => {}
         _ => {
             anyhow::bail!(
@@ -318,7 +318,7 @@ fn run_in_sim(a: &RunArgs, engine: &Engine, cfg: &PrimitiveConfig) -> anyhow::Re
     let successes = attempts.iter().filter(|r| r.success == Some(true)).count();
     let n = attempts.len();
     Ok(RunReport {
-        link: a.link.clone(),
+        link: a.link.to_string(),
         robot: a.robot.name(),
         task: task.name(),
         model: a.model.display().to_string(),
@@ -368,23 +368,37 @@ fn choice(a: &RunArgs) -> anyhow::Result<Choice> {
 }
 
 /// What `--link` names.
-enum LinkSpec {
+#[derive(Clone, Debug)]
+pub enum LinkSpec {
+    /// The MuJoCo kitchen in this process.
     Sim,
+    /// The firmware's wire protocol over a serial port or TCP.
     Serial(Endpoint),
+    /// CiA 402 drives on a SocketCAN interface.
     Can(String),
 }
 
-impl LinkSpec {
-    fn parse(s: &str) -> anyhow::Result<Self> {
+impl std::str::FromStr for LinkSpec {
+    type Err = vrb_choice::InvalidValue;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let bad = |why: String| vrb_choice::InvalidValue::new("--link", s, why);
         match s.split_once(':') {
             None if s == "sim" => Ok(Self::Sim),
-            Some(("serial", rest)) => Ok(Self::Serial(
-                Endpoint::parse(rest).map_err(|e| anyhow::anyhow!("--link {s}: {e}"))?,
-            )),
+            Some(("serial", rest)) => Endpoint::parse(rest)
+                .map(Self::Serial)
+                .map_err(|e| bad(e.to_string())),
             Some(("can", iface)) if !iface.is_empty() => Ok(Self::Can(iface.to_string())),
-            _ => Err(anyhow::anyhow!(
-                "--link `{s}`: expected sim, serial:PORT or can:IFACE"
-            )),
+            _ => Err(bad("expected sim, serial:PORT or can:IFACE".into())),
+        }
+    }
+}
+
+impl std::fmt::Display for LinkSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Sim => write!(f, "sim"),
+            Self::Serial(e) => write!(f, "serial:{e}"),
+            Self::Can(iface) => write!(f, "can:{iface}"),
         }
     }
 }
@@ -395,7 +409,7 @@ fn run_on_image(
     image: &std::path::Path,
     cfg: &PrimitiveConfig,
 ) -> anyhow::Result<()> {
-    let spec = LinkSpec::parse(&a.link)?;
+    let spec = a.link.clone();
     if !a.dry_run && matches!(spec, LinkSpec::Sim) {
         return Err(anyhow::anyhow!(
             "--image with --link sim: the simulator looks through its own camera; drop --image, \
@@ -423,7 +437,10 @@ fn run_on_image(
         let link = CanLink::open(bus, vrb_core::kin::panda())?;
         return act_on_link(a, Guarded::new(link), &calib, &depth, &pred, cfg);
     }
-    let robot = Robot::by_name(a.robot.name()).map_err(anyhow::Error::msg)?;
+    let robot = match a.robot {
+        RobotChoice::Panda => Robot::panda(vrb_core::kin::panda()),
+        RobotChoice::Stretch => Robot::stretch()?,
+    };
     let home = robot.home.clone();
     let chosen = choose_plan(
         &robot,

@@ -60,7 +60,7 @@ pub(crate) fn expect(a: ExpectArgs) -> anyhow::Result<()> {
 /// Writes the firmware self-test's expectation for a blob
 /// ([`vrb_robot::firmware::expectation`]).
 fn write_expect(blob: &[u8], path: &std::path::Path) -> anyhow::Result<()> {
-    let (bytes, digest) = vrb_robot::firmware::expectation(blob).map_err(anyhow::Error::msg)?;
+    let (bytes, digest) = vrb_robot::firmware::expectation(blob)?;
     write_atomic(path, &bytes)?;
     eprintln!(
         "wrote {} (input crop + output digest {digest:08x})",

@@ -142,8 +142,7 @@ pub(crate) fn bench_link(a: LinkArgs) -> anyhow::Result<()> {
     eprintln!("[bench link] CAN frames and master cycles");
     let can = vrb_can::bench::bench_can(300_000, 2_000);
     eprintln!("[bench link] UART to the firmware under QEMU ({})", a.elf);
-    let uart = vrb_robot::bench::bench_uart(Path::new(&a.elf), a.requests, a.seconds)
-        .map_err(anyhow::Error::msg)?;
+    let uart = vrb_robot::bench::bench_uart(Path::new(&a.elf), a.requests, a.seconds)?;
     emit(&vrb_can::bench::LinkBench::new(uart, can, plan), a.json)
 }
 

@@ -31,7 +31,7 @@ pub enum SimCmd {
         seed: Option<u64>,
         /// `default`, `heldout` (the evaluation scene) or a seed.
         #[arg(long)]
-        scene: Option<String>,
+        scene: Option<SceneId>,
         /// Camera: a rig camera of `fixtures/kitchen/cameras.json` (`left`,
         /// `right`: what `vrb-host run` and the benchmarks look through, at
         /// the rig's image size, the arm at the camera's observation
@@ -111,14 +111,6 @@ pub enum FixturesCmd {
     },
 }
 
-fn scene_of(seed: Option<u64>, scene: Option<&str>) -> anyhow::Result<SceneId> {
-    match (seed, scene) {
-        (Some(s), _) => Ok(SceneId::Train(TrainSeed(s))),
-        (None, Some(s)) => SceneId::parse(s).map_err(anyhow::Error::msg),
-        (None, None) => Ok(SceneId::Default),
-    }
-}
-
 /// Runs a `sim` command.
 pub fn run_sim(cmd: SimCmd) -> anyhow::Result<()> {
     let SimCmd::Render {
@@ -140,7 +132,10 @@ pub fn run_sim(cmd: SimCmd) -> anyhow::Result<()> {
     } = cmd;
     let spec = SnapshotSpec {
         task,
-        scene: scene_of(seed, scene.as_deref())?,
+        scene: seed
+            .map(|s| SceneId::Train(TrainSeed(s)))
+            .or(scene)
+            .unwrap_or(SceneId::Default),
         camera,
         size: (width, height),
         goal,

@@ -45,8 +45,7 @@ pub struct TrainArgs {
 /// Runs `train`.
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     let net = a.config.net();
-    let devices =
-        vrb_model::train::parallel::parse_devices(&a.device).map_err(anyhow::Error::msg)?;
+    let devices = vrb_model::train::parallel::parse_devices(&a.device)?;
     if a.batch == 0 || a.epochs == 0 {
         return Err(anyhow::anyhow!("--batch and --epochs must be at least 1"));
     }

@@ -534,7 +534,7 @@ fn infer_on_two_threads_gives_the_same_answer_and_f32_refuses_threads() {
     let two = ok(run(&tiny_model(), "2")).stdout;
     assert_eq!(String::from_utf8_lossy(&one), String::from_utf8_lossy(&two));
     let zero = run(&tiny_model(), "0");
-    assert!(String::from_utf8_lossy(&zero.stderr).contains("--threads 0"));
+    assert!(String::from_utf8_lossy(&zero.stderr).contains("--threads `0`"));
     let f32 = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../fixtures/official/model.pth.tar");
     let o = run(&f32, "2");
@@ -822,7 +822,7 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
         .args(["bench", "sim", "--grasps", "some"])
         .output()
         .unwrap();
-    refused(&o, &["paper, facing or all"]);
+    refused(&o, &["some", "paper, facing, all"]);
 }
 
 #[test]

@@ -57,19 +57,18 @@ pub enum Paradigm {
     Dqn,
 }
 
+impl vrb_choice::Named for Paradigm {
+    const WHAT: &'static str = "paradigm";
+    const VALUES: &'static [Self] = &[Self::Knn, Self::Bc, Self::Explore, Self::Goal, Self::Dqn];
+    fn name(self) -> &'static str {
+        Paradigm::name(self)
+    }
+}
+
 impl std::str::FromStr for Paradigm {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "knn" => Ok(Self::Knn),
-            "bc" => Ok(Self::Bc),
-            "explore" => Ok(Self::Explore),
-            "goal" => Ok(Self::Goal),
-            "dqn" => Ok(Self::Dqn),
-            other => Err(format!(
-                "--paradigm {other}: expected knn, bc, explore, goal or dqn"
-            )),
-        }
+    type Err = vrb_choice::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        vrb_choice::parse(s)
     }
 }
 

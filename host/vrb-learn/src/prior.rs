@@ -2,8 +2,6 @@
 //! and the baselines of the paper's comparison (random; contact-only, the
 //! form of the heatmap baselines HAP and Hotspots; trajectory-only).
 
-use std::str::FromStr;
-
 use image::RgbImage;
 use rand::Rng;
 use serde::Serialize;
@@ -49,17 +47,18 @@ impl PriorKind {
     }
 }
 
-impl FromStr for PriorKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL
-            .into_iter()
-            .find(|p| p.name() == s)
-            .ok_or_else(|| {
-                format!(
-                    "unknown prior `{s}` (expected vrb, random, contact-only or trajectory-only)"
-                )
-            })
+impl vrb_choice::Named for PriorKind {
+    const WHAT: &'static str = "prior";
+    const VALUES: &'static [Self] = &PriorKind::ALL;
+    fn name(self) -> &'static str {
+        PriorKind::name(self)
+    }
+}
+
+impl std::str::FromStr for PriorKind {
+    type Err = vrb_choice::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        vrb_choice::parse(s)
     }
 }
 
@@ -190,7 +189,13 @@ mod tests {
         for p in PriorKind::ALL {
             assert_eq!(p.name().parse::<PriorKind>().unwrap(), p);
         }
-        assert!("hap".parse::<PriorKind>().unwrap_err().contains("hap"));
+        assert!(
+            "hap"
+                .parse::<PriorKind>()
+                .unwrap_err()
+                .to_string()
+                .contains("hap")
+        );
     }
 
     #[test]

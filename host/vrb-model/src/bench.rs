@@ -290,10 +290,9 @@ pub fn bench_infer(
     let device = Device::flex();
     let (name, crop, weights_kind, net, blob) = prepare(weights, &device, progress)?;
     let engine = Int8Engine::new(blob)
-        .map_err(|e| QuantError::Multiplier(format!("blob rejected: {e:?}")))?
+        .map_err(|e| QuantError::Rejected(format!("{e:?}")))?
         .with_isa(isa)
-        .with_threads(threads)
-        .map_err(QuantError::Multiplier)?;
+        .with_threads(threads)?;
     let model = engine.model();
     if model.input_size() != (crop, crop) {
         return Err(QuantError::Multiplier(format!(

@@ -29,11 +29,12 @@ pub struct Threads {
 
 impl Threads {
     /// A pool of `n` threads (2 ..= [`MAX_SHARES`]).
-    pub fn new(n: usize) -> Result<Self, String> {
+    pub fn new(n: usize) -> Result<Self, vrb_choice::InvalidValue> {
+        let bad = |why: String| vrb_choice::InvalidValue::new("--threads", &n.to_string(), why);
         if !(2..=MAX_SHARES).contains(&n) {
-            return Err(format!("--threads {n}: expected 1 to {MAX_SHARES}"));
+            return Err(bad(format!("expected 1 to {MAX_SHARES}")));
         }
-        let pool = SpinPool::new(n).map_err(|e| format!("cannot start {n} threads: {e}"))?;
+        let pool = SpinPool::new(n).map_err(|e| bad(format!("cannot start the threads: {e}")))?;
         Ok(Self { pool, n })
     }
 }
@@ -86,9 +87,12 @@ impl Int8Engine {
     }
 
     /// Runs on `n` threads (1: the calling thread alone).
-    pub fn with_threads(mut self, n: usize) -> Result<Self, String> {
+    pub fn with_threads(mut self, n: usize) -> Result<Self, vrb_choice::InvalidValue> {
         self.threads = match n {
-            0 => return Err("--threads 0: expected at least 1".into()),
+            0 => {
+                let why = "expected at least 1";
+                return Err(vrb_choice::InvalidValue::new("--threads", "0", why));
+            }
             1 => None,
             n => Some(Threads::new(n)?),
         };

@@ -38,6 +38,9 @@ pub enum TrainError {
     /// message names it).
     #[error("{0}")]
     Input(String),
+    /// A setting that does not parse or is out of range.
+    #[error(transparent)]
+    Value(#[from] vrb_choice::InvalidValue),
     /// A checkpoint that cannot be written or read, or is of another configuration.
     #[error("checkpoint: {0}")]
     Checkpoint(String),

@@ -51,18 +51,16 @@ impl PixelBox {
     }
 
     /// Parses `x,y,w,h` (pixels).
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, vrb_choice::InvalidValue> {
+        let bad = |why: String| vrb_choice::InvalidValue::new("--box", s, why);
         let v: Vec<u32> = s
             .split(',')
             .map(|p| p.trim().parse::<u32>())
             .collect::<Result<_, _>>()
-            .map_err(|e| format!("--box `{s}`: {e}; expected x,y,w,h in pixels"))?;
+            .map_err(|e| bad(format!("{e}; expected x,y,w,h in pixels")))?;
         match v[..] {
             [x, y, w, h] => Ok(Self { x, y, w, h }),
-            _ => Err(format!(
-                "--box `{s}`: {} numbers, expected 4 (x,y,w,h)",
-                v.len()
-            )),
+            _ => Err(bad(format!("{} numbers, expected 4 (x,y,w,h)", v.len()))),
         }
     }
 
@@ -187,9 +185,7 @@ impl Engine {
     /// burn's one thread and refuse `n > 1`.
     pub fn with_threads(self, n: usize) -> Result<Self, TrainError> {
         match self {
-            Engine::Int8(e) => Ok(Engine::Int8(Box::new(
-                e.with_threads(n).map_err(TrainError::Input)?,
-            ))),
+            Engine::Int8(e) => Ok(Engine::Int8(Box::new(e.with_threads(n)?))),
             other if n == 1 => Ok(other),
             _ => Err(TrainError::Input(format!(
                 "--threads {n}: only the int8 engine (a .vrbq blob) runs on several threads"
@@ -385,10 +381,16 @@ mod tests {
                 h: 40
             }
         );
-        assert!(PixelBox::parse("1,2,3").unwrap_err().contains("3 numbers"));
+        assert!(
+            PixelBox::parse("1,2,3")
+                .unwrap_err()
+                .why
+                .contains("3 numbers")
+        );
         assert!(
             PixelBox::parse("1,2,x,4")
                 .unwrap_err()
+                .to_string()
                 .contains("`1,2,x,4`")
         );
         assert!(

@@ -40,6 +40,12 @@ pub enum QuantError {
     /// A multiplier outside the representable range.
     #[error("requantization multiplier out of range at `{0}`")]
     Multiplier(String),
+    /// The blob it wrote does not load back (a writer bug).
+    #[error("blob rejected: {0}")]
+    Rejected(String),
+    /// A setting that does not parse or is out of range.
+    #[error(transparent)]
+    Value(#[from] vrb_choice::InvalidValue),
     /// The blob writer refused.
     #[error("writing the blob: {0:?}")]
     Write(WriteError),

@@ -7,36 +7,36 @@ use std::path::Path;
 use std::process::Child;
 use std::time::{Duration, Instant};
 
-use super::QemuError as LinkError;
+use super::QemuError;
 
 /// Waits for QEMU's QMP socket at `sock` and returns `HOST:PORT` of its
 /// `serial0` TCP server.
-pub(super) fn serial_address(sock: &Path, child: &mut Child) -> Result<String, LinkError> {
+pub(super) fn serial_address(sock: &Path, child: &mut Child) -> Result<String, QemuError> {
     let t0 = Instant::now();
     let stream = loop {
         match UnixStream::connect(sock) {
             Ok(s) => break s,
             Err(_) if t0.elapsed() < Duration::from_secs(20) => {
                 if let Some(status) = child.try_wait()? {
-                    return Err(LinkError::Qemu(format!("exited ({status}) before QMP")));
+                    return Err(QemuError::Qemu(format!("exited ({status}) before QMP")));
                 }
                 std::thread::sleep(Duration::from_millis(10));
             }
-            Err(e) => return Err(LinkError::Qemu(format!("QMP socket: {e}"))),
+            Err(e) => return Err(QemuError::Qemu(format!("QMP socket: {e}"))),
         }
     };
     stream.set_read_timeout(Some(Duration::from_secs(10)))?;
     let mut w = stream.try_clone()?;
     let mut r = BufReader::new(stream);
     let mut line = String::new();
-    let mut next = |r: &mut BufReader<UnixStream>| -> Result<serde_json::Value, LinkError> {
+    let mut next = |r: &mut BufReader<UnixStream>| -> Result<serde_json::Value, QemuError> {
         loop {
             line.clear();
             if r.read_line(&mut line)? == 0 {
-                return Err(LinkError::Qemu("QMP closed".into()));
+                return Err(QemuError::Qemu("QMP closed".into()));
             }
             let v: serde_json::Value = serde_json::from_str(&line)
-                .map_err(|e| LinkError::Qemu(format!("QMP: {e}: {line}")))?;
+                .map_err(|e| QemuError::Qemu(format!("QMP: {e}: {line}")))?;
             // Events may come in between; answers carry `return` or `error`.
             if v.get("event").is_none() {
                 return Ok(v);
@@ -48,7 +48,7 @@ pub(super) fn serial_address(sock: &Path, child: &mut Child) -> Result<String, L
     next(&mut r)?;
     writeln!(w, r#"{{"execute":"query-chardev"}}"#)?;
     let v = next(&mut r)?;
-    serial0_address(&v).ok_or_else(|| LinkError::Qemu(format!("no serial0 TCP server in {v}")))
+    serial0_address(&v).ok_or_else(|| QemuError::Qemu(format!("no serial0 TCP server in {v}")))
 }
 
 /// `127.0.0.1:PORT` from a `query-chardev` answer's `serial0` entry

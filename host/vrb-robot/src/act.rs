@@ -129,13 +129,18 @@ impl Grasps {
     }
 }
 
+impl vrb_choice::Named for Grasps {
+    const WHAT: &'static str = "grasp rule set";
+    const VALUES: &'static [Self] = &Grasps::ALL;
+    fn name(self) -> &'static str {
+        Grasps::name(self)
+    }
+}
+
 impl std::str::FromStr for Grasps {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL
-            .into_iter()
-            .find(|g| g.name() == s)
-            .ok_or_else(|| format!("--grasps {s}: expected paper, facing or all"))
+    type Err = vrb_choice::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        vrb_choice::parse(s)
     }
 }
 
@@ -438,7 +443,7 @@ mod tests {
                 })
                 .collect(),
         };
-        let robot = Robot::by_name("panda").unwrap();
+        let robot = Robot::panda(vrb_core::kin::panda());
         let cfg = PrimitiveConfig::default();
         let home = robot.home.clone();
         let strict = choose_plan(
@@ -506,7 +511,7 @@ mod tests {
                 })
                 .collect(),
         };
-        let robot = Robot::by_name("panda").unwrap();
+        let robot = Robot::panda(vrb_core::kin::panda());
         let cfg = PrimitiveConfig::default();
         let home = robot.home.clone();
         let pick = |u: f64, choice: &Choice, seed: u64| {

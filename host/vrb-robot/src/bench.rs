@@ -97,17 +97,16 @@ pub fn bench_uart(
     elf: &std::path::Path,
     requests: usize,
     seconds: f64,
-) -> Result<UartBench, String> {
+) -> Result<UartBench, crate::firmware::FirmwareError> {
     use crate::link::ArmLink;
     use crate::serial::{SerialLink, SerialOpts};
-    let qemu = crate::firmware::QemuServer::spawn(elf).map_err(|e| e.to_string())?;
+    let qemu = crate::firmware::QemuServer::spawn(elf)?;
     let opts = SerialOpts {
         state_every: 1,
         ..SerialOpts::qemu()
     };
-    let mut link = SerialLink::open(crate::transport::Endpoint::Tcp(qemu.addr.clone()), opts)
-        .map_err(|e| e.to_string())?;
-    link.start().map_err(|e| e.to_string())?;
+    let mut link = SerialLink::open(crate::transport::Endpoint::Tcp(qemu.addr.clone()), opts)?;
+    link.start()?;
     let before = link.stats().states;
     let t0 = Instant::now();
     std::thread::sleep(std::time::Duration::from_secs_f64(seconds));
@@ -116,7 +115,7 @@ pub fn bench_uart(
     // Round trips: an e-stop is acknowledged like any command and harmless
     // here; start clears it again.
     for _ in 0..requests {
-        link.estop().map_err(|e| e.to_string())?;
+        link.estop()?;
     }
     let mut rtt = link.stats().rtt_ms;
     let n = rtt.len();

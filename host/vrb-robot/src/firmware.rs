@@ -16,12 +16,15 @@ pub use vrb_qemu::{FIRMWARE_DIR, FIRMWARE_ELF, QemuServer, firmware_bin, qemu_co
 /// The watchdog while a session uploads a crop and waits for an inference, ms.
 const QEMU_INFER_WATCHDOG_MS: u16 = 250;
 
-/// What went wrong on the link.
+/// What went wrong in a firmware session or benchmark under QEMU.
 #[derive(Debug, thiserror::Error)]
-pub enum LinkError {
+pub enum FirmwareError {
     /// QEMU could not be started or reached (the ELF named when missing).
     #[error(transparent)]
     Start(#[from] vrb_qemu::QemuError),
+    /// The serial link to it failed (the UART benchmark).
+    #[error(transparent)]
+    Serial(#[from] crate::link::LinkError),
     /// Socket trouble.
     #[error("link: {0}")]
     Io(#[from] std::io::Error),
@@ -50,7 +53,7 @@ pub struct FirmwareLink {
 impl FirmwareLink {
     /// Starts QEMU on `elf` with UART0 connected to a socket this process
     /// listens on, and waits for the connection.
-    pub fn spawn(elf: &Path) -> Result<Self, LinkError> {
+    pub fn spawn(elf: &Path) -> Result<Self, FirmwareError> {
         let qemu = vrb_qemu::spawn_connected(elf)?;
         let stream = TcpTransport::from_stream(qemu.stream.try_clone()?)?;
         Ok(Self {
@@ -62,7 +65,7 @@ impl FirmwareLink {
     }
 
     /// Sends one message; returns its sequence number.
-    pub fn send(&mut self, msg: &HostMsg) -> Result<u16, LinkError> {
+    pub fn send(&mut self, msg: &HostMsg) -> Result<u16, FirmwareError> {
         self.seq = self.seq.wrapping_add(1);
         self.framed.send(self.seq, msg)?;
         Ok(self.seq)
@@ -74,7 +77,7 @@ impl FirmwareLink {
     }
 
     /// The next frame from the firmware, waiting up to `timeout`.
-    pub fn recv(&mut self, timeout: Duration) -> Result<Option<Envelope<CtrlMsg>>, LinkError> {
+    pub fn recv(&mut self, timeout: Duration) -> Result<Option<Envelope<CtrlMsg>>, FirmwareError> {
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(f) = self.pending.pop_front() {
@@ -88,7 +91,7 @@ impl FirmwareLink {
             match self.framed.receive(left, |f| pending.push_back(f)) {
                 Ok(_) => {}
                 Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => {
-                    return Err(LinkError::Qemu("closed the connection".into()));
+                    return Err(FirmwareError::Qemu("closed the connection".into()));
                 }
                 Err(e) => return Err(e.into()),
             }
@@ -175,7 +178,7 @@ struct Session<'a> {
 impl Session<'_> {
     /// Receives for up to `dur`, feeding the watchdog on schedule and noting
     /// states, acks and errors; returns the first other message, if any.
-    fn pump(&mut self, dur: Duration) -> Result<Option<Envelope<CtrlMsg>>, LinkError> {
+    fn pump(&mut self, dur: Duration) -> Result<Option<Envelope<CtrlMsg>>, FirmwareError> {
         let end = Instant::now() + dur;
         loop {
             if self.heartbeats && Instant::now() >= self.next_heartbeat {
@@ -221,7 +224,7 @@ impl Session<'_> {
     }
 
     /// Pumps until the firmware acknowledges (or refuses) message `seq`.
-    fn await_reply(&mut self, seq: u16, wait: Duration) -> Result<(), LinkError> {
+    fn await_reply(&mut self, seq: u16, wait: Duration) -> Result<(), FirmwareError> {
         let t0 = Instant::now();
         self.awaiting = Some(seq);
         while t0.elapsed() < wait {
@@ -230,7 +233,7 @@ impl Session<'_> {
                 return Ok(());
             }
         }
-        Err(LinkError::Timeout {
+        Err(FirmwareError::Timeout {
             what: "acknowledgement",
             ms: wait.as_millis() as u64,
         })
@@ -246,7 +249,7 @@ pub fn run_session(
     elf: &Path,
     opts: &SessionOpts,
     progress: &dyn Fn(&str),
-) -> Result<SessionReport, LinkError> {
+) -> Result<SessionReport, FirmwareError> {
     let link = FirmwareLink::spawn(elf)?;
     progress("connected");
     let mut s = Session {
@@ -273,7 +276,7 @@ pub fn run_session(
 
 impl Session<'_> {
     /// Starts the firmware, pushes the waypoint and tracks it for `track_s`.
-    fn track(&mut self) -> Result<(), LinkError> {
+    fn track(&mut self) -> Result<(), FirmwareError> {
         let opts = self.opts;
         self.link.send(&HostMsg::SetStateRate {
             every_cycles: opts.state_every,
@@ -283,7 +286,7 @@ impl Session<'_> {
         while self.last.is_none() && t0.elapsed() < Duration::from_secs(10) {
             self.pump(Duration::from_millis(10))?;
         }
-        let s0 = self.last.clone().ok_or(LinkError::Timeout {
+        let s0 = self.last.clone().ok_or(FirmwareError::Timeout {
             what: "state report",
             ms: 10_000,
         })?;
@@ -307,14 +310,14 @@ impl Session<'_> {
     }
 
     /// Sets the firmware's watchdog and waits for the acknowledgement.
-    fn set_watchdog(&mut self, timeout_ms: u16) -> Result<(), LinkError> {
+    fn set_watchdog(&mut self, timeout_ms: u16) -> Result<(), FirmwareError> {
         let seq = self.link.send(&HostMsg::SetWatchdog { timeout_ms })?;
         self.await_reply(seq, Duration::from_secs(5))
     }
 
     /// Uploads `image`, runs the firmware's inference and compares its
     /// output digest with this host's engine on `blob`.
-    fn infer(&mut self, blob: &[u8], image: &[u8]) -> Result<(), LinkError> {
+    fn infer(&mut self, blob: &[u8], image: &[u8]) -> Result<(), FirmwareError> {
         // The upload and the inference run under a longer watchdog: under
         // QEMU (TCG, SysTick on the wall clock) the 50 ms one tripped during
         // them, the busy guest falling behind and catching up ticks faster
@@ -322,8 +325,8 @@ impl Session<'_> {
         self.set_watchdog(QEMU_INFER_WATCHDOG_MS)?;
         let want = host_digest(blob, image);
         for (i, chunk) in image.chunks(IMAGE_CHUNK).enumerate() {
-            let data =
-                heapless::Vec::from_slice(chunk).map_err(|_| LinkError::Qemu("chunk".into()))?;
+            let data = heapless::Vec::from_slice(chunk)
+                .map_err(|_| FirmwareError::Qemu("chunk".into()))?;
             let seq = self.link.send(&HostMsg::ImageChunk {
                 offset: (i * IMAGE_CHUNK) as u32,
                 data,
@@ -342,7 +345,7 @@ impl Session<'_> {
     }
 
     /// The next `Affordance` message's output digest and inference time.
-    fn await_affordance(&mut self, wait: Duration) -> Result<(u32, u32), LinkError> {
+    fn await_affordance(&mut self, wait: Duration) -> Result<(u32, u32), FirmwareError> {
         let t1 = Instant::now();
         while t1.elapsed() < wait {
             if let Some(Envelope {
@@ -366,14 +369,14 @@ impl Session<'_> {
                 return Ok((raw.digest(), elapsed_us));
             }
         }
-        Err(LinkError::Timeout {
+        Err(FirmwareError::Timeout {
             what: "inference result",
             ms: wait.as_millis() as u64,
         })
     }
 
     /// Stops the heartbeats: the watchdog must stop the arm (within 5 s).
-    fn fall_silent(&mut self) -> Result<(), LinkError> {
+    fn fall_silent(&mut self) -> Result<(), FirmwareError> {
         let before = self.last.clone().map(|l| (l.mode, l.faults));
         if before.is_some_and(|(m, _)| m == Mode::SafeStop) {
             self.report
@@ -410,14 +413,33 @@ impl Session<'_> {
     }
 }
 
+/// Why a blob has no firmware test input or expectation.
+#[derive(Debug, thiserror::Error)]
+pub enum ExpectError {
+    /// The blob does not load.
+    #[error("blob: {0:?}")]
+    Blob(vrb_core::model::LoadError),
+    /// Its input is not square.
+    #[error("a {w}x{h} input: the test crop is square")]
+    NotSquare {
+        /// Input width, pixels.
+        w: usize,
+        /// Input height, pixels.
+        h: usize,
+    },
+    /// The engine refused the crop.
+    #[error("run: {0:?}")]
+    Run(vrb_core::model::RunError),
+}
+
 /// The host engine's output digest for `image` on `blob` (scalar path).
-pub fn host_digest(blob: &[u8], image: &[u8]) -> Result<u32, String> {
-    let model = vrb_core::model::Model::load(blob).map_err(|e| format!("blob: {e:?}"))?;
+pub fn host_digest(blob: &[u8], image: &[u8]) -> Result<u32, ExpectError> {
+    let model = vrb_core::model::Model::load(blob).map_err(ExpectError::Blob)?;
     let mut arena = vec![0u8; model.arena_bytes() + 16];
     let off = arena.as_ptr().align_offset(16);
     let out = model
         .run(vrb_core::nn::Isa::Scalar, image, &mut arena[off..])
-        .map_err(|e| format!("run: {e:?}"))?;
+        .map_err(ExpectError::Run)?;
     Ok(out.digest())
 }
 
@@ -425,11 +447,11 @@ pub fn host_digest(blob: &[u8], image: &[u8]) -> Result<u32, String> {
 pub const CARD_SEED: u32 = 99;
 
 /// The test crop for `blob`'s (square) input: card [`CARD_SEED`].
-pub fn test_crop(blob: &[u8]) -> Result<Vec<u8>, String> {
-    let model = vrb_core::model::Model::load(blob).map_err(|e| format!("blob: {e:?}"))?;
+pub fn test_crop(blob: &[u8]) -> Result<Vec<u8>, ExpectError> {
+    let model = vrb_core::model::Model::load(blob).map_err(ExpectError::Blob)?;
     let (w, h) = model.input_size();
     if w != h {
-        return Err(format!("a {w}x{h} input: the test crop is square"));
+        return Err(ExpectError::NotSquare { w, h });
     }
     let mut crop = vec![0; w * h * 3];
     vrb_core::model::card::test_card(w, CARD_SEED, &mut crop);
@@ -438,7 +460,7 @@ pub fn test_crop(blob: &[u8]) -> Result<Vec<u8>, String> {
 
 /// The firmware self-test's expectation for `blob` (`VRB_EXPECT`): the test
 /// crop followed by the host engine's output digest for it (4 bytes LE).
-pub fn expectation(blob: &[u8]) -> Result<(Vec<u8>, u32), String> {
+pub fn expectation(blob: &[u8]) -> Result<(Vec<u8>, u32), ExpectError> {
     let mut bytes = test_crop(blob)?;
     let digest = host_digest(blob, &bytes)?;
     bytes.extend_from_slice(&digest.to_le_bytes());
@@ -559,11 +581,12 @@ impl std::fmt::Display for FirmwareBench {
 }
 
 /// Runs the benchmark ELF under QEMU with `-icount shift=0` and parses its figures.
-pub fn run_bench(elf: &Path) -> Result<FirmwareBench, LinkError> {
+pub fn run_bench(elf: &Path) -> Result<FirmwareBench, FirmwareError> {
     let (status, text) = vrb_qemu::run_to_end(elf)?;
     let line = text
         .lines()
         .find_map(|l| l.strip_prefix("BENCH "))
-        .ok_or_else(|| LinkError::Qemu(format!("no BENCH line ({status}): {}", text.trim())))?;
-    serde_json::from_str(line).map_err(|e| LinkError::Qemu(format!("bad BENCH line {line:?}: {e}")))
+        .ok_or_else(|| FirmwareError::Qemu(format!("no BENCH line ({status}): {}", text.trim())))?;
+    serde_json::from_str(line)
+        .map_err(|e| FirmwareError::Qemu(format!("bad BENCH line {line:?}: {e}")))
 }

@@ -354,10 +354,7 @@ mod tests {
             mode: Mode::Idle,
         });
         let plan = Plan {
-            rotation: crate::primitive::Robot::by_name("panda")
-                .unwrap()
-                .rotations()[0]
-                .clone(),
+            rotation: crate::primitive::Robot::panda(vrb_core::kin::panda()).rotations()[0].clone(),
             steps: vec![],
             stiffness: crate::primitive::Stiffness {
                 translational: 450.0,

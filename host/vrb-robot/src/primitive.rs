@@ -132,15 +132,6 @@ impl Robot {
         })
     }
 
-    /// By name: `panda` (the core's table) or `stretch`.
-    pub fn by_name(name: &str) -> Result<Self, String> {
-        match name {
-            "panda" => Ok(Self::panda(vrb_core::kin::panda())),
-            "stretch" => Self::stretch().map_err(|e| e.to_string()),
-            _ => Err(format!("--robot `{name}`: expected panda or stretch")),
-        }
-    }
-
     /// The Panda from a URDF file.
     pub fn panda_urdf(path: &Path) -> Result<Self, crate::UrdfError> {
         Ok(Self::panda(crate::urdf::load(path, None)?.chain))
@@ -817,7 +808,7 @@ mod tests {
 
     #[test]
     fn a_grasp_across_a_bar_closes_on_its_axis_coming_in_square_to_it() {
-        let robot = Robot::by_name("panda").unwrap();
+        let robot = Robot::panda(vrb_core::kin::panda());
         let cfg = PrimitiveConfig::default();
         let home = robot.home.clone();
         // A horizontal bar along base y, 3 cm below the seen contact and
@@ -910,7 +901,7 @@ mod tests {
         assert!((rolled * Vector3::y()).z.abs() > 0.4);
         assert!(Aim::Posture.facing(&c).is_none());
         // The Panda's set: the paper's 9 plus 4 facing grasps.
-        let r = Robot::by_name("panda").unwrap();
+        let r = Robot::panda(vrb_core::kin::panda());
         assert_eq!(r.rotations().len(), 13);
         assert_eq!(
             r.rotations()
@@ -923,7 +914,7 @@ mod tests {
 
     #[test]
     fn a_reachable_panda_target_gives_a_checked_plan() {
-        let r = Robot::by_name("panda").unwrap();
+        let r = Robot::panda(vrb_core::kin::panda());
         let rot = &r.rotations()[4];
         let aff = lifted([0.5, 0.1, 0.4], [0.0, 0.15, 0.0]);
         let p = plan(&r, &r.home, &aff, rot, &PrimitiveConfig::default()).unwrap();
@@ -953,7 +944,7 @@ mod tests {
 
     #[test]
     fn unreachable_and_outside_targets_are_refused_by_step() {
-        let r = Robot::by_name("panda").unwrap();
+        let r = Robot::panda(vrb_core::kin::panda());
         let rot = &r.rotations()[0];
         let cfg = PrimitiveConfig::default();
         // Outside the box: names step 0 and the point (8 cm before the grasp, 2 cm
@@ -1011,7 +1002,7 @@ mod tests {
 
     #[test]
     fn the_stretch_reaches_to_its_side_with_its_prismatic_joints() {
-        let r = Robot::by_name("stretch").unwrap();
+        let r = Robot::stretch().unwrap();
         assert_eq!(r.chain.dof(), 5);
         assert_eq!(r.rotations().len(), 3);
         let home = r.fk(&r.home).translation.vector;

@@ -33,34 +33,34 @@ pub const DEFAULT_BAUD: u32 = 921_600;
 
 impl Endpoint {
     /// Parses the part after `serial:`.
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, vrb_choice::InvalidValue> {
+        let bad = |why: String| vrb_choice::InvalidValue::new("serial endpoint", s, why);
         if let Some(addr) = s.strip_prefix("tcp:") {
             if addr
                 .rsplit_once(':')
                 .is_none_or(|(h, p)| h.is_empty() || p.parse::<u16>().is_err())
             {
-                return Err(format!("serial endpoint {s:?}: expected tcp:HOST:PORT"));
+                return Err(bad("expected tcp:HOST:PORT".into()));
             }
             return Ok(Self::Tcp(addr.to_string()));
         }
         if s.is_empty() {
-            return Err("serial endpoint is empty: expected a device path or tcp:HOST:PORT".into());
+            return Err(bad("empty: expected a device path or tcp:HOST:PORT".into()));
         }
-        match s.rsplit_once('@') {
-            Some((path, baud)) => {
-                let baud = baud.parse().ok().filter(|&b| b > 0).ok_or_else(|| {
-                    format!("serial endpoint {s:?}: baud rate {baud:?} is not a positive integer")
-                })?;
-                Ok(Self::Port {
-                    path: path.to_string(),
-                    baud,
-                })
-            }
-            None => Ok(Self::Port {
-                path: s.to_string(),
-                baud: DEFAULT_BAUD,
-            }),
-        }
+        let (path, baud) = match s.rsplit_once('@') {
+            Some((path, baud)) => (
+                path,
+                baud.parse()
+                    .ok()
+                    .filter(|&b| b > 0)
+                    .ok_or_else(|| bad(format!("baud rate {baud:?} is not a positive integer")))?,
+            ),
+            None => (s, DEFAULT_BAUD),
+        };
+        Ok(Self::Port {
+            path: path.to_string(),
+            baud,
+        })
     }
 
     /// Opens the endpoint.
@@ -249,11 +249,13 @@ mod tests {
         assert!(
             Endpoint::parse("tcp:localhost")
                 .unwrap_err()
+                .why
                 .contains("tcp:HOST:PORT")
         );
         assert!(
             Endpoint::parse("/dev/x@fast")
                 .unwrap_err()
+                .why
                 .contains("\"fast\"")
         );
         assert!(Endpoint::parse("").is_err());

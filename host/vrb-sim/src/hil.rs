@@ -17,7 +17,7 @@ use vrb_core::control::{Faults, Mode};
 use vrb_core::kin::{self, MAX_JOINTS};
 use vrb_core::stats::percentile;
 use vrb_core::wire::{CtrlMsg, HostMsg, Joints};
-use vrb_robot::firmware::{FirmwareLink, LinkError};
+use vrb_robot::firmware::{FirmwareError, FirmwareLink};
 
 use crate::kitchen::Kitchen;
 
@@ -101,7 +101,7 @@ pub fn run_hil(
     kitchen: &mut Kitchen,
     fw: &mut FirmwareLink,
     cfg: &HilConfig,
-) -> Result<HilReport, LinkError> {
+) -> Result<HilReport, FirmwareError> {
     let chain = kin::panda();
     // The first state switches the firmware to the external arm; Start then
     // snaps its filters to this state.
@@ -143,7 +143,10 @@ pub fn run_hil(
     Ok(r)
 }
 
-fn send_state(fw: &mut FirmwareLink, s: &vrb_core::control::ArmState) -> Result<u16, LinkError> {
+fn send_state(
+    fw: &mut FirmwareLink,
+    s: &vrb_core::control::ArmState,
+) -> Result<u16, FirmwareError> {
     fw.send(&HostMsg::ArmState {
         q: joints(&s.q),
         dq: joints(&s.dq),
@@ -161,7 +164,7 @@ fn lock_step(
     cfg: &HilConfig,
     s0: vrb_core::control::ArmState,
     r: &mut HilReport,
-) -> Result<Vec<f64>, LinkError> {
+) -> Result<Vec<f64>, FirmwareError> {
     let q = kin::panda().fk(&s0.q).tool.rotation.into_inner();
     // Queued after the first cycle: `Start` drops what is queued and the
     // first cycle after it snaps the law to the measured state.
@@ -215,7 +218,7 @@ fn lock_step(
 fn after_the_cut(
     fw: &mut FirmwareLink,
     cfg: &HilConfig,
-) -> Result<Option<(Mode, Faults)>, LinkError> {
+) -> Result<Option<(Mode, Faults)>, FirmwareError> {
     let cut = Instant::now();
     let mut last = None;
     while cut.elapsed() < Duration::from_millis(cfg.silence_ms) {

@@ -26,7 +26,7 @@ pub use camera::{CameraInfo, Intrinsics};
 pub use kitchen::{Kitchen, Visual};
 pub use render::{Layers, Renderer, Rendering};
 pub use tasks::Task;
-pub use variation::{Perturbation, SceneId, TrainSeed, Variation};
+pub use variation::{Perturbation, SceneId, TrainSeed, UnknownScene, Variation};
 
 /// What can go wrong in the simulator.
 #[derive(Debug, thiserror::Error)]

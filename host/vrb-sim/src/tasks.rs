@@ -2,7 +2,6 @@
 //! a task is done when its joints are within an L2 distance of 0.3 of the goal).
 
 use std::fmt;
-use std::str::FromStr;
 
 /// L2 distance to the goal under which a task counts as done.
 pub const SUCCESS_DISTANCE: f64 = 0.3;
@@ -146,25 +145,26 @@ impl fmt::Display for Task {
     }
 }
 
-impl FromStr for Task {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        let s = s.trim().to_ascii_lowercase().replace('_', "-");
-        let t = match s.as_str() {
-            "light" | "light-switch" => Task::Light,
-            "slide" | "slide-cabinet" => Task::SlideCabinet,
-            "hinge" | "hinge-cabinet" => Task::HingeCabinet,
-            "microwave" => Task::Microwave,
-            "kettle" => Task::Kettle,
-            other => {
-                let names: Vec<_> = Task::ALL.iter().map(|t| t.name()).collect();
-                return Err(format!(
-                    "unknown task `{other}` (one of: {})",
-                    names.join(", ")
-                ));
-            }
-        };
-        Ok(t)
+impl vrb_choice::Named for Task {
+    const WHAT: &'static str = "task";
+    const VALUES: &'static [Self] = &Task::ALL;
+    fn name(self) -> &'static str {
+        Task::name(self)
+    }
+    fn aliases(self) -> &'static [&'static str] {
+        match self {
+            Task::Light => &["light-switch"],
+            Task::SlideCabinet => &["slide"],
+            Task::HingeCabinet => &["hinge"],
+            _ => &[],
+        }
+    }
+}
+
+impl std::str::FromStr for Task {
+    type Err = vrb_choice::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        vrb_choice::parse(s)
     }
 }
 
@@ -257,6 +257,12 @@ mod tests {
         for t in Task::ALL {
             assert_eq!(t.name().parse::<Task>().unwrap(), t);
         }
-        assert!("oven".parse::<Task>().unwrap_err().contains("microwave"));
+        assert!(
+            "oven"
+                .parse::<Task>()
+                .unwrap_err()
+                .to_string()
+                .contains("microwave")
+        );
     }
 }

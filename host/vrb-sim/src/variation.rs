@@ -31,18 +31,28 @@ pub enum SceneId {
     HeldOut,
 }
 
+/// A scene name [`SceneId::parse`] does not know.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("scene `{0}`: expected `default`, `heldout` or a seed number")]
+pub struct UnknownScene(pub String);
+
+impl std::str::FromStr for SceneId {
+    type Err = UnknownScene;
+    fn from_str(s: &str) -> Result<Self, UnknownScene> {
+        SceneId::parse(s)
+    }
+}
+
 impl SceneId {
     /// `default`, `heldout`, or a number (a training seed).
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, UnknownScene> {
         match s {
             "default" => Ok(SceneId::Default),
             "heldout" | "held-out" => Ok(SceneId::HeldOut),
             n => n
                 .parse::<u64>()
                 .map(|v| SceneId::Train(TrainSeed(v)))
-                .map_err(|_| {
-                    format!("scene `{s}`: expected `default`, `heldout` or a seed number")
-                }),
+                .map_err(|_| UnknownScene(s.to_string())),
         }
     }
 
@@ -329,6 +339,11 @@ mod tests {
     fn scene_names_parse() {
         assert_eq!(SceneId::parse("heldout").unwrap(), SceneId::HeldOut);
         assert_eq!(SceneId::parse("12").unwrap(), SceneId::Train(TrainSeed(12)));
-        assert!(SceneId::parse("x").unwrap_err().contains("heldout"));
+        assert!(
+            SceneId::parse("x")
+                .unwrap_err()
+                .to_string()
+                .contains("heldout")
+        );
     }
 }

@@ -70,14 +70,21 @@ pub enum Split {
     HeldOut,
 }
 
-impl std::str::FromStr for Split {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "train" => Ok(Split::Train),
-            "held-out" => Ok(Split::HeldOut),
-            _ => Err(format!("--split `{s}`: expected train or held-out")),
+impl vrb_choice::Named for Split {
+    const WHAT: &'static str = "split";
+    const VALUES: &'static [Self] = &[Split::Train, Split::HeldOut];
+    fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::HeldOut => "held-out",
         }
+    }
+}
+
+impl std::str::FromStr for Split {
+    type Err = vrb_choice::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        vrb_choice::parse(s)
     }
 }
 

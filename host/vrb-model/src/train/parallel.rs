@@ -132,8 +132,14 @@ pub fn step_grads(
 /// Parses `--device`: `cpu` (burn's flex backend), `cpu:N` (N data-parallel
 /// workers on the CPU), or `cuda:I[,J...]` (those CUDA devices, data-parallel
 /// when several; needs a build with the `cuda` feature).
-pub fn parse_devices(s: &str) -> Result<Vec<Device>, String> {
-    let bad = |why: &str| format!("--device `{s}`: {why}; expected cpu, cpu:N or cuda:0[,1...]");
+pub fn parse_devices(s: &str) -> Result<Vec<Device>, vrb_choice::InvalidValue> {
+    let bad = |why: &str| {
+        vrb_choice::InvalidValue::new(
+            "--device",
+            s,
+            format!("{why}; expected cpu, cpu:N or cuda:0[,1...]"),
+        )
+    };
     let (kind, list) = s.split_once(':').unwrap_or((s, ""));
     match kind {
         "cpu" if list.is_empty() => Ok(vec![Device::flex()]),
@@ -182,9 +188,14 @@ mod tests {
         assert_eq!(parse_devices("cpu:2").unwrap().len(), 2);
         for bad in ["cpu:0", "cpu:x", "gpu:0", "cuda:", "cuda:0,0", "cuda:a"] {
             let e = parse_devices(bad).unwrap_err();
-            assert!(e.contains(&format!("`{bad}`")), "{e}");
+            assert!(e.to_string().contains(&format!("`{bad}`")), "{e}");
         }
         #[cfg(not(feature = "cuda"))]
-        assert!(parse_devices("cuda:0,1").unwrap_err().contains("no CUDA"));
+        assert!(
+            parse_devices("cuda:0,1")
+                .unwrap_err()
+                .why
+                .contains("no CUDA")
+        );
     }
 }
