@@ -394,3 +394,53 @@ fn run_checks_arena_and_input() {
         Err(RunError::ArenaMisaligned)
     );
 }
+
+#[test]
+fn a_model_loaded_in_place_equals_the_whole_decode_and_a_failed_load_empties_the_slot() {
+    let blob = tiny_blob();
+    let (whole, _) = decode_parts(&blob).unwrap();
+    let mut slot = Model::empty();
+    assert!(!slot.is_loaded());
+    slot.load_into(&blob).unwrap();
+    assert!(slot.is_loaded());
+    assert_eq!(slot.graph(), &whole);
+    let mut arena = vec![0u32; slot.arena_bytes() / 4 + 1];
+    let a: &mut [u8] = bytemuck::cast_slice_mut(&mut arena);
+    assert_eq!(
+        slot.run(Isa::Scalar, &image(), a).unwrap(),
+        run(&blob, Isa::Scalar)
+    );
+    // A damaged blob into the same slot: refused, and the slot is empty again.
+    let mut bad = blob.clone();
+    let last = bad.len() - 1;
+    bad[last] ^= 1;
+    assert!(slot.load_into(&bad).is_err());
+    assert!(!slot.is_loaded());
+    assert_eq!(slot.input_size(), (0, 0));
+    assert_eq!(slot.run(Isa::Scalar, &image(), a), Err(RunError::NotLoaded));
+}
+
+proptest::proptest! {
+    #[test]
+    fn the_in_place_graph_decode_agrees_with_postcards_on_damaged_bytes(
+        cut in 0usize..400, flip in 0usize..400, bit in 0u8..8,
+    ) {
+        let blob = tiny_blob();
+        let (whole, _) = decode_parts(&blob).unwrap();
+        let mut buf = [0u8; 8192];
+        let bytes = postcard::to_slice(&whole, &mut buf).unwrap().to_vec();
+        let mut damaged = bytes[..cut.min(bytes.len())].to_vec();
+        if let Some(b) = damaged.get_mut(flip) {
+            *b ^= 1 << bit;
+        }
+        // The loader's rule: the graph must use every byte of its section.
+        let theirs = postcard::take_from_bytes::<Graph>(&damaged)
+            .ok()
+            .filter(|(_, rest)| rest.is_empty())
+            .map(|(g, _)| g);
+        let mut ours = Graph::empty();
+        let ok = ours.decode_into(&damaged).is_ok();
+        proptest::prop_assert_eq!(ok, theirs.is_some());
+        proptest::prop_assert_eq!(ours, theirs.unwrap_or(Graph::empty()));
+    }
+}

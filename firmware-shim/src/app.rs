@@ -520,28 +520,34 @@ impl ImageSlot {
 
 /// The model in flash and its arena (main loop only).
 pub struct Inference {
-    model: Option<Model<'static>>,
+    model: Option<&'static Model<'static>>,
     arena: &'static mut Arena,
 }
 
 impl Inference {
-    /// Loads `blob` (a bad or missing blob leaves inference refusing with `Model`).
-    pub fn new(blob: &'static [u8], arena: &'static mut Arena) -> Self {
-        Self {
-            model: Model::load(blob).ok(),
-            arena,
-        }
+    /// Loads `blob` into `slot` in place (a `static`: the graph's tables
+    /// stay off the stack); a bad or missing blob leaves inference refusing
+    /// with `Model`.
+    pub fn new(
+        blob: &'static [u8],
+        slot: &'static mut Model<'static>,
+        arena: &'static mut Arena,
+    ) -> Self {
+        let model = match slot.load_into(blob) {
+            Ok(()) => Some(&*slot),
+            Err(_) => None,
+        };
+        Self { model, arena }
     }
 
     /// The loaded model, if the blob was valid.
     pub fn model(&self) -> Option<&Model<'static>> {
-        self.model.as_ref()
+        self.model
     }
 
     /// Bytes of the model's input crop (0 without a model).
     pub fn crop_bytes(&self) -> usize {
         self.model
-            .as_ref()
             .map(|m| {
                 let (w, h) = m.input_size();
                 w * h * 3
@@ -552,7 +558,7 @@ impl Inference {
     /// Runs the model on `image` with the DSP path (when compiled in).
     pub fn run(&mut self, image: &[u8]) -> Result<RawOutputs, ErrorCode> {
         let n = self.crop_bytes();
-        let model = self.model.as_ref().ok_or(ErrorCode::Model)?;
+        let model = self.model.ok_or(ErrorCode::Model)?;
         let image = image.get(..n).ok_or(ErrorCode::Model)?;
         let isa = if Isa::Dsp.available() {
             Isa::Dsp

@@ -8,7 +8,8 @@ use crate::nn::layer_norm::LayerNormArgs;
 use crate::nn::{self, Isa, NnError};
 use core::ops::Range;
 
-/// Why a run failed. After a successful load only the first three can happen.
+/// Why a run failed. After a successful load only the first three can happen
+/// (and `NotLoaded` on an empty slot).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RunError {
     /// The arena is smaller than [`Model::arena_bytes`].
@@ -23,6 +24,9 @@ pub enum RunError {
         /// Bytes expected.
         expected: usize,
     },
+    /// The model slot holds no model ([`Model::empty`], or a failed
+    /// [`Model::load_into`]).
+    NotLoaded,
     /// A kernel refused its arguments (a bug if it happens after load).
     Kernel {
         /// Operator index.
@@ -274,6 +278,9 @@ impl<'a> Model<'a> {
         spare: &mut [i32],
         after_op: &mut dyn FnMut(usize),
     ) -> Result<RawOutputs, RunError> {
+        if !self.is_loaded() {
+            return Err(RunError::NotLoaded);
+        }
         let needed = self.arena_bytes();
         if arena.len() < needed {
             return Err(RunError::ArenaTooSmall { needed });

@@ -385,3 +385,87 @@ pub struct Graph<'a> {
     /// I32 `[1, 1, 2 N]` waypoints `(dx, dy)` in crop pixels (its scale and zero point).
     pub waypoints: TensorId,
 }
+
+impl<'a> Graph<'a> {
+    /// A graph of nothing: the state of a model slot before a load.
+    pub const fn empty() -> Self {
+        Graph {
+            name: "",
+            arena_bytes: 0,
+            input: InputSpec {
+                tensor: 0,
+                lut: Section { offset: 0, len: 0 },
+            },
+            tensors: heapless::Vec::new(),
+            ops: heapless::Vec::new(),
+            contacts: 0,
+            waypoints: 0,
+        }
+    }
+
+    /// Decodes postcard `bytes` (all of them) into `self`, field by field
+    /// and element by element, so no second graph is ever on the stack; the
+    /// same bytes and the same verdict as postcard's `from_bytes::<Graph>`.
+    /// On `Err` the graph is left empty.
+    pub fn decode_into(&mut self, bytes: &'a [u8]) -> Result<(), postcard::Error> {
+        self.clear();
+        let r = self.decode_fields(bytes);
+        if r.is_err() {
+            self.clear();
+        }
+        r
+    }
+
+    /// Empties the graph field by field (assigning [`Graph::empty`] would
+    /// build the whole struct on the stack first).
+    pub fn clear(&mut self) {
+        self.name = "";
+        self.arena_bytes = 0;
+        self.input = Graph::empty().input;
+        self.tensors.clear();
+        self.ops.clear();
+        self.contacts = 0;
+        self.waypoints = 0;
+    }
+
+    fn decode_fields(&mut self, bytes: &'a [u8]) -> Result<(), postcard::Error> {
+        let rest = take(bytes, &mut self.name)?;
+        let rest = take(rest, &mut self.arena_bytes)?;
+        let rest = take(rest, &mut self.input)?;
+        let rest = take_seq(rest, &mut self.tensors)?;
+        let rest = take_seq(rest, &mut self.ops)?;
+        let rest = take(rest, &mut self.contacts)?;
+        let rest = take(rest, &mut self.waypoints)?;
+        if rest.is_empty() {
+            Ok(())
+        } else {
+            Err(postcard::Error::DeserializeBadEncoding)
+        }
+    }
+}
+
+/// Decodes one `T` from the front of `bytes` into `out`; the rest.
+fn take<'a, T: Deserialize<'a>>(bytes: &'a [u8], out: &mut T) -> Result<&'a [u8], postcard::Error> {
+    let (v, rest) = postcard::take_from_bytes(bytes)?;
+    *out = v;
+    Ok(rest)
+}
+
+/// Decodes a sequence (varint length, then the elements, as postcard writes
+/// a `heapless::Vec`) into `out`, one element at a time.
+fn take_seq<'a, T: Deserialize<'a>, const N: usize>(
+    bytes: &'a [u8],
+    out: &mut heapless::Vec<T, N>,
+) -> Result<&'a [u8], postcard::Error> {
+    let (len, mut rest) = postcard::take_from_bytes::<usize>(bytes)?;
+    if len > N {
+        return Err(postcard::Error::DeserializeBadEncoding);
+    }
+    for _ in 0..len {
+        let (v, r) = postcard::take_from_bytes::<T>(rest)?;
+        out.push(v)
+            .map_err(|_| postcard::Error::DeserializeBadEncoding)?;
+        rest = r;
+    }
+    Ok(rest)
+}

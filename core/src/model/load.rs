@@ -78,8 +78,45 @@ pub const fn align_up(n: usize, a: usize) -> usize {
 }
 
 impl<'a> Model<'a> {
+    /// A slot with no model, for [`Model::load_into`] (a `static` on a
+    /// controller: the graph's tables then never sit on the stack).
+    pub const fn empty() -> Self {
+        Model {
+            graph: Graph::empty(),
+            data: &[],
+        }
+    }
+
     /// Parse and validate a blob.
     pub fn load(blob: &'a [u8]) -> Result<Model<'a>, LoadError> {
+        let mut model = Model::empty();
+        model.load_into(blob)?;
+        Ok(model)
+    }
+
+    /// [`Model::load`] in place: the graph is decoded straight into this
+    /// slot. On `Err` the slot is left empty (and refuses to run: see
+    /// [`Model::is_loaded`]).
+    pub fn load_into(&mut self, blob: &'a [u8]) -> Result<(), LoadError> {
+        self.clear();
+        let r = self.fill(blob);
+        if r.is_err() {
+            self.clear();
+        }
+        r
+    }
+
+    fn clear(&mut self) {
+        self.graph.clear();
+        self.data = &[];
+    }
+
+    /// Whether a blob is loaded (an empty slot has no operators).
+    pub fn is_loaded(&self) -> bool {
+        !self.graph.ops.is_empty()
+    }
+
+    fn fill(&mut self, blob: &'a [u8]) -> Result<(), LoadError> {
         let rest = blob.strip_prefix(&MAGIC[..]).ok_or(if blob.len() < 4 {
             LoadError::Truncated
         } else {
@@ -117,23 +154,19 @@ impl<'a> Model<'a> {
         let graph_bytes = body
             .get(..header.graph_len as usize)
             .ok_or(LoadError::BadGraph)?;
-        let (graph, trailing): (Graph<'a>, _) =
-            postcard::take_from_bytes(graph_bytes).map_err(|_| LoadError::BadGraph)?;
-        if !trailing.is_empty() {
-            return Err(LoadError::BadGraph);
-        }
+        self.graph
+            .decode_into(graph_bytes)
+            .map_err(|_| LoadError::BadGraph)?;
         let data_start = align_up(body_start + header.graph_len as usize, SECTION_ALIGN);
-        let data = blob
+        self.data = blob
             .get(data_start..body_start + body.len())
             .ok_or(LoadError::BadGraph)?;
-        let model = Model { graph, data };
         // First: cheap, and it bounds what the checks below walk over.
-        let macs = model.macs();
+        let macs = self.macs();
         if macs > MAX_MACS {
             return Err(LoadError::TooMuchWork { macs });
         }
-        model.validate()?;
-        Ok(model)
+        self.validate()
     }
 
     pub(super) fn binder(&self) -> Binder<'_, 'a> {
@@ -223,13 +256,17 @@ impl<'a> Model<'a> {
 
     /// Input image size `(width, height)` in pixels.
     pub fn input_size(&self) -> (usize, usize) {
-        let d = self.graph.tensors[self.graph.input.tensor as usize].dims;
+        let d = self.input_dims();
         (d.w as usize, d.h as usize)
     }
 
     /// Input dimensions.
     pub fn input_dims(&self) -> Dims {
-        self.graph.tensors[self.graph.input.tensor as usize].dims
+        // An empty slot has no input tensor: no pixels.
+        self.graph
+            .tensors
+            .get(self.graph.input.tensor as usize)
+            .map_or(Dims::new(0, 0, 0), |t| t.dims)
     }
 
     /// Bytes of weights, parameters and tables.

@@ -22,6 +22,8 @@ const PERIOD: u32 = 1 << 24;
 const CYCLES: usize = 2000;
 
 static mut ARENA: Arena = Arena([0; app::ARENA_BYTES]);
+/// The model slot, loaded in place as the firmware loads it.
+static mut MODEL: Model<'static> = Model::empty();
 static mut SAMPLES: [u32; CYCLES] = [0; CYCLES];
 
 unsafe extern "C" {
@@ -136,7 +138,10 @@ fn bytemuck_i32(b: &mut [u8]) -> &mut [i32] {
 #[inline(never)]
 fn bench_inference(ipc: f32) -> (f32, u64, f32, u64) {
     let (mut insns, mut macs, mut conv_insns, mut conv_macs) = (0.0f32, 0u64, 0.0f32, 0u64);
-    if let Ok(model) = Model::load(vrb_firmware::BLOB) {
+    // SAFETY: the only reference to MODEL, taken once here.
+    let slot = unsafe { &mut *core::ptr::addr_of_mut!(MODEL) };
+    if slot.load_into(vrb_firmware::BLOB).is_ok() {
+        let model = &*slot;
         let (w, h) = model.input_size();
         let image = vrb_firmware::EXPECT.get(..w * h * 3).unwrap_or(&[]);
         // SAFETY: the only reference to ARENA, taken once here.

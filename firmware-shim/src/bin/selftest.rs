@@ -22,6 +22,7 @@ use cortex_m::interrupt::{self, Mutex};
 use cortex_m_rt::{entry, exception};
 use cortex_m_semihosting::hprintln;
 use vrb_core::control::{Faults, Mode};
+use vrb_core::model::Model;
 use vrb_core::wire::{self, CtrlMsg, Decoder, ErrorCode, HostMsg, IMAGE_CHUNK, MAX_FRAME};
 use vrb_firmware::app::{self, Arena, Control, ImageSlot, Inference, Tx, TxBuffer};
 use vrb_firmware::clock::{self, RELOAD, WRAPS};
@@ -78,6 +79,8 @@ fn check(ok: &mut bool, cond: bool, what: &str) {
 }
 
 static mut ARENA: Arena = Arena([0; app::ARENA_BYTES]);
+/// The model slot: loaded in place at start-up, so its tables are not on the stack.
+static mut MODEL: Model<'static> = Model::empty();
 
 /// Survives a reset (not zeroed by the runtime): says the watchdog test ran.
 #[unsafe(link_section = ".uninit.WDOG")]
@@ -341,7 +344,9 @@ fn network(r: &mut Rig, ok: &mut bool) {
     hprintln!("5. affordance network");
     // SAFETY: the only reference to ARENA, taken once here.
     let arena = unsafe { &mut *core::ptr::addr_of_mut!(ARENA) };
-    let mut inf = Inference::new(vrb_firmware::BLOB, arena);
+    // SAFETY: likewise the only reference to MODEL.
+    let slot = unsafe { &mut *core::ptr::addr_of_mut!(MODEL) };
+    let mut inf = Inference::new(vrb_firmware::BLOB, slot, arena);
     let n = inf.crop_bytes();
     CROP.store(n, Ordering::Relaxed);
     let ex = vrb_firmware::EXPECT;

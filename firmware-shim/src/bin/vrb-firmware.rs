@@ -14,6 +14,7 @@ use core::sync::atomic::{AtomicUsize, Ordering};
 use cortex_m::interrupt::{self, Mutex};
 use cortex_m::peripheral::SCB;
 use cortex_m_rt::{entry, exception};
+use vrb_core::model::Model;
 use vrb_firmware::app::{self, Arena, Control, ImageSlot, Inference, TxBuffer};
 use vrb_firmware::clock::{self, RELOAD, WRAPS};
 use vrb_firmware::uart::Uart;
@@ -30,6 +31,8 @@ const WATCHDOG_MS: u32 = 1000;
 static IMAGE: ImageSlot = ImageSlot::new();
 static CROP_BYTES: AtomicUsize = AtomicUsize::new(0);
 static mut ARENA: Arena = Arena([0; app::ARENA_BYTES]);
+/// The model slot: loaded in place at start-up, so its tables are not on the stack.
+static mut MODEL: Model<'static> = Model::empty();
 
 /// Bytes the control handler decodes per cycle (about 100 us at 168 MHz).
 const ISR_BUDGET: usize = 256;
@@ -64,7 +67,9 @@ fn main() -> ! {
     });
     // SAFETY: the only reference to ARENA, taken once here before any interrupt uses it.
     let arena = unsafe { &mut *core::ptr::addr_of_mut!(ARENA) };
-    let mut infer = Inference::new(vrb_firmware::BLOB, arena);
+    // SAFETY: likewise the only reference to MODEL.
+    let slot = unsafe { &mut *core::ptr::addr_of_mut!(MODEL) };
+    let mut infer = Inference::new(vrb_firmware::BLOB, slot, arena);
     CROP_BYTES.store(infer.crop_bytes(), Ordering::Relaxed);
     clock::start(&mut cp.SYST, RELOAD);
     let now_us = || clock::now(RELOAD) / (clock::CORE_HZ as u64 / 1_000_000);
