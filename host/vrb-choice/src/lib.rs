@@ -20,6 +20,37 @@ pub trait Named: Copy + PartialEq + Sized + 'static {
     }
 }
 
+/// Implements [`Named`] for an enum whose inherent `name(self)` gives the
+/// canonical names, and `FromStr` through [`parse`]:
+/// `vrb_choice::named!(Task, "task", &Task::ALL);` (no aliases; a set with
+/// aliases implements [`Named`] itself).
+#[macro_export]
+macro_rules! named {
+    ($t:ty, $what:expr, $values:expr) => {
+        impl $crate::Named for $t {
+            const WHAT: &'static str = $what;
+            const VALUES: &'static [Self] = $values;
+            fn name(self) -> &'static str {
+                <$t>::name(self)
+            }
+        }
+        $crate::from_str_by_name!($t);
+    };
+}
+
+/// `FromStr` for a [`Named`] set, through [`parse`].
+#[macro_export]
+macro_rules! from_str_by_name {
+    ($t:ty) => {
+        impl ::core::str::FromStr for $t {
+            type Err = $crate::UnknownName;
+            fn from_str(s: &str) -> Result<Self, Self::Err> {
+                $crate::parse(s)
+            }
+        }
+    };
+}
+
 /// A name that is not one of a set's.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[error("unknown {what} `{given}` (one of: {})", .choices.join(", "))]

@@ -57,20 +57,11 @@ pub enum Paradigm {
     Dqn,
 }
 
-impl vrb_choice::Named for Paradigm {
-    const WHAT: &'static str = "paradigm";
-    const VALUES: &'static [Self] = &[Self::Knn, Self::Bc, Self::Explore, Self::Goal, Self::Dqn];
-    fn name(self) -> &'static str {
-        Paradigm::name(self)
-    }
-}
-
-impl std::str::FromStr for Paradigm {
-    type Err = vrb_choice::UnknownName;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        vrb_choice::parse(s)
-    }
-}
+vrb_choice::named!(
+    Paradigm,
+    "paradigm",
+    &[Self::Knn, Self::Bc, Self::Explore, Self::Goal, Self::Dqn]
+);
 
 impl Paradigm {
     /// The name used on the command line and in files.

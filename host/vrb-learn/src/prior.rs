@@ -47,20 +47,7 @@ impl PriorKind {
     }
 }
 
-impl vrb_choice::Named for PriorKind {
-    const WHAT: &'static str = "prior";
-    const VALUES: &'static [Self] = &PriorKind::ALL;
-    fn name(self) -> &'static str {
-        PriorKind::name(self)
-    }
-}
-
-impl std::str::FromStr for PriorKind {
-    type Err = vrb_choice::UnknownName;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        vrb_choice::parse(s)
-    }
-}
+vrb_choice::named!(PriorKind, "prior", &PriorKind::ALL);
 
 /// Spread of VRB's contact sampling around each mean, as a fraction of the crop side.
 pub const CONTACT_SIGMA: f64 = 0.03;

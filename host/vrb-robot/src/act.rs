@@ -129,20 +129,7 @@ impl Grasps {
     }
 }
 
-impl vrb_choice::Named for Grasps {
-    const WHAT: &'static str = "grasp rule set";
-    const VALUES: &'static [Self] = &Grasps::ALL;
-    fn name(self) -> &'static str {
-        Grasps::name(self)
-    }
-}
-
-impl std::str::FromStr for Grasps {
-    type Err = vrb_choice::UnknownName;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        vrb_choice::parse(s)
-    }
-}
+vrb_choice::named!(Grasps, "grasp rule set", &Grasps::ALL);
 
 /// A recorded try to replay: contact index, rotation label and plane.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

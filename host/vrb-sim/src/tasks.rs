@@ -161,12 +161,7 @@ impl vrb_choice::Named for Task {
     }
 }
 
-impl std::str::FromStr for Task {
-    type Err = vrb_choice::UnknownName;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        vrb_choice::parse(s)
-    }
-}
+vrb_choice::from_str_by_name!(Task);
 
 #[cfg(test)]
 mod tests {

@@ -81,12 +81,7 @@ impl vrb_choice::Named for Split {
     }
 }
 
-impl std::str::FromStr for Split {
-    type Err = vrb_choice::UnknownName;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        vrb_choice::parse(s)
-    }
-}
+vrb_choice::from_str_by_name!(Split);
 
 /// Categories never shown in training videos (the held-out object split).
 pub const HELD_OUT_KINDS: [&str; 4] = ["lever", "laptop", "pot", "rocker-switch"];
