@@ -77,4 +77,13 @@ fn firmware_bench_reports_its_figures() {
     assert!(b.insns_per_inference > b.macs as f64 * 0.5 && b.conv_macs <= b.macs);
     assert!(b.flash_bytes > 1_000_000, "the tiny blob is in flash");
     assert!(b.ram_bytes > 85_504, "the arena is in RAM");
+    // The breakdown by operator kind covers the inference: every MAC, and
+    // all but the hooks' own few instructions.
+    let (insns, macs) = b
+        .by_op
+        .values()
+        .fold((0.0, 0), |(i, m), o| (i + o.insns, m + o.macs));
+    assert_eq!(macs, b.macs, "{:?}", b.by_op);
+    assert!(insns <= b.insns_per_inference && insns > 0.95 * b.insns_per_inference);
+    assert!(b.by_op["conv2d"].macs > 0 && b.by_op.contains_key("attention"));
 }

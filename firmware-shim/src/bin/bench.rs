@@ -133,71 +133,120 @@ fn bytemuck_i32(b: &mut [u8]) -> &mut [i32] {
     unsafe { core::slice::from_raw_parts_mut(b.as_mut_ptr() as *mut i32, b.len() / 4) }
 }
 
-/// Instructions of one tiny inference (DSP path), its MACs, and the same
-/// for the convolution layers alone.
-#[inline(never)]
-fn bench_inference(ipc: f32) -> (f32, u64, f32, u64) {
-    let (mut insns, mut macs, mut conv_insns, mut conv_macs) = (0.0f32, 0u64, 0.0f32, 0u64);
-    // SAFETY: the only reference to MODEL, taken once here.
-    let slot = unsafe { &mut *core::ptr::addr_of_mut!(MODEL) };
-    if slot.load_into(vrb_firmware::BLOB).is_ok() {
-        let model = &*slot;
-        let (w, h) = model.input_size();
-        let image = vrb_firmware::EXPECT.get(..w * h * 3).unwrap_or(&[]);
-        // SAFETY: the only reference to ARENA, taken once here.
-        let arena = unsafe { &mut (*core::ptr::addr_of_mut!(ARENA)).0 };
-        let ops = &model.graph().ops;
-        let tensors = &model.graph().tensors;
-        let mut last = clock::now(PERIOD);
-        let start = last;
-        let isa = if Isa::Dsp.available() {
-            Isa::Dsp
-        } else {
-            Isa::Scalar
-        };
-        let r = model.run_observed(isa, image, arena, &mut |i| {
-            let now = clock::now(PERIOD);
-            if let Some(op) = ops.get(i)
-                && matches!(
-                    op,
-                    Op::Conv2d(_) | Op::DepthwiseConv2d(_) | Op::ConvTranspose2d(_)
-                )
-            {
-                conv_insns += (now - last) as f32 * ipc;
-                conv_macs += op.macs(tensors);
-            }
-            last = clock::now(PERIOD);
-        });
-        insns = (clock::now(PERIOD) - start) as f32 * ipc;
-        macs = model.macs();
-        if r.is_err() {
-            hprintln!("inference failed: {:?}", r.err());
-        }
-    }
-    (insns, macs, conv_insns, conv_macs)
+/// Most operator kinds the breakdown holds (the core has 12).
+const KINDS: usize = 16;
+
+/// Per operator kind: name, instructions, MACs. A static, so the
+/// instrumentation adds nothing to the stack it measures.
+static mut BY_OP: heapless::Vec<(&str, f32, u64), KINDS> = heapless::Vec::new();
+
+/// One inference's figures: the whole and the convolution layers.
+struct InferenceFigures {
+    insns: f32,
+    macs: u64,
+    conv_insns: f32,
+    conv_macs: u64,
 }
 
-#[entry]
-fn main() -> ! {
-    let Some(mut cp) = cortex_m::Peripherals::take() else {
-        loop {
-            cortex_m::asm::wfi();
-        }
-    };
-    clock::start(&mut cp.SYST, PERIOD);
-    let ipc = calibrate();
-    // What reading the clock twice costs, subtracted from every sample.
-    let t0 = clock::now(PERIOD);
-    let overhead = clock::now(PERIOD) - t0;
-    let kernel_ipm = bench_kernel(ipc);
-    // Each part's peak stack, painted afresh before it runs.
-    let (lo, top) = paint_stack();
-    let (insns_cycle, insns_cycle_max) = bench_control(ipc, overhead);
-    let stack_control = stack_used(lo, top);
-    let (lo, top) = paint_stack();
-    let (insns_inf, macs, conv_insns, conv_macs) = bench_inference(ipc);
-    let stack_inference = stack_used(lo, top);
+/// Adds `insns` and `macs` to operator kind `name`.
+fn add_to_kind(
+    by_op: &mut heapless::Vec<(&'static str, f32, u64), KINDS>,
+    name: &'static str,
+    insns: f32,
+    macs: u64,
+) {
+    if let Some(k) = by_op.iter_mut().find(|k| k.0 == name) {
+        k.1 += insns;
+        k.2 += macs;
+    } else {
+        let _ = by_op.push((name, insns, macs));
+    }
+}
 
+/// `{"conv2d":{"insns":..,"macs":..},...}`.
+fn by_op_json(by_op: &[(&str, f32, u64)]) -> heapless::String<1024> {
+    use core::fmt::Write;
+    let mut out = heapless::String::new();
+    let _ = out.push('{');
+    for (i, (name, insns, macs)) in by_op.iter().enumerate() {
+        let sep = if i == 0 { "" } else { "," };
+        let _ = write!(out, "{sep}\"{name}\":{{\"insns\":{insns},\"macs\":{macs}}}");
+    }
+    let _ = out.push('}');
+    out
+}
+
+/// Instructions of one tiny inference (DSP path), its MACs, the same for
+/// the convolution layers alone and per operator kind.
+#[inline(never)]
+fn bench_inference(ipc: f32) -> InferenceFigures {
+    let mut fig = InferenceFigures {
+        insns: 0.0,
+        macs: 0,
+        conv_insns: 0.0,
+        conv_macs: 0,
+    };
+    // SAFETY: the only reference to BY_OP, taken once here.
+    let by_op = unsafe { &mut *core::ptr::addr_of_mut!(BY_OP) };
+    // SAFETY: the only reference to MODEL, taken once here.
+    let slot = unsafe { &mut *core::ptr::addr_of_mut!(MODEL) };
+    if slot.load_into(vrb_firmware::BLOB).is_err() {
+        return fig;
+    }
+    let model = &*slot;
+    let (w, h) = model.input_size();
+    let image = vrb_firmware::EXPECT.get(..w * h * 3).unwrap_or(&[]);
+    // SAFETY: the only reference to ARENA, taken once here.
+    let arena = unsafe { &mut (*core::ptr::addr_of_mut!(ARENA)).0 };
+    let (ops, tensors) = (&model.graph().ops, &model.graph().tensors);
+    let isa = if Isa::Dsp.available() {
+        Isa::Dsp
+    } else {
+        Isa::Scalar
+    };
+    let mut last = clock::now(PERIOD);
+    let start = last;
+    let r = model.run_observed(isa, image, arena, &mut |i| {
+        let now = clock::now(PERIOD);
+        if let Some(op) = ops.get(i) {
+            let (insns, macs) = ((now - last) as f32 * ipc, op.macs(tensors));
+            add_to_kind(by_op, op.name(), insns, macs);
+            if matches!(
+                op,
+                Op::Conv2d(_) | Op::DepthwiseConv2d(_) | Op::ConvTranspose2d(_)
+            ) {
+                fig.conv_insns += insns;
+                fig.conv_macs += macs;
+            }
+        }
+        last = clock::now(PERIOD);
+    });
+    fig.insns = (clock::now(PERIOD) - start) as f32 * ipc;
+    fig.macs = model.macs();
+    if r.is_err() {
+        hprintln!("inference failed: {:?}", r.err());
+    }
+    fig
+}
+
+/// Everything the `BENCH` line reports.
+struct Report {
+    ipc: f32,
+    cycle: (f32, f32),
+    fig: InferenceFigures,
+    kernel_ipm: f32,
+    stacks: (usize, usize),
+}
+
+/// Prints the `BENCH` line (its own frame, after the stack was measured).
+#[inline(never)]
+fn print_report(r: &Report) {
+    let (ipc, (insns_cycle, insns_cycle_max), kernel_ipm) = (r.ipc, r.cycle, r.kernel_ipm);
+    let (stack_control, stack_inference) = r.stacks;
+    let (insns_inf, macs, conv_insns, conv_macs) =
+        (r.fig.insns, r.fig.macs, r.fig.conv_insns, r.fig.conv_macs);
+    // SAFETY: read once, after the inference wrote it.
+    let by_op = by_op_json(unsafe { &*core::ptr::addr_of!(BY_OP) });
     // SAFETY: linker symbols; only their addresses are used.
     let (flash, ram) = unsafe {
         let data = addr(&__edata) - addr(&__sdata);
@@ -205,7 +254,7 @@ fn main() -> ! {
     };
     let stack = stack_control.max(stack_inference);
     hprintln!(
-        "BENCH {{\"insns_per_count\":{},\"insns_per_cycle\":{},\"insns_per_cycle_max\":{},\"cycles\":{},\"insns_per_inference\":{},\"macs\":{},\"insns_per_mac\":{},\"conv_macs\":{},\"conv_insns_per_mac\":{},\"flash_bytes\":{},\"ram_bytes\":{},\"stack_bytes\":{},\"stack_control_bytes\":{},\"stack_inference_bytes\":{},\"kernel_insns_per_mac\":{}}}",
+        "BENCH {{\"insns_per_count\":{},\"insns_per_cycle\":{},\"insns_per_cycle_max\":{},\"cycles\":{},\"insns_per_inference\":{},\"macs\":{},\"insns_per_mac\":{},\"conv_macs\":{},\"conv_insns_per_mac\":{},\"flash_bytes\":{},\"ram_bytes\":{},\"stack_bytes\":{},\"stack_control_bytes\":{},\"stack_inference_bytes\":{},\"kernel_insns_per_mac\":{},\"by_op\":{}}}",
         ipc,
         insns_cycle,
         insns_cycle_max,
@@ -228,8 +277,38 @@ fn main() -> ! {
         stack,
         stack_control,
         stack_inference,
-        kernel_ipm
+        kernel_ipm,
+        by_op
     );
+}
+
+#[entry]
+fn main() -> ! {
+    let Some(mut cp) = cortex_m::Peripherals::take() else {
+        loop {
+            cortex_m::asm::wfi();
+        }
+    };
+    clock::start(&mut cp.SYST, PERIOD);
+    let ipc = calibrate();
+    // What reading the clock twice costs, subtracted from every sample.
+    let t0 = clock::now(PERIOD);
+    let overhead = clock::now(PERIOD) - t0;
+    let kernel_ipm = bench_kernel(ipc);
+    // Each part's peak stack, painted afresh before it runs.
+    let (lo, top) = paint_stack();
+    let (insns_cycle, insns_cycle_max) = bench_control(ipc, overhead);
+    let stack_control = stack_used(lo, top);
+    let (lo, top) = paint_stack();
+    let fig = bench_inference(ipc);
+    let stack_inference = stack_used(lo, top);
+    print_report(&Report {
+        ipc,
+        cycle: (insns_cycle, insns_cycle_max),
+        fig,
+        kernel_ipm,
+        stacks: (stack_control, stack_inference),
+    });
     vrb_firmware::semihost::exit(true)
 }
 

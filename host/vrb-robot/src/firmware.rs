@@ -542,6 +542,17 @@ pub struct FirmwareBench {
     pub stack_inference_bytes: u64,
     /// Instructions per MAC of the DSP multiply-accumulate alone (3x3x64 -> 64 shape).
     pub kernel_insns_per_mac: f64,
+    /// The inference by operator kind (`conv2d`, `linear`, ...).
+    pub by_op: std::collections::BTreeMap<String, OpInsns>,
+}
+
+/// One operator kind's share of an inference.
+#[derive(Clone, Copy, Debug, Serialize, serde::Deserialize)]
+pub struct OpInsns {
+    /// Instructions of all its layers.
+    pub insns: f64,
+    /// Their multiply-accumulates (0 for kinds without).
+    pub macs: u64,
 }
 
 impl std::fmt::Display for FirmwareBench {
@@ -568,6 +579,14 @@ impl std::fmt::Display for FirmwareBench {
             "  MAC kernel      {:8.2} instructions per MAC (DSP, 3x3x64 -> 64 shape)",
             b.kernel_insns_per_mac
         )?;
+        for (name, op) in &b.by_op {
+            let share = 100.0 * op.insns / b.insns_per_inference.max(1.0);
+            write!(f, "    {name:<18} {:8.2} M ({share:4.1} %)", op.insns / 1e6)?;
+            if op.macs > 0 {
+                write!(f, ", {:.2} per MAC", op.insns / op.macs as f64)?;
+            }
+            writeln!(f)?;
+        }
         writeln!(
             f,
             "  flash {} B, static RAM {} B, peak stack {} B (control {} B, inference {} B)",
