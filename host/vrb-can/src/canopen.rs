@@ -2,19 +2,24 @@
 //! set's COB-IDs, NMT commands, heartbeat states, expedited SDO transfers
 //! and emergency messages. Pure encoding and decoding, no I/O.
 
-use crate::frame::Frame;
+use crate::frame::{DecodeError, Frame};
 
 /// A node id, 1..=127.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct NodeId(u8);
 
+/// A number outside CANopen's node ids.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("CANopen node id {0}: must be 1..=127")]
+pub struct BadNodeId(pub u8);
+
 impl NodeId {
     /// Checks the range.
-    pub fn new(n: u8) -> Result<Self, String> {
+    pub fn new(n: u8) -> Result<Self, BadNodeId> {
         if (1..=127).contains(&n) {
             Ok(Self(n))
         } else {
-            Err(format!("CANopen node id {n}: must be 1..=127"))
+            Err(BadNodeId(n))
         }
     }
 
@@ -276,7 +281,7 @@ pub enum SdoReply {
 }
 
 /// Decodes an SDO server-to-client frame.
-pub fn sdo_reply(f: &Frame) -> Result<SdoReply, String> {
+pub fn sdo_reply(f: &Frame) -> Result<SdoReply, DecodeError> {
     let d: [u8; 8] = f.payload("SDO answer")?;
     let o = Object {
         index: u16::from_le_bytes([d[1], d[2]]),
@@ -290,9 +295,7 @@ pub fn sdo_reply(f: &Frame) -> Result<SdoReply, String> {
             let n = if c & 0x01 != 0 { 4 - ((c >> 2) & 3) } else { 4 };
             Ok(SdoReply::Read(o, payload, n))
         }
-        c => Err(format!(
-            "SDO answer {f:?}: command {c:#04x} is not an expedited reply"
-        )),
+        command => Err(DecodeError::SdoCommand { frame: *f, command }),
     }
 }
 
@@ -325,7 +328,7 @@ pub struct Emcy {
 
 impl Emcy {
     /// Decodes an EMCY frame of `node`.
-    pub fn decode(node: NodeId, f: &Frame) -> Result<Self, String> {
+    pub fn decode(node: NodeId, f: &Frame) -> Result<Self, DecodeError> {
         let d: [u8; 8] = f.payload("EMCY")?;
         Ok(Self {
             node,

@@ -13,6 +13,31 @@ pub enum FrameError {
     Len(usize),
 }
 
+/// Why a frame is not the message it was read as.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum DecodeError {
+    /// Its data is not the message's length.
+    #[error("{what} {frame:?}: {got} bytes, expected {expected}")]
+    Length {
+        /// The message it was read as (`TPDO1`, `SDO answer`).
+        what: &'static str,
+        /// The frame.
+        frame: Frame,
+        /// Its data bytes.
+        got: usize,
+        /// The message's.
+        expected: usize,
+    },
+    /// An SDO answer whose command byte is no expedited reply.
+    #[error("SDO answer {frame:?}: command {command:#04x} is not an expedited reply")]
+    SdoCommand {
+        /// The frame.
+        frame: Frame,
+        /// Its command specifier byte.
+        command: u8,
+    },
+}
+
 /// A data frame: identifier (COB-ID) and up to 8 bytes.
 #[derive(Clone, Copy, PartialEq, Eq, Hash)]
 pub struct Frame {
@@ -50,10 +75,13 @@ impl Frame {
     }
 
     /// The data as exactly `N` bytes; the error names the frame as `what`.
-    pub fn payload<const N: usize>(&self, what: &str) -> Result<[u8; N], String> {
-        self.data()
-            .try_into()
-            .map_err(|_| format!("{what} {self:?}: {} bytes, expected {N}", self.len))
+    pub fn payload<const N: usize>(&self, what: &'static str) -> Result<[u8; N], DecodeError> {
+        self.data().try_into().map_err(|_| DecodeError::Length {
+            what,
+            frame: *self,
+            got: self.len as usize,
+            expected: N,
+        })
     }
 
     /// Bits on the wire without stuffing (SOF, id, control, data, CRC, ACK, EOF, IFS).
@@ -80,7 +108,7 @@ mod tests {
     fn a_payload_of_the_wrong_length_is_refused_naming_the_frame() {
         let f = Frame::new(0x181, &[1, 2, 3]).unwrap();
         assert_eq!(f.payload::<3>("TPDO1"), Ok([1, 2, 3]));
-        let e = f.payload::<6>("TPDO1").unwrap_err();
+        let e = f.payload::<6>("TPDO1").unwrap_err().to_string();
         assert!(
             e.starts_with("TPDO1 ") && e.ends_with(": 3 bytes, expected 6"),
             "{e}"

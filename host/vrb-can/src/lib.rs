@@ -19,4 +19,4 @@ pub mod master;
 pub mod pdo;
 pub mod session;
 
-pub use frame::Frame;
+pub use frame::{DecodeError, Frame};

@@ -12,7 +12,7 @@
 //! TPDOs are synchronous (sent after each SYNC), RPDOs take effect at the next SYNC.
 
 use crate::canopen::{NodeId, cob};
-use crate::frame::Frame;
+use crate::frame::{DecodeError, Frame};
 
 /// Encoder counts per revolution (a 19-bit absolute encoder on the output side).
 pub const COUNTS_PER_REV: f64 = 524_288.0;
@@ -57,7 +57,7 @@ impl Rpdo1 {
     }
 
     /// Decodes (a drive's view).
-    pub fn decode(f: &Frame) -> Result<Self, String> {
+    pub fn decode(f: &Frame) -> Result<Self, DecodeError> {
         let d: [u8; 4] = f.payload("RPDO1")?;
         Ok(Self {
             controlword: u16::from_le_bytes([d[0], d[1]]),
@@ -84,7 +84,7 @@ impl Tpdo1 {
     }
 
     /// From its frame; the error names what is wrong with it.
-    pub fn decode(f: &Frame) -> Result<Self, String> {
+    pub fn decode(f: &Frame) -> Result<Self, DecodeError> {
         let d: [u8; 6] = f.payload("TPDO1")?;
         Ok(Self {
             statusword: u16::from_le_bytes([d[0], d[1]]),
@@ -111,7 +111,7 @@ impl Tpdo2 {
     }
 
     /// From its frame; the error names what is wrong with it.
-    pub fn decode(f: &Frame) -> Result<Self, String> {
+    pub fn decode(f: &Frame) -> Result<Self, DecodeError> {
         let d: [u8; 6] = f.payload("TPDO2")?;
         Ok(Self {
             velocity: i32::from_le_bytes([d[0], d[1], d[2], d[3]]),
