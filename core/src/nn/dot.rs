@@ -1055,6 +1055,84 @@ mod dsp {
         (a, b)
     }
 
+    /// Three patch rows against one weight row over `quads` reordered
+    /// quads: 32 instructions per 24 MACs in the unrolled body (the widest
+    /// tile the registers Rust's `asm!` leaves on Thumb hold: three
+    /// accumulators, three row pointers, the weight pointer, the count and
+    /// three temporaries).
+    ///
+    /// # Safety
+    /// `pa`, `pb`, `pc` hold `4 * quads` i16 and `w` `4 * quads` i8, readable.
+    #[inline(always)]
+    unsafe fn dot3x1([pa, pb, pc]: [*const i16; 3], w: *const i8, quads: usize) -> [i32; 3] {
+        let (mut a, mut b, mut c) = (0i32, 0i32, 0i32);
+        let (mut pa, mut pb, mut pc, mut w) = (pa, pb, pc, w);
+        let pairs = quads / 2;
+        if pairs > 0 {
+            // SAFETY: reads 2 * pairs quads from each row, within the caller's bounds.
+            unsafe {
+                asm!(
+                    "2:",
+                    "ldr {wv}, [{w}], #4",
+                    "sxtb16 {w13}, {wv}, ror #8",
+                    "sxtb16 {wv}, {wv}",
+                    "ldr {x}, [{pa}], #4",
+                    "smlad {a}, {x}, {wv}, {a}",
+                    "ldr {x}, [{pa}], #4",
+                    "smlad {a}, {x}, {w13}, {a}",
+                    "ldr {x}, [{pb}], #4",
+                    "smlad {b}, {x}, {wv}, {b}",
+                    "ldr {x}, [{pb}], #4",
+                    "smlad {b}, {x}, {w13}, {b}",
+                    "ldr {x}, [{pc}], #4",
+                    "smlad {c}, {x}, {wv}, {c}",
+                    "ldr {x}, [{pc}], #4",
+                    "smlad {c}, {x}, {w13}, {c}",
+                    "ldr {wv}, [{w}], #4",
+                    "sxtb16 {w13}, {wv}, ror #8",
+                    "sxtb16 {wv}, {wv}",
+                    "ldr {x}, [{pa}], #4",
+                    "smlad {a}, {x}, {wv}, {a}",
+                    "ldr {x}, [{pa}], #4",
+                    "smlad {a}, {x}, {w13}, {a}",
+                    "ldr {x}, [{pb}], #4",
+                    "smlad {b}, {x}, {wv}, {b}",
+                    "ldr {x}, [{pb}], #4",
+                    "smlad {b}, {x}, {w13}, {b}",
+                    "ldr {x}, [{pc}], #4",
+                    "smlad {c}, {x}, {wv}, {c}",
+                    "ldr {x}, [{pc}], #4",
+                    "smlad {c}, {x}, {w13}, {c}",
+                    "subs {n}, {n}, #1",
+                    "bne 2b",
+                    a = inout(reg) a,
+                    b = inout(reg) b,
+                    c = inout(reg) c,
+                    pa = inout(reg) pa,
+                    pb = inout(reg) pb,
+                    pc = inout(reg) pc,
+                    w = inout(reg) w,
+                    n = inout(reg) pairs => _,
+                    wv = out(reg) _,
+                    w13 = out(reg) _,
+                    x = out(reg) _,
+                    options(nostack, readonly),
+                );
+            }
+        }
+        if quads % 2 == 1 {
+            // SAFETY: the last quad lies within the rows.
+            unsafe {
+                let wv = ld32(w);
+                let (w02, w13) = (sxtb16(wv), sxtb16_ror8(wv));
+                a = smlad(smlad(a, ld32(pa), w02), ld32(pa.add(2)), w13);
+                b = smlad(smlad(b, ld32(pb), w02), ld32(pb.add(2)), w13);
+                c = smlad(smlad(c, ld32(pc), w02), ld32(pc.add(2)), w13);
+            }
+        }
+        [a, b, c]
+    }
+
     /// Reorders each whole quad (x0 x1 x2 x3) -> (x0 x2 x1 x3) so one word
     /// load pairs with `sxtb16` of a weight word (bytes 0, 2) and the other
     /// with its ror-8 twin (bytes 1, 3). Once per patch, used by every channel.
@@ -1108,6 +1186,32 @@ mod dsp {
         let (pp, wp) = (patches.as_ptr(), weights.as_ptr());
         let tail = len - body;
         let mut p = 0;
+        while p + 2 < np {
+            for c in 0..cout {
+                // SAFETY: rows p .. p + 3 < np and c < cout, each `len` long,
+                // lie within `patches` and `weights` (checked by the caller).
+                unsafe {
+                    let rows = [
+                        pp.add(p * len),
+                        pp.add((p + 1) * len),
+                        pp.add((p + 2) * len),
+                    ];
+                    let w = wp.add(c * len);
+                    let mut d = dot3x1(rows, w, body / 4);
+                    if tail > 0 {
+                        let wt = core::slice::from_raw_parts(w.add(body), tail);
+                        for (d, r) in d.iter_mut().zip(rows) {
+                            let pt = core::slice::from_raw_parts(r.add(body), tail);
+                            *d = d.wrapping_add(super::dot_scalar(pt, wt));
+                        }
+                    }
+                    for (k, d) in d.into_iter().enumerate() {
+                        acc[(p + k) * cout + c] = d;
+                    }
+                }
+            }
+            p += 3;
+        }
         while p + 1 < np {
             for c in 0..cout {
                 // SAFETY: rows p, p + 1 < np and c < cout, each `len` long, lie

@@ -29,12 +29,21 @@ impl Lcg {
 }
 
 fn check_mac(rng: &mut Lcg) -> bool {
-    let mut patches = [0i16; 4 * 75];
+    let mut patches = [0i16; 7 * 75];
     let mut weights = [0i8; 9 * 75];
-    let (mut a, mut b) = ([0i32; 36], [0i32; 36]);
+    let (mut a, mut b) = ([0i32; 63], [0i32; 63]);
     let mut wsum = [0i32; 9];
     for len in [1usize, 3, 4, 5, 16, 37, 75] {
-        for &(np, cout) in &[(1usize, 1usize), (2, 3), (4, 9)] {
+        // Every tile the DSP path has: 3 x 1, 2 x 1, 1 x 1, and their mixes.
+        for &(np, cout) in &[
+            (1usize, 1usize),
+            (2, 3),
+            (3, 2),
+            (4, 9),
+            (5, 4),
+            (6, 1),
+            (7, 9),
+        ] {
             let zp = rng.range(-128, 127);
             for p in patches[..np * len].iter_mut() {
                 *p = (rng.range(-128, 127) - zp) as i16;
