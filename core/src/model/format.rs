@@ -405,8 +405,8 @@ impl<'a> Graph<'a> {
 
     /// Decodes postcard `bytes` (all of them) into `self`, field by field
     /// and element by element, so no second graph is ever on the stack; the
-    /// same bytes and the same verdict as postcard's `from_bytes::<Graph>`.
-    /// On `Err` the graph is left empty.
+    /// verdict of postcard's `take_from_bytes::<Graph>` with nothing left
+    /// over. On `Err` the graph is left empty.
     pub fn decode_into(&mut self, bytes: &'a [u8]) -> Result<(), postcard::Error> {
         self.clear();
         let r = self.decode_fields(bytes);
@@ -421,7 +421,10 @@ impl<'a> Graph<'a> {
     pub fn clear(&mut self) {
         self.name = "";
         self.arena_bytes = 0;
-        self.input = Graph::empty().input;
+        self.input = InputSpec {
+            tensor: 0,
+            lut: Section::default(),
+        };
         self.tensors.clear();
         self.ops.clear();
         self.contacts = 0;
