@@ -24,6 +24,9 @@ fn the_firmware_drives_the_simulated_panda_and_stops_when_the_link_is_cut() {
         offset: [0.05, 0.0, -0.02],
         move_s: 0.5,
         cycles: 1500,
+        // Wall time under an emulator: a loaded machine stalls QEMU for a
+        // few hundred ms now and then; a late reply is not a lost one.
+        reply_timeout: std::time::Duration::from_millis(1000),
         ..Default::default()
     };
     let r = run_hil(&mut k, &mut fw, &cfg).unwrap();

@@ -132,7 +132,7 @@ impl QemuServer {
         let qmp_dir = tempfile::Builder::new().prefix("vrb-qmp").tempdir()?;
         let qmp = qmp_dir.path().join("qmp.sock");
         let mut cmd = qemu_command(elf, false);
-        cmd.args(["-serial", "tcp:127.0.0.1:0,server=on,wait=off"]);
+        cmd.args(["-serial", "tcp:127.0.0.1:0,server=on,wait=off,nodelay=on"]);
         cmd.arg("-qmp")
             .arg(format!("unix:{},server=on,wait=off", qmp.display()));
         let mut child = spawn(elf, cmd)?;
@@ -187,7 +187,9 @@ pub fn spawn_connected(elf: &Path) -> Result<QemuConnected, QemuError> {
     let listener = TcpListener::bind("127.0.0.1:0")?;
     let port = listener.local_addr()?.port();
     let mut cmd = qemu_command(elf, false);
-    cmd.args(["-serial", &format!("tcp:127.0.0.1:{port}")]);
+    // QEMU's side without Nagle too: the UART writes a byte at a time, and
+    // Nagle against the host's delayed ACK stalls frames by ~40 ms.
+    cmd.args(["-serial", &format!("tcp:127.0.0.1:{port},nodelay=on")]);
     let mut child = spawn(elf, cmd)?;
     listener.set_nonblocking(true)?;
     let t0 = Instant::now();
