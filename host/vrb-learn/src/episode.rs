@@ -273,11 +273,12 @@ pub struct Episode {
     pub camera: String,
 }
 
-/// The detector's box made square about its centre (side: its longer
-/// side, at least [`MIN_CROP`]), inside the image, as the released VRB
-/// demo squares its box.
+/// The detector's box made square about its centre, inside the image. The
+/// side is the box's *shorter* side (at least [`MIN_CROP`]): the released
+/// VRB demo squares a box by trimming its longer side, so the crop holds
+/// the object's front rather than the context around it.
 pub fn square_crop(b: [u32; 4], image: (u32, u32)) -> PixelBox {
-    let s = b[2].max(b[3]).max(MIN_CROP).min(image.0.min(image.1));
+    let s = b[2].min(b[3]).max(MIN_CROP).min(image.0.min(image.1));
     let cx = b[0] as f32 + b[2] as f32 / 2.0;
     let cy = b[1] as f32 + b[3] as f32 / 2.0;
     let x = (cx - s as f32 / 2.0)
@@ -553,4 +554,28 @@ fn run_plan(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_wide_box_is_squared_to_its_height_about_its_centre() {
+        // The microwave's box in the left rig camera: 320 x 249.
+        let c = square_crop([31, 111, 320, 249], (640, 360));
+        assert_eq!((c.w, c.h), (249, 249));
+        assert_eq!(c.x, 31 + (320 - 249) / 2 + 1); // 71 / 2 = 35.5 rounds up
+        assert_eq!(c.y, 111);
+    }
+
+    #[test]
+    fn a_small_box_gets_the_smallest_crop_and_every_crop_stays_in_the_image() {
+        let c = square_crop([620, 340, 30, 10], (640, 360));
+        assert_eq!((c.w, c.h), (MIN_CROP, MIN_CROP));
+        assert!(c.x + c.w <= 640 && c.y + c.h <= 360);
+        let tall = square_crop([0, 0, 600, 500], (640, 360));
+        assert_eq!((tall.w, tall.h), (360, 360));
+        assert!(tall.x + tall.w <= 640);
+    }
 }
