@@ -88,6 +88,8 @@ pub struct RunArgs {
     /// depth is grasped across its axis).
     #[arg(long, default_value = "all")]
     grasps: Grasps,
+    #[command(flatten)]
+    crop: crate::learn::CropArg,
     /// Cartesian stiffness of the plan's Cartesian segments,
     /// `N_PER_M,NM_PER_RAD` (default: `Stiffness::CONTACT`, 600,30).
     #[arg(long, value_delimiter = ',')]
@@ -294,6 +296,7 @@ fn run_in_sim(a: &RunArgs, engine: &Engine, cfg: &PrimitiveConfig) -> anyhow::Re
         None => None,
     };
     let mut world = SimWorld::new(a.sim_camera.as_deref())?;
+    world.set_crop_rule(a.crop.crop);
     let mut attempts = Vec::new();
     let t0 = Instant::now();
     for i in 0..a.attempts.max(1) {

@@ -9,6 +9,7 @@ use indicatif::ProgressBar;
 use vrb_extract::shard::Shard;
 use vrb_learn::bench::Paradigm;
 use vrb_learn::collect::{CollectPlan, Target, collect, collect_shard};
+use vrb_learn::crop::CropRule;
 use vrb_learn::dqn::DqnConfig;
 use vrb_learn::episode::SimWorld;
 use vrb_learn::explore::{LoopPlan, Ranking, cumulative_successes, run_loop};
@@ -127,6 +128,18 @@ pub struct SimOpts {
     /// that lists the task.
     #[arg(long)]
     camera: Option<String>,
+    #[command(flatten)]
+    crop: CropArg,
+}
+
+/// `--crop`, on every command that crops a detector's box.
+#[derive(Args, Clone, Copy)]
+pub struct CropArg {
+    /// How the detector's box becomes the model's crop: `box` (squared to
+    /// its shorter side, as the released demo does) or `metric` (a square
+    /// spanning the training videos' 0.575 m at the object's measured depth).
+    #[arg(long = "crop", default_value = "box")]
+    pub crop: CropRule,
 }
 
 /// The model when given; an error naming the prior that needs one when not.
@@ -159,8 +172,16 @@ struct Setup {
     scene_name: String,
     seed: u64,
     grasps: Grasps,
+    crop: CropRule,
     engine: Option<Engine>,
     world: SimWorld,
+}
+
+/// The kitchen with `sim`'s camera and crop rule.
+fn sim_world(sim: &SimOpts) -> anyhow::Result<SimWorld> {
+    let mut w = SimWorld::new(sim.camera.as_deref())?;
+    w.set_crop_rule(sim.crop.crop);
+    Ok(w)
 }
 
 fn setup(task: Task, prior: PriorKind, sim: &SimOpts) -> anyhow::Result<Setup> {
@@ -171,8 +192,9 @@ fn setup(task: Task, prior: PriorKind, sim: &SimOpts) -> anyhow::Result<Setup> {
         scene_name: sim.scene.name(),
         seed: sim.seed,
         grasps: sim.grasps,
+        crop: sim.crop.crop,
         engine: open_engine(sim.model.as_deref(), &[prior])?,
-        world: SimWorld::new(sim.camera.as_deref())?,
+        world: sim_world(sim)?,
     })
 }
 
@@ -188,6 +210,7 @@ impl Setup {
                 scene_name: self.scene_name.clone(),
                 seed: self.seed,
                 grasps: self.grasps,
+                crop: self.crop,
             },
             &mut self.world,
         )
@@ -482,9 +505,10 @@ pub fn bench_sim(a: BenchSimArgs) -> anyhow::Result<()> {
         }
     };
     let scene = a.sim.scene;
-    let mut world = SimWorld::new(a.sim.camera.as_deref())?;
+    let mut world = sim_world(&a.sim)?;
     let b = vrb_learn::bench::SimBench {
         grasps: a.sim.grasps,
+        crop: a.sim.crop.crop,
         features,
         tasks,
         priors,
@@ -542,12 +566,18 @@ pub struct BenchAffordanceArgs {
     /// The model (`.vrbq` or `.safetensors`).
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Fresh trials per task (held-out scene).
+    /// Fresh trials per task.
     #[arg(long, default_value_t = 50)]
     trials: usize,
     /// Seed of the trials.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// The kitchen scene: `heldout` (reported figures), `default` or a
+    /// training seed (to develop on without looking at the held-out one).
+    #[arg(long, default_value = "heldout", value_parser = SceneId::parse)]
+    scene: SceneId,
+    #[command(flatten)]
+    crop: CropArg,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -555,19 +585,27 @@ pub struct BenchAffordanceArgs {
 
 /// `bench affordance`: contacts on the kitchen's handles, no robot.
 pub fn bench_affordance(a: BenchAffordanceArgs) -> anyhow::Result<()> {
-    let (tasks, priors) = (a.tasks.clone(), a.priors.clone());
+    let priors = a.priors.clone();
     let engine = open_engine(a.model.as_deref(), &priors)?;
     let mut world = SimWorld::new(None)?;
+    world.set_crop_rule(a.crop.crop);
+    let trials = vrb_learn::quality::QualityTrials {
+        tasks: a.tasks.clone(),
+        trials: a.trials,
+        seed: a.seed,
+        scene: a.scene,
+    };
     let mut run = vrb_learn::quality::AffordanceRun::default();
     for kind in priors {
         let e = engine.as_ref().filter(|_| kind.needs_model());
-        let tasks =
-            vrb_learn::quality::affordance_quality(&mut world, kind, e, &tasks, a.trials, a.seed)?;
+        let tasks = vrb_learn::quality::affordance_quality(&mut world, kind, e, &trials)?;
         run.reports.push(vrb_learn::quality::QualityReport {
             prior: kind.name().into(),
             model: e.and(a.model.as_ref()).map(|p| p.display().to_string()),
             tasks,
             radius_m: vrb_learn::quality::HANDLE_RADIUS_M,
+            scene: a.scene.name(),
+            crop: a.crop.crop,
         });
     }
     if a.json {

@@ -17,6 +17,7 @@ use crate::bc::{SAMPLES, TOP, behaviour_cloning};
 use crate::collect::{
     CollectError, CollectPlan, Record, Target, collect, collect_shard, shard_dir,
 };
+use crate::crop::CropRule;
 use crate::dqn::DqnConfig;
 use crate::episode::SimWorld;
 use crate::explore::{ITERATIONS, LoopPlan, P_PRIOR, Ranking, cumulative_successes, run_loop};
@@ -102,6 +103,9 @@ pub struct SimBench<'a> {
     pub features: Features<'a>,
     /// The grasps every plan may use (the same for every prior).
     pub grasps: Grasps,
+    /// How the detector's box becomes the crop (the world's rule: set it
+    /// there too, [`SimWorld::set_crop_rule`]).
+    pub crop: CropRule,
 }
 
 /// How the single-shot episodes ended.
@@ -174,6 +178,8 @@ pub struct SimTable {
     pub paradigm: &'static str,
     /// The grasp set.
     pub grasps: &'static str,
+    /// The crop rule.
+    pub crop: &'static str,
     /// Features the ranking and rewards use.
     pub features: &'static str,
     pub scene: String,
@@ -207,9 +213,10 @@ fn run_cell(
     progress: &mut dyn FnMut(&str),
 ) -> Result<(Rate, Vec<Record>, Vec<f64>), CollectError> {
     let dir = b.out.join(format!(
-        "{}-{}-{}-{}",
+        "{}-{}-{}-{}-{}",
         b.paradigm.name(),
         b.grasps.name(),
+        b.crop.name(),
         prior.name(),
         task.name()
     ));
@@ -371,14 +378,16 @@ fn target<'a>(b: &SimBench<'a>, prior: PriorKind, task: Task) -> Target<'a> {
         scene_name: b.scene_name.clone(),
         seed: b.seed,
         grasps: b.grasps,
+        crop: b.crop,
     }
 }
 
 /// Paradigm A's collection of a cell (k-NN and behaviour cloning share it).
 fn collection_dir(b: &SimBench, prior: PriorKind, task: Task) -> PathBuf {
     b.out.join(format!(
-        "collect-{}-{}-{}",
+        "collect-{}-{}-{}-{}",
         b.grasps.name(),
+        b.crop.name(),
         prior.name(),
         task.name()
     ))
@@ -449,9 +458,10 @@ pub fn bench_sim(
             _ => ("curve", &chart),
         };
         let p = b.out.join(format!(
-            "{name}-{}-{}-{}.png",
+            "{name}-{}-{}-{}-{}.png",
             b.paradigm.name(),
             b.grasps.name(),
+            b.crop.name(),
             task.name()
         ));
         // A chart that cannot be drawn only loses the picture.
@@ -465,6 +475,7 @@ pub fn bench_sim(
         k: b.k,
         paradigm: b.paradigm.name(),
         grasps: b.grasps.name(),
+        crop: b.crop.name(),
         features: match b.paradigm {
             Paradigm::Knn | Paradigm::Bc => b.features.name(),
             _ => Features::Pixels.name(),
@@ -508,8 +519,9 @@ impl SimTable {
             _ => format!("DQN, last quarter of {} episodes", self.episodes),
         };
         let mut s = format!(
-            "| prior (ours, {} grasps, {} scene) | {} |\n|---|{}\n",
+            "| prior (ours, {} grasps, {} crops, {} scene) | {} |\n|---|{}\n",
             self.grasps,
+            self.crop,
             self.scene,
             tasks
                 .iter()
@@ -578,6 +590,7 @@ mod tests {
             k: 10,
             paradigm: "knn",
             grasps: "all",
+            crop: "box",
             features: "pixels",
             scene: "heldout".into(),
             tasks: vec!["light".into(), "kettle".into()],

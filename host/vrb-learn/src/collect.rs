@@ -2,7 +2,7 @@
 //! disk, appendable and resumable.
 //!
 //! A collection is a folder:
-//! - `collection.json`: `{"version": 1, "task", "prior", "scene", "seed"}`
+//! - `collection.json`: `{"version": 3, "task", "prior", "scene", "seed", "grasps", "crop"}`
 //!   (and `"paradigm"` with its settings for the exploration, goal-reaching
 //!   and action-space loops), fixed when the folder is made; resuming with
 //!   other settings is refused by field.
@@ -27,12 +27,14 @@ use vrb_robot::camera::TrajectoryPlane;
 use vrb_robot::primitive::PrimitiveConfig;
 use vrb_sim::{SceneId, Task};
 
+use crate::crop::CropRule;
 use crate::episode::{Episode, EpisodeSpec, SimWorld, Source, run_source};
 use crate::prior::{CONTACT_SIGMA, PriorKind};
 
-/// Collection format version (2: rig cameras, sensor noise, detector
-/// crops, the grasp set in the header; version 1 collections are refused).
-pub const VERSION: u32 = 2;
+/// Collection format version (3: the crop rule in the header, boxes
+/// squared to their shorter side; 2: rig cameras, sensor noise, detector
+/// crops, the grasp set; older collections are refused).
+pub const VERSION: u32 = 3;
 
 /// What a collection holds (its `collection.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -50,6 +52,10 @@ pub struct Header {
     pub seed: u64,
     /// The grasp set (`paper`, `facing`, `all`).
     pub grasps: Grasps,
+    /// How the detector's box became the crop (`box`, `metric`; absent in
+    /// older versions, which the version check then refuses by name).
+    #[serde(default)]
+    pub crop: CropRule,
     /// The loop that made it and its settings (none: paradigm A's collection).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub paradigm: Option<String>,
@@ -182,6 +188,11 @@ pub fn open_shard(dir: &Path, header: &Header, shard: Shard) -> Result<Vec<Recor
                 "grasps",
                 &have.grasps.name().to_string(),
                 &header.grasps.name().to_string(),
+            ),
+            (
+                "crop",
+                &have.crop.name().to_string(),
+                &header.crop.name().to_string(),
             ),
             (
                 "paradigm",
@@ -332,6 +343,9 @@ pub struct Target<'a> {
     pub seed: u64,
     /// The grasps every plan may use.
     pub grasps: Grasps,
+    /// How the detector's box becomes the crop (the world applies it; the
+    /// header records it).
+    pub crop: CropRule,
 }
 
 impl Target<'static> {
@@ -346,6 +360,7 @@ impl Target<'static> {
             scene_name: SceneId::Default.name(),
             seed,
             grasps: Grasps::All,
+            crop: CropRule::Box,
         }
     }
 }
@@ -365,6 +380,7 @@ impl Target<'_> {
             scene: self.scene_name.clone(),
             seed: self.seed,
             grasps: self.grasps,
+            crop: self.crop,
             paradigm,
         }
     }
@@ -505,6 +521,7 @@ mod tests {
             scene: "default".into(),
             seed: 7,
             grasps: Grasps::All,
+            crop: CropRule::Box,
             paradigm: None,
         }
     }

@@ -16,7 +16,6 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use vrb_model::predict::{Engine, PixelBox};
 use vrb_robot::act::{Choice, Chosen, ImageAffordance, Rejected, choose_plan};
-use vrb_robot::camera::Pixel;
 use vrb_robot::link::{Guarded, execute};
 use vrb_robot::primitive::{PrimitiveConfig, Robot};
 use vrb_sim::link::SimLink;
@@ -25,13 +24,9 @@ use vrb_sim::rig::{Rig, RigCamera};
 use vrb_sim::{Kitchen, Renderer, SceneId, Task};
 
 use crate::change::{ChangeConfig, environment_change};
+use crate::crop::{CropRule, detector_crop, move_to_crop, sub_crop};
 use crate::prior::{PriorKind, propose};
 
-/// Smallest crop side, pixels: a detector box smaller than the model's
-/// input is cropped at this size around its centre.
-pub const MIN_CROP: u32 = 96;
-/// Random sub-crops keep this fraction of the squared box's side, at least.
-pub const SUB_CROP_MIN: f32 = 0.8;
 /// Simulated seconds an arm move between postures may take.
 const MOVE_S: f64 = 6.0;
 
@@ -42,6 +37,7 @@ pub struct SimWorld {
     renderers: Vec<((u32, u32), Renderer)>,
     rig: Rig,
     camera: Option<String>,
+    crop: CropRule,
 }
 
 /// What went wrong setting the world up.
@@ -70,7 +66,13 @@ impl SimWorld {
             renderers: Vec::new(),
             rig,
             camera: camera.map(str::to_string),
+            crop: CropRule::default(),
         })
+    }
+
+    /// How the detector's box becomes the model's crop in this world's views.
+    pub fn set_crop_rule(&mut self, rule: CropRule) {
+        self.crop = rule;
     }
 
     /// The kitchen (between episodes).
@@ -152,7 +154,7 @@ impl SimWorld {
             let t = handle_truth(k, r, task, radius_m).map_err(werr)?;
             Ok((o, t))
         })?;
-        let crop = o.object_box.map(|b| square_crop(b, cam.size()));
+        let crop = o.object_box.map(|b| detector_crop(self.crop, b, &o));
         Ok((o.rgb, crop, t))
     }
 
@@ -168,7 +170,7 @@ impl SimWorld {
     ) -> Result<(RgbImage, Option<PixelBox>), WorldError> {
         let cam = self.camera_for(task)?;
         let o = self.with_kitchen(|w, k| w.capture(k, &cam, task, scene, seed, at_goal))?;
-        let crop = o.object_box.map(|b| square_crop(b, cam.size()));
+        let crop = o.object_box.map(|b| detector_crop(self.crop, b, &o));
         Ok((o.rgb, crop))
     }
 
@@ -273,47 +275,6 @@ pub struct Episode {
     pub camera: String,
 }
 
-/// The detector's box made square about its centre, inside the image. The
-/// side is the box's *shorter* side (at least [`MIN_CROP`]): the released
-/// VRB demo squares a box by trimming its longer side, so the crop holds
-/// the object's front rather than the context around it.
-pub fn square_crop(b: [u32; 4], image: (u32, u32)) -> PixelBox {
-    let s = b[2].min(b[3]).max(MIN_CROP).min(image.0.min(image.1));
-    let cx = b[0] as f32 + b[2] as f32 / 2.0;
-    let cy = b[1] as f32 + b[3] as f32 / 2.0;
-    let x = (cx - s as f32 / 2.0)
-        .round()
-        .clamp(0.0, (image.0 - s) as f32) as u32;
-    let y = (cy - s as f32 / 2.0)
-        .round()
-        .clamp(0.0, (image.1 - s) as f32) as u32;
-    PixelBox { x, y, w: s, h: s }
-}
-
-/// A random square sub-crop of `b` (side [`SUB_CROP_MIN`] to 1 of its own,
-/// anywhere inside it): the paper passes random sub-crops of the task's box.
-pub fn sub_crop(b: PixelBox, rng: &mut impl Rng) -> PixelBox {
-    let side = b.w.min(b.h);
-    let s = ((side as f32 * rng.random_range(SUB_CROP_MIN..=1.0)).round() as u32)
-        .clamp(16.min(side), side);
-    let x = b.x + rng.random_range(0..=b.w - s);
-    let y = b.y + rng.random_range(0..=b.h - s);
-    PixelBox { x, y, w: s, h: s }
-}
-
-/// `aff`, proposed in crop `from`, at the same crop fractions of crop `to`
-/// (a stored action executed in a new trial, whose detection differs).
-pub fn move_to_crop(aff: &ImageAffordance, from: PixelBox, to: PixelBox) -> ImageAffordance {
-    let map = |p: &Pixel| Pixel {
-        u: to.x as f64 + (p.u - from.x as f64) / from.w.max(1) as f64 * to.w as f64,
-        v: to.y as f64 + (p.v - from.y as f64) / from.h.max(1) as f64 * to.h as f64,
-    };
-    ImageAffordance {
-        contacts: aff.contacts.iter().map(map).collect(),
-        waypoints: aff.waypoints.iter().map(map).collect(),
-    }
-}
-
 /// Where an episode's affordance comes from.
 #[allow(missing_docs)]
 pub enum Source<'a> {
@@ -371,7 +332,7 @@ pub fn run_source(
     world.with_kitchen(|world, kitchen| {
         let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
         let obs = world.capture(kitchen, &cam, spec.task, spec.scene, spec.seed, false)?;
-        let Some(crop) = trial_crop(spec, &obs, cam.size(), &mut rng) else {
+        let Some(crop) = trial_crop(spec, world.crop, &obs, &mut rng) else {
             return Err(WorldError(format!(
                 "the {} is not in the `{}` camera's view: give a crop box",
                 spec.task.name(),
@@ -425,11 +386,13 @@ pub fn run_source(
 /// and (with `jitter`) sub-cropped.
 fn trial_crop(
     spec: &EpisodeSpec,
+    rule: CropRule,
     obs: &Observation,
-    size: (u32, u32),
     rng: &mut impl Rng,
 ) -> Option<PixelBox> {
-    let base = spec.crop.or(obs.object_box.map(|b| square_crop(b, size)))?;
+    let base = spec
+        .crop
+        .or(obs.object_box.map(|b| detector_crop(rule, b, obs)))?;
     Some(if spec.jitter {
         sub_crop(base, rng)
     } else {
@@ -554,28 +517,4 @@ fn run_plan(
         }
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_wide_box_is_squared_to_its_height_about_its_centre() {
-        // The microwave's box in the left rig camera: 320 x 249.
-        let c = square_crop([31, 111, 320, 249], (640, 360));
-        assert_eq!((c.w, c.h), (249, 249));
-        assert_eq!(c.x, 31 + (320 - 249) / 2 + 1); // 71 / 2 = 35.5 rounds up
-        assert_eq!(c.y, 111);
-    }
-
-    #[test]
-    fn a_small_box_gets_the_smallest_crop_and_every_crop_stays_in_the_image() {
-        let c = square_crop([620, 340, 30, 10], (640, 360));
-        assert_eq!((c.w, c.h), (MIN_CROP, MIN_CROP));
-        assert!(c.x + c.w <= 640 && c.y + c.h <= 360);
-        let tall = square_crop([0, 0, 600, 500], (640, 360));
-        assert_eq!((tall.w, tall.h), (360, 360));
-        assert!(tall.x + tall.w <= 640);
-    }
 }

@@ -18,6 +18,7 @@ pub mod bc;
 pub mod bench;
 pub mod change;
 pub mod collect;
+pub mod crop;
 pub mod dqn;
 pub mod elite;
 pub mod episode;

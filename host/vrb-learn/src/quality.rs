@@ -1,6 +1,6 @@
 //! Affordance quality without a robot: a prior's contact points on the
 //! evaluation kitchen's rig images (sensor noise, the detector's crop, the
-//! held-out scene, a fresh trial each time) against the handle's true
+//! held-out scene or a development one, a fresh trial each time) against the handle's true
 //! region from the simulator. Two figures per task: how many contacts land
 //! on the handle's region, and their median pixel distance to the handle.
 
@@ -11,6 +11,7 @@ use vrb_core::stats::median;
 use vrb_model::predict::Engine;
 use vrb_sim::{SceneId, Task};
 
+use crate::crop::CropRule;
 use crate::episode::{SimWorld, WorldError};
 use crate::prior::{PriorKind, propose};
 use crate::table::Rate;
@@ -52,18 +53,24 @@ pub struct QualityReport {
     pub tasks: Vec<TaskQuality>,
     /// The handle region's radius, metres.
     pub radius_m: f64,
+    /// The kitchen scene of the trials.
+    pub scene: String,
+    /// How the detector's box became the crop.
+    pub crop: CropRule,
 }
 
 impl std::fmt::Display for QualityReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "affordance quality, {} prior{} (held-out kitchen scene, rig cameras, contacts within {:.0} cm of the handle):",
+            "affordance quality, {} prior{} (kitchen scene `{}`, rig cameras, `{}` crops, contacts within {:.0} cm of the handle):",
             self.prior,
             self.model
                 .as_ref()
                 .map(|m| format!(" ({m})"))
                 .unwrap_or_default(),
+            self.scene,
+            self.crop.name(),
             self.radius_m * 100.0
         )?;
         writeln!(
@@ -107,16 +114,29 @@ impl std::fmt::Display for AffordanceRun {
     }
 }
 
-/// Scores `kind` (with `engine` for the model's priors) on `trials` fresh
-/// trials of each task; trial seeds derive from `seed`.
+/// Which trials `bench affordance` scores.
+#[derive(Clone, Debug)]
+pub struct QualityTrials {
+    /// The tasks, each scored on its own.
+    pub tasks: Vec<Task>,
+    /// Fresh trials per task.
+    pub trials: usize,
+    /// The trial seeds derive from it.
+    pub seed: u64,
+    /// The kitchen scene (the held-out one for reported figures; a
+    /// training seed or `default` to develop on).
+    pub scene: SceneId,
+}
+
+/// Scores `kind` (with `engine` for the model's priors) on fresh trials of
+/// each task, with the world's crop rule.
 pub fn affordance_quality(
     world: &mut SimWorld,
     kind: PriorKind,
     engine: Option<&Engine>,
-    tasks: &[Task],
-    trials: usize,
-    seed: u64,
+    t: &QualityTrials,
 ) -> Result<Vec<TaskQuality>, WorldError> {
+    let (tasks, trials, seed) = (&t.tasks, t.trials, t.seed);
     let mut out = Vec::new();
     for &task in tasks {
         let mut q = TaskQuality {
@@ -132,10 +152,9 @@ pub fn affordance_quality(
         let mut first_hits = 0;
         let mut dists = Vec::new();
         for i in 0..trials {
-            let t = Task::ALL.iter().position(|x| *x == task).unwrap_or(0) as u64;
-            let trial = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (i as u64) ^ (t << 56);
-            let (rgb, crop, truth) =
-                world.scored_view(task, SceneId::HeldOut, trial, HANDLE_RADIUS_M)?;
+            let ti = Task::ALL.iter().position(|x| *x == task).unwrap_or(0) as u64;
+            let trial = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (i as u64) ^ (ti << 56);
+            let (rgb, crop, truth) = world.scored_view(task, t.scene, trial, HANDLE_RADIUS_M)?;
             let Some(crop) = crop else { continue };
             q.in_view += 1;
             let mut rng = ChaCha8Rng::seed_from_u64(trial ^ 0xaffd);

@@ -22,8 +22,9 @@ use serde::Serialize;
 
 use crate::action_space::ActionSpace;
 use crate::collect::{CollectError, Record, Target, append, episode_seed, open, run_recorded};
+use crate::crop::sub_crop;
 use crate::dqn::{Dqn, DqnConfig, Transition};
-use crate::episode::{SimWorld, Source, sub_crop};
+use crate::episode::{SimWorld, Source};
 use crate::knn::{distance, pixel_features};
 use crate::prior::{CONTACT_SIGMA, propose};
 
