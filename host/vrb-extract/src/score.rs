@@ -43,6 +43,69 @@ pub struct Score {
     pub contact_px_p90: f64,
     /// 90th percentile of the waypoint error, pixels.
     pub waypoint_px_p90: f64,
+    /// A model's contacts on the label crops against the same truth
+    /// ([`score_predictions`]), when one was asked for.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<PredictionScore>,
+}
+
+/// A contact within this distance of the true contact region (reference
+/// frame pixels of 456 x 256: about 4 cm at the videos' median 0.7 m) is on it.
+pub const HIT_PX: f64 = 10.0;
+
+/// A predictor's contact points on the label crops against the truth:
+/// where the model looks on held-out videos, before any robot runs.
+#[derive(Clone, Debug, Serialize)]
+pub struct PredictionScore {
+    /// Crops predicted on (of samples that match a truth segment).
+    pub crops: usize,
+    /// Contact points predicted.
+    pub contacts: usize,
+    /// Of them, within [`HIT_PX`] of the true contact region.
+    pub hits: usize,
+    /// `hits / contacts`.
+    pub hit_rate: f64,
+    /// Median distance of a predicted contact to the region, pixels.
+    pub contact_px_median: f64,
+}
+
+impl std::fmt::Display for Score {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "{} of {} segments kept ({:.1} %)",
+            self.samples,
+            self.segments,
+            100.0 * self.kept_fraction
+        )?;
+        writeln!(
+            f,
+            "  contact points  {:6.2} px median, {:.2} p90 (to the true contact region; {:.2} to the nearest finger tip)",
+            self.contact_px_median, self.contact_px_p90, self.contact_tip_px_median
+        )?;
+        writeln!(
+            f,
+            "  waypoints       {:6.2} px median, {:.2} p90",
+            self.waypoint_px_median, self.waypoint_px_p90
+        )?;
+        writeln!(
+            f,
+            "  homography      {:6.2} px median (contact frame to labelled frame)",
+            self.homography_px_median
+        )?;
+        if let Some(m) = &self.model {
+            writeln!(
+                f,
+                "  model contacts  {:6.2} px median to the true region; {} of {} within {HIT_PX} px ({:.1} %), {} crops",
+                m.contact_px_median,
+                m.hits,
+                m.contacts,
+                100.0 * m.hit_rate,
+                m.crops
+            )?;
+        }
+        Ok(())
+    }
 }
 
 fn mat(h: &[f64; 9]) -> Matrix3<f64> {
@@ -144,5 +207,59 @@ pub fn score(labels_dir: &Path, truth_path: &Path) -> Result<Score, ExtractError
         homography_px_median: percentile(&mut he, 0.5).unwrap_or(f64::NAN),
         contact_px_p90: percentile(&mut ce, 0.9).unwrap_or(f64::NAN),
         waypoint_px_p90: percentile(&mut we, 0.9).unwrap_or(f64::NAN),
+        model: None,
+    })
+}
+
+/// The distance of `p` to the nearest point of `region`.
+fn nearest(p: [f64; 2], region: &[[f64; 2]]) -> Option<f64> {
+    region.iter().map(|q| dist(p, *q)).min_by(f64::total_cmp)
+}
+
+/// Scores a predictor on every crop of a labels folder: `predict` gets a
+/// crop's file and returns its contact points in that crop's pixels; they
+/// are carried to the truth's reference frame (crop origin, then the true
+/// homography of the labelled frame) and measured against the true
+/// contact region.
+pub fn score_predictions(
+    labels_dir: &Path,
+    truth_path: &Path,
+    predict: &mut dyn FnMut(&Path) -> Result<Vec<[f64; 2]>, ExtractError>,
+) -> Result<PredictionScore, ExtractError> {
+    let labels = Labels::read(labels_dir)?;
+    let truth = vrb_epic::truth::read_jsonl(truth_path).map_err(ExtractError::Epic)?;
+    let by_id: std::collections::HashMap<&str, &SegmentTruth> =
+        truth.iter().map(|t| (t.narration_id.as_str(), t)).collect();
+    let (mut crops, mut hits, mut ds) = (0, 0, Vec::new());
+    for s in &labels.samples {
+        let Some(t) = by_id.get(s.segment_id.as_str()) else {
+            continue;
+        };
+        let Some(h_e) = s
+            .frame
+            .checked_sub(1)
+            .and_then(|i| t.homographies_to_reference.get(i as usize))
+            .map(mat)
+        else {
+            continue;
+        };
+        for c in &s.crops {
+            crops += 1;
+            for p in predict(&labels_dir.join(&c.file))? {
+                let frame = [c.origin[0] as f64 + p[0], c.origin[1] as f64 + p[1]];
+                if let Some(d) = nearest(apply(&h_e, frame), &t.contact_region) {
+                    hits += (d <= HIT_PX) as usize;
+                    ds.push(d);
+                }
+            }
+        }
+    }
+    let contacts = ds.len();
+    Ok(PredictionScore {
+        crops,
+        contacts,
+        hits,
+        hit_rate: hits as f64 / contacts.max(1) as f64,
+        contact_px_median: percentile(&mut ds, 0.5).unwrap_or(f64::NAN),
     })
 }

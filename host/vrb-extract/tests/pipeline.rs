@@ -200,3 +200,34 @@ fn nan_and_inverted_boxes_drop_segments_without_panicking() {
         "{s:?}"
     );
 }
+
+#[test]
+fn a_predictor_scores_where_its_contacts_fall_against_the_true_region() {
+    let (_out_guard, out) = tmp("scored");
+    run(&config(&sample(), &out), &|_| {}).unwrap();
+    let labels = Labels::read(&out).unwrap();
+    let truth = sample().join("ground_truth.jsonl");
+    let own: std::collections::HashMap<PathBuf, Vec<[f64; 2]>> = labels
+        .samples
+        .iter()
+        .flat_map(|s| &s.crops)
+        .map(|c| (labels.crop_path(c), c.contacts.clone()))
+        .collect();
+    // The labels' own contacts, given back as predictions, score as the labels do.
+    let labelled = vrb_extract::score::score(&out, &truth).unwrap();
+    let s =
+        vrb_extract::score::score_predictions(&out, &truth, &mut |p| Ok(own[p].clone())).unwrap();
+    assert_eq!(s.crops, own.len());
+    assert_eq!(s.contacts, 5 * s.crops);
+    assert!(
+        (s.contact_px_median - labelled.contact_px_median).abs() < 1.0,
+        "{s:?} {labelled:?}"
+    );
+    assert!(s.hit_rate > 0.5, "{s:?}");
+    // Contacts far outside every crop's object hit nothing.
+    let far =
+        vrb_extract::score::score_predictions(&out, &truth, &mut |_| Ok(vec![[-400.0, -400.0]; 5]))
+            .unwrap();
+    assert_eq!(far.hits, 0);
+    assert!(far.contact_px_median > 100.0);
+}

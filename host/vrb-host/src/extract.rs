@@ -67,6 +67,11 @@ enum ExtractSub {
         /// ground_truth.jsonl of the synthetic run.
         #[arg(long)]
         truth: PathBuf,
+        /// Also score a model's contacts on every label crop against the
+        /// true contact region (`.vrbq` or `.safetensors`): the affordance
+        /// quality on these videos (e.g. a held-out object split).
+        #[arg(long)]
+        model: Option<PathBuf>,
         /// Print one JSON object on stdout.
         #[arg(long)]
         json: bool,
@@ -127,6 +132,31 @@ fn print_summary(s: &Summary, json: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A model's contacts on every crop of `labels` against the truth.
+fn score_model(
+    model: &std::path::Path,
+    labels: &std::path::Path,
+    truth: &std::path::Path,
+) -> anyhow::Result<vrb_extract::score::PredictionScore> {
+    let engine = vrb_model::predict::Engine::open(model)?;
+    let mut predict = |crop: &std::path::Path| {
+        let bad = |e: vrb_model::TrainError| {
+            vrb_extract::ExtractError::from(vrb_durable::FileError::format(crop, e.to_string()))
+        };
+        let img = vrb_model::predict::read_image(crop).map_err(bad)?;
+        let p = vrb_model::predict::predict(&engine, &img, None).map_err(bad)?;
+        Ok(p.contacts
+            .iter()
+            .map(|c| [c[0] as f64, c[1] as f64])
+            .collect())
+    };
+    Ok(vrb_extract::score::score_predictions(
+        labels,
+        truth,
+        &mut predict,
+    )?)
+}
+
 /// Runs an `extract` command.
 pub fn run(cmd: ExtractCmd) -> anyhow::Result<()> {
     match cmd.sub {
@@ -137,32 +167,14 @@ pub fn run(cmd: ExtractCmd) -> anyhow::Result<()> {
         Some(ExtractSub::Score {
             labels,
             truth,
+            model,
             json,
         }) => {
-            let s = vrb_extract::score::score(&labels, &truth)?;
-            if json {
-                println!("{}", serde_json::to_string(&s)?);
-            } else {
-                println!(
-                    "{} of {} segments kept ({:.1} %)",
-                    s.samples,
-                    s.segments,
-                    100.0 * s.kept_fraction
-                );
-                println!(
-                    "  contact points  {:6.2} px median, {:.2} p90 (to the true contact region; {:.2} to the nearest finger tip)",
-                    s.contact_px_median, s.contact_px_p90, s.contact_tip_px_median
-                );
-                println!(
-                    "  waypoints       {:6.2} px median, {:.2} p90",
-                    s.waypoint_px_median, s.waypoint_px_p90
-                );
-                println!(
-                    "  homography      {:6.2} px median (contact frame to labelled frame)",
-                    s.homography_px_median
-                );
+            let mut s = vrb_extract::score::score(&labels, &truth)?;
+            if let Some(m) = model {
+                s.model = Some(score_model(&m, &labels, &truth)?);
             }
-            Ok(())
+            crate::output::emit(&s, json)
         }
         None => {
             let out = need(cmd.run.out.clone(), "out")?;

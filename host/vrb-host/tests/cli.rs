@@ -266,6 +266,22 @@ fn extract_then_score_and_bench_print_the_documented_keys() {
     ] {
         assert!(v.get(key).is_some(), "missing {key} in {v}");
     }
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fixtures/models/tiny/model.vrbq");
+    let scored = ok(vrb_host()
+        .args(["extract", "score", "--labels"])
+        .arg(&out)
+        .arg("--truth")
+        .arg(&truth)
+        .arg("--model")
+        .arg(&model)
+        .arg("--json")
+        .output()
+        .unwrap());
+    let m: serde_json::Value = serde_json::from_slice(&scored.stdout).unwrap();
+    let crops = m["model"]["crops"].as_u64().unwrap();
+    assert!(crops > 0, "{m}");
+    assert_eq!(m["model"]["contacts"].as_u64(), Some(5 * crops));
     let bench = ok(vrb_host()
         .args(["bench", "extract"])
         .args(sample_args())
