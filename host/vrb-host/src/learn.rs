@@ -532,22 +532,7 @@ pub fn bench_sim(a: BenchSimArgs) -> anyhow::Result<()> {
     }
     let t = vrb_learn::bench::bench_sim(&mut world, &b, &mut |m| pb.set_message(m.to_string()))?;
     pb.finish_and_clear();
-    if a.json {
-        println!(
-            "{}",
-            serde_json::json!({"episodes": t.episodes, "k": t.k, "paradigm": t.paradigm,
-                               "features": t.features, "scene": t.scene, "grasps": a.sim.grasps,
-                               "tasks": t.tasks, "priors": t.priors, "table": t.rates(),
-                               "cells": t.cells, "curves": t.curves, "seconds": t.seconds})
-        );
-    } else {
-        print!("{}", t.markdown());
-        for c in &t.curves {
-            println!("learning curve: {}", c.display());
-        }
-        println!("({:.0} s)", t.seconds);
-    }
-    Ok(())
+    crate::output::emit(&t, a.json)
 }
 
 /// Arguments of `bench affordance`.

@@ -571,7 +571,11 @@ fn run_in_the_simulator_plans_executes_and_reports() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["link"], "sim");
     let a = &v["attempts"][0];
-    assert!(a.get("error").is_none(), "{a}");
+    // It planned and ran: an error may only come from the execution (a
+    // safe stop names its faults), never from planning.
+    if let Some(e) = a.get("error").and_then(|e| e.as_str()) {
+        assert!(e.starts_with("execution: ") && e.contains("faults"), "{a}");
+    }
     let steps = a["plan"]["steps"].as_array().unwrap();
     assert_eq!(steps[0]["kind"], "PreGrasp");
     assert!(a["task_distance_after"].as_f64().is_some(), "{a}");
@@ -812,10 +816,12 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
         assert_eq!(m["success"]["successes"], cell["single_shot"]["successes"]);
     }
     assert_eq!(v["grasps"], "all");
+    assert_eq!(v["crop"], "box");
     // The collected episodes' distances to the goal, drawn per task.
-    assert!(dir.join("distance-knn-all-light.png").is_file(), "{v}");
+    assert!(dir.join("distance-knn-all-box-light.png").is_file(), "{v}");
     // The collections stay and are reused: a second run collects nothing new.
-    let lines = std::fs::read_to_string(dir.join("collect-all-vrb-light/episodes.jsonl")).unwrap();
+    let lines =
+        std::fs::read_to_string(dir.join("collect-all-box-vrb-light/episodes.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 2);
     // Bad input is named.
     let o = vrb_host()

@@ -189,6 +189,8 @@ pub struct SimTable {
     pub priors: Vec<String>,
     /// prior -> task -> cell.
     pub cells: BTreeMap<String, BTreeMap<String, Cell>>,
+    /// prior -> task -> the paradigm's success rate (each cell's `rate`).
+    pub table: BTreeMap<String, BTreeMap<String, f64>>,
     /// The learning-curve charts written (B, C, D), one per task.
     pub curves: Vec<PathBuf>,
     /// Wall seconds.
@@ -483,26 +485,37 @@ pub fn bench_sim(
         scene: b.scene_name.clone(),
         tasks: b.tasks.iter().map(|t| t.name().to_string()).collect(),
         priors: b.priors.iter().map(|p| p.name().to_string()).collect(),
+        table: rates(&cells),
         cells,
         curves,
         seconds: t0.elapsed().as_secs_f64(),
     })
 }
 
-impl SimTable {
-    /// `{"vrb": {"light": rate, ...}, ...}` (the paradigm's success rates).
-    pub fn rates(&self) -> BTreeMap<String, BTreeMap<String, f64>> {
-        self.cells
-            .iter()
-            .map(|(p, row)| {
-                (
-                    p.clone(),
-                    row.iter().map(|(t, c)| (t.clone(), c.rate.rate)).collect(),
-                )
-            })
-            .collect()
-    }
+/// `{"vrb": {"light": rate, ...}, ...}`: each cell's paradigm rate.
+fn rates(
+    cells: &BTreeMap<String, BTreeMap<String, Cell>>,
+) -> BTreeMap<String, BTreeMap<String, f64>> {
+    cells
+        .iter()
+        .map(|(p, row)| {
+            let row = row.iter().map(|(t, c)| (t.clone(), c.rate.rate)).collect();
+            (p.clone(), row)
+        })
+        .collect()
+}
 
+impl std::fmt::Display for SimTable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.markdown())?;
+        for c in &self.curves {
+            writeln!(f, "learning curve: {}", c.display())?;
+        }
+        writeln!(f, "({:.0} s)", self.seconds)
+    }
+}
+
+impl SimTable {
     /// The table in Markdown, the paper's rows beneath ours.
     pub fn markdown(&self) -> String {
         let tasks = &self.tasks;
@@ -600,6 +613,7 @@ mod tests {
                 ("vrb".into(), row(7, 6)),
                 ("contact-only".into(), row(3, 3)),
             ]),
+            table: BTreeMap::new(),
             curves: vec![],
             seconds: 1.0,
         };
