@@ -1,5 +1,5 @@
 //! The committed sample (`fixtures/human-videos`, made by `vrb-host fixtures
-//! human-videos --clips 2 --seed 0 --fps 8 --quality 60`) reads back whole.
+//! human-videos --clips 2 --seed 6 --fps 8 --quality 60`) reads back whole.
 
 use std::path::{Path, PathBuf};
 
