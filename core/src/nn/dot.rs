@@ -989,6 +989,54 @@ mod dsp {
         acc.wrapping_add(super::dot_scalar(pt, wt))
     }
 
+    /// One reordered weight word, loaded and sign-extended: `wv` pairs with
+    /// a patch word's halfwords 0 and 2, `w13` with 1 and 3.
+    macro_rules! weight_word {
+        () => {
+            "ldr {wv}, [{w}], #4\nsxtb16 {w13}, {wv}, ror #8\nsxtb16 {wv}, {wv}\n"
+        };
+    }
+
+    /// A patch row's two words against the weight word into accumulator `acc`.
+    macro_rules! row_quad {
+        ($acc:literal, $p:literal) => {
+            concat!(
+                "ldr {x}, [{",
+                $p,
+                "}], #4\n",
+                "smlad {",
+                $acc,
+                "}, {x}, {wv}, {",
+                $acc,
+                "}\n",
+                "ldr {x}, [{",
+                $p,
+                "}], #4\n",
+                "smlad {",
+                $acc,
+                "}, {x}, {w13}, {",
+                $acc,
+                "}\n",
+            )
+        };
+    }
+
+    /// The last odd quad of a tile's row `p` against weight word `wv`.
+    ///
+    /// # Safety
+    /// `p .. p + 4` i16 must be readable.
+    #[inline(always)]
+    unsafe fn odd_quad(acc: i32, p: *const i16, wv: u32) -> i32 {
+        // SAFETY: per the caller.
+        unsafe {
+            smlad(
+                smlad(acc, ld32(p), sxtb16(wv)),
+                ld32(p.add(2)),
+                sxtb16_ror8(wv),
+            )
+        }
+    }
+
     /// Two patch rows against one weight row over `quads` reordered quads:
     /// each weight word is loaded and sign-extended once for both patches.
     /// Hand-scheduled because LLVM spills the accumulators of this loop to
@@ -1005,31 +1053,12 @@ mod dsp {
             // SAFETY: reads 2 * pairs quads from each row, within the caller's bounds.
             unsafe {
                 asm!(
-                    "2:",
-                    "ldr {wv}, [{w}], #4",
-                    "sxtb16 {w13}, {wv}, ror #8",
-                    "sxtb16 {wv}, {wv}",
-                    "ldr {x}, [{pa}], #4",
-                    "smlad {a}, {x}, {wv}, {a}",
-                    "ldr {x}, [{pa}], #4",
-                    "smlad {a}, {x}, {w13}, {a}",
-                    "ldr {x}, [{pb}], #4",
-                    "smlad {b}, {x}, {wv}, {b}",
-                    "ldr {x}, [{pb}], #4",
-                    "smlad {b}, {x}, {w13}, {b}",
-                    "ldr {wv}, [{w}], #4",
-                    "sxtb16 {w13}, {wv}, ror #8",
-                    "sxtb16 {wv}, {wv}",
-                    "ldr {x}, [{pa}], #4",
-                    "smlad {a}, {x}, {wv}, {a}",
-                    "ldr {x}, [{pa}], #4",
-                    "smlad {a}, {x}, {w13}, {a}",
-                    "ldr {x}, [{pb}], #4",
-                    "smlad {b}, {x}, {wv}, {b}",
-                    "ldr {x}, [{pb}], #4",
-                    "smlad {b}, {x}, {w13}, {b}",
-                    "subs {n}, {n}, #1",
-                    "bne 2b",
+                    concat!(
+                        "2:\n",
+                        weight_word!(), row_quad!("a", "pa"), row_quad!("b", "pb"),
+                        weight_word!(), row_quad!("a", "pa"), row_quad!("b", "pb"),
+                        "subs {n}, {n}, #1\nbne 2b",
+                    ),
                     a = inout(reg) a,
                     b = inout(reg) b,
                     pa = inout(reg) pa,
@@ -1047,9 +1076,7 @@ mod dsp {
             // SAFETY: the last quad lies within the rows.
             unsafe {
                 let wv = ld32(w);
-                let (w02, w13) = (sxtb16(wv), sxtb16_ror8(wv));
-                a = smlad(smlad(a, ld32(pa), w02), ld32(pa.add(2)), w13);
-                b = smlad(smlad(b, ld32(pb), w02), ld32(pb.add(2)), w13);
+                (a, b) = (odd_quad(a, pa, wv), odd_quad(b, pb, wv));
             }
         }
         (a, b)
@@ -1072,39 +1099,12 @@ mod dsp {
             // SAFETY: reads 2 * pairs quads from each row, within the caller's bounds.
             unsafe {
                 asm!(
-                    "2:",
-                    "ldr {wv}, [{w}], #4",
-                    "sxtb16 {w13}, {wv}, ror #8",
-                    "sxtb16 {wv}, {wv}",
-                    "ldr {x}, [{pa}], #4",
-                    "smlad {a}, {x}, {wv}, {a}",
-                    "ldr {x}, [{pa}], #4",
-                    "smlad {a}, {x}, {w13}, {a}",
-                    "ldr {x}, [{pb}], #4",
-                    "smlad {b}, {x}, {wv}, {b}",
-                    "ldr {x}, [{pb}], #4",
-                    "smlad {b}, {x}, {w13}, {b}",
-                    "ldr {x}, [{pc}], #4",
-                    "smlad {c}, {x}, {wv}, {c}",
-                    "ldr {x}, [{pc}], #4",
-                    "smlad {c}, {x}, {w13}, {c}",
-                    "ldr {wv}, [{w}], #4",
-                    "sxtb16 {w13}, {wv}, ror #8",
-                    "sxtb16 {wv}, {wv}",
-                    "ldr {x}, [{pa}], #4",
-                    "smlad {a}, {x}, {wv}, {a}",
-                    "ldr {x}, [{pa}], #4",
-                    "smlad {a}, {x}, {w13}, {a}",
-                    "ldr {x}, [{pb}], #4",
-                    "smlad {b}, {x}, {wv}, {b}",
-                    "ldr {x}, [{pb}], #4",
-                    "smlad {b}, {x}, {w13}, {b}",
-                    "ldr {x}, [{pc}], #4",
-                    "smlad {c}, {x}, {wv}, {c}",
-                    "ldr {x}, [{pc}], #4",
-                    "smlad {c}, {x}, {w13}, {c}",
-                    "subs {n}, {n}, #1",
-                    "bne 2b",
+                    concat!(
+                        "2:\n",
+                        weight_word!(), row_quad!("a", "pa"), row_quad!("b", "pb"), row_quad!("c", "pc"),
+                        weight_word!(), row_quad!("a", "pa"), row_quad!("b", "pb"), row_quad!("c", "pc"),
+                        "subs {n}, {n}, #1\nbne 2b",
+                    ),
                     a = inout(reg) a,
                     b = inout(reg) b,
                     c = inout(reg) c,
@@ -1124,10 +1124,11 @@ mod dsp {
             // SAFETY: the last quad lies within the rows.
             unsafe {
                 let wv = ld32(w);
-                let (w02, w13) = (sxtb16(wv), sxtb16_ror8(wv));
-                a = smlad(smlad(a, ld32(pa), w02), ld32(pa.add(2)), w13);
-                b = smlad(smlad(b, ld32(pb), w02), ld32(pb.add(2)), w13);
-                c = smlad(smlad(c, ld32(pc), w02), ld32(pc.add(2)), w13);
+                [a, b, c] = [
+                    odd_quad(a, pa, wv),
+                    odd_quad(b, pb, wv),
+                    odd_quad(c, pc, wv),
+                ];
             }
         }
         [a, b, c]
