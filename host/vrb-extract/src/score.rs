@@ -211,6 +211,9 @@ pub fn score(labels_dir: &Path, truth_path: &Path) -> Result<Score, ExtractError
     })
 }
 
+/// Contact points predicted on one label crop (its file), in crop pixels.
+pub type CropPredictor<'a> = dyn FnMut(&Path) -> Result<Vec<[f64; 2]>, ExtractError> + 'a;
+
 /// The distance of `p` to the nearest point of `region`.
 fn nearest(p: [f64; 2], region: &[[f64; 2]]) -> Option<f64> {
     region.iter().map(|q| dist(p, *q)).min_by(f64::total_cmp)
@@ -224,7 +227,7 @@ fn nearest(p: [f64; 2], region: &[[f64; 2]]) -> Option<f64> {
 pub fn score_predictions(
     labels_dir: &Path,
     truth_path: &Path,
-    predict: &mut dyn FnMut(&Path) -> Result<Vec<[f64; 2]>, ExtractError>,
+    predict: &mut CropPredictor,
 ) -> Result<PredictionScore, ExtractError> {
     let labels = Labels::read(labels_dir)?;
     let truth = vrb_epic::truth::read_jsonl(truth_path).map_err(ExtractError::Epic)?;
