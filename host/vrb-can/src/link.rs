@@ -40,6 +40,11 @@ struct Shared {
     state: Option<LinkState>,
     /// Cycles run (the bus clock's ticks, for settling).
     cycles: u64,
+    /// Consecutive cycles, up to the last, with the queue empty and every
+    /// joint slower than [`AT_REST`]: counted by the control thread, so
+    /// "at rest" does not depend on when a caller happens to look (one
+    /// slow sample is also an oscillation's turning point).
+    rest_cycles: u64,
     stats: CanStats,
     stopped: bool,
 }
@@ -197,6 +202,8 @@ impl Drop for CanLink {
 const SETTLE: Duration = Duration::from_millis(1500);
 /// Joint speed below which the arm counts as at rest, rad/s.
 const AT_REST: f64 = 0.02;
+/// How long every joint must stay below [`AT_REST`] for the arm to be at rest.
+const REST_FOR: Duration = Duration::from_millis(100);
 
 impl ArmLink for CanLink {
     fn name(&self) -> String {
@@ -246,6 +253,7 @@ impl ArmLink for CanLink {
     fn wait_idle(&mut self, timeout: Duration) -> Result<LinkState, LinkError> {
         let t0 = Instant::now();
         let settle_cycles = (SETTLE.as_secs_f64() / self.period.as_secs_f64()) as u64;
+        let rest_cycles = (REST_FOR.as_secs_f64() / self.period.as_secs_f64()).ceil() as u64;
         let mut idle_since: Option<u64> = None;
         let mut g = self.lock();
         // The snapshot at entry may predate the last push: wait for a newer one.
@@ -261,8 +269,7 @@ impl ArmLink for CanLink {
                 }
                 if s.queue_depth == 0 {
                     let since = *idle_since.get_or_insert(g.cycles);
-                    let rest = s.dq.iter().all(|v| v.abs() < AT_REST);
-                    if rest || g.cycles >= since + settle_cycles {
+                    if g.rest_cycles >= rest_cycles || g.cycles >= since + settle_cycles {
                         return Ok(s.clone());
                     }
                 } else {
@@ -495,7 +502,9 @@ impl<B: Bus> Control<B> {
             gripper_m: f64::NAN,
         };
         let stats = self.master.stats.clone();
+        let rest = state.queue_depth == 0 && state.dq.iter().all(|v| v.abs() < AT_REST);
         let mut g = self.lock();
+        g.rest_cycles = if rest { g.rest_cycles + 1 } else { 0 };
         g.state = Some(state);
         g.cycles += 1;
         g.stats.master = stats;
