@@ -153,3 +153,28 @@ pub(crate) fn jv(q: &[f64]) -> JointVec {
     }
     v
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// Every position the Panda reaches at some posture inside its limits is
+    /// found from the home posture and the seeds: a plan refused as
+    /// unreachable is the geometry's verdict, not the solver's.
+    #[test]
+    fn ik_finds_every_position_of_a_reachable_posture() {
+        let robot = crate::primitive::Robot::panda(vrb_core::kin::panda());
+        let lim = robot.chain.limits();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let starts: Vec<&Vec<f64>> = std::iter::once(&robot.home).chain(&robot.seeds).collect();
+        for _ in 0..150 {
+            let q: Vec<f64> = (0..7)
+                .map(|i| rng.random_range(lim[i].lower as f64 + 0.1..lim[i].upper as f64 - 0.1))
+                .collect();
+            let pose: Isometry3<f64> = robot.chain.fk(&jv(&q)).tool.cast::<f64>();
+            let (_, r) = best_ik(&robot.chain, &pose, &starts, None, 0.01);
+            assert!(r <= 0.01, "{q:?}: {r} m left");
+        }
+    }
+}
