@@ -48,6 +48,11 @@ fn bench_infer_json_has_the_documented_keys() {
         assert!(v.get(key).is_some(), "missing {key} in {v}");
     }
     assert_eq!(v["heap_bytes"], 0, "the core allocated during inference");
+    // Every operator timed, in graph order, their MACs adding up to the network's.
+    let layers = v["int8_layers"].as_array().unwrap();
+    assert!(layers.iter().enumerate().all(|(i, l)| l["index"] == i));
+    let macs: u64 = layers.iter().map(|l| l["macs"].as_u64().unwrap()).sum();
+    assert_eq!(Some(macs), v["macs"].as_u64(), "{v}");
     assert!(v["weight_bytes"].as_u64().unwrap() <= 1 << 20);
     assert!(v["arena_bytes"].as_u64().unwrap() <= 256 << 10);
 }

@@ -74,6 +74,8 @@ pub struct InferBench {
     /// matrix kernels. The gathers and requantization inside those are
     /// part of their time.
     pub int8_ms_outside_mac_ops: f64,
+    /// Every operator's time, in graph order: where a kernel falls short.
+    pub int8_layers: Vec<LayerTime>,
     /// The int8 contact points, crop pixels.
     pub contacts: Vec<[f32; 2]>,
     /// The int8 waypoints, crop pixels.
@@ -149,6 +151,17 @@ impl std::fmt::Display for InferBench {
             "  outside MAC ops   {:9.2} ms (add, norms, pools, tables)",
             b.int8_ms_outside_mac_ops
         )?;
+        let mut slow: Vec<&LayerTime> = b.int8_layers.iter().collect();
+        slow.sort_by(|x, y| y.ms.total_cmp(&x.ms));
+        let slow: Vec<String> = slow
+            .iter()
+            .take(5)
+            .map(|l| match l.gmacs {
+                Some(r) => format!("#{} {} {:.3} ms ({r:.1} GMAC/s)", l.index, l.op, l.ms),
+                None => format!("#{} {} {:.3} ms", l.index, l.op, l.ms),
+            })
+            .collect();
+        writeln!(f, "  slowest layers    {}", slow.join(", "))?;
         let pts = |v: &[[f32; 2]]| {
             v.iter()
                 .map(|p| format!("({:.1}, {:.1})", p[0], p[1]))
@@ -306,7 +319,7 @@ pub fn bench_infer(
     let x = image_tensor(&img, crop, crop, &device);
     let timed = time_interleaved(&engine, &net, &img, x, runs, heap_probe)?;
     let (t8, t32, heap_bytes) = (timed.int8_ms, timed.f32_ms, timed.heap_bytes);
-    let (by_op, gmacs_by_op) = profile_ops(&engine, model, &img, runs.clamp(1, 7));
+    let (by_op, gmacs_by_op, layers) = profile_ops(&engine, model, &img, runs.clamp(1, 7));
     let side = crop as f32;
     let aff = Affordance::decode(&timed.raw, side, side);
     let (dc, dw) = int8_vs_f32_px(&aff, &timed.f32_out, side);
@@ -351,6 +364,7 @@ pub fn bench_infer(
             .sum(),
         int8_ms_by_op: by_op,
         int8_gmacs_by_op: gmacs_by_op,
+        int8_layers: layers,
         contacts: aff.contacts.iter().map(|p| [p.x, p.y]).collect(),
         waypoints: aff.waypoints.iter().map(|p| [p.dx, p.dy]).collect(),
     })
@@ -447,44 +461,77 @@ fn peak_pair_bytes(model: &Model<'_>) -> usize {
         .unwrap_or(0)
 }
 
-/// Per operator kind: the median over `runs` profiled runs of its time (ms),
-/// and the GMAC/s of those that multiply.
+/// One operator's int8 time: the median over the profiled runs.
+#[derive(Clone, Debug, serde::Serialize)]
+#[allow(missing_docs)]
+pub struct LayerTime {
+    /// Its place in the graph.
+    pub index: usize,
+    /// Its kind.
+    pub op: String,
+    pub macs: u64,
+    pub ms: f64,
+    /// Multiply-accumulates per second (operators that multiply).
+    pub gmacs: Option<f64>,
+}
+
+/// The int8 run's time per operator (up to `runs` profiled runs), and
+/// summed per kind: ms (the median of each run's sum) and GMAC/s.
 fn profile_ops(
     engine: &Int8Engine,
     model: &Model<'_>,
     img: &[u8],
     runs: usize,
-) -> (BTreeMap<String, f64>, BTreeMap<String, f64>) {
+) -> (BTreeMap<String, f64>, BTreeMap<String, f64>, Vec<LayerTime>) {
     let g = model.graph();
-    let mut samples = BTreeMap::<String, Vec<f64>>::new();
+    let mut per_layer = vec![Vec::with_capacity(runs); g.ops.len()];
+    let mut by_kind = BTreeMap::<String, Vec<f64>>::new();
     for _ in 0..runs {
-        let mut run = BTreeMap::<String, f64>::new();
+        let mut run = vec![0.0; g.ops.len()];
         let mut last = Instant::now();
         let mut observe = |i: usize| {
             let now = Instant::now();
-            *run.entry(g.ops[i].name().to_string()).or_default() +=
-                (now - last).as_secs_f64() * 1e3;
+            run[i] += (now - last).as_secs_f64() * 1e3;
             last = now;
         };
         let _ = engine.run_observed(img, &mut observe);
-        for (k, v) in run {
-            samples.entry(k).or_default().push(v);
+        let mut kinds = BTreeMap::<String, f64>::new();
+        for (i, t) in run.into_iter().enumerate() {
+            per_layer[i].push(t);
+            *kinds.entry(g.ops[i].name().to_string()).or_default() += t;
+        }
+        for (k, v) in kinds {
+            by_kind.entry(k).or_default().push(v);
         }
     }
+    let rate = |macs: u64, ms: f64| (macs > 0 && ms > 0.0).then(|| macs as f64 / (ms * 1e6));
+    let layers: Vec<LayerTime> = g
+        .ops
+        .iter()
+        .zip(per_layer)
+        .enumerate()
+        .map(|(index, (op, mut t))| {
+            let (macs, ms) = (op.macs(&g.tensors), median(&mut t).unwrap_or(f64::NAN));
+            LayerTime {
+                index,
+                op: op.name().to_string(),
+                macs,
+                ms,
+                gmacs: rate(macs, ms),
+            }
+        })
+        .collect();
     let mut macs = BTreeMap::<String, u64>::new();
-    for op in &g.ops {
-        *macs.entry(op.name().to_string()).or_default() += op.macs(&g.tensors);
+    for l in &layers {
+        *macs.entry(l.op.clone()).or_default() += l.macs;
     }
-    let ms: BTreeMap<String, f64> = samples
+    let ms: BTreeMap<String, f64> = by_kind
         .into_iter()
         .map(|(k, mut v)| (k, median(&mut v).unwrap_or(f64::NAN)))
         .collect();
     let gmacs = ms
         .iter()
-        .filter_map(|(k, &t)| {
-            let m = *macs.get(k)?;
-            (m > 0 && t > 0.0).then(|| (k.clone(), m as f64 / (t * 1e6)))
-        })
+        .filter_map(|(k, &t)| Some((k.clone(), rate(*macs.get(k)?, t)?)))
         .collect();
-    (ms, gmacs)
+    (ms, gmacs, layers)
 }
