@@ -593,10 +593,5 @@ pub fn bench_affordance(a: BenchAffordanceArgs) -> anyhow::Result<()> {
             crop: a.crop.crop,
         });
     }
-    if a.json {
-        println!("{}", serde_json::to_string(&run)?);
-    } else {
-        print!("{run}");
-    }
-    Ok(())
+    crate::output::emit(&run, a.json)
 }

@@ -894,3 +894,48 @@ fn learn_explore_and_dqn_run_report_and_draw_their_curves() {
         .unwrap();
     refused(&o, &["--p 2"]);
 }
+
+#[test]
+fn bench_affordance_scores_each_prior_on_the_scene_and_crop_asked_for() {
+    for crop in ["box", "metric"] {
+        let o = ok(vrb_host()
+            .args([
+                "bench",
+                "affordance",
+                "--tasks",
+                "light",
+                "--priors",
+                "vrb,random",
+            ])
+            .args([
+                "--trials", "2", "--scene", "default", "--crop", crop, "--json", "--model",
+            ])
+            .arg(tiny_model())
+            .output()
+            .unwrap());
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let reports = v["reports"].as_array().unwrap();
+        assert_eq!(reports.len(), 2, "{v}");
+        for r in reports {
+            assert_eq!(
+                (r["scene"].as_str(), r["crop"].as_str()),
+                (Some("default"), Some(crop))
+            );
+            let t = &r["tasks"][0];
+            assert_eq!(t["contacts"], 5 * t["in_view"].as_u64().unwrap(), "{t}");
+            assert!(t["hits"].as_u64() <= t["contacts"].as_u64(), "{t}");
+        }
+    }
+    let bad = vrb_host()
+        .args([
+            "bench",
+            "affordance",
+            "--priors",
+            "random",
+            "--crop",
+            "tight",
+        ])
+        .output()
+        .unwrap();
+    refused(&bad, &["tight", "box", "metric"]);
+}
