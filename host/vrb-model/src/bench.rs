@@ -134,6 +134,22 @@ impl std::fmt::Display for InferBench {
             "  int8 vs f32       contacts {:.3} px, waypoints {:.3} px (worst coordinate)",
             b.contact_px_int8_vs_f32, b.waypoint_px_int8_vs_f32
         )?;
+        b.write_ops(f)?;
+        let pts = |v: &[[f32; 2]]| {
+            v.iter()
+                .map(|p| format!("({:.1}, {:.1})", p[0], p[1]))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        writeln!(f, "  contacts (px)     {}", pts(&b.contacts))?;
+        writeln!(f, "  waypoints (px)    {}", pts(&b.waypoints))
+    }
+}
+
+impl InferBench {
+    /// The per-operator lines: time and rate by kind, the glue, the slowest layers.
+    fn write_ops(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let b = self;
         let ops: Vec<String> = b
             .int8_ms_by_op
             .iter()
@@ -162,14 +178,7 @@ impl std::fmt::Display for InferBench {
             })
             .collect();
         writeln!(f, "  slowest layers    {}", slow.join(", "))?;
-        let pts = |v: &[[f32; 2]]| {
-            v.iter()
-                .map(|p| format!("({:.1}, {:.1})", p[0], p[1]))
-                .collect::<Vec<_>>()
-                .join(" ")
-        };
-        writeln!(f, "  contacts (px)     {}", pts(&b.contacts))?;
-        writeln!(f, "  waypoints (px)    {}", pts(&b.waypoints))
+        Ok(())
     }
 }
 
