@@ -8,8 +8,9 @@
 //! [`mac_rows_bytes`](super::dot::mac_rows_bytes).
 
 use super::dot::{
-    Isa, block_rows, byte_patch_stride, gather, gather_bytes, gathers_in_layout, mac_rows,
-    mac_rows_bytes, mac_rows_in_layout, takes_byte_patches, weight_sums,
+    Isa, block_rows, byte_patch_stride, gather, gather_bytes, gathers_in_layout, mac_rows_bytes,
+    mac_rows_in_layout, mac_rows_strided, reads_weight_sums, takes_byte_patches, weight_sums,
+    wide_patch_stride,
 };
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
@@ -186,11 +187,18 @@ pub fn conv2d_s8_rows(
     let block = block_rows(len);
     let (patch_words, rest) = scratch.split_at_mut((block * len).div_ceil(2));
     let (wsum, rest) = rest.split_at_mut(cout);
-    weight_sums(weights, len, wsum);
+    if reads_weight_sums(isa) {
+        weight_sums(weights, len, wsum);
+    }
     let (table, acc) = rest.split_at_mut(requant_table_len(cout));
     let table = RequantTable::decode(&a.params, table);
-    let stride = byte_patch_stride(len);
-    let bytes = takes_byte_patches(isa) && block * stride <= 4 * patch_words.len();
+    let bytes = takes_byte_patches(isa) && block * byte_patch_stride(len) <= 4 * patch_words.len();
+    // Padded i16 patches take more room: fewer of them per block.
+    let block = if bytes {
+        block
+    } else {
+        block.min(2 * patch_words.len() / wide_patch_stride(isa, len))
+    };
     let mut n = pixels.start;
     while n < pixels.end {
         let np = block.min(pixels.end - n);
@@ -225,16 +233,28 @@ fn mac_wide(
     // Each tap's run of `cin` values starts on a multiple of `cin`: when the
     // kernel's layout can be written run by run, gather straight into it.
     let in_layout = gathers_in_layout(isa, a.input.c as usize);
-    let gather_isa = if in_layout { isa } else { Isa::Scalar };
-    let copy = |s: &[i8], d: &mut [i16]| gather(gather_isa, s, a.in_zp, d);
-    for (p, patch) in patches.chunks_exact_mut(len).take(np).enumerate() {
-        fill_patch(a, input, pixel(a, first, p), patch, 0, copy);
-    }
-    if in_layout {
-        mac_rows_in_layout(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc)
+    // The DSP layout only where every run starts on a quad.
+    let gather_isa = if isa == Isa::Dsp && !in_layout {
+        Isa::Scalar
     } else {
-        mac_rows(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc)
+        isa
+    };
+    let copy = |s: &[i8], d: &mut [i16]| gather(gather_isa, s, a.in_zp, d);
+    if in_layout {
+        for (p, patch) in patches.chunks_exact_mut(len).take(np).enumerate() {
+            fill_patch(a, input, pixel(a, first, p), patch, 0, copy);
+        }
+        return mac_rows_in_layout(isa, patches, np, len, a.in_zp, weights, wsum, cout, acc);
     }
+    let stride = wide_patch_stride(isa, len);
+    for (p, patch) in patches.chunks_exact_mut(stride).take(np).enumerate() {
+        let (body, zeros) = patch.split_at_mut(len);
+        fill_patch(a, input, pixel(a, first, p), body, 0, copy);
+        zeros.fill(0);
+    }
+    mac_rows_strided(
+        isa, patches, np, len, stride, a.in_zp, weights, wsum, cout, acc,
+    )
 }
 
 /// [`mac_wide`] on u8 patches `x + 128` for the VNNI paths, each padded

@@ -9,7 +9,10 @@
 //! gathered as a block and multiplied by the tap's matrix at once, so each
 //! weight block is fetched once per output row rather than once per pixel.
 
-use super::dot::{Isa, block_rows, mac_gathered, weight_sums};
+use super::dot::{
+    Isa, block_rows, gather, mac_gathered, mac_rows_taps, reads_weight_sums, takes_tap_patches,
+    weight_sums,
+};
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
 use super::{MAX_DOT_LEN, NnError, check_len, check_rows};
@@ -109,12 +112,86 @@ pub fn conv_transpose2d_s8_rows(
     let block = block_rows(cin);
     let (patch_words, rest) = scratch.split_at_mut((block * cin).div_ceil(2));
     let (tap_acc, rest) = rest.split_at_mut(block * cout);
-    let (ow, iw) = (a.output.w as usize, a.input.w as usize);
-    let (row_acc, wsum) = rest.split_at_mut(ow * cout);
+    let (row_acc, wsum) = rest.split_at_mut(a.output.w as usize * cout);
     let taps = a.window.k_h as usize * a.window.k_w as usize;
     let (wsum, table) = wsum.split_at_mut(taps * cout);
-    weight_sums(weights, cin, wsum);
+    if reads_weight_sums(isa) {
+        weight_sums(weights, cin, wsum);
+    }
     let table = RequantTable::decode(&a.params, table);
+    let phases = takes_tap_patches(isa, cin)
+        && phase_taps(&a.window)
+            .is_some_and(|n| block * cin / (n * cin) >= 2 && n * cout * cin <= PHASE_WEIGHT_BYTES);
+    for oy in rows.clone() {
+        let work = (&mut *patch_words, &mut *tap_acc);
+        if phases {
+            row_by_phases(isa, a, input, weights, oy, work, row_acc)?;
+        } else {
+            row_by_taps(isa, a, input, (weights, wsum), oy, block, work, row_acc)?;
+        }
+        let o = oy - rows.start;
+        let out = &mut output[o * row_len..(o + 1) * row_len];
+        requant_rows(isa, row_acc, cout, &table, a.out_zp, a.act, out);
+    }
+    Ok(())
+}
+
+/// Most weight bytes one phase may span for [`row_by_phases`]: a phase
+/// block passes over all of its taps' weights for a few pixels, where the
+/// tap-by-tap path reuses one tap's over a block of 32; past L2's share
+/// that costs more than the horizontal sums it saves.
+const PHASE_WEIGHT_BYTES: usize = 128 * 1024;
+
+/// Most taps one output phase may collect for [`row_by_phases`].
+const MAX_PHASE_TAPS: usize = 16;
+
+/// Input index along one axis that tap `k` of output `o` would read, and
+/// whether it lies inside `0..n`; `None` when the tap does not meet `o`'s
+/// phase at all.
+#[inline]
+fn phase_source(
+    o: usize,
+    k: usize,
+    stride: usize,
+    dil: usize,
+    pad: usize,
+    n: usize,
+) -> Option<Option<usize>> {
+    let t = (o + pad) as isize - (k * dil) as isize;
+    if t.rem_euclid(stride as isize) != 0 {
+        return None;
+    }
+    let i = t.div_euclid(stride as isize);
+    Some((i >= 0 && (i as usize) < n).then_some(i as usize))
+}
+
+/// Most taps an output phase meets without dilation (each phase the same
+/// when each kernel side is a multiple of its stride), if within
+/// [`MAX_PHASE_TAPS`]; `None` with dilation.
+fn phase_taps(w: &Window) -> Option<usize> {
+    if w.dilation != 1 {
+        return None;
+    }
+    let n = (w.k_h as usize).div_ceil(w.stride_h as usize)
+        * (w.k_w as usize).div_ceil(w.stride_w as usize);
+    (n <= MAX_PHASE_TAPS).then_some(n)
+}
+
+/// One output row into `row_acc`, tap by tap: each tap's input columns
+/// through its `cout x cin` block, added into the row's accumulators.
+#[allow(clippy::too_many_arguments)]
+fn row_by_taps(
+    isa: Isa,
+    a: &ConvTransposeArgs,
+    input: &[i8],
+    (weights, wsum): (&[i8], &[i32]),
+    oy: usize,
+    block: usize,
+    (patch_words, tap_acc): (&mut [i32], &mut [i32]),
+    row_acc: &mut [i32],
+) -> Result<(), NnError> {
+    let (cin, cout) = (a.input.c as usize, a.output.c as usize);
+    let (ow, iw) = (a.output.w as usize, a.input.w as usize);
     let w = &a.window;
     let tap_block = cout * cin;
     let (sw, dil, pl) = (
@@ -122,33 +199,94 @@ pub fn conv_transpose2d_s8_rows(
         w.dilation as usize,
         w.pad_left as usize,
     );
-    for oy in rows.clone() {
-        row_acc.fill(0);
-        for ky in 0..w.k_h as usize {
-            let Some(iy) = source(
-                oy,
-                ky,
-                w.stride_h as usize,
-                dil,
-                w.pad_top as usize,
-                a.input.h as usize,
-            ) else {
-                continue;
-            };
-            for kx in 0..w.k_w as usize {
-                let tap = ky * w.k_w as usize + kx;
-                let wt = &weights[tap * tap_block..][..tap_block];
-                let ws = &wsum[tap * cout..(tap + 1) * cout];
-                // Input column ix feeds output column ix * s - pad + kx * d.
-                let target = |ix: usize| (ix * sw + kx * dil).checked_sub(pl).filter(|&ox| ox < ow);
-                let in_row = &input[iy * iw * cin..][..iw * cin];
-                let work = (&mut *patch_words, &mut *tap_acc);
-                add_tap(isa, a, in_row, (wt, ws), &target, block, work, row_acc)?;
+    row_acc.fill(0);
+    for ky in 0..w.k_h as usize {
+        let sh = w.stride_h as usize;
+        let Some(iy) = source(oy, ky, sh, dil, w.pad_top as usize, a.input.h as usize) else {
+            continue;
+        };
+        for kx in 0..w.k_w as usize {
+            let tap = ky * w.k_w as usize + kx;
+            let wt = &weights[tap * tap_block..][..tap_block];
+            let ws = &wsum[tap * cout..(tap + 1) * cout];
+            // Input column ix feeds output column ix * s - pad + kx * d.
+            let target = |ix: usize| (ix * sw + kx * dil).checked_sub(pl).filter(|&ox| ox < ow);
+            let in_row = &input[iy * iw * cin..][..iw * cin];
+            let work = (&mut *patch_words, &mut *tap_acc);
+            add_tap(isa, a, in_row, (wt, ws), &target, block, work, row_acc)?;
+        }
+    }
+    Ok(())
+}
+
+/// One output row into `row_acc`, phase by phase: the output columns of
+/// one phase meet the same taps, so each pixel's patch is those taps' input
+/// pixels side by side (zeros where a tap falls outside the input) and one
+/// [`mac_rows_taps`] pass sums them; no scatter, one horizontal sum per
+/// output instead of one per tap.
+fn row_by_phases(
+    isa: Isa,
+    a: &ConvTransposeArgs,
+    input: &[i8],
+    weights: &[i8],
+    oy: usize,
+    (patch_words, tap_acc): (&mut [i32], &mut [i32]),
+    row_acc: &mut [i32],
+) -> Result<(), NnError> {
+    let (cin, cout) = (a.input.c as usize, a.output.c as usize);
+    let (ow, iw, ih) = (a.output.w as usize, a.input.w as usize, a.input.h as usize);
+    let w = &a.window;
+    let (sw, dil) = (w.stride_w as usize, w.dilation as usize);
+    let src_y = |ky| phase_source(oy, ky, w.stride_h as usize, dil, w.pad_top as usize, ih);
+    let src_x = |ox, kx| phase_source(ox, kx, sw, dil, w.pad_left as usize, iw);
+    let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
+    for phase in 0..sw.min(ow) {
+        // This phase's taps: their weight blocks, and (ky, kx) to find the input.
+        let mut offs = [0usize; MAX_PHASE_TAPS];
+        let mut kyx = [(0usize, 0usize); MAX_PHASE_TAPS];
+        let mut n = 0;
+        for ky in (0..w.k_h as usize).filter(|&ky| src_y(ky).is_some()) {
+            for kx in (0..w.k_w as usize).filter(|&kx| src_x(phase, kx).is_some()) {
+                if n == MAX_PHASE_TAPS {
+                    return Err(NnError::Param);
+                }
+                (offs[n], kyx[n]) = ((ky * w.k_w as usize + kx) * cout * cin, (ky, kx));
+                n += 1;
             }
         }
-        let o = oy - rows.start;
-        let out = &mut output[o * row_len..(o + 1) * row_len];
-        requant_rows(isa, row_acc, cout, &table, a.out_zp, a.act, out);
+        let columns = (phase..ow).step_by(sw);
+        if n == 0 {
+            columns.for_each(|ox| row_acc[ox * cout..(ox + 1) * cout].fill(0));
+            continue;
+        }
+        let len = n * cin;
+        let cap = patches.len() / len;
+        let mut next = columns.peekable();
+        while next.peek().is_some() {
+            let mut done = [0usize; crate::nn::dot::MAX_BLOCK_ROWS];
+            let mut np = 0;
+            for (ox, patch) in next
+                .by_ref()
+                .zip(patches.chunks_exact_mut(len))
+                .take(cap.min(done.len()))
+            {
+                for (seg, &(ky, kx)) in patch.chunks_exact_mut(cin).zip(&kyx[..n]) {
+                    match (src_y(ky).flatten(), src_x(ox, kx).flatten()) {
+                        (Some(iy), Some(ix)) => {
+                            gather(isa, &input[(iy * iw + ix) * cin..][..cin], a.in_zp, seg)
+                        }
+                        _ => seg.fill(0),
+                    }
+                }
+                done[np] = ox;
+                np += 1;
+            }
+            mac_rows_taps(isa, patches, np, cin, &offs[..n], weights, cout, tap_acc)?;
+            for (p, &ox) in done[..np].iter().enumerate() {
+                row_acc[ox * cout..(ox + 1) * cout]
+                    .copy_from_slice(&tap_acc[p * cout..(p + 1) * cout]);
+            }
+        }
     }
     Ok(())
 }
@@ -250,6 +388,38 @@ mod tests {
                 let mut fast = std::vec![0; got.len()];
                 conv_transpose2d_s8(isa, &args, &qin.q, &wq.q, &mut fast, &mut scratch).unwrap();
                 prop_assert_eq!(&fast, &got, "{:?}", isa);
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(32))]
+        #[test]
+        fn phases_equal_the_tap_by_tap_scalar(h in 1u16..6, w in 1u16..6, cin16 in 1u16..3, cout in 1u16..11,
+            k in 1u8..6, s in 1u8..4, p in 0u8..3, relu in any::<bool>(), seed in any::<u64>()) {
+            let (win, cin) = (Window::square(k, s, p), 16 * cin16);
+            let d = Dims::new(h, w, cin);
+            let out = win.transpose_out(h, w);
+            prop_assume!(out.is_ok(), "the window does not fit the input");
+            let (oh, ow) = out.unwrap();
+            let o = Dims::new(oh as u16, ow as u16, cout);
+            let mut rng = Lcg(seed);
+            let qin = QTensor::random(&mut rng, d.elems().unwrap());
+            let (kk, ci, co) = (k as usize, cin as usize, cout as usize);
+            let wq = PerChannelWeights::from_layout(&mut rng, co, kk * kk * ci, |c, i| ((i / ci) * co + c) * ci + i % ci);
+            let bias: std::vec::Vec<f64> = (0..cout).map(|_| rng.unit() * 0.3).collect();
+            let params = wq.channel_params(&bias, qin.scale, 0.02 + rng.unit() as f32 * 0.05);
+            let act = if relu { Act::relu(-3) } else { Act::NONE };
+            let args = ConvTransposeArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: -3,
+                params: ChannelParams::new(&params).unwrap(), act };
+            let (x, wq) = (&qin.q, &wq.q);
+            let mut scratch = std::vec![0; conv_transpose_scratch_len(d, &win, o)];
+            let mut want = std::vec![0; o.elems().unwrap()];
+            conv_transpose2d_s8(Isa::Scalar, &args, x, wq, &mut want, &mut scratch).unwrap();
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let mut got = std::vec![0; want.len()];
+                conv_transpose2d_s8(isa, &args, x, wq, &mut got, &mut scratch).unwrap();
+                prop_assert_eq!(&got, &want, "{:?}", isa);
             }
         }
     }

@@ -143,8 +143,99 @@ pub fn mac_rows(
     acc: &mut [i32],
 ) -> Result<(), NnError> {
     mac_rows_impl(
-        isa, false, patches, np, len, in_zp, weights, wsum, cout, acc,
+        isa, false, patches, np, len, len, in_zp, weights, wsum, cout, acc,
     )
+}
+
+/// i16 values per patch with which [`mac_rows_strided`] runs `isa` without
+/// a scalar tail: `len` rounded up to 16 on AVX2, `len` on the others.
+pub fn wide_patch_stride(isa: Isa, len: usize) -> usize {
+    if isa == Isa::Avx2 && isa.available() {
+        len.div_ceil(16) * 16
+    } else {
+        len
+    }
+}
+
+/// [`mac_rows`] with patch `p` at `patches[p * stride..]` and zeros from
+/// `len` to `stride` in each. `stride` must be `len` or, on AVX2, what
+/// [`wide_patch_stride`] gives.
+#[allow(clippy::too_many_arguments)]
+pub fn mac_rows_strided(
+    isa: Isa,
+    patches: &mut [i16],
+    np: usize,
+    len: usize,
+    stride: usize,
+    in_zp: i32,
+    weights: &[i8],
+    wsum: &[i32],
+    cout: usize,
+    acc: &mut [i32],
+) -> Result<(), NnError> {
+    if stride != len && stride != wide_patch_stride(isa, len) {
+        return Err(NnError::Param);
+    }
+    mac_rows_impl(
+        isa, false, patches, np, len, stride, in_zp, weights, wsum, cout, acc,
+    )
+}
+
+/// Whether [`mac_rows_taps`] has a fast kernel for `isa` and segments of
+/// `cin`: AVX2, `cin` a multiple of 16.
+pub fn takes_tap_patches(isa: Isa, cin: usize) -> bool {
+    isa == Isa::Avx2 && isa.available() && cin > 0 && cin.is_multiple_of(16)
+}
+
+/// Accumulators of patches made of segments: patch `p` (at
+/// `patches[p * taps.len() * cin..]`) is `taps.len()` runs of `cin` values
+/// `x - in_zp`, run `t` against the `cout` weight rows of `cin` at
+/// `weights[taps[t]..]`; `acc[p * cout + c]` sums every run's products. A
+/// transposed convolution's taps for one output phase in one pass, without
+/// regrouping its tap-major weights. Scalar where [`takes_tap_patches`]
+/// does not hold.
+#[allow(clippy::too_many_arguments)]
+pub fn mac_rows_taps(
+    isa: Isa,
+    patches: &[i16],
+    np: usize,
+    cin: usize,
+    taps: &[usize],
+    weights: &[i8],
+    cout: usize,
+    acc: &mut [i32],
+) -> Result<(), NnError> {
+    let len = taps.len().checked_mul(cin).ok_or(NnError::Shape)?;
+    if np == 0 || len == 0 || len > super::MAX_DOT_LEN {
+        return Err(NnError::Param);
+    }
+    let block = cout.checked_mul(cin).ok_or(NnError::Shape)?;
+    let need = np.checked_mul(len).ok_or(NnError::Shape)?;
+    let fits = |&t: &usize| t.checked_add(block).is_some_and(|e| e <= weights.len());
+    if patches.len() < need || acc.len() < np * cout || !taps.iter().all(fits) {
+        return Err(NnError::BufferSize);
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if takes_tap_patches(isa, cin) {
+            // SAFETY: AVX2 available, cin a multiple of 16; lengths checked above.
+            unsafe { avx2::mac_rows_taps(patches, np, cin, taps, weights, cout, acc) };
+            return Ok(());
+        }
+    }
+    let _ = isa;
+    for p in 0..np {
+        let patch = &patches[p * len..(p + 1) * len];
+        for c in 0..cout {
+            acc[p * cout + c] = taps
+                .iter()
+                .zip(patch.chunks_exact(cin))
+                .fold(0, |s, (&t, x)| {
+                    s.wrapping_add(dot_scalar(x, &weights[t + c * cin..][..cin]))
+                });
+        }
+    }
+    Ok(())
 }
 
 /// [`mac_rows`] for patches already in `isa`'s layout: written by
@@ -162,7 +253,9 @@ pub fn mac_rows_in_layout(
     cout: usize,
     acc: &mut [i32],
 ) -> Result<(), NnError> {
-    mac_rows_impl(isa, true, patches, np, len, in_zp, weights, wsum, cout, acc)
+    mac_rows_impl(
+        isa, true, patches, np, len, len, in_zp, weights, wsum, cout, acc,
+    )
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -172,6 +265,7 @@ fn mac_rows_impl(
     patches: &mut [i16],
     np: usize,
     len: usize,
+    stride: usize,
     in_zp: i32,
     weights: &[i8],
     wsum: &[i32],
@@ -179,7 +273,7 @@ fn mac_rows_impl(
     acc: &mut [i32],
 ) -> Result<(), NnError> {
     let sizes = (patches.len(), weights.len(), wsum.len(), acc.len());
-    check_mac(np, len, len, in_zp, cout, sizes)?;
+    check_mac(np, len, stride, in_zp, cout, sizes)?;
     let isa = if isa.available() { isa } else { Isa::Scalar };
     let _ = in_layout;
     match isa {
@@ -196,7 +290,7 @@ fn mac_rows_impl(
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => {
             // SAFETY: `available()` confirmed AVX2; lengths checked above.
-            unsafe { avx2::mac_rows(patches, np, len, weights, cout, acc) }
+            unsafe { avx2::mac_rows(patches, np, len, stride, weights, cout, acc) }
         }
         #[cfg(all(target_arch = "arm", feature = "dsp"))]
         Isa::Dsp => {
@@ -359,14 +453,24 @@ pub fn gathers_in_layout(isa: Isa, run: usize) -> bool {
 /// `dst[i] = src[i] - zp` as i16, in `isa`'s patch layout. For the DSP path
 /// (when [`gathers_in_layout`] holds) each quad `x0 x1 x2 x3` is stored
 /// `x0 x2 x1 x3`, produced four at a time with SXTB16 and SSUB16; every other
-/// path stores the natural order. `dst` must start on a quad boundary of the
-/// patch for the DSP layout to line up.
+/// path stores the natural order (the x86 ones 16 at a time with AVX2).
+/// `dst` must start on a quad boundary of the patch for the DSP layout to
+/// line up.
 pub fn gather(isa: Isa, src: &[i8], zp: i32, dst: &mut [i16]) {
     let n = src.len().min(dst.len());
     #[cfg(all(target_arch = "arm", feature = "dsp"))]
     {
         if gathers_in_layout(isa, n) {
             dsp::gather(&src[..n], zp, &mut dst[..n]);
+            return;
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        let x86 = matches!(isa, Isa::Avx2 | Isa::AvxVnni | Isa::Avx512Vnni);
+        if n >= 16 && x86 && Isa::Avx2.available() {
+            // SAFETY: AVX2 is available; both slices hold n >= 16 values.
+            unsafe { avx2::gather(&src[..n], zp, &mut dst[..n]) };
             return;
         }
     }
@@ -396,6 +500,12 @@ pub const fn block_rows(len: usize) -> usize {
         n
     };
     n & !1
+}
+
+/// Whether `isa`'s kernels read the weight sums (the VNNI paths correct
+/// for their `+ 128` with them); the others need not compute them.
+pub fn reads_weight_sums(isa: Isa) -> bool {
+    matches!(isa, Isa::AvxVnni | Isa::Avx512Vnni)
 }
 
 /// Sum of each of the `rows` weight rows of `len` (`out[r]`).
@@ -465,10 +575,12 @@ mod avx2 {
         unsafe { _mm256_cvtepi8_epi16(_mm_loadu_si128(p as *const __m128i)) }
     }
 
-    /// `acc[p][c..c + 4]` (and `acc[p + 1]` when `two`) for four weight rows at `w`.
+    /// `acc[p][c..c + 4]` (and `acc[p + 1]` when `two`) for four weight rows
+    /// at `w`, `len` apart, over their first `vlen` values.
     ///
     /// # Safety
-    /// AVX2 available; `pa`/`pb` point at `len` i16, `w` at `4 * len` i8.
+    /// AVX2 available; `pa`/`pb` point at `vlen` i16, `w` at four rows each
+    /// readable to `vlen`.
     #[inline]
     #[target_feature(enable = "avx2")]
     unsafe fn block_2x4(
@@ -476,8 +588,9 @@ mod avx2 {
         pb: *const i16,
         w: *const i8,
         len: usize,
+        vlen: usize,
     ) -> ([__m256i; 4], [__m256i; 4]) {
-        let body = len & !15;
+        let body = vlen & !15;
         let mut a = [_mm256_setzero_si256(); 4];
         let mut b = [_mm256_setzero_si256(); 4];
         let mut l = 0;
@@ -497,6 +610,96 @@ mod avx2 {
         (a, b)
     }
 
+    /// [`block_2x4`] over segmented patches (see [`super::mac_rows_taps`]):
+    /// segment `t` of each patch against `R` rows `cin` apart at
+    /// `w + taps[t]`, all into the same accumulators.
+    ///
+    /// # Safety
+    /// AVX2 available; `pa`/`pb` point at `taps.len() * cin` i16, each
+    /// `w + taps[t]` at `R` rows of `cin` i8; `cin` a multiple of 16.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn taps_2xr<const R: usize>(
+        pa: *const i16,
+        pb: *const i16,
+        w: *const i8,
+        taps: &[usize],
+        cin: usize,
+    ) -> ([__m256i; R], [__m256i; R]) {
+        let mut a = [_mm256_setzero_si256(); R];
+        let mut b = [_mm256_setzero_si256(); R];
+        for (t, &off) in taps.iter().enumerate() {
+            let mut l = 0;
+            while l < cin {
+                // SAFETY: l + 16 <= cin inside segment t and inside each weight row.
+                unsafe {
+                    let xa = _mm256_loadu_si256(pa.add(t * cin + l) as *const __m256i);
+                    let xb = _mm256_loadu_si256(pb.add(t * cin + l) as *const __m256i);
+                    for j in 0..R {
+                        let wv = load_w16(w.add(off + j * cin + l));
+                        a[j] = _mm256_add_epi32(a[j], _mm256_madd_epi16(xa, wv));
+                        b[j] = _mm256_add_epi32(b[j], _mm256_madd_epi16(xb, wv));
+                    }
+                }
+                l += 16;
+            }
+        }
+        (a, b)
+    }
+
+    /// [`super::mac_rows_taps`] on AVX2: channel blocks of four (then one)
+    /// outermost, patches in pairs.
+    ///
+    /// # Safety
+    /// AVX2 available; lengths as checked by `mac_rows_taps`; `cin` a
+    /// multiple of 16.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn mac_rows_taps(
+        patches: &[i16],
+        np: usize,
+        cin: usize,
+        taps: &[usize],
+        weights: &[i8],
+        cout: usize,
+        acc: &mut [i32],
+    ) {
+        let len = taps.len() * cin;
+        let mut c = 0;
+        while c < cout {
+            let rows = if c + 4 <= cout { 4 } else { 1 };
+            let w = weights[c * cin..].as_ptr();
+            let mut p = 0;
+            while p < np {
+                let two = p + 1 < np;
+                let pa = patches[p * len..].as_ptr();
+                // With one patch left, run it twice and keep one result.
+                let pb = if two {
+                    patches[(p + 1) * len..].as_ptr()
+                } else {
+                    pa
+                };
+                let ps = if two { [p, p + 1] } else { [p, p] };
+                if rows == 4 {
+                    // SAFETY: four weight rows from c in every tap's block, patches p (+1) in range.
+                    let (a, b) = unsafe { taps_2xr::<4>(pa, pb, w, taps, cin) };
+                    for (v, q) in [a, b].iter().zip(ps) {
+                        let mut r = [0i32; 4];
+                        // SAFETY: r holds four i32.
+                        unsafe { _mm_storeu_si128(r.as_mut_ptr() as *mut __m128i, hsum4(v)) };
+                        acc[q * cout + c..q * cout + c + 4].copy_from_slice(&r);
+                    }
+                } else {
+                    // SAFETY: weight row c in every tap's block, patches p (+1) in range.
+                    let (a, b) = unsafe { taps_2xr::<1>(pa, pb, w, taps, cin) };
+                    acc[ps[0] * cout + c] = hsum(a[0]);
+                    acc[ps[1] * cout + c] = hsum(b[0]);
+                }
+                p += 2;
+            }
+            c += rows;
+        }
+    }
+
     /// One weight row against two patches.
     ///
     /// # Safety
@@ -507,9 +710,9 @@ mod avx2 {
         pa: *const i16,
         pb: *const i16,
         w: *const i8,
-        len: usize,
+        vlen: usize,
     ) -> (__m256i, __m256i) {
-        let body = len & !15;
+        let body = vlen & !15;
         let mut a = _mm256_setzero_si256();
         let mut b = _mm256_setzero_si256();
         let mut l = 0;
@@ -529,6 +732,32 @@ mod avx2 {
             l += 16;
         }
         (a, b)
+    }
+
+    /// [`super::gather`] 16 at a time; the last 16 overlap the ones before
+    /// (the same values written twice).
+    ///
+    /// # Safety
+    /// AVX2 available; `src` and `dst` hold the same number, at least 16.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn gather(src: &[i8], zp: i32, dst: &mut [i16]) {
+        let n = src.len();
+        let zv = _mm256_set1_epi16(zp as i16);
+        let mut i = 0;
+        loop {
+            let at = i.min(n - 16);
+            // SAFETY: at + 16 <= n for both slices.
+            unsafe {
+                let x =
+                    _mm256_cvtepi8_epi16(_mm_loadu_si128(src.as_ptr().add(at) as *const __m128i));
+                let d = _mm256_sub_epi16(x, zv);
+                _mm256_storeu_si256(dst.as_mut_ptr().add(at) as *mut __m256i, d);
+            }
+            if at + 16 >= n {
+                break;
+            }
+            i += 16;
+        }
     }
 
     /// Four accumulators' horizontal sums in one vector.
@@ -564,43 +793,60 @@ mod avx2 {
     }
 
     /// Channel blocks of four outermost so their weights stay in L1 while
-    /// every pair of patches passes over them.
+    /// every pair of patches passes over them. Patch `p` is at
+    /// `patches[p * stride..]`; where `stride` is a multiple of 16 and each
+    /// patch is zero from `len` to `stride`, the vector loop runs over the
+    /// padding (zeros add nothing, whatever weights they meet) and only the
+    /// last weight rows, which must not be read past the end, keep a scalar
+    /// tail.
     ///
     /// # Safety
     /// AVX2 must be available; slice lengths as checked by `mac_rows`.
     #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
     pub(super) unsafe fn mac_rows(
         patches: &[i16],
         np: usize,
         len: usize,
+        stride: usize,
         weights: &[i8],
         cout: usize,
         acc: &mut [i32],
     ) {
-        let body = len & !15;
-        let tail = |p: usize, c: usize| {
-            super::dot_scalar(
-                &patches[p * len + body..(p + 1) * len],
-                &weights[c * len + body..(c + 1) * len],
-            )
-        };
+        let padded = stride.is_multiple_of(16) && stride >= len;
         let mut c = 0;
         while c < cout {
             let four = c + 4 <= cout;
+            let n = if four { 4 } else { 1 };
+            // Over-reading the weights by the padding stays inside them?
+            let vlen = if padded && (c + n - 1) * len + stride <= weights.len() {
+                stride
+            } else {
+                len & !15
+            };
+            let tail = |p: usize, c: usize| {
+                if vlen >= len {
+                    return 0;
+                }
+                super::dot_scalar(
+                    &patches[p * stride + vlen..p * stride + len],
+                    &weights[c * len + vlen..(c + 1) * len],
+                )
+            };
             let w = weights[c * len..].as_ptr();
             let mut p = 0;
             while p < np {
                 let two = p + 1 < np;
-                let pa = patches[p * len..].as_ptr();
+                let pa = patches[p * stride..].as_ptr();
                 // With one patch left, run it twice and keep one result.
                 let pb = if two {
-                    patches[(p + 1) * len..].as_ptr()
+                    patches[(p + 1) * stride..].as_ptr()
                 } else {
                     pa
                 };
                 if four {
-                    // SAFETY: 4 weight rows from c, patches p and p (+1) in range.
-                    let (a, b) = unsafe { block_2x4(pa, pb, w, len) };
+                    // SAFETY: 4 weight rows from c (read to vlen), patches p and p (+1) in range.
+                    let (a, b) = unsafe { block_2x4(pa, pb, w, len, vlen) };
                     let mut put = |v: &[__m256i; 4], p: usize| {
                         let mut r = [0i32; 4];
                         // SAFETY: r holds four i32.
@@ -614,8 +860,8 @@ mod avx2 {
                         put(&b, p + 1);
                     }
                 } else {
-                    // SAFETY: weight row c, patches in range.
-                    let (a, b) = unsafe { block_2x1(pa, pb, w, len) };
+                    // SAFETY: weight row c (read to vlen), patches in range.
+                    let (a, b) = unsafe { block_2x1(pa, pb, w, vlen) };
                     acc[p * cout + c] = hsum(a).wrapping_add(tail(p, c));
                     if two {
                         acc[(p + 1) * cout + c] = hsum(b).wrapping_add(tail(p + 1, c));
@@ -1269,6 +1515,64 @@ mod tests {
             for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
                 let mut got = std::vec![0; np * cout];
                 mac_rows(isa, &mut patches.clone(), np, len, zp, &w, &ws, cout, &mut got).unwrap();
+                prop_assert_eq!(&got, &want, "{:?}", isa);
+            }
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn strided_patches_equal_scalar(len in 1usize..140, cout in 1usize..11, np in 1usize..8, seed in any::<u64>()) {
+            let mut rng = crate::nn::testutil::Lcg(seed);
+            let zp = rng.range(-128, 127) as i32;
+            let patches: Vec<i16> = (0..np * len).map(|_| (rng.range(-128, 127) as i32 - zp) as i16).collect();
+            let w: Vec<i8> = (0..cout * len).map(|_| rng.range(-127, 127) as i8).collect();
+            let ws = std::vec![0; cout];
+            let mut want = std::vec![0; np * cout];
+            mac_rows(Isa::Scalar, &mut patches.clone(), np, len, zp, &w, &ws, cout, &mut want).unwrap();
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let stride = wide_patch_stride(isa, len);
+                let mut padded = std::vec![0i16; np * stride];
+                for (p, row) in patches.chunks_exact(len).enumerate() {
+                    padded[p * stride..p * stride + len].copy_from_slice(row);
+                }
+                let mut got = std::vec![0; np * cout];
+                mac_rows_strided(isa, &mut padded, np, len, stride, zp, &w, &ws, cout, &mut got).unwrap();
+                prop_assert_eq!(&got, &want, "{:?} stride {}", isa, stride);
+            }
+        }
+
+        #[test]
+        fn tap_patches_equal_their_segments_dots(cin16 in 1usize..4, taps in 1usize..5, cout in 1usize..11, np in 1usize..8, seed in any::<u64>()) {
+            let (cin, mut rng) = (16 * cin16, crate::nn::testutil::Lcg(seed));
+            // Each tap's block of cout rows somewhere in a weight tensor of 6 blocks.
+            let w: Vec<i8> = (0..6 * cout * cin).map(|_| rng.range(-127, 127) as i8).collect();
+            let offs: Vec<usize> = (0..taps).map(|_| rng.range(0, 5) as usize * cout * cin).collect();
+            let patches: Vec<i16> = (0..np * taps * cin).map(|_| rng.range(-255, 255) as i16).collect();
+            let mut want = std::vec![0i32; np * cout];
+            for p in 0..np {
+                for c in 0..cout {
+                    for (t, &o) in offs.iter().enumerate() {
+                        let x = &patches[(p * taps + t) * cin..][..cin];
+                        want[p * cout + c] += dot_scalar(x, &w[o + c * cin..][..cin]);
+                    }
+                }
+            }
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let mut got = std::vec![0; np * cout];
+                mac_rows_taps(isa, &patches, np, cin, &offs, &w, cout, &mut got).unwrap();
+                prop_assert_eq!(&got, &want, "{:?}", isa);
+            }
+        }
+
+        #[test]
+        fn gather_equals_the_scalar_widening(n in 0usize..70, zp in -128i32..128, seed in any::<u64>()) {
+            let mut rng = crate::nn::testutil::Lcg(seed);
+            let src: Vec<i8> = (0..n).map(|_| rng.range(-128, 127) as i8).collect();
+            let want: Vec<i16> = src.iter().map(|&x| (x as i32 - zp) as i16).collect();
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let mut got = std::vec![0i16; n];
+                gather(isa, &src, zp, &mut got);
                 prop_assert_eq!(&got, &want, "{:?}", isa);
             }
         }

@@ -4,7 +4,7 @@
 //! with its own fine scale, for heads whose outputs are coordinates and need
 //! more than 256 levels.
 
-use super::dot::{Isa, block_rows, mac_gathered, weight_sums};
+use super::dot::{Isa, block_rows, mac_gathered, reads_weight_sums, weight_sums};
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len, check_rows};
 use crate::fixed::requantize;
@@ -131,7 +131,9 @@ pub fn linear_rows<O: LinearOut>(
     let block = block_rows(a.cin);
     let (patch_words, rest) = scratch.split_at_mut((block * a.cin).div_ceil(2));
     let (wsum, rest) = rest.split_at_mut(a.cout);
-    weight_sums(weights, a.cin, wsum);
+    if reads_weight_sums(isa) {
+        weight_sums(weights, a.cin, wsum);
+    }
     let (table, acc) = rest.split_at_mut(requant_table_len(a.cout));
     let table = RequantTable::decode(&a.params, table);
     let mut r = rows.start;
