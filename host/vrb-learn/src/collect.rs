@@ -583,6 +583,26 @@ mod tests {
     }
 
     #[test]
+    fn a_version_2_collection_is_refused_by_its_version() {
+        let dir_guard = tempfile::tempdir().unwrap();
+        let dir = dir_guard.path().join("old");
+        assert!(open(&dir, &header()).unwrap().is_empty());
+        // What version 2 wrote: the same header without the crop rule.
+        let hp = dir.join("collection.json");
+        let mut old: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&hp).unwrap()).unwrap();
+        old.as_object_mut().unwrap().remove("crop");
+        old["version"] = 2.into();
+        std::fs::write(&hp, old.to_string()).unwrap();
+        let e = open(&dir, &header()).unwrap_err().to_string();
+        assert!(
+            e.contains("(version 2)") && e.contains(&format!("(version {VERSION})")),
+            "{e}"
+        );
+        assert!(e.contains("collection.json"), "{e}");
+    }
+
+    #[test]
     fn shards_merge_into_one_collection_in_index_order() {
         let base = tempfile::tempdir().unwrap();
         let dir = base.path().join("c");
