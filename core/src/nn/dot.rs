@@ -848,11 +848,13 @@ mod avx2 {
                     // SAFETY: 4 weight rows from c (read to vlen), patches p and p (+1) in range.
                     let (a, b) = unsafe { block_2x4(pa, pb, w, len, vlen) };
                     let mut put = |v: &[__m256i; 4], p: usize| {
-                        let mut r = [0i32; 4];
-                        // SAFETY: r holds four i32.
-                        unsafe { _mm_storeu_si128(r.as_mut_ptr() as *mut __m128i, hsum4(v)) };
-                        for (j, &x) in r.iter().enumerate() {
-                            acc[p * cout + c + j] = x.wrapping_add(tail(p, c + j));
+                        let out = &mut acc[p * cout + c..p * cout + c + 4];
+                        // SAFETY: out holds four i32.
+                        unsafe { _mm_storeu_si128(out.as_mut_ptr() as *mut __m128i, hsum4(v)) };
+                        if vlen < len {
+                            for (j, x) in out.iter_mut().enumerate() {
+                                *x = x.wrapping_add(tail(p, c + j));
+                            }
                         }
                     };
                     put(&a, p);
