@@ -345,22 +345,45 @@ mod tests {
     use crate::nn::{Act, ChannelParams};
     use proptest::prelude::*;
 
+    /// A random case: the shapes, the input and tap-major weights.
+    struct Case {
+        d: Dims,
+        o: Dims,
+        qin: QTensor,
+        wq: PerChannelWeights,
+    }
+
+    impl Case {
+        /// `None` when the window does not fit the input.
+        fn draw(rng: &mut Lcg, d: Dims, win: Window, cout: u16) -> Option<Case> {
+            let (oh, ow) = win.transpose_out(d.h, d.w).ok()?;
+            let o = Dims::new(oh as u16, ow as u16, cout);
+            let qin = QTensor::random(rng, d.elems().unwrap());
+            let (taps, ci, co) = (
+                win.k_h as usize * win.k_w as usize,
+                d.c as usize,
+                cout as usize,
+            );
+            // Channel c, element i = tap * cin + ci sits at (tap * cout + c) * cin + ci.
+            let wq = PerChannelWeights::from_layout(rng, co, taps * ci, |c, i| {
+                ((i / ci) * co + c) * ci + i % ci
+            });
+            Some(Case { d, o, qin, wq })
+        }
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
         #[test]
         fn matches_float_reference(h in 1u16..6, w in 1u16..6, cin in 1u16..7, cout in 1u16..7,
             k in 1u8..5, s in 1u8..3, p in 0u8..2, seed in any::<u64>()) {
             let win = Window::square(k, s, p);
-            let d = Dims::new(h, w, cin);
-            let out = win.transpose_out(h, w);
-            prop_assume!(out.is_ok(), "the window does not fit the input");
-            let (oh, ow) = out.unwrap();
-            let o = Dims::new(oh as u16, ow as u16, cout);
             let mut rng = Lcg(seed);
-            let qin = QTensor::random(&mut rng, d.elems().unwrap());
-            let (kk, ci, co_n) = (k as usize, cin as usize, cout as usize);
-            // Channel c, element i = tap * cin + ci sits at (tap * cout + c) * cin + ci.
-            let wq = PerChannelWeights::from_layout(&mut rng, co_n, kk * kk * ci, |c, i| ((i / ci) * co_n + c) * ci + i % ci);
+            let case = Case::draw(&mut rng, Dims::new(h, w, cin), win, cout);
+            prop_assume!(case.is_some(), "the window does not fit the input");
+            let Case { d, o, qin, wq } = case.unwrap();
+            let (oh, ow, kk) = (o.h as usize, o.w as usize, k as usize);
+            let (ci, co_n) = (cin as usize, cout as usize);
             let wf = wq.dequant_with(|j| (j / ci) % co_n);
             let bias: std::vec::Vec<f64> = (0..cout).map(|_| rng.unit() * 0.3).collect();
             let xf = qin.dequant();
@@ -397,16 +420,11 @@ mod tests {
         #[test]
         fn phases_equal_the_tap_by_tap_scalar(h in 1u16..6, w in 1u16..6, cin16 in 1u16..3, cout in 1u16..11,
             k in 1u8..6, s in 1u8..4, p in 0u8..3, relu in any::<bool>(), seed in any::<u64>()) {
-            let (win, cin) = (Window::square(k, s, p), 16 * cin16);
-            let d = Dims::new(h, w, cin);
-            let out = win.transpose_out(h, w);
-            prop_assume!(out.is_ok(), "the window does not fit the input");
-            let (oh, ow) = out.unwrap();
-            let o = Dims::new(oh as u16, ow as u16, cout);
+            let win = Window::square(k, s, p);
             let mut rng = Lcg(seed);
-            let qin = QTensor::random(&mut rng, d.elems().unwrap());
-            let (kk, ci, co) = (k as usize, cin as usize, cout as usize);
-            let wq = PerChannelWeights::from_layout(&mut rng, co, kk * kk * ci, |c, i| ((i / ci) * co + c) * ci + i % ci);
+            let case = Case::draw(&mut rng, Dims::new(h, w, 16 * cin16), win, cout);
+            prop_assume!(case.is_some(), "the window does not fit the input");
+            let Case { d, o, qin, wq } = case.unwrap();
             let bias: std::vec::Vec<f64> = (0..cout).map(|_| rng.unit() * 0.3).collect();
             let params = wq.channel_params(&bias, qin.scale, 0.02 + rng.unit() as f32 * 0.05);
             let act = if relu { Act::relu(-3) } else { Act::NONE };
