@@ -121,7 +121,8 @@ pub fn conv_transpose2d_s8_rows(
     let table = RequantTable::decode(&a.params, table);
     let phases = takes_tap_patches(isa, cin)
         && phase_taps(&a.window)
-            .is_some_and(|n| block * cin / (n * cin) >= 2 && n * cout * cin <= PHASE_WEIGHT_BYTES);
+            // Two phase patches (n * cin each) fit the block of cin-long ones.
+            .is_some_and(|n| block >= 2 * n && n * cout * cin <= PHASE_WEIGHT_BYTES);
     for oy in rows.clone() {
         let work = (&mut *patch_words, &mut *tap_acc);
         if phases {
