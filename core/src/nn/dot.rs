@@ -211,8 +211,9 @@ pub fn mac_rows_taps(
     }
     let block = cout.checked_mul(cin).ok_or(NnError::Shape)?;
     let need = np.checked_mul(len).ok_or(NnError::Shape)?;
+    let outs = np.checked_mul(cout).ok_or(NnError::Shape)?;
     let fits = |&t: &usize| t.checked_add(block).is_some_and(|e| e <= weights.len());
-    if patches.len() < need || acc.len() < np * cout || !taps.iter().all(fits) {
+    if patches.len() < need || acc.len() < outs || !taps.iter().all(fits) {
         return Err(NnError::BufferSize);
     }
     #[cfg(target_arch = "x86_64")]
