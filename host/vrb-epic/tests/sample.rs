@@ -1,5 +1,6 @@
 //! The committed sample (`fixtures/human-videos`, made by `vrb-host fixtures
-//! human-videos --clips 2 --seed 6 --fps 8 --quality 60`) reads back whole.
+//! human-videos --clips 2 --seed 6 --fps 8 --quality 60 --no-contact 0`)
+//! reads back whole.
 
 use std::path::{Path, PathBuf};
 
@@ -32,7 +33,8 @@ fn the_committed_sample_is_consistent() {
                 "frame {f} of {v}"
             );
         }
-        assert!(t.contact_frame > row.start_frame && t.contact_frame <= row.stop_frame);
+        let c = t.contact_frame.expect("both sample clips touch their part");
+        assert!(c > row.start_frame && c <= row.stop_frame);
         assert!(dets.iter().all(|d| d.video_id == row.video_id));
     }
 }

@@ -25,12 +25,16 @@ use crate::labels::Labels;
 /// The figures.
 #[derive(Clone, Debug, Serialize)]
 pub struct Score {
-    /// Segments in the ground truth.
+    /// Segments in the ground truth where the hand touched the part.
     pub segments: usize,
-    /// Samples that match a truth segment.
+    /// Samples that match one of those segments.
     pub samples: usize,
     /// samples / segments.
     pub kept_fraction: f64,
+    /// Segments in the ground truth without contact (idle hands, a missed reach).
+    pub no_contact_segments: usize,
+    /// Samples extracted from those: false contacts, each one a wrong label.
+    pub no_contact_kept: usize,
     /// Median contact-point error, pixels.
     pub contact_px_median: f64,
     /// Median distance of contact points to the nearest true finger tip, pixels.
@@ -73,10 +77,12 @@ impl std::fmt::Display for Score {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "{} of {} segments kept ({:.1} %)",
+            "{} of {} segments kept ({:.1} %); {} of {} without contact kept (false contacts)",
             self.samples,
             self.segments,
-            100.0 * self.kept_fraction
+            100.0 * self.kept_fraction,
+            self.no_contact_kept,
+            self.no_contact_segments
         )?;
         writeln!(
             f,
@@ -118,7 +124,7 @@ fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
 
 /// The true hand centre at a fractional frame, by linear interpolation.
 fn truth_at(t: &SegmentTruth, frame: f64) -> Option<[f64; 2]> {
-    let i = frame - t.contact_frame as f64;
+    let i = frame - f64::from(t.contact_frame?);
     if i < 0.0 {
         return None;
     }
@@ -137,11 +143,15 @@ pub fn score(labels_dir: &Path, truth_path: &Path) -> Result<Score, ExtractError
     let by_id: std::collections::HashMap<&str, &SegmentTruth> =
         truth.iter().map(|t| (t.narration_id.as_str(), t)).collect();
     let (mut ce, mut te, mut we, mut he) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let mut samples = 0;
+    let (mut samples, mut no_contact_kept) = (0, 0);
     for s in &labels.samples {
         let Some(t) = by_id.get(s.segment_id.as_str()) else {
             continue;
         };
+        if t.contact_frame.is_none() {
+            no_contact_kept += 1;
+            continue;
+        }
         let Some(h_e) = t
             .homographies_to_reference
             .get(s.frame as usize - 1)
@@ -192,10 +202,13 @@ pub fn score(labels_dir: &Path, truth_path: &Path) -> Result<Score, ExtractError
             he.push(dist(apply(&est, pc), apply(&truth_ce, pc)));
         }
     }
-    let segments = truth.len();
+    let no_contact_segments = truth.iter().filter(|t| t.contact_frame.is_none()).count();
+    let segments = truth.len() - no_contact_segments;
     Ok(Score {
         segments,
         samples,
+        no_contact_segments,
+        no_contact_kept,
         kept_fraction: if segments == 0 {
             0.0
         } else {
@@ -235,7 +248,10 @@ pub fn score_predictions(
         truth.iter().map(|t| (t.narration_id.as_str(), t)).collect();
     let (mut crops, mut hits, mut ds) = (0, 0, Vec::new());
     for s in &labels.samples {
-        let Some(t) = by_id.get(s.segment_id.as_str()) else {
+        let Some(t) = by_id
+            .get(s.segment_id.as_str())
+            .filter(|t| t.contact_frame.is_some())
+        else {
             continue;
         };
         let Some(h_e) = s

@@ -231,3 +231,28 @@ fn a_predictor_scores_where_its_contacts_fall_against_the_true_region() {
     assert_eq!(far.hits, 0);
     assert!(far.contact_px_median > 100.0);
 }
+
+#[test]
+fn samples_from_a_segment_without_contact_score_as_false_contacts() {
+    let (_out_guard, out) = tmp("false-contacts");
+    run(&config(&sample(), &out), &|_| {}).unwrap();
+    let labels = Labels::read(&out).unwrap();
+    let first = labels.samples[0].segment_id.clone();
+    let from_first = labels
+        .samples
+        .iter()
+        .filter(|s| s.segment_id == first)
+        .count();
+    // The truth says the hand in that segment never touched the part.
+    let mut truth = vrb_epic::truth::read_jsonl(&sample().join("ground_truth.jsonl")).unwrap();
+    for t in truth.iter_mut().filter(|t| t.narration_id == first) {
+        t.outcome = vrb_epic::truth::Outcome::Missed;
+        t.contact_frame = None;
+    }
+    let path = out.join("relabelled_truth.jsonl");
+    vrb_epic::truth::write_jsonl(&path, &truth).unwrap();
+    let s = vrb_extract::score::score(&out, &path).unwrap();
+    assert_eq!((s.segments, s.no_contact_segments), (1, 1));
+    assert_eq!(s.no_contact_kept, from_first);
+    assert_eq!(s.samples, labels.samples.len() - from_first);
+}

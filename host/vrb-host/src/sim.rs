@@ -66,38 +66,46 @@ pub enum SimCmd {
     },
 }
 
+/// `fixtures human-videos`.
+#[derive(clap::Args)]
+pub struct HumanVideosArgs {
+    /// Run folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of clips (one video, one action segment each).
+    #[arg(long, default_value_t = 10)]
+    clips: usize,
+    /// Seed of tasks, scenes, motion and detector noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Frames per second (EPIC-KITCHENS-100: 50).
+    #[arg(long, default_value_t = 50.0)]
+    fps: f64,
+    /// A fixed JPEG quality (default: drawn per clip, 60-95, as cameras differ).
+    #[arg(long)]
+    quality: Option<u8>,
+    /// Object categories: `train` (all but the held-out ones) or
+    /// `held-out` (only those, as targets).
+    #[arg(long, default_value = "train")]
+    split: vrb_video::Split,
+    /// Render only shard I of N (0-based, by video id); shards share `--out`.
+    #[arg(long, default_value = "0/1")]
+    shard: vrb_extract::shard::Shard,
+    /// Share of clips without contact (idle hands, or a reach that stops
+    /// short), 0-1; the extraction should drop them.
+    #[arg(long, default_value_t = vrb_video::NO_CONTACT_SHARE)]
+    no_contact: f64,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
 /// Synthetic data generators.
 #[derive(Subcommand)]
 pub enum FixturesCmd {
     /// Egocentric human videos in the EPIC-KITCHENS-100 layout, with 100DOH
     /// detections, annotations and ground truth (resumable).
-    HumanVideos {
-        /// Run folder.
-        #[arg(long)]
-        out: PathBuf,
-        /// Number of clips (one video, one action segment each).
-        #[arg(long, default_value_t = 10)]
-        clips: usize,
-        /// Seed of tasks, scenes, motion and detector noise.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Frames per second (EPIC-KITCHENS-100: 50).
-        #[arg(long, default_value_t = 50.0)]
-        fps: f64,
-        /// A fixed JPEG quality (default: drawn per clip, 60-95, as cameras differ).
-        #[arg(long)]
-        quality: Option<u8>,
-        /// Object categories: `train` (all but the held-out ones) or
-        /// `held-out` (only those, as targets).
-        #[arg(long, default_value = "train")]
-        split: vrb_video::Split,
-        /// Render only shard I of N (0-based, by video id); shards share `--out`.
-        #[arg(long, default_value = "0/1")]
-        shard: vrb_extract::shard::Shard,
-        /// Print one JSON object on stdout.
-        #[arg(long)]
-        json: bool,
-    },
+    HumanVideos(HumanVideosArgs),
     /// Checks a human-video run against the evaluation kitchen: no asset
     /// file with a kitchen file's content, no kitchen task-object body
     /// (exit status 1 when they share one).
@@ -158,26 +166,19 @@ pub fn run_sim(cmd: SimCmd) -> anyhow::Result<()> {
 
 /// Runs a `fixtures` command.
 pub fn run_fixtures(cmd: FixturesCmd) -> anyhow::Result<()> {
-    let (out, clips, seed, fps, quality, split, shard, json) = match cmd {
+    let a = match cmd {
         FixturesCmd::CheckDisjoint { run, json } => return check_disjoint(&run, json),
-        FixturesCmd::HumanVideos {
-            out,
-            clips,
-            seed,
-            fps,
-            quality,
-            split,
-            shard,
-            json,
-        } => (out, clips, seed, fps, quality, split, shard, json),
+        FixturesCmd::HumanVideos(a) => a,
     };
+    let (out, clips, json) = (a.out, a.clips, a.json);
     let cfg = vrb_video::HumanVideoConfig {
         clips,
-        seed,
-        fps,
-        split,
-        shard,
-        jpeg_quality: quality,
+        seed: a.seed,
+        fps: a.fps,
+        split: a.split,
+        shard: a.shard,
+        jpeg_quality: a.quality,
+        no_contact: a.no_contact,
     };
     let pb = crate::progress::bar(clips as u64, "human-videos", "");
     let s = vrb_video::generate(&out, &cfg, &mut |p| {

@@ -18,7 +18,7 @@ use vrb_sim::{CameraInfo, Layers, Renderer, Rendering, SimError};
 
 use crate::detector::{TrueHand, detect, gauss};
 use crate::hand::{Grip, Hand, hand_rotation, rgba};
-use crate::motion::{Look, Script, head_pose, in_view, min_jerk, shoulder, stance};
+use crate::motion::{Look, Outcome, Script, head_pose, in_view, min_jerk, shoulder, stance};
 use crate::scene::Scene;
 use crate::truth::{OBJECT_MARGIN_PX, boundary_in_box, grow, homography, pose7};
 use vrb_extract::homography::apply_rows;
@@ -32,6 +32,8 @@ struct Staging {
     grip0: Point3<f64>,
     start: Isometry3<f64>,
     pre: Isometry3<f64>,
+    /// Where the reach ends: at the contact, or short of it for a miss.
+    reach_end: Isometry3<f64>,
     grip: Grip,
 }
 
@@ -44,6 +46,20 @@ fn outward(scene: &Scene, target: usize) -> Vector3<f64> {
     r * -Vector3::y()
 }
 
+/// The pose before the final approach and the reach's end, `short_of`
+/// metres farther back than a contact.
+fn reach_poses(
+    grip0: &Point3<f64>,
+    approach: &Vector3<f64>,
+    rot: UnitQuaternion<f64>,
+    short_of: f64,
+) -> (Isometry3<f64>, Isometry3<f64>) {
+    let contact = grip0 - approach * (PAD + short_of);
+    let pre = contact - approach * 0.14 + Vector3::new(0.0, 0.0, 0.03);
+    let at = |x: Point3<f64>| Isometry3::from_parts(Translation3::from(x.coords), rot);
+    (at(pre), at(contact))
+}
+
 fn stage(scene: &Scene, target: usize, p: &Script) -> Staging {
     let grip0 = scene.grip_point(target);
     let (eye, gaze) = stance(p, &grip0, &outward(scene, target), scene.stand_line);
@@ -52,11 +68,7 @@ fn stage(scene: &Scene, target: usize, p: &Script) -> Staging {
     let approach = approach.try_normalize(1e-9).unwrap_or(Vector3::y());
     let grip = scene.parts[target].part.grip;
     let rot = hand_rotation(grip, p.side, &approach);
-    let contact = grip0 - approach * PAD;
-    let pre = Isometry3::from_parts(
-        Translation3::from((contact - approach * 0.14 + Vector3::new(0.0, 0.0, 0.03)).coords),
-        rot,
-    );
+    let (pre, reach_end) = reach_poses(&grip0, &approach, rot, p.short_of);
     let head0 = head_pose(p, &eye, &gaze, 0.0);
     let local = if p.hand_in_view_at_start {
         Vector3::new(0.12 * p.side.sign(), 0.12, 0.45)
@@ -72,14 +84,41 @@ fn stage(scene: &Scene, target: usize, p: &Script) -> Staging {
         grip0,
         start,
         pre,
+        reach_end,
         grip,
     }
 }
 
-/// The acting hand's pose and finger closure at `t`, and the part's motion fraction.
+fn lerp(a: &Isometry3<f64>, b: &Isometry3<f64>, k: f64) -> Isometry3<f64> {
+    let ta = a.translation.vector;
+    Isometry3::from_parts(
+        Translation3::from(ta + (b.translation.vector - ta) * k),
+        a.rotation.slerp(&b.rotation, k),
+    )
+}
+
+/// Fingers of a missed reach close this far (of a grip) as the hand nears.
+const MISS_CLOSURE: f64 = 0.3;
+
+/// A missed reach hovers this long (s) before the hand withdraws.
+const MISS_HOVER: f64 = 0.3;
+
+/// The acting hand's pose and finger closure at `t`, and the part's motion
+/// fraction. Idle hands stay where they started; a missed reach ends short
+/// of the part, hovers, and withdraws over the time a grip would have
+/// moved the part.
 fn hand_at(p: &Script, s: &Staging, grip_now: &Point3<f64>, t: f64) -> (Isometry3<f64>, f64, f64) {
     let tc = p.t_contact();
+    let full = match p.outcome {
+        Outcome::Contact => 1.0,
+        Outcome::Missed => MISS_CLOSURE,
+        Outcome::Idle => return (s.start, 0.0, 0.0),
+    };
     if t >= tc {
+        if p.outcome == Outcome::Missed {
+            let k = min_jerk((t - tc - MISS_HOVER) / p.t_manip);
+            return (lerp(&s.reach_end, &s.start, k), full * (1.0 - k), 0.0);
+        }
         let pose = Isometry3::from_parts(
             Translation3::from((grip_now - s.approach * PAD).coords),
             s.rot,
@@ -90,22 +129,11 @@ fn hand_at(p: &Script, s: &Staging, grip_now: &Point3<f64>, t: f64) -> (Isometry
         return (s.start, 0.0, 0.0);
     }
     let u = (t - p.t_idle) / p.t_reach;
-    let lerp = |a: &Isometry3<f64>, b: &Isometry3<f64>, k: f64| {
-        let ta = a.translation.vector;
-        Isometry3::from_parts(
-            Translation3::from(ta + (b.translation.vector - ta) * k),
-            a.rotation.slerp(&b.rotation, k),
-        )
-    };
-    let contact = Isometry3::from_parts(
-        Translation3::from((s.grip0 - s.approach * PAD).coords),
-        s.rot,
-    );
     if u < 0.75 {
         (lerp(&s.start, &s.pre, min_jerk(u / 0.75)), 0.0, 0.0)
     } else {
         let k = min_jerk((u - 0.75) / 0.25);
-        (lerp(&s.pre, &contact, k), k, 0.0)
+        (lerp(&s.pre, &s.reach_end, k), full * k, 0.0)
     }
 }
 
@@ -206,7 +234,7 @@ fn pose_person(
     scene.set_part(target, s_part);
     scene.forward();
     let grip_now = scene.grip_point(target);
-    let pose = if t >= p.t_contact() {
+    let pose = if p.outcome == Outcome::Contact && t >= p.t_contact() {
         Isometry3::from_parts(
             Translation3::from((grip_now - s.approach * PAD).coords),
             s.rot,
@@ -284,12 +312,13 @@ fn render_frames(
         let hb = pixel_box(&cam, &hand.points(&scene.data));
         let ob =
             pixel_box(&cam, &body_points(&scene.data, &bodies)).map(|b| grow(b, OBJECT_MARGIN_PX));
-        let at_contact = f == contact_frame;
+        let touching = p.outcome == Outcome::Contact;
+        let at_contact = touching && f == contact_frame;
         if at_contact {
             out.tips_at_contact = hand.fingertips(&scene.data);
         }
         let other_box = pixel_box(&cam, &other.points(&scene.data));
-        let contact = (f >= contact_frame).then_some(contact_state);
+        let contact = (touching && f >= contact_frame).then_some(contact_state);
         let truths = true_hands(p, hb, contact, other_box);
         out.dets
             .push(detect(&mut noise, &job.video, f, &truths, ob));
@@ -358,7 +387,8 @@ fn truth(
     kind: &str,
     seed: u64,
 ) -> SegmentTruth {
-    // The reference frame: the last hand-free frame before contact.
+    // The reference frame: the last hand-free frame before contact (before
+    // the reach's end, when there is no contact).
     let human_free = (1..contact_frame)
         .rev()
         .find(|f| !fr.hand_visible[(*f - 1) as usize]);
@@ -391,7 +421,12 @@ fn truth(
         .map(|p| apply_rows(h_contact, *p))
         .filter(|p| finite(*p))
         .collect();
-    let from = (contact_frame - 1) as usize;
+    let touching = job.plan.outcome == Outcome::Contact;
+    let from = if touching {
+        (contact_frame - 1) as usize
+    } else {
+        fr.hand_centres.len()
+    };
     let hand_trajectory = fr.hand_centres[from..]
         .iter()
         .zip(&homographies[from..])
@@ -405,7 +440,8 @@ fn truth(
         task: kind.into(),
         scene_seed: seed,
         human_free_frame: human_free,
-        contact_frame,
+        outcome: job.plan.outcome,
+        contact_frame: touching.then_some(contact_frame),
         hand_side: job.plan.side.name().into(),
         contact_points,
         contact_region,
@@ -512,4 +548,85 @@ pub fn draw_target(
         .filter(|i| scene.parts[*i].part.kind == kind)
         .collect();
     Some(ok[r.random_range(0..ok.len())])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A script with `outcome` (short_of drawn as the generator does) and a
+    /// staging in front of a grip point, without a scene.
+    fn setup(seed: u64, outcome: Outcome) -> (Script, Staging) {
+        let mut r = ChaCha8Rng::seed_from_u64(seed);
+        let mut p = crate::motion::draw(&mut r);
+        while p.outcome != outcome {
+            p = crate::motion::draw(&mut r);
+            if outcome != Outcome::Contact {
+                crate::motion::draw_outcome(&mut r, 1.0, &mut p);
+            }
+        }
+        let grip0 = Point3::new(0.1, 0.7, 0.9);
+        let eye = Point3::new(0.0, 0.0, 1.5);
+        let approach = (grip0 - eye).normalize();
+        let rot = UnitQuaternion::identity();
+        let (pre, reach_end) = reach_poses(&grip0, &approach, rot, p.short_of);
+        let start = Isometry3::from_parts(Translation3::new(0.3, 0.2, 1.0), rot);
+        let s = Staging {
+            eye,
+            gaze: grip0,
+            approach,
+            rot,
+            grip0,
+            start,
+            pre,
+            reach_end,
+            grip: Grip::VerticalBar,
+        };
+        (p, s)
+    }
+
+    fn times(p: &Script) -> impl Iterator<Item = f64> + use<> {
+        let end = p.duration();
+        (0..=400).map(move |i| end * f64::from(i) / 400.0)
+    }
+
+    #[test]
+    fn a_missed_reach_never_comes_closer_than_its_shortfall() {
+        for seed in 0..8 {
+            let (p, s) = setup(seed, Outcome::Missed);
+            assert!((0.06..0.18).contains(&p.short_of), "{}", p.short_of);
+            let mut closest = f64::INFINITY;
+            for t in times(&p) {
+                let (pose, closure, moved) = hand_at(&p, &s, &s.grip0, t);
+                let d = (pose.translation.vector - s.grip0.coords).norm();
+                closest = closest.min(d);
+                assert!(closure <= MISS_CLOSURE + 1e-12 && moved == 0.0, "t {t}");
+            }
+            // It does reach: the closest approach is the shortfall itself.
+            assert!((closest - (PAD + p.short_of)).abs() < 1e-9, "{closest}");
+            let (last, _, _) = hand_at(&p, &s, &s.grip0, p.duration());
+            let d_end = (last.translation.vector - s.grip0.coords).norm();
+            assert!(d_end > closest + 0.01, "the hand did not withdraw");
+        }
+    }
+
+    #[test]
+    fn idle_hands_stay_where_they_started() {
+        for seed in 0..4 {
+            let (p, s) = setup(seed, Outcome::Idle);
+            for t in times(&p) {
+                assert_eq!(hand_at(&p, &s, &s.grip0, t), (s.start, 0.0, 0.0));
+            }
+        }
+    }
+
+    #[test]
+    fn a_contact_reaches_the_grip_and_moves_the_part() {
+        let (p, s) = setup(0, Outcome::Contact);
+        let (pose, closure, _) = hand_at(&p, &s, &s.grip0, p.t_contact());
+        let d = (pose.translation.vector - s.grip0.coords).norm();
+        assert!((d - PAD).abs() < 1e-9 && closure == 1.0, "{d} {closure}");
+        let (_, _, moved) = hand_at(&p, &s, &s.grip0, p.duration());
+        assert_eq!(moved, 1.0);
+    }
 }

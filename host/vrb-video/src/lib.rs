@@ -90,7 +90,14 @@ pub struct HumanVideoConfig {
     pub shard: Shard,
     /// A fixed JPEG quality for every clip (else drawn per clip, 60-95).
     pub jpeg_quality: Option<u8>,
+    /// Share of clips without contact (idle hands or a missed reach), 0-1.
+    pub no_contact: f64,
 }
+
+/// The default share of clips without contact: EPIC's segments include
+/// hands that never touch what the narration names, and the extraction
+/// must drop them.
+pub const NO_CONTACT_SHARE: f64 = 0.1;
 
 impl Default for HumanVideoConfig {
     fn default() -> Self {
@@ -101,6 +108,7 @@ impl Default for HumanVideoConfig {
             split: Split::Train,
             shard: Shard::ALL,
             jpeg_quality: None,
+            no_contact: NO_CONTACT_SHARE,
         }
     }
 }
@@ -146,6 +154,8 @@ pub struct ClipUse {
     pub target: String,
     /// The target's source (`metaworld` or `procedural`).
     pub source: String,
+    /// Whether the hand touched it.
+    pub outcome: vrb_epic::truth::Outcome,
 }
 
 /// The assets of a run: per scene, and which scene each clip used.
@@ -175,6 +185,8 @@ pub struct GenerateSummary {
     pub seconds: f64,
     /// Target categories and their clip counts.
     pub targets: BTreeMap<String, usize>,
+    /// Clips per outcome (`contact`, `idle`, `missed`).
+    pub outcomes: BTreeMap<String, usize>,
     /// The assets each clip's scene loaded (also in `OUT/assets.json`).
     pub assets: RunAssets,
 }
@@ -211,7 +223,13 @@ impl std::fmt::Display for GenerateSummary {
             .iter()
             .map(|(k, n)| format!("{k} {n}"))
             .collect();
-        write!(f, "  targets: {}", targets.join(", "))
+        writeln!(f, "  targets: {}", targets.join(", "))?;
+        let outcomes: Vec<String> = self
+            .outcomes
+            .iter()
+            .map(|(k, n)| format!("{k} {n}"))
+            .collect();
+        write!(f, "  outcomes: {}", outcomes.join(", "))
     }
 }
 
@@ -269,6 +287,12 @@ fn check(cfg: &HumanVideoConfig) -> Result<(), SimError> {
     {
         return Err(SimError::Input(format!("--quality {q}: must be 1..=100")));
     }
+    if !(0.0..=1.0).contains(&cfg.no_contact) {
+        return Err(SimError::Input(format!(
+            "--no-contact {}: must be 0..=1",
+            cfg.no_contact
+        )));
+    }
     Ok(())
 }
 
@@ -306,8 +330,8 @@ fn build_scene(cfg: &HumanVideoConfig, root: &Path, i: usize) -> Result<Live, Si
 
 fn fingerprint(cfg: &HumanVideoConfig) -> String {
     format!(
-        "world=elsewhere-v1 seed={} fps={} split={:?} q={:?}",
-        cfg.seed, cfg.fps, cfg.split, cfg.jpeg_quality
+        "world=elsewhere-v2 seed={} fps={} split={:?} q={:?} no_contact={}",
+        cfg.seed, cfg.fps, cfg.split, cfg.jpeg_quality, cfg.no_contact
     )
 }
 
@@ -327,6 +351,11 @@ fn make_clip(
     let video = video_of_clip(clip);
     let mut r = rng(cfg.seed, clip as u64, 1);
     let mut plan = motion::draw(&mut r);
+    motion::draw_outcome(
+        &mut rng(cfg.seed, clip as u64, 4),
+        cfg.no_contact,
+        &mut plan,
+    );
     if let Some(q) = cfg.jpeg_quality {
         plan.look.jpeg_quality = q;
     }
@@ -370,6 +399,7 @@ fn make_clip(
             scene: live.index,
             target: part.kind.into(),
             source: source.into(),
+            outcome: plan.outcome,
         },
         assets: live.scene.assets.clone(),
     };
@@ -449,6 +479,10 @@ fn finish(
     }
     for r in &all {
         *summary.targets.entry(r.clip.target.clone()).or_default() += 1;
+        *summary
+            .outcomes
+            .entry(r.clip.outcome.name().into())
+            .or_default() += 1;
         summary
             .assets
             .scenes

@@ -1,13 +1,16 @@
 //! A clip's plan, drawn from its seed, and the motion of the head and the
 //! hand over time: the person looks around, turns to the part, reaches with
 //! one hand (the other sometimes in view), grips, moves the part along its
-//! joint, holds, and sometimes looks away again.
+//! joint, holds, and sometimes looks away again. Some clips have no contact
+//! ([`Outcome`]): the hands stay idle, or the reach stops short and withdraws.
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::hand::{SKIN_TONES, Side};
+
+pub use vrb_epic::truth::Outcome;
 
 /// Minimum-jerk profile on [0, 1].
 pub fn min_jerk(s: f64) -> f64 {
@@ -47,6 +50,10 @@ pub struct Look {
 /// One clip's script: what the person does and when, how the camera develops.
 #[derive(Clone, Debug)]
 pub struct Script {
+    /// Whether the hand reaches and moves the part, stays idle, or misses.
+    pub outcome: Outcome,
+    /// For a missed reach: how far short of the contact the hand stops (m).
+    pub short_of: f64,
     /// The acting hand.
     pub side: Side,
     /// Whether the other hand rests in view, and when (seconds).
@@ -167,6 +174,8 @@ pub fn draw(r: &mut ChaCha8Rng) -> Script {
     let skin = skin_tone(r);
     let sleeve = [0, 1, 2].map(|_| r.random_range(20..230u8));
     Script {
+        outcome: Outcome::Contact,
+        short_of: 0.0,
         side,
         other_hand,
         t_idle,
@@ -195,6 +204,21 @@ pub fn draw(r: &mut ChaCha8Rng) -> Script {
         look: look(r),
         noise_seed: r.random(),
     }
+}
+
+/// Turns a share `no_contact` of scripts into clips without contact, half
+/// with idle hands, half with a reach that stops 6-18 cm short. Drawn from
+/// its own stream `r`, so every other clip keeps the plan [`draw`] gave it.
+pub fn draw_outcome(r: &mut ChaCha8Rng, no_contact: f64, p: &mut Script) {
+    if !r.random_bool(no_contact.clamp(0.0, 1.0)) {
+        return;
+    }
+    p.outcome = if r.random_bool(0.5) {
+        Outcome::Idle
+    } else {
+        Outcome::Missed
+    };
+    p.short_of = r.random_range(0.06..0.18);
 }
 
 /// Where the person stands for a grip point with an outward normal:

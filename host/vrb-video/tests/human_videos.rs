@@ -6,6 +6,7 @@ use std::process::Command;
 
 use vrb_epic::detections::{HandState, read_pickle};
 use vrb_epic::layout::VideoId;
+use vrb_epic::truth::Outcome;
 use vrb_video::{HumanVideoConfig, RunPaths, generate};
 
 fn repo() -> PathBuf {
@@ -16,11 +17,13 @@ fn repo() -> PathBuf {
 fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().to_path_buf();
-    // Two clips at a low frame rate keep the test short; the layout is the same.
+    // Two clips at a low frame rate keep the test short; the layout is the
+    // same. Both touch their part (clips without contact: the next test).
     let cfg = HumanVideoConfig {
         clips: 2,
         seed: 5,
         fps: 12.0,
+        no_contact: 0.0,
         ..Default::default()
     };
     let mut seen = 0;
@@ -44,7 +47,9 @@ fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
         let dets = read_pickle(&v.detections_path(&paths.detections_root())).unwrap();
         assert_eq!(dets.len() as u32, n);
         // After contact the (noisy) detector mostly reports a hand in contact.
-        let after = &dets[t.contact_frame as usize - 1..];
+        assert_eq!(t.outcome, Outcome::Contact);
+        let contact_frame = t.contact_frame.unwrap();
+        let after = &dets[contact_frame as usize - 1..];
         let in_contact = after
             .iter()
             .filter(|d| {
@@ -60,7 +65,7 @@ fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
         );
         // Before a human-free frame there is one with no real hand in view.
         if let Some(hf) = t.human_free_frame {
-            assert!(hf < t.contact_frame);
+            assert!(hf < contact_frame);
             assert_eq!(t.reference_frame, hf);
         }
         assert_eq!(t.contact_points.len(), 5);
@@ -130,6 +135,62 @@ fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
     let again = generate(&out, &cfg, &mut |_| {}).unwrap();
     assert_eq!(again.generated, 0);
     assert_eq!(vrb_epic::truth::read_jsonl(&paths.truth()).unwrap(), truth);
+}
+
+#[test]
+fn clips_without_contact_say_so_in_truth_and_detections_and_extraction_drops_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("videos");
+    let cfg = HumanVideoConfig {
+        clips: 4,
+        seed: 11,
+        fps: 6.0,
+        no_contact: 1.0,
+        ..Default::default()
+    };
+    let s = generate(&out, &cfg, &mut |_| {}).unwrap();
+    let paths = RunPaths { root: out.clone() };
+    let truth = vrb_epic::truth::read_jsonl(&paths.truth()).unwrap();
+    assert_eq!(truth.len(), 4);
+    assert_eq!(s.outcomes.get("contact"), None, "{:?}", s.outcomes);
+    let (mut frames, mut contact_reports) = (0, 0);
+    for t in &truth {
+        assert!(matches!(t.outcome, Outcome::Idle | Outcome::Missed));
+        assert_eq!(t.contact_frame, None);
+        assert!(t.contact_points.is_empty() && t.contact_region.is_empty());
+        assert!(t.contact_points_world.is_empty() && t.hand_trajectory.is_empty());
+        let v: VideoId = t.video_id.parse().unwrap();
+        let dets = read_pickle(&v.detections_path(&paths.detections_root())).unwrap();
+        frames += dets.len();
+        contact_reports += dets
+            .iter()
+            .filter(|d| {
+                d.hands
+                    .iter()
+                    .any(|h| h.hand_state() != Some(HandState::NoContact))
+            })
+            .count();
+    }
+    // The detector's false contacts are noise: a small share of the frames.
+    assert!(
+        contact_reports * 5 < frames,
+        "{contact_reports} of {frames} frames report a contact"
+    );
+    let labels = dir.path().join("labels");
+    let mut ecfg = vrb_extract::pipeline::Config::new(
+        paths.frames_root(),
+        paths.detections_root(),
+        paths.annotations(),
+        labels.clone(),
+    );
+    ecfg.workers = 2;
+    let e = vrb_extract::pipeline::run(&ecfg, &|_| {}).unwrap();
+    assert_eq!((e.segments, e.videos_failed), (4, 0));
+    let score = vrb_extract::score::score(&labels, &paths.truth()).unwrap();
+    assert_eq!((score.segments, score.no_contact_segments), (0, 4));
+    assert_eq!(score.no_contact_kept as u64, e.kept);
+    // Most segments without contact give no sample (each one kept is a wrong label).
+    assert!(e.kept <= 1, "{e:?}");
 }
 
 #[test]

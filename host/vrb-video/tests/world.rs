@@ -110,6 +110,7 @@ fn two_shards_fill_one_run_and_the_last_writes_its_files() {
         split: Split::Train,
         shard: format!("{i}/2").parse().unwrap(),
         jpeg_quality: Some(70),
+        ..Default::default()
     };
     let a = generate(dir.path(), &cfg(0), &mut |_| {}).unwrap();
     let paths = RunPaths {
