@@ -24,6 +24,7 @@ pub mod detector;
 pub mod disjoint;
 pub mod furniture;
 pub mod hand;
+pub mod libero;
 pub mod metaworld;
 pub mod motion;
 pub mod part;
@@ -385,11 +386,7 @@ fn make_clip(
     let pkl = video.detections_path(&paths.detections_root());
     vrb_epic::detections::write_pickle(&pkl, &out.detections)?;
     let part = &live.scene.parts[target].part;
-    let source = if live.scene.is_metaworld(target) {
-        "metaworld"
-    } else {
-        "procedural"
-    };
+    let source = part.source.name();
     let frames = out.detections.len() as u64;
     let rec = VideoRecord {
         annotation: out.annotation,

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use mujoco_rs::prelude::*;
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use vrb_sim::SimError;
@@ -17,8 +17,9 @@ use vrb_sim::kitchen::object_id;
 
 use crate::furniture::{Furniture, Kind, Materials};
 use crate::hand::{Hand, Side, hand_mjcf};
+use crate::libero::{self, CABINETS};
 use crate::metaworld::{ENTRIES, Entry};
-use crate::part::{Motion, Part, Source};
+use crate::part::{Motion, Part};
 
 type Data = MjData<Box<MjModel>>;
 
@@ -372,6 +373,7 @@ pub fn draw_layout(r: &mut ChaCha8Rng, root: &Path, split: Split) -> Result<Layo
     let mut top = Row { taken: Vec::new() };
     counter_top(&mut b, r, &rm, split, &mut top, &mut parts)?;
     distractors(&mut b, r, &rm, &mut top);
+    libero_cabinet(&mut b, r, &rm, split, &mut top, &mut parts)?;
     let lights = lights(r, &rm);
     b.world += &lights;
     for side in [Side::Right, Side::Left] {
@@ -384,8 +386,13 @@ pub fn draw_layout(r: &mut ChaCha8Rng, root: &Path, split: Split) -> Result<Layo
     let mw = root.join("metaworld");
     let shadow = if r.random_bool(0.3) { 1024 } else { 0 };
     let ambient = r.random_range(0.15..0.35);
+    let size = if b.objects.iter().any(|o| o.starts_with("libero:")) {
+        libero::SIZE
+    } else {
+        ""
+    };
     let xml = format!(
-        "<mujoco model='vrb-video-scene'>\n<compiler angle='radian' meshdir='{mw}/objects/' texturedir='{mw}/objects/' autolimits='true'/>\n\
+        "<mujoco model='vrb-video-scene'>\n<compiler angle='radian' meshdir='{mw}/objects/' texturedir='{mw}/objects/' autolimits='true'/>\n{size}\
          <option gravity='0 0 0'/>\n<visual>\n<headlight ambient='{ambient} {ambient} {ambient}' diffuse='0.25 0.25 0.25' specular='0.05 0.05 0.05'/>\n\
          <quality offsamples='0' shadowsize='{shadow}'/>\n<global offwidth='1280' offheight='960'/>\n</visual>\n{}\
          <asset>\n{}</asset>\n<worldbody>\n{}</worldbody>\n</mujoco>\n",
@@ -529,6 +536,36 @@ fn counter_top(
         let yaw = r.random_range(-0.3..0.3);
         parts.push(b.furniture(r, kind, [x, y, z], yaw));
     }
+    Ok(())
+}
+
+/// Half the scenes get a LIBERO cabinet on the counter, drawn from a stream
+/// of its own (split off `r` without advancing it), so every other draw of
+/// a scene is what it was before the cabinets were added.
+fn libero_cabinet(
+    b: &mut Builder,
+    r: &ChaCha8Rng,
+    rm: &Room,
+    split: Split,
+    row: &mut Row,
+    parts: &mut Vec<Part>,
+) -> Result<(), SimError> {
+    let mut lr = ChaCha8Rng::seed_from_u64(r.clone().random::<u64>() ^ 0x6c69_6265_726f);
+    if !split.allows("drawer") || !lr.random_bool(0.5) {
+        return Ok(());
+    }
+    let c = CABINETS[lr.random_range(0..CABINETS.len())];
+    let Some(x) = row.place(&mut lr, libero::WIDTH, (-1.5, 1.5)) else {
+        return Ok(());
+    };
+    let y = rm.front_y + lr.random_range(0.15..0.25);
+    let yaw = lr.random_range(-0.3..0.3);
+    let lb = b.root.join("libero");
+    b.assets += &c.asset(&lb);
+    b.world += &c.mjcf([x, y, rm.counter_h + 0.002], yaw);
+    b.files.extend(c.files(&lb)?);
+    parts.extend(c.parts());
+    b.objects.push(format!("libero:{}", c.model));
     Ok(())
 }
 
@@ -789,11 +826,6 @@ impl Scene {
         let q = pose.rotation.into_inner();
         self.data.mocap_pos_mut()[self.head] = [t.x, t.y, t.z];
         self.data.mocap_quat_mut()[self.head] = [q.w, q.i, q.j, q.k];
-    }
-
-    /// Whether part `i` is a third-party object.
-    pub fn is_metaworld(&self, i: usize) -> bool {
-        self.parts[i].part.source == Source::Metaworld
     }
 }
 

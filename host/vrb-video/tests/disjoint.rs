@@ -62,6 +62,15 @@ fn every_metaworld_object_loads_with_its_files() {
             assert!(f.exists(), "{}: {} missing", e.kind, f.display());
         }
     }
+    // The training split's scenes above hold LIBERO cabinets too.
+    let train = scenes(Split::Train, 12);
+    assert!(
+        train
+            .scenes
+            .values()
+            .any(|s| s.objects.iter().any(|o| o.starts_with("libero:"))),
+        "no LIBERO cabinet in 12 scenes"
+    );
     // Over a few dozen scenes every catalogue object is drawn and compiles.
     let run = scenes(Split::HeldOut, 40);
     let seen: std::collections::BTreeSet<&str> = run

@@ -150,3 +150,59 @@ fn a_held_out_run_targets_only_held_out_categories() {
         );
     }
 }
+
+#[test]
+fn every_libero_drawer_is_gripped_at_its_handle_and_pulls_out_toward_the_person() {
+    use mujoco_rs::prelude::{MjData, MjModel, MjtObjBase};
+    let root = vrb_video::assets_dir().join("libero");
+    let yaw: f64 = 0.2;
+    for c in vrb_video::libero::CABINETS {
+        for f in c.files(&root).unwrap() {
+            assert!(f.is_file(), "{}: {} missing", c.model, f.display());
+        }
+        let xml = format!(
+            "<mujoco><compiler angle='radian'/>{}<asset>{}</asset><worldbody>{}</worldbody></mujoco>",
+            vrb_video::libero::SIZE,
+            c.asset(&root),
+            c.mjcf([0.0, 0.5, 0.3], yaw)
+        );
+        let m = MjModel::from_xml_string(&xml).unwrap();
+        let mut d = MjData::new(Box::new(m.clone()));
+        for part in c.parts() {
+            let body = m.name_to_id(MjtObjBase::mjOBJ_BODY, &part.body).unwrap();
+            let grip = |d: &MjData<_>| {
+                let r = nalgebra::Matrix3::from_row_slice(&d.xmat()[body]);
+                nalgebra::Vector3::from(d.xpos()[body])
+                    + r * nalgebra::Vector3::from(part.grip_local)
+            };
+            d.forward();
+            // The grip point is the handle mesh's centre (within 5 mm).
+            let handle = (0..m.ffi().ngeom as usize)
+                .find(|&g| {
+                    m.geom_bodyid()[g] as usize == body
+                        && m.geom_dataid()[g] >= 0
+                        && m.id_to_name(MjtObjBase::mjOBJ_MESH, m.geom_dataid()[g] as usize)
+                            .is_some_and(|n| n.contains("handle"))
+                })
+                .unwrap_or_else(|| panic!("{}: no handle mesh", part.body));
+            let before = grip(&d);
+            let off = (nalgebra::Vector3::from(d.geom_xpos()[handle]) - before).norm();
+            assert!(off < 0.005, "{}: grip {off} m off the handle", part.body);
+            let vrb_video::part::Motion::Joint { to, .. } = part.motion else {
+                panic!("a drawer slides");
+            };
+            let adr = m.jnt_qposadr()[m.body_jntadr()[body] as usize] as usize;
+            d.qpos_mut()[adr] = to;
+            d.forward();
+            // Out along the cabinet's front normal (-y turned by the yaw).
+            let out = nalgebra::Vector3::new(yaw.sin(), -yaw.cos(), 0.0);
+            let moved = grip(&d) - before;
+            assert!(
+                (moved.dot(&out) - to.abs()).abs() < 1e-6 && moved.norm() < to.abs() + 1e-6,
+                "{}: moved {moved:?}",
+                part.body
+            );
+            d.qpos_mut()[adr] = 0.0;
+        }
+    }
+}
