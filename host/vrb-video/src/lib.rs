@@ -219,19 +219,15 @@ impl std::fmt::Display for GenerateSummary {
             self.assets.scenes.len(),
             files.len()
         )?;
-        let targets: Vec<String> = self
-            .targets
-            .iter()
-            .map(|(k, n)| format!("{k} {n}"))
-            .collect();
-        writeln!(f, "  targets: {}", targets.join(", "))?;
-        let outcomes: Vec<String> = self
-            .outcomes
-            .iter()
-            .map(|(k, n)| format!("{k} {n}"))
-            .collect();
-        write!(f, "  outcomes: {}", outcomes.join(", "))
+        writeln!(f, "  targets: {}", counts(&self.targets))?;
+        write!(f, "  outcomes: {}", counts(&self.outcomes))
     }
+}
+
+/// `a 3, b 1`.
+fn counts(m: &BTreeMap<String, usize>) -> String {
+    let parts: Vec<String> = m.iter().map(|(k, n)| format!("{k} {n}")).collect();
+    parts.join(", ")
 }
 
 /// Progress of a run: videos of this shard done (before or now) of all.

@@ -4,13 +4,20 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use vrb_epic::detections::{HandState, read_pickle};
+use vrb_epic::detections::{Detections, HandState, read_pickle};
 use vrb_epic::layout::VideoId;
 use vrb_epic::truth::Outcome;
 use vrb_video::{HumanVideoConfig, RunPaths, generate};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// Whether a frame's detections put some hand in contact with something.
+fn reports_contact(d: &Detections) -> bool {
+    d.hands
+        .iter()
+        .any(|h| h.hand_state() != Some(HandState::NoContact))
 }
 
 #[test]
@@ -50,14 +57,7 @@ fn a_generated_run_is_epic_shaped_and_reads_back_in_python() {
         assert_eq!(t.outcome, Outcome::Contact);
         let contact_frame = t.contact_frame.unwrap();
         let after = &dets[contact_frame as usize - 1..];
-        let in_contact = after
-            .iter()
-            .filter(|d| {
-                d.hands
-                    .iter()
-                    .any(|h| h.hand_state() != Some(HandState::NoContact))
-            })
-            .count();
+        let in_contact = after.iter().filter(|d| reports_contact(d)).count();
         assert!(
             in_contact * 10 >= after.len() * 7,
             "{in_contact} of {} frames",
@@ -162,14 +162,7 @@ fn clips_without_contact_say_so_in_truth_and_detections_and_extraction_drops_the
         let v: VideoId = t.video_id.parse().unwrap();
         let dets = read_pickle(&v.detections_path(&paths.detections_root())).unwrap();
         frames += dets.len();
-        contact_reports += dets
-            .iter()
-            .filter(|d| {
-                d.hands
-                    .iter()
-                    .any(|h| h.hand_state() != Some(HandState::NoContact))
-            })
-            .count();
+        contact_reports += dets.iter().filter(|d| reports_contact(d)).count();
     }
     // The detector's false contacts are noise: a small share of the frames.
     assert!(
