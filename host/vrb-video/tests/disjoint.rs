@@ -27,6 +27,13 @@ fn the_video_world_shares_no_file_or_body_with_the_kitchen() {
             vrb_video::disjoint::check(&run, &assets_dir(), &vrb_sim::assets::assets_dir())
                 .unwrap();
         assert!(report.disjoint(), "{report}");
+        // The check covered LIBERO cabinets too.
+        assert!(
+            run.scenes
+                .values()
+                .any(|s| s.objects.iter().any(|o| o.starts_with("libero:"))),
+            "{split:?}: no LIBERO cabinet in 12 scenes"
+        );
         assert!(
             report.files > 20 && report.kitchen_files > 50 && report.kitchen_bodies >= 5,
             "{report}"
@@ -62,15 +69,6 @@ fn every_metaworld_object_loads_with_its_files() {
             assert!(f.exists(), "{}: {} missing", e.kind, f.display());
         }
     }
-    // The training split's scenes above hold LIBERO cabinets too.
-    let train = scenes(Split::Train, 12);
-    assert!(
-        train
-            .scenes
-            .values()
-            .any(|s| s.objects.iter().any(|o| o.starts_with("libero:"))),
-        "no LIBERO cabinet in 12 scenes"
-    );
     // Over a few dozen scenes every catalogue object is drawn and compiles.
     let run = scenes(Split::HeldOut, 40);
     let seen: std::collections::BTreeSet<&str> = run
