@@ -268,9 +268,35 @@ fn extract_then_score_and_bench_print_the_documented_keys() {
         "waypoint_px_median",
         "homography_px_median",
         "kept_fraction",
+        "no_contact_segments",
+        "no_contact_kept",
     ] {
         assert!(v.get(key).is_some(), "missing {key} in {v}");
     }
+    assert_eq!(
+        (
+            v["no_contact_segments"].as_u64(),
+            v["no_contact_kept"].as_u64()
+        ),
+        (Some(0), Some(0))
+    );
+    // A share of clips without contact outside 0-1 is refused, naming the value.
+    let bad = vrb_host()
+        .args([
+            "fixtures",
+            "human-videos",
+            "--no-contact",
+            "1.5",
+            "--clips",
+            "1",
+            "--out",
+        ])
+        .arg(out.with_extension("videos"))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("--no-contact 1.5"), "{err}");
     let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../fixtures/models/tiny/model.vrbq");
     let scored = ok(vrb_host()
