@@ -169,22 +169,8 @@ pub fn score(labels_dir: &Path, truth_path: &Path) -> Result<Score, ExtractError
         samples += 1;
         for c in &s.contacts {
             let p = apply(&h_e, *c);
-            if let Some(d) = t
-                .contact_region
-                .iter()
-                .map(|q| dist(p, *q))
-                .min_by(f64::total_cmp)
-            {
-                ce.push(d);
-            }
-            if let Some(d) = t
-                .contact_points
-                .iter()
-                .map(|q| dist(p, *q))
-                .min_by(f64::total_cmp)
-            {
-                te.push(d);
-            }
+            ce.extend(nearest(p, &t.contact_region));
+            te.extend(nearest(p, &t.contact_points));
         }
         for (wp, fr) in s.waypoints.iter().zip(&s.waypoint_frames) {
             if let Some(q) = truth_at(t, *fr) {

@@ -386,11 +386,7 @@ pub fn draw_layout(r: &mut ChaCha8Rng, root: &Path, split: Split) -> Result<Layo
     let mw = root.join("metaworld");
     let shadow = if r.random_bool(0.3) { 1024 } else { 0 };
     let ambient = r.random_range(0.15..0.35);
-    let size = if b.objects.iter().any(|o| o.starts_with("libero:")) {
-        libero::SIZE
-    } else {
-        ""
-    };
+    let size = libero_size(&b.objects);
     let xml = format!(
         "<mujoco model='vrb-video-scene'>\n<compiler angle='radian' meshdir='{mw}/objects/' texturedir='{mw}/objects/' autolimits='true'/>\n{size}\
          <option gravity='0 0 0'/>\n<visual>\n<headlight ambient='{ambient} {ambient} {ambient}' diffuse='0.25 0.25 0.25' specular='0.05 0.05 0.05'/>\n\
@@ -567,6 +563,16 @@ fn libero_cabinet(
     parts.extend(c.parts());
     b.objects.push(format!("libero:{}", c.model));
     Ok(())
+}
+
+/// The `<size>` a scene with these objects declares: the LIBERO cabinets'
+/// when it holds one, else none.
+fn libero_size(objects: &[String]) -> &'static str {
+    if objects.iter().any(|o| o.starts_with("libero:")) {
+        libero::SIZE
+    } else {
+        ""
+    }
 }
 
 /// The file MuJoCo loads for `f` once [`REPLACED`] textures are swapped.
