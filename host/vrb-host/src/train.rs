@@ -30,6 +30,11 @@ pub struct TrainArgs {
     /// Seed of the split, batches, augmentation and initial weights.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Augmentation's smallest random sub-crop, as a fraction of the crop's
+    /// side (0.85: the crop's own scale, give or take; 0.35: objects up to
+    /// three times larger in the crop than in the videos).
+    #[arg(long, default_value_t = 0.85)]
+    zoom_min: f32,
     /// `cpu` (burn's flex backend), `cpu:N` (N data-parallel CPU workers) or
     /// `cuda:0[,1...]` (data-parallel over those GPUs; a `--features cuda` build).
     #[arg(long, default_value = "cpu")]
@@ -52,7 +57,11 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     if !(a.lr.is_finite() && a.lr > 0.0) {
         anyhow::bail!("--lr {}: must be a positive number", a.lr);
     }
+    if !(a.zoom_min > 0.0 && a.zoom_min <= 1.0) {
+        anyhow::bail!("--zoom-min {}: must be in (0, 1]", a.zoom_min);
+    }
     let mut cfg = TrainConfig::new(net);
+    cfg.zoom_min = a.zoom_min;
     cfg.epochs = a.epochs;
     cfg.batch = a.batch;
     cfg.lr = a.lr;

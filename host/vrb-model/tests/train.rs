@@ -34,6 +34,7 @@ fn examples(n: usize, crop: usize) -> Vec<Example> {
                 contacts,
                 waypoints,
                 segment: format!("P01_01_{i}"),
+                source: None,
             }
         })
         .collect()

@@ -4,6 +4,7 @@
 //! by segment keeps every crop of a segment on one side.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use image::RgbImage;
 use image::imageops::FilterType;
@@ -23,6 +24,9 @@ pub struct Example {
     pub waypoints: Vec<[f32; 2]>,
     /// The segment it came from.
     pub segment: String,
+    /// The stored crop at its own resolution, for sub-crops that zoom in
+    /// further than the network's crop could resolve (`None`: use `rgb`).
+    pub source: Option<Arc<RgbImage>>,
 }
 
 /// Whether a segment is held out (about `fraction` of them; fixed hash).
@@ -54,11 +58,12 @@ pub fn load(dir: &Path, crop: usize) -> Result<Vec<Example>, TrainError> {
                     img.height()
                 )));
             }
-            let img = image::imageops::resize(&img, crop as u32, crop as u32, FilterType::Triangle);
+            let small =
+                image::imageops::resize(&img, crop as u32, crop as u32, FilterType::Triangle);
             let frac = |p: &[f64; 2]| [p[0] as f32 / side, p[1] as f32 / side];
             let w0 = c.waypoints.first().copied().unwrap_or([0.0, 0.0]);
             out.push(Example {
-                rgb: img.into_raw(),
+                rgb: small.into_raw(),
                 contacts: c.contacts.iter().map(frac).collect(),
                 waypoints: c
                     .waypoints
@@ -66,6 +71,7 @@ pub fn load(dir: &Path, crop: usize) -> Result<Vec<Example>, TrainError> {
                     .map(|w| frac(&[w[0] - w0[0], w[1] - w0[1]]))
                     .collect(),
                 segment: s.segment_id.clone(),
+                source: Some(Arc::new(img)),
             });
         }
     }
@@ -78,17 +84,25 @@ pub fn load(dir: &Path, crop: usize) -> Result<Vec<Example>, TrainError> {
     Ok(out)
 }
 
-/// Training-time augmentation: a random sub-crop (85-100 % of the side,
-/// resized back, labels moved and scaled with it) and colour jitter
-/// (brightness, contrast, saturation within +-20 %). Never used at inference.
-pub fn augment(e: &Example, crop: usize, rng: &mut impl Rng) -> Example {
-    let img = RgbImage::from_raw(crop as u32, crop as u32, e.rgb.clone())
-        .unwrap_or_else(|| RgbImage::new(crop as u32, crop as u32));
-    let s = rng.random_range(0.85..=1.0f32);
-    let side = ((crop as f32) * s).round().max(4.0) as u32;
-    let max = crop as u32 - side;
-    let (ox, oy) = (rng.random_range(0..=max), rng.random_range(0..=max));
-    let sub = image::imageops::crop_imm(&img, ox, oy, side, side).to_image();
+/// Training-time augmentation: a random square sub-crop (its side a
+/// log-uniform fraction from `zoom_min` to 1 of the crop's, holding every
+/// contact with a margin where it can; resized back, labels moved and scaled
+/// with it) and colour jitter (brightness, contrast, saturation within
+/// +-20 %). Never used at inference.
+pub fn augment(e: &Example, crop: usize, zoom_min: f32, rng: &mut impl Rng) -> Example {
+    let src = match &e.source {
+        Some(img) => img.as_ref().clone(),
+        None => RgbImage::from_raw(crop as u32, crop as u32, e.rgb.clone())
+            .unwrap_or_else(|| RgbImage::new(crop as u32, crop as u32)),
+    };
+    let (s, fx, fy) = sub_crop(&e.contacts, zoom_min, rng);
+    let full = src.width().min(src.height()) as f32;
+    let side = (full * s).round().clamp(4.0, full) as u32;
+    let (ox, oy) = (
+        ((fx * full).round() as u32).min(src.width() - side),
+        ((fy * full).round() as u32).min(src.height() - side),
+    );
+    let sub = image::imageops::crop_imm(&src, ox, oy, side, side).to_image();
     let mut img = image::imageops::resize(&sub, crop as u32, crop as u32, FilterType::Triangle);
     let (b, c, sat) = (
         rng.random_range(0.8..1.2f32),
@@ -101,8 +115,8 @@ pub fn augment(e: &Example, crop: usize, rng: &mut impl Rng) -> Example {
         let f = |v: f32| (((grey + (v - grey) * sat) - 128.0) * c + 128.0) * b;
         p.0 = [f(r), f(g), f(bl)].map(|v| v.round().clamp(0.0, 255.0) as u8);
     }
-    let k = crop as f32 / side as f32;
-    let (fx, fy) = (ox as f32 / crop as f32, oy as f32 / crop as f32);
+    let k = full / side as f32;
+    let (fx, fy) = (ox as f32 / full, oy as f32 / full);
     Example {
         rgb: img.into_raw(),
         contacts: e
@@ -112,5 +126,103 @@ pub fn augment(e: &Example, crop: usize, rng: &mut impl Rng) -> Example {
             .collect(),
         waypoints: e.waypoints.iter().map(|p| [p[0] * k, p[1] * k]).collect(),
         segment: e.segment.clone(),
+        source: None,
+    }
+}
+
+/// Margin kept between a contact and a zoomed sub-crop's edge (crop fraction).
+const ZOOM_MARGIN: f32 = 0.05;
+
+/// A sub-crop `(side, x, y)` in crop fractions: the side log-uniform in
+/// `zoom_min..=1` but never below what holds the contacts with their margin,
+/// the origin uniform among those that hold them.
+fn sub_crop(contacts: &[[f32; 2]], zoom_min: f32, rng: &mut impl Rng) -> (f32, f32, f32) {
+    let zmin = zoom_min.clamp(0.05, 1.0);
+    let mut s = (rng.random_range(zmin.ln()..=0.0f32)).exp();
+    let axis = |k: usize| {
+        let lo = contacts.iter().map(|c| c[k]).fold(f32::INFINITY, f32::min);
+        let hi = contacts
+            .iter()
+            .map(|c| c[k])
+            .fold(f32::NEG_INFINITY, f32::max);
+        (lo.clamp(0.0, 1.0), hi.clamp(0.0, 1.0))
+    };
+    let (x, y) = (axis(0), axis(1));
+    if contacts.is_empty() {
+        return (
+            s,
+            rng.random_range(0.0..=1.0 - s),
+            rng.random_range(0.0..=1.0 - s),
+        );
+    }
+    let span = (x.1 - x.0).max(y.1 - y.0) + 2.0 * ZOOM_MARGIN;
+    s = s.max(span.min(1.0));
+    let mut origin = |(lo, hi): (f32, f32)| {
+        let a = (hi + ZOOM_MARGIN - s).clamp(0.0, 1.0 - s);
+        let b = (lo - ZOOM_MARGIN).clamp(0.0, 1.0 - s);
+        if a < b {
+            rng.random_range(a..=b)
+        } else {
+            a.min(b)
+        }
+    };
+    let ox = origin(x);
+    let oy = origin(y);
+    (s, ox, oy)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// A 150 px source, dark, with a bright 5 px square at `c` (crop fractions).
+    fn marked(c: [f32; 2]) -> Example {
+        let mut img = RgbImage::new(150, 150);
+        let (cx, cy) = ((c[0] * 150.0) as i64, (c[1] * 150.0) as i64);
+        for y in (cy - 2).max(0)..=(cy + 2).min(149) {
+            for x in (cx - 2).max(0)..=(cx + 2).min(149) {
+                img.put_pixel(x as u32, y as u32, image::Rgb([255, 255, 255]));
+            }
+        }
+        Example {
+            rgb: vec![0; 96 * 96 * 3],
+            contacts: vec![c; 5],
+            waypoints: vec![[0.0, 0.0], [0.1, -0.05]],
+            segment: "P01_01_0".into(),
+            source: Some(Arc::new(img)),
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn a_zoomed_sub_crop_keeps_its_contact_on_the_marked_pixel(
+            cx in 0.06f32..0.94, cy in 0.06f32..0.94, seed in 0u64..1000
+        ) {
+            let e = marked([cx, cy]);
+            let a = augment(&e, 96, 0.3, &mut ChaCha8Rng::seed_from_u64(seed));
+            let c = a.contacts[0];
+            prop_assert!((0.0..=1.0).contains(&c[0]) && (0.0..=1.0).contains(&c[1]), "{c:?}");
+            let (x, y) = ((c[0] * 96.0) as usize, (c[1] * 96.0) as usize);
+            let px = &a.rgb[(y.min(95) * 96 + x.min(95)) * 3..][..3];
+            // Colour jitter scales brightness by at most 20 %.
+            prop_assert!(px.iter().all(|v| *v > 120), "{px:?} at {c:?}");
+        }
+    }
+
+    #[test]
+    fn zoom_min_sets_how_far_augmentation_zooms_in() {
+        let e = marked([0.5, 0.5]);
+        let widest = |zoom: f32| {
+            let mut r = ChaCha8Rng::seed_from_u64(3);
+            (0..200)
+                .map(|_| augment(&e, 96, zoom, &mut r).waypoints[1][0] / 0.1)
+                .fold(0.0f32, f32::max)
+        };
+        // The waypoint offsets scale with the zoom: 1/side at most.
+        assert!(widest(0.85) <= 1.0 / 0.85 + 0.02, "{}", widest(0.85));
+        assert!(widest(0.3) > 2.5, "{}", widest(0.3));
     }
 }

@@ -45,6 +45,9 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Augment training examples.
     pub augment: bool,
+    /// The smallest sub-crop augmentation takes, as a fraction of the crop's
+    /// side (smaller zooms further in: objects fill more of the crop).
+    pub zoom_min: f32,
     /// Stop after this many epochs in this call (a time box; resume continues).
     pub stop_after: Option<usize>,
     /// Devices: one, or several for data-parallel training (the model and
@@ -63,6 +66,7 @@ impl TrainConfig {
             heldout: 0.1,
             seed: 0,
             augment: true,
+            zoom_min: 0.85,
             stop_after: None,
             devices: vec![Device::flex()],
         }
@@ -499,7 +503,7 @@ fn run_epoch(
         let batch: Vec<Example> = idx
             .iter()
             .map(|i| match cfg.augment {
-                true => data::augment(&train_set[*i], cfg.net.crop, &mut rng),
+                true => data::augment(&train_set[*i], cfg.net.crop, cfg.zoom_min, &mut rng),
                 false => train_set[*i].clone(),
             })
             .collect();
