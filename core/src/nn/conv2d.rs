@@ -12,6 +12,7 @@ use super::dot::{
     mac_rows_in_layout, mac_rows_strided, reads_weight_sums, takes_byte_patches, weight_sums,
     wide_patch_stride,
 };
+use super::interleave;
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
 use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len, check_rows};
@@ -181,6 +182,9 @@ pub fn conv2d_s8_rows(
 ) -> Result<(), NnError> {
     let full = a.output.elems()?;
     conv2d_check(a, input.len(), weights.len(), full, scratch.len())?;
+    if interleave::applies(isa, a.input, &a.window, a.output.c as usize) {
+        return interleave::conv_rows(a, input, weights, pixels, output, scratch);
+    }
     let cout = a.output.c as usize;
     check_rows(&pixels, a.output.pixels(), cout, output.len())?;
     let len = patch_len(a.input, &a.window);

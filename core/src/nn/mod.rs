@@ -15,6 +15,7 @@ pub mod conv2d;
 pub mod conv_transpose2d;
 pub mod depthwise_conv2d;
 pub mod dot;
+pub mod interleave;
 pub mod layer_norm;
 pub mod linear;
 pub mod lut;

@@ -10,7 +10,7 @@
 
 use super::dot::Isa;
 use super::{Act, ChannelParams};
-use crate::fixed::{Multiplier, requantize_to_i8};
+use crate::fixed::{Multiplier, rdbpot, requantize_to_i8};
 
 /// Decoded per-channel parameters: `[bias | m0 | shift]`, `cout` words each.
 #[derive(Clone, Copy, Debug)]
@@ -18,7 +18,8 @@ pub struct RequantTable<'s> {
     bias: &'s [i32],
     m0: &'s [i32],
     shift: &'s [i32],
-    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    /// Every exponent `<= 0` and no mantissa `i32::MIN`: the vector and
+    /// narrow paths' condition.
     vector_ok: bool,
 }
 
@@ -82,10 +83,38 @@ pub fn requant_rows(
             return;
         }
     }
-    let _ = isa;
+    if t.vector_ok && isa == Isa::Dsp && isa.available() {
+        requant_rows_narrow(&acc[..n], cout, t, zp, act, &mut out[..n]);
+        return;
+    }
     for (row_acc, row_out) in acc[..n].chunks(cout).zip(out[..n].chunks_mut(cout)) {
         for (c, (o, &a)) in row_out.iter_mut().zip(row_acc).enumerate() {
             *o = t.scalar(c, a, zp, act);
+        }
+    }
+}
+
+/// The scalar rule for tables the vector path takes (every exponent `<= 0`,
+/// no mantissa `i32::MIN`): no left shift, SRDHM as one 64-bit
+/// multiply-add and shift. The DSP path's: on the Cortex-M4 the general
+/// rule's 64-bit shifts and saturation cost about 70 instructions an output.
+fn requant_rows_narrow(
+    acc: &[i32],
+    cout: usize,
+    t: &RequantTable,
+    zp: i32,
+    act: Act,
+    out: &mut [i8],
+) {
+    let (lo, hi) = (act.min as i32, act.max as i32);
+    let params = || t.bias.iter().zip(t.m0).zip(t.shift);
+    for (row_acc, row_out) in acc.chunks(cout).zip(out.chunks_mut(cout)) {
+        for ((o, &a), ((&b, &m0), &s)) in row_out.iter_mut().zip(row_acc).zip(params()) {
+            let x = a.saturating_add(b);
+            // floor((x m0 + 2^30) / 2^31): gemmlowp's nudged rounding, both signs.
+            let r = ((x as i64 * m0 as i64 + (1 << 30)) >> 31) as i32;
+            let v = rdbpot(r, s.unsigned_abs()).saturating_add(zp);
+            *o = v.clamp(lo, hi) as i8;
         }
     }
 }
@@ -230,7 +259,7 @@ mod tests {
 
     proptest! {
         #[test]
-        fn vector_equals_scalar(rows in 1usize..4, cout in 1usize..40, seed in any::<u64>(), wide in any::<bool>()) {
+        fn vector_and_narrow_equal_scalar(rows in 1usize..4, cout in 1usize..40, seed in any::<u64>(), wide in any::<bool>()) {
             let mut rng = Lcg(seed);
             let params: std::vec::Vec<_> = (0..cout).map(|_| {
                 let bias = if wide { rng.range(i32::MIN as i64, i32::MAX as i64) as i32 } else { rng.range(-5000, 5000) as i32 };
@@ -249,6 +278,9 @@ mod tests {
             let act = Act { min: rng.range(-128, 0) as i8, max: rng.range(0, 127) as i8 };
             let mut want = std::vec![0i8; rows * cout];
             requant_rows(Isa::Scalar, &acc, cout, &t, zp, act, &mut want);
+            let mut narrow = std::vec![0i8; rows * cout];
+            requant_rows_narrow(&acc, cout, &t, zp, act, &mut narrow);
+            prop_assert_eq!(&narrow, &want, "narrow");
             for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
                 let mut got = std::vec![0i8; rows * cout];
                 requant_rows(isa, &acc, cout, &t, zp, act, &mut got);

@@ -140,6 +140,13 @@ const KINDS: usize = 16;
 /// instrumentation adds nothing to the stack it measures.
 static mut BY_OP: heapless::Vec<(&str, f32, u64), KINDS> = heapless::Vec::new();
 
+/// Most layers with multiply-accumulates the per-layer list holds (tiny has 32).
+const MAC_LAYERS: usize = 64;
+
+/// Per layer with multiply-accumulates, in graph order: name, instructions,
+/// MACs. A static for the same reason as [`BY_OP`].
+static mut LAYERS: heapless::Vec<(&str, f32, u64), MAC_LAYERS> = heapless::Vec::new();
+
 /// One inference's figures: the whole and the convolution layers.
 struct InferenceFigures {
     insns: f32,
@@ -161,6 +168,22 @@ fn add_to_kind(
     } else {
         let _ = by_op.push((name, insns, macs));
     }
+}
+
+/// `[{"op":..,"insns":..,"macs":..},...]`.
+fn layers_json(layers: &[(&str, f32, u64)]) -> heapless::String<4096> {
+    use core::fmt::Write;
+    let mut out = heapless::String::new();
+    let _ = out.push('[');
+    for (i, (name, insns, macs)) in layers.iter().enumerate() {
+        let sep = if i == 0 { "" } else { "," };
+        let _ = write!(
+            out,
+            "{sep}{{\"op\":\"{name}\",\"insns\":{insns},\"macs\":{macs}}}"
+        );
+    }
+    let _ = out.push(']');
+    out
 }
 
 /// `{"conv2d":{"insns":..,"macs":..},...}`.
@@ -188,6 +211,8 @@ fn bench_inference(ipc: f32) -> InferenceFigures {
     };
     // SAFETY: the only reference to BY_OP, taken once here.
     let by_op = unsafe { &mut *core::ptr::addr_of_mut!(BY_OP) };
+    // SAFETY: the only reference to LAYERS, taken once here.
+    let layers = unsafe { &mut *core::ptr::addr_of_mut!(LAYERS) };
     // SAFETY: the only reference to MODEL, taken once here.
     let slot = unsafe { &mut *core::ptr::addr_of_mut!(MODEL) };
     if slot.load_into(vrb_firmware::BLOB).is_err() {
@@ -211,6 +236,9 @@ fn bench_inference(ipc: f32) -> InferenceFigures {
         if let Some(op) = ops.get(i) {
             let (insns, macs) = ((now - last) as f32 * ipc, op.macs(tensors));
             add_to_kind(by_op, op.name(), insns, macs);
+            if macs > 0 {
+                let _ = layers.push((op.name(), insns, macs));
+            }
             if matches!(
                 op,
                 Op::Conv2d(_) | Op::DepthwiseConv2d(_) | Op::ConvTranspose2d(_)
@@ -247,6 +275,8 @@ fn print_report(r: &Report) {
         (r.fig.insns, r.fig.macs, r.fig.conv_insns, r.fig.conv_macs);
     // SAFETY: read once, after the inference wrote it.
     let by_op = by_op_json(unsafe { &*core::ptr::addr_of!(BY_OP) });
+    // SAFETY: read once, after the inference wrote it.
+    let layers = layers_json(unsafe { &*core::ptr::addr_of!(LAYERS) });
     // SAFETY: linker symbols; only their addresses are used.
     let (flash, ram) = unsafe {
         let data = addr(&__edata) - addr(&__sdata);
@@ -254,7 +284,7 @@ fn print_report(r: &Report) {
     };
     let stack = stack_control.max(stack_inference);
     hprintln!(
-        "BENCH {{\"insns_per_count\":{},\"insns_per_cycle\":{},\"insns_per_cycle_max\":{},\"cycles\":{},\"insns_per_inference\":{},\"macs\":{},\"insns_per_mac\":{},\"conv_macs\":{},\"conv_insns_per_mac\":{},\"flash_bytes\":{},\"ram_bytes\":{},\"stack_bytes\":{},\"stack_control_bytes\":{},\"stack_inference_bytes\":{},\"kernel_insns_per_mac\":{},\"by_op\":{}}}",
+        "BENCH {{\"insns_per_count\":{},\"insns_per_cycle\":{},\"insns_per_cycle_max\":{},\"cycles\":{},\"insns_per_inference\":{},\"macs\":{},\"insns_per_mac\":{},\"conv_macs\":{},\"conv_insns_per_mac\":{},\"flash_bytes\":{},\"ram_bytes\":{},\"stack_bytes\":{},\"stack_control_bytes\":{},\"stack_inference_bytes\":{},\"kernel_insns_per_mac\":{},\"by_op\":{},\"layers\":{}}}",
         ipc,
         insns_cycle,
         insns_cycle_max,
@@ -278,7 +308,8 @@ fn print_report(r: &Report) {
         stack_control,
         stack_inference,
         kernel_ipm,
-        by_op
+        by_op,
+        layers
     );
 }
 

@@ -544,6 +544,19 @@ pub struct FirmwareBench {
     pub kernel_insns_per_mac: f64,
     /// The inference by operator kind (`conv2d`, `linear`, ...).
     pub by_op: std::collections::BTreeMap<String, OpInsns>,
+    /// Each layer with multiply-accumulates, in graph order.
+    pub layers: Vec<LayerInsns>,
+}
+
+/// One layer's share of an inference.
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct LayerInsns {
+    /// Its operator kind.
+    pub op: String,
+    /// Its instructions.
+    pub insns: f64,
+    /// Its multiply-accumulates.
+    pub macs: u64,
 }
 
 /// One operator kind's share of an inference.
@@ -586,6 +599,19 @@ impl std::fmt::Display for FirmwareBench {
                 write!(f, ", {:.2} per MAC", op.insns / op.macs as f64)?;
             }
             writeln!(f)?;
+        }
+        writeln!(
+            f,
+            "  layers with MACs (graph order): instructions per MAC, M MACs"
+        )?;
+        for (i, l) in self.layers.iter().enumerate() {
+            let per_mac = l.insns / l.macs.max(1) as f64;
+            writeln!(
+                f,
+                "    {i:3} {:<18} {per_mac:5.2} {:7.3}",
+                l.op,
+                l.macs as f64 / 1e6
+            )?;
         }
         writeln!(
             f,

@@ -1,0 +1,490 @@
+//! The Cortex-M DSP path's convolution on interleaved pixel groups.
+//!
+//! Patches of up to [`LANES`] output pixels are stored quad by quad: lane
+//! 0's values 0-3, lane 1's 0-3, ..., then every lane's values 4-7, each
+//! quad as i16 `x - in_zp` in the order x0 x2 x1 x3 that pairs with SXTB16
+//! of a weight word (bytes 0, 2 and 1, 3). The kernel then walks one patch
+//! pointer for all lanes with LDRD and sign-extends each weight word once
+//! per group, which leaves registers for four accumulators (three before,
+//! each on its own patch pointer): 32 instructions per 32 MACs in its body.
+//!
+//! Each kernel row (`k_w * cin` values) starts on a quad: where `cin` is
+//! not a multiple of 4 (the 3-channel stem) the rows are padded with zeros
+//! to one, and the weights copied once per call into the same layout.
+
+use super::conv2d::ConvArgs;
+use super::dot::{Isa, block_rows};
+use super::requant::{RequantTable, requant_rows, requant_table_len};
+use super::window::{Dims, Window};
+use super::{NnError, check_rows};
+use core::ops::Range;
+
+/// Output pixels per interleaved group (the kernel's accumulators).
+pub const LANES: usize = 4;
+
+/// Longest kernel row whose `cin` is not a multiple of 4 that the path
+/// takes: such rows are composed on the stack before they are widened.
+pub const MAX_UNALIGNED_ROW: usize = 64;
+
+/// Whether the convolution runs on this path: the DSP ISA, compiled in,
+/// and a shape [`fits`] takes.
+pub fn applies(isa: Isa, input: Dims, window: &Window, cout: usize) -> bool {
+    isa == Isa::Dsp && isa.available() && fits(input, window, cout)
+}
+
+/// The shapes [`conv_rows`] takes: rows that are quads or short enough to
+/// compose, and a scratch that holds a block beside the packed weights.
+pub(crate) fn fits(input: Dims, window: &Window, cout: usize) -> bool {
+    let aligned = input.c.is_multiple_of(4);
+    (aligned || window.k_w as usize * input.c as usize <= MAX_UNALIGNED_ROW)
+        && block_len(input, window, cout) > 0
+}
+
+/// i32 words of `conv2d_scratch_len` that hold the patches of the other
+/// paths; this one keeps its patches and packed weights in them (the
+/// blob's arena plan is the same for every path).
+fn patch_words(input: Dims, window: &Window) -> usize {
+    let len = window.k_h as usize * window.k_w as usize * input.c as usize;
+    (block_rows(len) * len).div_ceil(2)
+}
+
+/// Output pixels per block: as many padded patches as fit beside the
+/// packed weights, in whole groups where more than one fits (0: none fits).
+fn block_len(input: Dims, window: &Window, cout: usize) -> usize {
+    let len = window.k_h as usize * window.k_w as usize * input.c as usize;
+    let free = patch_words(input, window).saturating_sub(packed_weight_words(input, window, cout));
+    let n = (2 * free / padded_len(input, window)).min(block_rows(len));
+    if n >= LANES { n / LANES * LANES } else { n }
+}
+
+/// A kernel row's length in the layout: `k_w * cin` rounded up to a quad.
+fn row_len(input: Dims, window: &Window) -> usize {
+    (window.k_w as usize * input.c as usize).next_multiple_of(4)
+}
+
+/// A patch's length in the layout (at least the patch's own).
+pub fn padded_len(input: Dims, window: &Window) -> usize {
+    window.k_h as usize * row_len(input, window)
+}
+
+/// i32 words of scratch for the weights in the padded layout: 0 where the
+/// rows need no padding and the blob's weights are read as they are.
+pub fn packed_weight_words(input: Dims, window: &Window, cout: usize) -> usize {
+    if window.k_w as usize * input.c as usize == row_len(input, window) {
+        0
+    } else {
+        (cout * padded_len(input, window)).div_ceil(4)
+    }
+}
+
+/// Output pixels `pixels` of the convolution into `output`, the caller
+/// ([`conv2d_s8_rows`](super::conv2d::conv2d_s8_rows)) having checked every
+/// shape and that `scratch` holds `conv2d_scratch_len` words.
+pub(crate) fn conv_rows(
+    a: &ConvArgs,
+    input: &[i8],
+    weights: &[i8],
+    pixels: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
+    let cout = a.output.c as usize;
+    check_rows(&pixels, a.output.pixels(), cout, output.len())?;
+    let plen = padded_len(a.input, &a.window);
+    let row = a.window.k_w as usize * a.input.c as usize;
+    let block = block_len(a.input, &a.window, cout);
+    let (patch_words, rest) = scratch.split_at_mut(patch_words(a.input, &a.window));
+    let packed_words = packed_weight_words(a.input, &a.window, cout);
+    let (patch_words, packed) = patch_words.split_at_mut(patch_words.len() - packed_words);
+    // The other paths' weight sums (cout words) are not read here.
+    let (table, acc) = rest[cout..].split_at_mut(requant_table_len(cout));
+    let weights = if packed.is_empty() {
+        weights
+    } else {
+        pack_weights(weights, row, plen / a.window.k_h as usize, packed)
+    };
+    let table = RequantTable::decode(&a.params, table);
+    let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
+    let mut n = pixels.start;
+    while n < pixels.end {
+        let np = block.min(pixels.end - n);
+        for g in (0..np).step_by(LANES) {
+            let width = LANES.min(np - g);
+            let group = &mut patches[g * plen..(g + width) * plen];
+            for r in 0..width {
+                fill_lane(a, input, n + g + r, (r, width), group);
+            }
+        }
+        mac_block(patches, np, plen, weights, cout, acc);
+        let o = n - pixels.start;
+        let out = &mut output[o * cout..(o + np) * cout];
+        requant_rows(
+            Isa::Dsp,
+            &acc[..np * cout],
+            cout,
+            &table,
+            a.out_zp,
+            a.act,
+            out,
+        );
+        n += np;
+    }
+    Ok(())
+}
+
+/// The weights' rows of `row` values copied into rows of `padded`, zeros
+/// after; returns the copy.
+fn pack_weights<'w>(weights: &[i8], row: usize, padded: usize, words: &'w mut [i32]) -> &'w [i8] {
+    let bytes: &mut [i8] = bytemuck::cast_slice_mut(words);
+    let n = weights.len() / row * padded;
+    for (dst, src) in bytes[..n]
+        .chunks_exact_mut(padded)
+        .zip(weights.chunks_exact(row))
+    {
+        let (body, zeros) = dst.split_at_mut(row);
+        body.copy_from_slice(src);
+        zeros.fill(0);
+    }
+    &bytes[..n]
+}
+
+/// Lane `r` of a group of `width` lanes: the patch of output pixel `p`
+/// (row-major), taps outside the image as 0.
+fn fill_lane(a: &ConvArgs, input: &[i8], p: usize, (r, width): (usize, usize), group: &mut [i16]) {
+    let (dims, w) = (a.input, &a.window);
+    let (ih, iw, c) = (dims.h as isize, dims.w as isize, dims.c as usize);
+    let ow = a.output.w as usize;
+    let (oy, ox) = (p / ow, p % ow);
+    let row = w.k_w as usize * c;
+    let quads = row_len(dims, w) / 4;
+    let ix0 = (ox * w.stride_w as usize) as isize - w.pad_left as isize;
+    let inside = w.dilation == 1 && ix0 >= 0 && ix0 + w.k_w as isize <= iw;
+    let put = |src: &[i8], quad: usize, group: &mut [i16]| {
+        put_quads(src, a.in_zp, &mut group[(quad * width + r) * 4..], width);
+    };
+    for ky in 0..w.k_h as usize {
+        let q0 = ky * quads;
+        let iy = (oy * w.stride_h as usize) as isize - w.pad_top as isize
+            + (ky * w.dilation as usize) as isize;
+        if iy < 0 || iy >= ih {
+            for q in q0..q0 + quads {
+                group[(q * width + r) * 4..][..4].fill(0);
+            }
+            continue;
+        }
+        let at = |ix: isize| ((iy * iw + ix) as usize) * c;
+        if c.is_multiple_of(4) && inside {
+            put(&input[at(ix0)..at(ix0) + row], q0, group);
+        } else if c.is_multiple_of(4) {
+            for kx in 0..w.k_w as usize {
+                let ix = ix0 + (kx * w.dilation as usize) as isize;
+                let q = q0 + kx * c / 4;
+                if ix >= 0 && ix < iw {
+                    put(&input[at(ix)..at(ix) + c], q, group);
+                } else {
+                    for q in q..q + c / 4 {
+                        group[(q * width + r) * 4..][..4].fill(0);
+                    }
+                }
+            }
+        } else if inside && at(ix0) + quads * 4 <= input.len() {
+            // The values after the row meet the packed weights' zeros.
+            put(&input[at(ix0)..at(ix0) + quads * 4], q0, group);
+        } else {
+            // Outside taps and the row's padding as the zero point: 0 once widened.
+            let mut buf = [a.in_zp as i8; MAX_UNALIGNED_ROW];
+            for kx in 0..w.k_w as usize {
+                let ix = ix0 + (kx * w.dilation as usize) as isize;
+                if ix >= 0 && ix < iw {
+                    buf[kx * c..(kx + 1) * c].copy_from_slice(&input[at(ix)..at(ix) + c]);
+                }
+            }
+            put(&buf[..quads * 4], q0, group);
+        }
+    }
+}
+
+/// `src` (whole quads) as i16 `x - zp`, each quad reordered x0 x2 x1 x3,
+/// quad `q` at `dst[q * 4 * width..]`.
+fn put_quads(src: &[i8], zp: i32, dst: &mut [i16], width: usize) {
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    {
+        dsp::put_quads(src, zp, dst, width);
+    }
+    #[cfg(not(all(target_arch = "arm", feature = "dsp")))]
+    {
+        for (s, d) in src.chunks_exact(4).zip(dst.chunks_mut(4 * width)) {
+            for (d, i) in d.iter_mut().zip([0, 2, 1, 3]) {
+                *d = (s[i] as i32 - zp) as i16;
+            }
+        }
+    }
+}
+
+/// Accumulators `acc[p * cout + c]` of the block's `np` patches against the
+/// `cout` weight rows of `plen`.
+fn mac_block(
+    patches: &[i16],
+    np: usize,
+    plen: usize,
+    weights: &[i8],
+    cout: usize,
+    acc: &mut [i32],
+) {
+    for g in (0..np).step_by(LANES) {
+        let width = LANES.min(np - g);
+        let group = &patches[g * plen..(g + width) * plen];
+        for (c, w) in weights.chunks_exact(plen).take(cout).enumerate() {
+            let sums = mac_group(group, width, w);
+            for (r, s) in sums.into_iter().take(width).enumerate() {
+                acc[(g + r) * cout + c] = s;
+            }
+        }
+    }
+}
+
+/// One group of `width` lanes against one weight row (`w.len()` values,
+/// whole quads; `group` holds `width * w.len()` values).
+fn mac_group(group: &[i16], width: usize, w: &[i8]) -> [i32; LANES] {
+    let quads = w.len() / 4;
+    debug_assert!(group.len() >= width * quads * 4);
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    {
+        // SAFETY: `group` holds `width * quads` quads and `w` `quads`
+        // (checked by `conv_rows`' caller); the group starts on a word
+        // boundary (plen is a multiple of 4 and the scratch is i32), as LDRD needs.
+        unsafe { dsp::mac_group(group.as_ptr(), width, w.as_ptr(), quads) }
+    }
+    #[cfg(not(all(target_arch = "arm", feature = "dsp")))]
+    {
+        let mut sums = [0i32; LANES];
+        for (q, wq) in w.chunks_exact(4).enumerate() {
+            for (r, s) in sums.iter_mut().enumerate().take(width) {
+                let x = &group[(q * width + r) * 4..][..4];
+                for (&x, i) in x.iter().zip([0, 2, 1, 3]) {
+                    *s = s.wrapping_add(x as i32 * wq[i] as i32);
+                }
+            }
+        }
+        sums
+    }
+}
+
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+mod dsp {
+    use super::LANES;
+    use core::arch::asm;
+
+    /// One weight word, loaded and sign-extended: `wv` pairs with a patch
+    /// word's halfwords x0 x2, `w13` with x1 x3.
+    macro_rules! weight_word {
+        () => {
+            "ldr {wv}, [{w}], #4\nsxtb16 {w13}, {wv}, ror #8\nsxtb16 {wv}, {wv}\n"
+        };
+    }
+
+    /// One lane's quad (two words, one LDRD) into accumulator `$acc`.
+    macro_rules! lane_quad {
+        ($acc:ident) => {
+            concat!(
+                "ldrd {x0}, {x1}, [{p}], #8\n",
+                "smlad {",
+                stringify!($acc),
+                "}, {x0}, {wv}, {",
+                stringify!($acc),
+                "}\n",
+                "smlad {",
+                stringify!($acc),
+                "}, {x1}, {w13}, {",
+                stringify!($acc),
+                "}\n",
+            )
+        };
+    }
+
+    /// `$name(p, w, quads)`: a group of as many lanes as accumulators named.
+    macro_rules! group_kernel {
+        ($name:ident, $($acc:ident),+) => {
+            /// # Safety
+            /// `p` word-aligned, holding the group's quads; `w` `4 * quads` i8.
+            #[inline(always)]
+            unsafe fn $name(mut p: *const i16, mut w: *const i8, quads: usize) -> [i32; LANES] {
+                $(let mut $acc = 0i32;)+
+                if quads % 2 == 1 {
+                    // SAFETY: one quad of each lane and one weight word, within the caller's bounds.
+                    unsafe {
+                        asm!(
+                            concat!(weight_word!(), $(lane_quad!($acc),)+),
+                            $($acc = inout(reg) $acc,)+
+                            p = inout(reg) p,
+                            w = inout(reg) w,
+                            wv = out(reg) _,
+                            w13 = out(reg) _,
+                            x0 = out(reg) _,
+                            x1 = out(reg) _,
+                            options(nostack, readonly),
+                        );
+                    }
+                }
+                let pairs = quads / 2;
+                if pairs > 0 {
+                    // SAFETY: the remaining 2 * pairs quads, within the caller's bounds.
+                    unsafe {
+                        asm!(
+                            concat!(
+                                "2:\n",
+                                weight_word!(), $(lane_quad!($acc),)+
+                                weight_word!(), $(lane_quad!($acc),)+
+                                "subs {n}, {n}, #1\nbne 2b",
+                            ),
+                            $($acc = inout(reg) $acc,)+
+                            p = inout(reg) p,
+                            w = inout(reg) w,
+                            n = inout(reg) pairs => _,
+                            wv = out(reg) _,
+                            w13 = out(reg) _,
+                            x0 = out(reg) _,
+                            x1 = out(reg) _,
+                            options(nostack, readonly),
+                        );
+                    }
+                }
+                let _ = (p, w);
+                let mut out = [0i32; LANES];
+                for (o, a) in out.iter_mut().zip([$($acc),+]) {
+                    *o = a;
+                }
+                out
+            }
+        };
+    }
+
+    group_kernel!(group1, a0);
+    group_kernel!(group2, a0, a1);
+    group_kernel!(group3, a0, a1, a2);
+    group_kernel!(group4, a0, a1, a2, a3);
+
+    /// # Safety
+    /// As [`group4`], for `width` lanes (1 to [`LANES`]).
+    #[inline(always)]
+    pub(super) unsafe fn mac_group(
+        p: *const i16,
+        width: usize,
+        w: *const i8,
+        quads: usize,
+    ) -> [i32; LANES] {
+        // SAFETY: per the caller.
+        unsafe {
+            match width {
+                4 => group4(p, w, quads),
+                3 => group3(p, w, quads),
+                2 => group2(p, w, quads),
+                _ => group1(p, w, quads),
+            }
+        }
+    }
+
+    /// [`super::put_quads`] a quad per turn with SXTB16 and SSUB16: 9
+    /// instructions per 4 values (22 as iterator code).
+    pub(super) fn put_quads(src: &[i8], zp: i32, dst: &mut [i16], width: usize) {
+        let quads = src.len() / 4;
+        // The last quad's lane must lie within `dst`.
+        if quads == 0 || dst.len() < (quads - 1) * 4 * width + 4 {
+            return;
+        }
+        let z = zp as i16 as u16 as u32;
+        // SAFETY: reads `quads` words from `src` and writes two words at
+        // `dst + 8 * width * q` for each q < quads, within `dst` (checked
+        // above); `dst` is word-aligned (the group starts on a word and
+        // every quad on 8 bytes), as STRD needs.
+        unsafe {
+            asm!(
+                "2:",
+                "ldr {v}, [{s}], #4",
+                "sxtb16 {a}, {v}",
+                "sxtb16 {v}, {v}, ror #8",
+                "ssub16 {a}, {a}, {zz}",
+                "ssub16 {v}, {v}, {zz}",
+                "strd {a}, {v}, [{d}]",
+                "add {d}, {d}, {step}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                s = inout(reg) src.as_ptr() => _,
+                d = inout(reg) dst.as_mut_ptr() => _,
+                n = inout(reg) quads => _,
+                step = in(reg) 8 * width,
+                zz = in(reg) z | (z << 16),
+                v = out(reg) _,
+                a = out(reg) _,
+                options(nostack),
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::conv2d::{conv2d_s8, conv2d_scratch_len};
+    use crate::nn::testutil::*;
+    use crate::nn::{Act, ChannelParams};
+    use proptest::prelude::*;
+    use std::vec::Vec;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        /// The interleaved layout (on the host: its portable kernel and
+        /// gather) gives exactly the scalar path's output, for any share of
+        /// the pixels, padded rows (`cin` not a multiple of 4) included.
+        #[test]
+        fn interleaved_groups_match_the_scalar_path(
+            h in 1u16..10, w in 1u16..10, cin in 1u16..13, cout in 1u16..7,
+            k in 1u8..8, s in 1u8..3, p in 0u8..4, dil in 1u8..3, relu in any::<bool>(),
+            from in 0usize..40, seed in any::<u64>()
+        ) {
+            let win = Window { dilation: dil, ..Window::square(k, s, p) };
+            let d = Dims::new(h, w, cin);
+            prop_assume!(fits(d, &win, cout as usize), "a long unaligned row is not this path's");
+            let out = win.forward_out(h, w);
+            prop_assume!(out.is_ok(), "the window does not fit the input");
+            let (oh, ow) = out.unwrap();
+            let o = Dims::new(oh as u16, ow as u16, cout);
+            let mut rng = Lcg(seed);
+            let qin = QTensor::random(&mut rng, d.elems().unwrap());
+            let len = (k as usize).pow(2) * cin as usize;
+            let wq = PerChannelWeights::random(&mut rng, cout as usize, len);
+            let bias: Vec<f64> = (0..cout).map(|_| rng.unit() * 0.5).collect();
+            let params = wq.channel_params(&bias, qin.scale, 0.05);
+            let act = if relu { Act::relu(3) } else { Act::NONE };
+            let args = ConvArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: 3,
+                params: ChannelParams::new(&params).unwrap(), act };
+            let mut scratch = std::vec![0i32; conv2d_scratch_len(d, &win, o)];
+            let mut want = std::vec![0i8; o.elems().unwrap()];
+            conv2d_s8(Isa::Scalar, &args, &qin.q, &wq.q, &mut want, &mut scratch).unwrap();
+            let pixels = from.min(o.pixels())..o.pixels();
+            let c = cout as usize;
+            let mut got = std::vec![0i8; pixels.len() * c];
+            conv_rows(&args, &qin.q, &wq.q, pixels.clone(), &mut got, &mut scratch).unwrap();
+            prop_assert_eq!(&got[..], &want[pixels.start * c..]);
+        }
+    }
+
+    #[test]
+    fn only_unaligned_rows_copy_their_weights() {
+        let stem = Window::square(7, 2, 3);
+        assert_eq!(packed_weight_words(Dims::new(96, 96, 16), &stem, 16), 0);
+        // 7 x 3 = 21 values per row, padded to 24: 16 channels x 7 rows x 24 bytes.
+        assert_eq!(padded_len(Dims::new(96, 96, 3), &stem), 168);
+        assert_eq!(
+            packed_weight_words(Dims::new(96, 96, 3), &stem, 16),
+            16 * 168 / 4
+        );
+        assert!(fits(Dims::new(8, 8, 3), &stem, 16));
+        assert!(!fits(Dims::new(8, 8, 22), &Window::square(3, 1, 1), 16));
+        assert!(fits(Dims::new(8, 8, 24), &Window::square(3, 1, 1), 16));
+        // The stem's 32 patches of 147 leave room for 20 of 168 beside its weights.
+        assert_eq!(block_len(Dims::new(96, 96, 3), &stem, 16), 20);
+        // A 1x1 on 3 channels into many: its packed weights leave no room.
+        assert!(!fits(Dims::new(8, 8, 3), &Window::square(1, 1, 0), 512));
+    }
+}
