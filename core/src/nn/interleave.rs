@@ -111,9 +111,7 @@ pub(crate) fn conv_rows(
         for g in (0..np).step_by(LANES) {
             let width = LANES.min(np - g);
             let group = &mut patches[g * plen..(g + width) * plen];
-            for r in 0..width {
-                fill_lane(a, input, n + g + r, (r, width), group);
-            }
+            fill_group(a, input, n + g, width, group);
         }
         mac_block(patches, np, plen, weights, cout, acc);
         let o = n - pixels.start;
@@ -148,60 +146,95 @@ fn pack_weights<'w>(weights: &[i8], row: usize, padded: usize, words: &'w mut [i
     &bytes[..n]
 }
 
-/// Lane `r` of a group of `width` lanes: the patch of output pixel `p`
-/// (row-major), taps outside the image as 0.
-fn fill_lane(a: &ConvArgs, input: &[i8], p: usize, (r, width): (usize, usize), group: &mut [i16]) {
+/// The group of `width` lanes from output pixel `first` (row-major): kernel
+/// row by kernel row, all four lanes in one pass where each reads its row
+/// straight from the input, lane by lane elsewhere (edges, padding).
+fn fill_group(a: &ConvArgs, input: &[i8], first: usize, width: usize, group: &mut [i16]) {
+    let quads = row_len(a.input, &a.window) / 4;
+    for ky in 0..a.window.k_h as usize {
+        let dst = &mut group[ky * quads * width * 4..(ky + 1) * quads * width * 4];
+        let runs = core::array::from_fn(|r| direct_run(a, input, first + r, ky));
+        if let (LANES, [Some(s0), Some(s1), Some(s2), Some(s3)]) = (width, runs) {
+            put_rows4(input, [s0, s1, s2, s3], quads, a.in_zp, dst);
+            continue;
+        }
+        for (r, run) in runs.into_iter().take(width).enumerate() {
+            match run {
+                Some(s) => put_quads(&input[s..s + quads * 4], a.in_zp, &mut dst[r * 4..], width),
+                None => fill_row(a, input, first + r, ky, (r, width), dst),
+            }
+        }
+    }
+}
+
+/// Where kernel row `ky` of output pixel `p` starts in the input when its
+/// `row_len` values can be read straight from there: inside the image, and
+/// (for rows padded to a quad) with the values after it in the input.
+fn direct_run(a: &ConvArgs, input: &[i8], p: usize, ky: usize) -> Option<usize> {
+    let (d, w) = (a.input, &a.window);
+    let ow = a.output.w as usize;
+    let (oy, ox) = (p / ow, p % ow);
+    let iy =
+        (oy * w.stride_h as usize + ky * w.dilation as usize).checked_sub(w.pad_top as usize)?;
+    let ix0 = (ox * w.stride_w as usize).checked_sub(w.pad_left as usize)?;
+    let inside = iy < d.h as usize && ix0 + w.k_w as usize <= d.w as usize;
+    let start = (iy * d.w as usize + ix0) * d.c as usize;
+    let fits = start + row_len(d, w) <= input.len();
+    (w.dilation == 1 && inside && fits).then_some(start)
+}
+
+/// Lane `r` of kernel row `ky` (`dst`: that row's quads of a group of
+/// `width` lanes) from output pixel `p`, taps outside the image as 0.
+fn fill_row(
+    a: &ConvArgs,
+    input: &[i8],
+    p: usize,
+    ky: usize,
+    (r, width): (usize, usize),
+    dst: &mut [i16],
+) {
     let (dims, w) = (a.input, &a.window);
     let (ih, iw, c) = (dims.h as isize, dims.w as isize, dims.c as usize);
     let ow = a.output.w as usize;
     let (oy, ox) = (p / ow, p % ow);
-    let row = w.k_w as usize * c;
     let quads = row_len(dims, w) / 4;
     let ix0 = (ox * w.stride_w as usize) as isize - w.pad_left as isize;
-    let inside = w.dilation == 1 && ix0 >= 0 && ix0 + w.k_w as isize <= iw;
-    let put = |src: &[i8], quad: usize, group: &mut [i16]| {
-        put_quads(src, a.in_zp, &mut group[(quad * width + r) * 4..], width);
-    };
-    for ky in 0..w.k_h as usize {
-        let q0 = ky * quads;
-        let iy = (oy * w.stride_h as usize) as isize - w.pad_top as isize
-            + (ky * w.dilation as usize) as isize;
-        if iy < 0 || iy >= ih {
-            for q in q0..q0 + quads {
-                group[(q * width + r) * 4..][..4].fill(0);
-            }
-            continue;
+    let zero = |dst: &mut [i16], quads: core::ops::Range<usize>| {
+        for q in quads {
+            dst[(q * width + r) * 4..][..4].fill(0);
         }
-        let at = |ix: isize| ((iy * iw + ix) as usize) * c;
-        if c.is_multiple_of(4) && inside {
-            put(&input[at(ix0)..at(ix0) + row], q0, group);
-        } else if c.is_multiple_of(4) {
-            for kx in 0..w.k_w as usize {
-                let ix = ix0 + (kx * w.dilation as usize) as isize;
-                let q = q0 + kx * c / 4;
-                if ix >= 0 && ix < iw {
-                    put(&input[at(ix)..at(ix) + c], q, group);
-                } else {
-                    for q in q..q + c / 4 {
-                        group[(q * width + r) * 4..][..4].fill(0);
-                    }
-                }
+    };
+    let put = |src: &[i8], quad: usize, dst: &mut [i16]| {
+        put_quads(src, a.in_zp, &mut dst[(quad * width + r) * 4..], width);
+    };
+    let iy = (oy * w.stride_h as usize) as isize - w.pad_top as isize
+        + (ky * w.dilation as usize) as isize;
+    if iy < 0 || iy >= ih {
+        zero(dst, 0..quads);
+        return;
+    }
+    let at = |ix: isize| ((iy * iw + ix) as usize) * c;
+    if c.is_multiple_of(4) {
+        for kx in 0..w.k_w as usize {
+            let ix = ix0 + (kx * w.dilation as usize) as isize;
+            let q = kx * c / 4;
+            if ix >= 0 && ix < iw {
+                put(&input[at(ix)..at(ix) + c], q, dst);
+            } else {
+                zero(dst, q..q + c / 4);
             }
-        } else if inside && at(ix0) + quads * 4 <= input.len() {
-            // The values after the row meet the packed weights' zeros.
-            put(&input[at(ix0)..at(ix0) + quads * 4], q0, group);
-        } else {
-            // Outside taps and the row's padding as the zero point: 0 once widened.
-            let mut buf = [a.in_zp as i8; MAX_UNALIGNED_ROW];
-            for kx in 0..w.k_w as usize {
-                let ix = ix0 + (kx * w.dilation as usize) as isize;
-                if ix >= 0 && ix < iw {
-                    buf[kx * c..(kx + 1) * c].copy_from_slice(&input[at(ix)..at(ix) + c]);
-                }
-            }
-            put(&buf[..quads * 4], q0, group);
+        }
+        return;
+    }
+    // Outside taps and the row's padding as the zero point: 0 once widened.
+    let mut buf = [a.in_zp as i8; MAX_UNALIGNED_ROW];
+    for kx in 0..w.k_w as usize {
+        let ix = ix0 + (kx * w.dilation as usize) as isize;
+        if ix >= 0 && ix < iw {
+            buf[kx * c..(kx + 1) * c].copy_from_slice(&input[at(ix)..at(ix) + c]);
         }
     }
+    put(&buf[..quads * 4], 0, dst);
 }
 
 /// `src` (whole quads) as i16 `x - zp`, each quad reordered x0 x2 x1 x3,
@@ -217,6 +250,21 @@ fn put_quads(src: &[i8], zp: i32, dst: &mut [i16], width: usize) {
             for (d, i) in d.iter_mut().zip([0, 2, 1, 3]) {
                 *d = (s[i] as i32 - zp) as i16;
             }
+        }
+    }
+}
+
+/// A group's kernel row from four direct runs (`starts`, `quads` quads
+/// each) into `dst`, its `4 * LANES * quads` values.
+fn put_rows4(input: &[i8], starts: [usize; LANES], quads: usize, zp: i32, dst: &mut [i16]) {
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    {
+        dsp::put_rows4(input, starts, quads, zp, dst);
+    }
+    #[cfg(not(all(target_arch = "arm", feature = "dsp")))]
+    {
+        for (r, &s) in starts.iter().enumerate() {
+            put_quads(&input[s..s + quads * 4], zp, &mut dst[r * 4..], LANES);
         }
     }
 }
@@ -381,6 +429,56 @@ mod dsp {
                 2 => group2(p, w, quads),
                 _ => group1(p, w, quads),
             }
+        }
+    }
+
+    /// [`super::put_rows4`]: the four lanes' quads in turn, 6 instructions
+    /// each, the stores sequential.
+    pub(super) fn put_rows4(
+        input: &[i8],
+        starts: [usize; LANES],
+        quads: usize,
+        zp: i32,
+        dst: &mut [i16],
+    ) {
+        let end = starts.iter().max().map_or(0, |&s| s + 4 * quads);
+        if quads == 0 || end > input.len() || dst.len() < 4 * LANES * quads {
+            return;
+        }
+        let z = zp as i16 as u16 as u32;
+        let p = input.as_ptr();
+        macro_rules! lane {
+            ($s:literal) => {
+                concat!(
+                    "ldr {v}, [{",
+                    $s,
+                    "}], #4\n",
+                    "sxtb16 {a}, {v}\n",
+                    "sxtb16 {v}, {v}, ror #8\n",
+                    "ssub16 {a}, {a}, {zz}\n",
+                    "ssub16 {v}, {v}, {zz}\n",
+                    "strd {a}, {v}, [{d}], #8\n",
+                )
+            };
+        }
+        // SAFETY: each lane reads `quads` words from its start, within
+        // `input` (checked above); the stores fill `dst`'s first
+        // `4 * LANES * quads` values in order, word-aligned (the group's
+        // rows start on 32 bytes), as STRD needs.
+        unsafe {
+            asm!(
+                concat!("2:\n", lane!("s0"), lane!("s1"), lane!("s2"), lane!("s3"), "subs {n}, {n}, #1\nbne 2b"),
+                s0 = inout(reg) p.add(starts[0]) => _,
+                s1 = inout(reg) p.add(starts[1]) => _,
+                s2 = inout(reg) p.add(starts[2]) => _,
+                s3 = inout(reg) p.add(starts[3]) => _,
+                d = inout(reg) dst.as_mut_ptr() => _,
+                n = inout(reg) quads => _,
+                zz = in(reg) z | (z << 16),
+                v = out(reg) _,
+                a = out(reg) _,
+                options(nostack),
+            );
         }
     }
 
