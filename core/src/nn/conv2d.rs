@@ -5,7 +5,8 @@
 //! and the block runs against every weight row: i16 patches (input minus its
 //! zero point, padding as 0) through [`mac_rows`](super::dot::mac_rows), or on
 //! the VNNI paths u8 patches (input + 128, padding `in_zp + 128`) through
-//! [`mac_rows_bytes`](super::dot::mac_rows_bytes).
+//! [`mac_rows_bytes`](super::dot::mac_rows_bytes). The Cortex-M DSP path
+//! runs its own layout of interleaved pixel groups ([`super::interleave`]).
 
 use super::dot::{
     Isa, block_rows, byte_patch_stride, gather, gather_bytes, gathers_in_layout, mac_rows_bytes,
