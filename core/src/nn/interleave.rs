@@ -151,7 +151,26 @@ fn pack_weights<'w>(weights: &[i8], row: usize, padded: usize, words: &'w mut [i
 /// straight from the input, lane by lane elsewhere (edges, padding).
 fn fill_group(a: &ConvArgs, input: &[i8], first: usize, width: usize, group: &mut [i16]) {
     let quads = row_len(a.input, &a.window) / 4;
-    for ky in 0..a.window.k_h as usize {
+    let k_h = a.window.k_h as usize;
+    if width == LANES {
+        // Every row of every lane inside: the rows are one input row apart.
+        let top = core::array::from_fn(|r| direct_run(a, input, first + r, 0));
+        let bottom: [_; LANES] = core::array::from_fn(|r| direct_run(a, input, first + r, k_h - 1));
+        let below = bottom.iter().all(Option::is_some);
+        if let ([Some(s0), Some(s1), Some(s2), Some(s3)], true) = (top, below) {
+            let step = a.input.w as usize * a.input.c as usize;
+            for (ky, dst) in group
+                .chunks_exact_mut(quads * LANES * 4)
+                .take(k_h)
+                .enumerate()
+            {
+                let starts = [s0, s1, s2, s3].map(|s| s + ky * step);
+                put_rows4(input, starts, quads, a.in_zp, dst);
+            }
+            return;
+        }
+    }
+    for ky in 0..k_h {
         let dst = &mut group[ky * quads * width * 4..(ky + 1) * quads * width * 4];
         let runs = core::array::from_fn(|r| direct_run(a, input, first + r, ky));
         if let (LANES, [Some(s0), Some(s1), Some(s2), Some(s3)]) = (width, runs) {

@@ -10,7 +10,7 @@
 
 use super::dot::Isa;
 use super::{Act, ChannelParams};
-use crate::fixed::{Multiplier, rdbpot, requantize_to_i8};
+use crate::fixed::{Multiplier, requantize_to_i8};
 
 /// Decoded per-channel parameters: `[bias | m0 | shift]`, `cout` words each.
 #[derive(Clone, Copy, Debug)]
@@ -107,15 +107,24 @@ fn requant_rows_narrow(
     out: &mut [i8],
 ) {
     let (lo, hi) = (act.min as i32, act.max as i32);
-    let params = || t.bias.iter().zip(t.m0).zip(t.shift);
-    for (row_acc, row_out) in acc.chunks(cout).zip(out.chunks_mut(cout)) {
-        for ((o, &a), ((&b, &m0), &s)) in row_out.iter_mut().zip(row_acc).zip(params()) {
+    let whole = acc.len() / cout.max(1) * cout;
+    let params = t.bias.iter().zip(t.m0).zip(t.shift).take(cout);
+    // Channel by channel, so its parameters and rounding mask stay in registers.
+    for (c, ((&b, &m0), &s)) in params.enumerate() {
+        let e = s.unsigned_abs() & 31;
+        let mask = ((1u32 << e) - 1) as i32;
+        let column = acc[c..whole].iter().step_by(cout);
+        for (o, &a) in out[c..whole].iter_mut().step_by(cout).zip(column) {
             let x = a.saturating_add(b);
             // floor((x m0 + 2^30) / 2^31): gemmlowp's nudged rounding, both signs.
             let r = ((x as i64 * m0 as i64 + (1 << 30)) >> 31) as i32;
-            let v = rdbpot(r, s.unsigned_abs()).saturating_add(zp);
-            *o = v.clamp(lo, hi) as i8;
+            // rdbpot(r, e), its mask hoisted.
+            let q = (r >> e) + i32::from(r & mask > (mask >> 1) + i32::from(r < 0));
+            *o = q.saturating_add(zp).clamp(lo, hi) as i8;
         }
+    }
+    for (c, (o, &a)) in out[whole..].iter_mut().zip(&acc[whole..]).enumerate() {
+        *o = t.scalar(c, a, zp, act);
     }
 }
 
