@@ -13,6 +13,7 @@ use super::dot::{
     Isa, block_rows, gather, mac_gathered, mac_rows_taps, reads_weight_sums, takes_tap_patches,
     weight_sums,
 };
+use super::interleave;
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
 use super::{MAX_DOT_LEN, NnError, check_len, check_rows};
@@ -106,6 +107,23 @@ pub fn conv_transpose2d_s8_rows(
 ) -> Result<(), NnError> {
     let full = a.output.elems()?;
     conv_transpose_check(a, input.len(), weights.len(), full, scratch.len())?;
+    let groups = interleave::takes_phase_groups(isa, a.input.c as usize);
+    run_rows(isa, groups, a, input, weights, rows, output, scratch)
+}
+
+/// [`conv_transpose2d_s8_rows`] once checked; `groups`: the output phases
+/// in interleaved groups (the DSP path's, where the window allows).
+#[allow(clippy::too_many_arguments)]
+fn run_rows(
+    isa: Isa,
+    groups: bool,
+    a: &ConvTransposeArgs,
+    input: &[i8],
+    weights: &[i8],
+    rows: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [i32],
+) -> Result<(), NnError> {
     let (cin, cout) = (a.input.c as usize, a.output.c as usize);
     let row_len = a.output.w as usize * cout;
     check_rows(&rows, a.output.h as usize, row_len, output.len())?;
@@ -123,9 +141,14 @@ pub fn conv_transpose2d_s8_rows(
         && phase_taps(&a.window)
             // Two phase patches (n * cin each) fit the block of cin-long ones.
             .is_some_and(|n| block >= 2 * n && n * cout * cin <= PHASE_WEIGHT_BYTES);
+    let groups = groups
+        && phase_taps(&a.window)
+            .is_some_and(|n| 2 * patch_words.len() >= interleave::LANES * n * cin);
     for oy in rows.clone() {
         let work = (&mut *patch_words, &mut *tap_acc);
-        if phases {
+        if groups {
+            row_by_phase_groups(a, input, weights, oy, work.0, row_acc)?;
+        } else if phases {
             row_by_phases(isa, a, input, weights, oy, work, row_acc)?;
         } else {
             row_by_taps(isa, a, input, (weights, wsum), oy, block, work, row_acc)?;
@@ -242,19 +265,7 @@ fn row_by_phases(
     let src_x = |ox, kx| phase_source(ox, kx, sw, dil, w.pad_left as usize, iw);
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
     for phase in 0..sw.min(ow) {
-        // This phase's taps: their weight blocks, and (ky, kx) to find the input.
-        let mut offs = [0usize; MAX_PHASE_TAPS];
-        let mut kyx = [(0usize, 0usize); MAX_PHASE_TAPS];
-        let mut n = 0;
-        for ky in (0..w.k_h as usize).filter(|&ky| src_y(ky).is_some()) {
-            for kx in (0..w.k_w as usize).filter(|&kx| src_x(phase, kx).is_some()) {
-                if n == MAX_PHASE_TAPS {
-                    return Err(NnError::Param);
-                }
-                (offs[n], kyx[n]) = ((ky * w.k_w as usize + kx) * cout * cin, (ky, kx));
-                n += 1;
-            }
-        }
+        let PhaseTaps { offs, kyx, n } = phase_taps_of(a, oy, phase)?;
         let columns = (phase..ow).step_by(sw);
         if n == 0 {
             columns.for_each(|ox| row_acc[ox * cout..(ox + 1) * cout].fill(0));
@@ -286,6 +297,92 @@ fn row_by_phases(
             for (p, &ox) in done[..np].iter().enumerate() {
                 row_acc[ox * cout..(ox + 1) * cout]
                     .copy_from_slice(&tap_acc[p * cout..(p + 1) * cout]);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// One output phase's taps: their weight blocks' offsets and `(ky, kx)`.
+struct PhaseTaps {
+    offs: [usize; MAX_PHASE_TAPS],
+    kyx: [(usize, usize); MAX_PHASE_TAPS],
+    n: usize,
+}
+
+/// The taps that output row `oy`'s columns of phase `phase` meet.
+fn phase_taps_of(a: &ConvTransposeArgs, oy: usize, phase: usize) -> Result<PhaseTaps, NnError> {
+    let (cin, cout) = (a.input.c as usize, a.output.c as usize);
+    let w = &a.window;
+    let (sw, dil) = (w.stride_w as usize, w.dilation as usize);
+    let (ih, iw) = (a.input.h as usize, a.input.w as usize);
+    let src_y = |ky| phase_source(oy, ky, w.stride_h as usize, dil, w.pad_top as usize, ih);
+    let src_x = |kx| phase_source(phase, kx, sw, dil, w.pad_left as usize, iw);
+    let mut t = PhaseTaps {
+        offs: [0; MAX_PHASE_TAPS],
+        kyx: [(0, 0); MAX_PHASE_TAPS],
+        n: 0,
+    };
+    for ky in (0..w.k_h as usize).filter(|&ky| src_y(ky).is_some()) {
+        for kx in (0..w.k_w as usize).filter(|&kx| src_x(kx).is_some()) {
+            if t.n == MAX_PHASE_TAPS {
+                return Err(NnError::Param);
+            }
+            t.offs[t.n] = (ky * w.k_w as usize + kx) * cout * cin;
+            t.kyx[t.n] = (ky, kx);
+            t.n += 1;
+        }
+    }
+    Ok(t)
+}
+
+/// [`row_by_phases`] for the DSP path: four output columns of a phase at a
+/// time in the interleaved layout of [`interleave`], their taps' input
+/// pixels as segments of one patch, each channel's taps' weight rows read
+/// in place (no scatter-add, no reordering pass, no tail: `cin` is whole quads).
+fn row_by_phase_groups(
+    a: &ConvTransposeArgs,
+    input: &[i8],
+    weights: &[i8],
+    oy: usize,
+    patch_words: &mut [i32],
+    row_acc: &mut [i32],
+) -> Result<(), NnError> {
+    let (cin, cout) = (a.input.c as usize, a.output.c as usize);
+    let (ow, iw, ih) = (a.output.w as usize, a.input.w as usize, a.input.h as usize);
+    let w = &a.window;
+    let (sw, dil) = (w.stride_w as usize, w.dilation as usize);
+    let src_y = |ky| phase_source(oy, ky, w.stride_h as usize, dil, w.pad_top as usize, ih);
+    let src_x = |ox, kx| phase_source(ox, kx, sw, dil, w.pad_left as usize, iw);
+    let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
+    for phase in 0..sw.min(ow) {
+        let PhaseTaps { offs, kyx, n } = phase_taps_of(a, oy, phase)?;
+        let mut columns = (phase..ow).step_by(sw).peekable();
+        let group = patches
+            .get_mut(..interleave::LANES * n * cin)
+            .ok_or(NnError::ScratchTooSmall)?;
+        while columns.peek().is_some() {
+            let mut ox = [0usize; interleave::LANES];
+            let width = ox
+                .iter_mut()
+                .zip(columns.by_ref())
+                .map(|(o, x)| *o = x)
+                .count();
+            for (r, &x) in ox[..width].iter().enumerate() {
+                for (t, &(ky, kx)) in kyx[..n].iter().enumerate() {
+                    let src = match (src_y(ky).flatten(), src_x(x, kx).flatten()) {
+                        (Some(iy), Some(ix)) => Ok(&input[(iy * iw + ix) * cin..][..cin]),
+                        _ => Err(cin / 4),
+                    };
+                    interleave::put_lane(group, (r, width), t * cin / 4, src, a.in_zp);
+                }
+            }
+            for c in 0..cout {
+                let row = &weights[c * cin..];
+                let sums = interleave::mac_group_segments(group, width, row, &offs[..n], cin);
+                for (&x, s) in ox[..width].iter().zip(sums) {
+                    row_acc[x * cout + c] = s;
+                }
             }
         }
     }
@@ -440,6 +537,32 @@ mod tests {
                 conv_transpose2d_s8(isa, &args, x, wq, &mut got, &mut scratch).unwrap();
                 prop_assert_eq!(&got, &want, "{:?}", isa);
             }
+        }
+
+        /// The DSP path's interleaved phase groups (on the host: their
+        /// portable twin) equal the tap-by-tap scalar path, any share of rows.
+        #[test]
+        fn phase_groups_equal_the_tap_by_tap_scalar(h in 1u16..7, w in 1u16..7, cin4 in 1u16..5, cout in 1u16..7,
+            k in 1u8..6, s in 1u8..4, p in 0u8..3, from in 0usize..6, seed in any::<u64>()) {
+            let win = Window::square(k, s, p);
+            let mut rng = Lcg(seed);
+            let case = Case::draw(&mut rng, Dims::new(h, w, 4 * cin4), win, cout);
+            prop_assume!(case.is_some(), "the window does not fit the input");
+            let Case { d, o, qin, wq } = case.unwrap();
+            prop_assume!(phase_taps(&win).is_some(), "too many taps per phase");
+            let bias: std::vec::Vec<f64> = (0..cout).map(|_| rng.unit() * 0.3).collect();
+            let params = wq.channel_params(&bias, qin.scale, 0.02 + rng.unit() as f32 * 0.05);
+            let args = ConvTransposeArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: 2,
+                params: ChannelParams::new(&params).unwrap(), act: Act::relu(2) };
+            let (x, wq) = (&qin.q, &wq.q);
+            let mut scratch = std::vec![0; conv_transpose_scratch_len(d, &win, o)];
+            let mut want = std::vec![0; o.elems().unwrap()];
+            conv_transpose2d_s8(Isa::Scalar, &args, x, wq, &mut want, &mut scratch).unwrap();
+            let (oh, row) = (o.h as usize, o.w as usize * cout as usize);
+            let rows = from.min(oh)..oh;
+            let mut got = std::vec![0; rows.len() * row];
+            run_rows(Isa::Scalar, true, &args, x, wq, rows.clone(), &mut got, &mut scratch).unwrap();
+            prop_assert_eq!(&got[..], &want[rows.start * row..]);
         }
     }
 }

@@ -32,6 +32,12 @@ pub fn applies(isa: Isa, input: Dims, window: &Window, cout: usize) -> bool {
     isa == Isa::Dsp && isa.available() && fits(input, window, cout)
 }
 
+/// Whether a transposed convolution on `cin` channels runs its output
+/// phases on this path: the DSP ISA, and `cin` whole quads.
+pub fn takes_phase_groups(isa: Isa, cin: usize) -> bool {
+    isa == Isa::Dsp && isa.available() && cin > 0 && cin.is_multiple_of(4)
+}
+
 /// The shapes [`conv_rows`] takes: rows that are quads or short enough to
 /// compose, and a scratch that holds a block beside the packed weights.
 pub(crate) fn fits(input: Dims, window: &Window, cout: usize) -> bool {
@@ -302,7 +308,7 @@ fn mac_block(
         let width = LANES.min(np - g);
         let group = &patches[g * plen..(g + width) * plen];
         for (c, w) in weights.chunks_exact(plen).take(cout).enumerate() {
-            let sums = mac_group(group, width, w);
+            let sums = mac_group(group, width, w, [0; LANES]);
             for (r, s) in sums.into_iter().take(width).enumerate() {
                 acc[(g + r) * cout + c] = s;
             }
@@ -310,21 +316,25 @@ fn mac_block(
     }
 }
 
-/// One group of `width` lanes against one weight row (`w.len()` values,
-/// whole quads; `group` holds `width * w.len()` values).
-fn mac_group(group: &[i16], width: usize, w: &[i8]) -> [i32; LANES] {
+/// `sums` plus one group of `width` lanes against one weight row (`w.len()`
+/// values, whole quads; `group` holds `width * w.len()` values, and starts
+/// on a word for the DSP kernel's LDRD). Returns `sums` unchanged where the
+/// lengths disagree.
+fn mac_group(group: &[i16], width: usize, w: &[i8], sums: [i32; LANES]) -> [i32; LANES] {
     let quads = w.len() / 4;
-    debug_assert!(group.len() >= width * quads * 4);
+    if width == 0 || width > LANES || group.len() < width * quads * 4 {
+        return sums;
+    }
     #[cfg(all(target_arch = "arm", feature = "dsp"))]
     {
         // SAFETY: `group` holds `width * quads` quads and `w` `quads`
-        // (checked by `conv_rows`' caller); the group starts on a word
-        // boundary (plen is a multiple of 4 and the scratch is i32), as LDRD needs.
-        unsafe { dsp::mac_group(group.as_ptr(), width, w.as_ptr(), quads) }
+        // (checked above); the callers' groups start on a word boundary
+        // (their lengths are multiples of 4 i16 and the scratch is i32).
+        unsafe { dsp::mac_group(group.as_ptr(), width, w.as_ptr(), quads, sums) }
     }
     #[cfg(not(all(target_arch = "arm", feature = "dsp")))]
     {
-        let mut sums = [0i32; LANES];
+        let mut sums = sums;
         for (q, wq) in w.chunks_exact(4).enumerate() {
             for (r, s) in sums.iter_mut().enumerate().take(width) {
                 let x = &group[(q * width + r) * 4..][..4];
@@ -334,6 +344,45 @@ fn mac_group(group: &[i16], width: usize, w: &[i8]) -> [i32; LANES] {
             }
         }
         sums
+    }
+}
+
+/// One group of `width` lanes whose patches are segments of `seg` values
+/// (a transposed convolution's taps of one output phase), against a weight
+/// row in pieces: segment `t` against `weights[offs[t]..][..seg]`.
+pub(crate) fn mac_group_segments(
+    group: &[i16],
+    width: usize,
+    weights: &[i8],
+    offs: &[usize],
+    seg: usize,
+) -> [i32; LANES] {
+    let mut sums = [0; LANES];
+    for (t, &o) in offs.iter().enumerate() {
+        let (Some(w), Some(g)) = (weights.get(o..o + seg), group.get(t * seg * width..)) else {
+            return sums;
+        };
+        sums = mac_group(g, width, w, sums);
+    }
+    sums
+}
+
+/// Lane `r` of a group of `width` lanes from quad `q` on: `src` (whole
+/// quads) as `x - zp`, or `zeros` quads of 0.
+pub(crate) fn put_lane(
+    group: &mut [i16],
+    (r, width): (usize, usize),
+    q: usize,
+    src: Result<&[i8], usize>,
+    zp: i32,
+) {
+    match src {
+        Ok(src) => put_quads(src, zp, &mut group[(q * width + r) * 4..], width),
+        Err(zeros) => {
+            for q in q..q + zeros {
+                group[(q * width + r) * 4..][..4].fill(0);
+            }
+        }
     }
 }
 
@@ -371,12 +420,17 @@ mod dsp {
 
     /// `$name(p, w, quads)`: a group of as many lanes as accumulators named.
     macro_rules! group_kernel {
-        ($name:ident, $($acc:ident),+) => {
+        ($name:ident, $(($acc:ident, $i:literal)),+) => {
             /// # Safety
             /// `p` word-aligned, holding the group's quads; `w` `4 * quads` i8.
             #[inline(always)]
-            unsafe fn $name(mut p: *const i16, mut w: *const i8, quads: usize) -> [i32; LANES] {
-                $(let mut $acc = 0i32;)+
+            unsafe fn $name(
+                mut p: *const i16,
+                mut w: *const i8,
+                quads: usize,
+                init: [i32; LANES],
+            ) -> [i32; LANES] {
+                $(let mut $acc = init[$i];)+
                 if quads % 2 == 1 {
                     // SAFETY: one quad of each lane and one weight word, within the caller's bounds.
                     unsafe {
@@ -417,19 +471,17 @@ mod dsp {
                     }
                 }
                 let _ = (p, w);
-                let mut out = [0i32; LANES];
-                for (o, a) in out.iter_mut().zip([$($acc),+]) {
-                    *o = a;
-                }
+                let mut out = init;
+                $(out[$i] = $acc;)+
                 out
             }
         };
     }
 
-    group_kernel!(group1, a0);
-    group_kernel!(group2, a0, a1);
-    group_kernel!(group3, a0, a1, a2);
-    group_kernel!(group4, a0, a1, a2, a3);
+    group_kernel!(group1, (a0, 0));
+    group_kernel!(group2, (a0, 0), (a1, 1));
+    group_kernel!(group3, (a0, 0), (a1, 1), (a2, 2));
+    group_kernel!(group4, (a0, 0), (a1, 1), (a2, 2), (a3, 3));
 
     /// # Safety
     /// As [`group4`], for `width` lanes (1 to [`LANES`]).
@@ -439,14 +491,15 @@ mod dsp {
         width: usize,
         w: *const i8,
         quads: usize,
+        sums: [i32; LANES],
     ) -> [i32; LANES] {
         // SAFETY: per the caller.
         unsafe {
             match width {
-                4 => group4(p, w, quads),
-                3 => group3(p, w, quads),
-                2 => group2(p, w, quads),
-                _ => group1(p, w, quads),
+                4 => group4(p, w, quads, sums),
+                3 => group3(p, w, quads, sums),
+                2 => group2(p, w, quads, sums),
+                _ => group1(p, w, quads, sums),
             }
         }
     }
