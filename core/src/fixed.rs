@@ -144,6 +144,23 @@ pub fn requantize(acc: i32, m: Multiplier) -> i32 {
     rdbpot(srdhm(shifted, m.m0), right)
 }
 
+/// Whether [`requantize_narrow`] gives [`requantize`]'s integers for `m`:
+/// no left shift and no SRDHM saturation case (every multiplier below 1).
+#[inline(always)]
+pub fn is_narrow(m: Multiplier) -> bool {
+    m.shift <= 0 && m.m0 != i32::MIN
+}
+
+/// [`requantize`] where [`is_narrow`] holds: SRDHM as one 64-bit
+/// multiply-add and shift (`floor((acc m0 + 2^30) / 2^31)`, gemmlowp's
+/// nudged rounding for both signs), then [`rdbpot`]. Half the Cortex-M4
+/// instructions of the general rule's 64-bit clamp and division.
+#[inline(always)]
+pub fn requantize_narrow(acc: i32, m: Multiplier) -> i32 {
+    let r = ((acc as i64 * m.m0 as i64 + (1 << 30)) >> 31) as i32;
+    rdbpot(r, m.shift.unsigned_abs())
+}
+
 /// Requantize, add the output zero point and clamp to `[lo, hi]`.
 #[inline(always)]
 pub fn requantize_to_i8(acc: i32, m: Multiplier, zero_point: i32, lo: i8, hi: i8) -> i8 {
@@ -251,6 +268,13 @@ mod tests {
             if let Some(m) = Multiplier::from_f64(x) {
                 prop_assert!(m.is_valid(), "{:?}", m);
             }
+        }
+
+        #[test]
+        fn narrow_requantize_equals_the_general_rule(acc in any::<i32>(), m0 in any::<i32>(), shift in -31i32..=0) {
+            let m = Multiplier { m0, shift };
+            prop_assume!(is_narrow(m), "i32::MIN mantissa");
+            prop_assert_eq!(requantize_narrow(acc, m), requantize(acc, m));
         }
 
         #[test]

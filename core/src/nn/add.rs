@@ -5,7 +5,7 @@
 
 use super::dot::Isa;
 use super::{Act, NnError, check_len};
-use crate::fixed::{Multiplier, requantize};
+use crate::fixed::{Multiplier, is_narrow, requantize, requantize_narrow};
 
 /// Parameters of an addition.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -101,17 +101,37 @@ fn scalar_add(p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) {
     // Each input's rescaled term depends on its int8 value alone: tabulate
     // both (exactly the values the formula gives) and pay one requantization
     // per element instead of three.
+    // The narrow rule gives the same integers for multipliers below 1 at
+    // half the cost (the Cortex-M4 spends most of an addition on them).
+    let rescale = |x: i32, m: Multiplier| {
+        if is_narrow(m) {
+            requantize_narrow(x, m)
+        } else {
+            requantize(x, m)
+        }
+    };
     let mut ta = [0i32; 256];
     let mut tb = [0i32; 256];
     for (i, (x, y)) in ta.iter_mut().zip(tb.iter_mut()).enumerate() {
         let q = i as i32 - 128;
-        *x = requantize((q - p.a_zp) << p.left_shift, p.a_mult);
-        *y = requantize((q - p.b_zp) << p.left_shift, p.b_mult);
+        *x = rescale((q - p.a_zp) << p.left_shift, p.a_mult);
+        *y = rescale((q - p.b_zp) << p.left_shift, p.b_mult);
     }
-    for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
-        let sum = ta[(x as i32 + 128) as usize].saturating_add(tb[(y as i32 + 128) as usize]);
-        let v = requantize(sum, p.out_mult).saturating_add(p.out_zp);
-        *o = v.clamp(p.act.min as i32, p.act.max as i32) as i8;
+    let (lo, hi) = (p.act.min as i32, p.act.max as i32);
+    let sums = a.iter().zip(b).map(|(&x, &y)| {
+        ta[(x as i32 + 128) as usize].saturating_add(tb[(y as i32 + 128) as usize])
+    });
+    if is_narrow(p.out_mult) {
+        for (o, sum) in out.iter_mut().zip(sums) {
+            let v = requantize_narrow(sum, p.out_mult).saturating_add(p.out_zp);
+            *o = v.clamp(lo, hi) as i8;
+        }
+    } else {
+        for (o, sum) in out.iter_mut().zip(sums) {
+            *o = requantize(sum, p.out_mult)
+                .saturating_add(p.out_zp)
+                .clamp(lo, hi) as i8;
+        }
     }
 }
 

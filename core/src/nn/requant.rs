@@ -116,9 +116,8 @@ fn requant_rows_narrow(
         let column = acc[c..whole].iter().step_by(cout);
         for (o, &a) in out[c..whole].iter_mut().step_by(cout).zip(column) {
             let x = a.saturating_add(b);
-            // floor((x m0 + 2^30) / 2^31): gemmlowp's nudged rounding, both signs.
+            // requantize_narrow, its rounding mask hoisted.
             let r = ((x as i64 * m0 as i64 + (1 << 30)) >> 31) as i32;
-            // rdbpot(r, e), its mask hoisted.
             let q = (r >> e) + i32::from(r & mask > (mask >> 1) + i32::from(r < 0));
             *o = q.saturating_add(zp).clamp(lo, hi) as i8;
         }
