@@ -107,7 +107,7 @@ pub fn conv_transpose2d_s8_rows(
 ) -> Result<(), NnError> {
     let full = a.output.elems()?;
     conv_transpose_check(a, input.len(), weights.len(), full, scratch.len())?;
-    let groups = interleave::takes_phase_groups(isa, a.input.c as usize);
+    let groups = interleave::takes_groups(isa, a.input.c as usize);
     run_rows(isa, groups, a, input, weights, rows, output, scratch)
 }
 

@@ -32,9 +32,9 @@ pub fn applies(isa: Isa, input: Dims, window: &Window, cout: usize) -> bool {
     isa == Isa::Dsp && isa.available() && fits(input, window, cout)
 }
 
-/// Whether a transposed convolution on `cin` channels runs its output
-/// phases on this path: the DSP ISA, and `cin` whole quads.
-pub fn takes_phase_groups(isa: Isa, cin: usize) -> bool {
+/// Whether rows of `cin` values (a linear layer's, a transposed
+/// convolution's taps) run on this path: the DSP ISA, and `cin` whole quads.
+pub fn takes_groups(isa: Isa, cin: usize) -> bool {
     isa == Isa::Dsp && isa.available() && cin > 0 && cin.is_multiple_of(4)
 }
 
@@ -292,6 +292,33 @@ fn put_rows4(input: &[i8], starts: [usize; LANES], quads: usize, zp: i32, dst: &
             put_quads(&input[s..s + quads * 4], zp, &mut dst[r * 4..], LANES);
         }
     }
+}
+
+/// Accumulators `acc[p * cout + c]` of `rows` (each `cin` values, whole
+/// quads, as many as `words` holds) against the `cout` weight rows of
+/// `cin`: the rows gathered into interleaved groups in `words`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn mac_rows_grouped<'r>(
+    words: &mut [i32],
+    rows: impl ExactSizeIterator<Item = &'r [i8]>,
+    cin: usize,
+    zp: i32,
+    weights: &[i8],
+    cout: usize,
+    acc: &mut [i32],
+) -> Result<(), NnError> {
+    let np = rows.len();
+    let patches: &mut [i16] = bytemuck::cast_slice_mut(words);
+    if np * cin > patches.len() || acc.len() < np * cout || weights.len() < cout * cin {
+        return Err(NnError::BufferSize);
+    }
+    for (p, row) in rows.enumerate() {
+        let (g, r) = (p / LANES * LANES, p % LANES);
+        let width = LANES.min(np - g);
+        put_lane(&mut patches[g * cin..], (r, width), 0, Ok(row), zp);
+    }
+    mac_block(patches, np, cin, weights, cout, acc);
+    Ok(())
 }
 
 /// Accumulators `acc[p * cout + c]` of the block's `np` patches against the
@@ -636,6 +663,28 @@ mod tests {
             let mut got = std::vec![0i8; pixels.len() * c];
             conv_rows(&args, &qin.q, &wq.q, pixels.clone(), &mut got, &mut scratch).unwrap();
             prop_assert_eq!(&got[..], &want[pixels.start * c..]);
+        }
+    }
+
+    proptest! {
+        /// Rows gathered into groups (a linear layer's DSP path; on the
+        /// host its portable twin) give the scalar multiply-accumulate's sums.
+        #[test]
+        fn grouped_rows_match_the_scalar_sums(np in 1usize..33, quads in 1usize..20, cout in 1usize..9, seed in any::<u64>()) {
+            let cin = 4 * quads;
+            let mut rng = Lcg(seed);
+            let zp = rng.range(-128, 127) as i32;
+            let x: Vec<i8> = (0..np * cin).map(|_| rng.range(-128, 127) as i8).collect();
+            let w: Vec<i8> = (0..cout * cin).map(|_| rng.range(-127, 127) as i8).collect();
+            let mut words = std::vec![0i32; (np * cin).div_ceil(2)];
+            let mut got = std::vec![0i32; np * cout];
+            mac_rows_grouped(&mut words, x.chunks_exact(cin), cin, zp, &w, cout, &mut got).unwrap();
+            for (p, row) in x.chunks_exact(cin).enumerate() {
+                for (c, wr) in w.chunks_exact(cin).enumerate() {
+                    let want: i32 = row.iter().zip(wr).map(|(&a, &b)| (a as i32 - zp) * b as i32).sum();
+                    prop_assert_eq!(got[p * cout + c], want, "row {} channel {}", p, c);
+                }
+            }
         }
     }
 

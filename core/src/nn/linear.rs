@@ -5,6 +5,7 @@
 //! more than 256 levels.
 
 use super::dot::{Isa, block_rows, mac_gathered, reads_weight_sums, weight_sums};
+use super::interleave;
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len, check_rows};
 use crate::fixed::requantize;
@@ -136,22 +137,27 @@ pub fn linear_rows<O: LinearOut>(
     }
     let (table, acc) = rest.split_at_mut(requant_table_len(a.cout));
     let table = RequantTable::decode(&a.params, table);
+    let groups = interleave::takes_groups(isa, a.cin);
     let mut r = rows.start;
     while r < rows.end {
         let np = block.min(rows.end - r);
         let block_rows = input[r * a.cin..(r + np) * a.cin].chunks_exact(a.cin);
         let (cin, zp) = (a.cin, a.in_zp);
-        mac_gathered(
-            isa,
-            patch_words,
-            block_rows,
-            cin,
-            zp,
-            weights,
-            wsum,
-            a.cout,
-            acc,
-        )?;
+        if groups {
+            interleave::mac_rows_grouped(patch_words, block_rows, cin, zp, weights, a.cout, acc)?;
+        } else {
+            mac_gathered(
+                isa,
+                patch_words,
+                block_rows,
+                cin,
+                zp,
+                weights,
+                wsum,
+                a.cout,
+                acc,
+            )?;
+        }
         let at = (r - rows.start) * a.cout;
         let acc = &acc[..np * a.cout];
         O::emit(isa, a, acc, &table, &mut output[at..at + acc.len()]);
