@@ -113,13 +113,16 @@ fn requant_rows_narrow(
     for (c, ((&b, &m0), &s)) in params.enumerate() {
         let e = s.unsigned_abs() & 31;
         let mask = ((1u32 << e) - 1) as i32;
-        let column = acc[c..whole].iter().step_by(cout);
-        for (o, &a) in out[c..whole].iter_mut().step_by(cout).zip(column) {
+        let half = mask >> 1;
+        let (acc, out) = (&acc[..whole], &mut out[..whole]);
+        let mut i = c;
+        while let (Some(&a), Some(o)) = (acc.get(i), out.get_mut(i)) {
             let x = a.saturating_add(b);
             // requantize_narrow, its rounding mask hoisted.
             let r = ((x as i64 * m0 as i64 + (1 << 30)) >> 31) as i32;
-            let q = (r >> e) + i32::from(r & mask > (mask >> 1) + i32::from(r < 0));
+            let q = (r >> e) + i32::from(r & mask > half + i32::from(r < 0));
             *o = q.saturating_add(zp).clamp(lo, hi) as i8;
+            i += cout;
         }
     }
     for (c, (o, &a)) in out[whole..].iter_mut().zip(&acc[whole..]).enumerate() {
