@@ -38,17 +38,63 @@ pub fn max_pool_s8(
                         continue;
                     }
                     let px = &input[(iy as usize * input_dims.w as usize + ix as usize) * c..][..c];
-                    for (o, &x) in out.iter_mut().zip(px) {
-                        *o = (*o).max(x);
-                    }
+                    max_into(out, px);
                 }
             }
-            for o in out.iter_mut() {
-                *o = (*o).clamp(act.min, act.max);
+            if (act.min, act.max) != (i8::MIN, i8::MAX) {
+                for o in out.iter_mut() {
+                    *o = (*o).clamp(act.min, act.max);
+                }
             }
         }
     }
     Ok(())
+}
+
+/// `out[i] = max(out[i], x[i])`; on the Cortex-M DSP path four lanes at a
+/// time (SSUB8 then SEL), where the per-byte loop costs ~8 instructions.
+fn max_into(out: &mut [i8], x: &[i8]) {
+    let n = out.len().min(x.len());
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    let n = {
+        let words = n & !3;
+        dsp::max_words(&mut out[..words], &x[..words]);
+        for (o, &x) in out[words..n].iter_mut().zip(&x[words..n]) {
+            *o = (*o).max(x);
+        }
+        0
+    };
+    for (o, &x) in out[..n].iter_mut().zip(&x[..n]) {
+        *o = (*o).max(x);
+    }
+}
+
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+mod dsp {
+    /// `out = max(out, x)` bytewise, signed, a word at a time (lengths
+    /// equal, multiples of 4).
+    pub(super) fn max_words(out: &mut [i8], x: &[i8]) {
+        for (o, x) in out.chunks_exact_mut(4).zip(x.chunks_exact(4)) {
+            // SAFETY: both chunks hold 4 bytes; unaligned word access is
+            // allowed on Armv7E-M.
+            unsafe {
+                let a = core::ptr::read_unaligned(o.as_ptr() as *const u32);
+                let b = core::ptr::read_unaligned(x.as_ptr() as *const u32);
+                let m: u32;
+                // SSUB8 sets each byte's GE flag where a >= b; SEL takes those from a.
+                core::arch::asm!(
+                    "ssub8 {t}, {a}, {b}",
+                    "sel {m}, {a}, {b}",
+                    a = in(reg) a,
+                    b = in(reg) b,
+                    t = out(reg) _,
+                    m = lateout(reg) m,
+                    options(pure, nomem, nostack),
+                );
+                core::ptr::write_unaligned(o.as_mut_ptr() as *mut u32, m);
+            }
+        }
+    }
 }
 
 /// Largest pixel count global average pooling accepts (keeps the i32 sum exact).
