@@ -334,37 +334,55 @@ fn mac_block(
     for g in (0..np).step_by(LANES) {
         let width = LANES.min(np - g);
         let group = &patches[g * plen..(g + width) * plen];
-        for (c, w) in weights.chunks_exact(plen).take(cout).enumerate() {
-            let sums = mac_group(group, width, w, [0; LANES]);
-            for (r, s) in sums.into_iter().take(width).enumerate() {
-                acc[(g + r) * cout + c] = s;
-            }
+        let rows = weights.chunks_exact(plen).take(cout);
+        // The width chosen once per group, not per channel.
+        match width {
+            4 => mac_channels::<4>(group, rows, &mut acc[g * cout..], cout),
+            3 => mac_channels::<3>(group, rows, &mut acc[g * cout..], cout),
+            2 => mac_channels::<2>(group, rows, &mut acc[g * cout..], cout),
+            _ => mac_channels::<1>(group, rows, &mut acc[g * cout..], cout),
         }
     }
 }
 
-/// `sums` plus one group of `width` lanes against one weight row (`w.len()`
-/// values, whole quads; `group` holds `width * w.len()` values, and starts
+/// A group of `W` lanes against every weight row: `acc[r * cout + c]`.
+fn mac_channels<'w, const W: usize>(
+    group: &[i16],
+    rows: impl Iterator<Item = &'w [i8]>,
+    acc: &mut [i32],
+    cout: usize,
+) {
+    for (c, w) in rows.enumerate() {
+        let sums = mac_group_w::<W>(group, w, [0; LANES]);
+        for (r, &s) in sums.iter().take(W).enumerate() {
+            acc[r * cout + c] = s;
+        }
+    }
+}
+
+/// `sums` plus one group of `W` lanes (1 to [`LANES`]) against one weight row (`w.len()`
+/// values, whole quads; `group` holds `W * w.len()` values, and starts
 /// on a word for the DSP kernel's LDRD). Returns `sums` unchanged where the
 /// lengths disagree.
-fn mac_group(group: &[i16], width: usize, w: &[i8], sums: [i32; LANES]) -> [i32; LANES] {
+#[inline(always)]
+fn mac_group_w<const W: usize>(group: &[i16], w: &[i8], sums: [i32; LANES]) -> [i32; LANES] {
     let quads = w.len() / 4;
-    if width == 0 || width > LANES || group.len() < width * quads * 4 {
+    if W == 0 || W > LANES || group.len() < W * quads * 4 {
         return sums;
     }
     #[cfg(all(target_arch = "arm", feature = "dsp"))]
     {
-        // SAFETY: `group` holds `width * quads` quads and `w` `quads`
+        // SAFETY: `group` holds `W * quads` quads and `w` `quads`
         // (checked above); the callers' groups start on a word boundary
         // (their lengths are multiples of 4 i16 and the scratch is i32).
-        unsafe { dsp::mac_group(group.as_ptr(), width, w.as_ptr(), quads, sums) }
+        unsafe { dsp::mac_group::<W>(group.as_ptr(), w.as_ptr(), quads, sums) }
     }
     #[cfg(not(all(target_arch = "arm", feature = "dsp")))]
     {
         let mut sums = sums;
         for (q, wq) in w.chunks_exact(4).enumerate() {
-            for (r, s) in sums.iter_mut().enumerate().take(width) {
-                let x = &group[(q * width + r) * 4..][..4];
+            for (r, s) in sums.iter_mut().enumerate().take(W) {
+                let x = &group[(q * W + r) * 4..][..4];
                 for (&x, i) in x.iter().zip([0, 2, 1, 3]) {
                     *s = s.wrapping_add(x as i32 * wq[i] as i32);
                 }
@@ -384,12 +402,28 @@ pub(crate) fn mac_group_segments(
     offs: &[usize],
     seg: usize,
 ) -> [i32; LANES] {
+    match width {
+        4 => segments_w::<4>(group, weights, offs, seg),
+        3 => segments_w::<3>(group, weights, offs, seg),
+        2 => segments_w::<2>(group, weights, offs, seg),
+        1 => segments_w::<1>(group, weights, offs, seg),
+        _ => [0; LANES],
+    }
+}
+
+/// [`mac_group_segments`] for `W` lanes.
+fn segments_w<const W: usize>(
+    group: &[i16],
+    weights: &[i8],
+    offs: &[usize],
+    seg: usize,
+) -> [i32; LANES] {
     let mut sums = [0; LANES];
     for (t, &o) in offs.iter().enumerate() {
-        let (Some(w), Some(g)) = (weights.get(o..o + seg), group.get(t * seg * width..)) else {
+        let (Some(w), Some(g)) = (weights.get(o..o + seg), group.get(t * seg * W..)) else {
             return sums;
         };
-        sums = mac_group(g, width, w, sums);
+        sums = mac_group_w::<W>(g, w, sums);
     }
     sums
 }
@@ -511,18 +545,17 @@ mod dsp {
     group_kernel!(group4, (a0, 0), (a1, 1), (a2, 2), (a3, 3));
 
     /// # Safety
-    /// As [`group4`], for `width` lanes (1 to [`LANES`]).
+    /// As [`group4`], for `W` lanes (1 to [`LANES`]).
     #[inline(always)]
-    pub(super) unsafe fn mac_group(
+    pub(super) unsafe fn mac_group<const W: usize>(
         p: *const i16,
-        width: usize,
         w: *const i8,
         quads: usize,
         sums: [i32; LANES],
     ) -> [i32; LANES] {
         // SAFETY: per the caller.
         unsafe {
-            match width {
+            match W {
                 4 => group4(p, w, quads, sums),
                 3 => group3(p, w, quads, sums),
                 2 => group2(p, w, quads, sums),
