@@ -106,27 +106,148 @@ fn requant_rows_narrow(
     act: Act,
     out: &mut [i8],
 ) {
-    let (lo, hi) = (act.min as i32, act.max as i32);
     let whole = acc.len() / cout.max(1) * cout;
     let params = t.bias.iter().zip(t.m0).zip(t.shift).take(cout);
+    let (acc_rows, out_rows) = (&acc[..whole], &mut out[..whole]);
     // Channel by channel, so its parameters and rounding mask stay in registers.
     for (c, ((&b, &m0), &s)) in params.enumerate() {
         let e = s.unsigned_abs() & 31;
-        let mask = ((1u32 << e) - 1) as i32;
-        let half = mask >> 1;
-        let (acc, out) = (&acc[..whole], &mut out[..whole]);
-        let mut i = c;
-        while let (Some(&a), Some(o)) = (acc.get(i), out.get_mut(i)) {
-            let x = a.saturating_add(b);
-            // requantize_narrow, its rounding mask hoisted.
-            let r = ((x as i64 * m0 as i64 + (1 << 30)) >> 31) as i32;
-            let q = (r >> e) + i32::from(r & mask > half + i32::from(r < 0));
-            *o = q.saturating_add(zp).clamp(lo, hi) as i8;
-            i += cout;
-        }
+        let ch = Narrow {
+            bias: b,
+            m0,
+            e,
+            mask: ((1u32 << e) - 1) as i32,
+        };
+        narrow_column(
+            acc_rows,
+            out_rows,
+            c,
+            cout,
+            ch,
+            [zp, act.min as i32, act.max as i32],
+        );
     }
     for (c, (o, &a)) in out[whole..].iter_mut().zip(&acc[whole..]).enumerate() {
         *o = t.scalar(c, a, zp, act);
+    }
+}
+
+/// One channel's narrow parameters: bias, mantissa, right shift and its
+/// rounding mask `2^e - 1`.
+#[derive(Clone, Copy)]
+struct Narrow {
+    bias: i32,
+    m0: i32,
+    e: u32,
+    mask: i32,
+}
+
+/// Channel `c`'s column of whole rows of `cout`: `out[i] = clamp(zp +
+/// requantize_narrow(acc[i] + bias))` for `i = c, c + cout, ...`;
+/// `k = [zp, lo, hi]`.
+fn narrow_column(acc: &[i32], out: &mut [i8], c: usize, cout: usize, ch: Narrow, k: [i32; 3]) {
+    let rows = acc.len().min(out.len()) / cout.max(1);
+    if c >= cout || rows == 0 {
+        return;
+    }
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    {
+        // SAFETY: `rows` rows of `cout` lie within both slices and `c < cout`.
+        unsafe {
+            dsp::narrow_column(
+                acc.as_ptr().add(c),
+                out.as_mut_ptr().add(c),
+                rows,
+                cout,
+                ch,
+                &k,
+            )
+        };
+    }
+    #[cfg(not(all(target_arch = "arm", feature = "dsp")))]
+    {
+        let [zp, lo, hi] = k;
+        let half = ch.mask >> 1;
+        for r in 0..rows {
+            let i = r * cout + c;
+            let x = acc[i].saturating_add(ch.bias);
+            // requantize_narrow, its rounding mask hoisted.
+            let r = ((x as i64 * ch.m0 as i64 + (1 << 30)) >> 31) as i32;
+            let q = (r >> ch.e) + i32::from(r & ch.mask > half + i32::from(r < 0));
+            out[i] = q.saturating_add(zp).clamp(lo, hi) as i8;
+        }
+    }
+}
+
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+mod dsp {
+    use super::Narrow;
+
+    /// [`super::narrow_column`] on the Cortex-M4: 29 instructions an
+    /// output (LLVM's loop spilled to ~40).
+    ///
+    /// # Safety
+    /// `acc` and `out` point at `rows` values `cout` apart, readable and
+    /// writable.
+    pub(super) unsafe fn narrow_column(
+        acc: *const i32,
+        out: *mut i8,
+        rows: usize,
+        cout: usize,
+        ch: Narrow,
+        k: &[i32; 3],
+    ) {
+        // SAFETY: per the caller; `k` is three readable words.
+        unsafe {
+            core::arch::asm!(
+                "2:",
+                "ldr {x}, [{pa}]",
+                "add {pa}, {pa}, {sa}",
+                "qadd {x}, {x}, {b}",
+                // floor((x m0 + 2^30) / 2^31)
+                "mov {rl}, #0x40000000",
+                "mov {rh}, #0",
+                "smlal {rl}, {rh}, {x}, {m0}",
+                "lsr {rl}, {rl}, #31",
+                "orr {x}, {rl}, {rh}, lsl #1",
+                // rounding divide by 2^e, half away from zero
+                "and {rl}, {x}, {mask}",
+                "lsr {rh}, {mask}, #1",
+                "add {rh}, {rh}, {x}, lsr #31",
+                "asr {x}, {x}, {e}",
+                "cmp {rl}, {rh}",
+                "it gt",
+                "addgt {x}, {x}, #1",
+                // + zero point (saturating), clamp to [lo, hi]
+                "ldr {rl}, [{kp}]",
+                "qadd {x}, {x}, {rl}",
+                "ldr {rl}, [{kp}, #4]",
+                "cmp {x}, {rl}",
+                "it lt",
+                "movlt {x}, {rl}",
+                "ldr {rl}, [{kp}, #8]",
+                "cmp {x}, {rl}",
+                "it gt",
+                "movgt {x}, {rl}",
+                "strb {x}, [{po}]",
+                "add {po}, {po}, {sa}, lsr #2",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                pa = inout(reg) acc => _,
+                po = inout(reg) out => _,
+                n = inout(reg) rows => _,
+                sa = in(reg) 4 * cout,
+                b = in(reg) ch.bias,
+                m0 = in(reg) ch.m0,
+                e = in(reg) ch.e,
+                mask = in(reg) ch.mask,
+                kp = in(reg) k.as_ptr(),
+                x = out(reg) _,
+                rl = out(reg) _,
+                rh = out(reg) _,
+                options(nostack),
+            );
+        }
     }
 }
 
