@@ -239,24 +239,39 @@ fn fill_row(
         return;
     }
     let at = |ix: isize| ((iy * iw + ix) as usize) * c;
+    let k_w = w.k_w as isize;
+    // Without dilation the taps inside the image are one run of the input.
+    let (lo, hi) = if w.dilation == 1 {
+        ((-ix0).clamp(0, k_w), (iw - ix0).clamp(0, k_w))
+    } else {
+        (0, 0)
+    };
+    let run = (lo < hi).then(|| &input[at(ix0 + lo)..at(ix0 + hi)]);
     if c.is_multiple_of(4) {
-        for kx in 0..w.k_w as usize {
-            let ix = ix0 + (kx * w.dilation as usize) as isize;
-            let q = kx * c / 4;
-            if ix >= 0 && ix < iw {
-                put(&input[at(ix)..at(ix) + c], q, dst);
-            } else {
-                zero(dst, q..q + c / 4);
+        for kx in 0..k_w {
+            let ix = ix0 + kx * w.dilation as isize;
+            let q = kx as usize * c / 4;
+            match run {
+                Some(run) if kx == lo => put(run, q, dst),
+                Some(_) if kx > lo && kx < hi => {}
+                _ if ix >= 0 && ix < iw => put(&input[at(ix)..at(ix) + c], q, dst),
+                _ => zero(dst, q..q + c / 4),
             }
         }
         return;
     }
     // Outside taps and the row's padding as the zero point: 0 once widened.
     let mut buf = [a.in_zp as i8; MAX_UNALIGNED_ROW];
-    for kx in 0..w.k_w as usize {
-        let ix = ix0 + (kx * w.dilation as usize) as isize;
-        if ix >= 0 && ix < iw {
-            buf[kx * c..(kx + 1) * c].copy_from_slice(&input[at(ix)..at(ix) + c]);
+    match run {
+        Some(run) => buf[lo as usize * c..hi as usize * c].copy_from_slice(run),
+        None => {
+            for kx in 0..k_w {
+                let ix = ix0 + kx * w.dilation as isize;
+                if ix >= 0 && ix < iw {
+                    let o = kx as usize * c;
+                    buf[o..o + c].copy_from_slice(&input[at(ix)..at(ix) + c]);
+                }
+            }
         }
     }
     put(&buf[..quads * 4], 0, dst);
