@@ -183,8 +183,8 @@ fn narrow_column(acc: &[i32], out: &mut [i8], c: usize, cout: usize, ch: Narrow,
 mod dsp {
     use super::Narrow;
 
-    /// [`super::narrow_column`] on the Cortex-M4: 29 instructions an
-    /// output (LLVM's loop spilled to ~40).
+    /// [`super::narrow_column`] on the Cortex-M4: 23 to 31 instructions
+    /// an output by the clamp (LLVM's loop spilled to ~40).
     ///
     /// # Safety
     /// `acc` and `out` point at `rows` values `cout` apart, readable and
@@ -197,56 +197,64 @@ mod dsp {
         ch: Narrow,
         k: &[i32; 3],
     ) {
-        // SAFETY: per the caller; `k` is three readable words.
-        unsafe {
-            core::arch::asm!(
-                "2:",
-                "ldr {x}, [{pa}]",
-                "add {pa}, {pa}, {sa}",
-                "qadd {x}, {x}, {b}",
-                // floor((x m0 + 2^30) / 2^31)
-                "mov {rl}, #0x40000000",
-                "mov {rh}, #0",
-                "smlal {rl}, {rh}, {x}, {m0}",
-                "lsr {rl}, {rl}, #31",
-                "orr {x}, {rl}, {rh}, lsl #1",
-                // rounding divide by 2^e, half away from zero
-                "and {rl}, {x}, {mask}",
-                "lsr {rh}, {mask}, #1",
-                "add {rh}, {rh}, {x}, lsr #31",
-                "asr {x}, {x}, {e}",
-                "cmp {rl}, {rh}",
-                "it gt",
-                "addgt {x}, {x}, #1",
-                // + zero point (saturating), clamp to [lo, hi]
-                "ldr {rl}, [{kp}]",
-                "qadd {x}, {x}, {rl}",
-                "ldr {rl}, [{kp}, #4]",
-                "cmp {x}, {rl}",
-                "it lt",
-                "movlt {x}, {rl}",
-                "ldr {rl}, [{kp}, #8]",
-                "cmp {x}, {rl}",
-                "it gt",
-                "movgt {x}, {rl}",
-                "strb {x}, [{po}]",
-                "add {po}, {po}, {sa}, lsr #2",
-                "subs {n}, {n}, #1",
-                "bne 2b",
-                pa = inout(reg) acc => _,
-                po = inout(reg) out => _,
-                n = inout(reg) rows => _,
-                sa = in(reg) 4 * cout,
-                b = in(reg) ch.bias,
-                m0 = in(reg) ch.m0,
-                e = in(reg) ch.e,
-                mask = in(reg) ch.mask,
-                kp = in(reg) k.as_ptr(),
-                x = out(reg) _,
-                rl = out(reg) _,
-                rh = out(reg) _,
-                options(nostack),
-            );
+        // One loop per clamp: none beyond int8 (SSAT), a lower bound (ReLU),
+        // or both.
+        macro_rules! column {
+            ($clamp:expr) => {
+                // SAFETY: per the caller; `k` is three readable words.
+                unsafe {
+                    core::arch::asm!(
+                        "2:",
+                        "ldr {x}, [{pa}]",
+                        "add {pa}, {pa}, {sa}",
+                        "qadd {x}, {x}, {b}",
+                        // floor((x m0 + 2^30) / 2^31)
+                        "mov {rl}, #0x40000000",
+                        "mov {rh}, #0",
+                        "smlal {rl}, {rh}, {x}, {m0}",
+                        "lsr {rl}, {rl}, #31",
+                        "orr {x}, {rl}, {rh}, lsl #1",
+                        // rounding divide by 2^e, half away from zero
+                        "and {rl}, {x}, {mask}",
+                        "lsr {rh}, {mask}, #1",
+                        "add {rh}, {rh}, {x}, lsr #31",
+                        "asr {x}, {x}, {e}",
+                        "cmp {rl}, {rh}",
+                        "it gt",
+                        "addgt {x}, {x}, #1",
+                        // + zero point (saturating), then the clamp
+                        "ldr {rl}, [{kp}]",
+                        "qadd {x}, {x}, {rl}",
+                        "ssat {x}, #8, {x}",
+                        $clamp,
+                        "strb {x}, [{po}]",
+                        "add {po}, {po}, {sa}, lsr #2",
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        pa = inout(reg) acc => _,
+                        po = inout(reg) out => _,
+                        n = inout(reg) rows => _,
+                        sa = in(reg) 4 * cout,
+                        b = in(reg) ch.bias,
+                        m0 = in(reg) ch.m0,
+                        e = in(reg) ch.e,
+                        mask = in(reg) ch.mask,
+                        kp = in(reg) k.as_ptr(),
+                        x = out(reg) _,
+                        rl = out(reg) _,
+                        rh = out(reg) _,
+                        options(nostack),
+                    );
+                }
+            };
+        }
+        match (k[1] <= -128, k[2] >= 127) {
+            (true, true) => column!(""),
+            (false, true) => column!("ldr {rl}, [{kp}, #4]\ncmp {x}, {rl}\nit lt\nmovlt {x}, {rl}"),
+            _ => column!(concat!(
+                "ldr {rl}, [{kp}, #4]\ncmp {x}, {rl}\nit lt\nmovlt {x}, {rl}\n",
+                "ldr {rl}, [{kp}, #8]\ncmp {x}, {rl}\nit gt\nmovgt {x}, {rl}"
+            )),
         }
     }
 }
