@@ -110,14 +110,27 @@ fn scalar_add(p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) {
             requantize(x, m)
         }
     };
-    let mut ta = [0i32; 256];
-    let mut tb = [0i32; 256];
+    // `a`'s terms, then `b`'s: one table, so the DSP loop indexes both from
+    // one base register.
+    let mut t = [0i32; 512];
+    let (ta, tb) = t.split_at_mut(256);
     for (i, (x, y)) in ta.iter_mut().zip(tb.iter_mut()).enumerate() {
         let q = i as i32 - 128;
         *x = rescale((q - p.a_zp) << p.left_shift, p.a_mult);
         *y = rescale((q - p.b_zp) << p.left_shift, p.b_mult);
     }
     let (lo, hi) = (p.act.min as i32, p.act.max as i32);
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    {
+        if is_narrow(p.out_mult) {
+            let n = out.len().min(a.len()).min(b.len());
+            // SAFETY: `n` values of `a`, `b` and `out`; indices into `t`
+            // are `x + 128` and `y + 384` for int8 `x`, `y`, within 512.
+            unsafe { dsp::add_narrow(&a[..n], &b[..n], &t, p, &mut out[..n]) };
+            return;
+        }
+    }
+    let (ta, tb) = t.split_at(256);
     let sums = a.iter().zip(b).map(|(&x, &y)| {
         ta[(x as i32 + 128) as usize].saturating_add(tb[(y as i32 + 128) as usize])
     });
@@ -131,6 +144,89 @@ fn scalar_add(p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) {
             *o = requantize(sum, p.out_mult)
                 .saturating_add(p.out_zp)
                 .clamp(lo, hi) as i8;
+        }
+    }
+}
+
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+mod dsp {
+    use super::AddArgs;
+
+    /// [`super::scalar_add`]'s loop for a narrow output multiplier: the two
+    /// table lookups, the saturating sum, `requantize_narrow`, the zero
+    /// point and the clamp in ~27 instructions a value (LLVM's: ~36).
+    ///
+    /// # Safety
+    /// `a`, `b` and `out` are equally long; `t` is the 512-word table.
+    pub(super) unsafe fn add_narrow(
+        a: &[i8],
+        b: &[i8],
+        t: &[i32; 512],
+        p: &AddArgs,
+        out: &mut [i8],
+    ) {
+        let n = out.len();
+        if n == 0 {
+            return;
+        }
+        let m = p.out_mult;
+        let e = m.shift.unsigned_abs() & 31;
+        let mask = ((1u32 << e) - 1) as i32;
+        let k = [p.out_zp, p.act.min as i32, p.act.max as i32];
+        // SAFETY: per the caller; `k` is three readable words.
+        unsafe {
+            core::arch::asm!(
+                "2:",
+                "ldrsb {x}, [{pa}], #1",
+                "ldrsb {y}, [{pb}], #1",
+                "add {x}, {x}, #128",
+                "add {y}, {y}, #384",
+                "ldr {x}, [{t}, {x}, lsl #2]",
+                "ldr {y}, [{t}, {y}, lsl #2]",
+                "qadd {x}, {x}, {y}",
+                // floor((x m0 + 2^30) / 2^31)
+                "mov {y}, #0x40000000",
+                "mov {rh}, #0",
+                "smlal {y}, {rh}, {x}, {m0}",
+                "lsr {y}, {y}, #31",
+                "orr {x}, {y}, {rh}, lsl #1",
+                // rounding divide by 2^e, half away from zero
+                "and {y}, {x}, {mask}",
+                "lsr {rh}, {mask}, #1",
+                "add {rh}, {rh}, {x}, lsr #31",
+                "asr {x}, {x}, {e}",
+                "cmp {y}, {rh}",
+                "it gt",
+                "addgt {x}, {x}, #1",
+                // + zero point (saturating), clamp to [lo, hi]
+                "ldr {y}, [{kp}]",
+                "qadd {x}, {x}, {y}",
+                "ssat {x}, #8, {x}",
+                "ldr {y}, [{kp}, #4]",
+                "cmp {x}, {y}",
+                "it lt",
+                "movlt {x}, {y}",
+                "ldr {y}, [{kp}, #8]",
+                "cmp {x}, {y}",
+                "it gt",
+                "movgt {x}, {y}",
+                "strb {x}, [{po}], #1",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                pa = inout(reg) a.as_ptr() => _,
+                pb = inout(reg) b.as_ptr() => _,
+                po = inout(reg) out.as_mut_ptr() => _,
+                n = inout(reg) n => _,
+                t = in(reg) t.as_ptr(),
+                m0 = in(reg) m.m0,
+                e = in(reg) e,
+                mask = in(reg) mask,
+                kp = in(reg) k.as_ptr(),
+                x = out(reg) _,
+                y = out(reg) _,
+                rh = out(reg) _,
+                options(nostack),
+            );
         }
     }
 }

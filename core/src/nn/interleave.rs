@@ -111,13 +111,15 @@ pub(crate) fn conv_rows(
     };
     let table = RequantTable::decode(&a.params, table);
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
+    // The edge lanes' composed rows, zeroed once per call (1 KiB of stack).
+    let mut bufs = [[0i8; EDGE_ROW]; LANES];
     let mut n = pixels.start;
     while n < pixels.end {
         let np = block.min(pixels.end - n);
         for g in (0..np).step_by(LANES) {
             let width = LANES.min(np - g);
             let group = &mut patches[g * plen..(g + width) * plen];
-            fill_group(a, input, n + g, width, group);
+            fill_group(a, input, (n + g, width), group, &mut bufs);
         }
         mac_block(patches, np, plen, weights, cout, acc);
         let o = n - pixels.start;
@@ -155,7 +157,13 @@ fn pack_weights<'w>(weights: &[i8], row: usize, padded: usize, words: &'w mut [i
 /// The group of `width` lanes from output pixel `first` (row-major): kernel
 /// row by kernel row, all four lanes in one pass where each reads its row
 /// straight from the input, lane by lane elsewhere (edges, padding).
-fn fill_group(a: &ConvArgs, input: &[i8], first: usize, width: usize, group: &mut [i16]) {
+fn fill_group(
+    a: &ConvArgs,
+    input: &[i8],
+    (first, width): (usize, usize),
+    group: &mut [i16],
+    bufs: &mut [[i8; EDGE_ROW]; LANES],
+) {
     let quads = row_len(a.input, &a.window) / 4;
     let k_h = a.window.k_h as usize;
     if width == LANES {
@@ -170,17 +178,28 @@ fn fill_group(a: &ConvArgs, input: &[i8], first: usize, width: usize, group: &mu
                 .take(k_h)
                 .enumerate()
             {
-                let starts = [s0, s1, s2, s3].map(|s| s + ky * step);
-                put_rows4(input, starts, quads, a.in_zp, dst);
+                let rows = [s0, s1, s2, s3].map(|s| &input[s + ky * step..][..quads * 4]);
+                put_rows4(rows, quads, a.in_zp, dst);
             }
             return;
         }
     }
     for ky in 0..k_h {
         let dst = &mut group[ky * quads * width * 4..(ky + 1) * quads * width * 4];
-        let runs = core::array::from_fn(|r| direct_run(a, input, first + r, ky));
-        if let (LANES, [Some(s0), Some(s1), Some(s2), Some(s3)]) = (width, runs) {
-            put_rows4(input, [s0, s1, s2, s3], quads, a.in_zp, dst);
+        let runs: [_; LANES] = core::array::from_fn(|r| direct_run(a, input, first + r, ky));
+        if width == LANES && quads * 4 <= EDGE_ROW {
+            // Rows that leave the image composed with the zero point (0 once
+            // widened), so the group still goes in one pass.
+            for (r, (run, buf)) in runs.iter().zip(bufs.iter_mut()).enumerate() {
+                if run.is_none() {
+                    compose_row(a, input, first + r, ky, &mut buf[..quads * 4]);
+                }
+            }
+            let rows = core::array::from_fn(|r| match runs[r] {
+                Some(s) => &input[s..s + quads * 4],
+                None => &bufs[r][..quads * 4],
+            });
+            put_rows4(rows, quads, a.in_zp, dst);
             continue;
         }
         for (r, run) in runs.into_iter().take(width).enumerate() {
@@ -188,6 +207,42 @@ fn fill_group(a: &ConvArgs, input: &[i8], first: usize, width: usize, group: &mu
                 Some(s) => put_quads(&input[s..s + quads * 4], a.in_zp, &mut dst[r * 4..], width),
                 None => fill_row(a, input, first + r, ky, (r, width), dst),
             }
+        }
+    }
+}
+
+/// Longest kernel row (bytes) a group composes on the stack for its edge
+/// lanes (four of them: 1 KiB).
+const EDGE_ROW: usize = 256;
+
+/// Kernel row `ky` of output pixel `p` as int8 into `buf` (its padded
+/// length): the taps inside the image, the zero point elsewhere.
+fn compose_row(a: &ConvArgs, input: &[i8], p: usize, ky: usize, buf: &mut [i8]) {
+    let (d, w) = (a.input, &a.window);
+    let (iw, c) = (d.w as isize, d.c as usize);
+    let ow = a.output.w as usize;
+    let (oy, ox) = (p / ow, p % ow);
+    buf.fill(a.in_zp as i8);
+    let iy = (oy * w.stride_h as usize + ky * w.dilation as usize) as isize - w.pad_top as isize;
+    if iy < 0 || iy >= d.h as isize {
+        return;
+    }
+    let ix0 = (ox * w.stride_w as usize) as isize - w.pad_left as isize;
+    let at = |ix: isize| ((iy * iw + ix) as usize) * c;
+    if w.dilation == 1 {
+        // The taps inside the image are one run of the input.
+        let k_w = w.k_w as isize;
+        let (lo, hi) = ((-ix0).clamp(0, k_w), (iw - ix0).clamp(0, k_w));
+        if lo < hi {
+            let (l, h) = (lo as usize * c, hi as usize * c);
+            buf[l..h].copy_from_slice(&input[at(ix0 + lo)..at(ix0 + hi)]);
+        }
+        return;
+    }
+    for kx in 0..w.k_w as usize {
+        let ix = ix0 + (kx * w.dilation as usize) as isize;
+        if ix >= 0 && ix < iw {
+            buf[kx * c..(kx + 1) * c].copy_from_slice(&input[at(ix)..at(ix) + c]);
         }
     }
 }
@@ -294,17 +349,17 @@ fn put_quads(src: &[i8], zp: i32, dst: &mut [i16], width: usize) {
     }
 }
 
-/// A group's kernel row from four direct runs (`starts`, `quads` quads
-/// each) into `dst`, its `4 * LANES * quads` values.
-fn put_rows4(input: &[i8], starts: [usize; LANES], quads: usize, zp: i32, dst: &mut [i16]) {
+/// A group's kernel row from four lanes' rows (`quads` quads each, at
+/// least) into `dst`, its `4 * LANES * quads` values.
+fn put_rows4(rows: [&[i8]; LANES], quads: usize, zp: i32, dst: &mut [i16]) {
     #[cfg(all(target_arch = "arm", feature = "dsp"))]
     {
-        dsp::put_rows4(input, starts, quads, zp, dst);
+        dsp::put_rows4(rows, quads, zp, dst);
     }
     #[cfg(not(all(target_arch = "arm", feature = "dsp")))]
     {
-        for (r, &s) in starts.iter().enumerate() {
-            put_quads(&input[s..s + quads * 4], zp, &mut dst[r * 4..], LANES);
+        for (r, row) in rows.iter().enumerate() {
+            put_quads(&row[..quads * 4], zp, &mut dst[r * 4..], LANES);
         }
     }
 }
@@ -581,19 +636,12 @@ mod dsp {
 
     /// [`super::put_rows4`]: the four lanes' quads in turn, 6 instructions
     /// each, the stores sequential.
-    pub(super) fn put_rows4(
-        input: &[i8],
-        starts: [usize; LANES],
-        quads: usize,
-        zp: i32,
-        dst: &mut [i16],
-    ) {
-        let end = starts.iter().max().map_or(0, |&s| s + 4 * quads);
-        if quads == 0 || end > input.len() || dst.len() < 4 * LANES * quads {
+    pub(super) fn put_rows4(rows: [&[i8]; LANES], quads: usize, zp: i32, dst: &mut [i16]) {
+        let short = rows.iter().any(|r| r.len() < 4 * quads);
+        if quads == 0 || short || dst.len() < 4 * LANES * quads {
             return;
         }
         let z = zp as i16 as u16 as u32;
-        let p = input.as_ptr();
         macro_rules! lane {
             ($s:literal) => {
                 concat!(
@@ -608,17 +656,16 @@ mod dsp {
                 )
             };
         }
-        // SAFETY: each lane reads `quads` words from its start, within
-        // `input` (checked above); the stores fill `dst`'s first
+        // SAFETY: each lane reads `quads` words of its row (checked above); the stores fill `dst`'s first
         // `4 * LANES * quads` values in order, word-aligned (the group's
         // rows start on 32 bytes), as STRD needs.
         unsafe {
             asm!(
                 concat!("2:\n", lane!("s0"), lane!("s1"), lane!("s2"), lane!("s3"), "subs {n}, {n}, #1\nbne 2b"),
-                s0 = inout(reg) p.add(starts[0]) => _,
-                s1 = inout(reg) p.add(starts[1]) => _,
-                s2 = inout(reg) p.add(starts[2]) => _,
-                s3 = inout(reg) p.add(starts[3]) => _,
+                s0 = inout(reg) rows[0].as_ptr() => _,
+                s1 = inout(reg) rows[1].as_ptr() => _,
+                s2 = inout(reg) rows[2].as_ptr() => _,
+                s3 = inout(reg) rows[3].as_ptr() => _,
                 d = inout(reg) dst.as_mut_ptr() => _,
                 n = inout(reg) quads => _,
                 zz = in(reg) z | (z << 16),

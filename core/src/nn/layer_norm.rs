@@ -11,7 +11,7 @@
 //! `gamma_c = gamma / (s_out 2^12)`.
 
 use super::{ChannelParams, NnError, check_len};
-use crate::fixed::{DivU64, isqrt_u64, requantize};
+use crate::fixed::{DivU64, is_narrow, isqrt_u64, requantize, requantize_narrow};
 
 /// Fraction bits of `t` (and of `eps_c2`).
 const T_FRAC_BITS: u32 = 8;
@@ -84,9 +84,12 @@ pub fn layer_norm_s8(a: &LayerNormArgs, input: &[i8], output: &mut [i8]) -> Resu
             let nq = if num >= 0 { q } else { -q };
             let nq = nq.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
             let (beta, gamma) = a.params.get(ch);
-            let v = requantize(nq, gamma)
-                .saturating_add(beta)
-                .saturating_add(a.out_zp);
+            let scaled = if is_narrow(gamma) {
+                requantize_narrow(nq, gamma)
+            } else {
+                requantize(nq, gamma)
+            };
+            let v = scaled.saturating_add(beta).saturating_add(a.out_zp);
             *o = v.clamp(-128, 127) as i8;
         }
     }
