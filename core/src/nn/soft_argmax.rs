@@ -28,18 +28,32 @@ pub fn soft_argmax_s8(
     if !mult.is_valid() || dims.pixels() > MAX_HEATMAP_PIXELS {
         return Err(NnError::Param);
     }
+    if dims.pixels() == 0 {
+        // No pixel to weigh (and no row to walk).
+        return Err(NnError::Shape);
+    }
     check_len(input.len(), dims.elems()?)?;
     check_len(out.len(), 2 * k)?;
     let (w, h) = (dims.w as u64, dims.h as u64);
+    // `max - v` is 0..=255: its exponentials once, not a requantization
+    // per pixel.
+    let mut exp = [0u32; 256];
+    for (d, e) in exp.iter_mut().enumerate() {
+        *e = table.get(exp_index(d as i32, mult));
+    }
     for ch in 0..k {
         let max = input.iter().skip(ch).step_by(k).copied().max().unwrap_or(0) as i32;
         let (mut s, mut sx, mut sy) = (0u64, 0u64, 0u64);
-        for (p, &v) in input.iter().skip(ch).step_by(k).enumerate() {
-            let e = table.get(exp_index(max - v as i32, mult)) as u64;
-            let (y, x) = (p as u64 / w, p as u64 % w);
-            s += e;
-            sx += e * (2 * x + 1);
-            sy += e * (2 * y + 1);
+        for (y, row) in input.chunks(w as usize * k).enumerate() {
+            let (mut rs, mut rx) = (0u64, 0u64);
+            for (x, px) in row.chunks_exact(k).enumerate() {
+                let e = exp[(max - px[ch] as i32) as usize & 255] as u64;
+                rs += e;
+                rx += e * (2 * x as u64 + 1);
+            }
+            s += rs;
+            sx += rx;
+            sy += rs * (2 * y as u64 + 1);
         }
         // s >= table[0] > 0 (the maximum's own entry).
         // 128-bit so the shifted numerator cannot overflow for any accepted size.
