@@ -7,7 +7,7 @@
 //! zero point -128 (TFLite's softmax output) from [`softmax_s8`].
 
 use super::{NnError, check_len};
-use crate::fixed::{DivU64, Multiplier, requantize};
+use crate::fixed::{DivU64, Multiplier, is_narrow, requantize, requantize_narrow};
 
 /// Entries of an exponential table.
 pub const EXP_TABLE_LEN: usize = 256;
@@ -61,7 +61,12 @@ pub const DEFAULT_EXP_RANGE: f64 = 12.0;
 /// Table index of a non-negative logit gap.
 #[inline(always)]
 pub(crate) fn exp_index(gap: i32, mult: Multiplier) -> usize {
-    requantize(gap, mult).clamp(0, EXP_TABLE_LEN as i32 - 1) as usize
+    let i = if is_narrow(mult) {
+        requantize_narrow(gap, mult)
+    } else {
+        requantize(gap, mult)
+    };
+    i.clamp(0, EXP_TABLE_LEN as i32 - 1) as usize
 }
 
 /// Softmax of `logits` into Q15 probabilities `probs` (same length).
