@@ -141,7 +141,11 @@ fn run_rows(
         && phase_taps(&a.window)
             // Two phase patches (n * cin each) fit the block of cin-long ones.
             .is_some_and(|n| block >= 2 * n && n * cout * cin <= PHASE_WEIGHT_BYTES);
+    // A phase with fewer columns than a group has lanes runs tap by tap
+    // (measured: its partial groups lose to the long dot products there).
+    let columns = (a.output.w as usize).div_ceil(a.window.stride_w.max(1) as usize);
     let groups = groups
+        && columns >= interleave::LANES
         && phase_taps(&a.window)
             .is_some_and(|n| 2 * patch_words.len() >= interleave::LANES * n * cin);
     for oy in rows.clone() {
@@ -542,7 +546,7 @@ mod tests {
         /// The DSP path's interleaved phase groups (on the host: their
         /// portable twin) equal the tap-by-tap scalar path, any share of rows.
         #[test]
-        fn phase_groups_equal_the_tap_by_tap_scalar(h in 1u16..7, w in 1u16..7, cin4 in 1u16..5, cout in 1u16..7,
+        fn phase_groups_equal_the_tap_by_tap_scalar(h in 1u16..7, w in 1u16..13, cin4 in 1u16..5, cout in 1u16..7,
             k in 1u8..6, s in 1u8..4, p in 0u8..3, from in 0usize..6, seed in any::<u64>()) {
             let win = Window::square(k, s, p);
             let mut rng = Lcg(seed);

@@ -168,10 +168,21 @@ fn fill_group(
     let k_h = a.window.k_h as usize;
     if width == LANES {
         // Every row of every lane inside: the rows are one input row apart.
-        let top = core::array::from_fn(|r| direct_run(a, input, first + r, 0));
-        let bottom: [_; LANES] = core::array::from_fn(|r| direct_run(a, input, first + r, k_h - 1));
-        let below = bottom.iter().all(Option::is_some);
-        if let ([Some(s0), Some(s1), Some(s2), Some(s3)], true) = (top, below) {
+        // Lanes of one output row lie between the first and the last.
+        let ow = a.output.w as usize;
+        let corners = (first / ow == (first + LANES - 1) / ow).then(|| {
+            let run = |p, ky| direct_run(a, input, p, ky);
+            let last = first + LANES - 1;
+            (
+                run(first, 0),
+                run(last, 0),
+                run(first, k_h - 1),
+                run(last, k_h - 1),
+            )
+        });
+        if let Some((Some(s0), Some(_), Some(_), Some(_))) = corners {
+            let dx = a.window.stride_w as usize * a.input.c as usize;
+            let (s1, s2, s3) = (s0 + dx, s0 + 2 * dx, s0 + 3 * dx);
             let step = a.input.w as usize * a.input.c as usize;
             for (ky, dst) in group
                 .chunks_exact_mut(quads * LANES * 4)
