@@ -262,11 +262,7 @@ fn row_by_phases(
     row_acc: &mut [i32],
 ) -> Result<(), NnError> {
     let (cin, cout) = (a.input.c as usize, a.output.c as usize);
-    let (ow, iw, ih) = (a.output.w as usize, a.input.w as usize, a.input.h as usize);
-    let w = &a.window;
-    let (sw, dil) = (w.stride_w as usize, w.dilation as usize);
-    let src_y = |ky| phase_source(oy, ky, w.stride_h as usize, dil, w.pad_top as usize, ih);
-    let src_x = |ox, kx| phase_source(ox, kx, sw, dil, w.pad_left as usize, iw);
+    let (ow, sw) = (a.output.w as usize, a.window.stride_w as usize);
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
     for phase in 0..sw.min(ow) {
         let PhaseTaps { offs, kyx, n } = phase_taps_of(a, oy, phase)?;
@@ -287,11 +283,9 @@ fn row_by_phases(
                 .take(cap.min(done.len()))
             {
                 for (seg, &(ky, kx)) in patch.chunks_exact_mut(cin).zip(&kyx[..n]) {
-                    match (src_y(ky).flatten(), src_x(ox, kx).flatten()) {
-                        (Some(iy), Some(ix)) => {
-                            gather(isa, &input[(iy * iw + ix) * cin..][..cin], a.in_zp, seg)
-                        }
-                        _ => seg.fill(0),
+                    match tap_pixel(a, (oy, ox), (ky, kx)) {
+                        Some(px) => gather(isa, &input[px * cin..][..cin], a.in_zp, seg),
+                        None => seg.fill(0),
                     }
                 }
                 done[np] = ox;
@@ -305,6 +299,27 @@ fn row_by_phases(
         }
     }
     Ok(())
+}
+
+/// The input pixel (row-major) that tap `(ky, kx)` of output `(oy, ox)`
+/// reads, where it lies inside the input.
+fn tap_pixel(
+    a: &ConvTransposeArgs,
+    (oy, ox): (usize, usize),
+    (ky, kx): (usize, usize),
+) -> Option<usize> {
+    let w = &a.window;
+    let (dil, iw) = (w.dilation as usize, a.input.w as usize);
+    let sy = phase_source(
+        oy,
+        ky,
+        w.stride_h as usize,
+        dil,
+        w.pad_top as usize,
+        a.input.h as usize,
+    );
+    let sx = phase_source(ox, kx, w.stride_w as usize, dil, w.pad_left as usize, iw);
+    Some(sy.flatten()? * iw + sx.flatten()?)
 }
 
 /// One output phase's taps: their weight blocks' offsets and `(ky, kx)`.
@@ -353,11 +368,7 @@ fn row_by_phase_groups(
     row_acc: &mut [i32],
 ) -> Result<(), NnError> {
     let (cin, cout) = (a.input.c as usize, a.output.c as usize);
-    let (ow, iw, ih) = (a.output.w as usize, a.input.w as usize, a.input.h as usize);
-    let w = &a.window;
-    let (sw, dil) = (w.stride_w as usize, w.dilation as usize);
-    let src_y = |ky| phase_source(oy, ky, w.stride_h as usize, dil, w.pad_top as usize, ih);
-    let src_x = |ox, kx| phase_source(ox, kx, sw, dil, w.pad_left as usize, iw);
+    let (ow, sw) = (a.output.w as usize, a.window.stride_w as usize);
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
     for phase in 0..sw.min(ow) {
         let PhaseTaps { offs, kyx, n } = phase_taps_of(a, oy, phase)?;
@@ -374,9 +385,9 @@ fn row_by_phase_groups(
                 .count();
             for (r, &x) in ox[..width].iter().enumerate() {
                 for (t, &(ky, kx)) in kyx[..n].iter().enumerate() {
-                    let src = match (src_y(ky).flatten(), src_x(x, kx).flatten()) {
-                        (Some(iy), Some(ix)) => Ok(&input[(iy * iw + ix) * cin..][..cin]),
-                        _ => Err(cin / 4),
+                    let src = match tap_pixel(a, (oy, x), (ky, kx)) {
+                        Some(px) => Ok(&input[px * cin..][..cin]),
+                        None => Err(cin / 4),
                     };
                     interleave::put_lane(group, (r, width), t * cin / 4, src, a.in_zp);
                 }

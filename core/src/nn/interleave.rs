@@ -327,19 +327,8 @@ fn fill_row(
         return;
     }
     // Outside taps and the row's padding as the zero point: 0 once widened.
-    let mut buf = [a.in_zp as i8; MAX_UNALIGNED_ROW];
-    match run {
-        Some(run) => buf[lo as usize * c..hi as usize * c].copy_from_slice(run),
-        None => {
-            for kx in 0..k_w {
-                let ix = ix0 + kx * w.dilation as isize;
-                if ix >= 0 && ix < iw {
-                    let o = kx as usize * c;
-                    buf[o..o + c].copy_from_slice(&input[at(ix)..at(ix) + c]);
-                }
-            }
-        }
-    }
+    let mut buf = [0i8; MAX_UNALIGNED_ROW];
+    compose_row(a, input, p, ky, &mut buf[..quads * 4]);
     put(&buf[..quads * 4], 0, dst);
 }
 
