@@ -95,7 +95,7 @@ fn bench_control(ipc: f32, overhead: u64) -> (f32, f32) {
     (median(samples).unwrap_or(0) as f32 * ipc, max as f32 * ipc)
 }
 
-/// Instructions per MAC of the DSP multiply-accumulate alone (with its
+/// Instructions per MAC of the DSP 3 x 1 multiply-accumulate alone (with its
 /// patch reordering) on a 3x3x64 -> 64 convolution's shape, 32 pixels.
 #[inline(never)]
 fn bench_kernel(ipc: f32) -> f32 {

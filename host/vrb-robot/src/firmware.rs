@@ -540,7 +540,8 @@ pub struct FirmwareBench {
     pub stack_control_bytes: u64,
     /// Peak stack of loading and running the model.
     pub stack_inference_bytes: u64,
-    /// Instructions per MAC of the DSP multiply-accumulate alone (3x3x64 -> 64 shape).
+    /// Instructions per MAC of the DSP 3 x 1 multiply-accumulate alone (3x3x64 -> 64 shape):
+    /// the fallback for rows not in whole quads; convolutions run the interleaved groups.
     pub kernel_insns_per_mac: f64,
     /// The inference by operator kind (`conv2d`, `linear`, ...).
     pub by_op: std::collections::BTreeMap<String, OpInsns>,
@@ -589,7 +590,7 @@ impl std::fmt::Display for FirmwareBench {
         )?;
         writeln!(
             f,
-            "  MAC kernel      {:8.2} instructions per MAC (DSP, 3x3x64 -> 64 shape)",
+            "  3 x 1 kernel    {:8.2} instructions per MAC (DSP fallback for rows not in whole quads, 3x3x64 -> 64 shape)",
             b.kernel_insns_per_mac
         )?;
         for (name, op) in &b.by_op {
