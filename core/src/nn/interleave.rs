@@ -11,8 +11,8 @@
 //! Each kernel row (`k_w * cin` values) starts on a quad: where `cin` is
 //! not a multiple of 4 (the 3-channel stem) the rows are padded with zeros
 //! to one, and the weights copied once per call into the same layout.
-//! Linear layers ([`mac_rows_grouped`]) and transposed convolutions (by
-//! output phase, [`mac_group_segments`]) run on the same groups.
+//! Linear layers (`mac_rows_grouped`) and transposed convolutions (by
+//! output phase, `mac_group_segments`) run on the same groups.
 
 use super::conv2d::ConvArgs;
 use super::dot::{Isa, block_rows};
