@@ -151,6 +151,7 @@ fn scalar_add(p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) {
 #[cfg(all(target_arch = "arm", feature = "dsp"))]
 mod dsp {
     use super::AddArgs;
+    use crate::nn::requant::{clamp_hi_asm, clamp_lo_asm, narrow_asm};
 
     /// [`super::scalar_add`]'s loop for a narrow output multiplier: the two
     /// table lookups, the saturating sum, `requantize_narrow`, the zero
@@ -178,38 +179,15 @@ mod dsp {
             core::arch::asm!(
                 "2:",
                 "ldrsb {x}, [{pa}], #1",
-                "ldrsb {y}, [{pb}], #1",
+                "ldrsb {rl}, [{pb}], #1",
                 "add {x}, {x}, #128",
-                "add {y}, {y}, #384",
+                "add {rl}, {rl}, #384",
                 "ldr {x}, [{t}, {x}, lsl #2]",
-                "ldr {y}, [{t}, {y}, lsl #2]",
-                "qadd {x}, {x}, {y}",
-                // floor((x m0 + 2^30) / 2^31)
-                "mov {y}, #0x40000000",
-                "mov {rh}, #0",
-                "smlal {y}, {rh}, {x}, {m0}",
-                "lsr {y}, {y}, #31",
-                "orr {x}, {y}, {rh}, lsl #1",
-                // rounding divide by 2^e, half away from zero
-                "and {y}, {x}, {mask}",
-                "lsr {rh}, {mask}, #1",
-                "add {rh}, {rh}, {x}, lsr #31",
-                "asr {x}, {x}, {e}",
-                "cmp {y}, {rh}",
-                "it gt",
-                "addgt {x}, {x}, #1",
-                // + zero point (saturating), clamp to [lo, hi]
-                "ldr {y}, [{kp}]",
-                "qadd {x}, {x}, {y}",
-                "ssat {x}, #8, {x}",
-                "ldr {y}, [{kp}, #4]",
-                "cmp {x}, {y}",
-                "it lt",
-                "movlt {x}, {y}",
-                "ldr {y}, [{kp}, #8]",
-                "cmp {x}, {y}",
-                "it gt",
-                "movgt {x}, {y}",
+                "ldr {rl}, [{t}, {rl}, lsl #2]",
+                "qadd {x}, {x}, {rl}",
+                narrow_asm!(),
+                clamp_lo_asm!(),
+                clamp_hi_asm!(),
                 "strb {x}, [{po}], #1",
                 "subs {n}, {n}, #1",
                 "bne 2b",
@@ -223,7 +201,7 @@ mod dsp {
                 mask = in(reg) mask,
                 kp = in(reg) k.as_ptr(),
                 x = out(reg) _,
-                y = out(reg) _,
+                rl = out(reg) _,
                 rh = out(reg) _,
                 options(nostack),
             );

@@ -179,6 +179,56 @@ fn narrow_column(acc: &[i32], out: &mut [i8], c: usize, cout: usize, ch: Narrow,
     }
 }
 
+/// The narrow rule in Thumb-2 after `{x}` holds the (saturated) sum:
+/// `floor((x m0 + 2^30) / 2^31)`, the rounding divide by `2^{e}` (half
+/// away from zero, `{mask}` = `2^e - 1`), `+ zp` (saturating, `zp` at
+/// `[{kp}]`) and SSAT to int8; `{rl}`, `{rh}` are scratch. Shared by the
+/// requantization and addition loops.
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+macro_rules! narrow_asm {
+    () => {
+        concat!(
+            "mov {rl}, #0x40000000\n",
+            "mov {rh}, #0\n",
+            "smlal {rl}, {rh}, {x}, {m0}\n",
+            "lsr {rl}, {rl}, #31\n",
+            "orr {x}, {rl}, {rh}, lsl #1\n",
+            "and {rl}, {x}, {mask}\n",
+            "lsr {rh}, {mask}, #1\n",
+            "add {rh}, {rh}, {x}, lsr #31\n",
+            "asr {x}, {x}, {e}\n",
+            "cmp {rl}, {rh}\n",
+            "it gt\n",
+            "addgt {x}, {x}, #1\n",
+            "ldr {rl}, [{kp}]\n",
+            "qadd {x}, {x}, {rl}\n",
+            "ssat {x}, #8, {x}\n",
+        )
+    };
+}
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+pub(crate) use narrow_asm;
+
+/// `{x} = max({x}, lo)`, `lo` at `[{kp}, #4]`.
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+macro_rules! clamp_lo_asm {
+    () => {
+        "ldr {rl}, [{kp}, #4]\ncmp {x}, {rl}\nit lt\nmovlt {x}, {rl}\n"
+    };
+}
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+pub(crate) use clamp_lo_asm;
+
+/// `{x} = min({x}, hi)`, `hi` at `[{kp}, #8]`.
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+macro_rules! clamp_hi_asm {
+    () => {
+        "ldr {rl}, [{kp}, #8]\ncmp {x}, {rl}\nit gt\nmovgt {x}, {rl}\n"
+    };
+}
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+pub(crate) use clamp_hi_asm;
+
 #[cfg(all(target_arch = "arm", feature = "dsp"))]
 mod dsp {
     use super::Narrow;
@@ -209,23 +259,7 @@ mod dsp {
                         "add {pa}, {pa}, {sa}",
                         "qadd {x}, {x}, {b}",
                         // floor((x m0 + 2^30) / 2^31)
-                        "mov {rl}, #0x40000000",
-                        "mov {rh}, #0",
-                        "smlal {rl}, {rh}, {x}, {m0}",
-                        "lsr {rl}, {rl}, #31",
-                        "orr {x}, {rl}, {rh}, lsl #1",
-                        // rounding divide by 2^e, half away from zero
-                        "and {rl}, {x}, {mask}",
-                        "lsr {rh}, {mask}, #1",
-                        "add {rh}, {rh}, {x}, lsr #31",
-                        "asr {x}, {x}, {e}",
-                        "cmp {rl}, {rh}",
-                        "it gt",
-                        "addgt {x}, {x}, #1",
-                        // + zero point (saturating), then the clamp
-                        "ldr {rl}, [{kp}]",
-                        "qadd {x}, {x}, {rl}",
-                        "ssat {x}, #8, {x}",
+                        narrow_asm!(),
                         $clamp,
                         "strb {x}, [{po}]",
                         "add {po}, {po}, {sa}, lsr #2",
@@ -250,11 +284,8 @@ mod dsp {
         }
         match (k[1] <= -128, k[2] >= 127) {
             (true, true) => column!(""),
-            (false, true) => column!("ldr {rl}, [{kp}, #4]\ncmp {x}, {rl}\nit lt\nmovlt {x}, {rl}"),
-            _ => column!(concat!(
-                "ldr {rl}, [{kp}, #4]\ncmp {x}, {rl}\nit lt\nmovlt {x}, {rl}\n",
-                "ldr {rl}, [{kp}, #8]\ncmp {x}, {rl}\nit gt\nmovgt {x}, {rl}"
-            )),
+            (false, true) => column!(clamp_lo_asm!()),
+            _ => column!(concat!(clamp_lo_asm!(), clamp_hi_asm!())),
         }
     }
 }
