@@ -33,6 +33,33 @@ pub struct CanStats {
     pub stops: Vec<String>,
     /// Times the drives were booted.
     pub boots: u32,
+    /// The rotational stiffness asked for and the one applied (Nm/rad),
+    /// when the link's period made it lower ([`max_rotational_stiffness`]).
+    pub capped_rotational: Option<(f32, f32)>,
+}
+
+/// What the link must know of the arm beyond its kinematics.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Dynamics {
+    /// The smallest inertia a joint moves about its axis (the last wrist
+    /// joint's, with the tool), kg m².
+    pub min_axis_inertia: f64,
+}
+
+impl Dynamics {
+    /// The Panda's last joint with its hand, roughly (as [`SimBus::panda`](crate::drive::SimBus::panda)).
+    pub const PANDA: Self = Self {
+        min_axis_inertia: 0.05,
+    };
+}
+
+/// The stiffest rotational gain the law keeps stable at `period`: its
+/// critical damping 2 sqrt(k) reaches the last joint whole and is applied a
+/// period late (SYNC-sampled feedback), so 2 sqrt(k) T / I is held at 0.5;
+/// near 1 the wrist rings (30 Nm/rad at 250 Hz on 0.05 kg m² did, at 1.5 rad/s).
+pub fn max_rotational_stiffness(period: Duration, arm: Dynamics) -> f32 {
+    let damping = 0.5 * arm.min_axis_inertia / period.as_secs_f64();
+    (damping / 2.0).powi(2) as f32
 }
 
 #[derive(Default)]
@@ -65,6 +92,7 @@ pub struct CanLink {
     cmd: Sender<Cmd>,
     thread: Option<JoinHandle<()>>,
     period: Duration,
+    arm: Dynamics,
 }
 
 /// Controller settings for a CAN period: the Panda's, with the target
@@ -82,7 +110,7 @@ pub fn controller_config(period: Duration) -> Config {
 impl CanLink {
     /// Boots the drives on `bus` (one per joint of `chain`, nodes 1..=dof)
     /// and starts the control thread; the arm is held disabled until `start`.
-    pub fn open<B: Bus + 'static>(bus: B, chain: Chain) -> Result<Self, LinkError> {
+    pub fn open<B: Bus + 'static>(bus: B, chain: Chain, arm: Dynamics) -> Result<Self, LinkError> {
         let name = bus.name();
         let cfg = MasterConfig::chain(chain.dof() as u8);
         let period = cfg.period;
@@ -104,7 +132,7 @@ impl CanLink {
             let chain = chain.clone();
             std::thread::Builder::new()
                 .name("vrb-can".into())
-                .spawn(move || control_loop(master, chain, shared, rx))
+                .spawn(move || control_loop(master, chain, arm, shared, rx))
                 .map_err(|e| LinkError::Disconnected {
                     link: name.clone(),
                     why: format!("control thread: {e}"),
@@ -117,9 +145,16 @@ impl CanLink {
             cmd: tx,
             thread: Some(thread),
             period,
+            arm,
         };
         link.wait_state(Duration::from_secs(1))?;
         Ok(link)
+    }
+
+    /// The rotational stiffness above which gains are capped on this link
+    /// ([`max_rotational_stiffness`] at its period), Nm/rad.
+    pub fn max_rotational_stiffness(&self) -> f32 {
+        max_rotational_stiffness(self.period, self.arm)
     }
 
     /// Counters so far.
@@ -314,16 +349,21 @@ struct Control<B: Bus> {
     /// A start waiting for every drive to be enabled, with its deadline.
     pending_start: Option<(Sender<Result<(), String>>, Duration)>,
     stamp: u32,
+    /// [`max_rotational_stiffness`] at the bus period.
+    max_rotational: f32,
 }
 
 fn control_loop<B: Bus>(
     master: Master<B>,
     chain: Chain,
+    arm: Dynamics,
     shared: Arc<(Mutex<Shared>, Condvar)>,
     rx: Receiver<Cmd>,
 ) {
-    let ctrl = Controller::new(chain.clone(), controller_config(master.config().period));
+    let period = master.config().period;
+    let ctrl = Controller::new(chain.clone(), controller_config(period));
     let mut c = Control {
+        max_rotational: max_rotational_stiffness(period, arm),
         master,
         chain,
         ctrl,
@@ -380,7 +420,12 @@ impl<B: Bus> Control<B> {
                 Ok(Cmd::Push(w, reply)) => {
                     let _ = reply.send(self.ctrl.push(w).map_err(|e| format!("{e:?}")));
                 }
-                Ok(Cmd::Gains(g, reply)) => {
+                Ok(Cmd::Gains(mut g, reply)) => {
+                    if g.rotational > self.max_rotational {
+                        self.lock().stats.capped_rotational =
+                            Some((g.rotational, self.max_rotational));
+                        g.rotational = self.max_rotational;
+                    }
                     let r = self
                         .ctrl
                         .set_cartesian_gains(g)
@@ -510,5 +555,18 @@ impl<B: Bus> Control<B> {
         g.stats.master = stats;
         drop(g);
         self.shared.1.notify_all();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_rotational_cap_scales_with_the_period_squared() {
+        let at = |ms| max_rotational_stiffness(Duration::from_millis(ms), Dynamics::PANDA);
+        // 0.5 I / T = 6.25 Nm s/rad at 4 ms: k = (6.25 / 2)^2.
+        assert!((at(4) - 9.765_625).abs() < 1e-4, "{}", at(4));
+        assert!((at(1) / at(4) - 16.0).abs() < 1e-3);
     }
 }

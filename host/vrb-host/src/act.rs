@@ -10,7 +10,7 @@ use std::time::Instant;
 use clap::Args;
 use serde_json::json;
 use vrb_can::bus::SocketBus;
-use vrb_can::link::CanLink;
+use vrb_can::link::{CanLink, Dynamics};
 use vrb_learn::episode::{EpisodeSpec, SimWorld, run_episode};
 use vrb_learn::prior::PriorKind;
 use vrb_learn::report::{AttemptReport, RunReport};
@@ -437,7 +437,14 @@ fn run_on_image(
     if let (false, LinkSpec::Can(iface)) = (a.dry_run, &spec) {
         needs_panda(a, "the CAN link drives seven CiA 402 joints as a Panda")?;
         let bus = SocketBus::open(iface)?;
-        let link = CanLink::open(bus, vrb_core::kin::panda())?;
+        let link = CanLink::open(bus, vrb_core::kin::panda(), Dynamics::PANDA)?;
+        let cap = link.max_rotational_stiffness();
+        if cfg.stiffness.rotational as f32 > cap {
+            eprintln!(
+                "[can] rotational stiffness {} Nm/rad capped to {cap:.1} at the bus period (above it the wrist rings)",
+                cfg.stiffness.rotational
+            );
+        }
         return act_on_link(a, Guarded::new(link), &calib, &depth, &pred, cfg);
     }
     let robot = match a.robot {
