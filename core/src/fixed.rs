@@ -161,6 +161,48 @@ pub fn requantize_narrow(acc: i32, m: Multiplier) -> i32 {
     rdbpot(r, m.shift.unsigned_abs())
 }
 
+/// [`requantize_narrow`] plus a zero point as one 64-bit multiply-add whose
+/// high word is shifted once ([`requantize_folded`]): the two roundings
+/// folded into the constant added, exact in 64 bits. Made by [`fold_narrow`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Folded {
+    /// The multiplier's mantissa (non-negative).
+    pub m0: i32,
+    /// The high word of `2^30 + 2^(30+e) + zp 2^(31+e)` (the low word is `2^30`).
+    pub k_hi: i32,
+    /// `e - 1`, the high word's right shift.
+    pub shift: u32,
+}
+
+/// The folded form of `m` and `zp`, where it is exact: `m` narrow with a
+/// non-negative mantissa, a right shift `e` in `2..=24` (the constant's low
+/// word is then `2^30` and the sum stays inside 64 bits) and `zp` an int8.
+pub fn fold_narrow(m: Multiplier, zp: i32) -> Option<Folded> {
+    let e = m.shift.unsigned_abs();
+    let ok = is_narrow(m) && m.m0 >= 0 && (2..=24).contains(&e) && i8::try_from(zp).is_ok();
+    ok.then(|| {
+        let k = (1i64 << (30 + e)) + ((zp as i64) << (31 + e));
+        Folded {
+            m0: m.m0,
+            k_hi: (k >> 32) as i32,
+            shift: e - 1,
+        }
+    })
+}
+
+/// `requantize_narrow(x, m) + zp` for `f = fold_narrow(m, zp)`: with
+/// `y = floor((x m0 + 2^30) / 2^31)`, the rounding divide by `2^e` is
+/// `floor((y + 2^(e-1) - [y < 0]) / 2^e)`, and nested floors by powers of
+/// two are one floor: `floor((x m0 + K - [x < 0] 2^31) / 2^(31+e))`, the
+/// high word shifted by `e - 1` (`[y < 0]` may be read as `[x < 0]`: where
+/// they differ `y` is 0 and both round to 0).
+#[inline(always)]
+pub fn requantize_folded(x: i32, f: Folded) -> i32 {
+    let k = ((f.k_hi as i64) << 32) | (1 << 30);
+    let v = x as i64 * f.m0 as i64 + k - (i64::from(x < 0) << 31);
+    ((v >> 32) as i32) >> f.shift
+}
+
 /// Requantize, add the output zero point and clamp to `[lo, hi]`.
 #[inline(always)]
 pub fn requantize_to_i8(acc: i32, m: Multiplier, zero_point: i32, lo: i8, hi: i8) -> i8 {
@@ -262,6 +304,33 @@ mod tests {
         );
     }
 
+    #[test]
+    fn folded_requantize_holds_at_the_edges() {
+        let xs = [
+            i32::MIN,
+            i32::MIN + 1,
+            -(1 << 30),
+            -2,
+            -1,
+            0,
+            1,
+            1 << 30,
+            i32::MAX,
+        ];
+        let m0s = [0, 1, 1 << 30, (1 << 30) + 1, i32::MAX];
+        for (&x, &m0) in xs.iter().flat_map(|x| m0s.iter().map(move |m| (x, m))) {
+            for (e, zp) in (2..=24).flat_map(|e| [-128, 0, 127].map(|z| (e, z))) {
+                let m = Multiplier { m0, shift: -e };
+                let f = fold_narrow(m, zp).expect("foldable");
+                assert_eq!(
+                    requantize_folded(x, f),
+                    requantize_narrow(x, m) + zp,
+                    "x {x} m0 {m0} e {e} zp {zp}"
+                );
+            }
+        }
+    }
+
     proptest! {
         #[test]
         fn from_f64_makes_valid_multipliers(x in -1e9f64..1e9) {
@@ -275,6 +344,24 @@ mod tests {
             let m = Multiplier { m0, shift };
             prop_assume!(is_narrow(m), "i32::MIN mantissa");
             prop_assert_eq!(requantize_narrow(acc, m), requantize(acc, m));
+        }
+
+        #[test]
+        fn folded_requantize_equals_narrow_plus_zero_point(
+            x in any::<i32>(), m0 in 0..=i32::MAX, shift in -31i32..=0, zp in -128i32..=127,
+        ) {
+            let m = Multiplier { m0, shift };
+            let f = fold_narrow(m, zp);
+            prop_assume!(f.is_some(), "shift outside 2..=24");
+            prop_assert_eq!(requantize_folded(x, f.unwrap()), requantize_narrow(x, m) + zp);
+        }
+
+        #[test]
+        fn folding_refuses_what_it_cannot_fold(m0 in any::<i32>(), shift in -40i32..=8, zp in any::<i32>()) {
+            let f = fold_narrow(Multiplier { m0, shift }, zp);
+            let e = -shift;
+            let foldable = m0 >= 0 && (2..=24).contains(&e) && (-128..=127).contains(&zp);
+            prop_assert_eq!(f.is_some(), foldable);
         }
 
         #[test]

@@ -10,7 +10,7 @@
 
 use super::dot::Isa;
 use super::{Act, ChannelParams};
-use crate::fixed::{Multiplier, requantize_to_i8};
+use crate::fixed::{Folded, Multiplier, fold_narrow, requantize_to_i8};
 
 /// Decoded per-channel parameters: `[bias | m0 | shift]`, `cout` words each.
 #[derive(Clone, Copy, Debug)]
@@ -109,23 +109,22 @@ fn requant_rows_narrow(
     let whole = acc.len() / cout.max(1) * cout;
     let params = t.bias.iter().zip(t.m0).zip(t.shift).take(cout);
     let (acc_rows, out_rows) = (&acc[..whole], &mut out[..whole]);
-    // Channel by channel, so its parameters and rounding mask stay in registers.
-    for (c, ((&b, &m0), &s)) in params.enumerate() {
-        let e = s.unsigned_abs() & 31;
-        let ch = Narrow {
-            bias: b,
-            m0,
-            e,
-            mask: ((1u32 << e) - 1) as i32,
+    // Channel by channel, so its parameters stay in registers.
+    for (c, ((&bias, &m0), &shift)) in params.enumerate() {
+        let k = [zp, act.min as i32, act.max as i32];
+        let rule = match fold_narrow(Multiplier { m0, shift }, zp) {
+            Some(f) => Column::Folded { bias, f },
+            None => {
+                let e = shift.unsigned_abs() & 31;
+                Column::Narrow(Narrow {
+                    bias,
+                    m0,
+                    e,
+                    mask: ((1u32 << e) - 1) as i32,
+                })
+            }
         };
-        narrow_column(
-            acc_rows,
-            out_rows,
-            c,
-            cout,
-            ch,
-            [zp, act.min as i32, act.max as i32],
-        );
+        column(acc_rows, out_rows, c, cout, rule, k);
     }
     for (c, (o, &a)) in out[whole..].iter_mut().zip(&acc[whole..]).enumerate() {
         *o = t.scalar(c, a, zp, act);
@@ -142,39 +141,52 @@ struct Narrow {
     mask: i32,
 }
 
+/// How a channel's column is requantized: the narrow rule, or the same
+/// integers with the zero point folded in ([`requantize_folded`]).
+#[derive(Clone, Copy)]
+enum Column {
+    Narrow(Narrow),
+    Folded { bias: i32, f: Folded },
+}
+
 /// Channel `c`'s column of whole rows of `cout`: `out[i] = clamp(zp +
 /// requantize_narrow(acc[i] + bias))` for `i = c, c + cout, ...`;
 /// `k = [zp, lo, hi]`.
-fn narrow_column(acc: &[i32], out: &mut [i8], c: usize, cout: usize, ch: Narrow, k: [i32; 3]) {
+fn column(acc: &[i32], out: &mut [i8], c: usize, cout: usize, rule: Column, k: [i32; 3]) {
     let rows = acc.len().min(out.len()) / cout.max(1);
     if c >= cout || rows == 0 {
         return;
     }
     #[cfg(all(target_arch = "arm", feature = "dsp"))]
     {
+        let (pa, po) = (acc[c..].as_ptr(), out[c..].as_mut_ptr());
         // SAFETY: `rows` rows of `cout` lie within both slices and `c < cout`.
         unsafe {
-            dsp::narrow_column(
-                acc.as_ptr().add(c),
-                out.as_mut_ptr().add(c),
-                rows,
-                cout,
-                ch,
-                &k,
-            )
+            match rule {
+                Column::Narrow(ch) => dsp::narrow_column(pa, po, rows, cout, ch, &k),
+                Column::Folded { bias, f } => dsp::folded_column(pa, po, rows, cout, bias, f, &k),
+            }
         };
     }
     #[cfg(not(all(target_arch = "arm", feature = "dsp")))]
     {
         let [zp, lo, hi] = k;
-        let half = ch.mask >> 1;
         for r in 0..rows {
             let i = r * cout + c;
-            let x = acc[i].saturating_add(ch.bias);
-            // requantize_narrow, its rounding mask hoisted.
-            let r = ((x as i64 * ch.m0 as i64 + (1 << 30)) >> 31) as i32;
-            let q = (r >> ch.e) + i32::from(r & ch.mask > half + i32::from(r < 0));
-            out[i] = q.saturating_add(zp).clamp(lo, hi) as i8;
+            let q = match rule {
+                Column::Narrow(ch) => {
+                    let x = acc[i].saturating_add(ch.bias);
+                    // requantize_narrow, its rounding mask hoisted.
+                    let r = ((x as i64 * ch.m0 as i64 + (1 << 30)) >> 31) as i32;
+                    let half = ch.mask >> 1;
+                    let q = (r >> ch.e) + i32::from(r & ch.mask > half + i32::from(r < 0));
+                    q.saturating_add(zp)
+                }
+                Column::Folded { bias, f } => {
+                    crate::fixed::requantize_folded(acc[i].saturating_add(bias), f)
+                }
+            };
+            out[i] = q.clamp(lo, hi) as i8;
         }
     }
 }
@@ -232,8 +244,54 @@ pub(crate) use clamp_hi_asm;
 #[cfg(all(target_arch = "arm", feature = "dsp"))]
 mod dsp {
     use super::Narrow;
+    use crate::fixed::Folded;
 
-    /// [`super::narrow_column`] on the Cortex-M4: 23 to 31 instructions
+    /// One column loop: an accumulator loaded and its bias added
+    /// (saturating), `$rule` leaving the int8 in `{x}`, `$clamp`, the store.
+    /// The operands after `$clamp` are the rule's; the loop's own are here.
+    macro_rules! column_loop {
+        ($acc:expr, $out:expr, $rows:expr, $cout:expr, $bias:expr, $k:expr, $rule:expr, $clamp:expr, $($ops:tt)*) => {
+            core::arch::asm!(
+                // `{kp}` (the clamps' and the zero point's words) may go unread.
+                "/* {kp} */",
+                "2:",
+                "ldr {x}, [{pa}]",
+                "add {pa}, {pa}, {sa}",
+                "qadd {x}, {x}, {b}",
+                $rule,
+                $clamp,
+                "strb {x}, [{po}]",
+                "add {po}, {po}, {sa}, lsr #2",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                pa = inout(reg) $acc => _,
+                po = inout(reg) $out => _,
+                n = inout(reg) $rows => _,
+                sa = in(reg) 4 * $cout,
+                b = in(reg) $bias,
+                kp = in(reg) $k.as_ptr(),
+                x = out(reg) _,
+                rl = out(reg) _,
+                rh = out(reg) _,
+                $($ops)*
+                options(nostack),
+            )
+        };
+    }
+
+    /// One loop per clamp of `k = [zp, lo, hi]`: none beyond int8 (SSAT), a
+    /// lower bound (ReLU), or both.
+    macro_rules! by_clamp {
+        ($k:expr, $column:ident) => {
+            match ($k[1] <= -128, $k[2] >= 127) {
+                (true, true) => $column!(""),
+                (false, true) => $column!(clamp_lo_asm!()),
+                _ => $column!(concat!(clamp_lo_asm!(), clamp_hi_asm!())),
+            }
+        };
+    }
+
+    /// [`super::Column::Narrow`] on the Cortex-M4: 22 to 30 instructions
     /// an output by the clamp (LLVM's loop spilled to ~40).
     ///
     /// # Safety
@@ -247,46 +305,54 @@ mod dsp {
         ch: Narrow,
         k: &[i32; 3],
     ) {
-        // One loop per clamp: none beyond int8 (SSAT), a lower bound (ReLU),
-        // or both.
         macro_rules! column {
             ($clamp:expr) => {
                 // SAFETY: per the caller; `k` is three readable words.
                 unsafe {
-                    core::arch::asm!(
-                        "2:",
-                        "ldr {x}, [{pa}]",
-                        "add {pa}, {pa}, {sa}",
-                        "qadd {x}, {x}, {b}",
-                        // floor((x m0 + 2^30) / 2^31)
-                        narrow_asm!(),
-                        $clamp,
-                        "strb {x}, [{po}]",
-                        "add {po}, {po}, {sa}, lsr #2",
-                        "subs {n}, {n}, #1",
-                        "bne 2b",
-                        pa = inout(reg) acc => _,
-                        po = inout(reg) out => _,
-                        n = inout(reg) rows => _,
-                        sa = in(reg) 4 * cout,
-                        b = in(reg) ch.bias,
-                        m0 = in(reg) ch.m0,
-                        e = in(reg) ch.e,
-                        mask = in(reg) ch.mask,
-                        kp = in(reg) k.as_ptr(),
-                        x = out(reg) _,
-                        rl = out(reg) _,
-                        rh = out(reg) _,
-                        options(nostack),
-                    );
+                    column_loop!(acc, out, rows, cout, ch.bias, k, narrow_asm!(), $clamp,
+                        m0 = in(reg) ch.m0, e = in(reg) ch.e, mask = in(reg) ch.mask,)
                 }
             };
         }
-        match (k[1] <= -128, k[2] >= 127) {
-            (true, true) => column!(""),
-            (false, true) => column!(clamp_lo_asm!()),
-            _ => column!(concat!(clamp_lo_asm!(), clamp_hi_asm!())),
+        by_clamp!(k, column)
+    }
+
+    /// [`super::Column::Folded`] on the Cortex-M4: 15 to 23 instructions an
+    /// output. `{rl}:{rh} = x m0 + K`, `2^31` taken off where `x < 0` (the
+    /// borrow from the low word is `x < 0` and its bit 31 clear), the high
+    /// word shifted and saturated; the zero point is in `K`.
+    ///
+    /// # Safety
+    /// As [`narrow_column`].
+    pub(super) unsafe fn folded_column(
+        acc: *const i32,
+        out: *mut i8,
+        rows: usize,
+        cout: usize,
+        bias: i32,
+        f: Folded,
+        k: &[i32; 3],
+    ) {
+        macro_rules! column {
+            ($clamp:expr) => {
+                // SAFETY: per the caller; `k` is three readable words.
+                unsafe {
+                    column_loop!(acc, out, rows, cout, bias, k,
+                        concat!(
+                            "mov {rl}, #0x40000000\n",
+                            "mov {rh}, {kh}\n",
+                            "smlal {rl}, {rh}, {x}, {m0}\n",
+                            "bic {rl}, {x}, {rl}\n",
+                            "sub {rh}, {rh}, {rl}, lsr #31\n",
+                            "asr {rh}, {rh}, {e1}\n",
+                            "ssat {x}, #8, {rh}\n",
+                        ),
+                        $clamp,
+                        m0 = in(reg) f.m0, kh = in(reg) f.k_hi, e1 = in(reg) f.shift,)
+                }
+            };
         }
+        by_clamp!(k, column)
     }
 }
 
