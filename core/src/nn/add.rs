@@ -151,11 +151,48 @@ fn scalar_add(p: &AddArgs, a: &[i8], b: &[i8], out: &mut [i8]) {
 #[cfg(all(target_arch = "arm", feature = "dsp"))]
 mod dsp {
     use super::AddArgs;
-    use crate::nn::requant::{clamp_hi_asm, clamp_lo_asm, narrow_asm};
+    use crate::fixed::{Folded, fold_narrow};
+    use crate::nn::requant::{by_clamp, clamp_hi_asm, clamp_lo_asm, folded_asm, narrow_asm};
 
-    /// [`super::scalar_add`]'s loop for a narrow output multiplier: the two
-    /// table lookups, the saturating sum, `requantize_narrow`, the zero
-    /// point and the clamp in ~27 instructions a value (LLVM's: ~36).
+    /// One loop of [`super::scalar_add`] for a narrow output multiplier: the
+    /// two table lookups and their saturating sum, `$rule` (leaving the
+    /// int8 in `{x}`), `$clamp`, the store. The rule's operands follow.
+    macro_rules! add_loop {
+        ($a:expr, $b:expr, $t:expr, $out:expr, $k:expr, $rule:expr, $clamp:expr, $($ops:tt)*) => {
+            core::arch::asm!(
+                // `{kp}` (the clamps' and the zero point's words) may go unread.
+                "/* {kp} */",
+                "2:",
+                "ldrsb {x}, [{pa}], #1",
+                "ldrsb {rl}, [{pb}], #1",
+                "add {x}, {x}, #128",
+                "add {rl}, {rl}, #384",
+                "ldr {x}, [{t}, {x}, lsl #2]",
+                "ldr {rl}, [{t}, {rl}, lsl #2]",
+                "qadd {x}, {x}, {rl}",
+                $rule,
+                $clamp,
+                "strb {x}, [{po}], #1",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                pa = inout(reg) $a.as_ptr() => _,
+                pb = inout(reg) $b.as_ptr() => _,
+                po = inout(reg) $out.as_mut_ptr() => _,
+                n = inout(reg) $out.len() => _,
+                t = in(reg) $t.as_ptr(),
+                kp = in(reg) $k.as_ptr(),
+                x = out(reg) _,
+                rl = out(reg) _,
+                rh = out(reg) _,
+                $($ops)*
+                options(nostack),
+            )
+        };
+    }
+
+    /// [`super::scalar_add`]'s loop for a narrow output multiplier: ~18 to
+    /// 26 instructions a value with the zero point folded
+    /// ([`folded_asm`]), 26 to 34 otherwise (LLVM's: ~36).
     ///
     /// # Safety
     /// `a`, `b` and `out` are equally long; `t` is the 512-word table.
@@ -166,46 +203,52 @@ mod dsp {
         p: &AddArgs,
         out: &mut [i8],
     ) {
-        let n = out.len();
-        if n == 0 {
+        if out.is_empty() {
             return;
         }
         let m = p.out_mult;
+        let k = [p.out_zp, p.act.min as i32, p.act.max as i32];
+        if let Some(f) = fold_narrow(m, p.out_zp) {
+            // SAFETY: per the caller.
+            unsafe { add_folded(a, b, t, f, &k, out) };
+            return;
+        }
         let e = m.shift.unsigned_abs() & 31;
         let mask = ((1u32 << e) - 1) as i32;
-        let k = [p.out_zp, p.act.min as i32, p.act.max as i32];
-        // SAFETY: per the caller; `k` is three readable words.
-        unsafe {
-            core::arch::asm!(
-                "2:",
-                "ldrsb {x}, [{pa}], #1",
-                "ldrsb {rl}, [{pb}], #1",
-                "add {x}, {x}, #128",
-                "add {rl}, {rl}, #384",
-                "ldr {x}, [{t}, {x}, lsl #2]",
-                "ldr {rl}, [{t}, {rl}, lsl #2]",
-                "qadd {x}, {x}, {rl}",
-                narrow_asm!(),
-                clamp_lo_asm!(),
-                clamp_hi_asm!(),
-                "strb {x}, [{po}], #1",
-                "subs {n}, {n}, #1",
-                "bne 2b",
-                pa = inout(reg) a.as_ptr() => _,
-                pb = inout(reg) b.as_ptr() => _,
-                po = inout(reg) out.as_mut_ptr() => _,
-                n = inout(reg) n => _,
-                t = in(reg) t.as_ptr(),
-                m0 = in(reg) m.m0,
-                e = in(reg) e,
-                mask = in(reg) mask,
-                kp = in(reg) k.as_ptr(),
-                x = out(reg) _,
-                rl = out(reg) _,
-                rh = out(reg) _,
-                options(nostack),
-            );
+        macro_rules! column {
+            ($clamp:expr) => {
+                // SAFETY: per the caller; `k` is three readable words.
+                unsafe {
+                    add_loop!(a, b, t, out, k, narrow_asm!(), $clamp,
+                        m0 = in(reg) m.m0, e = in(reg) e, mask = in(reg) mask,)
+                }
+            };
         }
+        by_clamp!(k, column)
+    }
+
+    /// [`add_narrow`] with the zero point folded.
+    ///
+    /// # Safety
+    /// As [`add_narrow`].
+    unsafe fn add_folded(
+        a: &[i8],
+        b: &[i8],
+        t: &[i32; 512],
+        f: Folded,
+        k: &[i32; 3],
+        out: &mut [i8],
+    ) {
+        macro_rules! column {
+            ($clamp:expr) => {
+                // SAFETY: per the caller; `k` is three readable words.
+                unsafe {
+                    add_loop!(a, b, t, out, k, folded_asm!(), $clamp,
+                        m0 = in(reg) f.m0, kh = in(reg) f.k_hi, e1 = in(reg) f.shift,)
+                }
+            };
+        }
+        by_clamp!(k, column)
     }
 }
 

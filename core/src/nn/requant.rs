@@ -221,6 +221,43 @@ macro_rules! narrow_asm {
 #[cfg(all(target_arch = "arm", feature = "dsp"))]
 pub(crate) use narrow_asm;
 
+/// [`crate::fixed::requantize_folded`] in Thumb-2 after `{x}` holds the
+/// (saturated) sum, SSAT to int8 included: `{rl}:{rh} = x m0 + K`, `2^31`
+/// taken off where `x < 0` (the borrow from the low word is `x < 0` with
+/// its bit 31 clear), the high word shifted by `{e1}`; `{kh}` is `K`'s high
+/// word. Shared by the requantization and addition loops.
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+macro_rules! folded_asm {
+    () => {
+        concat!(
+            "mov {rl}, #0x40000000\n",
+            "mov {rh}, {kh}\n",
+            "smlal {rl}, {rh}, {x}, {m0}\n",
+            "bic {rl}, {x}, {rl}\n",
+            "sub {rh}, {rh}, {rl}, lsr #31\n",
+            "asr {rh}, {rh}, {e1}\n",
+            "ssat {x}, #8, {rh}\n",
+        )
+    };
+}
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+pub(crate) use folded_asm;
+
+/// One loop per clamp of `k = [zp, lo, hi]`: none beyond int8 (SSAT), a
+/// lower bound (ReLU), or both; `$column!` takes the clamp's asm text.
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+macro_rules! by_clamp {
+    ($k:expr, $column:ident) => {
+        match ($k[1] <= -128, $k[2] >= 127) {
+            (true, true) => $column!(""),
+            (false, true) => $column!(clamp_lo_asm!()),
+            _ => $column!(concat!(clamp_lo_asm!(), clamp_hi_asm!())),
+        }
+    };
+}
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
+pub(crate) use by_clamp;
+
 /// `{x} = max({x}, lo)`, `lo` at `[{kp}, #4]`.
 #[cfg(all(target_arch = "arm", feature = "dsp"))]
 macro_rules! clamp_lo_asm {
@@ -279,18 +316,6 @@ mod dsp {
         };
     }
 
-    /// One loop per clamp of `k = [zp, lo, hi]`: none beyond int8 (SSAT), a
-    /// lower bound (ReLU), or both.
-    macro_rules! by_clamp {
-        ($k:expr, $column:ident) => {
-            match ($k[1] <= -128, $k[2] >= 127) {
-                (true, true) => $column!(""),
-                (false, true) => $column!(clamp_lo_asm!()),
-                _ => $column!(concat!(clamp_lo_asm!(), clamp_hi_asm!())),
-            }
-        };
-    }
-
     /// [`super::Column::Narrow`] on the Cortex-M4: 22 to 30 instructions
     /// an output by the clamp (LLVM's loop spilled to ~40).
     ///
@@ -317,10 +342,8 @@ mod dsp {
         by_clamp!(k, column)
     }
 
-    /// [`super::Column::Folded`] on the Cortex-M4: 15 to 23 instructions an
-    /// output. `{rl}:{rh} = x m0 + K`, `2^31` taken off where `x < 0` (the
-    /// borrow from the low word is `x < 0` and its bit 31 clear), the high
-    /// word shifted and saturated; the zero point is in `K`.
+    /// [`super::Column::Folded`] on the Cortex-M4 ([`folded_asm`], the zero
+    /// point in its constant): 15 to 23 instructions an output.
     ///
     /// # Safety
     /// As [`narrow_column`].
@@ -338,15 +361,7 @@ mod dsp {
                 // SAFETY: per the caller; `k` is three readable words.
                 unsafe {
                     column_loop!(acc, out, rows, cout, bias, k,
-                        concat!(
-                            "mov {rl}, #0x40000000\n",
-                            "mov {rh}, {kh}\n",
-                            "smlal {rl}, {rh}, {x}, {m0}\n",
-                            "bic {rl}, {x}, {rl}\n",
-                            "sub {rh}, {rh}, {rl}, lsr #31\n",
-                            "asr {rh}, {rh}, {e1}\n",
-                            "ssat {x}, #8, {rh}\n",
-                        ),
+                        folded_asm!(),
                         $clamp,
                         m0 = in(reg) f.m0, kh = in(reg) f.k_hi, e1 = in(reg) f.shift,)
                 }
