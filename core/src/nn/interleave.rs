@@ -409,12 +409,43 @@ fn mac_block(
         let rows = weights.chunks_exact(plen).take(cout);
         // The width chosen once per group, not per channel.
         match width {
-            4 => mac_channels::<4>(group, rows, &mut acc[g * cout..], cout),
+            4 => channels4(group, weights, plen, cout, &mut acc[g * cout..]),
             3 => mac_channels::<3>(group, rows, &mut acc[g * cout..], cout),
             2 => mac_channels::<2>(group, rows, &mut acc[g * cout..], cout),
             _ => mac_channels::<1>(group, rows, &mut acc[g * cout..], cout),
         }
     }
+}
+
+/// [`mac_channels`] for a whole group: the DSP kernel runs every channel
+/// in one call where the lengths allow.
+fn channels4(group: &[i16], weights: &[i8], plen: usize, cout: usize, acc: &mut [i32]) {
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    {
+        let quads = plen / 4;
+        let fits = plen.is_multiple_of(4)
+            && quads >= 2
+            && cout >= 1
+            && group.len() >= LANES * plen
+            && weights.len() / plen >= cout
+            && acc.len() >= LANES * cout;
+        if fits {
+            // SAFETY: checked above; groups start on a word (their lengths
+            // are multiples of 4 i16 and the scratch is i32).
+            unsafe {
+                dsp::group4_channels(
+                    group.as_ptr(),
+                    weights.as_ptr(),
+                    quads,
+                    cout,
+                    acc.as_mut_ptr(),
+                )
+            };
+            return;
+        }
+    }
+    let rows = weights.chunks_exact(plen).take(cout);
+    mac_channels::<4>(group, rows, acc, cout);
 }
 
 /// A group of `W` lanes against every weight row: `acc[r * cout + c]`.
@@ -615,6 +646,87 @@ mod dsp {
     group_kernel!(group2, (a0, 0), (a1, 1));
     group_kernel!(group3, (a0, 0), (a1, 1), (a2, 2));
     group_kernel!(group4, (a0, 0), (a1, 1), (a2, 2), (a3, 3));
+
+    /// A 4-lane group against `cout` contiguous weight rows of `quads`
+    /// words: `acc[r * cout + c]`.
+    /// The channel loop is in the asm too: ~17 instructions a channel
+    /// around the MACs, where a call per channel cost ~40. `quads >= 2`.
+    ///
+    /// # Safety
+    /// `p` word-aligned, holding `4 * quads` quads; `w` `cout * 4 * quads`
+    /// i8; `acc` writable at `r * cout + c` for `r < 4`, `c < cout`; `cout
+    /// >= 1`.
+    pub(super) unsafe fn group4_channels(
+        p: *const i16,
+        w: *const i8,
+        quads: usize,
+        cout: usize,
+        acc: *mut i32,
+    ) {
+        macro_rules! channels {
+            ($odd:expr) => {
+                // SAFETY: per the caller; the stack words are this asm's own.
+                unsafe {
+                    asm!(
+                        // Group base, pairs, stride, channels left.
+                        "sub sp, sp, #16",
+                        "str {p}, [sp]",
+                        "str {n}, [sp, #4]",
+                        "str {x0}, [sp, #8]",
+                        "str {x1}, [sp, #12]",
+                        "3:",
+                        "ldr {p}, [sp]",
+                        "ldr {n}, [sp, #4]",
+                        "mov {a0}, #0",
+                        "mov {a1}, #0",
+                        "mov {a2}, #0",
+                        "mov {a3}, #0",
+                        $odd,
+                        "2:",
+                        weight_word!(), lane_quad!(a0), lane_quad!(a1), lane_quad!(a2), lane_quad!(a3),
+                        weight_word!(), lane_quad!(a0), lane_quad!(a1), lane_quad!(a2), lane_quad!(a3),
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        "ldr {x0}, [sp, #8]",
+                        "str {a0}, [{out}]",
+                        "str {a1}, [{out}, {x0}]",
+                        "add {x1}, {out}, {x0}, lsl #1",
+                        "str {a2}, [{x1}]",
+                        "str {a3}, [{x1}, {x0}]",
+                        "add {out}, {out}, #4",
+                        "ldr {x0}, [sp, #12]",
+                        "subs {x0}, {x0}, #1",
+                        "str {x0}, [sp, #12]",
+                        "bne 3b",
+                        "add sp, sp, #16",
+                        p = inout(reg) p => _,
+                        n = inout(reg) quads / 2 => _,
+                        x0 = inout(reg) 4 * cout => _,
+                        x1 = inout(reg) cout => _,
+                        w = inout(reg) w => _,
+                        out = inout(reg) acc => _,
+                        a0 = out(reg) _,
+                        a1 = out(reg) _,
+                        a2 = out(reg) _,
+                        a3 = out(reg) _,
+                        wv = out(reg) _,
+                        w13 = out(reg) _,
+                    );
+                }
+            };
+        }
+        if quads % 2 == 1 {
+            channels!(concat!(
+                weight_word!(),
+                lane_quad!(a0),
+                lane_quad!(a1),
+                lane_quad!(a2),
+                lane_quad!(a3)
+            ));
+        } else {
+            channels!("");
+        }
+    }
 
     /// # Safety
     /// As [`group4`], for `W` lanes (1 to [`LANES`]).

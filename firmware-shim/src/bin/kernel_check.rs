@@ -7,8 +7,10 @@
 use cortex_m_rt::entry;
 use cortex_m_semihosting::hprintln;
 use vrb_core::model::Model;
-use vrb_core::nn::Isa;
+use vrb_core::nn::conv2d::{ConvArgs, conv2d_s8, conv2d_scratch_len};
 use vrb_core::nn::dot::{mac_rows, weight_sums};
+use vrb_core::nn::window::{Dims, Window};
+use vrb_core::nn::{Act, ChannelParams, Isa};
 
 static BLOB: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/model.vrbq"));
 
@@ -67,15 +69,81 @@ fn check_mac(rng: &mut Lcg) -> bool {
     true
 }
 
+/// Convolutions through the interleaved groups, DSP against scalar: odd
+/// and even quad counts, one quad (the per-channel path), padded rows
+/// (3 and 10 channels), ReLU and none.
+fn check_conv(rng: &mut Lcg) -> bool {
+    // (h, w, cin, k, stride, pad, cout)
+    const SHAPES: [(u16, u16, u16, u8, u8, u8, u16); 7] = [
+        (6, 7, 4, 3, 1, 1, 5),
+        (7, 7, 12, 3, 2, 1, 9),
+        (5, 5, 8, 1, 1, 0, 16),
+        (4, 6, 4, 1, 1, 0, 3),
+        (12, 12, 3, 7, 2, 3, 16),
+        (6, 6, 16, 3, 1, 1, 7),
+        (5, 9, 10, 3, 1, 1, 2),
+    ];
+    let mut input = [0i8; 12 * 12 * 16];
+    let mut weights = [0i8; 16 * 7 * 7 * 16];
+    let mut params = [0u8; 12 * 16];
+    let (mut a, mut b) = ([0i8; 12 * 12 * 16], [0i8; 12 * 12 * 16]);
+    static mut SCRATCH: [i32; 1 << 14] = [0; 1 << 14];
+    // SAFETY: the only reference to SCRATCH, taken once here.
+    let scratch = unsafe { &mut *core::ptr::addr_of_mut!(SCRATCH) };
+    for (i, &(h, w, cin, k, st, pad, cout)) in SHAPES.iter().enumerate() {
+        let win = Window::square(k, st, pad);
+        let Ok((oh, ow)) = win.forward_out(h, w) else {
+            return false;
+        };
+        let (d, o) = (Dims::new(h, w, cin), Dims::new(oh as u16, ow as u16, cout));
+        let n_in = h as usize * w as usize * cin as usize;
+        let n_w = cout as usize * (k as usize).pow(2) * cin as usize;
+        let n_out = oh * ow * cout as usize;
+        input[..n_in].iter_mut().for_each(|x| *x = rng.range(-128, 127) as i8);
+        weights[..n_w].iter_mut().for_each(|x| *x = rng.range(-127, 127) as i8);
+        for ch in params[..12 * cout as usize].chunks_exact_mut(12) {
+            let m0 = rng.range(1 << 30, i32::MAX);
+            let words = [rng.range(-3000, 3000), m0, rng.range(-14, -6)];
+            for (dst, v) in ch.chunks_exact_mut(4).zip(words) {
+                dst.copy_from_slice(&v.to_le_bytes());
+            }
+        }
+        let Ok(cp) = ChannelParams::new(&params[..12 * cout as usize]) else {
+            return false;
+        };
+        let args = ConvArgs {
+            input: d,
+            output: o,
+            window: win,
+            in_zp: rng.range(-128, 127),
+            out_zp: rng.range(-20, 20),
+            params: cp,
+            act: if i % 2 == 0 { Act::relu(-5) } else { Act::NONE },
+        };
+        let len = conv2d_scratch_len(d, &win, o);
+        let (x, wq) = (&input[..n_in], &weights[..n_w]);
+        let s = conv2d_s8(Isa::Scalar, &args, x, wq, &mut a[..n_out], &mut scratch[..len]);
+        let v = conv2d_s8(Isa::Dsp, &args, x, wq, &mut b[..n_out], &mut scratch[..len]);
+        if s.is_err() || v.is_err() || a[..n_out] != b[..n_out] {
+            hprintln!("conv2d differs: shape {} {:?} {:?}", i, s, v);
+            return false;
+        }
+    }
+    true
+}
+
 #[entry]
 fn main() -> ! {
     let mut rng = Lcg(12345);
     let mut ok = Isa::Dsp.available() && check_mac(&mut rng);
+    let conv = check_conv(&mut rng);
     hprintln!(
-        "dsp path compiled in: {}; mac_rows scalar == dsp: {}",
+        "dsp path compiled in: {}; mac_rows scalar == dsp: {}; conv2d scalar == dsp: {}",
         Isa::Dsp.available(),
-        ok
+        ok,
+        conv
     );
+    ok &= conv;
     match Model::load(BLOB) {
         Err(e) => {
             hprintln!("model blob rejected ({} bytes): {:?}", BLOB.len(), e);
