@@ -392,6 +392,12 @@ fn row_by_phase_groups(
                     interleave::put_lane(group, (r, width), t * cin / 4, src, a.in_zp);
                 }
             }
+            let acc = (&mut row_acc[ox[0] * cout..], sw * cout);
+            if width == interleave::LANES
+                && interleave::segments4_channels(group, weights, &offs[..n], cin, cout, acc)
+            {
+                continue;
+            }
             for c in 0..cout {
                 let row = &weights[c * cin..];
                 let sums = interleave::mac_group_segments(group, width, row, &offs[..n], cin);

@@ -495,6 +495,58 @@ fn mac_group_w<const W: usize>(group: &[i16], w: &[i8], sums: [i32; LANES]) -> [
     }
 }
 
+/// A full group of a transposed convolution's phase against every
+/// channel in one DSP kernel call: channel `c`'s tap `t` weights at
+/// `weights[offs[t] + c * seg..][..seg]`, lane `r`'s sums to `acc[r *
+/// lane_stride + c]`. False where the kernel does not take the shape (not
+/// the DSP build, `seg` not whole pairs of quads, short slices): the caller
+/// then runs [`mac_group_segments`] channel by channel.
+pub(crate) fn segments4_channels(
+    group: &[i16],
+    weights: &[i8],
+    offs: &[usize],
+    seg: usize,
+    cout: usize,
+    (acc, lane_stride): (&mut [i32], usize),
+) -> bool {
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    {
+        let n = offs.len();
+        let span = cout.checked_mul(seg);
+        let fits = seg.is_multiple_of(8)
+            && seg > 0
+            && n > 0
+            && cout > 0
+            && group.len() >= LANES * n * seg
+            && span.is_some_and(|s| {
+                offs.iter()
+                    .all(|&o| o.checked_add(s).is_some_and(|e| e <= weights.len()))
+            })
+            && lane_stride
+                .checked_mul(LANES - 1)
+                .is_some_and(|l| l.checked_add(cout).is_some_and(|e| e <= acc.len()));
+        if fits {
+            // SAFETY: checked above; groups start on a word (their lengths
+            // are multiples of 4 i16 and the scratch is i32).
+            unsafe {
+                dsp::group4_segments(
+                    group.as_ptr(),
+                    weights.as_ptr(),
+                    offs.as_ptr(),
+                    n,
+                    seg / 8,
+                    seg,
+                    cout,
+                    (acc.as_mut_ptr(), 4 * lane_stride),
+                )
+            };
+            return true;
+        }
+    }
+    let _ = (group, weights, offs, seg, cout, acc, lane_stride);
+    false
+}
+
 /// One group of `width` lanes whose patches are segments of `seg` values
 /// (a transposed convolution's taps of one output phase), against a weight
 /// row in pieces: segment `t` against `weights[offs[t]..][..seg]`.
@@ -725,6 +777,110 @@ mod dsp {
             ));
         } else {
             channels!("");
+        }
+    }
+
+    /// A 4-lane group of tap segments against `cout` channels: channel
+    /// `c`'s weights for tap `t` at `w + offs[t] + c * row`, `2 * pairs`
+    /// quads each, the group's segments in tap order; `acc[r * stride / 4 +
+    /// c]`. The tap and channel loops are in the asm (their state on the
+    /// stack): ~10 instructions a tap and ~25 a channel around the MACs.
+    ///
+    /// # Safety
+    /// `p` word-aligned, holding `4 * n * 2 * pairs` quads; every
+    /// `w + offs[t] + c * row` readable for `8 * pairs` i8 (`t < n`, `c <
+    /// cout`); `offs` `n` readable words; `acc` writable at `r * stride / 4
+    /// + c` (`r < 4`, `c < cout`); `n`, `pairs`, `cout >= 1`.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn group4_segments(
+        p: *const i16,
+        w: *const i8,
+        offs: *const usize,
+        n: usize,
+        pairs: usize,
+        row: usize,
+        cout: usize,
+        (acc, stride): (*mut i32, usize),
+    ) {
+        let state: [usize; 8] = [
+            p as usize,
+            pairs,
+            stride,
+            cout,
+            offs as usize,
+            n,
+            row,
+            w as usize,
+        ];
+        // SAFETY: per the caller; the stack words are this asm's own.
+        unsafe {
+            asm!(
+                // [sp]: group base, pairs, lane stride, channels left, offs,
+                // taps, row step, channel row; #32: taps left, #36: offs cursor.
+                "sub sp, sp, #40",
+                "ldrd {a0}, {a1}, [{p}]",
+                "ldrd {a2}, {a3}, [{p}, #8]",
+                "strd {a0}, {a1}, [sp]",
+                "strd {a2}, {a3}, [sp, #8]",
+                "ldrd {a0}, {a1}, [{p}, #16]",
+                "ldrd {a2}, {a3}, [{p}, #24]",
+                "strd {a0}, {a1}, [sp, #16]",
+                "strd {a2}, {a3}, [sp, #24]",
+                "3:",
+                "ldr {p}, [sp]",
+                "ldr {x0}, [sp, #16]",
+                "str {x0}, [sp, #36]",
+                "ldr {x0}, [sp, #20]",
+                "str {x0}, [sp, #32]",
+                "mov {a0}, #0",
+                "mov {a1}, #0",
+                "mov {a2}, #0",
+                "mov {a3}, #0",
+                "4:",
+                "ldr {x0}, [sp, #36]",
+                "ldr {w}, [{x0}], #4",
+                "str {x0}, [sp, #36]",
+                "ldr {x1}, [sp, #28]",
+                "add {w}, {w}, {x1}",
+                "ldr {n}, [sp, #4]",
+                "2:",
+                weight_word!(), lane_quad!(a0), lane_quad!(a1), lane_quad!(a2), lane_quad!(a3),
+                weight_word!(), lane_quad!(a0), lane_quad!(a1), lane_quad!(a2), lane_quad!(a3),
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                "ldr {x0}, [sp, #32]",
+                "subs {x0}, {x0}, #1",
+                "str {x0}, [sp, #32]",
+                "bne 4b",
+                "ldr {x0}, [sp, #8]",
+                "str {a0}, [{out}]",
+                "str {a1}, [{out}, {x0}]",
+                "add {x1}, {out}, {x0}, lsl #1",
+                "str {a2}, [{x1}]",
+                "str {a3}, [{x1}, {x0}]",
+                "add {out}, {out}, #4",
+                "ldr {x0}, [sp, #28]",
+                "ldr {x1}, [sp, #24]",
+                "add {x0}, {x0}, {x1}",
+                "str {x0}, [sp, #28]",
+                "ldr {x0}, [sp, #12]",
+                "subs {x0}, {x0}, #1",
+                "str {x0}, [sp, #12]",
+                "bne 3b",
+                "add sp, sp, #40",
+                p = inout(reg) state.as_ptr() => _,
+                out = inout(reg) acc => _,
+                w = out(reg) _,
+                n = out(reg) _,
+                a0 = out(reg) _,
+                a1 = out(reg) _,
+                a2 = out(reg) _,
+                a3 = out(reg) _,
+                wv = out(reg) _,
+                w13 = out(reg) _,
+                x0 = out(reg) _,
+                x1 = out(reg) _,
+            );
         }
     }
 
