@@ -112,6 +112,12 @@ pub(crate) fn conv_rows(
         pack_weights(weights, row, plen / a.window.k_h as usize, packed)
     };
     let table = RequantTable::decode(&a.params, table);
+    // Whole groups requantize in the kernel's epilogue where every channel
+    // folds: the table beside a partial group's accumulators.
+    let fused = cfg!(all(target_arch = "arm", feature = "dsp"))
+        && plen >= 8
+        && acc.len() >= LANES * cout
+        && table.fold(a.out_zp, a.act, &mut acc[LANES * cout..]);
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
     // The edge lanes' composed rows, zeroed once per call (1 KiB of stack).
     let mut bufs = [[0i8; EDGE_ROW]; LANES];
@@ -123,21 +129,66 @@ pub(crate) fn conv_rows(
             let group = &mut patches[g * plen..(g + width) * plen];
             fill_group(a, input, (n + g, width), group, &mut bufs);
         }
-        mac_block(patches, np, plen, weights, cout, acc);
         let o = n - pixels.start;
         let out = &mut output[o * cout..(o + np) * cout];
-        requant_rows(
-            Isa::Dsp,
-            &acc[..np * cout],
-            cout,
-            &table,
-            a.out_zp,
-            a.act,
-            out,
-        );
+        let requant = |acc: &[i32], out: &mut [i8]| {
+            requant_rows(Isa::Dsp, acc, cout, &table, a.out_zp, a.act, out)
+        };
+        if fused {
+            let (acc, folded) = acc.split_at_mut(LANES * cout);
+            for g in (0..np).step_by(LANES) {
+                let width = LANES.min(np - g);
+                let (group, out) = (&patches[g * plen..], &mut out[g * cout..(g + width) * cout]);
+                if !fused_group(group, weights, plen, (cout, folded), out) {
+                    mac_block(group, width, plen, weights, cout, acc);
+                    requant(&acc[..width * cout], out);
+                }
+            }
+        } else {
+            mac_block(patches, np, plen, weights, cout, acc);
+            requant(&acc[..np * cout], out);
+        }
         n += np;
     }
     Ok(())
+}
+
+/// A whole group into int8 outputs by the DSP kernel with the
+/// requantization as its epilogue ([`RequantTable::fold`]'s table);
+/// false where it does not take it (a partial group, short slices).
+fn fused_group(
+    group: &[i16],
+    weights: &[i8],
+    plen: usize,
+    (cout, table): (usize, &[i32]),
+    out: &mut [i8],
+) -> bool {
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    {
+        let fits = plen.is_multiple_of(4)
+            && plen >= 8
+            && cout >= 1
+            && group.len() >= LANES * plen
+            && weights.len() / plen >= cout
+            && table.len() >= 4 * cout
+            && out.len() >= LANES * cout;
+        if fits {
+            // SAFETY: checked above; groups start on a word (their lengths
+            // are multiples of 4 i16 and the scratch is i32).
+            unsafe {
+                dsp::group4_fused(
+                    group.as_ptr(),
+                    weights.as_ptr(),
+                    plen / 4,
+                    (cout, table.as_ptr()),
+                    out.as_mut_ptr(),
+                )
+            };
+            return true;
+        }
+    }
+    let _ = (group, weights, plen, cout, table, out);
+    false
 }
 
 /// The weights' rows of `row` values copied into rows of `padded`, zeros
@@ -634,6 +685,69 @@ mod dsp {
         };
     }
 
+    /// Four lanes' accumulators `a0`..`a3` through `2 * {n}` quads: the
+    /// pair loop of the whole-group kernels.
+    macro_rules! four_lane_pairs {
+        () => {
+            concat!(
+                "2:\n",
+                weight_word!(),
+                lane_quad!(a0),
+                lane_quad!(a1),
+                lane_quad!(a2),
+                lane_quad!(a3),
+                weight_word!(),
+                lane_quad!(a0),
+                lane_quad!(a1),
+                lane_quad!(a2),
+                lane_quad!(a3),
+                "subs {n}, {n}, #1\n",
+                "bne 2b\n",
+            )
+        };
+    }
+
+    /// One odd quad of four lanes, before [`four_lane_pairs`].
+    macro_rules! four_lane_quad {
+        () => {
+            concat!(
+                weight_word!(),
+                lane_quad!(a0),
+                lane_quad!(a1),
+                lane_quad!(a2),
+                lane_quad!(a3)
+            )
+        };
+    }
+
+    /// Accumulator `$acc` requantized to int8 in place by the folded rule
+    /// (`crate::nn::requant`'s `folded_asm`), the channel's bias in `{p}`,
+    /// `m0` in `{n}`, `K`'s high word in `{wv}`, the shift in `{w13}`.
+    macro_rules! folded_lane {
+        ($acc:ident) => {
+            concat!(
+                "qadd {",
+                stringify!($acc),
+                "}, {",
+                stringify!($acc),
+                "}, {p}\n",
+                "mov {x0}, #0x40000000\n",
+                "mov {x1}, {wv}\n",
+                "smlal {x0}, {x1}, {",
+                stringify!($acc),
+                "}, {n}\n",
+                "bic {x0}, {",
+                stringify!($acc),
+                "}, {x0}\n",
+                "sub {x1}, {x1}, {x0}, lsr #31\n",
+                "asr {x1}, {x1}, {w13}\n",
+                "ssat {",
+                stringify!($acc),
+                "}, #8, {x1}\n",
+            )
+        };
+    }
+
     /// `$name(p, w, quads)`: a group of as many lanes as accumulators named.
     macro_rules! group_kernel {
         ($name:ident, $(($acc:ident, $i:literal)),+) => {
@@ -734,11 +848,7 @@ mod dsp {
                         "mov {a2}, #0",
                         "mov {a3}, #0",
                         $odd,
-                        "2:",
-                        weight_word!(), lane_quad!(a0), lane_quad!(a1), lane_quad!(a2), lane_quad!(a3),
-                        weight_word!(), lane_quad!(a0), lane_quad!(a1), lane_quad!(a2), lane_quad!(a3),
-                        "subs {n}, {n}, #1",
-                        "bne 2b",
+                        four_lane_pairs!(),
                         "ldr {x0}, [sp, #8]",
                         "str {a0}, [{out}]",
                         "str {a1}, [{out}, {x0}]",
@@ -768,13 +878,87 @@ mod dsp {
             };
         }
         if quads % 2 == 1 {
-            channels!(concat!(
-                weight_word!(),
-                lane_quad!(a0),
-                lane_quad!(a1),
-                lane_quad!(a2),
-                lane_quad!(a3)
-            ));
+            channels!(four_lane_quad!());
+        } else {
+            channels!("");
+        }
+    }
+
+    /// [`group4_channels`] with the requantization as its epilogue: each
+    /// channel's four sums go out as int8 (`out[r * cout + c]`) by the
+    /// folded rule, its words `[bias, m0, k_hi, shift]` at `table + 4 c`;
+    /// ~60 instructions a channel around the MACs where the separate pass
+    /// cost ~77. `quads >= 2`.
+    ///
+    /// # Safety
+    /// As [`group4_channels`]; `table` `4 * cout` readable words; `out`
+    /// writable at `r * cout + c`.
+    pub(super) unsafe fn group4_fused(
+        p: *const i16,
+        w: *const i8,
+        quads: usize,
+        (cout, table): (usize, *const i32),
+        out: *mut i8,
+    ) {
+        macro_rules! channels {
+            ($odd:expr) => {
+                // SAFETY: per the caller; the stack words are this asm's own.
+                unsafe {
+                    asm!(
+                        // Group base, pairs, out stride, channels left, table.
+                        "sub sp, sp, #24",
+                        "str {p}, [sp]",
+                        "str {n}, [sp, #4]",
+                        "str {x0}, [sp, #8]",
+                        "str {x1}, [sp, #12]",
+                        "str {wv}, [sp, #16]",
+                        "3:",
+                        "ldr {p}, [sp]",
+                        "ldr {n}, [sp, #4]",
+                        "mov {a0}, #0",
+                        "mov {a1}, #0",
+                        "mov {a2}, #0",
+                        "mov {a3}, #0",
+                        $odd,
+                        four_lane_pairs!(),
+                        "ldr {x0}, [sp, #16]",
+                        "ldrd {p}, {n}, [{x0}], #8",
+                        "ldrd {wv}, {w13}, [{x0}], #8",
+                        "str {x0}, [sp, #16]",
+                        folded_lane!(a0),
+                        folded_lane!(a1),
+                        folded_lane!(a2),
+                        folded_lane!(a3),
+                        "ldr {x0}, [sp, #8]",
+                        "strb {a0}, [{out}]",
+                        "strb {a1}, [{out}, {x0}]",
+                        "add {x1}, {out}, {x0}, lsl #1",
+                        "strb {a2}, [{x1}]",
+                        "strb {a3}, [{x1}, {x0}]",
+                        "add {out}, {out}, #1",
+                        "ldr {x0}, [sp, #12]",
+                        "subs {x0}, {x0}, #1",
+                        "str {x0}, [sp, #12]",
+                        "bne 3b",
+                        "add sp, sp, #24",
+                        p = inout(reg) p => _,
+                        n = inout(reg) quads / 2 => _,
+                        x0 = inout(reg) cout => _,
+                        x1 = inout(reg) cout => _,
+                        wv = inout(reg) table => _,
+                        w = inout(reg) w => _,
+                        out = inout(reg) out => _,
+                        a0 = out(reg) _,
+                        a1 = out(reg) _,
+                        a2 = out(reg) _,
+                        a3 = out(reg) _,
+                        w13 = out(reg) _,
+                    );
+                }
+            };
+        }
+        if quads % 2 == 1 {
+            channels!(four_lane_quad!());
         } else {
             channels!("");
         }
@@ -843,11 +1027,7 @@ mod dsp {
                 "ldr {x1}, [sp, #28]",
                 "add {w}, {w}, {x1}",
                 "ldr {n}, [sp, #4]",
-                "2:",
-                weight_word!(), lane_quad!(a0), lane_quad!(a1), lane_quad!(a2), lane_quad!(a3),
-                weight_word!(), lane_quad!(a0), lane_quad!(a1), lane_quad!(a2), lane_quad!(a3),
-                "subs {n}, {n}, #1",
-                "bne 2b",
+                four_lane_pairs!(),
                 "ldr {x0}, [sp, #32]",
                 "subs {x0}, {x0}, #1",
                 "str {x0}, [sp, #32]",

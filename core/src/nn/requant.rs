@@ -61,6 +61,36 @@ impl<'s> RequantTable<'s> {
     }
 }
 
+/// Words a [`RequantTable::fold`] table takes: `[bias, m0, k_hi, shift]`
+/// per channel.
+pub(crate) const fn folded_table_len(cout: usize) -> usize {
+    4 * cout
+}
+
+impl RequantTable<'_> {
+    /// Every channel's folded rule with output zero point `zp` into
+    /// `words` ([`folded_table_len`]), for kernels that requantize in
+    /// their epilogue; false (nothing to use) where a channel does not fold,
+    /// `act` clamps inside int8 or `words` is short.
+    pub(crate) fn fold(&self, zp: i32, act: Act, words: &mut [i32]) -> bool {
+        let n = self.bias.len();
+        if act.min > -128 || act.max < 127 || words.len() < folded_table_len(n) {
+            return false;
+        }
+        for (c, dst) in words.chunks_exact_mut(4).take(n).enumerate() {
+            let m = Multiplier {
+                m0: self.m0[c],
+                shift: self.shift[c],
+            };
+            let Some(f) = fold_narrow(m, zp) else {
+                return false;
+            };
+            dst.copy_from_slice(&[self.bias[c], f.m0, f.k_hi, f.shift as i32]);
+        }
+        true
+    }
+}
+
 /// `out[r][c] = requantize(acc[r][c] + bias[c])` for `rows x cout` values.
 pub fn requant_rows(
     isa: Isa,
