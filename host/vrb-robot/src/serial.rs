@@ -41,6 +41,10 @@ pub struct SerialOpts {
     pub stale_after: Duration,
     /// First reconnect delay (doubles up to 1 s).
     pub reconnect_backoff: Duration,
+    /// How many times slower than real time the controller may run: waits
+    /// for a motion are stretched by it (1 on hardware; under QEMU a busy
+    /// host makes the emulated control loop fall behind its timer).
+    pub slowdown: f64,
 }
 
 impl Default for SerialOpts {
@@ -55,17 +59,21 @@ impl Default for SerialOpts {
             reply_timeout: Duration::from_secs(1),
             stale_after: Duration::from_millis(500),
             reconnect_backoff: Duration::from_millis(50),
+            slowdown: 1.0,
         }
     }
 }
 
 impl SerialOpts {
-    /// For QEMU's slow emulated UART: 20 ms heartbeats, 250 ms watchdog.
+    /// For QEMU's slow emulated UART: 20 ms heartbeats, 250 ms watchdog,
+    /// motions up to 4 times slower than planned (a CI run on a loaded
+    /// 2-core machine gave up on a motion after the plain 7.6 s).
     pub fn qemu() -> Self {
         Self {
             heartbeat: Duration::from_millis(20),
             watchdog_ms: 250,
             reply_timeout: Duration::from_secs(2),
+            slowdown: 4.0,
             ..Self::default()
         }
     }
@@ -436,6 +444,13 @@ impl ArmLink for SerialLink {
     }
 
     fn wait_idle(&mut self, timeout: Duration) -> Result<LinkState, LinkError> {
+        let slowdown = self.opts.slowdown;
+        let stretch = if slowdown.is_finite() {
+            slowdown.clamp(1.0, 100.0)
+        } else {
+            1.0
+        };
+        let timeout = timeout.mul_f64(stretch);
         let t0 = Instant::now();
         // Reports from before the last push may still say "idle".
         let mut since = t0;
