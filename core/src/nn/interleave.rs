@@ -118,6 +118,15 @@ pub(crate) fn conv_rows(
         && plen >= 8
         && acc.len() >= LANES * cout
         && table.fold(a.out_zp, a.act, &mut acc[LANES * cout..]);
+    // Whole groups gathered without the zero point where their number pays
+    // for the weight sums that correct the bias.
+    let raw = fused
+        && pixels.len() >= 2 * LANES * cout
+        && (fold_input_zp(&mut acc[LANES * cout..], weights, plen, cout, a.in_zp) || {
+            // A bias left i32: the table as it was, the zero point gathered.
+            table.fold(a.out_zp, a.act, &mut acc[LANES * cout..]);
+            false
+        });
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patch_words);
     // The edge lanes' composed rows, zeroed once per call (1 KiB of stack).
     let mut bufs = [[0i8; EDGE_ROW]; LANES];
@@ -127,7 +136,8 @@ pub(crate) fn conv_rows(
         for g in (0..np).step_by(LANES) {
             let width = LANES.min(np - g);
             let group = &mut patches[g * plen..(g + width) * plen];
-            fill_group(a, input, (n + g, width), group, &mut bufs);
+            let sub = if raw && width == LANES { 0 } else { a.in_zp };
+            fill_group(a, input, (n + g, width, sub), group, &mut bufs);
         }
         let o = n - pixels.start;
         let out = &mut output[o * cout..(o + np) * cout];
@@ -140,6 +150,11 @@ pub(crate) fn conv_rows(
                 let width = LANES.min(np - g);
                 let (group, out) = (&patches[g * plen..], &mut out[g * cout..(g + width) * cout]);
                 if !fused_group(group, weights, plen, (cout, folded), out) {
+                    if raw && width == LANES {
+                        // Gathered without the zero point for the kernel
+                        // that did not run (it takes every whole group).
+                        return Err(NnError::Shape);
+                    }
                     mac_block(group, width, plen, weights, cout, acc);
                     requant(&acc[..width * cout], out);
                 }
@@ -151,6 +166,29 @@ pub(crate) fn conv_rows(
         n += np;
     }
     Ok(())
+}
+
+/// The folded table's biases (every 4th word of `folded`) less `zp` times
+/// each channel's weight sum, so patches gathered as `x` give the sums of
+/// `x - zp`; false where a bias would leave i32 (the table is then part
+/// changed: fold it again).
+fn fold_input_zp(folded: &mut [i32], weights: &[i8], plen: usize, cout: usize, zp: i32) -> bool {
+    // Sums in i32 while a row is shorter than 2^23 (|w| <= 128).
+    if plen == 0 || plen >= 1 << 23 || folded.len() < 4 * cout || weights.len() / plen < cout {
+        return false;
+    }
+    for (w, t) in weights
+        .chunks_exact(plen)
+        .zip(folded.chunks_exact_mut(4))
+        .take(cout)
+    {
+        let sum: i32 = w.iter().map(|&v| i32::from(v)).sum();
+        match i32::try_from(i64::from(t[0]) - i64::from(zp) * i64::from(sum)) {
+            Ok(b) => t[0] = b,
+            Err(_) => return false,
+        }
+    }
+    true
 }
 
 /// A whole group into int8 outputs by the DSP kernel with the
@@ -209,11 +247,14 @@ fn pack_weights<'w>(weights: &[i8], row: usize, padded: usize, words: &'w mut [i
 
 /// The group of `width` lanes from output pixel `first` (row-major): kernel
 /// row by kernel row, all four lanes in one pass where each reads its row
-/// straight from the input, lane by lane elsewhere (edges, padding).
+/// straight from the input, lane by lane elsewhere (edges, padding). Values
+/// are stored as `x - sub`: `sub` is the input zero point, or 0 where the
+/// kernel's bias takes it ([`fold_input_zp`]; padding then reads as the
+/// zero point itself).
 fn fill_group(
     a: &ConvArgs,
     input: &[i8],
-    (first, width): (usize, usize),
+    (first, width, sub): (usize, usize, i32),
     group: &mut [i16],
     bufs: &mut [[i8; EDGE_ROW]; LANES],
 ) {
@@ -243,7 +284,7 @@ fn fill_group(
                 .enumerate()
             {
                 let rows = [s0, s1, s2, s3].map(|s| &input[s + ky * step..][..quads * 4]);
-                put_rows4(rows, quads, a.in_zp, dst);
+                put_rows4(rows, quads, sub, dst);
             }
             return;
         }
@@ -263,13 +304,13 @@ fn fill_group(
                 Some(s) => &input[s..s + quads * 4],
                 None => &bufs[r][..quads * 4],
             });
-            put_rows4(rows, quads, a.in_zp, dst);
+            put_rows4(rows, quads, sub, dst);
             continue;
         }
         for (r, run) in runs.into_iter().take(width).enumerate() {
             match run {
-                Some(s) => put_quads(&input[s..s + quads * 4], a.in_zp, &mut dst[r * 4..], width),
-                None => fill_row(a, input, first + r, ky, (r, width), dst),
+                Some(s) => put_quads(&input[s..s + quads * 4], sub, &mut dst[r * 4..], width),
+                None => fill_row(a, input, (first + r, ky, sub), (r, width), dst),
             }
         }
     }
@@ -332,8 +373,7 @@ fn direct_run(a: &ConvArgs, input: &[i8], p: usize, ky: usize) -> Option<usize> 
 fn fill_row(
     a: &ConvArgs,
     input: &[i8],
-    p: usize,
-    ky: usize,
+    (p, ky, sub): (usize, usize, i32),
     (r, width): (usize, usize),
     dst: &mut [i16],
 ) {
@@ -343,13 +383,15 @@ fn fill_row(
     let (oy, ox) = (p / ow, p % ow);
     let quads = row_len(dims, w) / 4;
     let ix0 = (ox * w.stride_w as usize) as isize - w.pad_left as isize;
+    // Outside taps hold the zero point: 0 once it is subtracted.
+    let outside = (a.in_zp - sub) as i16;
     let zero = |dst: &mut [i16], quads: core::ops::Range<usize>| {
         for q in quads {
-            dst[(q * width + r) * 4..][..4].fill(0);
+            dst[(q * width + r) * 4..][..4].fill(outside);
         }
     };
     let put = |src: &[i8], quad: usize, dst: &mut [i16]| {
-        put_quads(src, a.in_zp, &mut dst[(quad * width + r) * 4..], width);
+        put_quads(src, sub, &mut dst[(quad * width + r) * 4..], width);
     };
     let iy = (oy * w.stride_h as usize) as isize - w.pad_top as isize
         + (ky * w.dilation as usize) as isize;
@@ -1093,41 +1135,58 @@ mod dsp {
         }
         let z = zp as i16 as u16 as u32;
         macro_rules! lane {
-            ($s:literal) => {
+            ($s:literal, $sub:expr) => {
                 concat!(
                     "ldr {v}, [{",
                     $s,
                     "}], #4\n",
                     "sxtb16 {a}, {v}\n",
                     "sxtb16 {v}, {v}, ror #8\n",
-                    "ssub16 {a}, {a}, {zz}\n",
-                    "ssub16 {v}, {v}, {zz}\n",
+                    $sub,
                     "strd {a}, {v}, [{d}], #8\n",
                 )
             };
         }
-        // SAFETY: each lane reads `quads` words of its row (checked above); the stores fill `dst`'s first
-        // `4 * LANES * quads` values in order, word-aligned (the group's
-        // rows start on 32 bytes), as STRD needs.
-        unsafe {
-            asm!(
-                concat!("2:\n", lane!("s0"), lane!("s1"), lane!("s2"), lane!("s3"), "subs {n}, {n}, #1\nbne 2b"),
-                s0 = inout(reg) rows[0].as_ptr() => _,
-                s1 = inout(reg) rows[1].as_ptr() => _,
-                s2 = inout(reg) rows[2].as_ptr() => _,
-                s3 = inout(reg) rows[3].as_ptr() => _,
-                d = inout(reg) dst.as_mut_ptr() => _,
-                n = inout(reg) quads => _,
-                zz = in(reg) z | (z << 16),
-                v = out(reg) _,
-                a = out(reg) _,
-                options(nostack),
-            );
+        // A zero point of 0 (one the kernel's bias takes) is not subtracted.
+        macro_rules! rows {
+            ($sub:expr) => {
+                // SAFETY: each lane reads `quads` words of its row (checked
+                // above); the stores fill `dst`'s first `4 * LANES * quads`
+                // values in order, word-aligned (the group's rows start on
+                // 32 bytes), as STRD needs.
+                unsafe {
+                    asm!(
+                        // `{zz}` goes unread without the subtraction.
+                        "/* {zz} */",
+                        concat!(
+                            "2:\n",
+                            lane!("s0", $sub),
+                            lane!("s1", $sub),
+                            lane!("s2", $sub),
+                            lane!("s3", $sub),
+                            "subs {n}, {n}, #1\nbne 2b"
+                        ),
+                        s0 = inout(reg) rows[0].as_ptr() => _,
+                        s1 = inout(reg) rows[1].as_ptr() => _,
+                        s2 = inout(reg) rows[2].as_ptr() => _,
+                        s3 = inout(reg) rows[3].as_ptr() => _,
+                        d = inout(reg) dst.as_mut_ptr() => _,
+                        n = inout(reg) quads => _,
+                        zz = in(reg) z | (z << 16),
+                        v = out(reg) _,
+                        a = out(reg) _,
+                        options(nostack),
+                    )
+                }
+            };
+        }
+        if zp == 0 {
+            rows!("");
+        } else {
+            rows!("ssub16 {a}, {a}, {zz}\nssub16 {v}, {v}, {zz}\n");
         }
     }
 
-    /// [`super::put_quads`] a quad per turn with SXTB16 and SSUB16: 9
-    /// instructions per 4 values (22 as iterator code).
     pub(super) fn put_quads(src: &[i8], zp: i32, dst: &mut [i16], width: usize) {
         let quads = src.len() / 4;
         // The last quad's lane must lie within `dst`.

@@ -71,10 +71,13 @@ fn check_mac(rng: &mut Lcg) -> bool {
 
 /// Convolutions through the interleaved groups, DSP against scalar: odd
 /// and even quad counts, one quad (the per-channel path), padded rows
-/// (3 and 10 channels), ReLU and none.
+/// (3 and 10 channels), ReLU and none, the zero point gathered or folded.
 fn check_conv(rng: &mut Lcg) -> bool {
     // (h, w, cin, k, stride, pad, cout)
-    const SHAPES: [(u16, u16, u16, u8, u8, u8, u16); 7] = [
+    // Odd indices without an activation: those fold the requantization
+    // into the kernel, and the last two (many pixels for few channels)
+    // also the input zero point into the bias.
+    const SHAPES: [(u16, u16, u16, u8, u8, u8, u16); 10] = [
         (6, 7, 4, 3, 1, 1, 5),
         (7, 7, 12, 3, 2, 1, 9),
         (5, 5, 8, 1, 1, 0, 16),
@@ -82,6 +85,9 @@ fn check_conv(rng: &mut Lcg) -> bool {
         (12, 12, 3, 7, 2, 3, 16),
         (6, 6, 16, 3, 1, 1, 7),
         (5, 9, 10, 3, 1, 1, 2),
+        (12, 12, 3, 7, 2, 3, 2),
+        (5, 5, 4, 3, 1, 1, 4),
+        (10, 10, 8, 3, 1, 1, 3),
     ];
     let mut input = [0i8; 12 * 12 * 16];
     let mut weights = [0i8; 16 * 7 * 7 * 16];
