@@ -727,44 +727,101 @@ mod dsp {
         };
     }
 
-    /// Four lanes' accumulators `a0`..`a3` through `2 * {n}` quads: the
-    /// pair loop of the whole-group kernels.
-    macro_rules! four_lane_pairs {
+    /// One quad of four lanes against one weight word, each lane pair's
+    /// four words loaded by one LDM into r0-r3: 13 instructions per 16 MACs
+    /// (15 with an LDRD per lane).
+    macro_rules! ldm_quad {
         () => {
             concat!(
+                weight_word!(),
+                "ldmia {p}!, {{r0, r1, r2, r3}}\n",
+                "smlad {a0}, r0, {wv}, {a0}\n",
+                "smlad {a0}, r1, {w13}, {a0}\n",
+                "smlad {a1}, r2, {wv}, {a1}\n",
+                "smlad {a1}, r3, {w13}, {a1}\n",
+                "ldmia {p}!, {{r0, r1, r2, r3}}\n",
+                "smlad {a2}, r0, {wv}, {a2}\n",
+                "smlad {a2}, r1, {w13}, {a2}\n",
+                "smlad {a3}, r2, {wv}, {a3}\n",
+                "smlad {a3}, r3, {w13}, {a3}\n",
+            )
+        };
+    }
+
+    /// Pairs of [`ldm_quad`] until `{p}` reaches the end kept at
+    /// `[sp, #$end]` (no register is left for a counter): 29 instructions
+    /// per 32 MACs.
+    macro_rules! ldm_pairs {
+        ($end:literal) => {
+            concat!(
                 "2:\n",
-                weight_word!(),
-                lane_quad!(a0),
-                lane_quad!(a1),
-                lane_quad!(a2),
-                lane_quad!(a3),
-                weight_word!(),
-                lane_quad!(a0),
-                lane_quad!(a1),
-                lane_quad!(a2),
-                lane_quad!(a3),
-                "subs {n}, {n}, #1\n",
+                ldm_quad!(),
+                ldm_quad!(),
+                "ldr {w13}, [sp, #",
+                $end,
+                "]\n",
+                "cmp {p}, {w13}\n",
                 "bne 2b\n",
             )
         };
     }
 
-    /// One odd quad of four lanes, before [`four_lane_pairs`].
-    macro_rules! four_lane_quad {
+    /// The four accumulators zeroed.
+    macro_rules! zero_accs {
         () => {
+            "mov {a0}, #0\nmov {a1}, #0\nmov {a2}, #0\nmov {a3}, #0\n"
+        };
+    }
+
+    /// The four accumulators stored `[sp, #$stride]` bytes apart from the
+    /// pointer at `[sp, #$out]`, which then moves on a word.
+    macro_rules! store_accs {
+        ($out:literal, $stride:literal) => {
             concat!(
-                weight_word!(),
-                lane_quad!(a0),
-                lane_quad!(a1),
-                lane_quad!(a2),
-                lane_quad!(a3)
+                "ldr r0, [sp, #",
+                $out,
+                "]\n",
+                "ldr r1, [sp, #",
+                $stride,
+                "]\n",
+                "str {a0}, [r0]\n",
+                "str {a1}, [r0, r1]\n",
+                "add r2, r0, r1, lsl #1\n",
+                "str {a2}, [r2]\n",
+                "str {a3}, [r2, r1]\n",
+                "add r0, r0, #4\n",
+                "str r0, [sp, #",
+                $out,
+                "]\n",
             )
         };
     }
 
+    /// The word at `[sp, #$at]` less one, the flags set for the branch.
+    macro_rules! count_down {
+        ($at:literal) => {
+            concat!(
+                "ldr r0, [sp, #",
+                $at,
+                "]\n",
+                "subs r0, r0, #1\n",
+                "str r0, [sp, #",
+                $at,
+                "]\n",
+            )
+        };
+    }
+
+    /// `$n` state words from `[r0]` to `[sp]` (r1 as the carrier).
+    macro_rules! state_to_stack {
+        ($($off:literal),+) => {
+            concat!($("ldr r1, [r0, #", $off, "]\nstr r1, [sp, #", $off, "]\n",)+)
+        };
+    }
+
     /// Accumulator `$acc` requantized to int8 in place by the folded rule
-    /// (`crate::nn::requant`'s `folded_asm`), the channel's bias in `{p}`,
-    /// `m0` in `{n}`, `K`'s high word in `{wv}`, the shift in `{w13}`.
+    /// (`crate::nn::requant`'s `folded_asm`): the bias in r1, `m0` in r2,
+    /// `K`'s high word in `{wv}`, the shift in `{w13}`; r3 and `{p}` scratch.
     macro_rules! folded_lane {
         ($acc:ident) => {
             concat!(
@@ -772,20 +829,20 @@ mod dsp {
                 stringify!($acc),
                 "}, {",
                 stringify!($acc),
-                "}, {p}\n",
-                "mov {x0}, #0x40000000\n",
-                "mov {x1}, {wv}\n",
-                "smlal {x0}, {x1}, {",
+                "}, r1\n",
+                "mov r3, #0x40000000\n",
+                "mov {p}, {wv}\n",
+                "smlal r3, {p}, {",
                 stringify!($acc),
-                "}, {n}\n",
-                "bic {x0}, {",
+                "}, r2\n",
+                "bic r3, {",
                 stringify!($acc),
-                "}, {x0}\n",
-                "sub {x1}, {x1}, {x0}, lsr #31\n",
-                "asr {x1}, {x1}, {w13}\n",
+                "}, r3\n",
+                "sub {p}, {p}, r3, lsr #31\n",
+                "asr {p}, {p}, {w13}\n",
                 "ssat {",
                 stringify!($acc),
-                "}, #8, {x1}\n",
+                "}, #8, {p}\n",
             )
         };
     }
@@ -856,9 +913,9 @@ mod dsp {
     group_kernel!(group4, (a0, 0), (a1, 1), (a2, 2), (a3, 3));
 
     /// A 4-lane group against `cout` contiguous weight rows of `quads`
-    /// words: `acc[r * cout + c]`.
-    /// The channel loop is in the asm too: ~17 instructions a channel
-    /// around the MACs, where a call per channel cost ~40. `quads >= 2`.
+    /// words: `acc[r * cout + c]`. The channel loop is in the asm too, its
+    /// state on the stack: ~18 instructions a channel around the MACs.
+    /// `quads >= 2`.
     ///
     /// # Safety
     /// `p` word-aligned, holding `4 * quads` quads; `w` `cout * 4 * quads`
@@ -871,44 +928,31 @@ mod dsp {
         cout: usize,
         acc: *mut i32,
     ) {
+        // Group base, its end, lane stride, channels left, out.
+        let end = p as usize + 32 * quads;
+        let state = [p as usize, end, 4 * cout, cout, acc as usize];
         macro_rules! channels {
             ($odd:expr) => {
                 // SAFETY: per the caller; the stack words are this asm's own.
                 unsafe {
                     asm!(
-                        // Group base, pairs, stride, channels left.
-                        "sub sp, sp, #16",
-                        "str {p}, [sp]",
-                        "str {n}, [sp, #4]",
-                        "str {x0}, [sp, #8]",
-                        "str {x1}, [sp, #12]",
+                        "sub sp, sp, #24",
+                        state_to_stack!("0", "4", "8", "12", "16"),
                         "3:",
                         "ldr {p}, [sp]",
-                        "ldr {n}, [sp, #4]",
-                        "mov {a0}, #0",
-                        "mov {a1}, #0",
-                        "mov {a2}, #0",
-                        "mov {a3}, #0",
+                        zero_accs!(),
                         $odd,
-                        four_lane_pairs!(),
-                        "ldr {x0}, [sp, #8]",
-                        "str {a0}, [{out}]",
-                        "str {a1}, [{out}, {x0}]",
-                        "add {x1}, {out}, {x0}, lsl #1",
-                        "str {a2}, [{x1}]",
-                        "str {a3}, [{x1}, {x0}]",
-                        "add {out}, {out}, #4",
-                        "ldr {x0}, [sp, #12]",
-                        "subs {x0}, {x0}, #1",
-                        "str {x0}, [sp, #12]",
+                        ldm_pairs!("4"),
+                        store_accs!("16", "8"),
+                        count_down!("12"),
                         "bne 3b",
-                        "add sp, sp, #16",
-                        p = inout(reg) p => _,
-                        n = inout(reg) quads / 2 => _,
-                        x0 = inout(reg) 4 * cout => _,
-                        x1 = inout(reg) cout => _,
+                        "add sp, sp, #24",
+                        inout("r0") state.as_ptr() => _,
+                        out("r1") _,
+                        out("r2") _,
+                        out("r3") _,
                         w = inout(reg) w => _,
-                        out = inout(reg) acc => _,
+                        p = out(reg) _,
                         a0 = out(reg) _,
                         a1 = out(reg) _,
                         a2 = out(reg) _,
@@ -920,7 +964,7 @@ mod dsp {
             };
         }
         if quads % 2 == 1 {
-            channels!(four_lane_quad!());
+            channels!(ldm_quad!());
         } else {
             channels!("");
         }
@@ -928,9 +972,8 @@ mod dsp {
 
     /// [`group4_channels`] with the requantization as its epilogue: each
     /// channel's four sums go out as int8 (`out[r * cout + c]`) by the
-    /// folded rule, its words `[bias, m0, k_hi, shift]` at `table + 4 c`;
-    /// ~60 instructions a channel around the MACs where the separate pass
-    /// cost ~77. `quads >= 2`.
+    /// folded rule, its words `[bias, m0, k_hi, shift]` at `table + 4 c`.
+    /// `quads >= 2`.
     ///
     /// # Safety
     /// As [`group4_channels`]; `table` `4 * cout` readable words; `out`
@@ -942,65 +985,59 @@ mod dsp {
         (cout, table): (usize, *const i32),
         out: *mut i8,
     ) {
+        // Group base, its end, lane stride, channels left, table, out.
+        let end = p as usize + 32 * quads;
+        let state = [p as usize, end, cout, cout, table as usize, out as usize];
         macro_rules! channels {
             ($odd:expr) => {
                 // SAFETY: per the caller; the stack words are this asm's own.
                 unsafe {
                     asm!(
-                        // Group base, pairs, out stride, channels left, table.
                         "sub sp, sp, #24",
-                        "str {p}, [sp]",
-                        "str {n}, [sp, #4]",
-                        "str {x0}, [sp, #8]",
-                        "str {x1}, [sp, #12]",
-                        "str {wv}, [sp, #16]",
+                        state_to_stack!("0", "4", "8", "12", "16", "20"),
                         "3:",
                         "ldr {p}, [sp]",
-                        "ldr {n}, [sp, #4]",
-                        "mov {a0}, #0",
-                        "mov {a1}, #0",
-                        "mov {a2}, #0",
-                        "mov {a3}, #0",
+                        zero_accs!(),
                         $odd,
-                        four_lane_pairs!(),
-                        "ldr {x0}, [sp, #16]",
-                        "ldrd {p}, {n}, [{x0}], #8",
-                        "ldrd {wv}, {w13}, [{x0}], #8",
-                        "str {x0}, [sp, #16]",
+                        ldm_pairs!("4"),
+                        "ldr r0, [sp, #16]",
+                        "ldrd r1, r2, [r0], #8",
+                        "ldrd {wv}, {w13}, [r0], #8",
+                        "str r0, [sp, #16]",
                         folded_lane!(a0),
                         folded_lane!(a1),
                         folded_lane!(a2),
                         folded_lane!(a3),
-                        "ldr {x0}, [sp, #8]",
-                        "strb {a0}, [{out}]",
-                        "strb {a1}, [{out}, {x0}]",
-                        "add {x1}, {out}, {x0}, lsl #1",
-                        "strb {a2}, [{x1}]",
-                        "strb {a3}, [{x1}, {x0}]",
-                        "add {out}, {out}, #1",
-                        "ldr {x0}, [sp, #12]",
-                        "subs {x0}, {x0}, #1",
-                        "str {x0}, [sp, #12]",
+                        "ldr r0, [sp, #20]",
+                        "ldr r1, [sp, #8]",
+                        "strb {a0}, [r0]",
+                        "strb {a1}, [r0, r1]",
+                        "add r2, r0, r1, lsl #1",
+                        "strb {a2}, [r2]",
+                        "strb {a3}, [r2, r1]",
+                        "add r0, r0, #1",
+                        "str r0, [sp, #20]",
+                        count_down!("12"),
                         "bne 3b",
                         "add sp, sp, #24",
-                        p = inout(reg) p => _,
-                        n = inout(reg) quads / 2 => _,
-                        x0 = inout(reg) cout => _,
-                        x1 = inout(reg) cout => _,
-                        wv = inout(reg) table => _,
+                        inout("r0") state.as_ptr() => _,
+                        out("r1") _,
+                        out("r2") _,
+                        out("r3") _,
                         w = inout(reg) w => _,
-                        out = inout(reg) out => _,
+                        p = out(reg) _,
                         a0 = out(reg) _,
                         a1 = out(reg) _,
                         a2 = out(reg) _,
                         a3 = out(reg) _,
+                        wv = out(reg) _,
                         w13 = out(reg) _,
                     );
                 }
             };
         }
         if quads % 2 == 1 {
-            channels!(four_lane_quad!());
+            channels!(ldm_quad!());
         } else {
             channels!("");
         }
@@ -1010,7 +1047,7 @@ mod dsp {
     /// `c`'s weights for tap `t` at `w + offs[t] + c * row`, `2 * pairs`
     /// quads each, the group's segments in tap order; `acc[r * stride / 4 +
     /// c]`. The tap and channel loops are in the asm (their state on the
-    /// stack): ~10 instructions a tap and ~25 a channel around the MACs.
+    /// stack): ~16 instructions a tap and ~25 a channel around the MACs.
     ///
     /// # Safety
     /// `p` word-aligned, holding `4 * n * 2 * pairs` quads; every
@@ -1028,80 +1065,66 @@ mod dsp {
         cout: usize,
         (acc, stride): (*mut i32, usize),
     ) {
-        let state: [usize; 8] = [
+        // Group base, segment bytes, lane stride, channels left, offs, taps,
+        // row step, channel row, out; then taps left (36), offs cursor
+        // (40) and the segment's end (44).
+        let state = [
             p as usize,
-            pairs,
+            64 * pairs,
             stride,
             cout,
             offs as usize,
             n,
             row,
             w as usize,
+            acc as usize,
         ];
         // SAFETY: per the caller; the stack words are this asm's own.
         unsafe {
             asm!(
-                // [sp]: group base, pairs, lane stride, channels left, offs,
-                // taps, row step, channel row; #32: taps left, #36: offs cursor.
-                "sub sp, sp, #40",
-                "ldrd {a0}, {a1}, [{p}]",
-                "ldrd {a2}, {a3}, [{p}, #8]",
-                "strd {a0}, {a1}, [sp]",
-                "strd {a2}, {a3}, [sp, #8]",
-                "ldrd {a0}, {a1}, [{p}, #16]",
-                "ldrd {a2}, {a3}, [{p}, #24]",
-                "strd {a0}, {a1}, [sp, #16]",
-                "strd {a2}, {a3}, [sp, #24]",
+                "sub sp, sp, #48",
+                state_to_stack!("0", "4", "8", "12", "16", "20", "24", "28", "32"),
                 "3:",
                 "ldr {p}, [sp]",
-                "ldr {x0}, [sp, #16]",
-                "str {x0}, [sp, #36]",
-                "ldr {x0}, [sp, #20]",
-                "str {x0}, [sp, #32]",
-                "mov {a0}, #0",
-                "mov {a1}, #0",
-                "mov {a2}, #0",
-                "mov {a3}, #0",
+                "ldr r0, [sp, #16]",
+                "str r0, [sp, #40]",
+                "ldr r0, [sp, #20]",
+                "str r0, [sp, #36]",
+                zero_accs!(),
                 "4:",
-                "ldr {x0}, [sp, #36]",
-                "ldr {w}, [{x0}], #4",
-                "str {x0}, [sp, #36]",
-                "ldr {x1}, [sp, #28]",
-                "add {w}, {w}, {x1}",
-                "ldr {n}, [sp, #4]",
-                four_lane_pairs!(),
-                "ldr {x0}, [sp, #32]",
-                "subs {x0}, {x0}, #1",
-                "str {x0}, [sp, #32]",
+                "ldr r0, [sp, #40]",
+                "ldr {w}, [r0], #4",
+                "str r0, [sp, #40]",
+                "ldr r1, [sp, #28]",
+                "add {w}, {w}, r1",
+                "ldr r0, [sp, #4]",
+                "add r0, {p}, r0",
+                "str r0, [sp, #44]",
+                ldm_pairs!("44"),
+                "ldr r0, [sp, #36]",
+                "subs r0, r0, #1",
+                "str r0, [sp, #36]",
                 "bne 4b",
-                "ldr {x0}, [sp, #8]",
-                "str {a0}, [{out}]",
-                "str {a1}, [{out}, {x0}]",
-                "add {x1}, {out}, {x0}, lsl #1",
-                "str {a2}, [{x1}]",
-                "str {a3}, [{x1}, {x0}]",
-                "add {out}, {out}, #4",
-                "ldr {x0}, [sp, #28]",
-                "ldr {x1}, [sp, #24]",
-                "add {x0}, {x0}, {x1}",
-                "str {x0}, [sp, #28]",
-                "ldr {x0}, [sp, #12]",
-                "subs {x0}, {x0}, #1",
-                "str {x0}, [sp, #12]",
+                store_accs!("32", "8"),
+                "ldr r0, [sp, #28]",
+                "ldr r1, [sp, #24]",
+                "add r0, r0, r1",
+                "str r0, [sp, #28]",
+                count_down!("12"),
                 "bne 3b",
-                "add sp, sp, #40",
-                p = inout(reg) state.as_ptr() => _,
-                out = inout(reg) acc => _,
+                "add sp, sp, #48",
+                inout("r0") state.as_ptr() => _,
+                out("r1") _,
+                out("r2") _,
+                out("r3") _,
                 w = out(reg) _,
-                n = out(reg) _,
+                p = out(reg) _,
                 a0 = out(reg) _,
                 a1 = out(reg) _,
                 a2 = out(reg) _,
                 a3 = out(reg) _,
                 wv = out(reg) _,
                 w13 = out(reg) _,
-                x0 = out(reg) _,
-                x1 = out(reg) _,
             );
         }
     }
