@@ -115,7 +115,7 @@ pub(crate) fn conv_rows(
     // Whole groups requantize in the kernel's epilogue where every channel
     // folds: the table beside a partial group's accumulators.
     let fused = cfg!(all(target_arch = "arm", feature = "dsp"))
-        && plen >= 8
+        && plen >= 16
         && acc.len() >= LANES * cout
         && table.fold(a.out_zp, a.act, &mut acc[LANES * cout..]);
     // Whole groups gathered without the zero point where their number pays
@@ -204,7 +204,7 @@ fn fused_group(
     #[cfg(all(target_arch = "arm", feature = "dsp"))]
     {
         let fits = plen.is_multiple_of(4)
-            && plen >= 8
+            && plen >= 16
             && cout >= 1
             && group.len() >= LANES * plen
             && weights.len() / plen >= cout
@@ -517,7 +517,7 @@ fn channels4(group: &[i16], weights: &[i8], plen: usize, cout: usize, acc: &mut 
     {
         let quads = plen / 4;
         let fits = plen.is_multiple_of(4)
-            && quads >= 2
+            && quads >= 4
             && cout >= 1
             && group.len() >= LANES * plen
             && weights.len() / plen >= cout
@@ -592,7 +592,7 @@ fn mac_group_w<const W: usize>(group: &[i16], w: &[i8], sums: [i32; LANES]) -> [
 /// channel in one DSP kernel call: channel `c`'s tap `t` weights at
 /// `weights[offs[t] + c * seg..][..seg]`, lane `r`'s sums to `acc[r *
 /// lane_stride + c]`. False where the kernel does not take the shape (not
-/// the DSP build, `seg` not whole pairs of quads, short slices): the caller
+/// the DSP build, `seg` not whole fours of quads, short slices): the caller
 /// then runs [`mac_group_segments`] channel by channel.
 pub(crate) fn segments4_channels(
     group: &[i16],
@@ -606,7 +606,7 @@ pub(crate) fn segments4_channels(
     {
         let n = offs.len();
         let span = cout.checked_mul(seg);
-        let fits = seg.is_multiple_of(8)
+        let fits = seg.is_multiple_of(16)
             && seg > 0
             && n > 0
             && cout > 0
@@ -627,7 +627,7 @@ pub(crate) fn segments4_channels(
                     weights.as_ptr(),
                     offs.as_ptr(),
                     n,
-                    seg / 8,
+                    seg / 16,
                     seg,
                     cout,
                     (acc.as_mut_ptr(), 4 * lane_stride),
@@ -748,21 +748,36 @@ mod dsp {
         };
     }
 
-    /// Pairs of [`ldm_quad`] until `{p}` reaches the end kept at
-    /// `[sp, #$end]` (no register is left for a counter): 29 instructions
-    /// per 32 MACs.
-    macro_rules! ldm_pairs {
+    /// Fours of [`ldm_quad`] until `{p}` reaches the end kept at
+    /// `[sp, #$end]` (no register is left for a counter): 55 instructions
+    /// per 64 MACs. The group's other quads go before, one by one.
+    macro_rules! ldm_fours {
         ($end:literal) => {
             concat!(
                 "2:\n",
+                ldm_quad!(),
+                ldm_quad!(),
                 ldm_quad!(),
                 ldm_quad!(),
                 "ldr {w13}, [sp, #",
                 $end,
                 "]\n",
                 "cmp {p}, {w13}\n",
-                "bne 2b\n",
+                "blo 2b\n",
             )
+        };
+    }
+
+    /// `$kernel!` with the asm text of `$quads % 4` single quads, the ones
+    /// before [`ldm_fours`].
+    macro_rules! by_remainder {
+        ($quads:expr, $kernel:ident) => {
+            match $quads % 4 {
+                0 => $kernel!(""),
+                1 => $kernel!(ldm_quad!()),
+                2 => $kernel!(concat!(ldm_quad!(), ldm_quad!())),
+                _ => $kernel!(concat!(ldm_quad!(), ldm_quad!(), ldm_quad!())),
+            }
         };
     }
 
@@ -915,7 +930,7 @@ mod dsp {
     /// A 4-lane group against `cout` contiguous weight rows of `quads`
     /// words: `acc[r * cout + c]`. The channel loop is in the asm too, its
     /// state on the stack: ~18 instructions a channel around the MACs.
-    /// `quads >= 2`.
+    /// `quads >= 4`.
     ///
     /// # Safety
     /// `p` word-aligned, holding `4 * quads` quads; `w` `cout * 4 * quads`
@@ -942,7 +957,7 @@ mod dsp {
                         "ldr {p}, [sp]",
                         zero_accs!(),
                         $odd,
-                        ldm_pairs!("4"),
+                        ldm_fours!("4"),
                         store_accs!("16", "8"),
                         count_down!("12"),
                         "bne 3b",
@@ -963,17 +978,13 @@ mod dsp {
                 }
             };
         }
-        if quads % 2 == 1 {
-            channels!(ldm_quad!());
-        } else {
-            channels!("");
-        }
+        by_remainder!(quads, channels)
     }
 
     /// [`group4_channels`] with the requantization as its epilogue: each
     /// channel's four sums go out as int8 (`out[r * cout + c]`) by the
     /// folded rule, its words `[bias, m0, k_hi, shift]` at `table + 4 c`.
-    /// `quads >= 2`.
+    /// `quads >= 4`.
     ///
     /// # Safety
     /// As [`group4_channels`]; `table` `4 * cout` readable words; `out`
@@ -999,7 +1010,7 @@ mod dsp {
                         "ldr {p}, [sp]",
                         zero_accs!(),
                         $odd,
-                        ldm_pairs!("4"),
+                        ldm_fours!("4"),
                         "ldr r0, [sp, #16]",
                         "ldrd r1, r2, [r0], #8",
                         "ldrd {wv}, {w13}, [r0], #8",
@@ -1036,31 +1047,27 @@ mod dsp {
                 }
             };
         }
-        if quads % 2 == 1 {
-            channels!(ldm_quad!());
-        } else {
-            channels!("");
-        }
+        by_remainder!(quads, channels)
     }
 
     /// A 4-lane group of tap segments against `cout` channels: channel
-    /// `c`'s weights for tap `t` at `w + offs[t] + c * row`, `2 * pairs`
+    /// `c`'s weights for tap `t` at `w + offs[t] + c * row`, `4 * fours`
     /// quads each, the group's segments in tap order; `acc[r * stride / 4 +
     /// c]`. The tap and channel loops are in the asm (their state on the
     /// stack): ~16 instructions a tap and ~25 a channel around the MACs.
     ///
     /// # Safety
-    /// `p` word-aligned, holding `4 * n * 2 * pairs` quads; every
-    /// `w + offs[t] + c * row` readable for `8 * pairs` i8 (`t < n`, `c <
+    /// `p` word-aligned, holding `4 * n * 4 * fours` quads; every
+    /// `w + offs[t] + c * row` readable for `16 * fours` i8 (`t < n`, `c <
     /// cout`); `offs` `n` readable words; `acc` writable at `r * stride / 4
-    /// + c` (`r < 4`, `c < cout`); `n`, `pairs`, `cout >= 1`.
+    /// + c` (`r < 4`, `c < cout`); `n`, `fours`, `cout >= 1`.
     #[allow(clippy::too_many_arguments)]
     pub(super) unsafe fn group4_segments(
         p: *const i16,
         w: *const i8,
         offs: *const usize,
         n: usize,
-        pairs: usize,
+        fours: usize,
         row: usize,
         cout: usize,
         (acc, stride): (*mut i32, usize),
@@ -1070,7 +1077,7 @@ mod dsp {
         // (40) and the segment's end (44).
         let state = [
             p as usize,
-            64 * pairs,
+            128 * fours,
             stride,
             cout,
             offs as usize,
@@ -1100,7 +1107,7 @@ mod dsp {
                 "ldr r0, [sp, #4]",
                 "add r0, {p}, r0",
                 "str r0, [sp, #44]",
-                ldm_pairs!("44"),
+                ldm_fours!("44"),
                 "ldr r0, [sp, #36]",
                 "subs r0, r0, #1",
                 "str r0, [sp, #36]",
