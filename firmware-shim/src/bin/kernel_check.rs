@@ -71,13 +71,16 @@ fn check_mac(rng: &mut Lcg) -> bool {
 
 /// Convolutions through the interleaved groups, DSP against scalar: odd
 /// and even quad counts, one quad (the per-channel path), padded rows
-/// (3 and 10 channels), ReLU and none, the zero point gathered or folded.
+/// (3 and 10 channels), ReLU and none, the zero point gathered or folded;
+/// then transposed ones (4 x 4, stride 2): phase groups whose taps run in
+/// one kernel (32 and 16 channels), by channel (8) and tap by tap (3
+/// columns a phase).
 fn check_conv(rng: &mut Lcg) -> bool {
-    // (h, w, cin, k, stride, pad, cout)
-    // Odd indices without an activation: those fold the requantization
-    // into the kernel, and the last two (many pixels for few channels)
-    // also the input zero point into the bias.
-    const SHAPES: [(u16, u16, u16, u8, u8, u8, u16); 10] = [
+    // (h, w, cin, k, stride, pad, cout); odd indices without an activation:
+    // those fold the requantization into the kernel, and the last two of
+    // the forward ones (many pixels for few channels) also the input zero
+    // point into the bias.
+    const FORWARD: [(u16, u16, u16, u8, u8, u8, u16); 10] = [
         (6, 7, 4, 3, 1, 1, 5),
         (7, 7, 12, 3, 2, 1, 9),
         (5, 5, 8, 1, 1, 0, 16),
@@ -89,53 +92,85 @@ fn check_conv(rng: &mut Lcg) -> bool {
         (5, 5, 4, 3, 1, 1, 4),
         (10, 10, 8, 3, 1, 1, 3),
     ];
-    let mut input = [0i8; 12 * 12 * 16];
-    let mut weights = [0i8; 16 * 7 * 7 * 16];
-    let mut params = [0u8; 12 * 16];
-    let (mut a, mut b) = ([0i8; 12 * 12 * 16], [0i8; 12 * 12 * 16]);
-    static mut SCRATCH: [i32; 1 << 14] = [0; 1 << 14];
-    // SAFETY: the only reference to SCRATCH, taken once here.
-    let scratch = unsafe { &mut *core::ptr::addr_of_mut!(SCRATCH) };
-    for (i, &(h, w, cin, k, st, pad, cout)) in SHAPES.iter().enumerate() {
-        let win = Window::square(k, st, pad);
-        let Ok((oh, ow)) = win.forward_out(h, w) else {
-            return false;
-        };
-        let (d, o) = (Dims::new(h, w, cin), Dims::new(oh as u16, ow as u16, cout));
-        let n_in = h as usize * w as usize * cin as usize;
-        let n_w = cout as usize * (k as usize).pow(2) * cin as usize;
-        let n_out = oh * ow * cout as usize;
-        input[..n_in].iter_mut().for_each(|x| *x = rng.range(-128, 127) as i8);
-        weights[..n_w].iter_mut().for_each(|x| *x = rng.range(-127, 127) as i8);
-        for ch in params[..12 * cout as usize].chunks_exact_mut(12) {
-            let m0 = rng.range(1 << 30, i32::MAX);
-            let words = [rng.range(-3000, 3000), m0, rng.range(-14, -6)];
-            for (dst, v) in ch.chunks_exact_mut(4).zip(words) {
-                dst.copy_from_slice(&v.to_le_bytes());
-            }
-        }
-        let Ok(cp) = ChannelParams::new(&params[..12 * cout as usize]) else {
-            return false;
-        };
-        let args = ConvArgs {
-            input: d,
-            output: o,
-            window: win,
-            in_zp: rng.range(-128, 127),
-            out_zp: rng.range(-20, 20),
-            params: cp,
-            act: if i % 2 == 0 { Act::relu(-5) } else { Act::NONE },
-        };
-        let len = conv2d_scratch_len(d, &win, o);
-        let (x, wq) = (&input[..n_in], &weights[..n_w]);
-        let s = conv2d_s8(Isa::Scalar, &args, x, wq, &mut a[..n_out], &mut scratch[..len]);
-        let v = conv2d_s8(Isa::Dsp, &args, x, wq, &mut b[..n_out], &mut scratch[..len]);
-        if s.is_err() || v.is_err() || a[..n_out] != b[..n_out] {
-            hprintln!("conv2d differs: shape {} {:?} {:?}", i, s, v);
+    const TRANSPOSED: [(u16, u16, u16, u8, u8, u8, u16); 4] = [
+        (3, 5, 32, 4, 2, 1, 8),
+        (6, 6, 16, 4, 2, 1, 4),
+        (4, 4, 8, 4, 2, 1, 3),
+        (3, 3, 64, 4, 2, 1, 5),
+    ];
+    let forward = FORWARD.iter().map(|&s| (s, false));
+    let transposed = TRANSPOSED.iter().map(|&s| (s, true));
+    for (i, (shape, up)) in forward.chain(transposed).enumerate() {
+        if !conv_agrees(rng, shape, up, i % 2 == 0) {
+            hprintln!("conv2d differs: shape {} (transposed: {})", i, up);
             return false;
         }
     }
     true
+}
+
+/// One convolution (`up`: transposed) of `shape` on random data, DSP
+/// against scalar.
+fn conv_agrees(
+    rng: &mut Lcg,
+    (h, w, cin, k, st, pad, cout): (u16, u16, u16, u8, u8, u8, u16),
+    up: bool,
+    relu: bool,
+) -> bool {
+    use vrb_core::nn::conv_transpose2d::{conv_transpose_scratch_len, conv_transpose2d_s8};
+    static mut BUFS: ([i8; 4096], [i8; 16 * 7 * 7 * 16], [i8; 4096], [i8; 4096]) =
+        ([0; 4096], [0; 16 * 7 * 7 * 16], [0; 4096], [0; 4096]);
+    static mut SCRATCH: [i32; 1 << 14] = [0; 1 << 14];
+    // SAFETY: the only references to BUFS and SCRATCH, one call at a time.
+    let (input, weights, a, b) = unsafe { &mut *core::ptr::addr_of_mut!(BUFS) };
+    // SAFETY: as above.
+    let scratch = unsafe { &mut *core::ptr::addr_of_mut!(SCRATCH) };
+    let mut params = [0u8; 12 * 16];
+    let win = Window::square(k, st, pad);
+    let out = if up { win.transpose_out(h, w) } else { win.forward_out(h, w) };
+    let Ok((oh, ow)) = out else {
+        return false;
+    };
+    let (d, o) = (Dims::new(h, w, cin), Dims::new(oh as u16, ow as u16, cout));
+    let n_in = h as usize * w as usize * cin as usize;
+    let n_w = cout as usize * (k as usize).pow(2) * cin as usize;
+    let n_out = oh * ow * cout as usize;
+    if n_in > input.len() || n_w > weights.len() || n_out > a.len() {
+        return false;
+    }
+    input[..n_in].iter_mut().for_each(|x| *x = rng.range(-128, 127) as i8);
+    weights[..n_w].iter_mut().for_each(|x| *x = rng.range(-127, 127) as i8);
+    for ch in params[..12 * cout as usize].chunks_exact_mut(12) {
+        let m0 = rng.range(1 << 30, i32::MAX);
+        let words = [rng.range(-3000, 3000), m0, rng.range(-14, -6)];
+        for (dst, v) in ch.chunks_exact_mut(4).zip(words) {
+            dst.copy_from_slice(&v.to_le_bytes());
+        }
+    }
+    let Ok(cp) = ChannelParams::new(&params[..12 * cout as usize]) else {
+        return false;
+    };
+    let args = ConvArgs {
+        input: d,
+        output: o,
+        window: win,
+        in_zp: rng.range(-128, 127),
+        out_zp: rng.range(-20, 20),
+        params: cp,
+        act: if relu { Act::relu(-5) } else { Act::NONE },
+    };
+    let (x, wq) = (&input[..n_in], &weights[..n_w]);
+    let mut run = |isa, out: &mut [i8]| {
+        if up {
+            let len = conv_transpose_scratch_len(d, &win, o);
+            conv_transpose2d_s8(isa, &args, x, wq, out, &mut scratch[..len])
+        } else {
+            let len = conv2d_scratch_len(d, &win, o);
+            conv2d_s8(isa, &args, x, wq, out, &mut scratch[..len])
+        }
+    };
+    let (s, v) = (run(Isa::Scalar, &mut a[..n_out]), run(Isa::Dsp, &mut b[..n_out]));
+    s.is_ok() && v.is_ok() && a[..n_out] == b[..n_out]
 }
 
 #[entry]
