@@ -16,7 +16,7 @@
 
 use super::conv2d::ConvArgs;
 use super::dot::{Isa, block_rows};
-use super::requant::{RequantTable, requant_rows, requant_table_len};
+use super::requant::{RequantTable, folded_table_len, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
 use super::{NnError, check_rows};
 use core::ops::Range;
@@ -145,8 +145,24 @@ pub(crate) fn conv_rows(
             requant_rows(Isa::Dsp, acc, cout, &table, a.out_zp, a.act, out)
         };
         if fused {
-            let (acc, folded) = acc.split_at_mut(LANES * cout);
-            for g in (0..np).step_by(LANES) {
+            let (acc, rest) = acc.split_at_mut(LANES * cout);
+            let (folded, ext) = rest.split_at_mut(folded_table_len(cout));
+            // Whole groups channel by channel where they are enough.
+            let whole = np / LANES;
+            let out_whole = &mut out[..whole * LANES * cout];
+            let done = if fused_block(
+                patches,
+                (whole, plen),
+                weights,
+                (cout, folded),
+                ext,
+                out_whole,
+            ) {
+                whole * LANES
+            } else {
+                0
+            };
+            for g in (done..np).step_by(LANES) {
                 let width = LANES.min(np - g);
                 let (group, out) = (&patches[g * plen..], &mut out[g * cout..(g + width) * cout]);
                 if !fused_group(group, weights, plen, (cout, folded), out) {
@@ -166,6 +182,50 @@ pub(crate) fn conv_rows(
         n += np;
     }
     Ok(())
+}
+
+/// Whole groups `0..groups` of a block into int8 outputs by the DSP block
+/// kernel (channel by channel, the weights widened once into `ext`); false
+/// where it does not take them (fewer than 3 groups, short slices).
+fn fused_block(
+    patches: &[i16],
+    (groups, plen): (usize, usize),
+    weights: &[i8],
+    (cout, table): (usize, &[i32]),
+    ext: &mut [i32],
+    out: &mut [i8],
+) -> bool {
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    {
+        let quads = plen / 4;
+        let fits = groups >= 3
+            && plen.is_multiple_of(4)
+            && quads >= 4
+            && cout >= 1
+            && ext.len() >= 2 * quads
+            && patches.len() / (LANES * plen) >= groups
+            && weights.len() / plen >= cout
+            && table.len() >= 4 * cout
+            && out.len() / (LANES * cout) >= groups;
+        if fits {
+            // SAFETY: checked above; the patches start on a word (the
+            // scratch is i32) and so does `ext`.
+            unsafe {
+                dsp::block4_fused(
+                    patches.as_ptr(),
+                    groups,
+                    quads,
+                    weights.as_ptr(),
+                    (cout, table.as_ptr()),
+                    ext.as_mut_ptr(),
+                    out.as_mut_ptr(),
+                )
+            };
+            return true;
+        }
+    }
+    let _ = (patches, groups, plen, weights, cout, table, ext, out);
+    false
 }
 
 /// The folded table's biases (every 4th word of `folded`) less `zp` times
@@ -836,9 +896,9 @@ mod dsp {
 
     /// Accumulator `$acc` requantized to int8 in place by the folded rule
     /// (`crate::nn::requant`'s `folded_asm`): the bias in r1, `m0` in r2,
-    /// `K`'s high word in `{wv}`, the shift in `{w13}`; r3 and `{p}` scratch.
+    /// `K`'s high word in `{wv}`, the shift in `{w13}`; r3 and `{$t}` scratch.
     macro_rules! folded_lane {
-        ($acc:ident) => {
+        ($acc:ident, $t:ident) => {
             concat!(
                 "qadd {",
                 stringify!($acc),
@@ -846,18 +906,52 @@ mod dsp {
                 stringify!($acc),
                 "}, r1\n",
                 "mov r3, #0x40000000\n",
-                "mov {p}, {wv}\n",
-                "smlal r3, {p}, {",
+                "mov {",
+                stringify!($t),
+                "}, {wv}\n",
+                "smlal r3, {",
+                stringify!($t),
+                "}, {",
                 stringify!($acc),
                 "}, r2\n",
                 "bic r3, {",
                 stringify!($acc),
                 "}, r3\n",
-                "sub {p}, {p}, r3, lsr #31\n",
-                "asr {p}, {p}, {w13}\n",
+                "sub {",
+                stringify!($t),
+                "}, {",
+                stringify!($t),
+                "}, r3, lsr #31\n",
+                "asr {",
+                stringify!($t),
+                "}, {",
+                stringify!($t),
+                "}, {w13}\n",
                 "ssat {",
                 stringify!($acc),
-                "}, #8, {p}\n",
+                "}, #8, {",
+                stringify!($t),
+                "}\n",
+            )
+        };
+    }
+
+    /// One quad of four lanes against a weight word already widened (the
+    /// block kernel's: an LDRD of its two halves), 11 instructions per 16 MACs.
+    macro_rules! ext_quad {
+        () => {
+            concat!(
+                "ldrd {wv}, {w13}, [{e}], #8\n",
+                "ldmia {p}!, {{r0, r1, r2, r3}}\n",
+                "smlad {a0}, r0, {wv}, {a0}\n",
+                "smlad {a0}, r1, {w13}, {a0}\n",
+                "smlad {a1}, r2, {wv}, {a1}\n",
+                "smlad {a1}, r3, {w13}, {a1}\n",
+                "ldmia {p}!, {{r0, r1, r2, r3}}\n",
+                "smlad {a2}, r0, {wv}, {a2}\n",
+                "smlad {a2}, r1, {w13}, {a2}\n",
+                "smlad {a3}, r2, {wv}, {a3}\n",
+                "smlad {a3}, r3, {w13}, {a3}\n",
             )
         };
     }
@@ -1015,10 +1109,10 @@ mod dsp {
                         "ldrd r1, r2, [r0], #8",
                         "ldrd {wv}, {w13}, [r0], #8",
                         "str r0, [sp, #16]",
-                        folded_lane!(a0),
-                        folded_lane!(a1),
-                        folded_lane!(a2),
-                        folded_lane!(a3),
+                        folded_lane!(a0, p),
+                        folded_lane!(a1, p),
+                        folded_lane!(a2, p),
+                        folded_lane!(a3, p),
                         "ldr r0, [sp, #20]",
                         "ldr r1, [sp, #8]",
                         "strb {a0}, [r0]",
@@ -1048,6 +1142,136 @@ mod dsp {
             };
         }
         by_remainder!(quads, channels)
+    }
+
+    /// `groups` whole 4-lane groups (contiguous, `quads` quads each) against
+    /// every channel, channel by channel: each channel's weight row widened
+    /// once into `ext` (`2 * quads` words), then every group's sums from it
+    /// (11 instructions per 16 MACs, no SXTB16s) and requantized as in
+    /// [`group4_fused`] into `out[(4 g + r) * cout + c]`. Pays where the
+    /// widening (5 instructions a quad) is shared by three groups or more.
+    ///
+    /// # Safety
+    /// `p` word-aligned, holding `groups * 4 * quads` quads; `w` `cout * 4 *
+    /// quads` i8; `table` `4 * cout` words; `ext` `2 * quads` writable
+    /// words, word-aligned; `out` writable at `(4 g + r) * cout + c`;
+    /// `quads >= 4`, `groups`, `cout >= 1`.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn block4_fused(
+        p: *const i16,
+        groups: usize,
+        quads: usize,
+        w: *const i8,
+        (cout, table): (usize, *const i32),
+        ext: *mut i32,
+        out: *mut i8,
+    ) {
+        // Patches, ext, ext end, out lane stride, channels left, groups,
+        // groups left, out cursor, out channel base, table, weights, quads;
+        // then the channel's four table words at 48..64.
+        let ext_end = ext as usize + 8 * quads;
+        let state = [
+            p as usize,
+            ext as usize,
+            ext_end,
+            cout,
+            cout,
+            groups,
+            0,
+            0,
+            out as usize,
+            table as usize,
+            w as usize,
+            quads,
+        ];
+        macro_rules! block {
+            ($rem:expr) => {
+                // SAFETY: per the caller; the stack words are this asm's own.
+                unsafe {
+                    asm!(
+                        "sub sp, sp, #64",
+                        state_to_stack!("0", "4", "8", "12", "16", "20", "32", "36", "40", "44"),
+                        "3:",
+                        // The channel's weights widened: [w0 w2 | w1 w3] a word.
+                        "ldr r0, [sp, #40]",
+                        "ldr r1, [sp, #4]",
+                        "ldr r2, [sp, #44]",
+                        "5:",
+                        "ldr r3, [r0], #4",
+                        "sxtb16 {wv}, r3, ror #8",
+                        "sxtb16 r3, r3",
+                        "strd r3, {wv}, [r1], #8",
+                        "subs r2, r2, #1",
+                        "bne 5b",
+                        "str r0, [sp, #40]",
+                        "ldr r0, [sp, #36]",
+                        "ldrd r1, r2, [r0], #8",
+                        "ldrd r3, {wv}, [r0], #8",
+                        "str r0, [sp, #36]",
+                        "strd r1, r2, [sp, #48]",
+                        "strd r3, {wv}, [sp, #56]",
+                        "ldr r0, [sp, #20]",
+                        "str r0, [sp, #24]",
+                        "ldr r0, [sp, #32]",
+                        "str r0, [sp, #28]",
+                        "ldr {p}, [sp]",
+                        "4:",
+                        "ldr {e}, [sp, #4]",
+                        zero_accs!(),
+                        $rem,
+                        "2:",
+                        ext_quad!(),
+                        ext_quad!(),
+                        ext_quad!(),
+                        ext_quad!(),
+                        "ldr {w13}, [sp, #8]",
+                        "cmp {e}, {w13}",
+                        "blo 2b",
+                        "ldrd r1, r2, [sp, #48]",
+                        "ldrd {wv}, {w13}, [sp, #56]",
+                        folded_lane!(a0, e),
+                        folded_lane!(a1, e),
+                        folded_lane!(a2, e),
+                        folded_lane!(a3, e),
+                        "ldr r0, [sp, #28]",
+                        "ldr r1, [sp, #12]",
+                        "strb {a0}, [r0]",
+                        "strb {a1}, [r0, r1]",
+                        "add r2, r0, r1, lsl #1",
+                        "strb {a2}, [r2]",
+                        "strb {a3}, [r2, r1]",
+                        "add r0, r0, r1, lsl #2",
+                        "str r0, [sp, #28]",
+                        count_down!("24"),
+                        "bne 4b",
+                        "ldr r0, [sp, #32]",
+                        "add r0, r0, #1",
+                        "str r0, [sp, #32]",
+                        count_down!("16"),
+                        "bne 3b",
+                        "add sp, sp, #64",
+                        inout("r0") state.as_ptr() => _,
+                        out("r1") _,
+                        out("r2") _,
+                        out("r3") _,
+                        p = out(reg) _,
+                        e = out(reg) _,
+                        a0 = out(reg) _,
+                        a1 = out(reg) _,
+                        a2 = out(reg) _,
+                        a3 = out(reg) _,
+                        wv = out(reg) _,
+                        w13 = out(reg) _,
+                    );
+                }
+            };
+        }
+        match quads % 4 {
+            0 => block!(""),
+            1 => block!(ext_quad!()),
+            2 => block!(concat!(ext_quad!(), ext_quad!())),
+            _ => block!(concat!(ext_quad!(), ext_quad!(), ext_quad!())),
+        }
     }
 
     /// A 4-lane group of tap segments against `cout` channels: channel
