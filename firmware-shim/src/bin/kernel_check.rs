@@ -127,7 +127,11 @@ fn conv_agrees(
     let scratch = unsafe { &mut *core::ptr::addr_of_mut!(SCRATCH) };
     let mut params = [0u8; 12 * 16];
     let win = Window::square(k, st, pad);
-    let out = if up { win.transpose_out(h, w) } else { win.forward_out(h, w) };
+    let out = if up {
+        win.transpose_out(h, w)
+    } else {
+        win.forward_out(h, w)
+    };
     let Ok((oh, ow)) = out else {
         return false;
     };
@@ -138,8 +142,12 @@ fn conv_agrees(
     if n_in > input.len() || n_w > weights.len() || n_out > a.len() {
         return false;
     }
-    input[..n_in].iter_mut().for_each(|x| *x = rng.range(-128, 127) as i8);
-    weights[..n_w].iter_mut().for_each(|x| *x = rng.range(-127, 127) as i8);
+    input[..n_in]
+        .iter_mut()
+        .for_each(|x| *x = rng.range(-128, 127) as i8);
+    weights[..n_w]
+        .iter_mut()
+        .for_each(|x| *x = rng.range(-127, 127) as i8);
     for ch in params[..12 * cout as usize].chunks_exact_mut(12) {
         let m0 = rng.range(1 << 30, i32::MAX);
         let words = [rng.range(-3000, 3000), m0, rng.range(-14, -6)];
@@ -169,7 +177,10 @@ fn conv_agrees(
             conv2d_s8(isa, &args, x, wq, out, &mut scratch[..len])
         }
     };
-    let (s, v) = (run(Isa::Scalar, &mut a[..n_out]), run(Isa::Dsp, &mut b[..n_out]));
+    let (s, v) = (
+        run(Isa::Scalar, &mut a[..n_out]),
+        run(Isa::Dsp, &mut b[..n_out]),
+    );
     s.is_ok() && v.is_ok() && a[..n_out] == b[..n_out]
 }
 
