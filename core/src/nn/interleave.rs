@@ -1021,6 +1021,30 @@ mod dsp {
     group_kernel!(group3, (a0, 0), (a1, 1), (a2, 2));
     group_kernel!(group4, (a0, 0), (a1, 1), (a2, 2), (a3, 3));
 
+    /// `asm!` of a whole-group kernel (`$text`): the state words' address in
+    /// r0, r1-r3 its fixed scratch (the LDM list), the weight cursor `{w}`
+    /// from `$w`, the group pointer `{p}`, four accumulators and the two
+    /// widened weight halves.
+    macro_rules! group_asm {
+        ($state:expr, $w:expr, $($text:expr),+ $(,)?) => {
+            asm!(
+                $($text),+,
+                inout("r0") $state.as_ptr() => _,
+                out("r1") _,
+                out("r2") _,
+                out("r3") _,
+                w = inout(reg) $w => _,
+                p = out(reg) _,
+                a0 = out(reg) _,
+                a1 = out(reg) _,
+                a2 = out(reg) _,
+                a3 = out(reg) _,
+                wv = out(reg) _,
+                w13 = out(reg) _,
+            )
+        };
+    }
+
     /// A 4-lane group against `cout` contiguous weight rows of `quads`
     /// words: `acc[r * cout + c]`. The channel loop is in the asm too, its
     /// state on the stack: ~18 instructions a channel around the MACs.
@@ -1044,7 +1068,9 @@ mod dsp {
             ($odd:expr) => {
                 // SAFETY: per the caller; the stack words are this asm's own.
                 unsafe {
-                    asm!(
+                    group_asm!(
+                        state,
+                        w,
                         "sub sp, sp, #24",
                         state_to_stack!("0", "4", "8", "12", "16"),
                         "3:",
@@ -1056,18 +1082,6 @@ mod dsp {
                         count_down!("12"),
                         "bne 3b",
                         "add sp, sp, #24",
-                        inout("r0") state.as_ptr() => _,
-                        out("r1") _,
-                        out("r2") _,
-                        out("r3") _,
-                        w = inout(reg) w => _,
-                        p = out(reg) _,
-                        a0 = out(reg) _,
-                        a1 = out(reg) _,
-                        a2 = out(reg) _,
-                        a3 = out(reg) _,
-                        wv = out(reg) _,
-                        w13 = out(reg) _,
                     );
                 }
             };
@@ -1097,7 +1111,9 @@ mod dsp {
             ($odd:expr) => {
                 // SAFETY: per the caller; the stack words are this asm's own.
                 unsafe {
-                    asm!(
+                    group_asm!(
+                        state,
+                        w,
                         "sub sp, sp, #24",
                         state_to_stack!("0", "4", "8", "12", "16", "20"),
                         "3:",
@@ -1125,18 +1141,6 @@ mod dsp {
                         count_down!("12"),
                         "bne 3b",
                         "add sp, sp, #24",
-                        inout("r0") state.as_ptr() => _,
-                        out("r1") _,
-                        out("r2") _,
-                        out("r3") _,
-                        w = inout(reg) w => _,
-                        p = out(reg) _,
-                        a0 = out(reg) _,
-                        a1 = out(reg) _,
-                        a2 = out(reg) _,
-                        a3 = out(reg) _,
-                        wv = out(reg) _,
-                        w13 = out(reg) _,
                     );
                 }
             };
