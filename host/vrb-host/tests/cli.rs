@@ -845,6 +845,8 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
             .sum();
         assert_eq!(total, 2, "{v}");
         assert_eq!(m["success"]["successes"], cell["single_shot"]["successes"]);
+        // Each proposed trajectory is scored against the way the goal moves the handle.
+        assert_eq!(cell["toward_goal"]["n"], 2, "{v}");
     }
     assert_eq!(v["grasps"], "all");
     assert_eq!(v["crop"], "box");

@@ -148,6 +148,10 @@ pub struct Cell {
     pub rate: Rate,
     /// How the single-shot episodes ended.
     pub failure_modes: FailureModes,
+    /// Single-shot episodes whose proposed trajectory points within 90
+    /// degrees of the handle's image motion to the goal, of those where
+    /// both motions are defined (scored with the simulator's truth).
+    pub toward_goal: Rate,
     /// Success over every episode the cell ran.
     pub collected: Rate,
 }
@@ -163,6 +167,7 @@ impl Cell {
             single_shot: rate_of(&single),
             rate,
             failure_modes: FailureModes::of(&single),
+            toward_goal: toward_goal(&single),
             collected: rate_of(&records.iter().collect::<Vec<_>>()),
         }
     }
@@ -195,6 +200,14 @@ pub struct SimTable {
     pub curves: Vec<PathBuf>,
     /// Wall seconds.
     pub seconds: f64,
+}
+
+fn toward_goal(records: &[&Record]) -> Rate {
+    let cos: Vec<f64> = records.iter().filter_map(|r| r.toward_goal).collect();
+    Rate::new(
+        cos.iter().filter(|c| **c > 0.0).count() as u32,
+        cos.len() as u32,
+    )
 }
 
 fn rate_of(records: &[&Record]) -> Rate {
@@ -543,8 +556,11 @@ impl SimTable {
                 .join(" | "),
             "---|".repeat(tasks.len())
         );
-        let rows: [(&str, RatePick); 2] =
-            [("single shot", |c| &c.single_shot), (&what, |c| &c.rate)];
+        let rows: [(&str, RatePick); 3] = [
+            ("single shot", |c| &c.single_shot),
+            (&what, |c| &c.rate),
+            ("trajectory toward the goal", |c| &c.toward_goal),
+        ];
         for (label, rate) in rows {
             for p in &self.priors {
                 let row = self.cells.get(p);
@@ -595,6 +611,7 @@ mod tests {
             single_shot: Rate::new(s, 100),
             rate: Rate::new(s, 10),
             failure_modes: FailureModes::of(&[]),
+            toward_goal: Rate::new(s, 50),
             collected: Rate::new(s, 100),
         };
         let row = |a, b| BTreeMap::from([("light".into(), cell(a)), ("kettle".into(), cell(b))]);
@@ -636,6 +653,12 @@ mod tests {
         assert!(
             lines[5].starts_with("| vrb, k-NN top 10 of 100 episodes | 0.70")
                 && lines[5].contains("(6/10)"),
+            "{md}"
+        );
+        // Then how often the trajectories point toward the goal.
+        assert!(
+            lines[8].starts_with("| vrb, trajectory toward the goal | 0.14")
+                && lines[8].contains("(7/50)"),
             "{md}"
         );
         // The paper's rows follow the same columns (light 0.75, kettle 0.55), labelled.

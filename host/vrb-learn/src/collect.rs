@@ -105,6 +105,10 @@ pub struct Record {
     /// Feature distance of the last frame to the goal image (goal-driven loops).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub goal_distance: Option<f64>,
+    /// Cosine between the proposed trajectory's image motion and the
+    /// handle's motion to the goal ([`Episode::toward_goal`]; truth, scoring only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub toward_goal: Option<f64>,
     /// The loop's iteration (0: the initial collection).
     #[serde(default)]
     pub iteration: u32,
@@ -320,6 +324,7 @@ pub fn run_recorded(
         seconds: t0.elapsed().as_secs_f64(),
         change: ep.change,
         goal_distance: None,
+        toward_goal: ep.toward_goal(),
         iteration: 0,
         from_fit: false,
         action: None,
@@ -545,6 +550,7 @@ mod tests {
             seconds: 0.1,
             change: Some(0.25),
             goal_distance: None,
+            toward_goal: None,
             iteration: 1,
             from_fit: true,
             action: None,

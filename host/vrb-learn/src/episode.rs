@@ -273,6 +273,10 @@ pub struct Episode {
     pub change: Option<f64>,
     /// The rig camera the episode looked through.
     pub camera: String,
+    /// How far and which way the task's handle site moves in the image
+    /// from this trial's state to the task's goal, pixels (simulator truth,
+    /// for scoring only: the policy never reads it).
+    pub goal_motion_px: Option<[f64; 2]>,
 }
 
 /// Where an episode's affordance comes from.
@@ -340,6 +344,7 @@ pub fn run_source(
             )));
         };
         let mut ep = Episode::begun(kitchen, spec.task, crop, &obs, &cam.name);
+        ep.goal_motion_px = goal_motion_px(kitchen, spec.task, &obs.calibration);
         let proposal = match source {
             Source::Prior { kind, engine } => {
                 propose(*kind, *engine, &obs.rgb, crop, spec.contact_sigma, &mut rng)
@@ -434,8 +439,49 @@ impl Episode {
             last: None,
             change: None,
             camera: camera.to_string(),
+            goal_motion_px: None,
         }
     }
+
+    /// Cosine between the proposed trajectory's image motion (first to
+    /// last waypoint) and [`Episode::goal_motion_px`]: whether the prior
+    /// points where the handle has to go. None without either motion.
+    pub fn toward_goal(&self) -> Option<f64> {
+        let g = self.goal_motion_px?;
+        let (w0, w1) = (
+            self.affordance.waypoints.first()?,
+            self.affordance.waypoints.last()?,
+        );
+        cosine([w1.u - w0.u, w1.v - w0.v], g)
+    }
+}
+
+fn cosine(a: [f64; 2], b: [f64; 2]) -> Option<f64> {
+    let n = a[0].hypot(a[1]) * b[0].hypot(b[1]);
+    (n > 1e-9).then(|| (a[0] * b[0] + a[1] * b[1]) / n)
+}
+
+/// The image motion of `task`'s handle site from now to the task's goal
+/// through the calibrated camera (truth, for scoring).
+fn goal_motion_px(
+    kitchen: &mut Kitchen,
+    task: Task,
+    calib: &vrb_robot::camera::Calibration,
+) -> Option<[f64; 2]> {
+    let site = task.handle_site();
+    let now = kitchen.site_position(site).ok()?;
+    let goal = kitchen
+        .site_with_task_joints(task, task.goal(), site)
+        .ok()?;
+    let camera_from_world = (kitchen.world_from_base() * calib.base_from_camera).inverse();
+    let px = |p| {
+        calib
+            .intrinsics
+            .project(&(camera_from_world * p))
+            .map(|(px, _)| px)
+    };
+    let (a, b) = (px(now)?, px(goal)?);
+    Some([b.u - a.u, b.v - a.v])
 }
 
 /// Moves the arm from the observation posture to home (the rotations are
@@ -517,4 +563,18 @@ fn run_plan(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::cosine;
+
+    #[test]
+    fn the_cosine_of_image_motions_is_signed_and_undefined_at_rest() {
+        assert_eq!(cosine([3.0, 0.0], [7.0, 0.0]), Some(1.0));
+        assert_eq!(cosine([0.0, -2.0], [0.0, 5.0]), Some(-1.0));
+        assert!(cosine([1.0, 1.0], [1.0, -1.0]).unwrap().abs() < 1e-12);
+        assert_eq!(cosine([0.0, 0.0], [1.0, 0.0]), None);
+        assert_eq!(cosine([1.0, 0.0], [0.0, 0.0]), None);
+    }
 }

@@ -4,9 +4,11 @@
 //! shards merge into the collection one run makes.
 
 use vrb_learn::collect::{CollectPlan, Target, collect, collect_shard};
-use vrb_learn::episode::SimWorld;
+use vrb_learn::episode::{EpisodeSpec, SimWorld, run_episode};
 use vrb_learn::prior::PriorKind;
-use vrb_sim::Task;
+use vrb_robot::act::Choice;
+use vrb_robot::primitive::PrimitiveConfig;
+use vrb_sim::{SceneId, Task};
 
 #[test]
 fn a_collection_resumes_where_it_stopped() {
@@ -41,6 +43,12 @@ fn a_collection_resumes_where_it_stopped() {
             assert!(b.join(l).is_file());
         }
     }
+    assert!(
+        whole
+            .iter()
+            .all(|r| r.toward_goal.is_some_and(|c| (-1.0..=1.0).contains(&c))),
+        "every episode scores its trajectory's direction"
+    );
     let lines = std::fs::read_to_string(b.join("episodes.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 2);
     // Two shards of the same two episodes, merged by the next plain run:
@@ -64,4 +72,26 @@ fn a_collection_resumes_where_it_stopped() {
         );
         assert!(c.join(&y.first).is_file());
     }
+}
+
+#[test]
+fn the_light_goal_moves_its_lever_left_in_the_left_camera() {
+    // The kitchen's switch turns about the vertical: on is its lever tip
+    // moving toward the base's +y, leftwards in the rig's left camera.
+    let mut world = SimWorld::new(None).unwrap();
+    let spec = EpisodeSpec::trial(Task::Light, SceneId::Default, 3, 0.0);
+    let (cfg, choice) = (PrimitiveConfig::default(), Choice::handles());
+    let ep = run_episode(
+        &mut world,
+        PriorKind::Random,
+        None,
+        &spec,
+        &cfg,
+        &choice,
+        false,
+    )
+    .unwrap();
+    let [du, dv] = ep.goal_motion_px.expect("the lever is in view");
+    assert!(du < -10.0 && dv.abs() < du.abs() / 2.0, "{du}, {dv}");
+    assert!(ep.toward_goal().is_some());
 }

@@ -574,6 +574,27 @@ impl Kitchen {
         Ok(Point3::new(p[0], p[1], p[2]))
     }
 
+    /// World position of site `site` were the task's joints at `values`;
+    /// the state is put back as it was (scoring: where a task's goal puts
+    /// its handle).
+    pub fn site_with_task_joints(
+        &mut self,
+        task: Task,
+        values: &[f64],
+        site: &str,
+    ) -> Result<Point3<f64>, SimError> {
+        let (r, dofs) = (task.qpos_range(), task_dofs(task));
+        let q = self.data.qpos()[r.clone()].to_vec();
+        let v = self.data.qvel()[dofs.clone()].to_vec();
+        let at = self
+            .set_task_joints(task, values)
+            .and_then(|()| self.site_position(site));
+        self.data.qpos_mut()[r].copy_from_slice(&q);
+        self.data.qvel_mut()[dofs].copy_from_slice(&v);
+        self.data.forward();
+        at
+    }
+
     /// World pose of a named body.
     pub fn body_pose(&self, name: &str) -> Result<Isometry3<f64>, SimError> {
         let id = body_id(self.data.model(), name)?;

@@ -120,6 +120,33 @@ fn task_checks_follow_scripted_joint_states() {
 }
 
 #[test]
+fn the_handle_at_the_goal_is_read_without_moving_the_task() {
+    let mut k = Kitchen::new().unwrap();
+    k.run_for(0.1);
+    // Derived positions as of the current state (a step leaves them one
+    // integration behind), as the read puts them back.
+    k.forward();
+    for t in Task::ALL {
+        let (q, now) = (k.qpos().to_vec(), k.site_position(t.handle_site()).unwrap());
+        let at_goal = k
+            .site_with_task_joints(t, t.goal(), t.handle_site())
+            .unwrap();
+        assert_eq!(k.qpos(), &q[..], "{t}: the state changed");
+        assert_eq!(k.site_position(t.handle_site()).unwrap(), now, "{t}");
+        // Every task's goal moves its handle (the light's lever tip 5.6 cm).
+        assert!(
+            (at_goal - now).norm() > 0.04,
+            "{t}: {}",
+            (at_goal - now).norm()
+        );
+    }
+    assert!(
+        k.site_with_task_joints(Task::Light, &[0.0], "light_site")
+            .is_err()
+    );
+}
+
+#[test]
 fn renders_are_deterministic_per_seed_and_depth_lifts_to_the_right_point() {
     let mut k = Kitchen::new().unwrap();
     k.reset(SceneId::Train(TrainSeed(3)));
