@@ -326,7 +326,8 @@ pub fn bench_infer(
 
     progress("timing int8 and burn f32, interleaved");
     let x = image_tensor(&img, crop, crop, &device);
-    let timed = time_interleaved(&engine, &net, &img, x, runs, heap_probe)?;
+    let f32_pool = one_thread()?;
+    let timed = time_interleaved(&engine, &net, &f32_pool, &img, x, runs, heap_probe)?;
     let (t8, t32, heap_bytes) = (timed.int8_ms, timed.f32_ms, timed.heap_bytes);
     let (by_op, gmacs_by_op, layers) = profile_ops(&engine, model, &img, runs.clamp(1, 7));
     let side = crop as f32;
@@ -379,6 +380,18 @@ pub fn bench_infer(
     })
 }
 
+/// The pool burn's f32 runs in: one thread. Its matrix products otherwise
+/// split over rayon's global pool, whose idle workers then spin on the
+/// cores the int8 threads use (`--threads 2` measured 20-22 ms instead of
+/// 14-15 beside them).
+fn one_thread() -> Result<rayon::ThreadPool, QuantError> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .thread_name(|_| "bench-f32".into())
+        .build()
+        .map_err(|e| QuantError::Thread(e.to_string()))
+}
+
 /// The interleaved runs' times (ms), heap bytes the int8 runs allocated,
 /// and each engine's last output.
 struct Timed {
@@ -394,13 +407,15 @@ struct Timed {
 fn time_interleaved(
     engine: &Int8Engine,
     net: &F32Net,
+    f32_pool: &rayon::ThreadPool,
     img: &[u8],
     x: Tensor<4>,
     runs: usize,
     heap_probe: &dyn Fn() -> u64,
 ) -> Result<Timed, QuantError> {
+    let f32_run = |x: Tensor<4>| f32_pool.install(|| net.run(x));
     let _ = engine.run(img);
-    let _ = net.run(x.clone())?;
+    let _ = f32_run(x.clone())?;
     let trace = std::env::var_os("VRB_BENCH_TRACE").is_some();
     let (mut t8, mut t32) = (Vec::with_capacity(runs), Vec::with_capacity(runs));
     let mut heap_bytes = 0;
@@ -414,7 +429,7 @@ fn time_interleaved(
         raw = Some(r);
         let t = Instant::now();
         // Reads both outputs back, which forces the computation.
-        let o = net.run(x.clone())?;
+        let o = f32_run(x.clone())?;
         let dt32 = t.elapsed().as_secs_f64() * 1e3;
         out = Some(o);
         if trace {
@@ -543,4 +558,20 @@ fn profile_ops(
         .filter_map(|(k, &t)| Some((k.clone(), rate(*macs.get(k)?, t)?)))
         .collect();
     (ms, gmacs, layers)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::one_thread;
+
+    #[test]
+    fn the_f32_twin_runs_on_one_thread() {
+        let pool = one_thread().unwrap();
+        // What burn's matrix products ask rayon for inside the pool.
+        assert_eq!(pool.install(rayon::current_num_threads), 1);
+        assert_eq!(
+            pool.install(|| std::thread::current().name().map(str::to_string)),
+            Some("bench-f32".to_string())
+        );
+    }
 }
