@@ -144,8 +144,9 @@ fn split_rows(kernel: &Kernel<'_>, work: u64, out_len: usize) -> Option<Rows> {
         Kernel::Linear(a, _) => (a.rows, a.cout, work),
         Kernel::LinearI32(a, _) => (a.rows, a.cout * 4, work),
         Kernel::Attention(a) => (a.tokens, a.width, work),
-        // No MACs: an element costs about 30 MACs' time (requantizations).
-        Kernel::LayerNorm(a) => (a.rows, a.channels, out_len as u64 * 30),
+        // No MACs: a normalised element (a 64-bit division and a
+        // requantization) costs about 300 MACs' time, an added one about 30.
+        Kernel::LayerNorm(a) => (a.rows, a.channels, out_len as u64 * 300),
         // Element-wise: cut anywhere.
         Kernel::Add(_) => (out_len, 1, out_len as u64 * 30),
         _ => return None,
