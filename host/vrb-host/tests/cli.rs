@@ -55,6 +55,29 @@ fn bench_infer_json_has_the_documented_keys() {
     assert_eq!(Some(macs), v["macs"].as_u64(), "{v}");
     assert!(v["weight_bytes"].as_u64().unwrap() <= 1 << 20);
     assert!(v["arena_bytes"].as_u64().unwrap() <= 256 << 10);
+    assert!(
+        v["thread_speedup"].is_null(),
+        "one thread has nothing to compare"
+    );
+    // On two threads the same blob on one is timed in the same rounds.
+    let out = ok(vrb_host()
+        .args([
+            "bench",
+            "infer",
+            "--config",
+            "tiny",
+            "--runs",
+            "2",
+            "--threads",
+            "2",
+            "--json",
+        ])
+        .output()
+        .unwrap());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["threads"], 2);
+    assert!(v["one_thread_ms"].as_f64().is_some_and(|t| t > 0.0), "{v}");
+    assert!(v["thread_speedup"].as_f64().is_some_and(|x| x > 0.0), "{v}");
 }
 
 #[test]

@@ -39,6 +39,13 @@ pub struct InferBench {
     pub f32_min_ms: f64,
     /// `f32_ms / int8_ms`.
     pub speedup: f64,
+    /// With `--threads` above 1: median of the same blob on one thread,
+    /// timed in the same rounds, ms.
+    pub one_thread_ms: Option<f64>,
+    /// With `--threads` above 1: the median over rounds of one thread's
+    /// time over the threads' in that round (a paired ratio: on a VM whose
+    /// neighbours come and go, more stable than a ratio of medians).
+    pub thread_speedup: Option<f64>,
     /// Multiply-accumulates per inference.
     pub macs: u64,
     /// Achieved int8 GMAC/s.
@@ -105,6 +112,13 @@ impl std::fmt::Display for InferBench {
             b.f32_ms, b.f32_min_ms
         )?;
         writeln!(f, "  speedup           {:9.2} x", b.speedup)?;
+        if let (Some(one), Some(x)) = (b.one_thread_ms, b.thread_speedup) {
+            writeln!(
+                f,
+                "  int8 on 1 thread  {one:9.2} ms median; {} threads {x:.2} x (paired)",
+                b.threads
+            )?;
+        }
         if let (Some(p), Some(ghz)) = (b.peak_fraction, b.clock_ghz) {
             writeln!(
                 f,
@@ -326,9 +340,23 @@ pub fn bench_infer(
 
     progress("timing int8 and burn f32, interleaved");
     let x = image_tensor(&img, crop, crop, &device);
-    let f32_pool = one_thread()?;
-    let timed = time_interleaved(&engine, &net, &f32_pool, &img, x, runs, heap_probe)?;
+    let single = match threads {
+        1 => None,
+        _ => Some(
+            Int8Engine::new(engine.blob().to_vec())
+                .map_err(|e| QuantError::Rejected(format!("{e:?}")))?
+                .with_isa(isa),
+        ),
+    };
+    let rivals = Rivals {
+        engine: &engine,
+        single: single.as_ref(),
+        net: &net,
+        f32_pool: &one_thread()?,
+    };
+    let timed = time_interleaved(&rivals, &img, x, runs, heap_probe)?;
     let (t8, t32, heap_bytes) = (timed.int8_ms, timed.f32_ms, timed.heap_bytes);
+    let t8_rounds = t8.clone();
     let (by_op, gmacs_by_op, layers) = profile_ops(&engine, model, &img, runs.clamp(1, 7));
     let side = crop as f32;
     let aff = Affordance::decode(&timed.raw, side, side);
@@ -351,6 +379,11 @@ pub fn bench_infer(
         int8_min_ms,
         f32_min_ms,
         speedup: f32_ms / int8_ms,
+        one_thread_ms: single.as_ref().map(|_| med(timed.single_ms.clone())),
+        thread_speedup: single.as_ref().map(|_| {
+            let paired = timed.single_ms.iter().zip(&t8_rounds).map(|(a, b)| a / b);
+            med(paired.collect())
+        }),
         macs,
         int8_gmacs: macs as f64 / (int8_ms * 1e6),
         isa_macs_per_cycle: macs_per_cycle(isa),
@@ -396,26 +429,50 @@ fn one_thread() -> Result<rayon::ThreadPool, QuantError> {
 /// and each engine's last output.
 struct Timed {
     int8_ms: Vec<f64>,
+    /// The one-thread engine's, when there is one.
+    single_ms: Vec<f64>,
     f32_ms: Vec<f64>,
     heap_bytes: u64,
     raw: vrb_core::model::RawOutputs,
     f32_out: (Vec<f32>, Vec<f32>),
 }
 
-/// Interleaves the two engines so both see the same machine conditions
+/// What `bench infer` times in each round.
+struct Rivals<'a> {
+    /// The int8 engine on `--threads`.
+    engine: &'a Int8Engine,
+    /// The same blob on one thread, when `--threads` is above 1.
+    single: Option<&'a Int8Engine>,
+    net: &'a F32Net,
+    /// burn's f32 runs in it ([`one_thread`]).
+    f32_pool: &'a rayon::ThreadPool,
+}
+
+/// Interleaves the engines so all see the same machine conditions
 /// (frequency, neighbours); the heap counter brackets the int8 runs only.
 fn time_interleaved(
-    engine: &Int8Engine,
-    net: &F32Net,
-    f32_pool: &rayon::ThreadPool,
+    rivals: &Rivals<'_>,
     img: &[u8],
     x: Tensor<4>,
     runs: usize,
     heap_probe: &dyn Fn() -> u64,
 ) -> Result<Timed, QuantError> {
+    let Rivals {
+        engine,
+        single,
+        net,
+        f32_pool,
+    } = *rivals;
     let f32_run = |x: Tensor<4>| f32_pool.install(|| net.run(x));
+    let ms = |e: &Int8Engine| {
+        let t = Instant::now();
+        let _ = e.run(img);
+        t.elapsed().as_secs_f64() * 1e3
+    };
     let _ = engine.run(img);
+    let _ = single.map(ms);
     let _ = f32_run(x.clone())?;
+    let mut single_ms = Vec::with_capacity(runs);
     let trace = std::env::var_os("VRB_BENCH_TRACE").is_some();
     let (mut t8, mut t32) = (Vec::with_capacity(runs), Vec::with_capacity(runs));
     let mut heap_bytes = 0;
@@ -427,6 +484,7 @@ fn time_interleaved(
         let dt = t.elapsed().as_secs_f64() * 1e3;
         heap_bytes += heap_probe() - heap0;
         raw = Some(r);
+        single_ms.extend(single.map(ms));
         let t = Instant::now();
         // Reads both outputs back, which forces the computation.
         let o = f32_run(x.clone())?;
@@ -443,6 +501,7 @@ fn time_interleaved(
         .ok_or_else(|| QuantError::Multiplier("int8 run failed".into()))?;
     Ok(Timed {
         int8_ms: t8,
+        single_ms,
         f32_ms: t32,
         heap_bytes,
         raw,
