@@ -84,8 +84,8 @@ pub struct HumanVideosArgs {
     /// A fixed JPEG quality (default: drawn per clip, 60-95, as cameras differ).
     #[arg(long)]
     quality: Option<u8>,
-    /// Object categories: `train` (all but the held-out ones) or
-    /// `held-out` (only those, as targets).
+    /// Object categories: `train` (all but the held-out ones),
+    /// `held-out` (only those, as targets) or `all` (every one).
     #[arg(long, default_value = "train")]
     split: vrb_video::Split,
     /// Render only shard I of N (0-based, by video id); shards share `--out`.

@@ -69,15 +69,19 @@ pub enum Split {
     Train,
     /// Only the held-out categories as targets (a generalisation test).
     HeldOut,
+    /// Every category, held-out ones included (a model for the robot, as
+    /// the paper's saw all of EPIC; its held-out figures mean nothing).
+    All,
 }
 
 impl vrb_choice::Named for Split {
     const WHAT: &'static str = "split";
-    const VALUES: &'static [Self] = &[Split::Train, Split::HeldOut];
+    const VALUES: &'static [Self] = &[Split::Train, Split::HeldOut, Split::All];
     fn name(self) -> &'static str {
         match self {
             Split::Train => "train",
             Split::HeldOut => "held-out",
+            Split::All => "all",
         }
     }
 }
@@ -92,7 +96,7 @@ impl Split {
     pub fn allows(self, kind: &str) -> bool {
         match self {
             Split::Train => !HELD_OUT_KINDS.contains(&kind),
-            Split::HeldOut => true,
+            Split::HeldOut | Split::All => true,
         }
     }
     /// Whether `kind` may be the clip's target.
@@ -100,6 +104,7 @@ impl Split {
         match self {
             Split::Train => !HELD_OUT_KINDS.contains(&kind),
             Split::HeldOut => HELD_OUT_KINDS.contains(&kind),
+            Split::All => true,
         }
     }
 }
@@ -848,4 +853,21 @@ fn normalise(p: &Path) -> PathBuf {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod split_tests {
+    use super::{HELD_OUT_KINDS, Split};
+
+    #[test]
+    fn each_split_allows_and_targets_its_categories() {
+        for k in HELD_OUT_KINDS {
+            assert!(!Split::Train.allows(k) && !Split::Train.targets(k), "{k}");
+            assert!(Split::HeldOut.targets(k) && Split::All.targets(k), "{k}");
+        }
+        assert!(Split::Train.targets("drawer") && Split::All.targets("drawer"));
+        assert!(Split::HeldOut.allows("drawer") && !Split::HeldOut.targets("drawer"));
+        assert_eq!("all".parse::<Split>().unwrap(), Split::All);
+        assert!("every".parse::<Split>().is_err());
+    }
 }
