@@ -415,8 +415,7 @@ pub fn bench_infer(
 
 /// The pool burn's f32 runs in: one thread. Its matrix products otherwise
 /// split over rayon's global pool, whose idle workers then spin on the
-/// cores the int8 threads use (`--threads 2` measured 20-22 ms instead of
-/// 14-15 beside them).
+/// cores the int8 threads use.
 fn one_thread() -> Result<rayon::ThreadPool, QuantError> {
     rayon::ThreadPoolBuilder::new()
         .num_threads(1)
