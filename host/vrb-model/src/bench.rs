@@ -352,7 +352,6 @@ pub fn bench_infer(
         engine: &engine,
         single: single.as_ref(),
         net: &net,
-        f32_pool: &one_thread()?,
     };
     let timed = time_interleaved(&rivals, &img, x, runs, heap_probe)?;
     let (t8, t32, heap_bytes) = (timed.int8_ms, timed.f32_ms, timed.heap_bytes);
@@ -413,15 +412,24 @@ pub fn bench_infer(
     })
 }
 
-/// The pool burn's f32 runs in: one thread. Its matrix products otherwise
-/// split over rayon's global pool, whose idle workers then spin on the
-/// cores the int8 threads use.
-fn one_thread() -> Result<rayon::ThreadPool, QuantError> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .thread_name(|_| "bench-f32".into())
-        .build()
-        .map_err(|e| QuantError::Thread(e.to_string()))
+/// Runs `f` with rayon confined to the calling thread, as burn's f32 twin
+/// runs. Its matrix products otherwise split over rayon's global pool,
+/// whose idle workers then spin on the cores the int8 threads use; and a
+/// pool thread of its own would leave the caller's caches on a core it
+/// may not wake on. The pool joins the calling thread once (rayon keeps
+/// such a pool's registry for the thread's life).
+fn on_this_thread<R: Send>(f: impl FnOnce() -> R + Send) -> Result<R, QuantError> {
+    thread_local! {
+        static POOL: Result<rayon::ThreadPool, String> = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .use_current_thread()
+            .build()
+            .map_err(|e| e.to_string());
+    }
+    POOL.with(|pool| match pool {
+        Ok(p) => Ok(p.install(f)),
+        Err(e) => Err(QuantError::Thread(e.clone())),
+    })
 }
 
 /// The interleaved runs' times (ms), heap bytes the int8 runs allocated,
@@ -442,9 +450,8 @@ struct Rivals<'a> {
     engine: &'a Int8Engine,
     /// The same blob on one thread, when `--threads` is above 1.
     single: Option<&'a Int8Engine>,
+    /// Run on the calling thread alone ([`on_this_thread`]).
     net: &'a F32Net,
-    /// burn's f32 runs in it ([`one_thread`]).
-    f32_pool: &'a rayon::ThreadPool,
 }
 
 /// Interleaves the engines so all see the same machine conditions
@@ -460,9 +467,8 @@ fn time_interleaved(
         engine,
         single,
         net,
-        f32_pool,
     } = *rivals;
-    let f32_run = |x: Tensor<4>| f32_pool.install(|| net.run(x));
+    let f32_run = |x: Tensor<4>| on_this_thread(|| net.run(x))?;
     let ms = |e: &Int8Engine| {
         let t = Instant::now();
         let _ = e.run(img);
@@ -476,14 +482,22 @@ fn time_interleaved(
     let (mut t8, mut t32) = (Vec::with_capacity(runs), Vec::with_capacity(runs));
     let mut heap_bytes = 0;
     let (mut raw, mut out) = (None, None);
-    for _ in 0..runs {
+    for round in 0..runs {
+        // The run after f32's finds the caches (L3 too) flushed: the two
+        // int8 engines take that place in turn, so neither gains by order.
+        let single_first = round % 2 == 1;
+        if single_first {
+            single_ms.extend(single.map(ms));
+        }
         let heap0 = heap_probe();
         let t = Instant::now();
         let r = engine.run(img);
         let dt = t.elapsed().as_secs_f64() * 1e3;
         heap_bytes += heap_probe() - heap0;
         raw = Some(r);
-        single_ms.extend(single.map(ms));
+        if !single_first {
+            single_ms.extend(single.map(ms));
+        }
         let t = Instant::now();
         // Reads both outputs back, which forces the computation.
         let o = f32_run(x.clone())?;
@@ -620,16 +634,15 @@ fn profile_ops(
 
 #[cfg(test)]
 mod tests {
-    use super::one_thread;
+    use super::on_this_thread;
 
     #[test]
-    fn the_f32_twin_runs_on_one_thread() {
-        let pool = one_thread().unwrap();
-        // What burn's matrix products ask rayon for inside the pool.
-        assert_eq!(pool.install(rayon::current_num_threads), 1);
-        assert_eq!(
-            pool.install(|| std::thread::current().name().map(str::to_string)),
-            Some("bench-f32".to_string())
-        );
+    fn the_f32_twin_runs_on_the_calling_thread_alone() {
+        let me = std::thread::current().id();
+        for _ in 0..2 {
+            // What burn's matrix products ask rayon for.
+            assert_eq!(on_this_thread(rayon::current_num_threads).unwrap(), 1);
+            assert_eq!(on_this_thread(|| std::thread::current().id()).unwrap(), me);
+        }
     }
 }
