@@ -49,8 +49,9 @@ pub enum QuantError {
     /// The blob writer refused.
     #[error("writing the blob: {0:?}")]
     Write(WriteError),
-    /// The thread `bench infer` runs burn's f32 twin on did not start.
-    #[error("starting burn's f32 thread: {0}")]
+    /// rayon could not be confined to the thread `bench infer` runs
+    /// burn's f32 twin on.
+    #[error("confining burn's f32 to this thread: {0}")]
     Thread(String),
 }
 
