@@ -136,10 +136,22 @@ fn round_trip_and_paths_agree() {
     assert_eq!(blob, tiny_blob());
 }
 
-/// Runs the shares of an operator last to first on this thread, counting them.
+/// Runs the shares of an operator last to first on this thread, counting
+/// them and those cut by channel.
 struct Backwards {
     n: usize,
     shares: std::cell::Cell<usize>,
+    by_channel: std::cell::Cell<usize>,
+}
+
+impl Backwards {
+    fn new(n: usize) -> Self {
+        Self {
+            n,
+            shares: Default::default(),
+            by_channel: Default::default(),
+        }
+    }
 }
 
 impl Workers for Backwards {
@@ -149,6 +161,8 @@ impl Workers for Backwards {
 
     fn run(&self, shares: &mut [Share<'_>], job: &Job<'_>) -> Result<(), vrb_core::nn::NnError> {
         self.shares.set(self.shares.get() + shares.len());
+        let by_channel = shares.iter().filter(|s| s.cols.is_some()).count();
+        self.by_channel.set(self.by_channel.get() + by_channel);
         shares.iter_mut().rev().try_for_each(job)
     }
 }
@@ -160,7 +174,7 @@ fn operators_cut_into_shares_give_bit_identical_outputs() {
         "/../fixtures/models/tiny/model.vrbq"
     );
     let trained = std::fs::read(trained).unwrap();
-    for blob in [tiny_blob(), trained] {
+    for (blob, has_wide_layers) in [(tiny_blob(), false), (trained, true)] {
         let m = Model::load(&blob).unwrap();
         let (w, h) = m.input_size();
         let img: Vec<u8> = (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect();
@@ -169,10 +183,7 @@ fn operators_cut_into_shares_give_bit_identical_outputs() {
         let whole = m.run(Isa::Scalar, &img, arena).unwrap();
         for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
             for n in [2, 3, 7] {
-                let workers = Backwards {
-                    n,
-                    shares: Default::default(),
-                };
+                let workers = Backwards::new(n);
                 let mut spare = vec![0i32; (n - 1) * m.share_scratch_words()];
                 arena.fill(0x5a);
                 let cut = m
@@ -180,6 +191,10 @@ fn operators_cut_into_shares_give_bit_identical_outputs() {
                     .unwrap();
                 assert_eq!(cut, whole, "{isa:?}, {n} shares");
                 assert!(workers.shares.get() >= 2 * n, "{isa:?}: operators were cut");
+                if n == 2 && has_wide_layers {
+                    // The 9-token linear layers: half the features each.
+                    assert!(workers.by_channel.get() >= 2, "{isa:?}: cut by channel");
+                }
             }
         }
     }
@@ -190,10 +205,7 @@ fn without_spare_scratch_operators_run_whole() {
     let blob = tiny_blob();
     let m = Model::load(&blob).unwrap();
     let mut arena = vec![0u32; m.arena_bytes().div_ceil(4)];
-    let workers = Backwards {
-        n: 4,
-        shares: Default::default(),
-    };
+    let workers = Backwards::new(4);
     let out = m
         .run_split(
             Isa::Scalar,

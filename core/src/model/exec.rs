@@ -3,7 +3,7 @@
 use super::bind::{Binder, Kernel, Loc};
 use super::format::ARENA_BASE_ALIGN;
 use super::load::Model;
-use super::workers::{Rows, Sequential, Share, Workers, run_shares};
+use super::workers::{Channels, Rows, Sequential, Share, Workers, run_shares};
 use crate::nn::layer_norm::LayerNormArgs;
 use crate::nn::{self, Isa, NnError};
 use core::ops::Range;
@@ -135,23 +135,36 @@ fn words(b: &mut [u8]) -> &mut [i32] {
 /// The output rows of a kernel that can be split into shares, for an
 /// operator of `work` multiply-accumulates whose output is `out_len` bytes.
 fn split_rows(kernel: &Kernel<'_>, work: u64, out_len: usize) -> Option<Rows> {
-    let (count, bytes, work) = match kernel {
-        Kernel::Conv2d(a, _) => (a.output.pixels(), a.output.c as usize, work),
+    let channels = |count, elem, weight_row| {
+        let block = nn::dot::block_rows(weight_row);
+        Some(Channels { count, elem, block })
+    };
+    let (count, bytes, work, channels) = match kernel {
+        Kernel::Conv2d(a, _) => {
+            let c = a.output.c as usize;
+            let ch = channels(c, 1, nn::conv2d::weight_row_len(a));
+            (a.output.pixels(), c, work, ch)
+        }
         Kernel::ConvTranspose(a, _) => {
             let row = a.output.w as usize * a.output.c as usize;
-            (a.output.h as usize, row, work)
+            (a.output.h as usize, row, work, None)
         }
-        Kernel::Linear(a, _) => (a.rows, a.cout, work),
-        Kernel::LinearI32(a, _) => (a.rows, a.cout * 4, work),
-        Kernel::Attention(a) => (a.tokens, a.width, work),
+        Kernel::Linear(a, _) => (a.rows, a.cout, work, channels(a.cout, 1, a.cin)),
+        Kernel::LinearI32(a, _) => (a.rows, a.cout * 4, work, channels(a.cout, 4, a.cin)),
+        Kernel::Attention(a) => (a.tokens, a.width, work, None),
         // No MACs: a normalised element (a 64-bit division and a
         // requantization) costs about 300 MACs' time, an added one about 30.
-        Kernel::LayerNorm(a) => (a.rows, a.channels, out_len as u64 * 300),
+        Kernel::LayerNorm(a) => (a.rows, a.channels, out_len as u64 * 300, None),
         // Element-wise: cut anywhere.
-        Kernel::Add(_) => (out_len, 1, out_len as u64 * 30),
+        Kernel::Add(_) => (out_len, 1, out_len as u64 * 30, None),
         _ => return None,
     };
-    Some(Rows { count, bytes, work })
+    Some(Rows {
+        count,
+        bytes,
+        work,
+        channels,
+    })
 }
 
 /// One share of a splittable kernel ([`split_rows`]); `x`, `y` its inputs.
@@ -162,17 +175,24 @@ fn share_job(
     y: &[i8],
     s: &mut Share<'_>,
 ) -> Result<(), NnError> {
-    let (rows, scratch) = (s.rows.clone(), &mut *s.scratch);
+    let (rows, cols, scratch) = (s.rows.clone(), s.cols.clone(), &mut *s.scratch);
     let out: &mut [i8] = bytemuck::cast_slice_mut(&mut *s.out);
     match kernel {
-        Kernel::Conv2d(a, w) => nn::conv2d::conv2d_s8_rows(isa, a, x, w, rows, out, scratch),
+        Kernel::Conv2d(a, w) => {
+            let (a, w) = nn::conv2d::conv2d_channels(a, w, cols)?;
+            nn::conv2d::conv2d_s8_rows(isa, &a, x, w, rows, out, scratch)
+        }
         Kernel::ConvTranspose(a, w) => {
             nn::conv_transpose2d::conv_transpose2d_s8_rows(isa, a, x, w, rows, out, scratch)
         }
-        Kernel::Linear(a, w) => nn::linear::linear_rows(isa, a, x, w, rows, out, scratch),
+        Kernel::Linear(a, w) => {
+            let (a, w) = nn::linear::linear_channels(a, w, cols)?;
+            nn::linear::linear_rows(isa, &a, x, w, rows, out, scratch)
+        }
         Kernel::LinearI32(a, w) => {
+            let (a, w) = nn::linear::linear_channels(a, w, cols)?;
             let out = words(bytemuck::cast_slice_mut(out));
-            nn::linear::linear_rows(isa, a, x, w, rows, out, scratch)
+            nn::linear::linear_rows(isa, &a, x, w, rows, out, scratch)
         }
         Kernel::Attention(a) => nn::attention::attention_s8_rows(isa, a, x, rows, out, scratch),
         Kernel::LayerNorm(a) => {

@@ -48,6 +48,32 @@ fn patch_len(input: Dims, window: &Window) -> usize {
     window.k_h as usize * window.k_w as usize * input.c as usize
 }
 
+/// Values per output channel's weight row (`k_h * k_w * cin`).
+pub fn weight_row_len(a: &ConvArgs) -> usize {
+    patch_len(a.input, &a.window)
+}
+
+/// The convolution of output channels `channels` alone (all of them for
+/// `None`): its arguments and weight rows, for a worker's channel share.
+pub fn conv2d_channels<'a, 'w>(
+    a: &ConvArgs<'a>,
+    weights: &'w [i8],
+    channels: Option<Range<usize>>,
+) -> Result<(ConvArgs<'a>, &'w [i8]), NnError> {
+    let Some(ch) = channels else {
+        return Ok((*a, weights));
+    };
+    let len = weight_row_len(a);
+    let w = weights.get(ch.start.saturating_mul(len)..ch.end.saturating_mul(len));
+    let c = u16::try_from(ch.len()).map_err(|_| NnError::Param)?;
+    let sub = ConvArgs {
+        output: Dims { c, ..a.output },
+        params: a.params.slice(ch)?,
+        ..*a
+    };
+    Ok((sub, w.ok_or(NnError::BufferSize)?))
+}
+
 /// Scratch (in i32 words) that [`conv2d_s8`] needs: a block of
 /// [`block_rows`] i16 patches, as many rows of accumulators, the weight sums
 /// and the decoded requantization table.
@@ -364,10 +390,16 @@ mod tests {
             conv2d_s8(Isa::Scalar, &args, &qin.q, &wq.q, &mut got, &mut scratch).unwrap();
             let want = out_q.quantize(&real, act);
             assert_within_one(&got, &want)?;
+            let (px, cut) = (o.pixels(), (seed % (cout as u64 + 1)) as usize);
             for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
                 let mut fast = std::vec![0i8; got.len()];
                 conv2d_s8(isa, &args, &qin.q, &wq.q, &mut fast, &mut scratch).unwrap();
                 prop_assert_eq!(&fast, &got, "{:?}", isa);
+                let shares = by_two_channel_shares(px, cout as usize, cut, |ch, out| {
+                    let (a, w) = conv2d_channels(&args, &wq.q, Some(ch)).unwrap();
+                    conv2d_s8_rows(isa, &a, &qin.q, w, 0..px, out, &mut scratch).unwrap();
+                });
+                prop_assert_eq!(&shares, &got, "{:?}, channels cut at {}", isa, cut);
             }
         }
     }

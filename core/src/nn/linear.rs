@@ -82,6 +82,25 @@ impl LinearOut for i32 {
     }
 }
 
+/// The layer's output features `channels` alone (all of them for `None`):
+/// its arguments and weight rows, for a worker's channel share.
+pub fn linear_channels<'a, 'w>(
+    a: &LinearArgs<'a>,
+    weights: &'w [i8],
+    channels: Option<Range<usize>>,
+) -> Result<(LinearArgs<'a>, &'w [i8]), NnError> {
+    let Some(ch) = channels else {
+        return Ok((*a, weights));
+    };
+    let w = weights.get(ch.start.saturating_mul(a.cin)..ch.end.saturating_mul(a.cin));
+    let sub = LinearArgs {
+        cout: ch.len(),
+        params: a.params.slice(ch)?,
+        ..*a
+    };
+    Ok((sub, w.ok_or(NnError::BufferSize)?))
+}
+
 /// Checks a share `rows` of the layer whose output holds `out_len` values.
 fn check_share(
     a: &LinearArgs,
@@ -207,10 +226,16 @@ mod tests {
             let mut got = std::vec![0; rows * cout];
             linear(Isa::Scalar, &args, &x.q, &w.q, &mut got, &mut scratch).unwrap();
             assert_within_one(&got, &oq.quantize(&real, act))?;
+            let cut = (seed % (cout as u64 + 1)) as usize;
             for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
                 let mut fast = std::vec![0; rows * cout];
                 linear(isa, &args, &x.q, &w.q, &mut fast, &mut scratch).unwrap();
                 prop_assert_eq!(&fast, &got, "{:?}", isa);
+                let shares = by_two_channel_shares(rows, cout, cut, |ch, out: &mut [i8]| {
+                    let (a, w) = linear_channels(&args, &w.q, Some(ch)).unwrap();
+                    linear_rows(isa, &a, &x.q, w, 0..rows, out, &mut scratch).unwrap();
+                });
+                prop_assert_eq!(&shares, &got, "{:?}, channels cut at {}", isa, cut);
             }
         }
 
@@ -255,6 +280,12 @@ mod tests {
                 let tol = 1.5 + (x.scale as f64 * 0.3 / 127.0) / s_out as f64;
                 prop_assert!((*g as f64 * s_out as f64 - r).abs() / (s_out as f64) <= tol, "{} vs {}", *g as f64 * s_out as f64, r);
             }
+            let cut = (seed % (cout as u64 + 1)) as usize;
+            let shares = by_two_channel_shares(rows, cout, cut, |ch, out: &mut [i32]| {
+                let (a, w) = linear_channels(&args, &w.q, Some(ch)).unwrap();
+                linear_rows(Isa::detect(), &a, &x.q, w, 0..rows, out, &mut scratch).unwrap();
+            });
+            prop_assert_eq!(&shares, &got, "channels cut at {}", cut);
         }
     }
 }

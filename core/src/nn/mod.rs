@@ -115,6 +115,17 @@ impl<'a> ChannelParams<'a> {
         self.bytes.is_empty()
     }
 
+    /// The parameters of channels `range` alone.
+    pub fn slice(&self, range: core::ops::Range<usize>) -> Result<Self, NnError> {
+        let bytes = range.start.checked_mul(CHANNEL_PARAM_BYTES)
+            ..range.end.checked_mul(CHANNEL_PARAM_BYTES);
+        match (bytes.start, bytes.end) {
+            (Some(s), Some(e)) => self.bytes.get(s..e).map(|bytes| Self { bytes }),
+            _ => None,
+        }
+        .ok_or(NnError::Param)
+    }
+
     /// Bias and multiplier of channel `c`; `c < len()`.
     #[inline(always)]
     pub fn get(&self, c: usize) -> (i32, Multiplier) {

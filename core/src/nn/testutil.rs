@@ -169,3 +169,23 @@ pub fn assert_within(got: &[i8], want: &[i8], tol: i32) -> Result<(), TestCaseEr
 pub fn assert_within_one(got: &[i8], want: &[i8]) -> Result<(), TestCaseError> {
     assert_within(got, want, 1)
 }
+
+/// An operator's output computed as two channel shares, `0..cut` and
+/// `cut..cout` (the non-empty ones): `part(channels, out)` writes one
+/// share's `rows` rows, which are joined into whole rows of `cout`.
+pub fn by_two_channel_shares<T: Copy + Default>(
+    rows: usize,
+    cout: usize,
+    cut: usize,
+    mut part: impl FnMut(core::ops::Range<usize>, &mut [T]),
+) -> Vec<T> {
+    let mut out = std::vec![T::default(); rows * cout];
+    for ch in [0..cut, cut..cout].into_iter().filter(|c| !c.is_empty()) {
+        let mut share = std::vec![T::default(); rows * ch.len()];
+        part(ch.clone(), &mut share);
+        for (row, p) in out.chunks_exact_mut(cout).zip(share.chunks_exact(ch.len())) {
+            row[ch.clone()].copy_from_slice(p);
+        }
+    }
+    out
+}

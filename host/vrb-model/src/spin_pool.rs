@@ -210,6 +210,7 @@ mod tests {
             .enumerate()
             .map(|(i, (o, s))| Share {
                 rows: i..i + 1,
+                cols: None,
                 out: o,
                 scratch: s,
             })
