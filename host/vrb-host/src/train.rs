@@ -39,7 +39,8 @@ pub struct TrainArgs {
     /// `cuda:0[,1...]` (data-parallel over those GPUs; a `--features cuda` build).
     #[arg(long, default_value = "cpu")]
     device: String,
-    /// Continue from RUN/checkpoint.
+    /// Continue from RUN/checkpoint (without it, a folder that already
+    /// holds a run is refused rather than overwritten).
     #[arg(long)]
     resume: bool,
     /// Print the last epoch's metrics as one JSON object on stdout.

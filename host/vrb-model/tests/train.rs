@@ -123,6 +123,16 @@ fn a_run_resumed_after_a_kill_mid_save_takes_the_same_steps_as_an_uninterrupted_
         .unwrap_err()
         .to_string();
     assert!(e.contains("tiny") && e.contains("paper"), "{e}");
+    // A new run into a folder that holds one is refused, and leaves it whole.
+    let before = std::fs::read(b.join("metrics.jsonl")).unwrap();
+    let e = train(examples(2, 150), &b, &c, false, &mut |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("--resume") && e.contains(&*b.to_string_lossy()),
+        "{e}"
+    );
+    assert_eq!(std::fs::read(b.join("metrics.jsonl")).unwrap(), before);
     for d in [a, b] {
         std::fs::remove_dir_all(d).unwrap();
     }

@@ -381,6 +381,9 @@ pub fn train(
     } else {
         (train_set, heldout)
     };
+    if !resume {
+        refuse_to_overwrite(run)?;
+    }
     std::fs::create_dir_all(run).map_err(|e| TrainError::io(run, e))?;
     let (mut model, mut optim, mut state) = start_or_resume(run, cfg, resume, &device)?;
     let steps_per_epoch = train_set.len().div_ceil(cfg.batch.max(1));
@@ -432,6 +435,20 @@ pub fn train(
         metrics.push(m);
     }
     Ok(metrics)
+}
+
+/// A new run must not overwrite the checkpoint or append to the metrics of
+/// one already in `run`: that run's epochs would be lost or mixed in.
+fn refuse_to_overwrite(run: &Path) -> Result<(), TrainError> {
+    let metrics = run.join("metrics.jsonl");
+    if complete_checkpoint(run).is_some() || metrics.exists() {
+        return Err(TrainError::Input(format!(
+            "{}: already holds a run (checkpoint or metrics.jsonl); continue it with \
+             --resume or train into another folder",
+            run.display()
+        )));
+    }
+    Ok(())
 }
 
 /// The model, optimizer and state of a new run, or of the last complete
