@@ -14,6 +14,9 @@ use super::dot::{
     wide_patch_stride,
 };
 use super::interleave;
+use super::packed::{
+    MIN_PACKED_PIXELS, Segments, mac_rows_packed, pack_weights, packed_bytes, takes_packed,
+};
 use super::requant::{RequantTable, requant_rows, requant_table_len};
 use super::window::{Dims, Window};
 use super::{Act, ChannelParams, MAX_DOT_LEN, NnError, check_len, check_rows};
@@ -224,6 +227,15 @@ pub fn conv2d_s8_rows(
     let (table, acc) = rest.split_at_mut(requant_table_len(cout));
     let table = RequantTable::decode(&a.params, table);
     let bytes = takes_byte_patches(isa) && block * byte_patch_stride(len) <= 4 * patch_words.len();
+    if !bytes && let Some(plan) = RowPlan::new(isa, a, pixels.len(), patch_words.len()) {
+        let out = Rows {
+            pixels,
+            output,
+            acc,
+            block,
+        };
+        return conv_rows_packed(isa, a, input, weights, &plan, patch_words, &table, out);
+    }
     // Padded i16 patches take more room: fewer of them per block.
     let block = if bytes {
         block
@@ -244,6 +256,124 @@ pub fn conv2d_s8_rows(
         n += np;
     }
     Ok(())
+}
+
+/// The packed path of a convolution ([`super::packed`]): the kernel's rows
+/// read where they lie in the input rows a window spans, widened to i16
+/// `x - in_zp` with the padding as 0, so no patch is gathered.
+struct RowPlan {
+    /// A pixel's row: a segment of `k_w * cin` values per kernel row.
+    segs: Segments,
+    /// i16 of one widened input row (the window's columns, one to spare
+    /// for a segment's odd pair).
+    row_len: usize,
+    /// i16 from one output pixel's row to the next's.
+    pstep: usize,
+    /// Words of the packed weights at the front of the patch area.
+    head: usize,
+}
+
+impl RowPlan {
+    /// Where the packed kernel runs `isa` for this window, `pixels` make
+    /// packing pay and the packed weights and widened rows fit `words`.
+    fn new(isa: Isa, a: &ConvArgs, pixels: usize, words: usize) -> Option<RowPlan> {
+        let (w, cin) = (&a.window, a.input.c as usize);
+        let (kh, kw, sw) = (w.k_h as usize, w.k_w as usize, w.stride_w as usize);
+        let cols = (a.output.w as usize).saturating_sub(1) * sw + kw;
+        let row_len = cols * cin + 1;
+        let segs = Segments {
+            count: kh,
+            len: kw * cin,
+            step: row_len,
+        };
+        let head = packed_bytes(segs.packed_len(), a.output.c as usize).div_ceil(4);
+        let fits = head + (kh * row_len).div_ceil(2) <= words;
+        let pays = pixels >= MIN_PACKED_PIXELS && takes_packed(isa, segs.packed_len());
+        (w.dilation == 1 && fits && pays).then_some(RowPlan {
+            segs,
+            row_len,
+            pstep: sw * cin,
+            head,
+        })
+    }
+}
+
+/// Where a share of a convolution's output goes.
+struct Rows<'o> {
+    /// Output pixels (row-major) of the share.
+    pixels: Range<usize>,
+    /// Their values, `pixels.len() * cout`.
+    output: &'o mut [i8],
+    /// Accumulators for `block` pixels.
+    acc: &'o mut [i32],
+    /// Pixels per kernel call.
+    block: usize,
+}
+
+/// [`conv2d_s8_rows`] on the packed path: output row by output row, the
+/// input rows its window spans widened once, then the row's pixels in
+/// blocks through the packed kernel and requantization.
+#[allow(clippy::too_many_arguments)]
+fn conv_rows_packed(
+    isa: Isa,
+    a: &ConvArgs,
+    input: &[i8],
+    weights: &[i8],
+    plan: &RowPlan,
+    words: &mut [i32],
+    table: &RequantTable,
+    out: Rows,
+) -> Result<(), NnError> {
+    let (cout, ow) = (a.output.c as usize, a.output.w as usize);
+    let (head, rest) = words.split_at_mut(plan.head);
+    pack_weights(weights, plan.segs, cout, bytemuck::cast_slice_mut(head))?;
+    let packed: &[i8] = bytemuck::cast_slice(head);
+    let rows: &mut [i16] = bytemuck::cast_slice_mut(rest);
+    let rows = &mut rows[..plan.segs.count * plan.row_len];
+    let Rows {
+        pixels,
+        output,
+        acc,
+        block,
+    } = out;
+    let mut n = pixels.start;
+    while n < pixels.end {
+        let (oy, ox) = (n / ow, n % ow);
+        let end = pixels.end.min((oy + 1) * ow);
+        widen_rows(isa, a, input, oy, rows, plan.row_len);
+        for first in (ox..ox + (end - n)).step_by(block.max(1)) {
+            let np = block.min(ox + (end - n) - first);
+            let x = &rows[first * plan.pstep..];
+            mac_rows_packed(isa, x, np, plan.pstep, plan.segs, packed, cout, acc)?;
+            let o = n + (first - ox) - pixels.start;
+            let dst = &mut output[o * cout..(o + np) * cout];
+            requant_rows(isa, &acc[..np * cout], cout, table, a.out_zp, a.act, dst);
+        }
+        n = end;
+    }
+    Ok(())
+}
+
+/// The input rows that output row `oy`'s window spans, as `x - in_zp` in
+/// i16 over the window's columns (`row_len` apart), 0 outside the image.
+fn widen_rows(isa: Isa, a: &ConvArgs, input: &[i8], oy: usize, rows: &mut [i16], row_len: usize) {
+    let (w, d) = (&a.window, a.input);
+    let (iw, cin) = (d.w as usize, d.c as usize);
+    let cols = (row_len - 1) / cin.max(1);
+    // The image's columns among the window's: from u0 to u1.
+    let u0 = (w.pad_left as usize).min(cols);
+    let u1 = (w.pad_left as usize + iw).min(cols);
+    for (ky, row) in rows.chunks_exact_mut(row_len).enumerate() {
+        let iy = (oy * w.stride_h as usize + ky) as isize - w.pad_top as isize;
+        if iy < 0 || iy >= d.h as isize {
+            row.fill(0);
+            continue;
+        }
+        let src = &input[iy as usize * iw * cin..][..(u1 - u0) * cin];
+        row[..u0 * cin].fill(0);
+        gather(isa, src, a.in_zp, &mut row[u0 * cin..u1 * cin]);
+        row[u1 * cin..].fill(0);
+    }
 }
 
 /// Accumulators of the `np` pixels from `first` on i16 patches `x - in_zp`
@@ -400,6 +530,47 @@ mod tests {
                     conv2d_s8_rows(isa, &a, &qin.q, w, 0..px, out, &mut scratch).unwrap();
                 });
                 prop_assert_eq!(&shares, &got, "{:?}, channels cut at {}", isa, cut);
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(32))]
+        /// Images large enough for the packed path (at least
+        /// `MIN_PACKED_PIXELS` outputs), stems of 7x7 and odd rows included.
+        #[test]
+        fn packed_path_equals_scalar(
+            h in 8u16..24, w in 8u16..24, cin in 1u16..20, cout in 1u16..26,
+            k in 1u8..8, s in 1u8..3, seed in any::<u64>()
+        ) {
+            let win = Window::square(k, s, k / 2);
+            let d = Dims::new(h, w, cin);
+            let out = win.forward_out(h, w);
+            prop_assume!(out.is_ok(), "the window does not fit the input");
+            let (oh, ow) = out.unwrap();
+            let o = Dims::new(oh as u16, ow as u16, cout);
+            let mut rng = Lcg(seed);
+            let qin = QTensor::random(&mut rng, d.elems().unwrap());
+            let wq = PerChannelWeights::random(&mut rng, cout as usize, (k as usize).pow(2) * cin as usize);
+            let params: Vec<u8> = encode_channel_params(&(0..cout).map(|_| {
+                (rng.range(-5000, 5000) as i32, crate::fixed::Multiplier { m0: 1 << 30, shift: -8 })
+            }).collect::<Vec<_>>());
+            let args = ConvArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: 3,
+                params: ChannelParams::new(&params).unwrap(), act: Act::NONE };
+            let mut scratch = std::vec![0i32; conv2d_scratch_len(d, &win, o)];
+            let mut want = std::vec![0i8; o.elems().unwrap()];
+            conv2d_s8(Isa::Scalar, &args, &qin.q, &wq.q, &mut want, &mut scratch).unwrap();
+            // Two row shares cut anywhere, mid-row included, as the host's workers do.
+            let (px, c) = (o.pixels(), cout as usize);
+            let cut = (seed % px as u64) as usize;
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let mut got = std::vec![0i8; want.len()];
+                conv2d_s8(isa, &args, &qin.q, &wq.q, &mut got, &mut scratch).unwrap();
+                prop_assert_eq!(&got, &want, "{:?}", isa);
+                let (lo, hi) = got.split_at_mut(cut * c);
+                conv2d_s8_rows(isa, &args, &qin.q, &wq.q, 0..cut, lo, &mut scratch).unwrap();
+                conv2d_s8_rows(isa, &args, &qin.q, &wq.q, cut..px, hi, &mut scratch).unwrap();
+                prop_assert_eq!(&got, &want, "{:?}, rows cut at {}", isa, cut);
             }
         }
     }

@@ -19,6 +19,7 @@ pub mod interleave;
 pub mod layer_norm;
 pub mod linear;
 pub mod lut;
+pub mod packed;
 pub mod pool;
 pub mod requant;
 pub mod soft_argmax;
