@@ -195,9 +195,11 @@ mod avx2 {
     use super::{GROUP, Segments, lanes, pair_len};
     use core::arch::x86_64::*;
 
-    /// Rows per tile: 8 accumulators of two vectors each, with the two
-    /// weight vectors and the broadcast, 11 of the 16 registers.
-    const TILE: usize = 4;
+    /// Rows per tile: 12 accumulators (two vectors a row), the two weight
+    /// vectors and the broadcast take 15 of the 16 registers.
+    const TILE: usize = 6;
+    // `mac_rows` has a tile for every count of rows up to TILE.
+    const _: () = assert!(TILE == 6);
 
     /// `P` rows `pstep` apart, laid out as `segs` says, against the `V`
     /// vectors of eight channels at `w` (`16 V` bytes a pair of taps).
@@ -286,33 +288,30 @@ mod avx2 {
             while p < np {
                 let xp = x[p * pstep..].as_ptr();
                 let out = &mut acc[p * cout + first..];
-                // SAFETY (each arm): the tile's rows are inside `x` (p + P <= np),
-                // the group's packed weights inside `packed`.
-                if p + TILE <= np {
-                    if wide {
-                        store(
-                            &unsafe { tile::<TILE, 2>(xp, pstep, segs, w) },
-                            n,
-                            cout,
-                            out,
-                        );
-                    } else {
-                        store(
-                            &unsafe { tile::<TILE, 1>(xp, pstep, segs, w) },
-                            n,
-                            cout,
-                            out,
-                        );
-                    }
-                    p += TILE;
-                } else {
-                    if wide {
-                        store(&unsafe { tile::<1, 2>(xp, pstep, segs, w) }, n, cout, out);
-                    } else {
-                        store(&unsafe { tile::<1, 1>(xp, pstep, segs, w) }, n, cout, out);
-                    }
-                    p += 1;
+                let rows = (np - p).min(TILE);
+                // A tile of `$p` rows on one or two vectors of channels.
+                // SAFETY (each arm): the tile's rows are inside `x` (p + rows
+                // <= np), the group's packed weights inside `packed`.
+                macro_rules! run {
+                    ($p:literal) => {
+                        if wide {
+                            store(&unsafe { tile::<$p, 2>(xp, pstep, segs, w) }, n, cout, out)
+                        } else {
+                            store(&unsafe { tile::<$p, 1>(xp, pstep, segs, w) }, n, cout, out)
+                        }
+                    };
                 }
+                // Every remainder its own tile: one row at a time reloads the
+                // weights for each and runs at a third of the speed.
+                match rows {
+                    6 => run!(6),
+                    5 => run!(5),
+                    4 => run!(4),
+                    3 => run!(3),
+                    2 => run!(2),
+                    _ => run!(1),
+                }
+                p += rows;
             }
             first += GROUP;
         }
