@@ -492,6 +492,22 @@ mod tests {
         out
     }
 
+    /// Random input and weights for `win` over `d` to `cout` channels, with
+    /// the output's dimensions; `None` where the window does not fit.
+    fn random_case(
+        d: Dims,
+        cout: u16,
+        win: &Window,
+        rng: &mut Lcg,
+    ) -> Option<(Dims, Dims, QTensor, PerChannelWeights)> {
+        let (oh, ow) = win.forward_out(d.h, d.w).ok()?;
+        let o = Dims::new(oh as u16, ow as u16, cout);
+        let qin = QTensor::random(rng, d.elems().unwrap());
+        let len = win.k_h as usize * win.k_w as usize * d.c as usize;
+        let wq = PerChannelWeights::random(rng, cout as usize, len);
+        Some((d, o, qin, wq))
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
         #[test]
@@ -500,14 +516,10 @@ mod tests {
             k in 1u8..4, s in 1u8..3, p in 0u8..2, dil in 1u8..3, relu in any::<bool>(), seed in any::<u64>()
         ) {
             let win = Window { dilation: dil, ..Window::square(k, s, p) };
-            let d = Dims::new(h, w, cin);
-            let out = win.forward_out(h, w);
-            prop_assume!(out.is_ok(), "the window does not fit the input");
-            let (oh, ow) = out.unwrap();
-            let o = Dims::new(oh as u16, ow as u16, cout);
             let mut rng = Lcg(seed);
-            let qin = QTensor::random(&mut rng, d.elems().unwrap());
-            let wq = PerChannelWeights::random(&mut rng, cout as usize, (k as usize).pow(2) * cin as usize);
+            let case = random_case(Dims::new(h, w, cin), cout, &win, &mut rng);
+            prop_assume!(case.is_some(), "the window does not fit the input");
+            let (d, o, qin, wq) = case.unwrap();
             let bias_f: Vec<f64> = (0..cout).map(|_| rng.unit() * 0.5).collect();
             let real = conv2d_f64(&qin.dequant(), d, &wq.dequant(), &bias_f, &win, o);
             let out_q = OutQuant::covering(&real, &mut rng);
@@ -544,14 +556,10 @@ mod tests {
             k in 1u8..8, s in 1u8..3, seed in any::<u64>()
         ) {
             let win = Window::square(k, s, k / 2);
-            let d = Dims::new(h, w, cin);
-            let out = win.forward_out(h, w);
-            prop_assume!(out.is_ok(), "the window does not fit the input");
-            let (oh, ow) = out.unwrap();
-            let o = Dims::new(oh as u16, ow as u16, cout);
             let mut rng = Lcg(seed);
-            let qin = QTensor::random(&mut rng, d.elems().unwrap());
-            let wq = PerChannelWeights::random(&mut rng, cout as usize, (k as usize).pow(2) * cin as usize);
+            let case = random_case(Dims::new(h, w, cin), cout, &win, &mut rng);
+            prop_assume!(case.is_some(), "the window does not fit the input");
+            let (d, o, qin, wq) = case.unwrap();
             let params: Vec<u8> = encode_channel_params(&(0..cout).map(|_| {
                 (rng.range(-5000, 5000) as i32, crate::fixed::Multiplier { m0: 1 << 30, shift: -8 })
             }).collect::<Vec<_>>());
