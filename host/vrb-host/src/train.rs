@@ -35,6 +35,12 @@ pub struct TrainArgs {
     /// three times larger in the crop than in the videos).
     #[arg(long, default_value_t = 0.85)]
     zoom_min: f32,
+    /// How augmentation draws its sub-crop: `keep-contacts` (side
+    /// log-uniform from --zoom-min, every contact kept inside, cut at the
+    /// stored crop's resolution) or `uniform` (85-100 %, anywhere, from the
+    /// network-sized crop: the committed tiny model's recipe).
+    #[arg(long, default_value = "keep-contacts")]
+    sub_crop: vrb_model::train::data::SubCrop,
     /// `cpu` (burn's flex backend), `cpu:N` (N data-parallel CPU workers) or
     /// `cuda:0[,1...]` (data-parallel over those GPUs; a `--features cuda` build).
     #[arg(long, default_value = "cpu")]
@@ -63,6 +69,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     }
     let mut cfg = TrainConfig::new(net);
     cfg.zoom_min = a.zoom_min;
+    cfg.sub_crop = a.sub_crop;
     cfg.epochs = a.epochs;
     cfg.batch = a.batch;
     cfg.lr = a.lr;

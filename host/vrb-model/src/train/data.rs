@@ -84,6 +84,103 @@ pub fn load(dir: &Path, crop: usize) -> Result<Vec<Example>, TrainError> {
     Ok(out)
 }
 
+/// How augmentation draws its square sub-crop.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum SubCrop {
+    /// Side log-uniform from `zoom_min` to 1, origin kept so every contact
+    /// stays inside with a margin, cut from the stored crop at its own
+    /// resolution (since 2026-12-22).
+    #[default]
+    KeepContacts,
+    /// Side uniform in 85-100 %, origin uniform (contacts may leave the
+    /// crop), cut from the network-sized crop: the recipe the committed
+    /// `tiny` model was trained with, draw for draw (`zoom_min` unused).
+    Uniform,
+}
+
+impl SubCrop {
+    /// Every rule, for help texts.
+    pub const ALL: [SubCrop; 2] = [SubCrop::KeepContacts, SubCrop::Uniform];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            SubCrop::KeepContacts => "keep-contacts",
+            SubCrop::Uniform => "uniform",
+        }
+    }
+}
+
+vrb_choice::named!(SubCrop, "sub-crop rule", &SubCrop::ALL);
+
+/// [`augment`] under `rule`.
+pub fn augment_by(
+    e: &Example,
+    crop: usize,
+    rule: SubCrop,
+    zoom_min: f32,
+    rng: &mut impl Rng,
+) -> Example {
+    match rule {
+        SubCrop::KeepContacts => augment(e, crop, zoom_min, rng),
+        SubCrop::Uniform => augment_uniform(e, crop, rng),
+    }
+}
+
+/// [`SubCrop::Uniform`]'s augmentation: the sub-crop from the
+/// network-sized crop, then the same colour jitter.
+fn augment_uniform(e: &Example, crop: usize, rng: &mut impl Rng) -> Example {
+    let img = RgbImage::from_raw(crop as u32, crop as u32, e.rgb.clone())
+        .unwrap_or_else(|| RgbImage::new(crop as u32, crop as u32));
+    let s = rng.random_range(0.85..=1.0f32);
+    let side = ((crop as f32) * s).round().max(4.0) as u32;
+    let max = crop as u32 - side;
+    let (ox, oy) = (rng.random_range(0..=max), rng.random_range(0..=max));
+    let sub = image::imageops::crop_imm(&img, ox, oy, side, side).to_image();
+    let full = crop as f32;
+    finish(
+        e,
+        sub,
+        crop,
+        (ox as f32 / full, oy as f32 / full, full / side as f32),
+        rng,
+    )
+}
+
+/// Resizes `sub` to the crop, jitters its colours and moves `e`'s labels
+/// into it (`(fx, fy, k)`: its origin in crop fractions and its scale).
+fn finish(
+    e: &Example,
+    sub: RgbImage,
+    crop: usize,
+    (fx, fy, k): (f32, f32, f32),
+    rng: &mut impl Rng,
+) -> Example {
+    let mut img = image::imageops::resize(&sub, crop as u32, crop as u32, FilterType::Triangle);
+    let (b, c, sat) = (
+        rng.random_range(0.8..1.2f32),
+        rng.random_range(0.8..1.2f32),
+        rng.random_range(0.8..1.2f32),
+    );
+    for p in img.pixels_mut() {
+        let [r, g, bl] = p.0.map(|v| v as f32);
+        let grey = 0.299 * r + 0.587 * g + 0.114 * bl;
+        let f = |v: f32| (((grey + (v - grey) * sat) - 128.0) * c + 128.0) * b;
+        p.0 = [f(r), f(g), f(bl)].map(|v| v.round().clamp(0.0, 255.0) as u8);
+    }
+    Example {
+        rgb: img.into_raw(),
+        contacts: e
+            .contacts
+            .iter()
+            .map(|p| [(p[0] - fx) * k, (p[1] - fy) * k])
+            .collect(),
+        waypoints: e.waypoints.iter().map(|p| [p[0] * k, p[1] * k]).collect(),
+        segment: e.segment.clone(),
+        source: None,
+    }
+}
+
 /// Training-time augmentation: a random square sub-crop (its side a
 /// log-uniform fraction from `zoom_min` to 1 of the crop's, holding every
 /// contact with a margin where it can; resized back, labels moved and scaled
@@ -103,31 +200,8 @@ pub fn augment(e: &Example, crop: usize, zoom_min: f32, rng: &mut impl Rng) -> E
         ((fy * full).round() as u32).min(src.height() - side),
     );
     let sub = image::imageops::crop_imm(&src, ox, oy, side, side).to_image();
-    let mut img = image::imageops::resize(&sub, crop as u32, crop as u32, FilterType::Triangle);
-    let (b, c, sat) = (
-        rng.random_range(0.8..1.2f32),
-        rng.random_range(0.8..1.2f32),
-        rng.random_range(0.8..1.2f32),
-    );
-    for p in img.pixels_mut() {
-        let [r, g, bl] = p.0.map(|v| v as f32);
-        let grey = 0.299 * r + 0.587 * g + 0.114 * bl;
-        let f = |v: f32| (((grey + (v - grey) * sat) - 128.0) * c + 128.0) * b;
-        p.0 = [f(r), f(g), f(bl)].map(|v| v.round().clamp(0.0, 255.0) as u8);
-    }
-    let k = full / side as f32;
-    let (fx, fy) = (ox as f32 / full, oy as f32 / full);
-    Example {
-        rgb: img.into_raw(),
-        contacts: e
-            .contacts
-            .iter()
-            .map(|p| [(p[0] - fx) * k, (p[1] - fy) * k])
-            .collect(),
-        waypoints: e.waypoints.iter().map(|p| [p[0] * k, p[1] * k]).collect(),
-        segment: e.segment.clone(),
-        source: None,
-    }
+    let origin = (ox as f32 / full, oy as f32 / full, full / side as f32);
+    finish(e, sub, crop, origin, rng)
 }
 
 /// Margin kept between a contact and a zoomed sub-crop's edge (crop fraction).
@@ -210,6 +284,22 @@ mod tests {
             // Colour jitter scales brightness by at most 20 %.
             prop_assert!(px.iter().all(|v| *v > 120), "{px:?} at {c:?}");
         }
+    }
+
+    #[test]
+    fn the_uniform_rule_zooms_at_most_to_85_percent_whatever_zoom_min_says() {
+        let e = marked([0.5, 0.5]);
+        let mut r = ChaCha8Rng::seed_from_u64(3);
+        let scales: Vec<f32> = (0..200)
+            .map(|_| augment_by(&e, 96, SubCrop::Uniform, 0.3, &mut r).waypoints[1][0] / 0.1)
+            .collect();
+        let widest = scales.iter().fold(0.0f32, |a, &b| a.max(b));
+        assert!(widest <= 1.0 / 0.85 + 0.02 && widest > 1.1, "{widest}");
+        // It cuts from the network-sized crop, not the stored one.
+        let a = augment_by(&e, 96, SubCrop::Uniform, 0.3, &mut r);
+        assert_eq!(a.rgb.len(), 96 * 96 * 3);
+        assert_eq!("uniform".parse::<SubCrop>().unwrap(), SubCrop::Uniform);
+        assert!("zoomed".parse::<SubCrop>().is_err());
     }
 
     #[test]

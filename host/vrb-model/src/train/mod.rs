@@ -48,6 +48,8 @@ pub struct TrainConfig {
     /// The smallest sub-crop augmentation takes, as a fraction of the crop's
     /// side (smaller zooms further in: objects fill more of the crop).
     pub zoom_min: f32,
+    /// How augmentation draws its sub-crop.
+    pub sub_crop: data::SubCrop,
     /// Stop after this many epochs in this call (a time box; resume continues).
     pub stop_after: Option<usize>,
     /// Devices: one, or several for data-parallel training (the model and
@@ -67,6 +69,7 @@ impl TrainConfig {
             seed: 0,
             augment: true,
             zoom_min: 0.85,
+            sub_crop: data::SubCrop::KeepContacts,
             stop_after: None,
             devices: vec![Device::flex()],
         }
@@ -520,7 +523,10 @@ fn run_epoch(
         let batch: Vec<Example> = idx
             .iter()
             .map(|i| match cfg.augment {
-                true => data::augment(&train_set[*i], cfg.net.crop, cfg.zoom_min, &mut rng),
+                true => {
+                    let e = &train_set[*i];
+                    data::augment_by(e, cfg.net.crop, cfg.sub_crop, cfg.zoom_min, &mut rng)
+                }
                 false => train_set[*i].clone(),
             })
             .collect();
