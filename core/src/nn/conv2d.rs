@@ -340,7 +340,9 @@ fn conv_rows_packed(
     while n < pixels.end {
         let (oy, ox) = (n / ow, n % ow);
         let end = pixels.end.min((oy + 1) * ow);
-        widen_rows(isa, a, input, oy, rows, plan.row_len);
+        let top = (oy * a.window.stride_h as usize) as isize - a.window.pad_top as isize;
+        let origin = (top, -(a.window.pad_left as isize));
+        widen_rows(isa, (input, a.input, a.in_zp), origin, rows, plan.row_len);
         for first in (ox..ox + (end - n)).step_by(block.max(1)) {
             let np = block.min(ox + (end - n) - first);
             let x = &rows[first * plan.pstep..];
@@ -354,24 +356,31 @@ fn conv_rows_packed(
     Ok(())
 }
 
-/// The input rows that output row `oy`'s window spans, as `x - in_zp` in
-/// i16 over the window's columns (`row_len` apart), 0 outside the image.
-fn widen_rows(isa: Isa, a: &ConvArgs, input: &[i8], oy: usize, rows: &mut [i16], row_len: usize) {
-    let (w, d) = (&a.window, a.input);
-    let (iw, cin) = (d.w as usize, d.c as usize);
-    let cols = (row_len - 1) / cin.max(1);
-    // The image's columns among the window's: from u0 to u1.
-    let u0 = (w.pad_left as usize).min(cols);
-    let u1 = (w.pad_left as usize + iw).min(cols);
-    for (ky, row) in rows.chunks_exact_mut(row_len).enumerate() {
-        let iy = (oy * w.stride_h as usize + ky) as isize - w.pad_top as isize;
-        if iy < 0 || iy >= d.h as isize {
+/// Input rows `origin.0..` of `d`-shaped `input`, one per `row_len`-long
+/// row of `rows`, over the columns from `origin.1`, as `x - in_zp` in i16,
+/// 0 outside the image (the last value of each row is a spare, 0).
+pub(super) fn widen_rows(
+    isa: Isa,
+    (input, d, in_zp): (&[i8], Dims, i32),
+    origin: (isize, isize),
+    rows: &mut [i16],
+    row_len: usize,
+) {
+    let (iw, cin) = (d.w as isize, d.c as usize);
+    let cols = ((row_len - 1) / cin.max(1)) as isize;
+    // The image's columns among the row's: from u0 to u1.
+    let u0 = (-origin.1).clamp(0, cols);
+    let u1 = (iw - origin.1).clamp(u0, cols);
+    let (u0, u1, c0) = (u0 as usize, u1 as usize, (origin.1 + u0) as usize);
+    for (r, row) in rows.chunks_exact_mut(row_len).enumerate() {
+        let iy = origin.0 + r as isize;
+        if iy < 0 || iy >= d.h as isize || u1 == u0 {
             row.fill(0);
             continue;
         }
-        let src = &input[iy as usize * iw * cin..][..(u1 - u0) * cin];
+        let src = &input[(iy as usize * iw as usize + c0) * cin..][..(u1 - u0) * cin];
         row[..u0 * cin].fill(0);
-        gather(isa, src, a.in_zp, &mut row[u0 * cin..u1 * cin]);
+        gather(isa, src, in_zp, &mut row[u0 * cin..u1 * cin]);
         row[u1 * cin..].fill(0);
     }
 }

@@ -19,6 +19,8 @@ use super::window::{Dims, Window};
 use super::{MAX_DOT_LEN, NnError, check_len, check_rows};
 use core::ops::Range;
 
+mod packed;
+
 /// Arguments of the kernel (the convolution family's shared set).
 pub type ConvTransposeArgs<'a> = super::conv2d::ConvArgs<'a>;
 
@@ -107,6 +109,12 @@ pub fn conv_transpose2d_s8_rows(
 ) -> Result<(), NnError> {
     let full = a.output.elems()?;
     conv_transpose_check(a, input.len(), weights.len(), full, scratch.len())?;
+    let ow = a.output.w as usize;
+    if let Some(plan) = packed::Plan::new(isa, a, rows.len() * ow, scratch.len()) {
+        let row_len = ow * a.output.c as usize;
+        check_rows(&rows, a.output.h as usize, row_len, output.len())?;
+        return packed::run_rows(isa, a, &plan, input, weights, rows, output, scratch);
+    }
     let groups = interleave::takes_groups(isa, a.input.c as usize);
     run_rows(isa, groups, a, input, weights, rows, output, scratch)
 }
@@ -558,6 +566,40 @@ mod tests {
                 conv_transpose2d_s8(isa, &args, x, wq, &mut got, &mut scratch).unwrap();
                 prop_assert_eq!(&got, &want, "{:?}", isa);
             }
+        }
+
+        /// The packed path (AVX2) equals the tap-by-tap scalar path, the
+        /// whole output and a share of rows cut anywhere.
+        #[test]
+        fn packed_path_equals_scalar(h in 3u16..13, w in 3u16..13, cin in 1u16..40, cout in 1u16..40,
+            k in 1u8..6, s in 1u8..4, p in 0u8..3, from in 0usize..9, relu in any::<bool>(), seed in any::<u64>()) {
+            if !Isa::Avx2.available() {
+                return Ok(());
+            }
+            let win = Window::square(k, s, p);
+            let mut rng = Lcg(seed);
+            let case = Case::draw(&mut rng, Dims::new(h, w, cin), win, cout);
+            prop_assume!(case.is_some(), "the window does not fit the input");
+            let Case { d, o, qin, wq } = case.unwrap();
+            let bias: std::vec::Vec<f64> = (0..cout).map(|_| rng.unit() * 0.3).collect();
+            let params = wq.channel_params(&bias, qin.scale, 0.02 + rng.unit() as f32 * 0.05);
+            let act = if relu { Act::relu(-5) } else { Act::NONE };
+            let args = ConvTransposeArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: -5,
+                params: ChannelParams::new(&params).unwrap(), act };
+            let (x, wq) = (&qin.q, &wq.q);
+            let mut scratch = std::vec![0; conv_transpose_scratch_len(d, &win, o)];
+            let plan = packed::Plan::new(Isa::Avx2, &args, o.pixels(), scratch.len());
+            prop_assume!(plan.is_some(), "the packed path does not take this case");
+            let mut want = std::vec![0; o.elems().unwrap()];
+            conv_transpose2d_s8(Isa::Scalar, &args, x, wq, &mut want, &mut scratch).unwrap();
+            let mut got = std::vec![0; want.len()];
+            conv_transpose2d_s8(Isa::Avx2, &args, x, wq, &mut got, &mut scratch).unwrap();
+            prop_assert_eq!(&got, &want);
+            let (oh, row) = (o.h as usize, o.w as usize * cout as usize);
+            let rows = from.min(oh - 1)..oh;
+            let mut share = std::vec![0; rows.len() * row];
+            conv_transpose2d_s8_rows(Isa::Avx2, &args, x, wq, rows.clone(), &mut share, &mut scratch).unwrap();
+            prop_assert_eq!(&share[..], &want[rows.start * row..]);
         }
 
         /// The DSP path's interleaved phase groups (on the host: their

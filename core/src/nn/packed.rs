@@ -99,9 +99,8 @@ fn packed_index(ch: usize, (t, r): (usize, usize), segs: Segments, cout: usize) 
 
 /// Packs `cout` OHWI weight rows, each `segs.count` segments of
 /// `segs.len` values, into `out` (at least [`packed_bytes`] of
-/// `segs.packed_len()`), zeros in the padding. Row by row, a pair of taps
-/// at a time: once per operator call, so it must stay a small fraction of
-/// the products.
+/// `segs.packed_len()`), zeros in the padding. Once per operator call, so
+/// it must stay a small fraction of the products.
 pub fn pack_weights(
     weights: &[i8],
     segs: Segments,
@@ -109,16 +108,36 @@ pub fn pack_weights(
     out: &mut [i8],
 ) -> Result<(), NnError> {
     let (seg, len) = (segs.len, segs.count * segs.len);
+    if weights.len() != cout * len {
+        return Err(NnError::BufferSize);
+    }
+    pack_weights_with(segs, cout, out, |ch, t, dst| {
+        dst.copy_from_slice(&weights[ch * len + t * seg..][..seg])
+    })
+}
+
+/// [`pack_weights`] for weights in any layout: `segment(ch, t, dst)`
+/// writes channel `ch`'s segment `t` (`segs.len` values, at most
+/// [`MAX_PACKED_LEN`]) into `dst`.
+pub fn pack_weights_with(
+    segs: Segments,
+    cout: usize,
+    out: &mut [i8],
+    segment: impl Fn(usize, usize, &mut [i8]),
+) -> Result<(), NnError> {
     let need = packed_bytes(segs.packed_len(), cout);
-    if len == 0 || weights.len() != cout * len || out.len() < need {
+    if segs.count * segs.len == 0 || segs.len > MAX_PACKED_LEN || out.len() < need {
         return Err(NnError::BufferSize);
     }
     out[..need].fill(0);
-    for (ch, row) in weights.chunks_exact(len).enumerate() {
-        let first = ch / GROUP * GROUP;
-        let step = 2 * lanes(first, cout);
+    let mut buf = [0i8; MAX_PACKED_LEN];
+    let part = &mut buf[..segs.len];
+    for ch in 0..cout {
+        let step = 2 * lanes(ch / GROUP * GROUP, cout);
         let mut at = packed_index(ch, (0, 0), segs, cout);
-        for part in row.chunks_exact(seg) {
+        for t in 0..segs.count {
+            segment(ch, t, part);
+            // Pair by pair, the pair's two taps adjacent, pairs `step` apart.
             let mut pairs = part.chunks_exact(2);
             for pair in &mut pairs {
                 out[at..at + 2].copy_from_slice(pair);

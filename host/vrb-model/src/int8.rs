@@ -181,7 +181,7 @@ mod tests {
             let img = crate::bench::demo_image(w.max(h), seed);
             let want = one.run(&img).unwrap();
             for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
-                for n in [2, 3, 5] {
+                for n in [1, 2, 3, 5] {
                     let e = Int8Engine::new(blob.clone())
                         .unwrap()
                         .with_isa(isa)
