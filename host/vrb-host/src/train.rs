@@ -4,7 +4,8 @@ use anyhow::Context;
 use std::path::PathBuf;
 
 use clap::Args;
-use vrb_model::train::{TrainConfig, data, train};
+use vrb_model::train::data::{self, SubCrop};
+use vrb_model::train::{TrainConfig, train};
 
 /// Train the affordance network on extracted labels.
 #[derive(Args)]
@@ -30,17 +31,17 @@ pub struct TrainArgs {
     /// Seed of the split, batches, augmentation and initial weights.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Augmentation's smallest random sub-crop, as a fraction of the crop's
-    /// side (0.85: the crop's own scale, give or take; 0.35: objects up to
-    /// three times larger in the crop than in the videos).
-    #[arg(long, default_value_t = 0.85)]
-    zoom_min: f32,
-    /// How augmentation draws its sub-crop: `keep-contacts` (side
-    /// log-uniform from --zoom-min, every contact kept inside, cut at the
-    /// stored crop's resolution) or `uniform` (85-100 %, anywhere, from the
-    /// network-sized crop: the committed tiny model's recipe).
-    #[arg(long, default_value = "keep-contacts")]
-    sub_crop: vrb_model::train::data::SubCrop,
+    /// With `--sub-crop keep-contacts`: the smallest random sub-crop, as a
+    /// fraction of the crop's side (0.85: the crop's own scale, give or
+    /// take; 0.35: objects up to three times larger than in the videos).
+    #[arg(long)]
+    zoom_min: Option<f32>,
+    /// How augmentation draws its sub-crop: `uniform` (85-100 %, anywhere,
+    /// from the network-sized crop: the committed tiny model's recipe) or
+    /// `keep-contacts` (side log-uniform from --zoom-min, every contact kept
+    /// inside, cut at the stored crop's resolution).
+    #[arg(long, default_value = "uniform")]
+    sub_crop: SubCrop,
     /// `cpu` (burn's flex backend), `cpu:N` (N data-parallel CPU workers) or
     /// `cuda:0[,1...]` (data-parallel over those GPUs; a `--features cuda` build).
     #[arg(long, default_value = "cpu")]
@@ -64,11 +65,16 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     if !(a.lr.is_finite() && a.lr > 0.0) {
         anyhow::bail!("--lr {}: must be a positive number", a.lr);
     }
-    if !(a.zoom_min > 0.0 && a.zoom_min <= 1.0) {
-        anyhow::bail!("--zoom-min {}: must be in (0, 1]", a.zoom_min);
-    }
     let mut cfg = TrainConfig::new(net);
-    cfg.zoom_min = a.zoom_min;
+    if let Some(z) = a.zoom_min {
+        if a.sub_crop != SubCrop::KeepContacts {
+            anyhow::bail!("--zoom-min {z}: applies to --sub-crop keep-contacts only");
+        }
+        if !(z > 0.0 && z <= 1.0) {
+            anyhow::bail!("--zoom-min {z}: must be in (0, 1]");
+        }
+        cfg.zoom_min = z;
+    }
     cfg.sub_crop = a.sub_crop;
     cfg.epochs = a.epochs;
     cfg.batch = a.batch;

@@ -3,7 +3,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vrb_model::config::NetConfig;
-use vrb_model::train::data::Example;
+use vrb_model::train::data::{Example, SubCrop};
 use vrb_model::train::{TrainConfig, train};
 
 /// Examples whose contacts sit on bright blobs drawn into noise.
@@ -105,6 +105,7 @@ fn a_run_resumed_after_a_kill_mid_save_takes_the_same_steps_as_an_uninterrupted_
         .unwrap();
     assert_eq!(vrb_model::train::plot::read_metrics(&b).unwrap().len(), 2);
     // The uninterrupted run's epoch-3 loss must come out of the resumed run too.
+    let ex_again = ex.clone();
     let resumed = train(ex, &b, &c, true, &mut |_| {}).unwrap();
     assert_eq!(resumed.len(), 1);
     let (x, y) = (full[2].train_loss, resumed[0].train_loss);
@@ -123,6 +124,17 @@ fn a_run_resumed_after_a_kill_mid_save_takes_the_same_steps_as_an_uninterrupted_
         .unwrap_err()
         .to_string();
     assert!(e.contains("tiny") && e.contains("paper"), "{e}");
+    // Resuming with another recipe or seed is refused, naming the flag.
+    let mut rule = c.clone();
+    rule.sub_crop = SubCrop::KeepContacts;
+    let mut seed = c.clone();
+    seed.seed += 1;
+    for (other, flag) in [(rule, "--sub-crop"), (seed, "--seed")] {
+        let e = train(ex_again.clone(), &b, &other, true, &mut |_| {})
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(flag), "{e}");
+    }
     // A new run into a folder that holds one is refused, and leaves it whole.
     let before = std::fs::read(b.join("metrics.jsonl")).unwrap();
     let e = train(examples(2, 150), &b, &c, false, &mut |_| {})

@@ -89,18 +89,18 @@ pub fn load(dir: &Path, crop: usize) -> Result<Vec<Example>, TrainError> {
 pub enum SubCrop {
     /// Side log-uniform from `zoom_min` to 1, origin kept so every contact
     /// stays inside with a margin, cut from the stored crop at its own
-    /// resolution (since 2026-12-22).
-    #[default]
+    /// resolution (the default from 2026-12-22 to 2026-12-24).
     KeepContacts,
     /// Side uniform in 85-100 %, origin uniform (contacts may leave the
     /// crop), cut from the network-sized crop: the recipe the committed
     /// `tiny` model was trained with, draw for draw (`zoom_min` unused).
+    #[default]
     Uniform,
 }
 
 impl SubCrop {
     /// Every rule, for help texts.
-    pub const ALL: [SubCrop; 2] = [SubCrop::KeepContacts, SubCrop::Uniform];
+    pub const ALL: [SubCrop; 2] = [SubCrop::Uniform, SubCrop::KeepContacts];
 
     /// The command-line name.
     pub fn name(self) -> &'static str {

@@ -69,7 +69,7 @@ impl TrainConfig {
             seed: 0,
             augment: true,
             zoom_min: 0.85,
-            sub_crop: data::SubCrop::KeepContacts,
+            sub_crop: data::SubCrop::Uniform,
             stop_after: None,
             devices: vec![Device::flex()],
         }
@@ -89,6 +89,84 @@ pub struct RunState {
     pub seed: u64,
     /// Batch size.
     pub batch: usize,
+    /// The optimiser and augmentation settings (absent in checkpoints
+    /// written before 2026-12-24).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recipe: Option<Recipe>,
+}
+
+/// The settings every step depends on besides seed and batch: a resumed
+/// run must keep them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
+pub struct Recipe {
+    pub lr: f64,
+    pub augment: bool,
+    /// [`data::SubCrop`]'s name.
+    pub sub_crop: String,
+    pub zoom_min: f32,
+}
+
+impl Recipe {
+    /// `cfg`'s recipe.
+    pub fn of(cfg: &TrainConfig) -> Self {
+        Self {
+            lr: cfg.lr,
+            augment: cfg.augment,
+            sub_crop: cfg.sub_crop.name().to_string(),
+            zoom_min: cfg.zoom_min,
+        }
+    }
+}
+
+impl RunState {
+    /// Refuses to continue this run with settings other than its own,
+    /// naming the first that differs.
+    fn check_resumable(&self, cfg: &TrainConfig) -> Result<(), TrainError> {
+        let differs = |what: &str, was: String, now: String| {
+            TrainError::Checkpoint(format!(
+                "the run was started with {what} {was}, not {now}: resume it with the same"
+            ))
+        };
+        if self.seed != cfg.seed {
+            return Err(differs(
+                "--seed",
+                self.seed.to_string(),
+                cfg.seed.to_string(),
+            ));
+        }
+        if self.batch != cfg.batch {
+            return Err(differs(
+                "--batch",
+                self.batch.to_string(),
+                cfg.batch.to_string(),
+            ));
+        }
+        let (Some(was), now) = (&self.recipe, Recipe::of(cfg)) else {
+            return Ok(());
+        };
+        if was.sub_crop != now.sub_crop {
+            return Err(differs("--sub-crop", was.sub_crop.clone(), now.sub_crop));
+        }
+        if was.zoom_min != now.zoom_min {
+            return Err(differs(
+                "--zoom-min",
+                was.zoom_min.to_string(),
+                now.zoom_min.to_string(),
+            ));
+        }
+        if was.lr != now.lr {
+            return Err(differs("--lr", was.lr.to_string(), now.lr.to_string()));
+        }
+        if was.augment != now.augment {
+            return Err(differs(
+                "augmentation",
+                was.augment.to_string(),
+                now.augment.to_string(),
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// JSON has no NaN (serde_json writes it as `null`, e.g. the held-out
@@ -464,7 +542,9 @@ fn start_or_resume(
 ) -> Result<(AffordanceNet, burn::optim::ModuleOptimizer, RunState), TrainError> {
     let optim = AdamConfig::new().init();
     if resume && complete_checkpoint(run).is_some() {
-        let (m, s, ob) = load_checkpoint(run, &cfg.net, device)?;
+        let (m, mut s, ob) = load_checkpoint(run, &cfg.net, device)?;
+        s.check_resumable(cfg)?;
+        s.recipe = Some(Recipe::of(cfg));
         let optim = optim
             .from_bytes(burn::tensor::Bytes::from_bytes_vec(ob))
             .map_err(|e| TrainError::Checkpoint(format!("optimizer: {e:?}")))?;
@@ -476,6 +556,7 @@ fn start_or_resume(
         step: 0,
         seed: cfg.seed,
         batch: cfg.batch,
+        recipe: Some(Recipe::of(cfg)),
     };
     Ok((seeded_init(&cfg.net, cfg.seed, device), optim, state))
 }
