@@ -476,6 +476,7 @@ mod tests {
     struct Case {
         d: Dims,
         o: Dims,
+        win: Window,
         qin: QTensor,
         wq: PerChannelWeights,
     }
@@ -495,7 +496,27 @@ mod tests {
             let wq = PerChannelWeights::from_layout(rng, co, taps * ci, |c, i| {
                 ((i / ci) * co + c) * ci + i % ci
             });
-            Some(Case { d, o, qin, wq })
+            Some(Case { d, o, win, qin, wq })
+        }
+
+        /// Random biases and output scale, encoded, for [`Case::args`].
+        fn params(&self, rng: &mut Lcg) -> std::vec::Vec<u8> {
+            let bias: std::vec::Vec<f64> = (0..self.o.c).map(|_| rng.unit() * 0.3).collect();
+            let out_scale = 0.02 + rng.unit() as f32 * 0.05;
+            self.wq.channel_params(&bias, self.qin.scale, out_scale)
+        }
+
+        /// The kernel's arguments with `params` from [`Case::params`].
+        fn args<'p>(&self, params: &'p [u8], out_zp: i32, act: Act) -> ConvTransposeArgs<'p> {
+            ConvTransposeArgs {
+                input: self.d,
+                output: self.o,
+                window: self.win,
+                in_zp: self.qin.zp,
+                out_zp,
+                params: ChannelParams::new(params).unwrap(),
+                act,
+            }
         }
     }
 
@@ -508,7 +529,7 @@ mod tests {
             let mut rng = Lcg(seed);
             let case = Case::draw(&mut rng, Dims::new(h, w, cin), win, cout);
             prop_assume!(case.is_some(), "the window does not fit the input");
-            let Case { d, o, qin, wq } = case.unwrap();
+            let Case { d, o, qin, wq, .. } = case.unwrap();
             let (oh, ow, kk) = (o.h as usize, o.w as usize, k as usize);
             let (ci, co_n) = (cin as usize, cout as usize);
             let wf = wq.dequant_with(|j| (j / ci) % co_n);
@@ -551,13 +572,12 @@ mod tests {
             let mut rng = Lcg(seed);
             let case = Case::draw(&mut rng, Dims::new(h, w, 16 * cin16), win, cout);
             prop_assume!(case.is_some(), "the window does not fit the input");
-            let Case { d, o, qin, wq } = case.unwrap();
-            let bias: std::vec::Vec<f64> = (0..cout).map(|_| rng.unit() * 0.3).collect();
-            let params = wq.channel_params(&bias, qin.scale, 0.02 + rng.unit() as f32 * 0.05);
+            let case = case.unwrap();
+            let params = case.params(&mut rng);
             let act = if relu { Act::relu(-3) } else { Act::NONE };
-            let args = ConvTransposeArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: -3,
-                params: ChannelParams::new(&params).unwrap(), act };
-            let (x, wq) = (&qin.q, &wq.q);
+            let args = case.args(&params, -3, act);
+            let Case { d, o, qin, wq, .. } = &case;
+            let (d, o, x, wq) = (*d, *o, &qin.q, &wq.q);
             let mut scratch = std::vec![0; conv_transpose_scratch_len(d, &win, o)];
             let mut want = std::vec![0; o.elems().unwrap()];
             conv_transpose2d_s8(Isa::Scalar, &args, x, wq, &mut want, &mut scratch).unwrap();
@@ -580,13 +600,12 @@ mod tests {
             let mut rng = Lcg(seed);
             let case = Case::draw(&mut rng, Dims::new(h, w, cin), win, cout);
             prop_assume!(case.is_some(), "the window does not fit the input");
-            let Case { d, o, qin, wq } = case.unwrap();
-            let bias: std::vec::Vec<f64> = (0..cout).map(|_| rng.unit() * 0.3).collect();
-            let params = wq.channel_params(&bias, qin.scale, 0.02 + rng.unit() as f32 * 0.05);
+            let case = case.unwrap();
+            let params = case.params(&mut rng);
             let act = if relu { Act::relu(-5) } else { Act::NONE };
-            let args = ConvTransposeArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: -5,
-                params: ChannelParams::new(&params).unwrap(), act };
-            let (x, wq) = (&qin.q, &wq.q);
+            let args = case.args(&params, -5, act);
+            let Case { d, o, qin, wq, .. } = &case;
+            let (d, o, x, wq) = (*d, *o, &qin.q, &wq.q);
             let mut scratch = std::vec![0; conv_transpose_scratch_len(d, &win, o)];
             let plan = packed::Plan::new(Isa::Avx2, &args, o.pixels(), scratch.len());
             prop_assume!(plan.is_some(), "the packed path does not take this case");
@@ -611,13 +630,12 @@ mod tests {
             let mut rng = Lcg(seed);
             let case = Case::draw(&mut rng, Dims::new(h, w, 4 * cin4), win, cout);
             prop_assume!(case.is_some(), "the window does not fit the input");
-            let Case { d, o, qin, wq } = case.unwrap();
             prop_assume!(phase_taps(&win).is_some(), "too many taps per phase");
-            let bias: std::vec::Vec<f64> = (0..cout).map(|_| rng.unit() * 0.3).collect();
-            let params = wq.channel_params(&bias, qin.scale, 0.02 + rng.unit() as f32 * 0.05);
-            let args = ConvTransposeArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: 2,
-                params: ChannelParams::new(&params).unwrap(), act: Act::relu(2) };
-            let (x, wq) = (&qin.q, &wq.q);
+            let case = case.unwrap();
+            let params = case.params(&mut rng);
+            let args = case.args(&params, 2, Act::relu(2));
+            let Case { d, o, qin, wq, .. } = &case;
+            let (d, o, x, wq) = (*d, *o, &qin.q, &wq.q);
             let mut scratch = std::vec![0; conv_transpose_scratch_len(d, &win, o)];
             let mut want = std::vec![0; o.elems().unwrap()];
             conv_transpose2d_s8(Isa::Scalar, &args, x, wq, &mut want, &mut scratch).unwrap();

@@ -123,49 +123,33 @@ impl RunState {
     /// Refuses to continue this run with settings other than its own,
     /// naming the first that differs.
     fn check_resumable(&self, cfg: &TrainConfig) -> Result<(), TrainError> {
-        let differs = |what: &str, was: String, now: String| {
-            TrainError::Checkpoint(format!(
+        let mut kept = vec![
+            ("--seed", self.seed.to_string(), cfg.seed.to_string()),
+            ("--batch", self.batch.to_string(), cfg.batch.to_string()),
+        ];
+        if let Some(was) = &self.recipe {
+            let now = Recipe::of(cfg);
+            kept.extend([
+                ("--sub-crop", was.sub_crop.clone(), now.sub_crop),
+                (
+                    "--zoom-min",
+                    was.zoom_min.to_string(),
+                    now.zoom_min.to_string(),
+                ),
+                ("--lr", was.lr.to_string(), now.lr.to_string()),
+                (
+                    "augmentation",
+                    was.augment.to_string(),
+                    now.augment.to_string(),
+                ),
+            ]);
+        }
+        match kept.into_iter().find(|(_, was, now)| was != now) {
+            Some((what, was, now)) => Err(TrainError::Checkpoint(format!(
                 "the run was started with {what} {was}, not {now}: resume it with the same"
-            ))
-        };
-        if self.seed != cfg.seed {
-            return Err(differs(
-                "--seed",
-                self.seed.to_string(),
-                cfg.seed.to_string(),
-            ));
+            ))),
+            None => Ok(()),
         }
-        if self.batch != cfg.batch {
-            return Err(differs(
-                "--batch",
-                self.batch.to_string(),
-                cfg.batch.to_string(),
-            ));
-        }
-        let (Some(was), now) = (&self.recipe, Recipe::of(cfg)) else {
-            return Ok(());
-        };
-        if was.sub_crop != now.sub_crop {
-            return Err(differs("--sub-crop", was.sub_crop.clone(), now.sub_crop));
-        }
-        if was.zoom_min != now.zoom_min {
-            return Err(differs(
-                "--zoom-min",
-                was.zoom_min.to_string(),
-                now.zoom_min.to_string(),
-            ));
-        }
-        if was.lr != now.lr {
-            return Err(differs("--lr", was.lr.to_string(), now.lr.to_string()));
-        }
-        if was.augment != now.augment {
-            return Err(differs(
-                "augmentation",
-                was.augment.to_string(),
-                now.augment.to_string(),
-            ));
-        }
-        Ok(())
     }
 }
 
