@@ -91,6 +91,10 @@ impl Plan {
         pixels: usize,
         words: usize,
     ) -> Option<Self> {
+        // Elsewhere (the Cortex-M4 among them) no packed kernel: plan nothing.
+        if !takes_packed(isa, 1) {
+            return None;
+        }
         let (w, cin, cout) = (&a.window, a.input.c as usize, a.output.c as usize);
         let y = Phases::new(w.k_h as usize, w.stride_h as usize, w.pad_top as usize)?;
         let x = Phases::new(w.k_w as usize, w.stride_w as usize, w.pad_left as usize)?;
@@ -101,11 +105,14 @@ impl Plan {
         let col1 = live
             .map(|ph| x.first[ph] + (x.outputs(ph, ow) + x.taps[ph]) as isize - 2)
             .max()?;
-        let row_len = (col1 - col0 + 1) as usize * cin + 1;
+        let row_len = ((col1 - col0 + 1) as usize).checked_mul(cin)? + 1;
         let rows = *y.taps[..y.s].iter().max()?;
         let longest = rows * crate::nn::packed::pair_len(*x.taps[..x.s].iter().max()? * cin);
+        if !takes_packed(isa, longest) {
+            return None;
+        }
         let packed_words = packed_bytes(longest, cout).div_ceil(4);
-        let fixed = requant_table_len(cout) + packed_words + (rows * row_len).div_ceil(2);
+        let fixed = requant_table_len(cout) + packed_words + rows.checked_mul(row_len)?.div_ceil(2);
         // Per pixel: its accumulators and its requantized bytes.
         let block = words.checked_sub(fixed)? / (cout + cout.div_ceil(4));
         let plan = Plan {
@@ -120,7 +127,7 @@ impl Plan {
         // Each phase packs its taps' weights for its share of the pixels.
         let phases = y.s * x.s;
         let pays = pixels >= MIN_PACKED_PIXELS * phases && plan.block >= MIN_BLOCK.min(ow);
-        (w.dilation == 1 && pays && takes_packed(isa, longest)).then_some(plan)
+        (w.dilation == 1 && pays).then_some(plan)
     }
 }
 
