@@ -201,7 +201,7 @@ fn share_job(
                 rows: rows.len(),
                 ..*a
             };
-            nn::layer_norm::layer_norm_s8(&share, x.ok_or(NnError::BufferSize)?, out)
+            nn::layer_norm::layer_norm_s8(isa, &share, x.ok_or(NnError::BufferSize)?, out)
         }
         Kernel::Add(a) => {
             let (x, y) = (x.get(rows.clone()), y.get(rows));
@@ -238,7 +238,7 @@ fn run_kernel(
         Kernel::GlobalAvgPool(d, zi, zo, m) => {
             nn::pool::global_avg_pool_s8(*d, *zi, *zo, *m, x, out, scratch)
         }
-        Kernel::LayerNorm(a) => nn::layer_norm::layer_norm_s8(a, x, out),
+        Kernel::LayerNorm(a) => nn::layer_norm::layer_norm_s8(isa, a, x, out),
         Kernel::Lut(t) => nn::lut::lut_s8(t, x, out),
         Kernel::Softmax(rows, cols, m, t) => {
             nn::softmax::softmax_s8(*rows, *cols, *m, t, x, out, scratch)
