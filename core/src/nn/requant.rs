@@ -21,6 +21,10 @@ pub struct RequantTable<'s> {
     /// Every exponent `<= 0` and no mantissa `i32::MIN`: the vector and
     /// narrow paths' condition.
     vector_ok: bool,
+    /// Besides, every mantissa `>= 0` and every exponent `< 0`: the AVX2
+    /// folded rule's condition.
+    #[cfg(target_arch = "x86_64")]
+    folds: bool,
 }
 
 /// Scratch words [`RequantTable::decode`] needs.
@@ -43,11 +47,15 @@ impl<'s> RequantTable<'s> {
             shift[c] = m.shift;
             vector_ok &= m.shift <= 0 && m.m0 != i32::MIN;
         }
+        #[cfg(target_arch = "x86_64")]
+        let folds = vector_ok && (0..n).all(|c| m0[c] >= 0 && shift[c] < 0);
         Self {
             bias,
             m0,
             shift,
             vector_ok,
+            #[cfg(target_arch = "x86_64")]
+            folds,
         }
     }
 
@@ -108,8 +116,23 @@ pub fn requant_rows(
             && matches!(isa, Isa::Avx2 | Isa::AvxVnni | Isa::Avx512Vnni)
             && isa.available()
         {
+            let (acc, out) = (&acc[..n], &mut out[..n]);
             // SAFETY: AVX2 is available (both paths imply it).
-            unsafe { avx2::requant_rows(&acc[..n], cout, t, zp, act, &mut out[..n]) };
+            let folded = t.folds && (-128..=127).contains(&zp) && t.bias.len() == cout;
+            let done = if folded {
+                // SAFETY: as below; the table has `cout` channels.
+                unsafe { avx2::requant_folded(acc, cout, t, zp, act, out) }
+            } else {
+                0
+            };
+            if done == 0 {
+                // SAFETY: as above.
+                unsafe { avx2::requant_rows(acc, cout, t, zp, act, out) };
+            } else {
+                for (i, (o, &a)) in out.iter_mut().zip(acc).enumerate().skip(done) {
+                    *o = t.scalar(i % cout, a, zp, act);
+                }
+            }
             return;
         }
     }
@@ -405,6 +428,138 @@ mod dsp {
 pub(crate) mod avx2 {
     use super::{Act, RequantTable};
     use core::arch::x86_64::*;
+    use core::mem::MaybeUninit;
+
+    /// Vectors of the longest repeat of channels (`lcm(cout, 8) / 8`) that
+    /// [`requant_folded`] lays out: 512 channels.
+    const MAX_REPEAT: usize = 64;
+    /// The longest repeat for a `cout` that is not a multiple of 8 (whose
+    /// lanes are gathered first).
+    const SHORT_REPEAT: usize = 8;
+
+    const fn gcd(a: usize, b: usize) -> usize {
+        if b == 0 { a } else { gcd(b, a % b) }
+    }
+
+    /// Eight channels' parameters of the folded rule, as vectors.
+    #[derive(Clone, Copy)]
+    struct Folded8 {
+        bias: __m256i,
+        m0: __m256i,
+        /// `e - 1` for the right shift `e`.
+        shift: __m256i,
+        /// `2^30 + 2^(30+e)` per 64-bit lane, of the even channels and the odd.
+        k_even: __m256i,
+        k_odd: __m256i,
+    }
+
+    impl Folded8 {
+        /// From eight biases, mantissas and exponents (`-e`).
+        #[inline]
+        #[target_feature(enable = "avx2")]
+        fn new([bias, m0, exponent]: [__m256i; 3]) -> Self {
+            let e = _mm256_sub_epi32(_mm256_setzero_si256(), exponent);
+            let (c30, one) = (_mm256_set1_epi64x(1 << 30), _mm256_set1_epi64x(1));
+            let k = |e64: __m256i| {
+                let pow = _mm256_sllv_epi64(one, _mm256_add_epi64(e64, _mm256_set1_epi64x(30)));
+                _mm256_add_epi64(c30, pow)
+            };
+            let low = _mm256_set1_epi64x(0xffff_ffff);
+            Self {
+                bias,
+                m0,
+                shift: _mm256_sub_epi32(e, _mm256_set1_epi32(1)),
+                k_even: k(_mm256_and_si256(e, low)),
+                k_odd: k(_mm256_srli_epi64(e, 32)),
+            }
+        }
+    }
+
+    /// Eight lanes of the folded rule: `x + bias` (saturating) requantized,
+    /// plus `zp`, clamped to `[lo, hi]`. Where `m0 >= 0` and the right
+    /// shift `e` is in `1..=31`, `requantize_narrow(x) = floor((x m0 + 2^30
+    /// + 2^(30+e) - [x < 0] 2^31) / 2^(31+e))` (the rounding of
+    /// [`crate::fixed::requantize_folded`], its constant in 64 bits): the
+    /// high word of a 64-bit lane shifted by `e - 1`.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn folded_lanes(x: __m256i, p: &Folded8, zp: __m256i, [lo, hi]: [__m256i; 2]) -> __m256i {
+        let x = saturating_add_lanes(x, p.bias);
+        // [x < 0] 2^31 per 64-bit lane, of the even lanes and the odd.
+        let c31 = _mm256_set1_epi64x(1 << 31);
+        let neg = _mm256_srai_epi32(x, 31);
+        let even = _mm256_add_epi64(_mm256_mul_epi32(x, p.m0), p.k_even);
+        let even = _mm256_sub_epi64(even, _mm256_and_si256(neg, c31));
+        let odd = _mm256_mul_epi32(_mm256_srli_epi64(x, 32), _mm256_srli_epi64(p.m0, 32));
+        let odd = _mm256_add_epi64(odd, p.k_odd);
+        let odd = _mm256_sub_epi64(odd, _mm256_and_si256(_mm256_srli_epi64(neg, 32), c31));
+        let high = _mm256_blend_epi32(_mm256_srli_epi64(even, 32), odd, 0b1010_1010);
+        let q = _mm256_add_epi32(_mm256_srav_epi32(high, p.shift), zp);
+        _mm256_min_epi32(_mm256_max_epi32(q, lo), hi)
+    }
+
+    /// [`super::requant_rows`] by the folded rule (the table's `folds`) for
+    /// the whole vectors of the flat `acc`, rows of `cout`. Lane `j` of
+    /// vector `v` meets channel `(8 v + j) % cout`, and the vectors repeat
+    /// every `lcm(cout, 8) / 8`, laid out first. Returns the values done (0
+    /// for a repeat longer than [`MAX_REPEAT`]).
+    ///
+    /// # Safety
+    /// AVX2 available; `out` at least as long as `acc`; `t` has `cout`
+    /// channels.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn requant_folded(
+        acc: &[i32],
+        cout: usize,
+        t: &RequantTable,
+        zp: i32,
+        act: Act,
+        out: &mut [i8],
+    ) -> usize {
+        let repeat = cout / gcd(cout, 8);
+        if cout == 0 || repeat > MAX_REPEAT {
+            return 0;
+        }
+        // The repeat's lanes: the table's own where it is whole vectors.
+        let raw: [[i32; 8 * SHORT_REPEAT]; 3];
+        let lanes: [&[i32]; 3] = if cout.is_multiple_of(8) {
+            [t.bias, t.m0, t.shift]
+        } else if repeat <= SHORT_REPEAT {
+            raw = [t.bias, t.m0, t.shift].map(|src| {
+                let mut dst = [0; 8 * SHORT_REPEAT];
+                for (w, &v) in dst[..8 * repeat].iter_mut().zip(src.iter().cycle()) {
+                    *w = v;
+                }
+                dst
+            });
+            [&raw[0], &raw[1], &raw[2]]
+        } else {
+            return 0;
+        };
+        let mut p = [const { MaybeUninit::<Folded8>::uninit() }; MAX_REPEAT];
+        for (v, f) in p[..repeat].iter_mut().enumerate() {
+            // SAFETY: eight values of each lane array from 8 v < 8 repeat.
+            f.write(Folded8::new(lanes.map(|l| unsafe {
+                _mm256_loadu_si256(l[8 * v..8 * v + 8].as_ptr() as *const __m256i)
+            })));
+        }
+        let zpv = _mm256_set1_epi32(zp);
+        let clamp = [
+            _mm256_set1_epi32(act.min as i32),
+            _mm256_set1_epi32(act.max as i32),
+        ];
+        let whole = acc.len().min(out.len()) / 8 * 8;
+        for (i, v) in (0..whole).step_by(8).zip((0..repeat).cycle()) {
+            // SAFETY: `v < repeat`: written above; `i + 8 <= whole`: eight
+            // values of `acc` and of `out`.
+            unsafe {
+                let x = _mm256_loadu_si256(acc.as_ptr().add(i) as *const __m256i);
+                let q = folded_lanes(x, p[v].assume_init_ref(), zpv, clamp);
+                store_i8x8(q, out.as_mut_ptr().add(i));
+            }
+        }
+        whole
+    }
 
     /// Eight lanes of [`crate::fixed::requantize`] for multipliers with
     /// `shift <= 0` and `m0 != i32::MIN`: SRDHM by `m0`, then RDBPOT by `-shift`.
@@ -541,14 +696,23 @@ mod tests {
 
     proptest! {
         #[test]
-        fn vector_and_narrow_equal_scalar(rows in 1usize..4, cout in 1usize..40, seed in any::<u64>(), wide in any::<bool>()) {
+        fn vector_and_narrow_equal_scalar(
+            rows in 1usize..20,
+            cout in prop_oneof![1usize..80, 500usize..530],
+            seed in any::<u64>(),
+            wide in any::<bool>(),
+            folds in any::<bool>(),
+        ) {
             let mut rng = Lcg(seed);
             let params: std::vec::Vec<_> = (0..cout).map(|_| {
                 let bias = if wide { rng.range(i32::MIN as i64, i32::MAX as i64) as i32 } else { rng.range(-5000, 5000) as i32 };
                 // Normalised mantissas of either sign (what a valid blob holds).
                 let mag = rng.range(1i64 << 30, (1i64 << 31) - 1);
-                let m0 = if rng.range(0, 1) == 0 { mag } else { -mag } as i32;
-                let m = Multiplier { m0, shift: rng.range(-31, 0) as i32 };
+                // `folds`: what the folded lanes take (m0 >= 0, a right shift).
+                let m0 = if folds || rng.range(0, 1) == 0 { mag } else { -mag } as i32;
+                let m0 = if rng.range(0, 15) == 0 { 0 } else { m0 };
+                let shift = rng.range(-31, if folds { -1 } else { 0 }) as i32;
+                let m = Multiplier { m0, shift };
                 (bias, m)
             }).collect();
             let bytes = encode_channel_params(&params);
