@@ -219,22 +219,26 @@ pub fn conv2d_s8_rows(
     check_rows(&pixels, a.output.pixels(), cout, output.len())?;
     let len = patch_len(a.input, &a.window);
     let block = block_rows(len);
-    let (patch_words, rest) = scratch.split_at_mut((block * len).div_ceil(2));
-    let (wsum, rest) = rest.split_at_mut(cout);
+    // The table first: the packed path may take all the words after it.
+    let (table, rest) = scratch.split_at_mut(requant_table_len(cout));
+    let table = RequantTable::decode(&a.params, table);
+    let patch = (block * len).div_ceil(2);
+    let bytes = takes_byte_patches(isa) && block * byte_patch_stride(len) <= 4 * patch;
+    if !bytes && let Some(plan) = RowPlan::new(isa, a, pixels.len(), (patch, rest.len()), block) {
+        return conv_rows_packed(
+            isa,
+            a,
+            (input, weights),
+            &plan,
+            rest,
+            &table,
+            (pixels, output),
+        );
+    }
+    let (patch_words, rest) = rest.split_at_mut(patch);
+    let (wsum, acc) = rest.split_at_mut(cout);
     if reads_weight_sums(isa) {
         weight_sums(weights, len, wsum);
-    }
-    let (table, acc) = rest.split_at_mut(requant_table_len(cout));
-    let table = RequantTable::decode(&a.params, table);
-    let bytes = takes_byte_patches(isa) && block * byte_patch_stride(len) <= 4 * patch_words.len();
-    if !bytes && let Some(plan) = RowPlan::new(isa, a, pixels.len(), patch_words.len()) {
-        let out = Rows {
-            pixels,
-            output,
-            acc,
-            block,
-        };
-        return conv_rows_packed(isa, a, input, weights, &plan, patch_words, &table, out);
     }
     // Padded i16 patches take more room: fewer of them per block.
     let block = if bytes {
@@ -260,98 +264,127 @@ pub fn conv2d_s8_rows(
 
 /// The packed path of a convolution ([`super::packed`]): the kernel's rows
 /// read where they lie in the input rows a window spans, widened to i16
-/// `x - in_zp` with the padding as 0, so no patch is gathered.
+/// `x - in_zp` with the padding as 0, so no patch is gathered. The words
+/// after the requantization table hold the packed weights, the widened
+/// rows of `tile` output columns and, last, the accumulators of `block`
+/// pixels.
 struct RowPlan {
-    /// A pixel's row: a segment of `k_w * cin` values per kernel row.
+    /// A pixel's row: a segment of `k_w * cin` values per kernel row, one
+    /// widened row (`row_len(tile)`) to the next.
     segs: Segments,
-    /// i16 of one widened input row (the window's columns, one to spare
-    /// for a segment's odd pair).
-    row_len: usize,
     /// i16 from one output pixel's row to the next's.
     pstep: usize,
-    /// Words of the packed weights at the front of the patch area.
+    /// Words of the packed weights at the front.
     head: usize,
-}
-
-impl RowPlan {
-    /// Where the packed kernel runs `isa` for this window, `pixels` make
-    /// packing pay and the packed weights and widened rows fit `words`.
-    fn new(isa: Isa, a: &ConvArgs, pixels: usize, words: usize) -> Option<RowPlan> {
-        let (w, cin) = (&a.window, a.input.c as usize);
-        let (kh, kw, sw) = (w.k_h as usize, w.k_w as usize, w.stride_w as usize);
-        let cols = (a.output.w as usize).saturating_sub(1) * sw + kw;
-        let row_len = cols * cin + 1;
-        let segs = Segments {
-            count: kh,
-            len: kw * cin,
-            step: row_len,
-        };
-        let head = packed_bytes(segs.packed_len(), a.output.c as usize).div_ceil(4);
-        let fits = head + (kh * row_len).div_ceil(2) <= words;
-        let pays = pixels >= MIN_PACKED_PIXELS && takes_packed(isa, segs.packed_len());
-        (w.dilation == 1 && fits && pays).then_some(RowPlan {
-            segs,
-            row_len,
-            pstep: sw * cin,
-            head,
-        })
-    }
-}
-
-/// Where a share of a convolution's output goes.
-struct Rows<'o> {
-    /// Output pixels (row-major) of the share.
-    pixels: Range<usize>,
-    /// Their values, `pixels.len() * cout`.
-    output: &'o mut [i8],
-    /// Accumulators for `block` pixels.
-    acc: &'o mut [i32],
+    /// Output columns whose input rows are widened at a time.
+    tile: usize,
     /// Pixels per kernel call.
     block: usize,
 }
 
-/// [`conv2d_s8_rows`] on the packed path: output row by output row, the
-/// input rows its window spans widened once, then the row's pixels in
-/// blocks through the packed kernel and requantization.
-#[allow(clippy::too_many_arguments)]
+/// Pixels per kernel call where the widened rows are cut into tiles.
+const TILE_BLOCK: usize = 16;
+
+impl RowPlan {
+    /// Where the packed kernel runs `isa` for this window and `pixels` make
+    /// packing pay: the whole output row's widened rows in the patch area
+    /// (`words.0`) as the other paths lay it out, or else tiles of output
+    /// columns in all the `words.1` after the table, `block` pixels a call.
+    fn new(
+        isa: Isa,
+        a: &ConvArgs,
+        pixels: usize,
+        words: (usize, usize),
+        block: usize,
+    ) -> Option<Self> {
+        let (w, cin, cout) = (&a.window, a.input.c as usize, a.output.c as usize);
+        let (kh, kw, sw) = (w.k_h as usize, w.k_w as usize, w.stride_w as usize);
+        let ow = a.output.w as usize;
+        let segs = |tile: usize| Segments {
+            count: kh,
+            len: kw * cin,
+            step: row_len(tile, kw, sw, cin),
+        };
+        let rows_words = |tile: usize| (kh * row_len(tile, kw, sw, cin)).div_ceil(2);
+        let head = packed_bytes(segs(ow).packed_len(), cout).div_ceil(4);
+        let pays = pixels >= MIN_PACKED_PIXELS && takes_packed(isa, segs(ow).packed_len());
+        if w.dilation != 1 || !pays || ow == 0 {
+            return None;
+        }
+        let (tile, block) = if head + rows_words(ow) <= words.0 {
+            (ow, block)
+        } else {
+            // The widest tile that fits beside the weights and accumulators.
+            let free = words.1.checked_sub(head + TILE_BLOCK * cout)?;
+            let tile = (1..=ow).rev().find(|&t| rows_words(t) <= free)?;
+            (tile >= TILE_BLOCK.min(ow)).then_some((tile, TILE_BLOCK))?
+        };
+        Some(RowPlan {
+            segs: segs(tile),
+            pstep: sw * cin,
+            head,
+            tile,
+            block,
+        })
+    }
+}
+
+/// i16 of one widened input row for `tile` output columns (one to spare
+/// for a segment's odd pair).
+const fn row_len(tile: usize, kw: usize, sw: usize, cin: usize) -> usize {
+    ((tile - 1) * sw + kw) * cin + 1
+}
+
+/// [`conv2d_s8_rows`] on the packed path: output row by output row and
+/// tile by tile, the input rows its window spans widened once, then the
+/// tile's pixels in blocks through the packed kernel and requantization.
 fn conv_rows_packed(
     isa: Isa,
     a: &ConvArgs,
-    input: &[i8],
-    weights: &[i8],
+    (input, weights): (&[i8], &[i8]),
     plan: &RowPlan,
     words: &mut [i32],
     table: &RequantTable,
-    out: Rows,
+    (pixels, output): (Range<usize>, &mut [i8]),
 ) -> Result<(), NnError> {
     let (cout, ow) = (a.output.c as usize, a.output.w as usize);
     let (head, rest) = words.split_at_mut(plan.head);
     pack_weights(weights, plan.segs, cout, bytemuck::cast_slice_mut(head))?;
     let packed: &[i8] = bytemuck::cast_slice(head);
-    let rows: &mut [i16] = bytemuck::cast_slice_mut(rest);
-    let rows = &mut rows[..plan.segs.count * plan.row_len];
-    let Rows {
-        pixels,
-        output,
-        acc,
-        block,
-    } = out;
+    let acc_at = rest
+        .len()
+        .checked_sub(plan.block * cout)
+        .ok_or(NnError::ScratchTooSmall)?;
+    let (rows, acc) = rest.split_at_mut(acc_at);
+    let rows: &mut [i16] = bytemuck::cast_slice_mut(rows);
+    let sw = a.window.stride_w as usize;
+    // A short last tile widens the full tile's columns; it reads fewer.
+    let rows = &mut rows[..plan.segs.count * plan.segs.step];
     let mut n = pixels.start;
     while n < pixels.end {
         let (oy, ox) = (n / ow, n % ow);
-        let end = pixels.end.min((oy + 1) * ow);
+        let end = pixels.end.min((oy + 1) * ow) - oy * ow;
         let top = (oy * a.window.stride_h as usize) as isize - a.window.pad_top as isize;
-        let origin = (top, -(a.window.pad_left as isize));
-        widen_rows(isa, (input, a.input, a.in_zp), origin, rows, plan.row_len);
-        for first in (ox..ox + (end - n)).step_by(block.max(1)) {
-            let np = block.min(ox + (end - n) - first);
-            let x = &rows[first * plan.pstep..];
-            mac_rows_packed(isa, x, np, plan.pstep, plan.segs, packed, cout, acc)?;
-            let o = n + (first - ox) - pixels.start;
-            let dst = &mut output[o * cout..(o + np) * cout];
-            requant_rows(isa, &acc[..np * cout], cout, table, a.out_zp, a.act, dst);
+        for x0 in (ox..end).step_by(plan.tile) {
+            let x1 = end.min(x0 + plan.tile);
+            let left = (x0 * sw) as isize - a.window.pad_left as isize;
+            widen_rows(
+                isa,
+                (input, a.input, a.in_zp),
+                (top, left),
+                rows,
+                plan.segs.step,
+            );
+            for first in (x0..x1).step_by(plan.block) {
+                let np = plan.block.min(x1 - first);
+                let x = &rows[(first - x0) * plan.pstep..];
+                mac_rows_packed(isa, x, np, plan.pstep, plan.segs, packed, cout, acc)?;
+                let o = oy * ow + first - pixels.start;
+                let dst = &mut output[o * cout..(o + np) * cout];
+                requant_rows(isa, &acc[..np * cout], cout, table, a.out_zp, a.act, dst);
+            }
         }
-        n = end;
+        n = oy * ow + end;
     }
     Ok(())
 }
@@ -584,6 +617,46 @@ mod tests {
                 let mut got = std::vec![0i8; want.len()];
                 conv2d_s8(isa, &args, &qin.q, &wq.q, &mut got, &mut scratch).unwrap();
                 prop_assert_eq!(&got, &want, "{:?}", isa);
+                let (lo, hi) = got.split_at_mut(cut * c);
+                conv2d_s8_rows(isa, &args, &qin.q, &wq.q, 0..cut, lo, &mut scratch).unwrap();
+                conv2d_s8_rows(isa, &args, &qin.q, &wq.q, cut..px, hi, &mut scratch).unwrap();
+                prop_assert_eq!(&got, &want, "{:?}, rows cut at {}", isa, cut);
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        /// Stems whose packed weights outgrow the patch area (the paper's:
+        /// 3 -> 64, 7x7 s2): the widened rows cut into tiles of columns.
+        #[test]
+        fn tiled_packed_path_equals_scalar(
+            h in 8u16..14, w in 20u16..90, cin in 1u16..4, cout in 48u16..80,
+            k in 5u8..8, s in 1u8..3, seed in any::<u64>()
+        ) {
+            let win = Window::square(k, s, k / 2);
+            let mut rng = Lcg(seed);
+            let case = random_case(Dims::new(h, w, cin), cout, &win, &mut rng);
+            prop_assume!(case.is_some(), "the window does not fit the input");
+            let (d, o, qin, wq) = case.unwrap();
+            let params: Vec<u8> = encode_channel_params(&(0..cout).map(|_| {
+                (rng.range(-5000, 5000) as i32, crate::fixed::Multiplier { m0: 1 << 30, shift: -8 })
+            }).collect::<Vec<_>>());
+            let args = ConvArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: 3,
+                params: ChannelParams::new(&params).unwrap(), act: Act::NONE };
+            let words = conv2d_scratch_len(d, &win, o);
+            let len = patch_len(d, &win);
+            let after_table = words - requant_table_len(cout as usize);
+            let patch = (block_rows(len) * len).div_ceil(2);
+            let plan = RowPlan::new(Isa::Avx2, &args, o.pixels(), (patch, after_table), block_rows(len));
+            prop_assume!(plan.is_some_and(|p| p.tile < o.w as usize), "not tiled here");
+            let mut scratch = std::vec![0i32; words];
+            let mut want = std::vec![0i8; o.elems().unwrap()];
+            conv2d_s8(Isa::Scalar, &args, &qin.q, &wq.q, &mut want, &mut scratch).unwrap();
+            let (px, c) = (o.pixels(), cout as usize);
+            let cut = (seed % px as u64) as usize;
+            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+                let mut got = std::vec![0i8; want.len()];
                 let (lo, hi) = got.split_at_mut(cut * c);
                 conv2d_s8_rows(isa, &args, &qin.q, &wq.q, 0..cut, lo, &mut scratch).unwrap();
                 conv2d_s8_rows(isa, &args, &qin.q, &wq.q, cut..px, hi, &mut scratch).unwrap();
