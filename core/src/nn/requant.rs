@@ -117,21 +117,20 @@ pub fn requant_rows(
             && isa.available()
         {
             let (acc, out) = (&acc[..n], &mut out[..n]);
-            // SAFETY: AVX2 is available (both paths imply it).
             let folded = t.folds && (-128..=127).contains(&zp) && t.bias.len() == cout;
-            let done = if folded {
-                // SAFETY: as below; the table has `cout` channels.
-                unsafe { avx2::requant_folded(acc, cout, t, zp, act, out) }
-            } else {
-                0
+            // SAFETY (both): AVX2 is available (every path here implies
+            // it); the table has `cout` channels for the folded rule.
+            let done = match folded {
+                true => unsafe { avx2::requant_folded(acc, cout, t, zp, act, out) },
+                false => 0,
             };
             if done == 0 {
-                // SAFETY: as above.
                 unsafe { avx2::requant_rows(acc, cout, t, zp, act, out) };
-            } else {
-                for (i, (o, &a)) in out.iter_mut().zip(acc).enumerate().skip(done) {
-                    *o = t.scalar(i % cout, a, zp, act);
-                }
+                return;
+            }
+            // The folded rule's last values short of a vector.
+            for (i, (o, &a)) in out.iter_mut().zip(acc).enumerate().skip(done) {
+                *o = t.scalar(i % cout, a, zp, act);
             }
             return;
         }
