@@ -316,7 +316,7 @@ impl RowPlan {
         } else {
             // The widest tile that fits beside the weights and accumulators.
             let free = words.1.checked_sub(head + TILE_BLOCK * cout)?;
-            let tile = (1..=ow).rev().find(|&t| rows_words(t) <= free)?;
+            let tile = widest_tile(free, (kh, kw, sw, cin))?.min(ow);
             (tile >= TILE_BLOCK.min(ow)).then_some((tile, TILE_BLOCK))?
         };
         Some(RowPlan {
@@ -333,6 +333,14 @@ impl RowPlan {
 /// for a segment's odd pair).
 const fn row_len(tile: usize, kw: usize, sw: usize, cin: usize) -> usize {
     ((tile - 1) * sw + kw) * cin + 1
+}
+
+/// The most output columns whose `kh` widened rows fit `free` words: the
+/// largest `t >= 1` with `kh * row_len(t) <= 2 free`, if any.
+fn widest_tile(free: usize, (kh, kw, sw, cin): (usize, usize, usize, usize)) -> Option<usize> {
+    let per_row = free.checked_mul(2)? / kh.max(1);
+    let cols = per_row.checked_sub(1)? / cin.max(1);
+    Some(cols.checked_sub(kw)? / sw.max(1) + 1)
 }
 
 /// [`conv2d_s8_rows`] on the packed path: output row by output row and
@@ -662,6 +670,17 @@ mod tests {
                 conv2d_s8_rows(isa, &args, &qin.q, &wq.q, cut..px, hi, &mut scratch).unwrap();
                 prop_assert_eq!(&got, &want, "{:?}, rows cut at {}", isa, cut);
             }
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn the_widest_tile_is_the_largest_that_fits(
+            free in 0usize..5000, kh in 1usize..8, kw in 1usize..8, sw in 1usize..4, cin in 1usize..70
+        ) {
+            let fits = |t: usize| (kh * row_len(t, kw, sw, cin)).div_ceil(2) <= free;
+            let brute = (1..=2 * free + 2).rev().find(|&t| fits(t));
+            prop_assert_eq!(widest_tile(free, (kh, kw, sw, cin)), brute);
         }
     }
 
