@@ -596,6 +596,57 @@ mod tests {
         }
     }
 
+    /// A random case for `win` with the packed path's fixed multipliers:
+    /// its dimensions, input, weights and encoded channel parameters.
+    fn packed_case(
+        d: Dims,
+        cout: u16,
+        win: &Window,
+        seed: u64,
+    ) -> Option<(Dims, QTensor, PerChannelWeights, Vec<u8>)> {
+        let mut rng = Lcg(seed);
+        let (_, o, qin, wq) = random_case(d, cout, win, &mut rng)?;
+        let params = (0..cout).map(|_| {
+            let m = crate::fixed::Multiplier {
+                m0: 1 << 30,
+                shift: -8,
+            };
+            (rng.range(-5000, 5000) as i32, m)
+        });
+        Some((
+            o,
+            qin,
+            wq,
+            encode_channel_params(&params.collect::<Vec<_>>()),
+        ))
+    }
+
+    /// The whole operator and two row shares cut at `cut` (mid-row
+    /// included, as the host's workers cut) against the scalar path's
+    /// output, on every path.
+    fn shares_equal(
+        args: &ConvArgs,
+        (qin, wq): (&QTensor, &PerChannelWeights),
+        cut: usize,
+    ) -> Result<(), TestCaseError> {
+        let (px, c) = (args.output.pixels(), args.output.c as usize);
+        let mut scratch =
+            std::vec![0i32; conv2d_scratch_len(args.input, &args.window, args.output)];
+        let mut want = std::vec![0i8; px * c];
+        conv2d_s8(Isa::Scalar, args, &qin.q, &wq.q, &mut want, &mut scratch).unwrap();
+        let want = &want[..];
+        for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
+            let mut got = std::vec![0i8; want.len()];
+            conv2d_s8(isa, args, &qin.q, &wq.q, &mut got, &mut scratch).unwrap();
+            prop_assert_eq!(&got[..], want, "{:?}", isa);
+            let (lo, hi) = got.split_at_mut(cut * c);
+            conv2d_s8_rows(isa, args, &qin.q, &wq.q, 0..cut, lo, &mut scratch).unwrap();
+            conv2d_s8_rows(isa, args, &qin.q, &wq.q, cut..px, hi, &mut scratch).unwrap();
+            prop_assert_eq!(&got[..], want, "{:?}, rows cut at {}", isa, cut);
+        }
+        Ok(())
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(32))]
         /// Images large enough for the packed path (at least
@@ -605,31 +656,13 @@ mod tests {
             h in 8u16..24, w in 8u16..24, cin in 1u16..20, cout in 1u16..26,
             k in 1u8..8, s in 1u8..3, seed in any::<u64>()
         ) {
-            let win = Window::square(k, s, k / 2);
-            let mut rng = Lcg(seed);
-            let case = random_case(Dims::new(h, w, cin), cout, &win, &mut rng);
+            let (d, win) = (Dims::new(h, w, cin), Window::square(k, s, k / 2));
+            let case = packed_case(d, cout, &win, seed);
             prop_assume!(case.is_some(), "the window does not fit the input");
-            let (d, o, qin, wq) = case.unwrap();
-            let params: Vec<u8> = encode_channel_params(&(0..cout).map(|_| {
-                (rng.range(-5000, 5000) as i32, crate::fixed::Multiplier { m0: 1 << 30, shift: -8 })
-            }).collect::<Vec<_>>());
+            let (o, qin, wq, params) = case.unwrap();
             let args = ConvArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: 3,
                 params: ChannelParams::new(&params).unwrap(), act: Act::NONE };
-            let mut scratch = std::vec![0i32; conv2d_scratch_len(d, &win, o)];
-            let mut want = std::vec![0i8; o.elems().unwrap()];
-            conv2d_s8(Isa::Scalar, &args, &qin.q, &wq.q, &mut want, &mut scratch).unwrap();
-            // Two row shares cut anywhere, mid-row included, as the host's workers do.
-            let (px, c) = (o.pixels(), cout as usize);
-            let cut = (seed % px as u64) as usize;
-            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
-                let mut got = std::vec![0i8; want.len()];
-                conv2d_s8(isa, &args, &qin.q, &wq.q, &mut got, &mut scratch).unwrap();
-                prop_assert_eq!(&got, &want, "{:?}", isa);
-                let (lo, hi) = got.split_at_mut(cut * c);
-                conv2d_s8_rows(isa, &args, &qin.q, &wq.q, 0..cut, lo, &mut scratch).unwrap();
-                conv2d_s8_rows(isa, &args, &qin.q, &wq.q, cut..px, hi, &mut scratch).unwrap();
-                prop_assert_eq!(&got, &want, "{:?}, rows cut at {}", isa, cut);
-            }
+            shares_equal(&args, (&qin, &wq), (seed % o.pixels() as u64) as usize)?;
         }
     }
 
@@ -642,14 +675,10 @@ mod tests {
             h in 8u16..14, w in 20u16..90, cin in 1u16..4, cout in 48u16..80,
             k in 5u8..8, s in 1u8..3, seed in any::<u64>()
         ) {
-            let win = Window::square(k, s, k / 2);
-            let mut rng = Lcg(seed);
-            let case = random_case(Dims::new(h, w, cin), cout, &win, &mut rng);
+            let (d, win) = (Dims::new(h, w, cin), Window::square(k, s, k / 2));
+            let case = packed_case(d, cout, &win, seed);
             prop_assume!(case.is_some(), "the window does not fit the input");
-            let (d, o, qin, wq) = case.unwrap();
-            let params: Vec<u8> = encode_channel_params(&(0..cout).map(|_| {
-                (rng.range(-5000, 5000) as i32, crate::fixed::Multiplier { m0: 1 << 30, shift: -8 })
-            }).collect::<Vec<_>>());
+            let (o, qin, wq, params) = case.unwrap();
             let args = ConvArgs { input: d, output: o, window: win, in_zp: qin.zp, out_zp: 3,
                 params: ChannelParams::new(&params).unwrap(), act: Act::NONE };
             let words = conv2d_scratch_len(d, &win, o);
@@ -658,18 +687,7 @@ mod tests {
             let patch = (block_rows(len) * len).div_ceil(2);
             let plan = RowPlan::new(Isa::Avx2, &args, o.pixels(), (patch, after_table), block_rows(len));
             prop_assume!(plan.is_some_and(|p| p.tile < o.w as usize), "not tiled here");
-            let mut scratch = std::vec![0i32; words];
-            let mut want = std::vec![0i8; o.elems().unwrap()];
-            conv2d_s8(Isa::Scalar, &args, &qin.q, &wq.q, &mut want, &mut scratch).unwrap();
-            let (px, c) = (o.pixels(), cout as usize);
-            let cut = (seed % px as u64) as usize;
-            for isa in Isa::ALL.into_iter().filter(|i| i.available()) {
-                let mut got = std::vec![0i8; want.len()];
-                let (lo, hi) = got.split_at_mut(cut * c);
-                conv2d_s8_rows(isa, &args, &qin.q, &wq.q, 0..cut, lo, &mut scratch).unwrap();
-                conv2d_s8_rows(isa, &args, &qin.q, &wq.q, cut..px, hi, &mut scratch).unwrap();
-                prop_assert_eq!(&got, &want, "{:?}, rows cut at {}", isa, cut);
-            }
+            shares_equal(&args, (&qin, &wq), (seed % o.pixels() as u64) as usize)?;
         }
     }
 
