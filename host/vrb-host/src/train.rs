@@ -42,6 +42,10 @@ pub struct TrainArgs {
     /// inside, cut at the stored crop's resolution).
     #[arg(long, default_value = "uniform")]
     sub_crop: SubCrop,
+    /// Augmentation also mirrors half the examples left to right (image,
+    /// contacts and trajectories); off in the committed tiny model's recipe.
+    #[arg(long)]
+    mirror: bool,
     /// `cpu` (burn's flex backend), `cpu:N` (N data-parallel CPU workers) or
     /// `cuda:0[,1...]` (data-parallel over those GPUs; a `--features cuda` build).
     #[arg(long, default_value = "cpu")]
@@ -76,6 +80,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         cfg.zoom_min = z;
     }
     cfg.sub_crop = a.sub_crop;
+    cfg.mirror = a.mirror;
     cfg.epochs = a.epochs;
     cfg.batch = a.batch;
     cfg.lr = a.lr;

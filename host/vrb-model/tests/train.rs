@@ -129,7 +129,13 @@ fn a_run_resumed_after_a_kill_mid_save_takes_the_same_steps_as_an_uninterrupted_
     rule.sub_crop = SubCrop::KeepContacts;
     let mut seed = c.clone();
     seed.seed += 1;
-    for (other, flag) in [(rule, "--sub-crop"), (seed, "--seed")] {
+    let mut mirrored = c.clone();
+    mirrored.mirror = !c.mirror;
+    for (other, flag) in [
+        (rule, "--sub-crop"),
+        (seed, "--seed"),
+        (mirrored, "--mirror"),
+    ] {
         let e = train(ex_again.clone(), &b, &other, true, &mut |_| {})
             .unwrap_err()
             .to_string();

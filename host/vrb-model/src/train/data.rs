@@ -204,6 +204,30 @@ pub fn augment(e: &Example, crop: usize, zoom_min: f32, rng: &mut impl Rng) -> E
     finish(e, sub, crop, origin, rng)
 }
 
+/// `e` seen in a mirror (left and right swapped): its image flipped,
+/// contacts at `1 - u`, waypoint offsets with `-du`. Scenes and motions are
+/// mirror-symmetric in the world at large, while a generator's (or a
+/// dataset's) handedness need not be.
+pub fn mirror(e: &Example, crop: usize) -> Example {
+    let mut rgb = e.rgb.clone();
+    for row in rgb.chunks_exact_mut(crop * 3) {
+        let (mut a, mut b) = (0, crop.saturating_sub(1));
+        while a < b {
+            for k in 0..3 {
+                row.swap(a * 3 + k, b * 3 + k);
+            }
+            (a, b) = (a + 1, b - 1);
+        }
+    }
+    Example {
+        rgb,
+        contacts: e.contacts.iter().map(|p| [1.0 - p[0], p[1]]).collect(),
+        waypoints: e.waypoints.iter().map(|p| [-p[0], p[1]]).collect(),
+        segment: e.segment.clone(),
+        source: None,
+    }
+}
+
 /// Margin kept between a contact and a zoomed sub-crop's edge (crop fraction).
 const ZOOM_MARGIN: f32 = 0.05;
 
@@ -283,6 +307,24 @@ mod tests {
             let px = &a.rgb[(y.min(95) * 96 + x.min(95)) * 3..][..3];
             // Colour jitter scales brightness by at most 20 %.
             prop_assert!(px.iter().all(|v| *v > 120), "{px:?} at {c:?}");
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn a_mirrored_example_keeps_its_contact_on_the_marked_pixel(
+            cx in 0.06f32..0.94, cy in 0.06f32..0.94, seed in 0u64..1000
+        ) {
+            let e = augment(&marked([cx, cy]), 96, 0.3, &mut ChaCha8Rng::seed_from_u64(seed));
+            let m = mirror(&e, 96);
+            let c = m.contacts[0];
+            prop_assert!((c[0] - (1.0 - e.contacts[0][0])).abs() < 1e-6 && c[1] == e.contacts[0][1]);
+            let (x, y) = ((c[0] * 96.0) as usize, (c[1] * 96.0) as usize);
+            let px = &m.rgb[(y.min(95) * 96 + x.min(95)) * 3..][..3];
+            prop_assert!(px.iter().all(|v| *v > 120), "{px:?} at {c:?}");
+            prop_assert_eq!(m.waypoints[1], [-e.waypoints[1][0], e.waypoints[1][1]]);
+            // Twice is the identity.
+            prop_assert_eq!(mirror(&m, 96).rgb, e.rgb);
         }
     }
 

@@ -18,8 +18,8 @@ use std::time::Instant;
 use burn::module::Module;
 use burn::optim::AdamConfig;
 use burn::tensor::{Device, Tensor, TensorData};
-use rand::SeedableRng;
 use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -50,6 +50,8 @@ pub struct TrainConfig {
     pub zoom_min: f32,
     /// How augmentation draws its sub-crop.
     pub sub_crop: data::SubCrop,
+    /// Augmentation also mirrors half the examples ([`data::mirror`]).
+    pub mirror: bool,
     /// Stop after this many epochs in this call (a time box; resume continues).
     pub stop_after: Option<usize>,
     /// Devices: one, or several for data-parallel training (the model and
@@ -70,6 +72,7 @@ impl TrainConfig {
             augment: true,
             zoom_min: 0.85,
             sub_crop: data::SubCrop::Uniform,
+            mirror: false,
             stop_after: None,
             devices: vec![Device::flex()],
         }
@@ -105,6 +108,9 @@ pub struct Recipe {
     /// [`data::SubCrop`]'s name.
     pub sub_crop: String,
     pub zoom_min: f32,
+    /// Absent (false) in checkpoints written before `--mirror` existed.
+    #[serde(default)]
+    pub mirror: bool,
 }
 
 impl Recipe {
@@ -115,6 +121,7 @@ impl Recipe {
             augment: cfg.augment,
             sub_crop: cfg.sub_crop.name().to_string(),
             zoom_min: cfg.zoom_min,
+            mirror: cfg.mirror,
         }
     }
 }
@@ -137,6 +144,7 @@ impl RunState {
                     now.zoom_min.to_string(),
                 ),
                 ("--lr", was.lr.to_string(), now.lr.to_string()),
+                ("--mirror", was.mirror.to_string(), now.mirror.to_string()),
                 (
                     "augmentation",
                     was.augment.to_string(),
@@ -585,12 +593,21 @@ fn run_epoch(
         let mut rng = ChaCha8Rng::seed_from_u64(
             cfg.seed ^ ((epoch as u64) << 32) ^ ((bi as u64) << 8) ^ 0xa5,
         );
+        // Mirror coins from a stream of their own: without --mirror every
+        // other draw stays the one earlier runs made.
+        let mut coins = ChaCha8Rng::seed_from_u64(
+            cfg.seed ^ ((epoch as u64) << 32) ^ ((bi as u64) << 8) ^ 0x3c,
+        );
         let batch: Vec<Example> = idx
             .iter()
             .map(|i| match cfg.augment {
                 true => {
                     let e = &train_set[*i];
-                    data::augment_by(e, cfg.net.crop, cfg.sub_crop, cfg.zoom_min, &mut rng)
+                    let a = data::augment_by(e, cfg.net.crop, cfg.sub_crop, cfg.zoom_min, &mut rng);
+                    match cfg.mirror && coins.random_bool(0.5) {
+                        true => data::mirror(&a, cfg.net.crop),
+                        false => a,
+                    }
                 }
                 false => train_set[*i].clone(),
             })
