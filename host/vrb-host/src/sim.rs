@@ -95,6 +95,10 @@ pub struct HumanVideosArgs {
     /// short), 0-1; the extraction should drop them.
     #[arg(long, default_value_t = vrb_video::NO_CONTACT_SHARE)]
     no_contact: f64,
+    /// Share of clips whose part moves backwards where people do that
+    /// (close what opens, turn off, put back what is taken), 0-1.
+    #[arg(long, default_value_t = 0.0)]
+    reverse: f64,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -179,6 +183,7 @@ pub fn run_fixtures(cmd: FixturesCmd) -> anyhow::Result<()> {
         shard: a.shard,
         jpeg_quality: a.quality,
         no_contact: a.no_contact,
+        reverse: a.reverse,
     };
     let pb = crate::progress::bar(clips as u64, "human-videos", "");
     let s = vrb_video::generate(&out, &cfg, &mut |p| {

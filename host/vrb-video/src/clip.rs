@@ -231,7 +231,7 @@ fn pose_person(
 ) {
     let grip_now = scene.grip_point(target);
     let (pose, closure, s_part) = hand_at(p, s, &grip_now, t);
-    scene.set_part(target, s_part);
+    scene.set_part(target, p.phase(s_part));
     scene.forward();
     let grip_now = scene.grip_point(target);
     let pose = if p.outcome == Outcome::Contact && t >= p.t_contact() {
@@ -363,7 +363,7 @@ pub fn render_clip(
 ) -> Result<Rendered, SimError> {
     let p = job.plan;
     dress(scene, p);
-    scene.set_part(job.target, 0.0);
+    scene.set_part(job.target, p.phase(0.0));
     scene.forward();
     let s = stage(scene, job.target, p);
     let fr = render_frames(scene, r, job, &s)?;
@@ -371,7 +371,11 @@ pub fn render_clip(
     let contact_frame = (p.t_contact() * job.fps).ceil() as u32 + 1;
     let part = &scene.parts[job.target].part;
     let truth = truth(&fr, job, &s, contact_frame, part.kind, scene_seed);
-    let annotation = annotation(&job.video, part.verb, part.noun, p, job.fps, n);
+    let verb = match p.reversed {
+        true => part.reverse_verb().unwrap_or(part.verb),
+        false => part.verb,
+    };
+    let annotation = annotation(&job.video, verb, part.noun, p, job.fps, n);
     Ok(Rendered {
         detections: fr.dets,
         annotation,
@@ -487,7 +491,9 @@ fn annotation(video: &VideoId, verb: &str, noun: &str, p: &Script, fps: f64, n: 
 /// turn-on 6, cupboard 3); the others get ids past the tables' ends (97
 /// verbs, 300 nouns), so they never alias a real class.
 fn epic_classes(verb: &str, noun: &str) -> (u32, u32) {
-    const VERBS: [&str; 6] = ["press", "pull", "close", "turn", "push", "lift"];
+    const VERBS: [&str; 8] = [
+        "press", "pull", "close", "turn", "push", "lift", "put", "turn-off",
+    ];
     const NOUNS: [&str; 12] = [
         "microwave",
         "kettle",

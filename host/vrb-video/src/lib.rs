@@ -93,6 +93,9 @@ pub struct HumanVideoConfig {
     pub jpeg_quality: Option<u8>,
     /// Share of clips without contact (idle hands or a missed reach), 0-1.
     pub no_contact: f64,
+    /// Share of clips whose part moves backwards where people do that
+    /// (close, turn off, put back: [`Part::reverse_verb`]), 0-1.
+    pub reverse: f64,
 }
 
 /// The default share of clips without contact: EPIC's segments include
@@ -110,6 +113,7 @@ impl Default for HumanVideoConfig {
             shard: Shard::ALL,
             jpeg_quality: None,
             no_contact: NO_CONTACT_SHARE,
+            reverse: 0.0,
         }
     }
 }
@@ -157,6 +161,10 @@ pub struct ClipUse {
     pub source: String,
     /// Whether the hand touched it.
     pub outcome: vrb_epic::truth::Outcome,
+    /// Whether its part moved backwards (absent in records written before
+    /// reversals existed: false).
+    #[serde(default)]
+    pub reversed: bool,
 }
 
 /// The assets of a run: per scene, and which scene each clip used.
@@ -284,11 +292,10 @@ fn check(cfg: &HumanVideoConfig) -> Result<(), SimError> {
     {
         return Err(SimError::Input(format!("--quality {q}: must be 1..=100")));
     }
-    if !(0.0..=1.0).contains(&cfg.no_contact) {
-        return Err(SimError::Input(format!(
-            "--no-contact {}: must be 0..=1",
-            cfg.no_contact
-        )));
+    for (flag, v) in [("--no-contact", cfg.no_contact), ("--reverse", cfg.reverse)] {
+        if !(0.0..=1.0).contains(&v) {
+            return Err(SimError::Input(format!("{flag} {v}: must be 0..=1")));
+        }
     }
     Ok(())
 }
@@ -326,10 +333,15 @@ fn build_scene(cfg: &HumanVideoConfig, root: &Path, i: usize) -> Result<Live, Si
 }
 
 fn fingerprint(cfg: &HumanVideoConfig) -> String {
-    format!(
+    let fp = format!(
         "world=elsewhere-v2 seed={} fps={} split={:?} q={:?} no_contact={}",
         cfg.seed, cfg.fps, cfg.split, cfg.jpeg_quality, cfg.no_contact
-    )
+    );
+    // Runs without reversals keep the records they wrote before it existed.
+    match cfg.reverse > 0.0 {
+        true => format!("{fp} reverse={}", cfg.reverse),
+        false => fp,
+    }
 }
 
 fn read_record(path: &Path, fp: &str) -> Option<VideoRecord> {
@@ -359,6 +371,13 @@ fn make_clip(
     let split = cfg.split;
     let target = draw_target(&live.scene, &mut r, &|k| split.targets(k))
         .ok_or_else(|| SimError::Input(format!("clip {clip}: its scene has no target")))?;
+    let reversible = live.scene.parts[target].part.reverse_verb().is_some();
+    motion::draw_reversal(
+        &mut rng(cfg.seed, clip as u64, 5),
+        cfg.reverse,
+        reversible,
+        &mut plan,
+    );
     let tmp = video
         .frames_dir(&paths.frames_root())
         .with_extension("partial");
@@ -393,6 +412,7 @@ fn make_clip(
             target: part.kind.into(),
             source: source.into(),
             outcome: plan.outcome,
+            reversed: plan.reversed,
         },
         assets: live.scene.assets.clone(),
     };

@@ -54,6 +54,9 @@ pub struct Script {
     pub outcome: Outcome,
     /// For a missed reach: how far short of the contact the hand stops (m).
     pub short_of: f64,
+    /// The part moves the other way: it starts where its motion ends (a
+    /// door open, a kettle put back), as EPIC's "close" follows "open".
+    pub reversed: bool,
     /// The acting hand.
     pub side: Side,
     /// Whether the other hand rests in view, and when (seconds).
@@ -106,6 +109,10 @@ impl Script {
     /// When the fingers reach the part, seconds.
     pub fn t_contact(&self) -> f64 {
         self.t_idle + self.t_reach
+    }
+    /// The part's state for a fraction `s` of the motion done.
+    pub fn phase(&self, s: f64) -> f64 {
+        if self.reversed { 1.0 - s } else { s }
     }
 }
 
@@ -176,6 +183,7 @@ pub fn draw(r: &mut ChaCha8Rng) -> Script {
     Script {
         outcome: Outcome::Contact,
         short_of: 0.0,
+        reversed: false,
         side,
         other_hand,
         t_idle,
@@ -219,6 +227,12 @@ pub fn draw_outcome(r: &mut ChaCha8Rng, no_contact: f64, p: &mut Script) {
         Outcome::Missed
     };
     p.short_of = r.random_range(0.06..0.18);
+}
+
+/// Reverses the motion of a share `reverse` of scripts whose part can run
+/// backwards (`reversible`), from its own stream `r` as [`draw_outcome`].
+pub fn draw_reversal(r: &mut ChaCha8Rng, reverse: f64, reversible: bool, p: &mut Script) {
+    p.reversed = r.random_bool(reverse.clamp(0.0, 1.0)) && reversible;
 }
 
 /// Where the person stands for a grip point with an outward normal:

@@ -78,4 +78,20 @@ impl Part {
     pub fn portable(&self) -> bool {
         matches!(self.motion, Motion::Carry { .. })
     }
+
+    /// The narration's verb of the motion run backwards (close what opens,
+    /// put back what is taken), or `None` where people do not do it by
+    /// hand (a pressed button springs back).
+    pub fn reverse_verb(&self) -> Option<&'static str> {
+        Some(match self.verb {
+            "open" => "close",
+            "close" => "open",
+            "turn-on" => "turn-off",
+            "turn-off" => "turn-on",
+            "take" => "put",
+            "pull" => "push",
+            "turn" => "turn",
+            _ => return None,
+        })
+    }
 }

@@ -207,3 +207,44 @@ fn the_same_seed_gives_the_same_video() {
         std::fs::read(v.detections_path(&b.join("hand-objects"))).unwrap()
     );
 }
+
+/// The hand's image motion after contact, first to last sighting.
+fn hand_motion(t: &vrb_epic::truth::SegmentTruth) -> [f64; 2] {
+    let seen: Vec<[f64; 2]> = t.hand_trajectory.iter().flatten().copied().collect();
+    let (a, b) = (seen[0], seen[seen.len() - 1]);
+    [b[0] - a[0], b[1] - a[1]]
+}
+
+#[test]
+fn a_reversed_clip_runs_the_same_motion_backwards_under_the_reverse_verb() {
+    let run = |reverse: f64| {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = HumanVideoConfig {
+            clips: 1,
+            seed: 9,
+            fps: 6.0,
+            no_contact: 0.0,
+            reverse,
+            ..Default::default()
+        };
+        let s = generate(dir.path(), &cfg, &mut |_| {}).unwrap();
+        let paths = RunPaths {
+            root: dir.path().to_path_buf(),
+        };
+        let row = vrb_epic::annotations::read_csv(&paths.annotations()).unwrap()[0].clone();
+        let truth = vrb_epic::truth::read_jsonl(&paths.truth()).unwrap()[0].clone();
+        (s.assets.clips[0].clone(), row, truth)
+    };
+    let (fwd, rev) = (run(0.0), run(1.0));
+    // The same clip and target; only the direction differs.
+    assert_eq!(fwd.0.target, rev.0.target);
+    assert!(!fwd.0.reversed && rev.0.reversed, "{:?}", rev.0);
+    assert_eq!(
+        (fwd.1.verb.as_str(), rev.1.verb.as_str()),
+        ("open", "close")
+    );
+    assert_eq!(fwd.1.noun, rev.1.noun);
+    let (a, b) = (hand_motion(&fwd.2), hand_motion(&rev.2));
+    let cos = (a[0] * b[0] + a[1] * b[1]) / (a[0].hypot(a[1]) * b[0].hypot(b[1]));
+    assert!(cos < -0.5, "forward {a:?}, reversed {b:?}");
+}
