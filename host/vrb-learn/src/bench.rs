@@ -152,6 +152,10 @@ pub struct Cell {
     /// degrees of the handle's image motion to the goal, of those where
     /// both motions are defined (scored with the simulator's truth).
     pub toward_goal: Rate,
+    /// Single-shot episodes already a success when the arm reached the
+    /// contact, before the fingers closed and the trajectory ran: what the
+    /// approach alone did (scored with the simulator's truth).
+    pub success_at_grasp: Rate,
     /// Success over every episode the cell ran.
     pub collected: Rate,
 }
@@ -168,6 +172,13 @@ impl Cell {
             rate,
             failure_modes: FailureModes::of(&single),
             toward_goal: toward_goal(&single),
+            success_at_grasp: Rate::new(
+                single
+                    .iter()
+                    .filter(|r| r.success_at_grasp == Some(true))
+                    .count() as u32,
+                single.len() as u32,
+            ),
             collected: rate_of(&records.iter().collect::<Vec<_>>()),
         }
     }
@@ -556,10 +567,11 @@ impl SimTable {
                 .join(" | "),
             "---|".repeat(tasks.len())
         );
-        let rows: [(&str, RatePick); 3] = [
+        let rows: [(&str, RatePick); 4] = [
             ("single shot", |c| &c.single_shot),
             (&what, |c| &c.rate),
             ("trajectory toward the goal", |c| &c.toward_goal),
+            ("success at the grasp", |c| &c.success_at_grasp),
         ];
         for (label, rate) in rows {
             for p in &self.priors {
@@ -612,6 +624,7 @@ mod tests {
             rate: Rate::new(s, 10),
             failure_modes: FailureModes::of(&[]),
             toward_goal: Rate::new(s, 50),
+            success_at_grasp: Rate::new(s / 2, 100),
             collected: Rate::new(s, 100),
         };
         let row = |a, b| BTreeMap::from([("light".into(), cell(a)), ("kettle".into(), cell(b))]);
@@ -659,6 +672,12 @@ mod tests {
         assert!(
             lines[8].starts_with("| vrb, trajectory toward the goal | 0.14")
                 && lines[8].contains("(7/50)"),
+            "{md}"
+        );
+        // Then what the approach alone did.
+        assert!(
+            lines[11].starts_with("| vrb, success at the grasp | 0.03")
+                && lines[11].contains("(3/100)"),
             "{md}"
         );
         // The paper's rows follow the same columns (light 0.75, kettle 0.55), labelled.

@@ -86,6 +86,11 @@ pub struct Record {
     pub plane: TrajectoryPlane,
     /// Task success.
     pub success: bool,
+    /// Whether the task already counted as a success when the arm reached
+    /// the contact, before the fingers closed ([`Episode::success_at_grasp`];
+    /// truth, scoring only; absent in older collections).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub success_at_grasp: Option<bool>,
     /// Distance to the goal before.
     pub distance_before: f64,
     /// And after.
@@ -316,6 +321,7 @@ pub fn run_recorded(
         rotation: ep.chosen.as_ref().map(|c| c.plan.rotation.label.clone()),
         plane: ep.chosen.as_ref().map(|c| c.plane).unwrap_or_default(),
         success: ep.success,
+        success_at_grasp: ep.success_at_grasp,
         distance_before: ep.distance_before,
         distance_after: ep.distance_after,
         failure: ep.failure.clone(),
@@ -542,6 +548,7 @@ mod tests {
             rotation: Some("joint5 0 deg, joint6 0 deg".into()),
             plane: TrajectoryPlane::Horizontal,
             success: i.is_multiple_of(2),
+            success_at_grasp: None,
             distance_before: 1.0,
             distance_after: 0.5,
             failure: None,

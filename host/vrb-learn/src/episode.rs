@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use vrb_model::predict::{Engine, PixelBox};
 use vrb_robot::act::{Choice, Chosen, ImageAffordance, Rejected, choose_plan};
-use vrb_robot::link::{Guarded, execute};
+use vrb_robot::link::{Guarded, execute_with};
 use vrb_robot::primitive::{PrimitiveConfig, Robot};
 use vrb_sim::link::SimLink;
 use vrb_sim::observe::{Capture, HandleTruth, Observation, handle_truth, observe};
@@ -249,6 +249,10 @@ pub struct Episode {
     pub distance_after: f64,
     /// Success by the task's rule.
     pub success: bool,
+    /// Whether the task already counted as a success when the arm reached
+    /// the contact, before the fingers closed: the approach alone did it,
+    /// not the trajectory (truth, scoring only; none when no grasp ran).
+    pub success_at_grasp: Option<bool>,
     /// The plan, when one was found.
     #[serde(skip)]
     pub chosen: Option<Chosen>,
@@ -430,6 +434,7 @@ impl Episode {
             distance_before,
             distance_after: distance_before,
             success: false,
+            success_at_grasp: None,
             chosen: None,
             rejected: vec![],
             tracking_error_m: vec![],
@@ -520,7 +525,13 @@ fn run_plan(
     first: &Observation,
     ep: &mut Episode,
 ) -> Result<(), WorldError> {
-    let exec = execute(&mut Guarded::new(SimLink::new(&mut *kitchen)), &chosen.plan);
+    let mut at_grasp = None;
+    let exec = execute_with(
+        &mut Guarded::new(SimLink::new(&mut *kitchen)),
+        &chosen.plan,
+        &mut |l| at_grasp = Some(l.kitchen().task_success(spec.task)),
+    );
+    ep.success_at_grasp = at_grasp;
     match exec {
         Ok(x) => ep.tracking_error_m = x.errors_m,
         Err(e) => ep.failure = Some(format!("execution: {e}")),

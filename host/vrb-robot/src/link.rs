@@ -222,7 +222,18 @@ const WAIT_SLACK: Duration = Duration::from_secs(3);
 /// awaited before the next gripper action. An error (timeout, safe stop,
 /// lost link) e-stops the controller and latches the guard.
 pub fn execute<L: ArmLink>(link: &mut Guarded<L>, plan: &Plan) -> Result<Execution, LinkError> {
-    let r = run(link, plan);
+    execute_with(link, plan, &mut |_| {})
+}
+
+/// [`execute`], calling `at_grasp` on the link once the arm has reached the
+/// contact, before the fingers close (a simulator reads its task state
+/// there: did the approach alone move the part?).
+pub fn execute_with<L: ArmLink>(
+    link: &mut Guarded<L>,
+    plan: &Plan,
+    at_grasp: &mut dyn FnMut(&mut L),
+) -> Result<Execution, LinkError> {
+    let r = run(link, plan, at_grasp);
     if r.is_err() {
         let _ = link.estop();
     }
@@ -244,18 +255,26 @@ fn flush<L: ArmLink>(
     Ok(s)
 }
 
-fn run<L: ArmLink>(link: &mut Guarded<L>, plan: &Plan) -> Result<Execution, LinkError> {
+fn run<L: ArmLink>(
+    link: &mut Guarded<L>,
+    plan: &Plan,
+    at_grasp: &mut dyn FnMut(&mut L),
+) -> Result<Execution, LinkError> {
     link.start()?;
     link.set_cartesian_gains(plan.stiffness.gains())?;
     link.gripper(true, Duration::from_secs(2))?;
     let mut errors = Vec::new();
     let mut pending: Vec<&crate::primitive::Step> = Vec::new();
-    let mut done = 0;
+    let (mut done, mut grasped) = (0, false);
     let mut last = link.state()?;
     for step in &plan.steps {
         match step.kind {
             StepKind::Close | StepKind::Open => {
                 last = flush(link, &mut pending, &mut errors)?;
+                if step.kind == StepKind::Close && !grasped {
+                    grasped = true;
+                    at_grasp(link.inner_mut());
+                }
                 link.gripper(step.kind == StepKind::Open, Duration::from_secs(2))?;
             }
             StepKind::PreGrasp | StepKind::Contact => {
@@ -363,6 +382,54 @@ mod tests {
         };
         execute(&mut g, &plan).unwrap();
         assert_eq!(g.inner_mut().sent, ["start", "gains 450", "gripper true"]);
+    }
+
+    #[test]
+    fn the_grasp_hook_runs_once_with_the_arm_at_the_contact_before_the_fingers_close() {
+        use crate::primitive::Step;
+        let mut g = Guarded::new(Recorder {
+            sent: vec![],
+            mode: Mode::Idle,
+        });
+        let kinds = [
+            StepKind::PreGrasp,
+            StepKind::Contact,
+            StepKind::Close,
+            StepKind::Follow(0),
+            StepKind::Open,
+            StepKind::Close,
+            StepKind::Retreat,
+        ];
+        let step = |kind| Step {
+            kind,
+            pose: Isometry3::identity(),
+            q: vec![0.0; 7],
+            duration_s: 0.1,
+        };
+        let plan = Plan {
+            rotation: crate::primitive::Robot::panda(vrb_core::kin::panda()).rotations()[0].clone(),
+            steps: kinds.into_iter().map(step).collect(),
+            stiffness: crate::primitive::Stiffness {
+                translational: 450.0,
+                rotational: 20.0,
+            },
+        };
+        execute_with(&mut g, &plan, &mut |l| l.sent.push("at grasp".into())).unwrap();
+        let sent = &g.inner_mut().sent;
+        assert_eq!(
+            sent[3..],
+            [
+                "push",
+                "push",
+                "at grasp",
+                "gripper false",
+                "push",
+                "gripper true",
+                "gripper false",
+                "push"
+            ],
+            "{sent:?}"
+        );
     }
 
     #[test]
