@@ -94,7 +94,7 @@ pub struct HumanVideoConfig {
     /// Share of clips without contact (idle hands or a missed reach), 0-1.
     pub no_contact: f64,
     /// Share of clips whose part moves backwards where people do that
-    /// (close, turn off, put back: [`Part::reverse_verb`]), 0-1.
+    /// (close, turn off, put back: [`part::Part::reverse_verb`]), 0-1.
     pub reverse: f64,
 }
 
