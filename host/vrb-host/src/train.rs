@@ -46,6 +46,12 @@ pub struct TrainArgs {
     /// contacts and trajectories); off in the committed tiny model's recipe.
     #[arg(long)]
     mirror: bool,
+    /// Trajectory hypotheses: 1 is the paper's single trajectory (L2); M > 1
+    /// predicts M trajectories with a score each, trained winner-takes-all,
+    /// so motions that go either way are not averaged into a short one
+    /// (f32 engine only for now: `quantize` refuses it).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=vrb_model::config::MAX_TRAJ_MODES as i64))]
+    traj_modes: u8,
     /// `cpu` (burn's flex backend), `cpu:N` (N data-parallel CPU workers) or
     /// `cuda:0[,1...]` (data-parallel over those GPUs; a `--features cuda` build).
     #[arg(long, default_value = "cpu")]
@@ -61,7 +67,10 @@ pub struct TrainArgs {
 
 /// Runs `train`.
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
-    let net = a.config.net();
+    let net = vrb_model::config::NetConfig {
+        traj_modes: a.traj_modes as usize,
+        ..a.config.net()
+    };
     let devices = vrb_model::train::parallel::parse_devices(&a.device)?;
     if a.batch == 0 || a.epochs == 0 {
         return Err(anyhow::anyhow!("--batch and --epochs must be at least 1"));

@@ -5,7 +5,7 @@
 use image::RgbImage;
 use rand::Rng;
 use serde::Serialize;
-use vrb_model::predict::{Engine, PixelBox, predict};
+use vrb_model::predict::{Engine, PixelBox, TrajectoryMode, predict};
 use vrb_robot::act::ImageAffordance;
 use vrb_robot::camera::Pixel;
 
@@ -91,6 +91,28 @@ fn mean(p: &[Pixel]) -> Pixel {
     }
 }
 
+/// One of a network's trajectory hypotheses drawn by its probability (a
+/// proposal, like the contacts around the means, is a sample of the
+/// model's distribution); none when it predicts a single trajectory, so
+/// such models draw nothing here.
+pub fn sample_mode<'a>(
+    modes: &'a [TrajectoryMode],
+    rng: &mut dyn rand::RngCore,
+) -> Option<&'a [[f32; 2]]> {
+    if modes.len() < 2 {
+        return None;
+    }
+    let total: f32 = modes.iter().map(|m| m.probability.max(0.0)).sum();
+    let mut u = rng.random::<f32>() * total;
+    for m in modes {
+        u -= m.probability.max(0.0);
+        if u < 0.0 {
+            return Some(&m.waypoints);
+        }
+    }
+    modes.last().map(|m| m.waypoints.as_slice())
+}
+
 /// Proposes an affordance for the crop `b` of `rgb` (image pixels).
 /// `engine` is needed by every prior but `Random`; VRB's contacts are
 /// sampled around the model's means with `sigma` x the crop side
@@ -108,9 +130,10 @@ pub fn propose(
         let a = rng.random::<f64>() * std::f64::consts::TAU;
         (a.cos(), a.sin())
     };
-    let model = || -> Result<ImageAffordance, String> {
+    let model = |rng: &mut dyn rand::RngCore| -> Result<ImageAffordance, String> {
         let e = engine.ok_or_else(|| format!("the {} prior needs --model", kind.name()))?;
         let p = predict(e, rgb, Some(b)).map_err(|e| e.to_string())?;
+        let waypoints = sample_mode(&p.modes, rng).unwrap_or(&p.waypoints);
         let px = |v: &[[f32; 2]]| -> Vec<Pixel> {
             v.iter()
                 .map(|q| Pixel {
@@ -121,12 +144,12 @@ pub fn propose(
         };
         Ok(ImageAffordance {
             contacts: px(&p.contacts),
-            waypoints: px(&p.waypoints),
+            waypoints: px(waypoints),
         })
     };
     Ok(match kind {
         PriorKind::Vrb => {
-            let mut a = model()?;
+            let mut a = model(rng)?;
             for c in &mut a.contacts {
                 c.u += gaussian(rng) * sigma * side;
                 c.v += gaussian(rng) * sigma * side;
@@ -142,7 +165,7 @@ pub fn propose(
             }
         }
         PriorKind::ContactOnly => {
-            let m = model()?;
+            let m = model(rng)?;
             let len = m
                 .waypoints
                 .last()
@@ -156,7 +179,7 @@ pub fn propose(
             }
         }
         PriorKind::TrajectoryOnly => {
-            let m = model()?;
+            let m = model(rng)?;
             let contacts: Vec<Pixel> = (0..5).map(|_| uniform_in(rng, b)).collect();
             ImageAffordance {
                 contacts,
@@ -217,5 +240,28 @@ mod tests {
         let m = v.iter().sum::<f64>() / v.len() as f64;
         let s = (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt();
         assert!(m.abs() < 0.03 && (s - 1.0).abs() < 0.03, "{m} {s}");
+    }
+
+    #[test]
+    fn hypotheses_are_drawn_by_their_probability_and_one_draws_nothing() {
+        let mode = |p: f32, dx: f32| TrajectoryMode {
+            probability: p,
+            waypoints: vec![[0.0, 0.0], [dx, 0.0]],
+        };
+        let modes = [mode(0.7, 1.0), mode(0.2, 2.0), mode(0.1, 3.0)];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut n = [0usize; 3];
+        for _ in 0..10_000 {
+            let w = sample_mode(&modes, &mut rng).unwrap();
+            n[w[1][0] as usize - 1] += 1;
+        }
+        for (got, p) in n.iter().zip([0.7, 0.2, 0.1]) {
+            assert!((*got as f64 / 1e4 - p).abs() < 0.02, "{n:?}");
+        }
+        // A single trajectory draws no number: earlier models' streams stay.
+        let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+        let b = a.clone();
+        assert!(sample_mode(&modes[..1], &mut a).is_none());
+        assert_eq!(a, b);
     }
 }

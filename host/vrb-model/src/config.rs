@@ -30,7 +30,24 @@ pub struct NetConfig {
     pub waypoints: usize,
     /// Inverse temperature of the spatial soft-argmax.
     pub heat_beta: f32,
+    /// Trajectory hypotheses: 1 is the paper's single L2-fitted trajectory;
+    /// M > 1 predicts M trajectories and a score for each, trained
+    /// winner-takes-all so motions that go either way are not averaged
+    /// (absent, 1, in files written before it existed).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub traj_modes: usize,
 }
+
+fn one() -> usize {
+    1
+}
+
+fn is_one(m: &usize) -> bool {
+    *m == 1
+}
+
+/// Most trajectory hypotheses a network may predict.
+pub const MAX_TRAJ_MODES: usize = 8;
 
 impl NetConfig {
     /// The paper's network: ResNet18 on 150 px, decoder 256/128/64 -> 10 -> 5,
@@ -50,6 +67,7 @@ impl NetConfig {
             traj_hidden: 192,
             waypoints: 5,
             heat_beta: 1.0,
+            traj_modes: 1,
         }
     }
 
@@ -86,6 +104,13 @@ impl NetConfig {
         (0..5).fold(self.crop, |n, _| n.div_ceil(2))
     }
 
+    /// Values the trajectory head outputs: M hypotheses of 2N coordinates
+    /// back to back, then (for M > 1) one score logit per hypothesis.
+    pub fn traj_outputs(&self) -> usize {
+        let m = self.traj_modes.max(1);
+        2 * self.waypoints * m + if m > 1 { m } else { 0 }
+    }
+
     /// Side of the heatmaps (grid doubled three times).
     pub fn heatmap(&self) -> usize {
         self.grid() * 8
@@ -104,5 +129,22 @@ mod tests {
         assert_eq!(NetConfig::tiny().grid(), 3);
         assert_eq!(NetConfig::by_name("tiny"), Some(NetConfig::tiny()));
         assert_eq!(NetConfig::by_name("large"), None);
+    }
+
+    #[test]
+    fn a_single_mode_config_reads_and_writes_as_before_the_field() {
+        let cfg = NetConfig::tiny();
+        let json = serde_json::to_string(&cfg).unwrap();
+        assert!(!json.contains("traj_modes"), "{json}");
+        let back: NetConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, cfg);
+        assert_eq!(cfg.traj_outputs(), 10);
+        let four = NetConfig {
+            traj_modes: 4,
+            ..NetConfig::tiny()
+        };
+        assert_eq!(four.traj_outputs(), 44);
+        let back: NetConfig = serde_json::from_str(&serde_json::to_string(&four).unwrap()).unwrap();
+        assert_eq!(back.traj_modes, 4);
     }
 }

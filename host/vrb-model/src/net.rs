@@ -192,6 +192,8 @@ pub struct AffordanceNet {
     pub heat_beta: f32,
     /// Attention heads.
     pub heads: usize,
+    /// Trajectory hypotheses ([`NetConfig::traj_modes`]).
+    pub traj_modes: usize,
 }
 
 /// Outputs of a forward pass, normalised to the crop.
@@ -199,8 +201,11 @@ pub struct AffordanceNet {
 pub struct NetOutput {
     /// `[batch, K, 2]` contact points in `0..1`.
     pub contacts: Tensor<3>,
-    /// `[batch, 2N]` waypoint offsets as fractions of the crop.
+    /// `[batch, M 2N]` waypoint offsets as fractions of the crop: the M
+    /// trajectory hypotheses back to back (M = 1: the paper's one).
     pub waypoints: Tensor<2>,
+    /// `[batch, M]` score logits of the hypotheses, when M > 1.
+    pub mode_logits: Option<Tensor<2>>,
 }
 
 fn conv3(cin: usize, cout: usize, device: &Device) -> Conv2d {
@@ -252,9 +257,10 @@ impl AffordanceNet {
             blocks,
             ln: LayerNormConfig::new(d).init(device),
             fc_a: lin(d, cfg.traj_hidden),
-            fc_b: lin(cfg.traj_hidden, 2 * cfg.waypoints),
+            fc_b: lin(cfg.traj_hidden, cfg.traj_outputs()),
             heat_beta: cfg.heat_beta,
             heads: cfg.heads,
+            traj_modes: cfg.traj_modes.max(1),
         }
     }
 
@@ -276,10 +282,21 @@ impl AffordanceNet {
         tap(t, "input", &x);
         let [.., h] = self.encoder.stages(x, t);
         let contacts = self.contact_head(h.clone(), t);
-        let waypoints = self.trajectory_head(h, t);
+        let out = self.trajectory_head(h, t);
+        let (waypoints, mode_logits) = if self.traj_modes > 1 {
+            let [b, n] = out.dims();
+            let m = self.traj_modes;
+            (
+                out.clone().narrow(1, 0, n - m),
+                Some(out.narrow(1, n - m, m).reshape([b, m])),
+            )
+        } else {
+            (out, None)
+        };
         NetOutput {
             contacts,
             waypoints,
+            mode_logits,
         }
     }
 

@@ -306,6 +306,7 @@ impl OfficialNet {
         Ok(NetOutput {
             contacts: self.contact_head(c2, c3, c4, t)?,
             waypoints: self.trajectory_head(feat, t),
+            mode_logits: None,
         })
     }
 

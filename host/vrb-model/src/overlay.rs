@@ -142,6 +142,7 @@ mod tests {
                 [120.0, 60.0],
                 [140.0, 60.0],
             ],
+            modes: Vec::new(),
             image_size: [200, 120],
             crop_box: PixelBox {
                 x: 40,

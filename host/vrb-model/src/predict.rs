@@ -89,8 +89,38 @@ impl PixelBox {
 pub struct CropAffordance {
     /// Contact points, crop pixels.
     pub contacts: Vec<[f32; 2]>,
-    /// Waypoint offsets from the first, crop pixels.
+    /// Waypoint offsets from the first, crop pixels (the most probable
+    /// hypothesis when there are several).
     pub waypoints: Vec<[f32; 2]>,
+    /// Every trajectory hypothesis with its probability, when the network
+    /// predicts more than one; empty otherwise.
+    pub modes: Vec<TrajectoryMode>,
+}
+
+/// One trajectory hypothesis and the probability its score gives it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TrajectoryMode {
+    /// Softmax of the hypotheses' scores.
+    pub probability: f32,
+    /// Waypoints: offsets in a [`CropAffordance`], image pixels in a [`Prediction`].
+    pub waypoints: Vec<[f32; 2]>,
+}
+
+/// The hypotheses of one sample's `waypoints` (M 2N values, crop
+/// fractions) scaled by `s`, with their scores' softmax.
+fn modes_of(waypoints: &[f32], logits: &[f32], s: f32) -> Vec<TrajectoryMode> {
+    let m = logits.len().max(1);
+    let top = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let e: Vec<f32> = logits.iter().map(|l| (l - top).exp()).collect();
+    let z: f32 = e.iter().sum();
+    waypoints
+        .chunks_exact(waypoints.len() / m)
+        .zip(e)
+        .map(|(w, e)| TrajectoryMode {
+            probability: e / z,
+            waypoints: w.chunks_exact(2).map(|c| [c[0] * s, c[1] * s]).collect(),
+        })
+        .collect()
 }
 
 /// An affordance in the pixels of the whole image.
@@ -98,8 +128,13 @@ pub struct CropAffordance {
 pub struct Prediction {
     /// Contact points `[x, y]`, image pixels.
     pub contacts: Vec<[f32; 2]>,
-    /// Waypoints `[x, y]`, image pixels, the first at the contacts' mean.
+    /// Waypoints `[x, y]`, image pixels, the first at the contacts' mean
+    /// (the most probable hypothesis when there are several).
     pub waypoints: Vec<[f32; 2]>,
+    /// Every trajectory hypothesis in image pixels, when the network
+    /// predicts more than one.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub modes: Vec<TrajectoryMode>,
     /// `[width, height]` of the image.
     pub image_size: [u32; 2],
     /// The box that was cropped.
@@ -240,15 +275,31 @@ impl Engine {
                 Ok(CropAffordance {
                     contacts: a.contacts.iter().map(|p| [p.x, p.y]).collect(),
                     waypoints: a.waypoints.iter().map(|p| [p.dx, p.dy]).collect(),
+                    modes: Vec::new(),
                 })
             }
             Engine::F32 { net, cfg, device } => {
                 let o = net.forward(image_tensor(rgb, w, h, device));
                 let s = cfg.crop as f32;
                 let px = |v: Vec<f32>| v.chunks_exact(2).map(|c| [c[0] * s, c[1] * s]).collect();
+                let contacts = px(values(o.contacts));
+                let Some(logits) = o.mode_logits else {
+                    return Ok(CropAffordance {
+                        contacts,
+                        waypoints: px(values(o.waypoints)),
+                        modes: Vec::new(),
+                    });
+                };
+                let modes = modes_of(&values(o.waypoints), &values(logits), s);
+                let best = modes
+                    .iter()
+                    .max_by(|a, b| a.probability.total_cmp(&b.probability))
+                    .map(|m| m.waypoints.clone())
+                    .unwrap_or_default();
                 Ok(CropAffordance {
-                    contacts: px(values(o.contacts)),
-                    waypoints: px(values(o.waypoints)),
+                    contacts,
+                    waypoints: best,
+                    modes,
                 })
             }
             Engine::Official { net, device } => {
@@ -258,6 +309,7 @@ impl Engine {
                 Ok(CropAffordance {
                     contacts: px(c),
                     waypoints: px(wp),
+                    modes: Vec::new(),
                 })
             }
         }
@@ -352,14 +404,23 @@ pub fn predict(
     let anchor = contacts
         .iter()
         .fold([0.0, 0.0], |s, p| [s[0] + p[0] / n, s[1] + p[1] / n]);
-    let waypoints = a
-        .waypoints
+    let to_image = |w: &[[f32; 2]]| -> Vec<[f32; 2]> {
+        w.iter()
+            .map(|d| [anchor[0] + d[0] * sx, anchor[1] + d[1] * sy])
+            .collect()
+    };
+    let modes = a
+        .modes
         .iter()
-        .map(|d| [anchor[0] + d[0] * sx, anchor[1] + d[1] * sy])
+        .map(|m| TrajectoryMode {
+            probability: m.probability,
+            waypoints: to_image(&m.waypoints),
+        })
         .collect();
     Ok(Prediction {
         contacts,
-        waypoints,
+        waypoints: to_image(&a.waypoints),
+        modes,
         image_size: [iw, ih],
         crop_box: b,
         engine: engine.kind(),

@@ -49,6 +49,9 @@ pub enum QuantError {
     /// The blob writer refused.
     #[error("writing the blob: {0:?}")]
     Write(WriteError),
+    /// A network the int8 blob cannot hold yet.
+    #[error("{0}")]
+    Unsupported(String),
     /// rayon could not be confined to the thread `bench infer` runs
     /// burn's f32 twin on.
     #[error("confining burn's f32 to this thread: {0}")]
@@ -643,6 +646,13 @@ pub fn build_blob(
     ranges: &Ranges,
     device: &Device,
 ) -> Result<Vec<u8>, QuantError> {
+    if cfg.traj_modes > 1 {
+        return Err(QuantError::Unsupported(format!(
+            "a network with {} trajectory hypotheses (--traj-modes) runs on the f32 engine \
+             (its .safetensors export) only: the int8 blob holds one trajectory",
+            cfg.traj_modes
+        )));
+    }
     let mut e = Emitter::new(&cfg.name, ranges);
     let (input, lut) = e.input(cfg.crop);
     let [.., features] = e.encoder(&net.encoder, input)?;
@@ -734,6 +744,23 @@ mod tests {
             "{err}"
         );
         assert!(err.to_string().contains("enc.stem"));
+    }
+
+    #[test]
+    fn a_network_of_several_trajectory_hypotheses_is_refused_by_name() {
+        let device = Device::flex();
+        let cfg = NetConfig {
+            traj_modes: 4,
+            ..NetConfig::tiny()
+        };
+        let net = AffordanceNet::new(&cfg, &device);
+        let err = build_blob(&net, &cfg, &Ranges::default(), &device)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("4 trajectory hypotheses") && err.contains("--traj-modes"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -131,10 +131,13 @@ fn a_run_resumed_after_a_kill_mid_save_takes_the_same_steps_as_an_uninterrupted_
     seed.seed += 1;
     let mut mirrored = c.clone();
     mirrored.mirror = !c.mirror;
+    let mut modes = c.clone();
+    modes.net.traj_modes = 3;
     for (other, flag) in [
         (rule, "--sub-crop"),
         (seed, "--seed"),
         (mirrored, "--mirror"),
+        (modes, "--traj-modes 1"),
     ] {
         let e = train(ex_again.clone(), &b, &other, true, &mut |_| {})
             .unwrap_err()
@@ -154,6 +157,44 @@ fn a_run_resumed_after_a_kill_mid_save_takes_the_same_steps_as_an_uninterrupted_
     for d in [a, b] {
         std::fs::remove_dir_all(d).unwrap();
     }
+}
+
+#[test]
+fn two_hypotheses_learn_a_motion_that_goes_either_way_instead_of_its_mean() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let crop = NetConfig::tiny().crop;
+    // The same image moves right in half the examples, left in the other
+    // half: the L2 mean of the two is no motion at all.
+    let mut ex = examples(8, crop);
+    let (rgb, contacts) = (ex[0].rgb.clone(), ex[0].contacts.clone());
+    for (i, e) in ex.iter_mut().enumerate() {
+        let s = if i % 2 == 0 { 1.0 } else { -1.0 };
+        e.waypoints = (0..5).map(|k| [s * 0.05 * k as f32, 0.0]).collect();
+        (e.rgb, e.contacts) = (rgb.clone(), contacts.clone());
+    }
+    let run_guard = tempfile::tempdir().unwrap();
+    let run = run_guard.path().join("run");
+    let mut c = cfg(60);
+    c.net.traj_modes = 2;
+    train(ex.clone(), &run, &c, false, &mut |_| {}).unwrap();
+    let device = burn::tensor::Device::flex();
+    let (net, back) = vrb_model::train::load_run(&run, &device).unwrap();
+    assert_eq!(back.traj_modes, 2);
+    let mut apart = 0;
+    for e in &ex[..2] {
+        let o = net.forward(vrb_model::net::image_tensor(&e.rgb, crop, crop, &device));
+        let w = vrb_model::quantize::values(o.waypoints);
+        let p = vrb_model::quantize::values(o.mode_logits.expect("two hypotheses have scores"));
+        assert_eq!((w.len(), p.len()), (20, 2));
+        // The last waypoint's dx of each hypothesis: one goes right, one left.
+        let (a, b) = (w[8], w[18]);
+        eprintln!("last dx {a:.3} / {b:.3}, logits {:.2} / {:.2}", p[0], p[1]);
+        // The label's last dx is +-0.2; their mean 0.
+        if a.max(b) > 0.12 && a.min(b) < -0.12 {
+            apart += 1;
+        }
+    }
+    assert_eq!(apart, 2, "both ways kept apart");
 }
 
 /// Data parallel: two shards of one example each give the gradient of the

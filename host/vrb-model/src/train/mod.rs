@@ -96,6 +96,17 @@ pub struct RunState {
     /// written before 2026-12-24).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recipe: Option<Recipe>,
+    /// The network's trajectory hypotheses (absent, 1, before they existed).
+    #[serde(default = "one_mode", skip_serializing_if = "is_one_mode")]
+    pub traj_modes: usize,
+}
+
+fn one_mode() -> usize {
+    1
+}
+
+fn is_one_mode(m: &usize) -> bool {
+    *m == 1
 }
 
 /// The settings every step depends on besides seed and batch: a resumed
@@ -293,14 +304,25 @@ pub fn evaluate(
             .convert::<f32>()
             .try_to_vec::<f32>()
             .unwrap_or_default();
-        let l = loss::losses(out.contacts, out.waypoints, tc, tw);
-        loss += (scalar(l.contact) + scalar(l.waypoint)) * chunk.len() as f64;
+        let chosen = out.mode_logits.as_ref().map(|l| {
+            let v = l
+                .to_data()
+                .convert::<f32>()
+                .try_to_vec::<f32>()
+                .unwrap_or_default();
+            // The highest score: argmin of the negated logits.
+            let neg: Vec<f32> = v.iter().map(|x| -x).collect();
+            loss::row_argmin(&neg, l.dims()[1])
+        });
+        let l = loss::losses(out.contacts, out.waypoints, out.mode_logits, tc, tw);
+        loss += scalar(l.total()) * chunk.len() as f64;
         let k = chunk[0].contacts.len();
         let tcv: Vec<f32> = chunk
             .iter()
             .flat_map(|e| e.contacts.iter().flatten().copied())
             .collect();
         let order = loss::best_assignment(&pc, &tcv, chunk.len(), k);
+        let per_sample = pw.len() / chunk.len().max(1);
         for (s, e) in chunk.iter().enumerate() {
             for (i, j) in order[s].iter().enumerate() {
                 let p = &pc[(s * k + i) * 2..(s * k + i) * 2 + 2];
@@ -308,9 +330,11 @@ pub fn evaluate(
                 cpx += (((p[0] - t[0]).powi(2) + (p[1] - t[1]).powi(2)).sqrt() as f64) * crop
                     / k as f64;
             }
+            // The error of the hypothesis inference would rank first.
             let nw = e.waypoints.len();
+            let at = s * per_sample + chosen.as_ref().map_or(0, |c| c[s] * 2 * nw);
             for (i, t) in e.waypoints.iter().enumerate() {
-                let p = &pw[s * 2 * nw + 2 * i..s * 2 * nw + 2 * i + 2];
+                let p = &pw[at + 2 * i..at + 2 * i + 2];
                 wpx += (((p[0] - t[0]).powi(2) + (p[1] - t[1]).powi(2)).sqrt() as f64) * crop
                     / nw as f64;
             }
@@ -387,6 +411,15 @@ pub fn load_checkpoint(
             cfg.name
         )));
     }
+    if state.traj_modes != cfg.traj_modes.max(1) {
+        return Err(TrainError::Checkpoint(format!(
+            "{}: the run predicts {} trajectory hypotheses, not {}: resume it with --traj-modes {}",
+            sp.display(),
+            state.traj_modes,
+            cfg.traj_modes.max(1),
+            state.traj_modes
+        )));
+    }
     let mp = dir.join("model.bpk");
     let mb = std::fs::read(&mp).map_err(|e| TrainError::io(&mp, e))?;
     let rec = burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(mb))
@@ -412,6 +445,10 @@ pub fn load_run(run: &Path, device: &Device) -> Result<(AffordanceNet, NetConfig
             state.config
         ))
     })?;
+    let cfg = NetConfig {
+        traj_modes: state.traj_modes,
+        ..cfg
+    };
     let (net, _, _) = load_checkpoint(run, &cfg, device)?;
     Ok((net, cfg))
 }
@@ -549,6 +586,7 @@ fn start_or_resume(
         seed: cfg.seed,
         batch: cfg.batch,
         recipe: Some(Recipe::of(cfg)),
+        traj_modes: cfg.net.traj_modes.max(1),
     };
     Ok((seeded_init(&cfg.net, cfg.seed, device), optim, state))
 }

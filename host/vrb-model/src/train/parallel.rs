@@ -22,7 +22,7 @@ use crate::net::AffordanceNet;
 pub struct StepGrads {
     /// Averaged gradients, on the first device.
     pub grads: GradientsParams,
-    /// Mean loss over the batch (contact + waypoint).
+    /// Mean loss over the batch (contact + waypoint + hypothesis scores).
     pub loss: f64,
     /// Mean contact term.
     pub contact: f64,
@@ -38,8 +38,8 @@ fn shard_grads(
 ) -> StepGrads {
     let (x, tc, tw) = batch_tensors(shard, crop, device);
     let out = model.forward(x);
-    let l = loss::losses(out.contacts, out.waypoints, tc, tw);
-    let total = l.contact.clone() + l.waypoint.clone();
+    let l = loss::losses(out.contacts, out.waypoints, out.mode_logits, tc, tw);
+    let total = l.total();
     let (contact, waypoint, lv) = (scalar(l.contact), scalar(l.waypoint), scalar(total.clone()));
     StepGrads {
         grads: GradientsParams::from_grads(total.backward(), model),
