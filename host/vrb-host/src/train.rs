@@ -52,6 +52,10 @@ pub struct TrainArgs {
     /// (f32 engine only for now: `quantize` refuses it).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=vrb_model::config::MAX_TRAJ_MODES as i64))]
     traj_modes: u8,
+    /// With --traj-modes > 1: weight of the hypotheses' score term against
+    /// the L2 terms.
+    #[arg(long)]
+    mode_weight: Option<f32>,
     /// `cpu` (burn's flex backend), `cpu:N` (N data-parallel CPU workers) or
     /// `cuda:0[,1...]` (data-parallel over those GPUs; a `--features cuda` build).
     #[arg(long, default_value = "cpu")]
@@ -88,6 +92,15 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         }
         cfg.zoom_min = z;
     }
+    if let Some(w) = a.mode_weight {
+        if a.traj_modes < 2 {
+            anyhow::bail!("--mode-weight {w}: applies with --traj-modes 2 or more only");
+        }
+        if !(w.is_finite() && w > 0.0) {
+            anyhow::bail!("--mode-weight {w}: must be a positive number");
+        }
+        cfg.mode_weight = w;
+    }
     cfg.sub_crop = a.sub_crop;
     cfg.mirror = a.mirror;
     cfg.epochs = a.epochs;
@@ -117,7 +130,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     for m in &metrics {
         if !a.json {
             println!(
-                "epoch {:3}  train {:.4} (contact {:.4}, waypoints {:.4})  held-out {:.4}: contacts {:.2} px, waypoints {:.2} px  {:.1} samples/s",
+                "epoch {:3}  train {:.4} (contact {:.4}, waypoints {:.4})  held-out {:.4}: contacts {:.2} px, waypoints {:.2} px{}  {:.1} samples/s",
                 m.epoch,
                 m.train_loss,
                 m.train_contact,
@@ -125,6 +138,10 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
                 m.heldout_loss,
                 m.heldout_contact_px,
                 m.heldout_waypoint_px,
+                m.heldout_mode_accuracy.map_or(String::new(), |a| format!(
+                    ", top hypothesis the closest {:.0} %",
+                    100.0 * a
+                )),
                 m.samples_per_s
             );
         }

@@ -133,11 +133,14 @@ fn a_run_resumed_after_a_kill_mid_save_takes_the_same_steps_as_an_uninterrupted_
     mirrored.mirror = !c.mirror;
     let mut modes = c.clone();
     modes.net.traj_modes = 3;
+    let mut weight = c.clone();
+    weight.mode_weight = 0.5;
     for (other, flag) in [
         (rule, "--sub-crop"),
         (seed, "--seed"),
         (mirrored, "--mirror"),
         (modes, "--traj-modes 1"),
+        (weight, "--mode-weight"),
     ] {
         let e = train(ex_again.clone(), &b, &other, true, &mut |_| {})
             .unwrap_err()
@@ -213,8 +216,8 @@ fn data_parallel_steps_average_the_shards() {
     let device = Device::flex().autodiff();
     device.seed(3);
     let model = AffordanceNet::new(&NetConfig::tiny(), &device);
-    let one = step_grads(&model, &batch, crop, std::slice::from_ref(&device)).unwrap();
-    let two = step_grads(&model, &batch, crop, &[device.clone(), device.clone()]).unwrap();
+    let one = step_grads(&model, &batch, crop, 0.1, std::slice::from_ref(&device)).unwrap();
+    let two = step_grads(&model, &batch, crop, 0.1, &[device.clone(), device.clone()]).unwrap();
     assert!((one.loss - two.loss).abs() < 1e-5 * one.loss.abs().max(1.0));
     let id = model.heat.weight.id;
     let (a, b) = (

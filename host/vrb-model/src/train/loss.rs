@@ -55,8 +55,8 @@ pub fn best_assignment(pred: &[f32], target: &[f32], b: usize, k: usize) -> Vec<
 /// between them (a relaxed winner-takes-all: with none, a hypothesis that
 /// starts far from every label never moves).
 pub const LOSER_SHARE: f32 = 0.05;
-/// Weight of the hypotheses' score cross-entropy against the L2 terms
-/// (about a tenth: the L2 terms are 0.05-0.4 in crop fractions squared).
+/// Default weight of the hypotheses' score cross-entropy against the L2
+/// terms (about a tenth: the L2 terms are 0.05-0.4 in crop fractions squared).
 pub const MODE_WEIGHT: f32 = 0.1;
 
 /// The loss terms (means over the batch).
@@ -66,8 +66,8 @@ pub struct Losses {
     /// Waypoint L2 (summed over the 2N coordinates; of the winning
     /// hypothesis, mostly, when there are several).
     pub waypoint: Tensor<1>,
-    /// Cross-entropy of the hypotheses' scores against the winner, weighted
-    /// by [`MODE_WEIGHT`]; none with one hypothesis.
+    /// Cross-entropy of the hypotheses' scores against the winner, times
+    /// the mode weight; none with one hypothesis.
     pub mode: Option<Tensor<1>>,
 }
 
@@ -107,6 +107,7 @@ fn multi_mode(
     waypoints: Tensor<2>,
     logits: Tensor<2>,
     t_waypoints: Tensor<2>,
+    mode_weight: f32,
 ) -> (Tensor<1>, Tensor<1>) {
     let [b, m] = logits.dims();
     let n2 = t_waypoints.dims()[1];
@@ -130,18 +131,20 @@ fn multi_mode(
     let idx: Vec<i64> = winner.iter().map(|&w| w as i64).collect();
     let idx = Tensor::<2, Int>::from_data(TensorData::new(idx, [b, 1]), &device);
     let log_p = burn::tensor::activation::log_softmax(logits, 1);
-    let mode = log_p.gather(1, idx).mean().neg().mul_scalar(MODE_WEIGHT);
+    let mode = log_p.gather(1, idx).mean().neg().mul_scalar(mode_weight);
     (waypoint, mode)
 }
 
 /// Contact targets `[b, k, 2]` reordered to the predictions, then the losses;
-/// `mode_logits` (`[b, M]`) when `waypoints` holds M hypotheses.
+/// `mode_logits` (`[b, M]`) when `waypoints` holds M hypotheses, their
+/// score term weighted by `mode_weight`.
 pub fn losses(
     contacts: Tensor<3>,
     waypoints: Tensor<2>,
     mode_logits: Option<Tensor<2>>,
     t_contacts: Tensor<3>,
     t_waypoints: Tensor<2>,
+    mode_weight: f32,
 ) -> Losses {
     let [b, k, _] = contacts.dims();
     let device = contacts.device();
@@ -162,7 +165,7 @@ pub fn losses(
         .mean();
     let (waypoint, mode) = match mode_logits {
         Some(logits) => {
-            let (w, m) = multi_mode(waypoints, logits, t_waypoints);
+            let (w, m) = multi_mode(waypoints, logits, t_waypoints, mode_weight);
             (w, Some(m))
         }
         None => (
@@ -215,10 +218,17 @@ mod tests {
         }
         let target2 = Tensor::<3>::from_data(TensorData::new(shuffled, [2, 5, 2]), &d);
         let w = Tensor::<2>::zeros([2, 10], &d);
-        let a: f32 = losses(pred.clone(), w.clone(), None, target, w.clone())
-            .contact
-            .into_scalar();
-        let b: f32 = losses(pred, w.clone(), None, target2, w)
+        let a: f32 = losses(
+            pred.clone(),
+            w.clone(),
+            None,
+            target,
+            w.clone(),
+            MODE_WEIGHT,
+        )
+        .contact
+        .into_scalar();
+        let b: f32 = losses(pred, w.clone(), None, target2, w, MODE_WEIGHT)
             .contact
             .into_scalar();
         assert!((a - b).abs() < 1e-7, "{a} vs {b}");
@@ -243,6 +253,7 @@ mod tests {
             Some(even),
             c.clone(),
             label.clone(),
+            MODE_WEIGHT,
         );
         // Only the loser's share of its 0.16 error counts, not its average.
         let w: f32 = l.waypoint.into_scalar();
@@ -259,6 +270,7 @@ mod tests {
             Some(tensor2(vec![0.0, 3.0], [1, 2])),
             c.clone(),
             label.clone(),
+            MODE_WEIGHT,
         );
         let wrong = losses(
             c.clone(),
@@ -266,6 +278,7 @@ mod tests {
             Some(tensor2(vec![3.0, 0.0], [1, 2])),
             c,
             label,
+            MODE_WEIGHT,
         );
         let (r, w): (f32, f32) = (
             right.mode.unwrap().into_scalar(),
@@ -283,6 +296,7 @@ mod tests {
             None,
             c,
             tensor2(vec![0.2, 0.0], [1, 2]),
+            MODE_WEIGHT,
         );
         assert!(l.mode.is_none());
         let w: f32 = l.waypoint.into_scalar();

@@ -52,6 +52,9 @@ pub struct TrainConfig {
     pub sub_crop: data::SubCrop,
     /// Augmentation also mirrors half the examples ([`data::mirror`]).
     pub mirror: bool,
+    /// Weight of the trajectory hypotheses' score term (acts with
+    /// `net.traj_modes` > 1 only).
+    pub mode_weight: f32,
     /// Stop after this many epochs in this call (a time box; resume continues).
     pub stop_after: Option<usize>,
     /// Devices: one, or several for data-parallel training (the model and
@@ -73,6 +76,7 @@ impl TrainConfig {
             zoom_min: 0.85,
             sub_crop: data::SubCrop::Uniform,
             mirror: false,
+            mode_weight: loss::MODE_WEIGHT,
             stop_after: None,
             devices: vec![Device::flex()],
         }
@@ -122,6 +126,13 @@ pub struct Recipe {
     /// Absent (false) in checkpoints written before `--mirror` existed.
     #[serde(default)]
     pub mirror: bool,
+    /// Absent (the default) in checkpoints written before `--mode-weight`.
+    #[serde(default = "default_mode_weight")]
+    pub mode_weight: f32,
+}
+
+fn default_mode_weight() -> f32 {
+    loss::MODE_WEIGHT
 }
 
 impl Recipe {
@@ -133,6 +144,7 @@ impl Recipe {
             sub_crop: cfg.sub_crop.name().to_string(),
             zoom_min: cfg.zoom_min,
             mirror: cfg.mirror,
+            mode_weight: cfg.mode_weight,
         }
     }
 }
@@ -156,6 +168,11 @@ impl RunState {
                 ),
                 ("--lr", was.lr.to_string(), now.lr.to_string()),
                 ("--mirror", was.mirror.to_string(), now.mirror.to_string()),
+                (
+                    "--mode-weight",
+                    was.mode_weight.to_string(),
+                    now.mode_weight.to_string(),
+                ),
                 (
                     "augmentation",
                     was.augment.to_string(),
@@ -206,6 +223,10 @@ pub struct EpochMetrics {
     /// Held-out mean waypoint error, crop pixels.
     #[serde(deserialize_with = "nan_if_null")]
     pub heldout_waypoint_px: f64,
+    /// Held-out share of examples whose most probable trajectory hypothesis
+    /// is the closest to the label (with `--traj-modes` > 1 only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub heldout_mode_accuracy: Option<f64>,
     /// Training throughput.
     #[serde(deserialize_with = "nan_if_null")]
     pub samples_per_s: f64,
@@ -276,45 +297,86 @@ fn scalar(t: Tensor<1>) -> f64 {
         .unwrap_or(f32::NAN) as f64
 }
 
+/// Held-out figures of an epoch.
+#[derive(Clone, Copy, Debug)]
+pub struct Heldout {
+    /// Mean loss (every term).
+    pub loss: f64,
+    /// Mean matched contact error, crop pixels.
+    pub contact_px: f64,
+    /// Mean waypoint error of the most probable hypothesis, crop pixels.
+    pub waypoint_px: f64,
+    /// With several hypotheses: how often the most probable one is the
+    /// label's closest (chance is 1 / M).
+    pub mode_accuracy: Option<f64>,
+}
+
+fn host_vec<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
+    t.to_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .unwrap_or_default()
+}
+
+/// Summed waypoint error (crop pixels) of each sample's chosen hypothesis
+/// in `pw` (`[b, M 2N]` fractions) and how many chosen were the closest.
+fn trajectory_errors(
+    pw: &[f32],
+    chosen: Option<&[usize]>,
+    ex: &[Example],
+    crop: f64,
+) -> (f64, usize) {
+    let per_sample = pw.len() / ex.len().max(1);
+    let (mut wpx, mut hits) = (0.0, 0);
+    for (s, e) in ex.iter().enumerate() {
+        let nw = e.waypoints.len();
+        let row = &pw[s * per_sample..(s + 1) * per_sample];
+        let sq = |h: &[f32]| -> f32 {
+            e.waypoints
+                .iter()
+                .enumerate()
+                .map(|(i, t)| (h[2 * i] - t[0]).powi(2) + (h[2 * i + 1] - t[1]).powi(2))
+                .sum()
+        };
+        let errs: Vec<f32> = row.chunks_exact(2 * nw).map(sq).collect();
+        let pick = chosen.map_or(0, |c| c[s]);
+        hits += usize::from(loss::row_argmin(&errs, errs.len()).first() == Some(&pick));
+        let h = &row[pick * 2 * nw..(pick + 1) * 2 * nw];
+        for (i, t) in e.waypoints.iter().enumerate() {
+            let d = ((h[2 * i] - t[0]).powi(2) + (h[2 * i + 1] - t[1]).powi(2)).sqrt();
+            wpx += d as f64 * crop / nw as f64;
+        }
+    }
+    (wpx, hits)
+}
+
 /// Held-out loss and mean pixel errors, inference mode.
 pub fn evaluate(
     model: &AffordanceNet,
     ex: &[Example],
     cfg: &TrainConfig,
     device: &Device,
-) -> (f64, f64, f64) {
-    if ex.is_empty() {
-        return (f64::NAN, f64::NAN, f64::NAN);
-    }
+) -> Heldout {
     let m = model.valid();
     let crop = cfg.net.crop as f64;
-    let (mut loss, mut cpx, mut wpx, mut n) = (0.0, 0.0, 0.0, 0usize);
+    let (mut loss, mut cpx, mut wpx, mut hits) = (0.0, 0.0, 0.0, 0usize);
     for chunk in ex.chunks(cfg.batch.max(1)) {
         let (x, tc, tw) = batch_tensors(chunk, cfg.net.crop, device);
         let out = m.forward(x);
-        let pc = out
-            .contacts
-            .to_data()
-            .convert::<f32>()
-            .try_to_vec::<f32>()
-            .unwrap_or_default();
-        let pw = out
-            .waypoints
-            .to_data()
-            .convert::<f32>()
-            .try_to_vec::<f32>()
-            .unwrap_or_default();
+        let (pc, pw) = (host_vec(&out.contacts), host_vec(&out.waypoints));
+        // The highest score: argmin of the negated logits.
         let chosen = out.mode_logits.as_ref().map(|l| {
-            let v = l
-                .to_data()
-                .convert::<f32>()
-                .try_to_vec::<f32>()
-                .unwrap_or_default();
-            // The highest score: argmin of the negated logits.
-            let neg: Vec<f32> = v.iter().map(|x| -x).collect();
+            let neg: Vec<f32> = host_vec(l).iter().map(|x| -x).collect();
             loss::row_argmin(&neg, l.dims()[1])
         });
-        let l = loss::losses(out.contacts, out.waypoints, out.mode_logits, tc, tw);
+        let l = loss::losses(
+            out.contacts,
+            out.waypoints,
+            out.mode_logits,
+            tc,
+            tw,
+            cfg.mode_weight,
+        );
         loss += scalar(l.total()) * chunk.len() as f64;
         let k = chunk[0].contacts.len();
         let tcv: Vec<f32> = chunk
@@ -322,7 +384,6 @@ pub fn evaluate(
             .flat_map(|e| e.contacts.iter().flatten().copied())
             .collect();
         let order = loss::best_assignment(&pc, &tcv, chunk.len(), k);
-        let per_sample = pw.len() / chunk.len().max(1);
         for (s, e) in chunk.iter().enumerate() {
             for (i, j) in order[s].iter().enumerate() {
                 let p = &pc[(s * k + i) * 2..(s * k + i) * 2 + 2];
@@ -330,18 +391,18 @@ pub fn evaluate(
                 cpx += (((p[0] - t[0]).powi(2) + (p[1] - t[1]).powi(2)).sqrt() as f64) * crop
                     / k as f64;
             }
-            // The error of the hypothesis inference would rank first.
-            let nw = e.waypoints.len();
-            let at = s * per_sample + chosen.as_ref().map_or(0, |c| c[s] * 2 * nw);
-            for (i, t) in e.waypoints.iter().enumerate() {
-                let p = &pw[at + 2 * i..at + 2 * i + 2];
-                wpx += (((p[0] - t[0]).powi(2) + (p[1] - t[1]).powi(2)).sqrt() as f64) * crop
-                    / nw as f64;
-            }
         }
-        n += chunk.len();
+        let (w, h) = trajectory_errors(&pw, chosen.as_deref(), chunk, crop);
+        (wpx, hits) = (wpx + w, hits + h);
     }
-    (loss / n as f64, cpx / n as f64, wpx / n as f64)
+    let n = ex.len() as f64;
+    // No held-out split: NaN figures (0 / 0).
+    Heldout {
+        loss: loss / n,
+        contact_px: cpx / n,
+        waypoint_px: wpx / n,
+        mode_accuracy: (cfg.net.traj_modes > 1).then(|| hits as f64 / n),
+    }
 }
 
 fn write_checkpoint(
@@ -522,7 +583,7 @@ pub fn train(
             seen,
         } = sums;
         let sps = seen as f64 / t0.elapsed().as_secs_f64().max(1e-9);
-        let (hl, hc, hw) = evaluate(&model, &heldout, cfg, &device);
+        let held = evaluate(&model, &heldout, cfg, &device);
         state.epoch = epoch;
         write_checkpoint(run, &model, &optim, &state)?;
         let m = EpochMetrics {
@@ -532,9 +593,10 @@ pub fn train(
             train_loss: sum / seen as f64,
             train_contact: sc / seen as f64,
             train_waypoint: sw / seen as f64,
-            heldout_loss: hl,
-            heldout_contact_px: hc,
-            heldout_waypoint_px: hw,
+            heldout_loss: held.loss,
+            heldout_contact_px: held.contact_px,
+            heldout_waypoint_px: held.waypoint_px,
+            heldout_mode_accuracy: held.mode_accuracy,
             samples_per_s: sps,
         };
         append_metrics(run, &m)?;
@@ -650,7 +712,7 @@ fn run_epoch(
                 false => train_set[*i].clone(),
             })
             .collect();
-        let g = parallel::step_grads(&model, &batch, cfg.net.crop, pass.devices)?;
+        let g = parallel::step_grads(&model, &batch, cfg.net.crop, cfg.mode_weight, pass.devices)?;
         let lv = g.loss;
         if !lv.is_finite() {
             return Err(TrainError::Diverged {
@@ -685,4 +747,32 @@ fn append_metrics(run: &Path, m: &EpochMetrics) -> Result<(), TrainError> {
     let p = run.join("metrics.jsonl");
     let line = serde_json::to_string(m).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
     vrb_durable::append_line(&p, &line).map_err(|e| TrainError::io(&p, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_held_out_error_is_the_chosen_hypothesis_and_a_hit_when_it_is_the_closest() {
+        let e = Example {
+            rgb: Vec::new(),
+            contacts: Vec::new(),
+            waypoints: vec![[0.0, 0.0], [0.1, 0.0]],
+            segment: "P01_01_0".into(),
+            source: None,
+        };
+        // Two hypotheses: the first goes left (error 0.2 at its second
+        // waypoint), the second matches the label.
+        let pw = [0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.1, 0.0];
+        let ex = [e];
+        let (w, hits) = trajectory_errors(&pw, Some(&[1]), &ex, 100.0);
+        assert_eq!((w, hits), (0.0, 1));
+        let (w, hits) = trajectory_errors(&pw, Some(&[0]), &ex, 100.0);
+        assert_eq!(hits, 0);
+        // 20 px at one of two waypoints: 10 px mean.
+        assert!((w - 10.0).abs() < 1e-4, "{w}");
+        // One hypothesis: the first is always chosen and the closest.
+        assert_eq!(trajectory_errors(&pw[..4], None, &ex, 100.0).1, 1);
+    }
 }

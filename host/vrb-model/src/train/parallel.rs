@@ -34,11 +34,19 @@ fn shard_grads(
     model: &AffordanceNet,
     shard: &[Example],
     crop: usize,
+    mode_weight: f32,
     device: &Device,
 ) -> StepGrads {
     let (x, tc, tw) = batch_tensors(shard, crop, device);
     let out = model.forward(x);
-    let l = loss::losses(out.contacts, out.waypoints, out.mode_logits, tc, tw);
+    let l = loss::losses(
+        out.contacts,
+        out.waypoints,
+        out.mode_logits,
+        tc,
+        tw,
+        mode_weight,
+    );
     let total = l.total();
     let (contact, waypoint, lv) = (scalar(l.contact), scalar(l.waypoint), scalar(total.clone()));
     StepGrads {
@@ -78,11 +86,12 @@ pub fn step_grads(
     model: &AffordanceNet,
     batch: &[Example],
     crop: usize,
+    mode_weight: f32,
     devices: &[Device],
 ) -> Result<StepGrads, TrainError> {
     let n = devices.len().clamp(1, batch.len().max(1));
     if n == 1 {
-        return Ok(shard_grads(model, batch, crop, &devices[0]));
+        return Ok(shard_grads(model, batch, crop, mode_weight, &devices[0]));
     }
     let per = batch.len().div_ceil(n);
     let shards: Vec<&[Example]> = batch.chunks(per).collect();
@@ -93,10 +102,10 @@ pub fn step_grads(
             .skip(1)
             .map(|(shard, dev)| {
                 let replica = model.clone().fork(dev);
-                s.spawn(move || shard_grads(&replica, shard, crop, dev))
+                s.spawn(move || shard_grads(&replica, shard, crop, mode_weight, dev))
             })
             .collect();
-        let first = shard_grads(model, shards[0], crop, &devices[0]);
+        let first = shard_grads(model, shards[0], crop, mode_weight, &devices[0]);
         let mut all = vec![first];
         for h in handles {
             match h.join() {
