@@ -135,6 +135,23 @@ fn multi_mode(
     (waypoint, mode)
 }
 
+/// [`losses`] of a forward pass against its batch's targets.
+pub fn of_output(
+    out: crate::net::NetOutput,
+    t_contacts: Tensor<3>,
+    t_waypoints: Tensor<2>,
+    mode_weight: f32,
+) -> Losses {
+    losses(
+        out.contacts,
+        out.waypoints,
+        out.mode_logits,
+        t_contacts,
+        t_waypoints,
+        mode_weight,
+    )
+}
+
 /// Contact targets `[b, k, 2]` reordered to the predictions, then the losses;
 /// `mode_logits` (`[b, M]`) when `waypoints` holds M hypotheses, their
 /// score term weighted by `mode_weight`.

@@ -369,14 +369,7 @@ pub fn evaluate(
             let neg: Vec<f32> = host_vec(l).iter().map(|x| -x).collect();
             loss::row_argmin(&neg, l.dims()[1])
         });
-        let l = loss::losses(
-            out.contacts,
-            out.waypoints,
-            out.mode_logits,
-            tc,
-            tw,
-            cfg.mode_weight,
-        );
+        let l = loss::of_output(out, tc, tw, cfg.mode_weight);
         loss += scalar(l.total()) * chunk.len() as f64;
         let k = chunk[0].contacts.len();
         let tcv: Vec<f32> = chunk

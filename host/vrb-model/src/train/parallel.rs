@@ -39,14 +39,7 @@ fn shard_grads(
 ) -> StepGrads {
     let (x, tc, tw) = batch_tensors(shard, crop, device);
     let out = model.forward(x);
-    let l = loss::losses(
-        out.contacts,
-        out.waypoints,
-        out.mode_logits,
-        tc,
-        tw,
-        mode_weight,
-    );
+    let l = loss::of_output(out, tc, tw, mode_weight);
     let total = l.total();
     let (contact, waypoint, lv) = (scalar(l.contact), scalar(l.waypoint), scalar(total.clone()));
     StepGrads {
