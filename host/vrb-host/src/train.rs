@@ -71,6 +71,13 @@ pub struct TrainArgs {
 
 /// Runs `train`.
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
+    let cfg = train_config(&a)?;
+    eprintln!("loading {} ...", a.data.display());
+    run_with(a, cfg)
+}
+
+/// The trainer's settings from the flags, each checked.
+fn train_config(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
     let net = vrb_model::config::NetConfig {
         traj_modes: a.traj_modes as usize,
         ..a.config.net()
@@ -108,7 +115,11 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     cfg.lr = a.lr;
     cfg.seed = a.seed;
     cfg.devices = devices;
-    eprintln!("loading {} ...", a.data.display());
+    Ok(cfg)
+}
+
+/// Loads the labels and trains with `cfg`, printing each epoch.
+fn run_with(a: TrainArgs, cfg: TrainConfig) -> anyhow::Result<()> {
     let examples = data::load(&a.data, cfg.net.crop)?;
     eprintln!(
         "{} examples (crops); {} config, crop {} px",
