@@ -43,6 +43,16 @@ pub struct Crop {
     pub waypoints: Vec<[f64; 2]>,
 }
 
+impl Crop {
+    /// How far the last waypoint lies from the first, as a fraction of the
+    /// side; none without waypoints or side.
+    pub fn travel(&self) -> Option<f64> {
+        let (f, l) = (self.waypoints.first()?, self.waypoints.last()?);
+        let d = ((l[0] - f[0]).powi(2) + (l[1] - f[1]).powi(2)).sqrt();
+        (self.size > 0).then(|| d / self.size as f64)
+    }
+}
+
 /// One affordance sample.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Sample {
@@ -158,6 +168,18 @@ impl Labels {
     pub fn crop_path(&self, c: &Crop) -> PathBuf {
         self.dir.join(&c.file)
     }
+
+    /// The upper median of every crop's [`Crop::travel`] (the length of
+    /// motion the model was taught); none without crops.
+    pub fn median_travel(&self) -> Option<f64> {
+        let mut t: Vec<f64> = self
+            .samples
+            .iter()
+            .flat_map(|s| &s.crops)
+            .filter_map(Crop::travel)
+            .collect();
+        vrb_core::stats::median(&mut t)
+    }
 }
 
 /// Parses JSON lines of samples; `path` names them in errors.
@@ -174,4 +196,73 @@ pub fn parse_jsonl(path: &Path, text: &str) -> Result<Vec<Sample>, ExtractError>
             Ok(s)
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn crop(size: u32, first: [f64; 2], last: [f64; 2]) -> Crop {
+        Crop {
+            file: "c.jpg".into(),
+            origin: [0, 0],
+            size,
+            contacts: vec![first; CONTACTS],
+            waypoints: vec![first, first, first, first, last],
+        }
+    }
+
+    fn sample(crops: Vec<Crop>) -> Sample {
+        Sample {
+            version: LABELS_VERSION,
+            video_id: "P01_01".into(),
+            segment_id: "P01_01_0".into(),
+            frame: 1,
+            image: "f.jpg".into(),
+            image_size: [456, 256],
+            hand_free: true,
+            hand_box: None,
+            contact_frame: 2,
+            hand_side: "right".into(),
+            contacts: vec![[1.0, 1.0]; CONTACTS],
+            waypoints: vec![[1.0, 1.0]; WAYPOINTS],
+            waypoint_frames: vec![2.0; WAYPOINTS],
+            chain: ChainQuality {
+                pairs: 1,
+                min_inliers: 10,
+                mean_rms_px: 0.5,
+                contact_to_frame: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            },
+            crops,
+        }
+    }
+
+    #[test]
+    fn a_crops_travel_is_its_first_to_last_waypoint_over_its_side() {
+        let t = crop(100, [10.0, 10.0], [40.0, 50.0]).travel().unwrap();
+        assert!((t - 0.5).abs() < 1e-12, "{t}");
+        assert_eq!(crop(0, [0.0, 0.0], [1.0, 1.0]).travel(), None);
+    }
+
+    #[test]
+    fn the_median_travel_runs_over_every_crop_of_every_sample() {
+        let labels = Labels {
+            dir: PathBuf::from("."),
+            samples: vec![
+                sample(vec![crop(100, [0.0; 2], [10.0, 0.0])]),
+                sample(vec![
+                    crop(100, [0.0; 2], [0.0, 30.0]),
+                    crop(200, [0.0; 2], [40.0, 0.0]),
+                ]),
+            ],
+        };
+        // 0.1, 0.3, 0.2: the median is 0.2, of the second sample's second crop.
+        let m = labels.median_travel().unwrap();
+        assert!((m - 0.2).abs() < 1e-12, "{m}");
+        let none = Labels {
+            dir: PathBuf::from("."),
+            samples: vec![sample(vec![])],
+        };
+        assert_eq!(none.median_travel(), None);
+    }
 }

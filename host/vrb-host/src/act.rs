@@ -11,8 +11,8 @@ use clap::Args;
 use serde_json::json;
 use vrb_can::bus::SocketBus;
 use vrb_can::link::{CanLink, Dynamics};
-use vrb_learn::episode::{EpisodeSpec, SimWorld, run_episode};
-use vrb_learn::prior::PriorKind;
+use vrb_learn::episode::{EpisodeSpec, SimWorld, Source, run_source};
+use vrb_learn::prior::{PriorKind, Travel};
 use vrb_learn::report::{AttemptReport, RunReport};
 use vrb_model::predict::{Engine, PixelBox, Prediction, predict};
 use vrb_robot::act::{Choice, Chosen, Grasps, ImageAffordance, PlanSummary, choose_plan};
@@ -90,6 +90,8 @@ pub struct RunArgs {
     grasps: Grasps,
     #[command(flatten)]
     crop: crate::learn::CropArg,
+    #[command(flatten)]
+    travel: crate::learn::TravelArg,
     /// Cartesian stiffness of the plan's Cartesian segments,
     /// `N_PER_M,NM_PER_RAD` (default: `Stiffness::CONTACT`, 600,30).
     #[arg(long, value_delimiter = ',')]
@@ -242,6 +244,13 @@ fn image_affordance(p: &Prediction) -> ImageAffordance {
     }
 }
 
+/// The prediction's waypoints at `t`'s length of its crop, their direction kept.
+fn with_travel(p: &mut Prediction, t: Travel) {
+    let mut w = image_affordance(p).waypoints;
+    t.apply(&mut w, p.crop_box.w.min(p.crop_box.h) as f64);
+    p.waypoints = w.iter().map(|q| [q.u as f32, q.v as f32]).collect();
+}
+
 fn plan_json(c: &Chosen) -> serde_json::Value {
     json!(PlanSummary::from(c))
 }
@@ -297,6 +306,11 @@ fn run_in_sim(a: &RunArgs, engine: &Engine, cfg: &PrimitiveConfig) -> anyhow::Re
     };
     let mut world = SimWorld::new(a.sim_camera.as_deref())?;
     world.set_crop_rule(a.crop.crop);
+    let source = Source::Prior {
+        kind: PriorKind::Vrb,
+        engine: Some(engine),
+        travel: a.travel.travel()?,
+    };
     let mut attempts = Vec::new();
     let t0 = Instant::now();
     for i in 0..a.attempts.max(1) {
@@ -310,8 +324,7 @@ fn run_in_sim(a: &RunArgs, engine: &Engine, cfg: &PrimitiveConfig) -> anyhow::Re
             calibration: given,
         };
         let executed = !a.dry_run;
-        let vrb = PriorKind::Vrb;
-        let ep = run_episode(&mut world, vrb, Some(engine), &spec, cfg, &choice, executed)?;
+        let ep = run_source(&mut world, &source, &spec, cfg, &choice, executed)?;
         let report = AttemptReport::new(i, &ep, task.name(), executed);
         if !a.json {
             print!("{report}");
@@ -423,7 +436,10 @@ fn run_on_image(
     let depth_path = a.depth.as_ref().context("--image needs --depth")?;
     let vrb_robot::lift::Rgbd { rgb, depth, calib } =
         vrb_robot::lift::Rgbd::load(image, depth_path, calib_path)?;
-    let pred = predict(engine, &rgb, a.r#box)?;
+    let mut pred = predict(engine, &rgb, a.r#box)?;
+    if let Some(t) = a.travel.travel()? {
+        with_travel(&mut pred, t);
+    }
     if let (false, LinkSpec::Serial(ep)) = (a.dry_run, &spec) {
         needs_panda(a, "the firmware drives a Panda (vrb_core::kin::panda)")?;
         // TCP endpoints are taken for QEMU's emulated UART (slow: longer watchdog).

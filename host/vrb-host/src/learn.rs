@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use anyhow::Context;
 use clap::{Args, Subcommand};
 use indicatif::ProgressBar;
 use vrb_extract::shard::Shard;
@@ -14,7 +15,7 @@ use vrb_learn::dqn::DqnConfig;
 use vrb_learn::episode::SimWorld;
 use vrb_learn::explore::{LoopPlan, Ranking, cumulative_successes, run_loop};
 use vrb_learn::knn::{Features, pixel_features};
-use vrb_learn::prior::PriorKind;
+use vrb_learn::prior::{PriorKind, Travel};
 use vrb_learn::rl::{RlPlan, run_rl};
 use vrb_model::predict::Engine;
 use vrb_robot::act::Grasps;
@@ -130,6 +131,29 @@ pub struct SimOpts {
     camera: Option<String>,
     #[command(flatten)]
     crop: CropArg,
+    #[command(flatten)]
+    travel: TravelArg,
+}
+
+/// `--travel-from`, on every command that acts on the model's trajectories.
+#[derive(Args, Clone)]
+pub struct TravelArg {
+    /// Set the model's trajectories to the median length of the labels in
+    /// this folder (the human videos it learned from), keeping their
+    /// direction; default: the length the model predicts.
+    #[arg(long = "travel-from", value_name = "LABELS")]
+    pub travel_from: Option<PathBuf>,
+}
+
+impl TravelArg {
+    /// The length, read from the labels when given.
+    pub fn travel(&self) -> anyhow::Result<Option<Travel>> {
+        self.travel_from
+            .as_deref()
+            .map(Travel::from_labels)
+            .transpose()
+            .context("--travel-from")
+    }
 }
 
 /// `--crop`, on every command that crops a detector's box.
@@ -173,6 +197,7 @@ struct Setup {
     seed: u64,
     grasps: Grasps,
     crop: CropRule,
+    travel: Option<Travel>,
     engine: Option<Engine>,
     world: SimWorld,
 }
@@ -193,6 +218,7 @@ fn setup(task: Task, prior: PriorKind, sim: &SimOpts) -> anyhow::Result<Setup> {
         seed: sim.seed,
         grasps: sim.grasps,
         crop: sim.crop.crop,
+        travel: sim.travel.travel()?,
         engine: open_engine(sim.model.as_deref(), &[prior])?,
         world: sim_world(sim)?,
     })
@@ -211,6 +237,7 @@ impl Setup {
                 seed: self.seed,
                 grasps: self.grasps,
                 crop: self.crop,
+                travel: self.travel,
             },
             &mut self.world,
         )
@@ -509,6 +536,7 @@ pub fn bench_sim(a: BenchSimArgs) -> anyhow::Result<()> {
     let b = vrb_learn::bench::SimBench {
         grasps: a.sim.grasps,
         crop: a.sim.crop.crop,
+        travel: a.sim.travel.travel()?,
         features,
         tasks,
         priors,

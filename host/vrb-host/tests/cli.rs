@@ -637,6 +637,65 @@ fn run_in_the_simulator_plans_executes_and_reports() {
     assert_eq!(a["contacts"].as_array().unwrap().len(), 5);
 }
 
+/// The upper median of every crop's first-to-last waypoint over its side.
+fn median_label_travel(labels: &std::path::Path) -> f64 {
+    let text = std::fs::read_to_string(labels.join("labels.jsonl")).unwrap();
+    let mut t = Vec::new();
+    for line in text.lines() {
+        let s: serde_json::Value = serde_json::from_str(line).unwrap();
+        for c in s["crops"].as_array().unwrap() {
+            let w = c["waypoints"].as_array().unwrap();
+            let p = |i: usize, k: usize| w[i][k].as_f64().unwrap();
+            let d = (p(4, 0) - p(0, 0)).hypot(p(4, 1) - p(0, 1));
+            t.push(d / c["size"].as_f64().unwrap());
+        }
+    }
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
+#[test]
+fn run_sets_the_trajectory_to_the_labels_length_when_asked() {
+    let base = tempfile::tempdir().unwrap();
+    let labels = base.path().join("labels");
+    ok(vrb_host()
+        .arg("extract")
+        .args(sample_args())
+        .arg("--out")
+        .arg(&labels)
+        .output()
+        .unwrap());
+    let want = median_label_travel(&labels);
+    let travel = |extra: &[&std::ffi::OsStr]| {
+        let o = ok(vrb_host()
+            .args(["run", "--task", "kettle", "--dry-run", "--json", "--model"])
+            .arg(tiny_model())
+            .args(extra)
+            .output()
+            .unwrap());
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let a = &v["attempts"][0];
+        let w = a["waypoints"].as_array().unwrap();
+        let p = |i: usize, k: usize| w[i][k].as_f64().unwrap();
+        let b = a["crop_box"].as_array().unwrap();
+        let side = b[2].as_f64().unwrap().min(b[3].as_f64().unwrap());
+        (p(4, 0) - p(0, 0)).hypot(p(4, 1) - p(0, 1)) / side
+    };
+    let flag = std::ffi::OsStr::new("--travel-from");
+    let set = travel(&[flag, labels.as_os_str()]);
+    assert!((set - want).abs() < 1e-4, "{set} vs the labels' {want}");
+    let predicted = travel(&[]);
+    assert!((predicted - want).abs() > 1e-3, "{predicted} {want}");
+    let o = vrb_host()
+        .args(["run", "--task", "kettle", "--dry-run", "--model"])
+        .arg(tiny_model())
+        .arg(flag)
+        .arg(base.path().join("nowhere"))
+        .output()
+        .unwrap();
+    refused(&o, &["--travel-from", "nowhere/labels.jsonl"]);
+}
+
 /// `vrb-host run` on a saved image, depth and calibration, then `extra`.
 fn run_on_files(
     files: (&std::path::Path, &std::path::Path, &std::path::Path),

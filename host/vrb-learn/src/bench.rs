@@ -22,7 +22,7 @@ use crate::dqn::DqnConfig;
 use crate::episode::SimWorld;
 use crate::explore::{ITERATIONS, LoopPlan, P_PRIOR, Ranking, cumulative_successes, run_loop};
 use crate::knn::{Features, ReRuns, knn, pixel_features};
-use crate::prior::PriorKind;
+use crate::prior::{PriorKind, Travel};
 use crate::rl::{CENTRES, RlPlan, run_rl};
 use crate::table::Rate;
 use vrb_extract::shard::Shard;
@@ -106,6 +106,8 @@ pub struct SimBench<'a> {
     /// How the detector's box becomes the crop (the world's rule: set it
     /// there too, [`SimWorld::set_crop_rule`]).
     pub crop: CropRule,
+    /// The model's trajectories' length (none: as predicted).
+    pub travel: Option<Travel>,
 }
 
 /// How the single-shot episodes ended.
@@ -196,6 +198,10 @@ pub struct SimTable {
     pub grasps: &'static str,
     /// The crop rule.
     pub crop: &'static str,
+    /// The model's trajectories' length, a fraction of the crop side
+    /// (absent: as predicted).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub travel: Option<Travel>,
     /// Features the ranking and rewards use.
     pub features: &'static str,
     pub scene: String,
@@ -405,6 +411,7 @@ fn target<'a>(b: &SimBench<'a>, prior: PriorKind, task: Task) -> Target<'a> {
         seed: b.seed,
         grasps: b.grasps,
         crop: b.crop,
+        travel: b.travel,
     }
 }
 
@@ -502,6 +509,7 @@ pub fn bench_sim(
         paradigm: b.paradigm.name(),
         grasps: b.grasps.name(),
         crop: b.crop.name(),
+        travel: b.travel,
         features: match b.paradigm {
             Paradigm::Knn | Paradigm::Bc => b.features.name(),
             _ => Features::Pixels.name(),
@@ -555,8 +563,11 @@ impl SimTable {
             ),
             _ => format!("DQN, last quarter of {} episodes", self.episodes),
         };
+        let travel = self.travel.map_or(String::new(), |t| {
+            format!(", trajectories {:.3} of the crop", t.fraction())
+        });
         let mut s = format!(
-            "| prior (ours, {} grasps, {} crops, {} scene) | {} |\n|---|{}\n",
+            "| prior (ours, {} grasps, {} crops{travel}, {} scene) | {} |\n|---|{}\n",
             self.grasps,
             self.crop,
             self.scene,
@@ -634,6 +645,7 @@ mod tests {
             paradigm: "knn",
             grasps: "all",
             crop: "box",
+            travel: None,
             features: "pixels",
             scene: "heldout".into(),
             tasks: vec!["light".into(), "kettle".into()],
@@ -685,5 +697,18 @@ mod tests {
             md.contains("| paper's setting: vrb, k-NN top 10 | 0.75 | 0.55 |"),
             "{md}"
         );
+        // A set trajectory length is named in the header; as predicted, nothing is.
+        assert!(!lines[0].contains("trajectories"), "{md}");
+        let set = SimTable {
+            travel: Some(Travel::new(0.2245).unwrap()),
+            ..t
+        };
+        let md = set.markdown();
+        assert!(
+            md.contains("box crops, trajectories 0.225 of the crop, heldout scene"),
+            "{md}"
+        );
+        let v = serde_json::to_value(&set).unwrap();
+        assert_eq!(v["travel"], 0.2245);
     }
 }

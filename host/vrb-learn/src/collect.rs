@@ -29,7 +29,7 @@ use vrb_sim::{SceneId, Task};
 
 use crate::crop::CropRule;
 use crate::episode::{Episode, EpisodeSpec, SimWorld, Source, run_source};
-use crate::prior::{CONTACT_SIGMA, PriorKind};
+use crate::prior::{CONTACT_SIGMA, PriorKind, Travel};
 
 /// Collection format version (3: the crop rule in the header, boxes
 /// squared to their shorter side; 2: rig cameras, sensor noise, detector
@@ -56,6 +56,10 @@ pub struct Header {
     /// older versions, which the version check then refuses by name).
     #[serde(default)]
     pub crop: CropRule,
+    /// The model's trajectories' length, a fraction of the crop side
+    /// (absent: as predicted).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub travel: Option<Travel>,
     /// The loop that made it and its settings (none: paradigm A's collection).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub paradigm: Option<String>,
@@ -202,6 +206,11 @@ pub fn open_shard(dir: &Path, header: &Header, shard: Shard) -> Result<Vec<Recor
                 "crop",
                 &have.crop.name().to_string(),
                 &header.crop.name().to_string(),
+            ),
+            (
+                "travel",
+                &Travel::name(have.travel),
+                &Travel::name(header.travel),
             ),
             (
                 "paradigm",
@@ -357,6 +366,8 @@ pub struct Target<'a> {
     /// How the detector's box becomes the crop (the world applies it; the
     /// header records it).
     pub crop: CropRule,
+    /// The model's trajectories' length (none: as predicted).
+    pub travel: Option<Travel>,
 }
 
 impl Target<'static> {
@@ -372,6 +383,7 @@ impl Target<'static> {
             seed,
             grasps: Grasps::All,
             crop: CropRule::Box,
+            travel: None,
         }
     }
 }
@@ -392,6 +404,7 @@ impl Target<'_> {
             seed: self.seed,
             grasps: self.grasps,
             crop: self.crop,
+            travel: self.travel,
             paradigm,
         }
     }
@@ -401,6 +414,7 @@ impl Target<'_> {
         Source::Prior {
             kind: self.prior,
             engine: self.engine,
+            travel: self.travel,
         }
     }
 }
@@ -533,6 +547,7 @@ mod tests {
             seed: 7,
             grasps: Grasps::All,
             crop: CropRule::Box,
+            travel: None,
             paradigm: None,
         }
     }
@@ -593,6 +608,24 @@ mod tests {
         append(&dir, &record(5)).unwrap();
         let e = open(&dir, &header()).unwrap_err().to_string();
         assert!(e.contains("line 3") && e.contains("episode 5"), "{e}");
+    }
+
+    #[test]
+    fn a_collection_as_predicted_refuses_a_set_trajectory_length_and_keeps_its_header() {
+        let dir_guard = tempfile::tempdir().unwrap();
+        let dir = dir_guard.path().join("dir");
+        open(&dir, &header()).unwrap();
+        // As predicted, the header has no `travel`: older collections read the same.
+        let text = std::fs::read_to_string(dir.join("collection.json")).unwrap();
+        assert!(!text.contains("travel"), "{text}");
+        let mut h = header();
+        h.travel = Some(Travel::new(0.22).unwrap());
+        let e = open(&dir, &h).unwrap_err().to_string();
+        assert!(e.contains("travel `predicted`, not `0.22`"), "{e}");
+        let other = dir_guard.path().join("set");
+        open(&other, &h).unwrap();
+        assert!(open(&other, &h).unwrap().is_empty());
+        assert!(open(&other, &header()).is_err());
     }
 
     #[test]

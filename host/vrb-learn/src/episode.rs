@@ -25,7 +25,7 @@ use vrb_sim::{Kitchen, Renderer, SceneId, Task};
 
 use crate::change::{ChangeConfig, environment_change};
 use crate::crop::{CropRule, detector_crop, move_to_crop, sub_crop};
-use crate::prior::{PriorKind, propose};
+use crate::prior::{PriorKind, Travel, propose};
 
 /// Simulated seconds an arm move between postures may take.
 const MOVE_S: f64 = 6.0;
@@ -292,6 +292,8 @@ pub enum Source<'a> {
         kind: PriorKind,
         /// The model (every prior but random).
         engine: Option<&'a Engine>,
+        /// The model's trajectories' length (none: as predicted).
+        travel: Option<Travel>,
     },
     /// A stored proposal replayed (k-NN re-runs a collected episode).
     Fixed {
@@ -317,6 +319,7 @@ pub fn run_episode(
         &Source::Prior {
             kind: prior,
             engine,
+            travel: None,
         },
         spec,
         cfg,
@@ -350,9 +353,19 @@ pub fn run_source(
         let mut ep = Episode::begun(kitchen, spec.task, crop, &obs, &cam.name);
         ep.goal_motion_px = goal_motion_px(kitchen, spec.task, &obs.calibration);
         let proposal = match source {
-            Source::Prior { kind, engine } => {
-                propose(*kind, *engine, &obs.rgb, crop, spec.contact_sigma, &mut rng)
-            }
+            Source::Prior {
+                kind,
+                engine,
+                travel,
+            } => propose(
+                *kind,
+                *engine,
+                &obs.rgb,
+                crop,
+                spec.contact_sigma,
+                *travel,
+                &mut rng,
+            ),
             Source::Fixed {
                 crop: from,
                 affordance,

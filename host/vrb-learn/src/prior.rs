@@ -2,9 +2,11 @@
 //! and the baselines of the paper's comparison (random; contact-only, the
 //! form of the heatmap baselines HAP and Hotspots; trajectory-only).
 
+use std::path::{Path, PathBuf};
+
 use image::RgbImage;
 use rand::Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use vrb_model::predict::{Engine, PixelBox, TrajectoryMode, predict};
 use vrb_robot::act::ImageAffordance;
 use vrb_robot::camera::Pixel;
@@ -55,6 +57,78 @@ pub const CONTACT_SIGMA: f64 = 0.03;
 pub const RANDOM_TRAVEL: f64 = 0.3;
 /// Waypoints in a proposal (the model's count).
 pub const WAYPOINTS: usize = 5;
+
+/// The length the model's trajectories are set to, as a fraction of the
+/// crop side, keeping their direction: the L2 head regresses toward the
+/// labels' mean, whose length shrinks where motions go several ways.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Travel(f64);
+
+/// Why a [`Travel`] cannot be had.
+#[derive(Debug, thiserror::Error)]
+pub enum TravelError {
+    /// The labels could not be read.
+    #[error(transparent)]
+    Labels(#[from] vrb_extract::ExtractError),
+    /// No crop with waypoints.
+    #[error("{}: no crop with waypoints to take a travel (trajectory length) from", .0.display())]
+    Empty(PathBuf),
+    /// Not a length a trajectory can have.
+    #[error("travel {0}: must be a fraction in (0, 2] of the crop side")]
+    Bad(f64),
+}
+
+impl Travel {
+    /// The longest accepted: twice the crop side.
+    pub const MAX: f64 = 2.0;
+
+    /// A fraction in (0, [`Travel::MAX`]].
+    pub fn new(fraction: f64) -> Result<Self, TravelError> {
+        if fraction.is_finite() && fraction > 0.0 && fraction <= Self::MAX {
+            Ok(Self(fraction))
+        } else {
+            Err(TravelError::Bad(fraction))
+        }
+    }
+
+    /// The median length of the labels in `dir` (the human videos a model
+    /// learned from, never the robot's scene).
+    pub fn from_labels(dir: &Path) -> Result<Self, TravelError> {
+        let labels = vrb_extract::labels::Labels::read(dir)?;
+        let m = labels
+            .median_travel()
+            .ok_or_else(|| TravelError::Empty(dir.to_path_buf()))?;
+        Self::new(m).map_err(|_| TravelError::Empty(dir.to_path_buf()))
+    }
+
+    /// The fraction of the crop side.
+    pub fn fraction(self) -> f64 {
+        self.0
+    }
+
+    /// `predicted` for none, else the fraction (exact, for comparing).
+    pub fn name(t: Option<Travel>) -> String {
+        t.map_or_else(|| "predicted".into(), |t| t.0.to_string())
+    }
+
+    /// Scales `w` about its first point so its last lies this fraction of
+    /// `side` from it; a motion of no length has no direction and stays.
+    pub fn apply(self, w: &mut [Pixel], side: f64) {
+        let (Some(f), Some(l)) = (w.first().copied(), w.last().copied()) else {
+            return;
+        };
+        let len = ((l.u - f.u).powi(2) + (l.v - f.v).powi(2)).sqrt();
+        if len < 1e-9 {
+            return;
+        }
+        let k = self.0 * side / len;
+        for p in w.iter_mut() {
+            p.u = f.u + (p.u - f.u) * k;
+            p.v = f.v + (p.v - f.v) * k;
+        }
+    }
+}
 
 /// A standard normal sample.
 pub fn gaussian(rng: &mut impl Rng) -> f64 {
@@ -116,13 +190,15 @@ pub fn sample_mode<'a>(
 /// Proposes an affordance for the crop `b` of `rgb` (image pixels).
 /// `engine` is needed by every prior but `Random`; VRB's contacts are
 /// sampled around the model's means with `sigma` x the crop side
-/// ([`CONTACT_SIGMA`] in collection; 0 gives the means).
+/// ([`CONTACT_SIGMA`] in collection; 0 gives the means). With `travel`,
+/// the model's trajectories (every prior that uses them) take its length.
 pub fn propose(
     kind: PriorKind,
     engine: Option<&Engine>,
     rgb: &RgbImage,
     b: PixelBox,
     sigma: f64,
+    travel: Option<Travel>,
     rng: &mut impl Rng,
 ) -> Result<ImageAffordance, String> {
     let side = b.w.min(b.h) as f64;
@@ -142,9 +218,13 @@ pub fn propose(
                 })
                 .collect()
         };
+        let mut waypoints = px(waypoints);
+        if let Some(t) = travel {
+            t.apply(&mut waypoints, side);
+        }
         Ok(ImageAffordance {
             contacts: px(&p.contacts),
-            waypoints: px(waypoints),
+            waypoints,
         })
     };
     Ok(match kind {
@@ -219,7 +299,16 @@ mod tests {
         };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         for _ in 0..50 {
-            let a = propose(PriorKind::Random, None, &img, b, CONTACT_SIGMA, &mut rng).unwrap();
+            let a = propose(
+                PriorKind::Random,
+                None,
+                &img,
+                b,
+                CONTACT_SIGMA,
+                None,
+                &mut rng,
+            )
+            .unwrap();
             assert_eq!(a.contacts.len(), 5);
             assert_eq!(a.waypoints.len(), WAYPOINTS);
             for c in &a.contacts {
@@ -229,7 +318,7 @@ mod tests {
             let len = ((l.u - f.u).powi(2) + (l.v - f.v).powi(2)).sqrt();
             assert!((len - RANDOM_TRAVEL * 50.0).abs() < 1e-9);
         }
-        let e = propose(PriorKind::Vrb, None, &img, b, CONTACT_SIGMA, &mut rng).unwrap_err();
+        let e = propose(PriorKind::Vrb, None, &img, b, CONTACT_SIGMA, None, &mut rng).unwrap_err();
         assert!(e.contains("--model"));
     }
 
@@ -263,5 +352,72 @@ mod tests {
         let b = a.clone();
         assert!(sample_mode(&modes[..1], &mut a).is_none());
         assert_eq!(a, b);
+    }
+
+    fn length(w: &[Pixel]) -> f64 {
+        let (f, l) = (w[0], w[w.len() - 1]);
+        ((l.u - f.u).powi(2) + (l.v - f.v).powi(2)).sqrt()
+    }
+
+    #[test]
+    fn a_travel_sets_the_length_and_keeps_the_start_and_direction() {
+        let mut w = line(Pixel { u: 10.0, v: 20.0 }, (0.6, 0.8), 5.0);
+        Travel::new(0.25).unwrap().apply(&mut w, 80.0);
+        assert_eq!((w[0].u, w[0].v), (10.0, 20.0));
+        assert!((length(&w) - 20.0).abs() < 1e-9, "{}", length(&w));
+        let (du, dv) = (w[WAYPOINTS - 1].u - 10.0, w[WAYPOINTS - 1].v - 20.0);
+        assert!((du / 20.0 - 0.6).abs() < 1e-9 && (dv / 20.0 - 0.8).abs() < 1e-9);
+        // The middle waypoints scale with it (a straight line stays evenly spaced).
+        assert!((w[2].u - 10.0 - du / 2.0).abs() < 1e-9);
+        let mut still = vec![Pixel { u: 3.0, v: 4.0 }; WAYPOINTS];
+        Travel::new(0.25).unwrap().apply(&mut still, 80.0);
+        assert!(still.iter().all(|p| (p.u, p.v) == (3.0, 4.0)));
+    }
+
+    #[test]
+    fn travels_outside_the_crop_range_and_missing_labels_are_refused_by_name() {
+        for bad in [0.0, -0.1, 2.5, f64::NAN, f64::INFINITY] {
+            let e = Travel::new(bad).unwrap_err().to_string();
+            assert!(e.contains("(0, 2]"), "{e}");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let e = Travel::from_labels(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("labels.jsonl"), "{e}");
+        std::fs::write(dir.path().join("labels.jsonl"), "").unwrap();
+        let e = Travel::from_labels(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("no crop with waypoints"), "{e}");
+    }
+
+    #[test]
+    fn the_model_priors_trajectories_take_the_travel_and_random_keeps_its_own() {
+        let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let engine = Engine::open(&root.join("fixtures/models/tiny/model.vrbq")).unwrap();
+        let img = RgbImage::from_fn(200, 160, |x, y| image::Rgb([x as u8, y as u8, 90]));
+        let b = PixelBox {
+            x: 20,
+            y: 10,
+            w: 120,
+            h: 120,
+        };
+        let t = Travel::new(0.2).unwrap();
+        for kind in PriorKind::ALL {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+            let a = propose(
+                kind,
+                Some(&engine),
+                &img,
+                b,
+                CONTACT_SIGMA,
+                Some(t),
+                &mut rng,
+            )
+            .unwrap();
+            let want = if kind == PriorKind::Random {
+                RANDOM_TRAVEL * 120.0
+            } else {
+                0.2 * 120.0
+            };
+            assert!((length(&a.waypoints) - want).abs() < 1e-3, "{kind:?}");
+        }
     }
 }

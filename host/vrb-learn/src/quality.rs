@@ -158,7 +158,7 @@ pub fn affordance_quality(
             let Some(crop) = crop else { continue };
             q.in_view += 1;
             let mut rng = ChaCha8Rng::seed_from_u64(trial ^ 0xaffd);
-            let a = propose(kind, engine, &rgb, crop, 0.0, &mut rng).map_err(WorldError)?;
+            let a = propose(kind, engine, &rgb, crop, 0.0, None, &mut rng).map_err(WorldError)?;
             for (k, c) in a.contacts.iter().enumerate() {
                 let (u, v) = (c.u.floor(), c.v.floor());
                 let inside =

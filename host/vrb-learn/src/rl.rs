@@ -108,6 +108,7 @@ fn action_space(
             &rgb,
             crop,
             CONTACT_SIGMA,
+            plan.target.travel,
             &mut rng,
         )
         .map_err(|e| CollectError::Bad {
