@@ -12,7 +12,7 @@ use serde_json::json;
 use vrb_can::bus::SocketBus;
 use vrb_can::link::{CanLink, Dynamics};
 use vrb_learn::episode::{EpisodeSpec, SimWorld, Source, run_source};
-use vrb_learn::prior::{PriorKind, Travel};
+use vrb_learn::prior::{PriorKind, Travel, set_length};
 use vrb_learn::report::{AttemptReport, RunReport};
 use vrb_model::predict::{Engine, PixelBox, Prediction, predict};
 use vrb_robot::act::{Choice, Chosen, Grasps, ImageAffordance, PlanSummary, choose_plan};
@@ -244,10 +244,10 @@ fn image_affordance(p: &Prediction) -> ImageAffordance {
     }
 }
 
-/// The prediction's waypoints at `t`'s length of its crop, their direction kept.
-fn with_travel(p: &mut Prediction, t: Travel) {
+/// The prediction's waypoints at travel `t` in its crop, their direction kept.
+fn with_travel(p: &mut Prediction, t: Travel, depth: &DepthImage, fx: f64) {
     let mut w = image_affordance(p).waypoints;
-    t.apply(&mut w, p.crop_box.w.min(p.crop_box.h) as f64);
+    set_length(&mut w, t.pixels_in(p.crop_box, depth, fx));
     p.waypoints = w.iter().map(|q| [q.u as f32, q.v as f32]).collect();
 }
 
@@ -438,7 +438,7 @@ fn run_on_image(
         vrb_robot::lift::Rgbd::load(image, depth_path, calib_path)?;
     let mut pred = predict(engine, &rgb, a.r#box)?;
     if let Some(t) = a.travel.travel()? {
-        with_travel(&mut pred, t);
+        with_travel(&mut pred, t, &depth, calib.intrinsics.fx);
     }
     if let (false, LinkSpec::Serial(ep)) = (a.dry_run, &spec) {
         needs_panda(a, "the firmware drives a Panda (vrb_core::kin::panda)")?;

@@ -655,7 +655,7 @@ fn median_label_travel(labels: &std::path::Path) -> f64 {
 }
 
 #[test]
-fn run_sets_the_trajectory_to_the_labels_length_when_asked() {
+fn run_sets_the_trajectory_to_the_labels_travel_in_metres_at_the_objects_depth() {
     let base = tempfile::tempdir().unwrap();
     let labels = base.path().join("labels");
     ok(vrb_host()
@@ -665,35 +665,59 @@ fn run_sets_the_trajectory_to_the_labels_length_when_asked() {
         .arg(&labels)
         .output()
         .unwrap());
-    let want = median_label_travel(&labels);
-    let travel = |extra: &[&std::ffi::OsStr]| {
-        let o = ok(vrb_host()
-            .args(["run", "--task", "kettle", "--dry-run", "--json", "--model"])
-            .arg(tiny_model())
-            .args(extra)
-            .output()
-            .unwrap());
-        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-        let a = &v["attempts"][0];
-        let w = a["waypoints"].as_array().unwrap();
-        let p = |i: usize, k: usize| w[i][k].as_f64().unwrap();
-        let b = a["crop_box"].as_array().unwrap();
-        let side = b[2].as_f64().unwrap().min(b[3].as_f64().unwrap());
-        (p(4, 0) - p(0, 0)).hypot(p(4, 1) - p(0, 1)) / side
-    };
-    let flag = std::ffi::OsStr::new("--travel-from");
-    let set = travel(&[flag, labels.as_os_str()]);
-    assert!((set - want).abs() < 1e-4, "{set} vs the labels' {want}");
-    let predicted = travel(&[]);
-    assert!((predicted - want).abs() > 1e-3, "{predicted} {want}");
-    let o = vrb_host()
-        .args(["run", "--task", "kettle", "--dry-run", "--model"])
-        .arg(tiny_model())
-        .arg(flag)
-        .arg(base.path().join("nowhere"))
+    let travel = median_label_travel(&labels);
+    let f = |n: &str| base.path().join(n);
+    let (rgb, depth, calib) = (f("rgb.png"), f("depth.png"), f("calib.json"));
+    let o = ok(vrb_host()
+        .args([
+            "sim", "render", "--task", "light", "--camera", "left", "--json", "--out",
+        ])
+        .arg(&rgb)
+        .arg("--depth")
+        .arg(&depth)
+        .arg("--calib")
+        .arg(&calib)
         .output()
-        .unwrap();
-    refused(&o, &["--travel-from", "nowhere/labels.jsonl"]);
+        .unwrap());
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let b: Vec<u32> = r["object_box"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap() as u32)
+        .collect();
+    // The object's depth: the upper median of valid depth over the box's central half.
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&calib).unwrap()).unwrap();
+    let unit = c["depth_unit_m"].as_f64().unwrap();
+    let fx = c["intrinsics"]["fx"].as_f64().unwrap();
+    let d = image::open(&depth).unwrap().into_luma16();
+    let (x0, y0) = (b[0] + b[2] / 4, b[1] + b[3] / 4);
+    let mut z: Vec<f64> = (y0..y0 + b[3] / 2)
+        .flat_map(|y| (x0..x0 + b[2] / 2).map(move |x| (x, y)))
+        .map(|(x, y)| d.get_pixel(x, y).0[0] as f64 * unit)
+        .filter(|z| *z > 0.0)
+        .collect();
+    z.sort_by(f64::total_cmp);
+    let want = travel * 0.575 * fx / z[z.len() / 2];
+    let task_box = format!("{},{},{},{}", b[0], b[1], b[2], b[3]);
+    let files = (rgb.as_path(), depth.as_path(), calib.as_path());
+    let waypoints_px = |extra: &[&str]| {
+        let mut args = vec!["--dry-run", "--json", "--box", task_box.as_str()];
+        args.extend(extra);
+        let o = ok(run_on_files(files, &args));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let w = v["waypoints"].as_array().unwrap().clone();
+        let p = |i: usize, k: usize| w[i][k].as_f64().unwrap();
+        (p(4, 0) - p(0, 0)).hypot(p(4, 1) - p(0, 1))
+    };
+    let labels_arg = labels.to_str().unwrap();
+    let set = waypoints_px(&["--travel-from", labels_arg]);
+    assert!((set - want).abs() < 1e-2, "{set} px vs {want} px");
+    let predicted = waypoints_px(&[]);
+    assert!((predicted - want).abs() > 0.1, "{predicted} {want}");
+    let o = run_on_files(files, &["--dry-run", "--travel-from", "/nowhere"]);
+    refused(&o, &["--travel-from", "/nowhere/labels.jsonl"]);
 }
 
 /// `vrb-host run` on a saved image, depth and calibration, then `extra`.

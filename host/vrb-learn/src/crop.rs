@@ -64,6 +64,18 @@ pub fn square_crop(b: [u32; 4], image: (u32, u32)) -> PixelBox {
 /// about the box's centre; the squared box where no depth is valid there.
 pub fn metric_crop(b: [u32; 4], depth: &DepthImage, fx: f64) -> PixelBox {
     let image = (depth.width, depth.height);
+    match object_depth(b, depth) {
+        Some(z) => {
+            let side = (TRAINING_CROP_SPAN_M * fx / z as f64).round();
+            square_about(centre(b), side.clamp(0.0, u32::MAX as f64) as u32, image)
+        }
+        None => square_crop(b, image),
+    }
+}
+
+/// The object's depth: the median valid depth over the box's central
+/// half, metres; none where no depth there is valid.
+pub fn object_depth(b: [u32; 4], depth: &DepthImage) -> Option<f32> {
     let (x0, y0) = (b[0] + b[2] / 4, b[1] + b[3] / 4);
     let (x1, y1) = (
         (x0 + b[2] / 2).min(depth.width),
@@ -71,16 +83,16 @@ pub fn metric_crop(b: [u32; 4], depth: &DepthImage, fx: f64) -> PixelBox {
     );
     let mut z: Vec<f32> = (y0..y1)
         .flat_map(|y| (x0..x1).map(move |x| (x, y)))
-        .map(|(x, y)| depth.metres[(y * depth.width + x) as usize])
+        .filter_map(|(x, y)| depth.metres.get((y * depth.width + x) as usize).copied())
         .filter(|z| z.is_finite() && *z > 0.0)
         .collect();
-    match median(&mut z) {
-        Some(z) => {
-            let side = (TRAINING_CROP_SPAN_M * fx / z as f64).round();
-            square_about(centre(b), side.clamp(0.0, u32::MAX as f64) as u32, image)
-        }
-        None => square_crop(b, image),
-    }
+    median(&mut z)
+}
+
+/// Image pixels per metre at the depth of box `b`'s object (focal length
+/// `fx` over [`object_depth`]).
+pub fn pixels_per_metre(b: [u32; 4], depth: &DepthImage, fx: f64) -> Option<f64> {
+    object_depth(b, depth).map(|z| fx / z as f64)
 }
 
 /// The crop `rule` makes of the detector's box `b` in observation `obs`.
@@ -170,6 +182,32 @@ mod tests {
         // 0.575 m at 1.15 m through a 460 px focal length: 230 px.
         assert_eq!((c.w, c.h), (230, 230));
         assert!(c.x <= 300 && c.x + c.w >= 350 && c.y == 0);
+    }
+
+    #[test]
+    fn pixels_per_metre_are_the_focal_length_over_the_central_halfs_median_depth() {
+        let (w, h) = (100u32, 80u32);
+        // 2 m everywhere but the box's central half, which is 1 m with a hole.
+        let mut metres = vec![2.0f32; (w * h) as usize];
+        for y in 30..40 {
+            for x in 25..45 {
+                metres[(y * w + x) as usize] = if x == 30 { 0.0 } else { 1.0 };
+            }
+        }
+        let depth = DepthImage {
+            width: w,
+            height: h,
+            metres,
+        };
+        let b = [15, 25, 40, 20];
+        assert_eq!(object_depth(b, &depth), Some(1.0));
+        assert_eq!(pixels_per_metre(b, &depth, 460.0), Some(460.0));
+        let none = DepthImage {
+            width: w,
+            height: h,
+            metres: vec![0.0; (w * h) as usize],
+        };
+        assert_eq!(pixels_per_metre(b, &none, 460.0), None);
     }
 
     #[test]

@@ -168,10 +168,22 @@ impl SimWorld {
         seed: u64,
         at_goal: bool,
     ) -> Result<(RgbImage, Option<PixelBox>), WorldError> {
+        let (o, crop) = self.observe_view(task, scene, seed, at_goal)?;
+        Ok((o.rgb, crop))
+    }
+
+    /// [`SimWorld::view`] with the whole observation (depth, calibration).
+    pub fn observe_view(
+        &mut self,
+        task: Task,
+        scene: SceneId,
+        seed: u64,
+        at_goal: bool,
+    ) -> Result<(Observation, Option<PixelBox>), WorldError> {
         let cam = self.camera_for(task)?;
         let o = self.with_kitchen(|w, k| w.capture(k, &cam, task, scene, seed, at_goal))?;
         let crop = o.object_box.map(|b| detector_crop(self.crop, b, &o));
-        Ok((o.rgb, crop))
+        Ok((o, crop))
     }
 
     /// `f` with the kitchen lent out of the world (the renderers and the
@@ -357,15 +369,12 @@ pub fn run_source(
                 kind,
                 engine,
                 travel,
-            } => propose(
-                *kind,
-                *engine,
-                &obs.rgb,
-                crop,
-                spec.contact_sigma,
-                *travel,
-                &mut rng,
-            ),
+            } => {
+                let fx = obs.calibration.intrinsics.fx;
+                let len = travel.map(|t| t.pixels_in(crop, &obs.depth, fx));
+                let sigma = spec.contact_sigma;
+                propose(*kind, *engine, &obs.rgb, crop, sigma, len, &mut rng)
+            }
             Source::Fixed {
                 crop: from,
                 affordance,

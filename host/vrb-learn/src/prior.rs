@@ -9,7 +9,9 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 use vrb_model::predict::{Engine, PixelBox, TrajectoryMode, predict};
 use vrb_robot::act::ImageAffordance;
-use vrb_robot::camera::Pixel;
+use vrb_robot::camera::{DepthImage, Pixel};
+
+use crate::crop::{TRAINING_CROP_SPAN_M, pixels_per_metre};
 
 /// Which prior.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
@@ -58,9 +60,11 @@ pub const RANDOM_TRAVEL: f64 = 0.3;
 /// Waypoints in a proposal (the model's count).
 pub const WAYPOINTS: usize = 5;
 
-/// The length the model's trajectories are set to, as a fraction of the
-/// crop side, keeping their direction: the L2 head regresses toward the
-/// labels' mean, whose length shrinks where motions go several ways.
+/// The length the model's trajectories are set to, keeping their
+/// direction: a fraction of a training crop's side, which spans
+/// [`TRAINING_CROP_SPAN_M`] at the contact, so set in metres at the
+/// object's depth. The L2 head regresses toward the labels' mean, whose
+/// length shrinks where motions go several ways.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(transparent)]
 pub struct Travel(f64);
@@ -107,26 +111,43 @@ impl Travel {
         self.0
     }
 
+    /// [`Travel::pixels`] for crop `c` of a view with `depth` through
+    /// focal length `fx`, the object's depth read over the crop's central half.
+    pub fn pixels_in(self, c: PixelBox, depth: &DepthImage, fx: f64) -> f64 {
+        let k = pixels_per_metre([c.x, c.y, c.w, c.h], depth, fx);
+        self.pixels(k, c.w.min(c.h) as f64)
+    }
+
     /// `predicted` for none, else the fraction (exact, for comparing).
     pub fn name(t: Option<Travel>) -> String {
         t.map_or_else(|| "predicted".into(), |t| t.0.to_string())
     }
 
-    /// Scales `w` about its first point so its last lies this fraction of
-    /// `side` from it; a motion of no length has no direction and stays.
-    pub fn apply(self, w: &mut [Pixel], side: f64) {
-        let (Some(f), Some(l)) = (w.first().copied(), w.last().copied()) else {
-            return;
-        };
-        let len = ((l.u - f.u).powi(2) + (l.v - f.v).powi(2)).sqrt();
-        if len < 1e-9 {
-            return;
+    /// The length in image pixels: this fraction of
+    /// [`TRAINING_CROP_SPAN_M`] at `px_per_m` (the object's depth), or of
+    /// the crop's `side` where no depth is valid.
+    pub fn pixels(self, px_per_m: Option<f64>, side: f64) -> f64 {
+        match px_per_m {
+            Some(k) if k.is_finite() && k > 0.0 => self.0 * TRAINING_CROP_SPAN_M * k,
+            _ => self.0 * side,
         }
-        let k = self.0 * side / len;
-        for p in w.iter_mut() {
-            p.u = f.u + (p.u - f.u) * k;
-            p.v = f.v + (p.v - f.v) * k;
-        }
+    }
+}
+
+/// Scales `w` about its first point so its last lies `len` pixels from
+/// it; a motion of no length has no direction and stays.
+pub fn set_length(w: &mut [Pixel], len: f64) {
+    let (Some(f), Some(l)) = (w.first().copied(), w.last().copied()) else {
+        return;
+    };
+    let now = ((l.u - f.u).powi(2) + (l.v - f.v).powi(2)).sqrt();
+    if now < 1e-9 {
+        return;
+    }
+    let k = len / now;
+    for p in w.iter_mut() {
+        p.u = f.u + (p.u - f.u) * k;
+        p.v = f.v + (p.v - f.v) * k;
     }
 }
 
@@ -190,15 +211,17 @@ pub fn sample_mode<'a>(
 /// Proposes an affordance for the crop `b` of `rgb` (image pixels).
 /// `engine` is needed by every prior but `Random`; VRB's contacts are
 /// sampled around the model's means with `sigma` x the crop side
-/// ([`CONTACT_SIGMA`] in collection; 0 gives the means). With `travel`,
-/// the model's trajectories (every prior that uses them) take its length.
+/// ([`CONTACT_SIGMA`] in collection; 0 gives the means). With
+/// `travel_px` ([`Travel::pixels`]) every prior's trajectory takes that
+/// length (the random one's too, so the priors differ in where and which
+/// way, not how far).
 pub fn propose(
     kind: PriorKind,
     engine: Option<&Engine>,
     rgb: &RgbImage,
     b: PixelBox,
     sigma: f64,
-    travel: Option<Travel>,
+    travel_px: Option<f64>,
     rng: &mut impl Rng,
 ) -> Result<ImageAffordance, String> {
     let side = b.w.min(b.h) as f64;
@@ -219,8 +242,8 @@ pub fn propose(
                 .collect()
         };
         let mut waypoints = px(waypoints);
-        if let Some(t) = travel {
-            t.apply(&mut waypoints, side);
+        if let Some(len) = travel_px {
+            set_length(&mut waypoints, len);
         }
         Ok(ImageAffordance {
             contacts: px(&p.contacts),
@@ -238,7 +261,8 @@ pub fn propose(
         }
         PriorKind::Random => {
             let contacts: Vec<Pixel> = (0..5).map(|_| uniform_in(rng, b)).collect();
-            let waypoints = line(mean(&contacts), random_dir(rng), RANDOM_TRAVEL * side);
+            let len = travel_px.unwrap_or(RANDOM_TRAVEL * side);
+            let waypoints = line(mean(&contacts), random_dir(rng), len);
             ImageAffordance {
                 contacts,
                 waypoints,
@@ -360,9 +384,9 @@ mod tests {
     }
 
     #[test]
-    fn a_travel_sets_the_length_and_keeps_the_start_and_direction() {
+    fn a_set_length_keeps_the_start_and_direction() {
         let mut w = line(Pixel { u: 10.0, v: 20.0 }, (0.6, 0.8), 5.0);
-        Travel::new(0.25).unwrap().apply(&mut w, 80.0);
+        set_length(&mut w, 20.0);
         assert_eq!((w[0].u, w[0].v), (10.0, 20.0));
         assert!((length(&w) - 20.0).abs() < 1e-9, "{}", length(&w));
         let (du, dv) = (w[WAYPOINTS - 1].u - 10.0, w[WAYPOINTS - 1].v - 20.0);
@@ -370,8 +394,19 @@ mod tests {
         // The middle waypoints scale with it (a straight line stays evenly spaced).
         assert!((w[2].u - 10.0 - du / 2.0).abs() < 1e-9);
         let mut still = vec![Pixel { u: 3.0, v: 4.0 }; WAYPOINTS];
-        Travel::new(0.25).unwrap().apply(&mut still, 80.0);
+        set_length(&mut still, 20.0);
         assert!(still.iter().all(|p| (p.u, p.v) == (3.0, 4.0)));
+    }
+
+    #[test]
+    fn a_travel_is_metres_at_the_objects_depth_or_else_the_crop_side() {
+        let t = Travel::new(0.2).unwrap();
+        // 0.2 of the training crop's span, at 300 px per metre.
+        let want = 0.2 * TRAINING_CROP_SPAN_M * 300.0;
+        assert!((t.pixels(Some(300.0), 80.0) - want).abs() < 1e-9);
+        for no_depth in [None, Some(0.0), Some(f64::NAN)] {
+            assert_eq!(t.pixels(no_depth, 80.0), 0.2 * 80.0);
+        }
     }
 
     #[test]
@@ -389,7 +424,7 @@ mod tests {
     }
 
     #[test]
-    fn the_model_priors_trajectories_take_the_travel_and_random_keeps_its_own() {
+    fn every_priors_trajectory_takes_the_travel() {
         let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
         let engine = Engine::open(&root.join("fixtures/models/tiny/model.vrbq")).unwrap();
         let img = RgbImage::from_fn(200, 160, |x, y| image::Rgb([x as u8, y as u8, 90]));
@@ -408,16 +443,14 @@ mod tests {
                 &img,
                 b,
                 CONTACT_SIGMA,
-                Some(t),
+                Some(t.pixels(None, 120.0)),
                 &mut rng,
             )
             .unwrap();
-            let want = if kind == PriorKind::Random {
-                RANDOM_TRAVEL * 120.0
-            } else {
-                0.2 * 120.0
-            };
-            assert!((length(&a.waypoints) - want).abs() < 1e-3, "{kind:?}");
+            assert!(
+                (length(&a.waypoints) - 0.2 * 120.0).abs() < 1e-3,
+                "{kind:?}"
+            );
         }
     }
 }

@@ -93,7 +93,8 @@ fn action_space(
             why: e.to_string(),
         });
     }
-    let (rgb, base) = world.view(plan.target.task, plan.target.scene, plan.target.seed, false)?;
+    let t = &plan.target;
+    let (obs, base) = world.observe_view(t.task, t.scene, t.seed, false)?;
     let base = base.ok_or_else(|| CollectError::Bad {
         path: dir.to_path_buf(),
         why: format!("the {} is not in view", plan.target.task.name()),
@@ -105,10 +106,11 @@ fn action_space(
         let a = propose(
             plan.target.prior,
             plan.target.engine,
-            &rgb,
+            &obs.rgb,
             crop,
             CONTACT_SIGMA,
-            plan.target.travel,
+            t.travel
+                .map(|v| v.pixels_in(crop, &obs.depth, obs.calibration.intrinsics.fx)),
             &mut rng,
         )
         .map_err(|e| CollectError::Bad {
