@@ -1,5 +1,6 @@
 //! The binary as a user runs it.
 
+use std::path::PathBuf;
 use std::process::Command;
 
 /// Asserts the command succeeded, showing its stderr otherwise.
@@ -261,6 +262,19 @@ fn sample_args() -> Vec<String> {
     ]
 }
 
+/// The sample videos' labels, extracted into `dir/labels`.
+fn extract_sample_labels(dir: &std::path::Path) -> PathBuf {
+    let labels = dir.join("labels");
+    ok(vrb_host()
+        .arg("extract")
+        .args(sample_args())
+        .arg("--out")
+        .arg(&labels)
+        .output()
+        .unwrap());
+    labels
+}
+
 #[test]
 fn extract_then_score_and_bench_print_the_documented_keys() {
     let out_guard = tempfile::tempdir().unwrap();
@@ -359,14 +373,7 @@ fn extract_then_score_and_bench_print_the_documented_keys() {
 fn train_then_quantize_a_tiny_model_on_the_sample_labels() {
     let base_guard = tempfile::tempdir().unwrap();
     let base = base_guard.path().join("base");
-    let labels = base.join("labels");
-    ok(vrb_host()
-        .arg("extract")
-        .args(sample_args())
-        .arg("--out")
-        .arg(&labels)
-        .output()
-        .unwrap());
+    let labels = extract_sample_labels(&base);
     let run = base.join("run");
     let t = ok(vrb_host()
         .args([
@@ -637,6 +644,32 @@ fn run_in_the_simulator_plans_executes_and_reports() {
     assert_eq!(a["contacts"].as_array().unwrap().len(), 5);
 }
 
+/// What `run` sees in the simulator, saved in `dir`: the light through the
+/// left rig camera, the arm at its observation posture (drawn, out of
+/// view); the rgb, depth and calibration files and the object's box.
+fn render_light(dir: &std::path::Path) -> ((PathBuf, PathBuf, PathBuf), [u32; 4]) {
+    let (rgb, depth, calib) = (
+        dir.join("rgb.png"),
+        dir.join("depth.png"),
+        dir.join("calib.json"),
+    );
+    let o = ok(vrb_host()
+        .args([
+            "sim", "render", "--task", "light", "--camera", "left", "--json", "--out",
+        ])
+        .arg(&rgb)
+        .arg("--depth")
+        .arg(&depth)
+        .arg("--calib")
+        .arg(&calib)
+        .output()
+        .unwrap());
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let b = &r["object_box"];
+    let side = |i: usize| b[i].as_u64().unwrap() as u32;
+    ((rgb, depth, calib), [side(0), side(1), side(2), side(3)])
+}
+
 /// The upper median of every crop's first-to-last waypoint over its side.
 fn median_label_travel(labels: &std::path::Path) -> f64 {
     let text = std::fs::read_to_string(labels.join("labels.jsonl")).unwrap();
@@ -657,35 +690,9 @@ fn median_label_travel(labels: &std::path::Path) -> f64 {
 #[test]
 fn run_sets_the_trajectory_to_the_labels_travel_in_metres_at_the_objects_depth() {
     let base = tempfile::tempdir().unwrap();
-    let labels = base.path().join("labels");
-    ok(vrb_host()
-        .arg("extract")
-        .args(sample_args())
-        .arg("--out")
-        .arg(&labels)
-        .output()
-        .unwrap());
+    let labels = extract_sample_labels(base.path());
     let travel = median_label_travel(&labels);
-    let f = |n: &str| base.path().join(n);
-    let (rgb, depth, calib) = (f("rgb.png"), f("depth.png"), f("calib.json"));
-    let o = ok(vrb_host()
-        .args([
-            "sim", "render", "--task", "light", "--camera", "left", "--json", "--out",
-        ])
-        .arg(&rgb)
-        .arg("--depth")
-        .arg(&depth)
-        .arg("--calib")
-        .arg(&calib)
-        .output()
-        .unwrap());
-    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let b: Vec<u32> = r["object_box"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_u64().unwrap() as u32)
-        .collect();
+    let ((rgb, depth, calib), b) = render_light(base.path());
     // The object's depth: the upper median of valid depth over the box's central half.
     let c: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&calib).unwrap()).unwrap();
@@ -700,7 +707,7 @@ fn run_sets_the_trajectory_to_the_labels_travel_in_metres_at_the_objects_depth()
         .collect();
     z.sort_by(f64::total_cmp);
     let want = travel * 0.575 * fx / z[z.len() / 2];
-    let task_box = format!("{},{},{},{}", b[0], b[1], b[2], b[3]);
+    let task_box = b.map(|v| v.to_string()).join(",");
     let files = (rgb.as_path(), depth.as_path(), calib.as_path());
     let waypoints_px = |extra: &[&str]| {
         let mut args = vec!["--dry-run", "--json", "--box", task_box.as_str()];
@@ -744,33 +751,8 @@ fn run_on_files(
 #[test]
 fn run_plans_from_a_saved_image_depth_and_calibration() {
     let dir_guard = tempfile::tempdir().unwrap();
-    let dir = dir_guard.path().to_path_buf();
-    let (rgb, depth, calib) = (
-        dir.join("rgb.png"),
-        dir.join("depth.png"),
-        dir.join("calib.json"),
-    );
-    // What `run` sees in the simulator: a rig camera, the arm at its
-    // observation posture (drawn, out of view).
-    let o = ok(vrb_host()
-        .args([
-            "sim", "render", "--task", "light", "--camera", "left", "--json", "--out",
-        ])
-        .arg(&rgb)
-        .arg("--depth")
-        .arg(&depth)
-        .arg("--calib")
-        .arg(&calib)
-        .output()
-        .unwrap());
-    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let b: Vec<String> = r["object_box"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.to_string())
-        .collect();
-    let task_box = b.join(",");
+    let ((rgb, depth, calib), b) = render_light(dir_guard.path());
+    let task_box = b.map(|v| v.to_string()).join(",");
     let c: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&calib).unwrap()).unwrap();
     assert_eq!(c["version"], 1);
