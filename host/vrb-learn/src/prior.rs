@@ -424,6 +424,14 @@ mod tests {
     }
 
     #[test]
+    fn the_reversal_models_labels_give_its_documented_travel() {
+        let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let dir = root.join("fixtures/models/tiny-reversal");
+        let t = Travel::from_labels(&dir).unwrap().fraction();
+        assert!((t - 0.2245).abs() < 5e-5, "{t}");
+    }
+
+    #[test]
     fn every_priors_trajectory_takes_the_travel() {
         let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
         let engine = Engine::open(&root.join("fixtures/models/tiny/model.vrbq")).unwrap();
