@@ -9,7 +9,7 @@ use clap::{Args, Subcommand};
 use indicatif::ProgressBar;
 use vrb_extract::shard::Shard;
 use vrb_learn::bench::Paradigm;
-use vrb_learn::collect::{CollectPlan, Target, collect, collect_shard};
+use vrb_learn::collect::{CollectPlan, Target, collect, collect_shard, model_id};
 use vrb_learn::crop::CropRule;
 use vrb_learn::dqn::DqnConfig;
 use vrb_learn::episode::SimWorld;
@@ -199,6 +199,7 @@ struct Setup {
     crop: CropRule,
     travel: Option<Travel>,
     engine: Option<Engine>,
+    model: Option<String>,
     world: SimWorld,
 }
 
@@ -220,6 +221,7 @@ fn setup(task: Task, prior: PriorKind, sim: &SimOpts) -> anyhow::Result<Setup> {
         crop: sim.crop.crop,
         travel: sim.travel.travel()?,
         engine: open_engine(sim.model.as_deref(), &[prior])?,
+        model: sim.model.as_deref().map(model_id).transpose()?,
         world: sim_world(sim)?,
     })
 }
@@ -238,6 +240,7 @@ impl Setup {
                 grasps: self.grasps,
                 crop: self.crop,
                 travel: self.travel,
+                model: self.model.clone(),
             },
             &mut self.world,
         )
@@ -537,6 +540,7 @@ pub fn bench_sim(a: BenchSimArgs) -> anyhow::Result<()> {
         grasps: a.sim.grasps,
         crop: a.sim.crop.crop,
         travel: a.sim.travel.travel()?,
+        model: a.sim.model.as_deref().map(model_id).transpose()?,
         features,
         tasks,
         priors,

@@ -108,6 +108,8 @@ pub struct SimBench<'a> {
     pub crop: CropRule,
     /// The model's trajectories' length (none: as predicted).
     pub travel: Option<Travel>,
+    /// The model's [`crate::collect::model_id`] for the collections' headers.
+    pub model: Option<String>,
 }
 
 /// How the single-shot episodes ended.
@@ -412,6 +414,7 @@ fn target<'a>(b: &SimBench<'a>, prior: PriorKind, task: Task) -> Target<'a> {
         grasps: b.grasps,
         crop: b.crop,
         travel: b.travel,
+        model: b.model.clone(),
     }
 }
 

@@ -3,9 +3,10 @@
 //!
 //! A collection is a folder:
 //! - `collection.json`: `{"version": 3, "task", "prior", "scene", "seed", "grasps", "crop"}`
-//!   (and `"paradigm"` with its settings for the exploration, goal-reaching
-//!   and action-space loops), fixed when the folder is made; resuming with
-//!   other settings is refused by field.
+//!   (and, when set, `"travel"`, the prior's `"model"`, and `"paradigm"`
+//!   with its settings for the exploration, goal-reaching and action-space
+//!   loops), fixed when the folder is made; resuming with other settings is
+//!   refused by field.
 //! - `episodes.jsonl`: one [`Record`] per line, `index` 0, 1, 2, ... in order.
 //! - `frames/NNNNNN_first.png` (what the prior saw, I_0) and
 //!   `frames/NNNNNN_last.png` (after the motion, O_k), written atomically
@@ -60,6 +61,11 @@ pub struct Header {
     /// (absent: as predicted).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub travel: Option<Travel>,
+    /// The model the prior ran, by [`model_id`] (absent for the random
+    /// prior, and in collections made before 2026-12-24, which are not
+    /// checked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
     /// The loop that made it and its settings (none: paradigm A's collection).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub paradigm: Option<String>,
@@ -227,6 +233,14 @@ pub fn open_shard(dir: &Path, header: &Header, shard: Shard) -> Result<Vec<Recor
                 });
             }
         }
+        if let (Some(a), Some(b)) = (&have.model, &header.model)
+            && a != b
+        {
+            return Err(CollectError::Bad {
+                path: hp,
+                why: format!("this collection has model `{a}`, not `{b}`: use another folder"),
+            });
+        }
         if have.seed != header.seed || have.version != header.version {
             return Err(CollectError::Bad {
                 path: hp,
@@ -368,6 +382,21 @@ pub struct Target<'a> {
     pub crop: CropRule,
     /// The model's trajectories' length (none: as predicted).
     pub travel: Option<Travel>,
+    /// The model's [`model_id`], recorded in the header of the priors
+    /// that use it.
+    pub model: Option<String>,
+}
+
+/// A model file's identity for a collection's header: its name and the
+/// CRC-32 of its bytes, so a folder is not resumed with another model.
+pub fn model_id(path: &Path) -> Result<String, CollectError> {
+    let bytes = std::fs::read(path).map_err(|e| io(path, e))?;
+    let name = path.file_name().map_or_else(
+        || path.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    let crc = vrb_core::model::load::CRC32.checksum(&bytes);
+    Ok(format!("{name} crc32 {crc:08x}"))
 }
 
 impl Target<'static> {
@@ -384,6 +413,7 @@ impl Target<'static> {
             grasps: Grasps::All,
             crop: CropRule::Box,
             travel: None,
+            model: None,
         }
     }
 }
@@ -405,6 +435,7 @@ impl Target<'_> {
             grasps: self.grasps,
             crop: self.crop,
             travel: self.travel,
+            model: self.model.clone().filter(|_| self.prior.needs_model()),
             paradigm,
         }
     }
@@ -548,6 +579,7 @@ mod tests {
             grasps: Grasps::All,
             crop: CropRule::Box,
             travel: None,
+            model: None,
             paradigm: None,
         }
     }
@@ -626,6 +658,39 @@ mod tests {
         open(&other, &h).unwrap();
         assert!(open(&other, &h).unwrap().is_empty());
         assert!(open(&other, &header()).is_err());
+    }
+
+    #[test]
+    fn a_collection_refuses_another_model_and_the_random_prior_records_none() {
+        let dir_guard = tempfile::tempdir().unwrap();
+        let a = dir_guard.path().join("a.vrbq");
+        std::fs::write(&a, b"one model").unwrap();
+        let b = dir_guard.path().join("b.vrbq");
+        std::fs::write(&b, b"another model").unwrap();
+        let (ia, ib) = (model_id(&a).unwrap(), model_id(&b).unwrap());
+        assert!(ia.starts_with("a.vrbq crc32 ") && ia != ib, "{ia} {ib}");
+        assert!(model_id(&dir_guard.path().join("none.vrbq")).is_err());
+        let vrb = |model: &str| Target {
+            model: Some(model.to_string()),
+            ..Target::new(Task::Light, PriorKind::Vrb, 7)
+        };
+        let dir = dir_guard.path().join("c");
+        open(&dir, &vrb(&ia).header(None)).unwrap();
+        let e = open(&dir, &vrb(&ib).header(None)).unwrap_err().to_string();
+        assert!(e.contains(&format!("model `{ia}`, not `{ib}`")), "{e}");
+        assert!(open(&dir, &vrb(&ia).header(None)).unwrap().is_empty());
+        // A header from before the field resumes with any model.
+        let mut old = vrb(&ia).header(None);
+        old.model = None;
+        let dir = dir_guard.path().join("old");
+        open(&dir, &old).unwrap();
+        open(&dir, &vrb(&ib).header(None)).unwrap();
+        // The random prior uses no model: its collections do not name one.
+        let random = Target {
+            model: Some(ia.clone()),
+            ..Target::new(Task::Light, PriorKind::Random, 7)
+        };
+        assert_eq!(random.header(None).model, None);
     }
 
     #[test]
