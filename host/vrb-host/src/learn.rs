@@ -138,9 +138,10 @@ pub struct SimOpts {
 /// `--travel-from`, on every command that acts on the model's trajectories.
 #[derive(Args, Clone)]
 pub struct TravelArg {
-    /// Set the model's trajectories to the median length of the labels in
-    /// this folder (the human videos it learned from), keeping their
-    /// direction; default: the length the model predicts.
+    /// Set every prior's trajectories, direction kept, to the median travel
+    /// of the labels in this folder (the human videos the model learned
+    /// from), in metres at the object's measured depth; default: the length
+    /// the model predicts (the random prior: 0.3 of the crop).
     #[arg(long = "travel-from", value_name = "LABELS")]
     pub travel_from: Option<PathBuf>,
 }

@@ -79,12 +79,12 @@ pub enum TravelError {
     #[error("{}: no crop with waypoints to take a travel (trajectory length) from", .0.display())]
     Empty(PathBuf),
     /// Not a length a trajectory can have.
-    #[error("travel {0}: must be a fraction in (0, 2] of the crop side")]
+    #[error("travel {0}: must be a fraction in (0, 2] of a training crop's side")]
     Bad(f64),
 }
 
 impl Travel {
-    /// The longest accepted: twice the crop side.
+    /// The longest accepted: twice a training crop's side.
     pub const MAX: f64 = 2.0;
 
     /// A fraction in (0, [`Travel::MAX`]].
@@ -96,7 +96,7 @@ impl Travel {
         }
     }
 
-    /// The median length of the labels in `dir` (the human videos a model
+    /// The median travel of the labels in `dir` (the human videos a model
     /// learned from, never the robot's scene).
     pub fn from_labels(dir: &Path) -> Result<Self, TravelError> {
         let labels = vrb_extract::labels::Labels::read(dir)?;
@@ -106,7 +106,7 @@ impl Travel {
         Self::new(m).map_err(|_| TravelError::Empty(dir.to_path_buf()))
     }
 
-    /// The fraction of the crop side.
+    /// The fraction of a training crop's side.
     pub fn fraction(self) -> f64 {
         self.0
     }
