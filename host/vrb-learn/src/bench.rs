@@ -200,7 +200,7 @@ pub struct SimTable {
     pub grasps: &'static str,
     /// The crop rule.
     pub crop: &'static str,
-    /// The model's trajectories' length, a fraction of the crop side
+    /// The trajectories' travel, a fraction of a training crop's side
     /// (absent: as predicted).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub travel: Option<Travel>,
@@ -567,7 +567,11 @@ impl SimTable {
             _ => format!("DQN, last quarter of {} episodes", self.episodes),
         };
         let travel = self.travel.map_or(String::new(), |t| {
-            format!(", trajectories {:.3} of the crop", t.fraction())
+            let m = t.fraction() * crate::crop::TRAINING_CROP_SPAN_M;
+            format!(
+                ", trajectories {:.3} of a training crop ({m:.3} m)",
+                t.fraction()
+            )
         });
         let mut s = format!(
             "| prior (ours, {} grasps, {} crops{travel}, {} scene) | {} |\n|---|{}\n",
@@ -708,7 +712,9 @@ mod tests {
         };
         let md = set.markdown();
         assert!(
-            md.contains("box crops, trajectories 0.225 of the crop, heldout scene"),
+            md.contains(
+                "box crops, trajectories 0.225 of a training crop (0.129 m), heldout scene"
+            ),
             "{md}"
         );
         let v = serde_json::to_value(&set).unwrap();

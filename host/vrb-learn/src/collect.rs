@@ -57,7 +57,7 @@ pub struct Header {
     /// older versions, which the version check then refuses by name).
     #[serde(default)]
     pub crop: CropRule,
-    /// The model's trajectories' length, a fraction of the crop side
+    /// The trajectories' travel, a fraction of a training crop's side
     /// (absent: as predicted).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub travel: Option<Travel>,
