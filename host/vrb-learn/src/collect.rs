@@ -187,6 +187,62 @@ pub fn open(dir: &Path, header: &Header) -> Result<Vec<Record>, CollectError> {
     open_shard(dir, header, Shard::ALL)
 }
 
+/// Refuses to resume a collection whose header `have` differs from
+/// `header` in any setting, naming the field.
+fn check_resume(hp: &Path, have: &Header, header: &Header) -> Result<(), CollectError> {
+    let none = String::from("none");
+    for (field, a, b) in [
+        ("task", &have.task, &header.task),
+        ("prior", &have.prior, &header.prior),
+        ("scene", &have.scene, &header.scene),
+        (
+            "grasps",
+            &have.grasps.name().to_string(),
+            &header.grasps.name().to_string(),
+        ),
+        (
+            "crop",
+            &have.crop.name().to_string(),
+            &header.crop.name().to_string(),
+        ),
+        (
+            "travel",
+            &Travel::name(have.travel),
+            &Travel::name(header.travel),
+        ),
+        (
+            "paradigm",
+            have.paradigm.as_ref().unwrap_or(&none),
+            header.paradigm.as_ref().unwrap_or(&none),
+        ),
+    ] {
+        if a != b {
+            return Err(CollectError::Bad {
+                path: hp.to_path_buf(),
+                why: format!("this collection has {field} `{a}`, not `{b}`: use another folder"),
+            });
+        }
+    }
+    if let (Some(a), Some(b)) = (&have.model, &header.model)
+        && a != b
+    {
+        return Err(CollectError::Bad {
+            path: hp.to_path_buf(),
+            why: format!("this collection has model `{a}`, not `{b}`: use another folder"),
+        });
+    }
+    if have.seed != header.seed || have.version != header.version {
+        return Err(CollectError::Bad {
+            path: hp.to_path_buf(),
+            why: format!(
+                "this collection has seed {} (version {}), not seed {} (version {})",
+                have.seed, have.version, header.seed, header.version
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// [`open`] for a shard's folder, whose lines hold the episodes
 /// `shard.index`, `shard.index + shard.count`, ...
 pub fn open_shard(dir: &Path, header: &Header, shard: Shard) -> Result<Vec<Record>, CollectError> {
@@ -198,58 +254,7 @@ pub fn open_shard(dir: &Path, header: &Header, shard: Shard) -> Result<Vec<Recor
             path: hp.clone(),
             why: e.to_string(),
         })?;
-        let none = String::from("none");
-        for (field, a, b) in [
-            ("task", &have.task, &header.task),
-            ("prior", &have.prior, &header.prior),
-            ("scene", &have.scene, &header.scene),
-            (
-                "grasps",
-                &have.grasps.name().to_string(),
-                &header.grasps.name().to_string(),
-            ),
-            (
-                "crop",
-                &have.crop.name().to_string(),
-                &header.crop.name().to_string(),
-            ),
-            (
-                "travel",
-                &Travel::name(have.travel),
-                &Travel::name(header.travel),
-            ),
-            (
-                "paradigm",
-                have.paradigm.as_ref().unwrap_or(&none),
-                header.paradigm.as_ref().unwrap_or(&none),
-            ),
-        ] {
-            if a != b {
-                return Err(CollectError::Bad {
-                    path: hp,
-                    why: format!(
-                        "this collection has {field} `{a}`, not `{b}`: use another folder"
-                    ),
-                });
-            }
-        }
-        if let (Some(a), Some(b)) = (&have.model, &header.model)
-            && a != b
-        {
-            return Err(CollectError::Bad {
-                path: hp,
-                why: format!("this collection has model `{a}`, not `{b}`: use another folder"),
-            });
-        }
-        if have.seed != header.seed || have.version != header.version {
-            return Err(CollectError::Bad {
-                path: hp,
-                why: format!(
-                    "this collection has seed {} (version {}), not seed {} (version {})",
-                    have.seed, have.version, header.seed, header.version
-                ),
-            });
-        }
+        check_resume(&hp, &have, header)?;
     } else {
         let text = serde_json::to_string_pretty(header).map_err(|e| io(&hp, e))?;
         vrb_durable::write_atomic(&hp, text.as_bytes()).map_err(|e| io(&hp, e))?;
