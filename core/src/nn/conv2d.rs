@@ -667,7 +667,13 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(24))]
+        // About 2 % of the drawn shapes tile (the rest are rejected), so the
+        // default 1,024 rejects ran out before 24 cases now and then.
+        #![proptest_config(ProptestConfig {
+            cases: 24,
+            max_global_rejects: 20_000,
+            ..ProptestConfig::default()
+        })]
         /// Stems whose packed weights outgrow the patch area (the paper's:
         /// 3 -> 64, 7x7 s2): the widened rows cut into tiles of columns.
         #[test]
