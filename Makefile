@@ -41,7 +41,7 @@ run: setup
 	$(CARGO) build --release -p vrb-host
 	./scripts/demo.sh
 	./target/release/vrb-host bench infer --weights $(TINY_DIR)/model.safetensors --blob $(TINY_DIR)/model.vrbq
-	./target/release/vrb-host run --model $(TINY_DIR)/model.vrbq --task microwave --attempts 3
+	./target/release/vrb-host run --model $(TINY_DIR)/model.vrbq --travel-from $(TINY_DIR) --task kettle --attempts 3
 
 run-quick: setup
 	$(CARGO) build --release -p vrb-host

@@ -3,7 +3,8 @@
 # synthesize egocentric human videos, extract affordance labels, train the
 # tiny network, quantize it to int8, then measure its contacts against the
 # handles' true regions in the MuJoCo kitchen's rig images, beside the
-# committed model's and random contacts'.
+# committed model's, and end with the committed model's single-shot table
+# against random contacts on the robot (held-out scene, N = 100).
 #
 #   scripts/demo.sh            # the default small data (see README for times)
 #   scripts/demo.sh --quick    # the committed trained model only
@@ -50,19 +51,26 @@ else
 fi
 
 COMMITTED=fixtures/models/tiny/model.vrbq
+TRAVEL=fixtures/models/tiny
 if [ "$mode" != --reproduce ]; then
     # A table of a few episodes per cell is decided by noise (the priors'
-    # intervals overlap far below N = 100): this ends instead with what
-    # separates the priors in minutes, the contacts against the handles'
-    # true regions in the kitchen's rig images, for the model made here and
-    # for the committed one. The simulation table at N0 = 100 (README, about
-    # 25 min per prior and grasp set) is `vrb-host bench sim ... --episodes 100`.
+    # intervals overlap far below N = 100): what separates the priors in
+    # minutes is the contacts against the handles' true regions in the
+    # kitchen's rig images, for the model made here and the committed one.
     if [ "$MODEL" != "$COMMITTED" ]; then
         step "this run's model in the kitchen, no robot: contacts on the handles (30 fresh trials per task)"
         "$BIN" bench affordance --model "$MODEL" --trials 30 --seed 1 --tasks "$TASKS"
     fi
     step "the committed model (trained on 2,000 videos of the other world) in the kitchen, no robot: contacts on the handles"
     "$BIN" bench affordance --model "$COMMITTED" --trials 30 --seed 1 --tasks "$TASKS"
+    [ "$mode" = --quick ] && exit 0
+    # The committed model's single-shot table where N = 100 separates the
+    # priors' intervals (the kettle: README's table, ~10 min on one core);
+    # TABLE_TASKS=light,microwave,kettle gives the README's whole row (~30 min).
+    TABLE_TASKS=${TABLE_TASKS:-kettle}
+    step "the committed model on the robot, held-out scene: 100 single shots per task and prior, VRB against random ($TABLE_TASKS)"
+    "$BIN" bench sim --paradigm knn --tasks "$TABLE_TASKS" --priors vrb,random --episodes 100 --k 10 \
+        --model "$COMMITTED" --travel-from "$TRAVEL" --out "$OUT/bench-committed"
     exit 0
 fi
 EPISODES=100; K=10; PRIORS=vrb,random,contact-only,trajectory-only
@@ -70,16 +78,14 @@ step "paradigm A in the kitchen: $EPISODES episodes per task and prior, k-NN top
 "$BIN" bench sim --paradigm knn --tasks "$TASKS" --priors "$PRIORS" --episodes "$EPISODES" --k "$K" \
     --model "$MODEL" --out "$OUT/bench-sim"
 
-if [ "$mode" = --reproduce ]; then
-    step "paradigm A, behaviour cloning (CVAE on the top 20, 10 samples)"
-    "$BIN" bench sim --paradigm bc --tasks "$TASKS" --priors "$PRIORS" --episodes "$EPISODES" \
+step "paradigm A, behaviour cloning (CVAE on the top 20, 10 samples)"
+"$BIN" bench sim --paradigm bc --tasks "$TASKS" --priors "$PRIORS" --episodes "$EPISODES" \
+    --model "$MODEL" --out "$OUT/bench-sim"
+for p in explore goal; do
+    step "paradigm $p: N0 = 50, Ns = 25, J = 2, K = 10, p = 0.35"
+    "$BIN" bench sim --paradigm "$p" --tasks "$TASKS" --priors "$PRIORS" --episodes 50 --k 10 \
         --model "$MODEL" --out "$OUT/bench-sim"
-    for p in explore goal; do
-        step "paradigm $p: N0 = 50, Ns = 25, J = 2, K = 10, p = 0.35"
-        "$BIN" bench sim --paradigm "$p" --tasks "$TASKS" --priors "$PRIORS" --episodes 50 --k 10 \
-            --model "$MODEL" --out "$OUT/bench-sim"
-    done
-    step "paradigm D: q = 2000 queries, 16 actions, DQN over 100 episodes"
-    "$BIN" bench sim --paradigm dqn --tasks "$TASKS" --priors "$PRIORS" --episodes 100 --queries 2000 \
-        --model "$MODEL" --out "$OUT/bench-sim"
-fi
+done
+step "paradigm D: q = 2000 queries, 16 actions, DQN over 100 episodes"
+"$BIN" bench sim --paradigm dqn --tasks "$TASKS" --priors "$PRIORS" --episodes 100 --queries 2000 \
+    --model "$MODEL" --out "$OUT/bench-sim"

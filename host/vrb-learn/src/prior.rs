@@ -424,9 +424,9 @@ mod tests {
     }
 
     #[test]
-    fn the_reversal_models_labels_give_its_documented_travel() {
+    fn the_committed_models_labels_give_its_documented_travel() {
         let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-        let dir = root.join("fixtures/models/tiny-reversal");
+        let dir = root.join("fixtures/models/tiny");
         let t = Travel::from_labels(&dir).unwrap().fraction();
         assert!((t - 0.2245).abs() < 5e-5, "{t}");
     }
