@@ -65,8 +65,9 @@ if [ "$mode" != --reproduce ]; then
     "$BIN" bench affordance --model "$COMMITTED" --trials 30 --seed 1 --tasks "$TASKS"
     [ "$mode" = --quick ] && exit 0
     # The committed model's single-shot table where N = 100 separates the
-    # priors' intervals (the kettle: README's table, ~10 min on one core);
-    # TABLE_TASKS=light,microwave,kettle gives the README's whole row (~30 min).
+    # priors' intervals (the kettle: README's table, 387 s on the 2-core VM);
+    # TABLE_TASKS=light,microwave,kettle gives the README's whole row (about
+    # 30 min on one core: its shards took 1,773 core-seconds).
     TABLE_TASKS=${TABLE_TASKS:-kettle}
     step "the committed model on the robot, held-out scene: 100 single shots per task and prior, VRB against random ($TABLE_TASKS)"
     "$BIN" bench sim --paradigm knn --tasks "$TABLE_TASKS" --priors vrb,random --episodes 100 --k 10 \
