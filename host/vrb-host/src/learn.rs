@@ -448,6 +448,8 @@ fn run_collect(a: CollectArgs) -> anyhow::Result<()> {
 pub enum FeatureChoice {
     /// 32x18 RGB cell means of the frame.
     Pixels,
+    /// The same cells, compared only where the goal image differs most from the collection's first frames.
+    GoalChange,
     /// The VRB encoder's pooled features of the task crop (an f32 model).
     Vrb,
 }
@@ -479,10 +481,12 @@ pub struct BenchSimArgs {
     /// Prior queries for dqn's action space.
     #[arg(long, default_value_t = vrb_learn::rl::QUERIES)]
     queries: usize,
-    /// What knn and bc rank frames by: `pixels` (32x18 RGB means) or `vrb`
-    /// (the VRB encoder's pooled features of the task crop; needs an f32
-    /// `--model` `.safetensors`, which then is also the prior).
-    #[arg(long, value_enum, default_value = "pixels")]
+    /// What knn and bc rank frames by: `goal-change` (32x18 RGB means on
+    /// the cells where the goal image differs most from the collection's
+    /// first frames), `pixels` (those means over the whole frame) or `vrb` (the VRB encoder's pooled
+    /// features of the task crop; needs an f32 `--model` `.safetensors`,
+    /// which then is also the prior).
+    #[arg(long, value_enum, default_value = "goal-change")]
     features: FeatureChoice,
     #[command(flatten)]
     sim: SimOpts,
@@ -528,6 +532,7 @@ pub fn bench_sim(a: BenchSimArgs) -> anyhow::Result<()> {
     let engine = open_engine(a.sim.model.as_deref(), &priors)?;
     let features = match (a.features, engine.as_ref()) {
         (FeatureChoice::Pixels, _) => Features::Pixels,
+        (FeatureChoice::GoalChange, _) => Features::GoalChange,
         (FeatureChoice::Vrb, Some(e)) if e.has_features() => Features::Encoder(e),
         (FeatureChoice::Vrb, _) => {
             return Err(anyhow::anyhow!(

@@ -935,8 +935,28 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
         assert_eq!(m["success"]["successes"], cell["single_shot"]["successes"]);
         // Each proposed trajectory is scored against the way the goal moves the handle.
         assert_eq!(cell["toward_goal"]["n"], 2, "{v}");
+        // The re-run beside its collected episode: what ranking and repeating each gave.
+        let re = &cell["reruns"];
+        assert_eq!(re["ranked_successes"]["n"], 1, "{v}");
+        let e = &re["episodes"][0];
+        assert_eq!(e["success"].as_bool().unwrap(), c["successes"] == 1, "{v}");
+        let collected = e["collected"].as_bool().unwrap();
+        assert_eq!(
+            re["ranked_successes"]["successes"],
+            u64::from(collected),
+            "{v}"
+        );
+        assert_eq!(re["of_successes"]["n"], u64::from(collected), "{v}");
     }
     assert_eq!(v["grasps"], "all");
+    // k-NN ranks where the goal asks for change unless told otherwise.
+    assert!(
+        v["features"]
+            .as_str()
+            .unwrap()
+            .contains("where the goal differs"),
+        "{v}"
+    );
     assert_eq!(v["crop"], "box");
     // The collected episodes' distances to the goal, drawn per task.
     assert!(dir.join("distance-knn-all-box-light.png").is_file(), "{v}");

@@ -21,15 +21,15 @@ use crate::crop::CropRule;
 use crate::dqn::DqnConfig;
 use crate::episode::SimWorld;
 use crate::explore::{ITERATIONS, LoopPlan, P_PRIOR, Ranking, cumulative_successes, run_loop};
-use crate::knn::{Features, ReRuns, knn, pixel_features};
+use crate::knn::{Features, ReRunSplit, ReRuns, knn, pixel_features};
 use crate::prior::{PriorKind, Travel};
 use crate::rl::{CENTRES, RlPlan, run_rl};
 use crate::table::Rate;
 use vrb_extract::shard::Shard;
 use vrb_robot::act::Grasps;
 
-/// Which of a cell's rates a table row shows.
-type RatePick = fn(&Cell) -> &Rate;
+/// Which of a cell's rates a table row shows (none: the cell has no such rate).
+type RatePick = fn(&Cell) -> Option<&Rate>;
 
 /// The paper's simulation table (paradigm A), success rates.
 pub const PAPER: [(&str, [f64; 3]); 5] = [
@@ -162,18 +162,22 @@ pub struct Cell {
     pub success_at_grasp: Rate,
     /// Success over every episode the cell ran.
     pub collected: Rate,
+    /// k-NN: the re-runs next to their collected episodes.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reruns: Option<ReRunSplit>,
 }
 
 impl Cell {
-    /// A cell from the paradigm's rate and every episode the cell ran.
-    pub fn new(rate: Rate, records: &[Record], paradigm: Paradigm) -> Self {
+    /// A cell from its run.
+    fn new(run: CellRun, paradigm: Paradigm) -> Self {
+        let records = &run.records;
         let single: Vec<&Record> = records
             .iter()
             .filter(|r| paradigm == Paradigm::Dqn || (r.iteration == 0 && !r.from_fit))
             .collect();
         Self {
             single_shot: rate_of(&single),
-            rate,
+            rate: run.rate,
             failure_modes: FailureModes::of(&single),
             toward_goal: toward_goal(&single),
             success_at_grasp: Rate::new(
@@ -184,6 +188,31 @@ impl Cell {
                 single.len() as u32,
             ),
             collected: rate_of(&records.iter().collect::<Vec<_>>()),
+            reruns: run.reruns,
+        }
+    }
+}
+
+/// What one cell's paradigm did.
+struct CellRun {
+    /// The paradigm's rate.
+    rate: Rate,
+    /// Every episode it ran.
+    records: Vec<Record>,
+    /// k-NN: each collected episode's feature distance to the goal, nearest first.
+    distances: Vec<f64>,
+    /// k-NN: the re-runs next to their collected episodes.
+    reruns: Option<ReRunSplit>,
+}
+
+impl CellRun {
+    /// A run with no k-NN re-runs.
+    fn of(rate: Rate, records: Vec<Record>) -> Self {
+        Self {
+            rate,
+            records,
+            distances: Vec::new(),
+            reruns: None,
         }
     }
 }
@@ -236,8 +265,7 @@ fn rate_of(records: &[&Record]) -> Rate {
     )
 }
 
-/// One cell's run: the paradigm's rate, every episode it ran, and (k-NN)
-/// each collected episode's feature distance to the goal, nearest first.
+/// One cell's run.
 fn run_cell(
     world: &mut SimWorld,
     b: &SimBench,
@@ -245,7 +273,7 @@ fn run_cell(
     task: Task,
     goal: &[f32],
     progress: &mut dyn FnMut(&str),
-) -> Result<(Rate, Vec<Record>, Vec<f64>), CollectError> {
+) -> Result<CellRun, CollectError> {
     let dir = b.out.join(format!(
         "{}-{}-{}-{}-{}",
         b.paradigm.name(),
@@ -286,7 +314,7 @@ fn run_cell(
                 .iter()
                 .filter(|r| r.iteration == ITERATIONS)
                 .collect();
-            Ok((rate_of(&last), run.records, Vec::new()))
+            Ok(CellRun::of(rate_of(&last), run.records))
         }
         Paradigm::Dqn => {
             let plan = RlPlan {
@@ -299,39 +327,42 @@ fn run_cell(
             let run = run_rl(&dir, world, &plan, goal, &mut tell)?;
             let tail = run.records.len() - (run.records.len() / 4).max(1).min(run.records.len());
             let tail: Vec<&Record> = run.records[tail..].iter().collect();
-            Ok((rate_of(&tail), run.records, Vec::new()))
+            Ok(CellRun::of(rate_of(&tail), run.records))
         }
     }
 }
 
-/// Paradigm A (k-NN or behaviour cloning) on the collection in `dir`: the
-/// re-runs' rate, the collected records and (k-NN) their distances.
+/// Paradigm A (k-NN or behaviour cloning) on the collection in `dir`.
 fn paradigm_a(
     world: &mut SimWorld,
     b: &SimBench,
     plan: &CollectPlan,
     dir: PathBuf,
     tell: &mut dyn FnMut(u64, u64),
-) -> Result<(Rate, Vec<Record>, Vec<f64>), CollectError> {
+) -> Result<CellRun, CollectError> {
     let task = plan.target.task;
     let reruns = ReRuns {
         grasps: b.grasps,
         seed: b.seed,
     };
     let records = collect(&dir, world, plan, tell)?;
-    let (success, distances) = if b.paradigm == Paradigm::Knn {
+    let rate = |s: &[bool]| Rate::new(s.iter().filter(|&&s| s).count() as u32, s.len() as u32);
+    if b.paradigm == Paradigm::Knn {
         let run = knn(
             &dir, world, &records, task, b.scene, b.k, b.features, &reruns,
         )?;
-        (run.success, run.all.iter().map(|r| r.distance).collect())
+        Ok(CellRun {
+            rate: rate(&run.success),
+            distances: run.all.iter().map(|r| r.distance).collect(),
+            reruns: Some(run.split(&records)),
+            records,
+        })
     } else {
         let run = behaviour_cloning(
             &dir, world, &records, task, b.scene, SAMPLES, b.features, &reruns,
         )?;
-        (run.success, Vec::new())
-    };
-    let wins = success.iter().filter(|&&s| s).count() as u32;
-    Ok((Rate::new(wins, success.len() as u32), records, distances))
+        Ok(CellRun::of(rate(&run.success), records))
+    }
 }
 
 /// One cell's shard.
@@ -467,26 +498,26 @@ pub fn bench_sim(
         let goal = pixel_features(&world.goal_image(task, b.scene)?);
         let (mut chart, mut near) = task_charts(b, task);
         for &prior in &b.priors {
-            let (rate, records, distances) = run_cell(world, b, prior, task, &goal, progress)?;
+            let run = run_cell(world, b, prior, task, &goal, progress)?;
             near.series.push(Series {
                 label: prior.name().to_string(),
-                points: (1..).map(f64::from).zip(distances).collect(),
+                points: (1..).map(f64::from).zip(run.distances.clone()).collect(),
             });
             progress(&format!(
                 "{} {} {}: {}",
                 b.paradigm.name(),
                 prior.name(),
                 task.name(),
-                rate.cell()
+                run.rate.cell()
             ));
             chart.series.push(Series {
                 label: prior.name().to_string(),
-                points: cumulative_successes(&records),
+                points: cumulative_successes(&run.records),
             });
-            cells.entry(prior.name().to_string()).or_default().insert(
-                task.name().to_string(),
-                Cell::new(rate, &records, b.paradigm),
-            );
+            cells
+                .entry(prior.name().to_string())
+                .or_default()
+                .insert(task.name().to_string(), Cell::new(run, b.paradigm));
         }
         let (name, chart) = match b.paradigm {
             Paradigm::Knn => ("distance", &near),
@@ -585,12 +616,20 @@ impl SimTable {
                 .join(" | "),
             "---|".repeat(tasks.len())
         );
-        let rows: [(&str, RatePick); 4] = [
-            ("single shot", |c| &c.single_shot),
-            (&what, |c| &c.rate),
-            ("trajectory toward the goal", |c| &c.toward_goal),
-            ("success at the grasp", |c| &c.success_at_grasp),
+        let mut rows: Vec<(&str, RatePick)> = vec![
+            ("single shot", |c| Some(&c.single_shot)),
+            (&what, |c| Some(&c.rate)),
         ];
+        if self.paradigm == "knn" {
+            rows.push(("k-NN top K, collected successes among them", |c| {
+                c.reruns.as_ref().map(|r| &r.ranked_successes)
+            }));
+            rows.push(("k-NN re-runs of collected successes", |c| {
+                c.reruns.as_ref().map(|r| &r.of_successes)
+            }));
+        }
+        rows.push(("trajectory toward the goal", |c| Some(&c.toward_goal)));
+        rows.push(("success at the grasp", |c| Some(&c.success_at_grasp)));
         for (label, rate) in rows {
             for p in &self.priors {
                 let row = self.cells.get(p);
@@ -598,7 +637,8 @@ impl SimTable {
                     .iter()
                     .map(|t| {
                         row.and_then(|r| r.get(t))
-                            .map_or("-".into(), |c| rate(c).cell())
+                            .and_then(rate)
+                            .map_or("-".into(), Rate::cell)
                     })
                     .collect();
                 let ablation = if p.ends_with("-only") {
@@ -644,6 +684,12 @@ mod tests {
             toward_goal: Rate::new(s, 50),
             success_at_grasp: Rate::new(s / 2, 100),
             collected: Rate::new(s, 100),
+            reruns: Some(ReRunSplit {
+                ranked_successes: Rate::new(s / 2, 10),
+                of_successes: Rate::new(s / 3, s / 2),
+                of_failures: Rate::new(0, 10 - s / 2),
+                episodes: vec![],
+            }),
         };
         let row = |a, b| BTreeMap::from([("light".into(), cell(a)), ("kettle".into(), cell(b))]);
         let t = SimTable {
@@ -687,16 +733,27 @@ mod tests {
                 && lines[5].contains("(6/10)"),
             "{md}"
         );
+        // Then what limits k-NN: the ranking, and the re-runs of successes.
+        assert!(
+            lines[8].starts_with("| vrb, k-NN top K, collected successes among them | 0.30")
+                && lines[8].contains("(3/10)"),
+            "{md}"
+        );
+        assert!(
+            lines[11].starts_with("| vrb, k-NN re-runs of collected successes | 0.67")
+                && lines[11].contains("(2/3)"),
+            "{md}"
+        );
         // Then how often the trajectories point toward the goal.
         assert!(
-            lines[8].starts_with("| vrb, trajectory toward the goal | 0.14")
-                && lines[8].contains("(7/50)"),
+            lines[14].starts_with("| vrb, trajectory toward the goal | 0.14")
+                && lines[14].contains("(7/50)"),
             "{md}"
         );
         // Then what the approach alone did.
         assert!(
-            lines[11].starts_with("| vrb, success at the grasp | 0.03")
-                && lines[11].contains("(3/100)"),
+            lines[17].starts_with("| vrb, success at the grasp | 0.03")
+                && lines[17].contains("(3/100)"),
             "{md}"
         );
         // The paper's rows follow the same columns (light 0.75, kettle 0.55), labelled.

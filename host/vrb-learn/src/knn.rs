@@ -3,9 +3,10 @@
 //! crop, affordance, contact and gripper rotation as recorded).
 //!
 //! Features ([`Features`]): a pixel baseline ([`pixel_features`]: the
-//! whole image averaged down to 32x18 RGB, values in 0..1), or the VRB
-//! encoder's pooled activations of the frame's task crop (the f32 model);
-//! both compared by Euclidean distance.
+//! whole image averaged down to 32x18 RGB, values in 0..1), the same cells
+//! where the goal asks for change ([`change_mask`]), or the VRB encoder's
+//! pooled activations of the frame's task crop (the f32 model); all
+//! compared by Euclidean distance.
 
 use std::path::Path;
 
@@ -19,6 +20,7 @@ use vrb_sim::{SceneId, Task};
 
 use crate::collect::{CollectError, Record, episode_seed};
 use crate::episode::{EpisodeSpec, SimWorld, Source, run_source};
+use crate::table::Rate;
 
 /// Pixel-feature grid, columns x rows (the task camera's 456x256 aspect).
 pub const GRID: (u32, u32) = (32, 18);
@@ -56,6 +58,10 @@ pub fn pixel_features(img: &RgbImage) -> Vec<f32> {
 pub enum Features<'a> {
     /// [`pixel_features`] of the whole frame.
     Pixels,
+    /// [`pixel_features`] compared only on the [`CHANGE_FRACTION`] of cells
+    /// where the goal image differs most from the collection's mean first
+    /// frame ([`change_mask`]): where the task is, whatever else the frame shows.
+    GoalChange,
     /// The VRB encoder's pooled features of the frame's task crop (an f32 model).
     Encoder(&'a Engine),
 }
@@ -65,6 +71,9 @@ impl Features<'_> {
     pub fn name(&self) -> &'static str {
         match self {
             Features::Pixels => "pixels (32x18 RGB means)",
+            Features::GoalChange => {
+                "pixels where the goal differs from the start (32x18 RGB means)"
+            }
             Features::Encoder(_) => "VRB encoder (pooled, f32, task crop)",
         }
     }
@@ -72,7 +81,7 @@ impl Features<'_> {
     /// The features of `img` whose task crop is `crop`.
     pub fn of(&self, img: &RgbImage, crop: PixelBox) -> Result<Vec<f32>, String> {
         match self {
-            Features::Pixels => Ok(pixel_features(img)),
+            Features::Pixels | Features::GoalChange => Ok(pixel_features(img)),
             Features::Encoder(e) => e.crop_features(img, crop).map_err(|e| e.to_string()),
         }
     }
@@ -80,14 +89,54 @@ impl Features<'_> {
 
 /// Euclidean distance of two feature vectors (infinite when they differ in length).
 pub fn distance(a: &[f32], b: &[f32]) -> f64 {
-    if a.len() != b.len() {
+    masked_distance(a, b, None)
+}
+
+/// [`distance`] over the elements where `mask` is true (all without one;
+/// infinite when the lengths differ).
+pub fn masked_distance(a: &[f32], b: &[f32], mask: Option<&[bool]>) -> f64 {
+    if a.len() != b.len() || mask.is_some_and(|m| m.len() != a.len()) {
         return f64::INFINITY;
     }
+    let on = |i: usize| mask.is_none_or(|m| m[i]);
     a.iter()
         .zip(b)
-        .map(|(x, y)| ((x - y) as f64).powi(2))
+        .enumerate()
+        .filter(|(i, _)| on(*i))
+        .map(|(_, (x, y))| ((x - y) as f64).powi(2))
         .sum::<f64>()
         .sqrt()
+}
+
+/// The share of [`GRID`] cells [`Features::GoalChange`] compares (12 of 576).
+pub const CHANGE_FRACTION: f64 = 0.02;
+
+/// Over [`pixel_features`]: the RGB values of the `fraction` of cells
+/// (at least one) where `goal` differs most from the mean of `firsts`,
+/// the collection's first frames, before any action moved anything.
+pub fn change_mask(goal: &[f32], firsts: &[&[f32]], fraction: f64) -> Vec<bool> {
+    let n = goal.len();
+    let mut mean = vec![0f64; n];
+    let firsts: Vec<&[f32]> = firsts.iter().copied().filter(|f| f.len() == n).collect();
+    for f in &firsts {
+        for (m, &x) in mean.iter_mut().zip(*f) {
+            *m += x as f64 / firsts.len() as f64;
+        }
+    }
+    let cells = n / 3;
+    let diff = |c: usize| -> f64 {
+        (0..3)
+            .map(|k| (goal[3 * c + k] as f64 - mean[3 * c + k]).powi(2))
+            .sum()
+    };
+    let mut order: Vec<usize> = (0..cells).collect();
+    order.sort_by(|&a, &b| diff(b).total_cmp(&diff(a)).then(a.cmp(&b)));
+    let keep = ((cells as f64 * fraction).round() as usize).clamp(1.min(cells), cells);
+    let mut mask = vec![false; n];
+    for &c in &order[..keep] {
+        mask[3 * c..3 * c + 3].fill(true);
+    }
+    mask
 }
 
 /// An episode's index and the features of each of its stored frames.
@@ -103,15 +152,16 @@ pub struct Ranked {
 }
 
 /// Ranks `frames` (per episode, the features of each stored frame) by the
-/// smallest distance of any frame to `goal`; nearest first, ties by index.
-pub fn rank(goal: &[f32], frames: &[EpisodeFrames]) -> Vec<Ranked> {
+/// smallest distance of any frame to `goal` (over `mask`'s elements, when
+/// given); nearest first, ties by index.
+pub fn rank(goal: &[f32], frames: &[EpisodeFrames], mask: Option<&[bool]>) -> Vec<Ranked> {
     let mut r: Vec<Ranked> = frames
         .iter()
         .map(|(i, fs)| Ranked {
             index: *i,
             distance: fs
                 .iter()
-                .map(|f| distance(goal, f))
+                .map(|f| masked_distance(goal, f, mask))
                 .fold(f64::INFINITY, f64::min),
         })
         .collect();
@@ -124,7 +174,7 @@ pub fn rank(goal: &[f32], frames: &[EpisodeFrames]) -> Vec<Ranked> {
 }
 
 /// Reads the stored frames of `records` (in `dir`) as `features` (each
-/// with its record's crop).
+/// with its record's crop): the first frame, then the last where there is one.
 pub fn record_features(
     dir: &Path,
     records: &[Record],
@@ -178,7 +228,15 @@ pub fn rank_records(
 ) -> Result<(Vec<Ranked>, Vec<EpisodeFrames>), CollectError> {
     let goal = goal_features(world, task, scene, features, records)?;
     let frames = record_features(dir, records, features)?;
-    Ok((rank(&goal, &frames), frames))
+    let mask = matches!(features, Features::GoalChange).then(|| {
+        let firsts: Vec<&[f32]> = frames
+            .iter()
+            .filter_map(|(_, f)| f.first())
+            .map(Vec::as_slice)
+            .collect();
+        change_mask(&goal, &firsts, CHANGE_FRACTION)
+    });
+    Ok((rank(&goal, &frames, mask.as_deref()), frames))
 }
 
 /// How stored actions are executed again: with which grasps, and the
@@ -212,6 +270,60 @@ pub struct KnnRun {
     pub ranked: Vec<Ranked>,
     /// Success of each re-run, in that order.
     pub success: Vec<bool>,
+}
+
+/// One re-run of a collected episode.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ReRunEpisode {
+    /// The collected episode's index.
+    pub index: u64,
+    /// Its feature distance to the goal.
+    pub distance: f64,
+    /// Whether the collected episode succeeded.
+    pub collected: bool,
+    /// Whether the re-run (a new trial) succeeded.
+    pub success: bool,
+}
+
+/// What limits the k-NN rate: whether the ranking found the collected
+/// successes, and whether a stored success succeeds again as a new trial.
+#[derive(Clone, Debug, Serialize)]
+pub struct ReRunSplit {
+    /// Re-run episodes whose collection succeeded, of the K re-run.
+    pub ranked_successes: Rate,
+    /// Re-runs of collected successes that succeeded again.
+    pub of_successes: Rate,
+    /// Re-runs of collected failures that succeeded.
+    pub of_failures: Rate,
+    /// Each re-run, nearest first.
+    pub episodes: Vec<ReRunEpisode>,
+}
+
+impl KnnRun {
+    /// The re-runs next to their collected episodes (`records`, by index).
+    pub fn split(&self, records: &[Record]) -> ReRunSplit {
+        let episodes: Vec<ReRunEpisode> = self
+            .ranked
+            .iter()
+            .zip(&self.success)
+            .map(|(r, &success)| ReRunEpisode {
+                index: r.index,
+                distance: r.distance,
+                collected: records.iter().any(|x| x.index == r.index && x.success),
+                success,
+            })
+            .collect();
+        let n = episodes.len() as u32;
+        let count =
+            |f: &dyn Fn(&ReRunEpisode) -> bool| episodes.iter().filter(|e| f(e)).count() as u32;
+        let wins = count(&|e| e.collected);
+        ReRunSplit {
+            ranked_successes: Rate::new(wins, n),
+            of_successes: Rate::new(count(&|e| e.collected && e.success), wins),
+            of_failures: Rate::new(count(&|e| !e.collected && e.success), n - wins),
+            episodes,
+        }
+    }
 }
 
 /// Ranks `records` against the task's goal image and runs the top `k`
@@ -277,7 +389,7 @@ mod tests {
             (2, vec![vec![5.0, 5.0], vec![0.0, 1.0]]),
             (3, vec![vec![1.0, 1.0]]), // exactly the goal
         ];
-        let r = rank(&goal, &frames);
+        let r = rank(&goal, &frames, None);
         let order: Vec<u64> = r.iter().map(|x| x.index).collect();
         assert_eq!(order, [3, 0, 1, 2]);
         assert!((r[1].distance - 0.1).abs() < 1e-6);
@@ -285,8 +397,65 @@ mod tests {
         let tie = rank(
             &goal,
             &[(5, vec![vec![0.0, 1.0]]), (4, vec![vec![1.0, 0.0]])],
+            None,
         );
         assert_eq!(tie[0].index, 4);
+    }
+
+    #[test]
+    fn the_change_mask_keeps_the_cells_where_the_goal_differs_from_the_start() {
+        // Four cells; the goal differs from the mean first frame most in cell 2, then 0.
+        let goal = [0.5, 0.5, 0.5, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.2, 0.2, 0.2];
+        let a = [0.3, 0.3, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.2, 0.2, 0.2];
+        let b = [0.3, 0.3, 0.3, 0.0, 0.0, 0.0, 0.2, 0.2, 0.2, 0.2, 0.2, 0.2];
+        let short = [1.0; 3]; // not a frame of this size: left out of the mean
+        let m = change_mask(&goal, &[&a, &b, &short], 0.5);
+        let on: Vec<bool> = m.chunks(3).map(|c| c.iter().all(|&x| x)).collect();
+        assert_eq!(on, [true, false, true, false]);
+        assert!(m.chunks(3).all(|c| c.iter().all(|&x| x == c[0])));
+        // At least one cell, at most all.
+        assert_eq!(
+            change_mask(&goal, &[&a], 0.0)
+                .iter()
+                .filter(|&&x| x)
+                .count(),
+            3
+        );
+        assert!(change_mask(&goal, &[&a], 5.0).iter().all(|&x| x));
+        // The masked distance sees only those cells: a frame that differs
+        // from the goal elsewhere is at distance 0.
+        let elsewhere = [0.5, 0.5, 0.5, 9.0, 9.0, 9.0, 1.0, 1.0, 1.0, 9.0, 9.0, 9.0];
+        assert_eq!(masked_distance(&goal, &elsewhere, Some(&m)), 0.0);
+        assert!(distance(&goal, &elsewhere) > 10.0);
+        assert!(masked_distance(&goal, &elsewhere, Some(&m[..3])).is_infinite());
+    }
+
+    #[test]
+    fn the_rerun_split_counts_collected_successes_and_their_reruns() {
+        let ranked = |index| Ranked {
+            index,
+            distance: index as f64,
+        };
+        let run = KnnRun {
+            all: vec![],
+            ranked: vec![ranked(2), ranked(0), ranked(1)],
+            success: vec![true, false, true],
+        };
+        let rec = |index: u64, success: bool| -> Record {
+            serde_json::from_str(&format!(
+                r#"{{"index": {index}, "seed": 0, "crop": [0, 0, 150, 150],
+                "contacts": [], "waypoints": [], "success": {success},
+                "distance_before": 1, "distance_after": 1, "failure": null,
+                "first": "f.png", "last": null, "seconds": 1}}"#
+            ))
+            .unwrap()
+        };
+        let split = run.split(&[rec(0, true), rec(1, false), rec(2, true)]);
+        assert_eq!(split.ranked_successes, Rate::new(2, 3));
+        assert_eq!(split.of_successes, Rate::new(1, 2));
+        assert_eq!(split.of_failures, Rate::new(1, 1));
+        let e = &split.episodes[0];
+        assert!(e.index == 2 && e.collected && e.success);
     }
 
     #[test]
