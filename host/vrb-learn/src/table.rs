@@ -47,8 +47,11 @@ impl Rate {
         }
     }
 
-    /// `0.60 [0.31, 0.83] (6/10)`.
+    /// `0.60 [0.31, 0.83] (6/10)`; `- (0/0)` without trials.
     pub fn cell(&self) -> String {
+        if self.n == 0 {
+            return format!("- ({}/0)", self.successes);
+        }
         format!(
             "{:.2} [{:.2}, {:.2}] ({}/{})",
             self.rate, self.low, self.high, self.successes, self.n
@@ -80,5 +83,6 @@ mod tests {
         );
         assert!(Rate::new(0, 0).rate.is_nan());
         assert_eq!(Rate::new(6, 10).cell(), "0.60 [0.31, 0.83] (6/10)");
+        assert_eq!(Rate::new(0, 0).cell(), "- (0/0)");
     }
 }
