@@ -604,8 +604,12 @@ impl SimTable {
                 t.fraction()
             )
         });
+        let ranked = match self.paradigm {
+            "knn" | "bc" => format!(", ranked by {}", self.features),
+            _ => String::new(),
+        };
         let mut s = format!(
-            "| prior (ours, {} grasps, {} crops{travel}, {} scene) | {} |\n|---|{}\n",
+            "| prior (ours, {} grasps, {} crops{travel}{ranked}, {} scene) | {} |\n|---|{}\n",
             self.grasps,
             self.crop,
             self.scene,
@@ -715,7 +719,9 @@ mod tests {
         let md = t.markdown();
         let lines: Vec<&str> = md.lines().collect();
         assert!(
-            lines[0].contains("all grasps") && lines[0].contains("| light | kettle |"),
+            lines[0].contains("all grasps")
+                && lines[0].contains("ranked by pixels,")
+                && lines[0].contains("| light | kettle |"),
             "{md}"
         );
         // Single shot first (the headline), then the paradigm's rate, in the order asked for.
@@ -770,7 +776,7 @@ mod tests {
         let md = set.markdown();
         assert!(
             md.contains(
-                "box crops, trajectories 0.225 of a training crop (0.129 m), heldout scene"
+                "box crops, trajectories 0.225 of a training crop (0.129 m), ranked by pixels, heldout scene"
             ),
             "{md}"
         );
