@@ -584,60 +584,12 @@ impl std::fmt::Display for SimTable {
 impl SimTable {
     /// The table in Markdown, the paper's rows beneath ours.
     pub fn markdown(&self) -> String {
-        let tasks = &self.tasks;
-        let what = match self.paradigm {
-            "knn" => format!("k-NN top {} of {} episodes", self.k, self.episodes),
-            "bc" => format!(
-                "CVAE on the top {TOP} of {} episodes, {SAMPLES} samples",
-                self.episodes
-            ),
-            "explore" | "goal" => format!(
-                "{}, last of {ITERATIONS} iterations after N0 = {}, elite K = {}",
-                self.paradigm, self.episodes, self.k
-            ),
-            _ => format!("DQN, last quarter of {} episodes", self.episodes),
-        };
-        let travel = self.travel.map_or(String::new(), |t| {
-            let m = t.fraction() * crate::crop::TRAINING_CROP_SPAN_M;
-            format!(
-                ", trajectories {:.3} of a training crop ({m:.3} m)",
-                t.fraction()
-            )
-        });
-        let ranked = match self.paradigm {
-            "knn" | "bc" => format!(", ranked by {}", self.features),
-            _ => String::new(),
-        };
-        let mut s = format!(
-            "| prior (ours, {} grasps, {} crops{travel}{ranked}, {} scene) | {} |\n|---|{}\n",
-            self.grasps,
-            self.crop,
-            self.scene,
-            tasks
-                .iter()
-                .map(|t| t.as_str())
-                .collect::<Vec<_>>()
-                .join(" | "),
-            "---|".repeat(tasks.len())
-        );
-        let mut rows: Vec<(&str, RatePick)> = vec![
-            ("single shot", |c| Some(&c.single_shot)),
-            (&what, |c| Some(&c.rate)),
-        ];
-        if self.paradigm == "knn" {
-            rows.push(("k-NN top K, collected successes among them", |c| {
-                c.reruns.as_ref().map(|r| &r.ranked_successes)
-            }));
-            rows.push(("k-NN re-runs of collected successes", |c| {
-                c.reruns.as_ref().map(|r| &r.of_successes)
-            }));
-        }
-        rows.push(("trajectory toward the goal", |c| Some(&c.toward_goal)));
-        rows.push(("success at the grasp", |c| Some(&c.success_at_grasp)));
-        for (label, rate) in rows {
+        let mut s = self.header();
+        for (label, rate) in self.row_kinds() {
             for p in &self.priors {
                 let row = self.cells.get(p);
-                let cells: Vec<String> = tasks
+                let cells: Vec<String> = self
+                    .tasks
                     .iter()
                     .map(|t| {
                         row.and_then(|r| r.get(t))
@@ -656,8 +608,72 @@ impl SimTable {
                 ));
             }
         }
+        s.push_str(&self.paper_rows());
+        s
+    }
+
+    /// The header and separator: the settings, then the tasks.
+    fn header(&self) -> String {
+        let travel = self.travel.map_or(String::new(), |t| {
+            let m = t.fraction() * crate::crop::TRAINING_CROP_SPAN_M;
+            format!(
+                ", trajectories {:.3} of a training crop ({m:.3} m)",
+                t.fraction()
+            )
+        });
+        let ranked = match self.paradigm {
+            "knn" | "bc" => format!(", ranked by {}", self.features),
+            _ => String::new(),
+        };
+        format!(
+            "| prior (ours, {} grasps, {} crops{travel}{ranked}, {} scene) | {} |\n|---|{}\n",
+            self.grasps,
+            self.crop,
+            self.scene,
+            self.tasks.join(" | "),
+            "---|".repeat(self.tasks.len())
+        )
+    }
+
+    /// Our row kinds, in order: each label and the rate it shows.
+    fn row_kinds(&self) -> Vec<(String, RatePick)> {
+        let what = match self.paradigm {
+            "knn" => format!("k-NN top {} of {} episodes", self.k, self.episodes),
+            "bc" => format!(
+                "CVAE on the top {TOP} of {} episodes, {SAMPLES} samples",
+                self.episodes
+            ),
+            "explore" | "goal" => format!(
+                "{}, last of {ITERATIONS} iterations after N0 = {}, elite K = {}",
+                self.paradigm, self.episodes, self.k
+            ),
+            _ => format!("DQN, last quarter of {} episodes", self.episodes),
+        };
+        let mut rows: Vec<(String, RatePick)> = vec![
+            ("single shot".into(), |c| Some(&c.single_shot)),
+            (what, |c| Some(&c.rate)),
+        ];
+        if self.paradigm == "knn" {
+            rows.push(("k-NN top K, collected successes among them".into(), |c| {
+                c.reruns.as_ref().map(|r| &r.ranked_successes)
+            }));
+            rows.push(("k-NN re-runs of collected successes".into(), |c| {
+                c.reruns.as_ref().map(|r| &r.of_successes)
+            }));
+        }
+        rows.push(("trajectory toward the goal".into(), |c| {
+            Some(&c.toward_goal)
+        }));
+        rows.push(("success at the grasp".into(), |c| Some(&c.success_at_grasp)));
+        rows
+    }
+
+    /// The paper's k-NN rows under our columns (`-` where it has no such task).
+    fn paper_rows(&self) -> String {
+        let mut s = String::new();
         for (name, v) in PAPER {
-            let cells: Vec<String> = tasks
+            let cells: Vec<String> = self
+                .tasks
                 .iter()
                 .map(|t| {
                     PAPER_TASKS
