@@ -169,16 +169,17 @@ impl Labels {
         self.dir.join(&c.file)
     }
 
-    /// The upper median of every crop's [`Crop::travel`] (the length of
-    /// motion the model was taught); none without crops.
-    pub fn median_travel(&self) -> Option<f64> {
+    /// The nearest-rank percentile `p` (0.5: the upper median) of every
+    /// crop's [`Crop::travel`] (the lengths of motion the model was taught);
+    /// none without crops.
+    pub fn travel_percentile(&self, p: f64) -> Option<f64> {
         let mut t: Vec<f64> = self
             .samples
             .iter()
             .flat_map(|s| &s.crops)
             .filter_map(Crop::travel)
             .collect();
-        vrb_core::stats::median(&mut t)
+        vrb_core::stats::percentile(&mut t, p)
     }
 }
 
@@ -245,7 +246,7 @@ mod tests {
     }
 
     #[test]
-    fn the_median_travel_runs_over_every_crop_of_every_sample() {
+    fn the_travel_percentile_runs_over_every_crop_of_every_sample() {
         let labels = Labels {
             dir: PathBuf::from("."),
             samples: vec![
@@ -256,13 +257,16 @@ mod tests {
                 ]),
             ],
         };
-        // 0.1, 0.3, 0.2: the median is 0.2, of the second sample's second crop.
-        let m = labels.median_travel().unwrap();
+        // 0.1, 0.3, 0.2: the median is 0.2, of the second sample's second
+        // crop; the upper end 0.3, of its first.
+        let m = labels.travel_percentile(0.5).unwrap();
         assert!((m - 0.2).abs() < 1e-12, "{m}");
+        let top = labels.travel_percentile(1.0).unwrap();
+        assert!((top - 0.3).abs() < 1e-12, "{top}");
         let none = Labels {
             dir: PathBuf::from("."),
             samples: vec![sample(vec![])],
         };
-        assert_eq!(none.median_travel(), None);
+        assert_eq!(none.travel_percentile(0.5), None);
     }
 }

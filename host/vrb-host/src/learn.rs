@@ -144,6 +144,15 @@ pub struct TravelArg {
     /// the model predicts (the random prior: 0.3 of the crop).
     #[arg(long = "travel-from", value_name = "LABELS")]
     pub travel_from: Option<PathBuf>,
+    /// With `--travel-from`: the quantile of the labels' travels to take
+    /// instead of their median (0.5), in (0, 1].
+    #[arg(
+        long = "travel-quantile",
+        value_name = "Q",
+        default_value_t = 0.5,
+        requires = "travel_from"
+    )]
+    pub travel_quantile: f64,
 }
 
 impl TravelArg {
@@ -151,7 +160,7 @@ impl TravelArg {
     pub fn travel(&self) -> anyhow::Result<Option<Travel>> {
         self.travel_from
             .as_deref()
-            .map(Travel::from_labels)
+            .map(|dir| Travel::from_labels(dir, self.travel_quantile))
             .transpose()
             .context("--travel-from")
     }

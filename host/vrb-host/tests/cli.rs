@@ -670,8 +670,9 @@ fn render_light(dir: &std::path::Path) -> ((PathBuf, PathBuf, PathBuf), [u32; 4]
     ((rgb, depth, calib), [side(0), side(1), side(2), side(3)])
 }
 
-/// The upper median of every crop's first-to-last waypoint over its side.
-fn median_label_travel(labels: &std::path::Path) -> f64 {
+/// The nearest-rank quantile `q` (0.5: the upper median) of every crop's
+/// first-to-last waypoint over its side.
+fn label_travel(labels: &std::path::Path, q: f64) -> f64 {
     let text = std::fs::read_to_string(labels.join("labels.jsonl")).unwrap();
     let mut t = Vec::new();
     for line in text.lines() {
@@ -684,14 +685,18 @@ fn median_label_travel(labels: &std::path::Path) -> f64 {
         }
     }
     t.sort_by(f64::total_cmp);
-    t[t.len() / 2]
+    t[((t.len() - 1) as f64 * q + 0.5) as usize]
 }
 
 #[test]
 fn run_sets_the_trajectory_to_the_labels_travel_in_metres_at_the_objects_depth() {
     let base = tempfile::tempdir().unwrap();
     let labels = extract_sample_labels(base.path());
-    let travel = median_label_travel(&labels);
+    let travel = label_travel(&labels, 0.5);
+    // The committed model's labels, whose travels spread (the sample's do not).
+    let shipped =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/models/tiny");
+    let upper = label_travel(&shipped, 0.75);
     let ((rgb, depth, calib), b) = render_light(base.path());
     // The object's depth: the upper median of valid depth over the box's central half.
     let c: serde_json::Value =
@@ -721,10 +726,29 @@ fn run_sets_the_trajectory_to_the_labels_travel_in_metres_at_the_objects_depth()
     let labels_arg = labels.to_str().unwrap();
     let set = waypoints_px(&["--travel-from", labels_arg]);
     assert!((set - want).abs() < 1e-2, "{set} px vs {want} px");
+    let shipped_arg = shipped.to_str().unwrap();
+    let longer = waypoints_px(&["--travel-from", shipped_arg, "--travel-quantile", "0.75"]);
+    let want_longer = want * upper / travel;
+    assert!(want_longer > want * 1.1, "{want_longer} vs {want}");
+    assert!(
+        (longer - want_longer).abs() < 1e-2,
+        "{longer} px vs {want_longer} px"
+    );
     let predicted = waypoints_px(&[]);
     assert!((predicted - want).abs() > 0.1, "{predicted} {want}");
     let o = run_on_files(files, &["--dry-run", "--travel-from", "/nowhere"]);
     refused(&o, &["--travel-from", "/nowhere/labels.jsonl"]);
+    let bad = [
+        "--dry-run",
+        "--travel-from",
+        labels_arg,
+        "--travel-quantile",
+        "1.5",
+    ];
+    refused(
+        &run_on_files(files, &bad),
+        &["travel quantile 1.5", "(0, 1]"],
+    );
 }
 
 /// `vrb-host run` on a saved image, depth and calibration, then `extra`.

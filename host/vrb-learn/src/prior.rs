@@ -81,6 +81,9 @@ pub enum TravelError {
     /// Not a length a trajectory can have.
     #[error("travel {0}: must be a fraction in (0, 2] of a training crop's side")]
     Bad(f64),
+    /// Not a quantile of the labels' travels.
+    #[error("travel quantile {0}: must lie in (0, 1]")]
+    Quantile(f64),
 }
 
 impl Travel {
@@ -96,12 +99,15 @@ impl Travel {
         }
     }
 
-    /// The median travel of the labels in `dir` (the human videos a model
-    /// learned from, never the robot's scene).
-    pub fn from_labels(dir: &Path) -> Result<Self, TravelError> {
+    /// The travel at quantile `q` (0.5: the median) of the labels in `dir`
+    /// (the human videos a model learned from, never the robot's scene).
+    pub fn from_labels(dir: &Path, q: f64) -> Result<Self, TravelError> {
+        if !(q > 0.0 && q <= 1.0) {
+            return Err(TravelError::Quantile(q));
+        }
         let labels = vrb_extract::labels::Labels::read(dir)?;
         let m = labels
-            .median_travel()
+            .travel_percentile(q)
             .ok_or_else(|| TravelError::Empty(dir.to_path_buf()))?;
         Self::new(m).map_err(|_| TravelError::Empty(dir.to_path_buf()))
     }
@@ -416,19 +422,31 @@ mod tests {
             assert!(e.contains("(0, 2]"), "{e}");
         }
         let dir = tempfile::tempdir().unwrap();
-        let e = Travel::from_labels(dir.path()).unwrap_err().to_string();
+        let e = Travel::from_labels(dir.path(), 0.5)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("labels.jsonl"), "{e}");
         std::fs::write(dir.path().join("labels.jsonl"), "").unwrap();
-        let e = Travel::from_labels(dir.path()).unwrap_err().to_string();
+        let e = Travel::from_labels(dir.path(), 0.5)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("no crop with waypoints"), "{e}");
+        for bad in [0.0, -0.5, 1.5, f64::NAN] {
+            let e = Travel::from_labels(dir.path(), bad)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("quantile") && e.contains("(0, 1]"), "{e}");
+        }
     }
 
     #[test]
     fn the_committed_models_labels_give_its_documented_travel() {
         let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
         let dir = root.join("fixtures/models/tiny");
-        let t = Travel::from_labels(&dir).unwrap().fraction();
+        let t = Travel::from_labels(&dir, 0.5).unwrap().fraction();
         assert!((t - 0.2245).abs() < 5e-5, "{t}");
+        let upper = Travel::from_labels(&dir, 0.75).unwrap().fraction();
+        assert!((upper - 0.363).abs() < 5e-4, "{upper}");
     }
 
     #[test]
