@@ -7,8 +7,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 use vrb_core::stats::median;
 use vrb_model::predict::PixelBox;
-use vrb_robot::act::ImageAffordance;
-use vrb_robot::camera::{DepthImage, Pixel};
+use vrb_robot::camera::DepthImage;
 use vrb_sim::observe::Observation;
 
 /// Smallest crop side, pixels: a detector box smaller than the model's
@@ -132,19 +131,6 @@ pub fn sub_crop(b: PixelBox, rng: &mut impl Rng) -> PixelBox {
     let x = b.x + rng.random_range(0..=b.w - s);
     let y = b.y + rng.random_range(0..=b.h - s);
     PixelBox { x, y, w: s, h: s }
-}
-
-/// `aff`, proposed in crop `from`, at the same crop fractions of crop `to`
-/// (a stored action executed in a new trial, whose detection differs).
-pub fn move_to_crop(aff: &ImageAffordance, from: PixelBox, to: PixelBox) -> ImageAffordance {
-    let map = |p: &Pixel| Pixel {
-        u: to.x as f64 + (p.u - from.x as f64) / from.w.max(1) as f64 * to.w as f64,
-        v: to.y as f64 + (p.v - from.y as f64) / from.h.max(1) as f64 * to.h as f64,
-    };
-    ImageAffordance {
-        contacts: aff.contacts.iter().map(map).collect(),
-        waypoints: aff.waypoints.iter().map(map).collect(),
-    }
 }
 
 #[cfg(test)]

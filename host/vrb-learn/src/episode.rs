@@ -24,7 +24,7 @@ use vrb_sim::rig::{Rig, RigCamera};
 use vrb_sim::{Kitchen, Renderer, SceneId, Task};
 
 use crate::change::{ChangeConfig, environment_change};
-use crate::crop::{CropRule, detector_crop, move_to_crop, sub_crop};
+use crate::crop::{CropRule, detector_crop, sub_crop};
 use crate::prior::{PriorKind, Travel, propose};
 
 /// Simulated seconds an arm move between postures may take.
@@ -307,10 +307,12 @@ pub enum Source<'a> {
         /// The model's trajectories' length (none: as predicted).
         travel: Option<Travel>,
     },
-    /// A stored proposal replayed (k-NN re-runs a collected episode).
+    /// A stored action executed in a new trial (k-NN re-runs a collected
+    /// episode, behaviour cloning and elite samples, the RL action space).
     Fixed {
+        /// The crop it was proposed in (recorded; the model is not asked).
         crop: PixelBox,
-        /// Its contacts and waypoints, image pixels.
+        /// Its contacts and waypoints, pixels of the fixed rig camera.
         affordance: ImageAffordance,
     },
 }
@@ -355,7 +357,13 @@ pub fn run_source(
     world.with_kitchen(|world, kitchen| {
         let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
         let obs = world.capture(kitchen, &cam, spec.task, spec.scene, spec.seed, false)?;
-        let Some(crop) = trial_crop(spec, world.crop, &obs, &mut rng) else {
+        // A stored action runs where it was stored: the rig camera is fixed,
+        // so its pixels are the same place, and this trial's depth lifts them.
+        let crop = match source {
+            Source::Prior { .. } => trial_crop(spec, world.crop, &obs, &mut rng),
+            Source::Fixed { crop, .. } => Some(*crop),
+        };
+        let Some(crop) = crop else {
             return Err(WorldError(format!(
                 "the {} is not in the `{}` camera's view: give a crop box",
                 spec.task.name(),
@@ -375,10 +383,7 @@ pub fn run_source(
                 let sigma = spec.contact_sigma;
                 propose(*kind, *engine, &obs.rgb, crop, sigma, len, &mut rng)
             }
-            Source::Fixed {
-                crop: from,
-                affordance,
-            } => Ok(move_to_crop(affordance, *from, crop)),
+            Source::Fixed { affordance, .. } => Ok(affordance.clone()),
         };
         match proposal {
             Ok(a) => ep.affordance = a,

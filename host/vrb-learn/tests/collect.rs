@@ -4,9 +4,9 @@
 //! shards merge into the collection one run makes.
 
 use vrb_learn::collect::{CollectPlan, Target, collect, collect_shard};
-use vrb_learn::episode::{EpisodeSpec, SimWorld, run_episode};
+use vrb_learn::episode::{EpisodeSpec, SimWorld, Source, run_episode, run_source};
 use vrb_learn::prior::PriorKind;
-use vrb_robot::act::Choice;
+use vrb_robot::act::{Choice, Replay};
 use vrb_robot::primitive::PrimitiveConfig;
 use vrb_sim::{SceneId, Task};
 
@@ -94,4 +94,49 @@ fn the_light_goal_moves_its_lever_left_in_the_left_camera() {
     let [du, dv] = ep.goal_motion_px.expect("the lever is in view");
     assert!(du < -10.0 && dv.abs() < du.abs() / 2.0, "{du}, {dv}");
     assert!(ep.toward_goal().is_some());
+}
+
+#[test]
+fn a_stored_action_runs_at_its_own_pixels_in_a_new_trial() {
+    // A re-run is a new trial (another seed: its own noise, perturbations
+    // and detector sub-crop), but the fixed rig camera's pixels the action
+    // was stored in are executed as they are, lifted by the new depth.
+    let mut world = SimWorld::new(None).unwrap();
+    let (cfg, choice) = (PrimitiveConfig::default(), Choice::handles());
+    let dry = |world: &mut SimWorld, source: &Source, choice: &Choice, seed| {
+        let spec = EpisodeSpec::trial(Task::Kettle, SceneId::Default, seed, 0.0);
+        run_source(world, source, &spec, &cfg, choice, false).unwrap()
+    };
+    let random = Source::Prior {
+        kind: PriorKind::Random,
+        engine: None,
+        travel: None,
+    };
+    let stored = dry(&mut world, &random, &choice, 21);
+    let fresh = dry(&mut world, &random, &choice, 22);
+    assert_ne!(stored.crop, fresh.crop, "the trials' sub-crops differ");
+    let fixed = Source::Fixed {
+        crop: stored.crop,
+        affordance: stored.affordance.clone(),
+    };
+    let a = stored.chosen.expect("the stored episode planned");
+    let replay = Choice {
+        only: Some(Replay {
+            contact: a.contact,
+            rotation: a.plan.rotation.label.clone(),
+            plane: a.plane,
+        }),
+        ..Choice::handles()
+    };
+    let rerun = dry(&mut world, &fixed, &replay, 22);
+    assert_eq!(rerun.crop, stored.crop);
+    assert_eq!(rerun.affordance.contacts, stored.affordance.contacts);
+    assert_eq!(rerun.affordance.waypoints, stored.affordance.waypoints);
+    let b = rerun.chosen.expect("the re-run planned");
+    assert_eq!(a.contact, b.contact);
+    let moved = (a.lifted.contact - b.lifted.contact).norm();
+    assert!(
+        moved > 0.0 && moved < 0.02,
+        "the same pixel lifted {moved} m apart"
+    );
 }
