@@ -984,6 +984,10 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
     assert_eq!(v["crop"], "box");
     // The collected episodes' distances to the goal, drawn per task.
     assert!(dir.join("distance-knn-all-box-light.png").is_file(), "{v}");
+    // And the goal image they were ranked against, as the rig camera saw it.
+    let goal = dir.join("goal-default-light.png");
+    assert_eq!(v["goals"][0].as_str(), goal.to_str(), "{v}");
+    assert_eq!(image::open(&goal).unwrap().width(), 640);
     // The collections stay and are reused: a second run collects nothing new.
     let lines =
         std::fs::read_to_string(dir.join("collect-all-box-vrb-light/episodes.jsonl")).unwrap();

@@ -15,7 +15,7 @@ use vrb_plot::{Chart, Series};
 
 use crate::bc::{SAMPLES, TOP, behaviour_cloning};
 use crate::collect::{
-    CollectError, CollectPlan, Record, Target, collect, collect_shard, shard_dir,
+    CollectError, CollectPlan, Record, Target, collect, collect_shard, save_png, shard_dir,
 };
 use crate::crop::CropRule;
 use crate::dqn::DqnConfig;
@@ -246,6 +246,10 @@ pub struct SimTable {
     pub table: BTreeMap<String, BTreeMap<String, f64>>,
     /// The learning-curve charts written (B, C, D), one per task.
     pub curves: Vec<PathBuf>,
+    /// The goal images ranked and scored against, one per task
+    /// (`OUT/goal-SCENE-TASK.png`: the task at its goal through its rig
+    /// camera, with the sensor's noise).
+    pub goals: Vec<PathBuf>,
     /// Wall seconds.
     pub seconds: f64,
 }
@@ -493,9 +497,13 @@ pub fn bench_sim(
 ) -> Result<SimTable, CollectError> {
     let t0 = std::time::Instant::now();
     let mut cells: BTreeMap<String, BTreeMap<String, Cell>> = BTreeMap::new();
-    let mut curves = Vec::new();
+    let (mut curves, mut goals) = (Vec::new(), Vec::new());
     for &task in &b.tasks {
-        let goal = pixel_features(&world.goal_image(task, b.scene)?);
+        let goal_image = world.goal_image(task, b.scene)?;
+        let rel = format!("goal-{}-{}.png", b.scene_name, task.name());
+        save_png(&b.out, &rel, &goal_image)?;
+        goals.push(b.out.join(rel));
+        let goal = pixel_features(&goal_image);
         let (mut chart, mut near) = task_charts(b, task);
         for &prior in &b.priors {
             let run = run_cell(world, b, prior, task, &goal, progress)?;
@@ -554,6 +562,7 @@ pub fn bench_sim(
         table: rates(&cells),
         cells,
         curves,
+        goals,
         seconds: t0.elapsed().as_secs_f64(),
     })
 }
@@ -730,6 +739,7 @@ mod tests {
             ]),
             table: BTreeMap::new(),
             curves: vec![],
+            goals: vec![],
             seconds: 1.0,
         };
         let md = t.markdown();

@@ -206,11 +206,6 @@ fn check_resume(hp: &Path, have: &Header, header: &Header) -> Result<(), Collect
             &header.crop.name().to_string(),
         ),
         (
-            "travel",
-            &Travel::name(have.travel),
-            &Travel::name(header.travel),
-        ),
-        (
             "paradigm",
             have.paradigm.as_ref().unwrap_or(&none),
             header.paradigm.as_ref().unwrap_or(&none),
@@ -222,6 +217,15 @@ fn check_resume(hp: &Path, have: &Header, header: &Header) -> Result<(), Collect
                 why: format!("this collection has {field} `{a}`, not `{b}`: use another folder"),
             });
         }
+    }
+    // To 12 digits: serde_json may parse a float back one ulp off.
+    let key = |t: Option<Travel>| t.map(|t| format!("{:.12e}", t.fraction()));
+    if key(have.travel) != key(header.travel) {
+        let (a, b) = (Travel::name(have.travel), Travel::name(header.travel));
+        return Err(CollectError::Bad {
+            path: hp.to_path_buf(),
+            why: format!("this collection has travel `{a}`, not `{b}`: use another folder"),
+        });
     }
     if let (Some(a), Some(b)) = (&have.model, &header.model)
         && a != b
@@ -291,7 +295,8 @@ pub fn append(dir: &Path, r: &Record) -> Result<(), CollectError> {
     vrb_durable::append_line(&ep, &line).map_err(|e| io(&ep, e))
 }
 
-fn save_png(dir: &Path, rel: &str, img: &image::RgbImage) -> Result<(), CollectError> {
+/// Writes `img` as PNG at `dir/rel`, atomically.
+pub(crate) fn save_png(dir: &Path, rel: &str, img: &image::RgbImage) -> Result<(), CollectError> {
     let p = dir.join(rel);
     let mut bytes = Vec::new();
     img.write_to(
@@ -659,10 +664,17 @@ mod tests {
         h.travel = Some(Travel::new(0.22).unwrap());
         let e = open(&dir, &h).unwrap_err().to_string();
         assert!(e.contains("travel `predicted`, not `0.22`"), "{e}");
+        // One ulp off, as a float may come back through JSON: the same travel.
+        let mut close = h.clone();
+        close.travel = Some(Travel::new(f64::from_bits(0.22f64.to_bits() + 1)).unwrap());
         let other = dir_guard.path().join("set");
         open(&other, &h).unwrap();
         assert!(open(&other, &h).unwrap().is_empty());
+        assert!(open(&other, &close).unwrap().is_empty());
         assert!(open(&other, &header()).is_err());
+        close.travel = Some(Travel::new(0.2201).unwrap());
+        let e = open(&other, &close).unwrap_err().to_string();
+        assert!(e.contains("travel `0.22`, not `0.2201`"), "{e}");
     }
 
     #[test]
