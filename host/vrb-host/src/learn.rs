@@ -459,6 +459,8 @@ pub enum FeatureChoice {
     Pixels,
     /// The same cells, compared only where the goal image differs most from the collection's first frames.
     GoalChange,
+    /// What each episode changed (its frames less its own first frame, on the collection's mean first frame), compared where the goal differs most from that mean.
+    EpisodeChange,
     /// The VRB encoder's pooled features of the task crop (an f32 model).
     Vrb,
 }
@@ -490,12 +492,14 @@ pub struct BenchSimArgs {
     /// Prior queries for dqn's action space.
     #[arg(long, default_value_t = vrb_learn::rl::QUERIES)]
     queries: usize,
-    /// What knn and bc rank frames by: `goal-change` (32x18 RGB means on
-    /// the cells where the goal image differs most from the collection's
-    /// first frames), `pixels` (those means over the whole frame) or `vrb` (the VRB encoder's pooled
-    /// features of the task crop; needs an f32 `--model` `.safetensors`,
-    /// which then is also the prior).
-    #[arg(long, value_enum, default_value = "goal-change")]
+    /// What knn and bc rank frames by: `episode-change` (what each
+    /// episode changed, its 32x18 RGB means less its own first frame's, on
+    /// the 1 % of cells where the goal image differs most from the
+    /// collection's mean first frame), `goal-change` (the frames' means as
+    /// seen, on 2 % of such cells), `pixels` (the means over the whole
+    /// frame) or `vrb` (the VRB encoder's pooled features of the task crop;
+    /// needs an f32 `--model` `.safetensors`, which then is also the prior).
+    #[arg(long, value_enum, default_value = "episode-change")]
     features: FeatureChoice,
     #[command(flatten)]
     sim: SimOpts,
@@ -542,6 +546,7 @@ pub fn bench_sim(a: BenchSimArgs) -> anyhow::Result<()> {
     let features = match (a.features, engine.as_ref()) {
         (FeatureChoice::Pixels, _) => Features::Pixels,
         (FeatureChoice::GoalChange, _) => Features::GoalChange,
+        (FeatureChoice::EpisodeChange, _) => Features::EpisodeChange,
         (FeatureChoice::Vrb, Some(e)) if e.has_features() => Features::Encoder(e),
         (FeatureChoice::Vrb, _) => {
             return Err(anyhow::anyhow!(

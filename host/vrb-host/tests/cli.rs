@@ -973,12 +973,13 @@ fn bench_sim_prints_the_table_with_counts_and_intervals() {
         assert_eq!(re["of_successes"]["n"], u64::from(collected), "{v}");
     }
     assert_eq!(v["grasps"], "all");
-    // k-NN ranks where the goal asks for change unless told otherwise.
+    // k-NN ranks what each episode changed where the goal asks for change
+    // unless told otherwise.
     assert!(
         v["features"]
             .as_str()
             .unwrap()
-            .contains("where the goal differs"),
+            .starts_with("each episode's change where the goal differs"),
         "{v}"
     );
     assert_eq!(v["crop"], "box");

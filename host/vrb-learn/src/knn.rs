@@ -62,6 +62,12 @@ pub enum Features<'a> {
     /// where the goal image differs most from the collection's mean first
     /// frame ([`change_mask`]): where the task is, whatever else the frame shows.
     GoalChange,
+    /// What each episode changed: its frames' [`pixel_features`] moved by
+    /// its own first frame onto the collection's mean first frame
+    /// ([`rebase_to_mean_start`]: how its trial was lit and exposed cancels),
+    /// compared on the [`EPISODE_CHANGE_FRACTION`] of cells where the goal
+    /// differs most from that mean.
+    EpisodeChange,
     /// The VRB encoder's pooled features of the frame's task crop (an f32 model).
     Encoder(&'a Engine),
 }
@@ -74,6 +80,9 @@ impl Features<'_> {
             Features::GoalChange => {
                 "pixels where the goal differs from the start (32x18 RGB means)"
             }
+            Features::EpisodeChange => {
+                "each episode's change where the goal differs from the start (32x18 RGB means)"
+            }
             Features::Encoder(_) => "VRB encoder (pooled, f32, task crop)",
         }
     }
@@ -81,7 +90,9 @@ impl Features<'_> {
     /// The features of `img` whose task crop is `crop`.
     pub fn of(&self, img: &RgbImage, crop: PixelBox) -> Result<Vec<f32>, String> {
         match self {
-            Features::Pixels | Features::GoalChange => Ok(pixel_features(img)),
+            Features::Pixels | Features::GoalChange | Features::EpisodeChange => {
+                Ok(pixel_features(img))
+            }
             Features::Encoder(e) => e.crop_features(img, crop).map_err(|e| e.to_string()),
         }
     }
@@ -111,18 +122,15 @@ pub fn masked_distance(a: &[f32], b: &[f32], mask: Option<&[bool]>) -> f64 {
 /// The share of [`GRID`] cells [`Features::GoalChange`] compares (12 of 576).
 pub const CHANGE_FRACTION: f64 = 0.02;
 
+/// The share of [`GRID`] cells [`Features::EpisodeChange`] compares (6 of 576).
+pub const EPISODE_CHANGE_FRACTION: f64 = 0.01;
+
 /// Over [`pixel_features`]: the RGB values of the `fraction` of cells
 /// (at least one) where `goal` differs most from the mean of `firsts`,
 /// the collection's first frames, before any action moved anything.
 pub fn change_mask(goal: &[f32], firsts: &[&[f32]], fraction: f64) -> Vec<bool> {
     let n = goal.len();
-    let mut mean = vec![0f64; n];
-    let firsts: Vec<&[f32]> = firsts.iter().copied().filter(|f| f.len() == n).collect();
-    for f in &firsts {
-        for (m, &x) in mean.iter_mut().zip(*f) {
-            *m += x as f64 / firsts.len() as f64;
-        }
-    }
+    let mean = mean_frame(firsts, n);
     let cells = n / 3;
     let diff = |c: usize| -> f64 {
         (0..3)
@@ -228,15 +236,64 @@ pub fn rank_records(
 ) -> Result<(Vec<Ranked>, Vec<EpisodeFrames>), CollectError> {
     let goal = goal_features(world, task, scene, features, records)?;
     let frames = record_features(dir, records, features)?;
-    let mask = matches!(features, Features::GoalChange).then(|| {
+    let fraction = match features {
+        Features::GoalChange => Some(CHANGE_FRACTION),
+        Features::EpisodeChange => Some(EPISODE_CHANGE_FRACTION),
+        Features::Pixels | Features::Encoder(_) => None,
+    };
+    let mask = fraction.map(|f| {
         let firsts: Vec<&[f32]> = frames
             .iter()
             .filter_map(|(_, f)| f.first())
             .map(Vec::as_slice)
             .collect();
-        change_mask(&goal, &firsts, CHANGE_FRACTION)
+        change_mask(&goal, &firsts, f)
     });
-    Ok((rank(&goal, &frames, mask.as_deref()), frames))
+    let ranked = if matches!(features, Features::EpisodeChange) {
+        let mut moved = frames.clone();
+        rebase_to_mean_start(&mut moved);
+        rank(&goal, &moved, mask.as_deref())
+    } else {
+        rank(&goal, &frames, mask.as_deref())
+    };
+    Ok((ranked, frames))
+}
+
+/// The element-wise mean of the `frames` of length `n` (zeros without any).
+fn mean_frame(frames: &[&[f32]], n: usize) -> Vec<f64> {
+    let same: Vec<&[f32]> = frames.iter().copied().filter(|f| f.len() == n).collect();
+    let mut mean = vec![0f64; n];
+    for f in &same {
+        for (m, &x) in mean.iter_mut().zip(*f) {
+            *m += x as f64 / same.len() as f64;
+        }
+    }
+    mean
+}
+
+/// Moves every episode's frames by the difference between the mean first
+/// frame (over episodes) and its own first frame: each then starts where
+/// the average trial does, and differs from it only by what it changed.
+pub fn rebase_to_mean_start(frames: &mut [EpisodeFrames]) {
+    let firsts: Vec<&[f32]> = frames
+        .iter()
+        .filter_map(|(_, f)| f.first())
+        .map(Vec::as_slice)
+        .collect();
+    let Some(n) = firsts.first().map(|f| f.len()) else {
+        return;
+    };
+    let mean = mean_frame(&firsts, n);
+    for (_, fs) in frames.iter_mut() {
+        let Some(first) = fs.first().filter(|f| f.len() == n).cloned() else {
+            continue;
+        };
+        for f in fs.iter_mut().filter(|f| f.len() == n) {
+            for ((x, &s), &m) in f.iter_mut().zip(&first).zip(&mean) {
+                *x += (m - s as f64) as f32;
+            }
+        }
+    }
 }
 
 /// How stored actions are executed again: with which grasps, and the
@@ -428,6 +485,31 @@ mod tests {
         assert_eq!(masked_distance(&goal, &elsewhere, Some(&m)), 0.0);
         assert!(distance(&goal, &elsewhere) > 10.0);
         assert!(masked_distance(&goal, &elsewhere, Some(&m[..3])).is_infinite());
+    }
+
+    #[test]
+    fn ranking_by_episode_change_ignores_how_bright_a_trial_was() {
+        // Two cells of one value; the goal changes cell 0 by 0.5 from the start.
+        let (start, goal) = ([0.2, 0.2], vec![0.7, 0.2]);
+        let plus = |d: f32, f: [f32; 2]| vec![f[0] + d, f[1] + d];
+        let frames = vec![
+            // A darker trial that made the goal's change.
+            (0, vec![plus(-0.6, start), plus(-0.6, [0.7, 0.2])]),
+            // Trials that changed nothing, one lit as the start, one brighter.
+            (1, vec![plus(0.0, start), plus(0.0, start)]),
+            (2, vec![plus(0.6, start), plus(0.6, start)]),
+        ];
+        let mask = [true, false];
+        // On the frames as seen, the brighter unchanged trial is nearest the goal...
+        assert_eq!(rank(&goal, &frames, Some(&mask))[0].index, 2);
+        // ...on what each trial changed, the one that made the change.
+        let mut moved = frames.clone();
+        rebase_to_mean_start(&mut moved);
+        let r = rank(&goal, &moved, Some(&mask));
+        assert_eq!(r[0].index, 0);
+        assert!(r[0].distance < 1e-6, "{r:?}");
+        // Each first frame now is the mean start.
+        assert!(moved.iter().all(|(_, f)| (f[0][0] - 0.2).abs() < 1e-6));
     }
 
     #[test]
