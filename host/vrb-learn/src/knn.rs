@@ -298,8 +298,8 @@ pub fn rebase_to_mean_start(frames: &mut [EpisodeFrames]) {
 
 /// How stored actions are executed again: with which grasps, and the
 /// seed their trials derive from (never a collected episode's own: a
-/// re-run is a new trial, with new sensor noise, detection, sub-crop and
-/// small scene perturbations).
+/// re-run is a new trial, with new sensor noise, lighting and small scene
+/// perturbations; the stored pixels are lifted by its depth).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ReRuns {
     /// The grasps (those of the collection).
