@@ -586,6 +586,9 @@ impl std::fmt::Display for SimTable {
         for c in &self.curves {
             writeln!(f, "learning curve: {}", c.display())?;
         }
+        for g in &self.goals {
+            writeln!(f, "goal image: {}", g.display())?;
+        }
         writeln!(f, "({:.0} s)", self.seconds)
     }
 }
@@ -739,9 +742,13 @@ mod tests {
             ]),
             table: BTreeMap::new(),
             curves: vec![],
-            goals: vec![],
+            goals: vec![PathBuf::from("out/goal-heldout-light.png")],
             seconds: 1.0,
         };
+        assert!(
+            t.to_string()
+                .contains("goal image: out/goal-heldout-light.png\n")
+        );
         let md = t.markdown();
         let lines: Vec<&str> = md.lines().collect();
         assert!(
