@@ -241,14 +241,7 @@ pub fn rank_records(
         Features::EpisodeChange => Some(EPISODE_CHANGE_FRACTION),
         Features::Pixels | Features::Encoder(_) => None,
     };
-    let mask = fraction.map(|f| {
-        let firsts: Vec<&[f32]> = frames
-            .iter()
-            .filter_map(|(_, f)| f.first())
-            .map(Vec::as_slice)
-            .collect();
-        change_mask(&goal, &firsts, f)
-    });
+    let mask = fraction.map(|f| change_mask(&goal, &first_frames(&frames), f));
     let ranked = if matches!(features, Features::EpisodeChange) {
         let mut moved = frames.clone();
         rebase_to_mean_start(&mut moved);
@@ -257,6 +250,15 @@ pub fn rank_records(
         rank(&goal, &frames, mask.as_deref())
     };
     Ok((ranked, frames))
+}
+
+/// Each episode's first frame (those that have one).
+fn first_frames(frames: &[EpisodeFrames]) -> Vec<&[f32]> {
+    frames
+        .iter()
+        .filter_map(|(_, f)| f.first())
+        .map(Vec::as_slice)
+        .collect()
 }
 
 /// The element-wise mean of the `frames` of length `n` (zeros without any).
@@ -275,11 +277,7 @@ fn mean_frame(frames: &[&[f32]], n: usize) -> Vec<f64> {
 /// frame (over episodes) and its own first frame: each then starts where
 /// the average trial does, and differs from it only by what it changed.
 pub fn rebase_to_mean_start(frames: &mut [EpisodeFrames]) {
-    let firsts: Vec<&[f32]> = frames
-        .iter()
-        .filter_map(|(_, f)| f.first())
-        .map(Vec::as_slice)
-        .collect();
+    let firsts = first_frames(frames);
     let Some(n) = firsts.first().map(|f| f.len()) else {
         return;
     };
