@@ -3,6 +3,7 @@
 use super::bind::{Binder, Kernel, Loc};
 use super::format::ARENA_BASE_ALIGN;
 use super::load::Model;
+use super::prepared::Prepared;
 use super::workers::{Channels, Rows, Sequential, Share, Workers, run_shares};
 use crate::nn::layer_norm::LayerNormArgs;
 use crate::nn::{self, Isa, NnError};
@@ -212,6 +213,40 @@ fn share_job(
     }
 }
 
+/// Runs operator `op` on its prepared weights, in shares as `workers`
+/// asks and `p.work` holds; `None` where it has none.
+fn run_prepared_op(
+    isa: Isa,
+    p: &mut Prepared<'_>,
+    (op, kernel, work): (usize, &Kernel<'_>, u64),
+    x: &[i8],
+    output: &mut [u8],
+    workers: &dyn Workers,
+) -> Option<Result<(), NnError>> {
+    let Kernel::Conv2d(a, _) = kernel else {
+        return None;
+    };
+    let u = p.weights_of(op)?;
+    if !nn::winograd::applies(isa, a) {
+        return None;
+    }
+    let chunk = nn::winograd::workspace_len(a);
+    let Some((own, spare)) = p.work.split_at_mut_checked(chunk) else {
+        return Some(Err(NnError::ScratchTooSmall));
+    };
+    let rows = Rows {
+        count: a.output.pixels(),
+        bytes: a.output.c as usize,
+        work,
+        channels: None,
+    };
+    let job = |s: &mut Share<'_>| {
+        let out: &mut [i8] = bytemuck::cast_slice_mut(&mut *s.out);
+        nn::winograd::conv2d_rows(isa, a, x, u, s.rows.clone(), out, s.scratch)
+    };
+    Some(run_shares(workers, rows, output, own, spare, chunk, &job))
+}
+
 /// Runs one operator whole: `x` and `y` its inputs, `output` its bytes.
 fn run_kernel(
     isa: Isa,
@@ -299,6 +334,38 @@ impl<'a> Model<'a> {
         spare: &mut [i32],
         after_op: &mut dyn FnMut(usize),
     ) -> Result<RawOutputs, RunError> {
+        self.run_with(isa, image, (arena, spare, None), workers, after_op)
+    }
+
+    /// [`Model::run_split`] with the operators `prepared` holds weights for
+    /// ([`Model::prepare`]) on their faster kernels. Bit-identical to
+    /// [`Model::run`]'s outputs.
+    pub fn run_prepared(
+        &self,
+        isa: Isa,
+        image: &[u8],
+        (arena, spare): (&mut [u8], &mut [i32]),
+        prepared: &mut Prepared<'_>,
+        workers: &dyn Workers,
+        after_op: &mut dyn FnMut(usize),
+    ) -> Result<RawOutputs, RunError> {
+        self.run_with(
+            isa,
+            image,
+            (arena, spare, Some(prepared)),
+            workers,
+            after_op,
+        )
+    }
+
+    fn run_with(
+        &self,
+        isa: Isa,
+        image: &[u8],
+        (arena, spare, mut prepared): (&mut [u8], &mut [i32], Option<&mut Prepared<'_>>),
+        workers: &dyn Workers,
+        after_op: &mut dyn FnMut(usize),
+    ) -> Result<RawOutputs, RunError> {
         if !self.is_loaded() {
             return Err(RunError::NotLoaded);
         }
@@ -331,8 +398,12 @@ impl<'a> Model<'a> {
             let x = read(&gaps, &bound.inputs[0]);
             let scratch = words(scratch);
             let work = op.macs(&self.graph.tensors);
-            let r = match split_rows(&bound.kernel, work, output.len()) {
-                Some(rows) if chunk > 0 => {
+            let fast = prepared.as_deref_mut().and_then(|p| {
+                run_prepared_op(isa, p, (i, &bound.kernel, work), x, output, workers)
+            });
+            let r = match (fast, split_rows(&bound.kernel, work, output.len())) {
+                (Some(r), _) => r,
+                (None, Some(rows)) if chunk > 0 => {
                     let y = read(&gaps, &bound.inputs[1]);
                     let job = |s: &mut Share<'_>| share_job(isa, &bound.kernel, x, y, s);
                     run_shares(workers, rows, output, scratch, spare, chunk, &job)

@@ -25,6 +25,7 @@ pub mod requant;
 pub mod soft_argmax;
 pub mod softmax;
 pub mod window;
+pub mod winograd;
 
 #[cfg(test)]
 pub(crate) mod testutil;

@@ -25,6 +25,11 @@ pub struct InferBench {
     pub weights: &'static str,
     /// Kernel path of the int8 engine.
     pub isa: String,
+    /// Operators that run from weights laid out at load (Winograd's 3x3
+    /// convolutions on AVX2: `vrb_core::nn::winograd`).
+    pub winograd_layers: usize,
+    /// Bytes of those weights, beside the blob.
+    pub prepared_bytes: usize,
     /// Threads each int8 convolution and linear layer is split over.
     pub threads: usize,
     /// Timed runs of each engine.
@@ -56,6 +61,8 @@ pub struct InferBench {
     /// Core clock, GHz, as the OS reports it (`/proc/cpuinfo`; none elsewhere).
     pub clock_ghz: Option<f64>,
     /// `int8_gmacs` over the ceiling `isa_macs_per_cycle * clock_ghz * threads`.
+    /// Counts the direct convolution's MACs: a Winograd layer issues 16 of
+    /// every 36, so the fraction may pass 1.
     pub peak_fraction: Option<f64>,
     /// Weight, parameter and table bytes in the blob.
     pub weight_bytes: usize,
@@ -131,6 +138,12 @@ impl std::fmt::Display for InferBench {
         writeln!(f, "  MACs              {:9.1} M", b.macs as f64 / 1e6)?;
         writeln!(
             f,
+            "  Winograd layers   {:9} ({:.1} KiB of weights laid out at load)",
+            b.winograd_layers,
+            b.prepared_bytes as f64 / 1024.0
+        )?;
+        writeln!(
+            f,
             "  weights           {:9.1} KiB (blob {:.1} KiB)",
             b.weight_bytes as f64 / 1024.0,
             b.blob_bytes as f64 / 1024.0
@@ -186,9 +199,15 @@ impl InferBench {
         let slow: Vec<String> = slow
             .iter()
             .take(5)
-            .map(|l| match l.gmacs {
-                Some(r) => format!("#{} {} {:.3} ms ({r:.1} GMAC/s)", l.index, l.op, l.ms),
-                None => format!("#{} {} {:.3} ms", l.index, l.op, l.ms),
+            .map(|l| {
+                let op = match l.winograd {
+                    true => format!("{} (winograd)", l.op),
+                    false => l.op.clone(),
+                };
+                match l.gmacs {
+                    Some(r) => format!("#{} {op} {:.3} ms ({r:.1} GMAC/s)", l.index, l.ms),
+                    None => format!("#{} {op} {:.3} ms", l.index, l.ms),
+                }
             })
             .collect();
         writeln!(f, "  slowest layers    {}", slow.join(", "))?;
@@ -371,6 +390,8 @@ pub fn bench_infer(
         config: name,
         weights: weights_kind,
         isa: format!("{isa:?}"),
+        winograd_layers: layers.iter().filter(|l| l.winograd).count(),
+        prepared_bytes: engine.prepared_bytes(),
         threads: engine.threads(),
         runs,
         int8_ms,
@@ -569,6 +590,8 @@ pub struct LayerTime {
     pub ms: f64,
     /// Multiply-accumulates per second (operators that multiply).
     pub gmacs: Option<f64>,
+    /// Whether it ran as Winograd's F(2x2, 3x3) from prepared weights.
+    pub winograd: bool,
 }
 
 /// The int8 run's time per operator (up to `runs` profiled runs), and
@@ -614,6 +637,7 @@ fn profile_ops(
                 macs,
                 ms,
                 gmacs: rate(macs, ms),
+                winograd: engine.is_prepared(index),
             }
         })
         .collect();

@@ -3,10 +3,11 @@
 //! into output-row shares run on a pool of threads (the core's kernels stay
 //! single-threaded and allocation-free; see `vrb_core::model::workers`).
 
+use std::ops::Range;
 use std::sync::Mutex;
 
-use vrb_core::model::workers::{Job, MAX_SHARES, Share, Workers};
-use vrb_core::model::{LoadError, Model, RawOutputs, RunError};
+use vrb_core::model::workers::{Job, MAX_SHARES, Sequential, Share, Workers};
+use vrb_core::model::{LoadError, Model, Prepared, RawOutputs, RunError};
 use vrb_core::nn::{Isa, NnError};
 
 use crate::spin_pool::SpinPool;
@@ -55,10 +56,22 @@ impl Workers for Threads {
     }
 }
 
-/// The memory one run writes: the arena and the extra shares' scratch.
+/// The memory one run writes: the arena, the extra shares' scratch and the
+/// prepared kernels' working memory.
 struct Buffers {
     arena: Vec<u32>,
     spare: Vec<i32>,
+    work: Vec<i32>,
+}
+
+/// Weights laid out at load for the kernels faster than the blob's layout
+/// allows on the engine's path ([`vrb_core::model::Prepared`]).
+#[derive(Default)]
+struct PreparedWeights {
+    spans: Vec<Range<usize>>,
+    weights: Vec<i16>,
+    /// Working memory of one share.
+    work_words: usize,
 }
 
 /// A loaded blob, ready to run many times.
@@ -66,6 +79,7 @@ pub struct Int8Engine {
     loaded: Loaded,
     isa: Isa,
     threads: Option<Threads>,
+    prepared: PreparedWeights,
     buffers: Mutex<Buffers>,
 }
 
@@ -75,15 +89,42 @@ impl Int8Engine {
     pub fn new(blob: Vec<u8>) -> Result<Self, LoadError> {
         let loaded = Loaded::try_new(blob, |b| Model::load(b))?;
         let arena = vec![0u32; loaded.borrow_dependent().arena_bytes().div_ceil(4)];
-        Ok(Self {
+        let engine = Self {
             loaded,
             isa: Isa::detect(),
             threads: None,
+            prepared: PreparedWeights::default(),
             buffers: Mutex::new(Buffers {
                 arena,
                 spare: Vec::new(),
+                work: Vec::new(),
             }),
-        })
+        };
+        Ok(engine.prepare())
+    }
+
+    /// Lays out the prepared weights for the engine's path and the working
+    /// memory of as many shares as threads.
+    fn prepare(mut self) -> Self {
+        let model = self.model();
+        let sizes = model.prepared_sizes(self.isa);
+        let mut p = PreparedWeights {
+            spans: vec![0..0; sizes.ops],
+            weights: vec![0; sizes.weights],
+            work_words: sizes.work_words,
+        };
+        if model
+            .prepare(self.isa, &mut p.spans, &mut p.weights)
+            .is_err()
+        {
+            // Cannot happen for a loaded model; running from the blob is
+            // always right.
+            p = PreparedWeights::default();
+        }
+        let words = self.threads() * p.work_words;
+        self.prepared = p;
+        self.buffers_mut().work = vec![0; words];
+        self
     }
 
     /// Runs on `n` threads (1: the calling thread alone).
@@ -98,13 +139,24 @@ impl Int8Engine {
         };
         let words = (n - 1) * self.model().share_scratch_words();
         self.buffers_mut().spare = vec![0; words];
-        Ok(self)
+        Ok(self.prepare())
     }
 
     /// With this kernel path instead of the detected one.
     pub fn with_isa(mut self, isa: Isa) -> Self {
         self.isa = isa;
-        self
+        self.prepare()
+    }
+
+    /// Bytes of the weights laid out at load for faster kernels (0 where
+    /// the path has none).
+    pub fn prepared_bytes(&self) -> usize {
+        self.prepared.weights.len() * 2
+    }
+
+    /// Whether operator `op` runs from weights laid out at load.
+    pub fn is_prepared(&self, op: usize) -> bool {
+        self.prepared.spans.get(op).is_some_and(|s| !s.is_empty())
     }
 
     fn buffers_mut(&mut self) -> &mut Buffers {
@@ -150,12 +202,18 @@ impl Int8Engine {
         // A run that panicked left nothing the next one reads: the arena is
         // rewritten from the input on.
         let mut guard = self.buffers.lock().unwrap_or_else(|p| p.into_inner());
-        let Buffers { arena, spare } = &mut *guard;
+        let Buffers { arena, spare, work } = &mut *guard;
         let arena: &mut [u8] = bytemuck::cast_slice_mut(arena);
+        let mut prepared = Prepared {
+            spans: &self.prepared.spans,
+            weights: &self.prepared.weights,
+            work,
+        };
         let model = self.model();
+        let io = (arena, &mut spare[..]);
         match &self.threads {
-            Some(t) => model.run_split(self.isa, rgb, arena, t, spare, after_op),
-            None => model.run_observed(self.isa, rgb, arena, after_op),
+            Some(t) => model.run_prepared(self.isa, rgb, io, &mut prepared, t, after_op),
+            None => model.run_prepared(self.isa, rgb, io, &mut prepared, &Sequential, after_op),
         }
     }
 }
@@ -192,6 +250,23 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn avx2_runs_the_wide_3x3_layers_from_prepared_weights() {
+        let e = Int8Engine::new(tiny_blob()).unwrap();
+        let scalar = Int8Engine::new(tiny_blob()).unwrap().with_isa(Isa::Scalar);
+        assert_eq!(scalar.prepared_bytes(), 0);
+        assert!((0..200).all(|i| !scalar.is_prepared(i)));
+        if !Isa::Avx2.available() {
+            return;
+        }
+        let e = e.with_isa(Isa::Avx2);
+        // The 3x3 stride-1 layers of tiny's stages of 32, 64 and 128
+        // channels (three each; the 16-channel stage's are too narrow).
+        let prepared: Vec<usize> = (0..200).filter(|&i| e.is_prepared(i)).collect();
+        assert_eq!(prepared, [9, 12, 13, 16, 19, 20, 23, 26, 27]);
+        assert!(e.prepared_bytes() > 0);
     }
 
     #[test]
