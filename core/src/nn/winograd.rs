@@ -253,14 +253,20 @@ fn transform_input(
     plan: &Plan,
     v: &mut [i16],
 ) {
-    let mut from = 0;
     #[cfg(target_arch = "x86_64")]
-    if isa == Isa::Avx2 && isa.available() {
-        from = a.input.c as usize / 16 * 16;
+    let from = if isa == Isa::Avx2 && isa.available() {
+        let whole = a.input.c as usize / 16 * 16;
         // SAFETY: AVX2 is available.
-        unsafe { avx2::transform_input(a, input, tiles, (plan.tw, plan.vlen), from, v) };
-    }
-    let _ = isa;
+        unsafe { avx2::transform_input(a, input, tiles, (plan.tw, plan.vlen), whole, v) };
+        whole
+    } else {
+        0
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let from = {
+        let _ = isa;
+        0
+    };
     if from < plan.vlen {
         transform_input_any(a, input, tiles, plan, from, v);
     }
