@@ -36,6 +36,11 @@ pub const MIN_PIXELS: usize = 9;
 /// Fewest input channels for which they pay: with fewer, the products'
 /// rows are too short for the transforms around them.
 pub const MIN_CIN: usize = 32;
+/// Most transformed weight bytes per output tile: each is read once per
+/// tile, so with fewer tiles than this allows (the paper's 512-channel
+/// stage on 5x5 pixels: 8 MB for 9 tiles) the layer waits on memory for
+/// weights 3.6 times the blob's.
+pub const MAX_WEIGHT_BYTES_PER_TILE: usize = 256 << 10;
 /// Transformed input values one block holds at most (128 KB of i16): the
 /// block stays in L2 while every channel's weights stream past it once.
 const BLOCK_VALUES: usize = 1 << 16;
@@ -46,13 +51,17 @@ const CHUNK: usize = 32;
 
 /// Whether the convolution `a` runs here on `isa`: 3x3, stride 1, no
 /// dilation, [`MIN_CIN`] to [`MAX_CIN`] input channels, output channels in
-/// whole groups of [`LANES`], at least [`MIN_PIXELS`] outputs, on AVX2.
+/// whole groups of [`LANES`], at least [`MIN_PIXELS`] outputs and at most
+/// [`MAX_WEIGHT_BYTES_PER_TILE`], on AVX2.
 pub fn applies(isa: Isa, a: &ConvArgs) -> bool {
+    let (cin, cout) = (a.input.c as usize, a.output.c as usize);
+    let tiles = (a.output.h as usize).div_ceil(2) * (a.output.w as usize).div_ceil(2);
     isa == Isa::Avx2
         && isa.available()
         && shape_fits(a)
-        && a.input.c as usize >= MIN_CIN
+        && cin >= MIN_CIN
         && a.output.pixels() >= MIN_PIXELS
+        && 2 * weights_len(cin, cout) <= MAX_WEIGHT_BYTES_PER_TILE * tiles
 }
 
 fn shape_fits(a: &ConvArgs) -> bool {
