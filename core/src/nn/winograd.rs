@@ -201,7 +201,7 @@ pub fn conv2d_rows(
     while ty < tiles.end {
         let n = plan.rows.min(tiles.end - ty);
         transform_input(isa, a, input, (ty, n), &plan, v);
-        products(isa, &plan, n, v, u, cout, acc);
+        products(isa, &plan, n, v, u, cout, acc)?;
         write_rows(isa, a, (&table, &*acc), (&plan, ty, n), &pixels, output);
         ty += n;
     }
@@ -331,7 +331,15 @@ fn transform_input_any(
 /// The accumulators of a block's `n` tile rows: for every group pair of
 /// output channels and four tiles at a time, the 16 positions' products,
 /// then `A^T M A`.
-fn products(isa: Isa, plan: &Plan, n: usize, v: &[i16], u: &[i16], cout: usize, acc: &mut [i32]) {
+fn products(
+    isa: Isa,
+    plan: &Plan,
+    n: usize,
+    v: &[i16],
+    u: &[i16],
+    cout: usize,
+    acc: &mut [i32],
+) -> Result<(), NnError> {
     let nt = n * plan.tw;
     let kp = plan.vlen / 2;
     let groups = cout / LANES;
@@ -351,7 +359,7 @@ fn products(isa: Isa, plan: &Plan, n: usize, v: &[i16], u: &[i16], cout: usize, 
                     &u[at..at + kp * 2 * LANES]
                 };
                 let ws = [w(0), if gn == 2 { w(1) } else { w(0) }];
-                tile_products(isa, rows, plan.vlen, ws, (r, gn), xi, &mut m);
+                tile_products(isa, rows, plan.vlen, ws, (r, gn), xi, &mut m)?;
             }
             for (i, tile) in m.iter().enumerate().take(r) {
                 for (k, lanes) in tile.iter().enumerate().take(gn) {
@@ -363,6 +371,7 @@ fn products(isa: Isa, plan: &Plan, n: usize, v: &[i16], u: &[i16], cout: usize, 
         }
         g += gn;
     }
+    Ok(())
 }
 
 /// `A^T M A` along one axis.
@@ -418,14 +427,20 @@ fn tile_products(
     (r, gn): (usize, usize),
     xi: usize,
     m: &mut [[[[i32; LANES]; 16]; 2]; ROWS],
-) {
+) -> Result<(), NnError> {
+    let fits = (1..=ROWS).contains(&r)
+        && (1..=2).contains(&gn)
+        && rows.len() >= r * vlen
+        && ws.iter().all(|w| w.len() >= vlen / 2 * 2 * LANES);
+    if !fits || xi >= 16 {
+        return Err(NnError::BufferSize);
+    }
     #[cfg(target_arch = "x86_64")]
     if isa == Isa::Avx2 && isa.available() {
         // SAFETY: AVX2 is available; `rows` holds `r` rows of `vlen` and each
-        // weight slice `vlen / 2` pairs of eight lanes (checked by the caller's
-        // slicing).
+        // weight slice `vlen / 2` pairs of eight lanes (checked above).
         unsafe { avx2::tile_products(rows, vlen, ws, (r, gn), xi, m) };
-        return;
+        return Ok(());
     }
     let _ = isa;
     for (i, row) in rows.chunks_exact(vlen).enumerate().take(r) {
@@ -441,6 +456,7 @@ fn tile_products(
             m[i][k][xi] = sums;
         }
     }
+    Ok(())
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -634,36 +650,55 @@ mod tests {
         )
     }
 
-    /// The scalar direct convolution and this one, whole and in two row
-    /// shares cut at `cut`, on the scalar loop and on AVX2 where it runs.
-    fn equal_to_direct(d: Dims, cout: u16, pad: u8, seed: u64) -> Result<(), TestCaseError> {
-        let (o, qin, wq, params) = case(d, cout, pad, seed);
-        let args = ConvArgs {
+    /// A 3x3 stride-1 convolution's arguments.
+    fn args<'p>(d: Dims, o: Dims, pad: u8, in_zp: i32, params: &'p [u8]) -> ConvArgs<'p> {
+        ConvArgs {
             input: d,
             output: o,
             window: Window::square(3, 1, pad),
-            in_zp: qin.zp,
+            in_zp,
             out_zp: -3,
-            params: ChannelParams::new(&params).unwrap(),
+            params: ChannelParams::new(params).unwrap(),
             act: Act::NONE,
-        };
+        }
+    }
+
+    /// The scalar direct convolution's output, and this one's transformed
+    /// weights and working memory.
+    fn direct_and_prepared(
+        args: &ConvArgs,
+        qin: &QTensor,
+        wq: &PerChannelWeights,
+    ) -> (Vec<i8>, Vec<i16>, Vec<i32>) {
+        let (d, o) = (args.input, args.output);
         let mut scratch = vec![0i32; conv2d_scratch_len(d, &args.window, o)];
         let mut want = vec![0i8; o.elems().unwrap()];
-        conv2d_s8(Isa::Scalar, &args, &qin.q, &wq.q, &mut want, &mut scratch).unwrap();
-        let mut u = vec![0i16; weights_len(d.c as usize, cout as usize)];
-        transform_weights(&args, &wq.q, &mut u).unwrap();
-        let mut work = vec![0i32; workspace_len(&args)];
-        let px = o.pixels();
-        let cut = (seed % (px as u64 + 1)) as usize;
-        let c = cout as usize;
-        for isa in [Isa::Scalar, Isa::Avx2]
+        conv2d_s8(Isa::Scalar, args, &qin.q, &wq.q, &mut want, &mut scratch).unwrap();
+        let mut u = vec![0i16; weights_len(d.c as usize, o.c as usize)];
+        transform_weights(args, &wq.q, &mut u).unwrap();
+        (want, u, vec![0i32; workspace_len(args)])
+    }
+
+    /// The paths to compare: the scalar loop, and AVX2 where it runs.
+    fn paths() -> impl Iterator<Item = Isa> {
+        [Isa::Scalar, Isa::Avx2]
             .into_iter()
             .filter(|i| i.available())
-        {
+    }
+
+    /// The scalar direct convolution and this one, whole and in two row
+    /// shares cut at `cut`, on every path.
+    fn equal_to_direct(d: Dims, cout: u16, pad: u8, seed: u64) -> Result<(), TestCaseError> {
+        let (o, qin, wq, params) = case(d, cout, pad, seed);
+        let args = args(d, o, pad, qin.zp, &params);
+        let (want, u, mut work) = direct_and_prepared(&args, &qin, &wq);
+        let px = o.pixels();
+        let cut = (seed % (px as u64 + 1)) as usize;
+        for isa in paths() {
             let mut got = vec![0i8; want.len()];
             conv2d_rows(isa, &args, &qin.q, &u, 0..px, &mut got, &mut work).unwrap();
             prop_assert_eq!(&got, &want, "{:?}", isa);
-            let (lo, hi) = got.split_at_mut(cut * c);
+            let (lo, hi) = got.split_at_mut(cut * cout as usize);
             conv2d_rows(isa, &args, &qin.q, &u, 0..cut, lo, &mut work).unwrap();
             conv2d_rows(isa, &args, &qin.q, &u, cut..px, hi, &mut work).unwrap();
             prop_assert_eq!(&got, &want, "{:?}, rows cut at {}", isa, cut);
@@ -700,45 +735,21 @@ mod tests {
             shift: -21,
         };
         let params = encode_channel_params(&vec![(0, m); cout as usize]);
-        let args = ConvArgs {
-            input: d,
-            output: o,
-            window: Window::square(3, 1, 1),
-            in_zp: qin.zp,
-            out_zp: 0,
-            params: ChannelParams::new(&params).unwrap(),
-            act: Act::NONE,
-        };
-        let mut scratch = vec![0i32; conv2d_scratch_len(d, &args.window, o)];
-        let mut want = vec![0i8; o.elems().unwrap()];
-        conv2d_s8(Isa::Scalar, &args, &qin.q, &wq.q, &mut want, &mut scratch).unwrap();
-        let mut u = vec![0i16; weights_len(d.c as usize, cout as usize)];
-        transform_weights(&args, &wq.q, &mut u).unwrap();
-        let mut work = vec![0i32; workspace_len(&args)];
-        for isa in [Isa::Scalar, Isa::Avx2]
-            .into_iter()
-            .filter(|i| i.available())
-        {
+        let args = args(d, o, 1, qin.zp, &params);
+        let (want, u, mut work) = direct_and_prepared(&args, &qin, &wq);
+        for isa in paths() {
             let mut got = vec![0i8; want.len()];
             conv2d_rows(isa, &args, &qin.q, &u, 0..o.pixels(), &mut got, &mut work).unwrap();
             assert_eq!(got, want, "{isa:?}");
         }
-        assert!(want.iter().all(|&v| v > -128 && v <= -32), "{want:?}");
+        assert!(want.iter().all(|&v| v > -128 && v <= -35), "{want:?}");
     }
 
     #[test]
     fn refuses_what_it_does_not_compute() {
         let (d, cout) = (Dims::new(6, 6, 4), 8u16);
         let (o, qin, wq, params) = case(d, cout, 1, 1);
-        let mut args = ConvArgs {
-            input: d,
-            output: o,
-            window: Window::square(3, 1, 1),
-            in_zp: qin.zp,
-            out_zp: 0,
-            params: ChannelParams::new(&params).unwrap(),
-            act: Act::NONE,
-        };
+        let mut args = args(d, o, 1, qin.zp, &params);
         let mut u = vec![0i16; weights_len(4, 8)];
         transform_weights(&args, &wq.q, &mut u).unwrap();
         let mut out = vec![0i8; o.elems().unwrap()];
