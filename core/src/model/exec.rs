@@ -223,26 +223,39 @@ fn run_prepared_op(
     output: &mut [u8],
     workers: &dyn Workers,
 ) -> Option<Result<(), NnError>> {
-    let Kernel::Conv2d(a, _) = kernel else {
-        return None;
-    };
+    use nn::conv_transpose2d::winograd as transposed;
     let u = p.weights_of(op)?;
-    if !nn::winograd::applies(isa, a) {
-        return None;
-    }
-    let chunk = nn::winograd::workspace_len(a);
-    let Some((own, spare)) = p.work.split_at_mut_checked(chunk) else {
-        return Some(Err(NnError::ScratchTooSmall));
-    };
-    let rows = Rows {
-        count: a.output.pixels(),
-        bytes: a.output.c as usize,
+    let rows = |count, bytes| Rows {
+        count,
+        bytes,
         work,
         channels: None,
     };
+    // Rows: output pixels of a convolution, output image rows of a
+    // transposed one (as their direct kernels' shares).
+    let (a, rows, chunk, transposed) = match kernel {
+        Kernel::Conv2d(a, _) if nn::winograd::applies(isa, a) => {
+            let rows = rows(a.output.pixels(), a.output.c as usize);
+            (a, rows, nn::winograd::workspace_len(a), false)
+        }
+        Kernel::ConvTranspose(a, _) if transposed::applies(isa, a) => {
+            let rows = rows(
+                a.output.h as usize,
+                a.output.w as usize * a.output.c as usize,
+            );
+            (a, rows, transposed::workspace_len(a), true)
+        }
+        _ => return None,
+    };
+    let Some((own, spare)) = p.work.split_at_mut_checked(chunk) else {
+        return Some(Err(NnError::ScratchTooSmall));
+    };
     let job = |s: &mut Share<'_>| {
-        let out: &mut [i8] = bytemuck::cast_slice_mut(&mut *s.out);
-        nn::winograd::conv2d_rows(isa, a, x, u, s.rows.clone(), out, s.scratch)
+        let (rows, out) = (s.rows.clone(), bytemuck::cast_slice_mut(&mut *s.out));
+        match transposed {
+            true => transposed::conv_transpose_rows(isa, a, x, u, rows, out, s.scratch),
+            false => nn::winograd::conv2d_rows(isa, a, x, u, rows, out, s.scratch),
+        }
     };
     Some(run_shares(workers, rows, output, own, spare, chunk, &job))
 }

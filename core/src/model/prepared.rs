@@ -2,13 +2,16 @@
 //! blob's layout allows, and those kernels' working memory.
 //!
 //! Today: Winograd's transformed weights of the 3x3 stride-1 convolutions
-//! on AVX2 ([`crate::nn::winograd`]). They take more room than the blob's
-//! int8 taps (16/9 as many, in i16), so they are not in the blob, which
+//! ([`crate::nn::winograd`]) and of the decoder's transposed convolutions
+//! ([`crate::nn::conv_transpose2d::winograd`]) on AVX2. They take more room
+//! than the blob's int8 taps (in i16), so they are not in the blob, which
 //! firmware flashes as it is; the host computes them at load. The outputs
 //! stay bit-identical to [`Model::run`]'s.
 
 use super::bind::Kernel;
 use super::load::Model;
+use crate::nn::conv_transpose2d::winograd as transposed;
+use crate::nn::conv2d::ConvArgs;
 use crate::nn::{Isa, NnError, winograd};
 use core::ops::Range;
 
@@ -54,24 +57,26 @@ impl Model<'_> {
     /// their weights' length and working memory.
     fn prepared_ops(&self, isa: Isa) -> impl Iterator<Item = (usize, usize, usize)> + '_ {
         let b = self.binder();
-        self.graph
-            .ops
-            .iter()
-            .enumerate()
-            .filter_map(move |(i, op)| {
-                let bound = b.bind(op).ok()?;
-                match bound.kernel {
-                    Kernel::Conv2d(a, _) if winograd::applies(isa, &a) => {
-                        let (cin, cout) = (a.input.c as usize, a.output.c as usize);
-                        Some((
-                            i,
-                            winograd::weights_len(cin, cout),
-                            winograd::workspace_len(&a),
-                        ))
-                    }
-                    _ => None,
-                }
-            })
+        let ops = self.graph.ops.iter().enumerate();
+        ops.filter_map(move |(i, op)| match b.bind(op).ok()?.kernel {
+            Kernel::Conv2d(a, _) if winograd::applies(isa, &a) => {
+                let (cin, cout) = channels(&a);
+                Some((
+                    i,
+                    winograd::weights_len(cin, cout),
+                    winograd::workspace_len(&a),
+                ))
+            }
+            Kernel::ConvTranspose(a, _) if transposed::applies(isa, &a) => {
+                let (cin, cout) = channels(&a);
+                Some((
+                    i,
+                    transposed::weights_len(cin, cout),
+                    transposed::workspace_len(&a),
+                ))
+            }
+            _ => None,
+        })
     }
 
     /// The buffers [`Model::prepare`] fills for `isa` (all zero where no
@@ -105,13 +110,20 @@ impl Model<'_> {
         let mut at = 0;
         for (i, len, _) in self.prepared_ops(isa) {
             let bound = b.bind(&self.graph.ops[i]).map_err(|_| NnError::Param)?;
-            let Kernel::Conv2d(a, w) = bound.kernel else {
-                return Err(NnError::Param);
-            };
-            winograd::transform_weights(&a, w, &mut weights[at..at + len])?;
+            let out = &mut weights[at..at + len];
+            match bound.kernel {
+                Kernel::Conv2d(a, w) => winograd::transform_weights(&a, w, out)?,
+                Kernel::ConvTranspose(a, w) => transposed::transform_weights(&a, w, out)?,
+                _ => return Err(NnError::Param),
+            }
             spans[i] = at..at + len;
             at += len;
         }
         Ok(())
     }
+}
+
+/// Input and output channels of a convolution.
+fn channels(a: &ConvArgs) -> (usize, usize) {
+    (a.input.c as usize, a.output.c as usize)
 }

@@ -20,6 +20,7 @@ use super::{MAX_DOT_LEN, NnError, check_len, check_rows};
 use core::ops::Range;
 
 mod packed;
+pub mod winograd;
 
 /// Arguments of the kernel (the convolution family's shared set).
 pub type ConvTransposeArgs<'a> = super::conv2d::ConvArgs<'a>;

@@ -43,9 +43,9 @@ pub const MIN_CIN: usize = 32;
 pub const MAX_WEIGHT_BYTES_PER_TILE: usize = 256 << 10;
 /// Transformed input values one block holds at most (128 KB of i16): the
 /// block stays in L2 while every channel's weights stream past it once.
-const BLOCK_VALUES: usize = 1 << 16;
+pub(crate) const BLOCK_VALUES: usize = 1 << 16;
 /// Tiles of one register tile.
-const ROWS: usize = 6;
+pub(crate) const ROWS: usize = 6;
 /// Input channels transformed at a time.
 const CHUNK: usize = 32;
 
@@ -75,7 +75,7 @@ fn shape_fits(a: &ConvArgs) -> bool {
 }
 
 /// Pairs of input channels (the products take two at a time).
-const fn pairs(cin: usize) -> usize {
+pub(crate) const fn pairs(cin: usize) -> usize {
     cin.div_ceil(2)
 }
 
@@ -201,7 +201,7 @@ pub fn conv2d_rows(
     while ty < tiles.end {
         let n = plan.rows.min(tiles.end - ty);
         transform_input(isa, a, input, (ty, n), &plan, v);
-        products(isa, &plan, n, v, u, cout, acc)?;
+        products(isa, &plan, n, (v, u), cout, acc)?;
         write_rows(isa, a, (&table, &*acc), (&plan, ty, n), &pixels, output);
         ty += n;
     }
@@ -328,22 +328,44 @@ fn transform_input_any(
     }
 }
 
-/// The accumulators of a block's `n` tile rows: for every group pair of
-/// output channels and four tiles at a time, the 16 positions' products,
-/// then `A^T M A`.
+/// The accumulators of a block's `n` tile rows: [`products_with`] the
+/// 16 positions of F(2x2, 3x3), each tile put by [`put_tile`].
 fn products(
     isa: Isa,
     plan: &Plan,
     n: usize,
-    v: &[i16],
-    u: &[i16],
+    (v, u): (&[i16], &[i16]),
     cout: usize,
     acc: &mut [i32],
 ) -> Result<(), NnError> {
-    let nt = n * plan.tw;
-    let kp = plan.vlen / 2;
+    let mut put = |t: usize, c: usize, m: &[[i32; LANES]; 16]| {
+        put_tile(isa, plan, (t, c, cout), m, acc);
+    };
+    products_with(isa, (n * plan.tw, plan.vlen, 16), (v, u), cout, &mut put)
+}
+
+/// Takes a tile's sums by position: `(tile, first channel, sums)`.
+pub(crate) type PutTile<'a> = dyn FnMut(usize, usize, &[[i32; LANES]; 16]) + 'a;
+
+/// Transformed inputs `v` of `nt` tiles (`positions` planes of `nt` rows of
+/// `vlen`) against transformed weights `u` (groups of eight channels, each
+/// `positions` planes of `vlen / 2` pairs): for every pair of groups and
+/// [`ROWS`] tiles at a time, each position's sums, handed to
+/// `put(tile, first channel, sums by position)`.
+pub(crate) fn products_with(
+    isa: Isa,
+    (nt, vlen, positions): (usize, usize, usize),
+    (v, u): (&[i16], &[i16]),
+    cout: usize,
+    put: &mut PutTile<'_>,
+) -> Result<(), NnError> {
+    let kp = vlen / 2;
     let groups = cout / LANES;
-    let group_len = 16 * kp * 2 * LANES;
+    let plane = kp * 2 * LANES;
+    let group_len = positions * plane;
+    if positions > 16 || v.len() < positions * nt * vlen || u.len() < groups * group_len {
+        return Err(NnError::BufferSize);
+    }
     // Every entry a tile uses is written before it is read.
     let mut m = [[[[0i32; LANES]; 16]; 2]; ROWS];
     let mut g = 0;
@@ -352,19 +374,15 @@ fn products(
         let mut t = 0;
         while t < nt {
             let r = ROWS.min(nt - t);
-            for xi in 0..16 {
-                let rows = &v[(xi * nt + t) * plan.vlen..(xi * nt + t + r) * plan.vlen];
-                let w = |k: usize| {
-                    let at = (g + k) * group_len + xi * kp * 2 * LANES;
-                    &u[at..at + kp * 2 * LANES]
-                };
-                let ws = [w(0), if gn == 2 { w(1) } else { w(0) }];
-                tile_products(isa, rows, plan.vlen, ws, (r, gn), xi, &mut m)?;
+            for xi in 0..positions {
+                let rows = &v[(xi * nt + t) * vlen..(xi * nt + t + r) * vlen];
+                let w = |k: usize| &u[(g + k) * group_len + xi * plane..][..plane];
+                let ws = [w(0), w(gn - 1)];
+                tile_products(isa, rows, vlen, ws, (r, gn), xi, &mut m)?;
             }
             for (i, tile) in m.iter().enumerate().take(r) {
                 for (k, lanes) in tile.iter().enumerate().take(gn) {
-                    let c = (g + k) * LANES;
-                    put_tile(isa, plan, (t + i, c, cout), lanes, acc);
+                    put(t + i, (g + k) * LANES, lanes);
                 }
             }
             t += r;

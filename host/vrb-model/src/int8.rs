@@ -253,7 +253,7 @@ mod tests {
     }
 
     #[test]
-    fn avx2_runs_the_wide_3x3_layers_from_prepared_weights() {
+    fn avx2_runs_the_wide_3x3_and_transposed_layers_from_prepared_weights() {
         let e = Int8Engine::new(tiny_blob()).unwrap();
         let scalar = Int8Engine::new(tiny_blob()).unwrap().with_isa(Isa::Scalar);
         assert_eq!(scalar.prepared_bytes(), 0);
@@ -263,9 +263,10 @@ mod tests {
         }
         let e = e.with_isa(Isa::Avx2);
         // The 3x3 stride-1 layers of tiny's stages of 32, 64 and 128
-        // channels (three each; the 16-channel stage's are too narrow).
+        // channels (three each; the 16-channel stage's are too narrow),
+        // then the decoder's three transposed convolutions.
         let prepared: Vec<usize> = (0..200).filter(|&i| e.is_prepared(i)).collect();
-        assert_eq!(prepared, [9, 12, 13, 16, 19, 20, 23, 26, 27]);
+        assert_eq!(prepared, [9, 12, 13, 16, 19, 20, 23, 26, 27, 29, 30, 31]);
         assert!(e.prepared_bytes() > 0);
     }
 
