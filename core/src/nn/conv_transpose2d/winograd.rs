@@ -185,9 +185,9 @@ pub fn conv_transpose_rows(
     while ty < tiles.end {
         let n = plan.rows.min(tiles.end - ty);
         for (ph, up) in u.chunks_exact(phase_len).enumerate() {
-            transform_input(a, input, (ty, n), ph, &plan, v);
+            transform_input(isa, a, input, (ty, n), ph, &plan, v);
             let mut put = |t: usize, c: usize, m: &[[i32; LANES]; 16]| {
-                put_tile(&plan, ph, (t, c, cout), m, acc);
+                put_tile(isa, &plan, ph, (t, c, cout), m, acc);
             };
             products_with(
                 isa,
@@ -227,11 +227,40 @@ fn input_rows<T: Copy + core::ops::Sub<Output = T>>([d0, d1, d2]: [T; 3]) -> [T;
 /// position by position, tile by tile, `vlen` channels each (`x - in_zp`,
 /// the inputs outside the image and the odd channel's pair as 0).
 fn transform_input(
+    isa: Isa,
     a: &ConvTransposeArgs,
     input: &[i8],
-    (ty0, n): (usize, usize),
+    tiles: (usize, usize),
     ph: usize,
     plan: &Plan,
+    v: &mut [i16],
+) {
+    #[cfg(target_arch = "x86_64")]
+    let from = if isa == Isa::Avx2 && isa.available() {
+        let whole = a.input.c as usize / 16 * 16;
+        // SAFETY: AVX2 is available.
+        unsafe { avx2::transform_input(a, input, (tiles, ph), (plan.tw, plan.vlen), whole, v) };
+        whole
+    } else {
+        0
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let from = {
+        let _ = isa;
+        0
+    };
+    if from < plan.vlen {
+        transform_input_any(a, input, (tiles, ph), plan, from, v);
+    }
+}
+
+/// [`transform_input`] of the channels from `from` on.
+fn transform_input_any(
+    a: &ConvTransposeArgs,
+    input: &[i8],
+    ((ty0, n), ph): ((usize, usize), usize),
+    plan: &Plan,
+    from: usize,
     v: &mut [i16],
 ) {
     const CHUNK: usize = 16;
@@ -240,7 +269,7 @@ fn transform_input(
     let nt = n * plan.tw;
     for t in 0..nt {
         let (ty, tx) = ((ty0 + t / plan.tw) as isize, (t % plan.tw) as isize);
-        let mut c0 = 0;
+        let mut c0 = from;
         while c0 < plan.vlen {
             let len = CHUNK.min(cin.saturating_sub(c0));
             let mut d = [[[0i16; CHUNK]; 3]; 3];
@@ -283,6 +312,7 @@ fn transform_input(
 /// Phase `ph`'s tile `t`: its four outputs of channels `c..c + LANES` from
 /// the nine positions' sums `m`, into the block's accumulators.
 fn put_tile(
+    isa: Isa,
     plan: &Plan,
     ph: usize,
     (t, c, cout): (usize, usize, usize),
@@ -291,14 +321,104 @@ fn put_tile(
 ) {
     let (ty, tx) = (t / plan.tw, t % plan.tw);
     let (py, px) = (ph / 2, ph % 2);
+    let at = |a: usize, b: usize| {
+        let (oy, ox) = (2 * (2 * ty + a) + py, 2 * (2 * tx + b) + px);
+        (oy * 4 * plan.tw + ox) * cout + c
+    };
+    let ats = [at(0, 0), at(0, 1), at(1, 0), at(1, 1)];
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2 && isa.available() {
+        // SAFETY: AVX2 is available.
+        unsafe { avx2::put_tile(m, ats, acc) };
+        return;
+    }
+    let _ = isa;
     let rows = |a: [i32; 3]| [a[0].wrapping_add(a[1]), a[1].wrapping_add(a[2])];
     for lane in 0..LANES {
         let z: [[i32; 2]; 3] =
             core::array::from_fn(|p| rows([0, 1, 2].map(|q| m[p * 3 + q][lane])));
         for b in 0..2 {
             for (a, &y) in rows(z.map(|zp| zp[b])).iter().enumerate() {
-                let (oy, ox) = (2 * (2 * ty + a) + py, 2 * (2 * tx + b) + px);
-                acc[(oy * 4 * plan.tw + ox) * cout + c + lane] = y;
+                acc[ats[2 * a + b] + lane] = y;
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{ConvTransposeArgs, FIRST, LANES};
+    use core::arch::x86_64::*;
+
+    /// See [`super::put_tile`]: `A^T M A` of eight channels in lanes, into
+    /// the accumulators at `ats` (outputs 00, 01, 10, 11 of the tile).
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn put_tile(m: &[[i32; LANES]; 16], ats: [usize; 4], acc: &mut [i32]) {
+        // SAFETY: eight i32 lanes from eight i32.
+        let m: [__m256i; 9] =
+            core::array::from_fn(|xi| unsafe { _mm256_loadu_si256(m[xi].as_ptr().cast()) });
+        let rows = |a, b, c| (_mm256_add_epi32(a, b), _mm256_add_epi32(b, c));
+        let z: [(__m256i, __m256i); 3] =
+            core::array::from_fn(|p| rows(m[p * 3], m[p * 3 + 1], m[p * 3 + 2]));
+        let (y00, y10) = rows(z[0].0, z[1].0, z[2].0);
+        let (y01, y11) = rows(z[0].1, z[1].1, z[2].1);
+        for (y, at) in [y00, y01, y10, y11].into_iter().zip(ats) {
+            let dst = &mut acc[at..at + LANES];
+            // SAFETY: eight i32 into a slice of eight.
+            unsafe { _mm256_storeu_si256(dst.as_mut_ptr().cast(), y) };
+        }
+    }
+
+    /// See [`super::transform_input`]: channels `0..channels` (a multiple
+    /// of 16), sixteen at a time in i16 lanes.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn transform_input(
+        a: &ConvTransposeArgs,
+        input: &[i8],
+        ((ty0, n), ph): ((usize, usize), usize),
+        (tw, vlen): (usize, usize),
+        channels: usize,
+        v: &mut [i16],
+    ) {
+        let (ih, iw, cin) = (a.input.h as isize, a.input.w as isize, a.input.c as usize);
+        let (fy, fx) = (FIRST[ph / 2], FIRST[ph % 2]);
+        let zp = _mm256_set1_epi16(a.in_zp as i16);
+        let nt = n * tw;
+        for t in 0..nt {
+            let (ty, tx) = ((ty0 + t / tw) as isize, (t % tw) as isize);
+            let at: [Option<usize>; 9] = core::array::from_fn(|k| {
+                let (iy, ix) = (
+                    2 * ty + fy + (k / 3) as isize,
+                    2 * tx + fx + (k % 3) as isize,
+                );
+                let inside = iy >= 0 && iy < ih && ix >= 0 && ix < iw;
+                inside.then(|| (iy * iw + ix) as usize * cin)
+            });
+            let mut c0 = 0;
+            while c0 + 16 <= channels {
+                let d: [__m256i; 9] = core::array::from_fn(|k| match at[k] {
+                    Some(p) => {
+                        let x = &input[p + c0..p + c0 + 16];
+                        // SAFETY: sixteen i8 from a slice of sixteen.
+                        let x = unsafe { _mm_loadu_si128(x.as_ptr().cast()) };
+                        _mm256_sub_epi16(_mm256_cvtepi8_epi16(x), zp)
+                    }
+                    None => _mm256_setzero_si256(),
+                });
+                let rows = |d0, d1, d2| [_mm256_sub_epi16(d0, d1), d1, _mm256_sub_epi16(d2, d1)];
+                // Down each column, then along each row.
+                let cols: [[__m256i; 3]; 3] =
+                    core::array::from_fn(|s| rows(d[s], d[3 + s], d[6 + s]));
+                for p in 0..3 {
+                    let [e0, e1, e2] = cols.map(|c| c[p]);
+                    for (q, x) in rows(e0, e1, e2).into_iter().enumerate() {
+                        let at = ((p * 3 + q) * nt + t) * vlen + c0;
+                        let dst = &mut v[at..at + 16];
+                        // SAFETY: sixteen i16 into a slice of sixteen.
+                        unsafe { _mm256_storeu_si256(dst.as_mut_ptr().cast(), x) };
+                    }
+                }
+                c0 += 16;
             }
         }
     }
