@@ -23,8 +23,11 @@
 use super::conv2d::ConvArgs;
 use super::dot::Isa;
 use super::requant::{RequantTable, requant_rows, requant_table_len};
-use super::{NnError, check_len, check_rows};
+use super::{ChannelParams, NnError, check_len, check_rows};
 use core::ops::Range;
+use tiles::{InputSide, Lane, Source};
+
+pub(crate) mod tiles;
 
 /// Most input channels: a tile's sum, four times the direct one, stays
 /// inside an i32 (`4 * 9 * cin * 255 * 128 < 2^31`).
@@ -43,11 +46,9 @@ pub const MIN_CIN: usize = 32;
 pub const MAX_WEIGHT_BYTES_PER_TILE: usize = 256 << 10;
 /// Transformed input values one block holds at most (128 KB of i16): the
 /// block stays in L2 while every channel's weights stream past it once.
-pub(crate) const BLOCK_VALUES: usize = 1 << 16;
+const BLOCK_VALUES: usize = 1 << 16;
 /// Tiles of one register tile.
 pub(crate) const ROWS: usize = 6;
-/// Input channels transformed at a time.
-const CHUNK: usize = 32;
 
 /// Whether the convolution `a` runs here on `isa`: 3x3, stride 1, no
 /// dilation, [`MIN_CIN`] to [`MAX_CIN`] input channels, output channels in
@@ -121,45 +122,84 @@ pub fn transform_weights(a: &ConvArgs, weights: &[i8], out: &mut [i16]) -> Resul
     Ok(())
 }
 
-/// How one call cuts its output: tiles of 2x2 pixels, whole rows of tiles
-/// per block.
+/// How one call cuts its output: whole rows of tiles per block, each tile
+/// `side x side` output pixels.
 #[derive(Clone, Copy, Debug)]
-struct Plan {
+pub(crate) struct Plan {
     /// Tiles per tile row.
-    tw: usize,
+    pub(crate) tw: usize,
     /// Tile rows per block.
-    rows: usize,
+    pub(crate) rows: usize,
     /// i16 of one tile position's transformed input channels (even).
-    vlen: usize,
+    pub(crate) vlen: usize,
+    /// Tile positions (16 for F(2x2, 3x3), 9 for F(2x2, 2x2)).
+    positions: usize,
+    /// Output pixels along a tile's side (4 where four phases interleave).
+    side: usize,
 }
 
 impl Plan {
-    fn new(a: &ConvArgs) -> Self {
-        let tw = (a.output.w as usize).div_ceil(2);
-        let th = (a.output.h as usize).div_ceil(2);
-        let vlen = 2 * pairs(a.input.c as usize);
-        let rows = (BLOCK_VALUES / (16 * vlen * tw).max(1)).clamp(1, th.max(1));
-        Self { tw, rows, vlen }
+    /// A grid of `tw x th` tiles of `positions` over `cin` input channels.
+    pub(crate) fn new((tw, th): (usize, usize), cin: usize, positions: usize, side: usize) -> Self {
+        let vlen = 2 * pairs(cin);
+        let rows = (BLOCK_VALUES / (positions * vlen * tw).max(1)).clamp(1, th.max(1));
+        Self {
+            tw,
+            rows,
+            vlen,
+            positions,
+            side,
+        }
     }
 
-    /// Words of the accumulators of a block: `2 * rows` pixel rows of
-    /// `2 * tw` pixels.
+    fn for_conv(a: &ConvArgs) -> Self {
+        let tiles = |n: u16| (n as usize).div_ceil(2);
+        Self::new(
+            (tiles(a.output.w), tiles(a.output.h)),
+            a.input.c as usize,
+            16,
+            2,
+        )
+    }
+
+    /// Words of a block's accumulators: `side * rows` pixel rows of
+    /// `side * tw` pixels.
     fn acc_words(&self, cout: usize) -> usize {
-        4 * self.rows * self.tw * cout
+        self.side * self.rows * self.side * self.tw * cout
     }
 
     /// Words of a block's transformed input.
     fn v_words(&self) -> usize {
-        16 * self.rows * self.tw * self.vlen / 2
+        self.positions * self.rows * self.tw * self.vlen / 2
+    }
+
+    /// Working memory (i32 words): the requantization table, a block's
+    /// accumulators and its transformed input.
+    pub(crate) fn work_words(&self, cout: usize) -> usize {
+        requant_table_len(cout) + self.acc_words(cout) + self.v_words()
+    }
+
+    /// `work` ([`Plan::work_words`]) cut into the decoded table of
+    /// `params`, the accumulators and the transformed input.
+    pub(crate) fn split<'w>(
+        &self,
+        params: &ChannelParams,
+        work: &'w mut [i32],
+    ) -> Result<(RequantTable<'w>, &'w mut [i32], &'w mut [i16]), NnError> {
+        let cout = params.len();
+        if work.len() < self.work_words(cout) {
+            return Err(NnError::ScratchTooSmall);
+        }
+        let (table, rest) = work.split_at_mut(requant_table_len(cout));
+        let (acc, rest) = rest.split_at_mut(self.acc_words(cout));
+        let v = bytemuck::cast_slice_mut(&mut rest[..self.v_words()]);
+        Ok((RequantTable::decode(params, table), acc, v))
     }
 }
 
-/// Working memory (i32 words) of [`conv2d_rows`]: the requantization table,
-/// a block's accumulators and its transformed input.
+/// Working memory (i32 words) of [`conv2d_rows`].
 pub fn workspace_len(a: &ConvArgs) -> usize {
-    let p = Plan::new(a);
-    let cout = a.output.c as usize;
-    requant_table_len(cout) + p.acc_words(cout) + p.v_words()
+    Plan::for_conv(a).work_words(a.output.c as usize)
 }
 
 /// Output pixels `pixels` (row-major) of the convolution `a` into `output`,
@@ -184,14 +224,8 @@ pub fn conv2d_rows(
     check_len(input.len(), a.input.elems()?)?;
     check_len(u.len(), weights_len(cin, cout))?;
     check_rows(&pixels, a.output.pixels(), cout, output.len())?;
-    if work.len() < workspace_len(a) {
-        return Err(NnError::ScratchTooSmall);
-    }
-    let plan = Plan::new(a);
-    let (table, rest) = work.split_at_mut(requant_table_len(cout));
-    let table = RequantTable::decode(&a.params, table);
-    let (acc, rest) = rest.split_at_mut(plan.acc_words(cout));
-    let v: &mut [i16] = bytemuck::cast_slice_mut(&mut rest[..plan.v_words()]);
+    let plan = Plan::for_conv(a);
+    let (table, acc, v) = plan.split(&a.params, work)?;
     if pixels.is_empty() {
         return Ok(());
     }
@@ -238,94 +272,34 @@ fn write_rows(
     }
 }
 
-/// `B^T d B` along one axis, four values at a time.
-#[inline(always)]
-fn input_rows(d: [[i16; CHUNK]; 4]) -> [[i16; CHUNK]; 4] {
-    let mut t = [[0i16; CHUNK]; 4];
-    for k in 0..CHUNK {
-        t[0][k] = d[0][k] - d[2][k];
-        t[1][k] = d[1][k] + d[2][k];
-        t[2][k] = d[2][k] - d[1][k];
-        t[3][k] = d[1][k] - d[3][k];
+/// F(2x2, 3x3)'s `B^T`.
+struct Side4;
+
+impl InputSide<4> for Side4 {
+    #[inline(always)]
+    fn rows<L: Lane>([d0, d1, d2, d3]: [L; 4]) -> [L; 4] {
+        [d0.sub(d2), d1.add(d2), d2.sub(d1), d1.sub(d3)]
     }
-    t
 }
 
 /// The transformed input of `n` tile rows from `ty` into `v`: tile
-/// position by position, tile by tile, `vlen` channels each (`x - in_zp`,
-/// the padding and the odd channel's pair as 0).
+/// position by position, tile by tile, `vlen` channels each.
 fn transform_input(
     isa: Isa,
     a: &ConvArgs,
     input: &[i8],
-    tiles: (usize, usize),
-    plan: &Plan,
-    v: &mut [i16],
-) {
-    #[cfg(target_arch = "x86_64")]
-    let from = if isa == Isa::Avx2 && isa.available() {
-        let whole = a.input.c as usize / 16 * 16;
-        // SAFETY: AVX2 is available.
-        unsafe { avx2::transform_input(a, input, tiles, (plan.tw, plan.vlen), whole, v) };
-        whole
-    } else {
-        0
-    };
-    #[cfg(not(target_arch = "x86_64"))]
-    let from = {
-        let _ = isa;
-        0
-    };
-    if from < plan.vlen {
-        transform_input_any(a, input, tiles, plan, from, v);
-    }
-}
-
-/// [`transform_input`] of the channels from `from` on.
-fn transform_input_any(
-    a: &ConvArgs,
-    input: &[i8],
     (ty0, n): (usize, usize),
     plan: &Plan,
-    from: usize,
     v: &mut [i16],
 ) {
-    let (ih, iw, cin) = (a.input.h as isize, a.input.w as isize, a.input.c as usize);
     let (pt, pl) = (a.window.pad_top as isize, a.window.pad_left as isize);
-    let nt = n * plan.tw;
-    for t in 0..nt {
-        let (ty, tx) = ((ty0 + t / plan.tw) as isize, (t % plan.tw) as isize);
-        let mut c0 = from;
-        while c0 < plan.vlen {
-            let len = CHUNK.min(cin.saturating_sub(c0));
-            let mut d = [[[0i16; CHUNK]; 4]; 4];
-            for (r, row) in d.iter_mut().enumerate() {
-                let iy = 2 * ty + r as isize - pt;
-                for (s, px) in row.iter_mut().enumerate() {
-                    let ix = 2 * tx + s as isize - pl;
-                    if iy < 0 || iy >= ih || ix < 0 || ix >= iw {
-                        continue;
-                    }
-                    let at = (iy * iw + ix) as usize * cin + c0;
-                    for (dst, &x) in px.iter_mut().zip(&input[at..at + len]) {
-                        *dst = x as i16 - a.in_zp as i16;
-                    }
-                }
-            }
-            // Along y (down each column of the tile), then along x.
-            let cols: [[[i16; CHUNK]; 4]; 4] =
-                core::array::from_fn(|s| input_rows([d[0][s], d[1][s], d[2][s], d[3][s]]));
-            for p in 0..4 {
-                let out = input_rows(cols.map(|c| c[p]));
-                for (q, vals) in out.iter().enumerate() {
-                    let at = ((p * 4 + q) * nt + t) * plan.vlen + c0;
-                    let end = (c0 + CHUNK).min(plan.vlen);
-                    v[at..at + end - c0].copy_from_slice(&vals[..end - c0]);
-                }
-            }
-            c0 += CHUNK;
-        }
-    }
+    let tw = plan.tw;
+    let origin = |t: usize| {
+        let (ty, tx) = ((ty0 + t / tw) as isize, (t % tw) as isize);
+        (2 * ty - pt, 2 * tx - pl)
+    };
+    let src = Source::of(a, input);
+    tiles::transform::<4, Side4>(isa, &src, &origin, (n * tw, plan.vlen), v);
 }
 
 /// The accumulators of a block's `n` tile rows: [`products_with`] the
@@ -479,7 +453,7 @@ fn tile_products(
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{ConvArgs, LANES, ROWS};
+    use super::{LANES, ROWS};
     use core::arch::x86_64::*;
 
     /// See [`super::tile_products`].
@@ -531,68 +505,6 @@ mod avx2 {
             let dst = &mut acc[at..at + LANES];
             // SAFETY: eight i32 into a slice of eight.
             unsafe { _mm256_storeu_si256(dst.as_mut_ptr().cast(), _mm256_srai_epi32(y, 2)) };
-        }
-    }
-
-    /// See [`super::transform_input`]: channels `0..channels` (a multiple
-    /// of 16), sixteen at a time in i16 lanes.
-    #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn transform_input(
-        a: &ConvArgs,
-        input: &[i8],
-        (ty0, n): (usize, usize),
-        (tw, vlen): (usize, usize),
-        channels: usize,
-        v: &mut [i16],
-    ) {
-        let (ih, iw, cin) = (a.input.h as isize, a.input.w as isize, a.input.c as usize);
-        let (pt, pl) = (a.window.pad_top as isize, a.window.pad_left as isize);
-        let zp = _mm256_set1_epi16(a.in_zp as i16);
-        let nt = n * tw;
-        for t in 0..nt {
-            let (ty, tx) = ((ty0 + t / tw) as isize, (t % tw) as isize);
-            let at: [Option<usize>; 16] = core::array::from_fn(|k| {
-                let (iy, ix) = (
-                    2 * ty + (k / 4) as isize - pt,
-                    2 * tx + (k % 4) as isize - pl,
-                );
-                let inside = iy >= 0 && iy < ih && ix >= 0 && ix < iw;
-                inside.then(|| (iy * iw + ix) as usize * cin)
-            });
-            let mut c0 = 0;
-            while c0 + 16 <= channels {
-                let d: [__m256i; 16] = core::array::from_fn(|k| match at[k] {
-                    Some(p) => {
-                        let x = &input[p + c0..p + c0 + 16];
-                        // SAFETY: sixteen i8 from a slice of sixteen.
-                        let x = unsafe { _mm_loadu_si128(x.as_ptr().cast()) };
-                        _mm256_sub_epi16(_mm256_cvtepi8_epi16(x), zp)
-                    }
-                    None => _mm256_setzero_si256(),
-                });
-                let rows = |d0, d1, d2, d3| {
-                    [
-                        _mm256_sub_epi16(d0, d2),
-                        _mm256_add_epi16(d1, d2),
-                        _mm256_sub_epi16(d2, d1),
-                        _mm256_sub_epi16(d1, d3),
-                    ]
-                };
-                // Down each column, then along each row.
-                let cols: [[__m256i; 4]; 4] =
-                    core::array::from_fn(|s| rows(d[s], d[4 + s], d[8 + s], d[12 + s]));
-                for p in 0..4 {
-                    let [e0, e1, e2, e3] = cols.map(|c| c[p]);
-                    let out = rows(e0, e1, e2, e3);
-                    for (q, x) in out.into_iter().enumerate() {
-                        let at = ((p * 4 + q) * nt + t) * vlen + c0;
-                        let dst = &mut v[at..at + 16];
-                        // SAFETY: sixteen i16 into a slice of sixteen.
-                        unsafe { _mm256_storeu_si256(dst.as_mut_ptr().cast(), x) };
-                    }
-                }
-                c0 += 16;
-            }
         }
     }
 

@@ -14,8 +14,9 @@
 
 use super::ConvTransposeArgs;
 use crate::nn::dot::Isa;
-use crate::nn::requant::{RequantTable, requant_rows, requant_table_len};
-use crate::nn::winograd::{BLOCK_VALUES, LANES, MIN_CIN, pairs, products_with};
+use crate::nn::requant::requant_rows;
+use crate::nn::winograd::tiles::{self, InputSide, Lane, Source};
+use crate::nn::winograd::{LANES, MIN_CIN, Plan, pairs, products_with};
 use crate::nn::{NnError, check_len, check_rows};
 use core::ops::Range;
 
@@ -108,42 +109,15 @@ pub fn transform_weights(
 
 /// How one call cuts its output: tiles of 2x2 outputs of a phase (4x4
 /// output pixels over the four phases), whole rows of tiles per block.
-#[derive(Clone, Copy, Debug)]
-struct Plan {
-    /// Tiles per tile row.
-    tw: usize,
-    /// Tile rows per block.
-    rows: usize,
-    /// i16 of one position's transformed input channels (even).
-    vlen: usize,
-}
-
-impl Plan {
-    fn new(a: &ConvTransposeArgs) -> Self {
-        let tw = (a.input.w as usize).div_ceil(2);
-        let th = (a.input.h as usize).div_ceil(2);
-        let vlen = 2 * pairs(a.input.c as usize);
-        let rows = (BLOCK_VALUES / (POSITIONS * vlen * tw).max(1)).clamp(1, th.max(1));
-        Self { tw, rows, vlen }
-    }
-
-    /// Words of a block's accumulators: `4 * rows` output rows of
-    /// `4 * tw` pixels.
-    fn acc_words(&self, cout: usize) -> usize {
-        16 * self.rows * self.tw * cout
-    }
-
-    /// Words of one phase's transformed input for a block.
-    fn v_words(&self) -> usize {
-        POSITIONS * self.rows * self.tw * self.vlen / 2
-    }
+fn plan(a: &ConvTransposeArgs) -> Plan {
+    let tiles = |n: u16| (n as usize).div_ceil(2);
+    let grid = (tiles(a.input.w), tiles(a.input.h));
+    Plan::new(grid, a.input.c as usize, POSITIONS, 4)
 }
 
 /// Working memory (i32 words) of [`conv_transpose_rows`].
 pub fn workspace_len(a: &ConvTransposeArgs) -> usize {
-    let p = Plan::new(a);
-    let cout = a.output.c as usize;
-    requant_table_len(cout) + p.acc_words(cout) + p.v_words()
+    plan(a).work_words(a.output.c as usize)
 }
 
 /// Output rows `rows` of the transposed convolution `a` into `output`
@@ -168,14 +142,8 @@ pub fn conv_transpose_rows(
     check_len(u.len(), weights_len(cin, cout))?;
     let row_len = a.output.w as usize * cout;
     check_rows(&rows, a.output.h as usize, row_len, output.len())?;
-    if work.len() < workspace_len(a) {
-        return Err(NnError::ScratchTooSmall);
-    }
-    let plan = Plan::new(a);
-    let (table, rest) = work.split_at_mut(requant_table_len(cout));
-    let table = RequantTable::decode(&a.params, table);
-    let (acc, rest) = rest.split_at_mut(plan.acc_words(cout));
-    let v: &mut [i16] = bytemuck::cast_slice_mut(&mut rest[..plan.v_words()]);
+    let plan = plan(a);
+    let (table, acc, v) = plan.split(&a.params, work)?;
     if rows.is_empty() {
         return Ok(());
     }
@@ -217,96 +185,35 @@ pub fn conv_transpose_rows(
     Ok(())
 }
 
-/// `B^T d B` along one axis.
-#[inline(always)]
-fn input_rows<T: Copy + core::ops::Sub<Output = T>>([d0, d1, d2]: [T; 3]) -> [T; 3] {
-    [d0 - d1, d1, d2 - d1]
+/// F(2x2, 2x2)'s `B^T`.
+struct Side3;
+
+impl InputSide<3> for Side3 {
+    #[inline(always)]
+    fn rows<L: Lane>([d0, d1, d2]: [L; 3]) -> [L; 3] {
+        [d0.sub(d1), d1, d2.sub(d1)]
+    }
 }
 
 /// Phase `ph`'s transformed input of `n` tile rows from `ty` into `v`:
-/// position by position, tile by tile, `vlen` channels each (`x - in_zp`,
-/// the inputs outside the image and the odd channel's pair as 0).
+/// position by position, tile by tile, `vlen` channels each.
 fn transform_input(
     isa: Isa,
     a: &ConvTransposeArgs,
     input: &[i8],
-    tiles: (usize, usize),
+    (ty0, n): (usize, usize),
     ph: usize,
     plan: &Plan,
     v: &mut [i16],
 ) {
-    #[cfg(target_arch = "x86_64")]
-    let from = if isa == Isa::Avx2 && isa.available() {
-        let whole = a.input.c as usize / 16 * 16;
-        // SAFETY: AVX2 is available.
-        unsafe { avx2::transform_input(a, input, (tiles, ph), (plan.tw, plan.vlen), whole, v) };
-        whole
-    } else {
-        0
-    };
-    #[cfg(not(target_arch = "x86_64"))]
-    let from = {
-        let _ = isa;
-        0
-    };
-    if from < plan.vlen {
-        transform_input_any(a, input, (tiles, ph), plan, from, v);
-    }
-}
-
-/// [`transform_input`] of the channels from `from` on.
-fn transform_input_any(
-    a: &ConvTransposeArgs,
-    input: &[i8],
-    ((ty0, n), ph): ((usize, usize), usize),
-    plan: &Plan,
-    from: usize,
-    v: &mut [i16],
-) {
-    const CHUNK: usize = 16;
-    let (ih, iw, cin) = (a.input.h as isize, a.input.w as isize, a.input.c as usize);
     let (fy, fx) = (FIRST[ph / 2], FIRST[ph % 2]);
-    let nt = n * plan.tw;
-    for t in 0..nt {
-        let (ty, tx) = ((ty0 + t / plan.tw) as isize, (t % plan.tw) as isize);
-        let mut c0 = from;
-        while c0 < plan.vlen {
-            let len = CHUNK.min(cin.saturating_sub(c0));
-            let mut d = [[[0i16; CHUNK]; 3]; 3];
-            for (r, row) in d.iter_mut().enumerate() {
-                let iy = 2 * ty + fy + r as isize;
-                for (s, px) in row.iter_mut().enumerate() {
-                    let ix = 2 * tx + fx + s as isize;
-                    if iy < 0 || iy >= ih || ix < 0 || ix >= iw {
-                        continue;
-                    }
-                    let at = (iy * iw + ix) as usize * cin + c0;
-                    for (dst, &x) in px.iter_mut().zip(&input[at..at + len]) {
-                        *dst = x as i16 - a.in_zp as i16;
-                    }
-                }
-            }
-            let lanes = |a: [[i16; CHUNK]; 3]| -> [[i16; CHUNK]; 3] {
-                let mut out = [[0i16; CHUNK]; 3];
-                for k in 0..CHUNK {
-                    let [x, y, z] = input_rows([a[0][k], a[1][k], a[2][k]]);
-                    (out[0][k], out[1][k], out[2][k]) = (x, y, z);
-                }
-                out
-            };
-            // Down each column, then along each row.
-            let cols: [[[i16; CHUNK]; 3]; 3] =
-                core::array::from_fn(|s| lanes([d[0][s], d[1][s], d[2][s]]));
-            let end = (c0 + CHUNK).min(plan.vlen);
-            for p in 0..3 {
-                for (q, vals) in lanes(cols.map(|c| c[p])).iter().enumerate() {
-                    let at = ((p * 3 + q) * nt + t) * plan.vlen + c0;
-                    v[at..at + end - c0].copy_from_slice(&vals[..end - c0]);
-                }
-            }
-            c0 += CHUNK;
-        }
-    }
+    let tw = plan.tw;
+    let origin = |t: usize| {
+        let (ty, tx) = ((ty0 + t / tw) as isize, (t % tw) as isize);
+        (2 * ty + fy, 2 * tx + fx)
+    };
+    let src = Source::of(a, input);
+    tiles::transform::<3, Side3>(isa, &src, &origin, (n * tw, plan.vlen), v);
 }
 
 /// Phase `ph`'s tile `t`: its four outputs of channels `c..c + LANES` from
@@ -347,7 +254,7 @@ fn put_tile(
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{ConvTransposeArgs, FIRST, LANES};
+    use super::LANES;
     use core::arch::x86_64::*;
 
     /// See [`super::put_tile`]: `A^T M A` of eight channels in lanes, into
@@ -366,60 +273,6 @@ mod avx2 {
             let dst = &mut acc[at..at + LANES];
             // SAFETY: eight i32 into a slice of eight.
             unsafe { _mm256_storeu_si256(dst.as_mut_ptr().cast(), y) };
-        }
-    }
-
-    /// See [`super::transform_input`]: channels `0..channels` (a multiple
-    /// of 16), sixteen at a time in i16 lanes.
-    #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn transform_input(
-        a: &ConvTransposeArgs,
-        input: &[i8],
-        ((ty0, n), ph): ((usize, usize), usize),
-        (tw, vlen): (usize, usize),
-        channels: usize,
-        v: &mut [i16],
-    ) {
-        let (ih, iw, cin) = (a.input.h as isize, a.input.w as isize, a.input.c as usize);
-        let (fy, fx) = (FIRST[ph / 2], FIRST[ph % 2]);
-        let zp = _mm256_set1_epi16(a.in_zp as i16);
-        let nt = n * tw;
-        for t in 0..nt {
-            let (ty, tx) = ((ty0 + t / tw) as isize, (t % tw) as isize);
-            let at: [Option<usize>; 9] = core::array::from_fn(|k| {
-                let (iy, ix) = (
-                    2 * ty + fy + (k / 3) as isize,
-                    2 * tx + fx + (k % 3) as isize,
-                );
-                let inside = iy >= 0 && iy < ih && ix >= 0 && ix < iw;
-                inside.then(|| (iy * iw + ix) as usize * cin)
-            });
-            let mut c0 = 0;
-            while c0 + 16 <= channels {
-                let d: [__m256i; 9] = core::array::from_fn(|k| match at[k] {
-                    Some(p) => {
-                        let x = &input[p + c0..p + c0 + 16];
-                        // SAFETY: sixteen i8 from a slice of sixteen.
-                        let x = unsafe { _mm_loadu_si128(x.as_ptr().cast()) };
-                        _mm256_sub_epi16(_mm256_cvtepi8_epi16(x), zp)
-                    }
-                    None => _mm256_setzero_si256(),
-                });
-                let rows = |d0, d1, d2| [_mm256_sub_epi16(d0, d1), d1, _mm256_sub_epi16(d2, d1)];
-                // Down each column, then along each row.
-                let cols: [[__m256i; 3]; 3] =
-                    core::array::from_fn(|s| rows(d[s], d[3 + s], d[6 + s]));
-                for p in 0..3 {
-                    let [e0, e1, e2] = cols.map(|c| c[p]);
-                    for (q, x) in rows(e0, e1, e2).into_iter().enumerate() {
-                        let at = ((p * 3 + q) * nt + t) * vlen + c0;
-                        let dst = &mut v[at..at + 16];
-                        // SAFETY: sixteen i16 into a slice of sixteen.
-                        unsafe { _mm256_storeu_si256(dst.as_mut_ptr().cast(), x) };
-                    }
-                }
-                c0 += 16;
-            }
         }
     }
 }
