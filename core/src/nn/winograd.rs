@@ -548,7 +548,7 @@ mod avx2 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::nn::conv2d::{conv2d_s8, conv2d_scratch_len};
     use crate::nn::testutil::{Lcg, PerChannelWeights, QTensor, encode_channel_params};
@@ -616,24 +616,38 @@ mod tests {
             .filter(|i| i.available())
     }
 
+    /// `run(isa, rows, out)` over all `n` rows and in two shares cut at
+    /// `cut` (rows of `row` values) against `want`, on every path.
+    pub(crate) fn whole_and_cut(
+        want: &[i8],
+        (n, row, cut): (usize, usize, usize),
+        run: impl Fn(Isa, Range<usize>, &mut [i8]),
+    ) -> Result<(), TestCaseError> {
+        for isa in paths() {
+            let mut got = vec![0i8; want.len()];
+            run(isa, 0..n, &mut got);
+            prop_assert_eq!(&got[..], want, "{:?}", isa);
+            let (lo, hi) = got.split_at_mut(cut * row);
+            run(isa, 0..cut, lo);
+            run(isa, cut..n, hi);
+            prop_assert_eq!(&got[..], want, "{:?}, rows cut at {}", isa, cut);
+        }
+        Ok(())
+    }
+
     /// The scalar direct convolution and this one, whole and in two row
     /// shares cut at `cut`, on every path.
     fn equal_to_direct(d: Dims, cout: u16, pad: u8, seed: u64) -> Result<(), TestCaseError> {
         let (o, qin, wq, params) = case(d, cout, pad, seed);
         let args = args(d, o, pad, qin.zp, &params);
-        let (want, u, mut work) = direct_and_prepared(&args, &qin, &wq);
+        let (want, u, work) = direct_and_prepared(&args, &qin, &wq);
+        let work = core::cell::RefCell::new(work);
         let px = o.pixels();
         let cut = (seed % (px as u64 + 1)) as usize;
-        for isa in paths() {
-            let mut got = vec![0i8; want.len()];
-            conv2d_rows(isa, &args, &qin.q, &u, 0..px, &mut got, &mut work).unwrap();
-            prop_assert_eq!(&got, &want, "{:?}", isa);
-            let (lo, hi) = got.split_at_mut(cut * cout as usize);
-            conv2d_rows(isa, &args, &qin.q, &u, 0..cut, lo, &mut work).unwrap();
-            conv2d_rows(isa, &args, &qin.q, &u, cut..px, hi, &mut work).unwrap();
-            prop_assert_eq!(&got, &want, "{:?}, rows cut at {}", isa, cut);
-        }
-        Ok(())
+        whole_and_cut(&want, (px, cout as usize, cut), |isa, rows, out| {
+            let work = &mut work.borrow_mut();
+            conv2d_rows(isa, &args, &qin.q, &u, rows, out, work).unwrap();
+        })
     }
 
     proptest! {

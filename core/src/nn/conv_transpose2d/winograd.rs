@@ -283,6 +283,7 @@ mod tests {
     use crate::nn::conv_transpose2d::{conv_transpose_scratch_len, conv_transpose2d_s8};
     use crate::nn::testutil::{Lcg, PerChannelWeights, QTensor, encode_channel_params};
     use crate::nn::window::{Dims, Window};
+    use crate::nn::winograd::tests::whole_and_cut;
     use crate::nn::{Act, ChannelParams};
     use proptest::prelude::*;
     use std::vec;
@@ -322,22 +323,13 @@ mod tests {
         conv_transpose2d_s8(Isa::Scalar, &args, &qin.q, &wq.q, &mut want, &mut scratch).unwrap();
         let mut u = vec![0i16; weights_len(d.c as usize, cout as usize)];
         transform_weights(&args, &wq.q, &mut u).unwrap();
-        let mut work = vec![0i32; workspace_len(&args)];
+        let work = core::cell::RefCell::new(vec![0i32; workspace_len(&args)]);
         let (oh, row) = (o.h as usize, o.w as usize * cout as usize);
         let cut = (seed % (oh as u64 + 1)) as usize;
-        for isa in [Isa::Scalar, Isa::Avx2]
-            .into_iter()
-            .filter(|i| i.available())
-        {
-            let mut got = vec![0i8; want.len()];
-            conv_transpose_rows(isa, &args, &qin.q, &u, 0..oh, &mut got, &mut work).unwrap();
-            prop_assert_eq!(&got, &want, "{:?}", isa);
-            let (lo, hi) = got.split_at_mut(cut * row);
-            conv_transpose_rows(isa, &args, &qin.q, &u, 0..cut, lo, &mut work).unwrap();
-            conv_transpose_rows(isa, &args, &qin.q, &u, cut..oh, hi, &mut work).unwrap();
-            prop_assert_eq!(&got, &want, "{:?}, rows cut at {}", isa, cut);
-        }
-        Ok(())
+        whole_and_cut(&want, (oh, row, cut), |isa, rows, out| {
+            let work = &mut work.borrow_mut();
+            conv_transpose_rows(isa, &args, &qin.q, &u, rows, out, work).unwrap();
+        })
     }
 
     proptest! {
