@@ -202,6 +202,22 @@ pub fn workspace_len(a: &ConvArgs) -> usize {
     Plan::for_conv(a).work_words(a.output.c as usize)
 }
 
+/// The checks both kernels make of their arguments: the shape they take
+/// (`fits`), the activation and parameters, the input's length and the
+/// transformed weights' (`u_len`).
+pub(crate) fn check_args(
+    a: &ConvArgs,
+    fits: bool,
+    (input, u): (&[i8], &[i16]),
+    u_len: usize,
+) -> Result<(), NnError> {
+    if !fits || !a.act.is_valid() || a.params.len() != a.output.c as usize {
+        return Err(NnError::Param);
+    }
+    check_len(input.len(), a.input.elems()?)?;
+    check_len(u.len(), u_len)
+}
+
 /// Output pixels `pixels` (row-major) of the convolution `a` into `output`,
 /// from its [`transform_weights`] `u`: bit-identical to
 /// [`super::conv2d::conv2d_s8_rows`]. Tiles are whole: a share that starts
@@ -217,12 +233,8 @@ pub fn conv2d_rows(
     work: &mut [i32],
 ) -> Result<(), NnError> {
     let (cin, cout) = (a.input.c as usize, a.output.c as usize);
-    if !shape_fits(a) || !a.act.is_valid() || a.params.len() != cout {
-        return Err(NnError::Param);
-    }
     a.window.check_forward(a.input, a.output)?;
-    check_len(input.len(), a.input.elems()?)?;
-    check_len(u.len(), weights_len(cin, cout))?;
+    check_args(a, shape_fits(a), (input, u), weights_len(cin, cout))?;
     check_rows(&pixels, a.output.pixels(), cout, output.len())?;
     let plan = Plan::for_conv(a);
     let (table, acc, v) = plan.split(&a.params, work)?;

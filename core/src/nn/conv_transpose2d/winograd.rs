@@ -16,7 +16,7 @@ use super::ConvTransposeArgs;
 use crate::nn::dot::Isa;
 use crate::nn::requant::requant_rows;
 use crate::nn::winograd::tiles::{self, InputSide, Lane, Source};
-use crate::nn::winograd::{LANES, MIN_CIN, Plan, pairs, products_with};
+use crate::nn::winograd::{LANES, MIN_CIN, Plan, check_args, pairs, products_with};
 use crate::nn::{NnError, check_len, check_rows};
 use core::ops::Range;
 
@@ -135,11 +135,7 @@ pub fn conv_transpose_rows(
     work: &mut [i32],
 ) -> Result<(), NnError> {
     let (cin, cout) = (a.input.c as usize, a.output.c as usize);
-    if !shape_fits(a) || !a.act.is_valid() || a.params.len() != cout {
-        return Err(NnError::Param);
-    }
-    check_len(input.len(), a.input.elems()?)?;
-    check_len(u.len(), weights_len(cin, cout))?;
+    check_args(a, shape_fits(a), (input, u), weights_len(cin, cout))?;
     let row_len = a.output.w as usize * cout;
     check_rows(&rows, a.output.h as usize, row_len, output.len())?;
     let plan = plan(a);
