@@ -34,8 +34,9 @@ pub(crate) mod tiles;
 pub const MAX_CIN: usize = 1024;
 /// Output channels of one weight group: a vector of eight i32 lanes.
 pub const LANES: usize = 8;
-/// Fewest output pixels for which the transforms pay.
-pub const MIN_PIXELS: usize = 9;
+/// Fewest output pixels for which the transforms pay: a 3x3 output is
+/// computed as 4x4 (16 pixels for 9) and ran slower than the direct kernel.
+pub const MIN_PIXELS: usize = 16;
 /// Fewest input channels for which they pay: with fewer, the products'
 /// rows are too short for the transforms around them.
 pub const MIN_CIN: usize = 32;

@@ -262,11 +262,12 @@ mod tests {
             return;
         }
         let e = e.with_isa(Isa::Avx2);
-        // The 3x3 stride-1 layers of tiny's stages of 32, 64 and 128
-        // channels (three each; the 16-channel stage's are too narrow),
-        // then the decoder's three transposed convolutions.
+        // The 3x3 stride-1 layers of tiny's stages of 32 and 64 channels
+        // (three each; the 16-channel stage's are too narrow, the
+        // 128-channel stage's 3x3 pixels too few), then the decoder's
+        // three transposed convolutions.
         let prepared: Vec<usize> = (0..200).filter(|&i| e.is_prepared(i)).collect();
-        assert_eq!(prepared, [9, 12, 13, 16, 19, 20, 23, 26, 27, 29, 30, 31]);
+        assert_eq!(prepared, [9, 12, 13, 16, 19, 20, 29, 30, 31]);
         assert!(e.prepared_bytes() > 0);
     }
 
