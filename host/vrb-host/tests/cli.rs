@@ -45,6 +45,7 @@ fn bench_infer_json_has_the_documented_keys() {
         "threads",
         "peak_fraction",
         "isa_macs_per_cycle",
+        "ceilings",
     ] {
         assert!(v.get(key).is_some(), "missing {key} in {v}");
     }

@@ -1,5 +1,6 @@
 //! `bench infer`: int8 engine vs the same network in burn f32, one thread.
 
+use crate::ceiling::{self, Ceilings};
 use crate::config::NetConfig;
 use crate::int8::Int8Engine;
 use crate::net::{AffordanceNet, image_tensor};
@@ -56,13 +57,17 @@ pub struct InferBench {
     /// Achieved int8 GMAC/s.
     pub int8_gmacs: f64,
     /// Multiply-accumulates per cycle and core the int8 path's instructions
-    /// can issue at best ([`macs_per_cycle`]).
+    /// can issue at best on the widest cores ([`macs_per_cycle`]).
     pub isa_macs_per_cycle: u32,
-    /// Core clock, GHz, as the OS reports it (`/proc/cpuinfo`; none elsewhere).
+    /// Core clock, GHz: measured ([`crate::ceiling`]) where the ceilings
+    /// are, else as the OS reports it (`/proc/cpuinfo`; none elsewhere).
     pub clock_ghz: Option<f64>,
-    /// `int8_gmacs` over the ceiling `isa_macs_per_cycle * clock_ghz * threads`.
-    /// Counts the direct convolution's MACs: a Winograd layer issues 16 of
-    /// every 36, so the fraction may pass 1.
+    /// This core's int8 and f32 multiply ceilings, measured (x86-64).
+    pub ceilings: Option<Ceilings>,
+    /// `int8_gmacs` over the ceiling: the measured one times `threads`,
+    /// else `isa_macs_per_cycle * clock_ghz * threads`. Counts the direct
+    /// convolution's MACs: a Winograd layer issues 16 of every 36, so the
+    /// fraction may pass 1.
     pub peak_fraction: Option<f64>,
     /// Weight, parameter and table bytes in the blob.
     pub weight_bytes: usize,
@@ -126,14 +131,27 @@ impl std::fmt::Display for InferBench {
                 b.threads
             )?;
         }
-        if let (Some(p), Some(ghz)) = (b.peak_fraction, b.clock_ghz) {
-            writeln!(
+        match (b.peak_fraction, b.clock_ghz, b.ceilings) {
+            (Some(p), _, Some(c)) => writeln!(
+                f,
+                "  of the ceiling    {:9.1} % (measured: int8 {:.1} GMAC/s = {:.1} MACs/cycle at \
+                 {:.2} GHz, x {}; f32 FMA {:.1} GMAC/s, int8/f32 {:.2})",
+                p * 100.0,
+                c.int8_gmacs,
+                c.int8_macs_per_cycle(),
+                c.clock_ghz,
+                b.threads,
+                c.f32_gmacs,
+                c.int8_over_f32()
+            )?,
+            (Some(p), Some(ghz), None) => writeln!(
                 f,
                 "  of the ISA's peak {:9.1} % ({} MACs/cycle x {ghz:.2} GHz x {})",
                 p * 100.0,
                 b.isa_macs_per_cycle,
                 b.threads
-            )?;
+            )?,
+            _ => {}
         }
         writeln!(f, "  MACs              {:9.1} M", b.macs as f64 / 1e6)?;
         writeln!(
@@ -384,7 +402,12 @@ pub fn bench_infer(
     let med = |mut v: Vec<f64>| median(&mut v).unwrap_or(f64::NAN);
     let (int8_ms, f32_ms) = (med(t8), med(t32));
     let macs = model.macs();
-    let clock_ghz = clock_ghz();
+    let ceilings = ceiling::measure(isa);
+    let clock_ghz = ceilings.map(|c| c.clock_ghz).or_else(clock_ghz);
+    let ceiling_gmacs = match ceilings {
+        Some(c) => Some(c.int8_gmacs),
+        None => clock_ghz.map(|ghz| macs_per_cycle(isa) as f64 * ghz),
+    };
     let peak_pair_bytes = peak_pair_bytes(model);
     Ok(InferBench {
         config: name,
@@ -408,10 +431,9 @@ pub fn bench_infer(
         int8_gmacs: macs as f64 / (int8_ms * 1e6),
         isa_macs_per_cycle: macs_per_cycle(isa),
         clock_ghz,
-        peak_fraction: clock_ghz.map(|ghz| {
-            let ceiling = macs_per_cycle(isa) as f64 * ghz * engine.threads() as f64;
-            macs as f64 / (int8_ms * 1e6) / ceiling
-        }),
+        ceilings,
+        peak_fraction: ceiling_gmacs
+            .map(|g| macs as f64 / (int8_ms * 1e6) / (g * engine.threads() as f64)),
         weight_bytes: model.data_bytes(),
         blob_bytes: engine.blob().len(),
         arena_bytes: model.arena_bytes(),

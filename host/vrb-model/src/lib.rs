@@ -15,6 +15,7 @@
 pub mod batch;
 pub mod bench;
 pub mod calib;
+pub mod ceiling;
 pub mod config;
 pub mod export;
 pub mod int8;
