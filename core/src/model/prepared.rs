@@ -79,6 +79,23 @@ impl Model<'_> {
         })
     }
 
+    /// Multiply-accumulates operator `op` issues on `isa`: fewer than
+    /// [`crate::model::format::Op::macs`] where it runs from prepared
+    /// weights (Winograd), the same elsewhere; 0 for an operator not in
+    /// the graph.
+    pub fn issued_macs(&self, isa: Isa, op: usize) -> u64 {
+        let Some(o) = self.graph.ops.get(op) else {
+            return 0;
+        };
+        match self.binder().bind(o).map(|b| b.kernel) {
+            Ok(Kernel::Conv2d(a, _)) if winograd::applies(isa, &a) => winograd::issued_macs(&a),
+            Ok(Kernel::ConvTranspose(a, _)) if transposed::applies(isa, &a) => {
+                transposed::issued_macs(&a)
+            }
+            _ => o.macs(&self.graph.tensors),
+        }
+    }
+
     /// The buffers [`Model::prepare`] fills for `isa` (all zero where no
     /// operator has a faster kernel there).
     pub fn prepared_sizes(&self, isa: Isa) -> PreparedSizes {

@@ -86,6 +86,14 @@ pub const fn weights_len(cin: usize, cout: usize) -> usize {
     16 * pairs(cin) * 2 * cout
 }
 
+/// Multiply-accumulates [`conv2d_rows`] issues for all of `a`: each
+/// transformed weight once per 2x2 output tile (the direct kernel's
+/// [`crate::model::format::Op::macs`] counts 36 for every 16 here).
+pub fn issued_macs(a: &ConvArgs) -> u64 {
+    let tiles = (a.output.h as u64).div_ceil(2) * (a.output.w as u64).div_ceil(2);
+    tiles.saturating_mul(weights_len(a.input.c as usize, a.output.c as usize) as u64)
+}
+
 /// `G' = 2G` applied to three taps.
 #[inline(always)]
 fn weight_rows([a, b, c]: [i32; 3]) -> [i32; 4] {
@@ -700,6 +708,21 @@ pub(crate) mod tests {
             assert_eq!(got, want, "{isa:?}");
         }
         assert!(want.iter().all(|&v| v > -128 && v <= -35), "{want:?}");
+    }
+
+    #[test]
+    fn issued_macs_are_16_of_the_direct_36_on_even_outputs_and_more_on_odd() {
+        let direct = |o: Dims, cin: u64| o.pixels() as u64 * o.c as u64 * 9 * cin;
+        let (d, cout) = (Dims::new(6, 6, 32), 8u16);
+        let (o, qin, _, params) = case(d, cout, 1, 1);
+        let a = args(d, o, 1, qin.zp, &params);
+        assert_eq!(issued_macs(&a) * 36, direct(o, 32) * 16);
+        // 5x5 outputs take 3x3 tiles (6x6) and an odd channel count a pair.
+        let (d, cout) = (Dims::new(5, 5, 31), 8u16);
+        let (o, qin, _, params) = case(d, cout, 1, 1);
+        let a = args(d, o, 1, qin.zp, &params);
+        assert_eq!(issued_macs(&a), 9 * 16 * 32 * 8);
+        assert!(issued_macs(&a) < direct(o, 31));
     }
 
     #[test]

@@ -46,6 +46,8 @@ fn bench_infer_json_has_the_documented_keys() {
         "peak_fraction",
         "isa_macs_per_cycle",
         "ceilings",
+        "issued_macs",
+        "ceiling_ms",
     ] {
         assert!(v.get(key).is_some(), "missing {key} in {v}");
     }

@@ -69,6 +69,14 @@ pub struct InferBench {
     /// convolution's MACs: a Winograd layer issues 16 of every 36, so the
     /// fraction may pass 1.
     pub peak_fraction: Option<f64>,
+    /// Multiply-accumulates the kernels issue per inference (Winograd's
+    /// layers issue fewer than `macs` counts).
+    pub issued_macs: u64,
+    /// `issued_macs` at the measured int8 ceiling on `threads` cores: the
+    /// time these kernels would take if they did nothing but multiply.
+    pub ceiling_ms: Option<f64>,
+    /// `ceiling_ms / int8_ms`: the share of the run spent at the ceiling.
+    pub issued_fraction: Option<f64>,
     /// Weight, parameter and table bytes in the blob.
     pub weight_bytes: usize,
     /// Blob size.
@@ -154,6 +162,14 @@ impl std::fmt::Display for InferBench {
             _ => {}
         }
         writeln!(f, "  MACs              {:9.1} M", b.macs as f64 / 1e6)?;
+        if let (Some(ms), Some(share)) = (b.ceiling_ms, b.issued_fraction) {
+            writeln!(
+                f,
+                "  issued MACs       {:9.1} M ({ms:.2} ms at the ceiling: {:.0} % of the run)",
+                b.issued_macs as f64 / 1e6,
+                share * 100.0
+            )?;
+        }
         writeln!(
             f,
             "  Winograd layers   {:9} ({:.1} KiB of weights laid out at load)",
@@ -409,6 +425,9 @@ pub fn bench_infer(
         None => clock_ghz.map(|ghz| macs_per_cycle(isa) as f64 * ghz),
     };
     let peak_pair_bytes = peak_pair_bytes(model);
+    let issued_macs: u64 = layers.iter().map(|l| l.issued_macs).sum();
+    let ceiling_ms =
+        ceilings.map(|c| issued_macs as f64 / (c.int8_gmacs * 1e6 * engine.threads() as f64));
     Ok(InferBench {
         config: name,
         weights: weights_kind,
@@ -434,6 +453,9 @@ pub fn bench_infer(
         ceilings,
         peak_fraction: ceiling_gmacs
             .map(|g| macs as f64 / (int8_ms * 1e6) / (g * engine.threads() as f64)),
+        issued_macs,
+        ceiling_ms,
+        issued_fraction: ceiling_ms.map(|c| c / int8_ms),
         weight_bytes: model.data_bytes(),
         blob_bytes: engine.blob().len(),
         arena_bytes: model.arena_bytes(),
@@ -609,6 +631,9 @@ pub struct LayerTime {
     /// Its kind.
     pub op: String,
     pub macs: u64,
+    /// Multiply-accumulates its kernel issues: fewer than `macs` where it
+    /// runs as Winograd's.
+    pub issued_macs: u64,
     pub ms: f64,
     /// Multiply-accumulates per second (operators that multiply).
     pub gmacs: Option<f64>,
@@ -657,6 +682,7 @@ fn profile_ops(
                 index,
                 op: op.name().to_string(),
                 macs,
+                issued_macs: model.issued_macs(engine.isa(), index),
                 ms,
                 gmacs: rate(macs, ms),
                 winograd: engine.is_prepared(index),

@@ -268,6 +268,23 @@ mod tests {
         // three transposed convolutions.
         let prepared: Vec<usize> = (0..200).filter(|&i| e.is_prepared(i)).collect();
         assert_eq!(prepared, [9, 12, 13, 16, 19, 20, 29, 30, 31]);
+        // Those issue at most the direct count of products (3x3 inputs of
+        // the first transposed layer fill 4x4 tiles: as many), the others
+        // exactly it.
+        let (m, ops) = (e.model(), &e.model().graph().ops);
+        let mut fewer = 0;
+        for (i, op) in ops.iter().enumerate() {
+            let (issued, direct) = (m.issued_macs(Isa::Avx2, i), op.macs(&m.graph().tensors));
+            match prepared.contains(&i) {
+                true => assert!(
+                    issued > 0 && issued <= direct,
+                    "op {i}: {issued} of {direct}"
+                ),
+                false => assert_eq!(issued, direct, "op {i}"),
+            }
+            fewer += usize::from(issued < direct);
+        }
+        assert_eq!(fewer, prepared.len() - 1);
         assert!(e.prepared_bytes() > 0);
     }
 

@@ -63,6 +63,13 @@ pub const fn weights_len(cin: usize, cout: usize) -> usize {
     4 * POSITIONS * pairs(cin) * 2 * cout
 }
 
+/// Multiply-accumulates [`conv_transpose_rows`] issues for all of `a`:
+/// each phase's transformed weights once per 2x2 tile of that phase.
+pub fn issued_macs(a: &ConvTransposeArgs) -> u64 {
+    let tiles = (a.input.h as u64).div_ceil(2) * (a.input.w as u64).div_ceil(2);
+    tiles.saturating_mul(weights_len(a.input.c as usize, a.output.c as usize) as u64)
+}
+
 /// `G` applied to two taps.
 #[inline(always)]
 fn weight_rows([a, b]: [i32; 2]) -> [i32; 3] {
