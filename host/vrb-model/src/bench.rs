@@ -109,36 +109,11 @@ pub struct InferBench {
     pub waypoints: Vec<[f32; 2]>,
 }
 
-impl std::fmt::Display for InferBench {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+impl InferBench {
+    /// The share of the ceiling reached (the measured ceilings where there
+    /// are), the MACs, and the products the kernels issue.
+    fn fmt_ceiling(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let b = self;
-        let threads = match b.threads {
-            1 => "one thread".to_string(),
-            n => format!("int8 on {n} threads, f32 on one"),
-        };
-        writeln!(
-            f,
-            "bench infer --config {} ({} weights, {} runs, int8 path {}, {threads})",
-            b.config, b.weights, b.runs, b.isa
-        )?;
-        writeln!(
-            f,
-            "  int8 (vrb-core)   {:9.2} ms median, {:.2} min   {:.2} GMAC/s",
-            b.int8_ms, b.int8_min_ms, b.int8_gmacs
-        )?;
-        writeln!(
-            f,
-            "  f32  (burn flex)  {:9.2} ms median, {:.2} min",
-            b.f32_ms, b.f32_min_ms
-        )?;
-        writeln!(f, "  speedup           {:9.2} x", b.speedup)?;
-        if let (Some(one), Some(x)) = (b.one_thread_ms, b.thread_speedup) {
-            writeln!(
-                f,
-                "  int8 on 1 thread  {one:9.2} ms median; {} threads {x:.2} x (paired)",
-                b.threads
-            )?;
-        }
         match (b.peak_fraction, b.clock_ghz, b.ceilings) {
             (Some(p), _, Some(c)) => writeln!(
                 f,
@@ -170,6 +145,41 @@ impl std::fmt::Display for InferBench {
                 share * 100.0
             )?;
         }
+        Ok(())
+    }
+}
+
+impl std::fmt::Display for InferBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let b = self;
+        let threads = match b.threads {
+            1 => "one thread".to_string(),
+            n => format!("int8 on {n} threads, f32 on one"),
+        };
+        writeln!(
+            f,
+            "bench infer --config {} ({} weights, {} runs, int8 path {}, {threads})",
+            b.config, b.weights, b.runs, b.isa
+        )?;
+        writeln!(
+            f,
+            "  int8 (vrb-core)   {:9.2} ms median, {:.2} min   {:.2} GMAC/s",
+            b.int8_ms, b.int8_min_ms, b.int8_gmacs
+        )?;
+        writeln!(
+            f,
+            "  f32  (burn flex)  {:9.2} ms median, {:.2} min",
+            b.f32_ms, b.f32_min_ms
+        )?;
+        writeln!(f, "  speedup           {:9.2} x", b.speedup)?;
+        if let (Some(one), Some(x)) = (b.one_thread_ms, b.thread_speedup) {
+            writeln!(
+                f,
+                "  int8 on 1 thread  {one:9.2} ms median; {} threads {x:.2} x (paired)",
+                b.threads
+            )?;
+        }
+        b.fmt_ceiling(f)?;
         writeln!(
             f,
             "  Winograd layers   {:9} ({:.1} KiB of weights laid out at load)",
